@@ -1,0 +1,311 @@
+//! Camera frames and base poses: what flows into the daemon.
+//!
+//! A frame is an iceoryx2 `[u8]` slice of pixels with a [`FrameHeader`] user header. The
+//! daemon trusts nothing in it: [`FrameHeader::validate`] checks every field against the
+//! payload length and the configured limits before a pixel is read.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Pixel layouts a camera may publish.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PixelFormat {
+    /// 3 bytes per pixel, red first.
+    Rgb8 = 1,
+    /// 3 bytes per pixel, blue first.
+    Bgr8 = 2,
+    /// 4 bytes per pixel, red first, alpha last.
+    Rgba8 = 3,
+    /// 4 bytes per pixel, blue first, alpha last.
+    Bgra8 = 4,
+}
+
+impl PixelFormat {
+    /// Decodes the wire value, `None` for an unknown format.
+    pub fn from_wire(value: u32) -> Option<Self> {
+        match value {
+            1 => Some(Self::Rgb8),
+            2 => Some(Self::Bgr8),
+            3 => Some(Self::Rgba8),
+            4 => Some(Self::Bgra8),
+            _ => None,
+        }
+    }
+
+    /// Bytes per pixel.
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            Self::Rgb8 | Self::Bgr8 => 3,
+            Self::Rgba8 | Self::Bgra8 => 4,
+        }
+    }
+
+    /// Byte offsets of red, green and blue inside one pixel.
+    pub fn rgb_offsets(self) -> [usize; 3] {
+        match self {
+            Self::Rgb8 | Self::Rgba8 => [0, 1, 2],
+            Self::Bgr8 | Self::Bgra8 => [2, 1, 0],
+        }
+    }
+}
+
+/// A rigid pose in the map frame: position in metres and a unit quaternion (x, y, z, w).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("TerraspecPoseV1")]
+pub struct Pose {
+    /// Position x (m).
+    pub x: f64,
+    /// Position y (m).
+    pub y: f64,
+    /// Position z (m).
+    pub z: f64,
+    /// Quaternion x.
+    pub qx: f64,
+    /// Quaternion y.
+    pub qy: f64,
+    /// Quaternion z.
+    pub qz: f64,
+    /// Quaternion w.
+    pub qw: f64,
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
+impl Pose {
+    /// The identity pose.
+    pub const IDENTITY: Pose = Pose { x: 0.0, y: 0.0, z: 0.0, qx: 0.0, qy: 0.0, qz: 0.0, qw: 1.0 };
+
+    /// A planar pose at (x, y) with heading `yaw` (rad, about +z).
+    pub fn planar(x: f64, y: f64, yaw: f64) -> Self {
+        let (s, c) = (yaw * 0.5).sin_cos();
+        Pose { x, y, z: 0.0, qx: 0.0, qy: 0.0, qz: s, qw: c }
+    }
+
+    /// True when every field is finite and the quaternion has unit length (within 1e-3).
+    pub fn is_valid(&self) -> bool {
+        let all = [self.x, self.y, self.z, self.qx, self.qy, self.qz, self.qw];
+        let norm = (self.qx * self.qx + self.qy * self.qy + self.qz * self.qz + self.qw * self.qw).sqrt();
+        all.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-3
+    }
+
+    /// Heading about +z (rad).
+    pub fn yaw(&self) -> f64 {
+        let siny = 2.0 * (self.qw * self.qz + self.qx * self.qy);
+        let cosy = 1.0 - 2.0 * (self.qy * self.qy + self.qz * self.qz);
+        siny.atan2(cosy)
+    }
+}
+
+/// The robot base pose at one instant, published on `<prefix>/pose`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("TerraspecPoseStampedV1")]
+pub struct PoseStamped {
+    /// [`crate::IPC_VERSION`] of the writer.
+    pub version: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Time of the pose (ns, same clock as frame stamps).
+    pub stamp_ns: u64,
+    /// Base pose in the map frame.
+    pub pose: Pose,
+}
+
+/// User header of one camera frame on `<prefix>/camera/<name>/frames`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("TerraspecFrameHeaderV1")]
+pub struct FrameHeader {
+    /// [`crate::IPC_VERSION`] of the writer.
+    pub version: u32,
+    /// [`PixelFormat`] wire value.
+    pub pixel_format: u32,
+    /// Publisher's frame counter; gaps are counted by the daemon.
+    pub sequence: u64,
+    /// Capture time (ns).
+    pub stamp_ns: u64,
+    /// Image width (px).
+    pub width: u32,
+    /// Image height (px).
+    pub height: u32,
+    /// Bytes from one row to the next (≥ width × bytes per pixel).
+    pub stride: u32,
+    /// 1 when [`Self::camera_pose`] holds the camera's pose, 0 to use the pose service.
+    pub camera_pose_valid: u32,
+    /// Camera (optical frame: x right, y down, z forward) pose in the map frame.
+    pub camera_pose: Pose,
+}
+
+/// Limits a frame must respect; they come from the daemon's config.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameLimits {
+    /// Largest accepted width or height (px).
+    pub max_dimension: u32,
+    /// Largest accepted payload (bytes).
+    pub max_bytes: usize,
+}
+
+/// Why a frame was rejected. The discriminant indexes [`crate::stats::StatsSample::rejected`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameRejection {
+    /// `version` is not [`crate::IPC_VERSION`].
+    Version = 0,
+    /// `pixel_format` is not a [`PixelFormat`].
+    PixelFormat = 1,
+    /// Width or height is zero or above the limit.
+    Dimensions = 2,
+    /// Stride is smaller than one row of pixels.
+    Stride = 3,
+    /// The header describes more bytes than the payload holds, or more than the limit.
+    Size = 4,
+    /// `camera_pose_valid` is set but the pose is not finite or not a unit quaternion.
+    Pose = 5,
+    /// No base pose is known at the frame's stamp.
+    NoPose = 6,
+    /// The stamp goes backwards or is zero.
+    Stamp = 7,
+}
+
+impl FrameRejection {
+    /// Number of reasons, the length of the stats array.
+    pub const COUNT: usize = 8;
+
+    /// All reasons in discriminant order.
+    pub const ALL: [FrameRejection; Self::COUNT] = [
+        Self::Version,
+        Self::PixelFormat,
+        Self::Dimensions,
+        Self::Stride,
+        Self::Size,
+        Self::Pose,
+        Self::NoPose,
+        Self::Stamp,
+    ];
+
+    /// Short stable name, for logs and `--json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Version => "version",
+            Self::PixelFormat => "pixel_format",
+            Self::Dimensions => "dimensions",
+            Self::Stride => "stride",
+            Self::Size => "size",
+            Self::Pose => "pose",
+            Self::NoPose => "no_pose",
+            Self::Stamp => "stamp",
+        }
+    }
+}
+
+/// A frame's geometry once its header has been validated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameGeometry {
+    /// Width (px).
+    pub width: usize,
+    /// Height (px).
+    pub height: usize,
+    /// Row stride (bytes).
+    pub stride: usize,
+    /// Pixel layout.
+    pub format: PixelFormat,
+}
+
+impl FrameHeader {
+    /// Checks every field against the payload length and `limits`; on success the geometry
+    /// is safe to index with: `(height - 1) * stride + width * bpp <= payload_len`.
+    pub fn validate(&self, payload_len: usize, limits: &FrameLimits) -> Result<FrameGeometry, FrameRejection> {
+        if self.version != crate::IPC_VERSION {
+            return Err(FrameRejection::Version);
+        }
+        let format = PixelFormat::from_wire(self.pixel_format).ok_or(FrameRejection::PixelFormat)?;
+        let (w, h) = (self.width, self.height);
+        if w == 0 || h == 0 || w > limits.max_dimension || h > limits.max_dimension {
+            return Err(FrameRejection::Dimensions);
+        }
+        let row = w as usize * format.bytes_per_pixel();
+        let stride = self.stride as usize;
+        if stride < row {
+            return Err(FrameRejection::Stride);
+        }
+        let needed = (h as usize - 1).checked_mul(stride).and_then(|v| v.checked_add(row));
+        match needed {
+            Some(n) if n <= payload_len && n <= limits.max_bytes => {}
+            _ => return Err(FrameRejection::Size),
+        }
+        if self.camera_pose_valid != 0 && !self.camera_pose.is_valid() {
+            return Err(FrameRejection::Pose);
+        }
+        if self.stamp_ns == 0 {
+            return Err(FrameRejection::Stamp);
+        }
+        Ok(FrameGeometry { width: w as usize, height: h as usize, stride, format })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LIMITS: FrameLimits = FrameLimits { max_dimension: 4096, max_bytes: 64 << 20 };
+
+    fn good() -> FrameHeader {
+        FrameHeader {
+            version: crate::IPC_VERSION,
+            pixel_format: PixelFormat::Rgb8 as u32,
+            sequence: 1,
+            stamp_ns: 10,
+            width: 4,
+            height: 2,
+            stride: 12,
+            camera_pose_valid: 0,
+            camera_pose: Pose::IDENTITY,
+        }
+    }
+
+    #[test]
+    fn accepts_a_tight_frame_and_a_padded_last_row_is_optional() {
+        assert!(good().validate(24, &LIMITS).is_ok());
+        let padded = FrameHeader { stride: 16, ..good() };
+        assert!(padded.validate(16 + 12, &LIMITS).is_ok());
+        assert_eq!(padded.validate(16 + 11, &LIMITS), Err(FrameRejection::Size));
+    }
+
+    #[test]
+    fn each_lie_is_named() {
+        let cases = [
+            (FrameHeader { version: 9, ..good() }, FrameRejection::Version),
+            (FrameHeader { pixel_format: 77, ..good() }, FrameRejection::PixelFormat),
+            (FrameHeader { width: 0, ..good() }, FrameRejection::Dimensions),
+            (FrameHeader { height: 5000, ..good() }, FrameRejection::Dimensions),
+            (FrameHeader { stride: 11, ..good() }, FrameRejection::Stride),
+            (FrameHeader { height: 3, ..good() }, FrameRejection::Size),
+            (FrameHeader { stamp_ns: 0, ..good() }, FrameRejection::Stamp),
+            (
+                FrameHeader { camera_pose_valid: 1, camera_pose: Pose { x: f64::NAN, ..Pose::IDENTITY }, ..good() },
+                FrameRejection::Pose,
+            ),
+        ];
+        for (header, want) in cases {
+            assert_eq!(header.validate(24, &LIMITS), Err(want), "{header:?}");
+        }
+    }
+
+    #[test]
+    fn huge_stride_does_not_overflow() {
+        let h = FrameHeader { stride: u32::MAX, height: 4096, width: 4096, ..good() };
+        assert_eq!(h.validate(usize::MAX, &LIMITS), Err(FrameRejection::Size));
+    }
+
+    #[test]
+    fn planar_pose_yaw_round_trips() {
+        let p = Pose::planar(1.0, 2.0, 0.7);
+        assert!(p.is_valid());
+        assert!((p.yaw() - 0.7).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,95 @@
+//! # terraspec-ipc: the shared-memory contract between `terraspecd` and its planners
+//!
+//! Everything here is plain data: `#[repr(C)]`, fixed-size arrays, no pointers, so a Rust,
+//! C or C++ planner reads the same bytes (`include/terraspec.h` declares the same layout and a
+//! test compiles a C program against it). Every type carries an explicit iceoryx2 type name
+//! ending in `V1`: a layout change must bump it, so an old planner fails with
+//! `IncompatibleTypes` instead of reading garbage.
+//!
+//! One module per direction:
+//! - [`frame`]: camera frames and base poses, into the daemon;
+//! - [`map`]: the map snapshot, its spectra and per-cycle updates, out to planners;
+//! - [`query`]: request-response lookups of one cell;
+//! - [`stats`]: the daemon's counters and latencies;
+//! - [`truth`]: ground truth published by the synthetic camera, for scoring.
+//!
+//! ## Services (all below a prefix, default `terraspec`; see [`services::ServiceNames`])
+//! | service | pattern | user header | payload |
+//! | --- | --- | --- | --- |
+//! | `<p>/camera/<name>/frames` | pub/sub + event | [`frame::FrameHeader`] | `[u8]` pixels |
+//! | `<p>/pose` | pub/sub | — | [`frame::PoseStamped`] |
+//! | `<p>/map` | pub/sub (history 1) + event | [`map::MapHeader`] | `[`[`map::Cell`]`]` |
+//! | `<p>/map/spectra` | pub/sub (history 1) | [`map::SpectraHeader`] | `[f32]`, band-major per cell |
+//! | `<p>/map/updates` | pub/sub | [`map::MapHeader`] | `[`[`map::CellUpdate`]`]` |
+//! | `<p>/query` | request-response | — | [`query::QueryRequest`] → [`query::QueryResponse`] |
+//! | `<p>/stats` | pub/sub (history 1) | — | [`stats::StatsSample`] |
+//! | `<p>/truth` | pub/sub (history 1) | [`truth::TruthHeader`] | `[`[`truth::TruthCell`]`]` |
+//!
+//! ## `Cell` byte layout (104 bytes, align 8)
+//! | offset | field | type |
+//! | --- | --- | --- |
+//! | 0 | `class_probs` | `f32[16]` |
+//! | 64 | `friction_mean` | `f32` |
+//! | 68 | `friction_std` | `f32` |
+//! | 72 | `confidence` | `f32` |
+//! | 76 | `novelty` | `f32` |
+//! | 80 | `last_observed_ns` | `u64` |
+//! | 88 | `last_shift_ns` | `u64` |
+//! | 96 | `observations` | `u32` |
+//! | 100 | `class_id` | `u8` (255 = none) |
+//! | 101 | `flags` | `u8` ([`map::cell_flags`]) |
+//! | 102 | `reserved` | `u8[2]` |
+#![warn(missing_docs)]
+
+pub mod frame;
+pub mod map;
+pub mod query;
+pub mod services;
+pub mod stats;
+pub mod transport;
+pub mod truth;
+
+/// Version of this contract, written into every header.
+///
+/// History:
+/// - 1: first release (frames, poses, map, spectra, updates, query, stats, truth).
+pub const IPC_VERSION: u32 = 1;
+
+/// Most material classes a map can carry (capacity of [`map::Cell::class_probs`]).
+pub const MAX_CLASSES: usize = 16;
+
+/// Most spectral bands a model may predict (capacity of the fixed spectrum arrays).
+pub const MAX_BANDS: usize = 64;
+
+/// Bytes for one class name, NUL-padded UTF-8.
+pub const CLASS_NAME_LEN: usize = 24;
+
+/// Encodes `name` into a fixed NUL-padded buffer, truncating at a char boundary.
+pub fn encode_name<const N: usize>(name: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let mut end = name.len().min(N.saturating_sub(1));
+    while !name.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&name.as_bytes()[..end]);
+    out
+}
+
+/// Decodes a NUL-padded name written by [`encode_name`]; invalid UTF-8 becomes `"?"`.
+pub fn decode_name(bytes: &[u8]) -> &str {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    std::str::from_utf8(&bytes[..end]).unwrap_or("?")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_truncate_at_char_boundary() {
+        let enc: [u8; 8] = encode_name("asphalt");
+        assert_eq!(decode_name(&enc), "asphalt");
+        let long: [u8; 4] = encode_name("äää");
+        assert_eq!(decode_name(&long), "ä");
+    }
+}

@@ -1,0 +1,176 @@
+//! Pins the byte layout of every shared-memory type, and checks that `include/terraspec.h`
+//! describes the same bytes by compiling a C program against it.
+
+use std::mem::{align_of, offset_of, size_of};
+use std::process::Command;
+
+use terraspec_ipc::frame::{FrameHeader, Pose, PoseStamped};
+use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use terraspec_ipc::query::{QueryRequest, QueryResponse};
+use terraspec_ipc::stats::{StageLatency, StatsSample};
+use terraspec_ipc::truth::{TruthCell, TruthHeader};
+
+/// One measured fact: a C expression and the value Rust gives it.
+struct Fact {
+    c_expr: String,
+    rust: usize,
+}
+
+macro_rules! layout {
+    ($facts:ident, $rust:ty, $c:literal, [$($field:ident),* $(,)?]) => {
+        $facts.push(Fact { c_expr: format!("sizeof({})", $c), rust: size_of::<$rust>() });
+        $facts.push(Fact { c_expr: format!("_Alignof({})", $c), rust: align_of::<$rust>() });
+        $( $facts.push(Fact {
+            c_expr: format!("offsetof({}, {})", $c, stringify!($field)),
+            rust: offset_of!($rust, $field),
+        }); )*
+    };
+}
+
+fn all_facts() -> Vec<Fact> {
+    let mut f = Vec::new();
+    layout!(f, Pose, "TerraspecPose", [x, y, z, qx, qy, qz, qw]);
+    layout!(f, PoseStamped, "TerraspecPoseStamped", [version, reserved, stamp_ns, pose]);
+    layout!(
+        f,
+        FrameHeader,
+        "TerraspecFrameHeader",
+        [version, pixel_format, sequence, stamp_ns, width, height, stride, camera_pose_valid, camera_pose]
+    );
+    layout!(
+        f,
+        Cell,
+        "TerraspecCell",
+        [
+            class_probs,
+            friction_mean,
+            friction_std,
+            confidence,
+            novelty,
+            last_observed_ns,
+            last_shift_ns,
+            observations,
+            class_id,
+            flags,
+            reserved
+        ]
+    );
+    layout!(
+        f,
+        MapHeader,
+        "TerraspecMapHeader",
+        [
+            version,
+            class_count,
+            sequence,
+            stamp_ns,
+            origin_x,
+            origin_y,
+            robot_x,
+            robot_y,
+            robot_yaw,
+            resolution,
+            width,
+            height,
+            band_count,
+            cell_count,
+            reserved,
+            model_id,
+            class_names
+        ]
+    );
+    layout!(
+        f,
+        SpectraHeader,
+        "TerraspecSpectraHeader",
+        [version, band_count, sequence, cell_count, reserved, wavelengths_nm]
+    );
+    layout!(f, CellUpdate, "TerraspecCellUpdate", [index, reserved, cell]);
+    layout!(f, QueryRequest, "TerraspecQueryRequest", [version, kind, x, y, index, reserved]);
+    layout!(
+        f,
+        QueryResponse,
+        "TerraspecQueryResponse",
+        [version, status, map_sequence, index, band_count, centre_x, centre_y, cell, spectrum, spectrum_std]
+    );
+    layout!(f, StageLatency, "TerraspecStageLatency", [p50_us, p99_us, max_us, samples]);
+    layout!(
+        f,
+        StatsSample,
+        "TerraspecStats",
+        [
+            version,
+            reserved,
+            uptime_ns,
+            frames_received,
+            frames_processed,
+            frames_dropped,
+            rejected,
+            cells_updated,
+            inference_batches,
+            inference_patches,
+            map_sequence,
+            shifts_detected,
+            cells_observed,
+            cells_total,
+            age_p50_ms,
+            age_p99_ms,
+            stages
+        ]
+    );
+    layout!(
+        f,
+        TruthHeader,
+        "TerraspecTruthHeader",
+        [version, resolution, origin_x, origin_y, width, height, stamp_ns, rain_started_ns]
+    );
+    layout!(f, TruthCell, "TerraspecTruthCell", [class_id, condition, reserved, friction]);
+    f
+}
+
+#[test]
+fn rust_layout_is_pinned() {
+    assert_eq!(size_of::<Cell>(), 104);
+    assert_eq!(align_of::<Cell>(), 8);
+    assert_eq!(offset_of!(Cell, last_observed_ns), 80);
+    assert_eq!(offset_of!(Cell, class_id), 100);
+    assert_eq!(size_of::<FrameHeader>(), 96);
+    assert_eq!(size_of::<MapHeader>(), 88 + 16 + 16 * 24);
+    assert_eq!(size_of::<CellUpdate>(), 112);
+    assert_eq!(size_of::<SpectraHeader>(), 24 + 64 * 4);
+    assert_eq!(size_of::<QueryResponse>(), 40 + 104 + 2 * 64 * 4);
+    assert_eq!(size_of::<TruthCell>(), 8);
+}
+
+#[test]
+fn c_header_matches_rust_layout() {
+    let facts = all_facts();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let source = dir.path().join("layout.c");
+    let mut program = String::from("#include <stdio.h>\n#include <stddef.h>\n#include \"terraspec.h\"\nint main(void) {\n");
+    for fact in &facts {
+        program.push_str(&format!("    printf(\"%zu\\n\", (size_t){});\n", fact.c_expr));
+    }
+    program.push_str("    return 0;\n}\n");
+    std::fs::write(&source, program).expect("write C source");
+    let binary = dir.path().join("layout");
+    let include = concat!(env!("CARGO_MANIFEST_DIR"), "/include");
+    let status = Command::new("cc")
+        .args(["-std=c11", "-Wall", "-Werror", "-I", include, "-o"])
+        .arg(&binary)
+        .arg(&source)
+        .status()
+        .expect("the C compiler `cc` must be installed to check terraspec.h");
+    assert!(status.success(), "terraspec.h does not compile");
+    let output = Command::new(&binary).output().expect("run layout program");
+    let printed = String::from_utf8(output.stdout).expect("utf8");
+    let values: Vec<usize> = printed.lines().map(|l| l.parse().expect("number")).collect();
+    assert_eq!(values.len(), facts.len());
+    let mismatches: Vec<String> = facts
+        .iter()
+        .zip(&values)
+        .filter(|(fact, c)| fact.rust != **c)
+        .map(|(fact, c)| format!("{}: C {} vs Rust {}", fact.c_expr, c, fact.rust))
+        .collect();
+    assert!(mismatches.is_empty(), "terraspec.h disagrees with Rust:\n{}", mismatches.join("\n"));
+}

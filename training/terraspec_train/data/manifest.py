@@ -1,0 +1,44 @@
+"""Dataset manifest: what a generated dataset holds and how to regenerate it."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+#: Bumped whenever the generator's output for a given seed changes.
+GENERATOR_VERSION = "1"
+MANIFEST_NAME = "manifest.json"
+
+
+def file_sha256(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_manifest(root: Path, manifest: dict) -> None:
+    """Write `manifest` as root/manifest.json."""
+    (root / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+
+
+def read_manifest(root: Path) -> dict:
+    """Read root/manifest.json."""
+    return json.loads((root / MANIFEST_NAME).read_text())
+
+
+def dataset_hash(root: Path, splits: list[str]) -> str:
+    """sha256 over the split files' hashes, in split order."""
+    h = hashlib.sha256()
+    for s in splits:
+        h.update(file_sha256(root / f"{s}.npz").encode())
+    return h.hexdigest()
+
+
+def dataset_info(manifest: dict) -> dict:
+    """The `terraspec.dataset` metadata object for a model trained on `manifest`."""
+    return {"generator_version": manifest["generator_version"], "seed": manifest["seed"],
+            "hash": manifest["hash"], "sizes": manifest["sizes"]}
