@@ -1,1 +1,10 @@
+//! terraspecd: camera frames in over iceoryx2, a per-cell terrain map out.
+//!
+//! One module per pipeline stage; [`daemon::Daemon`] wires them into the run loop.
+#![warn(missing_docs)]
 
+pub mod config;
+pub mod inference;
+pub mod model;
+pub mod providers;
+pub mod runtime_library;

@@ -1,0 +1,291 @@
+//! The config file as written: serde structs that mirror the TOML, with defaults.
+//!
+//! Nothing here is checked beyond types; [`super::Config`]'s `TryFrom` validates values and
+//! how fields relate. Each default's reason is in `config/terraspecd.toml`.
+
+use serde::{Deserialize, Serialize};
+
+/// Top level of `terraspecd.toml`.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawConfig {
+    /// `[service]`
+    pub service: RawService,
+    /// `[model]`
+    pub model: RawModel,
+    /// `[inference]`
+    pub inference: RawInference,
+    /// `[camera]`
+    pub camera: RawCamera,
+    /// `[map]`
+    pub map: RawMap,
+    /// `[intake]`
+    pub intake: RawIntake,
+    /// `[projection]`
+    pub projection: RawProjection,
+    /// `[schedule]`
+    pub schedule: RawSchedule,
+    /// `[fusion]`
+    pub fusion: RawFusion,
+    /// `[persistence]`
+    pub persistence: RawPersistence,
+    /// `[log]`
+    pub log: RawLog,
+}
+
+/// `[service]`: where the daemon listens and publishes.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawService {
+    /// Prefix of every service name.
+    pub prefix: String,
+    /// Camera name: frames come from `<prefix>/camera/<camera>/frames`.
+    pub camera: String,
+    /// Stats publish period (ms).
+    pub stats_interval_ms: u64,
+}
+
+impl Default for RawService {
+    fn default() -> Self {
+        RawService { prefix: "terraspec".into(), camera: "front".into(), stats_interval_ms: 1000 }
+    }
+}
+
+/// `[model]`: the ONNX model file.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawModel {
+    /// Path of the model; relative paths resolve against the config file's folder, then the
+    /// working directory.
+    pub path: String,
+}
+
+impl Default for RawModel {
+    fn default() -> Self {
+        RawModel { path: "models/terraspec-rsnet-cell.onnx".into() }
+    }
+}
+
+/// `[inference]`: ONNX Runtime settings.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawInference {
+    /// Path of `libonnxruntime.so`; empty means `ORT_DYLIB_PATH`, then the provisioned cache.
+    pub onnxruntime: String,
+    /// Threads per session (intra-op).
+    pub intra_threads: usize,
+    /// Independent single-threaded sessions run side by side; 0 = one multi-threaded session.
+    pub sessions: usize,
+    /// Graph optimisation level 0..=3.
+    pub optimization_level: u8,
+    /// Largest batch per model run.
+    pub max_batch: usize,
+    /// Execution provider: `cpu`, `cuda` or `tensorrt`.
+    pub provider: String,
+}
+
+impl Default for RawInference {
+    fn default() -> Self {
+        RawInference {
+            onnxruntime: String::new(),
+            intra_threads: 2,
+            sessions: 0,
+            optimization_level: 3,
+            max_batch: 32,
+            provider: "cpu".into(),
+        }
+    }
+}
+
+/// `[camera]`: pinhole intrinsics, distortion and the camera-to-base mount.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawCamera {
+    /// Image width (px).
+    pub width: u32,
+    /// Image height (px).
+    pub height: u32,
+    /// Focal length x (px).
+    pub fx: f64,
+    /// Focal length y (px).
+    pub fy: f64,
+    /// Principal point x (px).
+    pub cx: f64,
+    /// Principal point y (px).
+    pub cy: f64,
+    /// Radial-tangential distortion `[k1, k2, p1, p2, k3]`.
+    pub distortion: [f64; 5],
+    /// Camera position in the base frame (m).
+    pub mount_xyz: [f64; 3],
+    /// Camera orientation in the base frame: roll, pitch (down positive), yaw (rad) of the
+    /// viewing direction relative to the base's +x axis.
+    pub mount_rpy: [f64; 3],
+}
+
+impl Default for RawCamera {
+    fn default() -> Self {
+        RawCamera {
+            width: 640,
+            height: 480,
+            fx: 480.0,
+            fy: 480.0,
+            cx: 320.0,
+            cy: 240.0,
+            distortion: [0.0; 5],
+            mount_xyz: [0.2, 0.0, 1.0],
+            mount_rpy: [0.0, 0.6, 0.0],
+        }
+    }
+}
+
+/// `[map]`: the rolling window.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawMap {
+    /// Cell edge (m).
+    pub resolution: f64,
+    /// Cells along x.
+    pub width: u32,
+    /// Cells along y.
+    pub height: u32,
+}
+
+impl Default for RawMap {
+    fn default() -> Self {
+        RawMap { resolution: 0.25, width: 160, height: 160 }
+    }
+}
+
+/// `[intake]`: frame validation limits and pose buffering.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawIntake {
+    /// Largest width or height accepted (px).
+    pub max_dimension: u32,
+    /// Largest frame accepted (bytes).
+    pub max_frame_bytes: usize,
+    /// Largest gap between two poses that is still interpolated (ms).
+    pub pose_max_gap_ms: u64,
+    /// Rejected frames are logged at most once per this period (ms).
+    pub log_interval_ms: u64,
+}
+
+impl Default for RawIntake {
+    fn default() -> Self {
+        RawIntake { max_dimension: 8192, max_frame_bytes: 64 << 20, pose_max_gap_ms: 500, log_interval_ms: 5000 }
+    }
+}
+
+/// `[projection]`: which visible cells give usable patches.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawProjection {
+    /// Smallest projected cell, as the square root of its area (px).
+    pub min_pixels: f64,
+    /// Largest angle between the viewing ray and the ground normal (deg).
+    pub max_incidence_deg: f64,
+    /// Largest distance from the camera to the cell centre (m).
+    pub max_range_m: f64,
+    /// Cells closer than this to the image border are rejected (px).
+    pub border_px: f64,
+}
+
+impl Default for RawProjection {
+    fn default() -> Self {
+        RawProjection { min_pixels: 14.0, max_incidence_deg: 78.0, max_range_m: 10.0, border_px: 2.0 }
+    }
+}
+
+/// `[schedule]`: which cells get the model's time.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawSchedule {
+    /// Most cells inferred per frame.
+    pub budget_cells: usize,
+    /// A cell not observed for this long counts as stale (ms).
+    pub stale_after_ms: u64,
+    /// A cell whose friction std exceeds this is uncertain and preferred.
+    pub uncertain_std: f64,
+}
+
+impl Default for RawSchedule {
+    fn default() -> Self {
+        RawSchedule { budget_cells: 48, stale_after_ms: 4000, uncertain_std: 0.08 }
+    }
+}
+
+/// `[fusion]`: per-cell filters and the change detector. Safe to change on SIGHUP.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawFusion {
+    /// Friction process noise: variance added per second without observation.
+    pub friction_process_noise: f64,
+    /// Floor of the friction measurement variance.
+    pub friction_min_variance: f64,
+    /// Class evidence kept per observation (exponential forgetting factor).
+    pub class_forgetting: f64,
+    /// Spectrum process noise: variance per band added per second.
+    pub spectrum_process_noise: f64,
+    /// Prior measurement variance of one band of a predicted spectrum.
+    pub spectrum_noise: f64,
+    /// CUSUM allowance k on normalized innovations.
+    pub cusum_drift: f64,
+    /// CUSUM threshold h: a shift is confirmed when the sum exceeds it.
+    pub cusum_threshold: f64,
+    /// Observations a cell needs before a shift may be declared.
+    pub shift_min_observations: u32,
+    /// How long the SHIFTED flag stays on after a shift (ms).
+    pub shift_hold_ms: u64,
+    /// RMS reflectance distance to the nearest prototype above which a cell is novel.
+    pub novelty_threshold: f64,
+}
+
+impl Default for RawFusion {
+    fn default() -> Self {
+        RawFusion {
+            friction_process_noise: 2.0e-4,
+            friction_min_variance: 1.0e-4,
+            class_forgetting: 0.85,
+            spectrum_process_noise: 1.0e-5,
+            spectrum_noise: 4.0e-4,
+            cusum_drift: 1.0,
+            cusum_threshold: 9.0,
+            shift_min_observations: 3,
+            shift_hold_ms: 10_000,
+            novelty_threshold: 0.08,
+        }
+    }
+}
+
+/// `[persistence]`: snapshots of the map.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawPersistence {
+    /// Snapshot file; empty disables persistence. Relative paths resolve against the
+    /// working directory.
+    pub path: String,
+    /// Period between snapshots (s); a crash loses at most this much.
+    pub interval_s: u64,
+}
+
+impl Default for RawPersistence {
+    fn default() -> Self {
+        RawPersistence { path: "terraspecd-map.snapshot".into(), interval_s: 10 }
+    }
+}
+
+/// `[log]`: tracing output. `level` is safe to change on SIGHUP.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawLog {
+    /// EnvFilter directive, e.g. `info` or `terraspecd=debug`; `RUST_LOG` overrides it.
+    pub level: String,
+    /// One JSON object per line instead of text.
+    pub json: bool,
+}
+
+impl Default for RawLog {
+    fn default() -> Self {
+        RawLog { level: "info".into(), json: false }
+    }
+}
