@@ -8,3 +8,7 @@ pub mod inference;
 pub mod model;
 pub mod providers;
 pub mod runtime_library;
+pub mod geometry;
+pub mod window;
+pub mod patch;
+pub mod projection;

@@ -143,6 +143,7 @@ typedef struct TerraspecStats {
     uint64_t frames_received;
     uint64_t frames_processed;
     uint64_t frames_dropped;
+    uint64_t frames_overwritten;
     uint64_t rejected[8];
     uint64_t cells_updated;
     uint64_t inference_batches;

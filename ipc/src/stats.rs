@@ -68,12 +68,16 @@ pub struct StatsSample {
     pub reserved: u32,
     /// Time since the daemon started (ns).
     pub uptime_ns: u64,
-    /// Frames taken from the camera service (valid or not).
+    /// Frames taken from the camera service (valid or not):
+    /// `frames_received = frames_processed + frames_dropped + rejected_total()`.
     pub frames_received: u64,
     /// Frames fused into the map.
     pub frames_processed: u64,
-    /// Frames lost: overwritten before they were read (sequence gaps) or skipped for a newer one.
+    /// Frames taken but skipped because a newer one was waiting (newest frame wins).
     pub frames_dropped: u64,
+    /// Frames the camera sent that were overwritten in shared memory before the daemon read
+    /// them (gaps in the camera's sequence). Not part of `frames_received`.
+    pub frames_overwritten: u64,
     /// Frames rejected, by [`FrameRejection`] reason.
     pub rejected: [u64; FrameRejection::COUNT],
     /// Cell observations fused.

@@ -105,6 +105,7 @@ fn all_facts() -> Vec<Fact> {
             frames_received,
             frames_processed,
             frames_dropped,
+            frames_overwritten,
             rejected,
             cells_updated,
             inference_batches,

@@ -243,7 +243,7 @@ pub struct RawFusion {
 impl Default for RawFusion {
     fn default() -> Self {
         RawFusion {
-            friction_process_noise: 2.0e-4,
+            friction_process_noise: 5.0e-5,
             friction_min_variance: 1.0e-4,
             class_forgetting: 0.85,
             spectrum_process_noise: 1.0e-5,
