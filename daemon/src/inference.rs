@@ -134,8 +134,9 @@ impl InferenceEngine {
         &mut self.input
     }
 
-    /// Runs the model on the first `n` patches of the input buffer.
-    pub fn run(&mut self, n: usize) -> Result<Predictions<'_>, EngineError> {
+    /// Runs the model on the first `n` patches of the input buffer; read the outputs with
+    /// [`Self::predictions`].
+    pub fn run(&mut self, n: usize) -> Result<(), EngineError> {
         let n = n.min(self.max_batch);
         if n > 0 {
             let share = n.div_ceil(self.sessions.len());
@@ -160,12 +161,18 @@ impl InferenceEngine {
             });
             results.into_iter().collect::<Result<(), String>>().map_err(EngineError::Run)?;
         }
+        Ok(())
+    }
+
+    /// Outputs of the last run for its first `n` patches.
+    pub fn predictions(&self, n: usize) -> Predictions<'_> {
+        let n = n.min(self.max_batch);
         let (b, c) = (self.info.bands(), self.info.class_count());
-        Ok(Predictions {
+        Predictions {
             spectrum: &self.spectrum[..n * b],
             class_logits: &self.logits[..n * c],
             friction: &self.friction[..n * 2],
-        })
+        }
     }
 }
 

@@ -84,8 +84,10 @@ impl std::fmt::Display for OpenError {
 
 impl std::error::Error for OpenError {}
 
-/// Creates a node named `name` that leaves signal handling to the application.
+/// Creates a node named `name` that leaves signal handling to the application. iceoryx2's
+/// own logging is limited to errors unless `IOX2_LOG_LEVEL` says otherwise.
 pub fn create_node(name: &str) -> Result<IpcNode, OpenError> {
+    set_log_level_from_env_or(LogLevel::Error);
     let node_name = NodeName::new(name).map_err(|e| OpenError { service: name.into(), cause: format!("{e:?}") })?;
     NodeBuilder::new()
         .name(&node_name)

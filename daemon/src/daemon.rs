@@ -1,0 +1,338 @@
+//! The run loop: intake → projection → scheduling → patching → inference → fusion →
+//! publish, plus queries, stats, snapshots and signals between frames.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use anyhow::Context;
+use terraspec_ipc::frame::{FrameHeader, FrameLimits, FrameRejection};
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::stats::Stage;
+use terraspec_ipc::transport::{self, IpcNode};
+
+use crate::config::Config;
+use crate::fusion::{FusionParams, Observation};
+use crate::geometry::{mount_transform, Camera, FlatGround, Rigid};
+use crate::inference::InferenceEngine;
+use crate::intake::{Frame, Intake};
+use crate::lifecycle::Signals;
+use crate::logging::LevelHandle;
+use crate::projection::{Candidate, Projector};
+use crate::publish::MapPublisher;
+use crate::query_server::QueryServer;
+use crate::schedule;
+use crate::snapshot::{self, MapShape};
+use crate::stats_book::StatsBook;
+use crate::terrain_map::TerrainMap;
+
+/// Longest idle wait for a frame, so queries, stats and signals stay responsive.
+const IDLE_WAIT: Duration = Duration::from_millis(5);
+
+/// The assembled daemon.
+pub struct Daemon {
+    config: Config,
+    params: FusionParams,
+    stale_after_ns: u64,
+    engine: InferenceEngine,
+    projector: Projector,
+    intake: Intake,
+    publisher: MapPublisher,
+    queries: QueryServer,
+    map: TerrainMap,
+    shape: MapShape,
+    stats: StatsBook,
+    candidates: Vec<Candidate>,
+    probs: Vec<f32>,
+    signals: Signals,
+    log: Option<LevelHandle>,
+    config_path: Option<PathBuf>,
+    started: Instant,
+    last_stats: Instant,
+    last_snapshot: Instant,
+    last_reject_log: Option<Instant>,
+    _node: IpcNode,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
+}
+
+fn micros(since: Instant) -> f32 {
+    since.elapsed().as_secs_f32() * 1e6
+}
+
+impl Daemon {
+    /// Loads the model, opens every service and restores the last snapshot.
+    pub fn build(
+        config: Config,
+        config_path: Option<PathBuf>,
+        signals: Signals,
+        log: Option<LevelHandle>,
+        progress: &mut dyn FnMut(&str),
+    ) -> anyhow::Result<Daemon> {
+        let raw = &config.raw;
+        let engine = InferenceEngine::load(&raw.inference, &config.model_path(), progress)?;
+        let info = engine.info().clone();
+        tracing::info!(model = %info.path.display(), preset = %info.preset, classes = ?info.classes, bands = info.bands(), "model loaded");
+        let names = ServiceNames::new(&raw.service.prefix);
+        let node = transport::create_node("terraspecd")?;
+        // A crashed earlier run leaves its node behind; removing it frees its services.
+        let _ = node.try_cleanup_dead_nodes();
+        let mount = mount_transform(&raw.camera);
+        let limits = FrameLimits { max_dimension: raw.intake.max_dimension, max_bytes: raw.intake.max_frame_bytes };
+        let intake = Intake::open(&node, &names, &raw.service.camera, limits, mount, raw.intake.pose_max_gap_ms * 1_000_000)?;
+        let mut map = TerrainMap::new(&raw.map, info.bands());
+        let publisher = MapPublisher::open(&node, &names, map.window().len(), &info)?;
+        let queries = QueryServer::open(&node, &names)?;
+        let shape = MapShape {
+            resolution: raw.map.resolution,
+            width: raw.map.width,
+            height: raw.map.height,
+            bands: info.bands() as u32,
+            classes: info.classes.clone(),
+        };
+        restore_snapshot(&config, &shape, &mut map);
+        let projector = Projector::new(Camera::from_config(&raw.camera), raw.projection.clone(), info.input_hw[1]);
+        let now = Instant::now();
+        Ok(Daemon {
+            params: FusionParams::from(&raw.fusion),
+            stale_after_ns: raw.schedule.stale_after_ms * 1_000_000,
+            probs: vec![0.0; info.class_count()],
+            candidates: Vec::with_capacity(4096),
+            config,
+            engine,
+            projector,
+            intake,
+            publisher,
+            queries,
+            map,
+            shape,
+            stats: StatsBook::default(),
+            signals,
+            log,
+            config_path,
+            started: now,
+            last_stats: now,
+            last_snapshot: now,
+            last_reject_log: None,
+            _node: node,
+        })
+    }
+
+    /// Runs until SIGINT/SIGTERM, then persists the map.
+    pub fn run(&mut self) -> anyhow::Result<()> {
+        tracing::info!(prefix = %self.config.raw.service.prefix, camera = %self.config.raw.service.camera, "terraspecd running");
+        self.publish();
+        while !self.signals.stop_requested() {
+            if self.signals.take_reload() {
+                self.reload();
+            }
+            self.cycle();
+        }
+        tracing::info!("stopping: persisting the map");
+        self.persist();
+        Ok(())
+    }
+
+    /// One pass: queries, at most one frame, periodic stats and snapshots.
+    pub fn cycle(&mut self) {
+        self.queries.serve(&self.map, self.stale_after_ns, &self.params);
+        let intake_start = Instant::now();
+        let frame = self.intake.newest_frame(|reason, header| log_rejection(&mut self.last_reject_log, reason, header, &self.config));
+        match frame {
+            Some(frame) => {
+                self.stats.record(Stage::Intake, micros(intake_start));
+                self.process(&frame);
+            }
+            None => self.intake.wait(IDLE_WAIT),
+        }
+        let stats_period = Duration::from_millis(self.config.raw.service.stats_interval_ms);
+        if self.last_stats.elapsed() >= stats_period {
+            self.last_stats = Instant::now();
+            self.report_stats();
+        }
+        if self.last_snapshot.elapsed() >= Duration::from_secs(self.config.raw.persistence.interval_s) {
+            self.last_snapshot = Instant::now();
+            self.persist();
+        }
+    }
+
+    fn process(&mut self, frame: &Frame) {
+        let stamp = frame.header().stamp_ns;
+        let base = frame.base_in_map;
+        self.map.recentre(base.t[0], base.t[1]);
+        let patch_start = Instant::now();
+        self.candidates.clear();
+        self.projector.visible_cells(&frame.camera_in_map, self.map.window(), &FlatGround, &mut self.candidates);
+        let raw = &self.config.raw.schedule;
+        let (stale, uncertain) = (self.stale_after_ns, raw.uncertain_std as f32);
+        let (map, params) = (&self.map, &self.params);
+        schedule::select(&mut self.candidates, raw.budget_cells, |c| map.tier(c.cell, stamp, stale, uncertain, params));
+        let mut fused = 0;
+        for batch in 0..self.candidates.len().div_ceil(self.engine.max_batch()) {
+            fused += self.infer_and_fuse(frame, batch, stamp, patch_start);
+        }
+        self.map.stamp_ns = self.map.stamp_ns.max(stamp);
+        self.map.robot = (base.t[0], base.t[1], base.to_pose().yaw());
+        self.stats.frames_processed += 1;
+        self.stats.cells_updated += fused as u64;
+        self.publish();
+        let age_ns = now_ns().saturating_sub(stamp);
+        if age_ns > 0 && age_ns < 60_000_000_000 {
+            self.stats.record(Stage::EndToEnd, age_ns as f32 / 1e3);
+        }
+    }
+
+    /// Warps, infers and fuses batch `batch` of the chosen candidates; returns cells fused.
+    fn infer_and_fuse(&mut self, frame: &Frame, batch: usize, stamp: u64, patch_start: Instant) -> usize {
+        let max = self.engine.max_batch();
+        let chosen = &self.candidates[batch * max..((batch + 1) * max).min(self.candidates.len())];
+        let info = self.engine.info();
+        let (hw, patch_bytes) = (info.input_hw, info.patch_bytes());
+        let input = self.engine.input_mut();
+        let start = if batch == 0 { patch_start } else { Instant::now() };
+        for (c, out) in chosen.iter().zip(input.chunks_exact_mut(patch_bytes)) {
+            crate::patch::warp_patch(frame.pixels(), &frame.geometry, &c.quad, hw, out);
+        }
+        self.stats.record(Stage::Patching, micros(start));
+        let infer_start = Instant::now();
+        let n = chosen.len();
+        if let Err(e) = self.engine.run(n) {
+            tracing::error!(error = %e, "inference failed; frame skipped");
+            return 0;
+        }
+        let predictions = self.engine.predictions(n);
+        self.stats.record(Stage::Inference, micros(infer_start));
+        self.stats.inference_batches += 1;
+        self.stats.inference_patches += n as u64;
+        let fusion_start = Instant::now();
+        let info = self.engine.info();
+        let (b, k) = (info.bands(), info.class_count());
+        let mut fused = 0;
+        for (i, c) in chosen.iter().enumerate() {
+            softmax(&predictions.class_logits[i * k..(i + 1) * k], &mut self.probs);
+            let obs = Observation {
+                stamp_ns: stamp,
+                quality: c.quality.max(1e-3),
+                spectrum: &predictions.spectrum[i * b..(i + 1) * b],
+                class_probs: &self.probs,
+                friction_mean: predictions.friction[2 * i],
+                friction_log_var: predictions.friction[2 * i + 1],
+            };
+            if let Some(outcome) = self.map.fuse(c.cell, &obs, &self.params, &info.prototypes) {
+                fused += 1;
+                self.stats.shifts_detected += u64::from(outcome.shifted);
+            }
+        }
+        self.stats.record(Stage::Fusion, micros(fusion_start));
+        fused
+    }
+
+    fn publish(&mut self) {
+        let start = Instant::now();
+        self.map.sequence += 1;
+        if let Err(e) = self.publisher.publish(&self.map, self.stale_after_ns, &self.params) {
+            self.stats.publish_failures += 1;
+            tracing::warn!(error = %e, "map not published");
+        }
+        self.map.clear_changed();
+        self.stats.record(Stage::Publish, micros(start));
+    }
+
+    fn report_stats(&mut self) {
+        let observed = self.map.coverage(self.stats.ages_mut());
+        let sample = self.stats.sample(
+            &self.intake.counters,
+            self.started.elapsed().as_nanos() as u64,
+            self.map.sequence,
+            observed,
+            self.map.window().len() as u32,
+        );
+        if let Err(e) = self.publisher.publish_stats(&sample) {
+            tracing::warn!(error = %e, "stats not published");
+        }
+    }
+
+    /// Writes a snapshot now (also called at shutdown).
+    pub fn persist(&self) {
+        let path = &self.config.raw.persistence.path;
+        if path.is_empty() {
+            return;
+        }
+        let bytes = snapshot::encode(&self.map, &self.shape);
+        match snapshot::write_atomic(std::path::Path::new(path), &bytes) {
+            Ok(()) => tracing::debug!(path, sequence = self.map.sequence, "snapshot written"),
+            Err(e) => tracing::warn!(error = %e, "snapshot not written"),
+        }
+    }
+
+    fn reload(&mut self) {
+        let Some(path) = &self.config_path else {
+            tracing::info!("SIGHUP: no config file to reload (running on defaults)");
+            return;
+        };
+        let outcome = Config::load(path).context("reloading config").and_then(|new| {
+            let changed = self.config.live_reloadable_diff(&new)?;
+            Ok((new, changed))
+        });
+        match outcome {
+            Ok((new, changed)) => {
+                self.params = FusionParams::from(&new.raw.fusion);
+                if let Some(handle) = &self.log {
+                    crate::logging::set_level(handle, &new.raw.log.level);
+                }
+                tracing::info!(?changed, "SIGHUP: settings reloaded");
+                self.config = new;
+            }
+            Err(e) => tracing::warn!(error = format!("{e:#}"), "SIGHUP: reload refused, settings unchanged"),
+        }
+    }
+
+    /// The current map (for tests and tools embedding the daemon).
+    pub fn map(&self) -> &TerrainMap {
+        &self.map
+    }
+}
+
+fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
+    let path = &config.raw.persistence.path;
+    if path.is_empty() {
+        return;
+    }
+    match snapshot::restore(std::path::Path::new(path), shape, map) {
+        Ok(true) => tracing::info!(path, sequence = map.sequence, "map restored from snapshot"),
+        Ok(false) => tracing::info!(path, "no snapshot; starting with an empty map"),
+        Err((e, aside)) => tracing::warn!(
+            error = %e,
+            moved_to = ?aside.map(|p| p.display().to_string()),
+            "snapshot not restored; starting with an empty map"
+        ),
+    }
+}
+
+fn log_rejection(last: &mut Option<Instant>, reason: FrameRejection, header: &FrameHeader, config: &Config) {
+    let period = Duration::from_millis(config.raw.intake.log_interval_ms);
+    if last.is_none_or(|t| t.elapsed() >= period) {
+        *last = Some(Instant::now());
+        tracing::warn!(reason = reason.name(), sequence = header.sequence, width = header.width, height = header.height,
+            "frame rejected (further rejections are counted, logged at most once per period)");
+    } else {
+        tracing::debug!(reason = reason.name(), sequence = header.sequence, "frame rejected");
+    }
+}
+
+/// Softmax of `logits` into `out`.
+fn softmax(logits: &[f32], out: &mut [f32]) {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0.0;
+    for (o, &l) in out.iter_mut().zip(logits) {
+        *o = (l - max).exp();
+        sum += *o;
+    }
+    out.iter_mut().for_each(|o| *o /= sum);
+}
+
+/// The camera-in-map transform for a base pose, for tools that render what the daemon sees.
+pub fn camera_in_map(base: &Rigid, config: &Config) -> Rigid {
+    base.compose(&mount_transform(&config.raw.camera))
+}

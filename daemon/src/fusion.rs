@@ -1,0 +1,798 @@
+//! Per-cell temporal fusion of model observations (`docs/perception.md`, section Fusion).
+//!
+//! Each map cell carries a [`CellState`]: a scalar Kalman filter on friction, Dirichlet class
+//! evidence with exponential forgetting, and CUSUM change detectors on the normalised friction
+//! and spectral innovations. Its fused spectrum lives in the caller's flat arrays and follows
+//! a per-band Kalman smoother whose gain rises when the innovations stay larger than predicted.
+//! Time comes from observation stamps only, never from the wall clock. Neither [`fuse`] nor
+//! [`to_cell`] allocates.
+
+use terraspec_ipc::map::{cell_flags, Cell};
+use terraspec_ipc::MAX_CLASSES;
+
+use crate::config::raw::RawFusion;
+
+/// Friction observations kept for re-initialising a cell after a shift.
+pub const RING_LEN: usize = 4;
+
+/// Weight of the newest observation in the running mean of normalised spectral innovations.
+const SPECTRUM_ADAPT_RATE: f32 = 0.2;
+
+/// Index of each CUSUM run counter in [`CellState::run_len`].
+const RUN_UP: usize = 0;
+const RUN_DOWN: usize = 1;
+const RUN_SPECTRUM: usize = 2;
+
+/// Per-cell filter state. `#[repr(C)]` without implicit padding, so that it can be
+/// snapshotted to disk as raw bytes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CellState {
+    /// Stamp of the newest fused observation (ns), 0 if never.
+    pub last_ns: u64,
+    /// Stamp of the last confirmed condition shift (ns), 0 if never.
+    pub shift_ns: u64,
+    /// Fused friction coefficient.
+    pub friction_mean: f32,
+    /// Variance of [`Self::friction_mean`] at [`Self::last_ns`].
+    pub friction_var: f32,
+    /// Dirichlet class evidence (unnormalised); probabilities are `alpha / Σ alpha`.
+    pub class_evidence: [f32; MAX_CLASSES],
+    /// Upper CUSUM sum on normalised friction innovations.
+    pub cusum_up: f32,
+    /// Lower CUSUM sum on normalised friction innovations.
+    pub cusum_down: f32,
+    /// One-sided CUSUM sum on the spectral innovation statistic.
+    pub cusum_spectrum: f32,
+    /// Running mean of the normalised squared spectral innovation (1 when the filter is consistent).
+    pub spectrum_nis: f32,
+    /// Last [`RING_LEN`] friction measurements.
+    pub ring_z: [f32; RING_LEN],
+    /// Measurement variances of [`Self::ring_z`].
+    pub ring_r: [f32; RING_LEN],
+    /// RMS distance of the fused spectrum to the nearest class prototype.
+    pub novelty: f32,
+    /// Observations fused since the cell was first seen.
+    pub observations: u32,
+    /// Observations fused since the cell was last (re)initialised.
+    pub since_reset: u32,
+    /// Observations since each CUSUM sum (up, down, spectrum) last left zero.
+    pub run_len: [u32; 3],
+    /// Ring slot the next friction measurement goes to.
+    pub ring_head: u32,
+    /// Explicit padding, zero.
+    pub _pad: u32,
+}
+
+impl CellState {
+    /// A cell that was never observed.
+    pub const EMPTY: CellState = CellState {
+        last_ns: 0,
+        shift_ns: 0,
+        friction_mean: 0.0,
+        friction_var: 0.0,
+        class_evidence: [0.0; MAX_CLASSES],
+        cusum_up: 0.0,
+        cusum_down: 0.0,
+        cusum_spectrum: 0.0,
+        spectrum_nis: 1.0,
+        ring_z: [0.0; RING_LEN],
+        ring_r: [0.0; RING_LEN],
+        novelty: 0.0,
+        observations: 0,
+        since_reset: 0,
+        run_len: [0; 3],
+        ring_head: 0,
+        _pad: 0,
+    };
+
+    /// True once the cell holds at least one observation.
+    pub fn is_observed(&self) -> bool {
+        self.observations > 0
+    }
+
+    fn push_ring(&mut self, z: f32, r: f32) {
+        let slot = self.ring_head as usize % RING_LEN;
+        self.ring_z[slot] = z;
+        self.ring_r[slot] = r;
+        self.ring_head = ((slot + 1) % RING_LEN) as u32;
+    }
+
+    /// Inverse-variance mean and variance of the newest `n` ring entries.
+    fn ring_estimate(&self, n: usize) -> (f32, f32) {
+        let (mut sw, mut swz) = (0.0, 0.0);
+        for i in 0..n.clamp(1, RING_LEN) {
+            let slot = (self.ring_head as usize + RING_LEN - 1 - i) % RING_LEN;
+            sw += 1.0 / self.ring_r[slot];
+            swz += self.ring_z[slot] / self.ring_r[slot];
+        }
+        (swz / sw, 1.0 / sw)
+    }
+
+    fn reset_detectors(&mut self) {
+        (self.cusum_up, self.cusum_down, self.cusum_spectrum) = (0.0, 0.0, 0.0);
+        self.run_len = [0; 3];
+        self.spectrum_nis = 1.0;
+        self.since_reset = 0;
+    }
+}
+
+impl Default for CellState {
+    fn default() -> Self {
+        Self::EMPTY
+    }
+}
+
+/// One model observation of a cell.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Stamp of the frame the patch came from (ns).
+    pub stamp_ns: u64,
+    /// Patch quality weight in (0, 1]; measurement variances are divided by it.
+    pub quality: f32,
+    /// Predicted spectrum, B bands of reflectance.
+    pub spectrum: &'a [f32],
+    /// Class probabilities (softmax of the model logits), C ≤ [`MAX_CLASSES`] entries.
+    pub class_probs: &'a [f32],
+    /// Predicted friction coefficient.
+    pub friction_mean: f32,
+    /// Model log-variance of [`Self::friction_mean`].
+    pub friction_log_var: f32,
+}
+
+/// Fusion parameters, built from the `[fusion]` config section.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusionParams {
+    /// Friction variance added per second without observation.
+    pub friction_process_noise: f32,
+    /// Floor of the friction measurement variance.
+    pub friction_min_variance: f32,
+    /// Factor applied to the class evidence at each observation.
+    pub class_forgetting: f32,
+    /// Spectrum variance per band added per second without observation.
+    pub spectrum_process_noise: f32,
+    /// Measurement variance of one band of a predicted spectrum at quality 1.
+    pub spectrum_noise: f32,
+    /// CUSUM allowance k (in standard deviations).
+    pub cusum_drift: f32,
+    /// CUSUM threshold h: a shift is confirmed when a sum exceeds it.
+    pub cusum_threshold: f32,
+    /// Observations since the last (re)initialisation before a shift may be confirmed.
+    pub shift_min_observations: u32,
+    /// How long the SHIFTED flag stays on after a shift (ns).
+    pub shift_hold_ns: u64,
+    /// RMS reflectance distance to the nearest prototype above which a cell is novel.
+    pub novelty_threshold: f32,
+}
+
+impl From<&RawFusion> for FusionParams {
+    fn from(raw: &RawFusion) -> Self {
+        FusionParams {
+            friction_process_noise: raw.friction_process_noise as f32,
+            friction_min_variance: raw.friction_min_variance as f32,
+            class_forgetting: raw.class_forgetting as f32,
+            spectrum_process_noise: raw.spectrum_process_noise as f32,
+            spectrum_noise: raw.spectrum_noise as f32,
+            cusum_drift: raw.cusum_drift as f32,
+            cusum_threshold: raw.cusum_threshold as f32,
+            shift_min_observations: raw.shift_min_observations,
+            shift_hold_ns: raw.shift_hold_ms.saturating_mul(1_000_000),
+            novelty_threshold: raw.novelty_threshold as f32,
+        }
+    }
+}
+
+/// Outcome of one [`fuse`] call.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FuseOutcome {
+    /// A condition shift was confirmed and the cell re-initialised.
+    pub shifted: bool,
+}
+
+/// Fuses one observation into a cell.
+///
+/// `spectrum_mean`/`spectrum_var` are the cell's fused spectrum and per-band variance (B
+/// bands); `prototypes` are the model's class prototype spectra (C rows of B), used for
+/// novelty. Observations with a non-finite value or a quality outside (0, 1] are ignored.
+pub fn fuse(
+    state: &mut CellState,
+    spectrum_mean: &mut [f32],
+    spectrum_var: &mut [f32],
+    obs: &Observation,
+    params: &FusionParams,
+    prototypes: &[Vec<f32>],
+) -> FuseOutcome {
+    if !is_valid(obs) {
+        return FuseOutcome { shifted: false };
+    }
+    let r = friction_variance(obs, params);
+    state.push_ring(obs.friction_mean, r);
+    let shifted = if state.is_observed() {
+        fuse_observed(state, spectrum_mean, spectrum_var, obs, params, r)
+    } else {
+        initialise(state, spectrum_mean, spectrum_var, obs, params, r);
+        false
+    };
+    if shifted {
+        state.shift_ns = obs.stamp_ns;
+    }
+    state.observations = state.observations.saturating_add(1);
+    state.since_reset = state.since_reset.saturating_add(1);
+    state.last_ns = state.last_ns.max(obs.stamp_ns);
+    state.novelty = novelty(spectrum_mean, prototypes);
+    FuseOutcome { shifted }
+}
+
+/// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`.
+pub fn to_cell(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &FusionParams, out: &mut Cell) {
+    *out = Cell::UNOBSERVED;
+    if !state.is_observed() {
+        return;
+    }
+    let total: f32 = state.class_evidence.iter().sum();
+    if total > 0.0 {
+        for (p, a) in out.class_probs.iter_mut().zip(&state.class_evidence) {
+            *p = a / total;
+        }
+        let (id, confidence) = argmax(&out.class_probs);
+        (out.class_id, out.confidence) = (id as u8, confidence);
+    }
+    out.friction_mean = state.friction_mean;
+    out.friction_std = friction_std_at(state, now_ns, params);
+    out.novelty = state.novelty;
+    out.last_observed_ns = state.last_ns;
+    out.last_shift_ns = state.shift_ns;
+    out.observations = state.observations;
+    out.flags = flags(state, now_ns, stale_after_ns, params);
+}
+
+/// Friction std of a cell predicted forward to `now_ns`; infinite for a cell never observed.
+pub fn friction_std_at(state: &CellState, now_ns: u64, params: &FusionParams) -> f32 {
+    if !state.is_observed() {
+        return f32::INFINITY;
+    }
+    let dt = seconds_between(state.last_ns, now_ns);
+    (state.friction_var + params.friction_process_noise * dt).sqrt()
+}
+
+fn is_valid(obs: &Observation) -> bool {
+    obs.quality > 0.0
+        && obs.quality <= 1.0
+        && obs.friction_mean.is_finite()
+        && !obs.friction_log_var.is_nan()
+        && obs.spectrum.iter().chain(obs.class_probs).all(|v| v.is_finite())
+}
+
+/// Measurement variance R = max(exp(log_var), floor) / quality.
+fn friction_variance(obs: &Observation, params: &FusionParams) -> f32 {
+    obs.friction_log_var.exp().max(params.friction_min_variance) / obs.quality
+}
+
+fn seconds_between(from_ns: u64, to_ns: u64) -> f32 {
+    (to_ns.saturating_sub(from_ns) as f64 * 1e-9) as f32
+}
+
+fn initialise(
+    state: &mut CellState,
+    mean: &mut [f32],
+    var: &mut [f32],
+    obs: &Observation,
+    params: &FusionParams,
+    r: f32,
+) {
+    (state.friction_mean, state.friction_var) = (obs.friction_mean, r);
+    reset_spectrum(mean, var, obs, params);
+    state.class_evidence = [0.0; MAX_CLASSES];
+    add_class_evidence(state, obs);
+    state.reset_detectors();
+}
+
+/// Predicts, tests for a shift and either re-initialises the cell (returns true) or updates it.
+fn fuse_observed(
+    state: &mut CellState,
+    mean: &mut [f32],
+    var: &mut [f32],
+    obs: &Observation,
+    params: &FusionParams,
+    r: f32,
+) -> bool {
+    let dt = seconds_between(state.last_ns, obs.stamp_ns);
+    let p = state.friction_var + params.friction_process_noise * dt;
+    let nu = (obs.friction_mean - state.friction_mean) / (p + r).sqrt();
+    let r_band = params.spectrum_noise / obs.quality;
+    let q_band = params.spectrum_process_noise * dt;
+    let nis = spectral_nis(mean, var, obs.spectrum, q_band, r_band);
+    if let Some(run) = update_cusums(state, nu, nis, params) {
+        reinitialise(state, mean, var, obs, params, run);
+        return true;
+    }
+    let gain = p / (p + r);
+    state.friction_mean += gain * (obs.friction_mean - state.friction_mean);
+    state.friction_var = (1.0 - gain) * p;
+    state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis - state.spectrum_nis);
+    update_spectrum(mean, var, obs.spectrum, q_band, r_band, state.spectrum_nis.max(1.0));
+    for a in &mut state.class_evidence {
+        *a *= params.class_forgetting;
+    }
+    add_class_evidence(state, obs);
+    false
+}
+
+/// Re-initialises a cell after a confirmed shift: friction from the ring entries of the
+/// triggering CUSUM run, spectrum and class from the latest observation.
+fn reinitialise(
+    state: &mut CellState,
+    mean: &mut [f32],
+    var: &mut [f32],
+    obs: &Observation,
+    params: &FusionParams,
+    run: u32,
+) {
+    let (x, p) = state.ring_estimate(run as usize);
+    initialise(state, mean, var, obs, params, p);
+    state.friction_mean = x;
+}
+
+fn reset_spectrum(mean: &mut [f32], var: &mut [f32], obs: &Observation, params: &FusionParams) {
+    let r_band = params.spectrum_noise / obs.quality;
+    for ((m, v), y) in mean.iter_mut().zip(var.iter_mut()).zip(obs.spectrum) {
+        (*m, *v) = (*y, r_band);
+    }
+}
+
+fn add_class_evidence(state: &mut CellState, obs: &Observation) {
+    for (a, p) in state.class_evidence.iter_mut().zip(obs.class_probs) {
+        *a += obs.quality * p.max(0.0);
+    }
+}
+
+/// Mean over bands of the normalised squared innovation (y − m)² / (v + q + r).
+fn spectral_nis(mean: &[f32], var: &[f32], y: &[f32], q: f32, r: f32) -> f32 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for ((m, v), y) in mean.iter().zip(var).zip(y) {
+        sum += (y - m) * (y - m) / (v + q + r);
+        n += 1;
+    }
+    if n == 0 {
+        1.0
+    } else {
+        sum / n as f32
+    }
+}
+
+/// Per-band Kalman update; the predicted variance is inflated so that the innovation
+/// variance matches `nis_mean` times its prediction (fading memory when `nis_mean` > 1).
+fn update_spectrum(mean: &mut [f32], var: &mut [f32], y: &[f32], q: f32, r: f32, nis_mean: f32) {
+    for ((m, v), y) in mean.iter_mut().zip(var.iter_mut()).zip(y) {
+        let predicted = *v + q;
+        let p = predicted.max(nis_mean * (predicted + r) - r);
+        let gain = p / (p + r);
+        *m += gain * (y - *m);
+        *v = (1.0 - gain) * p;
+    }
+}
+
+/// Advances the three CUSUM sums; returns the run length of the one that confirmed a shift.
+///
+/// The spectral statistic `(nis − 1) / √2` has mean 0 and at most unit variance under no
+/// change, whatever the correlation between bands.
+fn update_cusums(state: &mut CellState, nu: f32, nis: f32, params: &FusionParams) -> Option<u32> {
+    let k = params.cusum_drift;
+    let spectral = (nis - 1.0) * std::f32::consts::FRAC_1_SQRT_2;
+    let sums =
+        [(&mut state.cusum_up, nu - k), (&mut state.cusum_down, -nu - k), (&mut state.cusum_spectrum, spectral - k)];
+    for (i, (sum, step)) in sums.into_iter().enumerate() {
+        *sum = (*sum + step).max(0.0);
+        state.run_len[i] = if *sum > 0.0 { state.run_len[i] + 1 } else { 0 };
+    }
+    if state.since_reset < params.shift_min_observations {
+        return None;
+    }
+    let h = params.cusum_threshold;
+    let fired = [state.cusum_up > h, state.cusum_down > h, state.cusum_spectrum > h];
+    [RUN_UP, RUN_DOWN, RUN_SPECTRUM].into_iter().find(|&i| fired[i]).map(|i| state.run_len[i])
+}
+
+/// RMS distance of `spectrum` to the nearest prototype; 0 without prototypes.
+fn novelty(spectrum: &[f32], prototypes: &[Vec<f32>]) -> f32 {
+    let distance = |proto: &Vec<f32>| {
+        let n = spectrum.len().min(proto.len()).max(1) as f32;
+        let sum: f32 = spectrum.iter().zip(proto).map(|(s, p)| (s - p) * (s - p)).sum();
+        (sum / n).sqrt()
+    };
+    prototypes.iter().map(distance).reduce(f32::min).unwrap_or(0.0)
+}
+
+fn argmax(probs: &[f32]) -> (usize, f32) {
+    probs.iter().copied().enumerate().fold((0, f32::MIN), |best, (i, p)| if p > best.1 { (i, p) } else { best })
+}
+
+fn flags(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &FusionParams) -> u8 {
+    let mut flags = cell_flags::OBSERVED;
+    if state.novelty > params.novelty_threshold {
+        flags |= cell_flags::NOVEL;
+    }
+    if state.shift_ns != 0 && now_ns.saturating_sub(state.shift_ns) < params.shift_hold_ns {
+        flags |= cell_flags::SHIFTED;
+    }
+    if now_ns.saturating_sub(state.last_ns) > stale_after_ns {
+        flags |= cell_flags::STALE;
+    }
+    flags
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use terraspec_ipc::map::NO_CLASS;
+
+    const BANDS: usize = 61;
+    const CLASSES: usize = 8;
+    const DT_NS: u64 = 100_000_000;
+    const FRICTION_STD: f32 = 0.05;
+    const SPECTRUM_STD: f32 = 0.02;
+    const ASPHALT: usize = 0;
+    const GRASS: usize = 3;
+    const SEEDS: u64 = 200;
+
+    /// SplitMix64 with Box-Muller normals.
+    struct Rng(u64);
+
+    impl Rng {
+        fn next_u64(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+
+        /// Uniform in (0, 1).
+        fn uniform(&mut self) -> f64 {
+            ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        }
+
+        fn normal(&mut self) -> f32 {
+            let (u, v) = (self.uniform(), self.uniform());
+            ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
+        }
+    }
+
+    /// What the simulated model sees: class, friction and a brightness factor on the spectrum.
+    #[derive(Clone, Copy)]
+    struct Truth {
+        class: usize,
+        friction: f32,
+        brightness: f32,
+    }
+
+    const DRY: Truth = Truth { class: ASPHALT, friction: 0.70, brightness: 1.0 };
+
+    /// A fused cell with its spectrum arrays.
+    struct Fused {
+        state: CellState,
+        mean: Vec<f32>,
+        var: Vec<f32>,
+    }
+
+    impl Fused {
+        fn new() -> Fused {
+            Fused { state: CellState::EMPTY, mean: vec![0.0; BANDS], var: vec![0.0; BANDS] }
+        }
+
+        fn cell(&self, now_ns: u64, params: &FusionParams) -> Cell {
+            let mut cell = Cell::default();
+            to_cell(&self.state, now_ns, u64::MAX, params, &mut cell);
+            cell
+        }
+    }
+
+    /// A model observing one cell every 0.1 s at its measured noise level.
+    struct Sim {
+        rng: Rng,
+        protos: Vec<Vec<f32>>,
+        spectrum: Vec<f32>,
+        probs: Vec<f32>,
+        stamp_ns: u64,
+        params: FusionParams,
+    }
+
+    fn prototypes() -> Vec<Vec<f32>> {
+        let shape = |c: usize, b: usize| {
+            let x = b as f32 / (BANDS - 1) as f32;
+            0.15 + 0.04 * c as f32 + 0.1 * (std::f32::consts::PI * x * (1.0 + 0.5 * c as f32)).sin()
+        };
+        (0..CLASSES).map(|c| (0..BANDS).map(|b| shape(c, b)).collect()).collect()
+    }
+
+    impl Sim {
+        fn new(seed: u64) -> Sim {
+            Sim {
+                rng: Rng(seed),
+                protos: prototypes(),
+                spectrum: vec![0.0; BANDS],
+                probs: vec![0.0; CLASSES],
+                stamp_ns: 1_000_000_000,
+                params: defaults(),
+            }
+        }
+
+        fn draw_probs(&mut self, class: usize) {
+            let p_true = (0.7 + 0.1 * self.rng.normal()).clamp(0.3, 0.95);
+            for p in &mut self.probs {
+                *p = 0.1 + self.rng.uniform() as f32;
+            }
+            self.probs[class] = 0.0;
+            let rest: f32 = self.probs.iter().sum();
+            for p in &mut self.probs {
+                *p *= (1.0 - p_true) / rest;
+            }
+            self.probs[class] = p_true;
+        }
+
+        fn step(&mut self, cell: &mut Fused, truth: Truth) -> FuseOutcome {
+            self.stamp_ns += DT_NS;
+            for (s, p) in self.spectrum.iter_mut().zip(&self.protos[truth.class]) {
+                *s = p * truth.brightness + SPECTRUM_STD * self.rng.normal();
+            }
+            self.draw_probs(truth.class);
+            let obs = Observation {
+                stamp_ns: self.stamp_ns,
+                quality: 1.0,
+                spectrum: &self.spectrum,
+                class_probs: &self.probs,
+                friction_mean: truth.friction + FRICTION_STD * self.rng.normal(),
+                friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
+            };
+            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &self.params, &self.protos)
+        }
+
+        /// Runs `n` observations of `truth`; returns the 1-based index of the first shift.
+        fn run(&mut self, cell: &mut Fused, truth: Truth, n: usize) -> Option<usize> {
+            let mut first = None;
+            for i in 1..=n {
+                if self.step(cell, truth).shifted {
+                    first = first.or(Some(i));
+                }
+            }
+            first
+        }
+    }
+
+    #[test]
+    fn cell_state_has_no_padding() {
+        let s = CellState::EMPTY;
+        let fields = [
+            size_of_val(&s.last_ns),
+            size_of_val(&s.shift_ns),
+            size_of_val(&s.friction_mean),
+            size_of_val(&s.friction_var),
+            size_of_val(&s.class_evidence),
+            size_of_val(&s.cusum_up),
+            size_of_val(&s.cusum_down),
+            size_of_val(&s.cusum_spectrum),
+            size_of_val(&s.spectrum_nis),
+            size_of_val(&s.ring_z),
+            size_of_val(&s.ring_r),
+            size_of_val(&s.novelty),
+            size_of_val(&s.observations),
+            size_of_val(&s.since_reset),
+            size_of_val(&s.run_len),
+            size_of_val(&s.ring_head),
+            size_of_val(&s._pad),
+        ];
+        assert_eq!(size_of::<CellState>(), fields.iter().sum::<usize>());
+    }
+
+    #[test]
+    fn stationary_cell_reduces_friction_std_threefold() {
+        let (mut sum_sq, mut worst, mut filter_std) = (0.0f32, 0.0f32, 0.0f32);
+        for seed in 0..SEEDS {
+            let (mut sim, mut cell) = (Sim::new(seed), Fused::new());
+            sim.run(&mut cell, DRY, 20);
+            let out = cell.cell(sim.stamp_ns, &sim.params);
+            let error = (out.friction_mean - DRY.friction).abs();
+            (sum_sq, worst, filter_std) = (sum_sq + error * error, worst.max(error), out.friction_std);
+            if seed == 0 {
+                assert!(out.friction_std <= FRICTION_STD / 3.0, "std {}", out.friction_std);
+                assert!(error <= 0.03, "error {error}");
+            }
+        }
+        let rms = (sum_sq / SEEDS as f32).sqrt();
+        eprintln!("stationary, 20 obs: filter std {filter_std:.4}, empirical RMS error {rms:.4}, worst {worst:.4} (raw std {FRICTION_STD})");
+        assert!(rms <= FRICTION_STD / 3.0);
+    }
+
+    /// Figures of `SEEDS` step responses: shift delays, friction error and class after 5 observations.
+    struct StepStats {
+        delays: Vec<usize>,
+        within: usize,
+        worst: f32,
+        class_right: usize,
+        class_follow: Vec<usize>,
+    }
+
+    fn step_response(after: Truth, params: FusionParams) -> StepStats {
+        let mut stats = StepStats { delays: vec![], within: 0, worst: 0.0, class_right: 0, class_follow: vec![] };
+        for seed in 0..SEEDS {
+            let (mut sim, mut cell) = (Sim::new(seed), Fused::new());
+            sim.params = params;
+            assert_eq!(sim.run(&mut cell, DRY, 50), None, "false shift before the step");
+            let (mut shift, mut follow) = (None, None);
+            for i in 1..=5 {
+                shift = shift.or(sim.step(&mut cell, after).shifted.then_some(i));
+                let out = cell.cell(sim.stamp_ns, &sim.params);
+                follow = follow.or((out.class_id as usize == after.class).then_some(i));
+            }
+            stats.delays.extend(shift);
+            let out = cell.cell(sim.stamp_ns, &sim.params);
+            let error = (out.friction_mean - after.friction).abs();
+            stats.within += usize::from(error <= 0.05);
+            stats.worst = stats.worst.max(error);
+            stats.class_right += usize::from(out.class_id as usize == after.class);
+            stats.class_follow.push(follow.unwrap_or(usize::MAX));
+        }
+        stats
+    }
+
+    fn report(name: &str, stats: &StepStats) {
+        let mean_delay = stats.delays.iter().sum::<usize>() as f32 / stats.delays.len().max(1) as f32;
+        let followed: Vec<usize> = stats.class_follow.iter().copied().filter(|&i| i <= 5).collect();
+        eprintln!(
+            "{name}: shift reported in {}/{SEEDS} within 5 obs (mean delay {mean_delay:.2}, max {:?}); \
+             friction within 0.05 after 5 obs in {}/{SEEDS} (worst error {:.4}); class right after 5 obs \
+             in {}/{SEEDS}; argmax followed within 5 obs in {}/{SEEDS} (latest at obs {:?})",
+            stats.delays.len(),
+            stats.delays.iter().max(),
+            stats.within,
+            stats.worst,
+            stats.class_right,
+            followed.len(),
+            followed.iter().max(),
+        );
+    }
+
+    fn defaults() -> FusionParams {
+        FusionParams::from(&RawFusion::default())
+    }
+
+    /// Defaults with the change detector switched off, to measure the filters alone.
+    fn without_detector() -> FusionParams {
+        FusionParams { cusum_threshold: f32::INFINITY, ..defaults() }
+    }
+
+    #[test]
+    fn dry_to_wet_step_is_followed_within_five_observations() {
+        let wet = Truth { class: ASPHALT, friction: 0.45, brightness: 0.6 };
+        let stats = step_response(wet, defaults());
+        report("dry -> wet", &stats);
+        assert_eq!(stats.delays.len(), SEEDS as usize);
+        assert!(stats.within as f32 >= 0.95 * SEEDS as f32);
+        assert_eq!(stats.class_right, SEEDS as usize);
+        let friction_only = step_response(Truth { brightness: 1.0, ..wet }, defaults());
+        report("friction-only step", &friction_only);
+        assert_eq!(friction_only.delays.len(), SEEDS as usize);
+        assert!(friction_only.within as f32 >= 0.9 * SEEDS as f32);
+    }
+
+    #[test]
+    fn class_change_is_followed_within_five_observations() {
+        let grass = Truth { class: GRASS, friction: 0.55, brightness: 1.0 };
+        let stats = step_response(grass, defaults());
+        report("asphalt -> grass", &stats);
+        assert!(stats.class_follow.iter().all(|&i| i <= 5));
+        let evidence_only = step_response(grass, without_detector());
+        report("asphalt -> grass, detector off", &evidence_only);
+        let followed = evidence_only.class_follow.iter().filter(|&&i| i <= 5).count();
+        assert!(followed as f32 >= 0.95 * SEEDS as f32);
+    }
+
+    #[test]
+    fn spectrum_gain_rises_with_persistent_innovations() {
+        let wet = Truth { class: ASPHALT, friction: 0.70, brightness: 0.6 };
+        let (mut sim, mut cell) = (Sim::new(5), Fused::new());
+        sim.params = without_detector();
+        sim.run(&mut cell, DRY, 50);
+        let mut errors = [0.0f32; 5];
+        for e in &mut errors {
+            sim.step(&mut cell, wet);
+            let sq: f32 = cell.mean.iter().zip(&sim.protos[ASPHALT]).map(|(m, p)| (m - 0.6 * p).powi(2)).sum();
+            *e = (sq / BANDS as f32).sqrt();
+        }
+        eprintln!("spectrum RMS error after a x0.6 step, detector off, obs 1..5: {errors:?}");
+        assert!(errors[4] <= SPECTRUM_STD);
+    }
+
+    #[test]
+    fn no_false_shift_in_ten_thousand_stationary_observations() {
+        for seed in 0..3 {
+            let (mut sim, mut cell) = (Sim::new(1000 + seed), Fused::new());
+            let (mut up, mut down, mut spectral) = (0.0f32, 0.0f32, 0.0f32);
+            for _ in 0..10_000 {
+                assert!(!sim.step(&mut cell, DRY).shifted, "false shift, seed {seed}");
+                up = up.max(cell.state.cusum_up);
+                down = down.max(cell.state.cusum_down);
+                spectral = spectral.max(cell.state.cusum_spectrum);
+            }
+            let h = sim.params.cusum_threshold;
+            eprintln!("10000 stationary obs, seed {seed}: max CUSUM up {up:.2}, down {down:.2}, spectral {spectral:.2} (h {h})");
+        }
+    }
+
+    #[test]
+    fn out_of_library_spectrum_is_novel() {
+        let mut sim = Sim::new(7);
+        let mut known = Fused::new();
+        sim.run(&mut known, Truth { class: 2, friction: 0.6, brightness: 1.0 }, 10);
+        let mut unknown = Fused::new();
+        let white = vec![0.9; BANDS];
+        for i in 0..10 {
+            let obs = Observation {
+                stamp_ns: (i + 1) * DT_NS,
+                quality: 1.0,
+                spectrum: &white,
+                class_probs: &sim.probs,
+                friction_mean: 0.5,
+                friction_log_var: -6.0,
+            };
+            fuse(&mut unknown.state, &mut unknown.mean, &mut unknown.var, &obs, &sim.params, &sim.protos);
+        }
+        let (k, u) = (known.cell(sim.stamp_ns, &sim.params), unknown.cell(DT_NS * 10, &sim.params));
+        eprintln!(
+            "novelty: in-library {:.4}, out-of-library {:.4} (threshold {})",
+            k.novelty, u.novelty, sim.params.novelty_threshold
+        );
+        assert_eq!(k.flags & cell_flags::NOVEL, 0);
+        assert_ne!(u.flags & cell_flags::NOVEL, 0);
+    }
+
+    #[test]
+    fn friction_std_grows_with_time_since_last_observation() {
+        let (mut sim, mut cell) = (Sim::new(3), Fused::new());
+        sim.run(&mut cell, DRY, 20);
+        let last = cell.state.last_ns;
+        let std_after = |s: u64| friction_std_at(&cell.state, last + s * 1_000_000_000, &sim.params);
+        let stds = [std_after(0), std_after(10), std_after(100), std_after(1000)];
+        eprintln!("friction std after 0/10/100/1000 s unobserved: {stds:?}");
+        assert!(stds.windows(2).all(|w| w[1] > w[0]));
+        let expected = (cell.state.friction_var + sim.params.friction_process_noise * 100.0).sqrt();
+        assert!((stds[2] - expected).abs() < 1e-6);
+        assert_eq!(cell.cell(last + 100_000_000_000, &sim.params).friction_std, stds[2]);
+    }
+
+    #[test]
+    fn unobserved_cell_reads_as_unobserved() {
+        let params = defaults();
+        let mut cell = Fused::new();
+        let nan = Observation {
+            stamp_ns: 1,
+            quality: 1.0,
+            spectrum: &[0.1; BANDS],
+            class_probs: &[0.5, 0.5],
+            friction_mean: f32::NAN,
+            friction_log_var: -6.0,
+        };
+        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &nan, &params, &prototypes());
+        assert_eq!(cell.state, CellState::EMPTY);
+        let out = cell.cell(10, &params);
+        assert_eq!(out, Cell::UNOBSERVED);
+        assert_eq!((out.class_id, out.flags), (NO_CLASS, 0));
+        assert!(friction_std_at(&cell.state, 10, &params).is_infinite());
+    }
+
+    #[test]
+    fn flags_follow_time() {
+        let (mut sim, mut cell) = (Sim::new(11), Fused::new());
+        sim.run(&mut cell, DRY, 10);
+        let shift = sim.run(&mut cell, Truth { class: GRASS, friction: 0.5, brightness: 1.0 }, 5);
+        assert!(shift.is_some());
+        let (shift_ns, hold) = (cell.state.shift_ns, sim.params.shift_hold_ns);
+        let mut out = Cell::default();
+        to_cell(&cell.state, shift_ns + hold - 1, u64::MAX, &sim.params, &mut out);
+        assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::SHIFTED);
+        to_cell(&cell.state, shift_ns + hold, 1_000, &sim.params, &mut out);
+        assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::STALE);
+        assert_eq!((out.class_id as usize, out.last_shift_ns, out.observations), (GRASS, shift_ns, 15));
+        assert!((out.class_probs.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+    }
+}

@@ -1,0 +1,79 @@
+//! `terraspecd`: the terraspec daemon.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use terraspecd::config::{Config, DEFAULT_CONFIG_TOML};
+use terraspecd::daemon::Daemon;
+use terraspecd::lifecycle::Signals;
+
+/// Camera frames in, per-cell terrain map out, over iceoryx2 shared memory.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    /// Config file (TOML); without it the embedded defaults apply.
+    #[arg(long, short)]
+    config: Option<PathBuf>,
+    /// Validate the config and exit.
+    #[arg(long)]
+    check_config: bool,
+    /// Print the documented default config and exit.
+    #[arg(long)]
+    print_default_config: bool,
+    /// Override `service.prefix`.
+    #[arg(long, env = "TERRASPEC_PREFIX")]
+    prefix: Option<String>,
+    /// Override `model.path`.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Override `persistence.path` (empty disables snapshots).
+    #[arg(long)]
+    snapshot: Option<String>,
+}
+
+fn load_config(args: &Args) -> anyhow::Result<Config> {
+    let mut config = match &args.config {
+        Some(path) => Config::load(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
+        None => Config::default_config(),
+    };
+    let mut raw = config.raw.clone();
+    if let Some(p) = &args.prefix {
+        raw.service.prefix = p.clone();
+    }
+    if let Some(m) = &args.model {
+        raw.model.path = m.display().to_string();
+    }
+    if let Some(s) = &args.snapshot {
+        raw.persistence.path = s.clone();
+    }
+    let base = config.base_dir.take();
+    Config::from_raw(raw, base.as_deref()).map_err(|e| anyhow::anyhow!("command line: {e}"))
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    if args.print_default_config {
+        print!("{DEFAULT_CONFIG_TOML}");
+        return Ok(());
+    }
+    let config = load_config(&args)?;
+    if args.check_config {
+        println!("config OK");
+        return Ok(());
+    }
+    let log = terraspecd::logging::init(&config.raw.log.level, config.raw.log.json);
+    let signals = Signals::install()?;
+    let mut progress = |line: &str| tracing::info!("{line}");
+    let mut daemon = Daemon::build(config, args.config.clone(), signals, Some(log), &mut progress)?;
+    daemon.run()
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("terraspecd: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,59 @@
+//! Choosing which visible cells get the model's time this cycle.
+//!
+//! On two CPU cores the model manages a few hundred patches a second, far fewer than the
+//! cells a frame shows. Candidates are ranked by tier — never observed, then uncertain or
+//! stale, then the rest — and by distance within a tier, and the best `budget` are kept.
+//! Observed cells drop a tier once fused, so coverage spreads instead of revisiting the
+//! nearest cells every frame.
+
+use crate::projection::Candidate;
+
+/// Priority tier of a candidate; lower runs first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Tier {
+    /// The cell holds no observation.
+    Unobserved = 0,
+    /// Friction std above the uncertainty limit, or not observed for longer than the
+    /// staleness age.
+    UncertainOrStale = 1,
+    /// Everything else.
+    Refresh = 2,
+}
+
+/// Keeps the `budget` best candidates of `candidates` (in place, best first).
+pub fn select(candidates: &mut Vec<Candidate>, budget: usize, mut tier_of: impl FnMut(&Candidate) -> Tier) {
+    let key = |c: &Candidate, tier: Tier| (tier as u32, (c.range * 1000.0) as u32);
+    // Tiers are computed once per candidate: the closure may look state up.
+    let mut keyed: Vec<((u32, u32), usize)> = Vec::with_capacity(candidates.len());
+    keyed.extend(candidates.iter().enumerate().map(|(i, c)| (key(c, tier_of(c)), i)));
+    keyed.sort_unstable();
+    keyed.truncate(budget);
+    let chosen: Vec<Candidate> = keyed.iter().map(|&(_, i)| candidates[i]).collect();
+    candidates.clear();
+    candidates.extend(chosen);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cand(x: i64, range: f32) -> Candidate {
+        Candidate { cell: (x, 0), quad: [[0.0; 2]; 4], quality: 1.0, range }
+    }
+
+    #[test]
+    fn unobserved_first_then_uncertain_then_nearest() {
+        let mut c = vec![cand(0, 1.0), cand(1, 5.0), cand(2, 2.0), cand(3, 0.5), cand(4, 3.0)];
+        let tiers = [Tier::Refresh, Tier::Unobserved, Tier::UncertainOrStale, Tier::Refresh, Tier::Unobserved];
+        select(&mut c, 4, |k| tiers[k.cell.0 as usize]);
+        let order: Vec<i64> = c.iter().map(|k| k.cell.0).collect();
+        assert_eq!(order, vec![4, 1, 2, 3]);
+    }
+
+    #[test]
+    fn budget_larger_than_candidates_keeps_all() {
+        let mut c = vec![cand(0, 1.0), cand(1, 2.0)];
+        select(&mut c, 10, |_| Tier::Refresh);
+        assert_eq!(c.len(), 2);
+    }
+}

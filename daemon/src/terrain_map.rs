@@ -1,0 +1,201 @@
+//! The terrain map: the rolling window's cell states and fused spectra, and their
+//! planner-facing views.
+
+use std::mem::MaybeUninit;
+
+use terraspec_ipc::map::{Cell, CellUpdate};
+
+use crate::config::raw::RawMap;
+use crate::fusion::{self, CellState, FuseOutcome, FusionParams, Observation};
+use crate::schedule::Tier;
+use crate::window::Window;
+
+/// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
+const UNKNOWN_BAND_VARIANCE: f32 = 1.0;
+
+/// Per-cell state of the window, in storage-slot order.
+#[derive(Debug, Clone)]
+pub struct TerrainMap {
+    window: Window,
+    states: Vec<CellState>,
+    spectrum_mean: Vec<f32>,
+    spectrum_var: Vec<f32>,
+    bands: usize,
+    changed: Vec<u32>,
+    is_changed: Vec<bool>,
+    /// Stamp of the newest fused frame (ns).
+    pub stamp_ns: u64,
+    /// Robot base (x, y, yaw) at `stamp_ns`.
+    pub robot: (f64, f64, f64),
+    /// Sequence of the last published snapshot.
+    pub sequence: u64,
+}
+
+impl TerrainMap {
+    /// An empty map of the configured size, centred on the map-frame origin.
+    pub fn new(cfg: &RawMap, bands: usize) -> TerrainMap {
+        let mut window = Window::new(cfg.resolution, cfg.width, cfg.height, (0, 0));
+        let origin = window.centred_origin(0.0, 0.0);
+        window.move_to(origin, |_| {});
+        let n = window.len();
+        TerrainMap {
+            window,
+            states: vec![CellState::EMPTY; n],
+            spectrum_mean: vec![0.0; n * bands],
+            spectrum_var: vec![UNKNOWN_BAND_VARIANCE; n * bands],
+            bands,
+            changed: Vec::with_capacity(n),
+            is_changed: vec![false; n],
+            stamp_ns: 0,
+            robot: (0.0, 0.0, 0.0),
+            sequence: 0,
+        }
+    }
+
+    /// The window.
+    pub fn window(&self) -> &Window {
+        &self.window
+    }
+
+    /// Bands per cell.
+    pub fn bands(&self) -> usize {
+        self.bands
+    }
+
+    /// Moves the window to centre on (x, y); cells that leave are cleared.
+    pub fn recentre(&mut self, x: f64, y: f64) {
+        let origin = self.window.centred_origin(x, y);
+        let (states, mean, var, b) = (&mut self.states, &mut self.spectrum_mean, &mut self.spectrum_var, self.bands);
+        let (changed, is_changed) = (&mut self.changed, &mut self.is_changed);
+        self.window.move_to(origin, |slot| {
+            states[slot] = CellState::EMPTY;
+            mean[slot * b..(slot + 1) * b].fill(0.0);
+            var[slot * b..(slot + 1) * b].fill(UNKNOWN_BAND_VARIANCE);
+            if !is_changed[slot] {
+                is_changed[slot] = true;
+                changed.push(slot as u32);
+            }
+        });
+    }
+
+    /// Scheduling tier of world cell `cell` at `now_ns`.
+    pub fn tier(&self, cell: (i64, i64), now_ns: u64, stale_after_ns: u64, uncertain_std: f32, p: &FusionParams) -> Tier {
+        let Some(slot) = self.window.slot(cell) else { return Tier::Refresh };
+        let s = &self.states[slot];
+        if s.observations == 0 {
+            Tier::Unobserved
+        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns || fusion::friction_std_at(s, now_ns, p) > uncertain_std {
+            Tier::UncertainOrStale
+        } else {
+            Tier::Refresh
+        }
+    }
+
+    /// Fuses one observation into world cell `cell`; `None` when it is outside the window.
+    pub fn fuse(&mut self, cell: (i64, i64), obs: &Observation, p: &FusionParams, prototypes: &[Vec<f32>]) -> Option<FuseOutcome> {
+        let slot = self.window.slot(cell)?;
+        let b = self.bands;
+        let range = slot * b..(slot + 1) * b;
+        let outcome = fusion::fuse(
+            &mut self.states[slot],
+            &mut self.spectrum_mean[range.clone()],
+            &mut self.spectrum_var[range],
+            obs,
+            p,
+            prototypes,
+        );
+        if !self.is_changed[slot] {
+            self.is_changed[slot] = true;
+            self.changed.push(slot as u32);
+        }
+        Some(outcome)
+    }
+
+    /// Writes every cell in row-major window order into `out` (length = cells).
+    pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], stale_after_ns: u64, p: &FusionParams) {
+        for (index, dst) in out.iter_mut().enumerate() {
+            let slot = self.window.slot_of_index(index);
+            let mut cell = Cell::UNOBSERVED;
+            fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &mut cell);
+            dst.write(cell);
+        }
+    }
+
+    /// Writes every cell's fused spectrum, row-major window order, `bands` values each.
+    pub fn write_spectra(&self, out: &mut [MaybeUninit<f32>]) {
+        let b = self.bands;
+        for (index, dst) in out.chunks_exact_mut(b).enumerate() {
+            let slot = self.window.slot_of_index(index);
+            for (d, v) in dst.iter_mut().zip(&self.spectrum_mean[slot * b..(slot + 1) * b]) {
+                d.write(*v);
+            }
+        }
+    }
+
+    /// Cells changed since [`Self::clear_changed`].
+    pub fn changed_count(&self) -> usize {
+        self.changed.len()
+    }
+
+    /// Writes the changed cells as updates into `out` (length = [`Self::changed_count`]).
+    pub fn write_updates(&self, out: &mut [MaybeUninit<CellUpdate>], stale_after_ns: u64, p: &FusionParams) {
+        let (w, origin) = (self.window.width() as i64, self.window.origin());
+        let h = self.window.height() as i64;
+        for (dst, &slot) in out.iter_mut().zip(&self.changed) {
+            // Invert the slot mapping: the world cell in the window with this slot.
+            let (sx, sy) = (slot as i64 % w, slot as i64 / w);
+            let gx = origin.0 + (sx - origin.0).rem_euclid(w);
+            let gy = origin.1 + (sy - origin.1).rem_euclid(h);
+            let index = self.window.index_of((gx, gy)).unwrap_or(0) as u32;
+            let mut update = CellUpdate { index, ..Default::default() };
+            fusion::to_cell(&self.states[slot as usize], self.stamp_ns, stale_after_ns, p, &mut update.cell);
+            dst.write(update);
+        }
+    }
+
+    /// Forgets which cells changed.
+    pub fn clear_changed(&mut self) {
+        for &slot in &self.changed {
+            self.is_changed[slot as usize] = false;
+        }
+        self.changed.clear();
+    }
+
+    /// The planner view, spectrum and per-band std of world cell `cell`.
+    pub fn lookup(&self, cell: (i64, i64), stale_after_ns: u64, p: &FusionParams, spectrum: &mut [f32], std: &mut [f32]) -> Option<Cell> {
+        let slot = self.window.slot(cell)?;
+        let b = self.bands;
+        spectrum[..b].copy_from_slice(&self.spectrum_mean[slot * b..(slot + 1) * b]);
+        for (s, v) in std[..b].iter_mut().zip(&self.spectrum_var[slot * b..(slot + 1) * b]) {
+            *s = v.max(0.0).sqrt();
+        }
+        let mut cell_out = Cell::UNOBSERVED;
+        fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &mut cell_out);
+        Some(cell_out)
+    }
+
+    /// Cells observed at least once, and the age (ms) of each observed cell into `ages`.
+    pub fn coverage(&self, ages: &mut Vec<f32>) -> u32 {
+        ages.clear();
+        for s in self.states.iter().filter(|s| s.observations > 0) {
+            ages.push(self.stamp_ns.saturating_sub(s.last_ns) as f32 / 1e6);
+        }
+        ages.len() as u32
+    }
+
+    /// Raw parts for the snapshot writer: states, spectrum means, spectrum variances.
+    pub fn parts(&self) -> (&[CellState], &[f32], &[f32]) {
+        (&self.states, &self.spectrum_mean, &self.spectrum_var)
+    }
+
+    /// Replaces the whole state (snapshot restore); lengths must match this map's size.
+    pub fn restore(&mut self, origin: (i64, i64), states: Vec<CellState>, mean: Vec<f32>, var: Vec<f32>) {
+        assert_eq!(states.len(), self.states.len());
+        assert_eq!(mean.len(), self.spectrum_mean.len());
+        assert_eq!(var.len(), self.spectrum_var.len());
+        self.window = Window::new(self.window.resolution(), self.window.width() as u32, self.window.height() as u32, origin);
+        self.states = states;
+        self.spectrum_mean = mean;
+        self.spectrum_var = var;
+    }
+}
