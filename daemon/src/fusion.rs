@@ -18,6 +18,9 @@ pub const RING_LEN: usize = 4;
 /// Weight of the newest observation in the running mean of normalised spectral innovations.
 const SPECTRUM_ADAPT_RATE: f32 = 0.2;
 
+/// Cap on the model's friction log-variance (variance 5e8: no information, still finite).
+const MAX_LOG_VARIANCE: f32 = 20.0;
+
 /// Index of each CUSUM run counter in [`CellState::run_len`].
 const RUN_UP: usize = 0;
 const RUN_DOWN: usize = 1;
@@ -259,13 +262,13 @@ fn is_valid(obs: &Observation) -> bool {
     obs.quality > 0.0
         && obs.quality <= 1.0
         && obs.friction_mean.is_finite()
-        && !obs.friction_log_var.is_nan()
+        && obs.friction_log_var.is_finite()
         && obs.spectrum.iter().chain(obs.class_probs).all(|v| v.is_finite())
 }
 
-/// Measurement variance R = max(exp(log_var), floor) / quality.
+/// Measurement variance R = max(exp(log_var), floor) / quality, kept finite.
 fn friction_variance(obs: &Observation, params: &FusionParams) -> f32 {
-    obs.friction_log_var.exp().max(params.friction_min_variance) / obs.quality
+    obs.friction_log_var.min(MAX_LOG_VARIANCE).exp().max(params.friction_min_variance) / obs.quality
 }
 
 fn seconds_between(from_ns: u64, to_ns: u64) -> f32 {
@@ -559,6 +562,18 @@ mod tests {
         }
     }
 
+    /// A quality-1 observation of the simulator's current spectrum and probabilities.
+    fn observation(sim: &Sim, stamp_ns: u64) -> Observation<'_> {
+        Observation {
+            stamp_ns,
+            quality: 1.0,
+            spectrum: &sim.spectrum,
+            class_probs: &sim.probs,
+            friction_mean: 0.5,
+            friction_log_var: -6.0,
+        }
+    }
+
     #[test]
     fn cell_state_has_no_padding() {
         let s = CellState::EMPTY;
@@ -725,16 +740,9 @@ mod tests {
         let mut known = Fused::new();
         sim.run(&mut known, Truth { class: 2, friction: 0.6, brightness: 1.0 }, 10);
         let mut unknown = Fused::new();
-        let white = vec![0.9; BANDS];
+        sim.spectrum.fill(0.9);
         for i in 0..10 {
-            let obs = Observation {
-                stamp_ns: (i + 1) * DT_NS,
-                quality: 1.0,
-                spectrum: &white,
-                class_probs: &sim.probs,
-                friction_mean: 0.5,
-                friction_log_var: -6.0,
-            };
+            let obs = observation(&sim, (i + 1) * DT_NS);
             fuse(&mut unknown.state, &mut unknown.mean, &mut unknown.var, &obs, &sim.params, &sim.protos);
         }
         let (k, u) = (known.cell(sim.stamp_ns, &sim.params), unknown.cell(DT_NS * 10, &sim.params));
@@ -778,6 +786,17 @@ mod tests {
         assert_eq!(out, Cell::UNOBSERVED);
         assert_eq!((out.class_id, out.flags), (NO_CLASS, 0));
         assert!(friction_std_at(&cell.state, 10, &params).is_infinite());
+    }
+
+    #[test]
+    fn uninformative_observation_leaves_friction_unchanged() {
+        let (mut sim, mut cell) = (Sim::new(13), Fused::new());
+        sim.run(&mut cell, DRY, 10);
+        let before = cell.state.friction_mean;
+        let obs = Observation { friction_mean: 0.1, friction_log_var: 1e30, ..observation(&sim, sim.stamp_ns + DT_NS) };
+        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos);
+        assert!((cell.state.friction_mean - before).abs() < 1e-6);
+        assert!(cell.state.friction_var.is_finite());
     }
 
     #[test]
