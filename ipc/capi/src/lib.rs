@@ -1,1 +1,183 @@
+//! C ABI over the terraspec map for C and C++ planners (declared in
+//! `ipc/include/terraspec.h`): open the map, wait for an update, read the latest snapshot,
+//! look a cell up by map-frame coordinates, close.
+//!
+//! Every function checks its pointers and never unwinds into C.
 
+use std::ffi::{c_char, c_int, CStr};
+use std::time::Duration;
+
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::sample::Sample;
+use terraspec_ipc::map::{Cell, MapHeader};
+use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
+use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode};
+use terraspec_ipc::IPC_VERSION;
+
+/// Success.
+pub const TERRASPEC_OK: c_int = 0;
+/// A null pointer or invalid string.
+pub const TERRASPEC_ERR_ARGUMENT: c_int = -1;
+/// The services could not be opened.
+pub const TERRASPEC_ERR_OPEN: c_int = -2;
+/// No snapshot received yet.
+pub const TERRASPEC_ERR_NO_MAP: c_int = -3;
+/// Nothing new before the timeout.
+pub const TERRASPEC_ERR_TIMEOUT: c_int = -4;
+/// The point is outside the window.
+pub const TERRASPEC_ERR_OUTSIDE: c_int = -5;
+/// The daemon speaks another IPC version.
+pub const TERRASPEC_ERR_VERSION: c_int = -6;
+/// iceoryx2 failed to receive.
+pub const TERRASPEC_ERR_RECEIVE: c_int = -7;
+
+/// An open map subscription (opaque to C).
+pub struct TerraspecMap {
+    held: Option<Sample<Ipc, [Cell], MapHeader>>,
+    subscriber: Subscriber<Ipc, [Cell], MapHeader>,
+    listener: EventListener,
+    _services: (transport::MapService, transport::EventService),
+    _node: IpcNode,
+}
+
+impl TerraspecMap {
+    fn open(prefix: &str) -> Option<TerraspecMap> {
+        let names = ServiceNames::new(prefix);
+        let node = transport::create_node("terraspec-capi").ok()?;
+        let service = transport::map(&node, &names.map()).ok()?;
+        let events = transport::events(&node, &names.map()).ok()?;
+        let subscriber = service.subscriber_builder().create().ok()?;
+        let listener = events.listener_builder().create().ok()?;
+        Some(TerraspecMap { held: None, subscriber, listener, _services: (service, events), _node: node })
+    }
+
+    /// Replaces the held sample with the newest waiting one; true if one arrived.
+    fn drain(&mut self) -> Result<bool, c_int> {
+        let mut got = false;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    // Drop the old sample first: the subscriber may borrow only two at once.
+                    self.held = None;
+                    self.held = Some(sample);
+                    got = true;
+                }
+                Ok(None) => return Ok(got),
+                Err(_) => return Err(TERRASPEC_ERR_RECEIVE),
+            }
+        }
+    }
+
+    fn held(&self) -> Result<&Sample<Ipc, [Cell], MapHeader>, c_int> {
+        let sample = self.held.as_ref().ok_or(TERRASPEC_ERR_NO_MAP)?;
+        if sample.user_header().version != IPC_VERSION {
+            return Err(TERRASPEC_ERR_VERSION);
+        }
+        Ok(sample)
+    }
+}
+
+fn guarded(f: impl FnOnce() -> Result<c_int, c_int>) -> c_int {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or(Err(TERRASPEC_ERR_RECEIVE)).unwrap_or_else(|e| e)
+}
+
+/// Opens the map of the daemon on `prefix` (NULL: the default prefix); NULL on failure.
+///
+/// # Safety
+/// `prefix` is NULL or a NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut TerraspecMap {
+    let prefix = if prefix.is_null() {
+        DEFAULT_PREFIX.to_string()
+    } else {
+        match unsafe { CStr::from_ptr(prefix) }.to_str() {
+            Ok(s) => s.to_string(),
+            Err(_) => return std::ptr::null_mut(),
+        }
+    };
+    std::panic::catch_unwind(|| TerraspecMap::open(&prefix))
+        .ok()
+        .flatten()
+        .map_or(std::ptr::null_mut(), |m| Box::into_raw(Box::new(m)))
+}
+
+/// Waits up to `timeout_ms` for a newer map; `TERRASPEC_OK` when one arrived.
+///
+/// # Safety
+/// `map` comes from `terraspec_map_open` and is not closed.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: u32) -> c_int {
+    let Some(map) = (unsafe { map.as_mut() }) else { return TERRASPEC_ERR_ARGUMENT };
+    guarded(|| {
+        if map.drain()? {
+            return Ok(TERRASPEC_OK);
+        }
+        map.listener.timed_wait(|_| {}, Duration::from_millis(u64::from(timeout_ms))).map_err(|_| TERRASPEC_ERR_RECEIVE)?;
+        if map.drain()? {
+            Ok(TERRASPEC_OK)
+        } else {
+            Err(TERRASPEC_ERR_TIMEOUT)
+        }
+    })
+}
+
+/// Copies the header of the newest snapshot.
+///
+/// # Safety
+/// `map` is open; `header_out` points to writable memory for one `TerraspecMapHeader`.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_map_latest(map: *mut TerraspecMap, header_out: *mut MapHeader) -> c_int {
+    let (Some(map), false) = (unsafe { map.as_mut() }, header_out.is_null()) else { return TERRASPEC_ERR_ARGUMENT };
+    guarded(|| {
+        map.drain()?;
+        let header = *map.held()?.user_header();
+        unsafe { header_out.write(header) };
+        Ok(TERRASPEC_OK)
+    })
+}
+
+/// Points `*cells_out` at the held snapshot's cells (valid until the next call on `map`).
+///
+/// # Safety
+/// `map` is open; both out-pointers are writable.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_map_cells(map: *mut TerraspecMap, cells_out: *mut *const Cell, count_out: *mut usize) -> c_int {
+    let (Some(map), false) = (unsafe { map.as_mut() }, cells_out.is_null() || count_out.is_null()) else {
+        return TERRASPEC_ERR_ARGUMENT;
+    };
+    guarded(|| {
+        let cells = map.held()?.payload();
+        unsafe {
+            cells_out.write(cells.as_ptr());
+            count_out.write(cells.len());
+        }
+        Ok(TERRASPEC_OK)
+    })
+}
+
+/// Copies the cell of the held snapshot that holds map-frame point (x, y).
+///
+/// # Safety
+/// `map` is open; `cell_out` is writable.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_map_cell_at(map: *mut TerraspecMap, x: f64, y: f64, cell_out: *mut Cell) -> c_int {
+    let (Some(map), false) = (unsafe { map.as_mut() }, cell_out.is_null()) else { return TERRASPEC_ERR_ARGUMENT };
+    guarded(|| {
+        let sample = map.held()?;
+        let index = sample.user_header().cell_index(x, y).ok_or(TERRASPEC_ERR_OUTSIDE)?;
+        let cell = *sample.payload().get(index).ok_or(TERRASPEC_ERR_OUTSIDE)?;
+        unsafe { cell_out.write(cell) };
+        Ok(TERRASPEC_OK)
+    })
+}
+
+/// Closes a map opened by `terraspec_map_open`. NULL is allowed.
+///
+/// # Safety
+/// `map` is NULL or open, and is not used afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_map_close(map: *mut TerraspecMap) {
+    if !map.is_null() {
+        drop(unsafe { Box::from_raw(map) });
+    }
+}

@@ -1,0 +1,171 @@
+//! A test camera and a test planner over the real IPC contract.
+
+use std::time::Duration;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::AllocationStrategy;
+use terraspec_ipc::frame::{FrameHeader, PixelFormat, Pose, PoseStamped};
+use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use terraspec_ipc::query::{QueryRequest, QueryResponse};
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::stats::StatsSample;
+use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode};
+
+/// Test frames are this size: small enough to be quick, big enough to see many cells.
+pub const WIDTH: u32 = 640;
+/// See [`WIDTH`].
+pub const HEIGHT: u32 = 480;
+
+/// Publishes frames and poses like a camera driver.
+pub struct TestCamera {
+    /// Frames publisher (public so fault tests can send lying headers).
+    pub frames: Publisher<Ipc, [u8], FrameHeader>,
+    poses: Publisher<Ipc, PoseStamped, ()>,
+    notifier: EventNotifier,
+    sequence: u64,
+    _services: (transport::FrameService, transport::PoseService, transport::EventService),
+    _node: IpcNode,
+}
+
+impl TestCamera {
+    /// Opens camera `front` under `prefix`.
+    pub fn open(prefix: &str) -> TestCamera {
+        let names = ServiceNames::new(prefix);
+        let node = transport::create_node("test-camera").expect("node");
+        let fs = transport::frames(&node, &names.frames("front")).expect("frames service");
+        let ps = transport::poses(&node, &names.pose()).expect("pose service");
+        let es = transport::events(&node, &names.frames("front")).expect("frame events");
+        let frames = fs
+            .publisher_builder()
+            .initial_max_slice_len((WIDTH * HEIGHT * 4) as usize)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .expect("frames publisher");
+        let poses = ps.publisher_builder().create().expect("pose publisher");
+        let notifier = es.notifier_builder().create().expect("notifier");
+        TestCamera { frames, poses, notifier, sequence: 0, _services: (fs, ps, es), _node: node }
+    }
+
+    /// A valid RGB8 header for the next frame at `stamp_ns`.
+    pub fn header(&mut self, stamp_ns: u64) -> FrameHeader {
+        self.sequence += 1;
+        FrameHeader {
+            version: terraspec_ipc::IPC_VERSION,
+            pixel_format: PixelFormat::Rgb8 as u32,
+            sequence: self.sequence,
+            stamp_ns,
+            width: WIDTH,
+            height: HEIGHT,
+            stride: WIDTH * 3,
+            camera_pose_valid: 0,
+            camera_pose: Pose::IDENTITY,
+        }
+    }
+
+    /// Publishes a base pose.
+    pub fn pose(&self, stamp_ns: u64, pose: Pose) {
+        let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, reserved: 0, stamp_ns, pose };
+        self.poses.send_copy(msg).expect("pose sent");
+    }
+
+    /// Publishes `header` over `len` payload bytes of a textured pattern, and notifies.
+    pub fn send(&self, header: FrameHeader, len: usize) {
+        let sample = self.frames.loan_slice_uninit(len).expect("loan");
+        let mut sample = sample.write_from_fn(|i| ((i * 31 + i / 1920 * 17) % 251) as u8);
+        *sample.user_header_mut() = header;
+        sample.send().expect("frame sent");
+        self.notifier.notify().expect("notify");
+    }
+
+    /// Publishes pose and a valid frame at `stamp_ns` with the robot at `pose`.
+    pub fn send_valid(&mut self, stamp_ns: u64, pose: Pose) {
+        self.pose(stamp_ns, pose);
+        let h = self.header(stamp_ns);
+        self.send(h, (WIDTH * HEIGHT * 3) as usize);
+    }
+}
+
+/// An owned copy of one map snapshot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapCopy {
+    /// The header.
+    pub header: MapHeader,
+    /// The cells.
+    pub cells: Vec<Cell>,
+}
+
+/// Reads the map, updates, spectra and stats like a planner.
+pub struct TestPlanner {
+    map: Subscriber<Ipc, [Cell], MapHeader>,
+    /// Updates subscriber.
+    pub updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
+    /// Spectra subscriber.
+    pub spectra: Subscriber<Ipc, [f32], SpectraHeader>,
+    stats: Subscriber<Ipc, StatsSample, ()>,
+    query: iceoryx2::port::client::Client<Ipc, QueryRequest, (), QueryResponse, ()>,
+    _services: (transport::MapService, transport::UpdatesService, transport::SpectraService, transport::StatsService, transport::QueryService),
+    _node: IpcNode,
+}
+
+impl TestPlanner {
+    /// Subscribes under `prefix`.
+    pub fn open(prefix: &str) -> TestPlanner {
+        let names = ServiceNames::new(prefix);
+        let node = transport::create_node("test-planner").expect("node");
+        let ms = transport::map(&node, &names.map()).expect("map service");
+        let us = transport::updates(&node, &names.updates()).expect("updates service");
+        let ss = transport::spectra(&node, &names.spectra()).expect("spectra service");
+        let st = transport::stats(&node, &names.stats()).expect("stats service");
+        let qs = transport::query(&node, &names.query()).expect("query service");
+        TestPlanner {
+            map: ms.subscriber_builder().create().expect("map subscriber"),
+            updates: us.subscriber_builder().create().expect("updates subscriber"),
+            spectra: ss.subscriber_builder().create().expect("spectra subscriber"),
+            stats: st.subscriber_builder().create().expect("stats subscriber"),
+            query: qs.client_builder().create().expect("query client"),
+            _services: (ms, us, ss, st, qs),
+            _node: node,
+        }
+    }
+
+    /// The newest map waiting, if any (older ones are skipped).
+    pub fn latest_map(&self) -> Option<MapCopy> {
+        let mut latest = None;
+        while let Some(s) = self.map.receive().expect("receive map") {
+            latest = Some(MapCopy { header: *s.user_header(), cells: s.payload().to_vec() });
+        }
+        latest
+    }
+
+    /// Every map waiting, oldest first.
+    pub fn all_maps(&self) -> Vec<MapCopy> {
+        let mut maps = Vec::new();
+        while let Some(s) = self.map.receive().expect("receive map") {
+            maps.push(MapCopy { header: *s.user_header(), cells: s.payload().to_vec() });
+        }
+        maps
+    }
+
+    /// The newest stats report waiting.
+    pub fn latest_stats(&self) -> Option<StatsSample> {
+        let mut latest = None;
+        while let Some(s) = self.stats.receive().expect("receive stats") {
+            latest = Some(*s.payload());
+        }
+        latest
+    }
+
+    /// Sends `req` and waits (bounded) for the answer.
+    pub fn ask(&self, req: QueryRequest, timeout: Duration) -> Option<QueryResponse> {
+        let pending = self.query.send_copy(req).ok()?;
+        let start = std::time::Instant::now();
+        while start.elapsed() < timeout {
+            if let Ok(Some(r)) = pending.receive() {
+                return Some(*r.payload());
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        None
+    }
+}
