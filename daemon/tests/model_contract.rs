@@ -1,0 +1,53 @@
+//! Model files that are missing, truncated or break the contract are refused with an
+//! error naming the file and the fault; the valid fixture loads and runs.
+
+use std::path::PathBuf;
+
+use terraspecd::config::raw::RawInference;
+use terraspecd::inference::InferenceEngine;
+
+fn fixtures() -> PathBuf {
+    let dir = std::env::var_os("TERRASPEC_FIXTURES")
+        .map(PathBuf::from)
+        .expect("TERRASPEC_FIXTURES is not set: run through scripts/test, which makes the model fixtures");
+    assert!(dir.join("valid.onnx").is_file(), "{} lacks valid.onnx", dir.display());
+    dir
+}
+
+fn load(name: &str) -> Result<InferenceEngine, String> {
+    let cfg = RawInference { max_batch: 4, ..RawInference::default() };
+    InferenceEngine::load(&cfg, &fixtures().join(name), &mut |_| {}).map_err(|e| e.to_string())
+}
+
+#[test]
+fn valid_model_loads_and_predicts_in_range() {
+    let mut engine = load("valid.onnx").expect("valid fixture loads");
+    let info = engine.info().clone();
+    assert_eq!(info.input_hw.len(), 2);
+    assert_eq!(info.prototypes.len(), info.classes.len());
+    engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 256) as u8);
+    engine.run(3).expect("runs");
+    let p = engine.predictions(3);
+    assert_eq!(p.spectrum.len(), 3 * info.bands());
+    assert!(p.spectrum.iter().all(|v| (0.0..=1.0).contains(v)), "reflectance outside [0, 1]");
+    assert!(p.friction.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn each_broken_model_names_its_fault() {
+    let cases = [
+        ("missing-file.onnx", "no such file"),
+        ("truncated.onnx", "cannot load"),
+        ("wrong-input-name.onnx", "input named `rgb`"),
+        ("wrong-input-dtype.onnx", "must be uint8"),
+        ("missing-metadata.onnx", "terraspec.classes"),
+        ("bad-metadata.onnx", "class_prototypes"),
+        ("wrong-output-shape.onnx", "output `spectrum`"),
+        ("missing-output.onnx", "output `friction` is missing"),
+    ];
+    for (file, fault) in cases {
+        let err = load(file).err().unwrap_or_else(|| panic!("{file} should be refused"));
+        assert!(err.contains(file), "{file}: error does not name the file: {err}");
+        assert!(err.contains(fault), "{file}: expected {fault:?} in {err}");
+    }
+}

@@ -1,0 +1,107 @@
+//! Regression guard: once warmed up, fusing and publishing the map (snapshot, spectra,
+//! updates and the event) allocates nothing on the heap in terraspec's code.
+//!
+//! iceoryx2 0.10 itself allocates one small reference-counted bookkeeping block per loaned
+//! sample (`ChunkMutSharedState`, 48 bytes, freed on send); the test pins exactly that
+//! count, so any allocation added on our side fails it.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::transport;
+use terraspecd::config::raw::{RawFusion, RawMap};
+use terraspecd::fusion::{FusionParams, Observation};
+use terraspecd::model::ModelInfo;
+use terraspecd::publish::MapPublisher;
+use terraspecd::terrain_map::TerrainMap;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn model(bands: usize, classes: usize) -> ModelInfo {
+    ModelInfo {
+        path: PathBuf::from("synthetic.onnx"),
+        model_id: [7; 16],
+        input_hw: [48, 48],
+        classes: (0..classes).map(|i| format!("class{i}")).collect(),
+        wavelengths_nm: (0..bands).map(|i| 400.0 + 10.0 * i as f32).collect(),
+        prototypes: vec![vec![0.3; bands]; classes],
+        preset: "cell".into(),
+        metrics: "{}".into(),
+    }
+}
+
+#[test]
+fn warmed_up_publish_allocates_nothing() {
+    let (bands, classes) = (61, 8);
+    let info = model(bands, classes);
+    let cfg = RawMap { width: 64, height: 48, ..RawMap::default() };
+    let mut map = TerrainMap::new(&cfg, bands);
+    let params = FusionParams::from(&RawFusion::default());
+    let spectrum = vec![0.25; bands];
+    let probs = vec![1.0 / classes as f32; classes];
+    let prefix = format!("alloc-{}", std::process::id());
+    let node = transport::create_node("alloc-test").unwrap();
+    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info).unwrap();
+    // A planner is subscribed, as in production.
+    let map_service = transport::map(&node, &format!("{prefix}/map")).unwrap();
+    let planner = map_service.subscriber_builder().create().unwrap();
+    let cycle = |map: &mut TerrainMap, publisher: &mut MapPublisher, step: u64| {
+        let obs = Observation {
+            stamp_ns: 1_000_000_000 + step * 100_000_000,
+            quality: 0.8,
+            spectrum: &spectrum,
+            class_probs: &probs,
+            friction_mean: 0.6,
+            friction_log_var: -6.0,
+        };
+        for cell in 0..40 {
+            map.fuse((cell, (step % 5) as i64), &obs, &params, &info.prototypes);
+        }
+        map.sequence += 1;
+        map.stamp_ns = obs.stamp_ns;
+        let a = ALLOCATIONS.load(Ordering::Relaxed);
+        publisher.publish(map, 4_000_000_000, &params).unwrap();
+        eprintln!("publish allocs {}", ALLOCATIONS.load(Ordering::Relaxed) - a);
+        let a = ALLOCATIONS.load(Ordering::Relaxed);
+        map.clear_changed();
+        while let Some(sample) = planner.receive().unwrap() {
+            assert_eq!(sample.user_header().sequence, map.sequence);
+        }
+        eprintln!("receive allocs {}", ALLOCATIONS.load(Ordering::Relaxed) - a);
+    };
+    for step in 0..5 {
+        cycle(&mut map, &mut publisher, step);
+    }
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for step in 5..25 {
+        cycle(&mut map, &mut publisher, step);
+    }
+    let allocated = ALLOCATIONS.load(Ordering::Relaxed) - before;
+    const LOANS_PER_PUBLISH: usize = 3;
+    assert_eq!(
+        allocated,
+        20 * LOANS_PER_PUBLISH,
+        "20 warmed-up fuse+publish cycles made {allocated} heap allocations; only iceoryx2's one per loan is allowed"
+    );
+}
