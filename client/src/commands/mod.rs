@@ -1,0 +1,28 @@
+//! One module per subcommand; each takes the global options and its own arguments.
+
+pub mod query;
+pub mod render;
+pub mod spectrum;
+pub mod stats;
+pub mod watch;
+
+use anyhow::Result;
+
+use crate::cli::{Cli, Command, GlobalArgs};
+use crate::connect::Connection;
+
+/// Runs the parsed command line.
+pub fn run(cli: &Cli) -> Result<()> {
+    match &cli.command {
+        Command::Query(args) => query::run(&cli.global, args),
+        Command::Watch(args) => watch::run(&cli.global, args),
+        Command::Render(args) => render::run(&cli.global, args),
+        Command::Spectrum(args) => spectrum::run(&cli.global, args),
+        Command::Stats(args) => stats::run(&cli.global, args),
+    }
+}
+
+/// Opens this process's connection to the daemon named by the global options.
+fn connect(global: &GlobalArgs) -> Result<Connection> {
+    Connection::open(&global.prefix, global.timeout)
+}

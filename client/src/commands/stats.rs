@@ -1,0 +1,201 @@
+//! `terraspec stats`: the daemon's counters and stage latencies and, when ground truth is
+//! published, the live map's class accuracy and friction error.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use serde_json::{json, Map, Value};
+use terraspec_ipc::frame::FrameRejection;
+use terraspec_ipc::stats::{Stage, StatsSample};
+
+use crate::cli::{GlobalArgs, StatsArgs};
+use crate::connect::{Connection, DaemonError, TRUTH_GRACE};
+use crate::snapshot::{score_map, Score};
+
+/// Pause between checks for a new report in `--watch` (the daemon reports once a second).
+const WATCH_POLL: Duration = Duration::from_millis(50);
+
+/// Runs `stats`.
+pub fn run(global: &GlobalArgs, args: &StatsArgs) -> Result<()> {
+    let conn = super::connect(global)?;
+    let sample = conn.latest_stats()?;
+    print(&sample, live_score(&conn)?, args.json);
+    if args.watch {
+        watch(&conn, sample.uptime_ns, args.json)?;
+    }
+    Ok(())
+}
+
+/// Prints every report newer than `printed_uptime_ns` until Ctrl-C or SIGTERM; a daemon
+/// silent for `--timeout` ends it.
+fn watch(conn: &Connection, mut printed_uptime_ns: u64, as_json: bool) -> Result<()> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop)).context("cannot install signal handler")?;
+    }
+    let feed = conn.stats_feed()?;
+    let mut last_report = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        match feed.latest()? {
+            // The new subscriber first receives the report already printed.
+            Some(sample) if sample.uptime_ns == printed_uptime_ns => {}
+            Some(sample) => {
+                last_report = Instant::now();
+                printed_uptime_ns = sample.uptime_ns;
+                print(&sample, live_score(conn)?, as_json);
+            }
+            None if last_report.elapsed() > conn.timeout() => {
+                let prefix = conn.names().prefix().to_string();
+                return Err(DaemonError::NotReachable { prefix, what: "stats report", timeout: conn.timeout() }.into());
+            }
+            None => std::thread::sleep(WATCH_POLL),
+        }
+    }
+    Ok(())
+}
+
+/// The map's score against the published truth, `None` without truth.
+fn live_score(conn: &Connection) -> Result<Option<Score>> {
+    let Some(truth) = conn.truth(TRUTH_GRACE.min(conn.timeout()))? else { return Ok(None) };
+    Ok(Some(score_map(&conn.latest_map()?, &truth)))
+}
+
+fn print(sample: &StatsSample, score: Option<Score>, as_json: bool) {
+    if as_json {
+        println!("{}", Value::Object(flat_record(sample, score)));
+    } else {
+        print!("{}", table(sample, score));
+    }
+}
+
+/// One flat JSON object: counters, `rejected_<reason>`, `<stage>_<p50_us|p99_us|max_us|samples>`
+/// and the score keys (null without truth).
+pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> {
+    let mut m = Map::new();
+    let counters: [(&str, Value); 14] = [
+        ("uptime_s", json!(s.uptime_ns as f64 * 1e-9)),
+        ("frames_received", json!(s.frames_received)),
+        ("frames_processed", json!(s.frames_processed)),
+        ("frames_dropped", json!(s.frames_dropped)),
+        ("rejected_total", json!(s.rejected_total())),
+        ("cells_updated", json!(s.cells_updated)),
+        ("inference_batches", json!(s.inference_batches)),
+        ("inference_patches", json!(s.inference_patches)),
+        ("map_sequence", json!(s.map_sequence)),
+        ("shifts_detected", json!(s.shifts_detected)),
+        ("cells_observed", json!(s.cells_observed)),
+        ("cells_total", json!(s.cells_total)),
+        ("age_p50_ms", json!(s.age_p50_ms)),
+        ("age_p99_ms", json!(s.age_p99_ms)),
+    ];
+    m.extend(counters.into_iter().map(|(k, v)| (k.to_string(), v)));
+    for reason in FrameRejection::ALL {
+        m.insert(format!("rejected_{}", reason.name()), json!(s.rejected[reason as usize]));
+    }
+    for stage in Stage::ALL {
+        let l = &s.stages[stage as usize];
+        m.insert(format!("{}_p50_us", stage.name()), json!(l.p50_us));
+        m.insert(format!("{}_p99_us", stage.name()), json!(l.p99_us));
+        m.insert(format!("{}_max_us", stage.name()), json!(l.max_us));
+        m.insert(format!("{}_samples", stage.name()), json!(l.samples));
+    }
+    // NaN is not JSON; serde_json writes it as null, which is also what "no truth" means.
+    m.insert("class_accuracy".into(), json!(score.map(|s| s.class_accuracy)));
+    m.insert("friction_mae".into(), json!(score.map(|s| s.friction_mae)));
+    m.insert("cells_scored".into(), json!(score.map(|s| s.cells_scored)));
+    m
+}
+
+/// The human-readable table.
+pub fn table(s: &StatsSample, score: Option<Score>) -> String {
+    let rejected: Vec<String> = FrameRejection::ALL
+        .iter()
+        .filter(|r| s.rejected[**r as usize] > 0)
+        .map(|r| format!("{} {}", r.name(), s.rejected[*r as usize]))
+        .collect();
+    let mut out = format!("uptime        {:.1} s, map #{}\n", s.uptime_ns as f64 * 1e-9, s.map_sequence);
+    out += &format!(
+        "frames        {} received, {} processed, {} dropped, {} rejected{}\n",
+        s.frames_received,
+        s.frames_processed,
+        s.frames_dropped,
+        s.rejected_total(),
+        if rejected.is_empty() { String::new() } else { format!(" ({})", rejected.join(", ")) }
+    );
+    out += &format!("cells         {} / {} observed, {} updates\n", s.cells_observed, s.cells_total, s.cells_updated);
+    out += &format!("age           p50 {:.0} ms, p99 {:.0} ms\n", s.age_p50_ms, s.age_p99_ms);
+    out += &format!(
+        "inference     {} batches, {} patches, {} shifts detected\n",
+        s.inference_batches, s.inference_patches, s.shifts_detected
+    );
+    out += &format!("{:<13} {:>10} {:>10} {:>10} {:>8}\n", "stage (ms)", "p50", "p99", "max", "samples");
+    for stage in Stage::ALL {
+        let l = &s.stages[stage as usize];
+        let ms = |us: f32| f64::from(us) * 1e-3;
+        out += &format!(
+            "{:<13} {:>10.3} {:>10.3} {:>10.3} {:>8}\n",
+            stage.name(),
+            ms(l.p50_us),
+            ms(l.p99_us),
+            ms(l.max_us),
+            l.samples
+        );
+    }
+    if let Some(sc) = score {
+        out += &format!(
+            "accuracy      {:.1}% of {} scored cells, friction MAE {:.3}\n",
+            100.0 * sc.class_accuracy,
+            sc.cells_scored,
+            sc.friction_mae
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> StatsSample {
+        let mut s = StatsSample { frames_received: 10, frames_processed: 8, cells_observed: 3, ..Default::default() };
+        s.rejected[FrameRejection::NoPose as usize] = 2;
+        s.stages[Stage::Inference as usize].p50_us = 1500.0;
+        s.stages[Stage::Inference as usize].p99_us = 4000.0;
+        s
+    }
+
+    #[test]
+    fn json_record_is_flat_with_every_counter_stage_and_score_key() {
+        let score = Score { class_accuracy: 0.75, friction_mae: 0.05, cells_scored: 4 };
+        let record = flat_record(&sample(), Some(score));
+        assert!(record.values().all(|v| !v.is_object() && !v.is_array()), "not flat: {record:?}");
+        assert_eq!(record["frames_received"], 10);
+        assert_eq!(record["rejected_no_pose"], 2);
+        assert_eq!(record["rejected_total"], 2);
+        assert_eq!(record["inference_p50_us"], 1500.0);
+        assert_eq!(record["end_to_end_samples"], 0);
+        assert_eq!(record["class_accuracy"], 0.75);
+        assert_eq!(record["cells_scored"], 4);
+        assert_eq!(record.len(), 14 + FrameRejection::COUNT + 4 * Stage::COUNT + 3);
+    }
+
+    #[test]
+    fn json_record_without_truth_has_null_scores() {
+        let record = flat_record(&sample(), None);
+        assert!(record["class_accuracy"].is_null() && record["friction_mae"].is_null());
+        let nan = Score { class_accuracy: f64::NAN, friction_mae: f64::NAN, cells_scored: 0 };
+        assert!(flat_record(&sample(), Some(nan))["class_accuracy"].is_null());
+    }
+
+    #[test]
+    fn table_lists_rejections_latencies_and_accuracy() {
+        let score = Score { class_accuracy: 0.5, friction_mae: 0.125, cells_scored: 8 };
+        let text = table(&sample(), Some(score));
+        assert!(text.contains("2 rejected (no_pose 2)"), "{text}");
+        assert!(text.contains("inference          1.500      4.000"), "{text}");
+        assert!(text.contains("50.0% of 8 scored cells, friction MAE 0.125"), "{text}");
+        assert!(!table(&sample(), None).contains("accuracy"));
+    }
+}

@@ -1,0 +1,397 @@
+//! The CLI's side of the IPC contract: one node per process, services opened through
+//! `terraspec_ipc::transport`, and waits that are always bounded by `--timeout`.
+//!
+//! A missing daemon, a wrong prefix and an incompatible IPC version all surface as a
+//! [`DaemonError`], which `main` turns into a one-line message and exit code 2.
+
+use std::fmt::Debug;
+use std::thread::sleep;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use iceoryx2::port::client::Client;
+use iceoryx2::port::subscriber::Subscriber;
+use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader};
+use terraspec_ipc::query::{QueryRequest, QueryResponse};
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::stats::StatsSample;
+use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode, OpenError};
+use terraspec_ipc::truth::{TruthCell, TruthHeader};
+use terraspec_ipc::IPC_VERSION;
+
+use crate::snapshot::{MapSnapshot, Spectra, TruthGrid};
+
+/// Pause between polls of a subscriber or pending response: short enough that a reply is
+/// seen within a frame of a 60 Hz terminal, long enough not to spin a core.
+const POLL_PAUSE: Duration = Duration::from_millis(10);
+/// How long to wait for spectra once a map arrived: the daemon publishes them in the same
+/// cycle and history hands them over at once, so a daemon without spectra costs only this.
+const SPECTRA_GRACE: Duration = Duration::from_millis(250);
+/// How long to wait for ground truth, which only the synthetic camera publishes: a new
+/// subscriber gets the latest grid when the camera next publishes or refreshes its ports.
+pub const TRUTH_GRACE: Duration = Duration::from_millis(300);
+
+/// Why the daemon cannot be used; `main` exits with code 2 for these.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    /// Nothing answered on the prefix within the timeout.
+    #[error("no terraspecd is publishing on prefix '{prefix}' (no {what} within {timeout:?}): start it with `terraspecd` or pass --prefix")]
+    NotReachable {
+        /// The service prefix tried.
+        prefix: String,
+        /// What was waited for.
+        what: &'static str,
+        /// How long.
+        timeout: Duration,
+    },
+    /// The daemon speaks another version of the IPC contract.
+    #[error("terraspecd on prefix '{prefix}' speaks an incompatible IPC version ({detail}): use a terraspec CLI from the same release as the daemon")]
+    Incompatible {
+        /// The service prefix.
+        prefix: String,
+        /// What differed.
+        detail: String,
+    },
+}
+
+/// The process's node and the daemon's service names.
+pub struct Connection {
+    node: IpcNode,
+    names: ServiceNames,
+    timeout: Duration,
+}
+
+impl Connection {
+    /// Creates this process's node for the daemon on `prefix`; waits are bounded by `timeout`.
+    pub fn open(prefix: &str, timeout: Duration) -> Result<Self> {
+        let node = transport::create_node("terraspec-cli").context("cannot create an iceoryx2 node")?;
+        Ok(Connection { node, names: ServiceNames::new(prefix), timeout })
+    }
+
+    /// The daemon's service names.
+    pub fn names(&self) -> &ServiceNames {
+        &self.names
+    }
+
+    /// The `--timeout` bound for waits on the daemon.
+    pub fn timeout(&self) -> Duration {
+        self.timeout
+    }
+
+    /// Opens a live feed of map snapshots, their spectra and map events.
+    pub fn map_feed(&self) -> Result<MapFeed> {
+        let map = transport::map(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
+        let spectra = transport::spectra(&self.node, &self.names.spectra()).map_err(|e| self.open_error(e))?;
+        let events = transport::events(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
+        Ok(MapFeed {
+            map: map.subscriber_builder().create().map_err(port_error).context("map subscriber")?,
+            spectra: spectra.subscriber_builder().create().map_err(port_error).context("spectra subscriber")?,
+            listener: events.listener_builder().create().map_err(port_error).context("map event listener")?,
+            last_spectra: None,
+            prefix: self.names.prefix().to_string(),
+        })
+    }
+
+    /// Waits for the latest map snapshot (with spectra when the daemon publishes them).
+    pub fn latest_map(&self) -> Result<MapSnapshot> {
+        let mut feed = self.map_feed()?;
+        let mut snapshot = feed.wait_first(self.timeout)?;
+        if snapshot.spectra.is_none() {
+            let deadline = Instant::now() + SPECTRA_GRACE.min(self.timeout);
+            let spectra = poll_until(deadline, || feed.receive_spectra())?;
+            if let Some(s) = spectra {
+                snapshot.attach_spectra(&s.header, &s.values);
+            }
+        }
+        Ok(snapshot)
+    }
+
+    /// Opens a feed of the daemon's stats reports.
+    pub fn stats_feed(&self) -> Result<StatsFeed> {
+        let service = transport::stats(&self.node, &self.names.stats()).map_err(|e| self.open_error(e))?;
+        let subscriber = service.subscriber_builder().create().map_err(port_error).context("stats subscriber")?;
+        Ok(StatsFeed { subscriber, prefix: self.names.prefix().to_string() })
+    }
+
+    /// Waits for the latest stats report.
+    pub fn latest_stats(&self) -> Result<StatsSample> {
+        self.stats_within(self.timeout)?.ok_or_else(|| self.not_reachable("stats report"))
+    }
+
+    /// Waits up to `wait` for the latest stats report; `None` when none arrived.
+    pub fn stats_within(&self, wait: Duration) -> Result<Option<StatsSample>> {
+        let feed = self.stats_feed()?;
+        poll_until(Instant::now() + wait, || feed.latest())
+    }
+
+    /// Waits up to `wait` for the ground-truth grid; `None` when nobody publishes one.
+    pub fn truth(&self, wait: Duration) -> Result<Option<TruthGrid>> {
+        let service = transport::truth(&self.node, &self.names.truth()).map_err(|e| self.open_error(e))?;
+        let subscriber: Subscriber<Ipc, [TruthCell], TruthHeader> =
+            service.subscriber_builder().create().map_err(port_error).context("truth subscriber")?;
+        let grid = poll_until(Instant::now() + wait, || {
+            let sample = subscriber.receive().map_err(port_error).context("receiving truth")?;
+            Ok(sample.map(|s| TruthGrid { header: *s.user_header(), cells: s.payload().to_vec() }))
+        })?;
+        match grid {
+            Some(g) if g.header.version != IPC_VERSION => Err(self.incompatible("truth", g.header.version)),
+            other => Ok(other),
+        }
+    }
+
+    /// Sends `request` on the query service and waits for the daemon's answer.
+    pub fn query(&self, request: QueryRequest) -> Result<QueryResponse> {
+        let service = transport::query(&self.node, &self.names.query()).map_err(|e| self.open_error(e))?;
+        let client: Client<Ipc, QueryRequest, (), QueryResponse, ()> =
+            service.client_builder().create().map_err(port_error).context("query client")?;
+        let pending = client.send_copy(request).map_err(port_error).context("sending query")?;
+        let deadline = Instant::now() + self.timeout;
+        let response = poll_until(deadline, || {
+            Ok(pending.receive().map_err(port_error).context("receiving query response")?.map(|r| *r.payload()))
+        })?
+        .ok_or_else(|| self.not_reachable("query response"))?;
+        if response.version != IPC_VERSION {
+            return Err(self.incompatible("query response", response.version));
+        }
+        Ok(response)
+    }
+
+    fn not_reachable(&self, what: &'static str) -> anyhow::Error {
+        DaemonError::NotReachable { prefix: self.names.prefix().into(), what, timeout: self.timeout }.into()
+    }
+
+    fn incompatible(&self, what: &str, version: u32) -> anyhow::Error {
+        incompatible(self.names.prefix(), what, version)
+    }
+
+    /// An open failure; a type or attribute mismatch means the other side was built against
+    /// another contract, which the user fixes by matching versions, not by retrying.
+    fn open_error(&self, e: OpenError) -> anyhow::Error {
+        if e.cause.contains("Incompatible") {
+            let detail = format!("service '{}': {}", e.service, e.cause);
+            DaemonError::Incompatible { prefix: self.names.prefix().into(), detail }.into()
+        } else {
+            anyhow::Error::new(e)
+        }
+    }
+}
+
+fn incompatible(prefix: &str, what: &str, version: u32) -> anyhow::Error {
+    let detail = format!("{what} has version {version}, this CLI speaks {IPC_VERSION}");
+    DaemonError::Incompatible { prefix: prefix.into(), detail }.into()
+}
+
+/// iceoryx2's port errors, formatted with their variant names.
+fn port_error<E: Debug>(e: E) -> anyhow::Error {
+    anyhow!("{e:?}")
+}
+
+/// Calls `poll` until it yields a value or `deadline` passes.
+fn poll_until<T>(deadline: Instant, mut poll: impl FnMut() -> Result<Option<T>>) -> Result<Option<T>> {
+    loop {
+        if let Some(v) = poll()? {
+            return Ok(Some(v));
+        }
+        let now = Instant::now();
+        if now >= deadline {
+            return Ok(None);
+        }
+        sleep(POLL_PAUSE.min(deadline - now));
+    }
+}
+
+/// A live subscription to the map, its spectra and its events.
+pub struct MapFeed {
+    map: Subscriber<Ipc, [Cell], MapHeader>,
+    spectra: Subscriber<Ipc, [f32], SpectraHeader>,
+    listener: EventListener,
+    last_spectra: Option<Spectra>,
+    prefix: String,
+}
+
+impl MapFeed {
+    /// The newest snapshot received since the last call, with the newest spectra attached.
+    pub fn try_latest(&mut self) -> Result<Option<MapSnapshot>> {
+        let mut latest = None;
+        while let Some(sample) = self.map.receive().map_err(port_error).context("receiving map")? {
+            let header = sample.user_header();
+            if header.version != IPC_VERSION {
+                return Err(incompatible(&self.prefix, "map", header.version));
+            }
+            let cells = header.width as usize * header.height as usize;
+            if sample.payload().len() != cells {
+                bail!("malformed map #{}: {} cells for a {cells}-cell window", header.sequence, sample.payload().len());
+            }
+            latest = Some(MapSnapshot::from_sample(header, sample.payload()));
+        }
+        if let Some(s) = self.receive_spectra()? {
+            self.last_spectra = Some(s);
+        }
+        if let (Some(snapshot), Some(s)) = (latest.as_mut(), self.last_spectra.as_ref()) {
+            snapshot.attach_spectra(&s.header, &s.values);
+        }
+        Ok(latest)
+    }
+
+    /// Waits up to `timeout` for a map event; returns whether one arrived.
+    pub fn wait_event(&self, timeout: Duration) -> Result<bool> {
+        let count = self.listener.timed_wait(|_| {}, timeout).map_err(port_error).context("waiting for map event")?;
+        Ok(count > 0)
+    }
+
+    /// Waits up to `timeout` for the first snapshot.
+    pub fn wait_first(&mut self, timeout: Duration) -> Result<MapSnapshot> {
+        let deadline = Instant::now() + timeout;
+        poll_until(deadline, || self.try_latest())?
+            .ok_or_else(|| DaemonError::NotReachable { prefix: self.prefix.clone(), what: "map", timeout }.into())
+    }
+
+    /// The newest spectra sample, if one arrived.
+    fn receive_spectra(&self) -> Result<Option<Spectra>> {
+        let mut latest = None;
+        while let Some(sample) = self.spectra.receive().map_err(port_error).context("receiving spectra")? {
+            if sample.user_header().version != IPC_VERSION {
+                return Err(incompatible(&self.prefix, "spectra", sample.user_header().version));
+            }
+            latest = Some(Spectra { header: *sample.user_header(), values: sample.payload().to_vec() });
+        }
+        Ok(latest)
+    }
+}
+
+/// A live subscription to stats reports.
+pub struct StatsFeed {
+    subscriber: Subscriber<Ipc, StatsSample, ()>,
+    prefix: String,
+}
+
+impl StatsFeed {
+    /// The newest report received since the last call.
+    pub fn latest(&self) -> Result<Option<StatsSample>> {
+        let mut latest = None;
+        while let Some(sample) = self.subscriber.receive().map_err(port_error).context("receiving stats")? {
+            if sample.payload().version != IPC_VERSION {
+                return Err(incompatible(&self.prefix, "stats", sample.payload().version));
+            }
+            latest = Some(*sample.payload());
+        }
+        Ok(latest)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::thread;
+
+    use terraspec_ipc::query::QueryStatus;
+
+    use super::*;
+
+    /// A service prefix no other test or daemon uses.
+    fn prefix(test: &str) -> String {
+        format!("terraspec-clitest-{}-{test}", std::process::id())
+    }
+
+    fn daemon_error(e: anyhow::Error) -> DaemonError {
+        e.downcast::<DaemonError>().expect("a DaemonError")
+    }
+
+    /// A fake daemon thread publishing `map` and its spectra once, then refreshing its
+    /// connections (which hands history to late subscribers, as the daemon's cycle does)
+    /// until the returned sender is dropped.
+    fn fake_daemon(prefix: &str, map: MapSnapshot) -> (std::sync::mpsc::Sender<()>, thread::JoinHandle<()>) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let names = ServiceNames::new(prefix);
+        let (stop_tx, stop) = std::sync::mpsc::channel::<()>();
+        let handle = thread::spawn(move || {
+            let node = transport::create_node("fake-daemon").unwrap();
+            let service = transport::map(&node, &names.map()).unwrap();
+            let publisher = service.publisher_builder().initial_max_slice_len(map.cells.len()).create().unwrap();
+            let mut sample = publisher.loan_slice(map.cells.len()).unwrap();
+            *sample.user_header_mut() = map.header;
+            sample.payload_mut().copy_from_slice(&map.cells);
+            sample.send().unwrap();
+            let spectra = map.spectra.as_ref().unwrap();
+            let s_service = transport::spectra(&node, &names.spectra()).unwrap();
+            let s_publisher =
+                s_service.publisher_builder().initial_max_slice_len(spectra.values.len()).create().unwrap();
+            let mut s_sample = s_publisher.loan_slice(spectra.values.len()).unwrap();
+            *s_sample.user_header_mut() = spectra.header;
+            s_sample.payload_mut().copy_from_slice(&spectra.values);
+            s_sample.send().unwrap();
+            while stop.recv_timeout(POLL_PAUSE) == Err(std::sync::mpsc::RecvTimeoutError::Timeout) {
+                publisher.update_connections().unwrap();
+                s_publisher.update_connections().unwrap();
+            }
+        });
+        (stop_tx, handle)
+    }
+
+    #[test]
+    fn no_daemon_is_a_bounded_not_reachable_error() {
+        let conn = Connection::open(&prefix("absent"), Duration::from_millis(100)).unwrap();
+        let started = Instant::now();
+        match daemon_error(conn.latest_map().unwrap_err()) {
+            DaemonError::NotReachable { what, .. } => assert_eq!(what, "map"),
+            other => panic!("{other}"),
+        }
+        assert!(started.elapsed() < Duration::from_secs(5), "the wait is not bounded");
+        let err = daemon_error(conn.query(QueryRequest::world(0.0, 0.0)).unwrap_err()).to_string();
+        assert!(err.contains("no query response within 100ms"), "{err}");
+        assert!(conn.truth(Duration::from_millis(20)).unwrap().is_none());
+    }
+
+    #[test]
+    fn latest_map_returns_the_published_snapshot_with_spectra() {
+        let p = prefix("map");
+        let expected = MapSnapshot::synthetic(6, 4, &["asphalt", "grass"], 3);
+        let (stop, daemon) = fake_daemon(&p, expected.clone());
+        let got = Connection::open(&p, Duration::from_secs(5)).unwrap().latest_map();
+        drop(stop);
+        daemon.join().unwrap();
+        assert_eq!(got.unwrap(), expected);
+    }
+
+    #[test]
+    fn another_ipc_version_is_reported_as_incompatible() {
+        let p = prefix("version");
+        let mut map = MapSnapshot::synthetic(2, 2, &["a"], 1);
+        map.header.version = IPC_VERSION + 1;
+        let (stop, daemon) = fake_daemon(&p, map);
+        let got = Connection::open(&p, Duration::from_secs(5)).unwrap().latest_map();
+        drop(stop);
+        daemon.join().unwrap();
+        assert!(matches!(daemon_error(got.unwrap_err()), DaemonError::Incompatible { .. }));
+    }
+
+    #[test]
+    fn query_is_answered_by_a_server_in_another_thread() {
+        let p = prefix("query");
+        let names = ServiceNames::new(&p);
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let server = thread::spawn(move || {
+            let node = transport::create_node("fake-daemon").unwrap();
+            let service = transport::query(&node, &names.query()).unwrap();
+            let server = service.server_builder().create().unwrap();
+            ready_tx.send(()).unwrap();
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while Instant::now() < deadline {
+                if let Some(active) = server.receive().unwrap() {
+                    let req = *active.payload();
+                    let status = QueryStatus::Ok as u32;
+                    active
+                        .send_copy(QueryResponse { status, centre_x: req.x, centre_y: req.y, ..Default::default() })
+                        .unwrap();
+                    return true;
+                }
+                sleep(POLL_PAUSE);
+            }
+            false
+        });
+        ready.recv_timeout(Duration::from_secs(5)).expect("the server started");
+        let conn = Connection::open(&p, Duration::from_secs(5)).unwrap();
+        let response = conn.query(QueryRequest::world(1.5, -2.5)).unwrap();
+        assert!(server.join().unwrap(), "the server saw no request");
+        assert_eq!((response.centre_x, response.centre_y), (1.5, -2.5));
+    }
+}

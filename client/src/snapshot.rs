@@ -1,0 +1,248 @@
+//! Owned copies of what the daemon publishes (map, spectra, truth), so every view and score
+//! works on plain data and is testable without a daemon.
+
+use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader, NO_CLASS};
+use terraspec_ipc::truth::{TruthCell, TruthHeader};
+use terraspec_ipc::{MAX_BANDS, MAX_CLASSES};
+
+/// Per-cell fused spectra of one snapshot.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Spectra {
+    /// The spectra header (band count and wavelengths).
+    pub header: SpectraHeader,
+    /// `band_count` values per cell, cell-major.
+    pub values: Vec<f32>,
+}
+
+impl Spectra {
+    /// Band centres (nm) in use.
+    pub fn wavelengths(&self) -> &[f32] {
+        &self.header.wavelengths_nm[..(self.header.band_count as usize).min(MAX_BANDS)]
+    }
+
+    /// The band whose centre is nearest to `nm`, with that centre.
+    pub fn nearest_band(&self, nm: f32) -> Option<(usize, f32)> {
+        let dist = |w: f32| (w - nm).abs();
+        self.wavelengths().iter().copied().enumerate().min_by(|a, b| dist(a.1).total_cmp(&dist(b.1)))
+    }
+
+    /// Reflectance of `band` at cell `index`.
+    pub fn value(&self, index: usize, band: usize) -> Option<f32> {
+        let bands = self.header.band_count as usize;
+        (band < bands).then(|| self.values.get(index * bands + band).copied()).flatten()
+    }
+}
+
+/// The latest map: header, cells and (when published for the same cells) spectra.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapSnapshot {
+    /// The map header.
+    pub header: MapHeader,
+    /// `width × height` cells, row-major from the lower-left corner.
+    pub cells: Vec<Cell>,
+    /// Spectra, when a matching spectra sample was received.
+    pub spectra: Option<Spectra>,
+}
+
+impl MapSnapshot {
+    /// Copies a received map sample.
+    pub fn from_sample(header: &MapHeader, cells: &[Cell]) -> Self {
+        MapSnapshot { header: *header, cells: cells.to_vec(), spectra: None }
+    }
+
+    /// Attaches spectra when they describe the same number of cells (they may lag the map by
+    /// a cycle, which is fine for display; a different window size is not).
+    pub fn attach_spectra(&mut self, header: &SpectraHeader, values: &[f32]) {
+        let bands = header.band_count as usize;
+        if header.cell_count as usize == self.cells.len() && values.len() >= bands * self.cells.len() {
+            self.spectra = Some(Spectra { header: *header, values: values.to_vec() });
+        }
+    }
+
+    /// Class names in class-id order.
+    pub fn class_names(&self) -> Vec<String> {
+        (0..self.class_count()).map(|i| self.header.class_name(i).to_string()).collect()
+    }
+
+    /// Classes in use.
+    pub fn class_count(&self) -> usize {
+        (self.header.class_count as usize).min(MAX_CLASSES)
+    }
+
+    /// Map-frame extent `(x0, x1, y0, y1)` of the window (m).
+    pub fn extent(&self) -> (f64, f64, f64, f64) {
+        let h = &self.header;
+        let res = f64::from(h.resolution);
+        (h.origin_x, h.origin_x + f64::from(h.width) * res, h.origin_y, h.origin_y + f64::from(h.height) * res)
+    }
+
+    /// Cells of the window observed at least once.
+    pub fn observed_count(&self) -> usize {
+        self.cells.iter().filter(|c| c.is_observed()).count()
+    }
+
+    /// Seconds from `stamp_ns` to the map stamp; `None` when `stamp_ns` is 0 (never).
+    pub fn age_s(&self, stamp_ns: u64) -> Option<f64> {
+        (stamp_ns != 0).then(|| self.header.stamp_ns.saturating_sub(stamp_ns) as f64 * 1e-9)
+    }
+
+    /// A deterministic map for tests: vertical stripes of each class, friction rising with
+    /// `y`, the left-most column unobserved, the robot at the centre heading +x, and
+    /// `bands` spectral bands from 400 nm in 50 nm steps.
+    #[cfg(test)]
+    pub fn synthetic(width: u32, height: u32, class_names: &[&str], bands: usize) -> Self {
+        let mut header = MapHeader {
+            class_count: class_names.len().min(MAX_CLASSES) as u32,
+            sequence: 7,
+            stamp_ns: 10_000_000_000,
+            origin_x: -f64::from(width) * 0.125,
+            origin_y: -f64::from(height) * 0.125,
+            resolution: 0.25,
+            width,
+            height,
+            band_count: bands as u32,
+            cell_count: width * height,
+            ..Default::default()
+        };
+        for (slot, name) in header.class_names.iter_mut().zip(class_names) {
+            *slot = terraspec_ipc::encode_name(name);
+        }
+        let classes = header.class_count.max(1) as usize;
+        let cells = (0..width * height).map(|i| synthetic_cell(i % width, i / width, width, height, classes)).collect();
+        let mut snapshot = MapSnapshot { header, cells, spectra: None };
+        let mut spectra = SpectraHeader { band_count: bands as u32, cell_count: width * height, ..Default::default() };
+        for (b, w) in spectra.wavelengths_nm.iter_mut().take(bands).enumerate() {
+            *w = 400.0 + 50.0 * b as f32;
+        }
+        let values: Vec<f32> = snapshot
+            .cells
+            .iter()
+            .flat_map(|c| (0..bands).map(move |b| c.friction_mean * (b + 1) as f32 / bands as f32))
+            .collect();
+        snapshot.attach_spectra(&spectra, &values);
+        snapshot
+    }
+}
+
+/// One cell of [`MapSnapshot::synthetic`].
+#[cfg(test)]
+fn synthetic_cell(col: u32, row: u32, width: u32, height: u32, classes: usize) -> Cell {
+    if col == 0 {
+        return Cell::UNOBSERVED;
+    }
+    let class = (col as usize * classes / width as usize).min(classes - 1);
+    let mut cell = Cell { class_id: class as u8, flags: terraspec_ipc::map::cell_flags::OBSERVED, ..Cell::UNOBSERVED };
+    cell.class_probs[class] = 0.7;
+    cell.class_probs[(class + 1) % classes] += 0.3;
+    cell.confidence = 0.7;
+    cell.friction_mean = (row as f32 + 0.5) / height as f32;
+    cell.friction_std = 0.05;
+    cell.novelty = col as f32 / width as f32 * 0.2;
+    cell.observations = row + 1;
+    cell.last_observed_ns = 10_000_000_000u64.saturating_sub(u64::from(col) * 10_000_000);
+    cell
+}
+
+/// An owned ground-truth grid from `<prefix>/truth`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TruthGrid {
+    /// The truth header.
+    pub header: TruthHeader,
+    /// `width × height` truth cells, row-major from the lower-left corner.
+    pub cells: Vec<TruthCell>,
+}
+
+/// How well a map matches the truth over its observed, classified cells.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Score {
+    /// Fraction of scored cells whose class matches the truth (NaN when none were scored).
+    pub class_accuracy: f64,
+    /// Mean absolute friction error over scored cells (NaN when none were scored).
+    pub friction_mae: f64,
+    /// Observed map cells whose centre falls inside the truth grid.
+    pub cells_scored: usize,
+}
+
+/// Compares each observed map cell with the truth cell at its centre.
+pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
+    let (mut scored, mut correct, mut abs_err) = (0usize, 0usize, 0f64);
+    for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
+        let (x, y) = map.header.cell_centre(i);
+        let Some(t) = truth.header.cell_index(x, y).and_then(|j| truth.cells.get(j)) else { continue };
+        scored += 1;
+        correct += usize::from(cell.class_id != NO_CLASS && cell.class_id == t.class_id);
+        abs_err += f64::from((cell.friction_mean - t.friction).abs());
+    }
+    let n = scored as f64;
+    let ratio = |v: f64| if scored == 0 { f64::NAN } else { v / n };
+    Score { class_accuracy: ratio(correct as f64), friction_mae: ratio(abs_err), cells_scored: scored }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn truth_like(map: &MapSnapshot) -> TruthGrid {
+        let h = &map.header;
+        let header = TruthHeader {
+            resolution: h.resolution,
+            origin_x: h.origin_x,
+            origin_y: h.origin_y,
+            width: h.width,
+            height: h.height,
+            ..Default::default()
+        };
+        let cells = map.cells.iter().map(|c| TruthCell {
+            class_id: c.class_id,
+            friction: c.friction_mean,
+            ..Default::default()
+        });
+        TruthGrid { header, cells: cells.collect() }
+    }
+
+    #[test]
+    fn score_map_is_perfect_against_its_own_truth() {
+        let map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let score = score_map(&map, &truth_like(&map));
+        assert_eq!(score.cells_scored, 7 * 4, "the unobserved column is not scored");
+        assert_eq!(score.class_accuracy, 1.0);
+        assert_eq!(score.friction_mae, 0.0);
+    }
+
+    #[test]
+    fn score_map_counts_wrong_classes_and_friction_error() {
+        let map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let mut truth = truth_like(&map);
+        for t in truth.cells.iter_mut().step_by(2) {
+            t.class_id = 9;
+            t.friction += 0.5;
+        }
+        let score = score_map(&map, &truth);
+        // Even indices (even columns, as the width is even) are wrong: of the 28 observed
+        // cells, 12 sit on columns 2, 4 and 6.
+        assert_eq!(score.cells_scored, 28);
+        assert!((score.class_accuracy - 16.0 / 28.0).abs() < 1e-9);
+        assert!((score.friction_mae - 0.5 * 12.0 / 28.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn score_map_skips_cells_outside_the_truth_and_reports_nan_when_empty() {
+        let map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let mut truth = truth_like(&map);
+        truth.header.origin_x += 100.0;
+        let score = score_map(&map, &truth);
+        assert_eq!(score.cells_scored, 0);
+        assert!(score.class_accuracy.is_nan() && score.friction_mae.is_nan());
+    }
+
+    #[test]
+    fn nearest_band_and_values() {
+        let map = MapSnapshot::synthetic(4, 2, &["a"], 5);
+        let spectra = map.spectra.as_ref().expect("synthetic spectra");
+        assert_eq!(spectra.nearest_band(530.0), Some((3, 550.0)));
+        assert_eq!(spectra.nearest_band(10.0), Some((0, 400.0)));
+        let last = spectra.value(5, 4).unwrap();
+        assert!((last - map.cells[5].friction_mean).abs() < 1e-6);
+        assert_eq!(spectra.value(5, 5), None);
+    }
+}
