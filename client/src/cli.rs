@@ -46,6 +46,108 @@ pub enum Command {
     Spectrum(SpectrumArgs),
     /// Print the daemon's counters, latencies and (with ground truth) the map's accuracy.
     Stats(StatsArgs),
+    /// Publish camera frames and poses: a synthetic robot, or image files.
+    Camera(CameraArgs),
+    /// Run the whole system: terraspecd, the synthetic robot with rain, a live view and a scored summary.
+    Demo(DemoArgs),
+}
+
+/// `terraspec camera`.
+#[derive(Debug, Args)]
+pub struct CameraArgs {
+    /// Which camera.
+    #[command(subcommand)]
+    pub source: CameraSource,
+}
+
+/// Frame sources.
+#[derive(Debug, Subcommand)]
+pub enum CameraSource {
+    /// Drive a synthetic robot through a world of asset tiles and publish its frames,
+    /// poses and the ground truth (on <prefix>/truth).
+    Synthetic(SyntheticArgs),
+    /// Publish PNG/JPEG files of a folder as frames, in name order.
+    Images(ImagesArgs),
+}
+
+/// `terraspec camera synthetic`.
+#[derive(Debug, Args)]
+pub struct SyntheticArgs {
+    /// Frames per second.
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
+    /// Stop after this long (default: until Ctrl-C).
+    #[arg(long, value_parser = parse_duration)]
+    pub duration: Option<Duration>,
+    /// Start the rain this long after the start: the east half of the world turns wet.
+    #[arg(long, value_parser = parse_duration)]
+    pub rain_at: Option<Duration>,
+    /// World and noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Driving speed (m/s).
+    #[arg(long, default_value_t = 1.5)]
+    pub speed: f64,
+    /// Folder with manifest.json and the tiles (default: the shipped assets/).
+    #[arg(long)]
+    pub assets: Option<PathBuf>,
+    /// terraspecd config giving the camera, its mount and the map resolution.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+/// `terraspec camera images`.
+#[derive(Debug, Args)]
+pub struct ImagesArgs {
+    /// Folder of PNG/JPEG files (all of one size).
+    pub dir: PathBuf,
+    /// Frames per second.
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
+    /// CSV of `file,x,y,yaw` base poses per image (default: the origin).
+    #[arg(long)]
+    pub poses: Option<PathBuf>,
+    /// Camera name (frames go to <prefix>/camera/<name>/frames).
+    #[arg(long, default_value = "front")]
+    pub camera: String,
+}
+
+/// `terraspec demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// How long the robot drives.
+    #[arg(long, default_value = "60s", value_parser = parse_duration)]
+    pub duration: Duration,
+    /// Print a line of stats per second instead of the live view.
+    #[arg(long)]
+    pub headless: bool,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// When the rain starts (default: half-way).
+    #[arg(long, value_parser = parse_duration)]
+    pub rain_at: Option<Duration>,
+    /// Frames per second of the synthetic camera.
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
+    /// Driving speed (m/s).
+    #[arg(long, default_value_t = 1.5)]
+    pub speed: f64,
+    /// World and noise seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Model to run (default: the shipped models/terraspec-rsnet-cell.onnx).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// terraspecd config (default: the embedded default config).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Asset folder of the synthetic world.
+    #[arg(long)]
+    pub assets: Option<PathBuf>,
+    /// Where to write the class map PNG (a friction PNG goes beside it).
+    #[arg(long, default_value = "demo-map.png")]
+    pub output: PathBuf,
 }
 
 /// `terraspec query`.

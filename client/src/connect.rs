@@ -124,19 +124,17 @@ impl Connection {
         poll_until(Instant::now() + wait, || feed.latest())
     }
 
+    /// A live subscription to the ground truth of a synthetic world.
+    pub fn truth_feed(&self) -> Result<TruthFeed> {
+        let service = transport::truth(&self.node, &self.names.truth()).map_err(|e| self.open_error(e))?;
+        let subscriber = service.subscriber_builder().create().map_err(port_error).context("truth subscriber")?;
+        Ok(TruthFeed { subscriber, prefix: self.names.prefix().to_string() })
+    }
+
     /// Waits up to `wait` for the ground-truth grid; `None` when nobody publishes one.
     pub fn truth(&self, wait: Duration) -> Result<Option<TruthGrid>> {
-        let service = transport::truth(&self.node, &self.names.truth()).map_err(|e| self.open_error(e))?;
-        let subscriber: Subscriber<Ipc, [TruthCell], TruthHeader> =
-            service.subscriber_builder().create().map_err(port_error).context("truth subscriber")?;
-        let grid = poll_until(Instant::now() + wait, || {
-            let sample = subscriber.receive().map_err(port_error).context("receiving truth")?;
-            Ok(sample.map(|s| TruthGrid { header: *s.user_header(), cells: s.payload().to_vec() }))
-        })?;
-        match grid {
-            Some(g) if g.header.version != IPC_VERSION => Err(self.incompatible("truth", g.header.version)),
-            other => Ok(other),
-        }
+        let feed = self.truth_feed()?;
+        poll_until(Instant::now() + wait, || feed.latest())
     }
 
     /// Sends `request` on the query service and waits for the daemon's answer.
@@ -254,6 +252,26 @@ impl MapFeed {
                 return Err(incompatible(&self.prefix, "spectra", sample.user_header().version));
             }
             latest = Some(Spectra { header: *sample.user_header(), values: sample.payload().to_vec() });
+        }
+        Ok(latest)
+    }
+}
+
+/// A live subscription to the ground truth.
+pub struct TruthFeed {
+    subscriber: Subscriber<Ipc, [TruthCell], TruthHeader>,
+    prefix: String,
+}
+
+impl TruthFeed {
+    /// The newest truth grid received since the last call.
+    pub fn latest(&self) -> Result<Option<TruthGrid>> {
+        let mut latest = None;
+        while let Some(s) = self.subscriber.receive().map_err(port_error).context("receiving truth")? {
+            if s.user_header().version != IPC_VERSION {
+                return Err(incompatible(&self.prefix, "truth", s.user_header().version));
+            }
+            latest = Some(TruthGrid { header: *s.user_header(), cells: s.payload().to_vec() });
         }
         Ok(latest)
     }

@@ -8,6 +8,7 @@ mod commands;
 mod connect;
 mod palette;
 mod snapshot;
+mod synthetic;
 
 use std::process::ExitCode;
 

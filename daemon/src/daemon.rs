@@ -80,7 +80,8 @@ impl Daemon {
         let _ = node.try_cleanup_dead_nodes();
         let mount = mount_transform(&raw.camera);
         let limits = FrameLimits { max_dimension: raw.intake.max_dimension, max_bytes: raw.intake.max_frame_bytes };
-        let intake = Intake::open(&node, &names, &raw.service.camera, limits, mount, raw.intake.pose_max_gap_ms * 1_000_000)?;
+        let intake =
+            Intake::open(&node, &names, &raw.service.camera, limits, mount, raw.intake.pose_max_gap_ms * 1_000_000)?;
         let mut map = TerrainMap::new(&raw.map, info.bands());
         let publisher = MapPublisher::open(&node, &names, map.window().len(), &info)?;
         let queries = QueryServer::open(&node, &names)?;
@@ -137,8 +138,11 @@ impl Daemon {
     /// One pass: queries, at most one frame, periodic stats and snapshots.
     pub fn cycle(&mut self) {
         self.queries.serve(&self.map, self.stale_after_ns, &self.params);
+        self.publisher.update_connections();
         let intake_start = Instant::now();
-        let frame = self.intake.newest_frame(|reason, header| log_rejection(&mut self.last_reject_log, reason, header, &self.config));
+        let frame = self
+            .intake
+            .newest_frame(|reason, header| log_rejection(&mut self.last_reject_log, reason, header, &self.config));
         match frame {
             Some(frame) => {
                 self.stats.record(Stage::Intake, micros(intake_start));
@@ -288,9 +292,9 @@ impl Daemon {
         }
     }
 
-    /// The current map (for tests and tools embedding the daemon).
-    pub fn map(&self) -> &TerrainMap {
-        &self.map
+    /// The model's class names, in map order.
+    pub fn classes(&self) -> &[String] {
+        &self.engine.info().classes
     }
 }
 
@@ -314,8 +318,13 @@ fn log_rejection(last: &mut Option<Instant>, reason: FrameRejection, header: &Fr
     let period = Duration::from_millis(config.raw.intake.log_interval_ms);
     if last.is_none_or(|t| t.elapsed() >= period) {
         *last = Some(Instant::now());
-        tracing::warn!(reason = reason.name(), sequence = header.sequence, width = header.width, height = header.height,
-            "frame rejected (further rejections are counted, logged at most once per period)");
+        tracing::warn!(
+            reason = reason.name(),
+            sequence = header.sequence,
+            width = header.width,
+            height = header.height,
+            "frame rejected (further rejections are counted, logged at most once per period)"
+        );
     } else {
         tracing::debug!(reason = reason.name(), sequence = header.sequence, "frame rejected");
     }

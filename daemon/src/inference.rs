@@ -9,8 +9,8 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
-use ort::session::builder::GraphOptimizationLevel;
 use ort::environment::Environment;
+use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::TensorRef;
 
@@ -92,8 +92,9 @@ fn open_session(env: &Environment, cfg: &RawInference, threads: usize, path: &Pa
     let builder = Session::builder(env).map_err(|e| fault(e.to_string()))?;
     let builder = builder.with_intra_threads(threads).map_err(|e| fault(e.to_string()))?;
     let builder = builder.with_inter_threads(1).map_err(|e| fault(e.to_string()))?;
-    let mut builder =
-        builder.with_optimization_level(optimization_level(cfg.optimization_level)).map_err(|e| fault(e.to_string()))?;
+    let mut builder = builder
+        .with_optimization_level(optimization_level(cfg.optimization_level))
+        .map_err(|e| fault(e.to_string()))?;
     builder = crate::providers::register(builder, &cfg.provider).map_err(|e| fault(e.to_string()))?;
     builder.commit_from_file(path).map_err(|e| fault(format!("ONNX Runtime cannot load it: {e}")))
 }
@@ -157,7 +158,10 @@ impl InferenceEngine {
                         scope.spawn(move || run_one(session, input, [rows, h, w], [spectrum, logits, friction]))
                     })
                     .collect();
-                handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err("inference thread panicked".into()))).collect()
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_else(|_| Err("inference thread panicked".into())))
+                    .collect()
             });
             results.into_iter().collect::<Result<(), String>>().map_err(EngineError::Run)?;
         }

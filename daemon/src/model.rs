@@ -61,7 +61,8 @@ pub struct ModelError {
 
 /// Hashes the model file into its id.
 pub fn model_id(path: &Path) -> Result<[u8; 16], ModelError> {
-    let bytes = std::fs::read(path).map_err(|e| ModelError { path: path.into(), fault: format!("cannot read: {e}") })?;
+    let bytes =
+        std::fs::read(path).map_err(|e| ModelError { path: path.into(), fault: format!("cannot read: {e}") })?;
     let digest = Sha256::digest(&bytes);
     let mut id = [0u8; 16];
     id.copy_from_slice(&digest[..16]);
@@ -75,9 +76,12 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
     let get = |key: &str| meta.custom(key).ok_or_else(|| fault(format!("metadata `{key}` is missing")));
     let contract = get("terraspec.contract")?;
     if contract != CONTRACT_VERSION {
-        return Err(fault(format!("metadata `terraspec.contract` is {contract:?}, this daemon speaks {CONTRACT_VERSION:?}")));
+        return Err(fault(format!(
+            "metadata `terraspec.contract` is {contract:?}, this daemon speaks {CONTRACT_VERSION:?}"
+        )));
     }
-    let wavelengths_nm: Vec<f32> = parse_json(&get("terraspec.wavelengths_nm")?, "terraspec.wavelengths_nm").map_err(fault)?;
+    let wavelengths_nm: Vec<f32> =
+        parse_json(&get("terraspec.wavelengths_nm")?, "terraspec.wavelengths_nm").map_err(fault)?;
     let classes: Vec<String> = parse_json(&get("terraspec.classes")?, "terraspec.classes").map_err(fault)?;
     let prototypes: Vec<Vec<f32>> =
         parse_json(&get("terraspec.class_prototypes")?, "terraspec.class_prototypes").map_err(fault)?;
@@ -151,11 +155,8 @@ fn check_input(session: &Session, info: &ModelInfo) -> Result<(), String> {
 fn check_outputs(session: &Session, info: &ModelInfo) -> Result<(), String> {
     let expected = [("spectrum", info.bands()), ("class_logits", info.class_count()), ("friction", 2)];
     for (name, width) in expected {
-        let outlet = session
-            .outputs()
-            .iter()
-            .find(|o| o.name() == name)
-            .ok_or_else(|| format!("output `{name}` is missing"))?;
+        let outlet =
+            session.outputs().iter().find(|o| o.name() == name).ok_or_else(|| format!("output `{name}` is missing"))?;
         let (ty, shape) = tensor_of(outlet.dtype(), &format!("output `{name}`"))?;
         if ty != TensorElementType::Float32 {
             return Err(format!("output `{name}` must be float32, found {ty:?}"));

@@ -49,7 +49,8 @@ fn sample(frame: &[u8], g: &FrameGeometry, rgb: [usize; 3], bpp: usize, p: [f64;
     let (x1, y1) = ((x0 + 1).min(g.width - 1), (y0 + 1).min(g.height - 1));
     let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
     let weights = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
-    let offsets = [y0 * g.stride + x0 * bpp, y0 * g.stride + x1 * bpp, y1 * g.stride + x0 * bpp, y1 * g.stride + x1 * bpp];
+    let offsets =
+        [y0 * g.stride + x0 * bpp, y0 * g.stride + x1 * bpp, y1 * g.stride + x0 * bpp, y1 * g.stride + x1 * bpp];
     for (w, o) in weights.into_iter().zip(offsets) {
         for (a, c) in acc.iter_mut().zip(rgb) {
             *a += w * f32::from(frame[o + c]);
@@ -90,12 +91,17 @@ mod tests {
     use crate::geometry::{mount_transform, Camera, FlatGround, Ground, Rigid};
     use crate::projection::Projector;
     use crate::window::Window;
-    use terraspec_ipc::frame::{Pose, PixelFormat};
+    use terraspec_ipc::frame::{PixelFormat, Pose};
 
     const RES: f64 = 0.25;
 
     /// Renders the ground through the camera: each pixel's colour is `texture(x, y)`.
-    fn render(cam: &Camera, cam_in_map: &Rigid, texture: impl Fn(f64, f64) -> [u8; 3], format: PixelFormat) -> (Vec<u8>, FrameGeometry) {
+    fn render(
+        cam: &Camera,
+        cam_in_map: &Rigid,
+        texture: impl Fn(f64, f64) -> [u8; 3],
+        format: PixelFormat,
+    ) -> (Vec<u8>, FrameGeometry) {
         let (w, h) = (cam.width as usize, cam.height as usize);
         let bpp = format.bytes_per_pixel();
         let stride = w * bpp + 8;
@@ -136,7 +142,11 @@ mod tests {
         let (cam, t, projector, window) = setup();
         let checker = |x: f64, y: f64| {
             let odd = ((x / RES).floor() as i64 + (y / RES).floor() as i64).rem_euclid(2) == 1;
-            if odd { [230, 40, 40] } else { [20, 20, 200] }
+            if odd {
+                [230, 40, 40]
+            } else {
+                [20, 20, 200]
+            }
         };
         let (img, g) = render(&cam, &t, checker, PixelFormat::Bgra8);
         let cells = visible(&projector, &t, &window);
@@ -147,7 +157,9 @@ mod tests {
             let want = if (c.cell.0 + c.cell.1).rem_euclid(2) == 1 { [230, 40, 40] } else { [20, 20, 200] };
             // Away from the edge by 2.5 image pixels (bilinear taps plus supersampling), the patch must be the cell's own colour.
             let q = &c.quad;
-            let side = (0..4).map(|k| (q[k][0] - q[(k + 1) % 4][0]).hypot(q[k][1] - q[(k + 1) % 4][1])).fold(f64::MAX, f64::min);
+            let side = (0..4)
+                .map(|k| (q[k][0] - q[(k + 1) % 4][0]).hypot(q[k][1] - q[(k + 1) % 4][1]))
+                .fold(f64::MAX, f64::min);
             let margin = (2.5 * 48.0 / side).ceil() as usize + 1;
             for i in margin..48 - margin {
                 for j in margin..48 - margin {

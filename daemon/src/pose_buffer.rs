@@ -65,7 +65,15 @@ fn interpolate(a: &Pose, b: &Pose, s: f64) -> Pose {
     let sign = if dot < 0.0 { -1.0 } else { 1.0 };
     let q = [lerp(a.qx, sign * b.qx), lerp(a.qy, sign * b.qy), lerp(a.qz, sign * b.qz), lerp(a.qw, sign * b.qw)];
     let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    Pose { x: lerp(a.x, b.x), y: lerp(a.y, b.y), z: lerp(a.z, b.z), qx: q[0] / n, qy: q[1] / n, qz: q[2] / n, qw: q[3] / n }
+    Pose {
+        x: lerp(a.x, b.x),
+        y: lerp(a.y, b.y),
+        z: lerp(a.z, b.z),
+        qx: q[0] / n,
+        qy: q[1] / n,
+        qz: q[2] / n,
+        qw: q[3] / n,
+    }
 }
 
 #[cfg(test)]

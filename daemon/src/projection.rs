@@ -51,7 +51,8 @@ impl Projector {
         let map_to_cam = cam_in_map.inverse();
         let eye = cam_in_map.t;
         let reach = self.limits.max_range_m;
-        let (lo, hi) = (window.world_cell(eye[0] - reach, eye[1] - reach), window.world_cell(eye[0] + reach, eye[1] + reach));
+        let (lo, hi) =
+            (window.world_cell(eye[0] - reach, eye[1] - reach), window.world_cell(eye[0] + reach, eye[1] + reach));
         let (o, w, h) = (window.origin(), window.width() as i64, window.height() as i64);
         for gy in lo.1.max(o.1)..=hi.1.min(o.1 + h - 1) {
             for gx in lo.0.max(o.0)..=hi.0.min(o.0 + w - 1) {
@@ -85,7 +86,8 @@ impl Projector {
         let b = self.limits.border_px;
         for (q, (x, y)) in quad.iter_mut().zip(corners) {
             *q = self.camera.project(map_to_cam.apply(ground.point(x, y)))?;
-            let inside = q[0] >= b && q[1] >= b && q[0] <= self.camera.width - 1.0 - b && q[1] <= self.camera.height - 1.0 - b;
+            let inside =
+                q[0] >= b && q[1] >= b && q[0] <= self.camera.width - 1.0 - b && q[1] <= self.camera.height - 1.0 - b;
             if !inside {
                 return None;
             }

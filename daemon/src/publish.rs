@@ -3,6 +3,7 @@
 //! open this path allocates nothing (a test with a counting allocator checks it).
 
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::services::ServiceNames;
@@ -45,7 +46,9 @@ pub struct MapPublisher {
 impl MapPublisher {
     /// Opens the output services for a map of `cells` cells and the model's classes and bands.
     pub fn open(node: &IpcNode, names: &ServiceNames, cells: usize, model: &ModelInfo) -> Result<Self, OpenError> {
-        let fail = |service: String| move |e: &dyn std::fmt::Debug| OpenError { service: service.clone(), cause: format!("{e:?}") };
+        let fail = |service: String| {
+            move |e: &dyn std::fmt::Debug| OpenError { service: service.clone(), cause: format!("{e:?}") }
+        };
         let map_service = transport::map(node, &names.map())?;
         let spectra_service = transport::spectra(node, &names.spectra())?;
         let updates_service = transport::updates(node, &names.updates())?;
@@ -87,7 +90,12 @@ impl MapPublisher {
 
     /// Publishes the snapshot, spectra and changed cells of `map` with sequence
     /// `map.sequence`, then notifies the map event.
-    pub fn publish(&mut self, map: &TerrainMap, stale_after_ns: u64, params: &FusionParams) -> Result<(), PublishError> {
+    pub fn publish(
+        &mut self,
+        map: &TerrainMap,
+        stale_after_ns: u64,
+        params: &FusionParams,
+    ) -> Result<(), PublishError> {
         let w = map.window();
         let (ox, oy) = w.origin_m();
         let h = &mut self.header;
@@ -104,7 +112,8 @@ impl MapPublisher {
         // SAFETY: write_cells initialised every element of the payload.
         unsafe { sample.assume_init() }.send().map_err(|e| publish_error("map")(&e))?;
 
-        let mut sample = self.spectra.loan_slice_uninit(w.len() * map.bands()).map_err(|e| publish_error("spectra")(&e))?;
+        let mut sample =
+            self.spectra.loan_slice_uninit(w.len() * map.bands()).map_err(|e| publish_error("spectra")(&e))?;
         self.spectra_header.sequence = map.sequence;
         self.spectra_header.cell_count = w.len() as u32;
         *sample.user_header_mut() = self.spectra_header;
@@ -121,6 +130,21 @@ impl MapPublisher {
 
         self.notifier.notify().map_err(|e| publish_error("map event")(&e))?;
         Ok(())
+    }
+
+    /// Connects subscribers that appeared since the last send, so a planner that starts
+    /// while the daemon is idle still receives the latest map at once (iceoryx2 delivers
+    /// history only when the publisher updates its connections).
+    pub fn update_connections(&self) {
+        let results = [
+            self.map.update_connections(),
+            self.spectra.update_connections(),
+            self.updates.update_connections(),
+            self.stats.update_connections(),
+        ];
+        for e in results.into_iter().filter_map(Result::err) {
+            tracing::debug!(error = ?e, "connection update failed; retried next cycle");
+        }
     }
 
     /// Publishes one stats report.

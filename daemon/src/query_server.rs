@@ -50,7 +50,9 @@ pub fn answer(req: &QueryRequest, map: &TerrainMap, stale_after_ns: u64, params:
     let mut resp = QueryResponse { map_sequence: map.sequence, ..QueryResponse::default() };
     let w = map.window();
     let cell = match (req.version == IPC_VERSION, req.kind) {
-        (true, k) if k == QueryKind::World as u32 && req.x.is_finite() && req.y.is_finite() => Some(w.world_cell(req.x, req.y)),
+        (true, k) if k == QueryKind::World as u32 && req.x.is_finite() && req.y.is_finite() => {
+            Some(w.world_cell(req.x, req.y))
+        }
         (true, k) if k == QueryKind::Index as u32 => {
             let i = req.index as i64;
             let width = w.width() as i64;

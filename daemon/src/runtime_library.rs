@@ -84,7 +84,10 @@ pub fn cached_library() -> PathBuf {
 
 /// Finds the library, provisioning it into the cache when absent. `progress` receives a
 /// line per step of a download, which can take a minute.
-pub fn locate(config_path: &str, progress: &mut dyn FnMut(&str)) -> Result<(PathBuf, LibrarySource), RuntimeLibraryError> {
+pub fn locate(
+    config_path: &str,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(PathBuf, LibrarySource), RuntimeLibraryError> {
     let mut tried = Vec::new();
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         let p = PathBuf::from(p);
@@ -121,8 +124,10 @@ pub fn locate(config_path: &str, progress: &mut dyn FnMut(&str)) -> Result<(Path
 
 fn provision(target: &Path, progress: &mut dyn FnMut(&str)) -> Result<(), String> {
     let arch = std::env::consts::ARCH;
-    let wheel =
-        PINNED_WHEELS.iter().find(|w| w.arch == arch).ok_or_else(|| format!("no pinned onnxruntime wheel for {arch}"))?;
+    let wheel = PINNED_WHEELS
+        .iter()
+        .find(|w| w.arch == arch)
+        .ok_or_else(|| format!("no pinned onnxruntime wheel for {arch}"))?;
     let dir = target.parent().ok_or("cache path has no parent")?;
     fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let download = dir.join(format!("download-{}", std::process::id()));

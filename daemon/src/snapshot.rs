@@ -82,7 +82,11 @@ fn states_from_bytes(bytes: &[u8]) -> Vec<CellState> {
     // SAFETY: every bit pattern is a valid CellState (integers and floats only), and the
     // destination holds exactly `n * size_of::<CellState>()` bytes.
     unsafe {
-        std::ptr::copy_nonoverlapping(bytes.as_ptr(), states.as_mut_ptr().cast::<u8>(), n * std::mem::size_of::<CellState>());
+        std::ptr::copy_nonoverlapping(
+            bytes.as_ptr(),
+            states.as_mut_ptr().cast::<u8>(),
+            n * std::mem::size_of::<CellState>(),
+        );
     }
     states
 }
@@ -155,10 +159,13 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<()
     let mut r = Reader { bytes: &body[8..] };
     let version = r.u32()?;
     if version != SNAPSHOT_VERSION {
-        return Err(SnapshotError::Incompatible(format!("format version {version}, this daemon reads {SNAPSHOT_VERSION}")));
+        return Err(SnapshotError::Incompatible(format!(
+            "format version {version}, this daemon reads {SNAPSHOT_VERSION}"
+        )));
     }
     let found = (r.f64()?, r.u32()?, r.u32()?, r.u32()?, r.u32()?, r.u32()?);
-    let want = (shape.resolution, shape.width, shape.height, shape.bands, shape.classes.len() as u32, shape.classes_crc());
+    let want =
+        (shape.resolution, shape.width, shape.height, shape.bands, shape.classes.len() as u32, shape.classes_crc());
     if found != want {
         return Err(SnapshotError::Incompatible(format!(
             "map (resolution, width, height, bands, classes, class crc) is {found:?}, the daemon runs {want:?}"
@@ -216,7 +223,8 @@ pub fn restore(path: &Path, shape: &MapShape, map: &mut TerrainMap) -> Result<bo
             Ok(true)
         }
         Err(e) => {
-            let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+            let secs =
+                std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
             let aside = path.with_extension(format!("rejected-{secs}"));
             let moved = fs::rename(path, &aside).ok().map(|_| aside);
             Err((e, moved))

@@ -36,7 +36,14 @@ impl StatsBook {
     }
 
     /// A stats report from the counters, intake's counters and the map's coverage.
-    pub fn sample(&mut self, intake: &IntakeCounters, uptime_ns: u64, map_sequence: u64, observed: u32, total: u32) -> StatsSample {
+    pub fn sample(
+        &mut self,
+        intake: &IntakeCounters,
+        uptime_ns: u64,
+        map_sequence: u64,
+        observed: u32,
+        total: u32,
+    ) -> StatsSample {
         let mut s = StatsSample {
             version: terraspec_ipc::IPC_VERSION,
             uptime_ns,

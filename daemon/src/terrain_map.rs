@@ -79,12 +79,21 @@ impl TerrainMap {
     }
 
     /// Scheduling tier of world cell `cell` at `now_ns`.
-    pub fn tier(&self, cell: (i64, i64), now_ns: u64, stale_after_ns: u64, uncertain_std: f32, p: &FusionParams) -> Tier {
+    pub fn tier(
+        &self,
+        cell: (i64, i64),
+        now_ns: u64,
+        stale_after_ns: u64,
+        uncertain_std: f32,
+        p: &FusionParams,
+    ) -> Tier {
         let Some(slot) = self.window.slot(cell) else { return Tier::Refresh };
         let s = &self.states[slot];
         if s.observations == 0 {
             Tier::Unobserved
-        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns || fusion::friction_std_at(s, now_ns, p) > uncertain_std {
+        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns
+            || fusion::friction_std_at(s, now_ns, p) > uncertain_std
+        {
             Tier::UncertainOrStale
         } else {
             Tier::Refresh
@@ -92,7 +101,13 @@ impl TerrainMap {
     }
 
     /// Fuses one observation into world cell `cell`; `None` when it is outside the window.
-    pub fn fuse(&mut self, cell: (i64, i64), obs: &Observation, p: &FusionParams, prototypes: &[Vec<f32>]) -> Option<FuseOutcome> {
+    pub fn fuse(
+        &mut self,
+        cell: (i64, i64),
+        obs: &Observation,
+        p: &FusionParams,
+        prototypes: &[Vec<f32>],
+    ) -> Option<FuseOutcome> {
         let slot = self.window.slot(cell)?;
         let b = self.bands;
         let range = slot * b..(slot + 1) * b;
@@ -162,7 +177,14 @@ impl TerrainMap {
     }
 
     /// The planner view, spectrum and per-band std of world cell `cell`.
-    pub fn lookup(&self, cell: (i64, i64), stale_after_ns: u64, p: &FusionParams, spectrum: &mut [f32], std: &mut [f32]) -> Option<Cell> {
+    pub fn lookup(
+        &self,
+        cell: (i64, i64),
+        stale_after_ns: u64,
+        p: &FusionParams,
+        spectrum: &mut [f32],
+        std: &mut [f32],
+    ) -> Option<Cell> {
         let slot = self.window.slot(cell)?;
         let b = self.bands;
         spectrum[..b].copy_from_slice(&self.spectrum_mean[slot * b..(slot + 1) * b]);
@@ -193,7 +215,8 @@ impl TerrainMap {
         assert_eq!(states.len(), self.states.len());
         assert_eq!(mean.len(), self.spectrum_mean.len());
         assert_eq!(var.len(), self.spectrum_var.len());
-        self.window = Window::new(self.window.resolution(), self.window.width() as u32, self.window.height() as u32, origin);
+        self.window =
+            Window::new(self.window.resolution(), self.window.width() as u32, self.window.height() as u32, origin);
         self.states = states;
         self.spectrum_mean = mean;
         self.spectrum_var = var;

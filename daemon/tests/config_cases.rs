@@ -29,7 +29,8 @@ fn valid_cases_parse() {
 fn invalid_cases_name_their_key() {
     for file in cases("invalid-") {
         let text = std::fs::read_to_string(&file).unwrap();
-        let expected = text.lines().next().and_then(|l| l.strip_prefix("# expect: ")).expect("first line names the key");
+        let expected =
+            text.lines().next().and_then(|l| l.strip_prefix("# expect: ")).expect("first line names the key");
         let err = Config::load(&file).expect_err(&format!("{} should be rejected", file.display()));
         let shown = err.to_string();
         assert!(shown.contains(expected), "{}: error {shown:?} does not name {expected}", file.display());

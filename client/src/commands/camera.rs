@@ -7,6 +7,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::{bail, Context};
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::frame::{FrameHeader, PixelFormat, Pose, PoseStamped};
 use terraspec_ipc::services::ServiceNames;
@@ -15,6 +16,7 @@ use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspecd::config::Config;
 use terraspecd::geometry::{Camera, Rigid};
 
+use crate::cli::{CameraArgs, CameraSource, GlobalArgs};
 use crate::synthetic::render::Renderer;
 use crate::synthetic::tiles::TileSet;
 use crate::synthetic::world::World;
@@ -58,7 +60,13 @@ struct CameraPorts {
 }
 
 impl CameraPorts {
-    fn open(node: &IpcNode, names: &ServiceNames, camera: &str, frame_bytes: usize, truth_cells: usize) -> anyhow::Result<Self> {
+    fn open(
+        node: &IpcNode,
+        names: &ServiceNames,
+        camera: &str,
+        frame_bytes: usize,
+        truth_cells: usize,
+    ) -> anyhow::Result<Self> {
         let frames_s = transport::frames(node, &names.frames(camera))?;
         let poses_s = transport::poses(node, &names.pose())?;
         let truth_s = transport::truth(node, &names.truth())?;
@@ -79,7 +87,8 @@ impl CameraPorts {
             .create()
             .map_err(|e| anyhow::anyhow!("{e:?}"))
             .context(err("truth"))?;
-        let notifier = events.notifier_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("event"))?;
+        let notifier =
+            events.notifier_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("event"))?;
         Ok(CameraPorts { frames, poses, truth, notifier, _services: (frames_s, poses_s, truth_s, events) })
     }
 
@@ -90,7 +99,11 @@ impl CameraPorts {
     }
 
     /// Loans a frame, lets `fill` write its pixels, sends it and wakes the daemon.
-    fn send_frame(&self, header: FrameHeader, fill: impl FnOnce(&mut [std::mem::MaybeUninit<u8>])) -> anyhow::Result<()> {
+    fn send_frame(
+        &self,
+        header: FrameHeader,
+        fill: impl FnOnce(&mut [std::mem::MaybeUninit<u8>]),
+    ) -> anyhow::Result<()> {
         let len = header.stride as usize * header.height as usize;
         let mut sample = self.frames.loan_slice_uninit(len).map_err(|e| anyhow::anyhow!("frame not loaned: {e:?}"))?;
         *sample.user_header_mut() = header;
@@ -141,7 +154,12 @@ fn class_ids(tiles: &TileSet, model_classes: &[String]) -> anyhow::Result<Vec<u8
 }
 
 /// Drives the synthetic robot until the duration ends or `stop` is set.
-pub fn drive_synthetic(prefix: &str, opts: &SyntheticOptions, model_classes: &[String], stop: &AtomicBool) -> anyhow::Result<DriveReport> {
+pub fn drive_synthetic(
+    prefix: &str,
+    opts: &SyntheticOptions,
+    model_classes: &[String],
+    stop: &AtomicBool,
+) -> anyhow::Result<DriveReport> {
     let config = match &opts.config {
         Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
         None => Config::default_config(),
@@ -176,6 +194,8 @@ pub fn drive_synthetic(prefix: &str, opts: &SyntheticOptions, model_classes: &[S
             sample.write_from_slice(&truth).send().map_err(|e| anyhow::anyhow!("truth not sent: {e:?}"))?;
             truth_dirty = false;
         }
+        // Late subscribers (stats, the demo's scorer) get the truth without a resend.
+        let _ = ports.truth.update_connections();
         let (x, y, yaw) = path.at(t.as_secs_f64());
         let base = Pose::planar(x, y, yaw);
         ports.send_pose(stamp, base)?;
@@ -197,7 +217,9 @@ fn read_poses(path: &Path) -> anyhow::Result<Vec<(String, Pose)>> {
     for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#')) {
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
         let num = |k: usize| -> anyhow::Result<f64> {
-            f.get(k).and_then(|v| v.parse().ok()).with_context(|| format!("{}:{}: expected file,x,y,yaw", path.display(), i + 1))
+            f.get(k)
+                .and_then(|v| v.parse().ok())
+                .with_context(|| format!("{}:{}: expected file,x,y,yaw", path.display(), i + 1))
         };
         poses.push((f[0].to_string(), Pose::planar(num(1)?, num(2)?, num(3)?)));
     }
@@ -206,12 +228,23 @@ fn read_poses(path: &Path) -> anyhow::Result<Vec<(String, Pose)>> {
 
 /// Publishes the PNG/JPEG files of `dir` in name order at `fps`, with base poses from
 /// `poses` (by file name) or the origin.
-pub fn publish_images(prefix: &str, camera: &str, dir: &Path, fps: f64, poses: Option<&Path>, stop: &AtomicBool) -> anyhow::Result<u64> {
+pub fn publish_images(
+    prefix: &str,
+    camera: &str,
+    dir: &Path,
+    fps: f64,
+    poses: Option<&Path>,
+    stop: &AtomicBool,
+) -> anyhow::Result<u64> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("cannot list {}", dir.display()))?
         .filter_map(Result::ok)
         .map(|e| e.path())
-        .filter(|p| p.extension().and_then(|e| e.to_str()).is_some_and(|e| ["png", "jpg", "jpeg"].contains(&e.to_ascii_lowercase().as_str())))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| ["png", "jpg", "jpeg"].contains(&e.to_ascii_lowercase().as_str()))
+        })
         .collect();
     files.sort();
     if files.is_empty() {
@@ -247,4 +280,32 @@ pub fn publish_images(prefix: &str, camera: &str, dir: &Path, fps: f64, poses: O
         std::thread::sleep(period);
     }
     Ok(sent)
+}
+
+/// Runs `terraspec camera …` until its duration or Ctrl-C.
+pub fn run(global: &GlobalArgs, args: &CameraArgs) -> anyhow::Result<()> {
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&stop)).context("cannot install signal handler")?;
+    }
+    match &args.source {
+        CameraSource::Synthetic(a) => {
+            let opts = SyntheticOptions {
+                fps: a.fps,
+                duration: a.duration,
+                rain_at: a.rain_at,
+                seed: a.seed,
+                speed: a.speed,
+                assets: a.assets.clone().unwrap_or_else(crate::synthetic::tiles::default_assets_dir),
+                config: a.config.clone(),
+            };
+            let report = drive_synthetic(&global.prefix, &opts, &[], &stop)?;
+            eprintln!("published {} frames", report.frames);
+        }
+        CameraSource::Images(a) => {
+            let sent = publish_images(&global.prefix, &a.camera, &a.dir, a.fps, a.poses.as_deref(), &stop)?;
+            eprintln!("published {sent} frames");
+        }
+    }
+    Ok(())
 }

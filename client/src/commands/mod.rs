@@ -1,5 +1,7 @@
 //! One module per subcommand; each takes the global options and its own arguments.
 
+pub mod camera;
+pub mod demo;
 pub mod query;
 pub mod render;
 pub mod spectrum;
@@ -19,6 +21,8 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Render(args) => render::run(&cli.global, args),
         Command::Spectrum(args) => spectrum::run(&cli.global, args),
         Command::Stats(args) => stats::run(&cli.global, args),
+        Command::Camera(args) => camera::run(&cli.global, args),
+        Command::Demo(args) => demo::run(&cli.global, args),
     }
 }
 

@@ -64,7 +64,7 @@ impl Screen {
 
     /// Writes the screen at the top-left corner, in 256 colours (which every terminal
     /// emulator in use supports, unlike 24-bit colour).
-    fn paint(&self, out: &mut impl Write) -> io::Result<()> {
+    pub fn paint(&self, out: &mut impl Write) -> io::Result<()> {
         for (row, line) in self.lines.iter().enumerate() {
             queue!(out, cursor::MoveTo(0, row as u16))?;
             for g in line {
@@ -234,10 +234,11 @@ fn terminal_size() -> (u16, u16) {
 }
 
 /// Raw mode and the alternate screen, restored on drop (normal exit, error or panic).
-struct TerminalGuard;
+pub struct TerminalGuard;
 
 impl TerminalGuard {
-    fn enter() -> Result<Self> {
+    /// Enters raw mode and the alternate screen.
+    pub fn enter() -> Result<Self> {
         let default_hook = std::panic::take_hook();
         std::panic::set_hook(Box::new(move |info| {
             restore_terminal();

@@ -33,7 +33,13 @@ impl Renderer {
     }
 
     /// Renders the view of a camera at `cam_in_map` into `out` (RGB8, tight rows).
-    pub fn render(&mut self, world: &World, tiles: &TileSet, cam_in_map: &Rigid, out: &mut [std::mem::MaybeUninit<u8>]) {
+    pub fn render(
+        &mut self,
+        world: &World,
+        tiles: &TileSet,
+        cam_in_map: &Rigid,
+        out: &mut [std::mem::MaybeUninit<u8>],
+    ) {
         let scale = 1.0 / tiles.tile_size_m;
         for (ray, px) in self.rays.iter().zip(out.chunks_exact_mut(3)) {
             let dir = cam_in_map.rotate(*ray);
@@ -43,7 +49,10 @@ impl Renderer {
                 .map_or(SKY, |(p, (class, cond))| {
                     let tile = tiles.tile(class, cond);
                     let (u, v) = ((p[0] * scale).rem_euclid(1.0), 1.0 - (p[1] * scale).rem_euclid(1.0));
-                    let (col, row) = (((u * tile.px as f64) as usize).min(tile.px - 1), ((v * tile.px as f64) as usize).min(tile.px - 1));
+                    let (col, row) = (
+                        ((u * tile.px as f64) as usize).min(tile.px - 1),
+                        ((v * tile.px as f64) as usize).min(tile.px - 1),
+                    );
                     let o = (row * tile.px + col) * 3;
                     [tile.rgb[o], tile.rgb[o + 1], tile.rgb[o + 2]]
                 });

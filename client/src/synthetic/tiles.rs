@@ -6,9 +6,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use serde::Deserialize;
 
-/// Surface conditions a tile can show, in [`terraspec_ipc::truth::condition`] order.
-pub const CONDITIONS: [&str; 3] = ["dry", "wet", "icy"];
-
 #[derive(Debug, Deserialize)]
 struct ManifestTile {
     class: String,
@@ -51,7 +48,8 @@ impl TileSet {
     pub fn load(dir: &Path) -> anyhow::Result<TileSet> {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-        let manifest: Manifest = serde_json::from_str(&text).with_context(|| format!("{} is not a tile manifest", path.display()))?;
+        let manifest: Manifest =
+            serde_json::from_str(&text).with_context(|| format!("{} is not a tile manifest", path.display()))?;
         if manifest.version != 1 {
             bail!("{}: manifest version {} (this terraspec reads 1)", path.display(), manifest.version);
         }
@@ -70,7 +68,7 @@ impl TileSet {
         Ok(TileSet { classes: manifest.classes, tile_size_m: manifest.tile_size_m, tiles })
     }
 
-    /// The tile of class `class` in condition `condition` (a [`CONDITIONS`] index).
+    /// The tile of class `class` in condition `condition` (a [`terraspec_ipc::truth::condition`] value).
     pub fn tile(&self, class: usize, condition: usize) -> &Tile {
         &self.tiles[class][condition]
     }

@@ -67,7 +67,9 @@ impl World {
                 let (x, y) = Self::centre_of(resolution, col, row);
                 let nearest = seeds
                     .iter()
-                    .min_by(|a, b| ((a.0 - x).powi(2) + (a.1 - y).powi(2)).total_cmp(&((b.0 - x).powi(2) + (b.1 - y).powi(2))))
+                    .min_by(|a, b| {
+                        ((a.0 - x).powi(2) + (a.1 - y).powi(2)).total_cmp(&((b.0 - x).powi(2) + (b.1 - y).powi(2)))
+                    })
                     .expect("regions exist");
                 classes[row * side + col] = nearest.2;
                 wet_zone[row * side + col] = x > 0.0;

@@ -158,7 +158,10 @@ fn validate_service(raw: &RawConfig) -> Result<(), ConfigError> {
     let s = &raw.service;
     let name_ok = |v: &str| !v.is_empty() && v.chars().all(|c| c.is_ascii_alphanumeric() || "-_/".contains(c));
     if !name_ok(&s.prefix) || s.prefix.ends_with('/') {
-        return fail("service.prefix", format!("must be non-empty [A-Za-z0-9_-/] without a trailing '/', got {:?}", s.prefix));
+        return fail(
+            "service.prefix",
+            format!("must be non-empty [A-Za-z0-9_-/] without a trailing '/', got {:?}", s.prefix),
+        );
     }
     if !name_ok(&s.camera) || s.camera.contains('/') {
         return fail("service.camera", format!("must be non-empty [A-Za-z0-9_-], got {:?}", s.camera));

@@ -1,0 +1,360 @@
+//! `terraspec demo`: the whole system in one command — terraspecd with the default config
+//! and shipped model, the synthetic robot with rain partway, and a live view or a line of
+//! stats per second; at the end a PNG of the map and a summary scored against the truth.
+
+use std::collections::HashMap;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use terraspec_ipc::stats::{Stage, StatsSample};
+use terraspec_ipc::truth::condition;
+use terraspecd::config::Config;
+use terraspecd::daemon::Daemon;
+use terraspecd::lifecycle::Signals;
+
+use super::camera::{drive_synthetic, SyntheticOptions};
+use super::render::{write_png, Layer};
+use super::watch::{compose, TerminalGuard};
+use crate::cli::{DemoArgs, GlobalArgs};
+use crate::connect::{Connection, MapFeed};
+use crate::snapshot::{score_map, MapSnapshot, TruthGrid};
+
+/// A wet cell has followed the rain once its friction is this close to the wet truth.
+const FOLLOWED_WITHIN: f32 = 0.1;
+/// Longest wait for the daemon to load the model and open its services.
+const STARTUP_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// The demo's summary (`--json` prints it as one object).
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    /// Frames the daemon fused.
+    pub frames: u64,
+    /// Cells of the final map with at least one observation.
+    pub cells_observed: usize,
+    /// Fraction of observed cells whose class matches the truth.
+    pub class_accuracy: f64,
+    /// Mean absolute friction error over observed cells.
+    pub friction_mae: f64,
+    /// Median frames between a wet cell's first observation after the rain and its friction
+    /// coming within 0.1 of the wet truth (null if no cell was seen both dry and wet).
+    pub wet_follow_frames: Option<f64>,
+    /// Median observations of a wet cell until it followed (same cells).
+    pub wet_follow_observations: Option<f64>,
+    /// Wet cells seen dry before the rain and again after it.
+    pub wet_cells_tracked: usize,
+    /// Of those, how many followed within the run.
+    pub wet_cells_followed: usize,
+    /// Frame stamp to map published, median (ms).
+    pub latency_p50_ms: f64,
+    /// Frame stamp to map published, 99th percentile (ms).
+    pub latency_p99_ms: f64,
+    /// The PNG written.
+    pub map_png: String,
+}
+
+/// Resolves the shipped model: the config's path if it exists, else the source tree's.
+fn shipped_model(config: &Config) -> PathBuf {
+    let p = config.model_path();
+    if p.is_file() {
+        return p;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(&config.raw.model.path)
+}
+
+/// Starts the daemon in a thread; returns its class names once it is ready.
+fn start_daemon(config: Config, signals: Signals) -> Result<(JoinHandle<Result<()>>, Vec<String>)> {
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let handle = std::thread::spawn(move || -> Result<()> {
+        let mut progress = |line: &str| eprintln!("[demo] {line}");
+        let built = Daemon::build(config, None, signals, None, &mut progress);
+        match built {
+            Ok(mut daemon) => {
+                let _ = ready_tx.send(Ok(daemon.classes().to_vec()));
+                daemon.run()
+            }
+            Err(e) => {
+                let _ = ready_tx.send(Err(format!("{e:#}")));
+                Err(e)
+            }
+        }
+    });
+    match ready_rx.recv_timeout(STARTUP_TIMEOUT) {
+        Ok(Ok(classes)) => Ok((handle, classes)),
+        Ok(Err(e)) => bail!("terraspecd did not start: {e}"),
+        Err(_) => bail!("terraspecd did not start within {STARTUP_TIMEOUT:?}"),
+    }
+}
+
+/// Per wet cell: map sequence and observation count at its first post-rain observation.
+#[derive(Debug, Clone, Copy)]
+struct WetTrack {
+    first: Option<(u64, u32)>,
+    followed: Option<(u64, u32)>,
+}
+
+/// Scores maps as they arrive, and tracks how wet cells follow the rain.
+#[derive(Default)]
+struct Scorer {
+    truth: Option<TruthGrid>,
+    rain_ns: u64,
+    wet: HashMap<(i64, i64), WetTrack>,
+}
+
+impl Scorer {
+    fn observe_truth(&mut self, truth: Option<TruthGrid>, map: &MapSnapshot) {
+        let Some(truth) = truth else { return };
+        if truth.header.rain_started_ns != 0 && self.rain_ns == 0 {
+            self.rain_ns = truth.header.rain_started_ns;
+            self.start_tracking(&truth, map);
+        }
+        self.truth = Some(truth);
+    }
+
+    /// Wet cells already observed dry are the ones whose change we can time.
+    fn start_tracking(&mut self, truth: &TruthGrid, map: &MapSnapshot) {
+        let res = f64::from(map.header.resolution);
+        for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
+            let (x, y) = map.header.cell_centre(i);
+            let wet = truth
+                .header
+                .cell_index(x, y)
+                .and_then(|j| truth.cells.get(j))
+                .is_some_and(|t| t.condition == condition::WET);
+            if wet && cell.last_observed_ns < self.rain_ns {
+                self.wet.insert(
+                    ((x / res).floor() as i64, (y / res).floor() as i64),
+                    WetTrack { first: None, followed: None },
+                );
+            }
+        }
+    }
+
+    fn observe_map(&mut self, map: &MapSnapshot) {
+        let (Some(truth), true) = (&self.truth, self.rain_ns != 0) else { return };
+        let res = f64::from(map.header.resolution);
+        for (i, cell) in map.cells.iter().enumerate() {
+            let (x, y) = map.header.cell_centre(i);
+            let Some(track) = self.wet.get_mut(&((x / res).floor() as i64, (y / res).floor() as i64)) else { continue };
+            if cell.last_observed_ns <= self.rain_ns || track.followed.is_some() {
+                continue;
+            }
+            let now = (map.header.sequence, cell.observations);
+            let first = *track.first.get_or_insert(now);
+            let t = truth.header.cell_index(x, y).and_then(|j| truth.cells.get(j));
+            if t.is_some_and(|t| (cell.friction_mean - t.friction).abs() <= FOLLOWED_WITHIN) {
+                track.followed = Some((now.0 - first.0, now.1.saturating_sub(first.1) + 1));
+            }
+        }
+    }
+
+    /// (median frames, median observations, tracked, followed).
+    fn wet_follow(&self) -> (Option<f64>, Option<f64>, usize, usize) {
+        let seen: Vec<_> = self.wet.values().filter(|t| t.first.is_some()).collect();
+        let mut frames: Vec<f64> = seen.iter().filter_map(|t| t.followed.map(|f| f.0 as f64)).collect();
+        let mut obs: Vec<f64> = seen.iter().filter_map(|t| t.followed.map(|f| f64::from(f.1))).collect();
+        (median(&mut frames), median(&mut obs), seen.len(), frames.len())
+    }
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// The live view or the headless stats lines.
+enum View {
+    Terminal(TerminalGuard),
+    Lines { last: Instant, start: Instant },
+}
+
+impl View {
+    /// True when the operator pressed q, Esc or Ctrl-C in the live view (raw mode turns
+    /// Ctrl-C into a key, not a signal).
+    fn quit_requested(&self) -> Result<bool> {
+        use crossterm::event::{self, Event, KeyCode, KeyModifiers};
+        if !matches!(self, View::Terminal(_)) {
+            return Ok(false);
+        }
+        while event::poll(Duration::ZERO)? {
+            if let Event::Key(k) = event::read()? {
+                let ctrl_c = k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                if ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) {
+                    return Ok(true);
+                }
+            }
+        }
+        Ok(false)
+    }
+
+    fn show(&mut self, map: &MapSnapshot, stats: Option<&StatsSample>, scorer: &Scorer) -> Result<()> {
+        match self {
+            View::Terminal(_) => {
+                let (cols, rows) = crossterm::terminal::size().unwrap_or((80, 24));
+                compose(map, stats, cols, rows).paint(&mut std::io::stdout().lock())?;
+            }
+            View::Lines { last, start } if last.elapsed() >= Duration::from_secs(1) => {
+                *last = Instant::now();
+                let score = scorer.truth.as_ref().map(|t| score_map(map, t));
+                let e2e = stats.map(|s| s.stages[Stage::EndToEnd as usize]).unwrap_or_default();
+                eprintln!(
+                    "[demo] t={:>3}s frames={} cells={} accuracy={} friction_mae={} e2e p50={:.0}ms p99={:.0}ms{}",
+                    start.elapsed().as_secs(),
+                    stats.map_or(0, |s| s.frames_processed),
+                    map.observed_count(),
+                    score.map_or("-".into(), |s| format!("{:.3}", s.class_accuracy)),
+                    score.map_or("-".into(), |s| format!("{:.3}", s.friction_mae)),
+                    e2e.p50_us / 1e3,
+                    e2e.p99_us / 1e3,
+                    if scorer.rain_ns != 0 { " raining" } else { "" },
+                );
+            }
+            View::Lines { .. } => {}
+        }
+        Ok(())
+    }
+}
+
+/// Runs the demo.
+pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
+    let mut config = match &args.config {
+        Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+        None => Config::default_config(),
+    };
+    let mut raw = config.raw.clone();
+    raw.service.prefix = global.prefix.clone();
+    raw.model.path = args.model.clone().unwrap_or_else(|| shipped_model(&config)).display().to_string();
+    raw.persistence.path = String::new();
+    config = Config::from_raw(raw, config.base_dir.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let signals = Signals::install().context("cannot install signal handlers")?;
+    eprintln!("[demo] starting terraspecd on prefix '{}' with {}", global.prefix, config.raw.model.path);
+    let (daemon, classes) = start_daemon(config, signals.clone())?;
+    let stop = signals.stop_flag();
+    let camera_done = Arc::new(AtomicBool::new(false));
+    let camera = start_camera(global, args, classes, &stop, &camera_done);
+    let outcome = watch_and_score(global, args, &stop, &camera_done);
+    signals.request_stop();
+    let frames_published = camera.join().map_err(|_| anyhow::anyhow!("camera thread panicked"))??;
+    daemon.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
+    let summary = outcome?;
+    eprintln!("[demo] camera published {frames_published} frames");
+    print_summary(&summary, args.json)
+}
+
+fn start_camera(
+    global: &GlobalArgs,
+    args: &DemoArgs,
+    classes: Vec<String>,
+    stop: &Arc<AtomicBool>,
+    done: &Arc<AtomicBool>,
+) -> JoinHandle<Result<u64>> {
+    let opts = SyntheticOptions {
+        fps: args.fps,
+        duration: Some(args.duration),
+        rain_at: Some(args.rain_at.unwrap_or(args.duration / 2)),
+        seed: args.seed,
+        speed: args.speed,
+        assets: args.assets.clone().unwrap_or_else(crate::synthetic::tiles::default_assets_dir),
+        config: args.config.clone(),
+    };
+    let (prefix, stop, done) = (global.prefix.clone(), Arc::clone(stop), Arc::clone(done));
+    std::thread::spawn(move || {
+        let report = drive_synthetic(&prefix, &opts, &classes, &stop);
+        done.store(true, Ordering::Relaxed);
+        Ok(report?.frames)
+    })
+}
+
+fn watch_and_score(
+    global: &GlobalArgs,
+    args: &DemoArgs,
+    stop: &AtomicBool,
+    camera_done: &AtomicBool,
+) -> Result<Summary> {
+    let conn = Connection::open(&global.prefix, global.timeout)?;
+    let mut feed: MapFeed = conn.map_feed()?;
+    let stats_feed = conn.stats_feed()?;
+    let truth_feed = conn.truth_feed()?;
+    let mut map = feed.wait_first(global.timeout)?;
+    let interactive = !args.headless && std::io::stdout().is_terminal();
+    let mut view = match interactive {
+        true => View::Terminal(TerminalGuard::enter()?),
+        false => View::Lines { last: Instant::now(), start: Instant::now() },
+    };
+    let (mut scorer, mut stats) = (Scorer::default(), None);
+    while !stop.load(Ordering::Relaxed) && !camera_done.load(Ordering::Relaxed) {
+        feed.wait_event(Duration::from_millis(100))?;
+        if let Some(latest) = feed.try_latest()? {
+            map = latest;
+            scorer.observe_truth(truth_feed.latest()?, &map);
+            scorer.observe_map(&map);
+        }
+        if let Some(s) = stats_feed.latest()? {
+            stats = Some(s);
+        }
+        view.show(&map, stats.as_ref(), &scorer)?;
+        if view.quit_requested()? {
+            stop.store(true, Ordering::Relaxed);
+        }
+    }
+    drop(view);
+    // The final stats report covers the whole run.
+    std::thread::sleep(Duration::from_millis(1100));
+    if let Some(s) = stats_feed.latest()? {
+        stats = Some(s);
+    }
+    finish(args, &map, stats, &scorer)
+}
+
+fn finish(args: &DemoArgs, map: &MapSnapshot, stats: Option<StatsSample>, scorer: &Scorer) -> Result<Summary> {
+    write_png(map, Layer::Class, 4, &args.output)?;
+    let friction_png = args.output.with_file_name("demo-friction.png");
+    write_png(map, Layer::Friction, 4, &friction_png)?;
+    let score = scorer.truth.as_ref().map(|t| score_map(map, t));
+    let e2e = stats.map(|s| s.stages[Stage::EndToEnd as usize]).unwrap_or_default();
+    let (wet_follow_frames, wet_follow_observations, tracked, followed) = scorer.wet_follow();
+    Ok(Summary {
+        frames: stats.map_or(0, |s| s.frames_processed),
+        cells_observed: map.observed_count(),
+        class_accuracy: score.map_or(f64::NAN, |s| s.class_accuracy),
+        friction_mae: score.map_or(f64::NAN, |s| s.friction_mae),
+        wet_follow_frames,
+        wet_follow_observations,
+        wet_cells_tracked: tracked,
+        wet_cells_followed: followed,
+        latency_p50_ms: f64::from(e2e.p50_us) / 1e3,
+        latency_p99_ms: f64::from(e2e.p99_us) / 1e3,
+        map_png: args.output.display().to_string(),
+    })
+}
+
+fn print_summary(s: &Summary, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(s)?);
+        return Ok(());
+    }
+    let opt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.1}"));
+    println!("terraspec demo summary");
+    println!("  frames fused          {}", s.frames);
+    println!("  cells observed        {}", s.cells_observed);
+    println!("  class accuracy        {:.3}", s.class_accuracy);
+    println!("  friction MAE          {:.3}", s.friction_mae);
+    println!(
+        "  wet cells followed    {} of {} (median {} frames, {} observations)",
+        s.wet_cells_followed,
+        s.wet_cells_tracked,
+        opt(s.wet_follow_frames),
+        opt(s.wet_follow_observations)
+    );
+    println!("  latency frame→map     p50 {:.1} ms, p99 {:.1} ms", s.latency_p50_ms, s.latency_p99_ms);
+    println!("  map                   {} (and demo-friction.png)", s.map_png);
+    Ok(())
+}
