@@ -97,7 +97,11 @@ pub fn create_node(name: &str) -> Result<IpcNode, OpenError> {
 }
 
 /// Runs `open` until it succeeds or fails with an error that is not transient.
-fn with_retry<T, E: Debug>(node: &IpcNode, service: &str, mut open: impl FnMut() -> Result<T, E>) -> Result<T, OpenError> {
+fn with_retry<T, E: Debug>(
+    node: &IpcNode,
+    service: &str,
+    mut open: impl FnMut() -> Result<T, E>,
+) -> Result<T, OpenError> {
     let mut attempt = 0;
     loop {
         match open() {
@@ -106,9 +110,10 @@ fn with_retry<T, E: Debug>(node: &IpcNode, service: &str, mut open: impl FnMut()
                 let cause = format!("{e:?}");
                 // iceoryx2 names these states in each pattern's own error enum; they all mean
                 // "a dead process's service is being torn down, try again".
-                let transient = ["ServiceInCorruptedState", "IsMarkedForDestruction", "SystemInFlux", "InternalFailure"]
-                    .iter()
-                    .any(|s| cause.contains(s));
+                let transient =
+                    ["ServiceInCorruptedState", "IsMarkedForDestruction", "SystemInFlux", "InternalFailure"]
+                        .iter()
+                        .any(|s| cause.contains(s));
                 attempt += 1;
                 if !transient || attempt >= OPEN_ATTEMPTS {
                     return Err(OpenError { service: service.into(), cause });

@@ -59,7 +59,8 @@ impl TruthHeader {
         let res = f64::from(self.resolution);
         let col = ((x - self.origin_x) / res).floor();
         let row = ((y - self.origin_y) / res).floor();
-        let inside = res > 0.0 && col >= 0.0 && row >= 0.0 && col < f64::from(self.width) && row < f64::from(self.height);
+        let inside =
+            res > 0.0 && col >= 0.0 && row >= 0.0 && col < f64::from(self.width) && row < f64::from(self.height);
         inside.then(|| row as usize * self.width as usize + col as usize)
     }
 }

@@ -148,7 +148,8 @@ fn c_header_matches_rust_layout() {
     let facts = all_facts();
     let dir = tempfile::tempdir().expect("temp dir");
     let source = dir.path().join("layout.c");
-    let mut program = String::from("#include <stdio.h>\n#include <stddef.h>\n#include \"terraspec.h\"\nint main(void) {\n");
+    let mut program =
+        String::from("#include <stdio.h>\n#include <stddef.h>\n#include \"terraspec.h\"\nint main(void) {\n");
     for fact in &facts {
         program.push_str(&format!("    printf(\"%zu\\n\", (size_t){});\n", fact.c_expr));
     }

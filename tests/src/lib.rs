@@ -26,7 +26,11 @@ pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps");
     let path = dir.join(name);
-    assert!(path.is_file(), "{} is not built: run `cargo build --workspace --bins` (scripts/test does)", path.display());
+    assert!(
+        path.is_file(),
+        "{} is not built: run `cargo build --workspace --bins` (scripts/test does)",
+        path.display()
+    );
     path
 }
 
@@ -122,4 +126,325 @@ impl Drop for DaemonProcess {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// A child process (camera, CLI) killed when dropped.
+pub struct ChildProcess {
+    /// The process.
+    pub child: Child,
+}
+
+impl ChildProcess {
+    /// Runs workspace binary `name` with `args` from the repository root, output discarded.
+    pub fn start(name: &str, args: &[&str]) -> ChildProcess {
+        let child = Command::new(bin(name))
+            .args(args)
+            .current_dir(repo_root())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        ChildProcess { child }
+    }
+
+    /// SIGKILL, as a crash would.
+    pub fn kill_9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for ChildProcess {
+    fn drop(&mut self) {
+        self.kill_9();
+    }
+}
+
+/// Resident memory of process `pid` (kB), from /proc.
+pub fn rss_kb(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("/proc status");
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS")
+}
+
+/// Open file descriptors of process `pid`.
+pub fn fd_count(pid: u32) -> usize {
+    std::fs::read_dir(format!("/proc/{pid}/fd")).expect("/proc fd").count()
+}
+
+/// iceoryx2's shared-memory segments in /dev/shm. Their names are hashes, so this counts
+/// all of them: call it from a test binary that runs alone (cargo runs binaries in turn).
+pub fn shm_entries() -> usize {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| d.filter_map(Result::ok).filter(|e| e.file_name().to_string_lossy().starts_with("iox2_")).count())
+        .unwrap_or(0)
+}
+
+/// Writes a config file setting `extra` TOML over the defaults; returns its path.
+pub fn write_config(dir: &Path, extra: &str) -> PathBuf {
+    let path = dir.join("terraspecd.toml");
+    std::fs::write(&path, extra).expect("write config");
+    path
+}
+
+// ---- Helpers for the CLI and planner tests (child processes, tools, PNG checks) ----
+
+/// What a child process run by [`run_bounded`] printed, and how it ended.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    /// Exit code (`None` when killed by a signal).
+    pub code: Option<i32>,
+    /// Everything written to stdout.
+    pub stdout: String,
+    /// Everything written to stderr.
+    pub stderr: String,
+}
+
+impl RunOutput {
+    /// The exit code and both streams, for assertion messages.
+    pub fn describe(&self) -> String {
+        format!("exit code {:?}\n--- stdout\n{}\n--- stderr\n{}", self.code, self.stdout, self.stderr)
+    }
+}
+
+/// Runs `cmd` (stdin closed, stdout and stderr captured) and waits for it, killing it and
+/// failing the test when it runs longer than `timeout`. A command that cannot be started
+/// (a missing tool) fails the test, naming `what`.
+pub fn run_bounded(what: &str, mut cmd: Command, timeout: Duration) -> RunOutput {
+    use std::io::Read;
+    let mut child = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot run {what} ({cmd:?}): {e}"));
+    let reader = |mut pipe: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            let _ = pipe.read_to_end(&mut bytes);
+            String::from_utf8_lossy(&bytes).into_owned()
+        })
+    };
+    let stdout = reader(Box::new(child.stdout.take().expect("piped stdout")));
+    let stderr = reader(Box::new(child.stderr.take().expect("piped stderr")));
+    let start = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("try_wait") {
+            break Some(status);
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let out = RunOutput {
+        code: status.and_then(|s| s.code()),
+        stdout: stdout.join().unwrap_or_default(),
+        stderr: stderr.join().unwrap_or_default(),
+    };
+    assert!(status.is_some(), "{what} did not finish within {timeout:?} and was killed; {}", out.describe());
+    out
+}
+
+/// A long-running child process (e.g. the synthetic camera), killed when dropped.
+pub struct ChildGuard {
+    child: Child,
+    /// What it is, for messages.
+    pub what: String,
+    /// File receiving its stdout and stderr.
+    pub log: PathBuf,
+}
+
+impl ChildGuard {
+    /// Starts `cmd` with stdin closed and stdout and stderr appended to `log`.
+    pub fn spawn(what: &str, mut cmd: Command, log: &Path) -> ChildGuard {
+        let file = std::fs::File::create(log).expect("log file");
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(file.try_clone().expect("log file"))
+            .stderr(file)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {what} ({cmd:?}): {e}"));
+        ChildGuard { child, what: what.to_string(), log: log.to_path_buf() }
+    }
+
+    /// The child's output so far.
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// True while the process runs.
+    pub fn is_running(&mut self) -> bool {
+        self.child.try_wait().expect("try_wait").is_none()
+    }
+}
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The folder holding the built binaries and libraries (`target/<profile>/`).
+pub fn target_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    exe.parent().and_then(Path::parent).expect("target/<profile>/deps").to_path_buf()
+}
+
+/// Path of `libterraspec_capi.so`, failing loudly when it is not built.
+pub fn capi_library() -> PathBuf {
+    let path = target_dir().join("libterraspec_capi.so");
+    assert!(
+        path.is_file(),
+        "{} is not built: run `cargo build --workspace --lib` (scripts/test does)",
+        path.display()
+    );
+    path
+}
+
+/// Full path of `tool` on `PATH`; fails the test (never skips) when it is missing.
+pub fn require_tool(tool: &str) -> PathBuf {
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    std::env::split_paths(&path)
+        .map(|dir| dir.join(tool))
+        .find(|p| p.is_file())
+        .unwrap_or_else(|| panic!("`{tool}` is required by this test but is not on PATH: install it (e.g. apt-get install {tool})"))
+}
+
+/// The Python interpreter with the iceoryx2 bindings (`TERRASPEC_PYTHON`, set by
+/// `scripts/test` to the project's venv); fails the test when unset or missing.
+pub fn python() -> PathBuf {
+    let python = std::env::var_os("TERRASPEC_PYTHON").map(PathBuf::from).expect(
+        "TERRASPEC_PYTHON is not set: run the tests through scripts/test, which points it at the venv python with iceoryx2",
+    );
+    assert!(python.is_file(), "TERRASPEC_PYTHON={} does not exist", python.display());
+    python
+}
+
+/// What [`check_png`] read from a PNG file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PngInfo {
+    /// Image width (px).
+    pub width: u32,
+    /// Image height (px).
+    pub height: u32,
+    /// Bits per sample.
+    pub bit_depth: u8,
+    /// PNG colour type (2 = RGB, 6 = RGBA, ...).
+    pub colour_type: u8,
+    /// Bytes of compressed image data over all IDAT chunks.
+    pub idat_bytes: usize,
+}
+
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in bytes {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+/// Checks that `bytes` are a well-formed PNG: the signature, a 13-byte IHDR first, every
+/// chunk's CRC, at least one IDAT and an IEND that ends the file. Does not inflate the data.
+pub fn parse_png(bytes: &[u8]) -> Result<PngInfo, String> {
+    const SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1A, b'\n'];
+    if bytes.len() < 8 || bytes[..8] != SIGNATURE {
+        return Err("no PNG signature".into());
+    }
+    let (mut at, mut info, mut ended) = (8usize, None::<PngInfo>, false);
+    while at < bytes.len() {
+        if ended {
+            return Err(format!("{} bytes after IEND", bytes.len() - at));
+        }
+        let header = bytes.get(at..at + 8).ok_or("truncated chunk header")?;
+        let len = u32::from_be_bytes(header[..4].try_into().unwrap()) as usize;
+        let kind = &header[4..8];
+        let body = bytes.get(at + 8..at + 8 + len).ok_or("truncated chunk data")?;
+        let crc = bytes.get(at + 8 + len..at + 12 + len).ok_or("truncated chunk CRC")?;
+        let name = String::from_utf8_lossy(kind).into_owned();
+        if crc32(&bytes[at + 4..at + 8 + len]) != u32::from_be_bytes(crc.try_into().unwrap()) {
+            return Err(format!("bad CRC in chunk {name}"));
+        }
+        match (kind, info.as_mut()) {
+            (b"IHDR", None) if len == 13 => {
+                let be = |i: usize| u32::from_be_bytes(body[i..i + 4].try_into().unwrap());
+                info = Some(PngInfo {
+                    width: be(0),
+                    height: be(4),
+                    bit_depth: body[8],
+                    colour_type: body[9],
+                    idat_bytes: 0,
+                });
+            }
+            (_, None) => return Err(format!("first chunk is {name} ({len} bytes), not a 13-byte IHDR")),
+            (b"IHDR", Some(_)) => return Err("a second IHDR".into()),
+            (b"IDAT", Some(i)) => i.idat_bytes += len,
+            (b"IEND", Some(_)) => ended = true,
+            _ => {}
+        }
+        at += 12 + len;
+    }
+    let info = info.ok_or("no IHDR")?;
+    if !ended {
+        return Err("no IEND: the file is truncated".into());
+    }
+    if info.idat_bytes == 0 || info.width == 0 || info.height == 0 {
+        return Err(format!("empty image: {info:?}"));
+    }
+    Ok(info)
+}
+
+/// Reads `path` and checks it with [`parse_png`]; fails the test, naming the file, if it is
+/// missing or malformed.
+pub fn check_png(path: &Path) -> PngInfo {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    parse_png(&bytes).unwrap_or_else(|e| panic!("{} is not a valid PNG: {e}", path.display()))
+}
+
+/// The observed cell of `map` nearest to the robot (index and cell): the one that stays in
+/// the robot-centred window longest while the robot drives on.
+pub fn nearest_observed(map: &ports::MapCopy) -> Option<(usize, terraspec_ipc::map::Cell)> {
+    let (rx, ry) = (map.header.robot_x, map.header.robot_y);
+    map.cells
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| c.is_observed())
+        .map(|(i, c)| {
+            let (x, y) = map.header.cell_centre(i);
+            ((x - rx).powi(2) + (y - ry).powi(2), i, *c)
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, i, c)| (i, c))
+}
+
+/// Waits (bounded by `timeout`) until the daemon is idle and returns its final map: two
+/// consecutive stats reports with the same `frames_received` and `map_sequence`, and a
+/// received map of that sequence. Reports come from the daemon's loop between frames, so
+/// two equal ones a report period apart mean no frame was pending or processed in between.
+/// Call it after the camera stopped sending.
+pub fn settled_map(planner: &ports::TestPlanner, timeout: Duration) -> ports::MapCopy {
+    let mut map: Option<ports::MapCopy> = None;
+    let mut reports: Vec<(u64, u64, u64)> = Vec::new();
+    wait_for("the daemon to go idle with a final map", timeout, || {
+        if let Some(m) = planner.latest_map() {
+            map = Some(m);
+        }
+        if let Some(s) = planner.latest_stats() {
+            if reports.last().is_none_or(|r| r.0 != s.uptime_ns) {
+                reports.push((s.uptime_ns, s.frames_received, s.map_sequence));
+            }
+        }
+        let [.., a, b] = reports.as_slice() else { return None };
+        let idle = (a.1, a.2) == (b.1, b.2);
+        map.as_ref().filter(|m| idle && m.header.sequence == b.2).cloned()
+    })
 }

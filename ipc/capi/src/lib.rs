@@ -78,7 +78,9 @@ impl TerraspecMap {
 }
 
 fn guarded(f: impl FnOnce() -> Result<c_int, c_int>) -> c_int {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or(Err(TERRASPEC_ERR_RECEIVE)).unwrap_or_else(|e| e)
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))
+        .unwrap_or(Err(TERRASPEC_ERR_RECEIVE))
+        .unwrap_or_else(|e| e)
 }
 
 /// Opens the map of the daemon on `prefix` (NULL: the default prefix); NULL on failure.
@@ -112,7 +114,9 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
         if map.drain()? {
             return Ok(TERRASPEC_OK);
         }
-        map.listener.timed_wait(|_| {}, Duration::from_millis(u64::from(timeout_ms))).map_err(|_| TERRASPEC_ERR_RECEIVE)?;
+        map.listener
+            .timed_wait(|_| {}, Duration::from_millis(u64::from(timeout_ms)))
+            .map_err(|_| TERRASPEC_ERR_RECEIVE)?;
         if map.drain()? {
             Ok(TERRASPEC_OK)
         } else {
@@ -141,7 +145,11 @@ pub unsafe extern "C" fn terraspec_map_latest(map: *mut TerraspecMap, header_out
 /// # Safety
 /// `map` is open; both out-pointers are writable.
 #[no_mangle]
-pub unsafe extern "C" fn terraspec_map_cells(map: *mut TerraspecMap, cells_out: *mut *const Cell, count_out: *mut usize) -> c_int {
+pub unsafe extern "C" fn terraspec_map_cells(
+    map: *mut TerraspecMap,
+    cells_out: *mut *const Cell,
+    count_out: *mut usize,
+) -> c_int {
     let (Some(map), false) = (unsafe { map.as_mut() }, cells_out.is_null() || count_out.is_null()) else {
         return TERRASPEC_ERR_ARGUMENT;
     };
