@@ -29,7 +29,7 @@ const POLL_PAUSE: Duration = Duration::from_millis(10);
 const SPECTRA_GRACE: Duration = Duration::from_millis(250);
 /// How long to wait for ground truth, which only the synthetic camera publishes: a new
 /// subscriber gets the latest grid when the camera next publishes or refreshes its ports.
-pub const TRUTH_GRACE: Duration = Duration::from_millis(300);
+pub const TRUTH_GRACE: Duration = Duration::from_secs(2);
 
 /// Why the daemon cannot be used; `main` exits with code 2 for these.
 #[derive(Debug, thiserror::Error)]

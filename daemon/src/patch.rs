@@ -164,7 +164,7 @@ mod tests {
             for i in margin..48 - margin {
                 for j in margin..48 - margin {
                     let o = (i * 48 + j) * 3;
-                    let d: i32 = (0..3).map(|k| (i32::from(patch[o + k]) - i32::from(want[k])).abs()).sum();
+                    let d: i32 = (0..3).map(|k| (i32::from(patch[o + k]) - want[k]).abs()).sum();
                     assert!(d < 60, "cell {:?} pixel ({i},{j}) = {:?}", c.cell, &patch[o..o + 3]);
                 }
             }

@@ -208,7 +208,7 @@ mod tests {
             state ^= state << 17;
             let step = |v: u64| (v % 5) as i64 - 2;
             origin = (origin.0 + step(state), origin.1 + step(state >> 8));
-            if state % 97 == 0 {
+            if state.is_multiple_of(97) {
                 origin = (origin.0 + 11, origin.1 - 9);
             }
             t.move_to(origin);

@@ -8,8 +8,15 @@ const LIMITS: FrameLimits = FrameLimits { max_dimension: 8192, max_bytes: 64 << 
 
 fn any_pose() -> impl Strategy<Value = Pose> {
     let f = prop_oneof![any::<f64>(), -10.0..10.0f64, Just(f64::NAN), Just(f64::INFINITY)];
-    (f.clone(), f.clone(), f.clone(), f.clone(), f.clone(), f.clone(), f)
-        .prop_map(|(x, y, z, qx, qy, qz, qw)| Pose { x, y, z, qx, qy, qz, qw })
+    (f.clone(), f.clone(), f.clone(), f.clone(), f.clone(), f.clone(), f).prop_map(|(x, y, z, qx, qy, qz, qw)| Pose {
+        x,
+        y,
+        z,
+        qx,
+        qy,
+        qz,
+        qw,
+    })
 }
 
 fn any_header() -> impl Strategy<Value = FrameHeader> {
@@ -24,16 +31,18 @@ fn any_header() -> impl Strategy<Value = FrameHeader> {
         0u32..3,
         any_pose(),
     )
-        .prop_map(|(version, pixel_format, stamp_ns, width, height, stride, camera_pose_valid, camera_pose)| FrameHeader {
-            version,
-            pixel_format,
-            sequence: 1,
-            stamp_ns,
-            width,
-            height,
-            stride,
-            camera_pose_valid,
-            camera_pose,
+        .prop_map(|(version, pixel_format, stamp_ns, width, height, stride, camera_pose_valid, camera_pose)| {
+            FrameHeader {
+                version,
+                pixel_format,
+                sequence: 1,
+                stamp_ns,
+                width,
+                height,
+                stride,
+                camera_pose_valid,
+                camera_pose,
+            }
         })
 }
 

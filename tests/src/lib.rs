@@ -160,14 +160,24 @@ impl Drop for ChildProcess {
     }
 }
 
-/// Resident memory of process `pid` (kB), from /proc.
-pub fn rss_kb(pid: u32) -> u64 {
+fn status_kb(pid: u32, field: &str) -> u64 {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("/proc status");
     status
         .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .find_map(|l| l.strip_prefix(field))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .expect("VmRSS")
+        .unwrap_or_else(|| panic!("{field} missing from /proc/{pid}/status"))
+}
+
+/// Resident memory of process `pid` (kB), from /proc, shared memory included.
+pub fn rss_kb(pid: u32) -> u64 {
+    status_kb(pid, "VmRSS:")
+}
+
+/// Resident memory of process `pid` that is its own (kB): anonymous and file pages, not
+/// the iceoryx2 shared-memory pools, which are sized up front and fill as they cycle.
+pub fn private_rss_kb(pid: u32) -> u64 {
+    status_kb(pid, "RssAnon:") + status_kb(pid, "RssFile:")
 }
 
 /// Open file descriptors of process `pid`.
@@ -300,21 +310,16 @@ pub fn target_dir() -> PathBuf {
 /// Path of `libterraspec_capi.so`, failing loudly when it is not built.
 pub fn capi_library() -> PathBuf {
     let path = target_dir().join("libterraspec_capi.so");
-    assert!(
-        path.is_file(),
-        "{} is not built: run `cargo build --workspace --lib` (scripts/test does)",
-        path.display()
-    );
+    assert!(path.is_file(), "{} is not built: run `cargo build --workspace --lib` (scripts/test does)", path.display());
     path
 }
 
 /// Full path of `tool` on `PATH`; fails the test (never skips) when it is missing.
 pub fn require_tool(tool: &str) -> PathBuf {
     let path = std::env::var_os("PATH").unwrap_or_default();
-    std::env::split_paths(&path)
-        .map(|dir| dir.join(tool))
-        .find(|p| p.is_file())
-        .unwrap_or_else(|| panic!("`{tool}` is required by this test but is not on PATH: install it (e.g. apt-get install {tool})"))
+    std::env::split_paths(&path).map(|dir| dir.join(tool)).find(|p| p.is_file()).unwrap_or_else(|| {
+        panic!("`{tool}` is required by this test but is not on PATH: install it (e.g. apt-get install {tool})")
+    })
 }
 
 /// The Python interpreter with the iceoryx2 bindings (`TERRASPEC_PYTHON`, set by

@@ -104,7 +104,13 @@ pub struct TestPlanner {
     pub spectra: Subscriber<Ipc, [f32], SpectraHeader>,
     stats: Subscriber<Ipc, StatsSample, ()>,
     query: iceoryx2::port::client::Client<Ipc, QueryRequest, (), QueryResponse, ()>,
-    _services: (transport::MapService, transport::UpdatesService, transport::SpectraService, transport::StatsService, transport::QueryService),
+    _services: (
+        transport::MapService,
+        transport::UpdatesService,
+        transport::SpectraService,
+        transport::StatsService,
+        transport::QueryService,
+    ),
     _node: IpcNode,
 }
 

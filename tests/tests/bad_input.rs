@@ -4,9 +4,15 @@
 
 use std::time::{Duration, Instant};
 
-use terraspec_ipc::frame::{FrameRejection, PixelFormat, Pose};
+use terraspec_ipc::frame::{FrameHeader, FrameRejection, PixelFormat, Pose};
 use terraspec_tests::ports::{TestCamera, TestPlanner, HEIGHT, WIDTH};
 use terraspec_tests::{rss_kb, test_model, unique_prefix, wait_for, DaemonProcess, WATCHDOG};
+
+/// Payload bytes of one tight RGB8 test frame.
+const FULL: usize = (WIDTH * HEIGHT * 3) as usize;
+
+/// A header change that must be rejected for `reason`, and the payload length to send.
+type Lie = (FrameRejection, Box<dyn Fn(&mut FrameHeader) -> usize>);
 
 fn wall_ns() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
@@ -26,22 +32,21 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
     let planner = TestPlanner::open(&prefix);
     let fresh = wait_for("the start-up map", WATCHDOG, || planner.latest_map());
     let mut cam = TestCamera::open(&prefix);
-    let full = (WIDTH * HEIGHT * 3) as usize;
     let mut sent = 0u64;
     // Each lie is sent with a valid pose available, so only the header is at fault.
-    let lies: Vec<(FrameRejection, Box<dyn Fn(&mut terraspec_ipc::frame::FrameHeader) -> usize>)> = vec![
+    let lies: Vec<Lie> = vec![
         (
             FrameRejection::Size,
             Box::new(|h| {
                 h.height = HEIGHT + 1;
-                full
+                FULL
             }),
         ),
         (
             FrameRejection::Dimensions,
             Box::new(|h| {
                 h.width = 0;
-                full
+                FULL
             }),
         ),
         (
@@ -49,21 +54,21 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
             Box::new(|h| {
                 h.width = 100_000;
                 h.stride = 300_000;
-                full
+                FULL
             }),
         ),
         (
             FrameRejection::PixelFormat,
             Box::new(|h| {
                 h.pixel_format = 99;
-                full
+                FULL
             }),
         ),
         (
             FrameRejection::Stride,
             Box::new(|h| {
                 h.stride = WIDTH * 3 - 1;
-                full
+                FULL
             }),
         ),
         (
@@ -71,14 +76,14 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
             Box::new(|h| {
                 h.camera_pose_valid = 1;
                 h.camera_pose = Pose { x: f64::NAN, ..Pose::IDENTITY };
-                full
+                FULL
             }),
         ),
         (
             FrameRejection::Version,
             Box::new(|h| {
                 h.version = 77;
-                full
+                FULL
             }),
         ),
         (
@@ -86,7 +91,7 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
             Box::new(|h| {
                 h.pixel_format = PixelFormat::Rgba8 as u32;
                 h.stride = WIDTH * 4;
-                full
+                FULL
             }),
         ),
     ];
@@ -106,7 +111,7 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
     // A frame long after the last pose has no pose to interpolate.
     let mut header = cam.header(wall_ns() + 10_000_000_000);
     header.camera_pose_valid = 0;
-    cam.send(header, full);
+    cam.send(header, FULL);
     expected[FrameRejection::NoPose as usize] += 1;
     sent += 1;
     let stats =

@@ -82,7 +82,9 @@ fn frames_in_maps_out_queries_answered_and_sigterm_restores_the_map() {
     assert!(snapshot.is_file());
     let _second = DaemonProcess::start(dir.path(), "second", &args);
     let late = TestPlanner::open(&prefix);
-    let restored = wait_for("the restored map", WATCHDOG, || late.latest_map().filter(|m| m.header.sequence > last.header.sequence));
+    let restored = wait_for("the restored map", WATCHDOG, || {
+        late.latest_map().filter(|m| m.header.sequence > last.header.sequence)
+    });
     assert_eq!(restored.header.origin_x, last.header.origin_x);
     assert_eq!(restored.cells.len(), last.cells.len());
     let differing = restored.cells.iter().zip(&last.cells).filter(|(a, b)| a != b).count();

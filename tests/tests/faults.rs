@@ -97,7 +97,11 @@ fn daemon_killed_a_restart_cleans_up_restores_the_periodic_snapshot_and_planners
     let restored = wait_for("a map from the restarted daemon", WATCHDOG, || {
         planner.latest_map().filter(|m| m.header.sequence > 0 && m.cells.iter().any(|c| c.is_observed()))
     });
-    assert!(restored.header.sequence >= last_seen.saturating_sub(30), "restored sequence {} vs {last_seen}", restored.header.sequence);
+    assert!(
+        restored.header.sequence >= last_seen.saturating_sub(30),
+        "restored sequence {} vs {last_seen}",
+        restored.header.sequence
+    );
 }
 
 fn valid_snapshot(dir: &Path, prefix: &str, model: &str) -> Vec<u8> {

@@ -1,0 +1,213 @@
+#!/usr/bin/env python3
+"""A Python planner: subscribe to the live terraspec map and print the cell at (x, y).
+
+Uses the iceoryx2 Python bindings (``pip install iceoryx2==0.10.0``) and ctypes structures
+that mirror ``TerraspecCellV1`` and ``TerraspecMapHeaderV1`` of terraspec-ipc (and
+``ipc/include/terraspec.h``) byte for byte.
+
+Usage: map_reader.py --prefix P --x X --y Y --timeout S
+
+Prints two lines::
+
+    map sequence=... size=WxH resolution=... origin=(..., ...) classes=a,b,...
+    cell index=... centre=(..., ...) class=... confidence=... friction=...+-... observations=... flags=...
+
+Exit codes: 0 printed, 1 the point is outside the map window, 2 no map arrived within the
+timeout (no daemon on the prefix) or the daemon speaks another IPC version.
+"""
+
+import argparse
+import ctypes
+import sys
+import time
+
+import iceoryx2 as iox2
+
+IPC_VERSION = 1
+MAX_CLASSES = 16
+CLASS_NAME_LEN = 24
+NO_CLASS = 255
+CELL_OBSERVED = 1
+
+# iceoryx2 matches services by type name, size and alignment. The names are the Rust
+# `#[type_name(...)]` of terraspec-ipc; Python's default would be the class name.
+
+
+class Cell(ctypes.Structure):
+    """`TerraspecCellV1`: 104 bytes, align 8."""
+
+    _fields_ = [
+        ("class_probs", ctypes.c_float * MAX_CLASSES),
+        ("friction_mean", ctypes.c_float),
+        ("friction_std", ctypes.c_float),
+        ("confidence", ctypes.c_float),
+        ("novelty", ctypes.c_float),
+        ("last_observed_ns", ctypes.c_uint64),
+        ("last_shift_ns", ctypes.c_uint64),
+        ("observations", ctypes.c_uint32),
+        ("class_id", ctypes.c_uint8),
+        ("flags", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 2),
+    ]
+
+    @classmethod
+    def type_name(cls) -> str:
+        return "TerraspecCellV1"
+
+
+class MapHeader(ctypes.Structure):
+    """`TerraspecMapHeaderV1`: 488 bytes, align 8."""
+
+    _fields_ = [
+        ("version", ctypes.c_uint32),
+        ("class_count", ctypes.c_uint32),
+        ("sequence", ctypes.c_uint64),
+        ("stamp_ns", ctypes.c_uint64),
+        ("origin_x", ctypes.c_double),
+        ("origin_y", ctypes.c_double),
+        ("robot_x", ctypes.c_double),
+        ("robot_y", ctypes.c_double),
+        ("robot_yaw", ctypes.c_double),
+        ("resolution", ctypes.c_float),
+        ("width", ctypes.c_uint32),
+        ("height", ctypes.c_uint32),
+        ("band_count", ctypes.c_uint32),
+        ("cell_count", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+        ("model_id", ctypes.c_uint8 * 16),
+        ("class_names", (ctypes.c_char * CLASS_NAME_LEN) * MAX_CLASSES),
+    ]
+
+    @classmethod
+    def type_name(cls) -> str:
+        return "TerraspecMapHeaderV1"
+
+    def class_name(self, class_id: int) -> str:
+        if class_id >= min(self.class_count, MAX_CLASSES):
+            return "none"
+        raw = bytes(self.class_names[class_id]).split(b"\0", 1)[0]
+        return raw.decode("utf-8", errors="replace")
+
+    def cell_index(self, x: float, y: float):
+        """Index of the cell holding map-frame point (x, y); None outside the window."""
+        res = float(self.resolution)
+        if res <= 0.0:
+            return None
+        col = int((x - self.origin_x) // res)
+        row = int((y - self.origin_y) // res)
+        if col < 0 or row < 0 or col >= self.width or row >= self.height:
+            return None
+        return row * self.width + col
+
+    def cell_centre(self, index: int):
+        w = max(self.width, 1)
+        res = float(self.resolution)
+        row, col = divmod(index, w)
+        return self.origin_x + (col + 0.5) * res, self.origin_y + (row + 0.5) * res
+
+
+assert ctypes.sizeof(Cell) == 104 and ctypes.alignment(Cell) == 8, "Cell layout drifted"
+assert ctypes.sizeof(MapHeader) == 488 and ctypes.alignment(MapHeader) == 8, "MapHeader layout drifted"
+
+
+def open_map(node, prefix: str):
+    """Opens (never creates) `<prefix>/map`; None while no daemon has created it."""
+    name = iox2.ServiceName.new(f"{prefix}/map")
+    try:
+        return (
+            node.service_builder(name)
+            .publish_subscribe(iox2.Slice[Cell])
+            .user_header(MapHeader)
+            .open()
+        )
+    except iox2.PublishSubscribeOpenError as e:
+        # A type mismatch will not go away by waiting: say so and stop.
+        if "Incompatible" in repr(e):
+            print(f"map_reader: service '{prefix}/map' has other types ({e!r}): IPC version mismatch", file=sys.stderr)
+            raise SystemExit(2)
+        return None
+
+
+def latest_map(subscriber):
+    """Copies the newest waiting snapshot: (header, cells) or None."""
+    latest = None
+    while True:
+        sample = subscriber.receive()
+        if sample is None:
+            return latest
+        header = MapHeader.from_buffer_copy(sample.user_header().contents)
+        # The element count comes from the sample header: iceoryx2 0.10.0's Python
+        # `Sample.payload()` sizes a slice received from a Rust publisher in bytes, not
+        # elements (`payload().len()` is 104 times too large), so reading through it runs
+        # off the end of the shared memory.
+        n = sample.header.number_of_elements
+        if n != header.width * header.height:
+            sample.delete()
+            print(f"map_reader: malformed map #{header.sequence}: {n} cells for a "
+                  f"{header.width}x{header.height} window", file=sys.stderr)
+            raise SystemExit(1)
+        cells = (Cell * n)()
+        ctypes.memmove(cells, sample.payload_ptr, n * ctypes.sizeof(Cell))
+        # Release the shared-memory sample now: the daemon's buffers are small.
+        sample.delete()
+        latest = (header, cells)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--prefix", default="terraspec", help="daemon service prefix (default: terraspec)")
+    parser.add_argument("--x", type=float, default=0.0, help="map-frame x (m)")
+    parser.add_argument("--y", type=float, default=0.0, help="map-frame y (m)")
+    parser.add_argument("--timeout", type=float, default=5.0, help="longest wait for a map (s)")
+    args = parser.parse_args()
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+    node = (
+        iox2.NodeBuilder.new()
+        .name(iox2.NodeName.new("terraspec-py-planner"))
+        .signal_handling_mode(iox2.SignalHandlingMode.Disabled)
+        .create(iox2.ServiceType.Ipc)
+    )
+    deadline = time.monotonic() + args.timeout
+    service = subscriber = snapshot = None
+    while time.monotonic() < deadline:
+        if service is None:
+            service = open_map(node, args.prefix)
+            if service is not None:
+                subscriber = service.subscriber_builder().create()
+        if subscriber is not None:
+            snapshot = latest_map(subscriber)
+            if snapshot is not None:
+                break
+        time.sleep(0.02)
+    if snapshot is None:
+        print(f"map_reader: no map on prefix '{args.prefix}' within {args.timeout} s", file=sys.stderr)
+        return 2
+
+    header, cells = snapshot
+    if header.version != IPC_VERSION:
+        print(f"map_reader: map has IPC version {header.version}, this reader speaks {IPC_VERSION}", file=sys.stderr)
+        return 2
+    classes = ",".join(header.class_name(i) for i in range(min(header.class_count, MAX_CLASSES)))
+    print(
+        f"map sequence={header.sequence} size={header.width}x{header.height} "
+        f"resolution={header.resolution:.3f} origin=({header.origin_x:.3f}, {header.origin_y:.3f}) "
+        f"classes={classes}"
+    )
+    index = header.cell_index(args.x, args.y)
+    if index is None or index >= len(cells):
+        print(f"map_reader: ({args.x}, {args.y}) lies outside the map window", file=sys.stderr)
+        return 1
+    cell = cells[index]
+    cx, cy = header.cell_centre(index)
+    name = header.class_name(cell.class_id) if cell.flags & CELL_OBSERVED and cell.class_id != NO_CLASS else "none"
+    print(
+        f"cell index={index} centre=({cx:.3f}, {cy:.3f}) class={name} confidence={cell.confidence:.3f} "
+        f"friction={cell.friction_mean:.3f}+-{cell.friction_std:.3f} "
+        f"observations={cell.observations} flags={cell.flags}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,180 @@
+//! The planner examples against a live daemon: the C reader (`examples/c/map_reader.c`,
+//! built here against `ipc/include/terraspec.h` and `libterraspec_capi.so`) and the Python
+//! reader (`examples/python/map_reader.py`, iceoryx2 Python bindings) must print the same
+//! map sequence and cell as a Rust planner sees.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use terraspec_ipc::frame::Pose;
+use terraspec_ipc::map::Cell;
+use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
+use terraspec_tests::{
+    capi_library, nearest_observed, python, repo_root, require_tool, run_bounded, settled_map, target_dir, test_model,
+    unique_prefix, wait_for, DaemonProcess, RunOutput, WATCHDOG,
+};
+
+/// Longest one example run may take (its own wait is bounded by its timeout argument).
+const RUN_LIMIT: Duration = Duration::from_secs(30);
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
+}
+
+/// `key=value` pairs of a line (values end at the next space).
+fn fields(line: &str) -> HashMap<String, String> {
+    line.split_whitespace().filter_map(|w| w.split_once('=')).map(|(k, v)| (k.to_string(), v.to_string())).collect()
+}
+
+fn field<'a>(f: &'a HashMap<String, String>, key: &str, line: &str) -> &'a str {
+    f.get(key).map(String::as_str).unwrap_or_else(|| panic!("no {key}= in {line:?}"))
+}
+
+fn number(f: &HashMap<String, String>, key: &str, line: &str) -> f64 {
+    field(f, key, line).parse().unwrap_or_else(|e| panic!("{key} in {line:?}: {e}"))
+}
+
+/// `a+-b` as (a, b).
+fn mean_std(f: &HashMap<String, String>, key: &str, line: &str) -> (f64, f64) {
+    let (a, b) = field(f, key, line).split_once("+-").unwrap_or_else(|| panic!("{key} is not a+-b in {line:?}"));
+    (a.parse().unwrap(), b.parse().unwrap())
+}
+
+/// The class name a planner prints for `cell`.
+fn class_of(map: &MapCopy, cell: &Cell) -> String {
+    match cell.class_id < map.header.class_count as u8 {
+        true => map.header.class_name(cell.class_id.into()).to_string(),
+        false => "none".into(),
+    }
+}
+
+/// Printed with three decimals: equal to within one unit of the last digit.
+fn assert_printed(what: &str, printed: f64, actual: f32) {
+    assert!((printed - f64::from(actual)).abs() <= 1.1e-3, "{what}: printed {printed}, the map holds {actual}");
+}
+
+/// Compiles the C example into `dir`; fails loudly without `cc` or the C ABI library.
+fn build_c_reader(dir: &Path) -> std::path::PathBuf {
+    let cc = require_tool("cc");
+    capi_library();
+    let root = repo_root();
+    let exe = dir.join("map_reader");
+    let lib_dir = target_dir();
+    let mut cmd = Command::new(cc);
+    cmd.arg("-I")
+        .arg(root.join("ipc/include"))
+        .arg(root.join("examples/c/map_reader.c"))
+        .arg("-L")
+        .arg(&lib_dir)
+        .arg("-lterraspec_capi")
+        .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
+        .arg("-o")
+        .arg(&exe);
+    let out = run_bounded("cc examples/c/map_reader.c", cmd, Duration::from_secs(60));
+    assert_eq!(out.code, Some(0), "the C example does not build: {}", out.describe());
+    exe
+}
+
+fn run_c(exe: &Path, prefix: &str, x: f64, y: f64, timeout_ms: u32) -> RunOutput {
+    let mut cmd = Command::new(exe);
+    cmd.args([prefix.to_string(), x.to_string(), y.to_string(), timeout_ms.to_string()]);
+    run_bounded("the C map reader", cmd, RUN_LIMIT)
+}
+
+fn run_python(prefix: &str, x: f64, y: f64, timeout_s: f64) -> RunOutput {
+    let mut cmd = Command::new(python());
+    cmd.arg(repo_root().join("examples/python/map_reader.py"))
+        .args(["--prefix", prefix, "--x", &x.to_string(), "--y", &y.to_string(), "--timeout", &timeout_s.to_string()])
+        .current_dir(repo_root());
+    run_bounded("the Python map reader", cmd, RUN_LIMIT)
+}
+
+#[test]
+fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
+    let dir = tempfile::tempdir().unwrap();
+    let c_reader = build_c_reader(dir.path());
+
+    let prefix = unique_prefix("planners");
+    let snapshot = dir.path().join("map.snapshot");
+    let model = test_model();
+    let args = ["--prefix", &prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
+    let mut daemon = DaemonProcess::start(dir.path(), "terraspecd", &args);
+    let planner = TestPlanner::open(&prefix);
+    let mut camera = TestCamera::open(&prefix);
+    wait_for("a map with observed cells", WATCHDOG, || {
+        assert!(daemon.is_running(), "terraspecd died:\n{}", daemon.log_text());
+        camera.send_valid(wall_ns(), Pose::planar(0.0, 0.0, 0.0));
+        std::thread::sleep(Duration::from_millis(50));
+        planner.latest_map().filter(|m| m.cells.iter().any(Cell::is_observed))
+    });
+    for _ in 0..3 {
+        camera.send_valid(wall_ns(), Pose::planar(0.0, 0.0, 0.0));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // The camera is silent from here: the daemon publishes no new map, so every reader sees
+    // the same snapshot.
+    let map = settled_map(&planner, WATCHDOG);
+    let (index, cell) = nearest_observed(&map).expect("an observed cell");
+    let (x, y) = map.header.cell_centre(index);
+    let class = class_of(&map, &cell);
+    let names: Vec<String> = (0..map.header.class_count as usize).map(|i| map.header.class_name(i).into()).collect();
+
+    // (a) C: "sequence=.. cells=WxH class=.. confidence=.. friction=m+-s observations=.. flags=..".
+    let out = run_c(&c_reader, &prefix, x, y, 5000);
+    assert_eq!(out.code, Some(0), "C reader: {}", out.describe());
+    let line = out.stdout.lines().find(|l| l.starts_with("sequence=")).unwrap_or_else(|| panic!("{}", out.describe()));
+    let f = fields(line);
+    assert_eq!(field(&f, "sequence", line), map.header.sequence.to_string(), "{line}");
+    assert_eq!(field(&f, "cells", line), format!("{}x{}", map.header.width, map.header.height), "{line}");
+    assert_eq!(field(&f, "class", line), class, "{line}");
+    let (friction, friction_std) = mean_std(&f, "friction", line);
+    assert_printed("C friction", friction, cell.friction_mean);
+    assert_printed("C friction std", friction_std, cell.friction_std);
+    assert_printed("C confidence", number(&f, "confidence", line), cell.confidence);
+    assert_eq!(field(&f, "observations", line), cell.observations.to_string(), "{line}");
+    assert_eq!(field(&f, "flags", line), cell.flags.to_string(), "{line}");
+
+    // (b) Python: a "map ..." line and a "cell ..." line.
+    let out = run_python(&prefix, x, y, 10.0);
+    assert_eq!(out.code, Some(0), "Python reader: {}", out.describe());
+    let map_line = out.stdout.lines().find(|l| l.starts_with("map ")).unwrap_or_else(|| panic!("{}", out.describe()));
+    let f = fields(map_line);
+    assert_eq!(field(&f, "sequence", map_line), map.header.sequence.to_string(), "{map_line}");
+    assert_eq!(field(&f, "size", map_line), format!("{}x{}", map.header.width, map.header.height), "{map_line}");
+    assert_eq!(field(&f, "classes", map_line), names.join(","), "{map_line}");
+    let line = out.stdout.lines().find(|l| l.starts_with("cell ")).unwrap_or_else(|| panic!("{}", out.describe()));
+    let f = fields(line);
+    assert_eq!(field(&f, "index", line), index.to_string(), "{line}");
+    assert_eq!(field(&f, "class", line), class, "{line}");
+    assert_eq!(field(&f, "observations", line), cell.observations.to_string(), "{line}");
+    assert_eq!(field(&f, "flags", line), cell.flags.to_string(), "{line}");
+    let (friction, friction_std) = mean_std(&f, "friction", line);
+    assert_printed("Python friction", friction, cell.friction_mean);
+    assert_printed("Python friction std", friction_std, cell.friction_std);
+    assert_printed("Python confidence", number(&f, "confidence", line), cell.confidence);
+
+    // Outside the window: both say so with exit code 1.
+    let (x0, y0) = (map.header.origin_x - 100.0, map.header.origin_y - 100.0);
+    let c_out = run_c(&c_reader, &prefix, x0, y0, 5000);
+    assert_eq!(c_out.code, Some(1), "C reader outside the map: {}", c_out.describe());
+    let py_out = run_python(&prefix, x0, y0, 10.0);
+    assert_eq!(py_out.code, Some(1), "Python reader outside the map: {}", py_out.describe());
+    assert!(py_out.stderr.contains("outside the map window"), "{}", py_out.describe());
+
+    assert!(daemon.is_running(), "terraspecd died:\n{}", daemon.log_text());
+}
+
+#[test]
+fn c_and_python_planners_exit_2_without_a_daemon() {
+    let dir = tempfile::tempdir().unwrap();
+    let c_reader = build_c_reader(dir.path());
+    let prefix = unique_prefix("planners-absent");
+    let c_out = run_c(&c_reader, &prefix, 0.0, 0.0, 300);
+    assert_eq!(c_out.code, Some(2), "C reader without a daemon: {}", c_out.describe());
+    let py_out = run_python(&prefix, 0.0, 0.0, 1.0);
+    assert_eq!(py_out.code, Some(2), "Python reader without a daemon: {}", py_out.describe());
+    assert!(py_out.stderr.contains("no map on prefix"), "{}", py_out.describe());
+    assert!(py_out.stdout.is_empty(), "{}", py_out.describe());
+}
