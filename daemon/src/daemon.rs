@@ -20,7 +20,7 @@ use crate::logging::LevelHandle;
 use crate::projection::{Candidate, Projector};
 use crate::publish::MapPublisher;
 use crate::query_server::QueryServer;
-use crate::schedule;
+use crate::schedule::Scheduler;
 use crate::snapshot::{self, MapShape};
 use crate::stats_book::StatsBook;
 use crate::terrain_map::TerrainMap;
@@ -42,6 +42,7 @@ pub struct Daemon {
     shape: MapShape,
     stats: StatsBook,
     candidates: Vec<Candidate>,
+    scheduler: Scheduler,
     probs: Vec<f32>,
     signals: Signals,
     log: Option<LevelHandle>,
@@ -100,6 +101,7 @@ impl Daemon {
             stale_after_ns: raw.schedule.stale_after_ms * 1_000_000,
             probs: vec![0.0; info.class_count()],
             candidates: Vec::with_capacity(4096),
+            scheduler: Scheduler::default(),
             config,
             engine,
             projector,
@@ -171,7 +173,8 @@ impl Daemon {
         let raw = &self.config.raw.schedule;
         let (stale, uncertain) = (self.stale_after_ns, raw.uncertain_std as f32);
         let (map, params) = (&self.map, &self.params);
-        schedule::select(&mut self.candidates, raw.budget_cells, |c| map.tier(c.cell, stamp, stale, uncertain, params));
+        self.scheduler
+            .select(&mut self.candidates, raw.budget_cells, |c| map.tier(c.cell, stamp, stale, uncertain, params));
         let mut fused = 0;
         for batch in 0..self.candidates.len().div_ceil(self.engine.max_batch()) {
             fused += self.infer_and_fuse(frame, batch, stamp, patch_start);

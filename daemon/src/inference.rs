@@ -140,6 +140,7 @@ impl InferenceEngine {
     pub fn run(&mut self, n: usize) -> Result<(), EngineError> {
         let n = n.min(self.max_batch);
         if n > 0 {
+            let single = self.sessions.len() == 1;
             let share = n.div_ceil(self.sessions.len());
             let patch = self.info.patch_bytes();
             let (b, c) = (self.info.bands(), self.info.class_count());
@@ -151,19 +152,23 @@ impl InferenceEngine {
                 .zip(self.spectrum[..n * b].chunks_mut(share * b))
                 .zip(self.logits[..n * c].chunks_mut(share * c))
                 .zip(self.friction[..n * 2].chunks_mut(share * 2));
-            let results: Vec<Result<(), String>> = std::thread::scope(|scope| {
-                let handles: Vec<_> = jobs
-                    .map(|((((session, input), spectrum), logits), friction)| {
-                        let rows = input.len() / patch;
-                        scope.spawn(move || run_one(session, input, [rows, h, w], [spectrum, logits, friction]))
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| h.join().unwrap_or_else(|_| Err("inference thread panicked".into())))
-                    .collect()
+            let mut jobs = jobs.map(|((((session, input), spectrum), logits), friction)| {
+                let rows = input.len() / patch;
+                move || run_one(session, input, [rows, h, w], [spectrum, logits, friction])
             });
-            results.into_iter().collect::<Result<(), String>>().map_err(EngineError::Run)?;
+            if single {
+                // One session runs on this thread: no thread to start per batch.
+                jobs.next().map_or(Ok(()), |mut job| job()).map_err(EngineError::Run)?;
+            } else {
+                let results: Vec<Result<(), String>> = std::thread::scope(|scope| {
+                    let handles: Vec<_> = jobs.map(|job| scope.spawn(job)).collect();
+                    let joined = handles
+                        .into_iter()
+                        .map(|h| h.join().unwrap_or_else(|_| Err("inference thread panicked".into())));
+                    joined.collect()
+                });
+                results.into_iter().collect::<Result<(), String>>().map_err(EngineError::Run)?;
+            }
         }
         Ok(())
     }

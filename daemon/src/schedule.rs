@@ -20,17 +20,33 @@ pub enum Tier {
     Refresh = 2,
 }
 
-/// Keeps the `budget` best candidates of `candidates` (in place, best first).
-pub fn select(candidates: &mut Vec<Candidate>, budget: usize, mut tier_of: impl FnMut(&Candidate) -> Tier) {
-    let key = |c: &Candidate, tier: Tier| (tier as u32, (c.range * 1000.0) as u32);
-    // Tiers are computed once per candidate: the closure may look state up.
-    let mut keyed: Vec<((u32, u32), usize)> = Vec::with_capacity(candidates.len());
-    keyed.extend(candidates.iter().enumerate().map(|(i, c)| (key(c, tier_of(c)), i)));
-    keyed.sort_unstable();
-    keyed.truncate(budget);
-    let chosen: Vec<Candidate> = keyed.iter().map(|&(_, i)| candidates[i]).collect();
-    candidates.clear();
-    candidates.extend(chosen);
+/// Ranks candidates with scratch buffers that are reused, so a warmed-up cycle does not
+/// allocate.
+#[derive(Debug, Default)]
+pub struct Scheduler {
+    keyed: Vec<((u32, u32), usize)>,
+    chosen: Vec<Candidate>,
+}
+
+impl Scheduler {
+    /// Keeps the `budget` best candidates of `candidates` (in place, best first).
+    pub fn select(
+        &mut self,
+        candidates: &mut Vec<Candidate>,
+        budget: usize,
+        mut tier_of: impl FnMut(&Candidate) -> Tier,
+    ) {
+        // Distance in millimetres breaks ties within a tier; tiers are computed once per
+        // candidate, since the closure may look state up.
+        let key = |c: &Candidate, tier: Tier| (tier as u32, (c.range * 1000.0) as u32);
+        self.keyed.clear();
+        self.keyed.extend(candidates.iter().enumerate().map(|(i, c)| (key(c, tier_of(c)), i)));
+        self.keyed.sort_unstable();
+        self.keyed.truncate(budget);
+        self.chosen.clear();
+        self.chosen.extend(self.keyed.iter().map(|&(_, i)| candidates[i]));
+        std::mem::swap(candidates, &mut self.chosen);
+    }
 }
 
 #[cfg(test)]
@@ -45,7 +61,7 @@ mod tests {
     fn unobserved_first_then_uncertain_then_nearest() {
         let mut c = vec![cand(0, 1.0), cand(1, 5.0), cand(2, 2.0), cand(3, 0.5), cand(4, 3.0)];
         let tiers = [Tier::Refresh, Tier::Unobserved, Tier::UncertainOrStale, Tier::Refresh, Tier::Unobserved];
-        select(&mut c, 4, |k| tiers[k.cell.0 as usize]);
+        Scheduler::default().select(&mut c, 4, |k| tiers[k.cell.0 as usize]);
         let order: Vec<i64> = c.iter().map(|k| k.cell.0).collect();
         assert_eq!(order, vec![4, 1, 2, 3]);
     }
@@ -53,7 +69,7 @@ mod tests {
     #[test]
     fn budget_larger_than_candidates_keeps_all() {
         let mut c = vec![cand(0, 1.0), cand(1, 2.0)];
-        select(&mut c, 10, |_| Tier::Refresh);
+        Scheduler::default().select(&mut c, 10, |_| Tier::Refresh);
         assert_eq!(c.len(), 2);
     }
 }

@@ -51,3 +51,19 @@ fn each_broken_model_names_its_fault() {
         assert!(err.contains(fault), "{file}: expected {fault:?} in {err}");
     }
 }
+
+#[test]
+fn split_sessions_predict_what_one_session_predicts() {
+    let path = fixtures().join("valid.onnx");
+    let run = |sessions: usize| {
+        let cfg = RawInference { max_batch: 5, sessions, ..RawInference::default() };
+        let mut engine = InferenceEngine::load(&cfg, &path, &mut |_| {}).expect("loads");
+        engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 7 % 256) as u8);
+        engine.run(5).expect("runs");
+        let p = engine.predictions(5);
+        (p.spectrum.to_vec(), p.class_logits.to_vec(), p.friction.to_vec())
+    };
+    let (one, split) = (run(0), run(2));
+    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
+    assert!(close(&one.0, &split.0) && close(&one.1, &split.1) && close(&one.2, &split.2));
+}

@@ -1,0 +1,91 @@
+//! Per-cell fusion: ns per observation fused into one cell, and per cell written out.
+//!
+//! Sizes are the shipped model's: 61 bands, 8 classes (prototypes included, for novelty).
+//! `first_observation` initialises an empty cell; `update` fuses into an observed cell
+//! (Kalman friction, Dirichlet classes, per-band spectrum, CUSUM detectors, novelty);
+//! `to_cell` is the planner view the publisher writes for every cell of every map.
+//!
+//! Run: `cargo bench -p terraspecd --bench fusion`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
+use terraspec_ipc::map::Cell;
+use terraspecd::config::raw::RawFusion;
+use terraspecd::fusion::{fuse, to_cell, CellState, FusionParams, Observation};
+
+const BANDS: usize = 61;
+const CLASSES: usize = 8;
+/// Frame period of the synthetic camera (ns): observations of a cell arrive this far apart.
+const PERIOD_NS: u64 = 100_000_000;
+
+struct Inputs {
+    spectrum: Vec<f32>,
+    probs: Vec<f32>,
+    prototypes: Vec<Vec<f32>>,
+    params: FusionParams,
+}
+
+impl Inputs {
+    fn new() -> Inputs {
+        let spectrum = (0..BANDS).map(|b| 0.2 + 0.3 * b as f32 / BANDS as f32).collect();
+        let mut probs = vec![0.02; CLASSES];
+        probs[3] = 1.0 - 0.02 * (CLASSES - 1) as f32;
+        let prototypes =
+            (0..CLASSES).map(|c| (0..BANDS).map(|b| 0.1 + 0.05 * c as f32 + 0.001 * b as f32).collect()).collect();
+        Inputs { spectrum, probs, prototypes, params: FusionParams::from(&RawFusion::default()) }
+    }
+
+    fn observation(&self, stamp_ns: u64) -> Observation<'_> {
+        Observation {
+            stamp_ns,
+            quality: 0.8,
+            spectrum: &self.spectrum,
+            class_probs: &self.probs,
+            friction_mean: 0.62,
+            friction_log_var: -5.0,
+        }
+    }
+}
+
+fn fusion(c: &mut Criterion) {
+    let inputs = Inputs::new();
+    let mut group = c.benchmark_group("fusion_per_cell");
+    group.throughput(Throughput::Elements(1));
+    group.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    group.bench_function("first_observation", |b| {
+        b.iter_batched_ref(
+            || (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]),
+            |(state, mean, var)| {
+                let obs = inputs.observation(PERIOD_NS);
+                black_box(fuse(state, mean, var, &obs, &inputs.params, &inputs.prototypes))
+            },
+            BatchSize::SmallInput,
+        )
+    });
+    let (mut state, mut mean, mut var) = (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]);
+    let mut stamp = PERIOD_NS;
+    for _ in 0..10 {
+        fuse(&mut state, &mut mean, &mut var, &inputs.observation(stamp), &inputs.params, &inputs.prototypes);
+        stamp += PERIOD_NS;
+    }
+    group.bench_function("update", |b| {
+        b.iter(|| {
+            stamp += PERIOD_NS;
+            let obs = inputs.observation(stamp);
+            black_box(fuse(&mut state, &mut mean, &mut var, &obs, &inputs.params, &inputs.prototypes))
+        })
+    });
+    let mut cell = Cell::UNOBSERVED;
+    group.bench_function("to_cell", |b| {
+        b.iter(|| {
+            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &mut cell);
+            black_box(&cell);
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, fusion);
+criterion_main!(benches);

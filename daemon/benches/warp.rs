@@ -1,0 +1,79 @@
+//! Patch warping: ns per 48 × 48 patch cut from a 640 × 480 RGB frame.
+//!
+//! The cells are the ones the default camera (config defaults: 640 × 480, 1 m high, pitched
+//! 0.6 rad down) sees of a 0.25 m grid, as the daemon's projector accepts them. Near cells
+//! cover more pixels than the patch and are supersampled (up to 3 × 3 bilinear taps per
+//! patch pixel); far cells are a single tap. `mixed` cycles through every visible cell,
+//! which is what a frame costs per patch on average.
+//!
+//! Run: `cargo bench -p terraspecd --bench warp`.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use terraspec_ipc::frame::{FrameGeometry, PixelFormat, Pose};
+use terraspecd::config::raw::{RawCamera, RawProjection};
+use terraspecd::geometry::{mount_transform, Camera, FlatGround, Rigid};
+use terraspecd::patch::warp_patch;
+use terraspecd::projection::{quad_area, Candidate, Projector};
+use terraspecd::window::Window;
+
+/// Patch side of the shipped model (px).
+const PATCH: usize = 48;
+
+/// A frame of deterministic noise (the warp's cost does not depend on the pixels).
+fn frame(width: usize, height: usize) -> (Vec<u8>, FrameGeometry) {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let pixels = (0..width * height * 3)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 32) as u8
+        })
+        .collect();
+    (pixels, FrameGeometry { width, height, stride: width * 3, format: PixelFormat::Rgb8 })
+}
+
+/// Every cell the default camera sees, nearest first.
+fn visible_cells() -> Vec<Candidate> {
+    let raw = RawCamera::default();
+    let camera = Camera::from_config(&raw);
+    let cam_in_map = Rigid::from_pose(&Pose::planar(0.0, 0.0, 0.0)).compose(&mount_transform(&raw));
+    let projector = Projector::new(camera, RawProjection::default(), PATCH);
+    let mut window = Window::new(0.25, 160, 160, (0, 0));
+    let origin = window.centred_origin(0.0, 0.0);
+    window.move_to(origin, |_| {});
+    let mut cells = Vec::new();
+    projector.visible_cells(&cam_in_map, &window, &FlatGround, &mut cells);
+    cells.sort_by(|a, b| quad_area(&b.quad).total_cmp(&quad_area(&a.quad)));
+    cells
+}
+
+fn warp(c: &mut Criterion) {
+    let raw = RawCamera::default();
+    let (pixels, geometry) = frame(raw.width as usize, raw.height as usize);
+    let cells = visible_cells();
+    assert!(!cells.is_empty(), "the default camera sees no cell");
+    let mut out = vec![0u8; PATCH * PATCH * 3];
+    let mut group = c.benchmark_group("warp_patch_48x48_from_640x480");
+    group.throughput(Throughput::Elements(1));
+    group.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    let cases = [("nearest", &cells[..1]), ("farthest", &cells[cells.len() - 1..]), ("mixed", &cells[..])];
+    for (name, set) in cases {
+        let mut i = 0;
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let cell = &set[i % set.len()];
+                i += 1;
+                warp_patch(black_box(&pixels), &geometry, &cell.quad, [PATCH, PATCH], &mut out);
+                black_box(&out);
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, warp);
+criterion_main!(benches);
