@@ -15,6 +15,10 @@ use crate::fusion::FusionParams;
 use crate::model::ModelInfo;
 use crate::terrain_map::TerrainMap;
 
+/// Update samples start with room for this many cells (82 pool chunks × 1024 × 112 bytes
+/// ≈ 9 MB of shared memory instead of 235 MB at the full map size).
+const INITIAL_UPDATE_CELLS: usize = 1024;
+
 /// Why a publish failed (the daemon logs it, counts it and carries on).
 #[derive(Debug, thiserror::Error)]
 #[error("publishing {what} failed: {cause}")]
@@ -67,10 +71,12 @@ impl MapPublisher {
             .allocation_strategy(AllocationStrategy::Static)
             .create()
             .map_err(|e| fail(names.spectra())(&e))?;
+        // A cycle changes a few hundred cells; only a window jump changes them all. Start
+        // small and let iceoryx2 grow the pool by powers of two when that happens.
         let updates = updates_service
             .publisher_builder()
-            .initial_max_slice_len(cells)
-            .allocation_strategy(AllocationStrategy::Static)
+            .initial_max_slice_len(cells.min(INITIAL_UPDATE_CELLS))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
             .map_err(|e| fail(names.updates())(&e))?;
         let stats = stats_service.publisher_builder().create().map_err(|e| fail(names.stats())(&e))?;

@@ -104,3 +104,22 @@ fn warmed_up_publish_allocates_nothing() {
         "20 warmed-up fuse+publish cycles made {allocated} heap allocations; only iceoryx2's one per loan is allowed"
     );
 }
+
+#[test]
+fn a_window_jump_publishes_every_changed_cell_beyond_the_initial_update_pool() {
+    let (bands, classes) = (8, 4);
+    let info = model(bands, classes);
+    let mut map = TerrainMap::new(&RawMap { width: 64, height: 48, ..RawMap::default() }, bands);
+    let params = FusionParams::from(&RawFusion::default());
+    let prefix = format!("jump-{}", std::process::id());
+    let node = transport::create_node("jump-test").unwrap();
+    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info).unwrap();
+    let updates = transport::updates(&node, &format!("{prefix}/map/updates")).unwrap();
+    let reader = updates.subscriber_builder().create().unwrap();
+    map.recentre(1000.0, -1000.0);
+    map.sequence = 1;
+    publisher.publish(&map, 1, &params).unwrap();
+    let sample = reader.receive().unwrap().expect("updates sample");
+    assert_eq!(sample.payload().len(), 64 * 48, "every cell of the jumped window is an update");
+    assert_eq!(sample.user_header().cell_count, 64 * 48);
+}
