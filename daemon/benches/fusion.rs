@@ -53,7 +53,7 @@ fn fusion(c: &mut Criterion) {
     let inputs = Inputs::new();
     let mut group = c.benchmark_group("fusion_per_cell");
     group.throughput(Throughput::Elements(1));
-    group.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    group.sample_size(50).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
     group.bench_function("first_observation", |b| {
         b.iter_batched_ref(
             || (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]),

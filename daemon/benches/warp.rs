@@ -59,7 +59,7 @@ fn warp(c: &mut Criterion) {
     let mut out = vec![0u8; PATCH * PATCH * 3];
     let mut group = c.benchmark_group("warp_patch_48x48_from_640x480");
     group.throughput(Throughput::Elements(1));
-    group.measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    group.sample_size(50).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
     let cases = [("nearest", &cells[..1]), ("farthest", &cells[cells.len() - 1..]), ("mixed", &cells[..])];
     for (name, set) in cases {
         let mut i = 0;

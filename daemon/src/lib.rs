@@ -25,3 +25,4 @@ pub mod snapshot;
 pub mod stats_book;
 pub mod terrain_map;
 pub mod window;
+pub mod model_file;

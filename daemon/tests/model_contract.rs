@@ -67,3 +67,14 @@ fn split_sessions_predict_what_one_session_predicts() {
     let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
     assert!(close(&one.0, &split.0) && close(&one.1, &split.1) && close(&one.2, &split.2));
 }
+
+#[test]
+fn prototypes_are_read_from_the_file_without_onnx_runtime() {
+    let protos = terraspecd::model_file::read_prototypes(&fixtures().join("valid.onnx")).expect("prototypes");
+    let engine = load("valid.onnx").expect("loads");
+    let names: Vec<&String> = protos.iter().map(|(n, _)| n).collect();
+    assert_eq!(names, engine.info().classes.iter().collect::<Vec<_>>());
+    assert!(protos.iter().all(|(_, p)| p.len() == engine.info().bands()));
+    let err = terraspecd::model_file::read_prototypes(&fixtures().join("missing-metadata.onnx")).unwrap_err().to_string();
+    assert!(err.contains("terraspec.classes"), "{err}");
+}

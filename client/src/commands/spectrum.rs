@@ -1,14 +1,13 @@
 //! `terraspec spectrum X Y`: the cell's fused spectrum with a ±1σ band, over the prototypes
 //! of its most probable classes.
 //!
-//! The prototypes are not part of the IPC contract; they come from the model's JSON sidecar
-//! (`<model>.json`: `{"classes": [...], "wavelengths_nm": [...], "class_prototypes": [[...]]}`).
+//! The prototypes are not part of the IPC contract; they come from the model file's
+//! metadata (`--model`, default the shipped model), read without ONNX Runtime.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::Result;
 use plotters::prelude::*;
-use serde::Deserialize;
 use terraspec_ipc::query::QueryRequest;
 
 use super::query::QueryRecord;
@@ -26,53 +25,21 @@ pub fn run(global: &GlobalArgs, args: &SpectrumArgs) -> Result<()> {
     let conn = super::connect(global)?;
     let map = conn.latest_map()?;
     let record = QueryRecord::new(args.x, args.y, &conn.query(QueryRequest::world(args.x, args.y))?, &map)?;
-    let prototypes = load_prototypes(&args.model)?;
+    let (prototypes, note) = match load_prototypes(&args.model) {
+        Ok(p) => (p, None),
+        Err(e) => (Vec::new(), Some(format!("no prototypes: {e:#}"))),
+    };
     let mut plot = SpectrumPlot::from_record(&record, &prototypes);
-    if prototypes.is_empty() {
-        plot.note = Some(format!("no prototypes: {} has no JSON sidecar", args.model.display()));
-    }
+    plot.note = note;
     draw(&plot, &args.output)?;
     println!("wrote {}", args.output.display());
     Ok(())
 }
 
-/// The parts of the model's JSON sidecar the plot uses (its wavelengths come from the
-/// daemon's spectra header instead).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-struct Sidecar {
-    /// Class names, in class-id order.
-    classes: Vec<String>,
-    /// One reflectance spectrum per class.
-    class_prototypes: Vec<Vec<f32>>,
-}
-
-/// Where the sidecar of `model` may be: `<model>.json` (`x.onnx.json`) or `x.json`.
-fn sidecar_paths(model: &Path) -> [PathBuf; 2] {
-    let mut appended = model.as_os_str().to_owned();
-    appended.push(".json");
-    [PathBuf::from(appended), model.with_extension("json")]
-}
-
-/// Reads the sidecar of `model`; `None` when there is none.
-fn load_sidecar(model: &Path) -> Result<Option<Sidecar>> {
-    let Some(path) = sidecar_paths(model).into_iter().find(|p| p.is_file()) else { return Ok(None) };
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    let sidecar: Sidecar = serde_json::from_str(&text).with_context(|| format!("malformed {}", path.display()))?;
-    if sidecar.class_prototypes.len() != sidecar.classes.len() {
-        return Err(anyhow!(
-            "{}: {} classes but {} prototypes",
-            path.display(),
-            sidecar.classes.len(),
-            sidecar.class_prototypes.len()
-        ));
-    }
-    Ok(Some(sidecar))
-}
-
-/// The prototypes of `model` as `(class name, spectrum)` pairs in class-id order; empty
-/// without a sidecar.
+/// The prototypes of `model` as `(class name, spectrum)` pairs in class-id order, read from
+/// the model file's metadata (`terraspec.classes`, `terraspec.class_prototypes`).
 pub fn load_prototypes(model: &Path) -> Result<Vec<(String, Vec<f32>)>> {
-    Ok(load_sidecar(model)?.map(|s| s.classes.into_iter().zip(s.class_prototypes).collect()).unwrap_or_default())
+    Ok(terraspecd::model_file::read_prototypes(model)?)
 }
 
 /// Everything the spectrum plot shows.
@@ -215,7 +182,7 @@ mod tests {
     use super::super::query::{Band, ClassProbability};
     use super::*;
 
-    fn temp(name: &str) -> PathBuf {
+    fn temp(name: &str) -> std::path::PathBuf {
         std::env::temp_dir().join(format!("terraspec-spectrum-{}-{name}", std::process::id()))
     }
 
@@ -254,21 +221,11 @@ mod tests {
     }
 
     #[test]
-    fn prototypes_load_from_either_sidecar_name_and_bad_ones_fail() {
-        let model = temp("model.onnx");
-        assert!(load_prototypes(&model).unwrap().is_empty(), "no sidecar is not an error");
-        let json = r#"{"classes": ["asphalt", "grass"], "wavelengths_nm": [400, 500], "class_prototypes": [[0.1, 0.2], [0.3, 0.4]]}"#;
-        for sidecar in sidecar_paths(&model) {
-            std::fs::write(&sidecar, json).unwrap();
-            let protos = load_prototypes(&model).unwrap();
-            std::fs::remove_file(&sidecar).unwrap();
-            assert_eq!(protos, vec![("asphalt".into(), vec![0.1, 0.2]), ("grass".into(), vec![0.3, 0.4])]);
-        }
-        let sidecar = &sidecar_paths(&model)[0];
-        std::fs::write(sidecar, r#"{"classes": ["a"], "class_prototypes": []}"#).unwrap();
-        let err = load_prototypes(&model).unwrap_err().to_string();
-        std::fs::remove_file(sidecar).unwrap();
-        assert!(err.contains("1 classes but 0 prototypes"), "{err}");
+    fn a_file_that_is_no_model_gives_an_error_naming_it() {
+        let path = temp("not-a-model.onnx");
+        std::fs::write(&path, b"\x0a\xff\xff garbage").unwrap();
+        let err = load_prototypes(&path).unwrap_err().to_string();
+        assert!(err.contains("not-a-model.onnx"), "{err}");
     }
 
     #[test]
