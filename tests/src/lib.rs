@@ -347,16 +347,6 @@ pub struct PngInfo {
     pub idat_bytes: usize,
 }
 
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in bytes {
-        crc ^= u32::from(b);
-        for _ in 0..8 {
-            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
-        }
-    }
-    !crc
-}
 
 /// Checks that `bytes` are a well-formed PNG: the signature, a 13-byte IHDR first, every
 /// chunk's CRC, at least one IDAT and an IEND that ends the file. Does not inflate the data.
@@ -376,7 +366,7 @@ pub fn parse_png(bytes: &[u8]) -> Result<PngInfo, String> {
         let body = bytes.get(at + 8..at + 8 + len).ok_or("truncated chunk data")?;
         let crc = bytes.get(at + 8 + len..at + 12 + len).ok_or("truncated chunk CRC")?;
         let name = String::from_utf8_lossy(kind).into_owned();
-        if crc32(&bytes[at + 4..at + 8 + len]) != u32::from_be_bytes(crc.try_into().unwrap()) {
+        if crc32fast::hash(&bytes[at + 4..at + 8 + len]) != u32::from_be_bytes(crc.try_into().unwrap()) {
             return Err(format!("bad CRC in chunk {name}"));
         }
         match (kind, info.as_mut()) {

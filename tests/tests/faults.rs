@@ -123,7 +123,7 @@ fn truncated_corrupted_or_older_snapshots_are_moved_aside_and_the_daemon_starts_
     let mut older = good.clone();
     older[8..12].copy_from_slice(&0u32.to_le_bytes());
     let body = older.len() - 4;
-    let crc = crc32(&older[..body]);
+    let crc = crc32fast::hash(&older[..body]);
     older[body..].copy_from_slice(&crc.to_le_bytes());
     let mut corrupted = good.clone();
     corrupted[good.len() / 2] ^= 0x5a;
@@ -152,14 +152,3 @@ fn truncated_corrupted_or_older_snapshots_are_moved_aside_and_the_daemon_starts_
     }
 }
 
-/// CRC-32 (IEEE), as the snapshot format uses, to forge a well-formed older file.
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in bytes {
-        crc ^= u32::from(b);
-        for _ in 0..8 {
-            crc = if crc & 1 != 0 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
-        }
-    }
-    !crc
-}
