@@ -1,7 +1,6 @@
 //! The run loop: intake → projection → scheduling → patching → inference → fusion →
 //! publish, plus queries, stats, snapshots and signals between frames.
 
-use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
@@ -10,7 +9,7 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::Stage;
 use terraspec_ipc::transport::{self, IpcNode};
 
-use crate::config::Config;
+use crate::config::{Config, ConfigSource};
 use crate::fusion::{FusionParams, Observation};
 use crate::geometry::{mount_transform, Camera, FlatGround, Rigid};
 use crate::inference::InferenceEngine;
@@ -46,7 +45,7 @@ pub struct Daemon {
     probs: Vec<f32>,
     signals: Signals,
     log: Option<LevelHandle>,
-    config_path: Option<PathBuf>,
+    source: Option<ConfigSource>,
     started: Instant,
     last_stats: Instant,
     last_snapshot: Instant,
@@ -63,10 +62,11 @@ fn micros(since: Instant) -> f32 {
 }
 
 impl Daemon {
-    /// Loads the model, opens every service and restores the last snapshot.
+    /// Loads the model, opens every service and restores the last snapshot. `source` is
+    /// where SIGHUP rereads the config from (None: running on the embedded defaults).
     pub fn build(
         config: Config,
-        config_path: Option<PathBuf>,
+        source: Option<ConfigSource>,
         signals: Signals,
         log: Option<LevelHandle>,
         progress: &mut dyn FnMut(&str),
@@ -113,7 +113,7 @@ impl Daemon {
             stats: StatsBook::default(),
             signals,
             log,
-            config_path,
+            source,
             started: now,
             last_stats: now,
             last_snapshot: now,
@@ -274,11 +274,11 @@ impl Daemon {
     }
 
     fn reload(&mut self) {
-        let Some(path) = &self.config_path else {
+        let Some(source) = &self.source else {
             tracing::info!("SIGHUP: no config file to reload (running on defaults)");
             return;
         };
-        let outcome = Config::load(path).context("reloading config").and_then(|new| {
+        let outcome = source.load().context("reloading config").and_then(|new| {
             let changed = self.config.live_reloadable_diff(&new)?;
             Ok((new, changed))
         });

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use terraspecd::config::{Config, DEFAULT_CONFIG_TOML};
+use terraspecd::config::{Config, ConfigSource, Overrides, DEFAULT_CONFIG_TOML};
 use terraspecd::daemon::Daemon;
 use terraspecd::lifecycle::Signals;
 
@@ -32,23 +32,20 @@ struct Args {
     snapshot: Option<String>,
 }
 
+fn overrides(args: &Args) -> Overrides {
+    Overrides {
+        prefix: args.prefix.clone(),
+        model: args.model.as_ref().map(|m| m.display().to_string()),
+        snapshot: args.snapshot.clone(),
+    }
+}
+
 fn load_config(args: &Args) -> anyhow::Result<Config> {
-    let mut config = match &args.config {
+    let config = match &args.config {
         Some(path) => Config::load(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?,
         None => Config::default_config(),
     };
-    let mut raw = config.raw.clone();
-    if let Some(p) = &args.prefix {
-        raw.service.prefix = p.clone();
-    }
-    if let Some(m) = &args.model {
-        raw.model.path = m.display().to_string();
-    }
-    if let Some(s) = &args.snapshot {
-        raw.persistence.path = s.clone();
-    }
-    let base = config.base_dir.take();
-    Config::from_raw(raw, base.as_deref()).map_err(|e| anyhow::anyhow!("command line: {e}"))
+    overrides(args).apply(config).map_err(|e| anyhow::anyhow!("command line: {e}"))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -64,7 +61,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let log = terraspecd::logging::init(&config.raw.log.level, config.raw.log.json);
     let signals = Signals::install()?;
     let mut progress = |line: &str| tracing::info!("{line}");
-    let mut daemon = Daemon::build(config, args.config.clone(), signals, Some(log), &mut progress)?;
+    let source = args.config.clone().map(|path| ConfigSource { path, overrides: overrides(&args) });
+    let mut daemon = Daemon::build(config, source, signals, Some(log), &mut progress)?;
     daemon.run()
 }
 

@@ -26,7 +26,8 @@ struct StringStringEntryProto {
 pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>, ModelError> {
     let fault = |fault: String| ModelError { path: path.into(), fault };
     let bytes = std::fs::read(path).map_err(|e| fault(format!("cannot read: {e}")))?;
-    let model = <ModelProto as prost::Message>::decode(bytes.as_slice()).map_err(|e| fault(format!("not an ONNX model: {e}")))?;
+    let model = <ModelProto as prost::Message>::decode(bytes.as_slice())
+        .map_err(|e| fault(format!("not an ONNX model: {e}")))?;
     Ok(model.metadata_props.into_iter().map(|e| (e.key, e.value)).collect())
 }
 
@@ -35,8 +36,8 @@ pub fn read_prototypes(path: &Path) -> Result<Vec<(String, Vec<f32>)>, ModelErro
     let meta = read_metadata(path)?;
     let fault = |fault: String| ModelError { path: path.into(), fault };
     let get = |key: &str| meta.get(key).ok_or_else(|| fault(format!("metadata `{key}` is missing")));
-    let classes: Vec<String> =
-        serde_json::from_str(get("terraspec.classes")?).map_err(|e| fault(format!("metadata `terraspec.classes`: {e}")))?;
+    let classes: Vec<String> = serde_json::from_str(get("terraspec.classes")?)
+        .map_err(|e| fault(format!("metadata `terraspec.classes`: {e}")))?;
     let prototypes: Vec<Vec<f32>> = serde_json::from_str(get("terraspec.class_prototypes")?)
         .map_err(|e| fault(format!("metadata `terraspec.class_prototypes`: {e}")))?;
     if prototypes.len() != classes.len() {

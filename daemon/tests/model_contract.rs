@@ -75,6 +75,7 @@ fn prototypes_are_read_from_the_file_without_onnx_runtime() {
     let names: Vec<&String> = protos.iter().map(|(n, _)| n).collect();
     assert_eq!(names, engine.info().classes.iter().collect::<Vec<_>>());
     assert!(protos.iter().all(|(_, p)| p.len() == engine.info().bands()));
-    let err = terraspecd::model_file::read_prototypes(&fixtures().join("missing-metadata.onnx")).unwrap_err().to_string();
+    let err =
+        terraspecd::model_file::read_prototypes(&fixtures().join("missing-metadata.onnx")).unwrap_err().to_string();
     assert!(err.contains("terraspec.classes"), "{err}");
 }

@@ -65,7 +65,7 @@ fn frames_in_maps_out_queries_answered_and_sigterm_restores_the_map() {
 
     // Let the map settle, then query an observed cell by world coordinates.
     std::thread::sleep(Duration::from_millis(500));
-    let last = planner.latest_map().unwrap_or(map);
+    let last = planner.latest_map().or_else(|| maps.last().cloned()).unwrap_or(map);
     let (index, cell) = last.cells.iter().enumerate().find(|(_, c)| c.is_observed()).unwrap();
     let (x, y) = last.header.cell_centre(index);
     let resp = planner.ask(QueryRequest::world(x, y), WATCHDOG).expect("query answered");
@@ -89,4 +89,38 @@ fn frames_in_maps_out_queries_answered_and_sigterm_restores_the_map() {
     assert_eq!(restored.cells.len(), last.cells.len());
     let differing = restored.cells.iter().zip(&last.cells).filter(|(a, b)| a != b).count();
     assert_eq!(differing, 0, "{differing} cells differ after restore");
+}
+
+#[test]
+fn sighup_reloads_live_settings_and_refuses_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("hup");
+    let config = terraspec_tests::write_config(dir.path(), "[fusion]\ncusum-threshold = 9.0\n");
+    let model = test_model();
+    let snapshot = dir.path().join("s").display().to_string();
+    let args = [
+        "--prefix",
+        &prefix,
+        "--model",
+        model.to_str().unwrap(),
+        "--snapshot",
+        &snapshot,
+        "--config",
+        config.to_str().unwrap(),
+    ];
+    let mut daemon = DaemonProcess::start(dir.path(), "hup", &args);
+    let planner = TestPlanner::open(&prefix);
+    wait_for("the start-up map", WATCHDOG, || planner.latest_map());
+    std::fs::write(&config, "[fusion]\ncusum-threshold = 12.5\n[log]\nlevel = \"debug\"\n").unwrap();
+    daemon.signal(libc::SIGHUP);
+    wait_for("the reload logged", WATCHDOG, || {
+        let log = daemon.log_text();
+        (log.contains("settings reloaded") && log.contains("fusion.cusum-threshold = 12.5")).then_some(())
+    });
+    std::fs::write(&config, "[map]\nwidth = 100\n").unwrap();
+    daemon.signal(libc::SIGHUP);
+    wait_for("the refusal logged", WATCHDOG, || daemon.log_text().contains("reload refused").then_some(()));
+    assert!(daemon.is_running());
+    daemon.signal(libc::SIGTERM);
+    assert_eq!(daemon.wait_exit(WATCHDOG), Some(0));
 }

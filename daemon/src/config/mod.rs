@@ -104,6 +104,51 @@ impl Config {
     }
 }
 
+/// Command-line values that take precedence over the file; re-applied on every reload so a
+/// SIGHUP compares like with like.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    /// `service.prefix`.
+    pub prefix: Option<String>,
+    /// `model.path`.
+    pub model: Option<String>,
+    /// `persistence.path`.
+    pub snapshot: Option<String>,
+}
+
+impl Overrides {
+    /// `config` with the overrides applied, validated again.
+    pub fn apply(&self, config: Config) -> Result<Config, ConfigError> {
+        let mut raw = config.raw;
+        if let Some(p) = &self.prefix {
+            raw.service.prefix = p.clone();
+        }
+        if let Some(m) = &self.model {
+            raw.model.path = m.clone();
+        }
+        if let Some(s) = &self.snapshot {
+            raw.persistence.path = s.clone();
+        }
+        Config::from_raw(raw, config.base_dir.as_deref())
+    }
+}
+
+/// Where the running config came from, so SIGHUP can read it again.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigSource {
+    /// The config file.
+    pub path: PathBuf,
+    /// Command-line overrides.
+    pub overrides: Overrides,
+}
+
+impl ConfigSource {
+    /// Reads the file again and applies the overrides.
+    pub fn load(&self) -> Result<Config, ConfigError> {
+        self.overrides.apply(Config::load(&self.path)?)
+    }
+}
+
 fn parse_raw(text: &str) -> Result<RawConfig, ConfigError> {
     let de = toml::Deserializer::parse(text).map_err(|e| toml_error(text, &e, "<syntax>"))?;
     serde_path_to_error::deserialize(de).map_err(|e| {
