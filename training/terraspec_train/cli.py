@@ -14,9 +14,122 @@ def _fixtures(a: argparse.Namespace) -> None:
     print(f"wrote {len(paths)} contract fixtures to {a.dir}: {' '.join(p.name for p in paths)}")
 
 
+def _sizes(a: argparse.Namespace) -> dict[str, int]:
+    return {"train": a.train, "val": a.val, "test": a.test, "unseen": a.unseen}
+
+
+def _make_dataset(a: argparse.Namespace) -> None:
+    from terraspec_train.data.generate import make_dataset
+
+    make_dataset(a.output, a.seed, _sizes(a))
+
+
+def _fit(a: argparse.Namespace) -> None:
+    from terraspec_train.train import FitConfig, fit
+
+    fit(FitConfig(data=str(a.data), out=str(a.out), preset=a.preset, epochs=a.epochs,
+                  batch_size=a.batch_size, lr=a.lr, seed=a.seed, max_minutes=a.max_minutes,
+                  threads=a.threads, device=a.device, trunk_weights=str(a.trunk_weights or ""),
+                  freeze_trunk=a.freeze_trunk, limit_train=a.limit_train))
+
+
+def _evaluate(a: argparse.Namespace) -> None:
+    from terraspec_train.evaluate import evaluate
+
+    evaluate(a.model, a.data, a.out, a.threads)
+
+
+def _export(a: argparse.Namespace) -> None:
+    from terraspec_train.export import export_checkpoint
+
+    export_checkpoint(a.checkpoint, a.data, a.metrics, a.output)
+
+
+def _bench(a: argparse.Namespace) -> None:
+    from terraspec_train.bench import bench
+
+    bench(a.sizes, a.batches, a.threads, a.seconds, a.json)
+
+
+def _load_vast(a: argparse.Namespace) -> None:
+    from terraspec_train.vast import PAPER_TRAINED, load_vast
+
+    load_vast(a.root, a.labels, a.output, a.size, a.classes or list(PAPER_TRAINED), a.seed)
+
+
+def _assets(a: argparse.Namespace) -> None:
+    from terraspec_train.assets import make_assets
+
+    make_assets(a.output, a.seed)
+
+
+def _ints(s: str) -> list[int]:
+    return [int(v) for v in s.split(",")]
+
+
+def _add_sizes(p: argparse.ArgumentParser) -> None:
+    from terraspec_train.data.generate import DEFAULT_SIZES
+
+    for k, v in DEFAULT_SIZES.items():
+        p.add_argument(f"--{k}", type=int, default=v, help=f"patches in the {k} split (default {v})")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="terraspec-train", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
+    d = sub.add_parser("make-dataset", help="render the physically based RGB/spectrum dataset")
+    d.add_argument("--output", type=Path, default=Path("training/runs/data"))
+    d.add_argument("--seed", type=int, default=0)
+    _add_sizes(d)
+    d.set_defaults(func=_make_dataset)
+    t = sub.add_parser("fit", help="train RS-Net + heads (resumes from OUT/last.pt)")
+    t.add_argument("--data", type=Path, default=Path("training/runs/data"))
+    t.add_argument("--out", type=Path, default=Path("training/runs/cell"))
+    t.add_argument("--preset", default="cell", choices=["cell", "paper"])
+    t.add_argument("--epochs", type=int, default=20)
+    t.add_argument("--batch-size", type=int, default=64)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--max-minutes", type=float, default=0.0, help="wall-clock budget of this run (0 = none)")
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1, ...")
+    t.add_argument("--trunk-weights", type=Path, help="local torchvision DenseNet-169 state dict")
+    t.add_argument("--freeze-trunk", action="store_true")
+    t.add_argument("--limit-train", type=int, default=0, help="use only the first N training patches")
+    t.set_defaults(func=_fit)
+    e = sub.add_parser("evaluate", help="metrics, plots and a baseline for a .onnx or .pt model")
+    e.add_argument("--model", type=Path, required=True, help=".onnx model or .pt checkpoint")
+    e.add_argument("--data", type=Path, default=Path("training/runs/data"),
+                   help="dataset directory; regenerated from the model's metadata if absent")
+    e.add_argument("--out", type=Path, default=Path("models/eval"))
+    e.add_argument("--threads", type=int, default=2)
+    e.set_defaults(func=_evaluate)
+    x = sub.add_parser("export", help="export a checkpoint to ONNX per model contract v1")
+    x.add_argument("--checkpoint", type=Path, required=True)
+    x.add_argument("--data", type=Path, default=Path("training/runs/data"))
+    x.add_argument("--metrics", type=Path, help="evaluate's metrics.json for terraspec.metrics")
+    x.add_argument("--output", type=Path, default=Path("models/terraspec-rsnet-cell.onnx"))
+    x.set_defaults(func=_export)
+    b = sub.add_parser("bench", help="PyTorch eager and ONNX Runtime img/s of the architecture")
+    b.add_argument("--sizes", type=_ints, default=[48, 64], help="input sizes (px), comma-separated")
+    b.add_argument("--batches", type=_ints, default=[1, 16])
+    b.add_argument("--threads", type=_ints, default=[1, 2])
+    b.add_argument("--seconds", type=float, default=2.0, help="measuring time per configuration")
+    b.add_argument("--json", type=Path)
+    b.set_defaults(func=_bench)
+    v = sub.add_parser("load-vast", help="convert a VAST dataset tree (paper's data)")
+    v.add_argument("root", type=Path)
+    v.add_argument("--labels", type=Path, required=True, help="CSV of index,class rows")
+    v.add_argument("--output", type=Path, default=Path("training/runs/vast"))
+    v.add_argument("--size", type=int, default=224, help="tile size fed to the model (paper: 224)")
+    v.add_argument("--classes", nargs="*", help="trained classes in label order; the rest are "
+                   "the unseen split (default: the paper's asphalt brick grass ice sand tile)")
+    v.add_argument("--seed", type=int, default=0)
+    v.set_defaults(func=_load_vast)
+    s = sub.add_parser("make-assets", help="ground tiles per (class, condition) for the synthetic camera")
+    s.add_argument("--output", type=Path, default=Path("assets"))
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=_assets)
     f = sub.add_parser("make-contract-fixtures", help="write contract-v1 ONNX fixtures (valid + broken)")
     f.add_argument("dir", type=Path)
     f.add_argument("--seed", type=int, default=0)

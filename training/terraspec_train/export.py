@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import warnings
 from pathlib import Path
 
@@ -77,4 +78,27 @@ def export_model(model: RSNet, info: contract.ModelInfo, path: Path, seed: int =
         raise RuntimeError(f"ONNX Runtime differs from PyTorch by {diff:.3g} > {ATOL}")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(data)
+    return diff
+
+
+def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | None, out: Path) -> float:
+    """Export a `fit` checkpoint with metadata from the dataset manifest and evaluate's JSON.
+
+    `metrics_json` is evaluate's metrics.json (its headline figures become
+    `terraspec.metrics`); None writes `{}`. Returns the ORT-vs-PyTorch max difference.
+    """
+    from terraspec_train.data.manifest import dataset_info, read_manifest
+    from terraspec_train.train import load_checkpoint
+
+    model, _ = load_checkpoint(checkpoint)
+    man = read_manifest(data_root)
+    figures = json.loads(metrics_json.read_text())["headline"] if metrics_json else {}
+    info = contract.ModelInfo(
+        wavelengths_nm=man["wavelengths_nm"], classes=man["classes"],
+        class_prototypes=man["class_prototypes"], input_hw=model.preset.input_hw,
+        preset=model.preset.name, metrics=figures, dataset=dataset_info(man))
+    diff = export_model(model, info, out)
+    size_mb = out.stat().st_size / 1e6
+    print(f"export: {checkpoint} -> {out} ({size_mb:.1f} MB, opset {OPSET}), "
+          f"max |ORT - PyTorch| = {diff:.2e} (tolerance {ATOL:g})")
     return diff

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Callable
 
 import onnx
 import torch
@@ -32,7 +33,7 @@ def fixture_info(seed: int) -> contract.ModelInfo:
     )
 
 
-def _variant(valid: onnx.ModelProto, edit) -> onnx.ModelProto:
+def _variant(valid: onnx.ModelProto, edit: Callable[[onnx.ModelProto], None]) -> onnx.ModelProto:
     m = onnx.ModelProto()
     m.CopyFrom(valid)
     edit(m)

@@ -1,0 +1,1 @@
+"""Physically based dataset: spectra, conditions, light, camera, texture, patches, splits."""

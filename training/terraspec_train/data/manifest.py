@@ -6,6 +6,8 @@ import hashlib
 import json
 from pathlib import Path
 
+import numpy as np
+
 #: Bumped whenever the generator's output for a given seed changes.
 GENERATOR_VERSION = "1"
 MANIFEST_NAME = "manifest.json"
@@ -31,10 +33,17 @@ def read_manifest(root: Path) -> dict:
 
 
 def dataset_hash(root: Path, splits: list[str]) -> str:
-    """sha256 over the split files' hashes, in split order."""
+    """sha256 over the splits' array contents (names, dtypes, shapes, bytes), splits sorted.
+
+    Hashes contents rather than files: .npz archives carry zip timestamps.
+    """
     h = hashlib.sha256()
-    for s in splits:
-        h.update(file_sha256(root / f"{s}.npz").encode())
+    for s in sorted(splits):
+        with np.load(root / f"{s}.npz") as z:
+            for k in sorted(z.files):
+                a = np.ascontiguousarray(z[k])
+                h.update(f"{s}/{k}:{a.dtype.str}:{a.shape}".encode())
+                h.update(a.tobytes())
     return h.hexdigest()
 
 

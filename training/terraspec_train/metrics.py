@@ -1,0 +1,75 @@
+"""Evaluation metrics (pure numpy) for spectra, classes and friction."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def spectral_mse(pred: np.ndarray, true: np.ndarray) -> float:
+    """Mean squared error over all patches and bands (the paper's metric)."""
+    return float(np.mean((pred - true) ** 2))
+
+
+def per_band_rmse(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """RMSE per band, [B]."""
+    return np.sqrt(np.mean((pred - true) ** 2, axis=0))
+
+
+def spectral_angle_deg(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+    """Spectral angle per patch in degrees, [N]."""
+    num = np.sum(pred * true, axis=1)
+    den = np.linalg.norm(pred, axis=1) * np.linalg.norm(true, axis=1) + 1e-12
+    return np.degrees(np.arccos(np.clip(num / den, -1.0, 1.0)))
+
+
+def confusion(true: np.ndarray, pred: np.ndarray, n: int) -> np.ndarray:
+    """Confusion matrix [n, n], rows = true class, columns = predicted."""
+    m = np.zeros((n, n), dtype=np.int64)
+    np.add.at(m, (true, pred), 1)
+    return m
+
+
+def per_class_accuracy(cm: np.ndarray) -> np.ndarray:
+    """Recall per class from a confusion matrix."""
+    return np.diag(cm) / np.maximum(1, cm.sum(axis=1))
+
+
+def macro_f1(cm: np.ndarray) -> float:
+    """Unweighted mean of per-class F1 scores."""
+    tp = np.diag(cm).astype(float)
+    prec = tp / np.maximum(1, cm.sum(axis=0))
+    rec = tp / np.maximum(1, cm.sum(axis=1))
+    f1 = np.where(prec + rec > 0, 2 * prec * rec / np.maximum(1e-12, prec + rec), 0.0)
+    return float(f1.mean())
+
+
+def friction_mae(mean: np.ndarray, true: np.ndarray) -> float:
+    """Mean absolute error of the predicted friction mean."""
+    return float(np.mean(np.abs(mean - true)))
+
+
+def coverage_2sigma(mean: np.ndarray, logvar: np.ndarray, true: np.ndarray) -> float:
+    """Share of true values inside mean +- 2 sigma (ideal Gaussian: 95.4 %)."""
+    sigma = np.exp(0.5 * logvar)
+    return float(np.mean(np.abs(true - mean) <= 2 * sigma))
+
+
+def spectral_report(spec: np.ndarray, true_spec: np.ndarray) -> dict:
+    """The spectrum part of a report."""
+    return {"spectral_mse": spectral_mse(spec, true_spec),
+            "spectral_angle_deg": float(spectral_angle_deg(spec, true_spec).mean()),
+            "per_band_rmse": per_band_rmse(spec, true_spec).tolist()}
+
+
+def class_report(true: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:
+    """The classification part of a report."""
+    cm = confusion(true, pred, len(classes))
+    return {"accuracy": float(np.mean(true == pred)), "macro_f1": macro_f1(cm),
+            "per_class_accuracy": dict(zip(classes, per_class_accuracy(cm).tolist())),
+            "confusion": cm.tolist()}
+
+
+def friction_report(fr: np.ndarray, true: np.ndarray) -> dict:
+    """The friction part of a report; `fr` is [N, 2] = (mean, log-variance)."""
+    return {"friction_mae": friction_mae(fr[:, 0], true),
+            "friction_coverage_2sigma": coverage_2sigma(fr[:, 0], fr[:, 1], true)}

@@ -1,0 +1,105 @@
+"""Figures and the Markdown report of `evaluate` (small PNGs, matplotlib Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+DPI = 72  # keeps every PNG well under 100 kB
+
+
+def _confusion_png(path: Path, cm: list[list[int]], classes: list[str], title: str) -> None:
+    m = np.asarray(cm, dtype=float)
+    m = m / np.maximum(1, m.sum(1, keepdims=True))
+    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    ax.imshow(m, cmap="Blues", vmin=0, vmax=1)
+    for i in range(len(classes)):
+        for j in range(len(classes)):
+            ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                    color="white" if m[i, j] > 0.5 else "black")
+    ax.set_xticks(range(len(classes)), classes, rotation=45, ha="right")
+    ax.set_yticks(range(len(classes)), classes)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def _spectra_png(path: Path, wl: np.ndarray, names: list[str], true: np.ndarray, pred: np.ndarray,
+                 label: np.ndarray, title: str) -> None:
+    cols = 4
+    rows = (len(names) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(3 * cols, 2.3 * rows), sharex=True, squeeze=False)
+    for c, name in enumerate(names):
+        ax = axes[c // cols][c % cols]
+        idx = np.flatnonzero(label == c)[:3]
+        for k, i in enumerate(idx):
+            ax.plot(wl, true[i], color=f"C{k}", lw=1.2, label="true" if k == 0 else None)
+            ax.plot(wl, pred[i], color=f"C{k}", lw=1.2, ls="--", label="RS-Net" if k == 0 else None)
+        ax.set_title(name, fontsize=9)
+        ax.set_ylim(0, 1)
+    for ax in axes.flat[len(names):]:
+        ax.axis("off")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.supxlabel("wavelength (nm)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def _rmse_png(path: Path, wl: np.ndarray, rep: dict, brep: dict) -> None:
+    fig, ax = plt.subplots(figsize=(5, 3))
+    ax.plot(wl, rep["per_band_rmse"], label="RS-Net")
+    ax.plot(wl, brep["per_band_rmse"], label="baseline")
+    ax.set_xlabel("wavelength (nm)")
+    ax.set_ylabel("RMSE (reflectance)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+def write_all(out: Path, man: dict, test: dict, uns: dict, model_test: tuple, model_unseen: tuple,
+              rep: dict, brep: dict) -> None:
+    """confusion.png, confusion-baseline.png, spectra.png, unseen-spectra.png, band-rmse.png."""
+    wl = np.asarray(man["wavelengths_nm"])
+    classes = man["classes"]
+    _confusion_png(out / "confusion.png", rep["confusion"], classes, "RS-Net (test)")
+    _confusion_png(out / "confusion-baseline.png", brep["confusion"], classes, "mean-RGB baseline (test)")
+    _spectra_png(out / "spectra.png", wl, classes, test["spectrum"], model_test[0], test["label"],
+                 "test: true (solid) vs predicted (dashed)")
+    _spectra_png(out / "unseen-spectra.png", wl, man["unseen_classes"], uns["spectrum"], model_unseen[0],
+                 uns["label"], "unseen classes: true (solid) vs predicted (dashed)")
+    _rmse_png(out / "band-rmse.png", wl, rep, brep)
+
+
+def markdown(result: dict, tab: str, classes: list[str]) -> str:
+    """The report.md text."""
+    rep, brep = result["model_report"], result["baseline_report"]
+    lines = [f"# Evaluation of `{result['model']}`", "",
+             f"Dataset hash `{result['dataset_hash'][:16]}`; {result['n_test']} test patches, "
+             f"{result['n_unseen']} unseen-class patches.", "", tab, "",
+             "## Per-class accuracy (test)", "", "| class | RS-Net | baseline |", "| --- | --- | --- |"]
+    for c in classes:
+        lines.append(f"| {c} | {rep['per_class_accuracy'][c]:.3f} | {brep['per_class_accuracy'][c]:.3f} |")
+    lines += ["", "## Unseen classes", "", "| class | n | MSE | taken for | nearest prototype (angle) |",
+              "| --- | --- | --- | --- | --- |"]
+    for name, u in rep["unseen"].items():
+        taken = ", ".join(f"{k} {v:.2f}" for k, v in u["predicted_as"].items())
+        lines.append(f"| {name} | {u['n']} | {u['spectral_mse']:.5f} | {taken} | "
+                     f"{u['nearest_prototype']} ({u['nearest_prototype_angle_deg']:.1f} deg) |")
+    nov = rep["novelty_angle_deg"]
+    lines += ["", f"Mean angle to the nearest class prototype: test {nov['test']:.2f} deg, "
+              f"unseen {nov['unseen']:.2f} deg.", "",
+              "![confusion](confusion.png) ![baseline confusion](confusion-baseline.png)", "",
+              "![spectra](spectra.png)", "", "![unseen spectra](unseen-spectra.png)", "",
+              "![per-band RMSE](band-rmse.png)", ""]
+    return "\n".join(lines)

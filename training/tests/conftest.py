@@ -1,0 +1,28 @@
+"""Shared tiny fixtures: a dataset and a briefly trained checkpoint (session-scoped)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from terraspec_train.data.generate import make_dataset
+from terraspec_train.train import FitConfig, fit
+
+TINY = {"train": 48, "val": 16, "test": 24, "unseen": 12}
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("data")
+    make_dataset(root, seed=3, sizes=TINY)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_data: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    torch.manual_seed(0)
+    fit(FitConfig(data=str(tiny_data), out=str(out), epochs=1, batch_size=16, threads=1))
+    return out
