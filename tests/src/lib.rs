@@ -347,7 +347,6 @@ pub struct PngInfo {
     pub idat_bytes: usize,
 }
 
-
 /// Checks that `bytes` are a well-formed PNG: the signature, a 13-byte IHDR first, every
 /// chunk's CRC, at least one IDAT and an IEND that ends the file. Does not inflate the data.
 pub fn parse_png(bytes: &[u8]) -> Result<PngInfo, String> {

@@ -151,4 +151,3 @@ fn truncated_corrupted_or_older_snapshots_are_moved_aside_and_the_daemon_starts_
         assert!(aside, "{name}: the bad file was not moved aside");
     }
 }
-

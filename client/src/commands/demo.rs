@@ -315,6 +315,9 @@ fn watch_and_score(
 }
 
 fn finish(args: &DemoArgs, map: &MapSnapshot, stats: Option<StatsSample>, scorer: &Scorer) -> Result<Summary> {
+    if let Some(dir) = args.output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     write_png(map, Layer::Class, 4, &args.output)?;
     let friction_png = args.output.with_file_name("demo-friction.png");
     write_png(map, Layer::Friction, 4, &friction_png)?;

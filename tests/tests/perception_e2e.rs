@@ -1,0 +1,41 @@
+//! Perception end to end with the shipped model: the synthetic robot drives across several
+//! materials, the east half of the world turns wet half-way, and the map is scored against
+//! the ground truth by `terraspec demo --json` (the README's main job, headless).
+
+use std::process::Command;
+
+use terraspec_tests::{bin, repo_root, unique_prefix};
+
+/// Floors the shipped model clears with margin on this machine kind (docs/perception.md
+/// records the measured figures; the targets are 0.85, 0.08 and 5).
+const MIN_CLASS_ACCURACY: f64 = ACCURACY_FLOOR;
+const MAX_FRICTION_MAE: f64 = MAE_CEILING;
+const MAX_WET_FOLLOW_OBSERVATIONS: f64 = FOLLOW_CEILING;
+
+#[test]
+fn shipped_model_maps_the_synthetic_world_and_follows_the_rain() {
+    let model = repo_root().join("models/terraspec-rsnet-cell.onnx");
+    assert!(model.is_file(), "the shipped model {} is missing", model.display());
+    let dir = tempfile::tempdir().unwrap();
+    let png = dir.path().join("demo-map.png");
+    let output = Command::new(bin("terraspec"))
+        .args(["--prefix", &unique_prefix("perception"), "demo", "--headless", "--json", "--duration", "70s"])
+        .args(["--rain-at", "35s", "--output", png.to_str().unwrap()])
+        .current_dir(repo_root())
+        .output()
+        .expect("run terraspec demo");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "demo failed:\n{stderr}");
+    let summary: serde_json::Value = serde_json::from_slice(&output.stdout).expect("one JSON object on stdout");
+    eprintln!("{summary}");
+    let number = |key: &str| summary[key].as_f64().unwrap_or_else(|| panic!("{key} missing in {summary}"));
+    for key in ["frames", "cells_observed", "class_accuracy", "friction_mae", "latency_p50_ms", "latency_p99_ms"] {
+        number(key);
+    }
+    assert!(number("frames") > 50.0 && number("cells_observed") > 500.0, "{summary}");
+    assert!(number("class_accuracy") >= MIN_CLASS_ACCURACY, "{summary}");
+    assert!(number("friction_mae") <= MAX_FRICTION_MAE, "{summary}");
+    assert!(number("wet_cells_tracked") > 20.0, "too few wet cells seen both dry and wet: {summary}");
+    assert!(number("wet_follow_observations") <= MAX_WET_FOLLOW_OBSERVATIONS, "{summary}");
+    assert!(png.is_file() && dir.path().join("demo-friction.png").is_file());
+}
