@@ -17,6 +17,8 @@ use terraspec_tests::{
 const DEFAULT_MINUTES: f64 = 2.0;
 /// Share of the run spent warming up before the baseline is taken.
 const WARM_UP_SHARE: f64 = 0.4;
+/// Progress lines (memory, descriptors, segments) are printed this often.
+const REPORT_EVERY: Duration = Duration::from_secs(60);
 
 #[test]
 fn whole_system_soak_leaks_nothing_and_loses_no_frame_uncounted() {
@@ -40,6 +42,7 @@ fn whole_system_soak_leaks_nothing_and_loses_no_frame_uncounted() {
     let start = Instant::now();
     let (mut last_sequence, mut maps, mut queries) = (0u64, 0u64, 0u64);
     let mut baseline = None;
+    let mut last_report = Instant::now();
     while start.elapsed() < total {
         for map in planner.all_maps() {
             assert!(map.header.sequence > last_sequence, "sequence {} after {last_sequence}", map.header.sequence);
@@ -53,15 +56,13 @@ fn whole_system_soak_leaks_nothing_and_loses_no_frame_uncounted() {
         if baseline.is_none() && start.elapsed().as_secs_f64() > total.as_secs_f64() * WARM_UP_SHARE {
             baseline = Some((private_rss_kb(daemon.pid()), fd_count(daemon.pid()), shm_entries()));
         }
-        if maps % 100 == 0 {
+        if last_report.elapsed() >= REPORT_EVERY {
+            last_report = Instant::now();
             let pid = daemon.pid();
+            let (rss, private, fds, shm) = (rss_kb(pid), private_rss_kb(pid), fd_count(pid), shm_entries());
             eprintln!(
-                "t={:?} rss {} private {} fds {} shm {}",
-                start.elapsed(),
-                rss_kb(pid),
-                private_rss_kb(pid),
-                fd_count(pid),
-                shm_entries()
+                "t={:>5}s maps {maps} rss {rss} kB private {private} kB fds {fds} shm {shm}",
+                start.elapsed().as_secs()
             );
         }
         std::thread::sleep(Duration::from_millis(20));
