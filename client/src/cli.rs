@@ -50,6 +50,8 @@ pub enum Command {
     Camera(CameraArgs),
     /// Run the whole system: terraspecd, the synthetic robot with rain, a live view and a scored summary.
     Demo(DemoArgs),
+    /// Measure transport, inference, pipeline and planner-read speed against their peers.
+    Bench(crate::commands::bench::BenchArgs),
 }
 
 /// `terraspec camera`.
@@ -64,7 +66,7 @@ pub struct CameraArgs {
 #[derive(Debug, Subcommand)]
 pub enum CameraSource {
     /// Drive a synthetic robot through a world of asset tiles and publish its frames,
-    /// poses and the ground truth (on <prefix>/truth).
+    /// poses and the ground truth (on `<prefix>/truth`).
     Synthetic(SyntheticArgs),
     /// Publish PNG/JPEG files of a folder as frames, in name order.
     Images(ImagesArgs),
@@ -107,7 +109,7 @@ pub struct ImagesArgs {
     /// CSV of `file,x,y,yaw` base poses per image (default: the origin).
     #[arg(long)]
     pub poses: Option<PathBuf>,
-    /// Camera name (frames go to <prefix>/camera/<name>/frames).
+    /// Camera name (frames go to `<prefix>/camera/<name>/frames`).
     #[arg(long, default_value = "front")]
     pub camera: String,
 }

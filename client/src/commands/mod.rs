@@ -1,5 +1,6 @@
 //! One module per subcommand; each takes the global options and its own arguments.
 
+pub mod bench;
 pub mod camera;
 pub mod demo;
 pub mod query;
@@ -23,6 +24,7 @@ pub fn run(cli: &Cli) -> Result<()> {
         Command::Stats(args) => stats::run(&cli.global, args),
         Command::Camera(args) => camera::run(&cli.global, args),
         Command::Demo(args) => demo::run(&cli.global, args),
+        Command::Bench(args) => bench::run(&cli.global, args),
     }
 }
 

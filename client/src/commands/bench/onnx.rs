@@ -1,0 +1,545 @@
+//! FLOPs of an ONNX model, counted from its graph.
+//!
+//! A minimal hand-written protobuf walker reads what the count needs and nothing else:
+//! `ModelProto.graph` (7) → `GraphProto` nodes (1), initializers (5) and inputs (11);
+//! `NodeProto` inputs (1), outputs (2), name (3), op type (4) and attributes (5);
+//! `AttributeProto` name (1), int (3), tensor (5), ints (8); `TensorProto` dims (1);
+//! `ValueInfoProto` → `TypeProto.tensor_type.shape.dim` values (numbers from
+//! onnx/onnx.proto3). Shapes are propagated through the graph at batch 1 for the operators
+//! the terraspec models use; an operator it does not know leaves its outputs unknown, which
+//! is only an error when a Conv, Gemm or MatMul needs them.
+//!
+//! Convention: one multiply-add is 2 FLOPs; Conv counts `2 · Cout · Cin/group · kh · kw ·
+//! Hout · Wout`, Gemm/MatMul `2 · M · K · N`. Bias adds, activations, normalisation and
+//! pooling are left out (under 1 % of a convolutional net, and not FMA work).
+
+use std::collections::HashMap;
+
+use anyhow::{bail, Context, Result};
+
+/// One protobuf field value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Wire<'a> {
+    Varint(u64),
+    Bytes(&'a [u8]),
+    Fixed,
+}
+
+/// Iterates over the fields of one protobuf message.
+struct Fields<'a> {
+    buf: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Fields<'a> {
+    fn new(buf: &'a [u8]) -> Self {
+        Fields { buf, pos: 0 }
+    }
+
+    fn varint(&mut self) -> Result<u64> {
+        let mut value = 0u64;
+        for shift in (0..64).step_by(7) {
+            let byte = *self.buf.get(self.pos).context("protobuf: truncated varint")?;
+            self.pos += 1;
+            value |= u64::from(byte & 0x7f) << shift;
+            if byte & 0x80 == 0 {
+                return Ok(value);
+            }
+        }
+        bail!("protobuf: varint longer than 10 bytes")
+    }
+
+    fn skip(&mut self, n: usize) -> Result<&'a [u8]> {
+        let end = self.pos.checked_add(n).filter(|&e| e <= self.buf.len()).context("protobuf: truncated field")?;
+        let bytes = &self.buf[self.pos..end];
+        self.pos = end;
+        Ok(bytes)
+    }
+
+    /// The next (field number, value), `None` at the end of the message.
+    fn next_field(&mut self) -> Result<Option<(u64, Wire<'a>)>> {
+        if self.pos >= self.buf.len() {
+            return Ok(None);
+        }
+        let key = self.varint()?;
+        let value = match key & 7 {
+            0 => Wire::Varint(self.varint()?),
+            1 => {
+                self.skip(8)?;
+                Wire::Fixed
+            }
+            2 => {
+                let n = usize::try_from(self.varint()?).context("protobuf: length overflows")?;
+                Wire::Bytes(self.skip(n)?)
+            }
+            5 => {
+                self.skip(4)?;
+                Wire::Fixed
+            }
+            other => bail!("protobuf: unsupported wire type {other}"),
+        };
+        Ok(Some((key >> 3, value)))
+    }
+
+    /// Every field, for a `for` loop.
+    fn all(buf: &'a [u8]) -> impl Iterator<Item = Result<(u64, Wire<'a>)>> {
+        let mut f = Fields::new(buf);
+        std::iter::from_fn(move || f.next_field().transpose())
+    }
+}
+
+/// Appends the int64 values of a repeated field, packed or not.
+fn push_ints(value: Wire, out: &mut Vec<i64>) -> Result<()> {
+    match value {
+        Wire::Varint(v) => out.push(v as i64),
+        Wire::Bytes(packed) => {
+            let mut f = Fields::new(packed);
+            while f.pos < packed.len() {
+                out.push(f.varint()? as i64);
+            }
+        }
+        Wire::Fixed => bail!("protobuf: int64 field with a fixed-width encoding"),
+    }
+    Ok(())
+}
+
+fn text(value: Wire) -> Result<String> {
+    match value {
+        Wire::Bytes(b) => Ok(String::from_utf8_lossy(b).into_owned()),
+        _ => bail!("protobuf: expected a string"),
+    }
+}
+
+/// The parts of an `AttributeProto` the count reads.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Attribute {
+    name: String,
+    int: i64,
+    ints: Vec<i64>,
+    /// Dims of the `t` tensor (Constant's `value`).
+    tensor_dims: Option<Vec<i64>>,
+}
+
+/// The parts of a `NodeProto` the count reads.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Node {
+    op: String,
+    name: String,
+    inputs: Vec<String>,
+    outputs: Vec<String>,
+    attributes: Vec<Attribute>,
+}
+
+impl Node {
+    fn attr(&self, name: &str) -> Option<&Attribute> {
+        self.attributes.iter().find(|a| a.name == name)
+    }
+
+    fn int(&self, name: &str, default: i64) -> i64 {
+        self.attr(name).map_or(default, |a| a.int)
+    }
+
+    fn ints(&self, name: &str) -> Option<&[i64]> {
+        self.attr(name).map(|a| a.ints.as_slice())
+    }
+}
+
+/// Dims of a `TensorProto` (field 1) and its name (field 8).
+fn tensor(buf: &[u8]) -> Result<(String, Vec<i64>)> {
+    let (mut name, mut dims) = (String::new(), Vec::new());
+    for field in Fields::all(buf) {
+        match field? {
+            (1, v) => push_ints(v, &mut dims)?,
+            (8, v) => name = text(v)?,
+            _ => {}
+        }
+    }
+    Ok((name, dims))
+}
+
+fn attribute(buf: &[u8]) -> Result<Attribute> {
+    let mut a = Attribute::default();
+    for field in Fields::all(buf) {
+        match field? {
+            (1, v) => a.name = text(v)?,
+            (3, Wire::Varint(v)) => a.int = v as i64,
+            (5, Wire::Bytes(t)) => a.tensor_dims = Some(tensor(t)?.1),
+            (8, v) => push_ints(v, &mut a.ints)?,
+            _ => {}
+        }
+    }
+    Ok(a)
+}
+
+fn node(buf: &[u8]) -> Result<Node> {
+    let mut n = Node::default();
+    for field in Fields::all(buf) {
+        match field? {
+            (1, v) => n.inputs.push(text(v)?),
+            (2, v) => n.outputs.push(text(v)?),
+            (3, v) => n.name = text(v)?,
+            (4, v) => n.op = text(v)?,
+            (5, Wire::Bytes(a)) => n.attributes.push(attribute(a)?),
+            _ => {}
+        }
+    }
+    Ok(n)
+}
+
+/// A graph input: name and dims, a symbolic dim (the batch) read as 1.
+fn value_info(buf: &[u8]) -> Result<(String, Vec<i64>)> {
+    let (mut name, mut dims) = (String::new(), Vec::new());
+    for field in Fields::all(buf) {
+        match field? {
+            (1, v) => name = text(v)?,
+            (2, Wire::Bytes(type_proto)) => {
+                let tensor_type = sub_message(type_proto, 1)?.unwrap_or_default();
+                let shape = sub_message(tensor_type, 2)?.unwrap_or_default();
+                for dim in Fields::all(shape) {
+                    if let (1, Wire::Bytes(d)) = dim? {
+                        let value = Fields::all(d).find_map(|f| match f {
+                            Ok((1, Wire::Varint(v))) => Some(v as i64),
+                            _ => None,
+                        });
+                        dims.push(value.unwrap_or(1));
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok((name, dims))
+}
+
+/// The first occurrence of sub-message `field` in `buf`.
+fn sub_message(buf: &[u8], field: u64) -> Result<Option<&[u8]>> {
+    for f in Fields::all(buf) {
+        if let (n, Wire::Bytes(b)) = f? {
+            if n == field {
+                return Ok(Some(b));
+            }
+        }
+    }
+    Ok(None)
+}
+
+/// FLOPs of one model run, by operator kind.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FlopCount {
+    /// FLOPs of all convolutions.
+    pub conv: f64,
+    /// FLOPs of all Gemm and MatMul nodes.
+    pub dense: f64,
+    /// Convolution nodes counted.
+    pub conv_nodes: usize,
+    /// Gemm and MatMul nodes counted.
+    pub dense_nodes: usize,
+}
+
+impl FlopCount {
+    /// All counted FLOPs.
+    pub fn total(&self) -> f64 {
+        self.conv + self.dense
+    }
+}
+
+/// Counts the FLOPs of one sample (batch 1) of the ONNX model in `bytes`.
+pub fn count_flops(bytes: &[u8]) -> Result<FlopCount> {
+    let graph = sub_message(bytes, 7)?.context("the file holds no ONNX graph (ModelProto.graph)")?;
+    let mut shapes: HashMap<String, Vec<i64>> = HashMap::new();
+    let mut nodes = Vec::new();
+    for field in Fields::all(graph) {
+        match field? {
+            (1, Wire::Bytes(b)) => nodes.push(node(b)?),
+            (5, Wire::Bytes(b)) => {
+                let (name, dims) = tensor(b)?;
+                shapes.insert(name, dims);
+            }
+            (11, Wire::Bytes(b)) => {
+                let (name, dims) = value_info(b)?;
+                shapes.entry(name).or_insert(dims);
+            }
+            _ => {}
+        }
+    }
+    let mut count = FlopCount::default();
+    for n in &nodes {
+        let inputs: Vec<Option<&Vec<i64>>> = n.inputs.iter().map(|i| shapes.get(i)).collect();
+        let output = infer(n, &inputs, &mut count).with_context(|| format!("node {:?} ({})", n.name, n.op))?;
+        if let (Some(shape), Some(name)) = (output, n.outputs.first()) {
+            shapes.insert(name.clone(), shape);
+        }
+    }
+    Ok(count)
+}
+
+/// Shape of `n`'s first output from its input shapes, adding its FLOPs to `count`.
+fn infer(n: &Node, inputs: &[Option<&Vec<i64>>], count: &mut FlopCount) -> Result<Option<Vec<i64>>> {
+    let input = |i: usize| inputs.get(i).copied().flatten();
+    let need = |i: usize| input(i).with_context(|| format!("shape of input {i} ({:?}) unknown", n.inputs.get(i)));
+    Ok(match n.op.as_str() {
+        "Identity" | "Relu" | "Sigmoid" | "Clip" | "Cast" | "BatchNormalization" | "Softmax" | "LeakyRelu"
+        | "Dropout" | "Tanh" | "Exp" | "Neg" | "Sqrt" => input(0).cloned(),
+        "Add" | "Sub" | "Mul" | "Div" | "Pow" | "Max" | "Min" => match (input(0), input(1)) {
+            (Some(a), Some(b)) => Some(broadcast(a, b)),
+            (a, b) => a.or(b).cloned(),
+        },
+        "Constant" => n.attr("value").and_then(|a| a.tensor_dims.clone()),
+        "Transpose" => input(0).map(|s| {
+            let perm: Vec<usize> = n
+                .ints("perm")
+                .map_or_else(|| (0..s.len()).rev().collect(), |p| p.iter().map(|&i| i as usize).collect());
+            perm.iter().map(|&i| s[i]).collect()
+        }),
+        "Conv" => Some(conv(n, need(0)?, need(1)?, count)?),
+        "MaxPool" | "AveragePool" => input(0).map(|s| pool(n, s)).transpose()?,
+        "GlobalAveragePool" | "GlobalMaxPool" => input(0).map(|s| [&s[..2], &[1, 1][..]].concat()),
+        "Concat" => concat(n, inputs),
+        "Flatten" => input(0).map(|s| {
+            let axis = n.int("axis", 1).rem_euclid(s.len().max(1) as i64) as usize;
+            vec![s[..axis].iter().product(), s[axis..].iter().product()]
+        }),
+        "Gemm" => Some(gemm(n, need(0)?, need(1)?, count)?),
+        "MatMul" => Some(matmul(need(0)?, need(1)?, count)?),
+        "ReduceMean" | "ReduceSum" | "ReduceMax" => input(0).map(|s| reduce(n, s)),
+        _ => None,
+    })
+}
+
+/// Numpy broadcasting of two shapes.
+fn broadcast(a: &[i64], b: &[i64]) -> Vec<i64> {
+    let rank = a.len().max(b.len());
+    let dim = |s: &[i64], i: usize| if i + s.len() >= rank { s[i + s.len() - rank] } else { 1 };
+    (0..rank).map(|i| dim(a, i).max(dim(b, i))).collect()
+}
+
+/// Output side of a window op: `(size + pads - dilation·(k-1) - 1) / stride + 1`.
+fn window_out(size: i64, k: i64, stride: i64, pad: i64, dilation: i64) -> i64 {
+    (size + pad - dilation * (k - 1) - 1).div_euclid(stride.max(1)) + 1
+}
+
+fn conv(n: &Node, x: &[i64], w: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
+    if x.len() != 4 || w.len() != 4 {
+        bail!("only 2-D convolutions are counted (input {x:?}, weight {w:?})");
+    }
+    // The weight is [Cout, Cin / group, kh, kw], so grouped convolutions need no extra factor.
+    let (strides, dilations) = (n.ints("strides").unwrap_or(&[1, 1]), n.ints("dilations").unwrap_or(&[1, 1]));
+    let pads = n.ints("pads").unwrap_or(&[0, 0, 0, 0]);
+    let pad = |i: usize| pads.get(i).copied().unwrap_or(0) + pads.get(i + 2).copied().unwrap_or(0);
+    let oh = window_out(x[2], w[2], strides[0], pad(0), dilations[0]);
+    let ow = window_out(x[3], w[3], strides[1], pad(1), dilations[1]);
+    if n.attr("auto_pad").is_some() {
+        bail!("auto_pad is not supported by the FLOP counter");
+    }
+    count.conv += 2.0 * (x[0] * w[0] * w[1] * w[2] * w[3] * oh * ow) as f64;
+    count.conv_nodes += 1;
+    Ok(vec![x[0], w[0], oh, ow])
+}
+
+fn pool(n: &Node, x: &[i64]) -> Result<Vec<i64>> {
+    let k = n.ints("kernel_shape").context("pool without kernel_shape")?;
+    if x.len() != 4 || k.len() != 2 {
+        bail!("only 2-D pooling is supported");
+    }
+    let strides = n.ints("strides").unwrap_or(&[1, 1]);
+    let pads = n.ints("pads").unwrap_or(&[0, 0, 0, 0]);
+    let pad = |i: usize| pads.get(i).copied().unwrap_or(0) + pads.get(i + 2).copied().unwrap_or(0);
+    let ceil = n.int("ceil_mode", 0) != 0;
+    let side = |i: usize| {
+        let span = x[2 + i] + pad(i) - k[i];
+        let s = strides.get(i).copied().unwrap_or(1).max(1);
+        if ceil {
+            (span + s - 1).div_euclid(s) + 1
+        } else {
+            span.div_euclid(s) + 1
+        }
+    };
+    Ok(vec![x[0], x[1], side(0), side(1)])
+}
+
+fn concat(n: &Node, inputs: &[Option<&Vec<i64>>]) -> Option<Vec<i64>> {
+    let first = inputs.first().copied().flatten()?;
+    let axis = n.int("axis", 0).rem_euclid(first.len() as i64) as usize;
+    let mut out = first.clone();
+    out[axis] = 0;
+    for s in inputs {
+        out[axis] += s.as_ref()?.get(axis)?;
+    }
+    Some(out)
+}
+
+fn gemm(n: &Node, a: &[i64], b: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
+    if a.len() != 2 || b.len() != 2 {
+        bail!("Gemm needs 2-D inputs, got {a:?} and {b:?}");
+    }
+    let (m, k) = if n.int("transA", 0) != 0 { (a[1], a[0]) } else { (a[0], a[1]) };
+    let cols = if n.int("transB", 0) != 0 { b[0] } else { b[1] };
+    count.dense += 2.0 * (m * k * cols) as f64;
+    count.dense_nodes += 1;
+    Ok(vec![m, cols])
+}
+
+fn matmul(a: &[i64], b: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
+    if a.len() < 2 || b.len() != 2 {
+        bail!("MatMul is counted for [.., M, K] × [K, N] only, got {a:?} and {b:?}");
+    }
+    let rows: i64 = a[..a.len() - 1].iter().product();
+    count.dense += 2.0 * (rows * a[a.len() - 1] * b[1]) as f64;
+    count.dense_nodes += 1;
+    Ok([&a[..a.len() - 1], &[b[1]][..]].concat())
+}
+
+fn reduce(n: &Node, x: &[i64]) -> Vec<i64> {
+    let all: Vec<i64> = (0..x.len() as i64).collect();
+    let axes: Vec<usize> =
+        n.ints("axes").unwrap_or(&all).iter().map(|&a| a.rem_euclid(x.len() as i64) as usize).collect();
+    let keep = n.int("keepdims", 1) != 0;
+    x.iter()
+        .enumerate()
+        .filter_map(|(i, &d)| match (axes.contains(&i), keep) {
+            (true, true) => Some(1),
+            (true, false) => None,
+            (false, _) => Some(d),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Protobuf encoders for building tiny models in tests.
+    fn varint(mut v: u64, out: &mut Vec<u8>) {
+        while v >= 0x80 {
+            out.push((v as u8) | 0x80);
+            v >>= 7;
+        }
+        out.push(v as u8);
+    }
+    fn bytes_field(field: u64, payload: &[u8], out: &mut Vec<u8>) {
+        varint(field << 3 | 2, out);
+        varint(payload.len() as u64, out);
+        out.extend_from_slice(payload);
+    }
+    fn int_field(field: u64, v: i64, out: &mut Vec<u8>) {
+        varint(field << 3, out);
+        varint(v as u64, out);
+    }
+    fn packed(field: u64, values: &[i64], out: &mut Vec<u8>) {
+        let mut p = Vec::new();
+        values.iter().for_each(|&v| varint(v as u64, &mut p));
+        bytes_field(field, &p, out);
+    }
+    fn tensor_proto(name: &str, dims: &[i64]) -> Vec<u8> {
+        let mut t = Vec::new();
+        packed(1, dims, &mut t);
+        bytes_field(8, name.as_bytes(), &mut t);
+        t
+    }
+    fn attr_ints(name: &str, values: &[i64]) -> Vec<u8> {
+        let mut a = Vec::new();
+        bytes_field(1, name.as_bytes(), &mut a);
+        // Unpacked repeated ints, as onnx writes them.
+        values.iter().for_each(|&v| int_field(8, v, &mut a));
+        a
+    }
+    fn node_proto(op: &str, inputs: &[&str], output: &str, attrs: &[Vec<u8>]) -> Vec<u8> {
+        let mut n = Vec::new();
+        inputs.iter().for_each(|i| bytes_field(1, i.as_bytes(), &mut n));
+        bytes_field(2, output.as_bytes(), &mut n);
+        bytes_field(3, format!("{op}_0").as_bytes(), &mut n);
+        bytes_field(4, op.as_bytes(), &mut n);
+        attrs.iter().for_each(|a| bytes_field(5, a, &mut n));
+        n
+    }
+    fn input_proto(name: &str, dims: &[Option<i64>]) -> Vec<u8> {
+        let mut shape = Vec::new();
+        for d in dims {
+            let mut dim = Vec::new();
+            match d {
+                Some(v) => int_field(1, *v, &mut dim),
+                None => bytes_field(2, b"N", &mut dim),
+            }
+            bytes_field(1, &dim, &mut shape);
+        }
+        let mut tensor_type = Vec::new();
+        int_field(1, 1, &mut tensor_type);
+        bytes_field(2, &shape, &mut tensor_type);
+        let mut type_proto = Vec::new();
+        bytes_field(1, &tensor_type, &mut type_proto);
+        let mut v = Vec::new();
+        bytes_field(1, name.as_bytes(), &mut v);
+        bytes_field(2, &type_proto, &mut v);
+        v
+    }
+
+    /// NHWC uint8 → transpose → conv 3×3 pad 1 (3→8) → max pool 2 → flatten → Gemm (→10).
+    fn tiny_model() -> Vec<u8> {
+        let mut g = Vec::new();
+        bytes_field(11, &input_proto("rgb", &[None, Some(16), Some(16), Some(3)]), &mut g);
+        bytes_field(5, &tensor_proto("w", &[8, 3, 3, 3]), &mut g);
+        bytes_field(5, &tensor_proto("fc", &[10, 512]), &mut g);
+        let nodes = [
+            node_proto("Cast", &["rgb"], "f", &[]),
+            node_proto("Transpose", &["f"], "x", &[attr_ints("perm", &[0, 3, 1, 2])]),
+            node_proto(
+                "Conv",
+                &["x", "w"],
+                "c",
+                &[attr_ints("pads", &[1, 1, 1, 1]), attr_ints("kernel_shape", &[3, 3])],
+            ),
+            node_proto("Relu", &["c"], "r", &[]),
+            node_proto("MaxPool", &["r"], "p", &[attr_ints("kernel_shape", &[2, 2]), attr_ints("strides", &[2, 2])]),
+            node_proto("Flatten", &["p"], "flat", &[]),
+            node_proto(
+                "Gemm",
+                &["flat", "fc"],
+                "y",
+                &[{
+                    let mut a = Vec::new();
+                    bytes_field(1, b"transB", &mut a);
+                    int_field(3, 1, &mut a);
+                    a
+                }],
+            ),
+        ];
+        nodes.iter().for_each(|n| bytes_field(1, n, &mut g));
+        let mut model = Vec::new();
+        int_field(1, 8, &mut model); // ir_version
+        bytes_field(7, &g, &mut model);
+        model
+    }
+
+    #[test]
+    fn counts_conv_and_gemm_flops_of_a_tiny_model() {
+        let count = count_flops(&tiny_model()).unwrap();
+        // Conv: 2 · 8 · 3 · 3 · 3 · 16 · 16; Gemm: 2 · 512 · 10 (8 × 8 × 8 = 512 inputs).
+        assert_eq!(count.conv, 2.0 * 8.0 * 27.0 * 256.0);
+        assert_eq!(count.dense, 2.0 * 512.0 * 10.0);
+        assert_eq!((count.conv_nodes, count.dense_nodes), (1, 1));
+        assert_eq!(count.total(), count.conv + count.dense);
+    }
+
+    #[test]
+    fn a_conv_with_an_unknown_input_is_an_error_naming_the_node() {
+        let mut g = Vec::new();
+        bytes_field(5, &tensor_proto("w", &[8, 3, 3, 3]), &mut g);
+        bytes_field(1, &node_proto("Conv", &["nowhere", "w"], "c", &[]), &mut g);
+        let mut model = Vec::new();
+        bytes_field(7, &g, &mut model);
+        let e = format!("{:#}", count_flops(&model).unwrap_err());
+        assert!(e.contains("Conv_0") && e.contains("unknown"), "{e}");
+    }
+
+    #[test]
+    fn garbage_is_an_error_not_a_panic() {
+        assert!(count_flops(&[0x3a, 0xff, 0xff]).is_err());
+        assert!(count_flops(b"not a model").is_err());
+    }
+
+    #[test]
+    fn shapes_broadcast_like_numpy() {
+        assert_eq!(broadcast(&[1, 3, 48, 48], &[1, 3, 1, 1]), vec![1, 3, 48, 48]);
+        assert_eq!(broadcast(&[5, 1], &[4]), vec![5, 4]);
+    }
+}
