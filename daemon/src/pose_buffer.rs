@@ -37,8 +37,9 @@ impl PoseBuffer {
         self.poses.back().copied()
     }
 
-    /// The pose at `stamp_ns`: interpolated between its neighbours, or the nearest end
-    /// pose when within the gap limit of it; `None` when no pose is close enough.
+    /// The pose at `stamp_ns`: interpolated between neighbours less than the gap limit
+    /// apart, else the nearest pose when it is within the gap limit of the stamp; `None`
+    /// when no pose is close enough.
     pub fn at(&self, stamp_ns: u64) -> Option<Pose> {
         let after = self.poses.partition_point(|(t, _)| *t < stamp_ns);
         let near = |(t, p): (u64, Pose)| (t.abs_diff(stamp_ns) <= self.max_gap_ns).then_some(p);
@@ -51,7 +52,9 @@ impl PoseBuffer {
         let (t0, p0) = self.poses[after - 1];
         let (t1, p1) = self.poses[after];
         if t1 - t0 > self.max_gap_ns {
-            return None;
+            // Too far apart to interpolate: a neighbour close enough to the stamp still holds.
+            let nearest = if stamp_ns - t0 <= t1 - stamp_ns { (t0, p0) } else { (t1, p1) };
+            return near(nearest);
         }
         Some(interpolate(&p0, &p1, (stamp_ns - t0) as f64 / (t1 - t0) as f64))
     }
@@ -100,6 +103,8 @@ mod tests {
         assert!(!b.push(900, Pose::planar(0.0, 0.0, 0.0)));
         assert!(!b.push(1200, Pose { qw: 2.0, ..Pose::IDENTITY }));
         assert!(b.push(1500, Pose::planar(5.0, 0.0, 0.0)));
-        assert!(b.at(1250).is_none());
+        assert!(b.at(1250).is_none(), "a wide gap is not interpolated, and both ends are too far");
+        assert_eq!(b.at(1480).unwrap().x, 5.0, "a close end of a wide gap still holds");
+        assert_eq!(b.at(1500).unwrap().x, 5.0, "a pose at the very stamp is used");
     }
 }

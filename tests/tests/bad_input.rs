@@ -122,7 +122,9 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
     assert!(daemon.is_running());
     let after = planner.latest_map().unwrap_or(fresh.clone());
     assert_eq!(after.cells, fresh.cells, "a rejected frame changed the map");
-    // The daemon still takes good frames.
+    // The daemon still takes good frames, also after a pause longer than the pose gap limit
+    // (regression: a pose at the frame's own stamp was refused when the previous one was old).
+    std::thread::sleep(Duration::from_millis(600));
     cam.send_valid(wall_ns(), Pose::IDENTITY);
     wait_for("a good frame after the lies", WATCHDOG, || planner.latest_stats().filter(|s| s.frames_processed == 1));
 }
