@@ -1,0 +1,13 @@
+//! Any bytes as a snapshot file: the reader rejects them or restores a map; it never panics.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use terraspecd::config::raw::RawMap;
+use terraspecd::snapshot::{decode, MapShape};
+use terraspecd::terrain_map::TerrainMap;
+
+fuzz_target!(|data: &[u8]| {
+    let shape = MapShape { resolution: 0.5, width: 6, height: 4, bands: 3, classes: vec!["a".into(), "b".into()] };
+    let mut map = TerrainMap::new(&RawMap { resolution: 0.5, width: 6, height: 4 }, 3);
+    let _ = decode(data, &shape, &mut map);
+});
