@@ -20,6 +20,10 @@ pub const LIBRARY_FILE: &str = "libonnxruntime.so.1.31.1";
 /// Path of the library inside the wheel.
 const WHEEL_MEMBER: &str = "onnxruntime/capi/libonnxruntime.so.1.31.1";
 
+/// Serialises provisioning between the threads of one process (processes are kept apart by
+/// their own download folders and the atomic rename).
+static PROVISIONING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// A wheel pinned by platform tag and SHA-256 (fixed Python tag so the file is the same on
 /// every machine whatever Python it has).
 struct PinnedWheel {
@@ -104,6 +108,11 @@ pub fn locate(
         tried.push(format!("  inference.onnxruntime = {:?}: no such file", config_path));
     }
     let cached = cached_library();
+    if cached.is_file() {
+        return Ok((cached, LibrarySource::Cache));
+    }
+    // One download per process at a time; another thread may have finished it meanwhile.
+    let _guard = PROVISIONING.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     if cached.is_file() {
         return Ok((cached, LibrarySource::Cache));
     }
