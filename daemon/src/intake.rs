@@ -74,13 +74,13 @@ impl Intake {
         mount: Rigid,
         pose_max_gap_ns: u64,
     ) -> Result<Intake, OpenError> {
-        let fail = |s: String| move |e: &dyn std::fmt::Debug| OpenError { service: s.clone(), cause: format!("{e:?}") };
         let frame_service = transport::frames(node, &names.frames(camera))?;
         let pose_service = transport::poses(node, &names.pose())?;
         let events = transport::events(node, &names.frames(camera))?;
-        let frames = frame_service.subscriber_builder().create().map_err(|e| fail(names.frames(camera))(&e))?;
-        let poses = pose_service.subscriber_builder().create().map_err(|e| fail(names.pose())(&e))?;
-        let listener = events.listener_builder().create().map_err(|e| fail(names.frames(camera))(&e))?;
+        let frames =
+            frame_service.subscriber_builder().create().map_err(|e| OpenError::new(&names.frames(camera), e))?;
+        let poses = pose_service.subscriber_builder().create().map_err(|e| OpenError::new(&names.pose(), e))?;
+        let listener = events.listener_builder().create().map_err(|e| OpenError::new(&names.frames(camera), e))?;
         Ok(Intake {
             frames,
             poses,

@@ -50,9 +50,6 @@ pub struct MapPublisher {
 impl MapPublisher {
     /// Opens the output services for a map of `cells` cells and the model's classes and bands.
     pub fn open(node: &IpcNode, names: &ServiceNames, cells: usize, model: &ModelInfo) -> Result<Self, OpenError> {
-        let fail = |service: String| {
-            move |e: &dyn std::fmt::Debug| OpenError { service: service.clone(), cause: format!("{e:?}") }
-        };
         let map_service = transport::map(node, &names.map())?;
         let spectra_service = transport::spectra(node, &names.spectra())?;
         let updates_service = transport::updates(node, &names.updates())?;
@@ -64,13 +61,13 @@ impl MapPublisher {
             .initial_max_slice_len(cells)
             .allocation_strategy(AllocationStrategy::Static)
             .create()
-            .map_err(|e| fail(names.map())(&e))?;
+            .map_err(|e| OpenError::new(&names.map(), e))?;
         let spectra = spectra_service
             .publisher_builder()
             .initial_max_slice_len(cells * bands)
             .allocation_strategy(AllocationStrategy::Static)
             .create()
-            .map_err(|e| fail(names.spectra())(&e))?;
+            .map_err(|e| OpenError::new(&names.spectra(), e))?;
         // A cycle changes a few hundred cells; only a window jump changes them all. Start
         // small and let iceoryx2 grow the pool by powers of two when that happens.
         let updates = updates_service
@@ -78,9 +75,9 @@ impl MapPublisher {
             .initial_max_slice_len(cells.min(INITIAL_UPDATE_CELLS))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
-            .map_err(|e| fail(names.updates())(&e))?;
-        let stats = stats_service.publisher_builder().create().map_err(|e| fail(names.stats())(&e))?;
-        let notifier = event.notifier_builder().create().map_err(|e| fail(names.map())(&e))?;
+            .map_err(|e| OpenError::new(&names.updates(), e))?;
+        let stats = stats_service.publisher_builder().create().map_err(|e| OpenError::new(&names.stats(), e))?;
+        let notifier = event.notifier_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
         Ok(MapPublisher {
             map,
             spectra,

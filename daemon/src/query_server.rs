@@ -22,10 +22,7 @@ impl QueryServer {
     /// Opens the query service.
     pub fn open(node: &IpcNode, names: &ServiceNames) -> Result<QueryServer, OpenError> {
         let service = transport::query(node, &names.query())?;
-        let server = service
-            .server_builder()
-            .create()
-            .map_err(|e| OpenError { service: names.query(), cause: format!("{e:?}") })?;
+        let server = service.server_builder().create().map_err(|e| OpenError::new(&names.query(), e))?;
         Ok(QueryServer { server, _service: service })
     }
 

@@ -84,16 +84,23 @@ impl std::fmt::Display for OpenError {
 
 impl std::error::Error for OpenError {}
 
+impl OpenError {
+    /// The error of opening `service` or one of its ports, with iceoryx2's cause.
+    pub fn new(service: &str, cause: impl Debug) -> OpenError {
+        OpenError { service: service.into(), cause: format!("{cause:?}") }
+    }
+}
+
 /// Creates a node named `name` that leaves signal handling to the application. iceoryx2's
 /// own logging is limited to errors unless `IOX2_LOG_LEVEL` says otherwise.
 pub fn create_node(name: &str) -> Result<IpcNode, OpenError> {
     set_log_level_from_env_or(LogLevel::Error);
-    let node_name = NodeName::new(name).map_err(|e| OpenError { service: name.into(), cause: format!("{e:?}") })?;
+    let node_name = NodeName::new(name).map_err(|e| OpenError::new(name, e))?;
     NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| OpenError { service: name.into(), cause: format!("{e:?}") })
+        .map_err(|e| OpenError::new(name, e))
 }
 
 /// Runs `open` until it succeeds or fails with an error that is not transient.
@@ -126,7 +133,7 @@ fn with_retry<T, E: Debug>(
 }
 
 fn service_name(name: &str) -> Result<ServiceName, OpenError> {
-    ServiceName::new(name).map_err(|e| OpenError { service: name.into(), cause: format!("{e:?}") })
+    ServiceName::new(name).map_err(|e| OpenError::new(name, e))
 }
 
 /// Opens (or creates) a camera's frames service: newest frame wins, small buffers.
