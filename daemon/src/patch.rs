@@ -6,7 +6,7 @@
 //! more pixels than the patch, each patch pixel averages an s × s grid of bilinear samples
 //! so the patch is not aliased.
 
-use terraspec_ipc::frame::FrameGeometry;
+use terraspec_ipc::frame::{FrameGeometry, PixelFormat};
 
 /// Most sub-samples per axis and patch pixel.
 const MAX_SUPERSAMPLING: usize = 3;
@@ -40,45 +40,125 @@ impl Homography {
     }
 }
 
-/// Bilinear sample of channel offsets `rgb` at continuous pixel position `p`, clamped to
-/// the image.
-fn sample(frame: &[u8], g: &FrameGeometry, rgb: [usize; 3], bpp: usize, p: [f64; 2], acc: &mut [f32; 3]) {
-    let x = p[0].clamp(0.0, (g.width - 1) as f64);
-    let y = p[1].clamp(0.0, (g.height - 1) as f64);
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-    let (x1, y1) = ((x0 + 1).min(g.width - 1), (y0 + 1).min(g.height - 1));
-    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-    let weights = [(1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy];
-    let offsets =
-        [y0 * g.stride + x0 * bpp, y0 * g.stride + x1 * bpp, y1 * g.stride + x0 * bpp, y1 * g.stride + x1 * bpp];
-    for (w, o) in weights.into_iter().zip(offsets) {
-        for (a, c) in acc.iter_mut().zip(rgb) {
-            *a += w * f32::from(frame[o + c]);
+/// Where one bilinear sample reads: the top-left tap's byte offset and the weights.
+struct Tap {
+    offset: usize,
+    fx: f32,
+    fy: f32,
+}
+
+/// The frame as the inner loop sees it: clamping limits and the strides to the right and
+/// lower neighbours (zero on a one-pixel-wide or -high frame, so every tap stays inside).
+struct Sampler<'a> {
+    frame: &'a [u8],
+    stride: usize,
+    x_max: f32,
+    y_max: f32,
+    x0_max: usize,
+    y0_max: usize,
+    right: usize,
+    down: usize,
+}
+
+impl<'a> Sampler<'a> {
+    fn new<const BPP: usize>(frame: &'a [u8], g: &FrameGeometry) -> Self {
+        Sampler {
+            frame,
+            stride: g.stride,
+            x_max: (g.width - 1) as f32,
+            y_max: (g.height - 1) as f32,
+            x0_max: g.width.saturating_sub(2),
+            y0_max: g.height.saturating_sub(2),
+            right: if g.width > 1 { BPP } else { 0 },
+            down: if g.height > 1 { g.stride } else { 0 },
+        }
+    }
+
+    /// The tap for continuous pixel position (x, y), clamped to the image.
+    #[inline(always)]
+    fn tap<const BPP: usize>(&self, x: f32, y: f32) -> Tap {
+        let (x, y) = (x.clamp(0.0, self.x_max), y.clamp(0.0, self.y_max));
+        // Non-negative after the clamp: the 32-bit truncation is the floor, and one
+        // instruction where a float-to-usize conversion is several.
+        let (x0, y0) = ((x as i32 as usize).min(self.x0_max), (y as i32 as usize).min(self.y0_max));
+        Tap { offset: y0 * self.stride + x0 * BPP, fx: x - x0 as f32, fy: y - y0 as f32 }
+    }
+
+    /// Adds the bilinear sample at `t` of the channels at byte offsets `channels` to `acc`.
+    #[inline(always)]
+    fn add(&self, t: &Tap, channels: [usize; 3], acc: &mut [f32; 3]) {
+        let (top, bottom) = (t.offset, t.offset + self.down);
+        for (a, c) in acc.iter_mut().zip(channels) {
+            let p00 = f32::from(self.frame[top + c]);
+            let p01 = f32::from(self.frame[top + self.right + c]);
+            let p10 = f32::from(self.frame[bottom + c]);
+            let p11 = f32::from(self.frame[bottom + self.right + c]);
+            let upper = p00 + t.fx * (p01 - p00);
+            let lower = p10 + t.fx * (p11 - p10);
+            *a += upper + t.fy * (lower - upper);
         }
     }
 }
 
 /// Warps `quad` of a validated frame into `out` (H × W × 3 RGB bytes).
-pub fn warp_patch(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], [h, w]: [usize; 2], out: &mut [u8]) {
+pub fn warp_patch(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
+    // One monomorphised loop per pixel layout, so the taps' offsets are constants.
+    match g.format {
+        PixelFormat::Rgb8 => warp::<3, 0, 2>(frame, g, quad, hw, out),
+        PixelFormat::Bgr8 => warp::<3, 2, 0>(frame, g, quad, hw, out),
+        PixelFormat::Rgba8 => warp::<4, 0, 2>(frame, g, quad, hw, out),
+        PixelFormat::Bgra8 => warp::<4, 2, 0>(frame, g, quad, hw, out),
+    }
+}
+
+/// [`warp_patch`] for `BPP` bytes per pixel with red at byte `R` and blue at byte `B`.
+///
+/// A patch row of sub-samples lies on one line v = const of the unit square, along which
+/// the homography's numerators and denominator are affine in u: each sample costs two
+/// multiply-adds, one division and four taps, all in f32 (a 4096-px frame keeps 1/1000 px).
+fn warp<const BPP: usize, const R: usize, const B: usize>(
+    frame: &[u8],
+    g: &FrameGeometry,
+    quad: &[[f64; 2]; 4],
+    [h, w]: [usize; 2],
+    out: &mut [u8],
+) {
     debug_assert_eq!(out.len(), h * w * 3);
-    let hom = Homography::square_to_quad(quad);
+    let hom = Homography::square_to_quad(quad).h;
     let side = crate::projection::quad_area(quad).sqrt();
     let s = ((side / w as f64).ceil() as usize).clamp(1, MAX_SUPERSAMPLING);
-    let (rgb, bpp) = (g.format.rgb_offsets(), g.format.bytes_per_pixel());
+    let sampler = Sampler::new::<BPP>(frame, g);
+    let channels = [R, 1, B];
     let norm = 1.0 / (s * s) as f32;
-    for i in 0..h {
-        for j in 0..w {
+    // u of each sub-sample column, per patch column: (j + (sj + 0.5) / s) / w.
+    let du = 1.0 / (s * w) as f64;
+    let (hx, hy, hw_) = ((hom[0] * du) as f32, (hom[3] * du) as f32, (hom[6] * du) as f32);
+    let mut lines = [[0.0f32; 3]; MAX_SUPERSAMPLING];
+    for (i, row) in out.chunks_exact_mut(w * 3).enumerate() {
+        for (si, line) in lines.iter_mut().enumerate().take(s) {
+            let v = (i as f64 + (si as f64 + 0.5) / s as f64) / h as f64;
+            // Values at u = 0.5 · du (the first sub-sample column); each column adds h·du.
+            let u0 = 0.5 * du;
+            *line = [
+                (hom[0] * u0 + hom[1] * v + hom[2]) as f32,
+                (hom[3] * u0 + hom[4] * v + hom[5]) as f32,
+                (hom[6] * u0 + hom[7] * v + hom[8]) as f32,
+            ];
+        }
+        for (j, px) in row.chunks_exact_mut(3).enumerate() {
             let mut acc = [0.0f32; 3];
-            for si in 0..s {
+            for line in &lines[..s] {
                 for sj in 0..s {
-                    let u = (j as f64 + (sj as f64 + 0.5) / s as f64) / w as f64;
-                    let v = (i as f64 + (si as f64 + 0.5) / s as f64) / h as f64;
-                    sample(frame, g, rgb, bpp, hom.apply(u, v), &mut acc);
+                    let k = (j * s + sj) as f32;
+                    let inv = 1.0 / (line[2] + hw_ * k);
+                    let t = sampler.tap::<BPP>((line[0] + hx * k) * inv, (line[1] + hy * k) * inv);
+                    sampler.add(&t, channels, &mut acc);
                 }
             }
-            let o = (i * w + j) * 3;
-            for c in 0..3 {
-                out[o + c] = (acc[c] * norm).round().clamp(0.0, 255.0) as u8;
+            for (o, a) in px.iter_mut().zip(acc) {
+                // `a` is non-negative: adding one half and truncating (`as` saturates at
+                // 255) rounds to nearest without a libm call.
+                *o = (a * norm + 0.5) as u8;
             }
         }
     }
@@ -192,6 +272,98 @@ mod tests {
                 let (du, dv) = ((f64::from(patch[o]) - u).abs(), (f64::from(patch[o + 1]) - v).abs());
                 assert!(du < per_pixel && dv < per_pixel, "cell {:?} ({i},{j}): off by {du:.1},{dv:.1} levels", c.cell);
             }
+        }
+    }
+
+    /// The warp written the plain way (f64, one homography per sample, generic layout):
+    /// the oracle for the optimised loop.
+    fn reference_warp(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], [h, w]: [usize; 2]) -> Vec<u8> {
+        let hom = Homography::square_to_quad(quad);
+        let side = crate::projection::quad_area(quad).sqrt();
+        let s = ((side / w as f64).ceil() as usize).clamp(1, MAX_SUPERSAMPLING);
+        let (rgb, bpp) = (g.format.rgb_offsets(), g.format.bytes_per_pixel());
+        let mut out = vec![0u8; h * w * 3];
+        for i in 0..h {
+            for j in 0..w {
+                let mut acc = [0.0f64; 3];
+                for si in 0..s {
+                    for sj in 0..s {
+                        let u = (j as f64 + (sj as f64 + 0.5) / s as f64) / w as f64;
+                        let v = (i as f64 + (si as f64 + 0.5) / s as f64) / h as f64;
+                        let [x, y] = hom.apply(u, v);
+                        let x = x.clamp(0.0, (g.width - 1) as f64);
+                        let y = y.clamp(0.0, (g.height - 1) as f64);
+                        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+                        let (x1, y1) = ((x0 + 1).min(g.width - 1), (y0 + 1).min(g.height - 1));
+                        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+                        let taps = [
+                            (x0, y0, (1.0 - fx) * (1.0 - fy)),
+                            (x1, y0, fx * (1.0 - fy)),
+                            (x0, y1, (1.0 - fx) * fy),
+                            (x1, y1, fx * fy),
+                        ];
+                        for (tx, ty, wt) in taps {
+                            for (a, c) in acc.iter_mut().zip(rgb) {
+                                *a += wt * f64::from(frame[ty * g.stride + tx * bpp + c]);
+                            }
+                        }
+                    }
+                }
+                for c in 0..3 {
+                    out[(i * w + j) * 3 + c] = (acc[c] / (s * s) as f64).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        out
+    }
+
+    /// A frame of xorshift noise with `pad` bytes after each row but the last.
+    fn noise(width: usize, height: usize, format: PixelFormat, pad: usize, seed: u64) -> (Vec<u8>, FrameGeometry) {
+        let stride = width * format.bytes_per_pixel() + pad;
+        let mut state = seed | 1;
+        let bytes = (0..(height - 1) * stride + width * format.bytes_per_pixel())
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 40) as u8
+            })
+            .collect();
+        (bytes, FrameGeometry { width, height, stride, format })
+    }
+
+    #[test]
+    fn matches_the_plain_warp_for_every_layout_and_quads_crossing_the_border() {
+        let formats = [PixelFormat::Rgb8, PixelFormat::Bgr8, PixelFormat::Rgba8, PixelFormat::Bgra8];
+        let quads = [
+            [[100.0, 100.0], [260.0, 110.0], [280.0, 240.0], [90.0, 230.0]], // 3 × 3 supersampled
+            [[300.5, 50.25], [330.0, 52.0], [333.0, 80.0], [298.0, 79.0]],   // one tap per pixel
+            [[-40.0, -30.0], [60.0, -25.0], [70.0, 55.0], [-35.0, 60.0]],    // over the top-left corner
+            [[600.0, 440.0], [700.0, 445.0], [690.0, 520.0], [605.0, 515.0]], // over the bottom-right
+            [[10.0, 200.0], [90.0, 150.0], [140.0, 260.0], [20.0, 300.0]],   // rotated, perspective
+        ];
+        for (n, format) in formats.into_iter().enumerate() {
+            let (img, g) = noise(640, 480, format, 5 * n, 42 + n as u64);
+            for quad in &quads {
+                let mut fast = vec![0u8; 48 * 48 * 3];
+                warp_patch(&img, &g, quad, [48, 48], &mut fast);
+                let want = reference_warp(&img, &g, quad, [48, 48]);
+                let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+                assert!(worst <= 1, "{format:?} {quad:?}: differs from the plain warp by {worst} levels");
+            }
+        }
+    }
+
+    #[test]
+    fn one_pixel_wide_or_high_frames_stay_inside_the_buffer() {
+        let quad = [[-3.0, -2.0], [4.0, -2.0], [4.0, 5.0], [-3.0, 5.0]];
+        for (w, h) in [(1, 1), (1, 7), (9, 1)] {
+            let (img, g) = noise(w, h, PixelFormat::Rgba8, 0, 7);
+            let mut fast = vec![0u8; 8 * 8 * 3];
+            warp_patch(&img, &g, &quad, [8, 8], &mut fast);
+            let want = reference_warp(&img, &g, &quad, [8, 8]);
+            let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+            assert!(worst <= 1, "{w} × {h} frame: differs from the plain warp by {worst} levels");
         }
     }
 
