@@ -128,21 +128,27 @@ impl TerrainMap {
 
     /// Writes every cell in row-major window order into `out` (length = cells).
     pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], stale_after_ns: u64, p: &FusionParams) {
-        for (index, dst) in out.iter_mut().enumerate() {
-            let slot = self.window.slot_of_index(index);
-            let mut cell = Cell::UNOBSERVED;
-            fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &mut cell);
-            dst.write(cell);
+        for (row, out_row) in out.chunks_exact_mut(self.window.width()).enumerate() {
+            let mut dst = out_row.iter_mut();
+            for (start, len) in self.window.row_runs(row) {
+                for (state, d) in self.states[start..start + len].iter().zip(&mut dst) {
+                    let mut cell = Cell::UNOBSERVED;
+                    fusion::to_cell(state, self.stamp_ns, stale_after_ns, p, &mut cell);
+                    d.write(cell);
+                }
+            }
         }
     }
 
     /// Writes every cell's fused spectrum, row-major window order, `bands` values each.
     pub fn write_spectra(&self, out: &mut [MaybeUninit<f32>]) {
         let b = self.bands;
-        for (index, dst) in out.chunks_exact_mut(b).enumerate() {
-            let slot = self.window.slot_of_index(index);
-            for (d, v) in dst.iter_mut().zip(&self.spectrum_mean[slot * b..(slot + 1) * b]) {
-                d.write(*v);
+        for (row, out_row) in out.chunks_exact_mut(self.window.width() * b).enumerate() {
+            let mut written = 0;
+            for (start, len) in self.window.row_runs(row) {
+                let src = &self.spectrum_mean[start * b..(start + len) * b];
+                out_row[written..written + src.len()].write_copy_of_slice(src);
+                written += src.len();
             }
         }
     }
@@ -220,5 +226,60 @@ impl TerrainMap {
         self.states = states;
         self.spectrum_mean = mean;
         self.spectrum_var = var;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::raw::RawFusion;
+
+    /// A 7 × 5 map whose cells each hold a distinct spectrum and friction, after a move
+    /// that wraps its storage in both axes.
+    fn wrapped_map(p: &FusionParams) -> TerrainMap {
+        let bands = 3;
+        let mut map = TerrainMap::new(&RawMap { resolution: 1.0, width: 7, height: 5 }, bands);
+        map.recentre(5.0, -2.0);
+        let probs = [0.5, 0.5];
+        let (ox, oy) = map.window().origin();
+        for y in 0..5 {
+            for x in 0..7 {
+                let v = (y * 7 + x) as f32 / 40.0;
+                let spectrum = [v, v + 0.01, v + 0.02];
+                let obs = Observation {
+                    stamp_ns: 1_000,
+                    quality: 1.0,
+                    spectrum: &spectrum,
+                    class_probs: &probs,
+                    friction_mean: 0.1 + v,
+                    friction_log_var: -4.0,
+                };
+                map.fuse((ox + x, oy + y), &obs, p, &[]);
+            }
+        }
+        map.stamp_ns = 1_000;
+        map
+    }
+
+    #[test]
+    fn whole_map_writes_follow_row_major_window_order_across_the_wrap() {
+        let p = FusionParams::from(&RawFusion::default());
+        let map = wrapped_map(&p);
+        let (w, b) = (map.window().width(), map.bands());
+        assert_ne!(map.window().origin().0.rem_euclid(w as i64), 0, "the move must wrap x");
+        let mut cells = vec![MaybeUninit::<Cell>::uninit(); map.window().len()];
+        let mut spectra = vec![MaybeUninit::<f32>::uninit(); map.window().len() * b];
+        map.write_cells(&mut cells, u64::MAX, &p);
+        map.write_spectra(&mut spectra);
+        let (ox, oy) = map.window().origin();
+        let (mut spectrum, mut std) = (vec![0.0; b], vec![0.0; b]);
+        for i in 0..map.window().len() {
+            let c = (ox + (i % w) as i64, oy + (i / w) as i64);
+            let want = map.lookup(c, u64::MAX, &p, &mut spectrum, &mut std).unwrap();
+            // SAFETY: write_cells and write_spectra initialise every element.
+            let (cell, got) = unsafe { (cells[i].assume_init(), spectra[i * b..(i + 1) * b].assume_init_ref()) };
+            assert_eq!(cell, want, "cell {i}");
+            assert_eq!(got, &spectrum[..], "spectrum of cell {i}");
+        }
     }
 }

@@ -74,11 +74,15 @@ impl Window {
         self.contains(c).then(|| (c.1.rem_euclid(self.height) * self.width + c.0.rem_euclid(self.width)) as usize)
     }
 
-    /// Storage slot of the cell at row-major window index `index` (what planners see).
-    pub fn slot_of_index(&self, index: usize) -> usize {
-        let i = index as i64;
-        let c = (self.origin.0 + i % self.width, self.origin.1 + i / self.width);
-        (c.1.rem_euclid(self.height) * self.width + c.0.rem_euclid(self.width)) as usize
+    /// Storage of window row `row` (row-major indices `row * width ..`, what planners see)
+    /// as two runs of consecutive slots, `(first slot, length)`, in index order; the
+    /// second is empty when the row does not wrap. Lets a writer copy whole runs instead
+    /// of mapping every index on its own.
+    pub fn row_runs(&self, row: usize) -> [(usize, usize); 2] {
+        let storage_row = (self.origin.1 + row as i64).rem_euclid(self.height) as usize;
+        let (w, first_column) = (self.width as usize, self.origin.0.rem_euclid(self.width) as usize);
+        let start = storage_row * w;
+        [(start + first_column, w - first_column), (start, first_column)]
     }
 
     /// Row-major window index of world cell `c`, `None` outside.
@@ -174,13 +178,19 @@ mod tests {
                     assert_eq!(cleared[slot], 1, "slot {slot} of leaving cell {c:?} cleared {} times", cleared[slot]);
                 }
             }
-            // Every window cell has a unique slot, and that slot now belongs to it.
+            // Every window cell has a unique slot, and that slot now belongs to it; the
+            // row runs list the slots in index order.
             let mut seen = vec![false; self.owner.len()];
-            for i in 0..self.window.len() {
-                let w = self.window.width() as i64;
-                let c = (origin.0 + i as i64 % w, origin.1 + i as i64 / w);
+            let w = self.window.width();
+            let by_runs: Vec<usize> = (0..self.window.height())
+                .flat_map(|row| self.window.row_runs(row))
+                .flat_map(|(start, len)| start..start + len)
+                .collect();
+            assert_eq!(by_runs.len(), self.window.len());
+            for (i, &run_slot) in by_runs.iter().enumerate() {
+                let c = (origin.0 + (i % w) as i64, origin.1 + (i / w) as i64);
                 let slot = self.window.slot(c).unwrap();
-                assert_eq!(self.window.slot_of_index(i), slot);
+                assert_eq!(run_slot, slot, "index {i} at origin {origin:?}");
                 assert_eq!(self.window.index_of(c), Some(i));
                 assert!(!seen[slot], "two cells share slot {slot}");
                 seen[slot] = true;
