@@ -40,69 +40,154 @@ impl Homography {
     }
 }
 
-/// Where one bilinear sample reads: the top-left tap's byte offset and the weights.
-struct Tap {
-    offset: usize,
-    fx: f32,
-    fy: f32,
-}
+/// Sub-samples per pass of the inner loops: a whole 48-px patch row at one sample per
+/// pixel, 24 pixels at 2 × 2, 16 at 3 × 3.
+const CHUNK: usize = 48;
 
-/// The frame as the inner loop sees it: clamping limits and the strides to the right and
-/// lower neighbours (zero on a one-pixel-wide or -high frame, so every tap stays inside).
-struct Sampler<'a> {
-    frame: &'a [u8],
+/// The frame as the sampling passes see it: clamping limits and the byte steps to the
+/// right and lower neighbours (zero on a one-pixel-wide or -high frame, so every tap stays
+/// inside).
+struct Frame<'a> {
+    bytes: &'a [u8],
     stride: usize,
     x_max: f32,
     y_max: f32,
-    x0_max: usize,
-    y0_max: usize,
+    x0_max: i32,
+    y0_max: i32,
     right: usize,
     down: usize,
 }
 
-impl<'a> Sampler<'a> {
-    fn new<const BPP: usize>(frame: &'a [u8], g: &FrameGeometry) -> Self {
-        Sampler {
-            frame,
+impl<'a> Frame<'a> {
+    fn new(bytes: &'a [u8], g: &FrameGeometry, bpp: usize) -> Self {
+        Frame {
+            bytes,
             stride: g.stride,
             x_max: (g.width - 1) as f32,
             y_max: (g.height - 1) as f32,
-            x0_max: g.width.saturating_sub(2),
-            y0_max: g.height.saturating_sub(2),
-            right: if g.width > 1 { BPP } else { 0 },
+            x0_max: g.width.saturating_sub(2) as i32,
+            y0_max: g.height.saturating_sub(2) as i32,
+            right: if g.width > 1 { bpp } else { 0 },
             down: if g.height > 1 { g.stride } else { 0 },
         }
     }
 
-    /// The tap for continuous pixel position (x, y), clamped to the image.
+    /// The eight bytes from `offset`, little-endian: a pixel and its right neighbour, in
+    /// one load. Bytes past the frame's end read as zero (only bytes after the
+    /// neighbour's can be).
     #[inline(always)]
-    fn tap<const BPP: usize>(&self, x: f32, y: f32) -> Tap {
-        let (x, y) = (x.clamp(0.0, self.x_max), y.clamp(0.0, self.y_max));
-        // Non-negative after the clamp: the 32-bit truncation is the floor, and one
-        // instruction where a float-to-usize conversion is several.
-        let (x0, y0) = ((x as i32 as usize).min(self.x0_max), (y as i32 as usize).min(self.y0_max));
-        Tap { offset: y0 * self.stride + x0 * BPP, fx: x - x0 as f32, fy: y - y0 as f32 }
+    fn pair(&self, offset: usize) -> u64 {
+        match self.bytes.get(offset..offset + 8) {
+            Some(b) => u64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+            None => {
+                let mut b = [0u8; 8];
+                for (d, s) in b.iter_mut().zip(&self.bytes[offset..]) {
+                    *d = *s;
+                }
+                u64::from_le_bytes(b)
+            }
+        }
+    }
+}
+
+/// Structure-of-arrays scratch for one chunk of sub-samples along a line of the unit
+/// square: the straight-line passes over it (coordinates, interpolation) compile to
+/// vector code; only the pixel gathers are scalar.
+struct Chunk {
+    fx: [f32; CHUNK],
+    fy: [f32; CHUNK],
+    x0: [i32; CHUNK],
+    y0: [i32; CHUNK],
+    /// Top-left, top-right, bottom-left and bottom-right tap of each sample, as the four
+    /// bytes starting at the tap's pixel.
+    taps: [[u32; CHUNK]; 4],
+    /// Interpolated red, green and blue of each sample.
+    value: [[f32; CHUNK]; 3],
+}
+
+impl Chunk {
+    fn new() -> Self {
+        Chunk {
+            fx: [0.0; CHUNK],
+            fy: [0.0; CHUNK],
+            x0: [0; CHUNK],
+            y0: [0; CHUNK],
+            taps: [[0; CHUNK]; 4],
+            value: [[0.0; CHUNK]; 3],
+        }
     }
 
-    /// Adds the bilinear sample at `t` of the channels at byte offsets `channels` to `acc`.
+    /// Image position and bilinear weights of samples `first .. first + n` of a line whose
+    /// homography numerators and denominator are `line` at sample 0 and grow by `step`.
     #[inline(always)]
-    fn add(&self, t: &Tap, channels: [usize; 3], acc: &mut [f32; 3]) {
-        let (top, bottom) = (t.offset, t.offset + self.down);
-        for (a, c) in acc.iter_mut().zip(channels) {
-            let p00 = f32::from(self.frame[top + c]);
-            let p01 = f32::from(self.frame[top + self.right + c]);
-            let p10 = f32::from(self.frame[bottom + c]);
-            let p11 = f32::from(self.frame[bottom + self.right + c]);
-            let upper = p00 + t.fx * (p01 - p00);
-            let lower = p10 + t.fx * (p11 - p10);
-            *a += upper + t.fy * (lower - upper);
+    fn locate(&mut self, f: &Frame, line: [f32; 3], step: [f32; 3], first: usize, n: usize) {
+        let lanes = self.fx[..n].iter_mut().zip(&mut self.fy[..n]).zip(self.x0[..n].iter_mut().zip(&mut self.y0[..n]));
+        for (k, ((fx, fy), (x0, y0))) in lanes.enumerate() {
+            let t = (first + k) as f32;
+            let inv = 1.0 / (line[2] + step[2] * t);
+            let x = ((line[0] + step[0] * t) * inv).clamp(0.0, f.x_max);
+            let y = ((line[1] + step[1] * t) * inv).clamp(0.0, f.y_max);
+            // Non-negative after the clamp, so truncation is the floor.
+            (*x0, *y0) = ((x as i32).min(f.x0_max), (y as i32).min(f.y0_max));
+            (*fx, *fy) = (x - *x0 as f32, y - *y0 as f32);
+        }
+    }
+
+    /// Reads the four taps of the first `n` samples, each row's pair in one load.
+    #[inline(always)]
+    fn gather<const BPP: usize>(&mut self, f: &Frame, n: usize) {
+        let [t00, t01, t10, t11] = &mut self.taps;
+        // The right neighbour starts `right` bytes in (none on a one-pixel-wide frame).
+        let shift = 8 * f.right as u32;
+        for k in 0..n.min(CHUNK) {
+            let top = self.y0[k] as usize * f.stride + self.x0[k] as usize * BPP;
+            let (upper, lower) = (f.pair(top), f.pair(top + f.down));
+            (t00[k], t01[k]) = (upper as u32, (upper >> shift) as u32);
+            (t10[k], t11[k]) = (lower as u32, (lower >> shift) as u32);
+        }
+    }
+
+    /// Bilinear red, green and blue (bytes `R`, 1 and `B` of a pixel) of the first `n`
+    /// samples.
+    #[inline(always)]
+    fn interpolate<const R: usize, const B: usize>(&mut self, n: usize) {
+        let [t00, t01, t10, t11] = &self.taps;
+        for (value, byte) in self.value.iter_mut().zip([R, 1, B]) {
+            let shift = 8 * byte as u32;
+            let channel = |t: u32| ((t >> shift) & 0xff) as i32 as f32;
+            let weights = self.fx[..n].iter().zip(&self.fy[..n]);
+            let taps = t00[..n].iter().zip(&t01[..n]).zip(t10[..n].iter().zip(&t11[..n]));
+            for ((v, (fx, fy)), ((a, b), (c, d))) in value[..n].iter_mut().zip(weights).zip(taps) {
+                let (a, b, c, d) = (channel(*a), channel(*b), channel(*c), channel(*d));
+                let upper = a + fx * (b - a);
+                let lower = c + fx * (d - c);
+                *v = upper + fy * (lower - upper);
+            }
         }
     }
 }
 
 /// Warps `quad` of a validated frame into `out` (H × W × 3 RGB bytes).
 pub fn warp_patch(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
-    // One monomorphised loop per pixel layout, so the taps' offsets are constants.
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { warp_patch_avx2(frame, g, quad, hw, out) };
+    }
+    warp_any_layout(frame, g, quad, hw, out);
+}
+
+/// [`warp_any_layout`] compiled for AVX2: the vector passes run eight lanes wide instead
+/// of SSE2's four.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn warp_patch_avx2(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
+    warp_any_layout(frame, g, quad, hw, out);
+}
+
+/// One monomorphised loop per pixel layout, so the taps' byte offsets are constants.
+#[inline(always)]
+fn warp_any_layout(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
     match g.format {
         PixelFormat::Rgb8 => warp::<3, 0, 2>(frame, g, quad, hw, out),
         PixelFormat::Bgr8 => warp::<3, 2, 0>(frame, g, quad, hw, out),
@@ -115,7 +200,10 @@ pub fn warp_patch(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [us
 ///
 /// A patch row of sub-samples lies on one line v = const of the unit square, along which
 /// the homography's numerators and denominator are affine in u: each sample costs two
-/// multiply-adds, one division and four taps, all in f32 (a 4096-px frame keeps 1/1000 px).
+/// multiply-adds and one division, in f32 (a 4096-px frame keeps 1/1000 px). Each chunk
+/// of a row is located, gathered and interpolated in separate passes, then summed into
+/// its patch pixels.
+#[inline(always)]
 fn warp<const BPP: usize, const R: usize, const B: usize>(
     frame: &[u8],
     g: &FrameGeometry,
@@ -127,38 +215,41 @@ fn warp<const BPP: usize, const R: usize, const B: usize>(
     let hom = Homography::square_to_quad(quad).h;
     let side = crate::projection::quad_area(quad).sqrt();
     let s = ((side / w as f64).ceil() as usize).clamp(1, MAX_SUPERSAMPLING);
-    let sampler = Sampler::new::<BPP>(frame, g);
-    let channels = [R, 1, B];
+    let f = Frame::new(frame, g, BPP);
     let norm = 1.0 / (s * s) as f32;
-    // u of each sub-sample column, per patch column: (j + (sj + 0.5) / s) / w.
+    // Sample t of a sub-sample row sits at u = (t + 0.5) · du.
     let du = 1.0 / (s * w) as f64;
-    let (hx, hy, hw_) = ((hom[0] * du) as f32, (hom[3] * du) as f32, (hom[6] * du) as f32);
-    let mut lines = [[0.0f32; 3]; MAX_SUPERSAMPLING];
+    let step = [(hom[0] * du) as f32, (hom[3] * du) as f32, (hom[6] * du) as f32];
+    let pixels_per_chunk = CHUNK / s;
+    let mut chunk = Chunk::new();
     for (i, row) in out.chunks_exact_mut(w * 3).enumerate() {
-        for (si, line) in lines.iter_mut().enumerate().take(s) {
-            let v = (i as f64 + (si as f64 + 0.5) / s as f64) / h as f64;
-            // Values at u = 0.5 · du (the first sub-sample column); each column adds h·du.
-            let u0 = 0.5 * du;
-            *line = [
-                (hom[0] * u0 + hom[1] * v + hom[2]) as f32,
-                (hom[3] * u0 + hom[4] * v + hom[5]) as f32,
-                (hom[6] * u0 + hom[7] * v + hom[8]) as f32,
-            ];
-        }
-        for (j, px) in row.chunks_exact_mut(3).enumerate() {
-            let mut acc = [0.0f32; 3];
-            for line in &lines[..s] {
-                for sj in 0..s {
-                    let k = (j * s + sj) as f32;
-                    let inv = 1.0 / (line[2] + hw_ * k);
-                    let t = sampler.tap::<BPP>((line[0] + hx * k) * inv, (line[1] + hy * k) * inv);
-                    sampler.add(&t, channels, &mut acc);
+        for (c, pixels) in row.chunks_mut(pixels_per_chunk * 3).enumerate() {
+            let (np, first) = (pixels.len() / 3, c * pixels_per_chunk * s);
+            let n = np * s;
+            let mut acc = [[0.0f32; CHUNK]; 3];
+            for si in 0..s {
+                let v = (i as f64 + (si as f64 + 0.5) / s as f64) / h as f64;
+                let u0 = 0.5 * du;
+                let line = [
+                    (hom[0] * u0 + hom[1] * v + hom[2]) as f32,
+                    (hom[3] * u0 + hom[4] * v + hom[5]) as f32,
+                    (hom[6] * u0 + hom[7] * v + hom[8]) as f32,
+                ];
+                chunk.locate(&f, line, step, first, n);
+                chunk.gather::<BPP>(&f, n);
+                chunk.interpolate::<R, B>(n);
+                for (a, v) in acc.iter_mut().zip(&chunk.value) {
+                    for (a, samples) in a[..np].iter_mut().zip(v[..n].chunks_exact(s)) {
+                        *a += samples.iter().sum::<f32>();
+                    }
                 }
             }
-            for (o, a) in px.iter_mut().zip(acc) {
-                // `a` is non-negative: adding one half and truncating (`as` saturates at
-                // 255) rounds to nearest without a libm call.
-                *o = (a * norm + 0.5) as u8;
+            for (p, px) in pixels.chunks_exact_mut(3).enumerate() {
+                for (o, a) in px.iter_mut().zip(&acc) {
+                    // Non-negative: adding one half and truncating (`as` saturates at 255)
+                    // rounds to nearest without a libm call.
+                    *o = (a[p] * norm + 0.5) as u8;
+                }
             }
         }
     }
@@ -345,11 +436,15 @@ mod tests {
         for (n, format) in formats.into_iter().enumerate() {
             let (img, g) = noise(640, 480, format, 5 * n, 42 + n as u64);
             for quad in &quads {
-                let mut fast = vec![0u8; 48 * 48 * 3];
-                warp_patch(&img, &g, quad, [48, 48], &mut fast);
                 let want = reference_warp(&img, &g, quad, [48, 48]);
-                let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
-                assert!(worst <= 1, "{format:?} {quad:?}: differs from the plain warp by {worst} levels");
+                // The dispatched warp (AVX2 where the CPU has it) and the portable build.
+                let (mut dispatched, mut portable) = (vec![0u8; 48 * 48 * 3], vec![0u8; 48 * 48 * 3]);
+                warp_patch(&img, &g, quad, [48, 48], &mut dispatched);
+                warp_any_layout(&img, &g, quad, [48, 48], &mut portable);
+                for (path, fast) in [("dispatched", &dispatched), ("portable", &portable)] {
+                    let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+                    assert!(worst <= 1, "{path} {format:?} {quad:?}: differs from the plain warp by {worst} levels");
+                }
             }
         }
     }
@@ -359,11 +454,14 @@ mod tests {
         let quad = [[-3.0, -2.0], [4.0, -2.0], [4.0, 5.0], [-3.0, 5.0]];
         for (w, h) in [(1, 1), (1, 7), (9, 1)] {
             let (img, g) = noise(w, h, PixelFormat::Rgba8, 0, 7);
-            let mut fast = vec![0u8; 8 * 8 * 3];
-            warp_patch(&img, &g, &quad, [8, 8], &mut fast);
+            let (mut dispatched, mut portable) = (vec![0u8; 8 * 8 * 3], vec![0u8; 8 * 8 * 3]);
+            warp_patch(&img, &g, &quad, [8, 8], &mut dispatched);
+            warp_any_layout(&img, &g, &quad, [8, 8], &mut portable);
             let want = reference_warp(&img, &g, &quad, [8, 8]);
-            let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
-            assert!(worst <= 1, "{w} × {h} frame: differs from the plain warp by {worst} levels");
+            for (path, fast) in [("dispatched", &dispatched), ("portable", &portable)] {
+                let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
+                assert!(worst <= 1, "{path}, {w} × {h} frame: differs from the plain warp by {worst} levels");
+            }
         }
     }
 
