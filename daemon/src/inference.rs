@@ -5,14 +5,19 @@
 //! preallocated output buffers. With `inference.sessions = k > 0`, k single-threaded
 //! sessions each take a share of the batch in parallel, which avoids the per-layer thread
 //! barrier that costs a multi-threaded session at small batches.
+//!
+//! Each session keeps one prepared run per share size it has been given: an input tensor
+//! and output tensors owned by ONNX Runtime, bound to the run's options, so that once a
+//! size has been seen a run creates no values and allocates nothing on the Rust heap.
 
 use std::path::Path;
 use std::sync::OnceLock;
 
 use ort::environment::Environment;
+use ort::memory::Allocator;
 use ort::session::builder::GraphOptimizationLevel;
-use ort::session::Session;
-use ort::value::TensorRef;
+use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
+use ort::value::Tensor;
 
 use crate::config::raw::RawInference;
 use crate::model::{self, ModelError, ModelInfo};
@@ -51,9 +56,26 @@ pub struct Predictions<'a> {
     pub friction: &'a [f32],
 }
 
+/// Names of the contract's outputs, in the order the engine's buffers hold them.
+const OUTPUTS: [&str; 3] = ["spectrum", "class_logits", "friction"];
+
+/// A run of one session on a fixed number of patches, prepared once.
+struct PreparedRun {
+    /// `[rows, H, W, 3]` input, filled from the engine's batch buffer before each run.
+    input: Tensor<u8>,
+    /// Run options whose selected outputs are preallocated tensors of `rows` rows.
+    options: RunOptions<HasSelectedOutputs>,
+}
+
+/// A session and its prepared runs, by number of patches (index = rows - 1).
+struct SessionSlot {
+    session: Session,
+    runs: Vec<Option<PreparedRun>>,
+}
+
 /// The loaded model and its buffers.
 pub struct InferenceEngine {
-    sessions: Vec<Session>,
+    sessions: Vec<SessionSlot>,
     info: ModelInfo,
     max_batch: usize,
     input: Vec<u8>,
@@ -107,6 +129,7 @@ impl InferenceEngine {
         let sessions = (0..count).map(|_| open_session(&env, cfg, threads, path)).collect::<Result<Vec<_>, _>>()?;
         let info = model::validate(&sessions[0], path)?;
         let max_batch = cfg.max_batch;
+        let sessions = sessions.into_iter().map(|session| SessionSlot { session, runs: Vec::new() }).collect();
         let mut engine = InferenceEngine {
             input: vec![0; max_batch * info.patch_bytes()],
             spectrum: vec![0.0; max_batch * info.bands()],
@@ -143,8 +166,8 @@ impl InferenceEngine {
             let single = self.sessions.len() == 1;
             let share = n.div_ceil(self.sessions.len());
             let patch = self.info.patch_bytes();
-            let (b, c) = (self.info.bands(), self.info.class_count());
-            let [h, w] = self.info.input_hw;
+            let shape = RunShape { hw: self.info.input_hw, bands: self.info.bands(), classes: self.info.class_count() };
+            let (b, c) = (shape.bands, shape.classes);
             let jobs = self
                 .sessions
                 .iter_mut()
@@ -152,9 +175,8 @@ impl InferenceEngine {
                 .zip(self.spectrum[..n * b].chunks_mut(share * b))
                 .zip(self.logits[..n * c].chunks_mut(share * c))
                 .zip(self.friction[..n * 2].chunks_mut(share * 2));
-            let mut jobs = jobs.map(|((((session, input), spectrum), logits), friction)| {
-                let rows = input.len() / patch;
-                move || run_one(session, input, [rows, h, w], [spectrum, logits, friction])
+            let mut jobs = jobs.map(|((((slot, input), spectrum), logits), friction)| {
+                move || slot.run(input, shape, [spectrum, logits, friction])
             });
             if single {
                 // One session runs on this thread: no thread to start per batch.
@@ -185,17 +207,54 @@ impl InferenceEngine {
     }
 }
 
-/// Runs one session on `rows` patches and copies its outputs into `out`.
-fn run_one(session: &mut Session, input: &[u8], [rows, h, w]: [usize; 3], out: [&mut [f32]; 3]) -> Result<(), String> {
-    let tensor = TensorRef::from_array_view(([rows, h, w, 3], input)).map_err(|e| e.to_string())?;
-    let outputs = session.run(ort::inputs![tensor]).map_err(|e| e.to_string())?;
-    for (name, dest) in ["spectrum", "class_logits", "friction"].into_iter().zip(out) {
-        let value = outputs.get(name).ok_or_else(|| format!("output `{name}` missing from the run"))?;
-        let (_, data) = value.try_extract_tensor::<f32>().map_err(|e| e.to_string())?;
-        if data.len() != dest.len() {
-            return Err(format!("output `{name}` has {} values, expected {}", data.len(), dest.len()));
+/// The model's input size and output widths.
+#[derive(Debug, Clone, Copy)]
+struct RunShape {
+    hw: [usize; 2],
+    bands: usize,
+    classes: usize,
+}
+
+impl SessionSlot {
+    /// Runs the session on the patches in `input` and copies its outputs into `out`.
+    fn run(&mut self, input: &[u8], shape: RunShape, out: [&mut [f32]; 3]) -> Result<(), String> {
+        let [h, w] = shape.hw;
+        let rows = input.len() / (h * w * 3);
+        if self.runs.len() < rows {
+            self.runs.resize_with(rows, || None);
         }
-        dest.copy_from_slice(data);
+        let prepared = match &mut self.runs[rows - 1] {
+            Some(prepared) => prepared,
+            empty => empty.insert(PreparedRun::new(rows, shape).map_err(|e| e.to_string())?),
+        };
+        prepared.input.extract_tensor_mut().1.copy_from_slice(input);
+        let outputs = self
+            .session
+            .run_with_options(ort::inputs![&prepared.input], &prepared.options)
+            .map_err(|e| e.to_string())?;
+        for (name, dest) in OUTPUTS.into_iter().zip(out) {
+            let value = outputs.get(name).ok_or_else(|| format!("output `{name}` missing from the run"))?;
+            let (_, data) = value.try_extract_tensor::<f32>().map_err(|e| e.to_string())?;
+            if data.len() != dest.len() {
+                return Err(format!("output `{name}` has {} values, expected {}", data.len(), dest.len()));
+            }
+            dest.copy_from_slice(data);
+        }
+        Ok(())
     }
-    Ok(())
+}
+
+impl PreparedRun {
+    /// Tensors for a run on `rows` patches, allocated by ONNX Runtime's CPU allocator.
+    fn new(rows: usize, shape: RunShape) -> ort::Result<Self> {
+        let allocator = Allocator::default();
+        let [h, w] = shape.hw;
+        let input = Tensor::<u8>::new(&allocator, [rows, h, w, 3])?;
+        let widths = [shape.bands, shape.classes, 2];
+        let mut selector = OutputSelector::no_default();
+        for (name, width) in OUTPUTS.into_iter().zip(widths) {
+            selector = selector.with(name).preallocate(name, Tensor::<f32>::new(&allocator, [rows, width])?);
+        }
+        Ok(PreparedRun { input, options: RunOptions::new()?.with_outputs(selector) })
+    }
 }

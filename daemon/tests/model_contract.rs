@@ -1,18 +1,12 @@
 //! Model files that are missing, truncated or break the contract are refused with an
 //! error naming the file and the fault; the valid fixture loads and runs.
 
-use std::path::PathBuf;
+#[path = "support/fixtures.rs"]
+mod support;
 
+use support::fixtures;
 use terraspecd::config::raw::RawInference;
 use terraspecd::inference::InferenceEngine;
-
-fn fixtures() -> PathBuf {
-    let dir = std::env::var_os("TERRASPEC_FIXTURES")
-        .map(PathBuf::from)
-        .expect("TERRASPEC_FIXTURES is not set: run through scripts/test, which makes the model fixtures");
-    assert!(dir.join("valid.onnx").is_file(), "{} lacks valid.onnx", dir.display());
-    dir
-}
 
 fn load(name: &str) -> Result<InferenceEngine, String> {
     let cfg = RawInference { max_batch: 4, ..RawInference::default() };

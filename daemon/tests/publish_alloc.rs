@@ -5,13 +5,15 @@
 //! sample (`ChunkMutSharedState`, 48 bytes, freed on send); the test pins exactly that
 //! count, so any allocation added on our side fails it.
 //!
-//! The count is per thread: the test harness runs the other tests of this file on threads
-//! of their own at the same time, and their allocations must not leak into this count.
+//! The count is per thread (`support/alloc_counter.rs`): the harness runs this file's
+//! other test alongside, and its allocations must not leak into this count.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+#[path = "support/alloc_counter.rs"]
+mod alloc_counter;
+
 use std::path::PathBuf;
 
+use alloc_counter::{allocations, uncounted};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
 use terraspecd::config::raw::{RawFusion, RawMap};
@@ -19,45 +21,6 @@ use terraspecd::fusion::{FusionParams, Observation};
 use terraspecd::model::ModelInfo;
 use terraspecd::publish::MapPublisher;
 use terraspecd::terrain_map::TerrainMap;
-
-struct Counting;
-
-thread_local! {
-    // Const-initialised without a destructor: touching it never allocates, which matters
-    // inside the allocator.
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn count() {
-    // `try_with` fails only while the thread is being torn down; nothing to count then.
-    let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-}
-
-/// Heap allocations made so far by the calling thread.
-fn allocations() -> usize {
-    ALLOCATIONS.with(Cell::get)
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 fn model(bands: usize, classes: usize) -> ModelInfo {
     ModelInfo {
@@ -104,11 +67,11 @@ fn warmed_up_publish_allocates_nothing() {
         publisher.publish(map, 4_000_000_000, &params).unwrap();
         map.clear_changed();
         // The planner's side is not the daemon's hot path: keep it out of the count.
-        let daemon_side = allocations();
-        while let Some(sample) = planner.receive().unwrap() {
-            assert_eq!(sample.user_header().sequence, map.sequence);
-        }
-        ALLOCATIONS.with(|n| n.set(daemon_side));
+        uncounted(|| {
+            while let Some(sample) = planner.receive().unwrap() {
+                assert_eq!(sample.user_header().sequence, map.sequence);
+            }
+        });
     };
     for step in 0..5 {
         cycle(&mut map, &mut publisher, step);

@@ -1,0 +1,53 @@
+//! Regression guard: once a batch size has been seen, a model run on one session creates
+//! no ONNX Runtime values and allocates nothing on the Rust heap (its tensors and run
+//! options are prepared per size and reused), and a prepared size never mixes up another's
+//! outputs.
+
+// Shared with publish_alloc.rs, which also uses its `uncounted`.
+#[allow(dead_code)]
+#[path = "support/alloc_counter.rs"]
+mod alloc_counter;
+#[path = "support/fixtures.rs"]
+mod support;
+
+use alloc_counter::allocations;
+use terraspecd::config::raw::RawInference;
+use terraspecd::inference::InferenceEngine;
+
+/// Batch sizes a frame's schedule produces: a full batch, a tail and a single cell.
+const SIZES: [usize; 3] = [8, 5, 1];
+
+#[test]
+fn a_warmed_up_single_session_run_allocates_nothing() {
+    let cfg = RawInference { max_batch: 8, sessions: 0, ..RawInference::default() };
+    let mut engine = InferenceEngine::load(&cfg, &support::fixtures().join("valid.onnx"), &mut |_| {}).unwrap();
+    engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 7 % 251) as u8);
+    for n in SIZES {
+        engine.run(n).unwrap();
+    }
+    let before = allocations();
+    for _ in 0..10 {
+        for n in SIZES {
+            engine.run(n).unwrap();
+        }
+    }
+    let allocated = allocations() - before;
+    assert_eq!(allocated, 0, "30 warmed-up runs made {allocated} heap allocations");
+}
+
+#[test]
+fn each_batch_size_predicts_the_same_for_the_same_patch() {
+    let cfg = RawInference { max_batch: 8, sessions: 0, ..RawInference::default() };
+    let mut engine = InferenceEngine::load(&cfg, &support::fixtures().join("valid.onnx"), &mut |_| {}).unwrap();
+    engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 13 % 253) as u8);
+    let bands = engine.info().bands();
+    let mut first_patch = Vec::new();
+    for n in SIZES {
+        engine.run(n).unwrap();
+        first_patch.push(engine.predictions(n).spectrum[..bands].to_vec());
+    }
+    for (n, spectrum) in SIZES.iter().zip(&first_patch) {
+        let worst = spectrum.iter().zip(&first_patch[0]).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(worst < 1e-5, "batch {n}: patch 0 differs from batch 8 by {worst}");
+    }
+}
