@@ -3,6 +3,7 @@
 //! One module per pipeline stage; [`daemon::Daemon`] wires them into the run loop.
 #![warn(missing_docs)]
 
+pub mod alloc_count;
 pub mod config;
 pub mod daemon;
 pub mod fusion;

@@ -3,16 +3,15 @@
 //! options are prepared per size and reused), and a prepared size never mixes up another's
 //! outputs.
 
-// Shared with publish_alloc.rs, which also uses its `uncounted`.
-#[allow(dead_code)]
-#[path = "support/alloc_counter.rs"]
-mod alloc_counter;
 #[path = "support/fixtures.rs"]
 mod support;
 
-use alloc_counter::allocations;
+use terraspecd::alloc_count::{thread_allocations as allocations, CountingAllocator};
 use terraspecd::config::raw::RawInference;
 use terraspecd::inference::InferenceEngine;
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 /// Batch sizes a frame's schedule produces: a full batch, a tail and a single cell.
 const SIZES: [usize; 3] = [8, 5, 1];

@@ -5,22 +5,22 @@
 //! sample (`ChunkMutSharedState`, 48 bytes, freed on send); the test pins exactly that
 //! count, so any allocation added on our side fails it.
 //!
-//! The count is per thread (`support/alloc_counter.rs`): the harness runs this file's
+//! The count is per thread (`terraspecd::alloc_count`): the harness runs this file's
 //! other test alongside, and its allocations must not leak into this count.
-
-#[path = "support/alloc_counter.rs"]
-mod alloc_counter;
 
 use std::path::PathBuf;
 
-use alloc_counter::{allocations, uncounted};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
+use terraspecd::alloc_count::{thread_allocations as allocations, uncounted, CountingAllocator};
 use terraspecd::config::raw::{RawFusion, RawMap};
 use terraspecd::fusion::{FusionParams, Observation};
 use terraspecd::model::ModelInfo;
 use terraspecd::publish::MapPublisher;
 use terraspecd::terrain_map::TerrainMap;
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 fn model(bands: usize, classes: usize) -> ModelInfo {
     ModelInfo {
@@ -81,7 +81,7 @@ fn warmed_up_publish_allocates_nothing() {
         cycle(&mut map, &mut publisher, step);
     }
     let allocated = allocations() - before;
-    const LOANS_PER_PUBLISH: usize = 3;
+    const LOANS_PER_PUBLISH: u64 = 3;
     assert_eq!(
         allocated,
         20 * LOANS_PER_PUBLISH,

@@ -8,7 +8,6 @@
 //! (they go straight into `docs/benchmarks.md`), `--json` prints one flat object whose
 //! keys name each figure and its unit. Nothing here asserts a timing.
 
-pub mod alloc_count;
 pub mod inference;
 pub mod onnx;
 pub mod peak;

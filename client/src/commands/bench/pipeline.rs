@@ -7,7 +7,7 @@
 //! daemon's own stats report (per-stage p50/p99 over its last 1024 samples). So each frame
 //! is one model run, the bench raises `inference.max-batch` to `schedule.budget-cells`;
 //! the per-stage p50s then add up to one cycle, and the share that is not inference is
-//! `1 − inference / Σ stages`. A counting allocator ([`super::alloc_count`]) gives the heap
+//! `1 − inference / Σ stages`. A counting allocator ([`terraspecd::alloc_count`], installed by the CLI binary) gives the heap
 //! allocations per processed frame of the daemon's threads once warmed up.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -23,10 +23,10 @@ use terraspecd::config::Config;
 use terraspecd::daemon::Daemon;
 use terraspecd::lifecycle::Signals;
 
-use super::alloc_count;
 use super::report::{fmt, Report, Table};
 use super::{bench_prefix, machine_report, model_path, PipelineArgs, RunOptions, Summary};
 use crate::commands::camera::{drive_synthetic, wall_ns, SyntheticOptions};
+use terraspecd::alloc_count;
 
 /// Longest wait for the daemon to load the model and open its services.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(120);
