@@ -6,22 +6,22 @@
 //! sessions each take a share of the batch in parallel, which avoids the per-layer thread
 //! barrier that costs a multi-threaded session at small batches.
 //!
-//! Each session keeps one prepared run per share size it has been given: an input tensor
-//! and output tensors owned by ONNX Runtime, bound to the run's options, so that once a
-//! size has been seen a run creates no values and allocates nothing on the Rust heap.
+//! The first session runs on the caller's thread, the others on persistent worker threads
+//! ([`crate::session_worker`]); each keeps one prepared run per share size
+//! ([`crate::session_slot`]), so once the sizes have been seen a run allocates nothing.
 
 use std::path::Path;
 use std::sync::OnceLock;
 
 use ort::environment::Environment;
-use ort::memory::Allocator;
 use ort::session::builder::GraphOptimizationLevel;
-use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
-use ort::value::Tensor;
+use ort::session::Session;
 
 use crate::config::raw::RawInference;
 use crate::model::{self, ModelError, ModelInfo};
 use crate::runtime_library;
+use crate::session_slot::{RunShape, SessionSlot};
+use crate::session_worker::{Pending, SessionWorker};
 
 /// Why the engine could not start or run.
 #[derive(Debug, thiserror::Error)]
@@ -56,26 +56,12 @@ pub struct Predictions<'a> {
     pub friction: &'a [f32],
 }
 
-/// Names of the contract's outputs, in the order the engine's buffers hold them.
-const OUTPUTS: [&str; 3] = ["spectrum", "class_logits", "friction"];
-
-/// A run of one session on a fixed number of patches, prepared once.
-struct PreparedRun {
-    /// `[rows, H, W, 3]` input, filled from the engine's batch buffer before each run.
-    input: Tensor<u8>,
-    /// Run options whose selected outputs are preallocated tensors of `rows` rows.
-    options: RunOptions<HasSelectedOutputs>,
-}
-
-/// A session and its prepared runs, by number of patches (index = rows - 1).
-struct SessionSlot {
-    session: Session,
-    runs: Vec<Option<PreparedRun>>,
-}
-
 /// The loaded model and its buffers.
 pub struct InferenceEngine {
-    sessions: Vec<SessionSlot>,
+    /// The session that runs on the caller's thread (the only one by default).
+    local: SessionSlot,
+    /// Sessions 2..k of a split layout, each on its own thread.
+    workers: Vec<SessionWorker>,
     info: ModelInfo,
     max_batch: usize,
     input: Vec<u8>,
@@ -129,13 +115,20 @@ impl InferenceEngine {
         let sessions = (0..count).map(|_| open_session(&env, cfg, threads, path)).collect::<Result<Vec<_>, _>>()?;
         let info = model::validate(&sessions[0], path)?;
         let max_batch = cfg.max_batch;
-        let sessions = sessions.into_iter().map(|session| SessionSlot { session, runs: Vec::new() }).collect();
+        let mut slots = sessions.into_iter().map(SessionSlot::new);
+        let local = slots.next().expect("at least one session");
+        let workers = slots
+            .enumerate()
+            .map(|(i, slot)| SessionWorker::spawn(slot, format!("terraspecd-infer-{}", i + 1)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| EngineError::Run(format!("cannot start an inference thread: {e}")))?;
         let mut engine = InferenceEngine {
             input: vec![0; max_batch * info.patch_bytes()],
             spectrum: vec![0.0; max_batch * info.bands()],
             logits: vec![0.0; max_batch * info.class_count()],
             friction: vec![0.0; max_batch * 2],
-            sessions,
+            local,
+            workers,
             info,
             max_batch,
         };
@@ -162,37 +155,30 @@ impl InferenceEngine {
     /// [`Self::predictions`].
     pub fn run(&mut self, n: usize) -> Result<(), EngineError> {
         let n = n.min(self.max_batch);
-        if n > 0 {
-            let single = self.sessions.len() == 1;
-            let share = n.div_ceil(self.sessions.len());
-            let patch = self.info.patch_bytes();
-            let shape = RunShape { hw: self.info.input_hw, bands: self.info.bands(), classes: self.info.class_count() };
-            let (b, c) = (shape.bands, shape.classes);
-            let jobs = self
-                .sessions
-                .iter_mut()
-                .zip(self.input[..n * patch].chunks(share * patch))
-                .zip(self.spectrum[..n * b].chunks_mut(share * b))
-                .zip(self.logits[..n * c].chunks_mut(share * c))
-                .zip(self.friction[..n * 2].chunks_mut(share * 2));
-            let mut jobs = jobs.map(|((((slot, input), spectrum), logits), friction)| {
-                move || slot.run(input, shape, [spectrum, logits, friction])
-            });
-            if single {
-                // One session runs on this thread: no thread to start per batch.
-                jobs.next().map_or(Ok(()), |mut job| job()).map_err(EngineError::Run)?;
-            } else {
-                let results: Vec<Result<(), String>> = std::thread::scope(|scope| {
-                    let handles: Vec<_> = jobs.map(|job| scope.spawn(job)).collect();
-                    let joined = handles
-                        .into_iter()
-                        .map(|h| h.join().unwrap_or_else(|_| Err("inference thread panicked".into())));
-                    joined.collect()
-                });
-                results.into_iter().collect::<Result<(), String>>().map_err(EngineError::Run)?;
-            }
+        if n == 0 {
+            return Ok(());
         }
-        Ok(())
+        let share = n.div_ceil(1 + self.workers.len());
+        let patch = self.info.patch_bytes();
+        let shape = RunShape { hw: self.info.input_hw, bands: self.info.bands(), classes: self.info.class_count() };
+        let (b, c) = (shape.bands, shape.classes);
+        let mut shares = self.input[..n * patch]
+            .chunks(share * patch)
+            .zip(self.spectrum[..n * b].chunks_mut(share * b))
+            .zip(self.logits[..n * c].chunks_mut(share * c))
+            .zip(self.friction[..n * 2].chunks_mut(share * 2))
+            .map(|(((input, spectrum), logits), friction)| (input, [spectrum, logits, friction]));
+        let (input, out) = shares.next().expect("n > 0 makes one share");
+        let mut pending = Pending::new(&self.workers);
+        for (input, out) in shares {
+            // SAFETY: the shares borrow disjoint parts of this engine's buffers for the
+            // whole of this call, and `pending` waits for them before it ends (also when
+            // the local run unwinds, by its drop).
+            unsafe { pending.post(input, out, shape) };
+        }
+        let local = self.local.run(input, shape, out);
+        let remote = pending.wait();
+        local.and(remote).map_err(EngineError::Run)
     }
 
     /// Outputs of the last run for its first `n` patches.
@@ -204,57 +190,5 @@ impl InferenceEngine {
             class_logits: &self.logits[..n * c],
             friction: &self.friction[..n * 2],
         }
-    }
-}
-
-/// The model's input size and output widths.
-#[derive(Debug, Clone, Copy)]
-struct RunShape {
-    hw: [usize; 2],
-    bands: usize,
-    classes: usize,
-}
-
-impl SessionSlot {
-    /// Runs the session on the patches in `input` and copies its outputs into `out`.
-    fn run(&mut self, input: &[u8], shape: RunShape, out: [&mut [f32]; 3]) -> Result<(), String> {
-        let [h, w] = shape.hw;
-        let rows = input.len() / (h * w * 3);
-        if self.runs.len() < rows {
-            self.runs.resize_with(rows, || None);
-        }
-        let prepared = match &mut self.runs[rows - 1] {
-            Some(prepared) => prepared,
-            empty => empty.insert(PreparedRun::new(rows, shape).map_err(|e| e.to_string())?),
-        };
-        prepared.input.extract_tensor_mut().1.copy_from_slice(input);
-        let outputs = self
-            .session
-            .run_with_options(ort::inputs![&prepared.input], &prepared.options)
-            .map_err(|e| e.to_string())?;
-        for (name, dest) in OUTPUTS.into_iter().zip(out) {
-            let value = outputs.get(name).ok_or_else(|| format!("output `{name}` missing from the run"))?;
-            let (_, data) = value.try_extract_tensor::<f32>().map_err(|e| e.to_string())?;
-            if data.len() != dest.len() {
-                return Err(format!("output `{name}` has {} values, expected {}", data.len(), dest.len()));
-            }
-            dest.copy_from_slice(data);
-        }
-        Ok(())
-    }
-}
-
-impl PreparedRun {
-    /// Tensors for a run on `rows` patches, allocated by ONNX Runtime's CPU allocator.
-    fn new(rows: usize, shape: RunShape) -> ort::Result<Self> {
-        let allocator = Allocator::default();
-        let [h, w] = shape.hw;
-        let input = Tensor::<u8>::new(&allocator, [rows, h, w, 3])?;
-        let widths = [shape.bands, shape.classes, 2];
-        let mut selector = OutputSelector::no_default();
-        for (name, width) in OUTPUTS.into_iter().zip(widths) {
-            selector = selector.with(name).preallocate(name, Tensor::<f32>::new(&allocator, [rows, width])?);
-        }
-        Ok(PreparedRun { input, options: RunOptions::new()?.with_outputs(selector) })
     }
 }

@@ -23,6 +23,8 @@ pub mod publish;
 pub mod query_server;
 pub mod runtime_library;
 pub mod schedule;
+pub mod session_slot;
+pub mod session_worker;
 pub mod snapshot;
 pub mod stats_book;
 pub mod terrain_map;

@@ -1,7 +1,7 @@
-//! Regression guard: once a batch size has been seen, a model run on one session creates
-//! no ONNX Runtime values and allocates nothing on the Rust heap (its tensors and run
-//! options are prepared per size and reused), and a prepared size never mixes up another's
-//! outputs.
+//! Regression guard: once a batch size has been seen, a model run creates no ONNX Runtime
+//! values and allocates nothing on the Rust heap (tensors and run options are prepared per
+//! size and reused; split sessions run on persistent threads), and a prepared size never
+//! mixes up another's outputs.
 
 #[path = "support/fixtures.rs"]
 mod support;
@@ -16,9 +16,10 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 /// Batch sizes a frame's schedule produces: a full batch, a tail and a single cell.
 const SIZES: [usize; 3] = [8, 5, 1];
 
-#[test]
-fn a_warmed_up_single_session_run_allocates_nothing() {
-    let cfg = RawInference { max_batch: 8, sessions: 0, ..RawInference::default() };
+/// Heap allocations of 30 runs (10 of each size in [`SIZES`]) after one of each, with
+/// `sessions` split sessions (0 = one multi-threaded session).
+fn allocations_of_warmed_up_runs(sessions: usize) -> u64 {
+    let cfg = RawInference { max_batch: 8, sessions, ..RawInference::default() };
     let mut engine = InferenceEngine::load(&cfg, &support::fixtures().join("valid.onnx"), &mut |_| {}).unwrap();
     engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 7 % 251) as u8);
     for n in SIZES {
@@ -30,8 +31,22 @@ fn a_warmed_up_single_session_run_allocates_nothing() {
             engine.run(n).unwrap();
         }
     }
-    let allocated = allocations() - before;
+    allocations() - before
+}
+
+#[test]
+fn a_warmed_up_single_session_run_allocates_nothing() {
+    let allocated = allocations_of_warmed_up_runs(0);
     assert_eq!(allocated, 0, "30 warmed-up runs made {allocated} heap allocations");
+}
+
+#[test]
+fn a_warmed_up_split_run_allocates_nothing() {
+    // This counts the calling thread: it runs the first share itself, and posting and
+    // collecting the second (once a thread spawn per batch) must not allocate. The worker
+    // runs its share with the same `SessionSlot::run` the single-session test covers.
+    let allocated = allocations_of_warmed_up_runs(2);
+    assert_eq!(allocated, 0, "30 warmed-up runs on 2 sessions made {allocated} heap allocations");
 }
 
 #[test]
