@@ -6,14 +6,16 @@ use std::process::Command;
 
 use terraspec_tests::{bin, repo_root, unique_prefix};
 
-// Floors the shipped model clears with margin on this machine kind: measured 0.63–0.65
-// accuracy, 0.11–0.12 friction MAE and a median of 1 observation to follow the rain over
-// 60 s runs (docs/perception.md). The targets are 0.85, 0.08 and 5 observations;
-// the first two are not reached by the current model.
+// Floors the shipped model clears with margin on this machine kind: this test measured
+// 0.83 accuracy and 0.113 friction MAE (debug build, 70 s, rain at 35 s), and 60 s release
+// demos 0.91 and 0.078, each with a median of 1 observation to follow the rain
+// (docs/perception.md); the targets are 0.85, 0.08 and 5 observations. The floors
+// leave room for a loaded CI machine fusing fewer frames, and still fail on a broken warp,
+// model or fusion (a mean-RGB guess scores 0.24 accuracy and 0.23 MAE per patch).
 /// Lowest class accuracy over observed cells accepted.
-const MIN_CLASS_ACCURACY: f64 = 0.45;
+const MIN_CLASS_ACCURACY: f64 = 0.60;
 /// Highest friction MAE over observed cells accepted.
-const MAX_FRICTION_MAE: f64 = 0.18;
+const MAX_FRICTION_MAE: f64 = 0.16;
 /// Most observations (median over wet cells) before a wet cell's friction follows the rain.
 const MAX_WET_FOLLOW_OBSERVATIONS: f64 = 5.0;
 

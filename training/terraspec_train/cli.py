@@ -14,6 +14,17 @@ def _fixtures(a: argparse.Namespace) -> None:
     print(f"wrote {len(paths)} contract fixtures to {a.dir}: {' '.join(p.name for p in paths)}")
 
 
+def _ceiling(a: argparse.Namespace) -> None:
+    import torch
+
+    from terraspec_train.ceiling import spectral_ceiling
+
+    torch.set_num_threads(a.threads)
+    r = spectral_ceiling(a.data, a.epochs, a.seed)
+    print(f"classifier-ceiling: the paper's classifier on true spectra: test accuracy "
+          f"{r['test_accuracy']:.3f}, macro F1 {r['test_macro_f1']:.3f} (val accuracy {r['val_accuracy']:.3f})")
+
+
 def _sizes(a: argparse.Namespace) -> dict[str, int]:
     return {"train": a.train, "val": a.val, "test": a.test, "unseen": a.unseen}
 
@@ -30,7 +41,8 @@ def _fit(a: argparse.Namespace) -> None:
     fit(FitConfig(data=str(a.data), out=str(a.out), preset=a.preset, epochs=a.epochs,
                   batch_size=a.batch_size, lr=a.lr, seed=a.seed, max_minutes=a.max_minutes,
                   threads=a.threads, device=a.device, trunk_weights=str(a.trunk_weights or ""),
-                  freeze_trunk=a.freeze_trunk, limit_train=a.limit_train))
+                  freeze_trunk=a.freeze_trunk, limit_train=a.limit_train,
+                  init_from=str(a.init_from or "")))
 
 
 def _evaluate(a: argparse.Namespace) -> None:
@@ -96,6 +108,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--trunk-weights", type=Path, help="local torchvision DenseNet-169 state dict")
     t.add_argument("--freeze-trunk", action="store_true")
     t.add_argument("--limit-train", type=int, default=0, help="use only the first N training patches")
+    t.add_argument("--init-from", type=Path,
+                   help="start a fresh run from this checkpoint's tensors of matching name and shape")
     t.set_defaults(func=_fit)
     e = sub.add_parser("evaluate", help="metrics, plots and a baseline for a .onnx or .pt model")
     e.add_argument("--model", type=Path, required=True, help=".onnx model or .pt checkpoint")
@@ -130,6 +144,13 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--output", type=Path, default=Path("assets"))
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=_assets)
+    c = sub.add_parser("classifier-ceiling",
+                       help="accuracy of the paper's spectrum-only classifier on the true spectra")
+    c.add_argument("--data", type=Path, default=Path("training/runs/data"))
+    c.add_argument("--epochs", type=int, default=40)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--threads", type=int, default=1)
+    c.set_defaults(func=_ceiling)
     f = sub.add_parser("make-contract-fixtures", help="write contract-v1 ONNX fixtures (valid + broken)")
     f.add_argument("dir", type=Path)
     f.add_argument("--seed", type=int, default=0)

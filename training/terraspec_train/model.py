@@ -26,6 +26,9 @@ FUSED_CHANNELS = 128 + GROWTH  # transition-1 pooled output + last layer's new c
 RGB_MEAN = (0.485, 0.456, 0.406)
 RGB_STD = (0.229, 0.224, 0.225)
 
+#: Texture statistics per fused channel that a trunk-reading classifier sees: mean, max, std.
+TRUNK_STATS = 3
+
 #: log-variance limits of the friction head: sigma between 0.0067 and 2.7.
 LOGVAR_MIN, LOGVAR_MAX = -10.0, 2.0
 
@@ -40,6 +43,12 @@ class Preset:
         head_padding: padding of the two 3x3 head convolutions (0 = valid, as the paper).
         hidden: width of the hidden fully connected layer.
         sigmoid_output: sigmoid on the spectrum (in [0, 1]); False = ReLU as the paper.
+        classifier_reads_trunk: the classifier reads the trunk's texture statistics
+            (per-channel mean, max and standard deviation of the fused features) beside
+            the spectrum; False = the spectrum only, as the paper. Measured on this
+            project's data, a spectrum-only classifier tops out at macro F1 0.83 even on
+            the true spectra (docs/training.md), because materials overlap spectrally
+            and differ in texture.
     """
 
     name: str
@@ -47,13 +56,14 @@ class Preset:
     head_padding: int
     hidden: int
     sigmoid_output: bool
+    classifier_reads_trunk: bool = False
 
 
 PRESETS: dict[str, Preset] = {
     # Exactly the authors' code: 224x224 -> 28x28 taps -> 24x24x9 = 5184 -> 1550 -> B, ReLU.
     "paper": Preset("paper", (224, 224), 0, 1550, False),
     # Deployment default: one 0.25 m map cell as 48x48 px -> 6x6 taps -> 6x6x9 = 324.
-    "cell": Preset("cell", (48, 48), 1, 512, True),
+    "cell": Preset("cell", (48, 48), 1, 512, True, classifier_reads_trunk=True),
 }
 
 
@@ -153,9 +163,11 @@ class RSNet(nn.Module):
             raise ValueError(f"input {h}x{w} too small for preset {preset.name}")
         self.fc1 = nn.Linear(9 * th * tw, preset.hidden)
         self.fc2 = nn.Linear(preset.hidden, n_bands)
-        # The paper's material classifier: a 4-layer fully connected net on the spectrum.
+        # The paper's material classifier: a 4-layer fully connected net on the spectrum
+        # (and, with `classifier_reads_trunk`, on the trunk's texture statistics).
+        class_in = n_bands + (TRUNK_STATS * FUSED_CHANNELS if preset.classifier_reads_trunk else 0)
         self.classifier = nn.Sequential(
-            nn.Linear(n_bands, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
+            nn.Linear(class_in, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
             nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, n_classes),
         )
         self.friction = nn.Sequential(
@@ -170,8 +182,12 @@ class RSNet(nn.Module):
         y = F.relu(self.fc1(torch.flatten(y, 1)))
         y = self.fc2(y)
         spectrum = torch.sigmoid(y) if self.preset.sigmoid_output else F.relu(y)
-        logits = self.classifier(spectrum)
         pooled = fused.mean(dim=(2, 3))
+        if self.preset.classifier_reads_trunk:
+            texture = torch.cat([pooled, fused.amax(dim=(2, 3)), fused.std(dim=(2, 3))], 1)
+            logits = self.classifier(torch.cat([texture, spectrum], 1))
+        else:
+            logits = self.classifier(spectrum)
         fr = self.friction(torch.cat([pooled, spectrum], 1))
         logvar = fr[:, 1:].clamp(LOGVAR_MIN, LOGVAR_MAX)
         return spectrum, logits, torch.cat([fr[:, :1], logvar], 1)

@@ -50,6 +50,7 @@ class FitConfig:
     trunk_weights: str = ""  # local torchvision DenseNet-169 state dict
     freeze_trunk: bool = False
     limit_train: int = 0  # use only the first N training patches (0 = all)
+    init_from: str = ""  # checkpoint whose tensors of matching name and shape start a fresh run
 
 
 def joint_loss(out: tuple[torch.Tensor, torch.Tensor, torch.Tensor], spec: torch.Tensor,
@@ -153,6 +154,19 @@ def load_checkpoint(path: Path) -> tuple[RSNet, dict]:
     return model.eval(), ck
 
 
+def warm_start(model: RSNet, path: Path) -> tuple[int, list[str]]:
+    """Copy every tensor of checkpoint `path` whose name and shape match into `model`.
+
+    Returns (tensors copied, names of the model's tensors left as initialised), so a run
+    can start from a trained trunk after a head changed shape.
+    """
+    theirs = torch.load(path, map_location="cpu", weights_only=False)["model"]
+    ours = model.state_dict()
+    picked = {k: v for k, v in theirs.items() if k in ours and ours[k].shape == v.shape}
+    model.load_state_dict(picked, strict=False)
+    return len(picked), sorted(k for k in ours if k not in picked)
+
+
 def _build(cfg: FitConfig, n_bands: int, n_classes: int) -> RSNet:
     model = build_model(cfg.preset, n_bands, n_classes)
     if cfg.trunk_weights:
@@ -230,6 +244,10 @@ def fit(cfg: FitConfig) -> dict:
         state = ck["state"]
         if rank == 0:
             print(f"fit: resuming from {out / 'last.pt'} at epoch {state['epoch']}")
+    elif cfg.init_from:
+        loaded, fresh = warm_start(model, Path(cfg.init_from))
+        if rank == 0:
+            print(f"fit: {loaded} tensors from {cfg.init_from}, {len(fresh)} fresh: {', '.join(fresh) or '-'}")
     ddp = DistributedDataParallel(model) if world > 1 else model
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     schedule = Schedule(cfg, time.time())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import onnxruntime as ort
 import pytest
@@ -10,7 +12,8 @@ import torch
 from terraspec_train import contract
 from terraspec_train.export import ATOL, max_abs_diff, to_onnx
 from terraspec_train.fixtures import FIXTURE_FILES, write_fixtures
-from terraspec_train.model import build_model, load_densenet_trunk
+from terraspec_train.model import (FUSED_CHANNELS, PRESETS, TRUNK_STATS, RSNet, build_model, load_densenet_trunk,
+                                   model_from_config)
 
 
 def test_cell_outputs_and_range():
@@ -28,6 +31,36 @@ def test_paper_preset_matches_authors_code():
     with torch.no_grad():
         s, _, _ = m(torch.rand(1, 3, 224, 224))
     assert s.shape == (1, 1550) and float(s.min()) >= 0
+
+
+def _logits_before_and_after_a_texture_change(model: RSNet) -> tuple[torch.Tensor, torch.Tensor]:
+    """Class logits with the spectrum head's output pinned, before and after scaling the
+    fused trunk features (a change of texture statistics the spectrum cannot see)."""
+    model.eval()
+    x = torch.rand(2, 3, 48, 48)
+    model.fc2.register_forward_hook(lambda _m, _i, out: torch.zeros_like(out))
+    with torch.no_grad():
+        before = model(x)[1]
+        model.trunk.register_forward_hook(lambda _m, _i, out: out * 1.5)
+        after = model(x)[1]
+    return before, after
+
+
+def test_cell_classifier_reads_texture_and_a_spectrum_classifier_does_not():
+    cell = build_model("cell", 61, 8)
+    assert cell.classifier[0].in_features == 61 + TRUNK_STATS * FUSED_CHANNELS
+    assert build_model("paper", 1550, 6).classifier[0].in_features == 1550
+    before, after = _logits_before_and_after_a_texture_change(cell)
+    assert not torch.allclose(before, after)
+    spectral = RSNet(replace(PRESETS["cell"], classifier_reads_trunk=False), 61, 8)
+    before, after = _logits_before_and_after_a_texture_change(spectral)
+    assert torch.equal(before, after)
+
+
+def test_checkpoint_config_without_the_classifier_field_is_a_spectrum_classifier():
+    cfg = build_model("cell", 61, 8).config()
+    del cfg["preset"]["classifier_reads_trunk"]  # written before the field existed
+    assert model_from_config(cfg).classifier[0].in_features == 61
 
 
 def test_trunk_loads_torchvision_names_and_freezes(tmp_path):

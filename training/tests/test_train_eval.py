@@ -15,10 +15,11 @@ import torch
 
 from terraspec_train import contract
 from terraspec_train.data.generate import load_split
+from terraspec_train.ceiling import spectral_ceiling
 from terraspec_train.evaluate import MeanRGBBaseline, evaluate
 from terraspec_train.export import export_checkpoint
 from terraspec_train.model import build_model
-from terraspec_train.train import FitConfig, fit, joint_loss, to_input
+from terraspec_train.train import FitConfig, fit, joint_loss, to_input, warm_start
 
 
 def _history(out: Path) -> list[dict]:
@@ -50,6 +51,20 @@ def test_fit_writes_checkpoints_and_resumes(tiny_data, tiny_run):
     state = fit(FitConfig(data=str(tiny_data), out=str(tiny_run), epochs=2, batch_size=16, threads=1))
     assert state["epoch"] == 2 and state["samples"] == 2 * 48
     assert [h["epoch"] for h in _history(tiny_run)] == [1, 2]
+
+
+def test_fit_warm_starts_matching_tensors_and_keeps_reshaped_ones_fresh(tiny_run, tmp_path):
+    ours = build_model("cell", 61, 8)
+    before = {k: v.clone() for k, v in ours.state_dict().items()}
+    ck = torch.load(tiny_run / "best.pt", weights_only=False)
+    # A checkpoint of the spectrum-only classifier: its first layer has another shape.
+    ck["model"]["classifier.0.weight"] = torch.zeros(256, 61)
+    torch.save(ck, tmp_path / "spectrum-only.pt")
+    loaded, fresh = warm_start(ours, tmp_path / "spectrum-only.pt")
+    assert fresh == ["classifier.0.weight"] and loaded == len(before) - 1
+    assert torch.equal(ours.state_dict()["classifier.0.weight"], before["classifier.0.weight"])
+    w = "trunk.features.denseblock2.denselayer12.conv2.weight"
+    assert torch.equal(ours.state_dict()[w], ck["model"][w]) and not torch.equal(before[w], ck["model"][w])
 
 
 def test_fit_stops_at_time_budget(tiny_data, tmp_path):
@@ -104,3 +119,11 @@ def test_evaluate_checkpoint_then_onnx_reproduces(tiny_data, tiny_run, tmp_path)
 def test_fit_rejects_preset_that_does_not_match_the_data(tiny_data, tmp_path):
     with pytest.raises(ValueError, match="preset paper takes"):
         fit(FitConfig(data=str(tiny_data), out=str(tmp_path), preset="paper", epochs=1, threads=1))
+
+
+def test_classifier_ceiling_reports_accuracy_and_f1_within_range(tiny_data):
+    r = spectral_ceiling(tiny_data, epochs=3)
+    assert set(r) == {"val_accuracy", "test_accuracy", "test_macro_f1"}
+    assert all(0.0 <= v <= 1.0 for v in r.values())
+    # Above chance (1/8) even on the tiny split: the true spectra carry class information.
+    assert r["test_accuracy"] > 0.2
