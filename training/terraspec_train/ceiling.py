@@ -9,18 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 from torch.nn import functional as F
 
 from terraspec_train.data.generate import load_split
 from terraspec_train.data.manifest import read_manifest
 from terraspec_train.metrics import confusion, macro_f1
-
-
-def _classifier(n_in: int, n_classes: int) -> nn.Module:
-    """The paper's classifier shape (as in `model.RSNet`): n_in -> 256 -> 128 -> 64 -> C."""
-    return nn.Sequential(nn.Linear(n_in, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
-                         nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, n_classes))
+from terraspec_train.model import paper_classifier
 
 
 def spectral_ceiling(root: Path, epochs: int = 40, seed: int = 0) -> dict[str, float]:
@@ -32,7 +26,7 @@ def spectral_ceiling(root: Path, epochs: int = 40, seed: int = 0) -> dict[str, f
     y = {s: torch.from_numpy(d["label"].astype(np.int64)) for s, d in splits.items()}
     mu, sd = x["train"].mean(0), x["train"].std(0) + 1e-6
     x = {s: (v - mu) / sd for s, v in x.items()}
-    net = _classifier(x["train"].shape[1], n_classes)
+    net = paper_classifier(x["train"].shape[1], n_classes)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3, weight_decay=1e-4)
     best_val, best_pred = -1.0, None
     for _ in range(epochs):

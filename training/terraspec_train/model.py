@@ -67,6 +67,12 @@ PRESETS: dict[str, Preset] = {
 }
 
 
+def paper_classifier(n_in: int, n_classes: int) -> nn.Sequential:
+    """The paper's 4-layer fully connected material classifier: n_in -> 256 -> 128 -> 64 -> C."""
+    return nn.Sequential(nn.Linear(n_in, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
+                         nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, n_classes))
+
+
 class DenseLayer(nn.Module):
     """DenseNet bottleneck layer (BN-ReLU-Conv1x1-BN-ReLU-Conv3x3), torchvision names."""
 
@@ -166,10 +172,7 @@ class RSNet(nn.Module):
         # The paper's material classifier: a 4-layer fully connected net on the spectrum
         # (and, with `classifier_reads_trunk`, on the trunk's texture statistics).
         class_in = n_bands + (TRUNK_STATS * FUSED_CHANNELS if preset.classifier_reads_trunk else 0)
-        self.classifier = nn.Sequential(
-            nn.Linear(class_in, 256), nn.ReLU(), nn.Linear(256, 128), nn.ReLU(),
-            nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, n_classes),
-        )
+        self.classifier = paper_classifier(class_in, n_classes)
         self.friction = nn.Sequential(
             nn.Linear(FUSED_CHANNELS + n_bands, 128), nn.ReLU(),
             nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, 2),
