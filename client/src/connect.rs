@@ -165,9 +165,8 @@ impl Connection {
     /// An open failure; a type or attribute mismatch means the other side was built against
     /// another contract, which the user fixes by matching versions, not by retrying.
     fn open_error(&self, e: OpenError) -> anyhow::Error {
-        if e.cause.contains("Incompatible") {
-            let detail = format!("service '{}': {}", e.service, e.cause);
-            DaemonError::Incompatible { prefix: self.names.prefix().into(), detail }.into()
+        if e.is_incompatible() {
+            DaemonError::Incompatible { prefix: self.names.prefix().into(), detail: e.to_string() }.into()
         } else {
             anyhow::Error::new(e)
         }

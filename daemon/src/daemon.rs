@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
-use terraspec_ipc::frame::{FrameHeader, FrameLimits, FrameRejection};
+use terraspec_ipc::frame::{FrameHeader, FrameRejection};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::Stage;
 use terraspec_ipc::transport::{self, IpcNode};
@@ -80,12 +80,10 @@ impl Daemon {
         // A crashed earlier run leaves its node behind; removing it frees its services.
         let _ = node.try_cleanup_dead_nodes();
         let mount = mount_transform(&raw.camera);
-        let limits = FrameLimits { max_dimension: raw.intake.max_dimension, max_bytes: raw.intake.max_frame_bytes };
-        let intake =
-            Intake::open(&node, &names, &raw.service.camera, limits, mount, raw.intake.pose_max_gap_ms * 1_000_000)?;
+        let intake = Intake::open(&node, &names, &raw.service.camera, config.intake_limits(), mount)?;
         let mut map = TerrainMap::new(&raw.map, info.bands());
         let publisher = MapPublisher::open(&node, &names, map.window().len(), &info)?;
-        let queries = QueryServer::open(&node, &names)?;
+        let queries = QueryServer::open(&node, &names, raw.intake.max_queries_per_cycle)?;
         let shape = MapShape {
             resolution: raw.map.resolution,
             width: raw.map.width,
@@ -94,6 +92,8 @@ impl Daemon {
             classes: info.classes.clone(),
         };
         restore_snapshot(&config, &shape, &mut map);
+        let mut stats = StatsBook::default();
+        (stats.provider, stats.precision) = crate::providers::in_use(&raw.inference.provider);
         let projector = Projector::new(Camera::from_config(&raw.camera), raw.projection.clone(), info.input_hw[1]);
         let now = Instant::now();
         Ok(Daemon {
@@ -110,7 +110,7 @@ impl Daemon {
             queries,
             map,
             shape,
-            stats: StatsBook::default(),
+            stats,
             signals,
             log,
             source,
@@ -142,9 +142,9 @@ impl Daemon {
         self.queries.serve(&self.map, self.stale_after_ns, &self.params);
         self.publisher.update_connections();
         let intake_start = Instant::now();
-        let frame = self
-            .intake
-            .newest_frame(|reason, header| log_rejection(&mut self.last_reject_log, reason, header, &self.config));
+        let frame = self.intake.newest_frame(now_ns(), |reason, header| {
+            log_rejection(&mut self.last_reject_log, reason, header, &self.config)
+        });
         match frame {
             Some(frame) => {
                 self.stats.record(Stage::Intake, micros(intake_start));
@@ -179,7 +179,9 @@ impl Daemon {
         for batch in 0..self.candidates.len().div_ceil(self.engine.max_batch()) {
             fused += self.infer_and_fuse(frame, batch, stamp, patch_start);
         }
-        self.map.stamp_ns = self.map.stamp_ns.max(stamp);
+        // After an intake reset (a camera on an earlier clock) the map's clock follows the
+        // camera; otherwise it only moves forward.
+        self.map.stamp_ns = if frame.after_reset { stamp } else { self.map.stamp_ns.max(stamp) };
         self.map.robot = (base.t[0], base.t[1], base.to_pose().yaw());
         self.stats.frames_processed += 1;
         self.stats.cells_updated += fused as u64;
@@ -250,6 +252,7 @@ impl Daemon {
         let observed = self.map.coverage(self.stats.ages_mut());
         let sample = self.stats.sample(
             &self.intake.counters,
+            &self.queries.counters,
             self.started.elapsed().as_nanos() as u64,
             self.map.sequence,
             observed,
@@ -307,6 +310,15 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
         return;
     }
     match snapshot::restore(std::path::Path::new(path), shape, map) {
+        Ok(true) if map.stamp_ns > now_ns().saturating_add(config.intake_limits().max_stamp_lead_ns) => {
+            tracing::warn!(
+                path,
+                stamp_ns = map.stamp_ns,
+                "snapshot is stamped in the future (a clock that jumped, or a stamp intake now rejects): \
+                 starting with an empty map"
+            );
+            *map = TerrainMap::new(&config.raw.map, shape.bands as usize);
+        }
         Ok(true) => tracing::info!(path, sequence = map.sequence, "map restored from snapshot"),
         Ok(false) => tracing::info!(path, "no snapshot; starting with an empty map"),
         Err((e, aside)) => tracing::warn!(

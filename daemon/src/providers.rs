@@ -5,6 +5,18 @@
 //! config file serves GPU and CPU builds.
 
 use ort::session::builder::SessionBuilder;
+use terraspec_ipc::stats::{InferencePrecision, InferenceProvider};
+
+/// The provider and precision [`register`] sets up for `provider` in this build.
+pub fn in_use(provider: &str) -> (InferenceProvider, InferencePrecision) {
+    let chosen = match provider {
+        "cuda" if cfg!(feature = "cuda") => InferenceProvider::Cuda,
+        "tensorrt" if cfg!(feature = "tensorrt") => InferenceProvider::TensorRt,
+        _ => InferenceProvider::Cpu,
+    };
+    // Every provider here runs the fp32 graph as exported.
+    (chosen, InferencePrecision::Fp32)
+}
 
 /// Registers the provider named in `inference.provider` on `builder`.
 pub fn register(builder: SessionBuilder, provider: &str) -> ort::Result<SessionBuilder> {

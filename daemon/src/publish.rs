@@ -61,13 +61,13 @@ impl MapPublisher {
             .initial_max_slice_len(cells)
             .allocation_strategy(AllocationStrategy::Static)
             .create()
-            .map_err(|e| OpenError::new(&names.map(), e))?;
+            .map_err(|e| OpenError::publisher(&names.map(), e))?;
         let spectra = spectra_service
             .publisher_builder()
             .initial_max_slice_len(cells * bands)
             .allocation_strategy(AllocationStrategy::Static)
             .create()
-            .map_err(|e| OpenError::new(&names.spectra(), e))?;
+            .map_err(|e| OpenError::publisher(&names.spectra(), e))?;
         // A cycle changes a few hundred cells; only a window jump changes them all. Start
         // small and let iceoryx2 grow the pool by powers of two when that happens.
         let updates = updates_service
@@ -75,8 +75,8 @@ impl MapPublisher {
             .initial_max_slice_len(cells.min(INITIAL_UPDATE_CELLS))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .create()
-            .map_err(|e| OpenError::new(&names.updates(), e))?;
-        let stats = stats_service.publisher_builder().create().map_err(|e| OpenError::new(&names.stats(), e))?;
+            .map_err(|e| OpenError::publisher(&names.updates(), e))?;
+        let stats = stats_service.publisher_builder().create().map_err(|e| OpenError::publisher(&names.stats(), e))?;
         let notifier = event.notifier_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
         Ok(MapPublisher {
             map,

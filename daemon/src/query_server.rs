@@ -9,35 +9,61 @@ use terraspec_ipc::IPC_VERSION;
 use crate::fusion::FusionParams;
 use crate::terrain_map::TerrainMap;
 
-/// Requests answered per cycle at most, so a flood of queries cannot starve the map.
-const MAX_REQUESTS_PER_CYCLE: usize = 64;
+/// What the query server has seen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct QueryCounters {
+    /// Requests answered.
+    pub served: u64,
+    /// Requests answered with `BadRequest`.
+    pub bad: u64,
+    /// Receive calls that failed.
+    pub receive_errors: u64,
+    /// Cycles that stopped at the cap with requests possibly waiting.
+    pub capped: u64,
+}
 
 /// The query server port.
 pub struct QueryServer {
     server: Server<Ipc, QueryRequest, (), QueryResponse, ()>,
+    max_per_cycle: usize,
+    /// What the server has seen.
+    pub counters: QueryCounters,
     _service: transport::QueryService,
 }
 
 impl QueryServer {
     /// Opens the query service.
-    pub fn open(node: &IpcNode, names: &ServiceNames) -> Result<QueryServer, OpenError> {
+    /// Opens the query service and takes its only server slot; answers at most
+    /// `max_per_cycle` requests per [`Self::serve`].
+    pub fn open(node: &IpcNode, names: &ServiceNames, max_per_cycle: usize) -> Result<QueryServer, OpenError> {
         let service = transport::query(node, &names.query())?;
-        let server = service.server_builder().create().map_err(|e| OpenError::new(&names.query(), e))?;
-        Ok(QueryServer { server, _service: service })
+        let server = service.server_builder().create().map_err(|e| OpenError::server(&names.query(), e))?;
+        Ok(QueryServer { server, max_per_cycle, counters: QueryCounters::default(), _service: service })
     }
 
-    /// Answers waiting requests; returns how many. A client that vanished mid-request is
-    /// skipped without error.
-    pub fn serve(&self, map: &TerrainMap, stale_after_ns: u64, params: &FusionParams) -> usize {
+    /// Answers waiting requests, at most the per-cycle cap; returns how many. A client
+    /// that vanished mid-request is skipped without error.
+    pub fn serve(&mut self, map: &TerrainMap, stale_after_ns: u64, params: &FusionParams) -> usize {
         let mut served = 0;
-        while served < MAX_REQUESTS_PER_CYCLE {
-            let Ok(Some(active)) = self.server.receive() else { break };
+        while served < self.max_per_cycle {
+            let active = match self.server.receive() {
+                Ok(Some(active)) => active,
+                Ok(None) => return served,
+                Err(e) => {
+                    self.counters.receive_errors += 1;
+                    tracing::debug!(error = ?e, "query receive failed");
+                    return served;
+                }
+            };
             let response = answer(active.payload(), map, stale_after_ns, params);
+            self.counters.bad += u64::from(response.status == QueryStatus::BadRequest as u32);
             if let Err(e) = active.send_copy(response) {
                 tracing::debug!(error = ?e, "query client left before its answer");
             }
             served += 1;
+            self.counters.served += 1;
         }
+        self.counters.capped += 1;
         served
     }
 }
@@ -55,7 +81,8 @@ pub fn answer(req: &QueryRequest, map: &TerrainMap, stale_after_ns: u64, params:
             let width = w.width() as i64;
             (req.index < w.len() as u32).then(|| (w.origin().0 + i % width, w.origin().1 + i / width))
         }
-        (true, k) if k == QueryKind::Index as u32 || k == QueryKind::World as u32 => None,
+        (true, k) if k == QueryKind::Index as u32 => None,
+        // A NaN or infinite coordinate is a malformed request, not a point off the map.
         _ => return resp,
     };
     let Some(cell) = cell.filter(|c| w.contains(*c)) else {
@@ -70,4 +97,24 @@ pub fn answer(req: &QueryRequest, map: &TerrainMap, stale_after_ns: u64, params:
         (resp.centre_x, resp.centre_y) = w.cell_centre(cell);
     }
     resp
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::raw::{RawFusion, RawMap};
+
+    fn ask(map: &TerrainMap, x: f64, y: f64) -> u32 {
+        let req = QueryRequest { version: IPC_VERSION, kind: QueryKind::World as u32, x, y, ..QueryRequest::default() };
+        answer(&req, map, 1, &FusionParams::from(&RawFusion::default())).status
+    }
+
+    #[test]
+    fn non_finite_points_are_bad_requests_and_far_points_are_outside() {
+        let map = TerrainMap::new(&RawMap::default(), 4);
+        assert_eq!(ask(&map, f64::NAN, 0.0), QueryStatus::BadRequest as u32);
+        assert_eq!(ask(&map, 0.0, f64::INFINITY), QueryStatus::BadRequest as u32);
+        assert_eq!(ask(&map, 1e300, -1e300), QueryStatus::OutsideMap as u32);
+        assert_eq!(ask(&map, -1e19, 0.0), QueryStatus::OutsideMap as u32);
+    }
 }

@@ -197,15 +197,40 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SnapshotError> {
     let io = |e: std::io::Error| SnapshotError::Io { path: path.display().to_string(), cause: e.to_string() };
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     fs::create_dir_all(dir).map_err(io)?;
-    let tmp = dir.join(format!(".{}.tmp", path.file_name().and_then(|n| n.to_str()).unwrap_or("snapshot")));
-    let mut file = fs::File::create(&tmp).map_err(io)?;
-    file.write_all(bytes).map_err(io)?;
-    file.sync_all().map_err(io)?;
-    fs::rename(&tmp, path).map_err(io)?;
+    let (tmp, mut file) = create_temp(dir, path).map_err(io)?;
+    let written = file.write_all(bytes).and_then(|()| file.sync_all()).and_then(|()| fs::rename(&tmp, path));
+    if let Err(e) = written {
+        let _ = fs::remove_file(&tmp);
+        return Err(io(e));
+    }
     if let Ok(d) = fs::File::open(dir) {
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// Temp files tried before giving up: each name is new, so only a process racing to
+/// pre-create every one of them could exhaust this.
+const TEMP_ATTEMPTS: u32 = 16;
+
+/// Creates a fresh temp file beside `path`: a name no earlier run used (pid and a counter),
+/// `create_new` so an existing file or symlink planted there is never followed, mode 0600.
+fn create_temp(dir: &Path, path: &Path) -> std::io::Result<(PathBuf, fs::File)> {
+    use std::os::unix::fs::OpenOptionsExt;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("snapshot");
+    let mut last = None;
+    for _ in 0..TEMP_ATTEMPTS {
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        let tmp = dir.join(format!(".{name}.{}.{n}.tmp", std::process::id()));
+        match fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&tmp) {
+            Ok(file) => return Ok((tmp, file)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
+            Err(e) => return Err(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| std::io::Error::other("no temp file name left")))
 }
 
 /// Loads the snapshot at `path` into `map`. A missing file is `Ok(false)`; a bad one is
@@ -229,5 +254,30 @@ pub fn restore(path: &Path, shape: &MapShape, map: &mut TerrainMap) -> Result<bo
             let moved = fs::rename(path, &aside).ok().map(|_| aside);
             Err((e, moved))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+
+    #[test]
+    fn the_temp_file_is_new_private_and_never_a_planted_symlink() {
+        let dir = tempfile::tempdir().unwrap();
+        let victim = dir.path().join("victim");
+        fs::write(&victim, b"keep me").unwrap();
+        let target = dir.path().join("map.snapshot");
+        // What the old fixed temp name was, and the names this process will try next.
+        let mut planted = vec![dir.path().join(".map.snapshot.tmp")];
+        planted.extend((0..4).map(|n| dir.path().join(format!(".map.snapshot.{}.{n}.tmp", std::process::id()))));
+        for link in &planted {
+            std::os::unix::fs::symlink(&victim, link).unwrap();
+        }
+        write_atomic(&target, b"snapshot bytes").unwrap();
+        assert_eq!(fs::read(&victim).unwrap(), b"keep me", "a planted symlink was followed");
+        assert_eq!(fs::read(&target).unwrap(), b"snapshot bytes");
+        assert_eq!(fs::metadata(&target).unwrap().permissions().mode() & 0o777, 0o600);
     }
 }

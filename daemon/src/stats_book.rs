@@ -1,9 +1,10 @@
 //! The daemon's counters and stage latencies, assembled into a [`StatsSample`].
 
-use terraspec_ipc::stats::{Stage, StageLatency, StatsSample};
+use terraspec_ipc::stats::{InferencePrecision, InferenceProvider, Stage, StageLatency, StatsSample};
 
 use crate::intake::IntakeCounters;
 use crate::latency::{percentile, LatencyWindow};
+use crate::query_server::QueryCounters;
 
 /// Counters the pipeline bumps, plus one latency window per stage.
 #[derive(Debug, Default)]
@@ -20,6 +21,10 @@ pub struct StatsBook {
     pub shifts_detected: u64,
     /// Publishes that failed.
     pub publish_failures: u64,
+    /// Provider running the model.
+    pub provider: InferenceProvider,
+    /// Precision it runs at.
+    pub precision: InferencePrecision,
     stages: [LatencyWindow; Stage::COUNT],
     ages: Vec<f32>,
 }
@@ -39,6 +44,7 @@ impl StatsBook {
     pub fn sample(
         &mut self,
         intake: &IntakeCounters,
+        queries: &QueryCounters,
         uptime_ns: u64,
         map_sequence: u64,
         observed: u32,
@@ -52,6 +58,16 @@ impl StatsBook {
             frames_dropped: intake.dropped,
             frames_overwritten: intake.overwritten,
             rejected: intake.rejected,
+            poses_received: intake.poses_received,
+            pose_rejected: intake.pose_rejected,
+            intake_resets: intake.resets,
+            receive_errors: intake.receive_errors + queries.receive_errors,
+            receive_capped: intake.receive_capped + queries.capped,
+            queries_served: queries.served,
+            queries_bad: queries.bad,
+            publish_failures: self.publish_failures,
+            inference_provider: self.provider as u32,
+            inference_precision: self.precision as u32,
             cells_updated: self.cells_updated,
             inference_batches: self.inference_batches,
             inference_patches: self.inference_patches,

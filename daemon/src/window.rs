@@ -58,15 +58,16 @@ impl Window {
         (self.origin.0 as f64 * self.resolution, self.origin.1 as f64 * self.resolution)
     }
 
-    /// The world cell holding map-frame point (x, y).
+    /// The world cell holding map-frame point (x, y). Coordinates beyond `i64`'s range (or
+    /// NaN) saturate; intake bounds poses long before that.
     pub fn world_cell(&self, x: f64, y: f64) -> (i64, i64) {
         ((x / self.resolution).floor() as i64, (y / self.resolution).floor() as i64)
     }
 
     /// True when world cell `c` is inside the window.
     pub fn contains(&self, c: (i64, i64)) -> bool {
-        let (dx, dy) = (c.0 - self.origin.0, c.1 - self.origin.1);
-        (0..self.width).contains(&dx) && (0..self.height).contains(&dy)
+        let inside = |v: i64, start: i64, size: i64| v.checked_sub(start).is_some_and(|d| (0..size).contains(&d));
+        inside(c.0, self.origin.0, self.width) && inside(c.1, self.origin.1, self.height)
     }
 
     /// Storage slot of world cell `c`, `None` outside the window.
@@ -98,17 +99,25 @@ impl Window {
     /// The origin that centres the window on map-frame point (x, y).
     pub fn centred_origin(&self, x: f64, y: f64) -> (i64, i64) {
         let (cx, cy) = self.world_cell(x, y);
-        (cx - self.width / 2, cy - self.height / 2)
+        (cx.saturating_sub(self.width / 2), cy.saturating_sub(self.height / 2))
     }
 
     /// Moves the window so that its lower-left cell is `origin`, calling `clear(slot)` for
     /// every slot whose cell left the window (each slot at most once).
+    /// The origin is clamped so the whole window fits in `i64`; a move whose offset
+    /// overflows `i64` is a full jump: every slot is cleared once.
     pub fn move_to(&mut self, origin: (i64, i64), mut clear: impl FnMut(usize)) {
-        let (dx, dy) = (origin.0 - self.origin.0, origin.1 - self.origin.1);
+        let origin = (origin.0.min(i64::MAX - self.width), origin.1.min(i64::MAX - self.height));
+        let delta = origin.0.checked_sub(self.origin.0).zip(origin.1.checked_sub(self.origin.1));
+        let Some((dx, dy)) = delta else {
+            (0..self.len()).for_each(&mut clear);
+            self.origin = origin;
+            return;
+        };
         if dx == 0 && dy == 0 {
             return;
         }
-        if dx.abs() >= self.width || dy.abs() >= self.height {
+        if dx.unsigned_abs() >= self.width as u64 || dy.unsigned_abs() >= self.height as u64 {
             (0..self.len()).for_each(&mut clear);
             self.origin = origin;
             return;
@@ -229,5 +238,21 @@ mod tests {
     fn centring_puts_the_robot_in_the_middle() {
         let w = Window::new(0.25, 160, 160, (0, 0));
         assert_eq!(w.centred_origin(10.1, -3.0), (40 - 80, -12 - 80));
+    }
+
+    #[test]
+    fn extreme_origins_are_one_full_jump_not_a_loop_or_a_panic() {
+        let mut w = Window::new(0.25, 160, 160, (0, 0));
+        for target in [(i64::MIN, 0), (i64::MAX, i64::MAX), (0, i64::MIN), (-4, 3)] {
+            let mut cleared = 0usize;
+            w.move_to(target, |_| cleared += 1);
+            assert!(cleared <= w.len(), "moving to {target:?} cleared {cleared} slots");
+            assert!(w.origin().0.checked_add(160).is_some() && w.origin().1.checked_add(160).is_some());
+        }
+        let far = w.centred_origin(-1e19, f64::MAX);
+        let mut cleared = 0usize;
+        w.move_to(far, |_| cleared += 1);
+        assert_eq!(cleared, w.len());
+        assert!(!w.contains((i64::MIN, i64::MIN)));
     }
 }

@@ -136,20 +136,39 @@ typedef struct TerraspecStageLatency {
     uint32_t samples;
 } TerraspecStageLatency;
 
+/* Stats layout 2 (iceoryx2 type name TerraspecStatsV2). Arrays have room for reasons
+ * not yet defined; unused entries stay zero. */
+#define TERRASPEC_MAX_FRAME_REJECTIONS 16
+#define TERRASPEC_MAX_POSE_REJECTIONS 8
+#define TERRASPEC_MAX_CONTACT_REJECTIONS 8
+
 typedef struct TerraspecStats {
     uint32_t version;
     uint32_t reserved;
     uint64_t uptime_ns;
+    uint64_t epoch; /* zero until map protocol v2 */
     uint64_t frames_received;
     uint64_t frames_processed;
     uint64_t frames_dropped;
     uint64_t frames_overwritten;
-    uint64_t rejected[8];
+    uint64_t rejected[TERRASPEC_MAX_FRAME_REJECTIONS];
+    uint64_t poses_received;
+    uint64_t pose_rejected[TERRASPEC_MAX_POSE_REJECTIONS];
+    uint64_t contacts_received;                               /* zero until wheel contacts */
+    uint64_t contact_rejected[TERRASPEC_MAX_CONTACT_REJECTIONS]; /* zero until wheel contacts */
+    uint64_t intake_resets;
+    uint64_t receive_errors;
+    uint64_t receive_capped;
+    uint64_t queries_served;
+    uint64_t queries_bad;
+    uint64_t publish_failures;
     uint64_t cells_updated;
     uint64_t inference_batches;
     uint64_t inference_patches;
     uint64_t map_sequence;
     uint64_t shifts_detected;
+    uint32_t inference_provider;  /* 0 unknown, 1 cpu, 2 cuda, 3 tensorrt, 4 openvino */
+    uint32_t inference_precision; /* 0 unknown, 1 fp32, 2 bf16, 3 fp16, 4 int8 */
     uint32_t cells_observed;
     uint32_t cells_total;
     float age_p50_ms;
@@ -175,6 +194,149 @@ typedef struct TerraspecTruthCell {
     float friction;
 } TerraspecTruthCell;
 
+/* ---- Layout pins ----
+ * Every size and offset above, as Rust's terraspec-ipc lays it out. A compiler or packing
+ * option that disagrees fails here at compile time instead of misreading shared memory.
+ * ipc/tests/layout.rs checks that this list is complete and matches Rust. */
+#ifdef __cplusplus
+#define TERRASPEC_STATIC_ASSERT(expr, what) static_assert(expr, what)
+#else
+#define TERRASPEC_STATIC_ASSERT(expr, what) _Static_assert(expr, what)
+#endif
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecPose) == 56, "sizeof(TerraspecPose)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, x) == 0, "offsetof(TerraspecPose, x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, y) == 8, "offsetof(TerraspecPose, y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, z) == 16, "offsetof(TerraspecPose, z)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, qx) == 24, "offsetof(TerraspecPose, qx)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, qy) == 32, "offsetof(TerraspecPose, qy)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, qz) == 40, "offsetof(TerraspecPose, qz)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, qw) == 48, "offsetof(TerraspecPose, qw)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecPoseStamped) == 72, "sizeof(TerraspecPoseStamped)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, version) == 0, "offsetof(TerraspecPoseStamped, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, reserved) == 4, "offsetof(TerraspecPoseStamped, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, stamp_ns) == 8, "offsetof(TerraspecPoseStamped, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, pose) == 16, "offsetof(TerraspecPoseStamped, pose)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecFrameHeader) == 96, "sizeof(TerraspecFrameHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, version) == 0, "offsetof(TerraspecFrameHeader, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, pixel_format) == 4, "offsetof(TerraspecFrameHeader, pixel_format)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, sequence) == 8, "offsetof(TerraspecFrameHeader, sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, stamp_ns) == 16, "offsetof(TerraspecFrameHeader, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, width) == 24, "offsetof(TerraspecFrameHeader, width)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, height) == 28, "offsetof(TerraspecFrameHeader, height)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, stride) == 32, "offsetof(TerraspecFrameHeader, stride)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, camera_pose_valid) == 36, "offsetof(TerraspecFrameHeader, camera_pose_valid)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, camera_pose) == 40, "offsetof(TerraspecFrameHeader, camera_pose)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCell) == 104, "sizeof(TerraspecCell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_probs) == 0, "offsetof(TerraspecCell, class_probs)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, friction_mean) == 64, "offsetof(TerraspecCell, friction_mean)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, friction_std) == 68, "offsetof(TerraspecCell, friction_std)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, confidence) == 72, "offsetof(TerraspecCell, confidence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, novelty) == 76, "offsetof(TerraspecCell, novelty)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_observed_ns) == 80, "offsetof(TerraspecCell, last_observed_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_shift_ns) == 88, "offsetof(TerraspecCell, last_shift_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, observations) == 96, "offsetof(TerraspecCell, observations)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_id) == 100, "offsetof(TerraspecCell, class_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, flags) == 101, "offsetof(TerraspecCell, flags)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, reserved) == 102, "offsetof(TerraspecCell, reserved)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecMapHeader) == 488, "sizeof(TerraspecMapHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, version) == 0, "offsetof(TerraspecMapHeader, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, class_count) == 4, "offsetof(TerraspecMapHeader, class_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, sequence) == 8, "offsetof(TerraspecMapHeader, sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, stamp_ns) == 16, "offsetof(TerraspecMapHeader, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_x) == 24, "offsetof(TerraspecMapHeader, origin_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_y) == 32, "offsetof(TerraspecMapHeader, origin_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_x) == 40, "offsetof(TerraspecMapHeader, robot_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_y) == 48, "offsetof(TerraspecMapHeader, robot_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_yaw) == 56, "offsetof(TerraspecMapHeader, robot_yaw)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, resolution) == 64, "offsetof(TerraspecMapHeader, resolution)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, width) == 68, "offsetof(TerraspecMapHeader, width)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, height) == 72, "offsetof(TerraspecMapHeader, height)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, band_count) == 76, "offsetof(TerraspecMapHeader, band_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, cell_count) == 80, "offsetof(TerraspecMapHeader, cell_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, reserved) == 84, "offsetof(TerraspecMapHeader, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, model_id) == 88, "offsetof(TerraspecMapHeader, model_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, class_names) == 104, "offsetof(TerraspecMapHeader, class_names)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecSpectraHeader) == 280, "sizeof(TerraspecSpectraHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, version) == 0, "offsetof(TerraspecSpectraHeader, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, band_count) == 4, "offsetof(TerraspecSpectraHeader, band_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, sequence) == 8, "offsetof(TerraspecSpectraHeader, sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, cell_count) == 16, "offsetof(TerraspecSpectraHeader, cell_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, reserved) == 20, "offsetof(TerraspecSpectraHeader, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, wavelengths_nm) == 24, "offsetof(TerraspecSpectraHeader, wavelengths_nm)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCellUpdate) == 112, "sizeof(TerraspecCellUpdate)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, index) == 0, "offsetof(TerraspecCellUpdate, index)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, reserved) == 4, "offsetof(TerraspecCellUpdate, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, cell) == 8, "offsetof(TerraspecCellUpdate, cell)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryRequest) == 32, "sizeof(TerraspecQueryRequest)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, version) == 0, "offsetof(TerraspecQueryRequest, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, kind) == 4, "offsetof(TerraspecQueryRequest, kind)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, x) == 8, "offsetof(TerraspecQueryRequest, x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, y) == 16, "offsetof(TerraspecQueryRequest, y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, index) == 24, "offsetof(TerraspecQueryRequest, index)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, reserved) == 28, "offsetof(TerraspecQueryRequest, reserved)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryResponse) == 656, "sizeof(TerraspecQueryResponse)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, version) == 0, "offsetof(TerraspecQueryResponse, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, status) == 4, "offsetof(TerraspecQueryResponse, status)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, map_sequence) == 8, "offsetof(TerraspecQueryResponse, map_sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, index) == 16, "offsetof(TerraspecQueryResponse, index)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, band_count) == 20, "offsetof(TerraspecQueryResponse, band_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, centre_x) == 24, "offsetof(TerraspecQueryResponse, centre_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, centre_y) == 32, "offsetof(TerraspecQueryResponse, centre_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, cell) == 40, "offsetof(TerraspecQueryResponse, cell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum) == 144, "offsetof(TerraspecQueryResponse, spectrum)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum_std) == 400, "offsetof(TerraspecQueryResponse, spectrum_std)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStageLatency) == 16, "sizeof(TerraspecStageLatency)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p50_us) == 0, "offsetof(TerraspecStageLatency, p50_us)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p99_us) == 4, "offsetof(TerraspecStageLatency, p99_us)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, max_us) == 8, "offsetof(TerraspecStageLatency, max_us)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, samples) == 12, "offsetof(TerraspecStageLatency, samples)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 536, "sizeof(TerraspecStats)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, version) == 0, "offsetof(TerraspecStats, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, reserved) == 4, "offsetof(TerraspecStats, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, uptime_ns) == 8, "offsetof(TerraspecStats, uptime_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, epoch) == 16, "offsetof(TerraspecStats, epoch)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, frames_received) == 24, "offsetof(TerraspecStats, frames_received)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, frames_processed) == 32, "offsetof(TerraspecStats, frames_processed)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, frames_dropped) == 40, "offsetof(TerraspecStats, frames_dropped)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, frames_overwritten) == 48, "offsetof(TerraspecStats, frames_overwritten)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, rejected) == 56, "offsetof(TerraspecStats, rejected)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, poses_received) == 184, "offsetof(TerraspecStats, poses_received)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, pose_rejected) == 192, "offsetof(TerraspecStats, pose_rejected)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, contacts_received) == 256, "offsetof(TerraspecStats, contacts_received)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, contact_rejected) == 264, "offsetof(TerraspecStats, contact_rejected)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, intake_resets) == 328, "offsetof(TerraspecStats, intake_resets)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, receive_errors) == 336, "offsetof(TerraspecStats, receive_errors)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, receive_capped) == 344, "offsetof(TerraspecStats, receive_capped)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, queries_served) == 352, "offsetof(TerraspecStats, queries_served)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, queries_bad) == 360, "offsetof(TerraspecStats, queries_bad)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, publish_failures) == 368, "offsetof(TerraspecStats, publish_failures)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_updated) == 376, "offsetof(TerraspecStats, cells_updated)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_batches) == 384, "offsetof(TerraspecStats, inference_batches)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_patches) == 392, "offsetof(TerraspecStats, inference_patches)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, map_sequence) == 400, "offsetof(TerraspecStats, map_sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, shifts_detected) == 408, "offsetof(TerraspecStats, shifts_detected)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_provider) == 416, "offsetof(TerraspecStats, inference_provider)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_precision) == 420, "offsetof(TerraspecStats, inference_precision)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_observed) == 424, "offsetof(TerraspecStats, cells_observed)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_total) == 428, "offsetof(TerraspecStats, cells_total)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p50_ms) == 432, "offsetof(TerraspecStats, age_p50_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p99_ms) == 436, "offsetof(TerraspecStats, age_p99_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, stages) == 440, "offsetof(TerraspecStats, stages)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthHeader) == 48, "sizeof(TerraspecTruthHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, version) == 0, "offsetof(TerraspecTruthHeader, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, resolution) == 4, "offsetof(TerraspecTruthHeader, resolution)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_x) == 8, "offsetof(TerraspecTruthHeader, origin_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_y) == 16, "offsetof(TerraspecTruthHeader, origin_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, width) == 24, "offsetof(TerraspecTruthHeader, width)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, height) == 28, "offsetof(TerraspecTruthHeader, height)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, stamp_ns) == 32, "offsetof(TerraspecTruthHeader, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, rain_started_ns) == 40, "offsetof(TerraspecTruthHeader, rain_started_ns)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthCell) == 8, "sizeof(TerraspecTruthCell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, class_id) == 0, "offsetof(TerraspecTruthCell, class_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, condition) == 1, "offsetof(TerraspecTruthCell, condition)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, reserved) == 2, "offsetof(TerraspecTruthCell, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(TerraspecTruthCell, friction)");
+
 /* ---- C ABI (libterraspec_capi) ---- */
 
 /* Status codes of the functions below. */
@@ -187,14 +349,19 @@ typedef struct TerraspecTruthCell {
 #define TERRASPEC_ERR_VERSION -6   /* the daemon speaks another IPC version */
 #define TERRASPEC_ERR_RECEIVE -7   /* iceoryx2 failed to receive */
 
-/* An open subscription to a daemon's map; owned by the caller until terraspec_map_close. */
+/* An open subscription to a daemon's map; owned by the caller until terraspec_map_close.
+ * Thread safety: a handle is single-threaded. Use it from one thread at a time (it may
+ * move between threads with external locking); the pointers terraspec_map_cells hands out
+ * are invalidated by the next call on the same handle. Threads that each need the map
+ * open a handle each; handles are independent. */
 typedef struct TerraspecMap TerraspecMap;
 
 /* Opens the map of the daemon serving `prefix` (NULL means "terraspec"). Returns NULL on
  * failure. Does not wait for the daemon: the first snapshot arrives through wait/latest. */
 TerraspecMap *terraspec_map_open(const char *prefix);
 
-/* Waits up to timeout_ms for a map newer than the one held; TERRASPEC_OK when one arrived. */
+/* Waits up to timeout_ms for a map newer than the one held; TERRASPEC_OK when one arrived,
+ * TERRASPEC_ERR_TIMEOUT only once the whole timeout has passed. */
 int terraspec_map_wait(TerraspecMap *map, uint32_t timeout_ms);
 
 /* Copies the header of the latest snapshot held (after draining any newer one). */

@@ -93,6 +93,12 @@ impl Pose {
         all.iter().all(|v| v.is_finite()) && (norm - 1.0).abs() < 1e-3
     }
 
+    /// True when every coordinate lies within `max_abs_m` of the map origin. A localiser
+    /// that sends `-DBL_MAX` for "unknown" must not move the map window to the edge of `i64`.
+    pub fn within(&self, max_abs_m: f64) -> bool {
+        [self.x, self.y, self.z].iter().all(|v| v.abs() <= max_abs_m)
+    }
+
     /// Heading about +z (rad).
     pub fn yaw(&self) -> f64 {
         let siny = 2.0 * (self.qw * self.qz + self.qx * self.qy);
@@ -142,12 +148,14 @@ pub struct FrameHeader {
 }
 
 /// Limits a frame must respect; they come from the daemon's config.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameLimits {
     /// Largest accepted width or height (px).
     pub max_dimension: u32,
     /// Largest accepted payload (bytes).
     pub max_bytes: usize,
+    /// Largest accepted |x|, |y| or |z| of a pose (m).
+    pub max_pose_abs_m: f64,
 }
 
 /// Why a frame was rejected. The discriminant indexes [`crate::stats::StatsSample::rejected`].
@@ -170,11 +178,19 @@ pub enum FrameRejection {
     NoPose = 6,
     /// The stamp goes backwards or is zero.
     Stamp = 7,
+    /// `camera_pose_valid` is set but the pose lies beyond `intake.max-pose-abs-m`.
+    PoseRange = 8,
+    /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
+    FutureStamp = 9,
+    /// The frame is newer than the newest base pose by more than `intake.pose-max-lead-ms`
+    /// and no bracketing pose arrived within `intake.pose-wait-ms`.
+    PoseLead = 10,
 }
 
 impl FrameRejection {
-    /// Number of reasons, the length of the stats array.
-    pub const COUNT: usize = 8;
+    /// Number of reasons in use; the stats array has room for
+    /// [`crate::stats::MAX_FRAME_REJECTIONS`].
+    pub const COUNT: usize = 11;
 
     /// All reasons in discriminant order.
     pub const ALL: [FrameRejection; Self::COUNT] = [
@@ -186,6 +202,9 @@ impl FrameRejection {
         Self::Pose,
         Self::NoPose,
         Self::Stamp,
+        Self::PoseRange,
+        Self::FutureStamp,
+        Self::PoseLead,
     ];
 
     /// Short stable name, for logs and `--json`.
@@ -199,7 +218,67 @@ impl FrameRejection {
             Self::Pose => "pose",
             Self::NoPose => "no_pose",
             Self::Stamp => "stamp",
+            Self::PoseRange => "pose_range",
+            Self::FutureStamp => "future_stamp",
+            Self::PoseLead => "pose_lead",
         }
+    }
+}
+
+/// Why a message on `<prefix>/pose` was rejected. The discriminant indexes
+/// [`crate::stats::StatsSample::pose_rejected`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseRejection {
+    /// `version` is not [`crate::IPC_VERSION`].
+    Version = 0,
+    /// A coordinate is not finite or the quaternion is not unit length.
+    Invalid = 1,
+    /// A coordinate lies beyond `intake.max-pose-abs-m`.
+    Range = 2,
+    /// The stamp is zero, or not newer than the newest pose kept.
+    Stamp = 3,
+    /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
+    FutureStamp = 4,
+}
+
+impl PoseRejection {
+    /// Number of reasons in use; the stats array has room for
+    /// [`crate::stats::MAX_POSE_REJECTIONS`].
+    pub const COUNT: usize = 5;
+
+    /// All reasons in discriminant order.
+    pub const ALL: [PoseRejection; Self::COUNT] =
+        [Self::Version, Self::Invalid, Self::Range, Self::Stamp, Self::FutureStamp];
+
+    /// Short stable name, for logs and `--json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Version => "version",
+            Self::Invalid => "invalid",
+            Self::Range => "range",
+            Self::Stamp => "stamp",
+            Self::FutureStamp => "future_stamp",
+        }
+    }
+}
+
+impl PoseStamped {
+    /// Checks version, values and range; the stamp's order and lead are the buffer's to judge.
+    pub fn validate(&self, max_abs_m: f64) -> Result<(), PoseRejection> {
+        if self.version != crate::IPC_VERSION {
+            return Err(PoseRejection::Version);
+        }
+        if !self.pose.is_valid() {
+            return Err(PoseRejection::Invalid);
+        }
+        if !self.pose.within(max_abs_m) {
+            return Err(PoseRejection::Range);
+        }
+        if self.stamp_ns == 0 {
+            return Err(PoseRejection::Stamp);
+        }
+        Ok(())
     }
 }
 
@@ -241,6 +320,9 @@ impl FrameHeader {
         if self.camera_pose_valid != 0 && !self.camera_pose.is_valid() {
             return Err(FrameRejection::Pose);
         }
+        if self.camera_pose_valid != 0 && !self.camera_pose.within(limits.max_pose_abs_m) {
+            return Err(FrameRejection::PoseRange);
+        }
         if self.stamp_ns == 0 {
             return Err(FrameRejection::Stamp);
         }
@@ -252,7 +334,7 @@ impl FrameHeader {
 mod tests {
     use super::*;
 
-    const LIMITS: FrameLimits = FrameLimits { max_dimension: 4096, max_bytes: 64 << 20 };
+    const LIMITS: FrameLimits = FrameLimits { max_dimension: 4096, max_bytes: 64 << 20, max_pose_abs_m: 1e6 };
 
     fn good() -> FrameHeader {
         FrameHeader {
@@ -290,6 +372,14 @@ mod tests {
                 FrameHeader { camera_pose_valid: 1, camera_pose: Pose { x: f64::NAN, ..Pose::IDENTITY }, ..good() },
                 FrameRejection::Pose,
             ),
+            (
+                FrameHeader { camera_pose_valid: 1, camera_pose: Pose { x: -1e19, ..Pose::IDENTITY }, ..good() },
+                FrameRejection::PoseRange,
+            ),
+            (
+                FrameHeader { camera_pose_valid: 1, camera_pose: Pose { z: -f64::MAX, ..Pose::IDENTITY }, ..good() },
+                FrameRejection::PoseRange,
+            ),
         ];
         for (header, want) in cases {
             assert_eq!(header.validate(24, &LIMITS), Err(want), "{header:?}");
@@ -300,6 +390,22 @@ mod tests {
     fn huge_stride_does_not_overflow() {
         let h = FrameHeader { stride: u32::MAX, height: 4096, width: 4096, ..good() };
         assert_eq!(h.validate(usize::MAX, &LIMITS), Err(FrameRejection::Size));
+    }
+
+    #[test]
+    fn pose_messages_are_judged_by_version_value_range_and_stamp() {
+        let ok = PoseStamped { version: crate::IPC_VERSION, reserved: 0, stamp_ns: 5, pose: Pose::IDENTITY };
+        assert_eq!(ok.validate(1e6), Ok(()));
+        assert_eq!(PoseStamped { version: 0, ..ok }.validate(1e6), Err(PoseRejection::Version));
+        assert_eq!(
+            PoseStamped { pose: Pose { qw: 0.5, ..Pose::IDENTITY }, ..ok }.validate(1e6),
+            Err(PoseRejection::Invalid)
+        );
+        assert_eq!(
+            PoseStamped { pose: Pose { y: 1.5e6, ..Pose::IDENTITY }, ..ok }.validate(1e6),
+            Err(PoseRejection::Range)
+        );
+        assert_eq!(PoseStamped { stamp_ns: 0, ..ok }.validate(1e6), Err(PoseRejection::Stamp));
     }
 
     #[test]

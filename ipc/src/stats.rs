@@ -57,10 +57,108 @@ pub struct StageLatency {
     pub samples: u32,
 }
 
+/// Room for frame rejection reasons in [`StatsSample::rejected`]; [`FrameRejection::COUNT`]
+/// are in use, the rest stay zero so new reasons need no layout change.
+pub const MAX_FRAME_REJECTIONS: usize = 16;
+/// Room for pose rejection reasons in [`StatsSample::pose_rejected`].
+pub const MAX_POSE_REJECTIONS: usize = 8;
+/// Room for contact-sample rejection reasons in [`StatsSample::contact_rejected`].
+pub const MAX_CONTACT_REJECTIONS: usize = 8;
+
+// Every reason in use has its slot: adding one past the room is a compile error.
+const _: () = assert!(FrameRejection::COUNT <= MAX_FRAME_REJECTIONS);
+const _: () = assert!(crate::frame::PoseRejection::COUNT <= MAX_POSE_REJECTIONS);
+
+/// The execution provider running the model, [`StatsSample::inference_provider`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InferenceProvider {
+    /// Not reported (no model loaded yet).
+    #[default]
+    Unknown = 0,
+    /// ONNX Runtime's CPU execution provider.
+    Cpu = 1,
+    /// NVIDIA CUDA.
+    Cuda = 2,
+    /// NVIDIA TensorRT.
+    TensorRt = 3,
+    /// Intel OpenVINO (plugin execution provider).
+    OpenVino = 4,
+}
+
+impl InferenceProvider {
+    /// Decodes the wire value; unknown values read as [`Self::Unknown`].
+    pub fn from_wire(value: u32) -> Self {
+        match value {
+            1 => Self::Cpu,
+            2 => Self::Cuda,
+            3 => Self::TensorRt,
+            4 => Self::OpenVino,
+            _ => Self::Unknown,
+        }
+    }
+
+    /// Short stable name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Unknown => "unknown",
+            Self::Cpu => "cpu",
+            Self::Cuda => "cuda",
+            Self::TensorRt => "tensorrt",
+            Self::OpenVino => "openvino",
+        }
+    }
+}
+
+/// The arithmetic precision of inference, [`StatsSample::inference_precision`].
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InferencePrecision {
+    /// Not reported.
+    #[default]
+    Unknown = 0,
+    /// 32-bit float.
+    Fp32 = 1,
+    /// bfloat16 (matrix units).
+    Bf16 = 2,
+    /// 16-bit float.
+    Fp16 = 3,
+    /// 8-bit integer.
+    Int8 = 4,
+}
+
+impl InferencePrecision {
+    /// Decodes the wire value; unknown values read as [`Self::Unknown`].
+    pub fn from_wire(value: u32) -> Self {
+        match value {
+            1 => Self::Fp32,
+            2 => Self::Bf16,
+            3 => Self::Fp16,
+            4 => Self::Int8,
+            _ => Self::Unknown,
+        }
+    }
+
+    /// Short stable name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Unknown => "unknown",
+            Self::Fp32 => "fp32",
+            Self::Bf16 => "bf16",
+            Self::Fp16 => "fp16",
+            Self::Int8 => "int8",
+        }
+    }
+}
+
 /// One stats report.
+///
+/// Layout 2 (type name `TerraspecStatsV2`): room for every rejection reason of frames,
+/// poses and contact samples, intake resets, swallowed receive errors, and the inference
+/// provider and precision. Fields that a later change fills are documented "zero until …".
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecStatsV1")]
+#[type_name("TerraspecStatsV2")]
 pub struct StatsSample {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -68,6 +166,8 @@ pub struct StatsSample {
     pub reserved: u32,
     /// Time since the daemon started (ns).
     pub uptime_ns: u64,
+    /// Identifies one run of the map: zero until the map protocol v2 change.
+    pub epoch: u64,
     /// Frames taken from the camera service (valid or not):
     /// `frames_received = frames_processed + frames_dropped + rejected_total()`.
     pub frames_received: u64,
@@ -78,8 +178,29 @@ pub struct StatsSample {
     /// Frames the camera sent that were overwritten in shared memory before the daemon read
     /// them (gaps in the camera's sequence). Not part of `frames_received`.
     pub frames_overwritten: u64,
-    /// Frames rejected, by [`FrameRejection`] reason.
-    pub rejected: [u64; FrameRejection::COUNT],
+    /// Frames rejected, by [`FrameRejection`] reason (the rest of the array stays zero).
+    pub rejected: [u64; MAX_FRAME_REJECTIONS],
+    /// Messages taken from the pose service (valid or not).
+    pub poses_received: u64,
+    /// Poses rejected, by [`crate::frame::PoseRejection`] reason.
+    pub pose_rejected: [u64; MAX_POSE_REJECTIONS],
+    /// Contact samples taken: zero until the wheel-contact change.
+    pub contacts_received: u64,
+    /// Contact samples rejected, by reason: zero until the wheel-contact change.
+    pub contact_rejected: [u64; MAX_CONTACT_REJECTIONS],
+    /// Times intake forgot its newest stamps and poses (camera restart, or a run of
+    /// rejections that only a reset can end).
+    pub intake_resets: u64,
+    /// Receive calls that failed (logged, counted, and the cycle went on).
+    pub receive_errors: u64,
+    /// Cycles that stopped receiving at the per-cycle cap with more messages waiting.
+    pub receive_capped: u64,
+    /// Query requests answered.
+    pub queries_served: u64,
+    /// Query requests answered with `BadRequest`.
+    pub queries_bad: u64,
+    /// Map publishes that failed.
+    pub publish_failures: u64,
     /// Cell observations fused.
     pub cells_updated: u64,
     /// Model runs.
@@ -90,6 +211,10 @@ pub struct StatsSample {
     pub map_sequence: u64,
     /// Condition shifts confirmed.
     pub shifts_detected: u64,
+    /// [`InferenceProvider`] wire value of the provider running the model.
+    pub inference_provider: u32,
+    /// [`InferencePrecision`] wire value of the precision it runs at.
+    pub inference_precision: u32,
     /// Cells of the window observed at least once.
     pub cells_observed: u32,
     /// Cells in the window.
@@ -106,5 +231,35 @@ impl StatsSample {
     /// Total rejected frames over all reasons.
     pub fn rejected_total(&self) -> u64 {
         self.rejected.iter().sum()
+    }
+
+    /// Frames rejected for `reason`.
+    pub fn rejected_for(&self, reason: FrameRejection) -> u64 {
+        self.rejected[reason as usize]
+    }
+
+    /// Poses rejected for `reason`.
+    pub fn pose_rejected_for(&self, reason: crate::frame::PoseRejection) -> u64 {
+        self.pose_rejected[reason as usize]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn provider_and_precision_round_trip() {
+        for p in
+            [InferenceProvider::Cpu, InferenceProvider::Cuda, InferenceProvider::TensorRt, InferenceProvider::OpenVino]
+        {
+            assert_eq!(InferenceProvider::from_wire(p as u32), p);
+        }
+        for p in
+            [InferencePrecision::Fp32, InferencePrecision::Bf16, InferencePrecision::Fp16, InferencePrecision::Int8]
+        {
+            assert_eq!(InferencePrecision::from_wire(p as u32), p);
+        }
+        assert_eq!(InferenceProvider::from_wire(99), InferenceProvider::Unknown);
     }
 }

@@ -4,17 +4,38 @@
 //! the settings always agree and `open_or_create` never fails on a mismatch. Opening
 //! retries on the transient states iceoryx2 reports while a crashed process's service is
 //! being cleaned up.
+//!
+//! iceoryx2 opens an existing service when it allows *at least* the requested limits, so a
+//! process that created `<p>/map` first with two publisher slots could publish beside the
+//! daemon. Every opener here therefore compares the service's static config with the spec
+//! this side requires and refuses a service whose settings differ
+//! ([`OpenError::ForeignService`]); a single publisher or server slot already taken is
+//! [`OpenError::SlotTaken`].
+//!
+//! The iceoryx2 root folder (its node and service files, `/tmp/iceoryx2/` by default) can
+//! be moved per deployment with the environment variable [`IPC_ROOT_ENV`], so a hardened
+//! service unit keeps it in its runtime directory and other users cannot pre-create it.
 
-use std::fmt::Debug;
+use std::fmt::{self, Debug};
 use std::thread::sleep;
 use std::time::Duration;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    Builder as PubSubBuilder, PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::builder::request_response::{
+    RequestResponseCreateError, RequestResponseOpenError, RequestResponseOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::server::ServerCreateError;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response, PortFactory};
+use iceoryx2::service::static_config;
 
 use crate::frame::{FrameHeader, PoseStamped};
 use crate::map::{CellUpdate, MapHeader, SpectraHeader};
@@ -54,6 +75,9 @@ pub type EventNotifier = Notifier<Ipc>;
 /// Listener of an [`EventService`].
 pub type EventListener = Listener<Ipc>;
 
+/// Environment variable naming the iceoryx2 root folder (default: iceoryx2's own,
+/// `/tmp/iceoryx2/`). Every process of one deployment must agree on it.
+pub const IPC_ROOT_ENV: &str = "TERRASPEC_IPC_ROOT";
 /// Subscribers a map-like service accepts: planners, CLI tools and tests side by side.
 pub const MAX_MAP_SUBSCRIBERS: usize = 8;
 /// Subscribers a frames service accepts (the daemon, plus a recorder or viewer).
@@ -67,44 +91,260 @@ const OPEN_ATTEMPTS: u32 = 50;
 /// Pause between open attempts; 50 × 20 ms bounds the wait at one second.
 const OPEN_RETRY_PAUSE: Duration = Duration::from_millis(20);
 
-/// Why a service could not be opened.
+/// Why a service or one of its ports could not be opened.
 #[derive(Debug)]
-pub struct OpenError {
-    /// The service name.
-    pub service: String,
-    /// iceoryx2's error, formatted.
-    pub cause: String,
+pub enum OpenError {
+    /// The node could not be created (`name` is the node's name).
+    Node {
+        /// Node name.
+        name: String,
+        /// iceoryx2's reason.
+        cause: String,
+    },
+    /// The service name is not a valid iceoryx2 service name.
+    Name {
+        /// The offending name.
+        service: String,
+    },
+    /// A publish-subscribe service could not be opened or created.
+    PublishSubscribe {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        cause: PublishSubscribeOpenOrCreateError,
+    },
+    /// An event service could not be opened or created.
+    Event {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        cause: EventOpenOrCreateError,
+    },
+    /// A request-response service could not be opened or created.
+    RequestResponse {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        cause: RequestResponseOpenOrCreateError,
+    },
+    /// The service exists with settings other than terraspec's: another process created it
+    /// (a squatter, or a build speaking another contract).
+    ForeignService {
+        /// Service name.
+        service: String,
+        /// The setting that differs.
+        setting: &'static str,
+        /// What this side requires.
+        required: String,
+        /// What the existing service has.
+        found: String,
+    },
+    /// The service's only publisher or server slot is held by another process.
+    SlotTaken {
+        /// Service name.
+        service: String,
+        /// `"publisher"` or `"server"`.
+        port: &'static str,
+    },
+    /// A port (publisher, subscriber, listener, ...) could not be created.
+    Port {
+        /// Service name.
+        service: String,
+        /// iceoryx2's reason, formatted.
+        cause: String,
+    },
 }
 
-impl std::fmt::Display for OpenError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "cannot open service '{}': {}", self.service, self.cause)
+impl fmt::Display for OpenError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Node { name, cause } => write!(f, "cannot create iceoryx2 node '{name}': {cause}"),
+            Self::Name { service } => write!(f, "'{service}' is not a valid service name"),
+            Self::PublishSubscribe { service, cause } => write!(f, "cannot open service '{service}': {cause:?}"),
+            Self::Event { service, cause } => write!(f, "cannot open event service '{service}': {cause:?}"),
+            Self::RequestResponse { service, cause } => write!(f, "cannot open service '{service}': {cause:?}"),
+            Self::ForeignService { service, setting, required, found } => write!(
+                f,
+                "service '{service}' was created by another process with {setting} = {found} \
+                 (terraspec requires {required}); refusing to use it"
+            ),
+            Self::SlotTaken { service, port } => write!(
+                f,
+                "service '{service}': its only {port} slot is held by another process \
+                 (another terraspecd on this prefix, or a squatter)"
+            ),
+            Self::Port { service, cause } => write!(f, "cannot open a port of service '{service}': {cause}"),
+        }
     }
 }
 
 impl std::error::Error for OpenError {}
 
 impl OpenError {
-    /// The error of opening `service` or one of its ports, with iceoryx2's cause.
+    /// The error of opening a port of `service`, with iceoryx2's cause.
     pub fn new(service: &str, cause: impl Debug) -> OpenError {
-        OpenError { service: service.into(), cause: format!("{cause:?}") }
+        OpenError::Port { service: service.into(), cause: format!("{cause:?}") }
+    }
+
+    /// A publisher of a single-publisher service could not be created.
+    pub fn publisher(service: &str, cause: PublisherCreateError) -> OpenError {
+        match cause {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                OpenError::SlotTaken { service: service.into(), port: "publisher" }
+            }
+            other => OpenError::new(service, other),
+        }
+    }
+
+    /// A server of a single-server service could not be created.
+    pub fn server(service: &str, cause: ServerCreateError) -> OpenError {
+        match cause {
+            ServerCreateError::ExceedsMaxSupportedServers => {
+                OpenError::SlotTaken { service: service.into(), port: "server" }
+            }
+            other => OpenError::new(service, other),
+        }
+    }
+
+    /// True when the service exists but speaks another contract (types or settings), as a
+    /// daemon of another version would.
+    pub fn is_incompatible(&self) -> bool {
+        match self {
+            Self::PublishSubscribe {
+                cause: PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(e), ..
+            } => {
+                matches!(
+                    e,
+                    PublishSubscribeOpenError::IncompatibleTypes
+                        | PublishSubscribeOpenError::IncompatibleMessagingPattern
+                        | PublishSubscribeOpenError::IncompatibleAttributes
+                        | PublishSubscribeOpenError::IncompatibleOverflowBehavior
+                )
+            }
+            Self::RequestResponse { cause: RequestResponseOpenOrCreateError::RequestResponseOpenError(e), .. } => {
+                matches!(
+                    e,
+                    RequestResponseOpenError::IncompatibleRequestOrResponseType
+                        | RequestResponseOpenError::IncompatibleMessagingPattern
+                        | RequestResponseOpenError::IncompatibleAttributes
+                )
+            }
+            Self::Event { cause: EventOpenOrCreateError::EventOpenError(e), .. } => {
+                matches!(e, EventOpenError::IncompatibleMessagingPattern | EventOpenError::IncompatibleAttributes)
+            }
+            Self::ForeignService { .. } => true,
+            _ => false,
+        }
+    }
+}
+
+/// An iceoryx2 open-or-create error that may clear by itself: a dead process's service is
+/// being torn down, or another process is creating it right now.
+trait Transient {
+    fn is_transient(&self) -> bool;
+    fn into_open_error(self, service: &str) -> OpenError;
+}
+
+impl Transient for PublishSubscribeOpenOrCreateError {
+    fn is_transient(&self) -> bool {
+        match self {
+            Self::SystemInFlux => true,
+            Self::PublishSubscribeOpenError(e) => matches!(
+                e,
+                PublishSubscribeOpenError::ServiceInCorruptedState
+                    | PublishSubscribeOpenError::IsMarkedForDestruction
+                    | PublishSubscribeOpenError::InternalFailure
+                    | PublishSubscribeOpenError::HangsInCreation
+            ),
+            Self::PublishSubscribeCreateError(e) => matches!(
+                e,
+                PublishSubscribeCreateError::ServiceInCorruptedState
+                    | PublishSubscribeCreateError::IsBeingCreatedByAnotherInstance
+                    | PublishSubscribeCreateError::InternalFailure
+                    | PublishSubscribeCreateError::AlreadyExists
+            ),
+        }
+    }
+
+    fn into_open_error(self, service: &str) -> OpenError {
+        OpenError::PublishSubscribe { service: service.into(), cause: self }
+    }
+}
+
+impl Transient for EventOpenOrCreateError {
+    fn is_transient(&self) -> bool {
+        match self {
+            Self::SystemInFlux => true,
+            Self::EventOpenError(e) => matches!(
+                e,
+                EventOpenError::ServiceInCorruptedState
+                    | EventOpenError::IsMarkedForDestruction
+                    | EventOpenError::InternalFailure
+                    | EventOpenError::HangsInCreation
+            ),
+            Self::EventCreateError(e) => matches!(
+                e,
+                EventCreateError::ServiceInCorruptedState
+                    | EventCreateError::IsBeingCreatedByAnotherInstance
+                    | EventCreateError::InternalFailure
+                    | EventCreateError::AlreadyExists
+            ),
+        }
+    }
+
+    fn into_open_error(self, service: &str) -> OpenError {
+        OpenError::Event { service: service.into(), cause: self }
+    }
+}
+
+impl Transient for RequestResponseOpenOrCreateError {
+    fn is_transient(&self) -> bool {
+        match self {
+            Self::SystemInFlux => true,
+            Self::RequestResponseOpenError(e) => matches!(
+                e,
+                RequestResponseOpenError::ServiceInCorruptedState
+                    | RequestResponseOpenError::IsMarkedForDestruction
+                    | RequestResponseOpenError::InternalFailure
+                    | RequestResponseOpenError::HangsInCreation
+            ),
+            Self::RequestResponseCreateError(e) => matches!(
+                e,
+                RequestResponseCreateError::ServiceInCorruptedState
+                    | RequestResponseCreateError::IsBeingCreatedByAnotherInstance
+                    | RequestResponseCreateError::InternalFailure
+                    | RequestResponseCreateError::AlreadyExists
+            ),
+        }
+    }
+
+    fn into_open_error(self, service: &str) -> OpenError {
+        OpenError::RequestResponse { service: service.into(), cause: self }
     }
 }
 
 /// Creates a node named `name` that leaves signal handling to the application. iceoryx2's
-/// own logging is limited to errors unless `IOX2_LOG_LEVEL` says otherwise.
+/// own logging is limited to errors unless `IOX2_LOG_LEVEL` says otherwise; its root folder
+/// comes from [`IPC_ROOT_ENV`] when set.
 pub fn create_node(name: &str) -> Result<IpcNode, OpenError> {
     set_log_level_from_env_or(LogLevel::Error);
-    let node_name = NodeName::new(name).map_err(|e| OpenError::new(name, e))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .map_err(|e| OpenError::new(name, e))
+    let node_error = |cause: String| OpenError::Node { name: name.into(), cause };
+    let node_name = NodeName::new(name).map_err(|e| node_error(format!("{e:?}")))?;
+    let mut builder = NodeBuilder::new().name(&node_name).signal_handling_mode(SignalHandlingMode::Disabled);
+    if let Some(root) = std::env::var_os(IPC_ROOT_ENV).filter(|r| !r.is_empty()) {
+        let root = root.to_string_lossy();
+        let dir = if root.ends_with('/') { root.to_string() } else { format!("{root}/") };
+        let path = iceoryx2::prelude::Path::new(dir.as_bytes())
+            .map_err(|e| node_error(format!("{IPC_ROOT_ENV}={dir} is not a usable path: {e:?}")))?;
+        let mut config = iceoryx2::config::Config::global_config().clone();
+        config.global.set_root_path(&path);
+        builder = builder.config(&config);
+    }
+    builder.create::<Ipc>().map_err(|e| node_error(format!("{e:?}")))
 }
 
 /// Runs `open` until it succeeds or fails with an error that is not transient.
-fn with_retry<T, E: Debug>(
+fn with_retry<T, E: Transient>(
     node: &IpcNode,
     service: &str,
     mut open: impl FnMut() -> Result<T, E>,
@@ -114,18 +354,18 @@ fn with_retry<T, E: Debug>(
         match open() {
             Ok(v) => return Ok(v),
             Err(e) => {
-                let cause = format!("{e:?}");
-                // iceoryx2 names these states in each pattern's own error enum; they all mean
-                // "a dead process's service is being torn down, try again".
-                let transient =
-                    ["ServiceInCorruptedState", "IsMarkedForDestruction", "SystemInFlux", "InternalFailure"]
-                        .iter()
-                        .any(|s| cause.contains(s));
                 attempt += 1;
-                if !transient || attempt >= OPEN_ATTEMPTS {
-                    return Err(OpenError { service: service.into(), cause });
+                if !e.is_transient() || attempt >= OPEN_ATTEMPTS {
+                    return Err(e.into_open_error(service));
                 }
-                let _ = node.try_cleanup_dead_nodes();
+                let cleanup = node.try_cleanup_dead_nodes();
+                if cleanup.failed_cleanups > 0 {
+                    tracing::debug!(
+                        service,
+                        failed = cleanup.failed_cleanups,
+                        "dead-node cleanup failed while opening"
+                    );
+                }
                 sleep(OPEN_RETRY_PAUSE);
             }
         }
@@ -133,149 +373,201 @@ fn with_retry<T, E: Debug>(
 }
 
 fn service_name(name: &str) -> Result<ServiceName, OpenError> {
-    ServiceName::new(name).map_err(|e| OpenError::new(name, e))
+    ServiceName::new(name).map_err(|_| OpenError::Name { service: name.into() })
 }
 
-/// Opens (or creates) a camera's frames service: newest frame wins, small buffers.
-pub fn frames(node: &IpcNode, name: &str) -> Result<FrameService, OpenError> {
-    let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn)
-            .publish_subscribe::<[u8]>()
-            .user_header::<FrameHeader>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(2)
-            .subscriber_max_borrowed_samples(2)
-            .history_size(0)
-            .max_publishers(MAX_FRAME_PUBLISHERS)
-            .max_subscribers(MAX_FRAME_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-    })
+/// The quality-of-service settings of one publish-subscribe service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PubSubSpec {
+    /// A full subscriber buffer replaces its oldest sample instead of blocking.
+    pub safe_overflow: bool,
+    /// Samples a subscriber buffers.
+    pub buffer: usize,
+    /// Samples a subscriber may hold at once.
+    pub borrowed: usize,
+    /// Samples a late joiner receives.
+    pub history: usize,
+    /// Publisher slots.
+    pub publishers: usize,
+    /// Subscriber slots.
+    pub subscribers: usize,
 }
 
-/// Opens (or creates) the base-pose service; a buffer of poses for interpolation.
-pub fn poses(node: &IpcNode, name: &str) -> Result<PoseService, OpenError> {
-    let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn)
-            .publish_subscribe::<PoseStamped>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(256)
-            .history_size(16)
-            .max_publishers(2)
-            .max_subscribers(4)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-    })
+/// Frames: newest frame wins, small buffers.
+pub const FRAMES: PubSubSpec = PubSubSpec {
+    safe_overflow: true,
+    buffer: 2,
+    borrowed: 2,
+    history: 0,
+    publishers: MAX_FRAME_PUBLISHERS,
+    subscribers: MAX_FRAME_SUBSCRIBERS,
+};
+/// Base poses: a buffer of poses for interpolation.
+pub const POSES: PubSubSpec =
+    PubSubSpec { safe_overflow: true, buffer: 256, borrowed: 2, history: 16, publishers: 2, subscribers: 4 };
+/// Map snapshots: late joiners get the latest map; one publisher, the daemon.
+pub const MAP: PubSubSpec = PubSubSpec {
+    safe_overflow: true,
+    buffer: 1,
+    borrowed: 2,
+    history: 1,
+    publishers: 1,
+    subscribers: MAX_MAP_SUBSCRIBERS,
+};
+/// Per-cell spectra.
+pub const SPECTRA: PubSubSpec = PubSubSpec { borrowed: 1, ..MAP };
+/// Per-cycle updates: a reader that falls behind loses the oldest and resynchronises.
+pub const UPDATES: PubSubSpec = PubSubSpec { buffer: 8, history: 0, ..MAP };
+/// Stats reports.
+pub const STATS: PubSubSpec = PubSubSpec { buffer: 4, borrowed: 2, ..MAP };
+/// Ground truth of a synthetic world.
+pub const TRUTH: PubSubSpec = PubSubSpec { buffer: 1, borrowed: 2, ..MAP };
+
+fn configure<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    builder: PubSubBuilder<P, H, Ipc>,
+    spec: &PubSubSpec,
+) -> PubSubBuilder<P, H, Ipc> {
+    builder
+        .enable_safe_overflow(spec.safe_overflow)
+        .subscriber_max_buffer_size(spec.buffer)
+        .subscriber_max_borrowed_samples(spec.borrowed)
+        .history_size(spec.history)
+        .max_publishers(spec.publishers)
+        .max_subscribers(spec.subscribers)
+        .max_nodes(MAX_NODES)
 }
 
-/// Opens (or creates) the map snapshot service; late joiners get the latest map.
-pub fn map(node: &IpcNode, name: &str) -> Result<MapService, OpenError> {
-    let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn)
-            .publish_subscribe::<[crate::map::Cell]>()
-            .user_header::<MapHeader>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(1)
-            .subscriber_max_borrowed_samples(2)
-            .history_size(1)
-            .max_publishers(1)
-            .max_subscribers(MAX_MAP_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-    })
+/// The first setting of `found` that differs from `required`, as (name, required, found).
+fn first_difference(pairs: &[(&'static str, usize, usize)]) -> Option<(&'static str, String, String)> {
+    pairs.iter().find(|(_, r, f)| r != f).map(|(name, r, f)| (*name, r.to_string(), f.to_string()))
 }
 
-/// Opens (or creates) the per-cell spectra service.
-pub fn spectra(node: &IpcNode, name: &str) -> Result<SpectraService, OpenError> {
-    let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn)
-            .publish_subscribe::<[f32]>()
-            .user_header::<SpectraHeader>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(1)
-            .subscriber_max_borrowed_samples(1)
-            .history_size(1)
-            .max_publishers(1)
-            .max_subscribers(MAX_MAP_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-    })
+fn check_pubsub(
+    service: &str,
+    found: &static_config::publish_subscribe::StaticConfig,
+    spec: &PubSubSpec,
+) -> Result<(), OpenError> {
+    let diff = first_difference(&[
+        ("safe_overflow", usize::from(spec.safe_overflow), usize::from(found.has_safe_overflow())),
+        ("subscriber_max_buffer_size", spec.buffer, found.subscriber_max_buffer_size()),
+        ("subscriber_max_borrowed_samples", spec.borrowed, found.subscriber_max_borrowed_samples()),
+        ("history_size", spec.history, found.history_size()),
+        ("max_publishers", spec.publishers, found.max_publishers()),
+        ("max_subscribers", spec.subscribers, found.max_subscribers()),
+        ("max_nodes", MAX_NODES, found.max_nodes()),
+    ]);
+    match diff {
+        None => Ok(()),
+        Some((setting, required, found)) => {
+            Err(OpenError::ForeignService { service: service.into(), setting, required, found })
+        }
+    }
 }
 
-/// Opens (or creates) the per-cycle updates service; a reader that falls behind loses the
-/// oldest updates and must resynchronise from the snapshot.
-pub fn updates(node: &IpcNode, name: &str) -> Result<UpdatesService, OpenError> {
-    let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn)
-            .publish_subscribe::<[CellUpdate]>()
-            .user_header::<MapHeader>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(8)
-            .subscriber_max_borrowed_samples(2)
-            .history_size(0)
-            .max_publishers(1)
-            .max_subscribers(MAX_MAP_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-    })
+macro_rules! pubsub_opener {
+    ($(#[$doc:meta])* $fn:ident, $factory:ty, $spec:expr, $payload:ty $(, $header:ty)?) => {
+        $(#[$doc])*
+        pub fn $fn(node: &IpcNode, name: &str) -> Result<$factory, OpenError> {
+            let sn = service_name(name)?;
+            let factory = with_retry(node, name, || {
+                configure(node.service_builder(&sn).publish_subscribe::<$payload>()$(.user_header::<$header>())?, &$spec)
+                    .open_or_create()
+            })?;
+            check_pubsub(name, factory.static_config(), &$spec)?;
+            Ok(factory)
+        }
+    };
 }
 
-/// Opens (or creates) the stats service.
-pub fn stats(node: &IpcNode, name: &str) -> Result<StatsService, OpenError> {
-    let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn)
-            .publish_subscribe::<StatsSample>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(4)
-            .history_size(1)
-            .max_publishers(1)
-            .max_subscribers(MAX_MAP_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-    })
-}
+pubsub_opener!(
+    /// Opens (or creates) a camera's frames service ([`FRAMES`]).
+    frames, FrameService, FRAMES, [u8], FrameHeader
+);
+pubsub_opener!(
+    /// Opens (or creates) the base-pose service ([`POSES`]).
+    poses, PoseService, POSES, PoseStamped
+);
+pubsub_opener!(
+    /// Opens (or creates) the map snapshot service ([`MAP`]).
+    map, MapService, MAP, [crate::map::Cell], MapHeader
+);
+pubsub_opener!(
+    /// Opens (or creates) the per-cell spectra service ([`SPECTRA`]).
+    spectra, SpectraService, SPECTRA, [f32], SpectraHeader
+);
+pubsub_opener!(
+    /// Opens (or creates) the per-cycle updates service ([`UPDATES`]).
+    updates, UpdatesService, UPDATES, [CellUpdate], MapHeader
+);
+pubsub_opener!(
+    /// Opens (or creates) the stats service ([`STATS`]).
+    stats, StatsService, STATS, StatsSample
+);
+pubsub_opener!(
+    /// Opens (or creates) the ground-truth service ([`TRUTH`]).
+    truth, TruthService, TRUTH, [TruthCell], TruthHeader
+);
 
-/// Opens (or creates) the ground-truth service.
-pub fn truth(node: &IpcNode, name: &str) -> Result<TruthService, OpenError> {
-    let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn)
-            .publish_subscribe::<[TruthCell]>()
-            .user_header::<TruthHeader>()
-            .enable_safe_overflow(true)
-            .subscriber_max_buffer_size(1)
-            .history_size(1)
-            .max_publishers(1)
-            .max_subscribers(MAX_MAP_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-    })
-}
+/// Query service limits: one server (the daemon), many clients.
+const QUERY_SERVERS: usize = 1;
+/// Query clients side by side (CLI calls, planners).
+const QUERY_CLIENTS: usize = 16;
+/// Requests one client may have in flight.
+const QUERY_ACTIVE_PER_CLIENT: usize = 4;
 
 /// Opens (or creates) the query service.
 pub fn query(node: &IpcNode, name: &str) -> Result<QueryService, OpenError> {
     let sn = service_name(name)?;
-    with_retry(node, name, || {
+    let factory = with_retry(node, name, || {
         node.service_builder(&sn)
             .request_response::<QueryRequest, QueryResponse>()
-            .max_servers(1)
-            .max_clients(16)
-            .max_active_requests_per_client(4)
+            .max_servers(QUERY_SERVERS)
+            .max_clients(QUERY_CLIENTS)
+            .max_active_requests_per_client(QUERY_ACTIVE_PER_CLIENT)
             .max_nodes(MAX_NODES)
             .open_or_create()
-    })
+    })?;
+    let found = factory.static_config();
+    let diff = first_difference(&[
+        ("max_servers", QUERY_SERVERS, found.max_servers()),
+        ("max_clients", QUERY_CLIENTS, found.max_clients()),
+        ("max_active_requests_per_client", QUERY_ACTIVE_PER_CLIENT, found.max_active_requests_per_client()),
+        ("max_nodes", MAX_NODES, found.max_nodes()),
+    ]);
+    match diff {
+        None => Ok(factory),
+        Some((setting, required, found)) => {
+            Err(OpenError::ForeignService { service: name.into(), setting, required, found })
+        }
+    }
 }
+
+/// Notifier slots of an event service.
+const EVENT_NOTIFIERS: usize = 4;
+/// Listener slots of an event service.
+const EVENT_LISTENERS: usize = 16;
 
 /// Opens (or creates) the event service paired with pub/sub service `name`.
 pub fn events(node: &IpcNode, name: &str) -> Result<EventService, OpenError> {
     let sn = service_name(name)?;
-    with_retry(node, name, || {
-        node.service_builder(&sn).event().max_notifiers(4).max_listeners(16).max_nodes(MAX_NODES).open_or_create()
-    })
+    let factory = with_retry(node, name, || {
+        node.service_builder(&sn)
+            .event()
+            .max_notifiers(EVENT_NOTIFIERS)
+            .max_listeners(EVENT_LISTENERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+    })?;
+    let found = factory.static_config();
+    let diff = first_difference(&[
+        ("max_notifiers", EVENT_NOTIFIERS, found.max_notifiers()),
+        ("max_listeners", EVENT_LISTENERS, found.max_listeners()),
+        ("max_nodes", MAX_NODES, found.max_nodes()),
+    ]);
+    match diff {
+        None => Ok(factory),
+        Some((setting, required, found)) => {
+            Err(OpenError::ForeignService { service: name.into(), setting, required, found })
+        }
+    }
 }

@@ -4,7 +4,7 @@
 use proptest::prelude::*;
 use terraspec_ipc::frame::{FrameHeader, FrameLimits, PixelFormat, Pose};
 
-const LIMITS: FrameLimits = FrameLimits { max_dimension: 8192, max_bytes: 64 << 20 };
+const LIMITS: FrameLimits = FrameLimits { max_dimension: 8192, max_bytes: 64 << 20, max_pose_abs_m: 1e6 };
 
 fn any_pose() -> impl Strategy<Value = Pose> {
     let f = prop_oneof![any::<f64>(), -10.0..10.0f64, Just(f64::NAN), Just(f64::INFINITY)];

@@ -102,16 +102,29 @@ fn all_facts() -> Vec<Fact> {
             version,
             reserved,
             uptime_ns,
+            epoch,
             frames_received,
             frames_processed,
             frames_dropped,
             frames_overwritten,
             rejected,
+            poses_received,
+            pose_rejected,
+            contacts_received,
+            contact_rejected,
+            intake_resets,
+            receive_errors,
+            receive_capped,
+            queries_served,
+            queries_bad,
+            publish_failures,
             cells_updated,
             inference_batches,
             inference_patches,
             map_sequence,
             shifts_detected,
+            inference_provider,
+            inference_precision,
             cells_observed,
             cells_total,
             age_p50_ms,
@@ -175,4 +188,25 @@ fn c_header_matches_rust_layout() {
         .map(|(fact, c)| format!("{}: C {} vs Rust {}", fact.c_expr, c, fact.rust))
         .collect();
     assert!(mismatches.is_empty(), "terraspec.h disagrees with Rust:\n{}", mismatches.join("\n"));
+}
+
+/// The pin a header line carries for one fact.
+fn static_assert_line(fact: &Fact) -> String {
+    format!("TERRASPEC_STATIC_ASSERT({} == {}, \"{}\");", fact.c_expr, fact.rust, fact.c_expr)
+}
+
+#[test]
+fn c_header_pins_every_size_and_offset_at_compile_time() {
+    let header = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/include/terraspec.h")).expect("header");
+    let missing: Vec<String> = all_facts()
+        .iter()
+        .filter(|f| !f.c_expr.starts_with("_Alignof"))
+        .map(static_assert_line)
+        .filter(|line| !header.contains(line.as_str()))
+        .collect();
+    assert!(
+        missing.is_empty(),
+        "terraspec.h lacks these compile-time pins (paste them into its layout section):\n{}",
+        missing.join("\n")
+    );
 }

@@ -15,6 +15,11 @@ pub mod ports;
 /// Longest any test waits for one condition before failing.
 pub const WATCHDOG: Duration = Duration::from_secs(60);
 
+/// The host's wall clock (ns since the Unix epoch), the clock test frames are stamped with.
+pub fn wall_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock after 1970").as_nanos() as u64
+}
+
 /// A service prefix no other test or run uses.
 pub fn unique_prefix(test: &str) -> String {
     static COUNTER: AtomicU32 = AtomicU32::new(0);

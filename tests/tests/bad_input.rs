@@ -5,18 +5,15 @@
 use std::time::{Duration, Instant};
 
 use terraspec_ipc::frame::{FrameHeader, FrameRejection, PixelFormat, Pose};
+use terraspec_ipc::stats::MAX_FRAME_REJECTIONS;
 use terraspec_tests::ports::{TestCamera, TestPlanner, HEIGHT, WIDTH};
-use terraspec_tests::{rss_kb, test_model, unique_prefix, wait_for, DaemonProcess, WATCHDOG};
+use terraspec_tests::{rss_kb, test_model, unique_prefix, wait_for, wall_ns, DaemonProcess, WATCHDOG};
 
 /// Payload bytes of one tight RGB8 test frame.
 const FULL: usize = (WIDTH * HEIGHT * 3) as usize;
 
 /// A header change that must be rejected for `reason`, and the payload length to send.
 type Lie = (FrameRejection, Box<dyn Fn(&mut FrameHeader) -> usize>);
-
-fn wall_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
-}
 
 fn start(dir: &std::path::Path, prefix: &str) -> DaemonProcess {
     let model = test_model();
@@ -95,7 +92,7 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
             }),
         ),
     ];
-    let mut expected = [0u64; FrameRejection::COUNT];
+    let mut expected = [0u64; MAX_FRAME_REJECTIONS];
     for _ in 0..3 {
         for (reason, lie) in &lies {
             let stamp = wall_ns();
@@ -108,8 +105,9 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
             std::thread::sleep(Duration::from_millis(30));
         }
     }
-    // A frame long after the last pose has no pose to interpolate.
-    let mut header = cam.header(wall_ns() + 10_000_000_000);
+    // A frame further past the last pose than the gap limit (but within the stamp lead
+    // over the clock) has no pose to interpolate.
+    let mut header = cam.header(wall_ns() + 900_000_000);
     header.camera_pose_valid = 0;
     cam.send(header, FULL);
     expected[FrameRejection::NoPose as usize] += 1;

@@ -7,11 +7,7 @@ use std::time::Duration;
 use terraspec_ipc::frame::Pose;
 use terraspec_ipc::query::{QueryRequest, QueryStatus};
 use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
-use terraspec_tests::{test_model, unique_prefix, wait_for, DaemonProcess, WATCHDOG};
-
-fn wall_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
-}
+use terraspec_tests::{test_model, unique_prefix, wait_for, wall_ns, DaemonProcess, WATCHDOG};
 
 fn observed(map: &MapCopy) -> usize {
     map.cells.iter().filter(|c| c.is_observed()).count()

@@ -13,15 +13,11 @@ use terraspec_ipc::map::Cell;
 use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
 use terraspec_tests::{
     capi_library, nearest_observed, python, repo_root, require_tool, run_bounded, settled_map, target_dir, test_model,
-    unique_prefix, wait_for, DaemonProcess, RunOutput, WATCHDOG,
+    unique_prefix, wait_for, wall_ns, DaemonProcess, RunOutput, WATCHDOG,
 };
 
 /// Longest one example run may take (its own wait is bounded by its timeout argument).
 const RUN_LIMIT: Duration = Duration::from_secs(30);
-
-fn wall_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64
-}
 
 /// `key=value` pairs of a line (values end at the next space).
 fn fields(line: &str) -> HashMap<String, String> {

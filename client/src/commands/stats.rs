@@ -7,8 +7,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use serde_json::{json, Map, Value};
-use terraspec_ipc::frame::FrameRejection;
-use terraspec_ipc::stats::{Stage, StatsSample};
+use terraspec_ipc::frame::{FrameRejection, PoseRejection};
+use terraspec_ipc::stats::{InferencePrecision, InferenceProvider, Stage, StatsSample};
 
 use crate::cli::{GlobalArgs, StatsArgs};
 use crate::connect::{Connection, DaemonError, TRUTH_GRACE};
@@ -74,7 +74,7 @@ fn print(sample: &StatsSample, score: Option<Score>, as_json: bool) {
 /// and the score keys (null without truth).
 pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> {
     let mut m = Map::new();
-    let counters: [(&str, Value); 14] = [
+    let counters: [(&str, Value); 25] = [
         ("uptime_s", json!(s.uptime_ns as f64 * 1e-9)),
         ("frames_received", json!(s.frames_received)),
         ("frames_processed", json!(s.frames_processed)),
@@ -89,10 +89,24 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> 
         ("cells_total", json!(s.cells_total)),
         ("age_p50_ms", json!(s.age_p50_ms)),
         ("age_p99_ms", json!(s.age_p99_ms)),
+        ("frames_overwritten", json!(s.frames_overwritten)),
+        ("poses_received", json!(s.poses_received)),
+        ("intake_resets", json!(s.intake_resets)),
+        ("receive_errors", json!(s.receive_errors)),
+        ("receive_capped", json!(s.receive_capped)),
+        ("queries_served", json!(s.queries_served)),
+        ("queries_bad", json!(s.queries_bad)),
+        ("publish_failures", json!(s.publish_failures)),
+        ("inference_provider", json!(InferenceProvider::from_wire(s.inference_provider).name())),
+        ("inference_precision", json!(InferencePrecision::from_wire(s.inference_precision).name())),
+        ("epoch", json!(s.epoch)),
     ];
     m.extend(counters.into_iter().map(|(k, v)| (k.to_string(), v)));
     for reason in FrameRejection::ALL {
         m.insert(format!("rejected_{}", reason.name()), json!(s.rejected[reason as usize]));
+    }
+    for reason in PoseRejection::ALL {
+        m.insert(format!("pose_rejected_{}", reason.name()), json!(s.pose_rejected[reason as usize]));
     }
     for stage in Stage::ALL {
         let l = &s.stages[stage as usize];
@@ -115,6 +129,11 @@ pub fn table(s: &StatsSample, score: Option<Score>) -> String {
         .filter(|r| s.rejected[**r as usize] > 0)
         .map(|r| format!("{} {}", r.name(), s.rejected[*r as usize]))
         .collect();
+    let poses_rejected: Vec<String> = PoseRejection::ALL
+        .iter()
+        .filter(|r| s.pose_rejected[**r as usize] > 0)
+        .map(|r| format!("{} {}", r.name(), s.pose_rejected[*r as usize]))
+        .collect();
     let mut out = format!("uptime        {:.1} s, map #{}\n", s.uptime_ns as f64 * 1e-9, s.map_sequence);
     out += &format!(
         "frames        {} received, {} processed, {} dropped, {} rejected{}\n",
@@ -124,11 +143,28 @@ pub fn table(s: &StatsSample, score: Option<Score>) -> String {
         s.rejected_total(),
         if rejected.is_empty() { String::new() } else { format!(" ({})", rejected.join(", ")) }
     );
+    out += &format!(
+        "poses         {} received, {} rejected{}; {} intake resets\n",
+        s.poses_received,
+        s.pose_rejected.iter().sum::<u64>(),
+        if poses_rejected.is_empty() { String::new() } else { format!(" ({})", poses_rejected.join(", ")) },
+        s.intake_resets
+    );
+    if s.receive_errors + s.publish_failures + s.queries_bad > 0 {
+        out += &format!(
+            "errors        {} receive, {} publish, {} bad queries\n",
+            s.receive_errors, s.publish_failures, s.queries_bad
+        );
+    }
     out += &format!("cells         {} / {} observed, {} updates\n", s.cells_observed, s.cells_total, s.cells_updated);
     out += &format!("age           p50 {:.0} ms, p99 {:.0} ms\n", s.age_p50_ms, s.age_p99_ms);
     out += &format!(
-        "inference     {} batches, {} patches, {} shifts detected\n",
-        s.inference_batches, s.inference_patches, s.shifts_detected
+        "inference     {} batches, {} patches, {} shifts detected ({} {})\n",
+        s.inference_batches,
+        s.inference_patches,
+        s.shifts_detected,
+        InferenceProvider::from_wire(s.inference_provider).name(),
+        InferencePrecision::from_wire(s.inference_precision).name()
     );
     out += &format!("{:<13} {:>10} {:>10} {:>10} {:>8}\n", "stage (ms)", "p50", "p99", "max", "samples");
     for stage in Stage::ALL {
@@ -178,7 +214,8 @@ mod tests {
         assert_eq!(record["end_to_end_samples"], 0);
         assert_eq!(record["class_accuracy"], 0.75);
         assert_eq!(record["cells_scored"], 4);
-        assert_eq!(record.len(), 14 + FrameRejection::COUNT + 4 * Stage::COUNT + 3);
+        assert_eq!(record["inference_provider"], "unknown");
+        assert_eq!(record.len(), 25 + FrameRejection::COUNT + PoseRejection::COUNT + 4 * Stage::COUNT + 3);
     }
 
     #[test]

@@ -47,7 +47,7 @@ impl Renderer {
                 .intersect(cam_in_map.t, dir)
                 .and_then(|p| world.surface_at(p[0], p[1]).map(|s| (p, s)))
                 .map_or(SKY, |(p, (class, cond))| {
-                    let tile = tiles.tile(class, cond);
+                    let tile = tiles.tile_at(class, cond, p[0], p[1]);
                     let (u, v) = ((p[0] * scale).rem_euclid(1.0), 1.0 - (p[1] * scale).rem_euclid(1.0));
                     let (col, row) = (
                         ((u * tile.px as f64) as usize).min(tile.px - 1),

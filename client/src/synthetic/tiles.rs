@@ -1,5 +1,9 @@
-//! The ground tiles of `assets/`: one RGB texture per (class, condition), with the true
-//! spectrum and friction each one was rendered from (`assets/manifest.json`).
+//! The ground tiles of `assets/`: RGB textures per (class, condition, variant), with the
+//! true friction each one was rendered from (`assets/manifest.json`).
+//!
+//! Manifest version 1 has one tile per (class, condition); version 2 has `variants` of
+//! each (field `variant` per tile, 0..V-1), and the world picks one per square metre, so a
+//! class does not look the same everywhere.
 
 use std::path::{Path, PathBuf};
 
@@ -10,6 +14,8 @@ use serde::Deserialize;
 struct ManifestTile {
     class: String,
     condition: String,
+    #[serde(default)]
+    variant: usize,
     file: String,
     friction: f32,
 }
@@ -18,8 +24,14 @@ struct ManifestTile {
 struct Manifest {
     version: u32,
     tile_size_m: f64,
+    #[serde(default = "one")]
+    variants: usize,
     classes: Vec<String>,
     tiles: Vec<ManifestTile>,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// One decoded tile.
@@ -40,7 +52,8 @@ pub struct TileSet {
     pub classes: Vec<String>,
     /// Ground covered by one tile (m).
     pub tile_size_m: f64,
-    tiles: Vec<[Tile; 3]>,
+    /// `[class][condition][variant]`.
+    tiles: Vec<[Vec<Tile>; 3]>,
 }
 
 impl TileSet {
@@ -50,27 +63,41 @@ impl TileSet {
         let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
         let manifest: Manifest =
             serde_json::from_str(&text).with_context(|| format!("{} is not a tile manifest", path.display()))?;
-        if manifest.version != 1 {
-            bail!("{}: manifest version {} (this terraspec reads 1)", path.display(), manifest.version);
+        if !(1..=2).contains(&manifest.version) {
+            bail!("{}: manifest version {} (this terraspec reads 1 and 2)", path.display(), manifest.version);
+        }
+        if manifest.variants == 0 || (manifest.version == 1 && manifest.variants != 1) {
+            bail!("{}: {} variants per tile", path.display(), manifest.variants);
         }
         let mut tiles = Vec::with_capacity(manifest.classes.len());
         for class in &manifest.classes {
-            let load = |condition: &str| -> anyhow::Result<Tile> {
-                let entry = manifest
-                    .tiles
-                    .iter()
-                    .find(|t| &t.class == class && t.condition == condition)
-                    .with_context(|| format!("{}: no {condition} tile for class {class}", path.display()))?;
-                decode(&dir.join(&entry.file), entry.friction)
+            let load = |condition: &str| -> anyhow::Result<Vec<Tile>> {
+                (0..manifest.variants)
+                    .map(|variant| {
+                        let entry = manifest
+                            .tiles
+                            .iter()
+                            .find(|t| &t.class == class && t.condition == condition && t.variant == variant)
+                            .with_context(|| {
+                                format!("{}: no {condition} tile {variant} for class {class}", path.display())
+                            })?;
+                        decode(&dir.join(&entry.file), entry.friction)
+                    })
+                    .collect()
             };
             tiles.push([load("dry")?, load("wet")?, load("icy")?]);
         }
         Ok(TileSet { classes: manifest.classes, tile_size_m: manifest.tile_size_m, tiles })
     }
 
-    /// The tile of class `class` in condition `condition` (a [`terraspec_ipc::truth::condition`] value).
-    pub fn tile(&self, class: usize, condition: usize) -> &Tile {
-        &self.tiles[class][condition]
+    /// The tile of class `class` in condition `condition` (a [`terraspec_ipc::truth::condition`]
+    /// value) laid at map-frame point (x, y): each tile-sized square of ground takes one
+    /// variant, chosen by a hash of the square so neighbours differ.
+    pub fn tile_at(&self, class: usize, condition: usize, x: f64, y: f64) -> &Tile {
+        let variants = &self.tiles[class][condition];
+        let (i, j) = ((x / self.tile_size_m).floor() as i64, (y / self.tile_size_m).floor() as i64);
+        let h = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+        &variants[((h ^ (h >> 29)) % variants.len() as u64) as usize]
     }
 
     /// Number of classes.

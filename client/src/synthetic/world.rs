@@ -132,7 +132,7 @@ impl World {
                 class_id: class_ids[class],
                 condition: cond as u8,
                 reserved: [0; 2],
-                friction: tiles.tile(class, cond).friction,
+                friction: tiles.tile_at(class, cond, x, y).friction,
             };
         }
     }

@@ -9,6 +9,9 @@ pub mod raw;
 use std::path::{Path, PathBuf};
 
 use raw::RawConfig;
+use terraspec_ipc::frame::FrameLimits;
+
+use crate::intake::IntakeLimits;
 
 /// The documented default config file, shipped as `config/terraspecd.toml`.
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../../config/terraspecd.toml");
@@ -70,6 +73,26 @@ impl Config {
         match &self.base_dir {
             Some(dir) if p.is_relative() && dir.join(&p).exists() => dir.join(p),
             _ => p,
+        }
+    }
+
+    /// The `[intake]` limits in the units intake works in.
+    pub fn intake_limits(&self) -> IntakeLimits {
+        let i = &self.raw.intake;
+        let ms = |v: u64| v.saturating_mul(1_000_000);
+        IntakeLimits {
+            frame: FrameLimits {
+                max_dimension: i.max_dimension,
+                max_bytes: i.max_frame_bytes,
+                max_pose_abs_m: i.max_pose_abs_m,
+            },
+            max_stamp_lead_ns: ms(i.max_stamp_lead_ms),
+            pose_max_gap_ns: ms(i.pose_max_gap_ms),
+            pose_max_lead_ns: ms(i.pose_max_lead_ms),
+            pose_wait_ns: ms(i.pose_wait_ms),
+            reset_after_rejects: i.reset_after_rejects,
+            max_frames_per_cycle: i.max_frames_per_cycle,
+            max_poses_per_cycle: i.max_poses_per_cycle,
         }
     }
 
@@ -256,7 +279,15 @@ fn validate_map_and_intake(raw: &RawConfig) -> Result<(), ConfigError> {
     let i = &raw.intake;
     check_range("intake.max-dimension", f64::from(i.max_dimension), 16.0, 16384.0)?;
     check_range("intake.max-frame-bytes", i.max_frame_bytes as f64, 1024.0, (1u64 << 30) as f64)?;
+    check_range("intake.max-pose-abs-m", i.max_pose_abs_m, 1.0, 1e9)?;
+    check_range("intake.max-stamp-lead-ms", i.max_stamp_lead_ms as f64, 0.0, 60_000.0)?;
     check_range("intake.pose-max-gap-ms", i.pose_max_gap_ms as f64, 1.0, 60_000.0)?;
+    check_range("intake.pose-max-lead-ms", i.pose_max_lead_ms as f64, 0.0, i.pose_max_gap_ms as f64)?;
+    check_range("intake.pose-wait-ms", i.pose_wait_ms as f64, 0.0, 1000.0)?;
+    check_range("intake.reset-after-rejects", f64::from(i.reset_after_rejects), 1.0, 1e6)?;
+    check_range("intake.max-frames-per-cycle", i.max_frames_per_cycle as f64, 1.0, 4096.0)?;
+    check_range("intake.max-poses-per-cycle", i.max_poses_per_cycle as f64, 1.0, 65_536.0)?;
+    check_range("intake.max-queries-per-cycle", i.max_queries_per_cycle as f64, 1.0, 65_536.0)?;
     let p = &raw.projection;
     check_range("projection.min-pixels", p.min_pixels, 1.0, 4096.0)?;
     check_range("projection.max-incidence-deg", p.max_incidence_deg, 1.0, 89.9)?;

@@ -156,7 +156,7 @@ impl Default for RawMap {
     }
 }
 
-/// `[intake]`: frame validation limits and pose buffering.
+/// `[intake]`: every limit on what other processes send (frames, poses, queries).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
 pub struct RawIntake {
@@ -164,15 +164,44 @@ pub struct RawIntake {
     pub max_dimension: u32,
     /// Largest frame accepted (bytes).
     pub max_frame_bytes: usize,
+    /// Largest |x|, |y| or |z| of a frame's camera pose or a base pose (m).
+    pub max_pose_abs_m: f64,
+    /// Largest lead of a frame or pose stamp over the host clock (ms).
+    pub max_stamp_lead_ms: u64,
     /// Largest gap between two poses that is still interpolated (ms).
     pub pose_max_gap_ms: u64,
+    /// Longest a pose is held or extrapolated past the newest one (ms).
+    pub pose_max_lead_ms: u64,
+    /// Longest a frame waits for a bracketing pose (ms).
+    pub pose_wait_ms: u64,
+    /// Consecutive stamp-order rejections after which intake resets.
+    pub reset_after_rejects: u32,
+    /// Frames taken per cycle at most.
+    pub max_frames_per_cycle: usize,
+    /// Poses taken per cycle at most.
+    pub max_poses_per_cycle: usize,
+    /// Query requests answered per cycle at most.
+    pub max_queries_per_cycle: usize,
     /// Rejected frames are logged at most once per this period (ms).
     pub log_interval_ms: u64,
 }
 
 impl Default for RawIntake {
     fn default() -> Self {
-        RawIntake { max_dimension: 8192, max_frame_bytes: 64 << 20, pose_max_gap_ms: 500, log_interval_ms: 5000 }
+        RawIntake {
+            max_dimension: 8192,
+            max_frame_bytes: 64 << 20,
+            max_pose_abs_m: 1e6,
+            max_stamp_lead_ms: 1000,
+            pose_max_gap_ms: 500,
+            pose_max_lead_ms: 50,
+            pose_wait_ms: 50,
+            reset_after_rejects: 30,
+            max_frames_per_cycle: 16,
+            max_poses_per_cycle: 512,
+            max_queries_per_cycle: 64,
+            log_interval_ms: 5000,
+        }
     }
 }
 

@@ -5,7 +5,7 @@
 //! Every function checks its pointers and never unwinds into C.
 
 use std::ffi::{c_char, c_int, CStr};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::sample::Sample;
@@ -103,7 +103,8 @@ pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut Terra
         .map_or(std::ptr::null_mut(), |m| Box::into_raw(Box::new(m)))
 }
 
-/// Waits up to `timeout_ms` for a newer map; `TERRASPEC_OK` when one arrived.
+/// Waits up to `timeout_ms` for a newer map; `TERRASPEC_OK` when one arrived, TIMEOUT only
+/// once the whole timeout has passed.
 ///
 /// # Safety
 /// `map` comes from `terraspec_map_open` and is not closed.
@@ -111,16 +112,18 @@ pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut Terra
 pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: u32) -> c_int {
     let Some(map) = (unsafe { map.as_mut() }) else { return TERRASPEC_ERR_ARGUMENT };
     guarded(|| {
-        if map.drain()? {
-            return Ok(TERRASPEC_OK);
-        }
-        map.listener
-            .timed_wait(|_| {}, Duration::from_millis(u64::from(timeout_ms)))
-            .map_err(|_| TERRASPEC_ERR_RECEIVE)?;
-        if map.drain()? {
-            Ok(TERRASPEC_OK)
-        } else {
-            Err(TERRASPEC_ERR_TIMEOUT)
+        // An event left over from a map already drained wakes the wait early: wait again
+        // for what is left of the timeout rather than report TIMEOUT before it has passed.
+        let deadline = Instant::now() + Duration::from_millis(u64::from(timeout_ms));
+        loop {
+            if map.drain()? {
+                return Ok(TERRASPEC_OK);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(TERRASPEC_ERR_TIMEOUT);
+            }
+            map.listener.timed_wait(|_| {}, left).map_err(|_| TERRASPEC_ERR_RECEIVE)?;
         }
     })
 }
@@ -187,5 +190,40 @@ pub unsafe extern "C" fn terraspec_map_cell_at(map: *mut TerraspecMap, x: f64, y
 pub unsafe extern "C" fn terraspec_map_close(map: *mut TerraspecMap) {
     if !map.is_null() {
         drop(unsafe { Box::from_raw(map) });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wait_lasts_the_whole_timeout_when_a_leftover_event_wakes_it() {
+        let prefix = format!("capi-wait-{}", std::process::id());
+        let names = ServiceNames::new(&prefix);
+        let node = transport::create_node("fake-daemon").unwrap();
+        let map_service = transport::map(&node, &names.map()).unwrap();
+        let events = transport::events(&node, &names.map()).unwrap();
+        let publisher = map_service.publisher_builder().initial_max_slice_len(4).create().unwrap();
+        let notifier = events.notifier_builder().create().unwrap();
+        let c_prefix = std::ffi::CString::new(prefix).unwrap();
+        // SAFETY: a valid NUL-terminated string; the handle is closed below.
+        let map = unsafe { terraspec_map_open(c_prefix.as_ptr()) };
+        assert!(!map.is_null());
+        let sample = publisher.loan_slice_uninit(4).unwrap().write_from_fn(|_| Cell::default());
+        sample.send().unwrap();
+        // Two events for one map: the second is still pending after the first wait.
+        notifier.notify().unwrap();
+        notifier.notify().unwrap();
+        // SAFETY: `map` is open.
+        assert_eq!(unsafe { terraspec_map_wait(map, 1000) }, TERRASPEC_OK);
+        let start = Instant::now();
+        // SAFETY: `map` is open.
+        let status = unsafe { terraspec_map_wait(map, 300) };
+        let waited = start.elapsed();
+        assert_eq!(status, TERRASPEC_ERR_TIMEOUT);
+        assert!(waited >= Duration::from_millis(300), "TIMEOUT after {waited:?} of a 300 ms wait");
+        // SAFETY: `map` is open and not used afterwards.
+        unsafe { terraspec_map_close(map) };
     }
 }

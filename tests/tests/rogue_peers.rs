@@ -1,0 +1,314 @@
+//! Rogue peers on the same host: well-formed messages that used to wipe, freeze or stall
+//! the daemon, and services squatted before it starts. The test process is the rogue: it
+//! publishes on the daemon's services like any other process. Each test shows the message
+//! rejected with the right counter, the map kept, the daemon running, and the next good
+//! frame fused (its stamp is the map's), or the daemon refusing to start with the
+//! service and setting named.
+
+use std::time::Duration;
+
+use iceoryx2::prelude::*;
+use terraspec_ipc::frame::{FrameRejection, Pose, PoseRejection};
+use terraspec_ipc::map::Cell;
+use terraspec_ipc::query::{QueryRequest, QueryStatus};
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::stats::StatsSample;
+use terraspec_ipc::transport;
+use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner, HEIGHT, WIDTH};
+use terraspec_tests::{test_model, unique_prefix, wait_for, wall_ns, DaemonProcess, WATCHDOG};
+
+/// Payload bytes of one tight RGB8 test frame.
+const FULL: usize = (WIDTH * HEIGHT * 3) as usize;
+/// One millisecond (ns).
+const MS: u64 = 1_000_000;
+
+/// A daemon with a planner and a camera on a fresh prefix.
+struct Rig {
+    _dir: tempfile::TempDir,
+    daemon: DaemonProcess,
+    planner: TestPlanner,
+    camera: TestCamera,
+    prefix: String,
+}
+
+impl Rig {
+    fn start(test: &str) -> Rig {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = unique_prefix(test);
+        let model = test_model();
+        let daemon = DaemonProcess::start(dir.path(), "d", &["--prefix", &prefix, "--model", model.to_str().unwrap()]);
+        let planner = TestPlanner::open(&prefix);
+        wait_for("the start-up map", WATCHDOG, || planner.latest_map());
+        let camera = TestCamera::open(&prefix);
+        Rig { _dir: dir, daemon, planner, camera, prefix }
+    }
+
+    /// Sends a good frame (pose at its stamp) and waits until the map carries its stamp.
+    fn fuse_good(&mut self, stamp_ns: u64, pose: Pose) -> MapCopy {
+        self.camera.send_valid(stamp_ns, pose);
+        self.wait_fused(stamp_ns)
+    }
+
+    /// Waits until a published map carries `stamp_ns`.
+    fn wait_fused(&self, stamp_ns: u64) -> MapCopy {
+        wait_for("the good frame fused", WATCHDOG, || {
+            self.planner.latest_map().filter(|m| m.header.stamp_ns == stamp_ns)
+        })
+    }
+
+    /// Waits for a stats report that satisfies `ok`.
+    fn stats_until(&self, what: &str, ok: impl Fn(&StatsSample) -> bool) -> StatsSample {
+        wait_for(what, WATCHDOG, || self.planner.latest_stats().filter(|s| ok(s)))
+    }
+
+    /// The map is as it was: no map was published since, or the one published is equal.
+    fn assert_map_kept(&self, before: &MapCopy) {
+        if let Some(after) = self.planner.latest_map() {
+            assert_eq!(after.cells, before.cells, "a rejected message changed the map");
+        }
+    }
+}
+
+fn observed(cells: &[Cell]) -> usize {
+    cells.iter().filter(|c| c.observations > 0).count()
+}
+
+#[test]
+fn poses_at_the_edge_of_f64_are_rejected_and_the_map_survives() {
+    let mut rig = Rig::start("huge-pose");
+    let before = rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    assert!(observed(&before.cells) > 0, "the good frame observed no cells");
+    // Frames carrying their own camera pose far beyond any map: -1e19 wiped the map, and
+    // just below -2.3e18 made the window loop for ages.
+    for x in [-1e19, -2.31e18, f64::MAX] {
+        let stamp = wall_ns();
+        let mut header = rig.camera.header(stamp);
+        header.camera_pose_valid = 1;
+        header.camera_pose = Pose { x, ..Pose::IDENTITY };
+        rig.camera.send(header, FULL);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // A localiser that sends -DBL_MAX for "unknown".
+    rig.camera.pose(wall_ns(), Pose { y: -f64::MAX, ..Pose::IDENTITY });
+    let stats = rig.stats_until("the huge poses counted", |s| {
+        s.rejected_for(FrameRejection::PoseRange) == 3 && s.pose_rejected_for(PoseRejection::Range) == 1
+    });
+    assert_eq!(stats.frames_processed, 1, "{stats:?}");
+    assert!(rig.daemon.is_running());
+    rig.assert_map_kept(&before);
+    let after = rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    assert!(observed(&after.cells) >= observed(&before.cells), "the map was cleared");
+}
+
+#[test]
+fn a_stamp_from_the_future_is_rejected_and_holds_nothing_back() {
+    let mut rig = Rig::start("future");
+    let before = rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    let future = wall_ns() + 3_600_000 * MS;
+    rig.camera.pose(future, Pose::IDENTITY);
+    let mut header = rig.camera.header(future);
+    header.camera_pose_valid = 1;
+    header.camera_pose = Pose::IDENTITY;
+    rig.camera.send(header, FULL);
+    rig.stats_until("the future stamps counted", |s| {
+        s.rejected_for(FrameRejection::FutureStamp) == 1 && s.pose_rejected_for(PoseRejection::FutureStamp) == 1
+    });
+    rig.assert_map_kept(&before);
+    // The very next good frame is fused: neither intake nor the pose buffer kept the hour.
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    assert!(rig.daemon.is_running());
+}
+
+#[test]
+fn a_camera_restarted_on_an_earlier_clock_is_followed() {
+    let mut rig = Rig::start("restart");
+    // The camera's clock runs 0.8 s ahead of the host (within the lead limit); it knows
+    // its own pose, so the localiser's clock is not involved...
+    let ahead = wall_ns() + 800 * MS;
+    let mut header = rig.camera.header(ahead);
+    header.camera_pose_valid = 1;
+    header.camera_pose = Pose::IDENTITY;
+    rig.camera.send(header, FULL);
+    let first = rig.wait_fused(ahead);
+    // ...then it restarts (sequence from 1) on the host's clock, earlier than its last frame.
+    rig.camera = TestCamera::open(&rig.prefix);
+    let now = wall_ns();
+    let after = rig.fuse_good(now, Pose::planar(0.5, 0.0, 0.0));
+    assert!(after.header.stamp_ns < first.header.stamp_ns, "the map clock did not follow the camera back");
+    let s = rig.stats_until("the reset counted", |s| s.intake_resets >= 1);
+    assert_eq!(s.rejected_for(FrameRejection::Stamp), 0, "{s:?}");
+}
+
+#[test]
+fn a_clock_that_jumps_back_without_a_restart_resets_intake_after_a_run_of_rejections() {
+    let mut rig = Rig::start("clock-back");
+    let ahead = wall_ns() + 900 * MS;
+    let first = rig.fuse_good(ahead, Pose::IDENTITY);
+    // Same camera, sequence going on, clock back on the host's: rejected as `stamp` until
+    // the run of rejections resets intake (30 by default), then followed.
+    let mut last = 0;
+    for _ in 0..40 {
+        last = wall_ns();
+        rig.camera.send_valid(last, Pose::IDENTITY);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let s = rig.stats_until("the reset", |s| s.intake_resets >= 1);
+    assert!(s.rejected_for(FrameRejection::Stamp) >= 1, "{s:?}");
+    let map = rig.wait_fused(last);
+    assert!(map.header.stamp_ns < first.header.stamp_ns);
+}
+
+#[test]
+fn a_frame_ahead_of_the_newest_pose_waits_for_its_bracketing_pose() {
+    let mut rig = Rig::start("pose-lead");
+    let t0 = wall_ns();
+    rig.fuse_good(t0, Pose::IDENTITY);
+    // The newest pose is 200 ms older than the frame: more than the 50 ms lead, so the
+    // frame waits rather than take a pose 200 ms stale...
+    let t1 = wall_ns();
+    rig.camera.pose(t1, Pose::IDENTITY);
+    let t2 = t1 + 200 * MS;
+    let header = rig.camera.header(t2);
+    rig.camera.send(header, FULL);
+    std::thread::sleep(Duration::from_millis(15));
+    // ...for the pose that brackets it: the robot moved 1 m in 210 ms.
+    rig.camera.pose(t2 + 10 * MS, Pose::planar(1.0, 0.0, 0.0));
+    let map = rig.wait_fused(t2);
+    let expected_x = 200.0 / 210.0;
+    assert!((map.header.robot_x - expected_x).abs() < 1e-3, "robot at {} instead of {expected_x}", map.header.robot_x);
+    // A frame whose bracketing pose never comes is rejected once the wait is over.
+    let header = rig.camera.header(t2 + 300 * MS);
+    rig.camera.send(header, FULL);
+    let s = rig.stats_until("the unbracketed frame rejected", |s| s.rejected_for(FrameRejection::PoseLead) == 1);
+    assert_eq!(s.rejected_for(FrameRejection::NoPose), 0, "{s:?}");
+    assert!(rig.daemon.is_running());
+}
+
+#[test]
+fn a_sequence_at_u64_max_does_not_overflow_the_gap_count() {
+    let mut rig = Rig::start("sequence");
+    let stamp = wall_ns();
+    rig.camera.pose(stamp, Pose::IDENTITY);
+    let mut header = rig.camera.header(stamp);
+    header.sequence = u64::MAX;
+    rig.camera.send(header, FULL);
+    rig.wait_fused(stamp);
+    // The next frame counts from 1 again, as a restarted camera does.
+    let next = wall_ns();
+    rig.camera.pose(next, Pose::IDENTITY);
+    let mut header = rig.camera.header(next);
+    header.sequence = 1;
+    rig.camera.send(header, FULL);
+    rig.wait_fused(next);
+    assert!(rig.daemon.is_running());
+}
+
+#[test]
+fn a_nan_query_is_a_bad_request_and_a_far_one_is_outside() {
+    let mut rig = Rig::start("nan-query");
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    let ask = |x: f64, y: f64| rig.planner.ask(QueryRequest::world(x, y), WATCHDOG).expect("an answer").status;
+    assert_eq!(ask(f64::NAN, 0.0), QueryStatus::BadRequest as u32);
+    assert_eq!(ask(0.0, f64::NEG_INFINITY), QueryStatus::BadRequest as u32);
+    assert_eq!(ask(1e300, -1e300), QueryStatus::OutsideMap as u32);
+    assert_eq!(ask(0.3, 0.3), QueryStatus::Ok as u32);
+    rig.stats_until("bad queries counted", |s| s.queries_bad == 2 && s.queries_served >= 4);
+    assert!(rig.daemon.is_running());
+}
+
+#[test]
+fn a_pose_flood_does_not_stall_frames() {
+    let mut rig = Rig::start("pose-flood");
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    let prefix = rig.prefix.clone();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flood = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let node = transport::create_node("rogue-poses").unwrap();
+            let service = transport::poses(&node, &ServiceNames::new(&prefix).pose()).unwrap();
+            let publisher = service.publisher_builder().create().unwrap();
+            let mut sent = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                // Out-of-order poses as fast as the host allows: all are refused, none stall.
+                let msg = terraspec_ipc::frame::PoseStamped {
+                    version: terraspec_ipc::IPC_VERSION,
+                    reserved: 0,
+                    stamp_ns: 1 + sent % 1000,
+                    pose: Pose::IDENTITY,
+                };
+                let _ = publisher.send_copy(msg);
+                sent += 1;
+            }
+            sent
+        })
+    };
+    let mut last = 0;
+    for _ in 0..10 {
+        last = wall_ns();
+        let mut header = rig.camera.header(last);
+        header.camera_pose_valid = 1;
+        header.camera_pose = Pose::IDENTITY;
+        rig.camera.send(header, FULL);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let map = rig.wait_fused(last);
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let sent = flood.join().unwrap();
+    assert!(sent > 10_000, "the flood sent only {sent} poses");
+    assert_eq!(map.header.stamp_ns, last);
+    let s = rig.stats_until("the flood counted", |s| s.poses_received > 10_000);
+    assert!(s.frames_processed >= 5, "frames stalled under the pose flood: {s:?}");
+    assert!(rig.daemon.is_running());
+}
+
+/// Starts a daemon on `prefix` that must refuse to start; returns its log.
+fn refused_start(prefix: &str) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let model = test_model();
+    let mut daemon = DaemonProcess::start(dir.path(), "d", &["--prefix", prefix, "--model", model.to_str().unwrap()]);
+    let code = daemon.wait_exit(WATCHDOG);
+    let log = daemon.log_text();
+    assert_ne!(code, Some(0), "the daemon started on a squatted service:\n{log}");
+    log
+}
+
+#[test]
+fn a_map_service_squatted_with_other_limits_stops_the_daemon_by_name() {
+    let prefix = unique_prefix("squat-map");
+    let map_name = ServiceNames::new(&prefix).map();
+    let node = transport::create_node("squatter").unwrap();
+    // What a squatter does: create the map first, allowing itself a publisher beside the daemon.
+    let _squatted = node
+        .service_builder(&ServiceName::new(&map_name).unwrap())
+        .publish_subscribe::<[Cell]>()
+        .user_header::<terraspec_ipc::map::MapHeader>()
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(transport::MAP.buffer)
+        .subscriber_max_borrowed_samples(transport::MAP.borrowed)
+        .history_size(transport::MAP.history)
+        .max_publishers(2)
+        .max_subscribers(transport::MAP.subscribers)
+        .max_nodes(transport::MAX_NODES)
+        .create()
+        .unwrap();
+    let log = refused_start(&prefix);
+    assert!(log.contains(&format!("service '{map_name}'")) && log.contains("max_publishers = 2"), "{log}");
+}
+
+#[test]
+fn a_taken_publisher_or_server_slot_stops_the_daemon_by_name() {
+    let prefix = unique_prefix("squat-slot");
+    let names = ServiceNames::new(&prefix);
+    let node = transport::create_node("squatter").unwrap();
+    let map = transport::map(&node, &names.map()).unwrap();
+    let _publisher = map.publisher_builder().create().unwrap();
+    let log = refused_start(&prefix);
+    assert!(log.contains(&format!("service '{}'", names.map())) && log.contains("only publisher slot"), "{log}");
+    drop(_publisher);
+
+    let query = transport::query(&node, &names.query()).unwrap();
+    let _server = query.server_builder().create().unwrap();
+    let log = refused_start(&prefix);
+    assert!(log.contains(&format!("service '{}'", names.query())) && log.contains("only server slot"), "{log}");
+}
