@@ -72,7 +72,7 @@ impl Daemon {
         progress: &mut dyn FnMut(&str),
     ) -> anyhow::Result<Daemon> {
         let raw = &config.raw;
-        let engine = InferenceEngine::load(&raw.inference, &config.model_path(), progress)?;
+        let engine = InferenceEngine::load(&raw.inference, &config.model_path(), &config.check_batch_path(), progress)?;
         let info = engine.info().clone();
         tracing::info!(model = %info.path.display(), preset = %info.preset, classes = ?info.classes, bands = info.bands(), "model loaded");
         let names = ServiceNames::new(&raw.service.prefix);
@@ -93,7 +93,7 @@ impl Daemon {
         };
         restore_snapshot(&config, &shape, &mut map);
         let mut stats = StatsBook::default();
-        (stats.provider, stats.precision) = crate::providers::in_use(&raw.inference.provider);
+        (stats.provider, stats.precision) = (engine.backend().provider(), engine.backend().precision());
         let projector = Projector::new(Camera::from_config(&raw.camera), raw.projection.clone(), info.input_hw[1]);
         let now = Instant::now();
         Ok(Daemon {

@@ -19,6 +19,8 @@ use ort::session::Session;
 
 use crate::config::raw::RawInference;
 use crate::model::{self, ModelError, ModelInfo};
+use crate::provider_check::{self, CheckBatch, CheckReport, Thresholds};
+use crate::providers::{self, Backend};
 use crate::runtime_library;
 use crate::session_slot::{RunShape, SessionSlot};
 use crate::session_worker::{Pending, SessionWorker};
@@ -68,6 +70,8 @@ pub struct InferenceEngine {
     spectrum: Vec<f32>,
     logits: Vec<f32>,
     friction: Vec<f32>,
+    backend: Backend,
+    checks: Vec<CheckReport>,
 }
 
 static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
@@ -92,7 +96,13 @@ fn optimization_level(level: u8) -> GraphOptimizationLevel {
     }
 }
 
-fn open_session(env: &Environment, cfg: &RawInference, threads: usize, path: &Path) -> Result<Session, ModelError> {
+fn open_session(
+    env: &Environment,
+    cfg: &RawInference,
+    threads: usize,
+    path: &Path,
+    backend: &Backend,
+) -> Result<Session, ModelError> {
     let fault = |fault: String| ModelError { path: path.into(), fault };
     if !path.is_file() {
         return Err(fault("no such file".into()));
@@ -103,16 +113,51 @@ fn open_session(env: &Environment, cfg: &RawInference, threads: usize, path: &Pa
     let mut builder = builder
         .with_optimization_level(optimization_level(cfg.optimization_level))
         .map_err(|e| fault(e.to_string()))?;
-    builder = crate::providers::register(builder, &cfg.provider).map_err(|e| fault(e.to_string()))?;
+    builder = backend.configure(env, builder).map_err(|e| fault(format!("{} provider: {e}", backend.name())))?;
     builder.commit_from_file(path).map_err(|e| fault(format!("ONNX Runtime cannot load it: {e}")))
 }
 
 impl InferenceEngine {
-    /// Loads the runtime and the model, checks the contract and warms up at full batch.
-    pub fn load(cfg: &RawInference, path: &Path, progress: &mut dyn FnMut(&str)) -> Result<Self, EngineError> {
+    /// Loads the runtime and the model, checks the contract, picks the execution provider
+    /// (`inference.provider`; see [`crate::providers`]) and warms up at full batch.
+    /// `check_batch` is the committed batch the providers are compared on.
+    pub fn load(
+        cfg: &RawInference,
+        path: &Path,
+        check_batch: &Path,
+        progress: &mut dyn FnMut(&str),
+    ) -> Result<Self, EngineError> {
         let env = init_runtime(cfg, progress)?;
-        let (count, threads) = if cfg.sessions == 0 { (1, cfg.intra_threads) } else { (cfg.sessions, 1) };
-        let sessions = (0..count).map(|_| open_session(&env, cfg, threads, path)).collect::<Result<Vec<_>, _>>()?;
+        let cpu = Self::build(&env, cfg, path, Backend::Cpu)?;
+        let candidates = providers::candidates(cfg, progress);
+        if candidates.is_empty() {
+            return Ok(cpu);
+        }
+        let batch = match CheckBatch::load(check_batch, cpu.info()) {
+            Ok(batch) => batch,
+            Err(e) => {
+                tracing::warn!(error = %e, "no check batch to compare providers on; using the CPU EP");
+                return Ok(cpu);
+            }
+        };
+        let thresholds = Thresholds {
+            max_spectrum_mse: cfg.check_max_spectrum_mse,
+            min_class_agreement: cfg.check_min_class_agreement,
+        };
+        let (mut engine, checks) = provider_check::choose(cpu, candidates, &batch, &thresholds, |backend| {
+            Self::build(&env, cfg, path, backend)
+        })?;
+        engine.checks = checks;
+        Ok(engine)
+    }
+
+    /// One engine on `backend`, warmed up at full batch.
+    fn build(env: &Environment, cfg: &RawInference, path: &Path, backend: Backend) -> Result<Self, EngineError> {
+        // OpenVINO schedules its own threads: one session, however the CPU EP is split.
+        let split = cfg.sessions > 0 && backend == Backend::Cpu;
+        let (count, threads) = if split { (cfg.sessions, 1) } else { (1, cfg.intra_threads) };
+        let sessions =
+            (0..count).map(|_| open_session(env, cfg, threads, path, &backend)).collect::<Result<Vec<_>, _>>()?;
         let info = model::validate(&sessions[0], path)?;
         let max_batch = cfg.max_batch;
         let mut slots = sessions.into_iter().map(SessionSlot::new);
@@ -131,9 +176,22 @@ impl InferenceEngine {
             workers,
             info,
             max_batch,
+            backend,
+            checks: Vec::new(),
         };
         engine.run(max_batch)?;
         Ok(engine)
+    }
+
+    /// The execution provider the engine runs on.
+    pub fn backend(&self) -> &Backend {
+        &self.backend
+    }
+
+    /// The check-batch results that chose the provider (empty when only the CPU EP was
+    /// asked for).
+    pub fn check_reports(&self) -> &[CheckReport] {
+        &self.checks
     }
 
     /// The model's metadata.

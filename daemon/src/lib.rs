@@ -6,6 +6,7 @@
 pub mod alloc_count;
 pub mod config;
 pub mod daemon;
+pub mod ep_plugin;
 pub mod fusion;
 pub mod geometry;
 pub mod inference;
@@ -18,6 +19,7 @@ pub mod model_file;
 pub mod patch;
 pub mod pose_buffer;
 pub mod projection;
+pub mod provider_check;
 pub mod providers;
 pub mod publish;
 pub mod query_server;

@@ -153,12 +153,28 @@ fn download_and_extract(
     target: &Path,
     progress: &mut dyn FnMut(&str),
 ) -> Result<(), String> {
+    let bytes = download_wheel(&format!("onnxruntime=={ORT_VERSION}"), wheel.platform, wheel.sha256, download)?;
+    progress("wheel verified, extracting the library…");
+    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes)).map_err(|e| format!("bad wheel: {e}"))?;
+    let mut member = archive.by_name(WHEEL_MEMBER).map_err(|e| format!("{WHEEL_MEMBER} not in wheel: {e}"))?;
+    let mut library = Vec::with_capacity(member.size() as usize);
+    member.read_to_end(&mut library).map_err(|e| format!("cannot extract {WHEEL_MEMBER}: {e}"))?;
+    let partial = download.join(LIBRARY_FILE);
+    fs::write(&partial, &library).map_err(|e| format!("cannot write {}: {e}", partial.display()))?;
+    fs::rename(&partial, target).map_err(|e| format!("cannot move library into {}: {e}", target.display()))?;
+    progress(&format!("ONNX Runtime {ORT_VERSION} ready at {}", target.display()));
+    Ok(())
+}
+
+/// Downloads the wheel `requirement` for `platform` with pip into `download` (a folder of
+/// this process's own) and returns its bytes once their SHA-256 is `sha256`.
+pub fn download_wheel(requirement: &str, platform: &str, sha256: &str, download: &Path) -> Result<Vec<u8>, String> {
     let output = Command::new("python3")
         .args(["-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:"])
-        .args(["--python-version", "3.11", "--implementation", "cp", "--abi", "cp311", "--platform", wheel.platform])
+        .args(["--python-version", "3.11", "--implementation", "cp", "--abi", "cp311", "--platform", platform])
         .arg("--dest")
         .arg(download)
-        .arg(format!("onnxruntime=={ORT_VERSION}"))
+        .arg(requirement)
         .output()
         .map_err(|e| format!("cannot run python3 -m pip: {e}"))?;
     if !output.status.success() {
@@ -172,19 +188,10 @@ fn download_and_extract(
         .ok_or("pip reported success but left no wheel")?;
     let bytes = fs::read(&file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
     let digest = hex(&Sha256::digest(&bytes));
-    if digest != wheel.sha256 {
-        return Err(format!("{} has SHA-256 {digest}, expected {}", file.display(), wheel.sha256));
+    if digest != sha256 {
+        return Err(format!("{} has SHA-256 {digest}, expected {sha256}", file.display()));
     }
-    progress("wheel verified, extracting the library…");
-    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes)).map_err(|e| format!("bad wheel: {e}"))?;
-    let mut member = archive.by_name(WHEEL_MEMBER).map_err(|e| format!("{WHEEL_MEMBER} not in wheel: {e}"))?;
-    let mut library = Vec::with_capacity(member.size() as usize);
-    member.read_to_end(&mut library).map_err(|e| format!("cannot extract {WHEEL_MEMBER}: {e}"))?;
-    let partial = download.join(LIBRARY_FILE);
-    fs::write(&partial, &library).map_err(|e| format!("cannot write {}: {e}", partial.display()))?;
-    fs::rename(&partial, target).map_err(|e| format!("cannot move library into {}: {e}", target.display()))?;
-    progress(&format!("ONNX Runtime {ORT_VERSION} ready at {}", target.display()));
-    Ok(())
+    Ok(bytes)
 }
 
 /// Lower-case hex of `bytes`.

@@ -19,8 +19,10 @@ const SIZES: [usize; 3] = [8, 5, 1];
 /// Heap allocations of 30 runs (10 of each size in [`SIZES`]) after one of each, with
 /// `sessions` split sessions (0 = one multi-threaded session).
 fn allocations_of_warmed_up_runs(sessions: usize) -> u64 {
-    let cfg = RawInference { max_batch: 8, sessions, ..RawInference::default() };
-    let mut engine = InferenceEngine::load(&cfg, &support::fixtures().join("valid.onnx"), &mut |_| {}).unwrap();
+    let cfg = RawInference { max_batch: 8, sessions, provider: "cpu".into(), ..RawInference::default() };
+    let mut engine =
+        InferenceEngine::load(&cfg, &support::fixtures().join("valid.onnx"), std::path::Path::new(""), &mut |_| {})
+            .unwrap();
     engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 7 % 251) as u8);
     for n in SIZES {
         engine.run(n).unwrap();
@@ -51,8 +53,10 @@ fn a_warmed_up_split_run_allocates_nothing() {
 
 #[test]
 fn each_batch_size_predicts_the_same_for_the_same_patch() {
-    let cfg = RawInference { max_batch: 8, sessions: 0, ..RawInference::default() };
-    let mut engine = InferenceEngine::load(&cfg, &support::fixtures().join("valid.onnx"), &mut |_| {}).unwrap();
+    let cfg = RawInference { max_batch: 8, sessions: 0, provider: "cpu".into(), ..RawInference::default() };
+    let mut engine =
+        InferenceEngine::load(&cfg, &support::fixtures().join("valid.onnx"), std::path::Path::new(""), &mut |_| {})
+            .unwrap();
     engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 13 % 253) as u8);
     let bands = engine.info().bands();
     let mut first_patch = Vec::new();

@@ -9,8 +9,9 @@ use terraspecd::config::raw::RawInference;
 use terraspecd::inference::InferenceEngine;
 
 fn load(name: &str) -> Result<InferenceEngine, String> {
-    let cfg = RawInference { max_batch: 4, ..RawInference::default() };
-    InferenceEngine::load(&cfg, &fixtures().join(name), &mut |_| {}).map_err(|e| e.to_string())
+    let cfg = RawInference { max_batch: 4, provider: "cpu".into(), ..RawInference::default() };
+    InferenceEngine::load(&cfg, &fixtures().join(name), std::path::Path::new(""), &mut |_| {})
+        .map_err(|e| e.to_string())
 }
 
 #[test]
@@ -50,8 +51,8 @@ fn each_broken_model_names_its_fault() {
 fn split_sessions_predict_what_one_session_predicts() {
     let path = fixtures().join("valid.onnx");
     let run = |sessions: usize| {
-        let cfg = RawInference { max_batch: 5, sessions, ..RawInference::default() };
-        let mut engine = InferenceEngine::load(&cfg, &path, &mut |_| {}).expect("loads");
+        let cfg = RawInference { max_batch: 5, sessions, provider: "cpu".into(), ..RawInference::default() };
+        let mut engine = InferenceEngine::load(&cfg, &path, std::path::Path::new(""), &mut |_| {}).expect("loads");
         engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 7 % 256) as u8);
         engine.run(5).expect("runs");
         let p = engine.predictions(5);

@@ -96,6 +96,20 @@ impl Config {
         }
     }
 
+    /// The check batch providers are compared on: `inference.check-batch`, else
+    /// `check-batch.png` beside the model.
+    pub fn check_batch_path(&self) -> PathBuf {
+        let configured = &self.raw.inference.check_batch;
+        if configured.is_empty() {
+            return self.model_path().with_file_name("check-batch.png");
+        }
+        let p = PathBuf::from(configured);
+        match &self.base_dir {
+            Some(dir) if p.is_relative() && dir.join(&p).exists() => dir.join(p),
+            _ => p,
+        }
+    }
+
     /// Settings that SIGHUP may change without a restart; everything else must match.
     pub fn live_reloadable_diff(&self, new: &Config) -> Result<Vec<String>, ConfigError> {
         let mut frozen_old = self.raw.clone();
@@ -247,8 +261,14 @@ fn validate_inference(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("inference.sessions", i.sessions as f64, 0.0, 64.0)?;
     check_range("inference.optimization-level", f64::from(i.optimization_level), 0.0, 3.0)?;
     check_range("inference.max-batch", i.max_batch as f64, 1.0, 1024.0)?;
-    if !["cpu", "cuda", "tensorrt"].contains(&i.provider.as_str()) {
-        return fail("inference.provider", format!("must be one of cpu, cuda, tensorrt, got {:?}", i.provider));
+    // The thresholds may be tightened, never loosened past what keeps the map's figures.
+    check_range("inference.check-max-spectrum-mse", i.check_max_spectrum_mse, 0.0, 1e-5)?;
+    check_range("inference.check-min-class-agreement", i.check_min_class_agreement, 0.995, 1.0)?;
+    if !["auto", "cpu", "openvino", "cuda", "tensorrt"].contains(&i.provider.as_str()) {
+        return fail(
+            "inference.provider",
+            format!("must be one of auto, cpu, openvino, cuda, tensorrt, got {:?}", i.provider),
+        );
     }
     Ok(())
 }

@@ -80,8 +80,16 @@ pub struct RawInference {
     pub optimization_level: u8,
     /// Largest batch per model run.
     pub max_batch: usize,
-    /// Execution provider: `cpu`, `cuda` or `tensorrt`.
+    /// Execution provider: `auto`, `cpu`, `openvino`, `cuda` or `tensorrt`.
     pub provider: String,
+    /// The OpenVINO plugin library; empty: `TERRASPEC_OPENVINO_PLUGIN`, then the cache.
+    pub openvino_plugin: String,
+    /// PNG mosaic of check patches; empty: `check-batch.png` beside the model.
+    pub check_batch: String,
+    /// Largest mean squared spectrum difference from the CPU EP a provider may have.
+    pub check_max_spectrum_mse: f64,
+    /// Smallest fraction of check patches whose class must equal the CPU EP's.
+    pub check_min_class_agreement: f64,
 }
 
 impl Default for RawInference {
@@ -92,7 +100,11 @@ impl Default for RawInference {
             sessions: 0,
             optimization_level: 3,
             max_batch: 32,
-            provider: "cpu".into(),
+            provider: "auto".into(),
+            openvino_plugin: String::new(),
+            check_batch: String::new(),
+            check_max_spectrum_mse: 1e-5,
+            check_min_class_agreement: 0.995,
         }
     }
 }

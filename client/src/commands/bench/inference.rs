@@ -14,8 +14,10 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
+use terraspec_ipc::stats::InferenceProvider;
 use terraspecd::config::raw::RawInference;
 use terraspecd::inference::InferenceEngine;
+use terraspecd::provider_check::CheckReport;
 
 use super::peak::{self, Isa, Peak};
 use super::report::{fmt, Report, Table};
@@ -33,12 +35,14 @@ enum Layout {
     Threads(usize),
     /// This many single-threaded sessions, each taking a share of the batch.
     Split(usize),
+    /// The OpenVINO plugin EP (it schedules its own threads on every core).
+    OpenVino(usize),
 }
 
 impl Layout {
     fn cores_used(self) -> usize {
         match self {
-            Layout::Threads(t) | Layout::Split(t) => t,
+            Layout::Threads(t) | Layout::Split(t) | Layout::OpenVino(t) => t,
         }
     }
 
@@ -46,6 +50,7 @@ impl Layout {
         match self {
             Layout::Threads(t) => format!("t{t}"),
             Layout::Split(_) => "split".into(),
+            Layout::OpenVino(_) => "openvino".into(),
         }
     }
 
@@ -53,15 +58,17 @@ impl Layout {
         match self {
             Layout::Threads(t) => format!("1 session × {t} thread{}", if t == 1 { "" } else { "s" }),
             Layout::Split(k) => format!("{k} sessions × 1 thread"),
+            Layout::OpenVino(_) => "OpenVINO plugin EP".into(),
         }
     }
 
     fn config(self, max_batch: usize) -> RawInference {
-        let (intra_threads, sessions) = match self {
-            Layout::Threads(t) => (t, 0),
-            Layout::Split(k) => (1, k),
+        let (intra_threads, sessions, provider) = match self {
+            Layout::Threads(t) => (t, 0, "cpu"),
+            Layout::Split(k) => (1, k, "cpu"),
+            Layout::OpenVino(t) => (t, 0, "openvino"),
         };
-        RawInference { intra_threads, sessions, max_batch, ..RawInference::default() }
+        RawInference { intra_threads, sessions, max_batch, provider: provider.into(), ..RawInference::default() }
     }
 }
 
@@ -99,12 +106,17 @@ pub fn run(args: &InferenceArgs, opts: RunOptions) -> Result<Report> {
     if max_threads > 1 {
         layouts.push(Layout::Split(max_threads));
     }
-    let (mut cases, mut input_hw) = (Vec::new(), [0, 0]);
+    let (mut cases, mut input_hw, mut checks) = (Vec::new(), [0, 0], Vec::new());
     for layout in &layouts {
-        let (timed, hw) = measure_layout(&model, *layout, &batches, opts)?;
+        let (timed, hw) = measure_layout(&model, *layout, &batches, opts, &mut checks)?;
         cases.extend(timed);
         input_hw = hw;
     }
+    match measure_layout(&model, Layout::OpenVino(max_threads), &batches, opts, &mut checks) {
+        Ok((timed, _)) => cases.extend(timed),
+        Err(e) => report.missing("inference_openvino", &format!("{e:#}")),
+    }
+    describe_providers(&cases, &checks, &batches, &mut report);
     let pytorch = if args.no_pytorch {
         Err("--no-pytorch".to_string())
     } else {
@@ -138,7 +150,8 @@ fn count_model_flops(model: &Path, report: &mut Report) -> Option<f64> {
 
 fn load(model: &Path, layout: Layout, max_batch: usize) -> Result<InferenceEngine> {
     let mut progress = |line: &str| eprintln!("[bench] {line}");
-    InferenceEngine::load(&layout.config(max_batch), model, &mut progress)
+    let check_batch = model.with_file_name("check-batch.png");
+    InferenceEngine::load(&layout.config(max_batch), model, &check_batch, &mut progress)
         .with_context(|| format!("loading {} as {}", model.display(), layout.describe()))
 }
 
@@ -148,9 +161,16 @@ fn measure_layout(
     layout: Layout,
     batches: &[usize],
     opts: RunOptions,
+    checks: &mut Vec<CheckReport>,
 ) -> Result<(Vec<Case>, [usize; 2])> {
     let max_batch = *batches.last().context("no batch sizes")?;
     let mut engine = load(model, layout, max_batch)?;
+    if let Layout::OpenVino(_) = layout {
+        if engine.backend().provider() != InferenceProvider::OpenVino {
+            bail!("the OpenVINO plugin failed to load or to agree with the CPU EP (see the log above)");
+        }
+        checks.extend_from_slice(engine.check_reports());
+    }
     fill_patches(engine.input_mut());
     let budget = Duration::from_millis(if opts.quick { 300 } else { 1200 });
     let cases = batches
@@ -340,7 +360,7 @@ fn headline(
         report.figure(
             &format!("inference_b{batch}_best_sessions"),
             match best.layout {
-                Layout::Threads(_) => 0.0,
+                Layout::Threads(_) | Layout::OpenVino(_) => 0.0,
                 Layout::Split(k) => k as f64,
             },
         );
@@ -356,6 +376,49 @@ fn headline(
         ]);
     }
     report.table(table);
+}
+
+/// Per batch, the fastest provider against the fastest CPU-EP layout of the same run, and
+/// the check-batch agreement that let OpenVINO in.
+fn describe_providers(cases: &[Case], checks: &[CheckReport], batches: &[usize], report: &mut Report) {
+    let mut table = Table::new(
+        "Execution providers per batch (fastest layout of each, same run)",
+        &["batch", "best CPU EP ms", "OpenVINO ms", "best provider", "× CPU EP"],
+    );
+    for &batch in batches {
+        let of = |openvino: bool| {
+            cases
+                .iter()
+                .filter(|c| c.batch == batch && matches!(c.layout, Layout::OpenVino(_)) == openvino)
+                .map(|c| c.ms.p50)
+                .min_by(f64::total_cmp)
+        };
+        let Some(cpu) = of(false) else { continue };
+        let openvino = of(true);
+        let best = openvino.filter(|ov| *ov < cpu).map_or(("cpu", cpu), |ov| ("openvino", ov));
+        report.figure(&format!("inference_b{batch}_best_ratio_vs_cpu"), cpu / best.1);
+        report.header_text(&format!("inference_b{batch}_best_provider"), best.0);
+        table.row(vec![
+            batch.to_string(),
+            fmt(cpu),
+            openvino.map_or("—".into(), fmt),
+            best.0.into(),
+            ratio(cpu / best.1),
+        ]);
+    }
+    report.table(table);
+    if let Some(ov) = checks.iter().find(|c| c.provider == "openvino") {
+        report.figure("inference_check_spectrum_mse_delta", ov.spectrum_mse_delta);
+        report.figure("inference_check_class_agreement", ov.class_agreement);
+        report.figure("inference_check_patches", ov.patches as f64);
+        report.note(&format!(
+            "OpenVINO against the CPU EP on the committed check batch ({} patches): spectrum MSE difference {:.3e}, classes equal on {:.2} % ({}).",
+            ov.patches,
+            ov.spectrum_mse_delta,
+            ov.class_agreement * 100.0,
+            if ov.agrees { "agrees" } else { "disagrees" }
+        ));
+    }
 }
 
 fn percent(fraction: f64) -> String {
