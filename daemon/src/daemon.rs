@@ -9,6 +9,7 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::Stage;
 use terraspec_ipc::transport::{self, IpcNode};
 
+use crate::budget::CellBudget;
 use crate::config::{Config, ConfigSource};
 use crate::fusion::{FusionParams, Observation};
 use crate::geometry::{mount_transform, Camera, FlatGround, Rigid};
@@ -42,6 +43,7 @@ pub struct Daemon {
     stats: StatsBook,
     candidates: Vec<Candidate>,
     scheduler: Scheduler,
+    budget: CellBudget,
     probs: Vec<f32>,
     signals: Signals,
     log: Option<LevelHandle>,
@@ -102,6 +104,11 @@ impl Daemon {
             probs: vec![0.0; info.class_count()],
             candidates: Vec::with_capacity(4096),
             scheduler: Scheduler::default(),
+            budget: CellBudget::new(
+                raw.schedule.budget_cells,
+                raw.schedule.max_budget_cells,
+                raw.schedule.latency_target_ms,
+            ),
             config,
             engine,
             projector,
@@ -173,12 +180,14 @@ impl Daemon {
         let raw = &self.config.raw.schedule;
         let (stale, uncertain) = (self.stale_after_ns, raw.uncertain_std as f32);
         let (map, params) = (&self.map, &self.params);
-        self.scheduler
-            .select(&mut self.candidates, raw.budget_cells, |c| map.tier(c.cell, stamp, stale, uncertain, params));
+        let budget = self.budget.cells();
+        self.scheduler.select(&mut self.candidates, budget, |c| map.tier(c.cell, stamp, stale, uncertain, params));
+        let work_start = Instant::now();
         let mut fused = 0;
         for batch in 0..self.candidates.len().div_ceil(self.engine.max_batch()) {
             fused += self.infer_and_fuse(frame, batch, stamp, patch_start);
         }
+        let work_us = micros(work_start);
         // After an intake reset (a camera on an earlier clock) the map's clock follows the
         // camera; otherwise it only moves forward.
         self.map.stamp_ns = if frame.after_reset { stamp } else { self.map.stamp_ns.max(stamp) };
@@ -186,6 +195,10 @@ impl Daemon {
         self.stats.frames_processed += 1;
         self.stats.cells_updated += fused as u64;
         self.publish();
+        // Projection, ranking and publishing: what the frame costs whatever its budget.
+        let fixed_us = micros(patch_start) - work_us;
+        self.budget.record(self.candidates.len(), f64::from(work_us), f64::from(fixed_us));
+        self.stats.cell_budget = self.budget.cells() as u32;
         let age_ns = now_ns().saturating_sub(stamp);
         if age_ns > 0 && age_ns < 60_000_000_000 {
             self.stats.record(Stage::EndToEnd, age_ns as f32 / 1e3);

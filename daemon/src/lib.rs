@@ -4,6 +4,7 @@
 #![warn(missing_docs)]
 
 pub mod alloc_count;
+pub mod budget;
 pub mod config;
 pub mod daemon;
 pub mod ep_plugin;

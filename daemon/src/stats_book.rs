@@ -25,6 +25,8 @@ pub struct StatsBook {
     pub provider: InferenceProvider,
     /// Precision it runs at.
     pub precision: InferencePrecision,
+    /// Cells the next frame may run.
+    pub cell_budget: u32,
     stages: [LatencyWindow; Stage::COUNT],
     ages: Vec<f32>,
 }
@@ -68,6 +70,7 @@ impl StatsBook {
             publish_failures: self.publish_failures,
             inference_provider: self.provider as u32,
             inference_precision: self.precision as u32,
+            cell_budget: self.cell_budget,
             cells_updated: self.cells_updated,
             inference_batches: self.inference_batches,
             inference_patches: self.inference_patches,

@@ -169,6 +169,8 @@ typedef struct TerraspecStats {
     uint64_t shifts_detected;
     uint32_t inference_provider;  /* 0 unknown, 1 cpu, 2 cuda, 3 tensorrt, 4 openvino */
     uint32_t inference_precision; /* 0 unknown, 1 fp32, 2 bf16, 3 fp16, 4 int8 */
+    uint32_t cell_budget;         /* cells the next frame may run through the model */
+    uint32_t reserved_budget;
     uint32_t cells_observed;
     uint32_t cells_total;
     float age_p50_ms;
@@ -290,7 +292,21 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p50_us) == 0, "offsetof(
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p99_us) == 4, "offsetof(TerraspecStageLatency, p99_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, max_us) == 8, "offsetof(TerraspecStageLatency, max_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, samples) == 12, "offsetof(TerraspecStageLatency, samples)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 536, "sizeof(TerraspecStats)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthHeader) == 48, "sizeof(TerraspecTruthHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, version) == 0, "offsetof(TerraspecTruthHeader, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, resolution) == 4, "offsetof(TerraspecTruthHeader, resolution)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_x) == 8, "offsetof(TerraspecTruthHeader, origin_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_y) == 16, "offsetof(TerraspecTruthHeader, origin_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, width) == 24, "offsetof(TerraspecTruthHeader, width)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, height) == 28, "offsetof(TerraspecTruthHeader, height)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, stamp_ns) == 32, "offsetof(TerraspecTruthHeader, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, rain_started_ns) == 40, "offsetof(TerraspecTruthHeader, rain_started_ns)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthCell) == 8, "sizeof(TerraspecTruthCell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, class_id) == 0, "offsetof(TerraspecTruthCell, class_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, condition) == 1, "offsetof(TerraspecTruthCell, condition)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, reserved) == 2, "offsetof(TerraspecTruthCell, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(TerraspecTruthCell, friction)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 544, "sizeof(TerraspecStats)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, version) == 0, "offsetof(TerraspecStats, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, reserved) == 4, "offsetof(TerraspecStats, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, uptime_ns) == 8, "offsetof(TerraspecStats, uptime_ns)");
@@ -317,25 +333,13 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, map_sequence) == 400, "offsetof
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, shifts_detected) == 408, "offsetof(TerraspecStats, shifts_detected)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_provider) == 416, "offsetof(TerraspecStats, inference_provider)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_precision) == 420, "offsetof(TerraspecStats, inference_precision)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_observed) == 424, "offsetof(TerraspecStats, cells_observed)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_total) == 428, "offsetof(TerraspecStats, cells_total)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p50_ms) == 432, "offsetof(TerraspecStats, age_p50_ms)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p99_ms) == 436, "offsetof(TerraspecStats, age_p99_ms)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, stages) == 440, "offsetof(TerraspecStats, stages)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthHeader) == 48, "sizeof(TerraspecTruthHeader)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, version) == 0, "offsetof(TerraspecTruthHeader, version)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, resolution) == 4, "offsetof(TerraspecTruthHeader, resolution)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_x) == 8, "offsetof(TerraspecTruthHeader, origin_x)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_y) == 16, "offsetof(TerraspecTruthHeader, origin_y)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, width) == 24, "offsetof(TerraspecTruthHeader, width)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, height) == 28, "offsetof(TerraspecTruthHeader, height)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, stamp_ns) == 32, "offsetof(TerraspecTruthHeader, stamp_ns)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, rain_started_ns) == 40, "offsetof(TerraspecTruthHeader, rain_started_ns)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthCell) == 8, "sizeof(TerraspecTruthCell)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, class_id) == 0, "offsetof(TerraspecTruthCell, class_id)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, condition) == 1, "offsetof(TerraspecTruthCell, condition)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, reserved) == 2, "offsetof(TerraspecTruthCell, reserved)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(TerraspecTruthCell, friction)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cell_budget) == 424, "offsetof(TerraspecStats, cell_budget)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, reserved_budget) == 428, "offsetof(TerraspecStats, reserved_budget)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_observed) == 432, "offsetof(TerraspecStats, cells_observed)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_total) == 436, "offsetof(TerraspecStats, cells_total)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p50_ms) == 440, "offsetof(TerraspecStats, age_p50_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p99_ms) == 444, "offsetof(TerraspecStats, age_p99_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, stages) == 448, "offsetof(TerraspecStats, stages)");
 
 /* ---- C ABI (libterraspec_capi) ---- */
 

@@ -215,6 +215,11 @@ pub struct StatsSample {
     pub inference_provider: u32,
     /// [`InferencePrecision`] wire value of the precision it runs at.
     pub inference_precision: u32,
+    /// Cells the next frame may send through the model (`schedule.*`: fixed, or adapted to
+    /// measured costs).
+    pub cell_budget: u32,
+    /// Reserved, zero.
+    pub reserved_budget: u32,
     /// Cells of the window observed at least once.
     pub cells_observed: u32,
     /// Cells in the window.

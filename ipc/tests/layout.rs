@@ -125,6 +125,8 @@ fn all_facts() -> Vec<Fact> {
             shifts_detected,
             inference_provider,
             inference_precision,
+            cell_budget,
+            reserved_budget,
             cells_observed,
             cells_total,
             age_p50_ms,

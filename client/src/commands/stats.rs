@@ -74,7 +74,7 @@ fn print(sample: &StatsSample, score: Option<Score>, as_json: bool) {
 /// and the score keys (null without truth).
 pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> {
     let mut m = Map::new();
-    let counters: [(&str, Value); 25] = [
+    let counters: [(&str, Value); 26] = [
         ("uptime_s", json!(s.uptime_ns as f64 * 1e-9)),
         ("frames_received", json!(s.frames_received)),
         ("frames_processed", json!(s.frames_processed)),
@@ -100,6 +100,7 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> 
         ("inference_provider", json!(InferenceProvider::from_wire(s.inference_provider).name())),
         ("inference_precision", json!(InferencePrecision::from_wire(s.inference_precision).name())),
         ("epoch", json!(s.epoch)),
+        ("cell_budget", json!(s.cell_budget)),
     ];
     m.extend(counters.into_iter().map(|(k, v)| (k.to_string(), v)));
     for reason in FrameRejection::ALL {
@@ -159,12 +160,13 @@ pub fn table(s: &StatsSample, score: Option<Score>) -> String {
     out += &format!("cells         {} / {} observed, {} updates\n", s.cells_observed, s.cells_total, s.cells_updated);
     out += &format!("age           p50 {:.0} ms, p99 {:.0} ms\n", s.age_p50_ms, s.age_p99_ms);
     out += &format!(
-        "inference     {} batches, {} patches, {} shifts detected ({} {})\n",
+        "inference     {} batches, {} patches, {} shifts detected ({} {}, budget {} cells)\n",
         s.inference_batches,
         s.inference_patches,
         s.shifts_detected,
         InferenceProvider::from_wire(s.inference_provider).name(),
-        InferencePrecision::from_wire(s.inference_precision).name()
+        InferencePrecision::from_wire(s.inference_precision).name(),
+        s.cell_budget
     );
     out += &format!("{:<13} {:>10} {:>10} {:>10} {:>8}\n", "stage (ms)", "p50", "p99", "max", "samples");
     for stage in Stage::ALL {
@@ -215,7 +217,7 @@ mod tests {
         assert_eq!(record["class_accuracy"], 0.75);
         assert_eq!(record["cells_scored"], 4);
         assert_eq!(record["inference_provider"], "unknown");
-        assert_eq!(record.len(), 25 + FrameRejection::COUNT + PoseRejection::COUNT + 4 * Stage::COUNT + 3);
+        assert_eq!(record.len(), 26 + FrameRejection::COUNT + PoseRejection::COUNT + 4 * Stage::COUNT + 3);
     }
 
     #[test]

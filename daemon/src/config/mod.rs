@@ -315,6 +315,8 @@ fn validate_map_and_intake(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("projection.border-px", p.border_px, 0.0, 1000.0)?;
     let s = &raw.schedule;
     check_range("schedule.budget-cells", s.budget_cells as f64, 1.0, 100_000.0)?;
+    check_range("schedule.latency-target-ms", s.latency_target_ms, 0.0, 10_000.0)?;
+    check_range("schedule.max-budget-cells", s.max_budget_cells as f64, s.budget_cells as f64, 100_000.0)?;
     check_range("schedule.uncertain-std", s.uncertain_std, 0.0, 10.0)?;
     check_range("persistence.interval-s", raw.persistence.interval_s as f64, 1.0, 86_400.0)
 }

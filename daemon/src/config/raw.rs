@@ -243,6 +243,10 @@ impl Default for RawProjection {
 pub struct RawSchedule {
     /// Most cells inferred per frame.
     pub budget_cells: usize,
+    /// Per-frame processing time the budget adapts to (ms); 0 keeps `budget_cells` fixed.
+    pub latency_target_ms: f64,
+    /// Most cells a frame may run when the budget adapts.
+    pub max_budget_cells: usize,
     /// A cell not observed for this long counts as stale (ms).
     pub stale_after_ms: u64,
     /// A cell whose friction std exceeds this is uncertain and preferred.
@@ -251,7 +255,13 @@ pub struct RawSchedule {
 
 impl Default for RawSchedule {
     fn default() -> Self {
-        RawSchedule { budget_cells: 48, stale_after_ms: 4000, uncertain_std: 0.08 }
+        RawSchedule {
+            budget_cells: 48,
+            latency_target_ms: 50.0,
+            max_budget_cells: 256,
+            stale_after_ms: 4000,
+            uncertain_std: 0.08,
+        }
     }
 }
 

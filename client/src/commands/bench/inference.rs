@@ -293,14 +293,14 @@ fn describe(
             "ms/batch p99",
             "patches/s",
             "GFLOP/s",
-            "of peak",
+            "of its unit's peak",
             "PyTorch patches/s",
             "× PyTorch",
         ],
     );
     for c in cases {
         let gflops = flops.map_or(f64::NAN, |f| f * c.patches_per_s() / 1e9);
-        let fraction = gflops / peak.with_threads(c.layout.cores_used());
+        let fraction = gflops / unit_peak(peak, c.layout);
         let torch = pytorch.ok().and_then(|b| lookup(b, c.batch, c.layout.cores_used())).unwrap_or(f64::NAN);
         let key = format!("inference_b{}_{}", c.batch, c.layout.key());
         report.figure(&format!("{key}_ms_p50"), c.ms.p50);
@@ -376,6 +376,18 @@ fn headline(
         ]);
     }
     report.table(table);
+}
+
+/// The peak of the unit a layout computes on: the bf16 units for OpenVINO where the CPU has
+/// them (it then runs bf16), the best fp32 unit otherwise.
+fn unit_peak(peak: &Peak, layout: Layout) -> f64 {
+    let cores = layout.cores_used();
+    match layout {
+        Layout::OpenVino(_) if terraspecd::providers::cpu_has_bf16() => {
+            peak.bf16_with_threads(cores).unwrap_or_else(|| peak.with_threads(cores))
+        }
+        _ => peak.with_threads(cores),
+    }
 }
 
 /// Per batch, the fastest provider against the fastest CPU-EP layout of the same run, and

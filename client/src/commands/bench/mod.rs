@@ -100,6 +100,15 @@ pub struct PipelineArgs {
     /// Override `inference.sessions` (0: one multi-threaded session; k: k single-threaded ones).
     #[arg(long)]
     pub sessions: Option<usize>,
+    /// Override `schedule.budget-cells` (with `--latency-target-ms 0`: a fixed budget).
+    #[arg(long)]
+    pub budget_cells: Option<usize>,
+    /// Override `schedule.latency-target-ms` (0 keeps the budget fixed).
+    #[arg(long)]
+    pub latency_target_ms: Option<f64>,
+    /// Override `inference.provider` (auto, cpu, openvino, cuda, tensorrt).
+    #[arg(long)]
+    pub provider: Option<String>,
 }
 
 /// `terraspec bench read`.
@@ -170,6 +179,9 @@ fn run_all(global: &GlobalArgs, args: &AllArgs, opts: RunOptions) -> Result<Repo
         duration: None,
         assets: None,
         sessions: None,
+        budget_cells: None,
+        latency_target_ms: None,
+        provider: None,
     };
     let mut all = Report::new("terraspec bench all");
     all.merge(transport::run(&global.prefix, opts)?);

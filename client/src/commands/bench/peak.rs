@@ -1,12 +1,21 @@
-//! `bench peak`: this machine's FP32 fused multiply-add peak, measured, not looked up.
+//! `bench peak`: this machine's arithmetic peak per unit, measured, not looked up.
 //!
-//! The probe keeps 12 independent vector accumulators busy with `vfmadd` (2 FLOPs per
-//! lane): enough chains to cover the FMA latency (4–5 cycles) times the FMA units of
-//! current x86 cores, so the figure is the throughput limit, not the latency one. It runs
-//! with AVX2 (8 lanes) and, where the CPU has it, AVX-512F (16 lanes): ONNX Runtime's
-//! kernels use the widest of the two, so the peak is the better of both. It runs on 1 to
-//! all cores at once; the all-core figure is what a multi-threaded model run can hope for
-//! (clocks drop when every core is busy, so it may be less than cores × one core).
+//! The FP32 probes keep 12 independent vector accumulators busy with `vfmadd` (2 FLOPs
+//! per lane): enough chains to cover the FMA latency (4–5 cycles) times the FMA units of
+//! current x86 cores, so the figure is the throughput limit, not the latency one. They run
+//! with AVX2 (8 lanes) and, where the CPU has it, AVX-512F (16 lanes): ONNX Runtime's CPU
+//! kernels use the widest of the two, so the FP32 peak is the better of both.
+//!
+//! Where the CPU has them, two bf16 units are probed too: AVX512-BF16 (`vdpbf16ps`, 12
+//! chains, 2 bf16 products per f32 lane: 64 FLOPs an instruction) and AMX-BF16
+//! (`tdpbf16ps` on four 16×16 f32 accumulator tiles from two A and two B tiles of
+//! 16×32 bf16: 16,384 FLOPs an instruction), which OpenVINO uses for bf16 inference. AMX
+//! needs the kernel's permission for tile data (`arch_prctl(ARCH_REQ_XCOMP_PERM)`); without
+//! it the unit is reported absent.
+//!
+//! Each runs on 1 to all cores at once; the all-core figure is what a multi-threaded model
+//! run can hope for (clocks drop when every core is busy, so it may be less than cores ×
+//! one core).
 
 use std::sync::Barrier;
 use std::time::{Duration, Instant};
@@ -21,26 +30,38 @@ const CHAINS: usize = 12;
 /// Rounds per timing check while calibrating.
 const CALIBRATION_ROUNDS: u64 = 1 << 16;
 
-/// A vector instruction set the probe can run.
+/// An arithmetic unit the probe can run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Isa {
-    /// 256-bit AVX2 + FMA3.
+    /// 256-bit AVX2 + FMA3, fp32.
     Avx2,
-    /// 512-bit AVX-512F.
+    /// 512-bit AVX-512F, fp32.
     Avx512,
+    /// AVX512-BF16 dot products, bf16 in, fp32 out.
+    Avx512Bf16,
+    /// AMX-BF16 tile matrix multiply, bf16 in, fp32 out.
+    AmxBf16,
 }
 
 impl Isa {
-    /// Both, narrowest first.
-    pub const ALL: [Isa; 2] = [Isa::Avx2, Isa::Avx512];
+    /// Every unit, fp32 first, narrowest first.
+    pub const ALL: [Isa; 4] = [Isa::Avx2, Isa::Avx512, Isa::Avx512Bf16, Isa::AmxBf16];
 
-    /// FLOPs of one probe round: chains × lanes × 2 (multiply and add).
+    /// FLOPs of one probe round.
     fn flops_per_round(self) -> f64 {
-        let lanes = match self {
-            Isa::Avx2 => 8.0,
-            Isa::Avx512 => 16.0,
-        };
-        CHAINS as f64 * lanes * 2.0
+        match self {
+            Isa::Avx2 => CHAINS as f64 * 8.0 * 2.0,
+            Isa::Avx512 => CHAINS as f64 * 16.0 * 2.0,
+            // 16 f32 lanes, each 2 bf16 products and their sums.
+            Isa::Avx512Bf16 => CHAINS as f64 * 16.0 * 2.0 * 2.0,
+            // Four tdpbf16ps of 16×16 outputs over K = 32.
+            Isa::AmxBf16 => 4.0 * 16.0 * 16.0 * 32.0 * 2.0,
+        }
+    }
+
+    /// True for the units that compute in fp32 (what the CPU EP runs on).
+    pub fn is_fp32(self) -> bool {
+        matches!(self, Isa::Avx2 | Isa::Avx512)
     }
 
     /// Short stable name.
@@ -48,16 +69,20 @@ impl Isa {
         match self {
             Isa::Avx2 => "avx2",
             Isa::Avx512 => "avx512",
+            Isa::Avx512Bf16 => "avx512bf16",
+            Isa::AmxBf16 => "amxbf16",
         }
     }
 
-    /// True when this CPU runs it.
+    /// True when this CPU (and, for AMX, the kernel) runs it.
     pub fn available(self) -> bool {
         #[cfg(target_arch = "x86_64")]
         {
             match self {
                 Isa::Avx2 => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
                 Isa::Avx512 => is_x86_feature_detected!("avx512f"),
+                Isa::Avx512Bf16 => is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bf16"),
+                Isa::AmxBf16 => amx::available(),
             }
         }
         #[cfg(not(target_arch = "x86_64"))]
@@ -75,9 +100,23 @@ pub struct Peak {
 }
 
 impl Peak {
-    /// Peak with `threads` cores busy (clamped to what was measured): the best instruction set.
+    /// FP32 peak with `threads` cores busy (clamped to what was measured): the best fp32
+    /// unit, which is what the CPU EP's kernels run on.
     pub fn with_threads(&self, threads: usize) -> f64 {
-        self.by_isa.iter().map(|(_, g)| g[threads.clamp(1, g.len()) - 1]).fold(f64::NAN, f64::max)
+        self.by_isa
+            .iter()
+            .filter(|(isa, _)| isa.is_fp32())
+            .map(|(_, g)| g[threads.clamp(1, g.len()) - 1])
+            .fold(f64::NAN, f64::max)
+    }
+
+    /// bf16 peak with `threads` cores busy: the best bf16 unit, `None` without one.
+    pub fn bf16_with_threads(&self, threads: usize) -> Option<f64> {
+        self.by_isa
+            .iter()
+            .filter(|(isa, _)| !isa.is_fp32())
+            .map(|(_, g)| g[threads.clamp(1, g.len()) - 1])
+            .reduce(f64::max)
     }
 
     /// Peak of one instruction set with `threads` cores busy, `None` when the CPU lacks it.
@@ -111,7 +150,7 @@ pub fn describe(peak: &Peak, report: &mut Report) {
     columns.extend(peak.by_isa.iter().map(|(isa, _)| format!("{} GFLOP/s", isa.name())));
     columns.extend(["peak GFLOP/s".into(), "peak per core".into()]);
     let columns: Vec<&str> = columns.iter().map(String::as_str).collect();
-    let mut table = Table::new("FP32 FMA peak (built-in probe)", &columns);
+    let mut table = Table::new("Peak per unit (built-in probe; peak = best fp32 unit)", &columns);
     for t in 1..=peak.max_threads() {
         let mut row = vec![t.to_string()];
         for (isa, g) in &peak.by_isa {
@@ -120,6 +159,9 @@ pub fn describe(peak: &Peak, report: &mut Report) {
         }
         let best = peak.with_threads(t);
         report.figure(&format!("peak_t{t}_gflops"), best);
+        if let Some(bf16) = peak.bf16_with_threads(t) {
+            report.figure(&format!("peak_bf16_t{t}_gflops"), bf16);
+        }
         row.extend([fmt(best), fmt(best / t as f64)]);
         table.row(row);
     }
@@ -184,6 +226,8 @@ fn probe(isa: Isa, rounds: u64) -> Option<f32> {
             match isa {
                 Isa::Avx2 => fma_rounds_avx2(rounds),
                 Isa::Avx512 => fma_rounds_avx512(rounds),
+                Isa::Avx512Bf16 => dpbf16_rounds_avx512(rounds),
+                Isa::AmxBf16 => amx::tdpbf16_rounds(rounds),
             }
         })
     }
@@ -243,6 +287,113 @@ unsafe fn fma_rounds_avx512(rounds: u64) -> f32 {
     _mm512_reduce_add_ps(sum)
 }
 
+/// The AVX512-BF16 kernel: [`CHAINS`] independent `vdpbf16ps` chains per round.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bf16")]
+unsafe fn dpbf16_rounds_avx512(rounds: u64) -> f32 {
+    use std::arch::x86_64::*;
+    // Pairs of bf16 1/1024 (0x3a80): products stay tiny, the sums finite for any rounds.
+    let pairs: __m512bh = std::mem::transmute(_mm512_set1_epi16(0x3a80));
+    let mut acc = [_mm512_setzero_ps(); CHAINS];
+    for (i, x) in acc.iter_mut().enumerate() {
+        *x = _mm512_set1_ps(i as f32);
+    }
+    for _ in 0..rounds {
+        for x in acc.iter_mut() {
+            *x = _mm512_dpbf16_ps(*x, pairs, pairs);
+        }
+    }
+    let mut sum = _mm512_setzero_ps();
+    for x in acc {
+        sum = _mm512_add_ps(sum, x);
+    }
+    _mm512_reduce_add_ps(sum)
+}
+
+/// The AMX-BF16 probe: tile configuration, the kernel's permission, and the kernel.
+#[cfg(target_arch = "x86_64")]
+mod amx {
+    use std::arch::asm;
+    use std::sync::OnceLock;
+
+    /// `arch_prctl` request for permission to use an extended state component.
+    const ARCH_REQ_XCOMP_PERM: libc::c_ulong = 0x1023;
+    /// The AMX tile-data state component.
+    const XFEATURE_XTILEDATA: libc::c_ulong = 18;
+
+    /// Palette 1: eight tiles, each 16 rows of 64 bytes.
+    #[repr(C, align(64))]
+    struct TileConfig {
+        palette: u8,
+        start_row: u8,
+        reserved: [u8; 14],
+        colsb: [u16; 16],
+        rows: [u8; 16],
+    }
+
+    /// One tile's worth of memory (16 rows × 64 bytes).
+    #[repr(C, align(64))]
+    struct Tile([u8; 1024]);
+
+    /// True when the CPU has AMX-BF16 tiles and the kernel lets this process use them.
+    pub fn available() -> bool {
+        static GRANTED: OnceLock<bool> = OnceLock::new();
+        *GRANTED.get_or_init(|| {
+            // CPUID leaf 7: EDX bit 22 AMX-BF16, bit 24 AMX-TILE.
+            let leaf = std::arch::x86_64::__cpuid_count(7, 0);
+            let has = leaf.edx & (1 << 22) != 0 && leaf.edx & (1 << 24) != 0;
+            // SAFETY: arch_prctl with a request and a component number, no pointers.
+            has && unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) } == 0
+        })
+    }
+
+    /// `rounds` rounds of four `tdpbf16ps` on four accumulator tiles; returns one output.
+    ///
+    /// # Safety
+    /// [`available`] must have returned true.
+    pub unsafe fn tdpbf16_rounds(rounds: u64) -> f32 {
+        let mut config = TileConfig { palette: 1, start_row: 0, reserved: [0; 14], colsb: [0; 16], rows: [0; 16] };
+        config.colsb[..8].fill(64);
+        config.rows[..8].fill(16);
+        // bf16 1/1024 in every element: products tiny, sums finite.
+        let source = Tile([0x80, 0x3a].repeat(512).try_into().expect("1024 bytes"));
+        let mut out = Tile([0; 1024]);
+        let rounds = rounds.max(1);
+        // SAFETY: the CPU has AMX and the kernel granted tile data (the caller's contract);
+        // the config, sources and output are 64-byte aligned buffers of the tile shapes
+        // configured (16 rows of 64 bytes, stride 64), and the tiles are released after.
+        unsafe {
+            asm!(
+                "ldtilecfg [{config}]",
+                "tilezero tmm0",
+                "tilezero tmm1",
+                "tilezero tmm2",
+                "tilezero tmm3",
+                "tileloadd tmm4, [{src} + {stride}*1]",
+                "tileloadd tmm5, [{src} + {stride}*1]",
+                "tileloadd tmm6, [{src} + {stride}*1]",
+                "tileloadd tmm7, [{src} + {stride}*1]",
+                "2:",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                "dec {n}",
+                "jnz 2b",
+                "tilestored [{out} + {stride}*1], tmm0",
+                "tilerelease",
+                config = in(reg) &config,
+                src = in(reg) source.0.as_ptr(),
+                out = in(reg) out.0.as_mut_ptr(),
+                stride = in(reg) 64usize,
+                n = inout(reg) rounds => _,
+                options(nostack),
+            );
+        }
+        f32::from_le_bytes([out.0[0], out.0[1], out.0[2], out.0[3]])
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -254,5 +405,27 @@ mod tests {
         assert_eq!(peak.max_threads(), cores());
         assert!(peak.by_isa.iter().all(|(_, g)| g.iter().all(|v| *v > 0.0)));
         assert_eq!(peak.with_threads(999), peak.with_threads(cores()));
+        for isa in Isa::ALL {
+            assert_eq!(peak.of_isa(isa, 1).is_some(), isa.available(), "{isa:?}");
+        }
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn the_bf16_probes_compute_what_their_units_define() {
+        // 1/1024 × 1/1024 per product: one vdpbf16ps adds 2 products per lane, one
+        // tdpbf16ps adds K = 32 products per output.
+        if Isa::Avx512Bf16.available() {
+            // SAFETY: available, checked.
+            let sum = unsafe { dpbf16_rounds_avx512(1) };
+            let start: f32 = (0..CHAINS).map(|i| 16.0 * i as f32).sum();
+            let expected = start + (CHAINS * 16 * 2) as f32 / (1024.0 * 1024.0);
+            assert!((sum - expected).abs() < 1e-3, "{sum} vs {expected}");
+        }
+        if Isa::AmxBf16.available() {
+            // SAFETY: available, checked.
+            let one = unsafe { amx::tdpbf16_rounds(3) };
+            assert!((one - 3.0 * 32.0 / (1024.0 * 1024.0)).abs() < 1e-7, "{one}");
+        }
     }
 }

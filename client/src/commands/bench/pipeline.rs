@@ -83,7 +83,7 @@ pub fn run(prefix: &str, args: &PipelineArgs, opts: RunOptions) -> Result<Report
     daemon_result.context("terraspecd failed")?;
     camera_result.context("the synthetic camera failed")?;
     let (allocations, frames) = window?;
-    describe(&observed, allocations, frames, &mut report)?;
+    describe(&observed, allocations, frames, measured, &mut report)?;
     Ok(report)
 }
 
@@ -103,6 +103,17 @@ fn bench_config(prefix: &str, args: &PipelineArgs) -> Result<Config> {
     if let Some(sessions) = args.sessions {
         raw.inference.sessions = sessions;
     }
+    if let Some(cells) = args.budget_cells {
+        raw.schedule.budget_cells = cells;
+        raw.schedule.max_budget_cells = raw.schedule.max_budget_cells.max(cells);
+    }
+    if let Some(target) = args.latency_target_ms {
+        raw.schedule.latency_target_ms = target;
+    }
+    if let Some(provider) = &args.provider {
+        raw.inference.provider = provider.clone();
+    }
+    raw.inference.max_batch = raw.inference.max_batch.max(raw.schedule.budget_cells);
     raw.model.path = std::fs::canonicalize(&model).unwrap_or(model).display().to_string();
     Config::from_raw(raw, config.base_dir.as_deref()).map_err(|e| anyhow!("bench config: {e}"))
 }
@@ -219,7 +230,7 @@ fn sleep_unless_finished(time: Duration, camera: &JoinHandle<Result<()>>) -> Res
 }
 
 /// The tables and figures.
-fn describe(observed: &Observed, allocations: u64, frames: u64, report: &mut Report) -> Result<()> {
+fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Duration, report: &mut Report) -> Result<()> {
     let visible = Summary::of(&observed.latencies_ms, 0).context("no map reached the subscriber while measuring")?;
     let stats = observed.stats.context("the daemon published no stats report")?;
     let stage = |s: Stage| stats.stages[s as usize];
@@ -265,6 +276,19 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, report: &mut Rep
     let patches = stats.inference_patches as f64 / stats.inference_batches.max(1) as f64;
     report.figure("pipeline_patches_per_batch", patches);
     report.figure("pipeline_frames_processed", stats.frames_processed as f64);
+    let cells_per_frame = stats.cells_updated as f64 / stats.frames_processed.max(1) as f64;
+    let cells_per_s = cells_per_frame * frames as f64 / measured.as_secs_f64();
+    report.figure("pipeline_cells_per_frame", cells_per_frame);
+    report.figure("pipeline_cells_per_s", cells_per_s);
+    report.figure("pipeline_cell_budget", f64::from(stats.cell_budget));
+    report.header_text(
+        "pipeline_inference_provider",
+        terraspec_ipc::stats::InferenceProvider::from_wire(stats.inference_provider).name(),
+    );
+    report.header_text(
+        "pipeline_inference_precision",
+        terraspec_ipc::stats::InferencePrecision::from_wire(stats.inference_precision).name(),
+    );
     report.figure("pipeline_frames_dropped", stats.frames_dropped as f64);
     let per_frame = allocations as f64 / frames.max(1) as f64;
     report.figure("pipeline_allocations_per_frame", per_frame);
