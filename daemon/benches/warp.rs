@@ -6,6 +6,9 @@
 //! patch pixel); far cells are a single tap. `mixed` cycles through every visible cell,
 //! which is what a frame costs per patch on average.
 //!
+//! The `*_levelled` cases warp as the daemon does: cells wider than the patch from the
+//! frame's half-resolution level ([`HalfScale`]), built once per frame (`level_build`).
+//!
 //! Run: `cargo bench -p terraspecd --bench warp`.
 
 use std::hint::black_box;
@@ -15,6 +18,7 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use terraspec_ipc::frame::{FrameGeometry, PixelFormat, Pose};
 use terraspecd::config::raw::{RawCamera, RawProjection};
 use terraspecd::geometry::{mount_transform, Camera, FlatGround, Rigid};
+use terraspecd::half_scale::HalfScale;
 use terraspecd::patch::warp_patch;
 use terraspecd::projection::{quad_area, Candidate, Projector};
 use terraspecd::window::Window;
@@ -72,6 +76,27 @@ fn warp(c: &mut Criterion) {
             })
         });
     }
+    let mut half = HalfScale::default();
+    for (name, set) in [("nearest_levelled", &cells[..1]), ("mixed_levelled", &cells[..])] {
+        let mut i = 0;
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let cell = &set[i % set.len()];
+                i += 1;
+                half.warp((1, 1), black_box(&pixels), &geometry, &cell.quad, [PATCH, PATCH], &mut out);
+                black_box(&out);
+            })
+        });
+    }
+    let mut frame_key = 0;
+    let nearest = cells[0].quad;
+    group.bench_function("level_build", |b| {
+        b.iter(|| {
+            frame_key += 1;
+            half.warp((frame_key, 0), black_box(&pixels), &geometry, &nearest, [PATCH, PATCH], &mut out);
+            black_box(&out);
+        })
+    });
     group.finish();
 }
 

@@ -13,6 +13,7 @@ use crate::budget::CellBudget;
 use crate::config::{Config, ConfigSource};
 use crate::fusion::{FusionParams, Observation};
 use crate::geometry::{mount_transform, Camera, FlatGround, Rigid};
+use crate::half_scale::HalfScale;
 use crate::inference::InferenceEngine;
 use crate::intake::{Frame, Intake};
 use crate::lifecycle::Signals;
@@ -44,6 +45,7 @@ pub struct Daemon {
     candidates: Vec<Candidate>,
     scheduler: Scheduler,
     budget: CellBudget,
+    half_scale: HalfScale,
     probs: Vec<f32>,
     signals: Signals,
     log: Option<LevelHandle>,
@@ -104,6 +106,7 @@ impl Daemon {
             probs: vec![0.0; info.class_count()],
             candidates: Vec::with_capacity(4096),
             scheduler: Scheduler::default(),
+            half_scale: HalfScale::default(),
             budget: CellBudget::new(
                 raw.schedule.budget_cells,
                 raw.schedule.max_budget_cells,
@@ -213,8 +216,9 @@ impl Daemon {
         let (hw, patch_bytes) = (info.input_hw, info.patch_bytes());
         let input = self.engine.input_mut();
         let start = if batch == 0 { patch_start } else { Instant::now() };
+        let key = (frame.header().sequence, stamp);
         for (c, out) in chosen.iter().zip(input.chunks_exact_mut(patch_bytes)) {
-            crate::patch::warp_patch(frame.pixels(), &frame.geometry, &c.quad, hw, out);
+            self.half_scale.warp(key, frame.pixels(), &frame.geometry, &c.quad, hw, out);
         }
         self.stats.record(Stage::Patching, micros(start));
         let infer_start = Instant::now();

@@ -10,6 +10,7 @@ pub mod daemon;
 pub mod ep_plugin;
 pub mod fusion;
 pub mod geometry;
+pub mod half_scale;
 pub mod inference;
 pub mod intake;
 pub mod latency;
