@@ -1,15 +1,25 @@
-"""`make-assets`: ground tiles per (class, condition) for the synthetic camera.
+"""`make-assets`: the demo world's ground tiles, rendered by the demo family.
 
-Each tile covers TILE_SIZE_M of ground at the training pixel density (48 px per 0.25 m
-cell -> 192 px per metre) and is rendered by the same texture/spectral/camera code as
-the training patches, under reference noon daylight with a clean camera (the synthetic
-camera adds its own perspective, noise and blur). The dry, wet and icy tiles of a class
-share one texture layout and endmember spectra; only the condition transform differs.
+VARIANTS tiles per (class, condition), each covering TILE_SIZE_M of ground at the training
+pixel density (192 px per metre), rendered by the demo render family (never trained on)
+from *test-split* spectra and the test photo pool, so a model's score on the demo world
+is an out-of-family, out-of-sample estimate. Sand and tile have a single earthlib
+surface each; their tiles cannot avoid training spectra and the manifest lists them
+under `not_held_out`. The camera is the demo family's sensor and colour pipeline without
+noise, blur, compression or shadow edges (the synthetic camera adds its own effects).
+Variant v of a class shares texture layout, endmember spectra, light and exposure
+across dry, wet and icy.
+
+Manifest (version 2): top level `version`, `cell_size_m`, `tile_size_m`, `tile_px`,
+`variants`, `family`, `seed`, `spectra_split`, `not_held_out`, `wavelengths_nm`,
+`classes`, `tiles`; each tile `class`, `condition`, `variant` (0..variants-1), `file`
+(`<class>_<condition>_<variant>.png`), `friction`, `spectrum`.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,36 +27,60 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from terraspec_train.data import camera, conditions, light, splits, texture
-from terraspec_train.data.patches import render
+from terraspec_train.data import camera, conditions, splits, texture
+from terraspec_train.data.families import BY_NAME, DEMO_FAMILY
+from terraspec_train.data.patches import draw_light, render
 from terraspec_train.data.spectra import TRAINED_CLASSES, WAVELENGTHS_NM, load_library
 
+MANIFEST_VERSION = 2
 CELL_SIZE_M = 0.25
 TILE_SIZE_M = 1.0
 TILE_PX = int(round(TILE_SIZE_M * texture.PX_PER_M))  # 192
-ROUGHNESS = 0.5  # mid macrotexture
-SEVERITY = 0.6  # a clearly wet / iced surface
+VARIANTS = 3
+#: Roughness and severity ranges of the tiles; severity >= 1 - roughness keeps a wet
+#: tile's friction at or below the dry one's in every class (friction_position).
+ROUGHNESS = (0.5, 0.8)
+SEVERITY = (0.5, 0.7)
 
 
-def make_assets(out: Path, seed: int = 0) -> dict:
-    """Write one PNG per (class, condition) and assets/manifest.json; returns the manifest."""
+def _tile(cls: str, cond: str, pools: dict, tex: texture.Texture, rough: float, sev: float, lt, cam,
+          seed_key: list[int]):
+    """One tile; the same seed key picks the same endmembers for every condition."""
+    fam = BY_NAME[DEMO_FAMILY]
+    state = conditions.draw_condition(cond, np.random.default_rng(seed_key + [7]), fam.wet_model, fam.ice_model)
+    state = conditions.ConditionState(**{**state.__dict__, "severity": 0.0 if cond == "dry" else sev})
+    return render(cls, copy.deepcopy(tex), pools, state, rough, lt, cam, fam, "test",
+                  np.random.default_rng(seed_key), None)
+
+
+def make_assets(out: Path, seed: int = 0, variants: int = VARIANTS) -> dict:
+    """Write the tiles and assets/manifest.json; returns the manifest."""
     out.mkdir(parents=True, exist_ok=True)
-    pools = splits.split_pools(load_library(seed), seed)[0]["train"]
+    for old in out.glob("*.png"):
+        old.unlink()
+    sp = splits.split_library(load_library(), seed)
+    pools, fam = sp.pools["test"], BY_NAME[DEMO_FAMILY]
     tiles = []
     for ci, cls in enumerate(tqdm(list(TRAINED_CLASSES), desc="make-assets", unit="class")):
-        tex = texture.make_texture(cls, np.random.default_rng([seed, 99, ci]), TILE_PX, TILE_PX, ROUGHNESS)
-        for cond in conditions.CONDITIONS:
-            state = conditions.condition_at(cond, SEVERITY)
-            # The same render seed per class picks the same endmember spectra for every condition.
-            p = render(cls, copy.deepcopy(tex), pools, state, ROUGHNESS, light.reference_lighting(),
-                       camera.reference_camera(), np.random.default_rng([seed, 98, ci]), None)
-            name = f"{cls}_{cond}.png"
-            Image.fromarray(p.rgb).save(out / name, optimize=True)
-            tiles.append({"class": cls, "condition": cond, "file": name, "friction": round(p.friction, 4),
-                          "spectrum": [round(float(v), 5) for v in p.spectrum]})
-    m = {"version": 1, "cell_size_m": CELL_SIZE_M, "tile_size_m": TILE_SIZE_M, "tile_px": TILE_PX,
+        for v in range(variants):
+            rng = np.random.default_rng([seed, 99, ci, v])
+            rough, sev = float(rng.uniform(*ROUGHNESS)), float(rng.uniform(*SEVERITY))
+            tex = texture.make_texture(cls, rng, TILE_PX, TILE_PX, rough)
+            # No shadow edge: it would repeat as stripes across a tiled ground.
+            lt = dataclasses.replace(draw_light(fam, rng, pools), shadow=False)
+            cam = camera.clean_camera(fam, WAVELENGTHS_NM, rng)
+            for cond in conditions.CONDITIONS:
+                p = _tile(cls, cond, pools, tex, rough, sev, lt, cam, [seed, 98, ci, v])
+                name = f"{cls}_{cond}_{v}.png"
+                Image.fromarray(p.rgb).save(out / name, optimize=True)
+                tiles.append({"class": cls, "condition": cond, "variant": v, "file": name,
+                              "friction": round(p.friction, 4), "spectrum": [round(float(x), 5) for x in p.spectrum]})
+    m = {"version": MANIFEST_VERSION, "cell_size_m": CELL_SIZE_M, "tile_size_m": TILE_SIZE_M, "tile_px": TILE_PX,
+         "variants": variants, "family": DEMO_FAMILY, "seed": seed, "spectra_split": "test",
+         "not_held_out": [c for c in TRAINED_CLASSES if not sp.held_out[c]],
          "wavelengths_nm": WAVELENGTHS_NM.tolist(), "classes": list(TRAINED_CLASSES), "tiles": tiles}
     (out / "manifest.json").write_text(json.dumps(m, indent=1) + "\n")
     size = sum(f.stat().st_size for f in out.iterdir()) / 1e6
-    print(f"make-assets: {len(tiles)} tiles ({TILE_PX} px per {TILE_SIZE_M} m) -> {out} ({size:.1f} MB)")
+    print(f"make-assets: {len(tiles)} tiles ({TILE_PX} px per {TILE_SIZE_M} m, family {DEMO_FAMILY}) -> {out} "
+          f"({size:.1f} MB)")
     return m

@@ -26,7 +26,9 @@ def _ceiling(a: argparse.Namespace) -> None:
 
 
 def _sizes(a: argparse.Namespace) -> dict[str, int]:
-    return {"train": a.train, "val": a.val, "test": a.test, "unseen": a.unseen}
+    from terraspec_train.data.generate import DEFAULT_SIZES
+
+    return {k: getattr(a, k) for k in DEFAULT_SIZES if getattr(a, k) > 0}
 
 
 def _make_dataset(a: argparse.Namespace) -> None:
@@ -42,13 +44,13 @@ def _fit(a: argparse.Namespace) -> None:
                   batch_size=a.batch_size, lr=a.lr, seed=a.seed, max_minutes=a.max_minutes,
                   threads=a.threads, device=a.device, trunk_weights=str(a.trunk_weights or ""),
                   freeze_trunk=a.freeze_trunk, limit_train=a.limit_train,
-                  init_from=str(a.init_from or "")))
+                  init_from=str(a.init_from or ""), exclude_family=a.exclude_family))
 
 
 def _evaluate(a: argparse.Namespace) -> None:
     from terraspec_train.evaluate import evaluate
 
-    evaluate(a.model, a.data, a.out, a.threads)
+    evaluate(a.model, a.data, a.out, a.threads, a.lofo, a.lofo_minutes, a.lofo_epochs)
 
 
 def _export(a: argparse.Namespace) -> None:
@@ -66,7 +68,7 @@ def _bench(a: argparse.Namespace) -> None:
 def _load_vast(a: argparse.Namespace) -> None:
     from terraspec_train.vast import PAPER_TRAINED, load_vast
 
-    load_vast(a.root, a.labels, a.output, a.size, a.classes or list(PAPER_TRAINED), a.seed)
+    load_vast(a.root, a.labels, a.output, a.size, a.classes or list(PAPER_TRAINED), a.seed, a.tile)
 
 
 def _assets(a: argparse.Namespace) -> None:
@@ -110,6 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--limit-train", type=int, default=0, help="use only the first N training patches")
     t.add_argument("--init-from", type=Path,
                    help="start a fresh run from this checkpoint's tensors of matching name and shape")
+    t.add_argument("--exclude-family", default="", help="render family left out of train and val")
     t.set_defaults(func=_fit)
     e = sub.add_parser("evaluate", help="metrics, plots and a baseline for a .onnx or .pt model")
     e.add_argument("--model", type=Path, required=True, help=".onnx model or .pt checkpoint")
@@ -117,6 +120,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="dataset directory; regenerated from the model's metadata if absent")
     e.add_argument("--out", type=Path, default=Path("models/eval"))
     e.add_argument("--threads", type=int, default=2)
+    e.add_argument("--lofo", type=Path, help="leave-one-family-out directory: folds are trained there "
+                   "(resumable; a fold with done.json is reused) and scored")
+    e.add_argument("--lofo-minutes", type=float, default=4.0, help="wall-clock budget per fold")
+    e.add_argument("--lofo-epochs", type=int, default=3, help="epoch cap per fold")
     e.set_defaults(func=_evaluate)
     x = sub.add_parser("export", help="export a checkpoint to ONNX per model contract v1")
     x.add_argument("--checkpoint", type=Path, required=True)
@@ -139,6 +146,8 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--classes", nargs="*", help="trained classes in label order; the rest are "
                    "the unseen split (default: the paper's asphalt brick grass ice sand tile)")
     v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--tile", action="store_true", help="cut 816 px tiles (VAST's classifier) instead of "
+                   "resizing the whole image (the authors' RS-Net loader)")
     v.set_defaults(func=_load_vast)
     s = sub.add_parser("make-assets", help="ground tiles per (class, condition) for the synthetic camera")
     s.add_argument("--output", type=Path, default=Path("assets"))

@@ -25,7 +25,7 @@ FIXTURE_FILES = (
 def fixture_info(seed: int) -> contract.ModelInfo:
     """Real classes, wavelengths and library-mean prototypes; empty metrics (untrained)."""
     classes = list(TRAINED_CLASSES)
-    protos = load_library(seed).prototypes(classes)
+    protos = load_library().prototypes(classes)
     return contract.ModelInfo(
         wavelengths_nm=WAVELENGTHS_NM.tolist(), classes=classes, class_prototypes=protos.tolist(),
         input_hw=(48, 48), preset="cell", metrics={},

@@ -35,12 +35,15 @@ def per_class_accuracy(cm: np.ndarray) -> np.ndarray:
 
 
 def macro_f1(cm: np.ndarray) -> float:
-    """Unweighted mean of per-class F1 scores."""
+    """Unweighted mean of per-class F1 scores over the classes present in the truth
+    (a class with no true patch has no F1; predictions into it still cost the true
+    classes their recall)."""
     tp = np.diag(cm).astype(float)
     prec = tp / np.maximum(1, cm.sum(axis=0))
     rec = tp / np.maximum(1, cm.sum(axis=1))
     f1 = np.where(prec + rec > 0, 2 * prec * rec / np.maximum(1e-12, prec + rec), 0.0)
-    return float(f1.mean())
+    present = cm.sum(axis=1) > 0
+    return float(f1[present].mean()) if present.any() else 0.0
 
 
 def friction_mae(mean: np.ndarray, true: np.ndarray) -> float:
@@ -71,5 +74,18 @@ def class_report(true: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict
 
 def friction_report(fr: np.ndarray, true: np.ndarray) -> dict:
     """The friction part of a report; `fr` is [N, 2] = (mean, log-variance)."""
-    return {"friction_mae": friction_mae(fr[:, 0], true),
-            "friction_coverage_2sigma": coverage_2sigma(fr[:, 0], fr[:, 1], true)}
+    ok = np.isfinite(true)
+    return {"friction_mae": friction_mae(fr[ok, 0], true[ok]),
+            "friction_coverage_2sigma": coverage_2sigma(fr[ok, 0], fr[ok, 1], true[ok]),
+            "friction_interval_width_median": interval_width_median(fr[ok, 1])}
+
+
+def interval_width_median(logvar: np.ndarray) -> float:
+    """Median width of the +-2 sigma interval (4 sigma), in friction units."""
+    return float(np.median(4.0 * np.exp(0.5 * logvar)))
+
+
+def finite_mae(pred: np.ndarray, true: np.ndarray) -> float:
+    """MAE over the patches whose true value is finite (no-go classes carry NaN)."""
+    ok = np.isfinite(true) & np.isfinite(pred)
+    return float(np.mean(np.abs(pred[ok] - true[ok]))) if ok.any() else float("nan")

@@ -49,6 +49,9 @@ class Preset:
             project's data, a spectrum-only classifier tops out at macro F1 0.83 even on
             the true spectra (docs/training.md), because materials overlap spectrally
             and differ in texture.
+        input_norm: "imagenet" (ImageNet mean/std, so a torchvision trunk works as
+            trained) or "half" (mean = std = 0.5 per channel, as the authors' EF-Net
+            RS-Net loader normalises).
     """
 
     name: str
@@ -57,11 +60,13 @@ class Preset:
     hidden: int
     sigmoid_output: bool
     classifier_reads_trunk: bool = False
+    input_norm: str = "imagenet"
 
 
 PRESETS: dict[str, Preset] = {
     # Exactly the authors' code: 224x224 -> 28x28 taps -> 24x24x9 = 5184 -> 1550 -> B, ReLU.
-    "paper": Preset("paper", (224, 224), 0, 1550, False),
+    # The paper's text says 1944 FC inputs; the authors' code (followed here) has 5184.
+    "paper": Preset("paper", (224, 224), 0, 1550, False, input_norm="half"),
     # Deployment default: one 0.25 m map cell as 48x48 px -> 6x6 taps -> 6x6x9 = 324.
     "cell": Preset("cell", (48, 48), 1, 512, True, classifier_reads_trunk=True),
 }
@@ -157,8 +162,9 @@ class RSNet(nn.Module):
         self.preset = preset
         self.n_bands = n_bands
         self.n_classes = n_classes
-        self.register_buffer("mean", torch.tensor(RGB_MEAN).view(1, 3, 1, 1))
-        self.register_buffer("std", torch.tensor(RGB_STD).view(1, 3, 1, 1))
+        mean, std = ((0.5,) * 3, (0.5,) * 3) if preset.input_norm == "half" else (RGB_MEAN, RGB_STD)
+        self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1))
         self.trunk = Trunk()
         p = preset.head_padding
         self.conv1 = nn.Conv2d(FUSED_CHANNELS, 64, 3, padding=p)

@@ -79,27 +79,3 @@ def write_all(out: Path, man: dict, test: dict, uns: dict, model_test: tuple, mo
     _spectra_png(out / "unseen-spectra.png", wl, man["unseen_classes"], uns["spectrum"], model_unseen[0],
                  uns["label"], "unseen classes: true (solid) vs predicted (dashed)")
     _rmse_png(out / "band-rmse.png", wl, rep, brep)
-
-
-def markdown(result: dict, tab: str, classes: list[str]) -> str:
-    """The report.md text."""
-    rep, brep = result["model_report"], result["baseline_report"]
-    lines = [f"# Evaluation of `{result['model']}`", "",
-             f"Dataset hash `{result['dataset_hash'][:16]}`; {result['n_test']} test patches, "
-             f"{result['n_unseen']} unseen-class patches.", "", tab, "",
-             "## Per-class accuracy (test)", "", "| class | RS-Net | baseline |", "| --- | --- | --- |"]
-    for c in classes:
-        lines.append(f"| {c} | {rep['per_class_accuracy'][c]:.3f} | {brep['per_class_accuracy'][c]:.3f} |")
-    lines += ["", "## Unseen classes", "", "| class | n | MSE | taken for | nearest prototype (angle) |",
-              "| --- | --- | --- | --- | --- |"]
-    for name, u in rep["unseen"].items():
-        taken = ", ".join(f"{k} {v:.2f}" for k, v in u["predicted_as"].items())
-        lines.append(f"| {name} | {u['n']} | {u['spectral_mse']:.5f} | {taken} | "
-                     f"{u['nearest_prototype']} ({u['nearest_prototype_angle_deg']:.1f} deg) |")
-    nov = rep["novelty_angle_deg"]
-    lines += ["", f"Mean angle to the nearest class prototype: test {nov['test']:.2f} deg, "
-              f"unseen {nov['unseen']:.2f} deg.", "",
-              "![confusion](confusion.png) ![baseline confusion](confusion-baseline.png)", "",
-              "![spectra](spectra.png)", "", "![unseen spectra](unseen-spectra.png)", "",
-              "![per-band RMSE](band-rmse.png)", ""]
-    return "\n".join(lines)

@@ -21,7 +21,8 @@ from torch.nn import functional as F
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
-from terraspec_train.data.generate import load_split
+from terraspec_train.data.families import family_index
+from terraspec_train.data.generate import load_split, select
 from terraspec_train.data.manifest import read_manifest
 from terraspec_train.model import RSNet, build_model, load_densenet_trunk, model_from_config
 
@@ -51,6 +52,7 @@ class FitConfig:
     freeze_trunk: bool = False
     limit_train: int = 0  # use only the first N training patches (0 = all)
     init_from: str = ""  # checkpoint whose tensors of matching name and shape start a fresh run
+    exclude_family: str = ""  # render family left out of train and val (leave-one-family-out)
 
 
 def joint_loss(out: tuple[torch.Tensor, torch.Tensor, torch.Tensor], spec: torch.Tensor,
@@ -60,7 +62,11 @@ def joint_loss(out: tuple[torch.Tensor, torch.Tensor, torch.Tensor], spec: torch
     mse = F.mse_loss(s, spec)
     ce = F.cross_entropy(logits, label)
     mu, logvar = fr[:, 0], fr[:, 1]
-    nll = 0.5 * (logvar + (fric - mu) ** 2 * torch.exp(-logvar)).mean()
+    # No-go classes (VAST sand) carry NaN friction: no friction target, still a class.
+    ok = torch.isfinite(fric)
+    f = torch.where(ok, fric, mu.detach())
+    nll_i = 0.5 * (logvar + (f - mu) ** 2 * torch.exp(-logvar))
+    nll = (nll_i * ok).sum() / ok.sum().clamp(min=1)
     total = W_SPECTRUM * mse + W_CLASS * ce + W_FRICTION * nll
     return total, {"mse": mse.item(), "ce": ce.item(), "nll": nll.item()}
 
@@ -85,8 +91,10 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _tensors(root: Path, split: str, limit: int = 0) -> dict[str, torch.Tensor]:
+def _tensors(root: Path, split: str, limit: int = 0, exclude_family: str = "") -> dict[str, torch.Tensor]:
     arr = load_split(root, split)
+    if exclude_family:
+        arr = select(arr, arr["family"] != family_index(exclude_family))
     n = limit or len(arr["label"])
     return {"rgb": torch.from_numpy(arr["rgb"][:n]), "spectrum": torch.from_numpy(arr["spectrum"][:n]),
             "label": torch.from_numpy(arr["label"][:n].astype(np.int64)),
@@ -108,7 +116,7 @@ def validate(model: RSNet, data: dict[str, torch.Tensor], device: torch.device, 
         tot["loss"] += loss.item() * m
         tot["mse"] += parts["mse"] * m
         tot["acc"] += (out[1].argmax(1) == lab).float().sum().item()
-        tot["fric_mae"] += (out[2][:, 0] - fr).abs().sum().item()
+        tot["fric_mae"] += (out[2][:, 0] - fr).abs().nan_to_num(0.0).sum().item()
     return {k: v / n for k, v in tot.items()}
 
 
@@ -228,8 +236,8 @@ def fit(cfg: FitConfig) -> dict:
     device = _device(cfg.device)
     root, out = Path(cfg.data), Path(cfg.out)
     man = read_manifest(root)
-    train = _tensors(root, "train", cfg.limit_train)
-    val = _tensors(root, "val")
+    train = _tensors(root, "train", cfg.limit_train, cfg.exclude_family)
+    val = _tensors(root, "val", 0, cfg.exclude_family)
     model = _build(cfg, len(man["wavelengths_nm"]), len(man["classes"])).to(device)
     if tuple(man["input_hw"]) != model.preset.input_hw:
         raise ValueError(f"dataset patches are {man['input_hw']} but preset {cfg.preset} "

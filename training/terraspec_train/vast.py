@@ -1,13 +1,25 @@
-"""`load-vast`: read the public VAST layout (Hanson et al., IROS 2022) into this package's format.
+"""`load-vast`: read the public VAST layout (Hanson et al., IROS 2022) as its authors do.
 
 Layout: `data/NNNNNNN_img.jpg` and `data/NNNNNNN_spec.npy` share an index;
-`calibration/dark_min.npy`, `calibration/light_max.npy`. Calibration as in VAST's own
-loader: every second column (`[:, 1::2]`), drop readings whose mean <= 1800, keep bins
-250..1800 (1550 bins), clamp light_max to >= 2000, reflectance = (x - dark) /
-(light - dark + 1e-6) clamped to [0, 1]. Images are cut into 816 x 816 tiles that share
-the sample's spectrum, resized to the model input. Classes come from a CSV of
-`index,class` rows (VAST's per-sample labels). The output has the same splits and
-manifest as `make-dataset`, so `fit --preset paper` and `evaluate` run on it directly.
+`calibration/dark_min.npy` and `calibration/light_max.npy`. A spectrum file holds
+readings x (wavelength, count) pairs interleaved; the calibration files are plain count
+vectors, one value per spectrometer pixel. Calibration as in the authors' loaders (VAST
+`transform_spec` / `SpectralData`, EF-Net `VastDataLoader`):
+
+1. keep the spectrum's odd columns (`[:, 1::2]`, the counts);
+2. drop readings whose mean over *all* those counts is <= 1800 (dark frames);
+3. keep bins 250..1800 (1550 bins);
+4. calibration vectors are used as they are: `light_max` clamped to >= 2000, both
+   sliced `[250:1800]` (no odd-column step);
+5. reflectance = (x - dark) / (light - dark + 1e-6), clamped to [0, 1].
+
+A sample's spectrum is the mean over its valid readings (one image, one spectrum).
+Images: the EF-Net RS-Net loader resizes the whole image to the model input (`paper`
+preset: 224 px, normalised with mean = std = 0.5 in the graph); VAST's classifier code
+cuts 816 x 816 tiles instead (`tile=True`). Friction: the authors' lookup table; its 0.0
+entries are "no-go" placeholders, so those classes get NaN friction (no target) and stay
+in classification. Splits are by *sequence* (a run of consecutive indices of one class):
+consecutive frames are near copies, so a random frame split leaks.
 """
 
 from __future__ import annotations
@@ -24,34 +36,48 @@ from terraspec_train.data.generate import class_prototypes
 from terraspec_train.data.splits import split_indices
 
 BIN_LO, BIN_HI = 250, 1800  # kept spectrometer bins -> 1550
-MIN_MEAN = 1800.0  # readings at or below this mean count are dark/invalid
+MIN_MEAN = 1800.0  # readings at or below this mean count (over all bins) are dark/invalid
 LIGHT_FLOOR = 2000.0
-TILE = 816  # px, VAST's image tiling
+TILE = 816  # px, VAST's classifier tiling
 SPECTROMETER_NM = (350.0, 1100.0)  # StellarNet BlueWave range, used if no wavelength columns
 VAST_CLASSES = ("asphalt", "brick", "carpet", "concrete", "grass", "gravel", "ice", "mulch",
                 "sand", "tile", "turf")
 #: The paper trained on these six and held the other five out as unseen.
 PAPER_TRAINED = ("asphalt", "brick", "grass", "ice", "sand", "tile")
-#: Friction per class: the RS-Net authors' lookup table (EF-Net config/friction.yaml) where
-#: it has the class; otherwise the dry mid-range of docs/training.md's table (judgement).
-VAST_FRICTION = {"asphalt": 0.74, "brick": 0.7, "carpet": 0.6, "concrete": 0.8, "grass": 0.3,
-                 "gravel": 0.6, "ice": 0.1, "mulch": 0.525, "sand": 0.0, "tile": 0.7, "turf": 0.45}
+#: The authors' friction lookup (EF-Net config/friction.yaml): grass reads their "foliage".
+AUTHORS_FRICTION = {"asphalt": 0.74, "brick": 0.7, "carpet": 0.3, "concrete": 0.8, "grass": 0.3,
+                    "ice": 0.1, "sand": 0.0, "tile": 0.7}
+#: Classes the authors' table marks 0.0: no-go placeholders, not friction values.
+NO_GO = tuple(c for c, v in AUTHORS_FRICTION.items() if v == 0.0)
+#: VAST classes missing from the authors' table: this project's dry mid-range
+#: (docs/training.md, judgement), flagged as such in the manifest.
+JUDGEMENT_FRICTION = {"gravel": 0.6, "mulch": 0.525, "turf": 0.45}
 
 
-def _columns(a: np.ndarray) -> np.ndarray:
-    a = np.atleast_2d(np.asarray(a, dtype=np.float64))
-    return a[:, 1::2][:, BIN_LO:BIN_HI]
+def friction_of(cls: str) -> float:
+    """Friction target of a VAST class: NaN for no-go classes."""
+    if cls in NO_GO:
+        return float("nan")
+    return AUTHORS_FRICTION.get(cls, JUDGEMENT_FRICTION.get(cls, float("nan")))
+
+
+def _vector(a: np.ndarray, n_bins: int, name: str) -> np.ndarray:
+    v = np.asarray(a, dtype=np.float64).ravel()
+    if v.size != n_bins:
+        raise ValueError(f"{name} has {v.size} values; the spectra have {n_bins} count columns "
+                         "(VAST's calibration files are plain count vectors, one per bin)")
+    return v
 
 
 def calibrate(spec: np.ndarray, dark: np.ndarray, light: np.ndarray) -> np.ndarray | None:
-    """Mean calibrated reflectance [1550] of one sample's readings, or None if all invalid."""
-    x = _columns(spec)
+    """Mean calibrated reflectance [1550] of one sample's readings, or None if all are dark."""
+    x = np.atleast_2d(np.asarray(spec, dtype=np.float64))[:, 1::2]
     x = x[x.mean(axis=1) > MIN_MEAN]
     if len(x) == 0:
         return None
-    d = _columns(dark)[0]
-    lt = np.maximum(_columns(light)[0], LIGHT_FLOOR)
-    return np.clip((x - d) / (lt - d + 1e-6), 0.0, 1.0).mean(axis=0)
+    d = _vector(dark, x.shape[1], "dark_min")[BIN_LO:BIN_HI]
+    lt = np.maximum(_vector(light, x.shape[1], "light_max"), LIGHT_FLOOR)[BIN_LO:BIN_HI]
+    return np.clip((x[:, BIN_LO:BIN_HI] - d) / (lt - d + 1e-6), 0.0, 1.0).mean(axis=0)
 
 
 def wavelengths(spec: np.ndarray) -> list[float]:
@@ -79,14 +105,29 @@ def tiles(img: Image.Image, size: int) -> list[np.ndarray]:
     return out
 
 
+def whole(img: Image.Image, size: int) -> list[np.ndarray]:
+    """The whole image resized to size x size (the EF-Net RS-Net loader)."""
+    return [np.asarray(img.resize((size, size), Image.Resampling.BILINEAR))]
+
+
 def read_labels(path: Path) -> dict[str, str]:
     """index -> class from a CSV with `index,class` rows (a header row is allowed)."""
     with path.open() as fh:
         return {r[0].strip(): r[1].strip() for r in csv.reader(fh) if r and r[0].strip().isdigit()}
 
 
-def _read_samples(root: Path, labels: Path, size: int) -> tuple[list[tuple[str, np.ndarray, list]], list[float], int]:
-    """(class, spectrum, tiles) per usable sample, the wavelengths, and the skipped count."""
+def sequences(indices: list[int], labels: list[str]) -> list[int]:
+    """Sequence id per sample: a new sequence starts where the index jumps or the class changes."""
+    seq, out = -1, []
+    for k, (i, c) in enumerate(zip(indices, labels)):
+        if k == 0 or i != indices[k - 1] + 1 or c != labels[k - 1]:
+            seq += 1
+        out.append(seq)
+    return out
+
+
+def _read_samples(root: Path, labels: Path, size: int, tile: bool) -> tuple[list[dict], list[float], int]:
+    """Usable samples (index, class, spectrum, images), the wavelengths, and the skipped count."""
     dark = np.load(root / "calibration" / "dark_min.npy")
     light = np.load(root / "calibration" / "light_max.npy")
     lab = read_labels(labels)
@@ -99,37 +140,56 @@ def _read_samples(root: Path, labels: Path, size: int) -> tuple[list[tuple[str, 
             skipped += 1
             continue
         wl = wl or wavelengths(raw)
-        samples.append((lab[idx], s.astype(np.float32), tiles(Image.open(img_path).convert("RGB"), size)))
+        img = Image.open(img_path).convert("RGB")
+        samples.append({"index": int(idx), "class": lab[idx], "spectrum": s.astype(np.float32),
+                        "images": tiles(img, size) if tile else whole(img, size)})
     if not samples:
         raise RuntimeError(f"{root}: no usable VAST samples")
+    seq = sequences([s["index"] for s in samples], [s["class"] for s in samples])
+    for s, q in zip(samples, seq):
+        s["sequence"] = q
     return samples, wl, skipped
 
 
-def _arrays(samples: list, classes: list[str]) -> dict[str, np.ndarray]:
-    rgb = [t for _, _, ts in samples for t in ts]
-    n = len(rgb)
-    return {"rgb": np.stack(rgb),
-            "spectrum": np.stack([s for _, s, ts in samples for _ in ts]),
-            "label": np.asarray([classes.index(c) for c, _, ts in samples for _ in ts], np.int16),
-            "condition": np.zeros(n, np.int8),
-            "friction": np.asarray([VAST_FRICTION[c] for c, _, ts in samples for _ in ts], np.float32)}
+def _arrays(samples: list[dict], classes: list[str]) -> dict[str, np.ndarray]:
+    rep = [(s, im) for s in samples for im in s["images"]]
+    return {"rgb": np.stack([im for _, im in rep]),
+            "spectrum": np.stack([s["spectrum"] for s, _ in rep]),
+            "label": np.asarray([classes.index(s["class"]) for s, _ in rep], np.int16),
+            "condition": np.zeros(len(rep), np.int8),
+            "friction": np.asarray([friction_of(s["class"]) for s, _ in rep], np.float32),
+            "sequence": np.asarray([s["sequence"] for s, _ in rep], np.int32)}
 
 
-def load_vast(root: Path, labels: Path, out: Path, size: int, trained: list[str], seed: int = 0) -> dict:
-    """Convert a VAST tree into train/val/test (per sample, so tiles of one spectrum stay
-    together) and unseen (classes not in `trained`) splits plus a manifest."""
-    samples, wl, skipped = _read_samples(root, labels, size)
+def split_sequences(samples: list[dict], trained: list[str], seed: int) -> dict[str, list[dict]]:
+    """train/val/test by sequence, per class (a class with < 3 sequences goes to train)."""
+    rng = np.random.default_rng([seed, 2])
+    parts: dict[str, list[dict]] = {"train": [], "val": [], "test": []}
+    for c in trained:
+        mine = [s for s in samples if s["class"] == c]
+        seqs = sorted({s["sequence"] for s in mine})
+        if len(seqs) < 3:
+            parts["train"] += mine
+            continue
+        for split, ix in split_indices(len(seqs), rng).items():
+            keep = {seqs[i] for i in ix}
+            parts[split] += [s for s in mine if s["sequence"] in keep]
+    return parts
+
+
+def load_vast(root: Path, labels: Path, out: Path, size: int, trained: list[str], seed: int = 0,
+              tile: bool = False) -> dict:
+    """Convert a VAST tree into train/val/test (by sequence) and unseen (classes not in
+    `trained`) splits plus a manifest."""
+    samples, wl, skipped = _read_samples(root, labels, size, tile)
     unseen = [c for c in VAST_CLASSES if c not in trained]
-    seen = [s for s in samples if s[0] in trained]
-    parts = split_indices(len(seen), np.random.default_rng([seed, 2]))
+    groups = {**{k: (v, trained) for k, v in split_sequences(samples, trained, seed).items()},
+              "unseen": ([s for s in samples if s["class"] in unseen], unseen)}
     out.mkdir(parents=True, exist_ok=True)
-    sizes = {}
-    groups = {**{k: ([seen[i] for i in v], trained) for k, v in parts.items()},
-              "unseen": ([s for s in samples if s[0] in unseen], unseen)}
-    protos = None
+    sizes, protos = {}, None
     for split, (members, names) in groups.items():
         if not members:
-            raise RuntimeError(f"load-vast: split {split} is empty; need more samples")
+            raise RuntimeError(f"load-vast: split {split} is empty; need more sequences")
         arrays = _arrays(members, names)
         np.savez(out / f"{split}.npz", **arrays)
         sizes[split] = len(arrays["label"])
@@ -138,8 +198,12 @@ def load_vast(root: Path, labels: Path, out: Path, size: int, trained: list[str]
     m = {"generator_version": "vast", "seed": seed, "sizes": sizes, "wavelengths_nm": wl,
          "classes": list(trained), "unseen_classes": unseen, "conditions": ["dry"],
          "input_hw": [size, size], "source": str(root), "bins": [BIN_LO, BIN_HI],
-         "samples": len(samples), "skipped_samples": skipped, "class_prototypes": np.nan_to_num(protos).tolist(),
-         "hash": manifest.dataset_hash(out, list(sizes))}
+         "images": "816 px tiles" if tile else "whole image resized",
+         "samples": len(samples), "skipped_samples": skipped, "split": "by sequence",
+         "sequences": len({s["sequence"] for s in samples}), "no_go_classes": list(NO_GO),
+         "friction_judgement_classes": sorted(JUDGEMENT_FRICTION),
+         "class_prototypes": np.nan_to_num(protos).tolist(), "hash": manifest.dataset_hash(out, list(sizes))}
     manifest.write_manifest(out, m)
-    print(f"load-vast: {len(samples)} samples ({sum(sizes.values())} tiles), {skipped} skipped -> {out}")
+    print(f"load-vast: {len(samples)} samples in {m['sequences']} sequences ({sum(sizes.values())} images), "
+          f"{skipped} skipped -> {out}")
     return m

@@ -10,7 +10,8 @@ import torch
 from terraspec_train.data.generate import make_dataset
 from terraspec_train.train import FitConfig, fit
 
-TINY = {"train": 48, "val": 16, "test": 24, "unseen": 12}
+#: Multiples of 3 families x 8 classes x 3 conditions where it matters (train, test).
+TINY = {"train": 72, "val": 24, "test": 72, "unseen": 9, "demo": 24}
 
 
 @pytest.fixture(scope="session")

@@ -16,7 +16,8 @@ import torch
 from terraspec_train import contract
 from terraspec_train.data.generate import load_split
 from terraspec_train.ceiling import spectral_ceiling
-from terraspec_train.evaluate import MeanRGBBaseline, evaluate
+from terraspec_train.baselines import FrictionLookup, QuadraticRGBRegression
+from terraspec_train.evaluate import FLAT, MeanRGBBaseline, evaluate
 from terraspec_train.export import export_checkpoint
 from terraspec_train.model import build_model
 from terraspec_train.train import FitConfig, fit, joint_loss, to_input, warm_start
@@ -49,7 +50,7 @@ def test_fit_writes_checkpoints_and_resumes(tiny_data, tiny_run):
     assert (tiny_run / "last.pt").exists() and (tiny_run / "best.pt").exists()
     assert len(_history(tiny_run)) == 1
     state = fit(FitConfig(data=str(tiny_data), out=str(tiny_run), epochs=2, batch_size=16, threads=1))
-    assert state["epoch"] == 2 and state["samples"] == 2 * 48
+    assert state["epoch"] == 2 and state["samples"] == 2 * 72
     assert [h["epoch"] for h in _history(tiny_run)] == [1, 2]
 
 
@@ -101,7 +102,8 @@ def test_evaluate_checkpoint_then_onnx_reproduces(tiny_data, tiny_run, tmp_path)
               "unseen-spectra.png", "band-rmse.png"):
         assert (tmp_path / "ck" / f).stat().st_size > 0
     h = ck_eval["headline"]
-    assert 0 <= h["macro_f1"] <= 1 and h["spectral_mse"] > 0
+    assert set(h) == {f"test_{k}" for k in FLAT}
+    assert 0 <= h["test_macro_f1"] <= 1 and h["test_spectral_mse"] > 0 and h["test_condition_accuracy"] is None
     assert set(ck_eval["model_report"]["unseen"]) == {"char", "paint", "metal"}
     onnx_path = tmp_path / "m.onnx"
     export_checkpoint(tiny_run / "last.pt", tiny_data, tmp_path / "ck" / "metrics.json", onnx_path)
@@ -112,8 +114,57 @@ def test_evaluate_checkpoint_then_onnx_reproduces(tiny_data, tiny_run, tmp_path)
     onnx_eval = evaluate(onnx_path, copy, tmp_path / "onnx", threads=1)
     assert onnx_eval["dataset_hash"] == ck_eval["dataset_hash"]
     for k, v in h.items():
-        assert abs(onnx_eval["headline"][k] - v) < 1e-4, k
+        if v is not None:
+            assert abs(onnx_eval["headline"][k] - v) < 1e-4, k
     shutil.rmtree(copy)
+
+
+def test_evaluate_reports_conditions_baselines_families_and_lofo(tiny_data, tiny_run, tmp_path):
+    r = evaluate(tiny_run / "last.pt", tiny_data, tmp_path / "ev", threads=1, lofo_dir=tmp_path / "lofo",
+                 lofo_minutes=0.05, lofo_epochs=1)
+    rep = r["model_report"]
+    assert set(rep["per_condition"]) == {"dry", "wet", "icy"}
+    assert all("friction_mae" in v and "spectral_mse" in v for v in rep["per_condition"].values())
+    assert set(rep["baselines"]) == {"nearest_class", "quadratic_rgb", "lookup_true_class", "lookup_predicted_class"}
+    assert rep["friction_interval_width_median"] > 0
+    assert set(rep["families"]) == {"dslr", "cie", "smooth"} and rep["demo"]["n"] == 18
+    # sand and tile have one surface: not in the headline, reported apart.
+    assert r["held_out"]["sand"] is False and rep["not_held_out"]["n"] > 0
+    assert rep["n"] + rep["not_held_out"]["n"] == 72
+    folds = r["lofo"]["folds"]
+    assert set(folds) == {"dslr", "cie", "smooth"}
+    for fam, f in folds.items():
+        # 24 test patches per family, of which sand and tile (not held out) are left out.
+        assert f["training"]["excluded_family"] == fam and f["held_out"]["n"] == 18
+    assert {f"lofo_{k}" for k in FLAT} <= set(r["headline"])
+    mean = np.mean([f["held_out"]["spectral_mse"] for f in folds.values()])
+    assert abs(r["headline"]["lofo_spectral_mse"] - mean) < 1e-5
+    text = (tmp_path / "ev" / "report.md").read_text()
+    assert "Leave-one-family-out" in text and "quadratic mean-RGB" in text and "not held out" in text.lower()
+    # Folds are reused, not retrained, on the next call.
+    before = (tmp_path / "lofo" / "dslr" / "best.pt").stat().st_mtime_ns
+    evaluate(tiny_run / "last.pt", tiny_data, tmp_path / "ev2", threads=1, lofo_dir=tmp_path / "lofo")
+    assert (tmp_path / "lofo" / "dslr" / "best.pt").stat().st_mtime_ns == before
+
+
+def test_fit_leaves_out_a_family(tiny_data, tmp_path):
+    state = fit(FitConfig(data=str(tiny_data), out=str(tmp_path), epochs=1, batch_size=16, threads=1,
+                          exclude_family="cie"))
+    assert state["samples"] == 48
+
+
+def test_quadratic_baseline_and_friction_lookup():
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (40, 1, 1, 3)).astype(np.uint8)
+    x = rgb.reshape(40, 3) / 255.0
+    spec = np.stack([0.1 + 0.3 * x[:, 0] ** 2, 0.2 * x[:, 1] * x[:, 2] + 0.1], 1)
+    q = QuadraticRGBRegression({"rgb": rgb, "spectrum": spec})
+    np.testing.assert_allclose(q(rgb), spec, atol=2e-3)
+    train = {"label": np.array([0, 0, 1, 1]), "condition": np.array([0, 1, 0, 0]),
+             "friction": np.array([0.8, 0.5, 0.6, 0.4])}
+    look = FrictionLookup(train, 2, 2)
+    np.testing.assert_allclose(look(np.array([0, 0, 1]), np.array([0, 1, 0])), [0.8, 0.5, 0.5])
+    assert np.isnan(look.table[1, 1])
 
 
 def test_fit_rejects_preset_that_does_not_match_the_data(tiny_data, tmp_path):

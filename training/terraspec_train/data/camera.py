@@ -1,105 +1,134 @@
-"""A real DSLR's spectral sensitivities and its image pipeline.
+"""A family's camera: draw its per-shot state, expose a scene and develop the patch.
 
-Sensitivities: Nikon D5100 measured by NPL (colour-science `MSDS_CAMERA_SENSITIVITIES`,
-Darrodi et al. 2015), 380-780 nm; zero beyond (the IR-cut filter). Pipeline: raw =
-sum(S * E * R), white balance (imperfect gains), exposure, Poisson-Gaussian noise, sRGB
-gamma, blur, down/up-sampling to mimic the daemon's perspective warp of 15-150 px ground
-cells, 8-bit quantization and JPEG compression.
+The scene comes in as linear camera RGB normalised so that a perfect white under the
+full light has green = 1 (per-channel values follow the sensor's own sensitivities).
+`develop` runs pipeline.py's steps in camera order and returns the uint8 patch with the
+camera metadata (exposure time, gains, white-balance gains) a real camera would report.
 """
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from functools import lru_cache
 
-import colour
 import numpy as np
-from PIL import Image, ImageFilter
+from PIL import Image
+from scipy import ndimage
 
-CAMERA = "Nikon 5100 (NPL)"
+from terraspec_train.data import pipeline, sensors
+from terraspec_train.data.families import Family
+from terraspec_train.data.pipeline import CameraMeta, srgb_encode  # noqa: F401  (re-exported)
+from terraspec_train.data.texture import PX_PER_M
 
 
 @lru_cache(maxsize=8)
-def _sens(wl_key: tuple[float, ...]) -> np.ndarray:
-    sd = colour.MSDS_CAMERA_SENSITIVITIES[CAMERA]
+def _fixed_sensor(kind: str, wl_key: tuple[float, ...]) -> sensors.Sensor:
     wl = np.asarray(wl_key)
-    return np.stack([np.interp(wl, sd.wavelengths, sd.values[:, c], left=0.0, right=0.0)
-                     for c in range(3)], axis=1)
+    if kind == "nikon":
+        return sensors.shipped("Nikon 5100 (NPL)", wl)
+    if kind == "sigma":
+        return sensors.shipped("Sigma SDMerill (NPL)", wl)
+    if kind == "cie":
+        return sensors.cie_camera(wl)
+    raise ValueError(f"unknown sensor {kind!r}")
 
 
-def sensitivities(wl: np.ndarray) -> np.ndarray:
-    """Camera RGB sensitivities [B, 3] on `wl`."""
-    return _sens(tuple(float(w) for w in wl))
+def sensor_for(family: Family, wl: np.ndarray, rng: np.random.Generator) -> sensors.Sensor:
+    """The family's sensor (a fresh random one per shot for "smooth")."""
+    if family.sensor == "smooth":
+        return sensors.smooth_random(wl, rng)
+    return _fixed_sensor(family.sensor, tuple(float(w) for w in wl))
 
 
-def camera_rgb(refl: np.ndarray, illum: np.ndarray, wl: np.ndarray) -> np.ndarray:
-    """White-balanced linear camera RGB [..., 3] of reflectances [..., B] under `illum`.
-
-    A perfect white reflector maps to (1, 1, 1).
-    """
-    s = sensitivities(wl) * illum[:, None]
+def camera_rgb(refl: np.ndarray, illum: np.ndarray, sens: np.ndarray) -> np.ndarray:
+    """White-balanced linear camera RGB [..., 3] of reflectances [..., B] under `illum`:
+    a perfect white reflector maps to (1, 1, 1)."""
+    s = sens * illum[:, None]
     return (refl @ s) / s.sum(axis=0)
 
 
 @dataclass(frozen=True)
 class CameraState:
-    """Per-image camera settings.
+    """Per-shot camera state drawn from a family."""
 
-    Attributes:
-        wb_error: multiplicative white-balance error per channel.
-        exposure: linear exposure gain.
-        full_well: photo-electrons at white (sets shot noise).
-        read_noise: sd of additive noise, fraction of white.
-        blur_sigma: Gaussian blur sd in pixels.
-        resample_px: cell size in camera pixels before resampling to the input (0 = none).
-        jpeg_quality: JPEG quality (0 = no compression).
-    """
-
+    sensor: sensors.Sensor
     wb_error: tuple[float, float, float]
-    exposure: float
     full_well: float
     read_noise: float
-    blur_sigma: float
-    resample_px: int
+    blur_px: float
+    vignette: float
+    speed_m_s: float
+    motion_angle: float
+    contrast: float
+    meter_error: float
+    scene_reflectance: float
     jpeg_quality: int
+    resample_px: int
+    noise: bool = True
 
 
-def draw_camera(rng: np.random.Generator, size: int) -> CameraState:
-    """Draw camera settings for an image of `size` px (resampling span 14..size-4 px)."""
-    wb = tuple(float(v) for v in np.exp(rng.normal(0.0, 0.04, 3)))
-    resample = int(rng.integers(14, size - 3)) if rng.random() < 0.6 else 0
-    jpeg = int(rng.integers(50, 96)) if rng.random() < 0.7 else 0
-    return CameraState(wb, float(2.0 ** rng.normal(0.0, 0.35)), float(rng.uniform(800, 6000)),
-                       float(rng.uniform(0.001, 0.006)), float(rng.uniform(0.0, 0.8)), resample, jpeg)
+def draw_camera(family: Family, wl: np.ndarray, rng: np.random.Generator, size: int) -> CameraState:
+    """Draw a shot's camera state from `family`."""
+    u = lambda r: float(rng.uniform(*r))  # noqa: E731
+    jpeg = int(rng.integers(family.jpeg_quality[0], family.jpeg_quality[1] + 1)) if rng.random() < family.jpeg_prob else 0
+    resample = int(rng.integers(14, size - 3)) if rng.random() < family.resample_prob else 0
+    return CameraState(sensor_for(family, wl, rng), tuple(float(v) for v in np.exp(rng.normal(0, family.wb_error, 3))),
+                       u(family.full_well_e), u(family.read_noise_e), u(family.blur_px), u(family.vignette),
+                       u(family.speed_m_s), float(rng.uniform(0, np.pi)), u(family.contrast),
+                       float(np.exp(rng.normal(0, family.meter_sd))), float(rng.uniform(0.05, 0.35)), jpeg, resample)
 
 
-def reference_camera() -> CameraState:
-    """Clean settings for the synthetic camera's tiles (its renderer adds its own effects)."""
-    return CameraState((1.0, 1.0, 1.0), 1.0, 1e9, 0.0, 0.0, 0, 0)
+def clean_camera(family: Family, wl: np.ndarray, rng: np.random.Generator) -> CameraState:
+    """The family's sensor and colour pipeline without noise, blur or compression (tiles:
+    the synthetic camera adds its own sensor effects)."""
+    c = draw_camera(family, wl, rng, 48)
+    return CameraState(c.sensor, (1.0, 1.0, 1.0), 1e9, 0.0, 0.0, 0.0, 0.0, 0.0, c.contrast, 1.0, 0.18, 0, 0,
+                       noise=False)
 
 
-def srgb_encode(x: np.ndarray) -> np.ndarray:
-    """IEC 61966-2-1 sRGB transfer function of linear values in [0, 1]."""
-    x = np.clip(x, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+def _sensor_image(x: np.ndarray, cam: CameraState, family: Family, gain_e: float,
+                  rng: np.random.Generator) -> np.ndarray:
+    """Scene (white green = 1) -> digital numbers before gain: electrons / full well."""
+    e = x * gain_e * cam.full_well
+    if family.bayer:
+        e = (e * pipeline.bayer_mask(*x.shape[:2])).sum(-1)
+    if cam.noise:
+        e = rng.poisson(np.clip(e, 0, None)) + rng.normal(0.0, cam.read_noise, e.shape)
+    e = np.clip(e, 0, cam.full_well) / cam.full_well
+    return pipeline.demosaic_bilinear(e) if family.bayer else e
 
 
-def develop(linear: np.ndarray, cam: CameraState, rng: np.random.Generator) -> np.ndarray:
-    """Turn white-balanced linear RGB [H, W, 3] into a uint8 image through the pipeline."""
-    h, w, _ = linear.shape
-    x = linear * np.asarray(cam.wb_error) * cam.exposure
-    if cam.full_well < 1e8:
-        x = rng.poisson(np.clip(x, 0, None) * cam.full_well) / cam.full_well
-        x = x + rng.normal(0.0, cam.read_noise, x.shape)
-    img = Image.fromarray((srgb_encode(x) * 255.0 + 0.5).astype(np.uint8))
-    if cam.blur_sigma > 0.05:
-        img = img.filter(ImageFilter.GaussianBlur(cam.blur_sigma))
+def develop(scene: np.ndarray, lux: float, white: np.ndarray, cam: CameraState, family: Family,
+            rng: np.random.Generator) -> tuple[np.ndarray, CameraMeta]:
+    """Expose `scene` [H, W, 3] (white green = 1) lit at `lux`; `white` is the sensor's raw
+    RGB of a perfect white under the light (green = 1). Returns (uint8 patch, metadata)."""
+    h, w, _ = scene.shape
+    x = scene
+    if cam.vignette > 0:
+        x = x * pipeline.vignette(h, w, cam.vignette, rng)[..., None]
+    # A clean camera (tiles) meters the scene only, so dry, wet and icy tiles of one
+    # ground share one exposure, as one frame would.
+    patch_share = 0.5 if cam.noise else 0.0
+    metered = (patch_share * float(x[..., 1].mean()) + (1 - patch_share) * cam.scene_reflectance) * cam.meter_error
+    t, a, d = pipeline.auto_exposure(metered, lux, family.ae_target, family.t_max_s, family.gain_max)
+    if cam.blur_px > 0.05:
+        x = np.stack([ndimage.gaussian_filter(x[..., c], cam.blur_px, mode="wrap") for c in range(3)], -1)
+    blur_len = cam.speed_m_s * t * PX_PER_M
+    if blur_len > 1.0:
+        x = pipeline.motion_blur(x, blur_len, cam.motion_angle)
+    dn = _sensor_image(x, cam, family, pipeline.WELL_PER_LUX_S * lux * t, rng)
+    dn = np.clip(dn * a, 0.0, 1.0) * d
+    wb = (1.0 / white) * np.asarray(cam.wb_error)
+    wb = wb / wb[1]
+    lin = (dn * wb) @ cam.sensor.ccm.T
+    img = Image.fromarray((pipeline.tone(lin, family.tone, cam.contrast) * 255.0 + 0.5).astype(np.uint8))
     if cam.resample_px:
-        img = img.resize((cam.resample_px, cam.resample_px), Image.Resampling.BILINEAR,
-                         reducing_gap=None).resize((w, h), Image.Resampling.BILINEAR)
+        img = pipeline.resample(img, cam.resample_px)
     if cam.jpeg_quality:
-        buf = io.BytesIO()
-        img.save(buf, format="JPEG", quality=cam.jpeg_quality)
-        img = Image.open(io.BytesIO(buf.getvalue())).convert("RGB")
-    return np.asarray(img, dtype=np.uint8)
+        img = pipeline.jpeg(img, cam.jpeg_quality)
+    meta = CameraMeta(t, a, d, (float(wb[0]), float(wb[1]), float(wb[2])))
+    return np.asarray(img, dtype=np.uint8), meta
+
+
+__all__ = ["CameraMeta", "CameraState", "camera_rgb", "clean_camera", "develop", "draw_camera", "sensor_for",
+           "srgb_encode"]

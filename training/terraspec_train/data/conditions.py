@@ -51,9 +51,15 @@ def film(refl: np.ndarray, wl: np.ndarray, n: float, abs_table: np.ndarray,
     return (1 - coverage) * refl + coverage * covered
 
 
-def frost_spectrum(wl: np.ndarray) -> np.ndarray:
-    """Albedo of a frost layer on wavelengths `wl`."""
-    return FROST_VIS * np.exp(-FROST_K * np.sqrt(_interp(_ICE_ABS, wl)))
+def frost_spectrum(wl: np.ndarray, k: float = FROST_K) -> np.ndarray:
+    """Albedo of a frost layer on wavelengths `wl` (`k`: grain-size exponent)."""
+    return FROST_VIS * np.exp(-k * np.sqrt(_interp(_ICE_ABS, wl)))
+
+
+#: Wetting models a family can use (the dataset's metadata names them).
+WET_MODELS = ("lekner_dorf", "empirical", "film_random_n")
+#: Icing models.
+ICE_MODELS = ("glaze_frost", "frost_grains", "clear_ice")
 
 
 @dataclass(frozen=True)
@@ -65,29 +71,75 @@ class ConditionState:
         severity: 0 (barely) .. 1 (fully wet / iced); 0 for dry.
         thickness_mm: water or glaze ice thickness.
         frost_cover: fraction of the area under frost (icy only).
+        model: the wetting or icing model (WET_MODELS / ICE_MODELS; "" for dry).
+        n: refractive index of the film.
+        darkening: (c0, c1) of the empirical darkening curve (empirical model only).
+        frost_k: frost albedo exponent (grain size; see FROST_K).
+        glare: specular sky reflection relative to flat water seen from above (viewing angle).
     """
 
     condition: str
     severity: float
     thickness_mm: float
     frost_cover: float
+    model: str = ""
+    n: float = 1.333
+    darkening: tuple[float, float] = (0.0, 0.0)
+    frost_k: float = FROST_K
+    glare: float = 1.0
 
 
 def condition_at(condition: str, severity: float) -> ConditionState:
-    """The film parameters of a condition at a given severity (ignored for dry)."""
+    """The default models' film parameters at a given severity (ignored for dry)."""
     s = float(severity)
     if condition == "dry":
         return ConditionState("dry", 0.0, 0.0, 0.0)
     if condition == "wet":
-        return ConditionState("wet", s, 0.2 + 1.8 * s, 0.0)
+        return ConditionState("wet", s, 0.2 + 1.8 * s, 0.0, "lekner_dorf")
     if condition == "icy":
-        return ConditionState("icy", s, 0.5 + 2.5 * s, 0.15 + 0.6 * s)
+        return ConditionState("icy", s, 0.5 + 2.5 * s, 0.15 + 0.6 * s, "glaze_frost", 1.31)
     raise ValueError(f"unknown condition {condition!r}")
 
 
-def draw_condition(condition: str, rng: np.random.Generator) -> ConditionState:
-    """Draw a condition's severity uniformly in [0, 1]."""
-    return condition_at(condition, 0.0 if condition == "dry" else float(rng.uniform(0.0, 1.0)))
+def draw_condition(condition: str, rng: np.random.Generator, wet_model: str = "lekner_dorf",
+                   ice_model: str = "glaze_frost") -> ConditionState:
+    """Draw a condition's severity uniformly in [0, 1] and its model's own parameters.
+
+    - lekner_dorf: n = 1.333, film 0.2-2 mm over 50-100 % of the area;
+    - empirical: R_wet = R * exp(-s (c0 + c1 (lambda - 400) / 600)) * water absorption,
+      c0 in 0.3-0.9, c1 in 0-0.4 (exponential darkening with moisture, Lobell & Asner
+      2002, Remote Sens. Environ. 80:444), 60-100 % wetted;
+    - film_random_n: n in 1.30-1.36 (dissolved salts, oil), film 0.1-3 mm, sky glare
+      1-1.6x flat water's (Fresnel reflectance rises from 2 % at normal view to ~3.3 %
+      at 50 deg);
+    - glaze_frost: glaze 0.5-3 mm (n = 1.31) plus frost on 15-75 %;
+    - frost_grains: thin glaze 0.2-1 mm, frost on 30-95 % with grain-size exponent 1.5-3.5;
+    - clear_ice: glaze 1-5 mm with n in 1.30-1.32, frost on 0-30 %, ice glare 1-1.6x.
+    """
+    if condition == "dry":
+        return condition_at("dry", 0.0)
+    s = float(rng.uniform(0.0, 1.0))
+    if condition == "wet":
+        if wet_model == "lekner_dorf":
+            return condition_at("wet", s)
+        if wet_model == "empirical":
+            return ConditionState("wet", s, 0.2 + 1.0 * s, 0.0, wet_model,
+                                  darkening=(float(rng.uniform(0.3, 0.9)), float(rng.uniform(0.0, 0.4))))
+        if wet_model == "film_random_n":
+            return ConditionState("wet", s, 0.1 + 2.9 * s, 0.0, wet_model, float(rng.uniform(1.30, 1.36)),
+                                  glare=float(rng.uniform(1.0, 1.6)))
+        raise ValueError(f"unknown wetting model {wet_model!r}")
+    if condition == "icy":
+        if ice_model == "glaze_frost":
+            return condition_at("icy", s)
+        if ice_model == "frost_grains":
+            return ConditionState("icy", s, 0.2 + 0.8 * s, 0.3 + 0.65 * s, ice_model, 1.31,
+                                  frost_k=float(rng.uniform(1.5, 3.5)), glare=0.0)
+        if ice_model == "clear_ice":
+            return ConditionState("icy", s, 1.0 + 4.0 * s, 0.3 * s, ice_model, float(rng.uniform(1.30, 1.32)),
+                                  glare=float(rng.uniform(1.0, 1.6)))
+        raise ValueError(f"unknown icing model {ice_model!r}")
+    raise ValueError(f"unknown condition {condition!r}")
 
 
 def apply_condition(endmembers: np.ndarray, wl: np.ndarray, state: ConditionState) -> np.ndarray:
@@ -95,8 +147,14 @@ def apply_condition(endmembers: np.ndarray, wl: np.ndarray, state: ConditionStat
     if state.condition == "dry":
         return endmembers
     if state.condition == "wet":
-        return film(endmembers, wl, 1.333, _WATER_ABS, state.thickness_mm, 0.5 + 0.5 * state.severity)
-    return film(endmembers, wl, 1.31, _ICE_ABS, state.thickness_mm, 1.0)
+        if state.model == "empirical":
+            c0, c1 = state.darkening
+            dark = np.exp(-state.severity * (c0 + c1 * (wl - 400.0) / 600.0))
+            t2 = np.exp(-2 * DIFFUSE_PATH * _interp(_WATER_ABS, wl) * state.thickness_mm)
+            cover = 0.6 + 0.4 * state.severity
+            return (1 - cover) * endmembers + cover * endmembers * dark * t2
+        return film(endmembers, wl, state.n, _WATER_ABS, state.thickness_mm, 0.5 + 0.5 * state.severity)
+    return film(endmembers, wl, state.n, _ICE_ABS, state.thickness_mm, 1.0)
 
 
 #: Friction coefficient ranges (lo, hi) per class and condition; sources in docs/training.md.

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 #: Bumped whenever the generator's output for a given seed changes.
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 MANIFEST_NAME = "manifest.json"
 
 

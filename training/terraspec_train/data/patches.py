@@ -1,4 +1,4 @@
-"""One labelled RGB patch: texture x spectra x condition x light x camera."""
+"""One labelled RGB patch: texture x spectra x condition x light x camera, per family."""
 
 from __future__ import annotations
 
@@ -7,11 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from terraspec_train.data import camera, conditions, light, texture
+from terraspec_train.data.families import Family
+from terraspec_train.data.pipeline import CameraMeta
 from terraspec_train.data.spectra import WAVELENGTHS_NM
 
-PHOTO_AMPLITUDE = (0.05, 0.2)  # sd of the texture-photo brightness modulation
 ENDMEMBER_GAIN_SD = 0.08  # natural brightness scatter of one material (moisture, packing)
 FROST_OPACITY = 0.85  # frost is a thin, partly transparent crystal layer
+FRESNEL_WATER = 0.02  # normal-incidence reflectance of water/ice: the sky's mirror image
 
 
 @dataclass
@@ -23,6 +25,8 @@ class Patch:
         spectrum: patch-mean reflectance [B] (what a spectrometer over it reads).
         friction: friction coefficient.
         roughness, severity: the hidden drivers of friction within its range.
+        meta: what the camera reports about the shot.
+        lux: illuminance on the ground (hidden; the camera does not know it).
     """
 
     rgb: np.ndarray
@@ -30,6 +34,8 @@ class Patch:
     friction: float
     roughness: float
     severity: float
+    meta: CameraMeta
+    lux: float
 
 
 def _endmembers(tex: texture.Texture, pools: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
@@ -58,65 +64,88 @@ def _shadow_mask(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-d / rng.uniform(0.5, 3.0)))
 
 
-def _linear_image(tex: texture.Texture, em: np.ndarray, lt: light.Lighting,
-                  rng: np.random.Generator, photo_amp: float) -> np.ndarray:
-    """White-balanced linear RGB [H, W, 3] of the textured surface."""
-    wl = WAVELENGTHS_NM
-    direct = light.daylight(lt.cct, wl)
-    sens = camera.sensitivities(wl)
-    white = (sens * direct[:, None]).sum(0)
-    _, h, w = tex.abundance.shape
-    shade = light.shading(tex.height, lt)
-    if tex.photo is not None:
-        shade = shade * (1.0 + photo_amp * texture.photo_modulation(tex.photo, h, w, rng))
-    rgb_k = (em @ (sens * direct[:, None])) / white
-    img = np.einsum("khw,kc->hwc", tex.abundance, rgb_k) * shade[..., None]
-    if lt.shadow:
-        sky = light.daylight(lt.shadow_cct, wl)
-        sky_rgb = (em @ (sens * sky[:, None])) / white * lt.shadow_level
-        shadowed = np.einsum("khw,kc->hwc", tex.abundance, sky_rgb)
-        m = _shadow_mask(h, w, rng)[..., None]
-        img = (1 - m) * img + m * shadowed
-    return np.clip(img, 0.0, None)
+def _jitter_abundance(tex: texture.Texture, mod: np.ndarray, sd: float, rng: np.random.Generator) -> None:
+    """Shift endmember shares with the modulation pattern (colour variation made of real
+    spectra, so the label stays the patch mean of what is shown), in place."""
+    if sd <= 0 or tex.abundance.shape[0] < 2:
+        return
+    beta = rng.normal(0.0, sd, tex.abundance.shape[0])
+    a = tex.abundance * np.exp(beta[:, None, None] * mod[None])
+    tex.abundance = a / np.maximum(a.sum(0, keepdims=True), 1e-12)
 
 
-def _sheen(height: np.ndarray, severity: float, ambient: float) -> np.ndarray:
-    """Specular sky reflection of a water film, in reflectance units of the ground's light.
+def _sheen(height: np.ndarray, state: conditions.ConditionState) -> np.ndarray:
+    """Specular sky reflection of a water or ice film, in units of the sky's radiance.
 
-    A camera looking down sees the sky mirrored: Fresnel ~2 % of sky radiance, and the
-    sky is the `ambient` share of the light. Water collects in the texture's depressions
-    (smoother, more mirror-like there); the wetter, the higher it stands.
+    Water collects in the texture's depressions (smoother, more mirror-like there); the
+    wetter, the higher it stands. `glare` scales it per wetting/icing model.
     """
     z = (height - height.mean()) / (height.std() + 1e-6)
-    puddle = np.clip(-z - (1.5 - 2.0 * severity), 0.0, 1.5)
-    return (ambient * (0.02 + 0.05 * puddle))[..., None]
+    puddle = np.clip(-z - (1.5 - 2.0 * state.severity), 0.0, 1.5)
+    return state.glare * (FRESNEL_WATER + 0.05 * puddle)
 
 
-def render(cls: str, tex: texture.Texture, pools: dict[str, np.ndarray],
-           state: conditions.ConditionState, roughness: float, lt: light.Lighting,
-           cam: camera.CameraState, rng: np.random.Generator, friction_rng: np.random.Generator | None
-           ) -> Patch:
+def scene_image(tex: texture.Texture, em: np.ndarray, lt: light.Illumination, sens: np.ndarray,
+                state: conditions.ConditionState, rng: np.random.Generator, mod: np.ndarray, amp: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Linear sensor RGB [H, W, 3] of the textured surface (a perfect white under the full
+    light has green 1) and that white's RGB [3]."""
+    g = float((sens[:, 1] * lt.total()).sum())
+    white = (sens * lt.total()[:, None]).sum(0) / g
+    direct = (em @ (sens * lt.direct[:, None])) / g
+    diffuse = (em @ (sens * lt.diffuse[:, None])) / g
+    _, h, w = tex.abundance.shape
+    lam = light.shading(tex.height, lt)
+    lam_dir = np.clip((lam - lt.ambient) / max(1e-6, 1 - lt.ambient), 0, None)
+    bright = 1.0 + amp * mod
+    d_img = np.einsum("khw,kc->hwc", tex.abundance, direct) * ((1 - lt.ambient) * lam_dir * bright)[..., None]
+    s_img = np.einsum("khw,kc->hwc", tex.abundance, diffuse) * (lt.ambient * bright)[..., None]
+    if lt.shadow:
+        m = _shadow_mask(h, w, rng)[..., None]
+        d_img = d_img * (1 - m)
+        s_img = s_img * (1 - m + m * lt.shadow_level / max(lt.ambient, 1e-3))
+    img = d_img + s_img
+    if state.condition in ("wet", "icy") and state.glare > 0:
+        sky = (sens * lt.diffuse[:, None]).sum(0) / g * lt.ambient
+        img = img + _sheen(tex.height, state)[..., None] * sky[None, None]
+    return np.clip(img, 0.0, None), white
+
+
+def render(cls: str, tex: texture.Texture, pools: dict[str, np.ndarray], state: conditions.ConditionState,
+           roughness: float, lt: light.Illumination, cam: camera.CameraState, family: Family, split: str,
+           rng: np.random.Generator, friction_rng: np.random.Generator | None) -> Patch:
     """Render a given texture under a condition, light and camera into a labelled patch."""
     wl = WAVELENGTHS_NM
     em = conditions.apply_condition(_endmembers(tex, pools, rng), wl, state)
+    _, h, w = tex.abundance.shape
+    mod = texture.modulation(family.texture_style, split, h, w, rng)
+    _jitter_abundance(tex, mod, family.colour_jitter, rng)
     if state.condition == "icy":
         _frost_layer(tex, state, rng)
-        em = np.concatenate([em, conditions.frost_spectrum(wl)[None]], 0)
+        em = np.concatenate([em, conditions.frost_spectrum(wl, state.frost_k)[None]], 0)
     spectrum = np.tensordot(tex.abundance.mean(axis=(1, 2)), em, axes=1)
-    photo_amp = float(rng.uniform(*PHOTO_AMPLITUDE))
-    lin = _linear_image(tex, em, lt, rng, photo_amp)
-    if state.condition == "wet":
-        lin = lin + _sheen(tex.height, state.severity, lt.ambient)
-    rgb = camera.develop(lin, cam, rng)
+    amp = float(rng.uniform(*family.modulation))
+    scene, white = scene_image(tex, em, lt, cam.sensor.sens, state, rng, mod, amp)
+    rgb, meta = camera.develop(scene, lt.lux, white, cam, family, rng)
     fr = conditions.friction_value(cls, state, roughness, friction_rng)
-    return Patch(rgb, spectrum.astype(np.float32), fr, roughness, state.severity)
+    return Patch(rgb, spectrum.astype(np.float32), fr, roughness, state.severity, meta, lt.lux)
 
 
-def make_patch(cls: str, condition: str, pools: dict[str, np.ndarray], rng: np.random.Generator,
-               size: int) -> Patch:
-    """Draw everything at random and render one training patch of size x size px."""
+def draw_light(family: Family, rng: np.random.Generator, pools: dict[str, np.ndarray]) -> light.Illumination:
+    """A light of one of the family's kinds (shade borrows a canopy spectrum if the split has one)."""
+    kinds = list(family.lights)
+    kind = str(rng.choice(kinds, p=np.asarray([family.lights[k] for k in kinds])))
+    canopy = pools.get("grass")
+    c = canopy[rng.integers(0, len(canopy))] if canopy is not None and len(canopy) else None
+    return light.draw_illumination(kind, WAVELENGTHS_NM, rng, c)
+
+
+def make_patch(cls: str, condition: str, pools: dict[str, np.ndarray], family: Family, split: str,
+               rng: np.random.Generator, size: int) -> Patch:
+    """Draw everything at random from `family` and render one patch of size x size px."""
     roughness = float(rng.uniform(0.0, 1.0))
-    tex = texture.make_texture(cls, rng, size, size, roughness)
-    state = conditions.draw_condition(condition, rng)
-    return render(cls, tex, pools, state, roughness, light.draw_lighting(rng),
-                  camera.draw_camera(rng, size), rng, rng)
+    tex = texture.make_texture(cls, rng, size, size, roughness, float(rng.uniform(*family.zoom)))
+    state = conditions.draw_condition(condition, rng, family.wet_model, family.ice_model)
+    lt = draw_light(family, rng, pools)
+    cam = camera.draw_camera(family, WAVELENGTHS_NM, rng, size)
+    return render(cls, tex, pools, state, roughness, lt, cam, family, split, rng, rng)

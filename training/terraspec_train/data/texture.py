@@ -4,7 +4,9 @@ Every generator works at PX_PER_M pixels per metre (one 0.25 m map cell = 48 px)
 returns periodic maps (FFT noise, periodic Voronoi, wrapped strokes), so the same code
 makes training patches and seamless tiles for the synthetic camera. A texture holds
 abundances of K endmembers (each drawn from a named class pool of the current split),
-a height map (pixels) for shading, and which scikit-image texture photo modulates it.
+and a height map (pixels) for shading. Brightness modulation (`modulation`) is not a
+class property: a family picks its style, and photos come from the current split's pool
+(PHOTO_POOLS), so no class owns a photo and no photo is in two splits.
 """
 
 from __future__ import annotations
@@ -15,12 +17,18 @@ from typing import Callable
 
 import numpy as np
 import skimage.data
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 PX_PER_M = 192.0  # 48 px per 0.25 m cell; 1 px = 5.2 mm of ground
 
 
 Generator = Callable[[np.random.Generator, int, int, float], "Texture"]
+
+
+#: scikit-image's shipped surface photos, one pool per split (the demo world uses test's).
+PHOTO_POOLS: dict[str, tuple[str, ...]] = {"train": ("brick", "grass"), "val": ("moon",),
+                                           "test": ("gravel",), "unseen": ("gravel",)}
 
 
 @dataclass
@@ -30,24 +38,42 @@ class Texture:
     abundance: np.ndarray
     height: np.ndarray
     sources: list[str]
-    photo: str | None
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=8)
 def _photo(name: str) -> np.ndarray:
     img = getattr(skimage.data, name)().astype(np.float64)
+    if img.ndim == 3:
+        img = img.mean(-1)
     return (img - img.mean()) / img.std()
 
 
-def photo_modulation(name: str, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
-    """A random wrapped crop of a scikit-image texture photo, zero mean, unit sd."""
+def photo_modulation(name: str, h: int, w: int, rng: np.random.Generator, zoom: float = 1.0) -> np.ndarray:
+    """A random wrapped crop of a scikit-image photo at `zoom` (photo px per patch px),
+    zero mean, unit sd."""
     img = _photo(name)
     if rng.random() < 0.5:
         img = img.T
     y0, x0 = rng.integers(0, img.shape[0]), rng.integers(0, img.shape[1])
-    ys = (np.arange(h) + y0) % img.shape[0]
-    xs = (np.arange(w) + x0) % img.shape[1]
-    return img[np.ix_(ys, xs)]
+    ys = (np.round(np.arange(h) * zoom).astype(int) + y0) % img.shape[0]
+    xs = (np.round(np.arange(w) * zoom).astype(int) + x0) % img.shape[1]
+    m = img[np.ix_(ys, xs)]
+    return (m - m.mean()) / (m.std() + 1e-9)
+
+
+def modulation(style: str, split: str, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
+    """Zero-mean unit-sd brightness pattern of a family's style: "photo" (a random photo
+    of the split's pool at a random scale 0.5-2), "fbm" (fractal noise) or "ridged"."""
+    if style == "photo":
+        pool = PHOTO_POOLS[split]
+        return photo_modulation(str(pool[rng.integers(0, len(pool))]), h, w, rng, float(rng.uniform(0.5, 2.0)))
+    if style == "fbm":
+        m = sum(0.6**o * noise(rng, h, w, rng.uniform(0.5, 2) * 2.0**o) for o in range(4))
+    elif style == "ridged":
+        m = sum(0.6**o * (1 - np.abs(noise(rng, h, w, rng.uniform(1, 3) * 2.0**o))) for o in range(3))
+    else:
+        raise ValueError(f"unknown texture style {style!r}")
+    return (m - m.mean()) / (m.std() + 1e-9)
 
 
 def noise(rng: np.random.Generator, h: int, w: int, scale_px: float) -> np.ndarray:
@@ -106,7 +132,7 @@ def asphalt(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     wear = noise(rng, h, w, rng.uniform(10, 30)) > rng.uniform(0.0, 1.2)
     lab = np.where(chip, 1 + (cell % 2), np.where(wear, 3, 0))
     height = rough * 1.5 * chip + 0.3 * rough * noise(rng, h, w, 0.7)
-    return Texture(_onehot(lab, 4), height, ["asphalt"] * 4, "gravel")
+    return Texture(_onehot(lab, 4), height, ["asphalt"] * 4)
 
 
 def concrete(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
@@ -114,7 +140,7 @@ def concrete(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     k = int(rng.integers(2, 4))
     a = _soft_mix(rng, h, w, k, rng.uniform(8, 40))
     height = rough * (0.8 * noise(rng, h, w, 0.6) + 0.5 * noise(rng, h, w, 4))
-    return Texture(a, height, ["concrete"] * k, "gravel")
+    return Texture(a, height, ["concrete"] * k)
 
 
 def gravel(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
@@ -124,7 +150,7 @@ def gravel(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     lab = rng.integers(0, k, n)[cell]
     dome = np.sqrt(np.clip(edge, 0, None))
     height = (0.5 + 1.0 * rough) * dome
-    return Texture(_onehot(lab, k), height, ["gravel"] * k, "gravel")
+    return Texture(_onehot(lab, k), height, ["gravel"] * k)
 
 
 def sand(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
@@ -139,7 +165,7 @@ def sand(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     kx = np.round(w / lam * np.cos(ang)) / w
     ripple = np.sin(2 * np.pi * (ky * yy + kx * xx))
     height = rough * (2.0 * ripple + 0.4 * noise(rng, h, w, 0.6))
-    return Texture(a, height, ["sand"] * k, "gravel")
+    return Texture(a, height, ["sand"] * k)
 
 
 def soil(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
@@ -148,7 +174,7 @@ def soil(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     a = _soft_mix(rng, h, w, k, rng.uniform(4, 20))
     _, edge, _ = voronoi(rng, h, w, rng.uniform(3, 8))
     height = rough * (1.5 * np.sqrt(np.clip(edge, 0, None)) + 0.5 * noise(rng, h, w, 1))
-    return Texture(a, height, ["soil"] * k, "gravel")
+    return Texture(a, height, ["soil"] * k)
 
 
 def grass(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
@@ -160,7 +186,7 @@ def grass(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     blade = rng.integers(0, k, n + 1)
     lab = np.where(st >= 0, 1 + blade[st], 0)
     height = (st >= 0) * (1.0 + 2.0 * rough) + 0.3 * noise(rng, h, w, 1)
-    return Texture(_onehot(lab, k + 1), height, ["soil"] + ["grass"] * k, "grass")
+    return Texture(_onehot(lab, k + 1), height, ["soil"] + ["grass"] * k)
 
 
 def mulch(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
@@ -171,7 +197,7 @@ def mulch(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     chip = rng.integers(1, k, n + 1)
     lab = np.where(st >= 0, chip[st], 0)
     height = (st >= 0) * (0.5 + 1.5 * rough) * (1 + (st % 3)) / 2
-    return Texture(_onehot(lab, k), height, ["mulch"] * k, None)
+    return Texture(_onehot(lab, k), height, ["mulch"] * k)
 
 
 def tile(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
@@ -185,7 +211,7 @@ def tile(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
     second = (tid * 7919 + int(rng.integers(0, 1 << 20))) % 3 == 0
     lab = np.where(grout, 0, np.where(second, 2, 1))
     height = (~grout) * (1.0 + rough) + 0.2 * rough * noise(rng, h, w, 0.7)
-    return Texture(_onehot(lab, 3), height, ["concrete", "tile", "tile"], "brick")
+    return Texture(_onehot(lab, 3), height, ["concrete", "tile", "tile"])
 
 
 def smooth(pool: str) -> Generator:
@@ -194,7 +220,7 @@ def smooth(pool: str) -> Generator:
         k = int(rng.integers(1, 3))
         a = _soft_mix(rng, h, w, k, rng.uniform(10, 40))
         height = 0.3 * rough * noise(rng, h, w, 0.8)
-        return Texture(a, height, [pool] * k, None)
+        return Texture(a, height, [pool] * k)
     gen.__doc__ = f"A smooth surface of 1-2 {pool} spectra."
     return gen
 
@@ -216,6 +242,17 @@ GENERATORS: dict[str, Generator] = {
 }
 
 
-def make_texture(cls: str, rng: np.random.Generator, h: int, w: int, roughness: float) -> Texture:
-    """Generate a texture for class `cls` of size h x w at PX_PER_M."""
-    return GENERATORS[cls](rng, h, w, roughness)
+def make_texture(cls: str, rng: np.random.Generator, h: int, w: int, roughness: float,
+                 zoom: float = 1.0) -> Texture:
+    """Generate a texture for class `cls` of size h x w at PX_PER_M, its features scaled
+    by `zoom` (generated at h/zoom and resampled periodically)."""
+    if abs(zoom - 1.0) < 1e-6:
+        return GENERATORS[cls](rng, h, w, roughness)
+    gh, gw = max(8, int(round(h / zoom))), max(8, int(round(w / zoom)))
+    t = GENERATORS[cls](rng, gh, gw, roughness)
+    f = (h / gh, w / gw)
+    ab = np.stack([ndimage.zoom(a, f, order=1, mode="grid-wrap", grid_mode=True) for a in t.abundance])
+    ab = np.clip(ab, 0, None)
+    ab /= np.maximum(ab.sum(0, keepdims=True), 1e-9)
+    height = ndimage.zoom(t.height, f, order=1, mode="grid-wrap", grid_mode=True) * zoom
+    return Texture(ab, height, t.sources)
