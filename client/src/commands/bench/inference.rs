@@ -350,11 +350,11 @@ fn headline(
             .max_by(|a, b| a.patches_per_s().total_cmp(&b.patches_per_s()));
         let Some(best) = best else { continue };
         let rate = best.patches_per_s();
-        let fraction = flops.map_or(f64::NAN, |f| f * rate / 1e9 / peak.with_threads(all));
+        let fraction = flops.map_or(f64::NAN, |f| f * rate / 1e9 / unit_peak(peak, best.layout));
         let torch = pytorch.ok().and_then(|b| lookup(b, batch, all)).unwrap_or(f64::NAN);
         report.figure(&format!("inference_b{batch}_patches_per_s"), rate);
         report.figure(&format!("inference_b{batch}_fraction_of_peak"), fraction);
-        if let (Some(f), Some(avx2)) = (flops, peak.of_isa(Isa::Avx2, all)) {
+        if let (Some(f), Some(avx2), false) = (flops, peak.of_isa(Isa::Avx2, all), matches!(best.layout, Layout::OpenVino(_))) {
             report.figure(&format!("inference_b{batch}_fraction_of_avx2_peak"), f * rate / 1e9 / avx2);
         }
         report.figure(

@@ -148,12 +148,13 @@ fn rounded(value: f64) -> Value {
     if value.fract() == 0.0 && value.abs() < 1e15 {
         return Value::from(value as i64);
     }
+    // Four significant digits below 1 (a spectrum difference of 1e-7 must not read 0).
     let digits = if value.abs() >= 100.0 {
         1
     } else if value.abs() >= 1.0 {
         3
     } else {
-        5
+        (3 - value.abs().log10().floor() as i32).clamp(5, 15)
     };
     let scale = 10f64.powi(digits);
     serde_json::Number::from_f64((value * scale).round() / scale).map_or(Value::Null, Value::Number)
