@@ -354,7 +354,9 @@ fn headline(
         let torch = pytorch.ok().and_then(|b| lookup(b, batch, all)).unwrap_or(f64::NAN);
         report.figure(&format!("inference_b{batch}_patches_per_s"), rate);
         report.figure(&format!("inference_b{batch}_fraction_of_peak"), fraction);
-        if let (Some(f), Some(avx2), false) = (flops, peak.of_isa(Isa::Avx2, all), matches!(best.layout, Layout::OpenVino(_))) {
+        if let (Some(f), Some(avx2), false) =
+            (flops, peak.of_isa(Isa::Avx2, all), matches!(best.layout, Layout::OpenVino(_)))
+        {
             report.figure(&format!("inference_b{batch}_fraction_of_avx2_peak"), f * rate / 1e9 / avx2);
         }
         report.figure(
