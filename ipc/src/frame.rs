@@ -6,32 +6,21 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Pixel layouts a camera may publish.
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PixelFormat {
-    /// 3 bytes per pixel, red first.
-    Rgb8 = 1,
-    /// 3 bytes per pixel, blue first.
-    Bgr8 = 2,
-    /// 4 bytes per pixel, red first, alpha last.
-    Rgba8 = 3,
-    /// 4 bytes per pixel, blue first, alpha last.
-    Bgra8 = 4,
+crate::wire_enum! {
+    /// Pixel layouts a camera may publish.
+    pub enum PixelFormat {
+        /// 3 bytes per pixel, red first.
+        Rgb8 = 1 => "rgb8",
+        /// 3 bytes per pixel, blue first.
+        Bgr8 = 2 => "bgr8",
+        /// 4 bytes per pixel, red first, alpha last.
+        Rgba8 = 3 => "rgba8",
+        /// 4 bytes per pixel, blue first, alpha last.
+        Bgra8 = 4 => "bgra8",
+    }
 }
 
 impl PixelFormat {
-    /// Decodes the wire value, `None` for an unknown format.
-    pub fn from_wire(value: u32) -> Option<Self> {
-        match value {
-            1 => Some(Self::Rgb8),
-            2 => Some(Self::Bgr8),
-            3 => Some(Self::Rgba8),
-            4 => Some(Self::Bgra8),
-            _ => None,
-        }
-    }
-
     /// Bytes per pixel.
     pub fn bytes_per_pixel(self) -> usize {
         match self {
@@ -158,108 +147,49 @@ pub struct FrameLimits {
     pub max_pose_abs_m: f64,
 }
 
-/// Why a frame was rejected. The discriminant indexes [`crate::stats::StatsSample::rejected`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FrameRejection {
-    /// `version` is not [`crate::IPC_VERSION`].
-    Version = 0,
-    /// `pixel_format` is not a [`PixelFormat`].
-    PixelFormat = 1,
-    /// Width or height is zero or above the limit.
-    Dimensions = 2,
-    /// Stride is smaller than one row of pixels.
-    Stride = 3,
-    /// The header describes more bytes than the payload holds, or more than the limit.
-    Size = 4,
-    /// `camera_pose_valid` is set but the pose is not finite or not a unit quaternion.
-    Pose = 5,
-    /// No base pose is known at the frame's stamp.
-    NoPose = 6,
-    /// The stamp goes backwards or is zero.
-    Stamp = 7,
-    /// `camera_pose_valid` is set but the pose lies beyond `intake.max-pose-abs-m`.
-    PoseRange = 8,
-    /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
-    FutureStamp = 9,
-    /// The frame is newer than the newest base pose by more than `intake.pose-max-lead-ms`
-    /// and no bracketing pose arrived within `intake.pose-wait-ms`.
-    PoseLead = 10,
-}
-
-impl FrameRejection {
-    /// Number of reasons in use; the stats array has room for
-    /// [`crate::stats::MAX_FRAME_REJECTIONS`].
-    pub const COUNT: usize = 11;
-
-    /// All reasons in discriminant order.
-    pub const ALL: [FrameRejection; Self::COUNT] = [
-        Self::Version,
-        Self::PixelFormat,
-        Self::Dimensions,
-        Self::Stride,
-        Self::Size,
-        Self::Pose,
-        Self::NoPose,
-        Self::Stamp,
-        Self::PoseRange,
-        Self::FutureStamp,
-        Self::PoseLead,
-    ];
-
-    /// Short stable name, for logs and `--json`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Version => "version",
-            Self::PixelFormat => "pixel_format",
-            Self::Dimensions => "dimensions",
-            Self::Stride => "stride",
-            Self::Size => "size",
-            Self::Pose => "pose",
-            Self::NoPose => "no_pose",
-            Self::Stamp => "stamp",
-            Self::PoseRange => "pose_range",
-            Self::FutureStamp => "future_stamp",
-            Self::PoseLead => "pose_lead",
-        }
+crate::wire_enum! {
+    /// Why a frame was rejected. The discriminant indexes [`crate::stats::StatsSample::rejected`].
+    pub enum FrameRejection {
+        /// `version` is not [`crate::IPC_VERSION`].
+        Version = 0 => "version",
+        /// `pixel_format` is not a [`PixelFormat`].
+        PixelFormat = 1 => "pixel_format",
+        /// Width or height is zero or above the limit.
+        Dimensions = 2 => "dimensions",
+        /// Stride is smaller than one row of pixels.
+        Stride = 3 => "stride",
+        /// The header describes more bytes than the payload holds, or more than the limit.
+        Size = 4 => "size",
+        /// `camera_pose_valid` is set but the pose is not finite or not a unit quaternion.
+        Pose = 5 => "pose",
+        /// No base pose is known at the frame's stamp.
+        NoPose = 6 => "no_pose",
+        /// The stamp goes backwards or is zero.
+        Stamp = 7 => "stamp",
+        /// `camera_pose_valid` is set but the pose lies beyond `intake.max-pose-abs-m`.
+        PoseRange = 8 => "pose_range",
+        /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
+        FutureStamp = 9 => "future_stamp",
+        /// The frame is newer than the newest base pose by more than `intake.pose-max-lead-ms`
+        /// and no bracketing pose arrived within `intake.pose-wait-ms`.
+        PoseLead = 10 => "pose_lead",
     }
 }
 
-/// Why a message on `<prefix>/pose` was rejected. The discriminant indexes
-/// [`crate::stats::StatsSample::pose_rejected`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PoseRejection {
-    /// `version` is not [`crate::IPC_VERSION`].
-    Version = 0,
-    /// A coordinate is not finite or the quaternion is not unit length.
-    Invalid = 1,
-    /// A coordinate lies beyond `intake.max-pose-abs-m`.
-    Range = 2,
-    /// The stamp is zero, or not newer than the newest pose kept.
-    Stamp = 3,
-    /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
-    FutureStamp = 4,
-}
-
-impl PoseRejection {
-    /// Number of reasons in use; the stats array has room for
-    /// [`crate::stats::MAX_POSE_REJECTIONS`].
-    pub const COUNT: usize = 5;
-
-    /// All reasons in discriminant order.
-    pub const ALL: [PoseRejection; Self::COUNT] =
-        [Self::Version, Self::Invalid, Self::Range, Self::Stamp, Self::FutureStamp];
-
-    /// Short stable name, for logs and `--json`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Version => "version",
-            Self::Invalid => "invalid",
-            Self::Range => "range",
-            Self::Stamp => "stamp",
-            Self::FutureStamp => "future_stamp",
-        }
+crate::wire_enum! {
+    /// Why a message on `<prefix>/pose` was rejected. The discriminant indexes
+    /// [`crate::stats::StatsSample::pose_rejected`].
+    pub enum PoseRejection {
+        /// `version` is not [`crate::IPC_VERSION`].
+        Version = 0 => "version",
+        /// A coordinate is not finite or the quaternion is not unit length.
+        Invalid = 1 => "invalid",
+        /// A coordinate lies beyond `intake.max-pose-abs-m`.
+        Range = 2 => "range",
+        /// The stamp is zero, or not newer than the newest pose kept.
+        Stamp = 3 => "stamp",
+        /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
+        FutureStamp = 4 => "future_stamp",
     }
 }
 

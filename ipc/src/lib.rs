@@ -48,6 +48,7 @@ pub mod services;
 pub mod stats;
 pub mod transport;
 pub mod truth;
+mod wire_enum;
 
 /// Version of this contract, written into every header.
 ///

@@ -46,27 +46,15 @@ impl QueryRequest {
     }
 }
 
-/// Outcome of a query, [`QueryResponse::status`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum QueryStatus {
-    /// The cell is in the response.
-    Ok = 0,
-    /// The point or index lies outside the current window.
-    OutsideMap = 1,
-    /// The request's version or kind is unknown, or a coordinate is not finite.
-    BadRequest = 2,
-}
-
-impl QueryStatus {
-    /// Decodes the wire value.
-    pub fn from_wire(value: u32) -> Option<Self> {
-        match value {
-            0 => Some(Self::Ok),
-            1 => Some(Self::OutsideMap),
-            2 => Some(Self::BadRequest),
-            _ => None,
-        }
+crate::wire_enum! {
+    /// Outcome of a query, [`QueryResponse::status`].
+    pub enum QueryStatus {
+        /// The cell is in the response.
+        Ok = 0 => "ok",
+        /// The point or index lies outside the current window.
+        OutsideMap = 1 => "outside_map",
+        /// The request's version or kind is unknown, or a coordinate is not finite.
+        BadRequest = 2 => "bad_request",
     }
 }
 

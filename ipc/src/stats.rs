@@ -4,41 +4,21 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::frame::FrameRejection;
 
-/// Pipeline stages whose latency is tracked, indexing [`StatsSample::stages`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Stage {
-    /// Frame receive and validation.
-    Intake = 0,
-    /// Projection and patch warping.
-    Patching = 1,
-    /// Model inference.
-    Inference = 2,
-    /// Per-cell fusion.
-    Fusion = 3,
-    /// Writing and sending map, spectra and updates.
-    Publish = 4,
-    /// Frame stamp to map sent (stamp clock must match the daemon's wall clock).
-    EndToEnd = 5,
-}
-
-impl Stage {
-    /// Number of stages.
-    pub const COUNT: usize = 6;
-    /// All stages in discriminant order.
-    pub const ALL: [Stage; Self::COUNT] =
-        [Self::Intake, Self::Patching, Self::Inference, Self::Fusion, Self::Publish, Self::EndToEnd];
-
-    /// Short stable name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Intake => "intake",
-            Self::Patching => "patching",
-            Self::Inference => "inference",
-            Self::Fusion => "fusion",
-            Self::Publish => "publish",
-            Self::EndToEnd => "end_to_end",
-        }
+crate::wire_enum! {
+    /// Pipeline stages whose latency is tracked, indexing [`StatsSample::stages`].
+    pub enum Stage {
+        /// Frame receive and validation.
+        Intake = 0 => "intake",
+        /// Projection and patch warping.
+        Patching = 1 => "patching",
+        /// Model inference.
+        Inference = 2 => "inference",
+        /// Per-cell fusion.
+        Fusion = 3 => "fusion",
+        /// Writing and sending map, spectra and updates.
+        Publish = 4 => "publish",
+        /// Frame stamp to map sent (stamp clock must match the daemon's wall clock).
+        EndToEnd = 5 => "end_to_end",
     }
 }
 
@@ -69,85 +49,39 @@ pub const MAX_CONTACT_REJECTIONS: usize = 8;
 const _: () = assert!(FrameRejection::COUNT <= MAX_FRAME_REJECTIONS);
 const _: () = assert!(crate::frame::PoseRejection::COUNT <= MAX_POSE_REJECTIONS);
 
-/// The execution provider running the model, [`StatsSample::inference_provider`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum InferenceProvider {
-    /// Not reported (no model loaded yet).
-    #[default]
-    Unknown = 0,
-    /// ONNX Runtime's CPU execution provider.
-    Cpu = 1,
-    /// NVIDIA CUDA.
-    Cuda = 2,
-    /// NVIDIA TensorRT.
-    TensorRt = 3,
-    /// Intel OpenVINO (plugin execution provider).
-    OpenVino = 4,
-}
-
-impl InferenceProvider {
-    /// Decodes the wire value; unknown values read as [`Self::Unknown`].
-    pub fn from_wire(value: u32) -> Self {
-        match value {
-            1 => Self::Cpu,
-            2 => Self::Cuda,
-            3 => Self::TensorRt,
-            4 => Self::OpenVino,
-            _ => Self::Unknown,
-        }
-    }
-
-    /// Short stable name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Unknown => "unknown",
-            Self::Cpu => "cpu",
-            Self::Cuda => "cuda",
-            Self::TensorRt => "tensorrt",
-            Self::OpenVino => "openvino",
-        }
+crate::wire_enum! {
+    /// The execution provider running the model, [`StatsSample::inference_provider`].
+    #[derive(Default)]
+    pub enum InferenceProvider {
+        /// Not reported (no model loaded yet).
+        #[default]
+        Unknown = 0 => "unknown",
+        /// ONNX Runtime's CPU execution provider.
+        Cpu = 1 => "cpu",
+        /// NVIDIA CUDA.
+        Cuda = 2 => "cuda",
+        /// NVIDIA TensorRT.
+        TensorRt = 3 => "tensorrt",
+        /// Intel OpenVINO (plugin execution provider).
+        OpenVino = 4 => "openvino",
     }
 }
 
-/// The arithmetic precision of inference, [`StatsSample::inference_precision`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum InferencePrecision {
-    /// Not reported.
-    #[default]
-    Unknown = 0,
-    /// 32-bit float.
-    Fp32 = 1,
-    /// bfloat16 (matrix units).
-    Bf16 = 2,
-    /// 16-bit float.
-    Fp16 = 3,
-    /// 8-bit integer.
-    Int8 = 4,
-}
-
-impl InferencePrecision {
-    /// Decodes the wire value; unknown values read as [`Self::Unknown`].
-    pub fn from_wire(value: u32) -> Self {
-        match value {
-            1 => Self::Fp32,
-            2 => Self::Bf16,
-            3 => Self::Fp16,
-            4 => Self::Int8,
-            _ => Self::Unknown,
-        }
-    }
-
-    /// Short stable name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Unknown => "unknown",
-            Self::Fp32 => "fp32",
-            Self::Bf16 => "bf16",
-            Self::Fp16 => "fp16",
-            Self::Int8 => "int8",
-        }
+crate::wire_enum! {
+    /// The arithmetic precision of inference, [`StatsSample::inference_precision`].
+    #[derive(Default)]
+    pub enum InferencePrecision {
+        /// Not reported.
+        #[default]
+        Unknown = 0 => "unknown",
+        /// 32-bit float.
+        Fp32 = 1 => "fp32",
+        /// bfloat16 (matrix units).
+        Bf16 = 2 => "bf16",
+        /// 16-bit float.
+        Fp16 = 3 => "fp16",
+        /// 8-bit integer.
+        Int8 = 4 => "int8",
     }
 }
 
@@ -255,16 +189,12 @@ mod tests {
 
     #[test]
     fn provider_and_precision_round_trip() {
-        for p in
-            [InferenceProvider::Cpu, InferenceProvider::Cuda, InferenceProvider::TensorRt, InferenceProvider::OpenVino]
-        {
-            assert_eq!(InferenceProvider::from_wire(p as u32), p);
+        for p in InferenceProvider::ALL {
+            assert_eq!(InferenceProvider::from_wire(p as u32), Some(p));
         }
-        for p in
-            [InferencePrecision::Fp32, InferencePrecision::Bf16, InferencePrecision::Fp16, InferencePrecision::Int8]
-        {
-            assert_eq!(InferencePrecision::from_wire(p as u32), p);
+        for p in InferencePrecision::ALL {
+            assert_eq!(InferencePrecision::from_wire(p as u32), Some(p));
         }
-        assert_eq!(InferenceProvider::from_wire(99), InferenceProvider::Unknown);
+        assert_eq!(InferenceProvider::from_wire(99).unwrap_or_default(), InferenceProvider::Unknown);
     }
 }

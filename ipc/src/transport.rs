@@ -245,83 +245,47 @@ trait Transient {
     fn into_open_error(self, service: &str) -> OpenError;
 }
 
-impl Transient for PublishSubscribeOpenOrCreateError {
-    fn is_transient(&self) -> bool {
-        match self {
-            Self::SystemInFlux => true,
-            Self::PublishSubscribeOpenError(e) => matches!(
-                e,
-                PublishSubscribeOpenError::ServiceInCorruptedState
-                    | PublishSubscribeOpenError::IsMarkedForDestruction
-                    | PublishSubscribeOpenError::InternalFailure
-                    | PublishSubscribeOpenError::HangsInCreation
-            ),
-            Self::PublishSubscribeCreateError(e) => matches!(
-                e,
-                PublishSubscribeCreateError::ServiceInCorruptedState
-                    | PublishSubscribeCreateError::IsBeingCreatedByAnotherInstance
-                    | PublishSubscribeCreateError::InternalFailure
-                    | PublishSubscribeCreateError::AlreadyExists
-            ),
-        }
-    }
+/// Implements [`Transient`] for one messaging pattern's open-or-create error: the same
+/// four open states and four create states are transient for every pattern.
+macro_rules! transient {
+    ($error:ident { $open:ident($open_ty:ident), $create:ident($create_ty:ident) } => $wrap:ident) => {
+        impl Transient for $error {
+            fn is_transient(&self) -> bool {
+                match self {
+                    Self::SystemInFlux => true,
+                    Self::$open(e) => matches!(
+                        e,
+                        $open_ty::ServiceInCorruptedState
+                            | $open_ty::IsMarkedForDestruction
+                            | $open_ty::InternalFailure
+                            | $open_ty::HangsInCreation
+                    ),
+                    Self::$create(e) => matches!(
+                        e,
+                        $create_ty::ServiceInCorruptedState
+                            | $create_ty::IsBeingCreatedByAnotherInstance
+                            | $create_ty::InternalFailure
+                            | $create_ty::AlreadyExists
+                    ),
+                }
+            }
 
-    fn into_open_error(self, service: &str) -> OpenError {
-        OpenError::PublishSubscribe { service: service.into(), cause: self }
-    }
+            fn into_open_error(self, service: &str) -> OpenError {
+                OpenError::$wrap { service: service.into(), cause: self }
+            }
+        }
+    };
 }
 
-impl Transient for EventOpenOrCreateError {
-    fn is_transient(&self) -> bool {
-        match self {
-            Self::SystemInFlux => true,
-            Self::EventOpenError(e) => matches!(
-                e,
-                EventOpenError::ServiceInCorruptedState
-                    | EventOpenError::IsMarkedForDestruction
-                    | EventOpenError::InternalFailure
-                    | EventOpenError::HangsInCreation
-            ),
-            Self::EventCreateError(e) => matches!(
-                e,
-                EventCreateError::ServiceInCorruptedState
-                    | EventCreateError::IsBeingCreatedByAnotherInstance
-                    | EventCreateError::InternalFailure
-                    | EventCreateError::AlreadyExists
-            ),
-        }
-    }
-
-    fn into_open_error(self, service: &str) -> OpenError {
-        OpenError::Event { service: service.into(), cause: self }
-    }
-}
-
-impl Transient for RequestResponseOpenOrCreateError {
-    fn is_transient(&self) -> bool {
-        match self {
-            Self::SystemInFlux => true,
-            Self::RequestResponseOpenError(e) => matches!(
-                e,
-                RequestResponseOpenError::ServiceInCorruptedState
-                    | RequestResponseOpenError::IsMarkedForDestruction
-                    | RequestResponseOpenError::InternalFailure
-                    | RequestResponseOpenError::HangsInCreation
-            ),
-            Self::RequestResponseCreateError(e) => matches!(
-                e,
-                RequestResponseCreateError::ServiceInCorruptedState
-                    | RequestResponseCreateError::IsBeingCreatedByAnotherInstance
-                    | RequestResponseCreateError::InternalFailure
-                    | RequestResponseCreateError::AlreadyExists
-            ),
-        }
-    }
-
-    fn into_open_error(self, service: &str) -> OpenError {
-        OpenError::RequestResponse { service: service.into(), cause: self }
-    }
-}
+transient!(PublishSubscribeOpenOrCreateError {
+    PublishSubscribeOpenError(PublishSubscribeOpenError),
+    PublishSubscribeCreateError(PublishSubscribeCreateError)
+} => PublishSubscribe);
+transient!(EventOpenOrCreateError { EventOpenError(EventOpenError), EventCreateError(EventCreateError) } => Event);
+transient!(RequestResponseOpenOrCreateError {
+    RequestResponseOpenError(RequestResponseOpenError),
+    RequestResponseCreateError(RequestResponseCreateError)
+} => RequestResponse);
 
 /// Creates a node named `name` that leaves signal handling to the application. iceoryx2's
 /// own logging is limited to errors unless `IOX2_LOG_LEVEL` says otherwise; its root folder
@@ -397,7 +361,9 @@ pub struct PubSubSpec {
 pub const FRAMES: PubSubSpec = PubSubSpec {
     safe_overflow: true,
     buffer: 2,
-    borrowed: 2,
+    // The daemon holds a frame waiting for its pose and the newest frame while it takes
+    // the next one.
+    borrowed: 3,
     history: 0,
     publishers: MAX_FRAME_PUBLISHERS,
     subscribers: MAX_FRAME_SUBSCRIBERS,
@@ -437,9 +403,18 @@ fn configure<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
         .max_nodes(MAX_NODES)
 }
 
-/// The first setting of `found` that differs from `required`, as (name, required, found).
-fn first_difference(pairs: &[(&'static str, usize, usize)]) -> Option<(&'static str, String, String)> {
-    pairs.iter().find(|(_, r, f)| r != f).map(|(name, r, f)| (*name, r.to_string(), f.to_string()))
+/// Refuses `service` when a setting of the existing service differs from what this side
+/// requires: `(name, required, found)` per setting, the first difference named.
+fn require_same(service: &str, settings: &[(&'static str, usize, usize)]) -> Result<(), OpenError> {
+    match settings.iter().find(|(_, required, found)| required != found) {
+        None => Ok(()),
+        Some((setting, required, found)) => Err(OpenError::ForeignService {
+            service: service.into(),
+            setting,
+            required: required.to_string(),
+            found: found.to_string(),
+        }),
+    }
 }
 
 fn check_pubsub(
@@ -447,21 +422,18 @@ fn check_pubsub(
     found: &static_config::publish_subscribe::StaticConfig,
     spec: &PubSubSpec,
 ) -> Result<(), OpenError> {
-    let diff = first_difference(&[
-        ("safe_overflow", usize::from(spec.safe_overflow), usize::from(found.has_safe_overflow())),
-        ("subscriber_max_buffer_size", spec.buffer, found.subscriber_max_buffer_size()),
-        ("subscriber_max_borrowed_samples", spec.borrowed, found.subscriber_max_borrowed_samples()),
-        ("history_size", spec.history, found.history_size()),
-        ("max_publishers", spec.publishers, found.max_publishers()),
-        ("max_subscribers", spec.subscribers, found.max_subscribers()),
-        ("max_nodes", MAX_NODES, found.max_nodes()),
-    ]);
-    match diff {
-        None => Ok(()),
-        Some((setting, required, found)) => {
-            Err(OpenError::ForeignService { service: service.into(), setting, required, found })
-        }
-    }
+    require_same(
+        service,
+        &[
+            ("safe_overflow", usize::from(spec.safe_overflow), usize::from(found.has_safe_overflow())),
+            ("subscriber_max_buffer_size", spec.buffer, found.subscriber_max_buffer_size()),
+            ("subscriber_max_borrowed_samples", spec.borrowed, found.subscriber_max_borrowed_samples()),
+            ("history_size", spec.history, found.history_size()),
+            ("max_publishers", spec.publishers, found.max_publishers()),
+            ("max_subscribers", spec.subscribers, found.max_subscribers()),
+            ("max_nodes", MAX_NODES, found.max_nodes()),
+        ],
+    )
 }
 
 macro_rules! pubsub_opener {
@@ -528,18 +500,16 @@ pub fn query(node: &IpcNode, name: &str) -> Result<QueryService, OpenError> {
             .open_or_create()
     })?;
     let found = factory.static_config();
-    let diff = first_difference(&[
-        ("max_servers", QUERY_SERVERS, found.max_servers()),
-        ("max_clients", QUERY_CLIENTS, found.max_clients()),
-        ("max_active_requests_per_client", QUERY_ACTIVE_PER_CLIENT, found.max_active_requests_per_client()),
-        ("max_nodes", MAX_NODES, found.max_nodes()),
-    ]);
-    match diff {
-        None => Ok(factory),
-        Some((setting, required, found)) => {
-            Err(OpenError::ForeignService { service: name.into(), setting, required, found })
-        }
-    }
+    require_same(
+        name,
+        &[
+            ("max_servers", QUERY_SERVERS, found.max_servers()),
+            ("max_clients", QUERY_CLIENTS, found.max_clients()),
+            ("max_active_requests_per_client", QUERY_ACTIVE_PER_CLIENT, found.max_active_requests_per_client()),
+            ("max_nodes", MAX_NODES, found.max_nodes()),
+        ],
+    )?;
+    Ok(factory)
 }
 
 /// Notifier slots of an event service.
@@ -559,15 +529,13 @@ pub fn events(node: &IpcNode, name: &str) -> Result<EventService, OpenError> {
             .open_or_create()
     })?;
     let found = factory.static_config();
-    let diff = first_difference(&[
-        ("max_notifiers", EVENT_NOTIFIERS, found.max_notifiers()),
-        ("max_listeners", EVENT_LISTENERS, found.max_listeners()),
-        ("max_nodes", MAX_NODES, found.max_nodes()),
-    ]);
-    match diff {
-        None => Ok(factory),
-        Some((setting, required, found)) => {
-            Err(OpenError::ForeignService { service: name.into(), setting, required, found })
-        }
-    }
+    require_same(
+        name,
+        &[
+            ("max_notifiers", EVENT_NOTIFIERS, found.max_notifiers()),
+            ("max_listeners", EVENT_LISTENERS, found.max_listeners()),
+            ("max_nodes", MAX_NODES, found.max_nodes()),
+        ],
+    )?;
+    Ok(factory)
 }

@@ -31,7 +31,7 @@ fn a_missing_plugin_leaves_the_cpu_ep_with_a_warning() {
         "no-plugin",
         "[inference]\nprovider = \"auto\"\nopenvino-plugin = \"/nonexistent/libonnxruntime_providers_openvino_plugin.so\"\n",
     );
-    assert_eq!(InferenceProvider::from_wire(stats.inference_provider), InferenceProvider::Cpu);
+    assert_eq!(InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(), InferenceProvider::Cpu);
     assert!(log.contains("OpenVINO is not a candidate") && log.contains("no such file"), "{log}");
 }
 
@@ -40,14 +40,18 @@ fn a_plugin_that_disagrees_with_the_cpu_ep_is_not_used() {
     // Exact agreement is a legal tightening no other kernel meets: OpenVINO loads, runs
     // the check batch, and is refused.
     let (stats, log) = start_with("disagree", "[inference]\nprovider = \"openvino\"\ncheck-max-spectrum-mse = 0.0\n");
-    assert_eq!(InferenceProvider::from_wire(stats.inference_provider), InferenceProvider::Cpu, "{log}");
+    assert_eq!(
+        InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(),
+        InferenceProvider::Cpu,
+        "{log}"
+    );
     assert!(log.contains("disagrees with the CPU EP"), "{log}");
 }
 
 #[test]
 fn auto_reports_the_provider_the_check_batch_chose() {
     let (stats, log) = start_with("auto", "[inference]\nprovider = \"auto\"\n");
-    let chosen = InferenceProvider::from_wire(stats.inference_provider);
+    let chosen = InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default();
     let line = log
         .lines()
         .map(without_colours)

@@ -97,8 +97,8 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> 
         ("queries_served", json!(s.queries_served)),
         ("queries_bad", json!(s.queries_bad)),
         ("publish_failures", json!(s.publish_failures)),
-        ("inference_provider", json!(InferenceProvider::from_wire(s.inference_provider).name())),
-        ("inference_precision", json!(InferencePrecision::from_wire(s.inference_precision).name())),
+        ("inference_provider", json!(InferenceProvider::from_wire(s.inference_provider).unwrap_or_default().name())),
+        ("inference_precision", json!(InferencePrecision::from_wire(s.inference_precision).unwrap_or_default().name())),
         ("epoch", json!(s.epoch)),
         ("cell_budget", json!(s.cell_budget)),
     ];
@@ -164,8 +164,8 @@ pub fn table(s: &StatsSample, score: Option<Score>) -> String {
         s.inference_batches,
         s.inference_patches,
         s.shifts_detected,
-        InferenceProvider::from_wire(s.inference_provider).name(),
-        InferencePrecision::from_wire(s.inference_precision).name(),
+        InferenceProvider::from_wire(s.inference_provider).unwrap_or_default().name(),
+        InferencePrecision::from_wire(s.inference_precision).unwrap_or_default().name(),
         s.cell_budget
     );
     out += &format!("{:<13} {:>10} {:>10} {:>10} {:>8}\n", "stage (ms)", "p50", "p99", "max", "samples");

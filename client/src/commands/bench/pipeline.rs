@@ -283,11 +283,11 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Durati
     report.figure("pipeline_cell_budget", f64::from(stats.cell_budget));
     report.header_text(
         "pipeline_inference_provider",
-        terraspec_ipc::stats::InferenceProvider::from_wire(stats.inference_provider).name(),
+        terraspec_ipc::stats::InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default().name(),
     );
     report.header_text(
         "pipeline_inference_precision",
-        terraspec_ipc::stats::InferencePrecision::from_wire(stats.inference_precision).name(),
+        terraspec_ipc::stats::InferencePrecision::from_wire(stats.inference_precision).unwrap_or_default().name(),
     );
     report.figure("pipeline_frames_dropped", stats.frames_dropped as f64);
     let per_frame = allocations as f64 / frames.max(1) as f64;
