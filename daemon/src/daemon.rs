@@ -377,3 +377,38 @@ fn softmax(logits: &[f32], out: &mut [f32]) {
 pub fn camera_in_map(base: &Rigid, config: &Config) -> Rigid {
     base.compose(&mount_transform(&config.raw.camera))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn restored(stamp_ns: u64) -> TerrainMap {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("map.snapshot");
+        let mut config = Config::default_config();
+        config.raw.persistence.path = path.display().to_string();
+        let shape = MapShape {
+            resolution: config.raw.map.resolution,
+            width: config.raw.map.width,
+            height: config.raw.map.height,
+            bands: 4,
+            classes: vec!["a".into(), "b".into()],
+        };
+        let mut saved = TerrainMap::new(&config.raw.map, 4);
+        saved.stamp_ns = stamp_ns;
+        saved.sequence = 77;
+        snapshot::write_atomic(&path, &snapshot::encode(&saved, &shape)).unwrap();
+        let mut map = TerrainMap::new(&config.raw.map, 4);
+        restore_snapshot(&config, &shape, &mut map);
+        map
+    }
+
+    #[test]
+    fn a_snapshot_stamped_beyond_the_lead_is_not_restored() {
+        // A snapshot from before the hardening could carry a stamp an hour ahead: restored,
+        // every cell would read STALE until the clock caught up.
+        let hour_ahead = now_ns() + 3_600_000_000_000;
+        assert_eq!(restored(hour_ahead).sequence, 0, "a future-stamped snapshot was restored");
+        assert_eq!(restored(now_ns()).sequence, 77, "a current snapshot was not restored");
+    }
+}
