@@ -15,7 +15,16 @@ fn start_with(test: &str, config: &str) -> (StatsSample, String) {
     let mut daemon = DaemonProcess::start(
         dir.path(),
         "d",
-        &["--config", path.to_str().unwrap(), "--prefix", &prefix, "--model", model.to_str().unwrap()],
+        &[
+            "--config",
+            path.to_str().unwrap(),
+            "--prefix",
+            &prefix,
+            "--model",
+            model.to_str().unwrap(),
+            "--snapshot",
+            dir.path().join("map.snapshot").to_str().unwrap(),
+        ],
     );
     let planner = TestPlanner::open(&prefix);
     let stats = wait_for("the first stats report", WATCHDOG, || {

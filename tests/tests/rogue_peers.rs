@@ -36,7 +36,9 @@ impl Rig {
         let dir = tempfile::tempdir().unwrap();
         let prefix = unique_prefix(test);
         let model = test_model();
-        let daemon = DaemonProcess::start(dir.path(), "d", &["--prefix", &prefix, "--model", model.to_str().unwrap()]);
+        let snapshot = dir.path().join("map.snapshot");
+        let args = ["--prefix", &prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
+        let daemon = DaemonProcess::start(dir.path(), "d", &args);
         let planner = TestPlanner::open(&prefix);
         wait_for("the start-up map", WATCHDOG, || planner.latest_map());
         let camera = TestCamera::open(&prefix);
@@ -266,7 +268,9 @@ fn a_pose_flood_does_not_stall_frames() {
 fn refused_start(prefix: &str) -> String {
     let dir = tempfile::tempdir().unwrap();
     let model = test_model();
-    let mut daemon = DaemonProcess::start(dir.path(), "d", &["--prefix", prefix, "--model", model.to_str().unwrap()]);
+    let snapshot = dir.path().join("map.snapshot");
+    let args = ["--prefix", prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
+    let mut daemon = DaemonProcess::start(dir.path(), "d", &args);
     let code = daemon.wait_exit(WATCHDOG);
     let log = daemon.log_text();
     assert_ne!(code, Some(0), "the daemon started on a squatted service:\n{log}");
