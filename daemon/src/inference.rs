@@ -119,7 +119,7 @@ fn open_session(
 
 impl InferenceEngine {
     /// Loads the runtime and the model, checks the contract, picks the execution provider
-    /// (`inference.provider`; see [`crate::providers`]) and warms up at full batch.
+    /// (`inference.provider`; see [`crate::providers`]) and warms up at every batch size.
     /// `check_batch` is the committed batch the providers are compared on.
     pub fn load(
         cfg: &RawInference,
@@ -179,7 +179,11 @@ impl InferenceEngine {
             backend,
             checks: Vec::new(),
         };
-        engine.run(max_batch)?;
+        // Every batch size once: a provider plans (OpenVINO compiles) per input shape on
+        // its first run, so doing it here keeps that time and memory out of the run loop.
+        for n in (1..=max_batch).rev() {
+            engine.run(n)?;
+        }
         Ok(engine)
     }
 
