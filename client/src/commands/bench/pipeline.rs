@@ -99,7 +99,6 @@ fn bench_config(prefix: &str, args: &PipelineArgs) -> Result<Config> {
     raw.service.prefix = bench_prefix(prefix, "pipeline");
     raw.service.stats_interval_ms = STATS_INTERVAL_MS;
     raw.persistence.path = String::new();
-    raw.inference.max_batch = raw.inference.max_batch.max(raw.schedule.budget_cells);
     if let Some(sessions) = args.sessions {
         raw.inference.sessions = sessions;
     }
