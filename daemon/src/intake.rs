@@ -240,10 +240,19 @@ impl Intake {
         if let Some(pending) = self.pending.take() {
             match self.resolve(pending.frame) {
                 Resolved::Ready(frame) => newest = Some(frame),
-                Resolved::Wait(frame) if now_ns.saturating_sub(pending.since_ns) <= self.limits.pose_wait_ns => {
+                Resolved::Wait(frame, _) if now_ns.saturating_sub(pending.since_ns) <= self.limits.pose_wait_ns => {
                     self.pending = Some(Pending { frame, since_ns: pending.since_ns });
                 }
-                Resolved::Wait(frame) => self.reject(FrameRejection::PoseLead, frame.header, &mut on_reject),
+                Resolved::Wait(frame, lead_ns) => {
+                    // Still no bracketing pose: a short lead is a slow localiser, a long one
+                    // (or none at all) means the poses stopped.
+                    let reason = if lead_ns <= self.limits.pose_max_gap_ns {
+                        FrameRejection::PoseLead
+                    } else {
+                        FrameRejection::NoPose
+                    };
+                    self.reject(reason, frame.header, &mut on_reject);
+                }
                 Resolved::Missing(frame) => self.reject(FrameRejection::NoPose, frame.header, &mut on_reject),
             }
         }
@@ -282,7 +291,7 @@ impl Intake {
                         self.counters.dropped += 1;
                     }
                 }
-                Resolved::Wait(frame) => {
+                Resolved::Wait(frame, _) => {
                     if self.pending.replace(Pending { frame, since_ns: now_ns }).is_some() {
                         self.counters.dropped += 1;
                     }
@@ -379,7 +388,7 @@ impl Intake {
                     let base = Rigid::from_pose(&pose);
                     (base.compose(&self.mount), base)
                 }
-                PoseLookup::Ahead => return Resolved::Wait(frame),
+                PoseLookup::Ahead { lead_ns } => return Resolved::Wait(frame, lead_ns),
                 PoseLookup::Missing => return Resolved::Missing(frame),
             }
         };
@@ -392,7 +401,10 @@ impl Intake {
 
 /// Where a frame's pose stands.
 enum Resolved {
+    /// The pose is known.
     Ready(Frame),
-    Wait(Frame),
+    /// Past the newest pose by the given lead (ns): wait for one.
+    Wait(Frame, u64),
+    /// Among the poses known, but none close enough.
     Missing(Frame),
 }

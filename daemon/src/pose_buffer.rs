@@ -12,10 +12,14 @@ const CAPACITY: usize = 200;
 pub enum PoseLookup {
     /// Interpolated between neighbours, or extrapolated at most the lead limit.
     Found(Pose),
-    /// Newer than the newest pose by more than the lead limit but within the gap limit: a
-    /// bracketing pose may still arrive.
-    Ahead,
-    /// No pose close enough, and none will come.
+    /// Newer than the newest pose by more than the lead limit (or no pose yet): a bracketing
+    /// pose may still arrive. `lead_ns` is how far past the newest pose the stamp lies
+    /// (`u64::MAX` when the buffer is empty).
+    Ahead {
+        /// Stamp minus the newest pose's stamp.
+        lead_ns: u64,
+    },
+    /// No pose close enough, and none will come (the stamp lies among the poses known).
     Missing,
 }
 
@@ -66,18 +70,17 @@ impl PoseBuffer {
     /// The pose at `stamp_ns`: interpolated between neighbours at most the gap limit
     /// apart; else the nearest pose when it is within the lead limit of the stamp (past the
     /// newest pose, extrapolated along the last two); [`PoseLookup::Ahead`] when the stamp
-    /// is past the newest pose by more than the lead but less than the gap.
+    /// is past the newest pose by more than the lead, however far: the frame may simply have
+    /// overtaken its pose on the way in, so only the caller's wait can tell.
     pub fn lookup(&self, stamp_ns: u64) -> PoseLookup {
-        let Some(&(newest_t, _)) = self.poses.back() else { return PoseLookup::Missing };
+        let Some(&(newest_t, _)) = self.poses.back() else { return PoseLookup::Ahead { lead_ns: u64::MAX } };
         let after = self.poses.partition_point(|(t, _)| *t < stamp_ns);
         if after == self.poses.len() {
             let lead = stamp_ns - newest_t;
             return if lead <= self.max_lead_ns {
                 PoseLookup::Found(self.extrapolate(stamp_ns))
-            } else if lead <= self.max_gap_ns {
-                PoseLookup::Ahead
             } else {
-                PoseLookup::Missing
+                PoseLookup::Ahead { lead_ns: lead }
             };
         }
         let near = |(t, p): (u64, Pose)| {
@@ -156,8 +159,12 @@ mod tests {
         assert!((mid.yaw() - 0.1).abs() < 1e-3);
         let ahead = found(b.lookup(1140));
         assert!((ahead.x - 1.4).abs() < 1e-9, "extrapolated along the motion: {ahead:?}");
-        assert_eq!(b.lookup(1160), PoseLookup::Ahead, "beyond the lead, a pose may still come");
-        assert_eq!(b.lookup(1300), PoseLookup::Missing);
+        assert_eq!(b.lookup(1160), PoseLookup::Ahead { lead_ns: 60 }, "beyond the lead, a pose may still come");
+        assert_eq!(
+            b.lookup(1300),
+            PoseLookup::Ahead { lead_ns: 200 },
+            "beyond the gap too: the frame may have overtaken its pose"
+        );
         assert_eq!(found(b.lookup(960)).x, 0.0);
         assert_eq!(b.lookup(900), PoseLookup::Missing, "before the first pose by more than the lead");
     }
@@ -177,7 +184,7 @@ mod tests {
         assert_eq!(found(b.lookup(1040)).x, 0.0, "poses up to the stamp are kept");
         assert!(b.push(1300, Pose::IDENTITY), "and newer ones accepted again");
         b.clear();
-        assert_eq!(b.lookup(1500), PoseLookup::Missing);
+        assert_eq!(b.lookup(1500), PoseLookup::Ahead { lead_ns: u64::MAX }, "no pose yet: one may come");
         assert!(b.push(10, Pose::IDENTITY), "after a clear, older stamps are accepted again");
     }
 }

@@ -162,7 +162,9 @@ crate::wire_enum! {
         Size = 4 => "size",
         /// `camera_pose_valid` is set but the pose is not finite or not a unit quaternion.
         Pose = 5 => "pose",
-        /// No base pose is known at the frame's stamp.
+        /// No base pose is known at the frame's stamp: none of the poses known is close
+        /// enough, or the frame lies further past the newest pose than
+        /// `intake.pose-max-gap-ms` and none arrived within `intake.pose-wait-ms`.
         NoPose = 6 => "no_pose",
         /// The stamp goes backwards or is zero.
         Stamp = 7 => "stamp",

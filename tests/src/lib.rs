@@ -127,11 +127,24 @@ impl DaemonProcess {
 }
 
 impl Drop for DaemonProcess {
+    /// Kills the daemon; when the test is failing, prints the end of its log first, so a
+    /// failure on a CI machine shows what the daemon did.
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
+        if std::thread::panicking() {
+            let log = self.log_text();
+            let tail: Vec<&str> = log.lines().rev().take(LOG_TAIL_LINES).collect();
+            eprintln!("--- last {} lines of {} ---", tail.len(), self.log.display());
+            for line in tail.iter().rev() {
+                eprintln!("{line}");
+            }
+        }
     }
 }
+
+/// Lines of a daemon's log a failing test prints.
+const LOG_TAIL_LINES: usize = 60;
 
 /// A child process (camera, CLI) killed when dropped.
 pub struct ChildProcess {

@@ -187,6 +187,25 @@ fn a_frame_ahead_of_the_newest_pose_waits_for_its_bracketing_pose() {
 }
 
 #[test]
+fn a_frame_that_overtakes_its_pose_after_a_pause_waits_for_it() {
+    let mut rig = Rig::start("overtaken");
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    // After a pause longer than the pose gap limit, the frame arrives before its own pose
+    // (as it can when the camera and the localiser are separate processes): it waits for
+    // the pose instead of being rejected as having none (a CI run once lost a frame so).
+    std::thread::sleep(Duration::from_millis(700));
+    let stamp = wall_ns();
+    let header = rig.camera.header(stamp);
+    rig.camera.send(header, FULL);
+    std::thread::sleep(Duration::from_millis(15));
+    rig.camera.pose(stamp, Pose::planar(0.5, 0.0, 0.0));
+    let map = rig.wait_fused(stamp);
+    assert!((map.header.robot_x - 0.5).abs() < 1e-9, "robot at {}", map.header.robot_x);
+    let s = rig.stats_until("the frame counted", |s| s.frames_processed == 2);
+    assert_eq!(s.rejected_total(), 0, "{s:?}");
+}
+
+#[test]
 fn a_sequence_at_u64_max_does_not_overflow_the_gap_count() {
     let mut rig = Rig::start("sequence");
     let stamp = wall_ns();
