@@ -43,6 +43,7 @@ impl Inputs {
             quality: 0.8,
             spectrum: &self.spectrum,
             class_probs: &self.probs,
+            condition_probs: &[],
             friction_mean: 0.62,
             friction_log_var: -5.0,
         }

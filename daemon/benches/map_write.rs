@@ -32,6 +32,7 @@ fn observed_map(params: &FusionParams) -> TerrainMap {
         quality: 0.8,
         spectrum: &spectrum,
         class_probs: &probs,
+        condition_probs: &[],
         friction_mean: 0.6,
         friction_log_var: -5.0,
     };

@@ -21,6 +21,7 @@ use crate::logging::LevelHandle;
 use crate::projection::{Candidate, Projector};
 use crate::publish::MapPublisher;
 use crate::query_server::QueryServer;
+use crate::runtime_library::hex;
 use crate::schedule::Scheduler;
 use crate::snapshot::{self, MapShape};
 use crate::stats_book::StatsBook;
@@ -51,6 +52,8 @@ pub struct Daemon {
     log: Option<LevelHandle>,
     source: Option<ConfigSource>,
     started: Instant,
+    /// This run's epoch (start time, ns since the Unix epoch), in every map and stats message.
+    epoch: u64,
     last_stats: Instant,
     last_snapshot: Instant,
     last_reject_log: Option<Instant>,
@@ -86,7 +89,10 @@ impl Daemon {
         let mount = mount_transform(&raw.camera);
         let intake = Intake::open(&node, &names, &raw.service.camera, config.intake_limits(), mount)?;
         let mut map = TerrainMap::new(&raw.map, info.bands());
-        let publisher = MapPublisher::open(&node, &names, map.window().len(), &info)?;
+        // A run's epoch is its start time: a restarted daemon has a larger one, so a planner
+        // tells a restart (sequence may repeat after a restored snapshot) from a reset.
+        let epoch = now_ns();
+        let publisher = MapPublisher::open(&node, &names, map.window().len(), &info, epoch)?;
         let queries = QueryServer::open(&node, &names, raw.intake.max_queries_per_cycle)?;
         let shape = MapShape {
             resolution: raw.map.resolution,
@@ -94,6 +100,7 @@ impl Daemon {
             height: raw.map.height,
             bands: info.bands() as u32,
             classes: info.classes.clone(),
+            model_id: info.model_id,
         };
         restore_snapshot(&config, &shape, &mut map);
         let mut stats = StatsBook::default();
@@ -125,6 +132,7 @@ impl Daemon {
             log,
             source,
             started: now,
+            epoch,
             last_stats: now,
             last_snapshot: now,
             last_reject_log: None,
@@ -242,6 +250,7 @@ impl Daemon {
                 quality: c.quality.max(1e-3),
                 spectrum: &predictions.spectrum[i * b..(i + 1) * b],
                 class_probs: &self.probs,
+                condition_probs: &[],
                 friction_mean: predictions.friction[2 * i],
                 friction_log_var: predictions.friction[2 * i + 1],
             };
@@ -267,7 +276,7 @@ impl Daemon {
 
     fn report_stats(&mut self) {
         let observed = self.map.coverage(self.stats.ages_mut());
-        let sample = self.stats.sample(
+        let mut sample = self.stats.sample(
             &self.intake.counters,
             &self.queries.counters,
             self.started.elapsed().as_nanos() as u64,
@@ -275,6 +284,7 @@ impl Daemon {
             observed,
             self.map.window().len() as u32,
         );
+        sample.epoch = self.epoch;
         if let Err(e) = self.publisher.publish_stats(&sample) {
             tracing::warn!(error = %e, "stats not published");
         }
@@ -327,7 +337,7 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
         return;
     }
     match snapshot::restore(std::path::Path::new(path), shape, map) {
-        Ok(true) if map.stamp_ns > now_ns().saturating_add(config.intake_limits().max_stamp_lead_ns) => {
+        Ok(Some(_)) if map.stamp_ns > now_ns().saturating_add(config.intake_limits().max_stamp_lead_ns) => {
             tracing::warn!(
                 path,
                 stamp_ns = map.stamp_ns,
@@ -336,8 +346,19 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
             );
             *map = TerrainMap::new(&config.raw.map, shape.bands as usize);
         }
-        Ok(true) => tracing::info!(path, sequence = map.sequence, "map restored from snapshot"),
-        Ok(false) => tracing::info!(path, "no snapshot; starting with an empty map"),
+        Ok(Some(found)) if found.model_id != Some(shape.model_id) => tracing::warn!(
+            path,
+            sequence = map.sequence,
+            format = found.version,
+            snapshot_model = %found.model_id.map_or("unknown (format 1)".into(), |id| hex(&id)),
+            daemon_model = %hex(&shape.model_id),
+            "map restored from a snapshot of another model with the same classes and bands: its cells are \
+             marked restored until observed again"
+        ),
+        Ok(Some(found)) => {
+            tracing::info!(path, sequence = map.sequence, format = found.version, "map restored from snapshot")
+        }
+        Ok(None) => tracing::info!(path, "no snapshot; starting with an empty map"),
         Err((e, aside)) => tracing::warn!(
             error = %e,
             moved_to = ?aside.map(|p| p.display().to_string()),
@@ -393,6 +414,7 @@ mod tests {
             height: config.raw.map.height,
             bands: 4,
             classes: vec!["a".into(), "b".into()],
+            model_id: [7; 16],
         };
         let mut saved = TerrainMap::new(&config.raw.map, 4);
         saved.stamp_ns = stamp_ns;

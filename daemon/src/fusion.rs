@@ -7,8 +7,8 @@
 //! Time comes from observation stamps only, never from the wall clock. Neither [`fuse`] nor
 //! [`to_cell`] allocates.
 
-use terraspec_ipc::map::{cell_flags, Cell};
-use terraspec_ipc::MAX_CLASSES;
+use terraspec_ipc::map::{cell_flags, provenance, Cell};
+use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::config::raw::RawFusion;
 
@@ -26,9 +26,7 @@ const RUN_UP: usize = 0;
 const RUN_DOWN: usize = 1;
 const RUN_SPECTRUM: usize = 2;
 
-/// Per-cell filter state. `#[repr(C)]` without implicit padding, so that it can be
-/// snapshotted to disk as raw bytes.
-#[repr(C)]
+/// Per-cell filter state (snapshots store it field by field, `snapshot.rs`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CellState {
     /// Stamp of the newest fused observation (ns), 0 if never.
@@ -41,6 +39,9 @@ pub struct CellState {
     pub friction_var: f32,
     /// Dirichlet class evidence (unnormalised); probabilities are `alpha / Σ alpha`.
     pub class_evidence: [f32; MAX_CLASSES],
+    /// Dirichlet surface-condition evidence, like [`Self::class_evidence`] (zero while the
+    /// model has no condition head).
+    pub condition_evidence: [f32; MAX_CONDITIONS],
     /// Upper CUSUM sum on normalised friction innovations.
     pub cusum_up: f32,
     /// Lower CUSUM sum on normalised friction innovations.
@@ -63,8 +64,8 @@ pub struct CellState {
     pub run_len: [u32; 3],
     /// Ring slot the next friction measurement goes to.
     pub ring_head: u32,
-    /// Explicit padding, zero.
-    pub _pad: u32,
+    /// 1 when the state was restored from a snapshot and no observation was fused since.
+    pub restored: u32,
 }
 
 impl CellState {
@@ -75,6 +76,7 @@ impl CellState {
         friction_mean: 0.0,
         friction_var: 0.0,
         class_evidence: [0.0; MAX_CLASSES],
+        condition_evidence: [0.0; MAX_CONDITIONS],
         cusum_up: 0.0,
         cusum_down: 0.0,
         cusum_spectrum: 0.0,
@@ -86,7 +88,7 @@ impl CellState {
         since_reset: 0,
         run_len: [0; 3],
         ring_head: 0,
-        _pad: 0,
+        restored: 0,
     };
 
     /// True once the cell holds at least one observation.
@@ -137,6 +139,9 @@ pub struct Observation<'a> {
     pub spectrum: &'a [f32],
     /// Class probabilities (softmax of the model logits), C ≤ [`MAX_CLASSES`] entries.
     pub class_probs: &'a [f32],
+    /// Surface-condition probabilities, M ≤ [`MAX_CONDITIONS`] entries; empty for a model
+    /// without a condition head.
+    pub condition_probs: &'a [f32],
     /// Predicted friction coefficient.
     pub friction_mean: f32,
     /// Model log-variance of [`Self::friction_mean`].
@@ -222,6 +227,7 @@ pub fn fuse(
     state.observations = state.observations.saturating_add(1);
     state.since_reset = state.since_reset.saturating_add(1);
     state.last_ns = state.last_ns.max(obs.stamp_ns);
+    state.restored = 0;
     state.novelty = novelty(spectrum_mean, prototypes);
     FuseOutcome { shifted }
 }
@@ -240,6 +246,15 @@ pub fn to_cell(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &Fus
         let (id, confidence) = argmax(&out.class_probs);
         (out.class_id, out.confidence) = (id as u8, confidence);
     }
+    out.evidence = total;
+    let conditions: f32 = state.condition_evidence.iter().sum();
+    if conditions > 0.0 {
+        for (p, a) in out.condition_probs.iter_mut().zip(&state.condition_evidence) {
+            *p = a / conditions;
+        }
+        out.condition_id = argmax(&out.condition_probs).0 as u8;
+    }
+    out.provenance = provenance::SEEN | if state.restored != 0 { provenance::RESTORED } else { 0 };
     out.friction_mean = state.friction_mean;
     out.friction_std = friction_std_at(state, now_ns, params);
     out.novelty = state.novelty;
@@ -263,7 +278,7 @@ fn is_valid(obs: &Observation) -> bool {
         && obs.quality <= 1.0
         && obs.friction_mean.is_finite()
         && obs.friction_log_var.is_finite()
-        && obs.spectrum.iter().chain(obs.class_probs).all(|v| v.is_finite())
+        && obs.spectrum.iter().chain(obs.class_probs).chain(obs.condition_probs).all(|v| v.is_finite())
 }
 
 /// Measurement variance R = max(exp(log_var), floor) / quality, kept finite.
@@ -286,6 +301,7 @@ fn initialise(
     (state.friction_mean, state.friction_var) = (obs.friction_mean, r);
     reset_spectrum(mean, var, obs, params);
     state.class_evidence = [0.0; MAX_CLASSES];
+    state.condition_evidence = [0.0; MAX_CONDITIONS];
     add_class_evidence(state, obs);
     state.reset_detectors();
 }
@@ -314,7 +330,7 @@ fn fuse_observed(
     state.friction_var = (1.0 - gain) * p;
     state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis - state.spectrum_nis);
     update_spectrum(mean, var, obs.spectrum, q_band, r_band, state.spectrum_nis.max(1.0));
-    for a in &mut state.class_evidence {
+    for a in state.class_evidence.iter_mut().chain(&mut state.condition_evidence) {
         *a *= params.class_forgetting;
     }
     add_class_evidence(state, obs);
@@ -343,8 +359,12 @@ fn reset_spectrum(mean: &mut [f32], var: &mut [f32], obs: &Observation, params: 
     }
 }
 
+/// Adds the observation's class and condition probabilities, weighted by its quality.
 fn add_class_evidence(state: &mut CellState, obs: &Observation) {
     for (a, p) in state.class_evidence.iter_mut().zip(obs.class_probs) {
+        *a += obs.quality * p.max(0.0);
+    }
+    for (a, p) in state.condition_evidence.iter_mut().zip(obs.condition_probs) {
         *a += obs.quality * p.max(0.0);
     }
 }
@@ -427,7 +447,7 @@ fn flags(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &FusionPar
 #[cfg(test)]
 mod tests {
     use super::*;
-    use terraspec_ipc::map::NO_CLASS;
+    use terraspec_ipc::map::{NO_CLASS, NO_CONDITION};
 
     const BANDS: usize = 61;
     const CLASSES: usize = 8;
@@ -544,6 +564,7 @@ mod tests {
                 quality: 1.0,
                 spectrum: &self.spectrum,
                 class_probs: &self.probs,
+                condition_probs: &[],
                 friction_mean: truth.friction + FRICTION_STD * self.rng.normal(),
                 friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
             };
@@ -569,34 +590,10 @@ mod tests {
             quality: 1.0,
             spectrum: &sim.spectrum,
             class_probs: &sim.probs,
+            condition_probs: &[],
             friction_mean: 0.5,
             friction_log_var: -6.0,
         }
-    }
-
-    #[test]
-    fn cell_state_has_no_padding() {
-        let s = CellState::EMPTY;
-        let fields = [
-            size_of_val(&s.last_ns),
-            size_of_val(&s.shift_ns),
-            size_of_val(&s.friction_mean),
-            size_of_val(&s.friction_var),
-            size_of_val(&s.class_evidence),
-            size_of_val(&s.cusum_up),
-            size_of_val(&s.cusum_down),
-            size_of_val(&s.cusum_spectrum),
-            size_of_val(&s.spectrum_nis),
-            size_of_val(&s.ring_z),
-            size_of_val(&s.ring_r),
-            size_of_val(&s.novelty),
-            size_of_val(&s.observations),
-            size_of_val(&s.since_reset),
-            size_of_val(&s.run_len),
-            size_of_val(&s.ring_head),
-            size_of_val(&s._pad),
-        ];
-        assert_eq!(size_of::<CellState>(), fields.iter().sum::<usize>());
     }
 
     #[test]
@@ -777,6 +774,7 @@ mod tests {
             quality: 1.0,
             spectrum: &[0.1; BANDS],
             class_probs: &[0.5, 0.5],
+            condition_probs: &[],
             friction_mean: f32::NAN,
             friction_log_var: -6.0,
         };
@@ -786,6 +784,36 @@ mod tests {
         assert_eq!(out, Cell::UNOBSERVED);
         assert_eq!((out.class_id, out.flags), (NO_CLASS, 0));
         assert!(friction_std_at(&cell.state, 10, &params).is_infinite());
+    }
+
+    #[test]
+    fn condition_evidence_is_fused_like_the_class_and_provenance_is_published() {
+        let (mut sim, mut cell) = (Sim::new(21), Fused::new());
+        sim.draw_probs(ASPHALT);
+        cell.state.restored = 1;
+        // Eight views that mostly say "wet", two that say "dry": the cell reads wet.
+        for i in 0..10u64 {
+            let probs: &[f32] = if i % 5 == 0 { &[0.7, 0.2, 0.1] } else { &[0.1, 0.8, 0.1] };
+            let obs = Observation { condition_probs: probs, ..observation(&sim, sim.stamp_ns + i * DT_NS) };
+            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos);
+        }
+        let out = cell.cell(sim.stamp_ns + 10 * DT_NS, &sim.params);
+        assert_eq!(out.condition_id, 1, "{:?}", out.condition_probs);
+        let sum: f32 = out.condition_probs.iter().sum();
+        assert!((sum - 1.0).abs() < 1e-5 && out.condition_probs[1] > 0.6, "{:?}", out.condition_probs);
+        assert_eq!(out.condition_probs[3], 0.0, "no fourth condition");
+        assert!(out.evidence > 1.0, "evidence {}", out.evidence);
+        assert_eq!(out.provenance, provenance::SEEN, "fusing clears the restored mark");
+        cell.state.restored = 1;
+        assert_eq!(cell.cell(sim.stamp_ns, &sim.params).provenance, provenance::SEEN | provenance::RESTORED);
+    }
+
+    #[test]
+    fn a_model_without_a_condition_head_leaves_the_condition_unknown() {
+        let (mut sim, mut cell) = (Sim::new(22), Fused::new());
+        sim.run(&mut cell, DRY, 5);
+        let out = cell.cell(sim.stamp_ns, &sim.params);
+        assert_eq!((out.condition_id, out.condition_probs), (NO_CONDITION, [0.0; MAX_CONDITIONS]));
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
-use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, MapMessageKind, SpectraHeader};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode, OpenError};
@@ -48,8 +48,15 @@ pub struct MapPublisher {
 }
 
 impl MapPublisher {
-    /// Opens the output services for a map of `cells` cells and the model's classes and bands.
-    pub fn open(node: &IpcNode, names: &ServiceNames, cells: usize, model: &ModelInfo) -> Result<Self, OpenError> {
+    /// Opens the output services for a map of `cells` cells and the model's classes and
+    /// bands; every message carries `epoch` (the daemon run).
+    pub fn open(
+        node: &IpcNode,
+        names: &ServiceNames,
+        cells: usize,
+        model: &ModelInfo,
+        epoch: u64,
+    ) -> Result<Self, OpenError> {
         let map_service = transport::map(node, &names.map())?;
         let spectra_service = transport::spectra(node, &names.spectra())?;
         let updates_service = transport::updates(node, &names.updates())?;
@@ -84,7 +91,7 @@ impl MapPublisher {
             updates,
             stats,
             notifier,
-            header: header_for(model),
+            header: MapHeader { epoch, ..header_for(model) },
             spectra_header: spectra_header_for(model),
             _services: (map_service, spectra_service, updates_service, stats_service),
             _event: event,
@@ -103,8 +110,10 @@ impl MapPublisher {
         let (ox, oy) = w.origin_m();
         let h = &mut self.header;
         h.sequence = map.sequence;
+        h.keyframe_sequence = map.sequence;
         h.stamp_ns = map.stamp_ns;
         (h.origin_x, h.origin_y) = (ox, oy);
+        (h.origin_col, h.origin_row) = w.origin();
         (h.robot_x, h.robot_y, h.robot_yaw) = map.robot;
         (h.width, h.height, h.cell_count) = (w.width() as u32, w.height() as u32, w.len() as u32);
         h.resolution = w.resolution() as f32;
@@ -118,6 +127,7 @@ impl MapPublisher {
         let mut sample =
             self.spectra.loan_slice_uninit(w.len() * map.bands()).map_err(|e| publish_error("spectra")(&e))?;
         self.spectra_header.sequence = map.sequence;
+        self.spectra_header.epoch = h.epoch;
         self.spectra_header.cell_count = w.len() as u32;
         *sample.user_header_mut() = self.spectra_header;
         map.write_spectra(sample.payload_mut());
@@ -126,7 +136,7 @@ impl MapPublisher {
 
         let changed = map.changed_count();
         let mut sample = self.updates.loan_slice_uninit(changed).map_err(|e| publish_error("updates")(&e))?;
-        *sample.user_header_mut() = MapHeader { cell_count: changed as u32, ..*h };
+        *sample.user_header_mut() = MapHeader { cell_count: changed as u32, kind: MapMessageKind::Update as u32, ..*h };
         map.write_updates(sample.payload_mut(), stale_after_ns, params);
         // SAFETY: write_updates initialised every element of the payload.
         unsafe { sample.assume_init() }.send().map_err(|e| publish_error("updates")(&e))?;

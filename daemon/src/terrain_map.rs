@@ -251,6 +251,7 @@ mod tests {
                     quality: 1.0,
                     spectrum: &spectrum,
                     class_probs: &probs,
+                    condition_probs: &[],
                     friction_mean: 0.1 + v,
                     friction_log_var: -4.0,
                 };

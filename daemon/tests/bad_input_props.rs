@@ -11,7 +11,14 @@ use terraspecd::terrain_map::TerrainMap;
 const CASES: u32 = 100_000;
 
 fn shape() -> MapShape {
-    MapShape { resolution: 0.5, width: 6, height: 4, bands: 3, classes: vec!["a".into(), "b".into()] }
+    MapShape {
+        resolution: 0.5,
+        width: 6,
+        height: 4,
+        bands: 3,
+        classes: vec!["a".into(), "b".into()],
+        model_id: [3; 16],
+    }
 }
 
 fn small_map() -> TerrainMap {

@@ -46,7 +46,7 @@ fn warmed_up_publish_allocates_nothing() {
     let probs = vec![1.0 / classes as f32; classes];
     let prefix = format!("alloc-{}", std::process::id());
     let node = transport::create_node("alloc-test").unwrap();
-    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info).unwrap();
+    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info, 1).unwrap();
     // A planner is subscribed, as in production.
     let map_service = transport::map(&node, &format!("{prefix}/map")).unwrap();
     let planner = map_service.subscriber_builder().create().unwrap();
@@ -56,6 +56,7 @@ fn warmed_up_publish_allocates_nothing() {
             quality: 0.8,
             spectrum: &spectrum,
             class_probs: &probs,
+            condition_probs: &[],
             friction_mean: 0.6,
             friction_log_var: -6.0,
         };
@@ -97,7 +98,7 @@ fn a_window_jump_publishes_every_changed_cell_beyond_the_initial_update_pool() {
     let params = FusionParams::from(&RawFusion::default());
     let prefix = format!("jump-{}", std::process::id());
     let node = transport::create_node("jump-test").unwrap();
-    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info).unwrap();
+    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info, 1).unwrap();
     let updates = transport::updates(&node, &format!("{prefix}/map/updates")).unwrap();
     let reader = updates.subscriber_builder().create().unwrap();
     map.recentre(1000.0, -1000.0);

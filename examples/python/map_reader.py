@@ -2,15 +2,17 @@
 """A Python planner: subscribe to the live terraspec map and print the cell at (x, y).
 
 Uses the iceoryx2 Python bindings (``pip install iceoryx2==0.10.0``) and ctypes structures
-that mirror ``TerraspecCellV1`` and ``TerraspecMapHeaderV1`` of terraspec-ipc (and
-``ipc/include/terraspec.h``) byte for byte.
+that mirror ``TerraspecCellV2`` and ``TerraspecMapHeaderV2`` of terraspec-ipc (and
+``ipc/include/terraspec.h``) byte for byte. The cells are read in place: a numpy structured
+array is a view over the shared-memory sample (no copy of the 25,600 cells), and only the
+one cell printed is copied out before the sample is released.
 
 Usage: map_reader.py --prefix P --x X --y Y --timeout S
 
 Prints two lines::
 
     map sequence=... size=WxH resolution=... origin=(..., ...) classes=a,b,...
-    cell index=... centre=(..., ...) class=... confidence=... friction=...+-... observations=... flags=...
+    cell index=... centre=(..., ...) class=... confidence=... friction=...+-... observations=... flags=... condition=... provenance=...
 
 Exit codes: 0 printed, 1 the point is outside the map window, 2 no map arrived within the
 timeout (no daemon on the prefix) or the daemon speaks another IPC version.
@@ -22,49 +24,75 @@ import sys
 import time
 
 import iceoryx2 as iox2
+import numpy as np
 
-IPC_VERSION = 1
+IPC_VERSION = 2
 MAX_CLASSES = 16
+MAX_CONDITIONS = 4
 CLASS_NAME_LEN = 24
 NO_CLASS = 255
+NO_CONDITION = 255
 CELL_OBSERVED = 1
+ORDER_ROW_MAJOR = 0
 
 # iceoryx2 matches services by type name, size and alignment. The names are the Rust
 # `#[type_name(...)]` of terraspec-ipc; Python's default would be the class name.
 
 
 class Cell(ctypes.Structure):
-    """`TerraspecCellV1`: 104 bytes, align 8."""
+    """`TerraspecCellV2`: 144 bytes, align 8."""
 
     _fields_ = [
         ("class_probs", ctypes.c_float * MAX_CLASSES),
+        ("condition_probs", ctypes.c_float * MAX_CONDITIONS),
         ("friction_mean", ctypes.c_float),
         ("friction_std", ctypes.c_float),
         ("confidence", ctypes.c_float),
         ("novelty", ctypes.c_float),
+        ("evidence", ctypes.c_float),
+        ("measured_evidence", ctypes.c_float),
         ("last_observed_ns", ctypes.c_uint64),
         ("last_shift_ns", ctypes.c_uint64),
+        ("last_measured_ns", ctypes.c_uint64),
         ("observations", ctypes.c_uint32),
+        ("measurements", ctypes.c_uint32),
         ("class_id", ctypes.c_uint8),
+        ("condition_id", ctypes.c_uint8),
         ("flags", ctypes.c_uint8),
-        ("reserved", ctypes.c_uint8 * 2),
+        ("provenance", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 4),
     ]
 
     @classmethod
     def type_name(cls) -> str:
-        return "TerraspecCellV1"
+        return "TerraspecCellV2"
+
+
+# The same layout as a numpy structured dtype, for views over shared memory.
+CELL_DTYPE = np.dtype(
+    {
+        "names": [name for name, _ in Cell._fields_],
+        "formats": [np.dtype(t) for _, t in Cell._fields_],
+        "offsets": [getattr(Cell, name).offset for name, _ in Cell._fields_],
+        "itemsize": ctypes.sizeof(Cell),
+    }
+)
 
 
 class MapHeader(ctypes.Structure):
-    """`TerraspecMapHeaderV1`: 488 bytes, align 8."""
+    """`TerraspecMapHeaderV2`: 624 bytes, align 8."""
 
     _fields_ = [
         ("version", ctypes.c_uint32),
         ("class_count", ctypes.c_uint32),
         ("sequence", ctypes.c_uint64),
+        ("epoch", ctypes.c_uint64),
+        ("keyframe_sequence", ctypes.c_uint64),
         ("stamp_ns", ctypes.c_uint64),
         ("origin_x", ctypes.c_double),
         ("origin_y", ctypes.c_double),
+        ("origin_col", ctypes.c_int64),
+        ("origin_row", ctypes.c_int64),
         ("robot_x", ctypes.c_double),
         ("robot_y", ctypes.c_double),
         ("robot_yaw", ctypes.c_double),
@@ -73,19 +101,28 @@ class MapHeader(ctypes.Structure):
         ("height", ctypes.c_uint32),
         ("band_count", ctypes.c_uint32),
         ("cell_count", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("kind", ctypes.c_uint32),
+        ("cell_order", ctypes.c_uint32),
+        ("condition_count", ctypes.c_uint32),
         ("model_id", ctypes.c_uint8 * 16),
         ("class_names", (ctypes.c_char * CLASS_NAME_LEN) * MAX_CLASSES),
+        ("condition_names", (ctypes.c_char * CLASS_NAME_LEN) * MAX_CONDITIONS),
     ]
 
     @classmethod
     def type_name(cls) -> str:
-        return "TerraspecMapHeaderV1"
+        return "TerraspecMapHeaderV2"
 
     def class_name(self, class_id: int) -> str:
         if class_id >= min(self.class_count, MAX_CLASSES):
             return "none"
         raw = bytes(self.class_names[class_id]).split(b"\0", 1)[0]
+        return raw.decode("utf-8", errors="replace")
+
+    def condition_name(self, condition_id: int) -> str:
+        if condition_id >= min(self.condition_count, MAX_CONDITIONS):
+            return "none"
+        raw = bytes(self.condition_names[condition_id]).split(b"\0", 1)[0]
         return raw.decode("utf-8", errors="replace")
 
     def cell_index(self, x: float, y: float):
@@ -106,8 +143,9 @@ class MapHeader(ctypes.Structure):
         return self.origin_x + (col + 0.5) * res, self.origin_y + (row + 0.5) * res
 
 
-assert ctypes.sizeof(Cell) == 104 and ctypes.alignment(Cell) == 8, "Cell layout drifted"
-assert ctypes.sizeof(MapHeader) == 488 and ctypes.alignment(MapHeader) == 8, "MapHeader layout drifted"
+assert ctypes.sizeof(Cell) == 144 and ctypes.alignment(Cell) == 8, "Cell layout drifted"
+assert CELL_DTYPE.itemsize == 144 and CELL_DTYPE.fields["class_id"][1] == 136, "Cell dtype drifted"
+assert ctypes.sizeof(MapHeader) == 624 and ctypes.alignment(MapHeader) == 8, "MapHeader layout drifted"
 
 
 def open_map(node, prefix: str):
@@ -128,13 +166,16 @@ def open_map(node, prefix: str):
         return None
 
 
-def latest_map(subscriber):
-    """Copies the newest waiting snapshot: (header, cells) or None."""
+def latest_sample(subscriber):
+    """The newest waiting keyframe sample and a copy of its header, or None; older samples
+    are released unread."""
     latest = None
     while True:
         sample = subscriber.receive()
         if sample is None:
             return latest
+        if latest is not None:
+            latest[0].delete()
         header = MapHeader.from_buffer_copy(sample.user_header().contents)
         # The element count comes from the sample header: iceoryx2 0.10.0's Python
         # `Sample.payload()` sizes a slice received from a Rust publisher in bytes, not
@@ -146,11 +187,14 @@ def latest_map(subscriber):
             print(f"map_reader: malformed map #{header.sequence}: {n} cells for a "
                   f"{header.width}x{header.height} window", file=sys.stderr)
             raise SystemExit(1)
-        cells = (Cell * n)()
-        ctypes.memmove(cells, sample.payload_ptr, n * ctypes.sizeof(Cell))
-        # Release the shared-memory sample now: the daemon's buffers are small.
-        sample.delete()
-        latest = (header, cells)
+        latest = (sample, header)
+
+
+def cells_view(sample, header: MapHeader) -> np.ndarray:
+    """The sample's cells as a numpy structured array over the shared memory itself (no
+    copy); valid until the sample is deleted."""
+    raw = (ctypes.c_uint8 * (header.cell_count * ctypes.sizeof(Cell))).from_address(sample.payload_ptr)
+    return np.frombuffer(raw, dtype=CELL_DTYPE, count=header.cell_count)
 
 
 def main() -> int:
@@ -169,24 +213,26 @@ def main() -> int:
         .create(iox2.ServiceType.Ipc)
     )
     deadline = time.monotonic() + args.timeout
-    service = subscriber = snapshot = None
+    service = subscriber = found = None
     while time.monotonic() < deadline:
         if service is None:
             service = open_map(node, args.prefix)
             if service is not None:
                 subscriber = service.subscriber_builder().create()
         if subscriber is not None:
-            snapshot = latest_map(subscriber)
-            if snapshot is not None:
+            found = latest_sample(subscriber)
+            if found is not None:
                 break
         time.sleep(0.02)
-    if snapshot is None:
+    if found is None:
         print(f"map_reader: no map on prefix '{args.prefix}' within {args.timeout} s", file=sys.stderr)
         return 2
 
-    header, cells = snapshot
-    if header.version != IPC_VERSION:
-        print(f"map_reader: map has IPC version {header.version}, this reader speaks {IPC_VERSION}", file=sys.stderr)
+    sample, header = found
+    if header.version != IPC_VERSION or header.cell_order != ORDER_ROW_MAJOR:
+        sample.delete()
+        print(f"map_reader: map has IPC version {header.version} (cell order {header.cell_order}), "
+              f"this reader speaks {IPC_VERSION} (row-major)", file=sys.stderr)
         return 2
     classes = ",".join(header.class_name(i) for i in range(min(header.class_count, MAX_CLASSES)))
     print(
@@ -195,16 +241,23 @@ def main() -> int:
         f"classes={classes}"
     )
     index = header.cell_index(args.x, args.y)
-    if index is None or index >= len(cells):
+    if index is None or index >= header.cell_count:
+        sample.delete()
         print(f"map_reader: ({args.x}, {args.y}) lies outside the map window", file=sys.stderr)
         return 1
-    cell = cells[index]
+    cells = cells_view(sample, header)
+    cell = cells[index].copy()  # the one cell printed; the rest is never copied
+    del cells
+    sample.delete()
     cx, cy = header.cell_centre(index)
-    name = header.class_name(cell.class_id) if cell.flags & CELL_OBSERVED and cell.class_id != NO_CLASS else "none"
+    observed = cell["flags"] & CELL_OBSERVED and cell["class_id"] != NO_CLASS
+    name = header.class_name(int(cell["class_id"])) if observed else "none"
+    condition = header.condition_name(int(cell["condition_id"])) if cell["condition_id"] != NO_CONDITION else "none"
     print(
-        f"cell index={index} centre=({cx:.3f}, {cy:.3f}) class={name} confidence={cell.confidence:.3f} "
-        f"friction={cell.friction_mean:.3f}+-{cell.friction_std:.3f} "
-        f"observations={cell.observations} flags={cell.flags}"
+        f"cell index={index} centre=({cx:.3f}, {cy:.3f}) class={name} confidence={cell['confidence']:.3f} "
+        f"friction={cell['friction_mean']:.3f}+-{cell['friction_std']:.3f} "
+        f"observations={cell['observations']} flags={cell['flags']} condition={condition} "
+        f"provenance={cell['provenance']}"
     )
     return 0
 

@@ -1,5 +1,5 @@
 /*
- * terraspec.h: the terraspec shared-memory contract (IPC version 1) and the C ABI of
+ * terraspec.h: the terraspec shared-memory contract (IPC version 2) and the C ABI of
  * libterraspec_capi for C and C++ planners.
  *
  * The structs mirror terraspec-ipc's #[repr(C)] types byte for byte; a test in ipc/tests
@@ -16,17 +16,44 @@
 extern "C" {
 #endif
 
-#define TERRASPEC_IPC_VERSION 1u
+#define TERRASPEC_IPC_VERSION 2u
 #define TERRASPEC_MAX_CLASSES 16
 #define TERRASPEC_MAX_BANDS 64
 #define TERRASPEC_CLASS_NAME_LEN 24
 #define TERRASPEC_NO_CLASS 255u
+#define TERRASPEC_MAX_CONDITIONS 4
+#define TERRASPEC_NO_CONDITION 255u
 
 /* Cell.flags bits */
 #define TERRASPEC_CELL_OBSERVED 1u
 #define TERRASPEC_CELL_NOVEL 2u
 #define TERRASPEC_CELL_SHIFTED 4u
 #define TERRASPEC_CELL_STALE 8u
+
+/* Cell.provenance bits */
+#define TERRASPEC_PROVENANCE_SEEN 1u      /* fused from camera observations */
+#define TERRASPEC_PROVENANCE_MEASURED 2u  /* friction fused from wheel/foot contacts */
+#define TERRASPEC_PROVENANCE_CORRECTED 4u /* model friction corrected online from contacts */
+#define TERRASPEC_PROVENANCE_RESTORED 8u  /* restored from a snapshot, not observed since */
+
+/* MapHeader.kind */
+#define TERRASPEC_MAP_KEYFRAME 0u /* every cell of the window */
+#define TERRASPEC_MAP_UPDATE 1u   /* the cells changed since the previous message */
+#define TERRASPEC_MAP_RESET 2u    /* drop every cell, wait for the next keyframe */
+
+/* MapHeader.cell_order, SpectraHeader.cell_order */
+#define TERRASPEC_ORDER_ROW_MAJOR 0u /* row * width + col */
+#define TERRASPEC_ORDER_RING 1u      /* rem(origin_row + row, height) * width + rem(origin_col + col, width) */
+
+/* CameraMetadata.valid bits */
+#define TERRASPEC_META_EXPOSURE 1u
+#define TERRASPEC_META_ANALOG_GAIN 2u
+#define TERRASPEC_META_DIGITAL_GAIN 4u
+#define TERRASPEC_META_WHITE_BALANCE 8u
+
+/* ContactSample.flags bits */
+#define TERRASPEC_CONTACT_FRICTION 1u /* friction and friction_var hold an estimate */
+#define TERRASPEC_CONTACT_SLIP 2u     /* slip_ratio and normal_load_n hold raw slip */
 
 /* FrameHeader.pixel_format */
 #define TERRASPEC_PIXEL_RGB8 1u
@@ -46,6 +73,15 @@ typedef struct TerraspecPoseStamped {
     TerraspecPose pose;
 } TerraspecPoseStamped;
 
+typedef struct TerraspecCameraMetadata {
+    uint32_t valid; /* TERRASPEC_META_* bits */
+    float exposure_s;
+    float analog_gain;
+    float digital_gain;
+    float wb_gains[3];
+    uint32_t reserved;
+} TerraspecCameraMetadata;
+
 typedef struct TerraspecFrameHeader {
     uint32_t version;
     uint32_t pixel_format;
@@ -56,29 +92,55 @@ typedef struct TerraspecFrameHeader {
     uint32_t stride;
     uint32_t camera_pose_valid;
     TerraspecPose camera_pose;
+    TerraspecCameraMetadata meta;
 } TerraspecFrameHeader;
+
+typedef struct TerraspecContactSample {
+    uint32_t version;
+    uint32_t source; /* wheel or foot, the writer's numbering */
+    uint64_t stamp_ns;
+    double x;        /* contact point in the map frame (m) */
+    double y;
+    float friction;  /* with TERRASPEC_CONTACT_FRICTION */
+    float friction_var;
+    float slip_ratio; /* with TERRASPEC_CONTACT_SLIP */
+    float normal_load_n;
+    uint32_t flags;
+    uint32_t reserved;
+} TerraspecContactSample;
 
 typedef struct TerraspecCell {
     float class_probs[TERRASPEC_MAX_CLASSES];
+    float condition_probs[TERRASPEC_MAX_CONDITIONS];
     float friction_mean;
     float friction_std;
     float confidence;
     float novelty;
+    float evidence;
+    float measured_evidence;
     uint64_t last_observed_ns;
     uint64_t last_shift_ns;
+    uint64_t last_measured_ns;
     uint32_t observations;
+    uint32_t measurements;
     uint8_t class_id;
+    uint8_t condition_id;
     uint8_t flags;
-    uint8_t reserved[2];
+    uint8_t provenance;
+    uint8_t reserved[4];
 } TerraspecCell;
 
 typedef struct TerraspecMapHeader {
     uint32_t version;
     uint32_t class_count;
     uint64_t sequence;
+    uint64_t epoch;             /* one daemon run: a change means it restarted */
+    uint64_t keyframe_sequence; /* the keyframe this message builds on */
     uint64_t stamp_ns;
     double origin_x;
     double origin_y;
+    int64_t origin_col; /* world cell of the window's lower-left cell */
+    int64_t origin_row;
     double robot_x;
     double robot_y;
     double robot_yaw;
@@ -87,17 +149,21 @@ typedef struct TerraspecMapHeader {
     uint32_t height;
     uint32_t band_count;
     uint32_t cell_count;
-    uint32_t reserved;
+    uint32_t kind;       /* TERRASPEC_MAP_* */
+    uint32_t cell_order; /* TERRASPEC_ORDER_* */
+    uint32_t condition_count;
     uint8_t model_id[16];
     char class_names[TERRASPEC_MAX_CLASSES][TERRASPEC_CLASS_NAME_LEN];
+    char condition_names[TERRASPEC_MAX_CONDITIONS][TERRASPEC_CLASS_NAME_LEN];
 } TerraspecMapHeader;
 
 typedef struct TerraspecSpectraHeader {
     uint32_t version;
     uint32_t band_count;
     uint64_t sequence;
+    uint64_t epoch;
     uint32_t cell_count;
-    uint32_t reserved;
+    uint32_t cell_order;
     float wavelengths_nm[TERRASPEC_MAX_BANDS];
 } TerraspecSpectraHeader;
 
@@ -105,6 +171,7 @@ typedef struct TerraspecCellUpdate {
     uint32_t index;
     uint32_t reserved;
     TerraspecCell cell;
+    float spectrum[TERRASPEC_MAX_BANDS];
 } TerraspecCellUpdate;
 
 typedef struct TerraspecQueryRequest {
@@ -218,7 +285,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, version) == 0, "offsetof(
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, reserved) == 4, "offsetof(TerraspecPoseStamped, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, stamp_ns) == 8, "offsetof(TerraspecPoseStamped, stamp_ns)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, pose) == 16, "offsetof(TerraspecPoseStamped, pose)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecFrameHeader) == 96, "sizeof(TerraspecFrameHeader)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecFrameHeader) == 128, "sizeof(TerraspecFrameHeader)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, version) == 0, "offsetof(TerraspecFrameHeader, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, pixel_format) == 4, "offsetof(TerraspecFrameHeader, pixel_format)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, sequence) == 8, "offsetof(TerraspecFrameHeader, sequence)");
@@ -228,47 +295,83 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, height) == 28, "offsetof(
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, stride) == 32, "offsetof(TerraspecFrameHeader, stride)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, camera_pose_valid) == 36, "offsetof(TerraspecFrameHeader, camera_pose_valid)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, camera_pose) == 40, "offsetof(TerraspecFrameHeader, camera_pose)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCell) == 104, "sizeof(TerraspecCell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecFrameHeader, meta) == 96, "offsetof(TerraspecFrameHeader, meta)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCameraMetadata) == 32, "sizeof(TerraspecCameraMetadata)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, valid) == 0, "offsetof(TerraspecCameraMetadata, valid)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, exposure_s) == 4, "offsetof(TerraspecCameraMetadata, exposure_s)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, analog_gain) == 8, "offsetof(TerraspecCameraMetadata, analog_gain)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, digital_gain) == 12, "offsetof(TerraspecCameraMetadata, digital_gain)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, wb_gains) == 16, "offsetof(TerraspecCameraMetadata, wb_gains)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, reserved) == 28, "offsetof(TerraspecCameraMetadata, reserved)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecContactSample) == 56, "sizeof(TerraspecContactSample)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, version) == 0, "offsetof(TerraspecContactSample, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, source) == 4, "offsetof(TerraspecContactSample, source)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, stamp_ns) == 8, "offsetof(TerraspecContactSample, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, x) == 16, "offsetof(TerraspecContactSample, x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, y) == 24, "offsetof(TerraspecContactSample, y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, friction) == 32, "offsetof(TerraspecContactSample, friction)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, friction_var) == 36, "offsetof(TerraspecContactSample, friction_var)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, slip_ratio) == 40, "offsetof(TerraspecContactSample, slip_ratio)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, normal_load_n) == 44, "offsetof(TerraspecContactSample, normal_load_n)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, flags) == 48, "offsetof(TerraspecContactSample, flags)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, reserved) == 52, "offsetof(TerraspecContactSample, reserved)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCell) == 144, "sizeof(TerraspecCell)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_probs) == 0, "offsetof(TerraspecCell, class_probs)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, friction_mean) == 64, "offsetof(TerraspecCell, friction_mean)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, friction_std) == 68, "offsetof(TerraspecCell, friction_std)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, confidence) == 72, "offsetof(TerraspecCell, confidence)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, novelty) == 76, "offsetof(TerraspecCell, novelty)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_observed_ns) == 80, "offsetof(TerraspecCell, last_observed_ns)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_shift_ns) == 88, "offsetof(TerraspecCell, last_shift_ns)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, observations) == 96, "offsetof(TerraspecCell, observations)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_id) == 100, "offsetof(TerraspecCell, class_id)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, flags) == 101, "offsetof(TerraspecCell, flags)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, reserved) == 102, "offsetof(TerraspecCell, reserved)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecMapHeader) == 488, "sizeof(TerraspecMapHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_probs) == 64, "offsetof(TerraspecCell, condition_probs)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, friction_mean) == 80, "offsetof(TerraspecCell, friction_mean)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, friction_std) == 84, "offsetof(TerraspecCell, friction_std)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, confidence) == 88, "offsetof(TerraspecCell, confidence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, novelty) == 92, "offsetof(TerraspecCell, novelty)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, evidence) == 96, "offsetof(TerraspecCell, evidence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, measured_evidence) == 100, "offsetof(TerraspecCell, measured_evidence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_observed_ns) == 104, "offsetof(TerraspecCell, last_observed_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_shift_ns) == 112, "offsetof(TerraspecCell, last_shift_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_measured_ns) == 120, "offsetof(TerraspecCell, last_measured_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, observations) == 128, "offsetof(TerraspecCell, observations)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, measurements) == 132, "offsetof(TerraspecCell, measurements)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_id) == 136, "offsetof(TerraspecCell, class_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_id) == 137, "offsetof(TerraspecCell, condition_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, flags) == 138, "offsetof(TerraspecCell, flags)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, provenance) == 139, "offsetof(TerraspecCell, provenance)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, reserved) == 140, "offsetof(TerraspecCell, reserved)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecMapHeader) == 624, "sizeof(TerraspecMapHeader)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, version) == 0, "offsetof(TerraspecMapHeader, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, class_count) == 4, "offsetof(TerraspecMapHeader, class_count)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, sequence) == 8, "offsetof(TerraspecMapHeader, sequence)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, stamp_ns) == 16, "offsetof(TerraspecMapHeader, stamp_ns)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_x) == 24, "offsetof(TerraspecMapHeader, origin_x)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_y) == 32, "offsetof(TerraspecMapHeader, origin_y)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_x) == 40, "offsetof(TerraspecMapHeader, robot_x)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_y) == 48, "offsetof(TerraspecMapHeader, robot_y)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_yaw) == 56, "offsetof(TerraspecMapHeader, robot_yaw)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, resolution) == 64, "offsetof(TerraspecMapHeader, resolution)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, width) == 68, "offsetof(TerraspecMapHeader, width)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, height) == 72, "offsetof(TerraspecMapHeader, height)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, band_count) == 76, "offsetof(TerraspecMapHeader, band_count)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, cell_count) == 80, "offsetof(TerraspecMapHeader, cell_count)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, reserved) == 84, "offsetof(TerraspecMapHeader, reserved)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, model_id) == 88, "offsetof(TerraspecMapHeader, model_id)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, class_names) == 104, "offsetof(TerraspecMapHeader, class_names)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecSpectraHeader) == 280, "sizeof(TerraspecSpectraHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, epoch) == 16, "offsetof(TerraspecMapHeader, epoch)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, keyframe_sequence) == 24, "offsetof(TerraspecMapHeader, keyframe_sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, stamp_ns) == 32, "offsetof(TerraspecMapHeader, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_x) == 40, "offsetof(TerraspecMapHeader, origin_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_y) == 48, "offsetof(TerraspecMapHeader, origin_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_col) == 56, "offsetof(TerraspecMapHeader, origin_col)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, origin_row) == 64, "offsetof(TerraspecMapHeader, origin_row)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_x) == 72, "offsetof(TerraspecMapHeader, robot_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_y) == 80, "offsetof(TerraspecMapHeader, robot_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, robot_yaw) == 88, "offsetof(TerraspecMapHeader, robot_yaw)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, resolution) == 96, "offsetof(TerraspecMapHeader, resolution)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, width) == 100, "offsetof(TerraspecMapHeader, width)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, height) == 104, "offsetof(TerraspecMapHeader, height)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, band_count) == 108, "offsetof(TerraspecMapHeader, band_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, cell_count) == 112, "offsetof(TerraspecMapHeader, cell_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, kind) == 116, "offsetof(TerraspecMapHeader, kind)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, cell_order) == 120, "offsetof(TerraspecMapHeader, cell_order)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, condition_count) == 124, "offsetof(TerraspecMapHeader, condition_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, model_id) == 128, "offsetof(TerraspecMapHeader, model_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, class_names) == 144, "offsetof(TerraspecMapHeader, class_names)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, condition_names) == 528, "offsetof(TerraspecMapHeader, condition_names)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecSpectraHeader) == 288, "sizeof(TerraspecSpectraHeader)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, version) == 0, "offsetof(TerraspecSpectraHeader, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, band_count) == 4, "offsetof(TerraspecSpectraHeader, band_count)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, sequence) == 8, "offsetof(TerraspecSpectraHeader, sequence)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, cell_count) == 16, "offsetof(TerraspecSpectraHeader, cell_count)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, reserved) == 20, "offsetof(TerraspecSpectraHeader, reserved)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, wavelengths_nm) == 24, "offsetof(TerraspecSpectraHeader, wavelengths_nm)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCellUpdate) == 112, "sizeof(TerraspecCellUpdate)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, epoch) == 16, "offsetof(TerraspecSpectraHeader, epoch)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, cell_count) == 24, "offsetof(TerraspecSpectraHeader, cell_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, cell_order) == 28, "offsetof(TerraspecSpectraHeader, cell_order)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, wavelengths_nm) == 32, "offsetof(TerraspecSpectraHeader, wavelengths_nm)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCellUpdate) == 408, "sizeof(TerraspecCellUpdate)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, index) == 0, "offsetof(TerraspecCellUpdate, index)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, reserved) == 4, "offsetof(TerraspecCellUpdate, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, cell) == 8, "offsetof(TerraspecCellUpdate, cell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, spectrum) == 152, "offsetof(TerraspecCellUpdate, spectrum)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryRequest) == 32, "sizeof(TerraspecQueryRequest)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, version) == 0, "offsetof(TerraspecQueryRequest, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, kind) == 4, "offsetof(TerraspecQueryRequest, kind)");
@@ -276,7 +379,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, x) == 8, "offsetof(Terra
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, y) == 16, "offsetof(TerraspecQueryRequest, y)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, index) == 24, "offsetof(TerraspecQueryRequest, index)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, reserved) == 28, "offsetof(TerraspecQueryRequest, reserved)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryResponse) == 656, "sizeof(TerraspecQueryResponse)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryResponse) == 696, "sizeof(TerraspecQueryResponse)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, version) == 0, "offsetof(TerraspecQueryResponse, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, status) == 4, "offsetof(TerraspecQueryResponse, status)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, map_sequence) == 8, "offsetof(TerraspecQueryResponse, map_sequence)");
@@ -285,27 +388,13 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, band_count) == 20, "off
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, centre_x) == 24, "offsetof(TerraspecQueryResponse, centre_x)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, centre_y) == 32, "offsetof(TerraspecQueryResponse, centre_y)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, cell) == 40, "offsetof(TerraspecQueryResponse, cell)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum) == 144, "offsetof(TerraspecQueryResponse, spectrum)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum_std) == 400, "offsetof(TerraspecQueryResponse, spectrum_std)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum) == 184, "offsetof(TerraspecQueryResponse, spectrum)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum_std) == 440, "offsetof(TerraspecQueryResponse, spectrum_std)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStageLatency) == 16, "sizeof(TerraspecStageLatency)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p50_us) == 0, "offsetof(TerraspecStageLatency, p50_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p99_us) == 4, "offsetof(TerraspecStageLatency, p99_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, max_us) == 8, "offsetof(TerraspecStageLatency, max_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, samples) == 12, "offsetof(TerraspecStageLatency, samples)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthHeader) == 48, "sizeof(TerraspecTruthHeader)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, version) == 0, "offsetof(TerraspecTruthHeader, version)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, resolution) == 4, "offsetof(TerraspecTruthHeader, resolution)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_x) == 8, "offsetof(TerraspecTruthHeader, origin_x)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_y) == 16, "offsetof(TerraspecTruthHeader, origin_y)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, width) == 24, "offsetof(TerraspecTruthHeader, width)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, height) == 28, "offsetof(TerraspecTruthHeader, height)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, stamp_ns) == 32, "offsetof(TerraspecTruthHeader, stamp_ns)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, rain_started_ns) == 40, "offsetof(TerraspecTruthHeader, rain_started_ns)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthCell) == 8, "sizeof(TerraspecTruthCell)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, class_id) == 0, "offsetof(TerraspecTruthCell, class_id)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, condition) == 1, "offsetof(TerraspecTruthCell, condition)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, reserved) == 2, "offsetof(TerraspecTruthCell, reserved)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(TerraspecTruthCell, friction)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 544, "sizeof(TerraspecStats)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, version) == 0, "offsetof(TerraspecStats, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, reserved) == 4, "offsetof(TerraspecStats, reserved)");
@@ -340,6 +429,20 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_total) == 436, "offsetof(
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p50_ms) == 440, "offsetof(TerraspecStats, age_p50_ms)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p99_ms) == 444, "offsetof(TerraspecStats, age_p99_ms)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, stages) == 448, "offsetof(TerraspecStats, stages)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthHeader) == 48, "sizeof(TerraspecTruthHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, version) == 0, "offsetof(TerraspecTruthHeader, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, resolution) == 4, "offsetof(TerraspecTruthHeader, resolution)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_x) == 8, "offsetof(TerraspecTruthHeader, origin_x)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, origin_y) == 16, "offsetof(TerraspecTruthHeader, origin_y)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, width) == 24, "offsetof(TerraspecTruthHeader, width)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, height) == 28, "offsetof(TerraspecTruthHeader, height)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, stamp_ns) == 32, "offsetof(TerraspecTruthHeader, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, rain_started_ns) == 40, "offsetof(TerraspecTruthHeader, rain_started_ns)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthCell) == 8, "sizeof(TerraspecTruthCell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, class_id) == 0, "offsetof(TerraspecTruthCell, class_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, condition) == 1, "offsetof(TerraspecTruthCell, condition)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, reserved) == 2, "offsetof(TerraspecTruthCell, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(TerraspecTruthCell, friction)");
 
 /* ---- C ABI (libterraspec_capi) ---- */
 

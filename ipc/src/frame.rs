@@ -41,7 +41,7 @@ impl PixelFormat {
 /// A rigid pose in the map frame: position in metres and a unit quaternion (x, y, z, w).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecPoseV1")]
+#[type_name("TerraspecPoseV2")]
 pub struct Pose {
     /// Position x (m).
     pub x: f64,
@@ -99,7 +99,7 @@ impl Pose {
 /// The robot base pose at one instant, published on `<prefix>/pose`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecPoseStampedV1")]
+#[type_name("TerraspecPoseStampedV2")]
 pub struct PoseStamped {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -114,7 +114,7 @@ pub struct PoseStamped {
 /// User header of one camera frame on `<prefix>/camera/<name>/frames`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecFrameHeaderV1")]
+#[type_name("TerraspecFrameHeaderV2")]
 pub struct FrameHeader {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -134,6 +134,79 @@ pub struct FrameHeader {
     pub camera_pose_valid: u32,
     /// Camera (optical frame: x right, y down, z forward) pose in the map frame.
     pub camera_pose: Pose,
+    /// What the camera reports about its exposure; [`CameraMetadata::NONE`] when it reports
+    /// nothing.
+    pub meta: CameraMetadata,
+}
+
+/// Bits of [`CameraMetadata::valid`]: which of its fields the camera filled.
+pub mod meta_flags {
+    /// [`super::CameraMetadata::exposure_s`] holds the exposure time.
+    pub const EXPOSURE: u32 = 1;
+    /// [`super::CameraMetadata::analog_gain`] holds the sensor's analog gain.
+    pub const ANALOG_GAIN: u32 = 2;
+    /// [`super::CameraMetadata::digital_gain`] holds the ISP's digital gain.
+    pub const DIGITAL_GAIN: u32 = 4;
+    /// [`super::CameraMetadata::wb_gains`] hold the white-balance gains.
+    pub const WHITE_BALANCE: u32 = 8;
+    /// Every bit a writer may set.
+    pub const ALL: u32 = EXPOSURE | ANALOG_GAIN | DIGITAL_GAIN | WHITE_BALANCE;
+}
+
+/// A frame's exposure as the camera reports it (the model's brightness context). A field
+/// whose bit in `valid` is clear is ignored, whatever it holds.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("TerraspecCameraMetadataV2")]
+pub struct CameraMetadata {
+    /// [`meta_flags`] bits.
+    pub valid: u32,
+    /// Exposure time (s).
+    pub exposure_s: f32,
+    /// Analog (sensor) gain, 1 = base ISO.
+    pub analog_gain: f32,
+    /// Digital (ISP) gain, 1 = none.
+    pub digital_gain: f32,
+    /// White-balance gains applied to red, green and blue.
+    pub wb_gains: [f32; 3],
+    /// Reserved, zero.
+    pub reserved: u32,
+}
+
+impl CameraMetadata {
+    /// A camera that reports nothing.
+    pub const NONE: CameraMetadata = CameraMetadata {
+        valid: 0,
+        exposure_s: 0.0,
+        analog_gain: 1.0,
+        digital_gain: 1.0,
+        wb_gains: [1.0; 3],
+        reserved: 0,
+    };
+
+    /// Longest exposure accepted (s).
+    pub const MAX_EXPOSURE_S: f32 = 10.0;
+    /// Largest gain (analog, digital or white-balance) accepted.
+    pub const MAX_GAIN: f32 = 1.0e4;
+
+    /// True when every field marked valid holds a positive, finite, plausible value and no
+    /// unknown bit is set.
+    pub fn is_valid(&self) -> bool {
+        let gain_ok = |g: f32| g.is_finite() && g > 0.0 && g <= Self::MAX_GAIN;
+        let has = |bit: u32| self.valid & bit != 0;
+        self.valid & !meta_flags::ALL == 0
+            && (!has(meta_flags::EXPOSURE)
+                || (self.exposure_s.is_finite() && self.exposure_s > 0.0 && self.exposure_s <= Self::MAX_EXPOSURE_S))
+            && (!has(meta_flags::ANALOG_GAIN) || gain_ok(self.analog_gain))
+            && (!has(meta_flags::DIGITAL_GAIN) || gain_ok(self.digital_gain))
+            && (!has(meta_flags::WHITE_BALANCE) || self.wb_gains.iter().all(|&g| gain_ok(g)))
+    }
+}
+
+impl Default for CameraMetadata {
+    fn default() -> Self {
+        Self::NONE
+    }
 }
 
 /// Limits a frame must respect; they come from the daemon's config.
@@ -175,6 +248,9 @@ crate::wire_enum! {
         /// The frame is newer than the newest base pose by more than `intake.pose-max-lead-ms`
         /// and no bracketing pose arrived within `intake.pose-wait-ms`.
         PoseLead = 10 => "pose_lead",
+        /// [`FrameHeader::meta`] sets an unknown bit or holds a value that is not positive,
+        /// finite and plausible ([`CameraMetadata::is_valid`]).
+        Metadata = 11 => "metadata",
     }
 }
 
@@ -255,6 +331,9 @@ impl FrameHeader {
         if self.camera_pose_valid != 0 && !self.camera_pose.within(limits.max_pose_abs_m) {
             return Err(FrameRejection::PoseRange);
         }
+        if !self.meta.is_valid() {
+            return Err(FrameRejection::Metadata);
+        }
         if self.stamp_ns == 0 {
             return Err(FrameRejection::Stamp);
         }
@@ -279,6 +358,7 @@ mod tests {
             stride: 12,
             camera_pose_valid: 0,
             camera_pose: Pose::IDENTITY,
+            meta: CameraMetadata::NONE,
         }
     }
 
@@ -312,10 +392,43 @@ mod tests {
                 FrameHeader { camera_pose_valid: 1, camera_pose: Pose { z: -f64::MAX, ..Pose::IDENTITY }, ..good() },
                 FrameRejection::PoseRange,
             ),
+            (
+                FrameHeader { meta: CameraMetadata { valid: 16, ..CameraMetadata::NONE }, ..good() },
+                FrameRejection::Metadata,
+            ),
+            (
+                FrameHeader {
+                    meta: CameraMetadata { valid: meta_flags::EXPOSURE, exposure_s: f32::NAN, ..CameraMetadata::NONE },
+                    ..good()
+                },
+                FrameRejection::Metadata,
+            ),
+            (
+                FrameHeader {
+                    meta: CameraMetadata {
+                        valid: meta_flags::WHITE_BALANCE,
+                        wb_gains: [1.0, 0.0, 2.0],
+                        ..CameraMetadata::NONE
+                    },
+                    ..good()
+                },
+                FrameRejection::Metadata,
+            ),
         ];
         for (header, want) in cases {
             assert_eq!(header.validate(24, &LIMITS), Err(want), "{header:?}");
         }
+    }
+
+    #[test]
+    fn metadata_fields_without_their_bit_are_ignored() {
+        let meta = CameraMetadata {
+            valid: meta_flags::EXPOSURE,
+            exposure_s: 0.004,
+            analog_gain: -3.0,
+            ..CameraMetadata::NONE
+        };
+        assert!(FrameHeader { meta, ..good() }.validate(24, &LIMITS).is_ok());
     }
 
     #[test]

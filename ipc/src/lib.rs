@@ -3,11 +3,12 @@
 //! Everything here is plain data: `#[repr(C)]`, fixed-size arrays, no pointers, so a Rust,
 //! C or C++ planner reads the same bytes (`include/terraspec.h` declares the same layout and a
 //! test compiles a C program against it). Every type carries an explicit iceoryx2 type name
-//! ending in `V1`: a layout change must bump it, so an old planner fails with
+//! ending in `V2` (the contract's version): a layout change must bump it, so an old planner fails with
 //! `IncompatibleTypes` instead of reading garbage.
 //!
 //! One module per direction:
 //! - [`frame`]: camera frames and base poses, into the daemon;
+//! - [`contact`]: friction measured at wheel or foot contacts, into the daemon;
 //! - [`map`]: the map snapshot, its spectra and per-cycle updates, out to planners;
 //! - [`query`]: request-response lookups of one cell;
 //! - [`stats`]: the daemon's counters and latencies;
@@ -18,6 +19,7 @@
 //! | --- | --- | --- | --- |
 //! | `<p>/camera/<name>/frames` | pub/sub + event | [`frame::FrameHeader`] | `[u8]` pixels |
 //! | `<p>/pose` | pub/sub | — | [`frame::PoseStamped`] |
+//! | `<p>/contact` | pub/sub | — | [`contact::ContactSample`] |
 //! | `<p>/map` | pub/sub (history 1) + event | [`map::MapHeader`] | `[`[`map::Cell`]`]` |
 //! | `<p>/map/spectra` | pub/sub (history 1) | [`map::SpectraHeader`] | `[f32]`, band-major per cell |
 //! | `<p>/map/updates` | pub/sub | [`map::MapHeader`] | `[`[`map::CellUpdate`]`]` |
@@ -25,22 +27,30 @@
 //! | `<p>/stats` | pub/sub (history 1) | — | [`stats::StatsSample`] |
 //! | `<p>/truth` | pub/sub (history 1) | [`truth::TruthHeader`] | `[`[`truth::TruthCell`]`]` |
 //!
-//! ## `Cell` byte layout (104 bytes, align 8)
+//! ## `Cell` byte layout (144 bytes, align 8)
 //! | offset | field | type |
 //! | --- | --- | --- |
 //! | 0 | `class_probs` | `f32[16]` |
-//! | 64 | `friction_mean` | `f32` |
-//! | 68 | `friction_std` | `f32` |
-//! | 72 | `confidence` | `f32` |
-//! | 76 | `novelty` | `f32` |
-//! | 80 | `last_observed_ns` | `u64` |
-//! | 88 | `last_shift_ns` | `u64` |
-//! | 96 | `observations` | `u32` |
-//! | 100 | `class_id` | `u8` (255 = none) |
-//! | 101 | `flags` | `u8` ([`map::cell_flags`]) |
-//! | 102 | `reserved` | `u8[2]` |
+//! | 64 | `condition_probs` | `f32[4]` |
+//! | 80 | `friction_mean` | `f32` |
+//! | 84 | `friction_std` | `f32` |
+//! | 88 | `confidence` | `f32` |
+//! | 92 | `novelty` | `f32` |
+//! | 96 | `evidence` | `f32` |
+//! | 100 | `measured_evidence` | `f32` |
+//! | 104 | `last_observed_ns` | `u64` |
+//! | 112 | `last_shift_ns` | `u64` |
+//! | 120 | `last_measured_ns` | `u64` |
+//! | 128 | `observations` | `u32` |
+//! | 132 | `measurements` | `u32` |
+//! | 136 | `class_id` | `u8` (255 = none) |
+//! | 137 | `condition_id` | `u8` (255 = none) |
+//! | 138 | `flags` | `u8` ([`map::cell_flags`]) |
+//! | 139 | `provenance` | `u8` ([`map::provenance`]) |
+//! | 140 | `reserved` | `u8[4]` |
 #![warn(missing_docs)]
 
+pub mod contact;
 pub mod frame;
 pub mod map;
 pub mod query;
@@ -54,7 +64,14 @@ mod wire_enum;
 ///
 /// History:
 /// - 1: first release (frames, poses, map, spectra, updates, query, stats, truth).
-pub const IPC_VERSION: u32 = 1;
+/// - 2: map protocol v2, every type of round 2 in one change: camera metadata in frame
+///   headers, cells with condition probabilities, evidence and provenance, epochs, message
+///   kinds and cell order in map headers, spectra in updates, contact samples, stats with
+///   every rejection reason and the inference provider.
+pub const IPC_VERSION: u32 = 2;
+
+/// Most surface conditions a map can carry (capacity of [`map::Cell::condition_probs`]).
+pub const MAX_CONDITIONS: usize = 4;
 
 /// Most material classes a map can carry (capacity of [`map::Cell::class_probs`]).
 pub const MAX_CLASSES: usize = 16;

@@ -7,7 +7,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::{CLASS_NAME_LEN, MAX_BANDS, MAX_CLASSES};
+use crate::{CLASS_NAME_LEN, MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 /// Bits of [`Cell::flags`].
 pub mod cell_flags {
@@ -21,16 +21,35 @@ pub mod cell_flags {
     pub const STALE: u8 = 8;
 }
 
+/// Bits of [`Cell::provenance`]: where the cell's values came from.
+pub mod provenance {
+    /// Fused from camera observations (the model's predictions).
+    pub const SEEN: u8 = 1;
+    /// Friction fused from wheel or foot contacts (zero until the contact issue).
+    pub const MEASURED: u8 = 2;
+    /// The model's friction was corrected online from contacts on other cells (zero until
+    /// the contact issue).
+    pub const CORRECTED: u8 = 4;
+    /// Restored from a snapshot and not observed since.
+    pub const RESTORED: u8 = 8;
+}
+
 /// Sentinel for [`Cell::class_id`] when no class is known.
 pub const NO_CLASS: u8 = u8::MAX;
+
+/// Sentinel for [`Cell::condition_id`] when no surface condition is known.
+pub const NO_CONDITION: u8 = u8::MAX;
 
 /// One map cell, planner-first: everything needed to plan, no spectrum.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecCellV1")]
+#[type_name("TerraspecCellV2")]
 pub struct Cell {
     /// Fused class probabilities; entries past the map's class count are zero.
     pub class_probs: [f32; MAX_CLASSES],
+    /// Fused surface-condition probabilities, in the header's condition order; entries past
+    /// its condition count are zero (all zero until the model has a condition head).
+    pub condition_probs: [f32; MAX_CONDITIONS],
     /// Fused friction coefficient.
     pub friction_mean: f32,
     /// Standard deviation of [`Self::friction_mean`].
@@ -39,34 +58,56 @@ pub struct Cell {
     pub confidence: f32,
     /// Distance of the fused spectrum to the nearest class prototype (RMS reflectance).
     pub novelty: f32,
+    /// Total class evidence behind [`Self::class_probs`]: the quality-weighted, forgotten
+    /// count of observations (0 when unobserved).
+    pub evidence: f32,
+    /// Evidence of measured (contact) friction, in observations of unit weight (zero until
+    /// the contact issue).
+    pub measured_evidence: f32,
     /// Stamp of the last fused observation (ns), 0 if never.
     pub last_observed_ns: u64,
     /// Stamp of the last confirmed condition shift (ns), 0 if never.
     pub last_shift_ns: u64,
+    /// Stamp of the last fused contact measurement (ns), 0 if never (zero until the contact
+    /// issue).
+    pub last_measured_ns: u64,
     /// Number of fused observations.
     pub observations: u32,
+    /// Number of fused contact measurements (zero until the contact issue).
+    pub measurements: u32,
     /// Argmax class index, [`NO_CLASS`] when unobserved.
     pub class_id: u8,
+    /// Argmax condition index, [`NO_CONDITION`] when unknown.
+    pub condition_id: u8,
     /// [`cell_flags`] bits.
     pub flags: u8,
+    /// [`provenance`] bits.
+    pub provenance: u8,
     /// Reserved, zero.
-    pub reserved: [u8; 2],
+    pub reserved: [u8; 4],
 }
 
 impl Cell {
     /// A cell that was never observed.
     pub const UNOBSERVED: Cell = Cell {
         class_probs: [0.0; MAX_CLASSES],
+        condition_probs: [0.0; MAX_CONDITIONS],
         friction_mean: 0.0,
         friction_std: 0.0,
         confidence: 0.0,
         novelty: 0.0,
+        evidence: 0.0,
+        measured_evidence: 0.0,
         last_observed_ns: 0,
         last_shift_ns: 0,
+        last_measured_ns: 0,
         observations: 0,
+        measurements: 0,
         class_id: NO_CLASS,
+        condition_id: NO_CONDITION,
         flags: 0,
-        reserved: [0; 2],
+        provenance: 0,
+        reserved: [0; 4],
     };
 
     /// True when the cell holds at least one observation.
@@ -81,24 +122,57 @@ impl Default for Cell {
     }
 }
 
-/// User header of the map snapshot (`<prefix>/map`) and of updates (`<prefix>/map/updates`).
+crate::wire_enum! {
+    /// What one message on `<prefix>/map` or `<prefix>/map/updates` is.
+    pub enum MapMessageKind {
+        /// Every cell of the window (on `<prefix>/map`, and to late joiners).
+        Keyframe = 0 => "keyframe",
+        /// The cells changed since the previous message of the same epoch.
+        Update = 1 => "update",
+        /// The map was cleared or replaced (window jump, restore, localisation jump): drop
+        /// every cell and wait for the next keyframe.
+        Reset = 2 => "reset",
+    }
+}
+
+crate::wire_enum! {
+    /// How a payload's cell indices map onto the window.
+    pub enum CellOrder {
+        /// `row * width + col`, `col` along +x from `origin_x`, `row` along +y from `origin_y`.
+        RowMajor = 0 => "row_major",
+        /// The daemon's ring: world cell (`origin_col + col`, `origin_row + row`) sits at
+        /// `rem_euclid(row_world, height) * width + rem_euclid(col_world, width)`, so a window
+        /// shift renumbers no cell.
+        Ring = 1 => "ring",
+    }
+}
+
+/// User header of the map (`<prefix>/map`) and of updates (`<prefix>/map/updates`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecMapHeaderV1")]
+#[type_name("TerraspecMapHeaderV2")]
 pub struct MapHeader {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
     /// Classes in use (≤ [`MAX_CLASSES`]).
     pub class_count: u32,
-    /// Publish counter, strictly increasing over a daemon's life (and across restarts
-    /// that restore a snapshot).
+    /// Publish counter, strictly increasing within an epoch.
     pub sequence: u64,
+    /// Identifies one daemon run (its start time, ns since the Unix epoch): a planner that
+    /// sees it change knows the daemon restarted and drops what it holds.
+    pub epoch: u64,
+    /// Sequence of the keyframe this message builds on (its own sequence for a keyframe).
+    pub keyframe_sequence: u64,
     /// Stamp of the newest frame fused into this map (ns).
     pub stamp_ns: u64,
     /// Map-frame x of the window's lower-left corner (m).
     pub origin_x: f64,
     /// Map-frame y of the window's lower-left corner (m).
     pub origin_y: f64,
+    /// World cell column of the window's lower-left cell (`origin_x / resolution`).
+    pub origin_col: i64,
+    /// World cell row of the window's lower-left cell (`origin_y / resolution`).
+    pub origin_row: i64,
     /// Robot base x at `stamp_ns` (m).
     pub robot_x: f64,
     /// Robot base y at `stamp_ns` (m).
@@ -111,16 +185,24 @@ pub struct MapHeader {
     pub width: u32,
     /// Cells along y.
     pub height: u32,
-    /// Spectral bands on `<prefix>/map/spectra`.
+    /// Spectral bands on `<prefix>/map/spectra` and in updates.
     pub band_count: u32,
-    /// Number of cells in the payload (`width × height` for snapshots, changed cells for updates).
+    /// Number of cells in the payload (`width × height` for keyframes, changed cells for
+    /// updates, zero for a reset).
     pub cell_count: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// [`MapMessageKind`] wire value.
+    pub kind: u32,
+    /// [`CellOrder`] wire value of the payload's indices.
+    pub cell_order: u32,
+    /// Surface conditions in use (≤ [`MAX_CONDITIONS`]; zero until the model has a condition
+    /// head).
+    pub condition_count: u32,
     /// First 16 bytes of the model file's SHA-256.
     pub model_id: [u8; 16],
     /// Class names, NUL-padded UTF-8 ([`crate::decode_name`]).
     pub class_names: [[u8; CLASS_NAME_LEN]; MAX_CLASSES],
+    /// Condition names, NUL-padded UTF-8.
+    pub condition_names: [[u8; CLASS_NAME_LEN]; MAX_CONDITIONS],
 }
 
 impl Default for MapHeader {
@@ -129,9 +211,13 @@ impl Default for MapHeader {
             version: crate::IPC_VERSION,
             class_count: 0,
             sequence: 0,
+            epoch: 0,
+            keyframe_sequence: 0,
             stamp_ns: 0,
             origin_x: 0.0,
             origin_y: 0.0,
+            origin_col: 0,
+            origin_row: 0,
             robot_x: 0.0,
             robot_y: 0.0,
             robot_yaw: 0.0,
@@ -140,9 +226,12 @@ impl Default for MapHeader {
             height: 0,
             band_count: 0,
             cell_count: 0,
-            reserved: 0,
+            kind: MapMessageKind::Keyframe as u32,
+            cell_order: CellOrder::RowMajor as u32,
+            condition_count: 0,
             model_id: [0; 16],
             class_names: [[0; CLASS_NAME_LEN]; MAX_CLASSES],
+            condition_names: [[0; CLASS_NAME_LEN]; MAX_CONDITIONS],
         }
     }
 }
@@ -178,24 +267,40 @@ impl MapHeader {
             "?"
         }
     }
+
+    /// Name of condition `id`, `"?"` when out of range.
+    pub fn condition_name(&self, id: usize) -> &str {
+        if id < self.condition_count as usize && id < MAX_CONDITIONS {
+            crate::decode_name(&self.condition_names[id])
+        } else {
+            "?"
+        }
+    }
+
+    /// The message's kind, `None` for an unknown wire value.
+    pub fn message_kind(&self) -> Option<MapMessageKind> {
+        MapMessageKind::from_wire(self.kind)
+    }
 }
 
 /// User header of `<prefix>/map/spectra`: `band_count × cell_count` f32 follow, cell-major
 /// (cell `i`'s bands at `i * band_count ..`), in the same cell order as the snapshot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecSpectraHeaderV1")]
+#[type_name("TerraspecSpectraHeaderV2")]
 pub struct SpectraHeader {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
     /// Bands per cell (≤ [`MAX_BANDS`]).
     pub band_count: u32,
-    /// Sequence of the snapshot these spectra belong to.
+    /// Sequence of the keyframe these spectra belong to.
     pub sequence: u64,
+    /// The daemon run ([`MapHeader::epoch`]).
+    pub epoch: u64,
     /// Cells in the payload.
     pub cell_count: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// [`CellOrder`] wire value, as the keyframe's.
+    pub cell_order: u32,
     /// Band centres (nm); entries past `band_count` are zero.
     pub wavelengths_nm: [f32; MAX_BANDS],
 }
@@ -206,24 +311,33 @@ impl Default for SpectraHeader {
             version: crate::IPC_VERSION,
             band_count: 0,
             sequence: 0,
+            epoch: 0,
             cell_count: 0,
-            reserved: 0,
+            cell_order: CellOrder::RowMajor as u32,
             wavelengths_nm: [0.0; MAX_BANDS],
         }
     }
 }
 
-/// One changed cell on `<prefix>/map/updates`.
+/// One changed cell on `<prefix>/map/updates`, with its spectrum.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecCellUpdateV1")]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("TerraspecCellUpdateV2")]
 pub struct CellUpdate {
-    /// Index in the snapshot of the same sequence.
+    /// Index in the header's [`CellOrder`].
     pub index: u32,
     /// Reserved, zero.
     pub reserved: u32,
     /// The cell's new state.
     pub cell: Cell,
+    /// Its fused spectrum; bands past the header's `band_count` are zero.
+    pub spectrum: [f32; MAX_BANDS],
+}
+
+impl Default for CellUpdate {
+    fn default() -> Self {
+        CellUpdate { index: 0, reserved: 0, cell: Cell::UNOBSERVED, spectrum: [0.0; MAX_BANDS] }
+    }
 }
 
 #[cfg(test)]

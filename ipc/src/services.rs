@@ -50,6 +50,11 @@ impl ServiceNames {
         format!("{}/query", self.prefix)
     }
 
+    /// Friction measured at wheel or foot contacts.
+    pub fn contact(&self) -> String {
+        format!("{}/contact", self.prefix)
+    }
+
     /// Counters and latencies.
     pub fn stats(&self) -> String {
         format!("{}/stats", self.prefix)

@@ -25,7 +25,7 @@ crate::wire_enum! {
 /// Latency percentiles of one stage over the recent window (µs).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecStageLatencyV1")]
+#[type_name("TerraspecStageLatencyV2")]
 pub struct StageLatency {
     /// Median (µs).
     pub p50_us: f32,
@@ -48,6 +48,7 @@ pub const MAX_CONTACT_REJECTIONS: usize = 8;
 // Every reason in use has its slot: adding one past the room is a compile error.
 const _: () = assert!(FrameRejection::COUNT <= MAX_FRAME_REJECTIONS);
 const _: () = assert!(crate::frame::PoseRejection::COUNT <= MAX_POSE_REJECTIONS);
+const _: () = assert!(crate::contact::ContactRejection::COUNT <= MAX_CONTACT_REJECTIONS);
 
 crate::wire_enum! {
     /// The execution provider running the model, [`StatsSample::inference_provider`].
@@ -100,7 +101,7 @@ pub struct StatsSample {
     pub reserved: u32,
     /// Time since the daemon started (ns).
     pub uptime_ns: u64,
-    /// Identifies one run of the map: zero until the map protocol v2 change.
+    /// The daemon run ([`crate::map::MapHeader::epoch`]): its start time, ns since the Unix epoch.
     pub epoch: u64,
     /// Frames taken from the camera service (valid or not):
     /// `frames_received = frames_processed + frames_dropped + rejected_total()`.

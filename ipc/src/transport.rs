@@ -37,6 +37,7 @@ use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response, PortFactory};
 use iceoryx2::service::static_config;
 
+use crate::contact::ContactSample;
 use crate::frame::{FrameHeader, PoseStamped};
 use crate::map::{CellUpdate, MapHeader, SpectraHeader};
 use crate::query::{QueryRequest, QueryResponse};
@@ -56,6 +57,8 @@ pub type FramePublisher = Publisher<Ipc, [u8], FrameHeader>;
 pub type FrameSubscriber = Subscriber<Ipc, [u8], FrameHeader>;
 /// Pose service factory.
 pub type PoseService = publish_subscribe::PortFactory<Ipc, PoseStamped, ()>;
+/// Contact-sample service factory.
+pub type ContactService = publish_subscribe::PortFactory<Ipc, ContactSample, ()>;
 /// Map snapshot service factory.
 pub type MapService = publish_subscribe::PortFactory<Ipc, [crate::map::Cell], MapHeader>;
 /// Spectra service factory.
@@ -371,6 +374,9 @@ pub const FRAMES: PubSubSpec = PubSubSpec {
 /// Base poses: a buffer of poses for interpolation.
 pub const POSES: PubSubSpec =
     PubSubSpec { safe_overflow: true, buffer: 256, borrowed: 2, history: 16, publishers: 2, subscribers: 4 };
+/// Contact samples: a drive controller per wheel group, at up to a few hundred Hz.
+pub const CONTACTS: PubSubSpec =
+    PubSubSpec { safe_overflow: true, buffer: 256, borrowed: 2, history: 0, publishers: 4, subscribers: 4 };
 /// Map snapshots: late joiners get the latest map; one publisher, the daemon.
 pub const MAP: PubSubSpec = PubSubSpec {
     safe_overflow: true,
@@ -458,6 +464,10 @@ pubsub_opener!(
 pubsub_opener!(
     /// Opens (or creates) the base-pose service ([`POSES`]).
     poses, PoseService, POSES, PoseStamped
+);
+pubsub_opener!(
+    /// Opens (or creates) the contact-sample service ([`CONTACTS`]).
+    contacts, ContactService, CONTACTS, ContactSample
 );
 pubsub_opener!(
     /// Opens (or creates) the map snapshot service ([`MAP`]).

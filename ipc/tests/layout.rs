@@ -4,7 +4,8 @@
 use std::mem::{align_of, offset_of, size_of};
 use std::process::Command;
 
-use terraspec_ipc::frame::{FrameHeader, Pose, PoseStamped};
+use terraspec_ipc::contact::ContactSample;
+use terraspec_ipc::frame::{CameraMetadata, FrameHeader, Pose, PoseStamped};
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
 use terraspec_ipc::stats::{StageLatency, StatsSample};
@@ -35,7 +36,19 @@ fn all_facts() -> Vec<Fact> {
         f,
         FrameHeader,
         "TerraspecFrameHeader",
-        [version, pixel_format, sequence, stamp_ns, width, height, stride, camera_pose_valid, camera_pose]
+        [version, pixel_format, sequence, stamp_ns, width, height, stride, camera_pose_valid, camera_pose, meta]
+    );
+    layout!(
+        f,
+        CameraMetadata,
+        "TerraspecCameraMetadata",
+        [valid, exposure_s, analog_gain, digital_gain, wb_gains, reserved]
+    );
+    layout!(
+        f,
+        ContactSample,
+        "TerraspecContactSample",
+        [version, source, stamp_ns, x, y, friction, friction_var, slip_ratio, normal_load_n, flags, reserved]
     );
     layout!(
         f,
@@ -43,15 +56,22 @@ fn all_facts() -> Vec<Fact> {
         "TerraspecCell",
         [
             class_probs,
+            condition_probs,
             friction_mean,
             friction_std,
             confidence,
             novelty,
+            evidence,
+            measured_evidence,
             last_observed_ns,
             last_shift_ns,
+            last_measured_ns,
             observations,
+            measurements,
             class_id,
+            condition_id,
             flags,
+            provenance,
             reserved
         ]
     );
@@ -63,9 +83,13 @@ fn all_facts() -> Vec<Fact> {
             version,
             class_count,
             sequence,
+            epoch,
+            keyframe_sequence,
             stamp_ns,
             origin_x,
             origin_y,
+            origin_col,
+            origin_row,
             robot_x,
             robot_y,
             robot_yaw,
@@ -74,18 +98,21 @@ fn all_facts() -> Vec<Fact> {
             height,
             band_count,
             cell_count,
-            reserved,
+            kind,
+            cell_order,
+            condition_count,
             model_id,
-            class_names
+            class_names,
+            condition_names
         ]
     );
     layout!(
         f,
         SpectraHeader,
         "TerraspecSpectraHeader",
-        [version, band_count, sequence, cell_count, reserved, wavelengths_nm]
+        [version, band_count, sequence, epoch, cell_count, cell_order, wavelengths_nm]
     );
-    layout!(f, CellUpdate, "TerraspecCellUpdate", [index, reserved, cell]);
+    layout!(f, CellUpdate, "TerraspecCellUpdate", [index, reserved, cell, spectrum]);
     layout!(f, QueryRequest, "TerraspecQueryRequest", [version, kind, x, y, index, reserved]);
     layout!(
         f,
@@ -146,15 +173,17 @@ fn all_facts() -> Vec<Fact> {
 
 #[test]
 fn rust_layout_is_pinned() {
-    assert_eq!(size_of::<Cell>(), 104);
+    assert_eq!(size_of::<Cell>(), 144);
     assert_eq!(align_of::<Cell>(), 8);
-    assert_eq!(offset_of!(Cell, last_observed_ns), 80);
-    assert_eq!(offset_of!(Cell, class_id), 100);
-    assert_eq!(size_of::<FrameHeader>(), 96);
-    assert_eq!(size_of::<MapHeader>(), 88 + 16 + 16 * 24);
-    assert_eq!(size_of::<CellUpdate>(), 112);
-    assert_eq!(size_of::<SpectraHeader>(), 24 + 64 * 4);
-    assert_eq!(size_of::<QueryResponse>(), 40 + 104 + 2 * 64 * 4);
+    assert_eq!(offset_of!(Cell, last_observed_ns), 104);
+    assert_eq!(offset_of!(Cell, class_id), 136);
+    assert_eq!(size_of::<CameraMetadata>(), 32);
+    assert_eq!(size_of::<FrameHeader>(), 96 + 32);
+    assert_eq!(size_of::<ContactSample>(), 56);
+    assert_eq!(size_of::<MapHeader>(), 128 + 16 + 16 * 24 + 4 * 24);
+    assert_eq!(size_of::<CellUpdate>(), 8 + 144 + 64 * 4);
+    assert_eq!(size_of::<SpectraHeader>(), 32 + 64 * 4);
+    assert_eq!(size_of::<QueryResponse>(), 40 + 144 + 2 * 64 * 4);
     assert_eq!(size_of::<TruthCell>(), 8);
 }
 

@@ -5,7 +5,7 @@ use std::time::Duration;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::AllocationStrategy;
-use terraspec_ipc::frame::{FrameHeader, PixelFormat, Pose, PoseStamped};
+use terraspec_ipc::frame::{CameraMetadata, FrameHeader, PixelFormat, Pose, PoseStamped};
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
 use terraspec_ipc::services::ServiceNames;
@@ -60,6 +60,7 @@ impl TestCamera {
             stride: WIDTH * 3,
             camera_pose_valid: 0,
             camera_pose: Pose::IDENTITY,
+            meta: CameraMetadata::NONE,
         }
     }
 
