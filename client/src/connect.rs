@@ -11,15 +11,16 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::client::Client;
 use iceoryx2::port::subscriber::Subscriber;
-use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader};
+use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
+use terraspec_ipc::replica::{Applied, MapReplica};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode, OpenError};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspec_ipc::IPC_VERSION;
 
-use crate::snapshot::{MapSnapshot, Spectra, TruthGrid};
+use crate::snapshot::{MapSnapshot, TruthGrid};
 
 /// Pause between polls of a subscriber or pending response: short enough that a reply is
 /// seen within a frame of a 60 Hz terminal, long enough not to spin a core.
@@ -82,28 +83,28 @@ impl Connection {
     pub fn map_feed(&self) -> Result<MapFeed> {
         let map = transport::map(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
         let spectra = transport::spectra(&self.node, &self.names.spectra()).map_err(|e| self.open_error(e))?;
+        let updates = transport::updates(&self.node, &self.names.updates()).map_err(|e| self.open_error(e))?;
         let events = transport::events(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
         Ok(MapFeed {
             map: map.subscriber_builder().create().map_err(port_error).context("map subscriber")?,
             spectra: spectra.subscriber_builder().create().map_err(port_error).context("spectra subscriber")?,
+            updates: updates.subscriber_builder().create().map_err(port_error).context("updates subscriber")?,
             listener: events.listener_builder().create().map_err(port_error).context("map event listener")?,
-            last_spectra: None,
+            replica: MapReplica::new(),
+            shown: None,
             prefix: self.names.prefix().to_string(),
         })
     }
 
-    /// Waits for the latest map snapshot (with spectra when the daemon publishes them).
+    /// Waits for the latest map (with spectra when the daemon publishes them).
     pub fn latest_map(&self) -> Result<MapSnapshot> {
         let mut feed = self.map_feed()?;
-        let mut snapshot = feed.wait_first(self.timeout)?;
-        if snapshot.spectra.is_none() {
-            let deadline = Instant::now() + SPECTRA_GRACE.min(self.timeout);
-            let spectra = poll_until(deadline, || feed.receive_spectra())?;
-            if let Some(s) = spectra {
-                snapshot.attach_spectra(&s.header, &s.values);
-            }
+        let snapshot = feed.wait_first(self.timeout)?;
+        if snapshot.spectra.is_some() {
+            return Ok(snapshot);
         }
-        Ok(snapshot)
+        let deadline = Instant::now() + SPECTRA_GRACE.min(self.timeout);
+        Ok(poll_until(deadline, || Ok(feed.try_latest()?.filter(|s| s.spectra.is_some())))?.unwrap_or(snapshot))
     }
 
     /// Opens a feed of the daemon's stats reports.
@@ -197,37 +198,64 @@ fn poll_until<T>(deadline: Instant, mut poll: impl FnMut() -> Result<Option<T>>)
     }
 }
 
-/// A live subscription to the map, its spectra and its events.
+/// A live subscription to the map: keyframes, their spectra and updates, applied to a
+/// [`MapReplica`], and the map event.
 pub struct MapFeed {
     map: Subscriber<Ipc, [Cell], MapHeader>,
     spectra: Subscriber<Ipc, [f32], SpectraHeader>,
+    updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
     listener: EventListener,
-    last_spectra: Option<Spectra>,
+    replica: MapReplica,
+    /// (epoch, sequence, spectra in) of the last map returned.
+    shown: Option<(u64, u64, bool)>,
     prefix: String,
 }
 
 impl MapFeed {
-    /// The newest snapshot received since the last call, with the newest spectra attached.
+    /// The map as of the newest message received, when it changed since the last call:
+    /// row-major cells, with spectra once a keyframe's are in.
     pub fn try_latest(&mut self) -> Result<Option<MapSnapshot>> {
-        let mut latest = None;
         while let Some(sample) = self.map.receive().map_err(port_error).context("receiving map")? {
             let header = sample.user_header();
             if header.version != IPC_VERSION {
                 return Err(incompatible(&self.prefix, "map", header.version));
             }
-            let cells = header.width as usize * header.height as usize;
-            if sample.payload().len() != cells {
-                bail!("malformed map #{}: {} cells for a {cells}-cell window", header.sequence, sample.payload().len());
+            if self.replica.apply_keyframe(header, sample.payload()) == Applied::Rejected {
+                bail!(
+                    "malformed map #{}: {} cells for a {}x{} window",
+                    header.sequence,
+                    sample.payload().len(),
+                    header.width,
+                    header.height
+                );
             }
-            latest = Some(MapSnapshot::from_sample(header, sample.payload()));
         }
-        if let Some(s) = self.receive_spectra()? {
-            self.last_spectra = Some(s);
+        while let Some(sample) = self.spectra.receive().map_err(port_error).context("receiving spectra")? {
+            if sample.user_header().version != IPC_VERSION {
+                return Err(incompatible(&self.prefix, "spectra", sample.user_header().version));
+            }
+            self.replica.apply_spectra(sample.user_header(), sample.payload());
         }
-        if let (Some(snapshot), Some(s)) = (latest.as_mut(), self.last_spectra.as_ref()) {
-            snapshot.attach_spectra(&s.header, &s.values);
+        while let Some(sample) = self.updates.receive().map_err(port_error).context("receiving updates")? {
+            if sample.user_header().version != IPC_VERSION {
+                return Err(incompatible(&self.prefix, "updates", sample.user_header().version));
+            }
+            self.replica.apply_update(sample.user_header(), sample.payload());
         }
-        Ok(latest)
+        let Some(header) = self.replica.row_major_header() else { return Ok(None) };
+        let spectra = self.replica.row_major_spectra();
+        let now = (header.epoch, header.sequence, spectra.is_some());
+        if self.shown == Some(now) {
+            return Ok(None);
+        }
+        self.shown = Some(now);
+        let mut cells = Vec::new();
+        self.replica.row_major(&mut cells);
+        let mut snapshot = MapSnapshot::from_sample(&header, &cells);
+        if let Some((h, values)) = spectra {
+            snapshot.attach_spectra(&h, &values);
+        }
+        Ok(Some(snapshot))
     }
 
     /// Waits up to `timeout` for a map event; returns whether one arrived.
@@ -236,23 +264,11 @@ impl MapFeed {
         Ok(count > 0)
     }
 
-    /// Waits up to `timeout` for the first snapshot.
+    /// Waits up to `timeout` for the first map.
     pub fn wait_first(&mut self, timeout: Duration) -> Result<MapSnapshot> {
         let deadline = Instant::now() + timeout;
         poll_until(deadline, || self.try_latest())?
             .ok_or_else(|| DaemonError::NotReachable { prefix: self.prefix.clone(), what: "map", timeout }.into())
-    }
-
-    /// The newest spectra sample, if one arrived.
-    fn receive_spectra(&self) -> Result<Option<Spectra>> {
-        let mut latest = None;
-        while let Some(sample) = self.spectra.receive().map_err(port_error).context("receiving spectra")? {
-            if sample.user_header().version != IPC_VERSION {
-                return Err(incompatible(&self.prefix, "spectra", sample.user_header().version));
-            }
-            latest = Some(Spectra { header: *sample.user_header(), values: sample.payload().to_vec() });
-        }
-        Ok(latest)
     }
 }
 

@@ -94,6 +94,7 @@ impl MapSnapshot {
         let mut header = MapHeader {
             class_count: class_names.len().min(MAX_CLASSES) as u32,
             sequence: 7,
+            keyframe_sequence: 7,
             stamp_ns: 10_000_000_000,
             origin_x: -f64::from(width) * 0.125,
             origin_y: -f64::from(height) * 0.125,
@@ -110,7 +111,12 @@ impl MapSnapshot {
         let classes = header.class_count.max(1) as usize;
         let cells = (0..width * height).map(|i| synthetic_cell(i % width, i / width, width, height, classes)).collect();
         let mut snapshot = MapSnapshot { header, cells, spectra: None };
-        let mut spectra = SpectraHeader { band_count: bands as u32, cell_count: width * height, ..Default::default() };
+        let mut spectra = SpectraHeader {
+            band_count: bands as u32,
+            cell_count: width * height,
+            sequence: header.sequence,
+            ..Default::default()
+        };
         for (b, w) in spectra.wavelengths_nm.iter_mut().take(bands).enumerate() {
             *w = 400.0 + 50.0 * b as f32;
         }

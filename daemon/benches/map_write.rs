@@ -56,7 +56,7 @@ fn map_write(c: &mut Criterion) {
     group.sample_size(50).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
     group.bench_function("cells", |b| {
         b.iter(|| {
-            map.write_cells(&mut cell_buf, 4_000_000_000, &params);
+            map.write_cells(&mut cell_buf, 4_000_000_000, 4_000_000_000, &params);
             black_box(&cell_buf);
         })
     });

@@ -19,7 +19,7 @@ use crate::intake::{Frame, Intake};
 use crate::lifecycle::Signals;
 use crate::logging::LevelHandle;
 use crate::projection::{Candidate, Projector};
-use crate::publish::MapPublisher;
+use crate::publish::{MapPublisher, Sent};
 use crate::query_server::QueryServer;
 use crate::runtime_library::hex;
 use crate::schedule::Scheduler;
@@ -54,6 +54,10 @@ pub struct Daemon {
     started: Instant,
     /// This run's epoch (start time, ns since the Unix epoch), in every map and stats message.
     epoch: u64,
+    /// When the last frame was fused.
+    last_frame: Instant,
+    /// When the last keyframe went out.
+    last_keyframe: Instant,
     last_stats: Instant,
     last_snapshot: Instant,
     last_reject_log: Option<Instant>,
@@ -133,6 +137,8 @@ impl Daemon {
             source,
             started: now,
             epoch,
+            last_frame: now,
+            last_keyframe: now,
             last_stats: now,
             last_snapshot: now,
             last_reject_log: None,
@@ -143,7 +149,7 @@ impl Daemon {
     /// Runs until SIGINT/SIGTERM, then persists the map.
     pub fn run(&mut self) -> anyhow::Result<()> {
         tracing::info!(prefix = %self.config.raw.service.prefix, camera = %self.config.raw.service.camera, "terraspecd running");
-        self.publish();
+        self.publish_keyframe();
         while !self.signals.stop_requested() {
             if self.signals.take_reload() {
                 self.reload();
@@ -169,6 +175,10 @@ impl Daemon {
                 self.process(&frame);
             }
             None => self.intake.wait(IDLE_WAIT),
+        }
+        let keyframe_period = Duration::from_millis(self.config.raw.service.keyframe_interval_ms);
+        if self.last_keyframe.elapsed() >= keyframe_period {
+            self.publish_keyframe();
         }
         let stats_period = Duration::from_millis(self.config.raw.service.stats_interval_ms);
         if self.last_stats.elapsed() >= stats_period {
@@ -205,7 +215,8 @@ impl Daemon {
         self.map.robot = (base.t[0], base.t[1], base.to_pose().yaw());
         self.stats.frames_processed += 1;
         self.stats.cells_updated += fused as u64;
-        self.publish();
+        self.last_frame = Instant::now();
+        self.publish_changes();
         // Projection, ranking and publishing: what the frame costs whatever its budget.
         let fixed_us = micros(patch_start) - work_us;
         self.budget.record(self.candidates.len(), f64::from(work_us), f64::from(fixed_us));
@@ -263,15 +274,43 @@ impl Daemon {
         fused
     }
 
-    fn publish(&mut self) {
+    /// Publishes what the frame changed: an update, or a reset and a keyframe after a
+    /// window jump.
+    fn publish_changes(&mut self) {
         let start = Instant::now();
-        self.map.sequence += 1;
-        if let Err(e) = self.publisher.publish(&self.map, self.stale_after_ns, &self.params) {
+        let now = self.map_clock();
+        let sent = self.publisher.publish_changes(&mut self.map, now, self.stale_after_ns, &self.params);
+        let stage = if matches!(sent, Ok(Sent::ResetAndKeyframe)) {
+            self.last_keyframe = Instant::now();
+            Stage::Keyframe
+        } else {
+            Stage::Publish
+        };
+        self.count_publish(sent.map(|_| ()));
+        self.stats.record(stage, micros(start));
+    }
+
+    /// Publishes a keyframe.
+    fn publish_keyframe(&mut self) {
+        let start = Instant::now();
+        let now = self.map_clock();
+        let sent = self.publisher.publish_keyframe(&mut self.map, now, self.stale_after_ns, &self.params);
+        self.count_publish(sent);
+        self.last_keyframe = Instant::now();
+        self.stats.record(Stage::Keyframe, micros(start));
+    }
+
+    /// The map's clock carried forward by the host time since the last frame, so a keyframe
+    /// sent while the camera is silent shows ages, STALE flags and std growing.
+    fn map_clock(&self) -> u64 {
+        self.map.stamp_ns.saturating_add(self.last_frame.elapsed().as_nanos() as u64)
+    }
+
+    fn count_publish(&mut self, sent: Result<(), crate::publish::PublishError>) {
+        if let Err(e) = sent {
             self.stats.publish_failures += 1;
             tracing::warn!(error = %e, "map not published");
         }
-        self.map.clear_changed();
-        self.stats.record(Stage::Publish, micros(start));
     }
 
     fn report_stats(&mut self) {

@@ -1,11 +1,13 @@
-//! Publishing the map zero-copy: snapshot, spectra and updates are written straight into
-//! loaned shared-memory samples, then the map event wakes planners. Once the services are
+//! Publishing the map zero-copy: keyframes (every cell and spectrum), updates (the changed
+//! cells with their spectra) and resets are written straight into loaned shared-memory
+//! samples, in ring order (`terraspec_ipc::map::CellOrder::Ring`), then the map event wakes
+//! planners. Once the services are
 //! open this path allocates nothing (a test with a counting allocator checks it).
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
-use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, MapMessageKind, SpectraHeader};
+use terraspec_ipc::map::{Cell, CellOrder, CellUpdate, MapHeader, MapMessageKind, SpectraHeader};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode, OpenError};
@@ -15,9 +17,20 @@ use crate::fusion::FusionParams;
 use crate::model::ModelInfo;
 use crate::terrain_map::TerrainMap;
 
-/// Update samples start with room for this many cells (82 pool chunks × 1024 × 112 bytes
-/// ≈ 9 MB of shared memory instead of 235 MB at the full map size).
-const INITIAL_UPDATE_CELLS: usize = 1024;
+/// Most cells one update carries (a frame's cells plus a row and a column leaving the
+/// window); when more change (a window jump), the daemon publishes a reset and a keyframe
+/// instead, so the update pool never grows in the hot path (its samples are 512 × 408 bytes
+/// ≈ 209 KB).
+pub const MAX_UPDATE_CELLS: usize = 512;
+
+/// What [`MapPublisher::publish_changes`] sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sent {
+    /// One update with the changed cells.
+    Update,
+    /// A reset, then a keyframe.
+    ResetAndKeyframe,
+}
 
 /// Why a publish failed (the daemon logs it, counts it and carries on).
 #[derive(Debug, thiserror::Error)]
@@ -75,12 +88,12 @@ impl MapPublisher {
             .allocation_strategy(AllocationStrategy::Static)
             .create()
             .map_err(|e| OpenError::publisher(&names.spectra(), e))?;
-        // A cycle changes a few hundred cells; only a window jump changes them all. Start
-        // small and let iceoryx2 grow the pool by powers of two when that happens.
+        // A cycle changes a few hundred cells; a window jump, which changes them all, goes out
+        // as a reset and a keyframe instead.
         let updates = updates_service
             .publisher_builder()
-            .initial_max_slice_len(cells.min(INITIAL_UPDATE_CELLS))
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .initial_max_slice_len(cells.min(MAX_UPDATE_CELLS))
+            .allocation_strategy(AllocationStrategy::Static)
             .create()
             .map_err(|e| OpenError::publisher(&names.updates(), e))?;
         let stats = stats_service.publisher_builder().create().map_err(|e| OpenError::publisher(&names.stats(), e))?;
@@ -91,57 +104,126 @@ impl MapPublisher {
             updates,
             stats,
             notifier,
-            header: MapHeader { epoch, ..header_for(model) },
-            spectra_header: spectra_header_for(model),
+            header: MapHeader { epoch, cell_order: CellOrder::Ring as u32, ..header_for(model) },
+            spectra_header: SpectraHeader { cell_order: CellOrder::Ring as u32, ..spectra_header_for(model) },
             _services: (map_service, spectra_service, updates_service, stats_service),
             _event: event,
         })
     }
 
-    /// Publishes the snapshot, spectra and changed cells of `map` with sequence
-    /// `map.sequence`, then notifies the map event.
-    pub fn publish(
+    /// Publishes what changed in `map` since the last publish: an update, or, when more
+    /// cells changed than an update carries ([`MAX_UPDATE_CELLS`], a window jump), a reset
+    /// and a keyframe seen at `now_ns`. Each message takes the next `map.sequence`, and the
+    /// changed set is cleared whether or not the send succeeded (a replica that misses a
+    /// message sees the gap and waits for the next keyframe).
+    pub fn publish_changes(
+        &mut self,
+        map: &mut TerrainMap,
+        now_ns: u64,
+        stale_after_ns: u64,
+        params: &FusionParams,
+    ) -> Result<Sent, PublishError> {
+        if map.changed_count() > MAX_UPDATE_CELLS {
+            map.sequence += 1;
+            let reset = self.send_reset(map);
+            let keyframe = self.publish_keyframe(map, now_ns, stale_after_ns, params);
+            return reset.and(keyframe).map(|()| Sent::ResetAndKeyframe);
+        }
+        map.sequence += 1;
+        let sent = self.send_update(map, stale_after_ns, params);
+        map.clear_changed();
+        sent.map(|()| Sent::Update)
+    }
+
+    /// Publishes a keyframe of `map` (next sequence) seen at `now_ns`, and clears the
+    /// changed set: the keyframe carries every cell.
+    pub fn publish_keyframe(
+        &mut self,
+        map: &mut TerrainMap,
+        now_ns: u64,
+        stale_after_ns: u64,
+        params: &FusionParams,
+    ) -> Result<(), PublishError> {
+        map.sequence += 1;
+        let sent = self.send_keyframe(map, now_ns, stale_after_ns, params);
+        map.clear_changed();
+        sent
+    }
+
+    /// Fills the header's per-message fields from `map` (sequence, stamp, window, robot).
+    fn refresh_header(&mut self, map: &TerrainMap) {
+        let w = map.window();
+        let h = &mut self.header;
+        h.sequence = map.sequence;
+        h.stamp_ns = map.stamp_ns;
+        (h.origin_x, h.origin_y) = w.origin_m();
+        (h.origin_col, h.origin_row) = w.origin();
+        (h.robot_x, h.robot_y, h.robot_yaw) = map.robot;
+        (h.width, h.height) = (w.width() as u32, w.height() as u32);
+        h.resolution = w.resolution() as f32;
+    }
+
+    /// Publishes a keyframe of `map` with sequence `map.sequence`: every cell as seen at
+    /// `now_ns` (ages, STALE flags and std grow with it while no frame comes) on the map
+    /// service, and every spectrum on the spectra service; then notifies the map event.
+    fn send_keyframe(
+        &mut self,
+        map: &TerrainMap,
+        now_ns: u64,
+        stale_after_ns: u64,
+        params: &FusionParams,
+    ) -> Result<(), PublishError> {
+        self.refresh_header(map);
+        let len = map.window().len();
+        let h = &mut self.header;
+        h.keyframe_sequence = map.sequence;
+        (h.kind, h.cell_count) = (MapMessageKind::Keyframe as u32, len as u32);
+        let mut sample = self.map.loan_slice_uninit(len).map_err(|e| publish_error("map")(&e))?;
+        *sample.user_header_mut() = *h;
+        map.write_cells(sample.payload_mut(), now_ns.max(map.stamp_ns), stale_after_ns, params);
+        // SAFETY: write_cells initialised every element of the payload.
+        unsafe { sample.assume_init() }.send().map_err(|e| publish_error("map")(&e))?;
+
+        let mut sample = self.spectra.loan_slice_uninit(len * map.bands()).map_err(|e| publish_error("spectra")(&e))?;
+        let sh = &mut self.spectra_header;
+        (sh.sequence, sh.epoch, sh.cell_count) = (map.sequence, self.header.epoch, len as u32);
+        *sample.user_header_mut() = *sh;
+        map.write_spectra(sample.payload_mut());
+        // SAFETY: write_spectra initialised every element of the payload.
+        unsafe { sample.assume_init() }.send().map_err(|e| publish_error("spectra")(&e))?;
+        self.notifier.notify().map(|_| ()).map_err(|e| publish_error("map event")(&e))
+    }
+
+    /// Publishes the cells changed since the last publish (with their spectra) as an update
+    /// with sequence `map.sequence`, then notifies the map event.
+    fn send_update(
         &mut self,
         map: &TerrainMap,
         stale_after_ns: u64,
         params: &FusionParams,
     ) -> Result<(), PublishError> {
-        let w = map.window();
-        let (ox, oy) = w.origin_m();
-        let h = &mut self.header;
-        h.sequence = map.sequence;
-        h.keyframe_sequence = map.sequence;
-        h.stamp_ns = map.stamp_ns;
-        (h.origin_x, h.origin_y) = (ox, oy);
-        (h.origin_col, h.origin_row) = w.origin();
-        (h.robot_x, h.robot_y, h.robot_yaw) = map.robot;
-        (h.width, h.height, h.cell_count) = (w.width() as u32, w.height() as u32, w.len() as u32);
-        h.resolution = w.resolution() as f32;
-
-        let mut sample = self.map.loan_slice_uninit(w.len()).map_err(|e| publish_error("map")(&e))?;
-        *sample.user_header_mut() = *h;
-        map.write_cells(sample.payload_mut(), stale_after_ns, params);
-        // SAFETY: write_cells initialised every element of the payload.
-        unsafe { sample.assume_init() }.send().map_err(|e| publish_error("map")(&e))?;
-
-        let mut sample =
-            self.spectra.loan_slice_uninit(w.len() * map.bands()).map_err(|e| publish_error("spectra")(&e))?;
-        self.spectra_header.sequence = map.sequence;
-        self.spectra_header.epoch = h.epoch;
-        self.spectra_header.cell_count = w.len() as u32;
-        *sample.user_header_mut() = self.spectra_header;
-        map.write_spectra(sample.payload_mut());
-        // SAFETY: write_spectra initialised every element of the payload.
-        unsafe { sample.assume_init() }.send().map_err(|e| publish_error("spectra")(&e))?;
-
+        self.refresh_header(map);
         let changed = map.changed_count();
+        let h = &mut self.header;
+        (h.kind, h.cell_count) = (MapMessageKind::Update as u32, changed as u32);
         let mut sample = self.updates.loan_slice_uninit(changed).map_err(|e| publish_error("updates")(&e))?;
-        *sample.user_header_mut() = MapHeader { cell_count: changed as u32, kind: MapMessageKind::Update as u32, ..*h };
+        *sample.user_header_mut() = *h;
         map.write_updates(sample.payload_mut(), stale_after_ns, params);
         // SAFETY: write_updates initialised every element of the payload.
         unsafe { sample.assume_init() }.send().map_err(|e| publish_error("updates")(&e))?;
+        self.notifier.notify().map(|_| ()).map_err(|e| publish_error("map event")(&e))
+    }
 
-        self.notifier.notify().map_err(|e| publish_error("map event")(&e))?;
+    /// Publishes a reset with sequence `map.sequence` (the window jumped or the map was
+    /// replaced): planners drop every cell and wait for the keyframe that follows.
+    fn send_reset(&mut self, map: &TerrainMap) -> Result<(), PublishError> {
+        self.refresh_header(map);
+        let h = &mut self.header;
+        (h.kind, h.cell_count) = (MapMessageKind::Reset as u32, 0);
+        let mut sample = self.updates.loan_slice_uninit(0).map_err(|e| publish_error("reset")(&e))?;
+        *sample.user_header_mut() = *h;
+        // SAFETY: an empty payload has nothing to initialise.
+        unsafe { sample.assume_init() }.send().map_err(|e| publish_error("reset")(&e))?;
         Ok(())
     }
 

@@ -77,9 +77,7 @@ pub fn answer(req: &QueryRequest, map: &TerrainMap, stale_after_ns: u64, params:
             Some(w.world_cell(req.x, req.y))
         }
         (true, k) if k == QueryKind::Index as u32 => {
-            let i = req.index as i64;
-            let width = w.width() as i64;
-            (req.index < w.len() as u32).then(|| (w.origin().0 + i % width, w.origin().1 + i / width))
+            (req.index < w.len() as u32).then(|| w.world_of_slot(req.index as usize))
         }
         (true, k) if k == QueryKind::Index as u32 => None,
         // A NaN or infinite coordinate is a malformed request, not a point off the map.
@@ -93,7 +91,7 @@ pub fn answer(req: &QueryRequest, map: &TerrainMap, stale_after_ns: u64, params:
         resp.cell = found;
         resp.status = QueryStatus::Ok as u32;
         resp.band_count = map.bands() as u32;
-        resp.index = w.index_of(cell).unwrap_or(0) as u32;
+        resp.index = w.slot(cell).unwrap_or(0) as u32;
         (resp.centre_x, resp.centre_y) = w.cell_centre(cell);
     }
     resp

@@ -21,7 +21,7 @@
 //! The field table makes a snapshot outlive a change of [`CellState`]: a field the reader
 //! does not know is skipped, and one the file lacks keeps its empty value, so a new layer
 //! never drops a user's map. Version 1 (no model id, states as raw `#[repr(C)]` bytes) is
-//! read as version 2 with the table it implied ([`V1_FIELDS`]). Every restored cell is
+//! read as version 2 with the table it implied (`V1_FIELDS`). Every restored cell is
 //! marked restored (provenance `RESTORED`) until it is observed again. A snapshot of another
 //! model with the same classes and bands is restored with a warning (its cells are evidence
 //! about the same classes); one of another map geometry, band count or class list is moved

@@ -126,31 +126,19 @@ impl TerrainMap {
         Some(outcome)
     }
 
-    /// Writes every cell in row-major window order into `out` (length = cells).
-    pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], stale_after_ns: u64, p: &FusionParams) {
-        for (row, out_row) in out.chunks_exact_mut(self.window.width()).enumerate() {
-            let mut dst = out_row.iter_mut();
-            for (start, len) in self.window.row_runs(row) {
-                for (state, d) in self.states[start..start + len].iter().zip(&mut dst) {
-                    let mut cell = Cell::UNOBSERVED;
-                    fusion::to_cell(state, self.stamp_ns, stale_after_ns, p, &mut cell);
-                    d.write(cell);
-                }
-            }
+    /// Writes every cell, as seen at `now_ns`, in ring (storage) order into `out` (length =
+    /// cells): slot `rem(gy, height) * width + rem(gx, width)` for world cell (gx, gy).
+    pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], now_ns: u64, stale_after_ns: u64, p: &FusionParams) {
+        for (state, d) in self.states.iter().zip(out) {
+            let mut cell = Cell::UNOBSERVED;
+            fusion::to_cell(state, now_ns, stale_after_ns, p, &mut cell);
+            d.write(cell);
         }
     }
 
-    /// Writes every cell's fused spectrum, row-major window order, `bands` values each.
+    /// Writes every cell's fused spectrum, ring order, `bands` values each.
     pub fn write_spectra(&self, out: &mut [MaybeUninit<f32>]) {
-        let b = self.bands;
-        for (row, out_row) in out.chunks_exact_mut(self.window.width() * b).enumerate() {
-            let mut written = 0;
-            for (start, len) in self.window.row_runs(row) {
-                let src = &self.spectrum_mean[start * b..(start + len) * b];
-                out_row[written..written + src.len()].write_copy_of_slice(src);
-                written += src.len();
-            }
-        }
+        out.write_copy_of_slice(&self.spectrum_mean);
     }
 
     /// Cells changed since [`Self::clear_changed`].
@@ -158,18 +146,20 @@ impl TerrainMap {
         self.changed.len()
     }
 
-    /// Writes the changed cells as updates into `out` (length = [`Self::changed_count`]).
+    /// Ring slots of the cells changed since [`Self::clear_changed`].
+    pub fn changed_slots(&self) -> impl Iterator<Item = usize> + '_ {
+        self.changed.iter().map(|&s| s as usize)
+    }
+
+    /// Writes the changed cells, with their spectra, as updates into `out` (length =
+    /// [`Self::changed_count`]); indices are ring slots, as in [`Self::write_cells`].
     pub fn write_updates(&self, out: &mut [MaybeUninit<CellUpdate>], stale_after_ns: u64, p: &FusionParams) {
-        let (w, origin) = (self.window.width() as i64, self.window.origin());
-        let h = self.window.height() as i64;
+        let b = self.bands;
         for (dst, &slot) in out.iter_mut().zip(&self.changed) {
-            // Invert the slot mapping: the world cell in the window with this slot.
-            let (sx, sy) = (slot as i64 % w, slot as i64 / w);
-            let gx = origin.0 + (sx - origin.0).rem_euclid(w);
-            let gy = origin.1 + (sy - origin.1).rem_euclid(h);
-            let index = self.window.index_of((gx, gy)).unwrap_or(0) as u32;
-            let mut update = CellUpdate { index, ..Default::default() };
-            fusion::to_cell(&self.states[slot as usize], self.stamp_ns, stale_after_ns, p, &mut update.cell);
+            let i = slot as usize;
+            let mut update = CellUpdate { index: slot, ..Default::default() };
+            fusion::to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &mut update.cell);
+            update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
             dst.write(update);
         }
     }
@@ -263,19 +253,18 @@ mod tests {
     }
 
     #[test]
-    fn whole_map_writes_follow_row_major_window_order_across_the_wrap() {
+    fn whole_map_writes_follow_ring_order_across_the_wrap() {
         let p = FusionParams::from(&RawFusion::default());
         let map = wrapped_map(&p);
         let (w, b) = (map.window().width(), map.bands());
         assert_ne!(map.window().origin().0.rem_euclid(w as i64), 0, "the move must wrap x");
         let mut cells = vec![MaybeUninit::<Cell>::uninit(); map.window().len()];
         let mut spectra = vec![MaybeUninit::<f32>::uninit(); map.window().len() * b];
-        map.write_cells(&mut cells, u64::MAX, &p);
+        map.write_cells(&mut cells, map.stamp_ns, u64::MAX, &p);
         map.write_spectra(&mut spectra);
-        let (ox, oy) = map.window().origin();
         let (mut spectrum, mut std) = (vec![0.0; b], vec![0.0; b]);
         for i in 0..map.window().len() {
-            let c = (ox + (i % w) as i64, oy + (i / w) as i64);
+            let c = map.window().world_of_slot(i);
             let want = map.lookup(c, u64::MAX, &p, &mut spectrum, &mut std).unwrap();
             // SAFETY: write_cells and write_spectra initialise every element.
             let (cell, got) = unsafe { (cells[i].assume_init(), spectra[i * b..(i + 1) * b].assume_init_ref()) };

@@ -75,20 +75,13 @@ impl Window {
         self.contains(c).then(|| (c.1.rem_euclid(self.height) * self.width + c.0.rem_euclid(self.width)) as usize)
     }
 
-    /// Storage of window row `row` (row-major indices `row * width ..`, what planners see)
-    /// as two runs of consecutive slots, `(first slot, length)`, in index order; the
-    /// second is empty when the row does not wrap. Lets a writer copy whole runs instead
-    /// of mapping every index on its own.
-    pub fn row_runs(&self, row: usize) -> [(usize, usize); 2] {
-        let storage_row = (self.origin.1 + row as i64).rem_euclid(self.height) as usize;
-        let (w, first_column) = (self.width as usize, self.origin.0.rem_euclid(self.width) as usize);
-        let start = storage_row * w;
-        [(start + first_column, w - first_column), (start, first_column)]
-    }
-
-    /// Row-major window index of world cell `c`, `None` outside.
-    pub fn index_of(&self, c: (i64, i64)) -> Option<usize> {
-        self.contains(c).then(|| ((c.1 - self.origin.1) * self.width + (c.0 - self.origin.0)) as usize)
+    /// The world cell stored at `slot` (the inverse of [`Self::slot`]).
+    pub fn world_of_slot(&self, slot: usize) -> (i64, i64) {
+        let (sx, sy) = (slot as i64 % self.width, slot as i64 / self.width);
+        (
+            self.origin.0 + (sx - self.origin.0).rem_euclid(self.width),
+            self.origin.1 + (sy - self.origin.1).rem_euclid(self.height),
+        )
     }
 
     /// Map-frame centre of world cell `c` (m).
@@ -187,20 +180,14 @@ mod tests {
                     assert_eq!(cleared[slot], 1, "slot {slot} of leaving cell {c:?} cleared {} times", cleared[slot]);
                 }
             }
-            // Every window cell has a unique slot, and that slot now belongs to it; the
-            // row runs list the slots in index order.
+            // Every window cell has a unique slot, that slot now belongs to it, and the
+            // slot maps back to it.
             let mut seen = vec![false; self.owner.len()];
             let w = self.window.width();
-            let by_runs: Vec<usize> = (0..self.window.height())
-                .flat_map(|row| self.window.row_runs(row))
-                .flat_map(|(start, len)| start..start + len)
-                .collect();
-            assert_eq!(by_runs.len(), self.window.len());
-            for (i, &run_slot) in by_runs.iter().enumerate() {
+            for i in 0..self.window.len() {
                 let c = (origin.0 + (i % w) as i64, origin.1 + (i / w) as i64);
                 let slot = self.window.slot(c).unwrap();
-                assert_eq!(run_slot, slot, "index {i} at origin {origin:?}");
-                assert_eq!(self.window.index_of(c), Some(i));
+                assert_eq!(self.window.world_of_slot(slot), c, "index {i} at origin {origin:?}");
                 assert!(!seen[slot], "two cells share slot {slot}");
                 seen[slot] = true;
                 self.owner[slot] = Some(c);

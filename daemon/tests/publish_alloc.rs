@@ -1,5 +1,5 @@
-//! Regression guard: once warmed up, fusing and publishing the map (snapshot, spectra,
-//! updates and the event) allocates nothing on the heap in terraspec's code.
+//! Regression guard: once warmed up, fusing and publishing the map (updates, keyframes with
+//! their spectra, and the event) allocates nothing on the heap in terraspec's code.
 //!
 //! iceoryx2 0.10 itself allocates one small reference-counted bookkeeping block per loaned
 //! sample (`ChunkMutSharedState`, 48 bytes, freed on send); the test pins exactly that
@@ -10,13 +10,14 @@
 
 use std::path::PathBuf;
 
+use terraspec_ipc::map::MapMessageKind;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
 use terraspecd::alloc_count::{thread_allocations as allocations, uncounted, CountingAllocator};
 use terraspecd::config::raw::{RawFusion, RawMap};
 use terraspecd::fusion::{FusionParams, Observation};
 use terraspecd::model::ModelInfo;
-use terraspecd::publish::MapPublisher;
+use terraspecd::publish::{MapPublisher, Sent, MAX_UPDATE_CELLS};
 use terraspecd::terrain_map::TerrainMap;
 
 #[global_allocator]
@@ -63,16 +64,16 @@ fn warmed_up_publish_allocates_nothing() {
         for cell in 0..40 {
             map.fuse((cell, (step % 5) as i64), &obs, &params, &info.prototypes);
         }
-        map.sequence += 1;
         map.stamp_ns = obs.stamp_ns;
-        publisher.publish(map, 4_000_000_000, &params).unwrap();
-        map.clear_changed();
-        // The planner's side is not the daemon's hot path: keep it out of the count.
-        uncounted(|| {
-            while let Some(sample) = planner.receive().unwrap() {
+        publisher.publish_changes(map, obs.stamp_ns, 4_000_000_000, &params).unwrap();
+        if step.is_multiple_of(KEYFRAME_EVERY) {
+            publisher.publish_keyframe(map, obs.stamp_ns, 4_000_000_000, &params).unwrap();
+            // The planner's side is not the daemon's hot path: keep it out of the count.
+            uncounted(|| {
+                let sample = planner.receive().unwrap().expect("the keyframe");
                 assert_eq!(sample.user_header().sequence, map.sequence);
-            }
-        });
+            });
+        }
     };
     for step in 0..5 {
         cycle(&mut map, &mut publisher, step);
@@ -82,16 +83,19 @@ fn warmed_up_publish_allocates_nothing() {
         cycle(&mut map, &mut publisher, step);
     }
     let allocated = allocations() - before;
-    const LOANS_PER_PUBLISH: u64 = 3;
+    // One loan per update, two per keyframe (cells and spectra); steps 10 and 20 send one.
+    let loans = 20 + 2 * 2;
     assert_eq!(
-        allocated,
-        20 * LOANS_PER_PUBLISH,
+        allocated, loans,
         "20 warmed-up fuse+publish cycles made {allocated} heap allocations; only iceoryx2's one per loan is allowed"
     );
 }
 
+/// A keyframe goes out every this many cycles in the allocation test.
+const KEYFRAME_EVERY: u64 = 10;
+
 #[test]
-fn a_window_jump_publishes_every_changed_cell_beyond_the_initial_update_pool() {
+fn a_window_jump_is_one_reset_and_a_keyframe() {
     let (bands, classes) = (8, 4);
     let info = model(bands, classes);
     let mut map = TerrainMap::new(&RawMap { width: 64, height: 48, ..RawMap::default() }, bands);
@@ -99,12 +103,17 @@ fn a_window_jump_publishes_every_changed_cell_beyond_the_initial_update_pool() {
     let prefix = format!("jump-{}", std::process::id());
     let node = transport::create_node("jump-test").unwrap();
     let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info, 1).unwrap();
-    let updates = transport::updates(&node, &format!("{prefix}/map/updates")).unwrap();
-    let reader = updates.subscriber_builder().create().unwrap();
+    let updates =
+        transport::updates(&node, &format!("{prefix}/map/updates")).unwrap().subscriber_builder().create().unwrap();
+    let keyframes = transport::map(&node, &format!("{prefix}/map")).unwrap().subscriber_builder().create().unwrap();
     map.recentre(1000.0, -1000.0);
-    map.sequence = 1;
-    publisher.publish(&map, 1, &params).unwrap();
-    let sample = reader.receive().unwrap().expect("updates sample");
-    assert_eq!(sample.payload().len(), 64 * 48, "every cell of the jumped window is an update");
-    assert_eq!(sample.user_header().cell_count, 64 * 48);
+    assert!(map.changed_count() > MAX_UPDATE_CELLS);
+    assert_eq!(publisher.publish_changes(&mut map, 1, 1, &params).unwrap(), Sent::ResetAndKeyframe);
+    let reset = updates.receive().unwrap().expect("the reset");
+    assert_eq!((reset.user_header().message_kind(), reset.payload().len()), (Some(MapMessageKind::Reset), 0));
+    assert_eq!(reset.user_header().sequence, 1);
+    let keyframe = keyframes.receive().unwrap().expect("the keyframe");
+    assert_eq!(keyframe.user_header().message_kind(), Some(MapMessageKind::Keyframe));
+    assert_eq!((keyframe.user_header().sequence, keyframe.payload().len()), (2, 64 * 48));
+    assert_eq!(map.changed_count(), 0);
 }

@@ -5,7 +5,10 @@ Uses the iceoryx2 Python bindings (``pip install iceoryx2==0.10.0``) and ctypes 
 that mirror ``TerraspecCellV2`` and ``TerraspecMapHeaderV2`` of terraspec-ipc (and
 ``ipc/include/terraspec.h``) byte for byte. The cells are read in place: a numpy structured
 array is a view over the shared-memory sample (no copy of the 25,600 cells), and only the
-one cell printed is copied out before the sample is released.
+one cell printed is copied out before the sample is released. It reads keyframes (every
+cell, once a second, in the daemon's ring order: ``payload_index`` follows the header's
+``cell_order``); a planner that needs every frame's changes applies the updates on
+``<prefix>/map/updates`` as ``terraspec_ipc::replica::MapReplica`` and the C ABI do.
 
 Usage: map_reader.py --prefix P --x X --y Y --timeout S
 
@@ -34,6 +37,7 @@ NO_CLASS = 255
 NO_CONDITION = 255
 CELL_OBSERVED = 1
 ORDER_ROW_MAJOR = 0
+ORDER_RING = 1
 
 # iceoryx2 matches services by type name, size and alignment. The names are the Rust
 # `#[type_name(...)]` of terraspec-ipc; Python's default would be the class name.
@@ -125,8 +129,14 @@ class MapHeader(ctypes.Structure):
         raw = bytes(self.condition_names[condition_id]).split(b"\0", 1)[0]
         return raw.decode("utf-8", errors="replace")
 
+    def payload_index(self, col: int, row: int) -> int:
+        """Payload index of window cell (col, row) in the header's cell order."""
+        if self.cell_order == ORDER_RING:
+            return ((self.origin_row + row) % self.height) * self.width + (self.origin_col + col) % self.width
+        return row * self.width + col
+
     def cell_index(self, x: float, y: float):
-        """Index of the cell holding map-frame point (x, y); None outside the window."""
+        """Payload index of the cell holding map-frame point (x, y); None outside the window."""
         res = float(self.resolution)
         if res <= 0.0:
             return None
@@ -134,12 +144,17 @@ class MapHeader(ctypes.Structure):
         row = int((y - self.origin_y) // res)
         if col < 0 or row < 0 or col >= self.width or row >= self.height:
             return None
-        return row * self.width + col
+        return self.payload_index(col, row)
 
     def cell_centre(self, index: int):
-        w = max(self.width, 1)
+        """Map-frame centre of the cell at payload index `index`."""
+        w, h = max(self.width, 1), max(self.height, 1)
+        ring_row, ring_col = divmod(index, w)
+        if self.cell_order == ORDER_RING:
+            col, row = (ring_col - self.origin_col) % w, (ring_row - self.origin_row) % h
+        else:
+            col, row = ring_col, ring_row
         res = float(self.resolution)
-        row, col = divmod(index, w)
         return self.origin_x + (col + 0.5) * res, self.origin_y + (row + 0.5) * res
 
 
@@ -229,10 +244,10 @@ def main() -> int:
         return 2
 
     sample, header = found
-    if header.version != IPC_VERSION or header.cell_order != ORDER_ROW_MAJOR:
+    if header.version != IPC_VERSION or header.cell_order not in (ORDER_ROW_MAJOR, ORDER_RING):
         sample.delete()
         print(f"map_reader: map has IPC version {header.version} (cell order {header.cell_order}), "
-              f"this reader speaks {IPC_VERSION} (row-major)", file=sys.stderr)
+              f"this reader speaks {IPC_VERSION}", file=sys.stderr)
         return 2
     classes = ",".join(header.class_name(i) for i in range(min(header.class_count, MAX_CLASSES)))
     print(

@@ -208,6 +208,7 @@ typedef struct TerraspecStageLatency {
 #define TERRASPEC_MAX_FRAME_REJECTIONS 16
 #define TERRASPEC_MAX_POSE_REJECTIONS 8
 #define TERRASPEC_MAX_CONTACT_REJECTIONS 8
+#define TERRASPEC_MAX_STAGES 8
 
 typedef struct TerraspecStats {
     uint32_t version;
@@ -242,7 +243,7 @@ typedef struct TerraspecStats {
     uint32_t cells_total;
     float age_p50_ms;
     float age_p99_ms;
-    TerraspecStageLatency stages[6];
+    TerraspecStageLatency stages[TERRASPEC_MAX_STAGES]; /* intake, patching, inference, fusion, publish, end_to_end, keyframe, (unused) */
 } TerraspecStats;
 
 typedef struct TerraspecTruthHeader {
@@ -395,7 +396,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p50_us) == 0, "offsetof(
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p99_us) == 4, "offsetof(TerraspecStageLatency, p99_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, max_us) == 8, "offsetof(TerraspecStageLatency, max_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, samples) == 12, "offsetof(TerraspecStageLatency, samples)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 544, "sizeof(TerraspecStats)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 576, "sizeof(TerraspecStats)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, version) == 0, "offsetof(TerraspecStats, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, reserved) == 4, "offsetof(TerraspecStats, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, uptime_ns) == 8, "offsetof(TerraspecStats, uptime_ns)");

@@ -10,6 +10,7 @@
 //! - [`frame`]: camera frames and base poses, into the daemon;
 //! - [`contact`]: friction measured at wheel or foot contacts, into the daemon;
 //! - [`map`]: the map snapshot, its spectra and per-cycle updates, out to planners;
+//! - [`replica`]: a planner's copy of the map, kept current from keyframes and updates;
 //! - [`query`]: request-response lookups of one cell;
 //! - [`stats`]: the daemon's counters and latencies;
 //! - [`truth`]: ground truth published by the synthetic camera, for scoring.
@@ -54,6 +55,7 @@ pub mod contact;
 pub mod frame;
 pub mod map;
 pub mod query;
+pub mod replica;
 pub mod services;
 pub mod stats;
 pub mod transport;

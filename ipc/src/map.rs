@@ -1,9 +1,12 @@
 //! The map: what flows out of the daemon to planners.
 //!
-//! The snapshot on `<prefix>/map` is a [`MapHeader`] and `width × height` [`Cell`]s in
-//! row-major order: index `row * width + col`, `col` along +x from `origin_x`, `row` along
-//! +y from `origin_y`. The window is robot-centred and moves by whole cells; the daemon's
-//! circular buffer is unrolled before publishing, so planners never see its offset.
+//! A keyframe on `<prefix>/map` is a [`MapHeader`] and `width × height` [`Cell`]s; updates
+//! on `<prefix>/map/updates` carry the changed cells. Both are in the header's [`CellOrder`]:
+//! the daemon publishes ring order, its own storage order, where a window shift renumbers no
+//! cell (the cells that left come as cleared cells in the next update). Use
+//! [`MapHeader::cell_index`], [`MapHeader::payload_index`] and [`MapHeader::cell_centre`],
+//! which follow the order, or [`crate::replica::MapReplica`], which applies both kinds of
+//! message and gives a row-major copy.
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -113,6 +116,13 @@ impl Cell {
     /// True when the cell holds at least one observation.
     pub fn is_observed(&self) -> bool {
         self.flags & cell_flags::OBSERVED != 0
+    }
+
+    /// True when both cells are equal but for what a keyframe refreshes as a cell ages
+    /// without observation: its friction std and STALE flag.
+    pub fn same_but_age(&self, other: &Cell) -> bool {
+        let strip = |c: &Cell| Cell { friction_std: 0.0, flags: c.flags & !cell_flags::STALE, ..*c };
+        strip(self) == strip(other)
     }
 }
 
@@ -237,7 +247,8 @@ impl Default for MapHeader {
 }
 
 impl MapHeader {
-    /// Index of the cell holding map-frame point (x, y), `None` outside the window.
+    /// Payload index of the cell holding map-frame point (x, y) in the header's
+    /// [`CellOrder`], `None` outside the window.
     pub fn cell_index(&self, x: f64, y: f64) -> Option<usize> {
         let res = f64::from(self.resolution);
         if res <= 0.0 || !x.is_finite() || !y.is_finite() {
@@ -248,14 +259,42 @@ impl MapHeader {
         if col < 0.0 || row < 0.0 || col >= f64::from(self.width) || row >= f64::from(self.height) {
             return None;
         }
-        Some(row as usize * self.width as usize + col as usize)
+        Some(self.payload_index(col as usize, row as usize))
     }
 
-    /// Map-frame centre of cell `index`.
-    pub fn cell_centre(&self, index: usize) -> (f64, f64) {
+    /// Payload index of window cell (`col`, `row`), counted from the lower-left corner, in
+    /// the header's [`CellOrder`].
+    pub fn payload_index(&self, col: usize, row: usize) -> usize {
+        let w = self.width as usize;
+        if self.cell_order == CellOrder::Ring as u32 {
+            let (w64, h64) = (i64::from(self.width.max(1)), i64::from(self.height.max(1)));
+            let ring_col = (self.origin_col.wrapping_add(col as i64)).rem_euclid(w64) as usize;
+            let ring_row = (self.origin_row.wrapping_add(row as i64)).rem_euclid(h64) as usize;
+            ring_row * w + ring_col
+        } else {
+            row * w + col
+        }
+    }
+
+    /// Window cell (`col`, `row`) of payload index `index`, the inverse of
+    /// [`Self::payload_index`].
+    pub fn window_cell(&self, index: usize) -> (usize, usize) {
         let w = self.width.max(1) as usize;
+        let (ring_row, ring_col) = (index / w, index % w);
+        if self.cell_order == CellOrder::Ring as u32 {
+            let (w64, h64) = (i64::from(self.width.max(1)), i64::from(self.height.max(1)));
+            let col = (ring_col as i64 - self.origin_col).rem_euclid(w64) as usize;
+            let row = (ring_row as i64 - self.origin_row).rem_euclid(h64) as usize;
+            (col, row)
+        } else {
+            (ring_col, ring_row)
+        }
+    }
+
+    /// Map-frame centre of the cell at payload index `index`.
+    pub fn cell_centre(&self, index: usize) -> (f64, f64) {
         let res = f64::from(self.resolution);
-        let (row, col) = (index / w, index % w);
+        let (col, row) = self.window_cell(index);
         (self.origin_x + (col as f64 + 0.5) * res, self.origin_y + (row as f64 + 0.5) * res)
     }
 
@@ -346,6 +385,20 @@ mod tests {
 
     fn header() -> MapHeader {
         MapHeader { origin_x: -5.0, origin_y: -5.0, resolution: 0.5, width: 20, height: 20, ..Default::default() }
+    }
+
+    #[test]
+    fn ring_indices_invert_and_a_shift_keeps_a_cell_where_it_is() {
+        let ring = MapHeader { cell_order: CellOrder::Ring as u32, origin_col: -10, origin_row: -10, ..header() };
+        for index in 0..400 {
+            let (col, row) = ring.window_cell(index);
+            assert_eq!(ring.payload_index(col, row), index);
+            let (x, y) = ring.cell_centre(index);
+            assert_eq!(ring.cell_index(x, y), Some(index));
+        }
+        // The window moves one cell along +x: the world point keeps its payload index.
+        let moved = MapHeader { origin_col: -9, origin_x: -4.5, ..ring };
+        assert_eq!(moved.cell_index(0.1, 0.1), ring.cell_index(0.1, 0.1));
     }
 
     #[test]

@@ -11,7 +11,7 @@ use crate::MAX_BANDS;
 pub enum QueryKind {
     /// By map-frame coordinates `x`, `y`.
     World = 0,
-    /// By snapshot index `index`.
+    /// By payload index `index` of the keyframe (ring order, [`crate::map::CellOrder::Ring`]).
     Index = 1,
 }
 
@@ -28,7 +28,7 @@ pub struct QueryRequest {
     pub x: f64,
     /// Map-frame y (m), for [`QueryKind::World`].
     pub y: f64,
-    /// Snapshot index, for [`QueryKind::Index`].
+    /// Keyframe payload index (ring order), for [`QueryKind::Index`].
     pub index: u32,
     /// Reserved, zero.
     pub reserved: u32,
@@ -40,7 +40,7 @@ impl QueryRequest {
         QueryRequest { version: crate::IPC_VERSION, kind: QueryKind::World as u32, x, y, ..Default::default() }
     }
 
-    /// A lookup by snapshot index.
+    /// A lookup by keyframe payload index (ring order).
     pub fn index(index: u32) -> Self {
         QueryRequest { version: crate::IPC_VERSION, kind: QueryKind::Index as u32, index, ..Default::default() }
     }
@@ -69,7 +69,7 @@ pub struct QueryResponse {
     pub status: u32,
     /// Sequence of the map state answered from.
     pub map_sequence: u64,
-    /// Snapshot index of the cell.
+    /// Keyframe payload index of the cell (ring order).
     pub index: u32,
     /// Valid entries in the spectrum arrays.
     pub band_count: u32,

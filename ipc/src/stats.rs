@@ -15,12 +15,19 @@ crate::wire_enum! {
         Inference = 2 => "inference",
         /// Per-cell fusion.
         Fusion = 3 => "fusion",
-        /// Writing and sending map, spectra and updates.
+        /// Writing and sending a frame's update (or a reset).
         Publish = 4 => "publish",
         /// Frame stamp to map sent (stamp clock must match the daemon's wall clock).
         EndToEnd = 5 => "end_to_end",
+        /// Writing and sending a keyframe (every cell and spectrum).
+        Keyframe = 6 => "keyframe",
     }
 }
+
+/// Room for stages in [`StatsSample::stages`]; [`Stage::COUNT`] are in use, the rest stay
+/// zero so a new stage needs no layout change.
+pub const MAX_STAGES: usize = 8;
+const _: () = assert!(Stage::COUNT <= MAX_STAGES);
 
 /// Latency percentiles of one stage over the recent window (µs).
 #[repr(C)]
@@ -164,7 +171,7 @@ pub struct StatsSample {
     /// 99th-percentile age of observed cells (ms).
     pub age_p99_ms: f32,
     /// Per-stage latency, by [`Stage`].
-    pub stages: [StageLatency; Stage::COUNT],
+    pub stages: [StageLatency; MAX_STAGES],
 }
 
 impl StatsSample {

@@ -388,8 +388,10 @@ pub const MAP: PubSubSpec = PubSubSpec {
 };
 /// Per-cell spectra.
 pub const SPECTRA: PubSubSpec = PubSubSpec { borrowed: 1, ..MAP };
-/// Per-cycle updates: a reader that falls behind loses the oldest and resynchronises.
-pub const UPDATES: PubSubSpec = PubSubSpec { buffer: 8, history: 0, ..MAP };
+/// Per-frame updates: a late joiner gets the last 16 (those since the keyframe it gets from
+/// the map service, at 10 fps and 1 keyframe a second); a reader that falls behind loses
+/// the oldest and waits for the next keyframe.
+pub const UPDATES: PubSubSpec = PubSubSpec { buffer: 16, history: 16, ..MAP };
 /// Stats reports.
 pub const STATS: PubSubSpec = PubSubSpec { buffer: 4, borrowed: 2, ..MAP };
 /// Ground truth of a synthetic world.

@@ -439,24 +439,26 @@ pub fn nearest_observed(map: &ports::MapCopy) -> Option<(usize, terraspec_ipc::m
 }
 
 /// Waits (bounded by `timeout`) until the daemon is idle and returns its final map: two
-/// consecutive stats reports with the same `frames_received` and `map_sequence`, and a
-/// received map of that sequence. Reports come from the daemon's loop between frames, so
-/// two equal ones a report period apart mean no frame was pending or processed in between.
-/// Call it after the camera stopped sending.
+/// consecutive stats reports with the same `frames_received`. Reports come from the
+/// daemon's loop between frames, so two equal ones a report period apart mean no frame was
+/// pending or processed in between. Later keyframes differ from it only in what ageing
+/// changes (friction std, STALE flags; see `Cell::same_but_age`). Call it after the camera
+/// stopped sending.
 pub fn settled_map(planner: &ports::TestPlanner, timeout: Duration) -> ports::MapCopy {
     let mut map: Option<ports::MapCopy> = None;
-    let mut reports: Vec<(u64, u64, u64)> = Vec::new();
+    let mut reports: Vec<(u64, u64)> = Vec::new();
     wait_for("the daemon to go idle with a final map", timeout, || {
         if let Some(m) = planner.latest_map() {
             map = Some(m);
         }
         if let Some(s) = planner.latest_stats() {
             if reports.last().is_none_or(|r| r.0 != s.uptime_ns) {
-                reports.push((s.uptime_ns, s.frames_received, s.map_sequence));
+                reports.push((s.uptime_ns, s.frames_received));
             }
         }
+        // Two reports without a new frame: what the map holds now is final, but for the
+        // ages, STALE flags and std that each keyframe refreshes.
         let [.., a, b] = reports.as_slice() else { return None };
-        let idle = (a.1, a.2) == (b.1, b.2);
-        map.as_ref().filter(|m| idle && m.header.sequence == b.2).cloned()
+        map.as_ref().filter(|_| a.1 == b.1).cloned()
     })
 }

@@ -1,5 +1,6 @@
 //! A test camera and a test planner over the real IPC contract.
 
+use std::cell::RefCell;
 use std::time::Duration;
 
 use iceoryx2::port::publisher::Publisher;
@@ -8,6 +9,7 @@ use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, PixelFormat, Pose, PoseStamped};
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
+use terraspec_ipc::replica::{Applied, MapReplica};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode};
@@ -87,6 +89,15 @@ impl TestCamera {
     }
 }
 
+/// The planner's replica and what it applied.
+#[derive(Default)]
+struct Replica {
+    map: MapReplica,
+    shown: Option<(u64, u64)>,
+    keyframes: u64,
+    updates: u64,
+}
+
 /// An owned copy of one map snapshot.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapCopy {
@@ -96,13 +107,14 @@ pub struct MapCopy {
     pub cells: Vec<Cell>,
 }
 
-/// Reads the map, updates, spectra and stats like a planner.
+/// Reads the map (keyframes and updates, applied to a replica), spectra and stats like a
+/// planner.
 pub struct TestPlanner {
     map: Subscriber<Ipc, [Cell], MapHeader>,
-    /// Updates subscriber.
-    pub updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
+    updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
     /// Spectra subscriber.
     pub spectra: Subscriber<Ipc, [f32], SpectraHeader>,
+    replica: RefCell<Replica>,
     stats: Subscriber<Ipc, StatsSample, ()>,
     query: iceoryx2::port::client::Client<Ipc, QueryRequest, (), QueryResponse, ()>,
     _services: (
@@ -128,6 +140,7 @@ impl TestPlanner {
         TestPlanner {
             map: ms.subscriber_builder().create().expect("map subscriber"),
             updates: us.subscriber_builder().create().expect("updates subscriber"),
+            replica: RefCell::new(Replica::default()),
             spectra: ss.subscriber_builder().create().expect("spectra subscriber"),
             stats: st.subscriber_builder().create().expect("stats subscriber"),
             query: qs.client_builder().create().expect("query client"),
@@ -136,22 +149,32 @@ impl TestPlanner {
         }
     }
 
-    /// The newest map waiting, if any (older ones are skipped).
+    /// The map as of the newest keyframe or update received, when it changed since the
+    /// last call (cells in the daemon's ring order; use the header's index methods).
     pub fn latest_map(&self) -> Option<MapCopy> {
-        let mut latest = None;
+        let mut r = self.replica.borrow_mut();
         while let Some(s) = self.map.receive().expect("receive map") {
-            latest = Some(MapCopy { header: *s.user_header(), cells: s.payload().to_vec() });
+            assert_ne!(r.map.apply_keyframe(s.user_header(), s.payload()), Applied::Rejected, "malformed keyframe");
+            r.keyframes += 1;
         }
-        latest
+        while let Some(s) = self.updates.receive().expect("receive updates") {
+            let applied = r.map.apply_update(s.user_header(), s.payload());
+            assert_ne!(applied, Applied::Rejected, "malformed update");
+            r.updates += 1;
+        }
+        let header = *r.map.header()?;
+        if r.shown == Some((header.epoch, header.sequence)) {
+            return None;
+        }
+        r.shown = Some((header.epoch, header.sequence));
+        Some(MapCopy { header, cells: r.map.cells().to_vec() })
     }
 
-    /// Every map waiting, oldest first.
-    pub fn all_maps(&self) -> Vec<MapCopy> {
-        let mut maps = Vec::new();
-        while let Some(s) = self.map.receive().expect("receive map") {
-            maps.push(MapCopy { header: *s.user_header(), cells: s.payload().to_vec() });
-        }
-        maps
+    /// Keyframes and updates received so far (an update older than a keyframe that
+    /// overtook it counts, though the replica had no use for it).
+    pub fn applied(&self) -> (u64, u64) {
+        let r = self.replica.borrow();
+        (r.keyframes, r.updates)
     }
 
     /// The newest stats report waiting.

@@ -56,6 +56,10 @@ impl LiveSystem {
         let args = ["--prefix", &prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
         let daemon = DaemonProcess::start(dir.path(), "terraspecd", &args);
         assert!(repo_root().join("assets/manifest.json").is_file(), "assets/manifest.json is missing");
+        // The camera runs for a fixed time: start it once the daemon is up (its model load
+        // and provider check took longer than the camera's run on a busy machine once).
+        let planner = TestPlanner::open(&prefix);
+        wait_for("the daemon's start-up map", WATCHDOG, || planner.latest_map());
         let mut cmd = Command::new(bin("terraspec"));
         cmd.args(["--prefix", &prefix, "camera", "synthetic", "--duration", "25s", "--fps", "10"])
             .current_dir(repo_root())

@@ -5,6 +5,7 @@
 use std::time::Duration;
 
 use terraspec_ipc::frame::Pose;
+use terraspec_ipc::map::{provenance, Cell};
 use terraspec_ipc::query::{QueryRequest, QueryStatus};
 use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
 use terraspec_tests::{test_model, unique_prefix, wait_for, wall_ns, DaemonProcess, WATCHDOG};
@@ -35,22 +36,19 @@ fn frames_in_maps_out_queries_answered_and_sigterm_restores_the_map() {
     assert!(map.header.sequence > first.header.sequence);
     assert!(map.header.class_count > 0 && map.header.band_count > 0);
 
-    // Updates carry exactly the cells of the snapshot with the same sequence.
-    let mut checked = 0;
+    // Between keyframes, each frame goes out as an update: three frames, three updates.
+    let (_, updates_before) = planner.applied();
     for _ in 0..3 {
         camera.send_valid(wall_ns(), Pose::planar(0.0, 0.0, 0.0));
         std::thread::sleep(Duration::from_millis(300));
     }
-    let maps = planner.all_maps();
-    while let Some(u) = planner.updates.receive().unwrap() {
-        if let Some(m) = maps.iter().find(|m| m.header.sequence == u.user_header().sequence) {
-            for upd in u.payload() {
-                assert_eq!(m.cells[upd.index as usize], upd.cell, "update disagrees with the snapshot");
-                checked += 1;
-            }
-        }
-    }
-    assert!(checked > 0, "no update matched a received snapshot");
+    let maps: Vec<_> = planner.latest_map().into_iter().collect();
+    let (keyframes, updates_after) = planner.applied();
+    assert!(
+        updates_after >= updates_before + 3,
+        "{} updates for 3 frames ({keyframes} keyframes)",
+        updates_after - updates_before
+    );
 
     // Spectra match the band grid and cell count.
     let spectra = wait_for("spectra", WATCHDOG, || planner.spectra.receive().unwrap());
@@ -67,12 +65,13 @@ fn frames_in_maps_out_queries_answered_and_sigterm_restores_the_map() {
     let resp = planner.ask(QueryRequest::world(x, y), WATCHDOG).expect("query answered");
     assert_eq!(resp.status, QueryStatus::Ok as u32);
     assert_eq!(resp.index as usize, index);
-    assert_eq!(&resp.cell, cell);
+    assert!(resp.cell.same_but_age(cell), "{:?} vs {cell:?}", resp.cell);
     assert!(resp.band_count > 0 && resp.spectrum[..resp.band_count as usize].iter().any(|v| *v > 0.0));
     let outside = planner.ask(QueryRequest::world(1e6, 0.0), WATCHDOG).expect("query answered");
     assert_eq!(outside.status, QueryStatus::OutsideMap as u32);
 
-    // SIGTERM: clean exit, then a restart restores the last published map cell for cell.
+    // SIGTERM: clean exit, then a restart restores the last published map cell for cell
+    // (but for ageing), each observed cell marked restored until observed again.
     daemon.signal(libc::SIGTERM);
     assert_eq!(daemon.wait_exit(WATCHDOG), Some(0), "log:\n{}", daemon.log_text());
     assert!(snapshot.is_file());
@@ -83,8 +82,12 @@ fn frames_in_maps_out_queries_answered_and_sigterm_restores_the_map() {
     });
     assert_eq!(restored.header.origin_x, last.header.origin_x);
     assert_eq!(restored.cells.len(), last.cells.len());
-    let differing = restored.cells.iter().zip(&last.cells).filter(|(a, b)| a != b).count();
+    assert!(restored.header.epoch > last.header.epoch, "a restarted daemon has a new epoch");
+    let unmark = |c: &Cell| Cell { provenance: c.provenance & !provenance::RESTORED, ..*c };
+    let differing = restored.cells.iter().zip(&last.cells).filter(|(a, b)| !unmark(a).same_but_age(b)).count();
     assert_eq!(differing, 0, "{differing} cells differ after restore");
+    let observed: Vec<&Cell> = restored.cells.iter().filter(|c| c.is_observed()).collect();
+    assert!(!observed.is_empty() && observed.iter().all(|c| c.provenance == provenance::SEEN | provenance::RESTORED));
 }
 
 #[test]

@@ -91,7 +91,7 @@ fn daemon_killed_a_restart_cleans_up_restores_the_periodic_snapshot_and_planners
     first.signal(libc::SIGKILL);
     assert_eq!(first.wait_exit(WATCHDOG), None, "killed by a signal");
     assert!(snapshot.is_file(), "no periodic snapshot within 2.5 s at interval 1 s");
-    let last_seen = planner.all_maps().last().map_or(0, |m| m.header.sequence);
+    let last_seen = planner.latest_map().map_or(0, |m| m.header.sequence);
     let _second = DaemonProcess::start(dir.path(), "second", &args);
     // The planner opened before the crash keeps working: it sees the new daemon's maps.
     let restored = wait_for("a map from the restarted daemon", WATCHDOG, || {

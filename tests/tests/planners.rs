@@ -51,6 +51,32 @@ fn assert_printed(what: &str, printed: f64, actual: f32) {
     assert!((printed - f64::from(actual)).abs() <= 1.1e-3, "{what}: printed {printed}, the map holds {actual}");
 }
 
+/// A reader printed the settled map's sequence or a later keyframe's.
+fn assert_newer(what: &str, printed: &str, settled: u64) {
+    let printed: u64 = printed.parse().unwrap_or_else(|_| panic!("{what}: {printed:?} is not a sequence"));
+    assert!(printed >= settled, "{what}: printed {printed}, older than the settled map's {settled}");
+}
+
+/// A friction std printed from a later keyframe: the settled one, grown a little with age
+/// (process noise over the seconds the readers take).
+fn assert_aged(what: &str, printed: f64, settled: f32) {
+    let settled = f64::from(settled);
+    assert!(
+        printed >= settled - 1.1e-3 && printed <= settled + MAX_STD_GROWTH,
+        "{what}: printed {printed}, the settled map holds {settled}"
+    );
+}
+
+/// Most a cell's friction std grows while the readers run.
+const MAX_STD_GROWTH: f64 = 0.02;
+
+/// Flags printed from a later keyframe: equal but for STALE.
+fn assert_same_flags(printed: &str, settled: u8, line: &str) {
+    let printed: u8 = printed.parse().unwrap_or_else(|_| panic!("flags {printed:?} in {line}"));
+    let stale = terraspec_ipc::map::cell_flags::STALE;
+    assert_eq!(printed & !stale, settled & !stale, "{line}");
+}
+
 /// Compiles the C example into `dir`; fails loudly without `cc` or the C ABI library.
 fn build_c_reader(dir: &Path) -> std::path::PathBuf {
     let cc = require_tool("cc");
@@ -109,8 +135,8 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
         camera.send_valid(wall_ns(), Pose::planar(0.0, 0.0, 0.0));
         std::thread::sleep(Duration::from_millis(200));
     }
-    // The camera is silent from here: the daemon publishes no new map, so every reader sees
-    // the same snapshot.
+    // The camera is silent from here: every reader sees this map, or a later keyframe that
+    // differs only in the sequence and what ageing changes (friction std, STALE flags).
     let map = settled_map(&planner, WATCHDOG);
     let (index, cell) = nearest_observed(&map).expect("an observed cell");
     let (x, y) = map.header.cell_centre(index);
@@ -122,22 +148,22 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     assert_eq!(out.code, Some(0), "C reader: {}", out.describe());
     let line = out.stdout.lines().find(|l| l.starts_with("sequence=")).unwrap_or_else(|| panic!("{}", out.describe()));
     let f = fields(line);
-    assert_eq!(field(&f, "sequence", line), map.header.sequence.to_string(), "{line}");
+    assert_newer("C sequence", field(&f, "sequence", line), map.header.sequence);
     assert_eq!(field(&f, "cells", line), format!("{}x{}", map.header.width, map.header.height), "{line}");
     assert_eq!(field(&f, "class", line), class, "{line}");
     let (friction, friction_std) = mean_std(&f, "friction", line);
     assert_printed("C friction", friction, cell.friction_mean);
-    assert_printed("C friction std", friction_std, cell.friction_std);
+    assert_aged("C friction std", friction_std, cell.friction_std);
     assert_printed("C confidence", number(&f, "confidence", line), cell.confidence);
     assert_eq!(field(&f, "observations", line), cell.observations.to_string(), "{line}");
-    assert_eq!(field(&f, "flags", line), cell.flags.to_string(), "{line}");
+    assert_same_flags(field(&f, "flags", line), cell.flags, line);
 
     // (b) Python: a "map ..." line and a "cell ..." line.
     let out = run_python(&prefix, x, y, 10.0);
     assert_eq!(out.code, Some(0), "Python reader: {}", out.describe());
     let map_line = out.stdout.lines().find(|l| l.starts_with("map ")).unwrap_or_else(|| panic!("{}", out.describe()));
     let f = fields(map_line);
-    assert_eq!(field(&f, "sequence", map_line), map.header.sequence.to_string(), "{map_line}");
+    assert_newer("Python sequence", field(&f, "sequence", map_line), map.header.sequence);
     assert_eq!(field(&f, "size", map_line), format!("{}x{}", map.header.width, map.header.height), "{map_line}");
     assert_eq!(field(&f, "classes", map_line), names.join(","), "{map_line}");
     let line = out.stdout.lines().find(|l| l.starts_with("cell ")).unwrap_or_else(|| panic!("{}", out.describe()));
@@ -145,10 +171,10 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     assert_eq!(field(&f, "index", line), index.to_string(), "{line}");
     assert_eq!(field(&f, "class", line), class, "{line}");
     assert_eq!(field(&f, "observations", line), cell.observations.to_string(), "{line}");
-    assert_eq!(field(&f, "flags", line), cell.flags.to_string(), "{line}");
+    assert_same_flags(field(&f, "flags", line), cell.flags, line);
     let (friction, friction_std) = mean_std(&f, "friction", line);
     assert_printed("Python friction", friction, cell.friction_mean);
-    assert_printed("Python friction std", friction_std, cell.friction_std);
+    assert_aged("Python friction std", friction_std, cell.friction_std);
     assert_printed("Python confidence", number(&f, "confidence", line), cell.confidence);
 
     // Outside the window: both say so with exit code 1.

@@ -63,10 +63,13 @@ impl Rig {
         wait_for(what, WATCHDOG, || self.planner.latest_stats().filter(|s| ok(s)))
     }
 
-    /// The map is as it was: no map was published since, or the one published is equal.
+    /// The map is as it was: no map was published since, or the one published is equal
+    /// but for what ageing changes between keyframes.
     fn assert_map_kept(&self, before: &MapCopy) {
         if let Some(after) = self.planner.latest_map() {
-            assert_eq!(after.cells, before.cells, "a rejected message changed the map");
+            assert_eq!(after.cells.len(), before.cells.len());
+            let changed = after.cells.iter().zip(&before.cells).filter(|(a, b)| !a.same_but_age(b)).count();
+            assert_eq!(changed, 0, "a rejected message changed {changed} cells of the map");
         }
     }
 }

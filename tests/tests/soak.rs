@@ -44,7 +44,7 @@ fn whole_system_soak_leaks_nothing_and_loses_no_frame_uncounted() {
     let mut baseline = None;
     let mut last_report = Instant::now();
     while start.elapsed() < total {
-        for map in planner.all_maps() {
+        if let Some(map) = planner.latest_map() {
             assert!(map.header.sequence > last_sequence, "sequence {} after {last_sequence}", map.header.sequence);
             last_sequence = map.header.sequence;
             maps += 1;

@@ -249,6 +249,7 @@ fn validate_service(raw: &RawConfig) -> Result<(), ConfigError> {
         return fail("service.camera", format!("must be non-empty [A-Za-z0-9_-], got {:?}", s.camera));
     }
     check_range("service.stats-interval-ms", s.stats_interval_ms as f64, 50.0, 60_000.0)?;
+    check_range("service.keyframe-interval-ms", s.keyframe_interval_ms as f64, 50.0, 3_600_000.0)?;
     if raw.model.path.is_empty() {
         return fail("model.path", "must name the ONNX model file".into());
     }

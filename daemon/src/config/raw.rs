@@ -43,11 +43,18 @@ pub struct RawService {
     pub camera: String,
     /// Stats publish period (ms).
     pub stats_interval_ms: u64,
+    /// Keyframe period (ms), whether frames come or not.
+    pub keyframe_interval_ms: u64,
 }
 
 impl Default for RawService {
     fn default() -> Self {
-        RawService { prefix: "terraspec".into(), camera: "front".into(), stats_interval_ms: 1000 }
+        RawService {
+            prefix: "terraspec".into(),
+            camera: "front".into(),
+            stats_interval_ms: 1000,
+            keyframe_interval_ms: 1000,
+        }
     }
 }
 

@@ -1,6 +1,10 @@
 //! C ABI over the terraspec map for C and C++ planners (declared in
-//! `ipc/include/terraspec.h`): open the map, wait for an update, read the latest snapshot,
-//! look a cell up by map-frame coordinates, close.
+//! `ipc/include/terraspec.h`): open the map, wait for an update, read the latest map, look a
+//! cell up by map-frame coordinates, close.
+//!
+//! The library applies the daemon's keyframes and updates itself (a
+//! `terraspec_ipc::replica::MapReplica`) and hands C a row-major copy, so a C planner
+//! written against v1 (`row * width + col`) keeps working on protocol v2.
 //!
 //! Every function checks its pointers and never unwinds into C.
 
@@ -8,8 +12,8 @@ use std::ffi::{c_char, c_int, CStr};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::sample::Sample;
-use terraspec_ipc::map::{Cell, MapHeader};
+use terraspec_ipc::map::{Cell, CellUpdate, MapHeader};
+use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
 use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode};
 use terraspec_ipc::IPC_VERSION;
@@ -20,7 +24,7 @@ pub const TERRASPEC_OK: c_int = 0;
 pub const TERRASPEC_ERR_ARGUMENT: c_int = -1;
 /// The services could not be opened.
 pub const TERRASPEC_ERR_OPEN: c_int = -2;
-/// No snapshot received yet.
+/// No map received yet.
 pub const TERRASPEC_ERR_NO_MAP: c_int = -3;
 /// Nothing new before the timeout.
 pub const TERRASPEC_ERR_TIMEOUT: c_int = -4;
@@ -33,10 +37,15 @@ pub const TERRASPEC_ERR_RECEIVE: c_int = -7;
 
 /// An open map subscription (opaque to C).
 pub struct TerraspecMap {
-    held: Option<Sample<Ipc, [Cell], MapHeader>>,
-    subscriber: Subscriber<Ipc, [Cell], MapHeader>,
+    keyframes: Subscriber<Ipc, [Cell], MapHeader>,
+    updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
     listener: EventListener,
-    _services: (transport::MapService, transport::EventService),
+    replica: MapReplica,
+    /// The row-major copy C reads, and its header.
+    shown: Option<(MapHeader, Vec<Cell>)>,
+    /// A keyframe of another IPC version arrived.
+    foreign: bool,
+    _services: (transport::MapService, transport::UpdatesService, transport::EventService),
     _node: IpcNode,
 }
 
@@ -45,35 +54,57 @@ impl TerraspecMap {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("terraspec-capi").ok()?;
         let service = transport::map(&node, &names.map()).ok()?;
+        let updates = transport::updates(&node, &names.updates()).ok()?;
         let events = transport::events(&node, &names.map()).ok()?;
-        let subscriber = service.subscriber_builder().create().ok()?;
-        let listener = events.listener_builder().create().ok()?;
-        Some(TerraspecMap { held: None, subscriber, listener, _services: (service, events), _node: node })
+        Some(TerraspecMap {
+            keyframes: service.subscriber_builder().create().ok()?,
+            updates: updates.subscriber_builder().create().ok()?,
+            listener: events.listener_builder().create().ok()?,
+            replica: MapReplica::new(),
+            shown: None,
+            foreign: false,
+            _services: (service, updates, events),
+            _node: node,
+        })
     }
 
-    /// Replaces the held sample with the newest waiting one; true if one arrived.
+    /// Applies every waiting keyframe and update; true if the map C sees changed.
     fn drain(&mut self) -> Result<bool, c_int> {
-        let mut got = false;
         loop {
-            match self.subscriber.receive() {
+            match self.keyframes.receive() {
                 Ok(Some(sample)) => {
-                    // Drop the old sample first: the subscriber may borrow only two at once.
-                    self.held = None;
-                    self.held = Some(sample);
-                    got = true;
+                    self.foreign |= sample.user_header().version != IPC_VERSION;
+                    self.replica.apply_keyframe(sample.user_header(), sample.payload());
                 }
-                Ok(None) => return Ok(got),
+                Ok(None) => break,
                 Err(_) => return Err(TERRASPEC_ERR_RECEIVE),
             }
         }
+        loop {
+            match self.updates.receive() {
+                Ok(Some(sample)) => {
+                    self.replica.apply_update(sample.user_header(), sample.payload());
+                }
+                Ok(None) => break,
+                Err(_) => return Err(TERRASPEC_ERR_RECEIVE),
+            }
+        }
+        let Some(header) = self.replica.row_major_header() else { return Ok(false) };
+        if self.shown.as_ref().is_some_and(|(h, _)| (h.epoch, h.sequence) == (header.epoch, header.sequence)) {
+            return Ok(false);
+        }
+        let mut cells = self.shown.take().map(|(_, c)| c).unwrap_or_default();
+        self.replica.row_major(&mut cells);
+        self.shown = Some((header, cells));
+        Ok(true)
     }
 
-    fn held(&self) -> Result<&Sample<Ipc, [Cell], MapHeader>, c_int> {
-        let sample = self.held.as_ref().ok_or(TERRASPEC_ERR_NO_MAP)?;
-        if sample.user_header().version != IPC_VERSION {
-            return Err(TERRASPEC_ERR_VERSION);
+    fn shown(&self) -> Result<&(MapHeader, Vec<Cell>), c_int> {
+        match &self.shown {
+            Some(shown) => Ok(shown),
+            None if self.foreign => Err(TERRASPEC_ERR_VERSION),
+            None => Err(TERRASPEC_ERR_NO_MAP),
         }
-        Ok(sample)
     }
 }
 
@@ -128,7 +159,8 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
     })
 }
 
-/// Copies the header of the newest snapshot.
+/// Copies the header of the latest map (its cell order is row-major, as
+/// `terraspec_map_cells` hands them out).
 ///
 /// # Safety
 /// `map` is open; `header_out` points to writable memory for one `TerraspecMapHeader`.
@@ -137,13 +169,14 @@ pub unsafe extern "C" fn terraspec_map_latest(map: *mut TerraspecMap, header_out
     let (Some(map), false) = (unsafe { map.as_mut() }, header_out.is_null()) else { return TERRASPEC_ERR_ARGUMENT };
     guarded(|| {
         map.drain()?;
-        let header = *map.held()?.user_header();
+        let header = map.shown()?.0;
         unsafe { header_out.write(header) };
         Ok(TERRASPEC_OK)
     })
 }
 
-/// Points `*cells_out` at the held snapshot's cells (valid until the next call on `map`).
+/// Points `*cells_out` at the latest map's cells in row-major order (`row * width + col`;
+/// valid until the next call on `map`).
 ///
 /// # Safety
 /// `map` is open; both out-pointers are writable.
@@ -157,7 +190,7 @@ pub unsafe extern "C" fn terraspec_map_cells(
         return TERRASPEC_ERR_ARGUMENT;
     };
     guarded(|| {
-        let cells = map.held()?.payload();
+        let cells = &map.shown()?.1;
         unsafe {
             cells_out.write(cells.as_ptr());
             count_out.write(cells.len());
@@ -166,7 +199,7 @@ pub unsafe extern "C" fn terraspec_map_cells(
     })
 }
 
-/// Copies the cell of the held snapshot that holds map-frame point (x, y).
+/// Copies the cell of the latest map that holds map-frame point (x, y).
 ///
 /// # Safety
 /// `map` is open; `cell_out` is writable.
@@ -174,9 +207,9 @@ pub unsafe extern "C" fn terraspec_map_cells(
 pub unsafe extern "C" fn terraspec_map_cell_at(map: *mut TerraspecMap, x: f64, y: f64, cell_out: *mut Cell) -> c_int {
     let (Some(map), false) = (unsafe { map.as_mut() }, cell_out.is_null()) else { return TERRASPEC_ERR_ARGUMENT };
     guarded(|| {
-        let sample = map.held()?;
-        let index = sample.user_header().cell_index(x, y).ok_or(TERRASPEC_ERR_OUTSIDE)?;
-        let cell = *sample.payload().get(index).ok_or(TERRASPEC_ERR_OUTSIDE)?;
+        let (header, cells) = map.shown()?;
+        let index = header.cell_index(x, y).ok_or(TERRASPEC_ERR_OUTSIDE)?;
+        let cell = *cells.get(index).ok_or(TERRASPEC_ERR_OUTSIDE)?;
         unsafe { cell_out.write(cell) };
         Ok(TERRASPEC_OK)
     })
@@ -210,7 +243,8 @@ mod tests {
         // SAFETY: a valid NUL-terminated string; the handle is closed below.
         let map = unsafe { terraspec_map_open(c_prefix.as_ptr()) };
         assert!(!map.is_null());
-        let sample = publisher.loan_slice_uninit(4).unwrap().write_from_fn(|_| Cell::default());
+        let mut sample = publisher.loan_slice_uninit(4).unwrap().write_from_fn(|_| Cell::default());
+        *sample.user_header_mut() = MapHeader { width: 2, height: 2, cell_count: 4, sequence: 1, ..Default::default() };
         sample.send().unwrap();
         // Two events for one map: the second is still pending after the first wait.
         notifier.notify().unwrap();
