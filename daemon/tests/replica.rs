@@ -70,6 +70,11 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
     let updates = transport::updates(&node, &names.updates()).unwrap().subscriber_builder().create().unwrap();
 
     let mut replica = MapReplica::new();
+    let c_prefix = std::ffi::CString::new(prefix.clone()).unwrap();
+    // SAFETY: a NUL-terminated string; closed at the end.
+    let c_map = unsafe { terraspec_capi::terraspec_map_open(c_prefix.as_ptr()) };
+    assert!(!c_map.is_null());
+    let (mut c_compared, mut rows) = (0u64, Vec::new());
     let mut rng = Rng(0x2545f4914f6cdd1d);
     let (mut x, mut y, mut heading) = (0.0f64, 0.0f64, 0.0f64);
     let mut changed_this_frame = vec![false; map.window().len()];
@@ -148,7 +153,24 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
             }
         }
         assert!(replica.is_valid() || !keyframe_due, "frame {frame}: the replica lost the map");
+        if replica.is_valid() {
+            let (mut header, mut cells, mut count) = (MapHeader::default(), std::ptr::null(), 0usize);
+            // SAFETY: `c_map` is open and the out-pointers are writable; the cells stay
+            // valid until the next call on `c_map`, and are copied before it.
+            let c_cells = unsafe {
+                assert_eq!(terraspec_capi::terraspec_map_latest(c_map, &mut header), 0, "frame {frame}");
+                assert_eq!(terraspec_capi::terraspec_map_cells(c_map, &mut cells, &mut count), 0);
+                std::slice::from_raw_parts(cells, count).to_vec()
+            };
+            replica.row_major(&mut rows);
+            assert_eq!(header.sequence, replica.header().unwrap().sequence, "frame {frame}");
+            assert!(c_cells == rows, "frame {frame}: the C ABI's row-major cells differ from the replica's");
+            c_compared += 1;
+        }
     }
+    // SAFETY: open, not used afterwards.
+    unsafe { terraspec_capi::terraspec_map_close(c_map) };
+    assert!(c_compared > 5000, "{c_compared} frames compared through the C ABI");
     eprintln!("{compared} keyframes compared, {updates_applied} updates applied, {resets} resets");
     assert!(compared > 500 && resets >= 5 && updates_applied > 5000);
 }

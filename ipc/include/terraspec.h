@@ -456,6 +456,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(T
 #define TERRASPEC_ERR_OUTSIDE -5   /* the point lies outside the map window */
 #define TERRASPEC_ERR_VERSION -6   /* the daemon speaks another IPC version */
 #define TERRASPEC_ERR_RECEIVE -7   /* iceoryx2 failed to receive */
+#define TERRASPEC_ERR_SEND -8      /* iceoryx2 failed to loan or send */
 
 /* An open subscription to a daemon's map; owned by the caller until terraspec_map_close.
  * Thread safety: a handle is single-threaded. Use it from one thread at a time (it may
@@ -484,6 +485,26 @@ int terraspec_map_cell_at(TerraspecMap *map, double x, double y, TerraspecCell *
 
 /* Releases the subscription. NULL is allowed. */
 void terraspec_map_close(TerraspecMap *map);
+
+/* ---- Publishing, for camera drivers and drive controllers written in C/C++ ---- */
+
+/* A frame publisher for camera `camera` (NULL: "front") on `prefix` (NULL: "terraspec"),
+ * for frames of at most `max_bytes` pixel bytes; NULL on failure. */
+typedef struct TerraspecFramePublisher TerraspecFramePublisher;
+TerraspecFramePublisher *terraspec_frames_open(const char *prefix, const char *camera, size_t max_bytes);
+/* Publishes `header` (version and sequence are filled in; set meta.valid bits for the
+ * exposure fields the camera reports) over `len` pixel bytes, copied once into shared
+ * memory, and wakes the daemon. */
+int terraspec_frame_publish(TerraspecFramePublisher *publisher, const TerraspecFrameHeader *header,
+                            const uint8_t *pixels, size_t len);
+void terraspec_frames_close(TerraspecFramePublisher *publisher);
+
+/* A contact-sample publisher on `prefix` (NULL: "terraspec"); NULL on failure. */
+typedef struct TerraspecContactPublisher TerraspecContactPublisher;
+TerraspecContactPublisher *terraspec_contacts_open(const char *prefix);
+/* Publishes one contact sample (version is filled in). */
+int terraspec_contact_publish(TerraspecContactPublisher *publisher, const TerraspecContactSample *sample);
+void terraspec_contacts_close(TerraspecContactPublisher *publisher);
 
 #ifdef __cplusplus
 }

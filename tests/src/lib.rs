@@ -329,8 +329,17 @@ pub fn target_dir() -> PathBuf {
 pub fn capi_library() -> PathBuf {
     let path = target_dir().join("libterraspec_capi.so");
     assert!(path.is_file(), "{} is not built: run `cargo build --workspace --lib` (scripts/test does)", path.display());
+    // Programs linked against it need its soname at run time, as an installed copy has.
+    let soname = target_dir().join(CAPI_SONAME);
+    if std::fs::read_link(&soname).is_err() {
+        let _ = std::fs::remove_file(&soname);
+        std::os::unix::fs::symlink("libterraspec_capi.so", &soname).expect("soname link of the C ABI library");
+    }
     path
 }
+
+/// The C ABI library's soname (`ipc/capi/build.rs`): the IPC contract's major version.
+pub const CAPI_SONAME: &str = "libterraspec_capi.so.2";
 
 /// Full path of `tool` on `PATH`; fails the test (never skips) when it is missing.
 pub fn require_tool(tool: &str) -> PathBuf {

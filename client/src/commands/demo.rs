@@ -318,9 +318,9 @@ fn finish(args: &DemoArgs, map: &MapSnapshot, stats: Option<StatsSample>, scorer
     if let Some(dir) = args.output.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    write_png(map, Layer::Class, 4, &args.output)?;
+    write_png(map, &Layer::Class, 4, &args.output)?;
     let friction_png = args.output.with_file_name("demo-friction.png");
-    write_png(map, Layer::Friction, 4, &friction_png)?;
+    write_png(map, &Layer::Friction, 4, &friction_png)?;
     let score = scorer.truth.as_ref().map(|t| score_map(map, t));
     let e2e = stats.map(|s| s.stages[Stage::EndToEnd as usize]).unwrap_or_default();
     let (wet_follow_frames, wet_follow_observations, tracked, followed) = scorer.wet_follow();

@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Result};
 use serde::Serialize;
-use terraspec_ipc::map::{cell_flags, NO_CLASS};
+use terraspec_ipc::map::{cell_flags, provenance, NO_CLASS, NO_CONDITION};
 use terraspec_ipc::query::{QueryRequest, QueryResponse, QueryStatus};
 use terraspec_ipc::MAX_BANDS;
 
@@ -90,6 +90,14 @@ pub struct QueryRecord {
     pub novelty: f32,
     /// Fused observations.
     pub observations: u32,
+    /// Argmax surface condition, `None` while the model has no condition head.
+    pub condition: Option<String>,
+    /// Every condition's probability, most probable first (empty without a condition head).
+    pub condition_probabilities: Vec<ClassProbability>,
+    /// Total class evidence (quality-weighted, forgotten observation count).
+    pub evidence: f32,
+    /// Where the values came from: `seen`, `measured`, `corrected`, `restored`.
+    pub provenance: Vec<&'static str>,
     /// At least one observation.
     pub observed: bool,
     /// Far from every prototype.
@@ -121,6 +129,26 @@ impl QueryRecord {
             .collect();
         probabilities.sort_by(|a, b| b.probability.total_cmp(&a.probability));
         let known = cell.is_observed() && cell.class_id != NO_CLASS;
+        let conditions = (map.header.condition_count as usize).min(terraspec_ipc::MAX_CONDITIONS);
+        let mut condition_probabilities: Vec<ClassProbability> = (0..conditions)
+            .map(|i| ClassProbability {
+                name: map.header.condition_name(i).into(),
+                probability: cell.condition_probs[i],
+            })
+            .collect();
+        condition_probabilities.sort_by(|a, b| b.probability.total_cmp(&a.probability));
+        let condition = (cell.condition_id != NO_CONDITION && usize::from(cell.condition_id) < conditions)
+            .then(|| map.header.condition_name(cell.condition_id.into()).to_string());
+        let provenance = [
+            (provenance::SEEN, "seen"),
+            (provenance::MEASURED, "measured"),
+            (provenance::CORRECTED, "corrected"),
+            (provenance::RESTORED, "restored"),
+        ]
+        .into_iter()
+        .filter(|(bit, _)| cell.provenance & bit != 0)
+        .map(|(_, name)| name)
+        .collect();
         let wavelengths = map.spectra.as_ref().map(|s| s.wavelengths().to_vec()).unwrap_or_default();
         let bands = (response.band_count as usize).min(MAX_BANDS);
         let spectrum = (0..bands)
@@ -145,6 +173,10 @@ impl QueryRecord {
             confidence: cell.confidence,
             novelty: cell.novelty,
             observations: cell.observations,
+            condition,
+            condition_probabilities,
+            evidence: cell.evidence,
+            provenance,
             observed: cell.is_observed(),
             novel: cell.flags & cell_flags::NOVEL != 0,
             shifted: cell.flags & cell_flags::SHIFTED != 0,
@@ -179,6 +211,15 @@ impl QueryRecord {
         flags.extend(self.stale.then_some("stale"));
         out += &format!("class     {}  [{}]\n", self.class.as_deref().unwrap_or("none"), top.join(", "));
         out += &format!("friction  {:.3} ± {:.3}\n", self.friction_mean, self.friction_std);
+        if let Some(condition) = &self.condition {
+            let all: Vec<String> = self
+                .condition_probabilities
+                .iter()
+                .map(|p| format!("{} {:.0}%", p.name, 100.0 * p.probability))
+                .collect();
+            out += &format!("condition {condition}  [{}]\n", all.join(", "));
+        }
+        out += &format!("evidence  {:.2} ({})\n", self.evidence, self.provenance.join(", "));
         out += &format!("confidence {:.2}, novelty {:.3}{}\n", self.confidence, self.novelty, flag_text(&flags));
         out += &format!("observed  {} times, {} ago\n", self.observations, seconds(self.age_s));
         out += &format!("shift     {}\n", self.last_shift_age_s.map_or("never".into(), |s| format!("{s:.1} s ago")));

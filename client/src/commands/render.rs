@@ -37,7 +37,7 @@ const TICK_SPACING: u32 = 70;
 pub const FONT: &str = "sans-serif";
 
 /// A map layer that `render` can draw.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Layer {
     /// Argmax class, coloured by the class palette.
     Class,
@@ -49,6 +49,10 @@ pub enum Layer {
     Novelty,
     /// Seconds since the last observation.
     Age,
+    /// Total class evidence (quality-weighted, forgotten observation count).
+    Evidence,
+    /// Probability of the named surface condition (e.g. `condition:wet`), 0..1.
+    Condition(String),
     /// Fused reflectance of the band nearest to this wavelength (nm).
     Band(f32),
 }
@@ -63,10 +67,15 @@ impl FromStr for Layer {
             "confidence" => Ok(Layer::Confidence),
             "novelty" => Ok(Layer::Novelty),
             "age" => Ok(Layer::Age),
+            "evidence" => Ok(Layer::Evidence),
+            other if other.starts_with("condition:") && other.len() > "condition:".len() => {
+                Ok(Layer::Condition(other["condition:".len()..].to_string()))
+            }
             other => match other.strip_prefix("band:").map(|nm| nm.trim_end_matches("nm").parse::<f32>()) {
                 Some(Ok(nm)) if nm.is_finite() && nm > 0.0 => Ok(Layer::Band(nm)),
                 _ => Err(format!(
-                    "unknown layer '{other}': use class, friction, confidence, novelty, age or band:NM (e.g. band:550)"
+                    "unknown layer '{other}': use class, friction, confidence, novelty, age, evidence, \
+                     condition:NAME (e.g. condition:wet) or band:NM (e.g. band:550)"
                 )),
             },
         }
@@ -81,6 +90,8 @@ impl fmt::Display for Layer {
             Layer::Confidence => f.write_str("confidence"),
             Layer::Novelty => f.write_str("novelty"),
             Layer::Age => f.write_str("age"),
+            Layer::Evidence => f.write_str("evidence"),
+            Layer::Condition(name) => write!(f, "condition:{name}"),
             Layer::Band(nm) => write!(f, "band:{nm}"),
         }
     }
@@ -90,13 +101,13 @@ impl fmt::Display for Layer {
 pub fn run(global: &GlobalArgs, args: &RenderArgs) -> Result<()> {
     let map = super::connect(global)?.latest_map()?;
     eprintln!("rendering {} layer of map #{} ...", args.layer, map.header.sequence);
-    write_png(&map, args.layer, args.scale, &args.output)?;
+    write_png(&map, &args.layer, args.scale, &args.output)?;
     println!("wrote {}", args.output.display());
     Ok(())
 }
 
 /// Renders `layer` of `map` at `scale` pixels per cell and writes it as a PNG to `path`.
-pub fn write_png(map: &MapSnapshot, layer: Layer, scale: u32, path: &Path) -> Result<()> {
+pub fn write_png(map: &MapSnapshot, layer: &Layer, scale: u32, path: &Path) -> Result<()> {
     let image = render_image(map, layer, scale)?;
     image.save(path).with_context(|| format!("cannot write {}", path.display()))
 }
@@ -125,7 +136,7 @@ fn plot_size(map: &MapSnapshot, scale: u32) -> Result<(u32, u32)> {
 
 /// Renders `layer` of `map` into an RGB image: the plot on the left, the legend on the right
 /// (its left edge at `width - LEGEND_WIDTH`).
-pub fn render_image(map: &MapSnapshot, layer: Layer, scale: u32) -> Result<RgbImage> {
+pub fn render_image(map: &MapSnapshot, layer: &Layer, scale: u32) -> Result<RgbImage> {
     register_font();
     let paint = Paint::new(map, layer)?;
     let (plot_w, plot_h) = plot_size(map, scale)?;
@@ -149,7 +160,7 @@ pub fn draw_error<E: std::error::Error>(e: E) -> anyhow::Error {
 }
 
 /// Draws the cells, axes and robot.
-fn draw_plot(area: &DrawingArea<BitMapBackend, Shift>, map: &MapSnapshot, paint: &Paint, layer: Layer) -> Result<()> {
+fn draw_plot(area: &DrawingArea<BitMapBackend, Shift>, map: &MapSnapshot, paint: &Paint, layer: &Layer) -> Result<()> {
     let (x0, x1, y0, y1) = map.extent();
     // The title goes top-left rather than as a centred chart caption, which a narrow map
     // would clip.
@@ -206,7 +217,7 @@ enum Paint {
 }
 
 impl Paint {
-    fn new(map: &MapSnapshot, layer: Layer) -> Result<Self> {
+    fn new(map: &MapSnapshot, layer: &Layer) -> Result<Self> {
         let observed = |f: &dyn Fn(usize) -> f32| -> Vec<Option<f32>> {
             map.cells.iter().enumerate().map(|(i, c)| c.is_observed().then(|| f(i))).collect()
         };
@@ -219,7 +230,20 @@ impl Paint {
                 let age = |i: usize| map.age_s(map.cells[i].last_observed_ns).unwrap_or(0.0) as f32;
                 (observed(&age), false, "age (s)".into())
             }
-            Layer::Band(nm) => {
+            Layer::Evidence => (observed(&|i| map.cells[i].evidence), false, "class evidence".into()),
+            Layer::Condition(name) => {
+                let h = &map.header;
+                let known: Vec<&str> = (0..h.condition_count as usize).map(|c| h.condition_name(c)).collect();
+                if known.is_empty() {
+                    bail!("the model has no condition head, so the map has no condition layer");
+                }
+                let c = known
+                    .iter()
+                    .position(|k| k == name)
+                    .with_context(|| format!("the map has no condition '{name}': it has {}", known.join(", ")))?;
+                (observed(&|i| map.cells[i].condition_probs[c]), true, format!("p({name})"))
+            }
+            &Layer::Band(nm) => {
                 let spectra = map.spectra.as_ref().context("the daemon publishes no spectra, so no band layer")?;
                 let (band, centre) = spectra.nearest_band(nm).context("the spectra have no bands")?;
                 let value = |i: usize| spectra.value(i, band).unwrap_or(f32::NAN);
@@ -324,6 +348,9 @@ mod tests {
             assert_eq!(s.parse::<Layer>().unwrap().to_string(), s);
         }
         assert_eq!("band:700nm".parse::<Layer>(), Ok(Layer::Band(700.0)));
+        assert_eq!("condition:wet".parse::<Layer>(), Ok(Layer::Condition("wet".into())));
+        assert_eq!("evidence".parse::<Layer>(), Ok(Layer::Evidence));
+        assert!("condition:".parse::<Layer>().is_err());
         assert!("band:-3".parse::<Layer>().is_err());
         assert!("band:".parse::<Layer>().is_err());
         assert!("friction2".parse::<Layer>().is_err());
@@ -340,12 +367,14 @@ mod tests {
     fn band_layer_without_spectra_is_a_clear_error() {
         let mut map = MapSnapshot::synthetic(4, 4, &["a"], 3);
         map.spectra = None;
-        let err = render_image(&map, Layer::Band(500.0), 2).unwrap_err().to_string();
+        let err = render_image(&map, &Layer::Condition("wet".into()), 2).unwrap_err().to_string();
+        assert!(err.contains("no condition head"), "{err}");
+        let err = render_image(&map, &Layer::Band(500.0), 2).unwrap_err().to_string();
         assert!(err.contains("no spectra"), "{err}");
     }
 
     /// Writes `layer` of `map` as a PNG and decodes it again.
-    fn png_round_trip(map: &MapSnapshot, layer: Layer, scale: u32, test: &str) -> RgbImage {
+    fn png_round_trip(map: &MapSnapshot, layer: &Layer, scale: u32, test: &str) -> RgbImage {
         let path = std::env::temp_dir().join(format!("terraspec-render-{}-{test}-{layer}.png", std::process::id()));
         write_png(map, layer, scale, &path).unwrap();
         let image = image::open(&path).expect("a decodable PNG").to_rgb8();
@@ -371,8 +400,8 @@ mod tests {
     #[test]
     fn every_layer_renders_a_png_with_size_legend_and_content() {
         let map = test_map();
-        for layer in ["class", "friction", "confidence", "novelty", "age", "band:610"] {
-            let image = png_round_trip(&map, layer.parse().unwrap(), 4, "every");
+        for layer in ["class", "friction", "confidence", "novelty", "age", "evidence", "band:610"] {
+            let image = png_round_trip(&map, &layer.parse().unwrap(), 4, "every");
             let (w, h) = image.dimensions();
             assert_eq!((w, h), (LEFT + 160 + RIGHT + LEGEND_WIDTH, TOP + MIN_PLOT + BOTTOM), "{layer}");
             let legend = distinct_colours(&image, w - LEGEND_WIDTH, w);
@@ -385,7 +414,7 @@ mod tests {
 
     #[test]
     fn class_layer_paints_each_class_in_its_palette_colour() {
-        let image = png_round_trip(&test_map(), Layer::Class, 4, "class");
+        let image = png_round_trip(&test_map(), &Layer::Class, 4, "class");
         // Columns 1..10 are class 0, 10..20 class 1, and so on: at least 9 × 30 cells of 16 px,
         // less what the axes and robot cover; the legend swatch adds a few hundred.
         for class in 0..4 {
@@ -398,7 +427,7 @@ mod tests {
     #[test]
     fn friction_layer_follows_the_colour_map() {
         let map = test_map();
-        let image = png_round_trip(&map, Layer::Friction, 4, "friction");
+        let image = png_round_trip(&map, &Layer::Friction, 4, "friction");
         let bottom = palette::colour_map(map.cells[1].friction_mean);
         let top = palette::colour_map(map.cells[29 * 40 + 1].friction_mean);
         assert!(count(&image, bottom) >= 39 * 16 / 2, "bottom row");
@@ -408,6 +437,6 @@ mod tests {
     #[test]
     fn oversized_renders_are_refused() {
         let map = MapSnapshot::synthetic(200, 10, &["a"], 0);
-        assert!(render_image(&map, Layer::Class, 64).unwrap_err().to_string().contains("lower --scale"));
+        assert!(render_image(&map, &Layer::Class, 64).unwrap_err().to_string().contains("lower --scale"));
     }
 }

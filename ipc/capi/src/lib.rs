@@ -11,11 +11,15 @@
 use std::ffi::{c_char, c_int, CStr};
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::AllocationStrategy;
+use terraspec_ipc::contact::ContactSample;
+use terraspec_ipc::frame::FrameHeader;
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
-use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode};
+use terraspec_ipc::transport::{self, EventListener, EventNotifier, Ipc, IpcNode};
 use terraspec_ipc::IPC_VERSION;
 
 /// Success.
@@ -34,6 +38,8 @@ pub const TERRASPEC_ERR_OUTSIDE: c_int = -5;
 pub const TERRASPEC_ERR_VERSION: c_int = -6;
 /// iceoryx2 failed to receive.
 pub const TERRASPEC_ERR_RECEIVE: c_int = -7;
+/// iceoryx2 failed to loan or send (shared memory exhausted, a frame above `max_bytes`).
+pub const TERRASPEC_ERR_SEND: c_int = -8;
 
 /// An open map subscription (opaque to C).
 pub struct TerraspecMap {
@@ -120,14 +126,7 @@ fn guarded(f: impl FnOnce() -> Result<c_int, c_int>) -> c_int {
 /// `prefix` is NULL or a NUL-terminated string.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut TerraspecMap {
-    let prefix = if prefix.is_null() {
-        DEFAULT_PREFIX.to_string()
-    } else {
-        match unsafe { CStr::from_ptr(prefix) }.to_str() {
-            Ok(s) => s.to_string(),
-            Err(_) => return std::ptr::null_mut(),
-        }
-    };
+    let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else { return std::ptr::null_mut() };
     std::panic::catch_unwind(|| TerraspecMap::open(&prefix))
         .ok()
         .flatten()
@@ -226,9 +225,218 @@ pub unsafe extern "C" fn terraspec_map_close(map: *mut TerraspecMap) {
     }
 }
 
+/// A camera driver's frame publisher (opaque to C).
+pub struct TerraspecFramePublisher {
+    frames: Publisher<Ipc, [u8], FrameHeader>,
+    notifier: EventNotifier,
+    sequence: u64,
+    _services: (transport::FrameService, transport::EventService),
+    _node: IpcNode,
+}
+
+/// Opens a frame publisher for camera `camera` (NULL: `front`) on `prefix` (NULL: the
+/// default prefix), for frames of at most `max_bytes` pixel bytes; NULL on failure.
+///
+/// # Safety
+/// `prefix` and `camera` are NULL or NUL-terminated strings.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_frames_open(
+    prefix: *const c_char,
+    camera: *const c_char,
+    max_bytes: usize,
+) -> *mut TerraspecFramePublisher {
+    let (Some(prefix), Some(camera)) =
+        (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }, unsafe { c_str_or(camera, "front") })
+    else {
+        return std::ptr::null_mut();
+    };
+    let open = || -> Option<TerraspecFramePublisher> {
+        let names = ServiceNames::new(&prefix);
+        let node = transport::create_node("terraspec-capi-camera").ok()?;
+        let service = transport::frames(&node, &names.frames(&camera)).ok()?;
+        let events = transport::events(&node, &names.frames(&camera)).ok()?;
+        let frames = service
+            .publisher_builder()
+            .initial_max_slice_len(max_bytes)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .ok()?;
+        let notifier = events.notifier_builder().create().ok()?;
+        Some(TerraspecFramePublisher { frames, notifier, sequence: 0, _services: (service, events), _node: node })
+    };
+    std::panic::catch_unwind(open).ok().flatten().map_or(std::ptr::null_mut(), |p| Box::into_raw(Box::new(p)))
+}
+
+/// Publishes one frame: `header` (its `version` and `sequence` are filled in here; set
+/// `meta.valid` bits for the exposure fields the camera reports) and `len` pixel bytes,
+/// copied once into shared memory; then wakes the daemon.
+///
+/// # Safety
+/// `publisher` is open; `header` points to a header; `pixels` to `len` readable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_frame_publish(
+    publisher: *mut TerraspecFramePublisher,
+    header: *const FrameHeader,
+    pixels: *const u8,
+    len: usize,
+) -> c_int {
+    let (Some(publisher), Some(header), false) =
+        (unsafe { publisher.as_mut() }, unsafe { header.as_ref() }, pixels.is_null())
+    else {
+        return TERRASPEC_ERR_ARGUMENT;
+    };
+    // SAFETY: the caller passes `len` readable bytes at `pixels`.
+    let pixels = unsafe { std::slice::from_raw_parts(pixels, len) };
+    guarded(|| {
+        let sample = publisher.frames.loan_slice_uninit(len).map_err(|_| TERRASPEC_ERR_SEND)?;
+        let mut sample = sample.write_from_slice(pixels);
+        publisher.sequence += 1;
+        *sample.user_header_mut() = FrameHeader { version: IPC_VERSION, sequence: publisher.sequence, ..*header };
+        sample.send().map_err(|_| TERRASPEC_ERR_SEND)?;
+        publisher.notifier.notify().map_err(|_| TERRASPEC_ERR_SEND)?;
+        Ok(TERRASPEC_OK)
+    })
+}
+
+/// Closes a frame publisher. NULL is allowed.
+///
+/// # Safety
+/// `publisher` is NULL or open, and is not used afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_frames_close(publisher: *mut TerraspecFramePublisher) {
+    if !publisher.is_null() {
+        drop(unsafe { Box::from_raw(publisher) });
+    }
+}
+
+/// A drive controller's contact-sample publisher (opaque to C).
+pub struct TerraspecContactPublisher {
+    contacts: Publisher<Ipc, ContactSample, ()>,
+    _service: transport::ContactService,
+    _node: IpcNode,
+}
+
+/// Opens the contact-sample publisher on `prefix` (NULL: the default prefix); NULL on
+/// failure.
+///
+/// # Safety
+/// `prefix` is NULL or a NUL-terminated string.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_contacts_open(prefix: *const c_char) -> *mut TerraspecContactPublisher {
+    let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else { return std::ptr::null_mut() };
+    let open = || -> Option<TerraspecContactPublisher> {
+        let node = transport::create_node("terraspec-capi-contacts").ok()?;
+        let service = transport::contacts(&node, &ServiceNames::new(&prefix).contact()).ok()?;
+        let contacts = service.publisher_builder().create().ok()?;
+        Some(TerraspecContactPublisher { contacts, _service: service, _node: node })
+    };
+    std::panic::catch_unwind(open).ok().flatten().map_or(std::ptr::null_mut(), |p| Box::into_raw(Box::new(p)))
+}
+
+/// Publishes one contact sample (its `version` is filled in here).
+///
+/// # Safety
+/// `publisher` is open; `sample` points to a sample.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_contact_publish(
+    publisher: *mut TerraspecContactPublisher,
+    sample: *const ContactSample,
+) -> c_int {
+    let (Some(publisher), Some(sample)) = (unsafe { publisher.as_mut() }, unsafe { sample.as_ref() }) else {
+        return TERRASPEC_ERR_ARGUMENT;
+    };
+    guarded(|| {
+        publisher
+            .contacts
+            .send_copy(ContactSample { version: IPC_VERSION, ..*sample })
+            .map(|_| TERRASPEC_OK)
+            .map_err(|_| TERRASPEC_ERR_SEND)
+    })
+}
+
+/// Closes a contact publisher. NULL is allowed.
+///
+/// # Safety
+/// `publisher` is NULL or open, and is not used afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn terraspec_contacts_close(publisher: *mut TerraspecContactPublisher) {
+    if !publisher.is_null() {
+        drop(unsafe { Box::from_raw(publisher) });
+    }
+}
+
+/// `s` as a string, `default` when NULL; `None` when not UTF-8.
+///
+/// # Safety
+/// `s` is NULL or a NUL-terminated string.
+unsafe fn c_str_or(s: *const c_char, default: &str) -> Option<String> {
+    if s.is_null() {
+        return Some(default.to_string());
+    }
+    // SAFETY: the caller passes a NUL-terminated string.
+    unsafe { CStr::from_ptr(s) }.to_str().ok().map(str::to_string)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frames_and_contacts_published_through_the_c_abi_arrive_whole() {
+        use terraspec_ipc::contact::contact_flags;
+        use terraspec_ipc::frame::{meta_flags, CameraMetadata, PixelFormat, Pose};
+        let prefix = format!("capi-pub-{}", std::process::id());
+        let names = ServiceNames::new(&prefix);
+        let node = transport::create_node("fake-daemon").unwrap();
+        let frames = transport::frames(&node, &names.frames("front")).unwrap().subscriber_builder().create().unwrap();
+        let contacts = transport::contacts(&node, &names.contact()).unwrap().subscriber_builder().create().unwrap();
+        let c_prefix = std::ffi::CString::new(prefix).unwrap();
+        // SAFETY: valid NUL-terminated strings (camera NULL: "front"); closed below.
+        let camera = unsafe { terraspec_frames_open(c_prefix.as_ptr(), std::ptr::null(), 64) };
+        // SAFETY: as above.
+        let drive = unsafe { terraspec_contacts_open(c_prefix.as_ptr()) };
+        assert!(!camera.is_null() && !drive.is_null());
+        let meta = CameraMetadata { valid: meta_flags::EXPOSURE, exposure_s: 0.004, ..CameraMetadata::NONE };
+        let header = FrameHeader {
+            pixel_format: PixelFormat::Rgb8 as u32,
+            stamp_ns: 5,
+            width: 4,
+            height: 2,
+            stride: 12,
+            camera_pose: Pose::IDENTITY,
+            meta,
+            ..Default::default()
+        };
+        let pixels: Vec<u8> = (0..24).collect();
+        // SAFETY: `camera` is open; the header and 24 pixel bytes are readable.
+        assert_eq!(unsafe { terraspec_frame_publish(camera, &header, pixels.as_ptr(), 24) }, TERRASPEC_OK);
+        // SAFETY: as above, with a frame larger than the publisher was opened for.
+        assert_eq!(unsafe { terraspec_frame_publish(camera, &header, [0u8; 65].as_ptr(), 65) }, TERRASPEC_ERR_SEND);
+        let got = frames.receive().unwrap().expect("the frame");
+        assert_eq!(*got.user_header(), FrameHeader { version: IPC_VERSION, sequence: 1, ..header });
+        assert_eq!(got.payload(), &pixels[..]);
+        let sample = ContactSample {
+            x: 1.0,
+            friction: 0.6,
+            friction_var: 1e-3,
+            flags: contact_flags::FRICTION,
+            stamp_ns: 9,
+            ..Default::default()
+        };
+        // SAFETY: `drive` is open and the sample readable.
+        assert_eq!(unsafe { terraspec_contact_publish(drive, &sample) }, TERRASPEC_OK);
+        assert_eq!(
+            *contacts.receive().unwrap().expect("the contact").payload(),
+            ContactSample { version: IPC_VERSION, ..sample }
+        );
+        // SAFETY: NULL pointers are refused, not read.
+        assert_eq!(unsafe { terraspec_contact_publish(drive, std::ptr::null()) }, TERRASPEC_ERR_ARGUMENT);
+        // SAFETY: both are open and not used afterwards.
+        unsafe {
+            terraspec_frames_close(camera);
+            terraspec_contacts_close(drive);
+        }
+    }
 
     #[test]
     fn wait_lasts_the_whole_timeout_when_a_leftover_event_wakes_it() {

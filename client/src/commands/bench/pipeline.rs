@@ -2,8 +2,9 @@
 //!
 //! Three threads beside the daemon's: the synthetic robot publishing frames and poses
 //! (`camera synthetic`'s code), and a subscriber that blocks on the map event and, for
-//! each new map, takes `now − stamp of the newest fused frame`: frame stamp → map visible
-//! to a subscriber, on the wall clock both stamps use. The time split by stage is the
+//! each update (one per processed frame), takes `now − stamp of the newest fused frame`:
+//! frame stamp → map change visible to a subscriber, on the wall clock both stamps use. It
+//! also counts the bytes of every map message (keyframes, their spectra, updates, resets). The time split by stage is the
 //! daemon's own stats report (per-stage p50/p99 over its last 1024 samples). So each frame
 //! is one model run, the bench raises `inference.max-batch` to `schedule.budget-cells`;
 //! the per-stage p50s then add up to one cycle, and the share that is not inference is
@@ -16,6 +17,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
+use terraspec_ipc::map::{MapHeader, MapMessageKind, SpectraHeader};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::transport;
@@ -38,8 +40,14 @@ const EVENT_WAIT: Duration = Duration::from_millis(100);
 /// What the subscriber thread saw.
 #[derive(Debug, Default)]
 struct Observed {
-    /// Frame stamp → map visible (ms), measured maps only.
+    /// Frame stamp → update visible (ms), while measuring.
     latencies_ms: Vec<f64>,
+    /// Bytes of each update (header and payload), while measuring.
+    update_bytes: Vec<f64>,
+    /// Bytes of every map message (keyframes, spectra, updates, resets), while measuring.
+    map_bytes: u64,
+    /// Keyframes received while measuring.
+    keyframes: u64,
     /// The newest stats report.
     stats: Option<StatsSample>,
 }
@@ -51,8 +59,8 @@ struct Shared {
     stop_daemon: AtomicBool,
     stop_subscriber: AtomicBool,
     measuring: AtomicBool,
-    /// Sequence of the newest map the subscriber saw.
-    map_sequence: AtomicU64,
+    /// Updates the subscriber saw (one per processed frame).
+    updates_seen: AtomicU64,
 }
 
 /// Runs the pipeline benchmark.
@@ -161,34 +169,49 @@ fn start_camera(config: &Config, args: &PipelineArgs, shared: Arc<Shared>) -> Jo
     })
 }
 
-/// Subscribes to the map (and stats) like a planner and times each new map.
+/// Subscribes to the map (keyframes, spectra, updates) and stats like a planner, times
+/// each update and counts every message's bytes.
 fn start_subscriber(names: ServiceNames, shared: Arc<Shared>) -> JoinHandle<Result<Observed>> {
     std::thread::spawn(move || -> Result<Observed> {
         alloc_count::exclude_this_thread();
         let node = transport::create_node("terraspec-bench-subscriber")?;
         let maps = transport::map(&node, &names.map())?;
+        let spectra = transport::spectra(&node, &names.spectra())?;
+        let updates = transport::updates(&node, &names.updates())?;
         let events = transport::events(&node, &names.map())?;
         let stats = transport::stats(&node, &names.stats())?;
         let map_sub = maps.subscriber_builder().create().map_err(|e| anyhow!("map subscriber: {e:?}"))?;
+        let spectra_sub = spectra.subscriber_builder().create().map_err(|e| anyhow!("spectra subscriber: {e:?}"))?;
+        let updates_sub = updates.subscriber_builder().create().map_err(|e| anyhow!("updates subscriber: {e:?}"))?;
         let stats_sub = stats.subscriber_builder().create().map_err(|e| anyhow!("stats subscriber: {e:?}"))?;
         let listener = events.listener_builder().create().map_err(|e| anyhow!("map listener: {e:?}"))?;
         let mut observed = Observed::default();
-        let mut last_sequence = 0;
         while !shared.stop_subscriber.load(Ordering::Relaxed) {
             listener.timed_wait(|_| {}, EVENT_WAIT).map_err(|e| anyhow!("map event: {e:?}"))?;
-            let mut newest = None;
-            while let Some(sample) = map_sub.receive().map_err(|e| anyhow!("map receive: {e:?}"))? {
-                drop(newest.take());
-                newest = Some(sample);
-            }
-            if let Some(sample) = newest {
+            let measuring = shared.measuring.load(Ordering::Relaxed);
+            while let Some(sample) = updates_sub.receive().map_err(|e| anyhow!("updates receive: {e:?}"))? {
                 let (now, header) = (wall_ns(), sample.user_header());
-                if header.sequence != last_sequence && header.stamp_ns != 0 {
-                    last_sequence = header.sequence;
-                    shared.map_sequence.store(last_sequence, Ordering::Relaxed);
-                    if shared.measuring.load(Ordering::Relaxed) {
+                let bytes = size_of::<MapHeader>() + size_of_val(sample.payload());
+                if header.message_kind() == Some(MapMessageKind::Update) {
+                    shared.updates_seen.fetch_add(1, Ordering::Relaxed);
+                }
+                if measuring {
+                    observed.map_bytes += bytes as u64;
+                    if header.message_kind() == Some(MapMessageKind::Update) && header.stamp_ns != 0 {
                         observed.latencies_ms.push(now.saturating_sub(header.stamp_ns) as f64 / 1e6);
+                        observed.update_bytes.push(bytes as f64);
                     }
+                }
+            }
+            while let Some(sample) = map_sub.receive().map_err(|e| anyhow!("map receive: {e:?}"))? {
+                if measuring {
+                    observed.map_bytes += (size_of::<MapHeader>() + size_of_val(sample.payload())) as u64;
+                    observed.keyframes += 1;
+                }
+            }
+            while let Some(sample) = spectra_sub.receive().map_err(|e| anyhow!("spectra receive: {e:?}"))? {
+                if measuring {
+                    observed.map_bytes += (size_of::<SpectraHeader>() + size_of_val(sample.payload())) as u64;
                 }
             }
             while let Some(sample) = stats_sub.receive().map_err(|e| anyhow!("stats receive: {e:?}"))? {
@@ -200,7 +223,7 @@ fn start_subscriber(names: ServiceNames, shared: Arc<Shared>) -> JoinHandle<Resu
 }
 
 /// Waits out the warm-up, then measures for `measured`; returns the daemon threads' heap
-/// allocations and the maps published in that window.
+/// allocations and the updates (frames) published in that window.
 fn measure_window(
     shared: &Shared,
     warmup: Duration,
@@ -208,11 +231,11 @@ fn measure_window(
     camera: &JoinHandle<Result<()>>,
 ) -> Result<(u64, u64)> {
     sleep_unless_finished(warmup, camera)?;
-    let (allocs, sequence) = (alloc_count::allocations(), shared.map_sequence.load(Ordering::Relaxed));
+    let (allocs, seen) = (alloc_count::allocations(), shared.updates_seen.load(Ordering::Relaxed));
     shared.measuring.store(true, Ordering::Relaxed);
     sleep_unless_finished(measured, camera)?;
     shared.measuring.store(false, Ordering::Relaxed);
-    let frames = shared.map_sequence.load(Ordering::Relaxed).saturating_sub(sequence);
+    let frames = shared.updates_seen.load(Ordering::Relaxed).saturating_sub(seen);
     Ok((alloc_count::allocations() - allocs, frames))
 }
 
@@ -228,9 +251,42 @@ fn sleep_unless_finished(time: Duration, camera: &JoinHandle<Result<()>>) -> Res
     Ok(())
 }
 
+/// The map protocol's figures: bytes per second over all map services, bytes per update,
+/// update and keyframe publish times.
+fn describe_map_traffic(
+    observed: &Observed,
+    stats: &StatsSample,
+    measured: Duration,
+    report: &mut Report,
+) -> Result<()> {
+    let updates = Summary::of(&observed.update_bytes, 0).context("no update while measuring")?;
+    let per_s = observed.map_bytes as f64 / measured.as_secs_f64();
+    report.figure("pipeline_map_bytes_per_s", per_s);
+    report.figure("pipeline_update_bytes_per_cycle_p50", updates.p50);
+    report.figure("pipeline_update_bytes_per_cycle_p99", updates.p99);
+    report.figure("pipeline_keyframes", observed.keyframes as f64);
+    let (publish, keyframe) = (stats.stages[Stage::Publish as usize], stats.stages[Stage::Keyframe as usize]);
+    report.figure("pipeline_keyframe_publish_p50_us", f64::from(keyframe.p50_us));
+    report.figure("pipeline_keyframe_publish_p99_us", f64::from(keyframe.p99_us));
+    let mut table = Table::new("Map protocol (all map services)", &["figure", "value"]);
+    table.row(vec!["bytes per second (keyframes, spectra, updates, resets)".into(), fmt(per_s)]);
+    table.row(vec!["bytes per update p50 / p99".into(), format!("{} / {}", fmt(updates.p50), fmt(updates.p99))]);
+    table.row(vec![
+        "update publish p50 / p99 (µs)".into(),
+        format!("{} / {}", fmt(f64::from(publish.p50_us)), fmt(f64::from(publish.p99_us))),
+    ]);
+    table.row(vec![
+        "keyframe publish p50 / p99 (µs)".into(),
+        format!("{} / {}", fmt(f64::from(keyframe.p50_us)), fmt(f64::from(keyframe.p99_us))),
+    ]);
+    table.row(vec!["keyframes while measuring".into(), observed.keyframes.to_string()]);
+    report.table(table);
+    Ok(())
+}
+
 /// The tables and figures.
 fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Duration, report: &mut Report) -> Result<()> {
-    let visible = Summary::of(&observed.latencies_ms, 0).context("no map reached the subscriber while measuring")?;
+    let visible = Summary::of(&observed.latencies_ms, 0).context("no update reached the subscriber while measuring")?;
     let stats = observed.stats.context("the daemon published no stats report")?;
     let stage = |s: Stage| stats.stages[s as usize];
     report.figure("pipeline_p50_ms", visible.p50);
@@ -238,7 +294,7 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Durati
     report.figure("pipeline_frames", visible.n as f64);
     let mut latency = Table::new("Frame stamp → map (ms)", &["span", "p50", "p99", "max", "samples"]);
     latency.row(vec![
-        "frame stamp → map visible to a subscriber".into(),
+        "frame stamp → update visible to a subscriber".into(),
         fmt(visible.p50),
         fmt(visible.p99),
         fmt(visible.max),
@@ -289,6 +345,7 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Durati
         terraspec_ipc::stats::InferencePrecision::from_wire(stats.inference_precision).unwrap_or_default().name(),
     );
     report.figure("pipeline_frames_dropped", stats.frames_dropped as f64);
+    describe_map_traffic(observed, &stats, measured, report)?;
     let per_frame = allocations as f64 / frames.max(1) as f64;
     report.figure("pipeline_allocations_per_frame", per_frame);
     report.note(&format!(
