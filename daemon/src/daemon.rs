@@ -52,8 +52,6 @@ pub struct Daemon {
     log: Option<LevelHandle>,
     source: Option<ConfigSource>,
     started: Instant,
-    /// This run's epoch (start time, ns since the Unix epoch), in every map and stats message.
-    epoch: u64,
     /// When the last frame was fused.
     last_frame: Instant,
     /// When the last keyframe went out.
@@ -93,8 +91,8 @@ impl Daemon {
         let mount = mount_transform(&raw.camera);
         let intake = Intake::open(&node, &names, &raw.service.camera, config.intake_limits(), mount)?;
         let mut map = TerrainMap::new(&raw.map, info.bands());
-        // A run's epoch is its start time: a restarted daemon has a larger one, so a planner
-        // tells a restart (sequence may repeat after a restored snapshot) from a reset.
+        // A run's first epoch is its start time and each reset moves it on, so a planner tells
+        // a restart (whose restored sequence may repeat) or a reset from a gap.
         let epoch = now_ns();
         let publisher = MapPublisher::open(&node, &names, map.window().len(), &info, epoch)?;
         let queries = QueryServer::open(&node, &names, raw.intake.max_queries_per_cycle)?;
@@ -136,7 +134,6 @@ impl Daemon {
             log,
             source,
             started: now,
-            epoch,
             last_frame: now,
             last_keyframe: now,
             last_stats: now,
@@ -323,7 +320,7 @@ impl Daemon {
             observed,
             self.map.window().len() as u32,
         );
-        sample.epoch = self.epoch;
+        sample.epoch = self.publisher.epoch();
         if let Err(e) = self.publisher.publish_stats(&sample) {
             tracing::warn!(error = %e, "stats not published");
         }

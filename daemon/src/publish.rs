@@ -113,7 +113,7 @@ impl MapPublisher {
 
     /// Publishes what changed in `map` since the last publish: an update, or, when more
     /// cells changed than an update carries ([`MAX_UPDATE_CELLS`], a window jump), a reset
-    /// and a keyframe seen at `now_ns`. Each message takes the next `map.sequence`, and the
+    /// (in a new epoch) and a keyframe seen at `now_ns`. Each message takes the next `map.sequence`, and the
     /// changed set is cleared whether or not the send succeeded (a replica that misses a
     /// message sees the gap and waits for the next keyframe).
     pub fn publish_changes(
@@ -124,6 +124,8 @@ impl MapPublisher {
         params: &FusionParams,
     ) -> Result<Sent, PublishError> {
         if map.changed_count() > MAX_UPDATE_CELLS {
+            // A reset starts a new epoch: what planners held belongs to the old one.
+            self.header.epoch = next_epoch(self.header.epoch);
             map.sequence += 1;
             let reset = self.send_reset(map);
             let keyframe = self.publish_keyframe(map, now_ns, stale_after_ns, params);
@@ -133,6 +135,12 @@ impl MapPublisher {
         let sent = self.send_update(map, stale_after_ns, params);
         map.clear_changed();
         sent.map(|()| Sent::Update)
+    }
+
+    /// The epoch of the messages sent now (the daemon run's start time, advanced by each
+    /// reset).
+    pub fn epoch(&self) -> u64 {
+        self.header.epoch
     }
 
     /// Publishes a keyframe of `map` (next sequence) seen at `now_ns`, and clears the
@@ -246,6 +254,13 @@ impl MapPublisher {
     pub fn publish_stats(&self, stats: &StatsSample) -> Result<(), PublishError> {
         self.stats.send_copy(*stats).map(|_| ()).map_err(|e| publish_error("stats")(&e))
     }
+}
+
+/// An epoch after `epoch`: the wall clock (ns since the Unix epoch), or `epoch + 1` when the
+/// clock is not ahead of it.
+fn next_epoch(epoch: u64) -> u64 {
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    now.max(epoch + 1)
 }
 
 /// The constant part of the map header: version, classes, bands, model id.

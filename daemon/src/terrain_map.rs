@@ -62,12 +62,18 @@ impl TerrainMap {
         self.bands
     }
 
-    /// Moves the window to centre on (x, y); cells that leave are cleared.
+    /// Moves the window to centre on (x, y); cells that leave are cleared. Only the slots of
+    /// observed cells count as changed: an unobserved cell leaves its slot exactly as the
+    /// entering cell finds it (empty state, zero spectrum), so a planner's copy needs no
+    /// update for it.
     pub fn recentre(&mut self, x: f64, y: f64) {
         let origin = self.window.centred_origin(x, y);
         let (states, mean, var, b) = (&mut self.states, &mut self.spectrum_mean, &mut self.spectrum_var, self.bands);
         let (changed, is_changed) = (&mut self.changed, &mut self.is_changed);
         self.window.move_to(origin, |slot| {
+            if !states[slot].is_observed() {
+                return;
+            }
             states[slot] = CellState::EMPTY;
             mean[slot * b..(slot + 1) * b].fill(0.0);
             var[slot * b..(slot + 1) * b].fill(UNKNOWN_BAND_VARIANCE);

@@ -106,14 +106,33 @@ fn a_window_jump_is_one_reset_and_a_keyframe() {
     let updates =
         transport::updates(&node, &format!("{prefix}/map/updates")).unwrap().subscriber_builder().create().unwrap();
     let keyframes = transport::map(&node, &format!("{prefix}/map")).unwrap().subscriber_builder().create().unwrap();
+    // Every cell observed, then a relocalisation jump clears them all.
+    let (spectrum, probs) = (vec![0.3; bands], vec![0.25; classes]);
+    let obs = Observation {
+        stamp_ns: 1,
+        quality: 1.0,
+        spectrum: &spectrum,
+        class_probs: &probs,
+        condition_probs: &[],
+        friction_mean: 0.5,
+        friction_log_var: -4.0,
+    };
+    let origin = map.window().origin();
+    for i in 0..map.window().len() as i64 {
+        map.fuse((origin.0 + i % 64, origin.1 + i / 64), &obs, &params, &info.prototypes);
+    }
+    map.clear_changed();
     map.recentre(1000.0, -1000.0);
     assert!(map.changed_count() > MAX_UPDATE_CELLS);
     assert_eq!(publisher.publish_changes(&mut map, 1, 1, &params).unwrap(), Sent::ResetAndKeyframe);
     let reset = updates.receive().unwrap().expect("the reset");
     assert_eq!((reset.user_header().message_kind(), reset.payload().len()), (Some(MapMessageKind::Reset), 0));
     assert_eq!(reset.user_header().sequence, 1);
+    assert!(reset.user_header().epoch > 1, "a reset starts a new epoch");
+    assert_eq!(publisher.epoch(), reset.user_header().epoch);
     let keyframe = keyframes.receive().unwrap().expect("the keyframe");
     assert_eq!(keyframe.user_header().message_kind(), Some(MapMessageKind::Keyframe));
     assert_eq!((keyframe.user_header().sequence, keyframe.payload().len()), (2, 64 * 48));
+    assert_eq!(keyframe.user_header().epoch, reset.user_header().epoch);
     assert_eq!(map.changed_count(), 0);
 }

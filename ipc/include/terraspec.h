@@ -134,7 +134,7 @@ typedef struct TerraspecMapHeader {
     uint32_t version;
     uint32_t class_count;
     uint64_t sequence;
-    uint64_t epoch;             /* one daemon run: a change means it restarted */
+    uint64_t epoch;             /* changes at every daemon start and reset */
     uint64_t keyframe_sequence; /* the keyframe this message builds on */
     uint64_t stamp_ns;
     double origin_x;
@@ -214,7 +214,7 @@ typedef struct TerraspecStats {
     uint32_t version;
     uint32_t reserved;
     uint64_t uptime_ns;
-    uint64_t epoch; /* zero until map protocol v2 */
+    uint64_t epoch; /* the map's epoch (TerraspecMapHeader.epoch) */
     uint64_t frames_received;
     uint64_t frames_processed;
     uint64_t frames_dropped;

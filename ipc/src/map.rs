@@ -168,8 +168,9 @@ pub struct MapHeader {
     pub class_count: u32,
     /// Publish counter, strictly increasing within an epoch.
     pub sequence: u64,
-    /// Identifies one daemon run (its start time, ns since the Unix epoch): a planner that
-    /// sees it change knows the daemon restarted and drops what it holds.
+    /// Identifies one stretch of the map: the daemon run's start time (ns since the Unix
+    /// epoch), moved on by every reset. A planner that sees it change drops what it holds;
+    /// `sequence` never repeats within an epoch.
     pub epoch: u64,
     /// Sequence of the keyframe this message builds on (its own sequence for a keyframe).
     pub keyframe_sequence: u64,
