@@ -77,26 +77,54 @@ fn assert_same_flags(printed: &str, settled: u8, line: &str) {
     assert_eq!(printed & !stale, settled & !stale, "{line}");
 }
 
-/// Compiles the C example into `dir`; fails loudly without `cc` or the C ABI library.
+/// Compiles the C map reader into `dir`; fails loudly without `cc` or the C ABI library.
 fn build_c_reader(dir: &Path) -> std::path::PathBuf {
+    build_c_example(dir, "map_reader")
+}
+
+/// Compiles `examples/c/<name>.c` into `dir` against the C ABI library.
+fn build_c_example(dir: &Path, name: &str) -> std::path::PathBuf {
     let cc = require_tool("cc");
     capi_library();
     let root = repo_root();
-    let exe = dir.join("map_reader");
+    let exe = dir.join(name);
     let lib_dir = target_dir();
     let mut cmd = Command::new(cc);
-    cmd.arg("-I")
+    cmd.args(["-std=c11", "-D_POSIX_C_SOURCE=200809L", "-Wall", "-Werror", "-I"])
         .arg(root.join("ipc/include"))
-        .arg(root.join("examples/c/map_reader.c"))
+        .arg(root.join(format!("examples/c/{name}.c")))
         .arg("-L")
         .arg(&lib_dir)
         .arg("-lterraspec_capi")
         .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
         .arg("-o")
         .arg(&exe);
-    let out = run_bounded("cc examples/c/map_reader.c", cmd, Duration::from_secs(60));
+    let out = run_bounded(&format!("cc examples/c/{name}.c"), cmd, Duration::from_secs(60));
     assert_eq!(out.code, Some(0), "the C example does not build: {}", out.describe());
     exe
+}
+
+#[test]
+fn a_c_camera_driver_publishes_frames_with_metadata_that_the_daemon_fuses() {
+    let dir = tempfile::tempdir().unwrap();
+    let driver = build_c_example(dir.path(), "camera_driver");
+    let prefix = unique_prefix("cdriver");
+    let snapshot = dir.path().join("map.snapshot");
+    let model = test_model();
+    let args = ["--prefix", &prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
+    let _daemon = DaemonProcess::start(dir.path(), "terraspecd", &args);
+    let planner = TestPlanner::open(&prefix);
+    wait_for("the start-up map", WATCHDOG, || planner.latest_map());
+    let mut cmd = Command::new(&driver);
+    cmd.args([prefix.as_str(), "5"]);
+    let out = run_bounded("the C camera driver", cmd, RUN_LIMIT);
+    assert_eq!(out.code, Some(0), "{}", out.describe());
+    assert!(out.stdout.contains("sent=5"), "{}", out.describe());
+    let stats = wait_for("the C frames processed", WATCHDOG, || {
+        planner.latest_stats().filter(|s| s.frames_processed + s.frames_dropped + s.rejected_total() >= 5)
+    });
+    assert_eq!(stats.rejected_total(), 0, "the daemon rejected C frames: {stats:?}");
+    assert!(stats.frames_processed >= 1 && stats.cells_updated > 0, "{stats:?}");
 }
 
 fn run_c(exe: &Path, prefix: &str, x: f64, y: f64, timeout_ms: u32) -> RunOutput {
