@@ -48,6 +48,10 @@ pub struct Daemon {
     budget: CellBudget,
     half_scale: HalfScale,
     probs: Vec<f32>,
+    /// Condition probabilities of one patch (empty for a model without a condition head).
+    condition_probs: Vec<f32>,
+    /// The frame's context row (the model's `context` input; empty for contract 1).
+    frame_context: Vec<f32>,
     signals: Signals,
     log: Option<LevelHandle>,
     source: Option<ConfigSource>,
@@ -113,6 +117,8 @@ impl Daemon {
             params: FusionParams::from(&raw.fusion),
             stale_after_ns: raw.schedule.stale_after_ms * 1_000_000,
             probs: vec![0.0; info.class_count()],
+            condition_probs: vec![0.0; info.condition_count()],
+            frame_context: vec![0.0; info.context_width()],
             candidates: Vec::with_capacity(4096),
             scheduler: Scheduler::default(),
             half_scale: HalfScale::default(),
@@ -199,6 +205,9 @@ impl Daemon {
         let (stale, uncertain) = (self.stale_after_ns, raw.uncertain_std as f32);
         let (map, params) = (&self.map, &self.params);
         let budget = self.budget.cells();
+        if let Some(spec) = &self.engine.info().context {
+            spec.fill(&frame.header().meta, frame.pixels(), &frame.geometry, &mut self.frame_context);
+        }
         self.scheduler.select(&mut self.candidates, budget, |c| map.tier(c.cell, stamp, stale, uncertain, params));
         let work_start = Instant::now();
         let mut fused = 0;
@@ -236,6 +245,12 @@ impl Daemon {
         for (c, out) in chosen.iter().zip(input.chunks_exact_mut(patch_bytes)) {
             self.half_scale.warp(key, frame.pixels(), &frame.geometry, &c.quad, hw, out);
         }
+        let k = self.frame_context.len();
+        if k > 0 {
+            for row in self.engine.context_mut()[..chosen.len() * k].chunks_exact_mut(k) {
+                row.copy_from_slice(&self.frame_context);
+            }
+        }
         self.stats.record(Stage::Patching, micros(start));
         let infer_start = Instant::now();
         let n = chosen.len();
@@ -253,12 +268,16 @@ impl Daemon {
         let mut fused = 0;
         for (i, c) in chosen.iter().enumerate() {
             softmax(&predictions.class_logits[i * k..(i + 1) * k], &mut self.probs);
+            let m = self.condition_probs.len();
+            if m > 0 {
+                softmax(&predictions.condition_logits[i * m..(i + 1) * m], &mut self.condition_probs);
+            }
             let obs = Observation {
                 stamp_ns: stamp,
                 quality: c.quality.max(1e-3),
                 spectrum: &predictions.spectrum[i * b..(i + 1) * b],
                 class_probs: &self.probs,
-                condition_probs: &[],
+                condition_probs: &self.condition_probs,
                 friction_mean: predictions.friction[2 * i],
                 friction_log_var: predictions.friction[2 * i + 1],
             };

@@ -56,6 +56,8 @@ pub struct Predictions<'a> {
     pub class_logits: &'a [f32],
     /// `[n, 2]` friction mean and log-variance.
     pub friction: &'a [f32],
+    /// `[n, conditions]` logits (empty for a model without a condition head).
+    pub condition_logits: &'a [f32],
 }
 
 /// The loaded model and its buffers.
@@ -67,9 +69,11 @@ pub struct InferenceEngine {
     info: ModelInfo,
     max_batch: usize,
     input: Vec<u8>,
+    context: Vec<f32>,
     spectrum: Vec<f32>,
     logits: Vec<f32>,
     friction: Vec<f32>,
+    condition_logits: Vec<f32>,
     backend: Backend,
     checks: Vec<CheckReport>,
 }
@@ -169,9 +173,11 @@ impl InferenceEngine {
             .map_err(|e| EngineError::Run(format!("cannot start an inference thread: {e}")))?;
         let mut engine = InferenceEngine {
             input: vec![0; max_batch * info.patch_bytes()],
+            context: vec![0.0; max_batch * info.context_width()],
             spectrum: vec![0.0; max_batch * info.bands()],
             logits: vec![0.0; max_batch * info.class_count()],
             friction: vec![0.0; max_batch * 2],
+            condition_logits: vec![0.0; max_batch * info.condition_count()],
             local,
             workers,
             info,
@@ -213,6 +219,12 @@ impl InferenceEngine {
         &mut self.input
     }
 
+    /// The batch context buffer: `max_batch` rows of [`ModelInfo::context_width`] values
+    /// (empty for a contract-1 model).
+    pub fn context_mut(&mut self) -> &mut [f32] {
+        &mut self.context
+    }
+
     /// Runs the model on the first `n` patches of the input buffer; read the outputs with
     /// [`Self::predictions`].
     pub fn run(&mut self, n: usize) -> Result<(), EngineError> {
@@ -222,23 +234,34 @@ impl InferenceEngine {
         }
         let share = n.div_ceil(1 + self.workers.len());
         let patch = self.info.patch_bytes();
-        let shape = RunShape { hw: self.info.input_hw, bands: self.info.bands(), classes: self.info.class_count() };
-        let (b, c) = (shape.bands, shape.classes);
+        let shape = RunShape {
+            hw: self.info.input_hw,
+            context: self.info.context_width(),
+            bands: self.info.bands(),
+            classes: self.info.class_count(),
+            conditions: self.info.condition_count(),
+        };
+        let (k, b, c, m) = (shape.context, shape.bands, shape.classes, shape.conditions);
+        // Zero-width buffers (no context, no condition head) give an empty chunk per share.
         let mut shares = self.input[..n * patch]
             .chunks(share * patch)
+            .zip(chunks_or_empty(&self.context[..n * k], share * k))
             .zip(self.spectrum[..n * b].chunks_mut(share * b))
             .zip(self.logits[..n * c].chunks_mut(share * c))
             .zip(self.friction[..n * 2].chunks_mut(share * 2))
-            .map(|(((input, spectrum), logits), friction)| (input, [spectrum, logits, friction]));
-        let (input, out) = shares.next().expect("n > 0 makes one share");
+            .zip(chunks_mut_or_empty(&mut self.condition_logits[..n * m], share * m))
+            .map(|(((((input, context), spectrum), logits), friction), conditions)| {
+                (input, context, [spectrum, logits, friction, conditions])
+            });
+        let (input, context, out) = shares.next().expect("n > 0 makes one share");
         let mut pending = Pending::new(&self.workers);
-        for (input, out) in shares {
+        for (input, context, out) in shares {
             // SAFETY: the shares borrow disjoint parts of this engine's buffers for the
             // whole of this call, and `pending` waits for them before it ends (also when
             // the local run unwinds, by its drop).
-            unsafe { pending.post(input, out, shape) };
+            unsafe { pending.post(input, context, out, shape) };
         }
-        let local = self.local.run(input, shape, out);
+        let local = self.local.run(input, context, shape, out);
         let remote = pending.wait();
         local.and(remote).map_err(EngineError::Run)
     }
@@ -247,10 +270,24 @@ impl InferenceEngine {
     pub fn predictions(&self, n: usize) -> Predictions<'_> {
         let n = n.min(self.max_batch);
         let (b, c) = (self.info.bands(), self.info.class_count());
+        let m = self.info.condition_count();
         Predictions {
             spectrum: &self.spectrum[..n * b],
             class_logits: &self.logits[..n * c],
             friction: &self.friction[..n * 2],
+            condition_logits: &self.condition_logits[..n * m],
         }
     }
+}
+
+/// `values` in chunks of `size`, or endless empty chunks when the buffer has zero width.
+fn chunks_or_empty(values: &[f32], size: usize) -> impl Iterator<Item = &[f32]> {
+    let empty = values.is_empty();
+    values.chunks(size.max(1)).chain(std::iter::repeat(&[][..]).take_while(move |_| empty))
+}
+
+/// Mutable [`chunks_or_empty`].
+fn chunks_mut_or_empty(values: &mut [f32], size: usize) -> impl Iterator<Item = &mut [f32]> {
+    let empty = values.is_empty();
+    values.chunks_mut(size.max(1)).chain(std::iter::repeat_with(|| &mut [][..]).take_while(move |_| empty))
 }

@@ -6,6 +6,7 @@
 pub mod alloc_count;
 pub mod budget;
 pub mod config;
+pub mod context;
 pub mod daemon;
 pub mod ep_plugin;
 pub mod fusion;

@@ -1,15 +1,19 @@
-//! The model contract (v1, `docs/model-contract.md`): checking an ONNX session against it
-//! and reading the metadata the map is built from (classes, band grid, prototypes).
+//! The model contract (`docs/model-contract.md`): checking an ONNX session against it and
+//! reading the metadata the map is built from (classes, band grid, prototypes; in v2 also
+//! the context fields, the surface conditions and the friction prior). A v1 model (one
+//! input, no condition head) still loads, with a warning.
 
 use std::path::{Path, PathBuf};
 
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 use sha2::{Digest, Sha256};
-use terraspec_ipc::{MAX_BANDS, MAX_CLASSES};
+use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
-/// The contract version this daemon implements.
-pub const CONTRACT_VERSION: &str = "1";
+use crate::context::ContextSpec;
+
+/// The newest contract version this daemon implements; it also loads version 1.
+pub const CONTRACT_VERSION: &str = "2";
 
 /// What the model declares about itself, validated.
 #[derive(Debug, Clone, PartialEq)]
@@ -30,6 +34,12 @@ pub struct ModelInfo {
     pub preset: String,
     /// Test figures recorded at export (JSON text).
     pub metrics: String,
+    /// Contract version (1 or 2).
+    pub contract: u32,
+    /// The `context` input's fields (v2); `None` for a v1 model, which has no such input.
+    pub context: Option<ContextSpec>,
+    /// Surface-condition names, in `condition_logits` order (empty for v1).
+    pub conditions: Vec<String>,
 }
 
 impl ModelInfo {
@@ -46,6 +56,16 @@ impl ModelInfo {
     /// Bytes of one input patch (H × W × 3).
     pub fn patch_bytes(&self) -> usize {
         self.input_hw[0] * self.input_hw[1] * 3
+    }
+
+    /// Context columns per patch (0 for v1).
+    pub fn context_width(&self) -> usize {
+        self.context.as_ref().map_or(0, ContextSpec::width)
+    }
+
+    /// Number of surface conditions (0 for v1).
+    pub fn condition_count(&self) -> usize {
+        self.conditions.len()
     }
 }
 
@@ -69,24 +89,27 @@ pub fn model_id(path: &Path) -> Result<[u8; 16], ModelError> {
     Ok(id)
 }
 
-/// Checks `session` against contract v1 and reads its metadata.
+/// Checks `session` against its contract (v2, or v1 with a warning) and reads its metadata.
 pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError> {
     let fault = |fault: String| ModelError { path: path.into(), fault };
     let meta = session.metadata().map_err(|e| fault(format!("cannot read metadata: {e}")))?;
     let get = |key: &str| meta.custom(key).ok_or_else(|| fault(format!("metadata `{key}` is missing")));
-    let contract = get("terraspec.contract")?;
-    if contract != CONTRACT_VERSION {
-        return Err(fault(format!(
-            "metadata `terraspec.contract` is {contract:?}, this daemon speaks {CONTRACT_VERSION:?}"
-        )));
-    }
+    let contract = match get("terraspec.contract")?.as_str() {
+        "1" => 1,
+        "2" => 2,
+        other => {
+            return Err(fault(format!(
+                "metadata `terraspec.contract` is {other:?}, this daemon speaks \"1\" and {CONTRACT_VERSION:?}"
+            )))
+        }
+    };
     let wavelengths_nm: Vec<f32> =
         parse_json(&get("terraspec.wavelengths_nm")?, "terraspec.wavelengths_nm").map_err(fault)?;
     let classes: Vec<String> = parse_json(&get("terraspec.classes")?, "terraspec.classes").map_err(fault)?;
     let prototypes: Vec<Vec<f32>> =
         parse_json(&get("terraspec.class_prototypes")?, "terraspec.class_prototypes").map_err(fault)?;
     let input_hw: [usize; 2] = parse_json(&get("terraspec.input_hw")?, "terraspec.input_hw").map_err(fault)?;
-    let info = ModelInfo {
+    let mut info = ModelInfo {
         path: path.into(),
         model_id: model_id(path)?,
         input_hw,
@@ -95,11 +118,68 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
         prototypes,
         preset: get("terraspec.preset")?,
         metrics: meta.custom("terraspec.metrics").unwrap_or_else(|| "{}".into()),
+        contract,
+        context: None,
+        conditions: Vec::new(),
     };
     check_metadata(&info).map_err(fault)?;
+    if contract == 2 {
+        let names: Vec<String> =
+            parse_json(&get("terraspec.context_fields")?, "terraspec.context_fields").map_err(fault)?;
+        let reference: f64 =
+            parse_json(&get("terraspec.context_reference_exposure")?, "terraspec.context_reference_exposure")
+                .map_err(fault)?;
+        info.context = Some(ContextSpec::parse(&names, reference).map_err(fault)?);
+        info.conditions = parse_json(&get("terraspec.conditions")?, "terraspec.conditions").map_err(fault)?;
+        let prior: Vec<Vec<f32>> =
+            parse_json(&get("terraspec.friction_prior")?, "terraspec.friction_prior").map_err(fault)?;
+        let covariance: Vec<Vec<f32>> =
+            parse_json(&get("terraspec.residual_covariance")?, "terraspec.residual_covariance").map_err(fault)?;
+        let novelty: serde_json::Map<String, serde_json::Value> =
+            parse_json(&get("terraspec.novelty")?, "terraspec.novelty").map_err(fault)?;
+        check_metadata_v2(&info, &prior, &covariance, &novelty).map_err(fault)?;
+    } else {
+        tracing::warn!(
+            model = %path.display(),
+            "model contract 1: no context input and no condition head (the map's condition layer stays empty); \
+             export a contract-2 model for brightness context and surface conditions"
+        );
+    }
     check_input(session, &info).map_err(fault)?;
     check_outputs(session, &info).map_err(fault)?;
     Ok(info)
+}
+
+/// Keys `terraspec.novelty` must hold (docs/model-contract.md says what each is).
+const NOVELTY_KEYS: [&str; 7] = ["kind", "input", "mean", "components", "variances", "residual_variance", "quantiles"];
+
+/// The v2 metadata's shapes: 1..=MAX_CONDITIONS conditions, a C × M friction prior of finite
+/// values, a B × B covariance, and a novelty object with every key.
+fn check_metadata_v2(
+    info: &ModelInfo,
+    prior: &[Vec<f32>],
+    covariance: &[Vec<f32>],
+    novelty: &serde_json::Map<String, serde_json::Value>,
+) -> Result<(), String> {
+    let (b, c, m) = (info.bands(), info.class_count(), info.condition_count());
+    if m == 0 || m > MAX_CONDITIONS {
+        return Err(format!("metadata `terraspec.conditions` has {m} conditions, expected 1..={MAX_CONDITIONS}"));
+    }
+    if info.context_width() == 0 {
+        return Err("metadata `terraspec.context_fields` is empty".into());
+    }
+    if prior.len() != c || prior.iter().any(|row| row.len() != m || row.iter().any(|v| !v.is_finite())) {
+        return Err(format!(
+            "metadata `terraspec.friction_prior` must be {c} rows of {m} finite numbers (classes × conditions)"
+        ));
+    }
+    if covariance.len() != b || covariance.iter().any(|row| row.len() != b || row.iter().any(|v| !v.is_finite())) {
+        return Err(format!("metadata `terraspec.residual_covariance` must be {b} rows of {b} finite numbers"));
+    }
+    if let Some(key) = NOVELTY_KEYS.iter().find(|k| !novelty.contains_key(**k)) {
+        return Err(format!("metadata `terraspec.novelty` has no `{key}` (it needs {NOVELTY_KEYS:?})"));
+    }
+    Ok(())
 }
 
 fn parse_json<T: serde::de::DeserializeOwned>(text: &str, key: &str) -> Result<T, String> {
@@ -137,11 +217,13 @@ fn tensor_of<'a>(dtype: &'a ValueType, what: &str) -> Result<(TensorElementType,
 
 fn check_input(session: &Session, info: &ModelInfo) -> Result<(), String> {
     let inputs = session.inputs();
-    if inputs.len() != 1 || inputs[0].name() != "rgb" {
-        let names: Vec<&str> = inputs.iter().map(|i| i.name()).collect();
-        return Err(format!("expected exactly one input named `rgb`, found {names:?}"));
+    let names: Vec<&str> = inputs.iter().map(|i| i.name()).collect();
+    let expected: &[&str] = if info.contract == 1 { &["rgb"] } else { &["rgb", "context"] };
+    if names.len() != expected.len() || expected.iter().any(|e| !names.contains(e)) {
+        return Err(format!("expected inputs {expected:?} (contract {}), found {names:?}", info.contract));
     }
-    let (ty, shape) = tensor_of(inputs[0].dtype(), "input `rgb`")?;
+    let rgb = inputs.iter().find(|i| i.name() == "rgb").expect("checked above");
+    let (ty, shape) = tensor_of(rgb.dtype(), "input `rgb`")?;
     if ty != TensorElementType::Uint8 {
         return Err(format!("input `rgb` must be uint8, found {ty:?}"));
     }
@@ -149,11 +231,26 @@ fn check_input(session: &Session, info: &ModelInfo) -> Result<(), String> {
     if shape.len() != 4 || shape[0] != -1 || shape[1] != h as i64 || shape[2] != w as i64 || shape[3] != 3 {
         return Err(format!("input `rgb` must have shape [N, {h}, {w}, 3] with N dynamic, found {shape:?}"));
     }
+    if let Some(context) = inputs.iter().find(|i| i.name() == "context") {
+        let (ty, shape) = tensor_of(context.dtype(), "input `context`")?;
+        let k = info.context_width();
+        if ty != TensorElementType::Float32 {
+            return Err(format!("input `context` must be float32, found {ty:?}"));
+        }
+        if shape.len() != 2 || shape[0] != -1 || shape[1] != k as i64 {
+            return Err(format!(
+                "input `context` must have shape [N, {k}] (`terraspec.context_fields` has {k} fields), found {shape:?}"
+            ));
+        }
+    }
     Ok(())
 }
 
 fn check_outputs(session: &Session, info: &ModelInfo) -> Result<(), String> {
-    let expected = [("spectrum", info.bands()), ("class_logits", info.class_count()), ("friction", 2)];
+    let mut expected = vec![("spectrum", info.bands()), ("class_logits", info.class_count()), ("friction", 2)];
+    if info.contract == 2 {
+        expected.push(("condition_logits", info.condition_count()));
+    }
     for (name, width) in expected {
         let outlet =
             session.outputs().iter().find(|o| o.name() == name).ok_or_else(|| format!("output `{name}` is missing"))?;

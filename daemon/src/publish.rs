@@ -11,7 +11,7 @@ use terraspec_ipc::map::{Cell, CellOrder, CellUpdate, MapHeader, MapMessageKind,
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode, OpenError};
-use terraspec_ipc::{MAX_BANDS, MAX_CLASSES};
+use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::fusion::FusionParams;
 use crate::model::ModelInfo;
@@ -272,6 +272,10 @@ pub fn header_for(model: &ModelInfo) -> MapHeader {
         ..MapHeader::default()
     };
     for (slot, name) in header.class_names.iter_mut().zip(&model.classes) {
+        *slot = terraspec_ipc::encode_name(name);
+    }
+    header.condition_count = model.condition_count().min(MAX_CONDITIONS) as u32;
+    for (slot, name) in header.condition_names.iter_mut().zip(&model.conditions) {
         *slot = terraspec_ipc::encode_name(name);
     }
     header

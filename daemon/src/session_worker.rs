@@ -15,7 +15,8 @@ use crate::session_slot::{RunShape, SessionSlot};
 /// One share of a batch: raw views of the engine's input and output buffers.
 struct Job {
     input: (*const u8, usize),
-    out: [(*mut f32, usize); 3],
+    context: (*const f32, usize),
+    out: [(*mut f32, usize); 4],
     shape: RunShape,
 }
 
@@ -60,8 +61,10 @@ impl SessionWorker {
                     // SAFETY: see `Job`'s Send impl: the views are live and unaliased
                     // until this job is reported done.
                     let input = unsafe { std::slice::from_raw_parts(job.input.0, job.input.1) };
+                    // SAFETY: as above.
+                    let context = unsafe { std::slice::from_raw_parts(job.context.0, job.context.1) };
                     let out = job.out.map(|(ptr, len)| unsafe { std::slice::from_raw_parts_mut(ptr, len) });
-                    slot.run(input, job.shape, out)
+                    slot.run(input, context, job.shape, out)
                 }))
                 .unwrap_or_else(|_| Err("inference thread panicked".into()));
                 *theirs.lock() = Mailbox::Done(result);
@@ -109,15 +112,20 @@ impl<'w> Pending<'w> {
         Pending { workers, posted: 0 }
     }
 
-    /// Hands the next worker the share `input` → `out`; it runs until [`Self::wait`] (or
-    /// drop). Panics when every worker already has a share.
+    /// Hands the next worker the share `input` (and its `context` rows) → `out`; it runs
+    /// until [`Self::wait`] (or drop). Panics when every worker already has a share.
     ///
     /// # Safety
-    /// `input` and `out` must stay borrowed (not read mutably or written elsewhere) until
-    /// this `Pending` has been waited for or dropped.
-    pub unsafe fn post(&mut self, input: &[u8], out: [&mut [f32]; 3], shape: RunShape) {
+    /// `input`, `context` and `out` must stay borrowed (not read mutably or written
+    /// elsewhere) until this `Pending` has been waited for or dropped.
+    pub unsafe fn post(&mut self, input: &[u8], context: &[f32], out: [&mut [f32]; 4], shape: RunShape) {
         let worker = &self.workers[self.posted];
-        let job = Job { input: (input.as_ptr(), input.len()), out: out.map(|o| (o.as_mut_ptr(), o.len())), shape };
+        let job = Job {
+            input: (input.as_ptr(), input.len()),
+            context: (context.as_ptr(), context.len()),
+            out: out.map(|o| (o.as_mut_ptr(), o.len())),
+            shape,
+        };
         *worker.shared.lock() = Mailbox::Posted(job);
         worker.shared.changed.notify_all();
         self.posted += 1;

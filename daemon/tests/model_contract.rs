@@ -18,14 +18,40 @@ fn load(name: &str) -> Result<InferenceEngine, String> {
 fn valid_model_loads_and_predicts_in_range() {
     let mut engine = load("valid.onnx").expect("valid fixture loads");
     let info = engine.info().clone();
-    assert_eq!(info.input_hw.len(), 2);
+    assert_eq!((info.contract, info.context_width(), info.conditions.len()), (2, 4, 3));
     assert_eq!(info.prototypes.len(), info.classes.len());
     engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 256) as u8);
+    engine.context_mut()[..12].copy_from_slice(&[1.0, 1.0, 0.678, 1.0].repeat(3));
     engine.run(3).expect("runs");
     let p = engine.predictions(3);
-    assert_eq!(p.spectrum.len(), 3 * info.bands());
+    assert_eq!((p.spectrum.len(), p.condition_logits.len()), (3 * info.bands(), 3 * 3));
     assert!(p.spectrum.iter().all(|v| (0.0..=1.0).contains(v)), "reflectance outside [0, 1]");
-    assert!(p.friction.iter().all(|v| v.is_finite()));
+    assert!(p.friction.iter().chain(p.condition_logits).all(|v| v.is_finite()));
+}
+
+#[test]
+fn the_context_input_reaches_the_model() {
+    let mut engine = load("valid.onnx").expect("valid fixture loads");
+    engine.input_mut().fill(100);
+    let mut outputs = Vec::new();
+    for context in [[0.0, 0.0, 0.0, 0.0], [2.0, 0.5, -0.5, 1.0]] {
+        engine.context_mut()[..4].copy_from_slice(&context);
+        engine.run(1).expect("runs");
+        let p = engine.predictions(1);
+        outputs.push([p.spectrum, p.class_logits, p.condition_logits, p.friction].concat());
+    }
+    assert_ne!(outputs[0], outputs[1], "the same patch under another exposure predicts the same");
+}
+
+#[test]
+fn a_contract_1_model_still_loads_without_context_or_conditions() {
+    let mut engine = load("valid-v1.onnx").expect("the v1 fixture loads");
+    let info = engine.info().clone();
+    assert_eq!((info.contract, info.context_width(), info.conditions.len()), (1, 0, 0));
+    assert!(engine.context_mut().is_empty());
+    engine.run(2).expect("runs");
+    let p = engine.predictions(2);
+    assert_eq!((p.spectrum.len(), p.condition_logits.len()), (2 * info.bands(), 0));
 }
 
 #[test]
@@ -33,12 +59,18 @@ fn each_broken_model_names_its_fault() {
     let cases = [
         ("missing-file.onnx", "no such file"),
         ("truncated.onnx", "cannot load"),
-        ("wrong-input-name.onnx", "input named `rgb`"),
+        ("wrong-input-name.onnx", "expected inputs [\"rgb\", \"context\"]"),
         ("wrong-input-dtype.onnx", "must be uint8"),
         ("missing-metadata.onnx", "terraspec.classes"),
         ("bad-metadata.onnx", "class_prototypes"),
         ("wrong-output-shape.onnx", "output `spectrum`"),
         ("missing-output.onnx", "output `friction` is missing"),
+        ("wrong-context-width.onnx", "input `context` must have shape [N, 5]"),
+        ("unknown-context-field.onnx", "sun_elevation"),
+        ("missing-condition-output.onnx", "output `condition_logits` is missing"),
+        ("missing-context-input.onnx", "expected inputs [\"rgb\", \"context\"]"),
+        ("bad-friction-prior.onnx", "terraspec.friction_prior"),
+        ("bad-novelty.onnx", "`quantiles`"),
     ];
     for (file, fault) in cases {
         let err = load(file).err().unwrap_or_else(|| panic!("{file} should be refused"));
@@ -54,13 +86,14 @@ fn split_sessions_predict_what_one_session_predicts() {
         let cfg = RawInference { max_batch: 5, sessions, provider: "cpu".into(), ..RawInference::default() };
         let mut engine = InferenceEngine::load(&cfg, &path, std::path::Path::new(""), &mut |_| {}).expect("loads");
         engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 7 % 256) as u8);
+        engine.context_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 5) as f32 * 0.5);
         engine.run(5).expect("runs");
         let p = engine.predictions(5);
-        (p.spectrum.to_vec(), p.class_logits.to_vec(), p.friction.to_vec())
+        [p.spectrum, p.class_logits, p.friction, p.condition_logits].map(<[f32]>::to_vec)
     };
     let (one, split) = (run(0), run(2));
-    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
-    assert!(close(&one.0, &split.0) && close(&one.1, &split.1) && close(&one.2, &split.2));
+    let close = |a: &[f32], b: &[f32]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
+    assert!(one.iter().zip(&split).all(|(a, b)| close(a, b)), "split sessions predict otherwise");
 }
 
 #[test]

@@ -33,6 +33,9 @@ fn model(bands: usize, classes: usize) -> ModelInfo {
         prototypes: vec![vec![0.3; bands]; classes],
         preset: "cell".into(),
         metrics: "{}".into(),
+        contract: 1,
+        context: None,
+        conditions: Vec::new(),
     }
 }
 

@@ -37,6 +37,9 @@ fn model() -> ModelInfo {
         prototypes: vec![vec![0.3; BANDS]; CLASSES],
         preset: "cell".into(),
         metrics: "{}".into(),
+        contract: 1,
+        context: None,
+        conditions: Vec::new(),
     }
 }
 

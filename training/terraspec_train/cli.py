@@ -44,25 +44,52 @@ def _fit(a: argparse.Namespace) -> None:
                   batch_size=a.batch_size, lr=a.lr, seed=a.seed, max_minutes=a.max_minutes,
                   threads=a.threads, device=a.device, trunk_weights=str(a.trunk_weights or ""),
                   freeze_trunk=a.freeze_trunk, limit_train=a.limit_train,
-                  init_from=str(a.init_from or ""), exclude_family=a.exclude_family))
+                  init_from=str(a.init_from or ""), exclude_family=a.exclude_family,
+                  precision=a.precision, freeze_stem=a.freeze_stem))
 
 
 def _evaluate(a: argparse.Namespace) -> None:
     from terraspec_train.evaluate import evaluate
 
-    evaluate(a.model, a.data, a.out, a.threads, a.lofo, a.lofo_minutes, a.lofo_epochs)
+    evaluate(a.model, a.data, a.out, a.threads, a.lofo, a.lofo_minutes, a.lofo_epochs, a.lofo_recipe,
+             str(a.lofo_init_from or ""), a.lofo_precision)
 
 
 def _export(a: argparse.Namespace) -> None:
     from terraspec_train.export import export_checkpoint
 
-    export_checkpoint(a.checkpoint, a.data, a.metrics, a.output)
+    export_checkpoint(a.checkpoint, a.data, a.metrics, a.output, a.class_head, a.threads)
 
 
 def _bench(a: argparse.Namespace) -> None:
     from terraspec_train.bench import bench
 
     bench(a.sizes, a.batches, a.threads, a.seconds, a.json)
+
+
+def _bench_train(a: argparse.Namespace) -> None:
+    from terraspec_train.bench import bench_train
+
+    bench_train(a.variants.split(","), a.batch_size, a.steps, a.threads, a.json, a.rounds)
+
+
+def _import_onnx(a: argparse.Namespace) -> None:
+    import torch
+
+    from terraspec_train.data.generate import load_split
+    from terraspec_train.data.manifest import read_manifest
+    from terraspec_train.model import build_model
+    from terraspec_train.onnx_import import import_onnx
+
+    torch.set_num_threads(a.threads)
+    man = read_manifest(a.data)
+    model = build_model("cell", len(man["wavelengths_nm"]), len(man["classes"]), man["classes"],
+                        man.get("conditions"))
+    rgb = load_split(a.data, "train")["rgb"][: a.patches]
+    n, fresh = import_onnx(model, a.model, rgb)
+    a.output.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"model": model.state_dict(), "model_config": model.config(), "source": str(a.model)}, a.output)
+    print(f"import-onnx: {n} tensors from {a.model} -> {a.output}; {len(fresh)} left as initialised")
 
 
 def _load_vast(a: argparse.Namespace) -> None:
@@ -113,6 +140,11 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--init-from", type=Path,
                    help="start a fresh run from this checkpoint's tensors of matching name and shape")
     t.add_argument("--exclude-family", default="", help="render family left out of train and val")
+    t.add_argument("--freeze-stem", action="store_true",
+                   help="freeze stem + dense block 1 + transition 1; train on their cached output of "
+                        "4 rotations/flips per patch (about 2.5x fewer FLOPs per step)")
+    t.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
+                   help="bf16: autocast the forward pass (bench-train measures the gain)")
     t.set_defaults(func=_fit)
     e = sub.add_parser("evaluate", help="metrics, plots and a baseline for a .onnx or .pt model")
     e.add_argument("--model", type=Path, required=True, help=".onnx model or .pt checkpoint")
@@ -124,12 +156,20 @@ def _parser() -> argparse.ArgumentParser:
                    "(resumable; a fold with done.json is reused) and scored")
     e.add_argument("--lofo-minutes", type=float, default=4.0, help="wall-clock budget per fold")
     e.add_argument("--lofo-epochs", type=int, default=3, help="epoch cap per fold")
+    e.add_argument("--lofo-recipe", default="fit", choices=["fit", "freeze-stem", "frozen"],
+                   help="fit: the cell recipe per fold; freeze-stem: fit --freeze-stem from --lofo-init-from; "
+                        "frozen: heads on the frozen trunk of --lofo-init-from")
+    e.add_argument("--lofo-init-from", type=Path, help="checkpoint the folds start from (frozen: whose trunk)")
+    e.add_argument("--lofo-precision", default="fp32", choices=["fp32", "bf16"])
     e.set_defaults(func=_evaluate)
-    x = sub.add_parser("export", help="export a checkpoint to ONNX per model contract v1")
+    x = sub.add_parser("export", help="export a checkpoint to ONNX per model contract v2")
     x.add_argument("--checkpoint", type=Path, required=True)
     x.add_argument("--data", type=Path, default=Path("training/runs/data"))
     x.add_argument("--metrics", type=Path, help="evaluate's metrics.json for terraspec.metrics")
     x.add_argument("--output", type=Path, default=Path("models/terraspec-rsnet-cell.onnx"))
+    x.add_argument("--class-head", default="", choices=["", "trunk", "spectrum"],
+                   help="material classifier feeding class_logits (default: the checkpoint's)")
+    x.add_argument("--threads", type=int, default=2)
     x.set_defaults(func=_export)
     b = sub.add_parser("bench", help="PyTorch eager and ONNX Runtime img/s of the architecture")
     b.add_argument("--sizes", type=_ints, default=[48, 64], help="input sizes (px), comma-separated")
@@ -138,6 +178,22 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--seconds", type=float, default=2.0, help="measuring time per configuration")
     b.add_argument("--json", type=Path)
     b.set_defaults(func=_bench)
+    bt = sub.add_parser("bench-train", help="training samples/s: fp32 vs bf16 autocast (and torch.compile)")
+    bt.add_argument("--variants", default="fp32,bf16,fp32-compile,bf16-compile")
+    bt.add_argument("--batch-size", type=int, default=64)
+    bt.add_argument("--steps", type=int, default=8, help="measured training steps per variant and round")
+    bt.add_argument("--rounds", type=int, default=3, help="alternating measurement rounds (median reported)")
+    bt.add_argument("--threads", type=int, default=2)
+    bt.add_argument("--json", type=Path)
+    bt.set_defaults(func=_bench_train)
+    io = sub.add_parser("import-onnx", help="turn an exported ONNX model into a checkpoint for fit --init-from")
+    io.add_argument("--model", type=Path, required=True)
+    io.add_argument("--data", type=Path, default=Path("training/runs/data2"),
+                    help="dataset whose training patches rebuild the folded BatchNorm statistics")
+    io.add_argument("--patches", type=int, default=2048)
+    io.add_argument("--output", type=Path, required=True)
+    io.add_argument("--threads", type=int, default=2)
+    io.set_defaults(func=_import_onnx)
     v = sub.add_parser("load-vast", help="convert a VAST dataset tree (paper's data)")
     v.add_argument("root", type=Path)
     v.add_argument("--labels", type=Path, required=True, help="CSV of index,class rows")
@@ -160,7 +216,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--threads", type=int, default=1)
     c.set_defaults(func=_ceiling)
-    f = sub.add_parser("make-contract-fixtures", help="write contract-v1 ONNX fixtures (valid + broken)")
+    f = sub.add_parser("make-contract-fixtures", help="write contract ONNX fixtures (valid v2, valid v1 + broken)")
     f.add_argument("dir", type=Path)
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=_fixtures)

@@ -1,22 +1,34 @@
-"""Model contract v1 between terraspec-train and the terraspec daemon.
+"""Model contract v2 (and v1) between terraspec-train and the terraspec daemon.
 
-See docs/model-contract.md. One uint8 NHWC input `rgb`; three float outputs
-`spectrum` [N, B], `class_logits` [N, C], `friction` [N, 2]; string metadata_props.
+See docs/model-contract.md. v2: inputs uint8 NHWC `rgb` and float32 `context` [N, K];
+outputs `spectrum` [N, B], `class_logits` [N, C], `condition_logits` [N, M], `friction`
+[N, 2]; string metadata_props. v1 (still accepted): input `rgb` only; outputs
+`spectrum`, `class_logits`, `friction`.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import onnx
 
-CONTRACT_VERSION = "1"
+from terraspec_train.context import KNOWN_FIELDS
+
+CONTRACT_VERSION = "2"
+SUPPORTED_VERSIONS = ("1", "2")
 INPUT_NAME = "rgb"
-OUTPUT_NAMES = ("spectrum", "class_logits", "friction")
+CONTEXT_NAME = "context"
+OUTPUT_NAMES = ("spectrum", "class_logits", "condition_logits", "friction")
+OUTPUT_NAMES_V1 = ("spectrum", "class_logits", "friction")
 MIN_OPSET = 17
 MAX_CLASSES = 16
+MAX_CONDITIONS = 8
+MAX_CONTEXT = 16
+#: Relative asymmetry a residual covariance may have.
+SYMMETRY_TOL = 1e-6
 
 KEY_CONTRACT = "terraspec.contract"
 KEY_WAVELENGTHS = "terraspec.wavelengths_nm"
@@ -26,15 +38,30 @@ KEY_INPUT_HW = "terraspec.input_hw"
 KEY_PRESET = "terraspec.preset"
 KEY_METRICS = "terraspec.metrics"
 KEY_DATASET = "terraspec.dataset"
-METADATA_KEYS = (
+KEY_CONTEXT_FIELDS = "terraspec.context_fields"
+KEY_CONTEXT_REF = "terraspec.context_reference_exposure"
+KEY_CONDITIONS = "terraspec.conditions"
+KEY_FRICTION_PRIOR = "terraspec.friction_prior"
+KEY_RESIDUAL_COV = "terraspec.residual_covariance"
+KEY_NOVELTY = "terraspec.novelty"
+METADATA_KEYS_V1 = (
     KEY_CONTRACT, KEY_WAVELENGTHS, KEY_CLASSES, KEY_PROTOTYPES,
     KEY_INPUT_HW, KEY_PRESET, KEY_METRICS, KEY_DATASET,
 )
+METADATA_KEYS_V2 = (
+    *METADATA_KEYS_V1, KEY_CONTEXT_FIELDS, KEY_CONTEXT_REF, KEY_CONDITIONS, KEY_FRICTION_PRIOR,
+    KEY_RESIDUAL_COV, KEY_NOVELTY,
+)
+METADATA_KEYS = METADATA_KEYS_V2
+#: Keys `terraspec.novelty` must hold (docs/model-contract.md says how to compute the score).
+NOVELTY_KEYS = ("kind", "input", "mean", "components", "variances", "residual_variance", "quantiles")
+_STRING_KEYS = (KEY_CONTRACT, KEY_PRESET)
 
 
 @dataclass(frozen=True)
 class ModelInfo:
-    """What a contract-v1 model declares about itself (parsed metadata_props)."""
+    """What a model declares about itself (parsed metadata_props); v1 models leave the
+    v2 fields empty."""
 
     wavelengths_nm: list[float]
     classes: list[str]
@@ -43,16 +70,24 @@ class ModelInfo:
     preset: str
     metrics: dict
     dataset: dict
+    version: str = CONTRACT_VERSION
+    context_fields: list[str] = field(default_factory=list)
+    context_reference_exposure: float = 0.0
+    conditions: list[str] = field(default_factory=list)
+    friction_prior: list[list[float]] = field(default_factory=list)
+    residual_covariance: list[list[float]] = field(default_factory=list)
+    novelty: dict = field(default_factory=dict)
 
 
 class ContractError(ValueError):
-    """A model violates contract v1; the message names the broken rule."""
+    """A model violates the contract; the message names the broken rule."""
 
 
 def metadata_props(info: ModelInfo) -> dict[str, str]:
-    """Serialize `info` to the contract's metadata_props (all values are strings)."""
-    return {
-        KEY_CONTRACT: CONTRACT_VERSION,
+    """Serialize `info` to the contract's metadata_props (all values are strings); v1
+    keys only when `info.version` is "1"."""
+    props = {
+        KEY_CONTRACT: info.version,
         KEY_WAVELENGTHS: json.dumps([float(w) for w in info.wavelengths_nm]),
         KEY_CLASSES: json.dumps(list(info.classes)),
         KEY_PROTOTYPES: json.dumps([[round(float(v), 6) for v in row] for row in info.class_prototypes]),
@@ -61,6 +96,17 @@ def metadata_props(info: ModelInfo) -> dict[str, str]:
         KEY_METRICS: json.dumps(info.metrics, sort_keys=True),
         KEY_DATASET: json.dumps(info.dataset, sort_keys=True),
     }
+    if info.version == "1":
+        return props
+    props.update({
+        KEY_CONTEXT_FIELDS: json.dumps(list(info.context_fields)),
+        KEY_CONTEXT_REF: json.dumps(float(info.context_reference_exposure)),
+        KEY_CONDITIONS: json.dumps(list(info.conditions)),
+        KEY_FRICTION_PRIOR: json.dumps([[round(float(v), 6) for v in row] for row in info.friction_prior]),
+        KEY_RESIDUAL_COV: json.dumps([[float(f"{v:.6g}") for v in row] for row in info.residual_covariance]),
+        KEY_NOVELTY: json.dumps(info.novelty, sort_keys=True),
+    })
+    return props
 
 
 def set_metadata(model: onnx.ModelProto, props: dict[str, str]) -> None:
@@ -76,52 +122,132 @@ def _dims(vi: onnx.ValueInfoProto) -> list[int | str]:
             for d in vi.type.tensor_type.shape.dim]
 
 
+def _is_matrix(v: object, rows: int, cols: int) -> bool:
+    return (isinstance(v, list) and len(v) == rows
+            and all(isinstance(r, list) and len(r) == cols and all(_finite(x) for x in r) for r in v))
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _names(v: object, what: str, lo: int, hi: int) -> list[str]:
+    if not isinstance(v, list) or not all(isinstance(s, str) and s for s in v):
+        raise ContractError(f"{what} must be a JSON list of names")
+    if not lo <= len(v) <= hi:
+        raise ContractError(f"{len(v)} {what}, expected {lo}..{hi}")
+    if len(set(v)) != len(v):
+        raise ContractError(f"{what} has duplicate names: {v}")
+    return list(v)
+
+
 def _parse_metadata(model: onnx.ModelProto) -> ModelInfo:
     props = {p.key: p.value for p in model.metadata_props}
-    missing = [k for k in METADATA_KEYS if k not in props]
+    if KEY_CONTRACT not in props:
+        raise ContractError(f"missing metadata_props: ['{KEY_CONTRACT}']")
+    version = props[KEY_CONTRACT]
+    if version not in SUPPORTED_VERSIONS:
+        raise ContractError(f"{KEY_CONTRACT} is {version!r}, expected one of {list(SUPPORTED_VERSIONS)}")
+    keys = METADATA_KEYS_V1 if version == "1" else METADATA_KEYS_V2
+    missing = [k for k in keys if k not in props]
     if missing:
         raise ContractError(f"missing metadata_props: {missing}")
-    if props[KEY_CONTRACT] != CONTRACT_VERSION:
-        raise ContractError(f"{KEY_CONTRACT} is {props[KEY_CONTRACT]!r}, expected {CONTRACT_VERSION!r}")
     try:
-        parsed = {k: json.loads(props[k]) for k in METADATA_KEYS if k not in (KEY_CONTRACT, KEY_PRESET)}
+        parsed = {k: json.loads(props[k]) for k in keys if k not in _STRING_KEYS}
     except json.JSONDecodeError as e:
         raise ContractError(f"metadata is not valid JSON: {e}") from e
     hw = parsed[KEY_INPUT_HW]
-    return ModelInfo(parsed[KEY_WAVELENGTHS], parsed[KEY_CLASSES], parsed[KEY_PROTOTYPES],
-                     (int(hw[0]), int(hw[1])), props[KEY_PRESET], parsed[KEY_METRICS], parsed[KEY_DATASET])
+    base = {"wavelengths_nm": parsed[KEY_WAVELENGTHS], "classes": parsed[KEY_CLASSES],
+            "class_prototypes": parsed[KEY_PROTOTYPES], "input_hw": (int(hw[0]), int(hw[1])),
+            "preset": props[KEY_PRESET], "metrics": parsed[KEY_METRICS], "dataset": parsed[KEY_DATASET]}
+    if version == "1":
+        return ModelInfo(**base, version="1")
+    fields = _names(parsed[KEY_CONTEXT_FIELDS], KEY_CONTEXT_FIELDS, 1, MAX_CONTEXT)
+    unknown = [f for f in fields if f not in KNOWN_FIELDS]
+    if unknown:
+        raise ContractError(f"{KEY_CONTEXT_FIELDS} has unknown fields {unknown}; known: {list(KNOWN_FIELDS)}")
+    ref = parsed[KEY_CONTEXT_REF]
+    if not _finite(ref) or ref <= 0:
+        raise ContractError(f"{KEY_CONTEXT_REF} must be a positive number, not {props[KEY_CONTEXT_REF]!r}")
+    conds = _names(parsed[KEY_CONDITIONS], KEY_CONDITIONS, 1, MAX_CONDITIONS)
+    nov = parsed[KEY_NOVELTY]
+    if not isinstance(nov, dict):
+        raise ContractError(f"{KEY_NOVELTY} must be a JSON object")
+    return ModelInfo(**base, version="2", context_fields=fields, context_reference_exposure=float(ref),
+                     conditions=conds, friction_prior=parsed[KEY_FRICTION_PRIOR],
+                     residual_covariance=parsed[KEY_RESIDUAL_COV], novelty=nov)
+
+
+def _check_v2_metadata(info: ModelInfo) -> None:
+    b, c, m = len(info.wavelengths_nm), len(info.classes), len(info.conditions)
+    if not _is_matrix(info.friction_prior, c, m):
+        raise ContractError(f"{KEY_FRICTION_PRIOR} must be {c}x{m} numbers (classes x conditions)")
+    cov = info.residual_covariance
+    if not _is_matrix(cov, b, b):
+        raise ContractError(f"{KEY_RESIDUAL_COV} must be {b}x{b} numbers")
+    scale = max(abs(cov[i][i]) for i in range(b)) or 1.0
+    if any(cov[i][i] < 0 for i in range(b)) or any(
+            abs(cov[i][j] - cov[j][i]) > SYMMETRY_TOL * scale for i in range(b) for j in range(i)):
+        raise ContractError(f"{KEY_RESIDUAL_COV} must be symmetric with a non-negative diagonal")
+    nov = info.novelty
+    missing = [k for k in NOVELTY_KEYS if k not in nov]
+    if missing:
+        raise ContractError(f"{KEY_NOVELTY} lacks {missing}")
+    comp, var, q = nov["components"], nov["variances"], nov["quantiles"]
+    k = len(var) if isinstance(var, list) else -1
+    ok = (nov["kind"] == "pca_mahalanobis" and nov["input"] == "spectrum"
+          and isinstance(nov["mean"], list) and len(nov["mean"]) == b and all(_finite(v) for v in nov["mean"])
+          and k >= 1 and all(_finite(v) and v > 0 for v in var) and _is_matrix(comp, k, b)
+          and _finite(nov["residual_variance"]) and nov["residual_variance"] > 0
+          and isinstance(q, dict) and isinstance(q.get("p"), list) and isinstance(q.get("d"), list)
+          and len(q["p"]) == len(q["d"]) >= 2 and all(_finite(v) for v in q["p"] + q["d"])
+          and all(x <= y for x, y in zip(q["p"], q["p"][1:])) and all(x <= y for x, y in zip(q["d"], q["d"][1:])))
+    if not ok:
+        raise ContractError(f"{KEY_NOVELTY} is malformed: kind pca_mahalanobis on the spectrum, mean [B], "
+                            "components [k][B], variances [k] > 0, residual_variance > 0, quantiles "
+                            "{p, d} ascending and of equal length")
 
 
 def _check_io(model: onnx.ModelProto, info: ModelInfo) -> None:
     g = model.graph
     inits = {i.name for i in g.initializer}
-    inputs = [i for i in g.input if i.name not in inits]
-    if [i.name for i in inputs] != [INPUT_NAME]:
-        raise ContractError(f"inputs are {[i.name for i in inputs]}, expected ['{INPUT_NAME}']")
-    inp = inputs[0]
+    inputs = {i.name: i for i in g.input if i.name not in inits}
+    want_in = [INPUT_NAME] if info.version == "1" else [INPUT_NAME, CONTEXT_NAME]
+    if sorted(inputs) != sorted(want_in):
+        raise ContractError(f"inputs are {sorted(inputs)}, expected {want_in}")
+    inp = inputs[INPUT_NAME]
     if inp.type.tensor_type.elem_type != onnx.TensorProto.UINT8:
         raise ContractError(f"input {INPUT_NAME} must be uint8")
     d = _dims(inp)
     if len(d) != 4 or not isinstance(d[0], str) or d[1:] != [*info.input_hw, 3]:
         raise ContractError(f"input dims {d}, expected [N, {info.input_hw[0]}, {info.input_hw[1]}, 3]")
+    if info.version == "2":
+        ctx = inputs[CONTEXT_NAME]
+        if ctx.type.tensor_type.elem_type != onnx.TensorProto.FLOAT:
+            raise ContractError(f"input {CONTEXT_NAME} must be float32")
+        cd = _dims(ctx)
+        k = len(info.context_fields)
+        if len(cd) != 2 or not isinstance(cd[0], str) or cd[1] != k:
+            raise ContractError(f"input {CONTEXT_NAME} dims {cd}, expected [N, {k}] "
+                                f"({KEY_CONTEXT_FIELDS} has {k} fields)")
+    names = OUTPUT_NAMES_V1 if info.version == "1" else OUTPUT_NAMES
     outs = {o.name: o for o in g.output}
-    if sorted(outs) != sorted(OUTPUT_NAMES):
-        raise ContractError(f"outputs are {sorted(outs)}, expected {sorted(OUTPUT_NAMES)}")
-    b, c = len(info.wavelengths_nm), len(info.classes)
-    for name, width in zip(OUTPUT_NAMES, (b, c, 2)):
+    if sorted(outs) != sorted(names):
+        raise ContractError(f"outputs are {sorted(outs)}, expected {sorted(names)}")
+    widths = {"spectrum": len(info.wavelengths_nm), "class_logits": len(info.classes),
+              "condition_logits": len(info.conditions), "friction": 2}
+    for name in names:
         o = outs[name]
         if o.type.tensor_type.elem_type != onnx.TensorProto.FLOAT:
             raise ContractError(f"output {name} must be float32")
         od = _dims(o)
-        if len(od) != 2 or od[1] != width:
-            raise ContractError(f"output {name} dims {od}, expected [N, {width}]")
+        if len(od) != 2 or od[1] != widths[name]:
+            raise ContractError(f"output {name} dims {od}, expected [N, {widths[name]}]")
 
 
 def validate(model: onnx.ModelProto) -> ModelInfo:
-    """Check a loaded model against contract v1 and return its parsed metadata.
-
-    Raises ContractError naming the first rule that fails.
-    """
+    """Check a loaded model against contract v2 (or v1, by its `terraspec.contract`) and
+    return its parsed metadata. Raises ContractError naming the first rule that fails."""
     opset = max((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), default=0)
     if opset < MIN_OPSET:
         raise ContractError(f"opset {opset} < {MIN_OPSET}")
@@ -131,6 +257,8 @@ def validate(model: onnx.ModelProto) -> ModelInfo:
         raise ContractError(f"{c} classes, expected 1..{MAX_CLASSES}")
     if len(info.class_prototypes) != c or any(len(r) != b for r in info.class_prototypes):
         raise ContractError(f"class_prototypes must be {c}x{b}")
+    if info.version == "2":
+        _check_v2_metadata(info)
     _check_io(model, info)
     return info
 

@@ -1,4 +1,4 @@
-"""ONNX export per model contract v1, with an ONNX Runtime vs PyTorch check."""
+"""ONNX export per model contract v2 (v1 for fixtures), with an ONNX Runtime vs PyTorch check."""
 
 from __future__ import annotations
 
@@ -23,57 +23,95 @@ N_DIM = "N"
 
 
 class ContractWrapper(nn.Module):
-    """uint8 [N, H, W, 3] RGB in, contract outputs out; scaling happens in the graph."""
+    """uint8 [N, H, W, 3] RGB and float32 [N, K] context in, contract-v2 outputs out;
+    the pixel scaling happens in the graph."""
+
+    def __init__(self, model: RSNet) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, rgb: torch.Tensor, context: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(spectrum, class_logits, condition_logits, friction) of uint8 NHWC RGB."""
+        x = rgb.permute(0, 3, 1, 2).to(torch.float32) * (1.0 / 255.0)
+        out = self.model(x, context)
+        assert isinstance(out, tuple)
+        return out
+
+
+class ContractV1Wrapper(nn.Module):
+    """Contract v1's interface on the same network: `rgb` only (context all 0, i.e. no
+    metadata), outputs (spectrum, class_logits, friction). For fixtures and tests."""
 
     def __init__(self, model: RSNet) -> None:
         super().__init__()
         self.model = model
 
     def forward(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Run RS-Net on uint8 NHWC RGB."""
+        """(spectrum, class_logits, friction) of uint8 NHWC RGB."""
         x = rgb.permute(0, 3, 1, 2).to(torch.float32) * (1.0 / 255.0)
-        return self.model(x)
+        ctx = torch.zeros(x.shape[0], self.model.n_context, dtype=torch.float32) * x[:, :1, 0, 0]
+        s, c, _, f = self.model(x, ctx)
+        return s, c, f
 
 
-def to_onnx(model: RSNet) -> onnx.ModelProto:
+def to_onnx(model: RSNet, version: str = contract.CONTRACT_VERSION) -> onnx.ModelProto:
     """Trace `model` (eval mode) to an ONNX model with a dynamic batch dimension."""
     model = model.eval()
     h, w = model.preset.input_hw
     dummy = torch.zeros(2, h, w, 3, dtype=torch.uint8)
     buf = io.BytesIO()
+    if version == "1":
+        wrapper: nn.Module = ContractV1Wrapper(model)
+        args: tuple = (dummy,)
+        ins, outs = [contract.INPUT_NAME], list(contract.OUTPUT_NAMES_V1)
+    else:
+        wrapper = ContractWrapper(model)
+        args = (dummy, torch.zeros(2, model.n_context))
+        ins, outs = [contract.INPUT_NAME, contract.CONTEXT_NAME], list(contract.OUTPUT_NAMES)
+    wrapper.eval()  # export restores the wrapper's mode afterwards: keep the model in eval mode
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-        torch.onnx.export(
-            ContractWrapper(model), (dummy,), buf, dynamo=False, opset_version=OPSET,
-            input_names=[contract.INPUT_NAME], output_names=list(contract.OUTPUT_NAMES),
-            dynamic_axes={n: {0: N_DIM} for n in (contract.INPUT_NAME, *contract.OUTPUT_NAMES)},
-        )
+        torch.onnx.export(wrapper, args, buf, dynamo=False, opset_version=OPSET, input_names=ins,
+                          output_names=outs, dynamic_axes={n: {0: N_DIM} for n in (*ins, *outs)})
     return onnx.load_from_string(buf.getvalue())
 
 
-def max_abs_diff(model: RSNet, onnx_bytes: bytes, rgb: np.ndarray) -> float:
-    """Largest |ORT - PyTorch| over all outputs for uint8 NHWC `rgb`."""
+def max_abs_diff(model: RSNet, onnx_bytes: bytes, rgb: np.ndarray, ctx: np.ndarray | None = None) -> float:
+    """Largest |ORT - PyTorch| over all outputs for uint8 NHWC `rgb` (and `ctx`; None = v1)."""
     sess = ort.InferenceSession(onnx_bytes, providers=["CPUExecutionProvider"])
-    got = sess.run(list(contract.OUTPUT_NAMES), {contract.INPUT_NAME: rgb})
     with torch.no_grad():
-        want = ContractWrapper(model.eval())(torch.from_numpy(rgb))
+        if ctx is None:
+            got = sess.run(list(contract.OUTPUT_NAMES_V1), {contract.INPUT_NAME: rgb})
+            want = ContractV1Wrapper(model.eval())(torch.from_numpy(rgb))
+        else:
+            got = sess.run(list(contract.OUTPUT_NAMES), {contract.INPUT_NAME: rgb, contract.CONTEXT_NAME: ctx})
+            want = ContractWrapper(model.eval())(torch.from_numpy(rgb), torch.from_numpy(ctx))
     return max(float(np.abs(g - w.numpy()).max()) for g, w in zip(got, want))
 
 
-def export_model(model: RSNet, info: contract.ModelInfo, path: Path, seed: int = 0) -> float:
-    """Export `model` with contract metadata to `path`, validate it, and check ORT.
+def check_inputs(model: RSNet, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The export check's batch: random uint8 RGB and a context whose first half has
+    metadata (random fields, flag 1) and whose second half has none (all 0)."""
+    rng = np.random.default_rng(seed)
+    h, w = model.preset.input_hw
+    rgb = rng.integers(0, 256, (4, h, w, 3), dtype=np.uint8)
+    ctx = rng.normal(0.0, 1.0, (4, model.n_context)).astype(np.float32)
+    ctx[:, -1] = 1.0
+    ctx[2:] = 0.0
+    return rgb, ctx
 
-    Returns the measured max |ORT - PyTorch| on random uint8 input; raises if it
-    exceeds ATOL or the file breaks the contract.
-    """
-    proto = to_onnx(model)
+
+def export_model(model: RSNet, info: contract.ModelInfo, path: Path, seed: int = 0) -> float:
+    """Export `model` with contract metadata to `path`, validate it, and check ORT against
+    PyTorch on both inputs. Returns the max |ORT - PyTorch|; raises if it exceeds ATOL
+    or the file breaks the contract. `info.version` "1" writes a v1 graph."""
+    proto = to_onnx(model, info.version)
     contract.set_metadata(proto, contract.metadata_props(info))
     onnx.checker.check_model(proto)
     contract.validate(proto)
     data = proto.SerializeToString()
-    h, w = model.preset.input_hw
-    rgb = np.random.default_rng(seed).integers(0, 256, (4, h, w, 3), dtype=np.uint8)
-    diff = max_abs_diff(model, data, rgb)
+    rgb, ctx = check_inputs(model, seed)
+    diff = max_abs_diff(model, data, rgb, None if info.version == "1" else ctx)
     if diff > ATOL:
         raise RuntimeError(f"ONNX Runtime differs from PyTorch by {diff:.3g} > {ATOL}")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -81,24 +119,65 @@ def export_model(model: RSNet, info: contract.ModelInfo, path: Path, seed: int =
     return diff
 
 
-def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | None, out: Path) -> float:
-    """Export a `fit` checkpoint with metadata from the dataset manifest and evaluate's JSON.
+def validation_statistics(model: RSNet, data_root: Path, threads: int = 2) -> dict:
+    """Calibrate the friction variance on the validation split (every fifth patch without
+    metadata, as fit validates) and derive the residual covariance and novelty statistics.
+
+    Sets `model.logvar_offset` in place; returns {"logvar_offset", "coverage_before",
+    "coverage_after", "residual_covariance", "novelty"}.
+    """
+    from terraspec_train import calibrate
+    from terraspec_train.context import context_arrays, fixed_drop_mask
+    from terraspec_train.data.generate import load_split
+    from terraspec_train.predict import torch_outputs
+
+    torch.set_num_threads(threads)
+    val = load_split(data_root, "val")
+    ctx = context_arrays(val, model.context_reference, fixed_drop_mask(len(val["label"])))
+    o = torch_outputs(model, val["rgb"], ctx)
+    fr, true = o["friction"], val["friction"]
+    ok = np.isfinite(true)
+    before = float(np.mean(np.abs(true[ok] - fr[ok, 0]) <= 2 * np.exp(0.5 * fr[ok, 1])))
+    off = calibrate.logvar_offset(fr[:, 0], fr[:, 1], true)
+    with torch.no_grad():
+        model.logvar_offset += off
+    lv = np.clip(fr[:, 1] + off, -10.0, 2.0)
+    after = float(np.mean(np.abs(true[ok] - fr[ok, 0]) <= 2 * np.exp(0.5 * lv[ok])))
+    return {"logvar_offset": float(model.logvar_offset), "coverage_before": before, "coverage_after": after,
+            "residual_covariance": calibrate.residual_covariance(o["spectrum"], val["spectrum"]).tolist(),
+            "novelty": calibrate.round_json(calibrate.novelty_stats(o["spectrum"]))}  # JSON object
+
+
+def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | None, out: Path,
+                      class_head: str = "", threads: int = 2) -> float:
+    """Export a `fit` checkpoint with metadata from the dataset manifest, the validation
+    split's statistics and evaluate's JSON.
 
     `metrics_json` is evaluate's metrics.json (its headline figures become
-    `terraspec.metrics`); None writes `{}`. Returns the ORT-vs-PyTorch max difference.
+    `terraspec.metrics`); None writes `{}`. `class_head` overrides the checkpoint's
+    ("trunk" or "spectrum"). Returns the ORT-vs-PyTorch max difference.
     """
+    from terraspec_train.context import CONTEXT_FIELDS
     from terraspec_train.data.manifest import dataset_info, read_manifest
     from terraspec_train.train import load_checkpoint
 
     model, _ = load_checkpoint(checkpoint)
+    if class_head:
+        model.class_head = class_head
     man = read_manifest(data_root)
+    stats = validation_statistics(model, data_root, threads)
+    print(f"export: friction log-variance offset {stats['logvar_offset']:+.3f} (validation ±2σ coverage "
+          f"{stats['coverage_before']:.3f} -> {stats['coverage_after']:.3f})")
     figures = json.loads(metrics_json.read_text())["headline"] if metrics_json else {}
     info = contract.ModelInfo(
         wavelengths_nm=man["wavelengths_nm"], classes=man["classes"],
         class_prototypes=man["class_prototypes"], input_hw=model.preset.input_hw,
-        preset=model.preset.name, metrics=figures, dataset=dataset_info(man))
+        preset=model.preset.name, metrics=figures, dataset=dataset_info(man),
+        context_fields=list(CONTEXT_FIELDS), context_reference_exposure=model.context_reference,
+        conditions=list(man["conditions"]), friction_prior=model.friction_prior.tolist(),
+        residual_covariance=stats["residual_covariance"], novelty=stats["novelty"])
     diff = export_model(model, info, out)
     size_mb = out.stat().st_size / 1e6
-    print(f"export: {checkpoint} -> {out} ({size_mb:.1f} MB, opset {OPSET}), "
-          f"max |ORT - PyTorch| = {diff:.2e} (tolerance {ATOL:g})")
+    print(f"export: {checkpoint} -> {out} ({size_mb:.1f} MB, opset {OPSET}, contract v{info.version}, "
+          f"class head {model.class_head}), max |ORT - PyTorch| = {diff:.2e} (tolerance {ATOL:g})")
     return diff

@@ -1,36 +1,58 @@
-"""Contract-v1 test fixtures for the daemon: one valid model and single-fault variants."""
+"""Contract test fixtures for the daemon: a valid v2 and a valid v1 model and
+single-fault variants (docs/model-contract.md lists them)."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
+import numpy as np
 import onnx
 import torch
 
-from terraspec_train import contract
+from terraspec_train import calibrate, contract
+from terraspec_train.context import CONTEXT_FIELDS
+from terraspec_train.data.conditions import CONDITIONS
 from terraspec_train.data.manifest import GENERATOR_VERSION
 from terraspec_train.data.spectra import TRAINED_CLASSES, WAVELENGTHS_NM, load_library
 from terraspec_train.export import export_model, to_onnx
-from terraspec_train.model import build_model
+from terraspec_train.model import build_model, friction_prior_table
 
-#: Files written by `write_fixtures`, each breaking exactly one contract rule (except valid).
+#: Files written by `write_fixtures`, each breaking exactly one contract rule (except
+#: the two valid ones).
 FIXTURE_FILES = (
-    "valid.onnx", "wrong-input-name.onnx", "wrong-input-dtype.onnx", "missing-metadata.onnx",
+    "valid.onnx", "valid-v1.onnx", "wrong-input-name.onnx", "wrong-input-dtype.onnx", "missing-metadata.onnx",
     "bad-metadata.onnx", "wrong-output-shape.onnx", "missing-output.onnx", "truncated.onnx",
+    "wrong-context-width.onnx", "unknown-context-field.onnx", "missing-condition-output.onnx",
+    "missing-context-input.onnx", "bad-friction-prior.onnx", "bad-novelty.onnx",
 )
+#: R of the fixtures' log2_exposure_rel (seconds x gain), a typical daylight exposure.
+FIXTURE_REFERENCE_EXPOSURE = 0.002
 
 
-def fixture_info(seed: int) -> contract.ModelInfo:
-    """Real classes, wavelengths and library-mean prototypes; empty metrics (untrained)."""
+def fixture_info(seed: int, version: str = contract.CONTRACT_VERSION) -> contract.ModelInfo:
+    """Real classes, wavelengths, library-mean prototypes and the literature friction
+    prior; residual covariance and novelty from the library spectra; empty metrics."""
     classes = list(TRAINED_CLASSES)
-    protos = load_library().prototypes(classes)
-    return contract.ModelInfo(
-        wavelengths_nm=WAVELENGTHS_NM.tolist(), classes=classes, class_prototypes=protos.tolist(),
-        input_hw=(48, 48), preset="cell", metrics={},
-        dataset={"generator_version": GENERATOR_VERSION, "seed": seed, "hash": "", "sizes": {}},
-    )
+    lib = load_library()
+    protos = lib.prototypes(classes)
+    b = WAVELENGTHS_NM.size
+    base: dict = {"wavelengths_nm": WAVELENGTHS_NM.tolist(), "classes": classes,
+                  "class_prototypes": protos.tolist(), "input_hw": (48, 48), "preset": "cell", "metrics": {},
+                  "dataset": {"generator_version": GENERATOR_VERSION, "seed": seed, "hash": "", "sizes": {}}}
+    if version == "1":
+        return contract.ModelInfo(**base, version="1")
+    rng = np.random.default_rng(seed)
+    spectra = protos[rng.integers(0, len(classes), 400)] * np.exp(rng.normal(0, 0.2, (400, 1)))
+    spectra = spectra + rng.normal(0, 0.01, (400, b))
+    cov = (np.eye(b) * 1e-4).tolist()
+    novelty = calibrate.round_json(calibrate.novelty_stats(spectra))
+    assert isinstance(novelty, dict)
+    return contract.ModelInfo(**base, version="2", context_fields=list(CONTEXT_FIELDS),
+                              context_reference_exposure=FIXTURE_REFERENCE_EXPOSURE, conditions=list(CONDITIONS),
+                              friction_prior=friction_prior_table(classes, list(CONDITIONS)),
+                              residual_covariance=cov, novelty=novelty)
 
 
 def _variant(valid: onnx.ModelProto, edit: Callable[[onnx.ModelProto], None]) -> onnx.ModelProto:
@@ -41,31 +63,41 @@ def _variant(valid: onnx.ModelProto, edit: Callable[[onnx.ModelProto], None]) ->
 
 
 def _rename_input(m: onnx.ModelProto) -> None:
-    old = m.graph.input[0].name
-    m.graph.input[0].name = "image"
+    inp = next(i for i in m.graph.input if i.name == contract.INPUT_NAME)
+    inp.name = "image"
     for node in m.graph.node:
-        node.input[:] = ["image" if i == old else i for i in node.input]
+        node.input[:] = ["image" if i == contract.INPUT_NAME else i for i in node.input]
 
 
 def _float_input(m: onnx.ModelProto) -> None:
-    m.graph.input[0].type.tensor_type.elem_type = onnx.TensorProto.FLOAT
+    next(i for i in m.graph.input if i.name == contract.INPUT_NAME).type.tensor_type.elem_type = onnx.TensorProto.FLOAT
 
 
-def _drop_meta(m: onnx.ModelProto) -> None:
-    keep = [(p.key, p.value) for p in m.metadata_props if p.key != contract.KEY_CLASSES]
-    contract.set_metadata(m, dict(keep))
+def _edit_meta(key: str, value: str | None) -> Callable[[onnx.ModelProto], None]:
+    def edit(m: onnx.ModelProto) -> None:
+        props = {p.key: p.value for p in m.metadata_props}
+        if value is None:
+            props.pop(key)
+        else:
+            props[key] = value
+        contract.set_metadata(m, props)
+    return edit
 
 
-def _short_wavelengths(m: onnx.ModelProto) -> None:
-    props = {p.key: p.value for p in m.metadata_props}
-    props[contract.KEY_WAVELENGTHS] = json.dumps(WAVELENGTHS_NM[:-1].tolist())
-    contract.set_metadata(m, props)
+def _drop_output(name: str) -> Callable[[onnx.ModelProto], None]:
+    def edit(m: onnx.ModelProto) -> None:
+        keep = [o for o in m.graph.output if o.name != name]
+        del m.graph.output[:]
+        m.graph.output.extend(keep)
+    return edit
 
 
-def _drop_friction(m: onnx.ModelProto) -> None:
-    keep = [o for o in m.graph.output if o.name != "friction"]
-    del m.graph.output[:]
-    m.graph.output.extend(keep)
+def _context_as_constant(m: onnx.ModelProto) -> None:
+    """Remove the `context` input: feed the graph a zero [1, K] constant instead."""
+    ctx = next(i for i in m.graph.input if i.name == contract.CONTEXT_NAME)
+    k = ctx.type.tensor_type.shape.dim[1].dim_value
+    m.graph.input.remove(ctx)
+    m.graph.initializer.append(onnx.numpy_helper.from_array(np.zeros((1, k), np.float32), contract.CONTEXT_NAME))
 
 
 def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
@@ -73,19 +105,34 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     info = fixture_info(seed)
-    model = build_model("cell", len(info.wavelengths_nm), len(info.classes))
+    classes = list(info.classes)
+    model = build_model("cell", len(info.wavelengths_nm), len(classes), classes, list(info.conditions))
+    model.context_reference = info.context_reference_exposure
     export_model(model, info, out / "valid.onnx", seed)
+    export_model(model, fixture_info(seed, "1"), out / "valid-v1.onnx", seed)
     valid = onnx.load(str(out / "valid.onnx"))
     props = contract.metadata_props(info)
-    wider = to_onnx(build_model("cell", len(info.wavelengths_nm) + 3, len(info.classes)))
+    wider = to_onnx(build_model("cell", len(info.wavelengths_nm) + 3, len(classes), classes, list(info.conditions)))
     contract.set_metadata(wider, props)
+    fields5 = json.dumps([*CONTEXT_FIELDS, "frame_log2_luma"])
+    bad_fields = json.dumps([*CONTEXT_FIELDS[:-1], "sun_elevation"])
+    prior_short = json.dumps([row[:-1] for row in info.friction_prior])
+    nov = dict(info.novelty)
+    nov.pop("quantiles")
     variants = {
         "wrong-input-name.onnx": _variant(valid, _rename_input),
         "wrong-input-dtype.onnx": _variant(valid, _float_input),
-        "missing-metadata.onnx": _variant(valid, _drop_meta),
-        "bad-metadata.onnx": _variant(valid, _short_wavelengths),
+        "missing-metadata.onnx": _variant(valid, _edit_meta(contract.KEY_CLASSES, None)),
+        "bad-metadata.onnx": _variant(valid, _edit_meta(contract.KEY_WAVELENGTHS,
+                                                        json.dumps(WAVELENGTHS_NM[:-1].tolist()))),
         "wrong-output-shape.onnx": wider,
-        "missing-output.onnx": _variant(valid, _drop_friction),
+        "missing-output.onnx": _variant(valid, _drop_output("friction")),
+        "wrong-context-width.onnx": _variant(valid, _edit_meta(contract.KEY_CONTEXT_FIELDS, fields5)),
+        "unknown-context-field.onnx": _variant(valid, _edit_meta(contract.KEY_CONTEXT_FIELDS, bad_fields)),
+        "missing-condition-output.onnx": _variant(valid, _drop_output("condition_logits")),
+        "missing-context-input.onnx": _variant(valid, _context_as_constant),
+        "bad-friction-prior.onnx": _variant(valid, _edit_meta(contract.KEY_FRICTION_PRIOR, prior_short)),
+        "bad-novelty.onnx": _variant(valid, _edit_meta(contract.KEY_NOVELTY, json.dumps(nov, sort_keys=True))),
     }
     for name, proto in variants.items():
         onnx.save(proto, str(out / name))

@@ -1,65 +1,242 @@
 """Leave-one-family-out: for each training family F, train without F and score on F.
 
-This is the project's stand-in for an unknown real camera. Each fold is a *short*
-training of the `cell` recipe from scratch (FOLD_MINUTES of wall clock, at most
-FOLD_EPOCHS epochs, one thread by default), so its absolute figures are those of a
-briefly trained model; the fold also reports its score on the families it did see,
-so the gap between seen and unseen families is read at equal training.
+This is the project's stand-in for an unknown real camera. Three fold recipes:
+
+- ``fit``: the `cell` recipe trained by `fit` without F for at most FOLD_MINUTES of wall
+  clock and FOLD_EPOCHS epochs (optionally warm-started with ``init_from``);
+- ``freeze-stem``: as the shipped model's second stage: `fit --freeze-stem` from
+  ``init_from`` (stem, dense block 1 and transition 1 frozen, their output cached for 4
+  rotations/flips; dense block 2 and every head trained) without F, lr 5e-4, for at most
+  FOLD_MINUTES / FOLD_EPOCHS;
+- ``frozen``: the trunk of ``init_from`` (the shipped v1 model's, which saw none of the v2
+  families) is frozen, its features of every training and validation patch are computed
+  once, and every head (spectral, both classifiers, condition, friction) is trained on
+  them without F for ``epochs`` epochs (no augmentation). Each head sees many epochs in
+  minutes, so the comparison of heads -- above all the two material classifiers -- is
+  made at convergence, on a trunk that did not see F.
+
+Every fold calibrates its friction variance on its own validation patches (F excluded),
+as export does, and reports its score on F's test patches and, at equal training, on
+the other families' test patches; both material classifiers are scored on F
+(`classifier_comparison`).
 """
 
 from __future__ import annotations
 
 import json
+import math
+import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
+from terraspec_train import metrics
+from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask
 from terraspec_train.data.families import family_index
-from terraspec_train.data.generate import select
+from terraspec_train.data.generate import load_split, select
 from terraspec_train.data.manifest import read_manifest
-from terraspec_train.predict import Outputs, load_predictor, predict_all
-from terraspec_train.train import FitConfig, fit
+from terraspec_train.model import RSNet
+from terraspec_train.predict import Outputs, load_predictor, predict_all, torch_outputs
+from terraspec_train.train import FitConfig, fit, joint_loss, load_checkpoint, lr_at, warm_start
 
 FOLD_MINUTES = 4.0
 FOLD_EPOCHS = 3
+FROZEN_EPOCHS = 30
+FREEZE_STEM_LR = 5e-4  # as the shipped model's second stage
 DONE = "done.json"
+ALL = "all"  # the frozen recipe on every family (the equal-training own-split reference)
 
 
 def train_fold(data: Path, out: Path, family: str, minutes: float, epochs: int, threads: int,
-               seed: int = 0) -> Path:
-    """Train the fold without `family` unless out/done.json says it is finished; returns best.pt."""
+               seed: int = 0, init_from: str = "", precision: str = "fp32", freeze_stem: bool = False,
+               lr: float = 1e-3) -> Path:
+    """Train the `fit` fold without `family` unless out/done.json says it is finished; returns best.pt."""
     if not (out / DONE).exists():
         torch.manual_seed(seed)
-        state = fit(FitConfig(data=str(data), out=str(out), epochs=epochs, batch_size=64, lr=1e-3, seed=seed,
-                              max_minutes=minutes, threads=threads, device="cpu", exclude_family=family))
-        (out / DONE).write_text(json.dumps({"excluded_family": family, "minutes": minutes, "epochs": epochs,
-                                            "state": state}, indent=1) + "\n")
+        state = fit(FitConfig(data=str(data), out=str(out), epochs=epochs, batch_size=64, lr=lr, seed=seed,
+                              max_minutes=minutes, threads=threads, device="cpu", exclude_family=family,
+                              init_from=init_from, precision=precision, freeze_stem=freeze_stem))
+        model, ck = load_checkpoint(out / "best.pt")
+        _calibrate_and_save(model, data, family, out / "best.pt", ck)
+        recipe = "freeze-stem" if freeze_stem else "fit"
+        (out / DONE).write_text(json.dumps({"recipe": recipe, "excluded_family": family, "minutes": minutes,
+                                            "epochs": epochs, "init_from": init_from, "precision": precision,
+                                            "lr": lr, "state": state}, indent=1) + "\n")
     return out / "best.pt"
+
+
+def _calibrate_and_save(model: RSNet, data: Path, family: str, path: Path, ck: dict) -> float:
+    """Set the friction variance offset from the fold's validation patches; rewrite `path`."""
+    from terraspec_train.calibrate import logvar_offset
+
+    val = load_split(data, "val")
+    if family and family != ALL:
+        val = select(val, val["family"] != family_index(family))
+    ctx = context_arrays(val, model.context_reference, fixed_drop_mask(len(val["label"])))
+    fr = torch_outputs(model, val["rgb"], ctx)["friction"]
+    off = logvar_offset(fr[:, 0], fr[:, 1], val["friction"])
+    with torch.no_grad():
+        model.logvar_offset += off
+    ck = dict(ck, model=model.state_dict(), model_config=model.config())
+    torch.save(ck, path)
+    return off
+
+
+@torch.no_grad()
+def trunk_features(model: RSNet, rgb: np.ndarray, batch: int = 128) -> np.ndarray:
+    """Fused trunk features (float16) of uint8 NHWC patches, eval mode."""
+    model.eval()
+    parts = []
+    for i in range(0, len(rgb), batch):
+        x = torch.from_numpy(np.ascontiguousarray(rgb[i:i + batch])).permute(0, 3, 1, 2).float() / 255.0
+        parts.append(model.features(x).to(torch.float16).numpy())
+    return np.concatenate(parts)
+
+
+def _features(out: Path, model: RSNet, data: Path, split: str) -> np.ndarray:
+    path = out / f"features-{split}.npy"
+    if not path.exists():
+        t0 = time.time()
+        f = trunk_features(model, load_split(data, split)["rgb"])
+        np.save(path.with_suffix(".tmp.npy"), f)
+        path.with_suffix(".tmp.npy").replace(path)
+        print(f"lofo: trunk features of {split} ({len(f)} patches) in {time.time() - t0:.0f} s", flush=True)
+    return np.load(path)
+
+
+def _head_tensors(arr: dict[str, np.ndarray], feats: np.ndarray, ref: float) -> dict[str, torch.Tensor]:
+    return {"fused": torch.from_numpy(feats), "spectrum": torch.from_numpy(arr["spectrum"]),
+            "label": torch.from_numpy(arr["label"].astype(np.int64)),
+            "condition": torch.from_numpy(arr["condition"].astype(np.int64)),
+            "friction": torch.from_numpy(arr["friction"]), "context": torch.from_numpy(context_arrays(arr, ref))}
+
+
+def _head_loss(model: RSNet, t: dict[str, torch.Tensor], idx: torch.Tensor, keep: torch.Tensor
+               ) -> tuple[torch.Tensor, dict[str, float]]:
+    out = model.heads(t["fused"][idx].float(), t["context"][idx] * keep)
+    return joint_loss(out, t["spectrum"][idx], t["label"][idx], t["friction"][idx], t["condition"][idx])
+
+
+def train_fold_frozen(data: Path, out: Path, family: str, init_from: str, epochs: int = FROZEN_EPOCHS,
+                      threads: int = 2, seed: int = 0, batch: int = 128, lr: float = 1e-3) -> Path:
+    """Train every head on the frozen trunk of `init_from` without `family` (ALL: none
+    left out) unless out/family/done.json exists; returns that fold's best.pt."""
+    fold = out / family
+    if (fold / DONE).exists():
+        return fold / "best.pt"
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    man = read_manifest(data)
+    from terraspec_train.context import reference_exposure
+    from terraspec_train.model import build_model
+
+    model = build_model("cell", len(man["wavelengths_nm"]), len(man["classes"]), man["classes"],
+                        man["conditions"])
+    warm_start(model, Path(init_from))
+    out.mkdir(parents=True, exist_ok=True)
+    fold.mkdir(parents=True, exist_ok=True)
+    tr_arr, va_arr = load_split(data, "train"), load_split(data, "val")
+    tr_f, va_f = _features(out, model, data, "train"), _features(out, model, data, "val")
+    if family != ALL:
+        mt, mv = tr_arr["family"] != family_index(family), va_arr["family"] != family_index(family)
+        tr_arr, va_arr, tr_f, va_f = select(tr_arr, mt), select(va_arr, mv), tr_f[mt], va_f[mv]
+    ref = reference_exposure(tr_arr)
+    model.context_reference = ref
+    tr, va = _head_tensors(tr_arr, tr_f, ref), _head_tensors(va_arr, va_f, ref)
+    for p in model.trunk.parameters():
+        p.requires_grad_(False)
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr)
+    cfg = FitConfig(data=str(data), out=str(fold), lr=lr, epochs=epochs)
+    gen = torch.Generator().manual_seed(seed)
+    n = len(tr["label"])
+    steps = math.ceil(n / batch)
+    vkeep = torch.from_numpy(fixed_drop_mask(len(va["label"]))).float()[:, None]
+    best, hist, t0 = float("inf"), [], time.time()
+    for ep in range(epochs):
+        perm = torch.randperm(n, generator=gen)
+        for s, i in enumerate(range(0, n, batch)):
+            for g in opt.param_groups:
+                g["lr"] = lr_at(cfg, (ep + s / steps) / epochs)
+            idx = perm[i:i + batch]
+            keep = (torch.rand(len(idx), generator=gen) >= DROP_PROB).float()[:, None]
+            loss, _ = _head_loss(model, tr, idx, keep)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            vi = torch.arange(len(va["label"]))
+            vloss, parts = _head_loss(model, va, vi, vkeep)
+        rec = {"epoch": ep + 1, "val_loss": float(vloss), **{f"val_{k}": v for k, v in parts.items()},
+               "seconds": round(time.time() - t0, 1)}
+        hist.append(rec)
+        print(f"lofo: frozen fold {family} epoch {ep + 1}/{epochs} val loss {float(vloss):.4f} "
+              f"mse {parts['mse']:.5f} ({rec['seconds']:.0f} s)", flush=True)
+        if float(vloss) < best:
+            best = float(vloss)
+            torch.save({"model": model.state_dict(), "model_config": model.config(),
+                        "state": {"epoch": ep + 1, "best_val": best}, "recipe": "frozen"}, fold / "best.pt")
+    model, ck = load_checkpoint(fold / "best.pt")
+    off = _calibrate_and_save(model, data, family, fold / "best.pt", ck)
+    (fold / "history.jsonl").write_text("".join(json.dumps(r) + "\n" for r in hist))
+    (fold / DONE).write_text(json.dumps({"recipe": "frozen", "excluded_family": family, "epochs": epochs,
+                                         "init_from": init_from, "best_val": best, "logvar_offset": off,
+                                         "train_patches": n, "seconds": round(time.time() - t0, 1)},
+                                        indent=1) + "\n")
+    print(f"lofo: frozen fold {family}: best val loss {best:.4f} in {time.time() - t0:.0f} s", flush=True)
+    return fold / "best.pt"
+
+
+def classifier_comparison(best: Path, data: dict[str, np.ndarray], classes: list[str]) -> dict:
+    """Macro F1 and accuracy of both material classifiers of a checkpoint on `data`
+    (with metadata)."""
+    model, _ = load_checkpoint(best)
+    ctx = context_arrays(data, model.context_reference)
+    o = torch_outputs(model, data["rgb"], ctx)
+    lab = data["label"].astype(int)
+    out = {}
+    for name, key in (("spectrum_only", "class_logits_spectrum"), ("spectrum_texture", "class_logits_trunk")):
+        r = metrics.class_report(lab, o[key].argmax(1), classes)
+        out[name] = {"macro_f1": r["macro_f1"], "accuracy": r["accuracy"]}
+    return out
 
 
 def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
              score: Callable[[Outputs, dict[str, np.ndarray]], dict], minutes: float = FOLD_MINUTES,
-             epochs: int = FOLD_EPOCHS, threads: int = 1) -> dict:
+             epochs: int = FOLD_EPOCHS, threads: int = 1, recipe: str = "fit", init_from: str = "",
+             precision: str = "fp32", with_context: Callable[[dict[str, np.ndarray], bool], np.ndarray] | None = None
+             ) -> dict:
     """Train every fold on `data` and score it on `test` (the test patches to count,
     e.g. the held-out classes); `score(pred_outputs, arrays)` makes a report dict.
 
-    Returns {"folds": {F: {"held_out": report on F's test patches, "seen": report on the
-    other families' test patches, "training": the fold's training record}}, "minutes",
-    "epochs"}.
+    Returns {"folds": {F: {"held_out": report on F's test patches (with metadata),
+    "held_out_no_metadata": the same without, "seen": report on the other families' test
+    patches, "classifier_comparison", "training"}}, "recipe", "minutes", "epochs"}.
     """
     man = read_manifest(data)
     folds = {}
+    classes = man["classes"]
     for fam in man["training_families"]:
-        best = train_fold(data, out / fam, fam, minutes, epochs, threads)
+        if recipe == "frozen":
+            best = train_fold_frozen(data, out, fam, init_from, epochs, threads)
+        elif recipe == "freeze-stem":
+            best = train_fold(data, out / fam, fam, minutes, epochs, threads, init_from=init_from,
+                              precision=precision, freeze_stem=True, lr=FREEZE_STEM_LR)
+        else:
+            best = train_fold(data, out / fam, fam, minutes, epochs, threads, init_from=init_from,
+                              precision=precision)
         pred = load_predictor(best, threads)
         is_f = test["family"] == family_index(fam)
         held, seen = select(test, is_f), select(test, ~is_f)
-        folds[fam] = {"held_out": score(predict_all(pred, held["rgb"], desc=f"lofo {fam}"), held),
-                      "seen": score(predict_all(pred, seen["rgb"], desc=f"lofo {fam} seen"), seen),
-                      "training": json.loads((out / fam / DONE).read_text())}
-    return {"folds": folds, "minutes": minutes, "epochs": epochs}
+        folds[fam] = {
+            "held_out": score(predict_all(pred, held["rgb"], pred.context(held), desc=f"lofo {fam}"), held),
+            "held_out_no_metadata": score(predict_all(pred, held["rgb"], pred.context(held, False),
+                                                      desc=f"lofo {fam} no metadata"), held),
+            "seen": score(predict_all(pred, seen["rgb"], pred.context(seen), desc=f"lofo {fam} seen"), seen),
+            "classifier_comparison": classifier_comparison(best, held, classes),
+            "training": json.loads((best.parent / DONE).read_text())}
+    return {"folds": folds, "recipe": recipe, "minutes": minutes, "epochs": epochs, "init_from": init_from}
 
 
 def fold_mean(lofo: dict, key: str, part: str = "held_out") -> float:

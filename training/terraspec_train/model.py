@@ -29,6 +29,9 @@ RGB_STD = (0.229, 0.224, 0.225)
 #: Texture statistics per fused channel that a trunk-reading classifier sees: mean, max, std.
 TRUNK_STATS = 3
 
+#: Width of the context embedding.
+CONTEXT_EMBED = 32
+
 #: log-variance limits of the friction head: sigma between 0.0067 and 2.7.
 LOGVAR_MIN, LOGVAR_MAX = -10.0, 2.0
 
@@ -142,29 +145,62 @@ class Trunk(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Map normalized NCHW images to fused features [N, 160, H/8, W/8]."""
+        return self.from_stem(self.stem(x))
+
+    def stem(self, x: torch.Tensor) -> torch.Tensor:
+        """Stem, dense block 1 and transition 1: [N, 128, H/8, W/8] (what `fit
+        --freeze-stem` caches)."""
         f = self.features
         x = f.pool0(f.relu0(f.norm0(f.conv0(x))))
         x, _ = f.denseblock1(x)
-        t1 = f.transition1(x)
+        return f.transition1(x)
+
+    def from_stem(self, t1: torch.Tensor) -> torch.Tensor:
+        """Dense block 2 on transition 1's output; the fused features."""
+        f = self.features
         _, last = f.denseblock2(t1)
         return torch.cat([t1, last], 1)
 
 
 class RSNet(nn.Module):
-    """RS-Net with the paper's spectral head plus co-learning classifier and friction heads.
+    """RS-Net (model contract v2): the paper's spectral head plus co-learning classifier,
+    surface-condition and friction heads, and a per-patch camera `context` input.
 
-    forward() takes float NCHW images in [0, 1] and returns (spectrum [N, B],
-    class_logits [N, C], friction [N, 2] = (mean, log-variance)).
+    forward(x, ctx) takes float NCHW images in [0, 1] and context [N, K] and returns
+    (spectrum [N, B], class_logits [N, C], condition_logits [N, M], friction [N, 2] =
+    (mean, log-variance)). The friction mean is sum_c sum_m p(c) p(m) prior[c, m] plus a
+    learned residual (docs/training.md).
+
+    Two material classifiers are always trained side by side on the same trunk: the
+    paper's spectrum-only one (`classifier_spec`) and the spectrum + trunk-texture one
+    (`classifier`); `class_head` ("trunk" or "spectrum") picks which one feeds
+    `class_logits` and the friction prior, so a leave-one-family-out comparison of the two
+    needs one training per fold.
     """
 
-    def __init__(self, preset: Preset, n_bands: int, n_classes: int) -> None:
+    def __init__(self, preset: Preset, n_bands: int, n_classes: int, n_context: int = 4,
+                 n_conditions: int = 3, friction_prior: list[list[float]] | None = None,
+                 class_head: str = "", logvar_offset: float = 0.0, context_reference: float = 1.0) -> None:
         super().__init__()
+        #: R of `log2_exposure_rel` (seconds x gain), carried to the export's metadata.
+        self.context_reference = float(context_reference)
         self.preset = preset
         self.n_bands = n_bands
         self.n_classes = n_classes
+        self.n_context = n_context
+        self.n_conditions = n_conditions
+        self.class_head = class_head or ("trunk" if preset.classifier_reads_trunk else "spectrum")
+        if self.class_head not in ("trunk", "spectrum"):
+            raise ValueError(f"class_head must be 'trunk' or 'spectrum', not {self.class_head!r}")
         mean, std = ((0.5,) * 3, (0.5,) * 3) if preset.input_norm == "half" else (RGB_MEAN, RGB_STD)
         self.register_buffer("mean", torch.tensor(mean).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std).view(1, 3, 1, 1))
+        prior = torch.zeros(n_classes, n_conditions) if friction_prior is None else torch.tensor(friction_prior)
+        if tuple(prior.shape) != (n_classes, n_conditions):
+            raise ValueError(f"friction prior is {list(prior.shape)}, expected [{n_classes}, {n_conditions}]")
+        self.register_buffer("friction_prior", prior.float())
+        # Post-hoc variance calibration (export sets it from the validation split).
+        self.register_buffer("logvar_offset", torch.tensor(float(logvar_offset)))
         self.trunk = Trunk()
         p = preset.head_padding
         self.conv1 = nn.Conv2d(FUSED_CHANNELS, 64, 3, padding=p)
@@ -175,49 +211,114 @@ class RSNet(nn.Module):
             raise ValueError(f"input {h}x{w} too small for preset {preset.name}")
         self.fc1 = nn.Linear(9 * th * tw, preset.hidden)
         self.fc2 = nn.Linear(preset.hidden, n_bands)
-        # The paper's material classifier: a 4-layer fully connected net on the spectrum
-        # (and, with `classifier_reads_trunk`, on the trunk's texture statistics).
-        class_in = n_bands + (TRUNK_STATS * FUSED_CHANNELS if preset.classifier_reads_trunk else 0)
-        self.classifier = paper_classifier(class_in, n_classes)
-        self.friction = nn.Sequential(
-            nn.Linear(FUSED_CHANNELS + n_bands, 128), nn.ReLU(),
-            nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, 2),
-        )
+        # Context: a small embedding, added to the spectral head's hidden layer (zero at
+        # start, so a warm start from a v1 model begins as that model) and read by the
+        # condition and friction heads.
+        self.context_mlp = nn.Sequential(nn.Linear(n_context, CONTEXT_EMBED), nn.ReLU(),
+                                         nn.Linear(CONTEXT_EMBED, CONTEXT_EMBED), nn.ReLU())
+        self.context_to_hidden = nn.Linear(CONTEXT_EMBED, preset.hidden)
+        nn.init.zeros_(self.context_to_hidden.weight)
+        nn.init.zeros_(self.context_to_hidden.bias)
+        texture_in = TRUNK_STATS * FUSED_CHANNELS
+        # The paper's material classifier, a 4-layer fully connected net, in both variants.
+        self.classifier = paper_classifier(n_bands + texture_in, n_classes)
+        self.classifier_spec = paper_classifier(n_bands, n_classes)
+        self.condition = nn.Sequential(
+            nn.Linear(texture_in + n_bands + CONTEXT_EMBED, 128), nn.ReLU(),
+            nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, n_conditions))
+        self.friction_residual = nn.Sequential(
+            nn.Linear(FUSED_CHANNELS + n_bands + CONTEXT_EMBED + n_classes + n_conditions, 128), nn.ReLU(),
+            nn.Linear(128, 64), nn.ReLU(), nn.Linear(64, 2))
+        last = self.friction_residual[-1]
+        assert isinstance(last, nn.Linear)
+        nn.init.zeros_(last.weight)
+        nn.init.constant_(last.bias, 0.0)
+        with torch.no_grad():
+            last.bias[1] = -5.0  # start at sigma ~0.08
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Return (spectrum, class_logits, friction) for images in [0, 1], NCHW."""
-        fused = self.trunk((x - self.mean) / self.std)
+    def stem_modules(self) -> list[nn.Module]:
+        """The modules `Trunk.stem` runs (frozen by `fit --freeze-stem`)."""
+        f = self.trunk.features
+        return [f.conv0, f.norm0, f.denseblock1, f.transition1]
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """The trunk's fused features [N, 160, H/8, W/8] of images in [0, 1]."""
+        return self.trunk((x - self.mean) / self.std)
+
+    def forward_all(self, x: torch.Tensor, ctx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Every head's output, the unshipped classifier's logits included."""
+        return self.heads(self.features(x), ctx)
+
+    def heads(self, fused: torch.Tensor, ctx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """All heads on the trunk's fused features (see forward_all)."""
+        e = self.context_mlp(ctx)
         y = F.relu(self.conv2(F.relu(self.conv1(fused))))
-        y = F.relu(self.fc1(torch.flatten(y, 1)))
+        y = F.relu(self.fc1(torch.flatten(y, 1)) + self.context_to_hidden(e))
         y = self.fc2(y)
         spectrum = torch.sigmoid(y) if self.preset.sigmoid_output else F.relu(y)
         pooled = fused.mean(dim=(2, 3))
-        if self.preset.classifier_reads_trunk:
-            texture = torch.cat([pooled, fused.amax(dim=(2, 3)), fused.std(dim=(2, 3))], 1)
-            logits = self.classifier(torch.cat([texture, spectrum], 1))
-        else:
-            logits = self.classifier(spectrum)
-        fr = self.friction(torch.cat([pooled, spectrum], 1))
-        logvar = fr[:, 1:].clamp(LOGVAR_MIN, LOGVAR_MAX)
-        return spectrum, logits, torch.cat([fr[:, :1], logvar], 1)
+        texture = torch.cat([pooled, fused.amax(dim=(2, 3)), fused.std(dim=(2, 3))], 1)
+        logits_trunk = self.classifier(torch.cat([texture, spectrum], 1))
+        logits_spec = self.classifier_spec(spectrum)
+        logits = logits_trunk if self.class_head == "trunk" else logits_spec
+        cond = self.condition(torch.cat([texture, spectrum, e], 1))
+        p_cls, p_cond = F.softmax(logits, 1), F.softmax(cond, 1)
+        prior = ((p_cls @ self.friction_prior) * p_cond).sum(1, keepdim=True)
+        r = self.friction_residual(torch.cat([pooled, spectrum, e, p_cls, p_cond], 1))
+        logvar = (r[:, 1:] + self.logvar_offset).clamp(LOGVAR_MIN, LOGVAR_MAX)
+        friction = torch.cat([prior + r[:, :1], logvar], 1)
+        return {"spectrum": spectrum, "class_logits": logits, "condition_logits": cond, "friction": friction,
+                "class_logits_trunk": logits_trunk, "class_logits_spectrum": logits_spec,
+                "friction_prior_mean": prior}
+
+    def forward(self, x: torch.Tensor, ctx: torch.Tensor, all_outputs: bool = False
+                ) -> tuple[torch.Tensor, ...] | dict[str, torch.Tensor]:
+        """Return (spectrum, class_logits, condition_logits, friction) for images in [0, 1]
+        (`all_outputs`: forward_all's dict, how training calls it, also through DDP)."""
+        o = self.forward_all(x, ctx)
+        if all_outputs:
+            return o
+        return o["spectrum"], o["class_logits"], o["condition_logits"], o["friction"]
 
     def config(self) -> dict:
         """Constructor arguments, for checkpoints."""
-        return {"preset": asdict(self.preset), "n_bands": self.n_bands, "n_classes": self.n_classes}
+        return {"preset": asdict(self.preset), "n_bands": self.n_bands, "n_classes": self.n_classes,
+                "n_context": self.n_context, "n_conditions": self.n_conditions,
+                "friction_prior": self.friction_prior.tolist(), "class_head": self.class_head,
+                "logvar_offset": float(self.logvar_offset), "context_reference": self.context_reference}
 
 
-def build_model(preset: str, n_bands: int, n_classes: int) -> RSNet:
-    """Build an RS-Net for a named preset."""
+def friction_prior_table(classes: list[str], conditions: list[str]) -> list[list[float]]:
+    """Literature prior [C][M]: the midpoint of data/conditions.py's FRICTION range per
+    (class, condition); 0 where the table has no entry (e.g. VAST's brick), so the
+    residual head carries the whole value there."""
+    from terraspec_train.data.conditions import FRICTION
+
+    def mid(c: str, m: str) -> float:
+        lo_hi = FRICTION.get(c, {}).get(m)
+        return round(0.5 * (lo_hi[0] + lo_hi[1]), 4) if lo_hi else 0.0
+
+    return [[mid(c, m) for m in conditions] for c in classes]
+
+
+def build_model(preset: str, n_bands: int, n_classes: int, classes: list[str] | None = None,
+                conditions: list[str] | None = None, n_context: int = 4, class_head: str = "") -> RSNet:
+    """Build an RS-Net for a named preset; with class and condition names the friction
+    prior is the literature table (else zeros, e.g. for a shape-only benchmark)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
-    return RSNet(PRESETS[preset], n_bands, n_classes)
+    conds = list(conditions or ("dry", "wet", "icy"))
+    prior = friction_prior_table(classes, conds) if classes else None
+    return RSNet(PRESETS[preset], n_bands, n_classes, n_context, len(conds), prior, class_head)
 
 
 def model_from_config(cfg: dict) -> RSNet:
     """Rebuild an RS-Net from `RSNet.config()` output."""
     p = dict(cfg["preset"])
     p["input_hw"] = tuple(p["input_hw"])
-    return RSNet(Preset(**p), cfg["n_bands"], cfg["n_classes"])
+    return RSNet(Preset(**p), cfg["n_bands"], cfg["n_classes"], cfg.get("n_context", 4),
+                 cfg.get("n_conditions", 3), cfg.get("friction_prior"), cfg.get("class_head", ""),
+                 cfg.get("logvar_offset", 0.0), cfg.get("context_reference", 1.0))
 
 
 def load_densenet_trunk(model: RSNet, path: Path, freeze: bool) -> int:

@@ -1,6 +1,9 @@
 """`fit`: joint training of RS-Net and its co-learning heads; resumable, DDP-capable.
 
-Loss = W_SPECTRUM * MSE(spectrum) + W_CLASS * CE(class) + W_FRICTION * GaussianNLL(friction).
+Loss = W_SPECTRUM * MSE(spectrum) + W_CLASS * (CE(class, trunk classifier) + CE(class,
+spectrum-only classifier)) + W_CONDITION * CE(condition) + W_FRICTION * GaussianNLL(friction).
+The context input carries the camera metadata; DROP_PROB of the training patches (drawn
+per batch) have it dropped (all fields 0), as a camera without metadata sends.
 Run under `torchrun --nproc_per_node K` for data-parallel training (gloo on CPU, NCCL on
 CUDA); rank 0 writes checkpoints and the history.
 """
@@ -21,6 +24,7 @@ from torch.nn import functional as F
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
+from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask, reference_exposure
 from terraspec_train.data.families import family_index
 from terraspec_train.data.generate import load_split, select
 from terraspec_train.data.manifest import read_manifest
@@ -31,6 +35,7 @@ from terraspec_train.model import RSNet, build_model, load_densenet_trunk, model
 W_SPECTRUM = 100.0
 W_CLASS = 0.5
 W_FRICTION = 0.1
+W_CONDITION = 0.5
 LR_FLOOR = 0.02  # cosine schedule ends at LR_FLOOR * lr
 
 
@@ -53,22 +58,33 @@ class FitConfig:
     limit_train: int = 0  # use only the first N training patches (0 = all)
     init_from: str = ""  # checkpoint whose tensors of matching name and shape start a fresh run
     exclude_family: str = ""  # render family left out of train and val (leave-one-family-out)
+    precision: str = "fp32"  # "fp32" or "bf16" (CPU/CUDA autocast; bench-train measures both)
+    freeze_stem: bool = False  # freeze stem + dense block 1 + transition 1 and cache their output
 
 
-def joint_loss(out: tuple[torch.Tensor, torch.Tensor, torch.Tensor], spec: torch.Tensor,
-               label: torch.Tensor, fric: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-    """The weighted joint loss and its parts."""
-    s, logits, fr = out
+def joint_loss(out: dict[str, torch.Tensor], spec: torch.Tensor, label: torch.Tensor, fric: torch.Tensor,
+               cond: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    """The weighted joint loss and its parts (`out` is RSNet.forward_all's dict)."""
+    s = out["spectrum"].float()
     mse = F.mse_loss(s, spec)
-    ce = F.cross_entropy(logits, label)
+    ce = F.cross_entropy(out["class_logits_trunk"].float(), label)
+    ce_spec = F.cross_entropy(out["class_logits_spectrum"].float(), label)
+    ce_cond = F.cross_entropy(out["condition_logits"].float(), cond)
+    fr = out["friction"].float()
     mu, logvar = fr[:, 0], fr[:, 1]
     # No-go classes (VAST sand) carry NaN friction: no friction target, still a class.
     ok = torch.isfinite(fric)
     f = torch.where(ok, fric, mu.detach())
     nll_i = 0.5 * (logvar + (f - mu) ** 2 * torch.exp(-logvar))
     nll = (nll_i * ok).sum() / ok.sum().clamp(min=1)
-    total = W_SPECTRUM * mse + W_CLASS * ce + W_FRICTION * nll
-    return total, {"mse": mse.item(), "ce": ce.item(), "nll": nll.item()}
+    total = W_SPECTRUM * mse + W_CLASS * (ce + ce_spec) + W_CONDITION * ce_cond + W_FRICTION * nll
+    return total, {"mse": mse.item(), "ce": ce.item(), "ce_spec": ce_spec.item(), "ce_cond": ce_cond.item(),
+                   "nll": nll.item()}
+
+
+def autocast(precision: str, device: torch.device) -> torch.autocast:
+    """Autocast context for `precision` ("bf16" or "fp32" = disabled)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bf16")
 
 
 def to_input(rgb: torch.Tensor) -> torch.Tensor:
@@ -91,33 +107,77 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def _tensors(root: Path, split: str, limit: int = 0, exclude_family: str = "") -> dict[str, torch.Tensor]:
+def _tensors(root: Path, split: str, limit: int = 0, exclude_family: str = "",
+             reference: float | None = None) -> dict[str, torch.Tensor]:
+    """A split's tensors; `context` holds every patch's metadata (valid); `reference` = R
+    (None: this split's own median, for the training split)."""
     arr = load_split(root, split)
     if exclude_family:
         arr = select(arr, arr["family"] != family_index(exclude_family))
     n = limit or len(arr["label"])
-    return {"rgb": torch.from_numpy(arr["rgb"][:n]), "spectrum": torch.from_numpy(arr["spectrum"][:n]),
-            "label": torch.from_numpy(arr["label"][:n].astype(np.int64)),
-            "friction": torch.from_numpy(arr["friction"][:n])}
+    arr = {k: v[:n] for k, v in arr.items()}
+    ref = reference_exposure(arr) if reference is None else reference
+    return {"rgb": torch.from_numpy(arr["rgb"]), "spectrum": torch.from_numpy(arr["spectrum"]),
+            "label": torch.from_numpy(arr["label"].astype(np.int64)),
+            "condition": torch.from_numpy(arr["condition"].astype(np.int64)),
+            "friction": torch.from_numpy(arr["friction"]),
+            "context": torch.from_numpy(context_arrays(arr, ref)),
+            "reference": torch.tensor(ref, dtype=torch.float64)}
 
 
 @torch.no_grad()
-def validate(model: RSNet, data: dict[str, torch.Tensor], device: torch.device, batch: int = 256) -> dict[str, float]:
-    """Spectral MSE, accuracy, friction MAE and joint loss on a split."""
+def validate(model: RSNet, data: dict[str, torch.Tensor], device: torch.device, batch: int = 256,
+             precision: str = "fp32") -> dict[str, float]:
+    """Spectral MSE, accuracies, friction MAE and joint loss on a split; every fifth patch
+    without metadata (context_mask)."""
     model.eval()
     n = len(data["label"])
-    tot = {"loss": 0.0, "mse": 0.0, "acc": 0.0, "fric_mae": 0.0}
+    keep = torch.from_numpy(fixed_drop_mask(n)).float()[:, None]
+    tot = {"loss": 0.0, "mse": 0.0, "acc": 0.0, "acc_spec": 0.0, "cond_acc": 0.0, "fric_mae": 0.0}
     for i in range(0, n, batch):
         sl = slice(i, i + batch)
-        out = model(to_input(data["rgb"][sl]).to(device))
-        spec, lab, fr = (data[k][sl].to(device) for k in ("spectrum", "label", "friction"))
-        loss, parts = joint_loss(out, spec, lab, fr)
+        ctx = (data["context"][sl] * keep[sl]).to(device)
+        with autocast(precision, device):
+            out = model.forward_all(to_input(data["rgb"][sl]).to(device), ctx)
+        spec, lab, fr, cond = (data[k][sl].to(device) for k in ("spectrum", "label", "friction", "condition"))
+        loss, parts = joint_loss(out, spec, lab, fr, cond)
         m = len(lab)
         tot["loss"] += loss.item() * m
         tot["mse"] += parts["mse"] * m
-        tot["acc"] += (out[1].argmax(1) == lab).float().sum().item()
-        tot["fric_mae"] += (out[2][:, 0] - fr).abs().nan_to_num(0.0).sum().item()
+        tot["acc"] += (out["class_logits"].argmax(1) == lab).float().sum().item()
+        tot["acc_spec"] += (out["class_logits_spectrum"].argmax(1) == lab).float().sum().item()
+        tot["cond_acc"] += (out["condition_logits"].argmax(1) == cond).float().sum().item()
+        tot["fric_mae"] += (out["friction"][:, 0].float() - fr).abs().nan_to_num(0.0).sum().item()
     return {k: v / n for k, v in tot.items()}
+
+
+#: Augmented versions of every training patch whose stem output `--freeze-stem` caches.
+STEM_VERSIONS = 4
+
+
+def dihedral(x: torch.Tensor, k: int) -> torch.Tensor:
+    """The k-th of the 8 rotations/flips of NCHW images (k = 0: identity)."""
+    x = torch.rot90(x, k % 4, dims=(2, 3))
+    return torch.flip(x, dims=(3,)) if k >= 4 else x
+
+
+@torch.no_grad()
+def stem_cache(model: RSNet, rgb: torch.Tensor, versions: int, seed: int, batch: int = 256) -> torch.Tensor:
+    """Frozen stem output (bf16) of `versions` random rotations/flips of every patch:
+    [versions, N, 128, h, w]; version 0 is the identity."""
+    model.eval()
+    g = torch.Generator().manual_seed(seed)
+    ks = torch.randint(1, 8, (versions, len(rgb)), generator=g)
+    ks[0] = 0
+    out = []
+    for v in range(versions):
+        parts = []
+        for i in range(0, len(rgb), batch):
+            x = to_input(rgb[i:i + batch])
+            x = torch.cat([dihedral(x[j:j + 1], int(ks[v, i + j])) for j in range(len(x))]) if v else x
+            parts.append(model.trunk.stem((x - model.mean) / model.std).to(torch.bfloat16))
+        out.append(torch.cat(parts))
+    return torch.stack(out)
 
 
 def _dist_setup() -> tuple[int, int]:
@@ -175,8 +235,10 @@ def warm_start(model: RSNet, path: Path) -> tuple[int, list[str]]:
     return len(picked), sorted(k for k in ours if k not in picked)
 
 
-def _build(cfg: FitConfig, n_bands: int, n_classes: int) -> RSNet:
-    model = build_model(cfg.preset, n_bands, n_classes)
+def _build(cfg: FitConfig, man: dict, reference: float) -> RSNet:
+    model = build_model(cfg.preset, len(man["wavelengths_nm"]), len(man["classes"]), man["classes"],
+                        man.get("conditions", ["dry", "wet", "icy"]))
+    model.context_reference = reference
     if cfg.trunk_weights:
         n = load_densenet_trunk(model, Path(cfg.trunk_weights), cfg.freeze_trunk)
         print(f"fit: loaded {n} trunk tensors from {cfg.trunk_weights}")
@@ -188,7 +250,7 @@ def _train_epoch(ddp: torch.nn.Module, opt: torch.optim.Optimizer, train: dict[s
                  sched: tuple[Schedule, int], show: bool, desc: str) -> tuple[dict[str, float], int, bool]:
     """One pass over `perm`; returns (mean parts, samples seen, stopped by the deadline)."""
     ddp.train()
-    sums = {"loss": 0.0, "mse": 0.0, "ce": 0.0, "nll": 0.0}
+    sums = {"loss": 0.0, "mse": 0.0, "ce": 0.0, "ce_spec": 0.0, "ce_cond": 0.0, "nll": 0.0}
     seen, steps, stopped = 0, 0, False
     schedule, epoch = sched
     n_steps = max(1, math.ceil(len(perm) / cfg.batch_size))
@@ -198,9 +260,21 @@ def _train_epoch(ddp: torch.nn.Module, opt: torch.optim.Optimizer, train: dict[s
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, progress)
         idx = perm[i:i + cfg.batch_size]
-        x = augment(to_input(train["rgb"][idx]), gen).to(device)
-        spec, lab, fr = (train[k][idx].to(device) for k in ("spectrum", "label", "friction"))
-        loss, parts = joint_loss(ddp(x), spec, lab, fr)
+        if "stem" in train:
+            v = int(torch.randint(0, train["stem"].shape[0], (1,), generator=gen))
+            t1 = train["stem"][v, idx].float().to(device)
+        else:
+            x = augment(to_input(train["rgb"][idx]), gen).to(device)
+        spec, lab, fr, cond = (train[k][idx].to(device) for k in ("spectrum", "label", "friction", "condition"))
+        keep = (torch.rand(len(idx), generator=gen) >= DROP_PROB).float()[:, None]
+        ctx = (train["context"][idx] * keep).to(device)
+        with autocast(cfg.precision, device):
+            if "stem" in train:
+                out = ddp.module.heads(ddp.module.trunk.from_stem(t1), ctx) if isinstance(
+                    ddp, DistributedDataParallel) else ddp.heads(ddp.trunk.from_stem(t1), ctx)
+            else:
+                out = ddp(x, ctx, all_outputs=True)
+        loss, parts = joint_loss(out, spec, lab, fr, cond)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -237,11 +311,16 @@ def fit(cfg: FitConfig) -> dict:
     root, out = Path(cfg.data), Path(cfg.out)
     man = read_manifest(root)
     train = _tensors(root, "train", cfg.limit_train, cfg.exclude_family)
-    val = _tensors(root, "val", 0, cfg.exclude_family)
-    model = _build(cfg, len(man["wavelengths_nm"]), len(man["classes"])).to(device)
+    ref = float(train["reference"])
+    val = _tensors(root, "val", 0, cfg.exclude_family, ref)
+    model = _build(cfg, man, ref).to(device)
     if tuple(man["input_hw"]) != model.preset.input_hw:
         raise ValueError(f"dataset patches are {man['input_hw']} but preset {cfg.preset} "
                          f"takes {list(model.preset.input_hw)}")
+    if cfg.freeze_stem:
+        for mod in model.stem_modules():
+            for prm in mod.parameters():
+                prm.requires_grad_(False)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
     state = {"epoch": 0, "best_val": float("inf"), "train_seconds": 0.0, "samples": 0}
     out.mkdir(parents=True, exist_ok=True)
@@ -256,6 +335,12 @@ def fit(cfg: FitConfig) -> dict:
         loaded, fresh = warm_start(model, Path(cfg.init_from))
         if rank == 0:
             print(f"fit: {loaded} tensors from {cfg.init_from}, {len(fresh)} fresh: {', '.join(fresh) or '-'}")
+    if cfg.freeze_stem:
+        t0 = time.time()
+        train["stem"] = stem_cache(model, train["rgb"], STEM_VERSIONS, cfg.seed)
+        if rank == 0:
+            print(f"fit: cached the frozen stem's output of {STEM_VERSIONS} rotations/flips of "
+                  f"{len(train['rgb'])} patches in {time.time() - t0:.0f} s", flush=True)
     ddp = DistributedDataParallel(model) if world > 1 else model
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     schedule = Schedule(cfg, time.time())
@@ -276,7 +361,7 @@ def fit(cfg: FitConfig) -> dict:
         else:
             state["epoch"] = ep + 1
         if rank == 0:
-            v = validate(model, val, device)
+            v = validate(model, val, device)  # always fp32, so val losses compare across precisions
             rec = {"epoch": ep + 1, "lr": opt.param_groups[0]["lr"], "train": parts, "val": v,
                    "samples_per_s": seen * world / dt, "seconds": dt, "partial": stopped}
             with (out / "history.jsonl").open("a") as fh:
@@ -285,8 +370,10 @@ def fit(cfg: FitConfig) -> dict:
                 state["best_val"] = v["loss"]
                 _save(out / "best.pt", model, opt, state, cfg)
             _save(out / "last.pt", model, opt, state, cfg)
-            print(f"fit: epoch {ep + 1} train loss {parts['loss']:.4f} val mse {v['mse']:.5f} "
-                  f"acc {v['acc']:.3f} fric MAE {v['fric_mae']:.4f} {rec['samples_per_s']:.1f} samples/s")
+            print(f"fit: epoch {ep + 1} train loss {parts['loss']:.4f} val loss {v['loss']:.4f} "
+                  f"mse {v['mse']:.5f} acc {v['acc']:.3f} (spectrum-only {v['acc_spec']:.3f}) "
+                  f"cond {v['cond_acc']:.3f} fric MAE {v['fric_mae']:.4f} {rec['samples_per_s']:.1f} samples/s",
+                  flush=True)
     if rank == 0:
         print(f"fit: done, {state['epoch']} epochs, {state['samples']} samples in "
               f"{state['train_seconds'] / 60:.1f} min, best val loss {state['best_val']:.4f} -> {out}")

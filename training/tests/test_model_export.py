@@ -1,10 +1,11 @@
-"""RS-Net shapes, trunk loading, ONNX export and the contract fixtures."""
+"""RS-Net shapes, trunk loading, ONNX export, contract v2 and v1, and the fixtures."""
 
 from __future__ import annotations
 
 from dataclasses import replace
 
 import numpy as np
+import onnx
 import onnxruntime as ort
 import pytest
 import torch
@@ -12,16 +13,64 @@ import torch
 from terraspec_train import contract
 from terraspec_train.export import ATOL, max_abs_diff, to_onnx
 from terraspec_train.fixtures import FIXTURE_FILES, write_fixtures
-from terraspec_train.model import (FUSED_CHANNELS, PRESETS, TRUNK_STATS, RSNet, build_model, load_densenet_trunk,
-                                   model_from_config)
+from terraspec_train.model import (
+    FUSED_CHANNELS,
+    PRESETS,
+    TRUNK_STATS,
+    RSNet,
+    build_model,
+    friction_prior_table,
+    load_densenet_trunk,
+    model_from_config,
+)
+
+CLASSES = ["asphalt", "concrete", "gravel", "sand", "soil", "grass", "mulch", "tile"]
+CONDS = ["dry", "wet", "icy"]
+
+
+def _ctx(n: int) -> torch.Tensor:
+    return torch.zeros(n, 4)
 
 
 def test_cell_outputs_and_range():
-    m = build_model("cell", 61, 8).eval()
+    m = build_model("cell", 61, 8, CLASSES, CONDS).eval()
     with torch.no_grad():
-        s, c, f = m(torch.rand(3, 3, 48, 48))
-    assert s.shape == (3, 61) and c.shape == (3, 8) and f.shape == (3, 2)
+        s, c, k, f = m(torch.rand(3, 3, 48, 48), _ctx(3))
+    assert s.shape == (3, 61) and c.shape == (3, 8) and k.shape == (3, 3) and f.shape == (3, 2)
     assert float(s.min()) >= 0 and float(s.max()) <= 1
+
+
+def test_friction_prior_table_is_the_literature_midpoints():
+    prior = friction_prior_table(CLASSES, CONDS)
+    assert np.asarray(prior).shape == (8, 3)
+    assert prior[0] == [0.8, 0.575, 0.125]  # asphalt: dry 0.70-0.90, wet 0.45-0.70, icy 0.05-0.20
+    assert prior[5] == [0.45, 0.275, 0.1]  # grass
+    assert all(row[0] > row[1] > row[2] or row[0] == row[1] > row[2] for row in prior)
+    assert friction_prior_table(["brick"], CONDS) == [[0.0, 0.0, 0.0]]  # not in the table: residual only
+
+
+def test_friction_mean_is_the_expected_prior_plus_residual():
+    m = build_model("cell", 61, 8, CLASSES, CONDS).eval()
+    x = torch.rand(4, 3, 48, 48)
+    with torch.no_grad():
+        o = m.forward_all(x, _ctx(4))
+        pc, pm = torch.softmax(o["class_logits"], 1), torch.softmax(o["condition_logits"], 1)
+        expect = torch.einsum("nc,cm,nm->n", pc, m.friction_prior, pm)
+    # The residual head starts at 0 and the variance at sigma ~0.08.
+    torch.testing.assert_close(o["friction"][:, 0], expect)
+    torch.testing.assert_close(o["friction"][:, 1], torch.full((4,), -5.0))
+
+
+def test_context_changes_the_spectrum_only_once_trained():
+    m = build_model("cell", 61, 8, CLASSES, CONDS).eval()
+    x = torch.rand(2, 3, 48, 48)
+    ctx = torch.tensor([[1.5, 0.3, -0.2, 1.0], [0.0, 0.0, 0.0, 0.0]])
+    with torch.no_grad():
+        a, b = m(x, ctx)[0], m(x, _ctx(2))[0]
+    torch.testing.assert_close(a, b)  # zero-initialised: a warm start begins as the v1 model
+    torch.nn.init.normal_(m.context_to_hidden.weight)
+    with torch.no_grad():
+        assert not torch.allclose(m(x, ctx)[0], m(x, _ctx(2))[0])
 
 
 def test_paper_preset_matches_authors_code():
@@ -29,8 +78,9 @@ def test_paper_preset_matches_authors_code():
     assert m.fc1.in_features == 5184 and m.fc1.out_features == 1550 and m.fc2.out_features == 1550
     assert m.conv1.in_channels == 160 and m.conv1.padding == (0, 0)
     with torch.no_grad():
-        s, _, _ = m(torch.rand(1, 3, 224, 224))
+        s = m(torch.rand(1, 3, 224, 224), _ctx(1))[0]
     assert s.shape == (1, 1550) and float(s.min()) >= 0
+    assert m.class_head == "spectrum"
 
 
 def _logits_before_and_after_a_texture_change(model: RSNet) -> tuple[torch.Tensor, torch.Tensor]:
@@ -40,27 +90,33 @@ def _logits_before_and_after_a_texture_change(model: RSNet) -> tuple[torch.Tenso
     x = torch.rand(2, 3, 48, 48)
     model.fc2.register_forward_hook(lambda _m, _i, out: torch.zeros_like(out))
     with torch.no_grad():
-        before = model(x)[1]
+        before = model(x, _ctx(2))[1]
         model.trunk.register_forward_hook(lambda _m, _i, out: out * 1.5)
-        after = model(x)[1]
+        after = model(x, _ctx(2))[1]
     return before, after
 
 
 def test_cell_classifier_reads_texture_and_a_spectrum_classifier_does_not():
     cell = build_model("cell", 61, 8)
     assert cell.classifier[0].in_features == 61 + TRUNK_STATS * FUSED_CHANNELS
-    assert build_model("paper", 1550, 6).classifier[0].in_features == 1550
+    assert cell.classifier_spec[0].in_features == 61 and cell.class_head == "trunk"
     before, after = _logits_before_and_after_a_texture_change(cell)
     assert not torch.allclose(before, after)
     spectral = RSNet(replace(PRESETS["cell"], classifier_reads_trunk=False), 61, 8)
+    assert spectral.class_head == "spectrum"
     before, after = _logits_before_and_after_a_texture_change(spectral)
     assert torch.equal(before, after)
 
 
-def test_checkpoint_config_without_the_classifier_field_is_a_spectrum_classifier():
-    cfg = build_model("cell", 61, 8).config()
-    del cfg["preset"]["classifier_reads_trunk"]  # written before the field existed
-    assert model_from_config(cfg).classifier[0].in_features == 61
+def test_checkpoint_config_round_trips_the_v2_fields():
+    m = build_model("cell", 61, 8, CLASSES, CONDS, class_head="spectrum")
+    m.context_reference = 0.0021
+    cfg = m.config()
+    again = model_from_config(cfg)
+    assert again.class_head == "spectrum" and again.context_reference == 0.0021
+    assert torch.equal(again.friction_prior, m.friction_prior)
+    del cfg["preset"]["classifier_reads_trunk"], cfg["class_head"]  # written before the fields existed
+    assert model_from_config(cfg).class_head == "spectrum"
 
 
 def test_trunk_loads_torchvision_names_and_freezes(tmp_path):
@@ -80,10 +136,14 @@ def test_trunk_loads_torchvision_names_and_freezes(tmp_path):
         load_densenet_trunk(build_model("cell", 61, 8), tmp_path / "broken.pth", freeze=False)
 
 
-def test_onnx_matches_pytorch():
-    m = build_model("cell", 61, 8).eval()
-    rgb = np.random.default_rng(1).integers(0, 256, (5, 48, 48, 3), dtype=np.uint8)
-    assert max_abs_diff(m, to_onnx(m).SerializeToString(), rgb) < ATOL
+def test_onnx_matches_pytorch_on_both_inputs_and_as_v1():
+    m = build_model("cell", 61, 8, CLASSES, CONDS).eval()
+    torch.nn.init.normal_(m.context_to_hidden.weight, std=0.1)
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 256, (5, 48, 48, 3), dtype=np.uint8)
+    ctx = rng.normal(0, 1, (5, 4)).astype(np.float32)
+    assert max_abs_diff(m, to_onnx(m).SerializeToString(), rgb, ctx) < ATOL
+    assert max_abs_diff(m, to_onnx(m, "1").SerializeToString(), rgb) < ATOL
 
 
 @pytest.fixture(scope="module")
@@ -97,24 +157,56 @@ def test_fixture_files(fixtures):
     assert sorted(p.name for p in fixtures.iterdir()) == sorted(FIXTURE_FILES)
 
 
-def test_valid_fixture_follows_contract(fixtures):
+def test_valid_fixture_follows_contract_v2(fixtures):
     info = contract.validate_file(fixtures / "valid.onnx")
-    assert len(info.wavelengths_nm) == 61 and info.input_hw == (48, 48) and info.preset == "cell"
-    assert len(info.classes) == 8 and np.asarray(info.class_prototypes).shape == (8, 61)
+    assert info.version == "2" and len(info.wavelengths_nm) == 61 and info.input_hw == (48, 48)
+    assert len(info.classes) == 8 and np.asarray(info.class_prototypes).shape == (8, 61) and info.preset == "cell"
+    assert info.context_fields == ["log2_exposure_rel", "log2_wb_r", "log2_wb_b", "metadata_valid"]
+    assert info.conditions == CONDS and np.asarray(info.friction_prior).shape == (8, 3)
+    assert np.asarray(info.residual_covariance).shape == (61, 61) and info.context_reference_exposure > 0
+    assert info.novelty["kind"] == "pca_mahalanobis"
     sess = ort.InferenceSession(str(fixtures / "valid.onnx"))
-    out = sess.run(None, {"rgb": np.zeros((3, 48, 48, 3), np.uint8)})
-    assert [o.shape for o in out] == [(3, 61), (3, 8), (3, 2)]
+    out = sess.run(None, {"rgb": np.zeros((3, 48, 48, 3), np.uint8), "context": np.zeros((3, 4), np.float32)})
+    assert [o.shape for o in out] == [(3, 61), (3, 8), (3, 3), (3, 2)]
     assert [o.name for o in sess.get_outputs()] == list(contract.OUTPUT_NAMES)
+    assert [i.name for i in sess.get_inputs()] == ["rgb", "context"]
+
+
+def test_valid_v1_fixture_follows_contract_v1(fixtures):
+    info = contract.validate_file(fixtures / "valid-v1.onnx")
+    assert info.version == "1" and info.context_fields == [] and info.conditions == []
+    sess = ort.InferenceSession(str(fixtures / "valid-v1.onnx"))
+    out = sess.run(None, {"rgb": np.zeros((2, 48, 48, 3), np.uint8)})
+    assert [o.shape for o in out] == [(2, 61), (2, 8), (2, 2)]
+    assert [o.name for o in sess.get_outputs()] == list(contract.OUTPUT_NAMES_V1)
+
+
+def test_v1_metadata_under_a_v2_graph_is_rejected(fixtures):
+    v1_props = {p.key: p.value for p in onnx.load(str(fixtures / "valid-v1.onnx")).metadata_props}
+    m = onnx.load(str(fixtures / "valid.onnx"))
+    contract.set_metadata(m, v1_props)
+    with pytest.raises(contract.ContractError, match="inputs are"):
+        contract.validate(m)
+    props = {**v1_props, contract.KEY_CONTRACT: "3"}
+    contract.set_metadata(m, props)
+    with pytest.raises(contract.ContractError, match="expected one of"):
+        contract.validate(m)
 
 
 @pytest.mark.parametrize("name,needle", [
-    ("wrong-input-name.onnx", "inputs are ['image']"),
+    ("wrong-input-name.onnx", "inputs are ['context', 'image']"),
     ("wrong-input-dtype.onnx", "must be uint8"),
     ("missing-metadata.onnx", "terraspec.classes"),
     ("bad-metadata.onnx", "class_prototypes must be 8x60"),
     ("wrong-output-shape.onnx", "output spectrum dims"),
-    ("missing-output.onnx", "expected ['class_logits', 'friction', 'spectrum']"),
+    ("missing-output.onnx", "expected ['class_logits', 'condition_logits', 'friction', 'spectrum']"),
     ("truncated.onnx", "not a readable ONNX model"),
+    ("wrong-context-width.onnx", "input context dims ['N', 4], expected [N, 5]"),
+    ("unknown-context-field.onnx", "unknown fields ['sun_elevation']"),
+    ("missing-condition-output.onnx", "expected ['class_logits', 'condition_logits', 'friction', 'spectrum']"),
+    ("missing-context-input.onnx", "inputs are ['rgb'], expected ['rgb', 'context']"),
+    ("bad-friction-prior.onnx", "terraspec.friction_prior must be 8x3"),
+    ("bad-novelty.onnx", "terraspec.novelty lacks ['quantiles']"),
 ])
 def test_broken_fixture_fails_for_its_reason(fixtures, name, needle):
     with pytest.raises(contract.ContractError) as e:

@@ -14,9 +14,11 @@ import pytest
 import torch
 
 from terraspec_train import contract
-from terraspec_train.data.generate import load_split
-from terraspec_train.ceiling import spectral_ceiling
 from terraspec_train.baselines import FrictionLookup, QuadraticRGBRegression
+from terraspec_train.ceiling import spectral_ceiling
+from terraspec_train.context import context_arrays
+from terraspec_train.data.generate import load_split, select
+from terraspec_train.data.spectra import TRAINED_CLASSES as CLASSES
 from terraspec_train.evaluate import FLAT, MeanRGBBaseline, evaluate
 from terraspec_train.export import export_checkpoint
 from terraspec_train.model import build_model
@@ -33,12 +35,13 @@ def test_joint_loss_decreases_on_a_fixed_batch(tiny_data):
     d = load_split(tiny_data, "train")
     x = to_input(torch.from_numpy(d["rgb"][:16]))
     y = (torch.from_numpy(d["spectrum"][:16]), torch.from_numpy(d["label"][:16].astype(np.int64)),
-         torch.from_numpy(d["friction"][:16]))
-    m = build_model("cell", 61, 8)
+         torch.from_numpy(d["friction"][:16]), torch.from_numpy(d["condition"][:16].astype(np.int64)))
+    m = build_model("cell", 61, 8, list(CLASSES), ["dry", "wet", "icy"])
+    ctx = torch.from_numpy(context_arrays(select(d, np.arange(len(d["label"])) < 16), 0.002))
     opt = torch.optim.Adam(m.parameters(), lr=1e-3)
     losses = []
     for _ in range(25):
-        loss, _ = joint_loss(m(x), *y)
+        loss, _ = joint_loss(m.forward_all(x, ctx), *y)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -79,7 +82,7 @@ def test_ddp_world_size_two(tiny_data, tmp_path):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "terraspec_train.cli", "fit", "--data", str(tiny_data), "--out", str(tmp_path),
            "--epochs", "1", "--batch-size", "8", "--threads", "1", "--device", "cpu", "--limit-train", "32"]
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240)
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
     h = _history(tmp_path)
     assert len(h) == 1 and h[0]["epoch"] == 1
@@ -102,20 +105,30 @@ def test_evaluate_checkpoint_then_onnx_reproduces(tiny_data, tiny_run, tmp_path)
               "unseen-spectra.png", "band-rmse.png"):
         assert (tmp_path / "ck" / f).stat().st_size > 0
     h = ck_eval["headline"]
-    assert set(h) == {f"test_{k}" for k in FLAT}
-    assert 0 <= h["test_macro_f1"] <= 1 and h["test_spectral_mse"] > 0 and h["test_condition_accuracy"] is None
+    assert set(h) == {f"test_{k}" for k in FLAT} | {f"test_no_metadata_{k}" for k in FLAT}
+    assert 0 <= h["test_macro_f1"] <= 1 and h["test_spectral_mse"] > 0
+    assert 0 <= h["test_condition_accuracy"] <= 1 and 0 <= h["test_no_metadata_condition_accuracy"] <= 1
+    rep = ck_eval["model_report"]
+    assert set(rep["per_condition"]["wet"]) >= {"condition_accuracy", "accuracy", "spectral_mse", "friction_mae"}
+    assert set(rep["condition_accuracy_per_class"]) <= set(CLASSES)
+    assert set(rep["brightness"]["probe_r2"]) == {"exposure", "white_balance", "exposure_and_white_balance"}
+    assert rep["spectral_mse_best_gain"] <= rep["spectral_mse"] + 1e-9
     assert set(ck_eval["model_report"]["unseen"]) == {"char", "paint", "metal"}
     onnx_path = tmp_path / "m.onnx"
     export_checkpoint(tiny_run / "last.pt", tiny_data, tmp_path / "ck" / "metrics.json", onnx_path)
     info = contract.validate_file(onnx_path)
-    assert info.metrics == h and info.dataset["seed"] == 3
+    assert info.metrics == h and info.dataset["seed"] == 3 and info.version == "2"
+    assert info.context_reference_exposure > 0 and len(info.residual_covariance) == 61
     # Without the data directory, evaluate regenerates it from the model's metadata.
     copy = tmp_path / "regenerated"
     onnx_eval = evaluate(onnx_path, copy, tmp_path / "onnx", threads=1)
     assert onnx_eval["dataset_hash"] == ck_eval["dataset_hash"]
+    # The export calibrates the friction variance on the validation split: coverage and
+    # width may move; everything else must reproduce.
     for k, v in h.items():
-        if v is not None:
+        if v is not None and "friction_coverage" not in k and "interval_width" not in k:
             assert abs(onnx_eval["headline"][k] - v) < 1e-4, k
+    assert onnx_eval["model_report"]["novelty"]["auroc_unseen_vs_test"] >= 0
     shutil.rmtree(copy)
 
 
@@ -125,7 +138,8 @@ def test_evaluate_reports_conditions_baselines_families_and_lofo(tiny_data, tiny
     rep = r["model_report"]
     assert set(rep["per_condition"]) == {"dry", "wet", "icy"}
     assert all("friction_mae" in v and "spectral_mse" in v for v in rep["per_condition"].values())
-    assert set(rep["baselines"]) == {"nearest_class", "quadratic_rgb", "lookup_true_class", "lookup_predicted_class"}
+    assert set(rep["baselines"]) == {"nearest_class", "quadratic_rgb", "lookup_true_class", "lookup_predicted_class",
+                                     "lookup_predicted_class_condition"}
     assert rep["friction_interval_width_median"] > 0
     assert set(rep["families"]) == {"dslr", "cie", "smooth"} and rep["demo"]["n"] == 18
     # sand and tile have one surface: not in the headline, reported apart.
@@ -139,6 +153,8 @@ def test_evaluate_reports_conditions_baselines_families_and_lofo(tiny_data, tiny
     assert {f"lofo_{k}" for k in FLAT} <= set(r["headline"])
     mean = np.mean([f["held_out"]["spectral_mse"] for f in folds.values()])
     assert abs(r["headline"]["lofo_spectral_mse"] - mean) < 1e-5
+    assert set(folds["cie"]["classifier_comparison"]) == {"spectrum_only", "spectrum_texture"}
+    assert folds["cie"]["held_out_no_metadata"]["n"] == 18
     text = (tmp_path / "ev" / "report.md").read_text()
     assert "Leave-one-family-out" in text and "quadratic mean-RGB" in text and "not held out" in text.lower()
     # Folds are reused, not retrained, on the next call.
@@ -178,3 +194,29 @@ def test_classifier_ceiling_reports_accuracy_and_f1_within_range(tiny_data):
     assert all(0.0 <= v <= 1.0 for v in r.values())
     # Above chance (1/8) even on the tiny split: the true spectra carry class information.
     assert r["test_accuracy"] > 0.2
+
+
+def test_frozen_trunk_lofo_trains_heads_only(tiny_data, tiny_run, tmp_path):
+    r = evaluate(tiny_run / "last.pt", tiny_data, tmp_path / "ev", threads=1, lofo_dir=tmp_path / "lofo",
+                 lofo_epochs=2, lofo_recipe="frozen", lofo_init_from=str(tiny_run / "last.pt"))
+    assert r["lofo"]["recipe"] == "frozen" and set(r["lofo"]["folds"]) == {"dslr", "cie", "smooth"}
+    init = torch.load(tiny_run / "last.pt", weights_only=False)["model"]
+    fold = torch.load(tmp_path / "lofo" / "cie" / "best.pt", weights_only=False)["model"]
+    w = "trunk.features.denseblock2.denselayer12.conv2.weight"
+    assert torch.equal(fold[w], init[w]) and not torch.equal(fold["fc2.weight"], init["fc2.weight"])
+    assert (tmp_path / "lofo" / "features-train.npy").exists()
+    assert "frozen-trunk recipe" in (tmp_path / "ev" / "report.md").read_text()
+
+
+def test_fit_freeze_stem_trains_block2_and_heads_only(tiny_data, tiny_run, tmp_path):
+    state = fit(FitConfig(data=str(tiny_data), out=str(tmp_path), epochs=1, batch_size=16, threads=1,
+                          precision="bf16", freeze_stem=True, init_from=str(tiny_run / "last.pt")))
+    assert state["epoch"] == 1
+    init = torch.load(tiny_run / "last.pt", weights_only=False)["model"]
+    got = torch.load(tmp_path / "last.pt", weights_only=False)["model"]
+    for k in ("trunk.features.conv0.weight", "trunk.features.denseblock1.denselayer6.norm2.running_mean",
+              "trunk.features.transition1.conv.weight"):
+        assert torch.equal(init[k], got[k]), k
+    assert not torch.equal(init["trunk.features.denseblock2.denselayer1.conv1.weight"],
+                           got["trunk.features.denseblock2.denselayer1.conv1.weight"])
+    assert not torch.equal(init["condition.0.weight"], got["condition.0.weight"])

@@ -11,7 +11,7 @@ from PIL import Image
 
 from terraspec_train import cli, vast
 from terraspec_train.assets import TILE_PX, make_assets
-from terraspec_train.bench import bench
+from terraspec_train.bench import bench, bench_train
 from terraspec_train.data.generate import load_split
 from terraspec_train.data.spectra import TRAINED_CLASSES
 from terraspec_train.train import joint_loss
@@ -100,15 +100,28 @@ def test_load_vast_authors_layout_sequences_and_friction(tmp_path):
     assert sum(tiled["sizes"][s] for s in ("train", "val", "test")) == 2 * 12  # 1700 x 900 -> two 816 tiles
 
 
+def _outputs(n: int) -> dict[str, torch.Tensor]:
+    logits = torch.randn(n, 2)
+    return {"spectrum": torch.rand(n, 5), "class_logits_trunk": logits, "class_logits_spectrum": logits,
+            "condition_logits": torch.randn(n, 1), "friction": torch.zeros(n, 2)}
+
+
 def test_no_go_friction_is_masked_in_the_loss():
-    out = (torch.rand(4, 5), torch.randn(4, 2), torch.zeros(4, 2))
-    spec, lab = torch.rand(4, 5), torch.tensor([0, 1, 0, 1])
+    out = _outputs(4)
+    spec, lab, cond = torch.rand(4, 5), torch.tensor([0, 1, 0, 1]), torch.zeros(4, dtype=torch.long)
     with_nan = torch.tensor([0.5, float("nan"), 0.7, float("nan")])
-    loss, parts = joint_loss(out, spec, lab, with_nan)
+    loss, parts = joint_loss(out, spec, lab, with_nan, cond)
     assert torch.isfinite(loss)
-    _, only = joint_loss((out[0][[0, 2]], out[1][[0, 2]], out[2][[0, 2]]), spec[[0, 2]], lab[[0, 2]],
-                         with_nan[[0, 2]])
+    _, only = joint_loss({k: v[[0, 2]] for k, v in out.items()}, spec[[0, 2]], lab[[0, 2]], with_nan[[0, 2]],
+                         cond[[0, 2]])
     assert abs(parts["nll"] - only["nll"]) < 1e-6
+
+
+def test_bench_train_reports_fp32_and_bf16(tmp_path):
+    r = bench_train(["fp32", "bf16"], batch=4, steps=1, threads=1, out=tmp_path / "t.json", rounds=1)
+    assert [row["variant"] for row in r["rows"]] == ["fp32", "bf16"]
+    assert all(row["samples_per_s"] > 0 for row in r["rows"]) and r["cpu"] and r["fastest"] in ("fp32", "bf16")
+    assert json.loads((tmp_path / "t.json").read_text())["rows"] == r["rows"]
 
 
 def test_make_assets_tiles(tmp_path):
@@ -151,3 +164,4 @@ def test_cli_make_dataset_and_fixtures(tmp_path):
     assert len(load_split(tmp_path / "d", "train")["label"]) == 24
     assert cli.main(["make-contract-fixtures", str(tmp_path / "fx")]) == 0
     assert (tmp_path / "fx" / "valid.onnx").exists() and (tmp_path / "fx" / "truncated.onnx").exists()
+    assert (tmp_path / "fx" / "valid-v1.onnx").exists() and (tmp_path / "fx" / "wrong-context-width.onnx").exists()
