@@ -130,7 +130,28 @@ fn status_text(map: &MapSnapshot, stats: Option<&StatsSample>) -> String {
         }
         None => s += &format!(" | cells {}/{} | no stats yet", map.observed_count(), map.cells.len()),
     }
+    if let Some(shares) = condition_shares(map) {
+        s += &format!(" | {shares}");
+    }
     s
+}
+
+/// The share of observed cells in each surface condition (argmax), e.g. "dry 70% wet 30%";
+/// `None` while the model has no condition head or no cell has a condition yet.
+fn condition_shares(map: &MapSnapshot) -> Option<String> {
+    let h = &map.header;
+    let m = (h.condition_count as usize).min(terraspec_ipc::MAX_CONDITIONS);
+    let mut counts = [0usize; terraspec_ipc::MAX_CONDITIONS];
+    for c in map.cells.iter().filter(|c| c.is_observed() && usize::from(c.condition_id) < m) {
+        counts[usize::from(c.condition_id)] += 1;
+    }
+    let total: usize = counts.iter().sum();
+    (total > 0).then(|| {
+        (0..m)
+            .map(|i| format!("{} {:.0}%", h.condition_name(i), 100.0 * counts[i] as f64 / total as f64))
+            .collect::<Vec<_>>()
+            .join(" ")
+    })
 }
 
 /// "q quits" first, so that a narrow terminal cuts the class list rather than the way out.
@@ -314,6 +335,28 @@ fn quit_requested(dirty: &mut bool) -> Result<bool> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_status_line_shows_the_condition_shares_once_cells_have_one() {
+        let mut map = MapSnapshot::synthetic(4, 2, &["asphalt", "grass"], 1);
+        assert_eq!(condition_shares(&map), None, "no condition head");
+        map.header.condition_count = 2;
+        map.header.condition_names[0] = terraspec_ipc::encode_name("dry");
+        map.header.condition_names[1] = terraspec_ipc::encode_name("wet");
+        assert_eq!(condition_shares(&map), None, "no cell has a condition yet");
+        let observed: Vec<usize> = (0..map.cells.len()).filter(|&i| map.cells[i].is_observed()).collect();
+        for (n, &i) in observed.iter().enumerate() {
+            map.cells[i].condition_id = u8::from(n % 3 == 0);
+        }
+        let wet = observed.len().div_ceil(3);
+        let want = format!(
+            "dry {:.0}% wet {:.0}%",
+            100.0 * (observed.len() - wet) as f64 / observed.len() as f64,
+            100.0 * wet as f64 / observed.len() as f64
+        );
+        assert_eq!(condition_shares(&map).as_deref(), Some(want.as_str()));
+        assert!(status_text(&map, None).ends_with(&want));
+    }
+
     use super::*;
 
     #[test]
