@@ -1,7 +1,7 @@
 //! Owned copies of what the daemon publishes (map, spectra, truth), so every view and score
 //! works on plain data and is testable without a daemon.
 
-use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader, NO_CLASS};
+use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader, NO_CLASS, NO_CONDITION};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES};
 
@@ -165,6 +165,9 @@ pub struct Score {
     pub class_accuracy: f64,
     /// Mean absolute friction error over scored cells (NaN when none were scored).
     pub friction_mae: f64,
+    /// Fraction of scored cells with a condition whose condition matches the truth's (NaN
+    /// while the model has no condition head or no cell has a condition).
+    pub condition_accuracy: f64,
     /// Observed map cells whose centre falls inside the truth grid.
     pub cells_scored: usize,
 }
@@ -172,17 +175,30 @@ pub struct Score {
 /// Compares each observed map cell with the truth cell at its centre.
 pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
     let (mut scored, mut correct, mut abs_err) = (0usize, 0usize, 0f64);
+    let (mut with_condition, mut condition_correct) = (0usize, 0usize);
     for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
         let (x, y) = map.header.cell_centre(i);
         let Some(t) = truth.header.cell_index(x, y).and_then(|j| truth.cells.get(j)) else { continue };
         scored += 1;
         correct += usize::from(cell.class_id != NO_CLASS && cell.class_id == t.class_id);
         abs_err += f64::from((cell.friction_mean - t.friction).abs());
+        if cell.condition_id != NO_CONDITION && u32::from(cell.condition_id) < map.header.condition_count {
+            with_condition += 1;
+            let name = map.header.condition_name(cell.condition_id.into());
+            condition_correct += usize::from(TRUTH_CONDITIONS.get(usize::from(t.condition)) == Some(&name));
+        }
     }
-    let n = scored as f64;
-    let ratio = |v: f64| if scored == 0 { f64::NAN } else { v / n };
-    Score { class_accuracy: ratio(correct as f64), friction_mae: ratio(abs_err), cells_scored: scored }
+    let ratio = |v: usize, n: usize| if n == 0 { f64::NAN } else { v as f64 / n as f64 };
+    Score {
+        class_accuracy: ratio(correct, scored),
+        friction_mae: if scored == 0 { f64::NAN } else { abs_err / scored as f64 },
+        condition_accuracy: ratio(condition_correct, with_condition),
+        cells_scored: scored,
+    }
 }
+
+/// The truth's condition names, by [`terraspec_ipc::truth::condition`] value.
+const TRUTH_CONDITIONS: [&str; 3] = ["dry", "wet", "icy"];
 
 #[cfg(test)]
 mod tests {
@@ -213,6 +229,25 @@ mod tests {
         assert_eq!(score.cells_scored, 7 * 4, "the unobserved column is not scored");
         assert_eq!(score.class_accuracy, 1.0);
         assert_eq!(score.friction_mae, 0.0);
+        assert!(score.condition_accuracy.is_nan(), "no condition head");
+    }
+
+    #[test]
+    fn condition_accuracy_compares_by_name() {
+        let mut map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        map.header.condition_count = 2;
+        map.header.condition_names[0] = terraspec_ipc::encode_name("dry");
+        map.header.condition_names[1] = terraspec_ipc::encode_name("wet");
+        let mut truth = truth_like(&map);
+        for (i, (cell, t)) in map.cells.iter_mut().zip(&mut truth.cells).enumerate() {
+            cell.condition_id = (i % 2) as u8;
+            t.condition =
+                if i % 4 < 2 { terraspec_ipc::truth::condition::WET } else { terraspec_ipc::truth::condition::DRY };
+        }
+        // Each run of 4: map dry, wet, dry, wet against truth wet, wet, dry, dry: right for
+        // the 2nd and 3rd. The first column (one "dry vs wet" per row) is unobserved, so 4
+        // of the 7 scored cells per row are right.
+        assert_eq!(score_map(&map, &truth).condition_accuracy, 4.0 / 7.0);
     }
 
     #[test]

@@ -228,7 +228,8 @@ def markdown(result: dict, man: dict) -> str:
     if ns:
         lines += ["", (f"Calibrated novelty score (`terraspec.novelty`): median test {ns['test_score_median']:.3f}, "
                   f"unseen {ns['unseen_score_median']:.3f}; share above 0.99: test {ns['test_share_above_0.99']:.3f}, "
-                  f"unseen {ns['unseen_share_above_0.99']:.3f}; AUROC unseen vs test {ns['auroc_unseen_vs_test']:.3f}.")]
+                  f"unseen {ns['unseen_share_above_0.99']:.3f}; "
+                  f"AUROC unseen vs test {ns['auroc_unseen_vs_test']:.3f}.")]
     lines += ["", "`terraspec.metrics` keys: "
               + ", ".join(f"`{k}` {_f(v)}" for k, v in result["headline"].items()), "",
               "![confusion](confusion.png) ![baseline confusion](confusion-baseline.png)", "",

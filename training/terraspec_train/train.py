@@ -4,6 +4,8 @@ Loss = W_SPECTRUM * MSE(spectrum) + W_CLASS * (CE(class, trunk classifier) + CE(
 spectrum-only classifier)) + W_CONDITION * CE(condition) + W_FRICTION * GaussianNLL(friction).
 The context input carries the camera metadata; DROP_PROB of the training patches (drawn
 per batch) have it dropped (all fields 0), as a camera without metadata sends.
+`freeze_stem` trains dense block 2 and the heads on the cached output of the frozen stem
+(STEM_VERSIONS rotations/flips per patch); `precision="bf16"` autocasts the forward pass.
 Run under `torchrun --nproc_per_node K` for data-parallel training (gloo on CPU, NCCL on
 CUDA); rank 0 writes checkpoints and the history.
 """
@@ -305,6 +307,9 @@ def fit(cfg: FitConfig) -> dict:
     out/best.pt at the best validation loss; out/history.jsonl holds one line per epoch.
     """
     rank, world = _dist_setup()
+    if cfg.freeze_stem and world > 1:
+        raise ValueError("--freeze-stem runs the heads outside DistributedDataParallel's forward; "
+                         "use one process")
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed + rank)
     device = _device(cfg.device)

@@ -41,6 +41,9 @@ pub struct Summary {
     pub class_accuracy: f64,
     /// Mean absolute friction error over observed cells.
     pub friction_mae: f64,
+    /// Fraction of observed cells with a condition whose condition matches the truth (null
+    /// while the model has no condition head).
+    pub condition_accuracy: Option<f64>,
     /// Median frames between a wet cell's first observation after the rain and its friction
     /// coming within 0.1 of the wet truth (null if no cell was seen both dry and wet).
     pub wet_follow_frames: Option<f64>,
@@ -50,6 +53,8 @@ pub struct Summary {
     pub wet_cells_tracked: usize,
     /// Of those, how many followed within the run.
     pub wet_cells_followed: usize,
+    /// `wet_cells_followed / wet_cells_tracked` (null when none was tracked).
+    pub wet_cells_followed_fraction: Option<f64>,
     /// Frame stamp to map published, median (ms).
     pub latency_p50_ms: f64,
     /// Frame stamp to map published, 99th percentile (ms).
@@ -329,10 +334,12 @@ fn finish(args: &DemoArgs, map: &MapSnapshot, stats: Option<StatsSample>, scorer
         cells_observed: map.observed_count(),
         class_accuracy: score.map_or(f64::NAN, |s| s.class_accuracy),
         friction_mae: score.map_or(f64::NAN, |s| s.friction_mae),
+        condition_accuracy: score.map(|s| s.condition_accuracy).filter(|v| v.is_finite()),
         wet_follow_frames,
         wet_follow_observations,
         wet_cells_tracked: tracked,
         wet_cells_followed: followed,
+        wet_cells_followed_fraction: (tracked > 0).then(|| followed as f64 / tracked as f64),
         latency_p50_ms: f64::from(e2e.p50_us) / 1e3,
         latency_p99_ms: f64::from(e2e.p99_us) / 1e3,
         map_png: args.output.display().to_string(),
@@ -350,6 +357,10 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     println!("  cells observed        {}", s.cells_observed);
     println!("  class accuracy        {:.3}", s.class_accuracy);
     println!("  friction MAE          {:.3}", s.friction_mae);
+    println!(
+        "  condition accuracy    {}",
+        s.condition_accuracy.map_or("n/a (no condition head)".into(), |v| format!("{v:.3}"))
+    );
     println!(
         "  wet cells followed    {} of {} (median {} frames, {} observations)",
         s.wet_cells_followed,

@@ -206,7 +206,7 @@ mod tests {
 
     #[test]
     fn json_record_is_flat_with_every_counter_stage_and_score_key() {
-        let score = Score { class_accuracy: 0.75, friction_mae: 0.05, cells_scored: 4 };
+        let score = Score { class_accuracy: 0.75, friction_mae: 0.05, condition_accuracy: f64::NAN, cells_scored: 4 };
         let record = flat_record(&sample(), Some(score));
         assert!(record.values().all(|v| !v.is_object() && !v.is_array()), "not flat: {record:?}");
         assert_eq!(record["frames_received"], 10);
@@ -224,13 +224,14 @@ mod tests {
     fn json_record_without_truth_has_null_scores() {
         let record = flat_record(&sample(), None);
         assert!(record["class_accuracy"].is_null() && record["friction_mae"].is_null());
-        let nan = Score { class_accuracy: f64::NAN, friction_mae: f64::NAN, cells_scored: 0 };
+        let nan =
+            Score { class_accuracy: f64::NAN, friction_mae: f64::NAN, condition_accuracy: f64::NAN, cells_scored: 0 };
         assert!(flat_record(&sample(), Some(nan))["class_accuracy"].is_null());
     }
 
     #[test]
     fn table_lists_rejections_latencies_and_accuracy() {
-        let score = Score { class_accuracy: 0.5, friction_mae: 0.125, cells_scored: 8 };
+        let score = Score { class_accuracy: 0.5, friction_mae: 0.125, condition_accuracy: f64::NAN, cells_scored: 8 };
         let text = table(&sample(), Some(score));
         assert!(text.contains("2 rejected (no_pose 2)"), "{text}");
         assert!(text.contains("inference          1.500      4.000"), "{text}");
