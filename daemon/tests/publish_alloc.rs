@@ -8,41 +8,26 @@
 //! The count is per thread (`terraspecd::alloc_count`): the harness runs this file's
 //! other test alongside, and its allocations must not leak into this count.
 
-use std::path::PathBuf;
+#[path = "support/synthetic_model.rs"]
+mod support;
 
+use support::synthetic_model;
 use terraspec_ipc::map::MapMessageKind;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
 use terraspecd::alloc_count::{thread_allocations as allocations, uncounted, CountingAllocator};
 use terraspecd::config::raw::{RawFusion, RawMap};
 use terraspecd::fusion::{FusionParams, Observation};
-use terraspecd::model::ModelInfo;
 use terraspecd::publish::{MapPublisher, Sent, MAX_UPDATE_CELLS};
 use terraspecd::terrain_map::TerrainMap;
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
 
-fn model(bands: usize, classes: usize) -> ModelInfo {
-    ModelInfo {
-        path: PathBuf::from("synthetic.onnx"),
-        model_id: [7; 16],
-        input_hw: [48, 48],
-        classes: (0..classes).map(|i| format!("class{i}")).collect(),
-        wavelengths_nm: (0..bands).map(|i| 400.0 + 10.0 * i as f32).collect(),
-        prototypes: vec![vec![0.3; bands]; classes],
-        preset: "cell".into(),
-        metrics: "{}".into(),
-        contract: 1,
-        context: None,
-        conditions: Vec::new(),
-    }
-}
-
 #[test]
 fn warmed_up_publish_allocates_nothing() {
     let (bands, classes) = (61, 8);
-    let info = model(bands, classes);
+    let info = synthetic_model(bands, classes);
     let cfg = RawMap { width: 64, height: 48, ..RawMap::default() };
     let mut map = TerrainMap::new(&cfg, bands);
     let params = FusionParams::from(&RawFusion::default());
@@ -100,7 +85,7 @@ const KEYFRAME_EVERY: u64 = 10;
 #[test]
 fn a_window_jump_is_one_reset_and_a_keyframe() {
     let (bands, classes) = (8, 4);
-    let info = model(bands, classes);
+    let info = synthetic_model(bands, classes);
     let mut map = TerrainMap::new(&RawMap { width: 64, height: 48, ..RawMap::default() }, bands);
     let params = FusionParams::from(&RawFusion::default());
     let prefix = format!("jump-{}", std::process::id());

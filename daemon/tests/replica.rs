@@ -8,15 +8,16 @@
 //! equal byte for byte, every other cell equal except its friction std and STALE flag (a
 //! keyframe refreshes those as the cell ages), and every spectrum equal.
 
-use std::path::PathBuf;
+#[path = "support/synthetic_model.rs"]
+mod support;
 
+use support::synthetic_model;
 use terraspec_ipc::map::MapHeader;
 use terraspec_ipc::replica::{Applied, MapReplica};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
 use terraspecd::config::raw::{RawFusion, RawMap};
 use terraspecd::fusion::{FusionParams, Observation};
-use terraspecd::model::ModelInfo;
 use terraspecd::publish::{MapPublisher, Sent};
 use terraspecd::terrain_map::TerrainMap;
 
@@ -26,22 +27,6 @@ const CLASSES: usize = 3;
 const FRAMES: u64 = 6000;
 const FRAME_NS: u64 = 100_000_000;
 const KEYFRAME_EVERY: u64 = 10;
-
-fn model() -> ModelInfo {
-    ModelInfo {
-        path: PathBuf::from("synthetic.onnx"),
-        model_id: [5; 16],
-        input_hw: [48, 48],
-        classes: (0..CLASSES).map(|i| format!("class{i}")).collect(),
-        wavelengths_nm: (0..BANDS).map(|i| 400.0 + 50.0 * i as f32).collect(),
-        prototypes: vec![vec![0.3; BANDS]; CLASSES],
-        preset: "cell".into(),
-        metrics: "{}".into(),
-        contract: 1,
-        context: None,
-        conditions: Vec::new(),
-    }
-}
 
 /// xorshift, so the drive is the same on every run.
 struct Rng(u64);
@@ -60,7 +45,7 @@ impl Rng {
 
 #[test]
 fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_resets() {
-    let info = model();
+    let info = synthetic_model(BANDS, CLASSES);
     let cfg = RawMap { resolution: 0.25, width: 48, height: 40 };
     let mut map = TerrainMap::new(&cfg, BANDS);
     let params = FusionParams::from(&RawFusion::default());
