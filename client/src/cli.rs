@@ -9,6 +9,7 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand};
 
 use crate::commands::render::Layer;
+use crate::synthetic::wheels;
 
 /// terraspec: look at, query and score the live terrain map of a running terraspecd.
 #[derive(Debug, Parser)]
@@ -68,7 +69,8 @@ pub enum CameraSource {
     /// Drive a synthetic robot through a world of asset tiles and publish its frames,
     /// poses and the ground truth (on `<prefix>/truth`).
     Synthetic(SyntheticArgs),
-    /// Publish PNG/JPEG files of a folder as frames, in name order.
+    /// Publish PNG/JPEG files of a folder as frames, in name order, with the exposure time
+    /// and ISO their EXIF records as camera metadata.
     Images(ImagesArgs),
 }
 
@@ -96,6 +98,32 @@ pub struct SyntheticArgs {
     /// terraspecd config giving the camera, its mount and the map resolution.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// The wheels' contact friction.
+    #[command(flatten)]
+    pub contacts: ContactArgs,
+}
+
+/// Wheel contacts of the synthetic robot (published on `<prefix>/contact`).
+#[derive(Debug, Clone, Args)]
+pub struct ContactArgs {
+    /// Publish no wheel contacts (the wheels still drive; the demo scores their cells).
+    #[arg(long)]
+    pub no_contacts: bool,
+    /// Contact samples per second per wheel.
+    #[arg(long, default_value_t = wheels::DEFAULT_HZ)]
+    pub contact_hz: f64,
+    /// Std of each sample's friction error (also the variance each sample reports).
+    #[arg(long, default_value_t = wheels::DEFAULT_ERRORS.std)]
+    pub contact_std: f64,
+    /// Fraction of samples lost.
+    #[arg(long, default_value_t = wheels::DEFAULT_ERRORS.dropout)]
+    pub contact_dropout: f64,
+    /// Friction bias of one miscalibrated wheel (it reports no such error).
+    #[arg(long, default_value_t = wheels::DEFAULT_ERRORS.bias, allow_negative_numbers = true)]
+    pub contact_bias: f64,
+    /// The miscalibrated wheel: 0 front-left, 1 front-right, 2 rear-left, 3 rear-right.
+    #[arg(long, default_value_t = wheels::DEFAULT_ERRORS.biased_wheel as u32, value_parser = clap::value_parser!(u32).range(0..4))]
+    pub biased_wheel: u32,
 }
 
 /// `terraspec camera images`.
@@ -109,6 +137,9 @@ pub struct ImagesArgs {
     /// CSV of `file,x,y,yaw` base poses per image (default: the origin).
     #[arg(long)]
     pub poses: Option<PathBuf>,
+    /// CSV of `file,source,x,y,friction,std` wheel contacts, sent with that image's stamp.
+    #[arg(long)]
+    pub contacts: Option<PathBuf>,
     /// Camera name (frames go to `<prefix>/camera/<name>/frames`).
     #[arg(long, default_value = "front")]
     pub camera: String,
@@ -147,9 +178,12 @@ pub struct DemoArgs {
     /// Asset folder of the synthetic world.
     #[arg(long)]
     pub assets: Option<PathBuf>,
-    /// Where to write the class map PNG (a friction PNG goes beside it).
+    /// Where to write the class map PNG (friction and friction-provenance PNGs go beside it).
     #[arg(long, default_value = "demo-map.png")]
     pub output: PathBuf,
+    /// The wheels' contact friction.
+    #[command(flatten)]
+    pub contacts: ContactArgs,
 }
 
 /// `terraspec query`.
@@ -183,7 +217,8 @@ pub struct WatchArgs {
 /// `terraspec render`.
 #[derive(Debug, Args)]
 pub struct RenderArgs {
-    /// Layer: class, friction, confidence, novelty, age or band:NM (nearest band to NM nm).
+    /// Layer: class, friction, confidence, novelty, age, evidence, measured (friction from contacts,
+    /// corrected or the model), condition:NAME or band:NM (nearest band to NM nm).
     #[arg(long, default_value = "class")]
     pub layer: Layer,
     /// PNG file to write.

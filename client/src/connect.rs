@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::client::Client;
 use iceoryx2::port::subscriber::Subscriber;
+use terraspec_ipc::correction::CorrectionTable;
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
 use terraspec_ipc::replica::{Applied, MapReplica};
@@ -111,7 +112,16 @@ impl Connection {
     pub fn stats_feed(&self) -> Result<StatsFeed> {
         let service = transport::stats(&self.node, &self.names.stats()).map_err(|e| self.open_error(e))?;
         let subscriber = service.subscriber_builder().create().map_err(port_error).context("stats subscriber")?;
-        Ok(StatsFeed { subscriber, prefix: self.names.prefix().to_string() })
+        Ok(LatestFeed { subscriber, prefix: self.names.prefix().to_string() })
+    }
+
+    /// Waits up to `wait` for the daemon's friction-correction table; `None` when none
+    /// arrived.
+    pub fn corrections_within(&self, wait: Duration) -> Result<Option<CorrectionTable>> {
+        let service = transport::corrections(&self.node, &self.names.corrections()).map_err(|e| self.open_error(e))?;
+        let subscriber = service.subscriber_builder().create().map_err(port_error).context("corrections subscriber")?;
+        let feed = LatestFeed { subscriber, prefix: self.names.prefix().to_string() };
+        poll_until(Instant::now() + wait, || feed.latest())
     }
 
     /// Waits for the latest stats report.
@@ -292,19 +302,46 @@ impl TruthFeed {
     }
 }
 
-/// A live subscription to stats reports.
-pub struct StatsFeed {
-    subscriber: Subscriber<Ipc, StatsSample, ()>,
+/// A fixed-size report that carries its writer's IPC version.
+pub trait Report: Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static {
+    /// What it is, for errors.
+    const WHAT: &'static str;
+    /// The writer's [`IPC_VERSION`].
+    fn version(&self) -> u32;
+}
+
+impl Report for StatsSample {
+    const WHAT: &'static str = "stats";
+    fn version(&self) -> u32 {
+        self.version
+    }
+}
+
+impl Report for CorrectionTable {
+    const WHAT: &'static str = "corrections";
+    fn version(&self) -> u32 {
+        self.version
+    }
+}
+
+/// A live subscription to a report service, keeping only the newest report.
+pub struct LatestFeed<T: Report> {
+    subscriber: Subscriber<Ipc, T, ()>,
     prefix: String,
 }
 
-impl StatsFeed {
+/// A live subscription to stats reports.
+pub type StatsFeed = LatestFeed<StatsSample>;
+
+impl<T: Report> LatestFeed<T> {
     /// The newest report received since the last call.
-    pub fn latest(&self) -> Result<Option<StatsSample>> {
+    pub fn latest(&self) -> Result<Option<T>> {
         let mut latest = None;
-        while let Some(sample) = self.subscriber.receive().map_err(port_error).context("receiving stats")? {
-            if sample.payload().version != IPC_VERSION {
-                return Err(incompatible(&self.prefix, "stats", sample.payload().version));
+        while let Some(sample) =
+            self.subscriber.receive().map_err(port_error).with_context(|| format!("receiving {}", T::WHAT))?
+        {
+            if sample.payload().version() != IPC_VERSION {
+                return Err(incompatible(&self.prefix, T::WHAT, sample.payload().version()));
             }
             latest = Some(*sample.payload());
         }

@@ -34,6 +34,13 @@ pub const UNOBSERVED: Rgb = (0x9E, 0x9E, 0x9E);
 /// Observed cells without a class (the model gave none): a darker grey.
 pub const NO_CLASS: Rgb = (0x5A, 0x5A, 0x5A);
 
+/// Friction measured by wheel contacts (`render --layer measured`).
+pub const MEASURED: Rgb = (0xE6, 0x9F, 0x00);
+/// Model friction corrected online from contacts elsewhere.
+pub const CORRECTED: Rgb = (0x00, 0x72, 0xB2);
+/// Model friction as the model gave it.
+pub const SEEN: Rgb = (0xDD, 0xDD, 0xDD);
+
 /// Colour of class `id`; ids past the palette wrap around rather than fail.
 pub fn class_colour(id: usize) -> Rgb {
     CLASS_COLOURS[id % CLASS_COLOURS.len()]

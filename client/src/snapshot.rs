@@ -158,13 +158,16 @@ pub struct TruthGrid {
     pub cells: Vec<TruthCell>,
 }
 
-/// How well a map matches the truth over its observed, classified cells.
+/// How well a map matches the truth over its observed cells.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Score {
-    /// Fraction of scored cells whose class matches the truth (NaN when none were scored).
+    /// Fraction of scored cells with a class whose class matches the truth (NaN when none
+    /// has one; a cell known only from wheel contacts has none).
     pub class_accuracy: f64,
     /// Mean absolute friction error over scored cells (NaN when none were scored).
     pub friction_mae: f64,
+    /// Fraction of scored cells whose friction is within 2 reported std of the truth.
+    pub friction_coverage_2sigma: f64,
     /// Fraction of scored cells with a condition whose condition matches the truth's (NaN
     /// while the model has no condition head or no cell has a condition).
     pub condition_accuracy: f64,
@@ -172,16 +175,56 @@ pub struct Score {
     pub cells_scored: usize,
 }
 
+/// Friction error of a set of cells.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrictionScore {
+    /// Mean absolute error (NaN for no cells).
+    pub mae: f64,
+    /// Fraction within 2 reported std of the truth (NaN for no cells).
+    pub coverage_2sigma: f64,
+    /// Cells scored.
+    pub cells: usize,
+}
+
+/// Map cell `i`'s truth, if its centre lies inside the truth grid.
+fn truth_of<'a>(map: &MapSnapshot, truth: &'a TruthGrid, i: usize) -> Option<&'a TruthCell> {
+    let (x, y) = map.header.cell_centre(i);
+    truth.header.cell_index(x, y).and_then(|j| truth.cells.get(j))
+}
+
+/// Friction error over the observed cells `keep` selects (by index and world cell).
+pub fn score_friction(
+    map: &MapSnapshot,
+    truth: &TruthGrid,
+    mut keep: impl FnMut(usize, (i64, i64), &TruthCell) -> bool,
+) -> FrictionScore {
+    let res = f64::from(map.header.resolution);
+    let (mut n, mut abs, mut covered) = (0usize, 0f64, 0usize);
+    for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
+        let Some(t) = truth_of(map, truth, i) else { continue };
+        let (x, y) = map.header.cell_centre(i);
+        if !keep(i, ((x / res).floor() as i64, (y / res).floor() as i64), t) {
+            continue;
+        }
+        let err = (cell.friction_mean - t.friction).abs();
+        n += 1;
+        abs += f64::from(err);
+        covered += usize::from(err <= 2.0 * cell.friction_std);
+    }
+    let ratio = |v: f64| if n == 0 { f64::NAN } else { v / n as f64 };
+    FrictionScore { mae: ratio(abs), coverage_2sigma: ratio(covered as f64), cells: n }
+}
+
 /// Compares each observed map cell with the truth cell at its centre.
 pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
-    let (mut scored, mut correct, mut abs_err) = (0usize, 0usize, 0f64);
+    let (mut classified, mut correct) = (0usize, 0usize);
     let (mut with_condition, mut condition_correct) = (0usize, 0usize);
     for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
-        let (x, y) = map.header.cell_centre(i);
-        let Some(t) = truth.header.cell_index(x, y).and_then(|j| truth.cells.get(j)) else { continue };
-        scored += 1;
-        correct += usize::from(cell.class_id != NO_CLASS && cell.class_id == t.class_id);
-        abs_err += f64::from((cell.friction_mean - t.friction).abs());
+        let Some(t) = truth_of(map, truth, i) else { continue };
+        if cell.class_id != NO_CLASS {
+            classified += 1;
+            correct += usize::from(cell.class_id == t.class_id);
+        }
         if cell.condition_id != NO_CONDITION && u32::from(cell.condition_id) < map.header.condition_count {
             with_condition += 1;
             let name = map.header.condition_name(cell.condition_id.into());
@@ -189,11 +232,13 @@ pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
         }
     }
     let ratio = |v: usize, n: usize| if n == 0 { f64::NAN } else { v as f64 / n as f64 };
+    let friction = score_friction(map, truth, |_, _, _| true);
     Score {
-        class_accuracy: ratio(correct, scored),
-        friction_mae: if scored == 0 { f64::NAN } else { abs_err / scored as f64 },
+        class_accuracy: ratio(correct, classified),
+        friction_mae: friction.mae,
+        friction_coverage_2sigma: friction.coverage_2sigma,
         condition_accuracy: ratio(condition_correct, with_condition),
-        cells_scored: scored,
+        cells_scored: friction.cells,
     }
 }
 

@@ -1,9 +1,11 @@
 //! Per-cell fusion: ns per observation fused into one cell, and per cell written out.
 //!
-//! Sizes are the shipped model's: 61 bands, 8 classes (prototypes included, for novelty).
+//! Sizes are the shipped model's: 61 bands, 8 classes (prototypes included, for novelty),
+//! 3 surface conditions.
 //! `first_observation` initialises an empty cell; `update` fuses into an observed cell
 //! (Kalman friction, Dirichlet classes, per-band spectrum, CUSUM detectors, novelty);
-//! `to_cell` is the planner view the publisher writes for every cell of every map.
+//! `to_cell` is the planner view the publisher writes for every cell of every map, with no
+//! contacts heard and with the online correction fitted from 2,048 pairs (`to_cell_corrected`).
 //!
 //! Run: `cargo bench -p terraspecd --bench fusion`.
 
@@ -12,7 +14,9 @@ use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 use terraspec_ipc::map::Cell;
-use terraspecd::config::raw::RawFusion;
+use terraspecd::config::raw::{RawContact, RawFusion};
+use terraspecd::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
+use terraspecd::contact::{ContactLayer, ContactParams};
 use terraspecd::fusion::{fuse, to_cell, CellState, FusionParams, Observation};
 
 const BANDS: usize = 61;
@@ -23,6 +27,7 @@ const PERIOD_NS: u64 = 100_000_000;
 struct Inputs {
     spectrum: Vec<f32>,
     probs: Vec<f32>,
+    conditions: Vec<f32>,
     prototypes: Vec<Vec<f32>>,
     params: FusionParams,
 }
@@ -34,7 +39,13 @@ impl Inputs {
         probs[3] = 1.0 - 0.02 * (CLASSES - 1) as f32;
         let prototypes =
             (0..CLASSES).map(|c| (0..BANDS).map(|b| 0.1 + 0.05 * c as f32 + 0.001 * b as f32).collect()).collect();
-        Inputs { spectrum, probs, prototypes, params: FusionParams::from(&RawFusion::default()) }
+        Inputs {
+            spectrum,
+            probs,
+            conditions: vec![0.6, 0.3, 0.1],
+            prototypes,
+            params: FusionParams::from(&RawFusion::default()),
+        }
     }
 
     fn observation(&self, stamp_ns: u64) -> Observation<'_> {
@@ -43,7 +54,7 @@ impl Inputs {
             quality: 0.8,
             spectrum: &self.spectrum,
             class_probs: &self.probs,
-            condition_probs: &[],
+            condition_probs: &self.conditions,
             friction_mean: 0.62,
             friction_log_var: -5.0,
         }
@@ -79,13 +90,45 @@ fn fusion(c: &mut Criterion) {
         })
     });
     let mut cell = Cell::UNOBSERVED;
+    let (plain, corrected) = (contact_layer(false), contact_layer(true));
     group.bench_function("to_cell", |b| {
         b.iter(|| {
-            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &mut cell);
+            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &plain, &mut cell);
+            black_box(&cell);
+        })
+    });
+    group.bench_function("to_cell_corrected", |b| {
+        b.iter(|| {
+            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &corrected, &mut cell);
             black_box(&cell);
         })
     });
     group.finish();
+}
+
+/// A contact layer for the bench's classes and three conditions: empty, or holding
+/// [`MAX_PAIRS`] pairs spread over every class, each shared between two keys (restored
+/// through the snapshot words, the one public way to load pairs wholesale).
+fn contact_layer(with_pairs: bool) -> ContactLayer {
+    let raw = RawContact::default();
+    let mut layer = ContactLayer::new(ContactParams::new(&raw), CLASSES, 3);
+    if with_pairs {
+        let sources = raw.max_sources as usize;
+        let mut words = vec![0.0, sources as f64];
+        for _ in 0..sources {
+            words.extend([0.0, 0.0, 1.0, 0.0]);
+        }
+        for i in 0..MAX_PAIRS {
+            let key = (i % (3 * CLASSES)) as f64;
+            let x = 0.4 + 0.3 * ((i * 7) % 11) as f64 / 11.0;
+            let mut pair = vec![i as f64 * 1e8, x, x + 0.1, key, 0.7, (key + 1.0) % (3 * CLASSES) as f64, 0.3];
+            pair.resize(PAIR_WORDS, 0.0);
+            debug_assert_eq!(PAIR_WORDS, 3 + 2 * MAX_PAIR_KEYS);
+            words.extend(pair);
+        }
+        assert!(layer.restore_words(&words), "bench pairs refused");
+    }
+    layer
 }
 
 criterion_group!(benches, fusion);

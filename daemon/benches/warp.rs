@@ -50,7 +50,7 @@ fn visible_cells() -> Vec<Candidate> {
     let origin = window.centred_origin(0.0, 0.0);
     window.move_to(origin, |_| {});
     let mut cells = Vec::new();
-    projector.visible_cells(&cam_in_map, &window, &FlatGround, &mut cells);
+    projector.visible_cells(&cam_in_map, &window, &FlatGround::ZERO, &mut cells);
     cells.sort_by(|a, b| quad_area(&b.quad).total_cmp(&quad_area(&a.quad)));
     cells
 }

@@ -11,6 +11,8 @@ use terraspec_ipc::transport::{self, IpcNode};
 
 use crate::budget::CellBudget;
 use crate::config::{Config, ConfigSource};
+use crate::contact::intake::{ContactIntake, ContactLimits, ContactMeasurement};
+use crate::contact::{ContactLayer, ContactParams};
 use crate::fusion::{FusionParams, Observation};
 use crate::geometry::{mount_transform, Camera, FlatGround, Rigid};
 use crate::half_scale::HalfScale;
@@ -29,6 +31,8 @@ use crate::terrain_map::TerrainMap;
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.
 const IDLE_WAIT: Duration = Duration::from_millis(5);
+/// Cells changed by contacts alone go out at most this often while no frame comes.
+const CONTACT_PUBLISH_PERIOD: Duration = Duration::from_millis(100);
 
 /// The assembled daemon.
 pub struct Daemon {
@@ -38,6 +42,9 @@ pub struct Daemon {
     engine: InferenceEngine,
     projector: Projector,
     intake: Intake,
+    contacts: ContactIntake,
+    /// Contact measurements of one cycle (reused).
+    measurements: Vec<ContactMeasurement>,
     publisher: MapPublisher,
     queries: QueryServer,
     map: TerrainMap,
@@ -60,6 +67,8 @@ pub struct Daemon {
     last_frame: Instant,
     /// When the last keyframe went out.
     last_keyframe: Instant,
+    /// When the last map message went out.
+    last_publish: Instant,
     last_stats: Instant,
     last_snapshot: Instant,
     last_reject_log: Option<Instant>,
@@ -94,7 +103,12 @@ impl Daemon {
         let _ = node.try_cleanup_dead_nodes();
         let mount = mount_transform(&raw.camera);
         let intake = Intake::open(&node, &names, &raw.service.camera, config.intake_limits(), mount)?;
-        let mut map = TerrainMap::new(&raw.map, info.bands());
+        let max_lead_ns = config.intake_limits().max_stamp_lead_ns;
+        let contact_limits = ContactLimits::new(&raw.contact, raw.intake.max_pose_abs_m, max_lead_ns);
+        let contacts = ContactIntake::open(&node, &names, contact_limits)?;
+        let max_per_cycle = raw.contact.max_per_cycle;
+        let layer = ContactLayer::new(ContactParams::new(&raw.contact), info.class_count(), info.condition_count());
+        let mut map = TerrainMap::new(&raw.map, info.bands()).with_contacts(layer);
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
         let epoch = now_ns();
@@ -131,6 +145,8 @@ impl Daemon {
             engine,
             projector,
             intake,
+            contacts,
+            measurements: Vec::with_capacity(max_per_cycle),
             publisher,
             queries,
             map,
@@ -142,6 +158,7 @@ impl Daemon {
             started: now,
             last_frame: now,
             last_keyframe: now,
+            last_publish: now,
             last_stats: now,
             last_snapshot: now,
             last_reject_log: None,
@@ -168,6 +185,7 @@ impl Daemon {
     pub fn cycle(&mut self) {
         self.queries.serve(&self.map, self.stale_after_ns, &self.params);
         self.publisher.update_connections();
+        self.take_contacts();
         let intake_start = Instant::now();
         let frame = self.intake.newest_frame(now_ns(), |reason, header| {
             log_rejection(&mut self.last_reject_log, reason, header, &self.config)
@@ -177,7 +195,12 @@ impl Daemon {
                 self.stats.record(Stage::Intake, micros(intake_start));
                 self.process(&frame);
             }
-            None => self.intake.wait(IDLE_WAIT),
+            None => {
+                if self.map.changed_count() > 0 && self.last_publish.elapsed() >= CONTACT_PUBLISH_PERIOD {
+                    self.publish_changes();
+                }
+                self.intake.wait(IDLE_WAIT)
+            }
         }
         let keyframe_period = Duration::from_millis(self.config.raw.service.keyframe_interval_ms);
         if self.last_keyframe.elapsed() >= keyframe_period {
@@ -194,13 +217,27 @@ impl Daemon {
         }
     }
 
+    /// Fuses the waiting contact samples into the cells under them and pairs the driven
+    /// cells that settled.
+    fn take_contacts(&mut self) {
+        self.measurements.clear();
+        self.contacts.drain(now_ns(), &mut self.measurements);
+        let mut newest = self.map.stamp_ns;
+        for m in &self.measurements {
+            self.map.fuse_contact(m);
+            newest = newest.max(m.stamp_ns);
+        }
+        self.map.settle_contacts(newest);
+    }
+
     fn process(&mut self, frame: &Frame) {
         let stamp = frame.header().stamp_ns;
         let base = frame.base_in_map;
         self.map.recentre(base.t[0], base.t[1]);
         let patch_start = Instant::now();
         self.candidates.clear();
-        self.projector.visible_cells(&frame.camera_in_map, self.map.window(), &FlatGround, &mut self.candidates);
+        let ground = FlatGround::under(&base);
+        self.projector.visible_cells(&frame.camera_in_map, self.map.window(), &ground, &mut self.candidates);
         let raw = &self.config.raw.schedule;
         let (stale, uncertain) = (self.stale_after_ns, raw.uncertain_std as f32);
         let (map, params) = (&self.map, &self.params);
@@ -296,6 +333,7 @@ impl Daemon {
         let start = Instant::now();
         let now = self.map_clock();
         let sent = self.publisher.publish_changes(&mut self.map, now, self.stale_after_ns, &self.params);
+        self.last_publish = Instant::now();
         let stage = if matches!(sent, Ok(Sent::ResetAndKeyframe)) {
             self.last_keyframe = Instant::now();
             Stage::Keyframe
@@ -340,8 +378,16 @@ impl Daemon {
             self.map.window().len() as u32,
         );
         sample.epoch = self.publisher.epoch();
+        let c = &self.contacts.counters;
+        sample.contacts_received = c.received;
+        sample.contact_rejected = c.rejected;
+        sample.receive_errors += c.receive_errors;
+        sample.receive_capped += c.receive_capped;
         if let Err(e) = self.publisher.publish_stats(&sample) {
             tracing::warn!(error = %e, "stats not published");
+        }
+        if let Err(e) = self.publisher.publish_corrections(&self.map, self.contacts.source_ids()) {
+            tracing::warn!(error = %e, "corrections not published");
         }
     }
 
@@ -399,7 +445,8 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
                 "snapshot is stamped in the future (a clock that jumped, or a stamp intake now rejects): \
                  starting with an empty map"
             );
-            *map = TerrainMap::new(&config.raw.map, shape.bands as usize);
+            let contacts = map.contacts().cleared();
+            *map = TerrainMap::new(&config.raw.map, shape.bands as usize).with_contacts(contacts);
         }
         Ok(Some(found)) if found.model_id != Some(shape.model_id) => tracing::warn!(
             path,

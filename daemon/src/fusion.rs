@@ -11,6 +11,7 @@ use terraspec_ipc::map::{cell_flags, provenance, Cell};
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::config::raw::RawFusion;
+use crate::contact::ContactLayer;
 
 /// Friction observations kept for re-initialising a cell after a shift.
 pub const RING_LEN: usize = 4;
@@ -66,6 +67,21 @@ pub struct CellState {
     pub ring_head: u32,
     /// 1 when the state was restored from a snapshot and no observation was fused since.
     pub restored: u32,
+    /// Friction measured by contacts (`contact::measured`).
+    pub measured_mean: f32,
+    /// Variance of [`Self::measured_mean`] at [`Self::measured_ns`], before the sources'
+    /// shared error.
+    pub measured_var: f32,
+    /// Stamp of the newest contact sample (ns), 0 if never.
+    pub measured_ns: u64,
+    /// Contact samples fused since the cell was first touched.
+    pub measurements: u32,
+    /// Contact samples behind [`Self::measured_mean`] since it was last reset.
+    pub measured_since_reset: u32,
+    /// Bit i set: dense source i contributed since that reset.
+    pub measured_sources: u32,
+    /// 1 while the cell waits in the contact layer's pairing queue.
+    pub pair_pending: u32,
 }
 
 impl CellState {
@@ -89,11 +105,32 @@ impl CellState {
         run_len: [0; 3],
         ring_head: 0,
         restored: 0,
+        measured_mean: 0.0,
+        measured_var: 0.0,
+        measured_ns: 0,
+        measurements: 0,
+        measured_since_reset: 0,
+        measured_sources: 0,
+        pair_pending: 0,
     };
 
     /// True once the cell holds at least one observation.
     pub fn is_observed(&self) -> bool {
         self.observations > 0
+    }
+
+    /// The cell's class and condition probabilities (its normalised evidence; all zero
+    /// before any evidence).
+    pub fn probabilities(&self) -> ([f32; MAX_CLASSES], [f32; MAX_CONDITIONS]) {
+        fn normalised<const N: usize>(evidence: &[f32; N]) -> [f32; N] {
+            let total: f32 = evidence.iter().sum();
+            if total > 0.0 {
+                evidence.map(|a| a / total)
+            } else {
+                [0.0; N]
+            }
+        }
+        (normalised(&self.class_evidence), normalised(&self.condition_evidence))
     }
 
     fn push_ring(&mut self, z: f32, r: f32) {
@@ -155,7 +192,7 @@ pub struct FusionParams {
     pub friction_process_noise: f32,
     /// Floor of the friction measurement variance.
     pub friction_min_variance: f32,
-    /// Factor applied to the class evidence at each observation.
+    /// Factor applied to the class evidence at each observation of quality 1 (λ^w at quality w).
     pub class_forgetting: f32,
     /// Spectrum variance per band added per second without observation.
     pub spectrum_process_noise: f32,
@@ -223,6 +260,7 @@ pub fn fuse(
     };
     if shifted {
         state.shift_ns = obs.stamp_ns;
+        crate::contact::measured::forget(state);
     }
     state.observations = state.observations.saturating_add(1);
     state.since_reset = state.since_reset.saturating_add(1);
@@ -232,10 +270,18 @@ pub fn fuse(
     FuseOutcome { shifted }
 }
 
-/// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`.
-pub fn to_cell(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &FusionParams, out: &mut Cell) {
+/// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`; `contacts` gives its
+/// friction where wheels measured it or taught the model.
+pub fn to_cell(
+    state: &CellState,
+    now_ns: u64,
+    stale_after_ns: u64,
+    params: &FusionParams,
+    contacts: &ContactLayer,
+    out: &mut Cell,
+) {
     *out = Cell::UNOBSERVED;
-    if !state.is_observed() {
+    if !state.is_observed() && state.measurements == 0 {
         return;
     }
     let total: f32 = state.class_evidence.iter().sum();
@@ -254,13 +300,21 @@ pub fn to_cell(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &Fus
         }
         out.condition_id = argmax(&out.condition_probs).0 as u8;
     }
-    out.provenance = provenance::SEEN | if state.restored != 0 { provenance::RESTORED } else { 0 };
-    out.friction_mean = state.friction_mean;
-    out.friction_std = friction_std_at(state, now_ns, params);
+    let model_var = friction_std_at(state, now_ns, params).powi(2);
+    let friction = contacts.cell_friction(state, model_var, now_ns);
+    let seen = if state.is_observed() { provenance::SEEN } else { 0 };
+    out.provenance = seen | friction.provenance | if state.restored != 0 { provenance::RESTORED } else { 0 };
+    out.friction_mean = friction.mean;
+    out.friction_std = friction.var.sqrt();
     out.novelty = state.novelty;
     out.last_observed_ns = state.last_ns;
     out.last_shift_ns = state.shift_ns;
     out.observations = state.observations;
+    out.measurements = state.measurements;
+    out.last_measured_ns = state.measured_ns;
+    if friction.provenance & provenance::MEASURED != 0 {
+        out.measured_evidence = state.measured_since_reset as f32;
+    }
     out.flags = flags(state, now_ns, stale_after_ns, params);
 }
 
@@ -330,8 +384,11 @@ fn fuse_observed(
     state.friction_var = (1.0 - gain) * p;
     state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis - state.spectrum_nis);
     update_spectrum(mean, var, obs.spectrum, q_band, r_band, state.spectrum_nis.max(1.0));
+    // Forgetting per unit of evidence: a view at quality w forgets λ^w, so a run of poor
+    // views cannot erase what good ones established faster than it adds its own weight.
+    let keep = params.class_forgetting.powf(obs.quality);
     for a in state.class_evidence.iter_mut().chain(&mut state.condition_evidence) {
-        *a *= params.class_forgetting;
+        *a *= keep;
     }
     add_class_evidence(state, obs);
     false
@@ -432,13 +489,14 @@ fn argmax(probs: &[f32]) -> (usize, f32) {
 
 fn flags(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &FusionParams) -> u8 {
     let mut flags = cell_flags::OBSERVED;
+    let newest = state.last_ns.max(state.measured_ns);
     if state.novelty > params.novelty_threshold {
         flags |= cell_flags::NOVEL;
     }
     if state.shift_ns != 0 && now_ns.saturating_sub(state.shift_ns) < params.shift_hold_ns {
         flags |= cell_flags::SHIFTED;
     }
-    if now_ns.saturating_sub(state.last_ns) > stale_after_ns {
+    if now_ns.saturating_sub(newest) > stale_after_ns {
         flags |= cell_flags::STALE;
     }
     flags
@@ -458,28 +516,7 @@ mod tests {
     const GRASS: usize = 3;
     const SEEDS: u64 = 200;
 
-    /// SplitMix64 with Box-Muller normals.
-    struct Rng(u64);
-
-    impl Rng {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-
-        /// Uniform in (0, 1).
-        fn uniform(&mut self) -> f64 {
-            ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-        }
-
-        fn normal(&mut self) -> f32 {
-            let (u, v) = (self.uniform(), self.uniform());
-            ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
-        }
-    }
+    use crate::test_rng::Rng;
 
     /// What the simulated model sees: class, friction and a brightness factor on the spectrum.
     #[derive(Clone, Copy)]
@@ -490,6 +527,12 @@ mod tests {
     }
 
     const DRY: Truth = Truth { class: ASPHALT, friction: 0.70, brightness: 1.0 };
+
+    /// A contact layer that never heard a contact.
+    fn no_contacts() -> ContactLayer {
+        use crate::config::raw::RawContact;
+        ContactLayer::new(crate::contact::ContactParams::new(&RawContact::default()), CLASSES, 0)
+    }
 
     /// A fused cell with its spectrum arrays.
     struct Fused {
@@ -505,7 +548,7 @@ mod tests {
 
         fn cell(&self, now_ns: u64, params: &FusionParams) -> Cell {
             let mut cell = Cell::default();
-            to_cell(&self.state, now_ns, u64::MAX, params, &mut cell);
+            to_cell(&self.state, now_ns, u64::MAX, params, &no_contacts(), &mut cell);
             cell
         }
     }
@@ -541,7 +584,7 @@ mod tests {
         }
 
         fn draw_probs(&mut self, class: usize) {
-            let p_true = (0.7 + 0.1 * self.rng.normal()).clamp(0.3, 0.95);
+            let p_true = (0.7 + 0.1 * self.rng.normal32()).clamp(0.3, 0.95);
             for p in &mut self.probs {
                 *p = 0.1 + self.rng.uniform() as f32;
             }
@@ -554,18 +597,23 @@ mod tests {
         }
 
         fn step(&mut self, cell: &mut Fused, truth: Truth) -> FuseOutcome {
+            self.step_at(cell, truth, 1.0)
+        }
+
+        /// One observation of `truth` at patch quality `quality`.
+        fn step_at(&mut self, cell: &mut Fused, truth: Truth, quality: f32) -> FuseOutcome {
             self.stamp_ns += DT_NS;
             for (s, p) in self.spectrum.iter_mut().zip(&self.protos[truth.class]) {
-                *s = p * truth.brightness + SPECTRUM_STD * self.rng.normal();
+                *s = p * truth.brightness + SPECTRUM_STD * self.rng.normal32();
             }
             self.draw_probs(truth.class);
             let obs = Observation {
                 stamp_ns: self.stamp_ns,
-                quality: 1.0,
+                quality,
                 spectrum: &self.spectrum,
                 class_probs: &self.probs,
                 condition_probs: &[],
-                friction_mean: truth.friction + FRICTION_STD * self.rng.normal(),
+                friction_mean: truth.friction + FRICTION_STD * self.rng.normal32(),
                 friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
             };
             fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &self.params, &self.protos)
@@ -809,6 +857,27 @@ mod tests {
     }
 
     #[test]
+    fn poor_views_cannot_erase_what_good_ones_established() {
+        // 30 good views of asphalt, then 24 barely usable ones (quality 0.06, a patch at
+        // the edge of the range) that call it grass: together they weigh 1.4 good views.
+        // Forgetting per view (λ each) flipped the class; per unit of quality (λ^w) keeps it.
+        let (mut sim, mut cell) = (Sim { params: without_detector(), ..Sim::new(31) }, Fused::new());
+        for _ in 0..30 {
+            sim.step_at(&mut cell, DRY, 1.0);
+        }
+        for _ in 0..24 {
+            sim.step_at(&mut cell, Truth { class: GRASS, ..DRY }, 0.06);
+        }
+        let out = cell.cell(sim.stamp_ns, &sim.params);
+        assert_eq!(out.class_id as usize, ASPHALT, "{:?}", out.class_probs);
+        // A good grass view still counts fully: five of them flip it.
+        for _ in 0..5 {
+            sim.step_at(&mut cell, Truth { class: GRASS, ..DRY }, 1.0);
+        }
+        assert_eq!(cell.cell(sim.stamp_ns, &sim.params).class_id as usize, GRASS);
+    }
+
+    #[test]
     fn a_model_without_a_condition_head_leaves_the_condition_unknown() {
         let (mut sim, mut cell) = (Sim::new(22), Fused::new());
         sim.run(&mut cell, DRY, 5);
@@ -835,9 +904,9 @@ mod tests {
         assert!(shift.is_some());
         let (shift_ns, hold) = (cell.state.shift_ns, sim.params.shift_hold_ns);
         let mut out = Cell::default();
-        to_cell(&cell.state, shift_ns + hold - 1, u64::MAX, &sim.params, &mut out);
+        to_cell(&cell.state, shift_ns + hold - 1, u64::MAX, &sim.params, &no_contacts(), &mut out);
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::SHIFTED);
-        to_cell(&cell.state, shift_ns + hold, 1_000, &sim.params, &mut out);
+        to_cell(&cell.state, shift_ns + hold, 1_000, &sim.params, &no_contacts(), &mut out);
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::STALE);
         assert_eq!((out.class_id as usize, out.last_shift_ns, out.observations), (GRASS, shift_ns, 15));
         assert!((out.class_probs.iter().sum::<f32>() - 1.0).abs() < 1e-5);

@@ -113,6 +113,11 @@ pub fn mount_transform(cam: &RawCamera) -> Rigid {
     Rigid { r: mat_mul(mat_mul(mat_mul(rz, ry), rx), optical), t: cam.mount_xyz }
 }
 
+/// Widest squared normalised radius a projection is ever trusted at (r = 2, 63° off axis).
+const MAX_TRUSTED_R2: f64 = 4.0;
+/// The field of view is trusted this much beyond the image corners' rays.
+const FIELD_MARGIN: f64 = 1.05;
+
 /// A pinhole camera with OpenCV's radial-tangential distortion `[k1, k2, p1, p2, k3]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
@@ -158,11 +163,52 @@ impl Camera {
 
     /// Projects a camera-frame point to pixel coordinates; `None` behind the camera.
     pub fn project(&self, p: Vec3) -> Option<[f64; 2]> {
+        self.project_within(p, f64::INFINITY)
+    }
+
+    /// [`Self::project`], but `None` also for a point whose undistorted ray lies farther off
+    /// axis than `max_r2` (squared normalised radius, see [`Self::trusted_r2`]).
+    pub fn project_within(&self, p: Vec3, max_r2: f64) -> Option<[f64; 2]> {
         if p[2] <= 1e-6 {
             return None;
         }
-        let (x, y) = self.distort(p[0] / p[2], p[1] / p[2]);
+        let (x, y) = (p[0] / p[2], p[1] / p[2]);
+        if x * x + y * y > max_r2 {
+            return None;
+        }
+        let (x, y) = self.distort(x, y);
         Some([self.fx * x + self.cx, self.fy * y + self.cy])
+    }
+
+    /// The squared normalised radius within which a projection can be trusted: inside the
+    /// image's field of view (its corners' rays, with 5 % to spare) and before the radial
+    /// distortion stops growing with the radius. Past that turning point a polynomial lens
+    /// model folds points from outside the view back into the image (with k1 = −0.3 at
+    /// r² ≈ 1.11), so a cell there would be warped from the wrong image region.
+    pub fn trusted_r2(&self) -> f64 {
+        let [k1, k2, _, _, k3] = self.distortion;
+        // d/dr of r (1 + k1 r² + k2 r⁴ + k3 r⁶), as a function of u = r².
+        let slope = |u: f64| 1.0 + u * (3.0 * k1 + u * (5.0 * k2 + u * 7.0 * k3));
+        let step = MAX_TRUSTED_R2 / 4000.0;
+        let fold = (1..=4000).map(|i| i as f64 * step).find(|&u| slope(u) <= 0.0).map_or(MAX_TRUSTED_R2, |u| u - step);
+        // A corner the lens model cannot reach (its ray does not project back onto it) does
+        // not bound the field: the fold does.
+        let corners =
+            [[0.0, 0.0], [self.width - 1.0, 0.0], [0.0, self.height - 1.0], [self.width - 1.0, self.height - 1.0]];
+        let field = corners
+            .iter()
+            .filter_map(|&uv| {
+                let r = self.ray(uv);
+                let back = self.project(r)?;
+                let r2 = r[0] * r[0] + r[1] * r[1];
+                (r2.is_finite() && r2 < fold && (back[0] - uv[0]).hypot(back[1] - uv[1]) < 0.5).then_some(r2)
+            })
+            .fold(0.0, f64::max);
+        if field > 0.0 {
+            fold.min(FIELD_MARGIN * FIELD_MARGIN * field)
+        } else {
+            fold
+        }
     }
 
     /// The camera-frame viewing ray (z = 1) through pixel `uv`, undistorted iteratively.
@@ -189,21 +235,35 @@ pub trait Ground {
     fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3>;
 }
 
-/// The flat ground plane z = 0.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct FlatGround;
+/// A flat, level ground plane at height `z` (m, map frame).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FlatGround {
+    /// Height of the plane.
+    pub z: f64,
+}
+
+impl FlatGround {
+    /// The plane z = 0.
+    pub const ZERO: FlatGround = FlatGround { z: 0.0 };
+
+    /// The plane through the robot base's footprint: a robot on a slope or a ramp
+    /// localised with a non-zero height sees its ground there, not at z = 0.
+    pub fn under(base: &Rigid) -> FlatGround {
+        FlatGround { z: base.t[2] }
+    }
+}
 
 impl Ground for FlatGround {
     fn point(&self, x: f64, y: f64) -> Vec3 {
-        [x, y, 0.0]
+        [x, y, self.z]
     }
 
     fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3> {
         if dir[2] >= -1e-9 {
             return None;
         }
-        let s = -origin[2] / dir[2];
-        (s > 0.0).then(|| [origin[0] + s * dir[0], origin[1] + s * dir[1], 0.0])
+        let s = (self.z - origin[2]) / dir[2];
+        (s > 0.0).then(|| [origin[0] + s * dir[0], origin[1] + s * dir[1], self.z])
     }
 }
 
@@ -235,6 +295,24 @@ mod tests {
     }
 
     #[test]
+    fn a_lens_that_folds_is_trusted_only_up_to_its_turning_point() {
+        let plain = Camera::from_config(&RawCamera::default());
+        let fov = plain.trusted_r2();
+        // 640 px at f = 480: the corner ray is (0.666, 0.5) off axis; 5 % to spare.
+        assert!((fov - 1.1025 * (0.666f64.powi(2) + 0.499f64.powi(2))).abs() < 0.01, "{fov}");
+        let folding = Camera { distortion: [-0.3, 0.0, 0.0, 0.0, 0.0], ..plain };
+        let u = folding.trusted_r2();
+        assert!(u <= 1.0 / 0.9 && u > 0.0, "k1 = -0.3 turns at r² = 1/0.9: {u}");
+        // A point at r² = 2 (55° off axis, outside the view) folds back into the image...
+        let outside = [2f64.sqrt(), 0.0, 1.0];
+        let uv = folding.project(outside).unwrap();
+        assert!(uv[0] >= 0.0 && uv[0] < plain.width, "it lands at {uv:?}, inside the image");
+        // ...and is refused within the trusted radius.
+        assert_eq!(folding.project_within(outside, u), None);
+        assert!(folding.project_within([0.3, 0.2, 1.0], u).is_some());
+    }
+
+    #[test]
     fn distortion_ray_inverts_projection() {
         let cam = Camera { distortion: [-0.2, 0.05, 0.001, -0.001, 0.0], ..Camera::from_config(&RawCamera::default()) };
         for uv in [[10.0, 20.0], [320.0, 240.0], [600.0, 450.0]] {
@@ -245,7 +323,8 @@ mod tests {
 
     #[test]
     fn flat_ground_intersection() {
-        assert_eq!(FlatGround.intersect([0.0, 0.0, 2.0], [1.0, 0.0, -1.0]), Some([2.0, 0.0, 0.0]));
-        assert_eq!(FlatGround.intersect([0.0, 0.0, 2.0], [1.0, 0.0, 0.1]), None);
+        assert_eq!(FlatGround::ZERO.intersect([0.0, 0.0, 2.0], [1.0, 0.0, -1.0]), Some([2.0, 0.0, 0.0]));
+        assert_eq!(FlatGround { z: 0.5 }.intersect([0.0, 0.0, 2.0], [1.0, 0.0, -1.0]), Some([1.5, 0.0, 0.5]));
+        assert_eq!(FlatGround::ZERO.intersect([0.0, 0.0, 2.0], [1.0, 0.0, 0.1]), None);
     }
 }

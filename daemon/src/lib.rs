@@ -6,6 +6,7 @@
 pub mod alloc_count;
 pub mod budget;
 pub mod config;
+pub mod contact;
 pub mod context;
 pub mod daemon;
 pub mod ep_plugin;
@@ -33,4 +34,6 @@ pub mod session_worker;
 pub mod snapshot;
 pub mod stats_book;
 pub mod terrain_map;
+#[cfg(test)]
+mod test_rng;
 pub mod window;

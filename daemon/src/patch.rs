@@ -266,8 +266,19 @@ mod tests {
 
     const RES: f64 = 0.25;
 
-    /// Renders the ground through the camera: each pixel's colour is `texture(x, y)`.
+    /// Renders the ground z = 0 through the camera: each pixel's colour is `texture(x, y)`.
     fn render(
+        cam: &Camera,
+        cam_in_map: &Rigid,
+        texture: impl Fn(f64, f64) -> [u8; 3],
+        format: PixelFormat,
+    ) -> (Vec<u8>, FrameGeometry) {
+        render_on(&FlatGround::ZERO, cam, cam_in_map, texture, format)
+    }
+
+    /// Renders `ground` through the camera: each pixel's colour is `texture(x, y)`.
+    fn render_on(
+        ground: &dyn Ground,
         cam: &Camera,
         cam_in_map: &Rigid,
         texture: impl Fn(f64, f64) -> [u8; 3],
@@ -280,7 +291,7 @@ mod tests {
         for py in 0..h {
             for px in 0..w {
                 let ray = cam_in_map.rotate(cam.ray([px as f64, py as f64]));
-                if let Some(p) = FlatGround.intersect(cam_in_map.t, ray) {
+                if let Some(p) = ground.intersect(cam_in_map.t, ray) {
                     let c = texture(p[0], p[1]);
                     let o = py * stride + px * bpp;
                     for (k, off) in format.rgb_offsets().into_iter().enumerate() {
@@ -304,27 +315,67 @@ mod tests {
 
     fn visible(p: &Projector, t: &Rigid, w: &Window) -> Vec<crate::projection::Candidate> {
         let mut out = Vec::new();
-        p.visible_cells(t, w, &FlatGround, &mut out);
+        p.visible_cells(t, w, &FlatGround::ZERO, &mut out);
         out
+    }
+
+    /// A checkerboard of the map's cells.
+    fn checker(x: f64, y: f64) -> [u8; 3] {
+        let odd = ((x / RES).floor() as i64 + (y / RES).floor() as i64).rem_euclid(2) == 1;
+        if odd {
+            [230, 40, 40]
+        } else {
+            [20, 20, 200]
+        }
     }
 
     #[test]
     fn checkerboard_cells_land_in_the_right_cells() {
         let (cam, t, projector, window) = setup();
-        let checker = |x: f64, y: f64| {
-            let odd = ((x / RES).floor() as i64 + (y / RES).floor() as i64).rem_euclid(2) == 1;
-            if odd {
-                [230, 40, 40]
-            } else {
-                [20, 20, 200]
-            }
-        };
         let (img, g) = render(&cam, &t, checker, PixelFormat::Bgra8);
         let cells = visible(&projector, &t, &window);
         assert!(cells.len() > 100, "only {} cells visible", cells.len());
+        assert_cells_are_their_colour(&img, &g, &cells);
+    }
+
+    #[test]
+    fn a_robot_above_z_0_sees_its_ground_at_its_own_height() {
+        // The robot stands on a platform 0.3 m up (its pose says so): the ground plane
+        // through its footprint puts every patch on its cell, z = 0 would misplace them.
+        let (cam, _, projector, window) = setup();
+        let raw = RawCamera::default();
+        let base = Rigid::from_pose(&Pose { z: 0.3, ..Pose::planar(1.0, 2.0, 0.3) });
+        let t = base.compose(&mount_transform(&raw));
+        let ground = FlatGround::under(&base);
+        let (img, g) = render_on(&ground, &cam, &t, checker, PixelFormat::Bgra8);
+        let mut cells = Vec::new();
+        projector.visible_cells(&t, &window, &ground, &mut cells);
+        assert!(cells.len() > 100, "only {} cells visible", cells.len());
+        assert_cells_are_their_colour(&img, &g, &cells);
+        let mut at_zero = Vec::new();
+        projector.visible_cells(&t, &window, &FlatGround::ZERO, &mut at_zero);
         let mut patch = vec![0u8; 48 * 48 * 3];
-        for c in &cells {
-            warp_patch(&img, &g, &c.quad, [48, 48], &mut patch);
+        let wrong = at_zero
+            .iter()
+            .filter(|c| {
+                warp_patch(&img, &g, &c.quad, [48, 48], &mut patch);
+                let want = if (c.cell.0 + c.cell.1).rem_euclid(2) == 1 { [230, 40, 40] } else { [20, 20, 200] };
+                let o = (24 * 48 + 24) * 3;
+                (0..3).map(|k| (i32::from(patch[o + k]) - want[k]).abs()).sum::<i32>() > 60
+            })
+            .count();
+        assert!(
+            wrong * 4 > at_zero.len(),
+            "the z = 0 plane misplaces patches: only {wrong} of {} wrong",
+            at_zero.len()
+        );
+    }
+
+    /// Every patch, away from its edge, has its own cell's checkerboard colour.
+    fn assert_cells_are_their_colour(img: &[u8], g: &FrameGeometry, cells: &[crate::projection::Candidate]) {
+        let mut patch = vec![0u8; 48 * 48 * 3];
+        for c in cells {
+            warp_patch(img, g, &c.quad, [48, 48], &mut patch);
             let want = if (c.cell.0 + c.cell.1).rem_euclid(2) == 1 { [230, 40, 40] } else { [20, 20, 200] };
             // Away from the edge by 2.5 image pixels (bilinear taps plus supersampling), the patch must be the cell's own colour.
             let q = &c.quad;

@@ -1,7 +1,9 @@
 //! Which map cells a frame sees well enough to cut a patch from.
 //!
 //! For each window cell near the camera, the four ground corners are projected into the
-//! image. A cell is rejected when a corner is behind the camera or too close to the border,
+//! image. A cell is rejected when a corner is behind the camera, outside the field of view
+//! or past the lens model's turning point (where distortion folds outside points back into
+//! the image, [`Camera::trusted_r2`]), or too close to the border,
 //! when its projection is too small, or when it is too oblique or too far; accepted cells
 //! carry their image quad and a quality weight in (0, 1].
 
@@ -28,6 +30,8 @@ pub struct Candidate {
 #[derive(Debug, Clone)]
 pub struct Projector {
     camera: Camera,
+    /// [`Camera::trusted_r2`], computed once.
+    trusted_r2: f64,
     limits: RawProjection,
     cos_max_incidence: f64,
     patch_side: f64,
@@ -38,7 +42,7 @@ impl Projector {
     /// `patch_side` pixels.
     pub fn new(camera: Camera, limits: RawProjection, patch_side: usize) -> Projector {
         let cos_max_incidence = limits.max_incidence_deg.to_radians().cos();
-        Projector { camera, limits, cos_max_incidence, patch_side: patch_side as f64 }
+        Projector { camera, trusted_r2: camera.trusted_r2(), limits, cos_max_incidence, patch_side: patch_side as f64 }
     }
 
     /// The camera model.
@@ -85,7 +89,7 @@ impl Projector {
         let mut quad = [[0.0; 2]; 4];
         let b = self.limits.border_px;
         for (q, (x, y)) in quad.iter_mut().zip(corners) {
-            *q = self.camera.project(map_to_cam.apply(ground.point(x, y)))?;
+            *q = self.camera.project_within(map_to_cam.apply(ground.point(x, y)), self.trusted_r2)?;
             let inside =
                 q[0] >= b && q[1] >= b && q[0] <= self.camera.width - 1.0 - b && q[1] <= self.camera.height - 1.0 - b;
             if !inside {
@@ -109,4 +113,53 @@ pub fn quad_area(q: &[[f64; 2]; 4]) -> f64 {
         twice += a[0] * b[1] - b[0] * a[1];
     }
     twice.abs() * 0.5
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::raw::RawCamera;
+    use crate::geometry::{mount_transform, FlatGround};
+    use terraspec_ipc::frame::Pose;
+
+    /// Cells a camera with radial distortion `k1` accepts, and how many of them have a corner
+    /// whose ray lies past the lens's turning point (r² > 1/(3 |k1|)).
+    fn accepted(k1: f64, limit_r2: Option<f64>) -> (usize, usize) {
+        let raw = RawCamera { distortion: [k1, 0.0, 0.0, 0.0, 0.0], ..RawCamera::default() };
+        let camera = Camera::from_config(&raw);
+        let mut projector = Projector::new(camera, RawProjection { max_range_m: 30.0, ..RawProjection::default() }, 48);
+        if let Some(r2) = limit_r2 {
+            projector.trusted_r2 = r2;
+        }
+        let cam_in_map = Rigid::from_pose(&Pose::planar(0.0, 0.0, 0.0)).compose(&mount_transform(&raw));
+        let window = Window::new(0.25, 240, 240, (-120, -120));
+        let mut out = Vec::new();
+        projector.visible_cells(&cam_in_map, &window, &FlatGround::ZERO, &mut out);
+        let to_cam = cam_in_map.inverse();
+        let turn = 1.0 / (3.0 * k1.abs());
+        let folded = out
+            .iter()
+            .filter(|c| {
+                let (x0, y0) = (c.cell.0 as f64 * 0.25, c.cell.1 as f64 * 0.25);
+                [(x0, y0), (x0 + 0.25, y0), (x0, y0 + 0.25), (x0 + 0.25, y0 + 0.25)].iter().any(|&(x, y)| {
+                    let p = to_cam.apply([x, y, 0.0]);
+                    (p[0] / p[2]).powi(2) + (p[1] / p[2]).powi(2) > turn
+                })
+            })
+            .count();
+        (out.len(), folded)
+    }
+
+    #[test]
+    fn a_folding_lens_does_not_bring_cells_from_outside_the_view() {
+        // Trusting the lens model everywhere (the old behaviour) accepts folded cells...
+        let (all, folded_before) = accepted(-0.3, Some(f64::INFINITY));
+        assert!(folded_before > 20, "expected folded cells among {all} without the limit: {folded_before}");
+        // ...the trusted radius refuses every one, and keeps the rest.
+        let (kept, folded) = accepted(-0.3, None);
+        assert_eq!(folded, 0, "{folded} of {kept} accepted cells come from outside the view");
+        assert_eq!(kept, all - folded_before, "every cell inside the view is kept");
+        // An undistorted camera loses nothing to the check.
+        assert_eq!(accepted(0.0, None).0, accepted(0.0, Some(f64::INFINITY)).0);
+    }
 }

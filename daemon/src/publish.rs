@@ -7,6 +7,7 @@
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
+use terraspec_ipc::correction::CorrectionTable;
 use terraspec_ipc::map::{Cell, CellOrder, CellUpdate, MapHeader, MapMessageKind, SpectraHeader};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
@@ -52,11 +53,13 @@ pub struct MapPublisher {
     spectra: Publisher<Ipc, [f32], SpectraHeader>,
     updates: Publisher<Ipc, [CellUpdate], MapHeader>,
     stats: Publisher<Ipc, StatsSample, ()>,
+    corrections: Publisher<Ipc, CorrectionTable, ()>,
     notifier: EventNotifier,
     header: MapHeader,
     spectra_header: SpectraHeader,
     // Services must outlive their ports.
     _services: (transport::MapService, transport::SpectraService, transport::UpdatesService, transport::StatsService),
+    _corrections_service: transport::CorrectionService,
     _event: transport::EventService,
 }
 
@@ -74,6 +77,7 @@ impl MapPublisher {
         let spectra_service = transport::spectra(node, &names.spectra())?;
         let updates_service = transport::updates(node, &names.updates())?;
         let stats_service = transport::stats(node, &names.stats())?;
+        let corrections_service = transport::corrections(node, &names.corrections())?;
         let event = transport::events(node, &names.map())?;
         let bands = model.bands();
         let map = map_service
@@ -97,16 +101,22 @@ impl MapPublisher {
             .create()
             .map_err(|e| OpenError::publisher(&names.updates(), e))?;
         let stats = stats_service.publisher_builder().create().map_err(|e| OpenError::publisher(&names.stats(), e))?;
+        let corrections = corrections_service
+            .publisher_builder()
+            .create()
+            .map_err(|e| OpenError::publisher(&names.corrections(), e))?;
         let notifier = event.notifier_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
         Ok(MapPublisher {
             map,
             spectra,
             updates,
             stats,
+            corrections,
             notifier,
             header: MapHeader { epoch, cell_order: CellOrder::Ring as u32, ..header_for(model) },
             spectra_header: SpectraHeader { cell_order: CellOrder::Ring as u32, ..spectra_header_for(model) },
             _services: (map_service, spectra_service, updates_service, stats_service),
+            _corrections_service: corrections_service,
             _event: event,
         })
     }
@@ -244,10 +254,25 @@ impl MapPublisher {
             self.spectra.update_connections(),
             self.updates.update_connections(),
             self.stats.update_connections(),
+            self.corrections.update_connections(),
         ];
         for e in results.into_iter().filter_map(Result::err) {
             tracing::debug!(error = ?e, "connection update failed; retried next cycle");
         }
+    }
+
+    /// Publishes the contact layer's correction table, stamped and named like the map.
+    pub fn publish_corrections(
+        &self,
+        map: &TerrainMap,
+        source_ids: impl IntoIterator<Item = u32>,
+    ) -> Result<(), PublishError> {
+        let mut table = map.contacts().table(source_ids);
+        table.epoch = self.header.epoch;
+        table.stamp_ns = map.stamp_ns;
+        table.class_names = self.header.class_names;
+        table.condition_names = self.header.condition_names;
+        self.corrections.send_copy(table).map(|_| ()).map_err(|e| publish_error("corrections")(&e))
     }
 
     /// Publishes one stats report.

@@ -1,7 +1,7 @@
 //! Map snapshots on disk: written to a temp file, fsynced, renamed; read back with every
 //! field checked.
 //!
-//! Format (little-endian), version 2:
+//! Format (little-endian), version 3:
 //! | field | type |
 //! | --- | --- |
 //! | magic `TSPSNAP\0` | 8 bytes |
@@ -16,12 +16,15 @@
 //! | field table: count, then per field its name (u8 length + UTF-8), word kind (u8: 0 = u64, 1 = u32, 2 = f32) and word count (u32) | |
 //! | cell states: per cell, each field's words in table order | |
 //! | spectrum means, then variances | 2 × cells × bands × f32 |
+//! | contact layer: word count (u32), then its words ([`ContactLayer::to_words`]) | f64s |
 //! | CRC-32 of everything above | u32 |
 //!
 //! The field table makes a snapshot outlive a change of [`CellState`]: a field the reader
 //! does not know is skipped, and one the file lacks keeps its empty value, so a new layer
 //! never drops a user's map. Version 1 (no model id, states as raw `#[repr(C)]` bytes) is
-//! read as version 2 with the table it implied (`V1_FIELDS`). Every restored cell is
+//! read as version 2 with the table it implied (`V1_FIELDS`); versions 1 and 2 have no
+//! contact layer, which then starts empty, as does one of another shape (another class or
+//! condition count, another `contact.max-sources`), with a warning. Every restored cell is
 //! marked restored (provenance `RESTORED`) until it is observed again. A snapshot of another
 //! model with the same classes and bands is restored with a warning (its cells are evidence
 //! about the same classes); one of another map geometry, band count or class list is moved
@@ -33,12 +36,17 @@ use std::path::{Path, PathBuf};
 
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
+#[cfg(doc)]
+use crate::contact::ContactLayer;
 use crate::fusion::{CellState, RING_LEN};
 use crate::terrain_map::TerrainMap;
 
 const MAGIC: &[u8; 8] = b"TSPSNAP\0";
-/// Snapshot format version. History: 1 — raw cell states; 2 — field table and model id.
-pub const SNAPSHOT_VERSION: u32 = 2;
+/// Snapshot format version. History: 1 — raw cell states; 2 — field table and model id;
+/// 3 — the contact layer (pairs, fits, source statistics).
+pub const SNAPSHOT_VERSION: u32 = 3;
+/// Most contact-layer words a snapshot may hold.
+const MAX_CONTACT_WORDS: usize = 1 << 17;
 
 /// What a snapshot must match to be restored.
 #[derive(Debug, Clone, PartialEq)]
@@ -210,6 +218,13 @@ state_fields!(
     run_len,
     ring_head,
     restored,
+    measured_mean,
+    measured_var,
+    measured_ns,
+    measurements,
+    measured_since_reset,
+    measured_sources,
+    pair_pending,
 );
 
 /// The field table a version-1 file implied: `CellState` as it was then, raw `#[repr(C)]`.
@@ -270,6 +285,11 @@ pub fn encode(map: &TerrainMap, shape: &MapShape) -> Vec<u8> {
     for v in mean.iter().chain(var) {
         out.extend_from_slice(&v.to_le_bytes());
     }
+    let contacts = map.contacts().to_words();
+    out.extend_from_slice(&(contacts.len() as u32).to_le_bytes());
+    for v in &contacts {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
     let crc = crc32fast::hash(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
@@ -325,6 +345,15 @@ impl<'a> Reader<'a> {
         }
         Ok(fields)
     }
+    /// A u32 count, then that many f64 words (at most [`MAX_CONTACT_WORDS`]).
+    fn f64s(&mut self) -> Result<Vec<f64>, SnapshotError> {
+        let n = self.u32()? as usize;
+        if n > MAX_CONTACT_WORDS {
+            return Err(SnapshotError::Corrupt(format!("{n} contact-layer words")));
+        }
+        let raw = self.take(n * 8)?;
+        Ok(raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect())
+    }
     fn f32s(&mut self, n: usize) -> Result<Vec<f32>, SnapshotError> {
         let raw = self.take(n.checked_mul(4).ok_or_else(|| SnapshotError::Corrupt("size overflow".into()))?)?;
         Ok(raw.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect())
@@ -343,9 +372,9 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
     }
     let mut r = Reader { bytes: &body[8..] };
     let version = r.u32()?;
-    if version != 1 && version != SNAPSHOT_VERSION {
+    if !(1..=SNAPSHOT_VERSION).contains(&version) {
         return Err(SnapshotError::Incompatible(format!(
-            "format version {version}, this daemon reads 1 and {SNAPSHOT_VERSION}"
+            "format version {version}, this daemon reads 1 to {SNAPSHOT_VERSION}"
         )));
     }
     let found = (r.f64()?, r.u32()?, r.u32()?, r.u32()?, r.u32()?, r.u32()?);
@@ -372,6 +401,7 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
     }
     let n = cells * shape.bands as usize;
     let (mean, var) = (r.f32s(n)?, r.f32s(n)?);
+    let contacts = if version >= 3 { Some(r.f64s()?) } else { None };
     if !r.bytes.is_empty() {
         return Err(SnapshotError::Corrupt(format!("{} trailing bytes", r.bytes.len())));
     }
@@ -379,6 +409,14 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
         return Err(SnapshotError::Corrupt("non-finite spectrum".into()));
     }
     map.restore(origin, states, mean, var);
+    if let Some(words) = contacts {
+        if !map.contacts_mut().restore_words(&words) {
+            tracing::warn!(
+                words = words.len(),
+                "the snapshot's contact layer has another shape or a bad value: corrections start afresh"
+            );
+        }
+    }
     map.sequence = sequence;
     map.stamp_ns = stamp_ns;
     map.robot = robot;
@@ -542,12 +580,53 @@ mod tests {
         out
     }
 
+    /// A contact layer for [`shape`]'s two classes and four conditions.
+    fn layer() -> crate::contact::ContactLayer {
+        use crate::config::raw::RawContact;
+        let params = crate::contact::ContactParams::new(&RawContact::default());
+        crate::contact::ContactLayer::new(params, 2, 4)
+    }
+
+    #[test]
+    fn the_contact_layer_round_trips_and_a_version_2_file_starts_it_empty() {
+        use crate::contact::intake::ContactMeasurement;
+        let mut map = observed_map();
+        map = map.with_contacts(layer());
+        let (x, y) = map.window().cell_centre(map.window().world_of_slot(4));
+        for (i, source) in [0u32, 1, 0, 1].into_iter().enumerate() {
+            let stamp_ns = 123_456_789_000 + i as u64;
+            let m = ContactMeasurement { source, stamp_ns, x, y, friction: 0.7, variance: 4e-4 };
+            assert!(map.fuse_contact(&m));
+        }
+        map.settle_contacts(130_000_000_000);
+        let table = map.contacts().table([10, 11]);
+        assert_eq!(table.entry(1, 2).map(|e| e.cells), Some(1.0), "cell 4 (class 1, condition 2) paired");
+        let bytes = encode(&map, &shape());
+        let mut back = empty_map().with_contacts(layer());
+        decode(&bytes, &shape(), &mut back).unwrap();
+        assert_eq!(back.contacts(), map.contacts());
+        assert_eq!(back.parts().0[4].measurements, 4);
+        // The same file as a version-2 daemon wrote it: no contact section.
+        let words = map.contacts().to_words().len();
+        let mut v2 = bytes[..bytes.len() - 4 - 4 - 8 * words].to_vec();
+        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
+        let crc = crc32fast::hash(&v2);
+        v2.extend_from_slice(&crc.to_le_bytes());
+        let mut old = empty_map().with_contacts(layer());
+        assert_eq!(decode(&v2, &shape(), &mut old).unwrap().version, 2);
+        assert_eq!(old.contacts(), &layer(), "a version-2 file has no corrections to restore");
+        // A layer of another shape is not forced onto this one.
+        let mut other = empty_map();
+        decode(&bytes, &shape(), &mut other).unwrap();
+        assert_eq!(other.contacts().table([]).contacts_fused, 0);
+    }
+
     #[test]
     fn a_snapshot_round_trips_and_marks_its_cells_restored() {
         let map = observed_map();
         let mut back = empty_map();
         let found = decode(&encode(&map, &shape()), &shape(), &mut back).unwrap();
-        assert_eq!(found, Restored { version: 2, model_id: Some([9; 16]) });
+        assert_eq!(found, Restored { version: SNAPSHOT_VERSION, model_id: Some([9; 16]) });
         let want = CellState { restored: 1, ..map.parts().0[4] };
         assert_eq!(back.parts().0[4], want);
         assert_eq!(back.parts().0[0], CellState::EMPTY, "an unobserved cell is not marked restored");

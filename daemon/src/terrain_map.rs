@@ -5,7 +5,9 @@ use std::mem::MaybeUninit;
 
 use terraspec_ipc::map::{Cell, CellUpdate};
 
-use crate::config::raw::RawMap;
+use crate::config::raw::{RawContact, RawMap};
+use crate::contact::intake::ContactMeasurement;
+use crate::contact::{ContactLayer, ContactParams};
 use crate::fusion::{self, CellState, FuseOutcome, FusionParams, Observation};
 use crate::schedule::Tier;
 use crate::window::Window;
@@ -23,6 +25,7 @@ pub struct TerrainMap {
     bands: usize,
     changed: Vec<u32>,
     is_changed: Vec<bool>,
+    contacts: ContactLayer,
     /// Stamp of the newest fused frame (ns).
     pub stamp_ns: u64,
     /// Robot base (x, y, yaw) at `stamp_ns`.
@@ -32,7 +35,8 @@ pub struct TerrainMap {
 }
 
 impl TerrainMap {
-    /// An empty map of the configured size, centred on the map-frame origin.
+    /// An empty map of the configured size, centred on the map-frame origin, whose contact
+    /// layer has the default settings and no classes (see [`Self::with_contacts`]).
     pub fn new(cfg: &RawMap, bands: usize) -> TerrainMap {
         let mut window = Window::new(cfg.resolution, cfg.width, cfg.height, (0, 0));
         let origin = window.centred_origin(0.0, 0.0);
@@ -46,9 +50,49 @@ impl TerrainMap {
             bands,
             changed: Vec::with_capacity(n),
             is_changed: vec![false; n],
+            contacts: ContactLayer::new(ContactParams::new(&RawContact::default()), 0, 0),
             stamp_ns: 0,
             robot: (0.0, 0.0, 0.0),
             sequence: 0,
+        }
+    }
+
+    /// The map with `contacts` as its contact layer.
+    pub fn with_contacts(mut self, contacts: ContactLayer) -> TerrainMap {
+        self.contacts = contacts;
+        self
+    }
+
+    /// The contact layer: pairs, corrections, source statistics.
+    pub fn contacts(&self) -> &ContactLayer {
+        &self.contacts
+    }
+
+    /// The contact layer, for a snapshot restore.
+    pub fn contacts_mut(&mut self) -> &mut ContactLayer {
+        &mut self.contacts
+    }
+
+    /// Fuses a contact measurement into the cell under it (scaled by its source's trust);
+    /// false when the point is outside the window.
+    pub fn fuse_contact(&mut self, m: &ContactMeasurement) -> bool {
+        let cell = self.window.world_cell(m.x, m.y);
+        let Some(slot) = self.window.slot(cell) else { return false };
+        self.contacts.fuse(&mut self.states[slot], cell, m);
+        self.mark_changed(slot);
+        true
+    }
+
+    /// Pairs the driven cells that settled by `now_ns` (see [`ContactLayer::settle`]).
+    pub fn settle_contacts(&mut self, now_ns: u64) {
+        let window = &self.window;
+        self.contacts.settle(now_ns, &mut self.states, |c| window.slot(c));
+    }
+
+    fn mark_changed(&mut self, slot: usize) {
+        if !self.is_changed[slot] {
+            self.is_changed[slot] = true;
+            self.changed.push(slot as u32);
         }
     }
 
@@ -71,7 +115,7 @@ impl TerrainMap {
         let (states, mean, var, b) = (&mut self.states, &mut self.spectrum_mean, &mut self.spectrum_var, self.bands);
         let (changed, is_changed) = (&mut self.changed, &mut self.is_changed);
         self.window.move_to(origin, |slot| {
-            if !states[slot].is_observed() {
+            if !states[slot].is_observed() && states[slot].measurements == 0 {
                 return;
             }
             states[slot] = CellState::EMPTY;
@@ -125,10 +169,7 @@ impl TerrainMap {
             p,
             prototypes,
         );
-        if !self.is_changed[slot] {
-            self.is_changed[slot] = true;
-            self.changed.push(slot as u32);
-        }
+        self.mark_changed(slot);
         Some(outcome)
     }
 
@@ -137,7 +178,7 @@ impl TerrainMap {
     pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], now_ns: u64, stale_after_ns: u64, p: &FusionParams) {
         for (state, d) in self.states.iter().zip(out) {
             let mut cell = Cell::UNOBSERVED;
-            fusion::to_cell(state, now_ns, stale_after_ns, p, &mut cell);
+            fusion::to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
             d.write(cell);
         }
     }
@@ -164,7 +205,7 @@ impl TerrainMap {
         for (dst, &slot) in out.iter_mut().zip(&self.changed) {
             let i = slot as usize;
             let mut update = CellUpdate { index: slot, ..Default::default() };
-            fusion::to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &mut update.cell);
+            fusion::to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut update.cell);
             update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
             dst.write(update);
         }
@@ -194,7 +235,7 @@ impl TerrainMap {
             *s = v.max(0.0).sqrt();
         }
         let mut cell_out = Cell::UNOBSERVED;
-        fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &mut cell_out);
+        fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
         Some(cell_out)
     }
 

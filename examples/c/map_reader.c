@@ -31,9 +31,13 @@ int main(int argc, char **argv) {
         return 1;
     }
     const char *name = cell.class_id < header.class_count ? header.class_names[cell.class_id] : "none";
-    printf("sequence=%llu cells=%ux%u class=%s confidence=%.3f friction=%.3f+-%.3f observations=%u flags=%u\n",
+    const char *condition = cell.condition_id < header.condition_count && cell.condition_id < TERRASPEC_MAX_CONDITIONS
+                                ? header.condition_names[cell.condition_id]
+                                : "none";
+    printf("sequence=%llu cells=%ux%u class=%s confidence=%.3f friction=%.3f+-%.3f observations=%u flags=%u "
+           "condition=%s provenance=%u\n",
            (unsigned long long)header.sequence, header.width, header.height, name, cell.confidence,
-           cell.friction_mean, cell.friction_std, cell.observations, cell.flags);
+           cell.friction_mean, cell.friction_std, cell.observations, cell.flags, condition, cell.provenance);
     terraspec_map_close(map);
     return 0;
 }

@@ -53,7 +53,7 @@ extern "C" {
 
 /* ContactSample.flags bits */
 #define TERRASPEC_CONTACT_FRICTION 1u /* friction and friction_var hold an estimate */
-#define TERRASPEC_CONTACT_SLIP 2u     /* slip_ratio and normal_load_n hold raw slip */
+#define TERRASPEC_CONTACT_SLIP 2u     /* slip_ratio, normal_load_n and traction_force_n hold raw slip */
 
 /* FrameHeader.pixel_format */
 #define TERRASPEC_PIXEL_RGB8 1u
@@ -106,7 +106,7 @@ typedef struct TerraspecContactSample {
     float slip_ratio; /* with TERRASPEC_CONTACT_SLIP */
     float normal_load_n;
     uint32_t flags;
-    uint32_t reserved;
+    float traction_force_n; /* with TERRASPEC_CONTACT_SLIP */
 } TerraspecContactSample;
 
 typedef struct TerraspecCell {
@@ -246,6 +246,40 @@ typedef struct TerraspecStats {
     TerraspecStageLatency stages[TERRASPEC_MAX_STAGES]; /* intake, patching, inference, fusion, publish, end_to_end, keyframe, (unused) */
 } TerraspecStats;
 
+/* Online friction correction (<prefix>/corrections, TerraspecCorrectionTableV2): per
+ * (class, condition), measured friction ~ offset + scale * model friction. */
+#define TERRASPEC_MAX_CORRECTIONS (TERRASPEC_MAX_CLASSES * TERRASPEC_MAX_CONDITIONS)
+
+typedef struct TerraspecCorrection {
+    float offset;
+    float scale;
+    float residual_std; /* what the corrected model still misses on a cell */
+    float cells;        /* driven-and-seen cells behind the fit (forgotten) */
+} TerraspecCorrection;
+
+#define TERRASPEC_MAX_CONTACT_SOURCES 16
+
+typedef struct TerraspecContactSource {
+    uint32_t source; /* the writer's id (ContactSample.source) */
+    uint32_t samples;
+    float variance_scale;  /* >= 1: how much its reported variances are inflated */
+    float bias;            /* estimated bias against the other sources, subtracted */
+} TerraspecContactSource;
+
+typedef struct TerraspecCorrectionTable {
+    uint32_t version;
+    uint32_t class_count;
+    uint64_t epoch;
+    uint64_t stamp_ns;
+    uint32_t condition_count; /* 1 for a model without a condition head */
+    float min_cells;          /* an entry is applied once cells >= min_cells */
+    uint64_t contacts_fused;
+    char class_names[TERRASPEC_MAX_CLASSES][TERRASPEC_CLASS_NAME_LEN];
+    char condition_names[TERRASPEC_MAX_CONDITIONS][TERRASPEC_CLASS_NAME_LEN];
+    TerraspecCorrection entries[TERRASPEC_MAX_CORRECTIONS]; /* [class * condition_count + condition] */
+    TerraspecContactSource sources[TERRASPEC_MAX_CONTACT_SOURCES]; /* in the order first heard */
+} TerraspecCorrectionTable;
+
 typedef struct TerraspecTruthHeader {
     uint32_t version;
     float resolution;
@@ -315,7 +349,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, friction_var) == 36, "o
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, slip_ratio) == 40, "offsetof(TerraspecContactSample, slip_ratio)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, normal_load_n) == 44, "offsetof(TerraspecContactSample, normal_load_n)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, flags) == 48, "offsetof(TerraspecContactSample, flags)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, reserved) == 52, "offsetof(TerraspecContactSample, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, traction_force_n) == 52, "offsetof(TerraspecContactSample, traction_force_n)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCell) == 144, "sizeof(TerraspecCell)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_probs) == 0, "offsetof(TerraspecCell, class_probs)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_probs) == 64, "offsetof(TerraspecCell, condition_probs)");
@@ -444,6 +478,28 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, class_id) == 0, "offsetof(T
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, condition) == 1, "offsetof(TerraspecTruthCell, condition)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, reserved) == 2, "offsetof(TerraspecTruthCell, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(TerraspecTruthCell, friction)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCorrection) == 16, "sizeof(TerraspecCorrection)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrection, offset) == 0, "offsetof(TerraspecCorrection, offset)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrection, scale) == 4, "offsetof(TerraspecCorrection, scale)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrection, residual_std) == 8, "offsetof(TerraspecCorrection, residual_std)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrection, cells) == 12, "offsetof(TerraspecCorrection, cells)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, version) == 0, "offsetof(TerraspecCorrectionTable, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, class_count) == 4, "offsetof(TerraspecCorrectionTable, class_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, epoch) == 8, "offsetof(TerraspecCorrectionTable, epoch)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, stamp_ns) == 16, "offsetof(TerraspecCorrectionTable, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, condition_count) == 24, "offsetof(TerraspecCorrectionTable, condition_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, min_cells) == 28, "offsetof(TerraspecCorrectionTable, min_cells)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, contacts_fused) == 32, "offsetof(TerraspecCorrectionTable, contacts_fused)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, class_names) == 40, "offsetof(TerraspecCorrectionTable, class_names)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, condition_names) == 424, "offsetof(TerraspecCorrectionTable, condition_names)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, entries) == 520, "offsetof(TerraspecCorrectionTable, entries)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecContactSource) == 16, "sizeof(TerraspecContactSource)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCorrectionTable) == 1800, "sizeof(TerraspecCorrectionTable)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, sources) == 1544, "offsetof(TerraspecCorrectionTable, sources)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, source) == 0, "offsetof(TerraspecContactSource, source)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, samples) == 4, "offsetof(TerraspecContactSource, samples)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, variance_scale) == 8, "offsetof(TerraspecContactSource, variance_scale)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, bias) == 12, "offsetof(TerraspecContactSource, bias)");
 
 /* ---- C ABI (libterraspec_capi) ---- */
 

@@ -3,8 +3,9 @@
 //!
 //! A drive controller knows friction from wheel slip against commanded torque, a legged
 //! robot from foot slip. It sends either a friction estimate with its variance
-//! ([`contact_flags::FRICTION`]) or the raw slip ratio and normal load
-//! ([`contact_flags::SLIP`]), which the daemon converts in one documented place. The daemon
+//! ([`contact_flags::FRICTION`]) or the raw slip ratio, normal load and traction force
+//! ([`contact_flags::SLIP`]), which the daemon converts in one documented place
+//! (`terraspecd`'s `slip` module, `docs/perception.md` section Contacts). The daemon
 //! trusts nothing in it: [`ContactSample::validate`] checks every field it uses.
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -14,8 +15,8 @@ pub mod contact_flags {
     /// [`super::ContactSample::friction`] and [`super::ContactSample::friction_var`] hold a
     /// friction estimate.
     pub const FRICTION: u32 = 1;
-    /// [`super::ContactSample::slip_ratio`] and [`super::ContactSample::normal_load_n`] hold
-    /// raw slip measurements.
+    /// [`super::ContactSample::slip_ratio`], [`super::ContactSample::normal_load_n`] and
+    /// [`super::ContactSample::traction_force_n`] hold raw slip measurements.
     pub const SLIP: u32 = 2;
     /// Every bit a writer may set.
     pub const ALL: u32 = FRICTION | SLIP;
@@ -46,8 +47,8 @@ pub struct ContactSample {
     pub normal_load_n: f32,
     /// [`contact_flags`] bits.
     pub flags: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// Longitudinal traction force the contact transmits (N, with [`contact_flags::SLIP`]).
+    pub traction_force_n: f32,
 }
 
 crate::wire_enum! {
@@ -67,6 +68,11 @@ crate::wire_enum! {
         Stamp = 4 => "stamp",
         /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
         FutureStamp = 5 => "future_stamp",
+        /// The source sends faster than `contact.max-rate-hz`, or it is a new source past
+        /// `contact.max-sources` (a flood of source ids is a flood).
+        Rate = 6 => "rate",
+        /// A slip sample whose slip is too small to tell friction (below `contact.min-slip`).
+        Unobservable = 7 => "unobservable",
     }
 }
 
@@ -87,7 +93,10 @@ impl ContactSample {
                 && self.friction_var.is_finite()
                 && self.friction_var > 0.0);
         let slip_ok = self.flags & contact_flags::SLIP == 0
-            || (self.slip_ratio.is_finite() && self.normal_load_n.is_finite() && self.normal_load_n > 0.0);
+            || (self.slip_ratio.is_finite()
+                && self.normal_load_n.is_finite()
+                && self.normal_load_n > 0.0
+                && self.traction_force_n.is_finite());
         if !friction_ok || !slip_ok || !self.x.is_finite() || !self.y.is_finite() {
             return Err(ContactRejection::Invalid);
         }
@@ -121,7 +130,13 @@ mod tests {
     #[test]
     fn each_lie_is_named() {
         assert_eq!(good().validate(1e6), Ok(()));
-        let slip = ContactSample { flags: contact_flags::SLIP, slip_ratio: 0.05, normal_load_n: 300.0, ..good() };
+        let slip = ContactSample {
+            flags: contact_flags::SLIP,
+            slip_ratio: 0.05,
+            normal_load_n: 300.0,
+            traction_force_n: 150.0,
+            ..good()
+        };
         assert_eq!(slip.validate(1e6), Ok(()));
         let cases = [
             (ContactSample { version: 1, ..good() }, ContactRejection::Version),
@@ -131,6 +146,7 @@ mod tests {
             (ContactSample { friction: 2.5, ..good() }, ContactRejection::Invalid),
             (ContactSample { friction_var: 0.0, ..good() }, ContactRejection::Invalid),
             (ContactSample { flags: contact_flags::SLIP, normal_load_n: 0.0, ..good() }, ContactRejection::Invalid),
+            (ContactSample { traction_force_n: f32::NAN, ..slip }, ContactRejection::Invalid),
             (ContactSample { y: f64::INFINITY, ..good() }, ContactRejection::Invalid),
             (ContactSample { x: -1e19, ..good() }, ContactRejection::Range),
             (ContactSample { stamp_ns: 0, ..good() }, ContactRejection::Stamp),

@@ -13,6 +13,7 @@
 //! - [`replica`]: a planner's copy of the map, kept current from keyframes and updates;
 //! - [`query`]: request-response lookups of one cell;
 //! - [`stats`]: the daemon's counters and latencies;
+//! - [`correction`]: the daemon's online friction correction learned from contacts;
 //! - [`truth`]: ground truth published by the synthetic camera, for scoring.
 //!
 //! ## Services (all below a prefix, default `terraspec`; see [`services::ServiceNames`])
@@ -26,6 +27,7 @@
 //! | `<p>/map/updates` | pub/sub | [`map::MapHeader`] | `[`[`map::CellUpdate`]`]` |
 //! | `<p>/query` | request-response | — | [`query::QueryRequest`] → [`query::QueryResponse`] |
 //! | `<p>/stats` | pub/sub (history 1) | — | [`stats::StatsSample`] |
+//! | `<p>/corrections` | pub/sub (history 1) | — | [`correction::CorrectionTable`] |
 //! | `<p>/truth` | pub/sub (history 1) | [`truth::TruthHeader`] | `[`[`truth::TruthCell`]`]` |
 //!
 //! ## `Cell` byte layout (144 bytes, align 8)
@@ -52,6 +54,7 @@
 #![warn(missing_docs)]
 
 pub mod contact;
+pub mod correction;
 pub mod frame;
 pub mod map;
 pub mod query;

@@ -55,6 +55,11 @@ impl ServiceNames {
         format!("{}/contact", self.prefix)
     }
 
+    /// The online friction correction table.
+    pub fn corrections(&self) -> String {
+        format!("{}/corrections", self.prefix)
+    }
+
     /// Counters and latencies.
     pub fn stats(&self) -> String {
         format!("{}/stats", self.prefix)

@@ -67,6 +67,8 @@ pub type SpectraService = publish_subscribe::PortFactory<Ipc, [f32], SpectraHead
 pub type UpdatesService = publish_subscribe::PortFactory<Ipc, [CellUpdate], MapHeader>;
 /// Stats service factory.
 pub type StatsService = publish_subscribe::PortFactory<Ipc, StatsSample, ()>;
+/// Friction-correction service factory.
+pub type CorrectionService = publish_subscribe::PortFactory<Ipc, crate::correction::CorrectionTable, ()>;
 /// Truth service factory.
 pub type TruthService = publish_subscribe::PortFactory<Ipc, [TruthCell], TruthHeader>;
 /// Query service factory.
@@ -394,6 +396,8 @@ pub const SPECTRA: PubSubSpec = PubSubSpec { borrowed: 1, ..MAP };
 pub const UPDATES: PubSubSpec = PubSubSpec { buffer: 16, history: 16, ..MAP };
 /// Stats reports.
 pub const STATS: PubSubSpec = PubSubSpec { buffer: 4, borrowed: 2, ..MAP };
+/// Friction-correction tables, once a second.
+pub const CORRECTIONS: PubSubSpec = STATS;
 /// Ground truth of a synthetic world.
 pub const TRUTH: PubSubSpec = PubSubSpec { buffer: 1, borrowed: 2, ..MAP };
 
@@ -486,6 +490,10 @@ pubsub_opener!(
 pubsub_opener!(
     /// Opens (or creates) the stats service ([`STATS`]).
     stats, StatsService, STATS, StatsSample
+);
+pubsub_opener!(
+    /// Opens (or creates) the friction-correction service ([`CORRECTIONS`]).
+    corrections, CorrectionService, CORRECTIONS, crate::correction::CorrectionTable
 );
 pubsub_opener!(
     /// Opens (or creates) the ground-truth service ([`TRUTH`]).

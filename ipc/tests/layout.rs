@@ -5,6 +5,7 @@ use std::mem::{align_of, offset_of, size_of};
 use std::process::Command;
 
 use terraspec_ipc::contact::ContactSample;
+use terraspec_ipc::correction::{Correction, CorrectionTable, SourceHealth};
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, Pose, PoseStamped};
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
@@ -48,7 +49,7 @@ fn all_facts() -> Vec<Fact> {
         f,
         ContactSample,
         "TerraspecContactSample",
-        [version, source, stamp_ns, x, y, friction, friction_var, slip_ratio, normal_load_n, flags, reserved]
+        [version, source, stamp_ns, x, y, friction, friction_var, slip_ratio, normal_load_n, flags, traction_force_n]
     );
     layout!(
         f,
@@ -167,6 +168,26 @@ fn all_facts() -> Vec<Fact> {
         "TerraspecTruthHeader",
         [version, resolution, origin_x, origin_y, width, height, stamp_ns, rain_started_ns]
     );
+    layout!(f, Correction, "TerraspecCorrection", [offset, scale, residual_std, cells]);
+    layout!(f, SourceHealth, "TerraspecContactSource", [source, samples, variance_scale, bias]);
+    layout!(
+        f,
+        CorrectionTable,
+        "TerraspecCorrectionTable",
+        [
+            version,
+            class_count,
+            epoch,
+            stamp_ns,
+            condition_count,
+            min_cells,
+            contacts_fused,
+            class_names,
+            condition_names,
+            entries,
+            sources
+        ]
+    );
     layout!(f, TruthCell, "TerraspecTruthCell", [class_id, condition, reserved, friction]);
     f
 }
@@ -185,6 +206,7 @@ fn rust_layout_is_pinned() {
     assert_eq!(size_of::<SpectraHeader>(), 32 + 64 * 4);
     assert_eq!(size_of::<QueryResponse>(), 40 + 144 + 2 * 64 * 4);
     assert_eq!(size_of::<TruthCell>(), 8);
+    assert_eq!(size_of::<CorrectionTable>(), 40 + 16 * 24 + 4 * 24 + 64 * 16 + 16 * 16);
 }
 
 #[test]

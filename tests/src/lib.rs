@@ -330,10 +330,18 @@ pub fn capi_library() -> PathBuf {
     let path = target_dir().join("libterraspec_capi.so");
     assert!(path.is_file(), "{} is not built: run `cargo build --workspace --lib` (scripts/test does)", path.display());
     // Programs linked against it need its soname at run time, as an installed copy has.
+    // Tests run in parallel: one of them makes the link, the others find it made.
+    static LINK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one_at_a_time = LINK.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
     let soname = target_dir().join(CAPI_SONAME);
     if std::fs::read_link(&soname).is_err() {
         let _ = std::fs::remove_file(&soname);
-        std::os::unix::fs::symlink("libterraspec_capi.so", &soname).expect("soname link of the C ABI library");
+        match std::os::unix::fs::symlink("libterraspec_capi.so", &soname) {
+            Ok(()) => {}
+            // Another test process made it between our check and our link.
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && std::fs::read_link(&soname).is_ok() => {}
+            Err(e) => panic!("soname link of the C ABI library {}: {e}", soname.display()),
+        }
     }
     path
 }

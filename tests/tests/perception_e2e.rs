@@ -20,6 +20,14 @@ const MIN_CLASS_ACCURACY: f64 = 0.25;
 const MAX_FRICTION_MAE: f64 = 0.20;
 /// Most observations (median over wet cells) before a wet cell's friction follows the rain.
 const MAX_WET_FOLLOW_OBSERVATIONS: f64 = 5.0;
+// The demo's wheels publish contacts (σ 0.02, 20 % lost, one wheel +0.03). A 60 s release
+// run measured a driven-cell MAE of 0.017 and ±2σ coverage 0.976 over all observed cells
+// (docs/perception.md, Contacts): a wheel-contact path that stopped fusing, or a correction
+// that stopped calibrating, fails these.
+/// Highest friction MAE over the cells the wheels drove over.
+const MAX_DRIVEN_MAE: f64 = 0.05;
+/// The ±2σ coverage over observed cells must lie in this range.
+const COVERAGE: std::ops::RangeInclusive<f64> = 0.85..=0.995;
 
 #[test]
 fn shipped_model_maps_the_synthetic_world_and_follows_the_rain() {
@@ -46,5 +54,8 @@ fn shipped_model_maps_the_synthetic_world_and_follows_the_rain() {
     assert!(number("friction_mae") <= MAX_FRICTION_MAE, "{summary}");
     assert!(number("wet_cells_tracked") > 20.0, "too few wet cells seen both dry and wet: {summary}");
     assert!(number("wet_follow_observations") <= MAX_WET_FOLLOW_OBSERVATIONS, "{summary}");
+    assert!(number("cells_measured") > 100.0, "the wheels' contacts measured too few cells: {summary}");
+    assert!(number("friction_mae_driven_contacts") <= MAX_DRIVEN_MAE, "{summary}");
+    assert!(COVERAGE.contains(&number("friction_coverage_2sigma_contacts")), "{summary}");
     assert!(png.is_file() && dir.path().join("demo-friction.png").is_file());
 }

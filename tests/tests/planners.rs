@@ -96,6 +96,7 @@ fn build_c_example(dir: &Path, name: &str) -> std::path::PathBuf {
         .arg("-L")
         .arg(&lib_dir)
         .arg("-lterraspec_capi")
+        .arg("-lm")
         .arg(format!("-Wl,-rpath,{}", lib_dir.display()))
         .arg("-o")
         .arg(&exe);
@@ -104,17 +105,24 @@ fn build_c_example(dir: &Path, name: &str) -> std::path::PathBuf {
     exe
 }
 
+/// A daemon on `prefix` with the test model (snapshots in `dir`) and a planner that has
+/// seen its start-up map.
+fn daemon_with_planner(dir: &Path, prefix: &str) -> (DaemonProcess, TestPlanner) {
+    let snapshot = dir.join("map.snapshot");
+    let model = test_model();
+    let args = ["--prefix", prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
+    let daemon = DaemonProcess::start(dir, "terraspecd", &args);
+    let planner = TestPlanner::open(prefix);
+    wait_for("the start-up map", WATCHDOG, || planner.latest_map());
+    (daemon, planner)
+}
+
 #[test]
 fn a_c_camera_driver_publishes_frames_with_metadata_that_the_daemon_fuses() {
     let dir = tempfile::tempdir().unwrap();
     let driver = build_c_example(dir.path(), "camera_driver");
     let prefix = unique_prefix("cdriver");
-    let snapshot = dir.path().join("map.snapshot");
-    let model = test_model();
-    let args = ["--prefix", &prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
-    let _daemon = DaemonProcess::start(dir.path(), "terraspecd", &args);
-    let planner = TestPlanner::open(&prefix);
-    wait_for("the start-up map", WATCHDOG, || planner.latest_map());
+    let (_daemon, planner) = daemon_with_planner(dir.path(), &prefix);
     let mut cmd = Command::new(&driver);
     cmd.args([prefix.as_str(), "5"]);
     let out = run_bounded("the C camera driver", cmd, RUN_LIMIT);
@@ -171,7 +179,14 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     let class = class_of(&map, &cell);
     let names: Vec<String> = (0..map.header.class_count as usize).map(|i| map.header.class_name(i).into()).collect();
 
-    // (a) C: "sequence=.. cells=WxH class=.. confidence=.. friction=m+-s observations=.. flags=..".
+    let condition = match cell.condition_id {
+        id if u32::from(id) < map.header.condition_count => map.header.condition_name(id.into()).to_string(),
+        _ => "none".to_string(),
+    };
+    assert_ne!(condition, "none", "the test model has a condition head: every observed cell has a condition");
+
+    // (a) C: "sequence=.. cells=WxH class=.. confidence=.. friction=m+-s observations=.. flags=..
+    // condition=.. provenance=..".
     let out = run_c(&c_reader, &prefix, x, y, 5000);
     assert_eq!(out.code, Some(0), "C reader: {}", out.describe());
     let line = out.stdout.lines().find(|l| l.starts_with("sequence=")).unwrap_or_else(|| panic!("{}", out.describe()));
@@ -185,6 +200,8 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     assert_printed("C confidence", number(&f, "confidence", line), cell.confidence);
     assert_eq!(field(&f, "observations", line), cell.observations.to_string(), "{line}");
     assert_same_flags(field(&f, "flags", line), cell.flags, line);
+    assert_eq!(field(&f, "condition", line), condition, "{line}");
+    assert_eq!(field(&f, "provenance", line), cell.provenance.to_string(), "{line}");
 
     // (b) Python: a "map ..." line and a "cell ..." line.
     let out = run_python(&prefix, x, y, 10.0);
@@ -200,6 +217,7 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     assert_eq!(field(&f, "class", line), class, "{line}");
     assert_eq!(field(&f, "observations", line), cell.observations.to_string(), "{line}");
     assert_same_flags(field(&f, "flags", line), cell.flags, line);
+    assert_eq!(field(&f, "condition", line), condition, "{line}");
     let (friction, friction_std) = mean_std(&f, "friction", line);
     assert_printed("Python friction", friction, cell.friction_mean);
     assert_aged("Python friction std", friction_std, cell.friction_std);
@@ -227,4 +245,30 @@ fn c_and_python_planners_exit_2_without_a_daemon() {
     assert_eq!(py_out.code, Some(2), "Python reader without a daemon: {}", py_out.describe());
     assert!(py_out.stderr.contains("no map on prefix"), "{}", py_out.describe());
     assert!(py_out.stdout.is_empty(), "{}", py_out.describe());
+}
+
+#[test]
+fn a_c_drive_controller_publishes_contacts_that_the_daemon_measures_cells_with() {
+    let dir = tempfile::tempdir().unwrap();
+    let controller = build_c_example(dir.path(), "drive_controller");
+    let prefix = unique_prefix("cdrive");
+    let (_daemon, planner) = daemon_with_planner(dir.path(), &prefix);
+    // 50 steps of 2 cm along +x from (-3, 0): both wheel tracks cross five cells.
+    let mut cmd = Command::new(&controller);
+    cmd.args([prefix.as_str(), "50", "-3", "0"]);
+    let out = run_bounded("the C drive controller", cmd, RUN_LIMIT);
+    assert_eq!(out.code, Some(0), "{}", out.describe());
+    assert!(out.stdout.contains("sent=200"), "{}", out.describe());
+    let stats =
+        wait_for("the C contacts counted", WATCHDOG, || planner.latest_stats().filter(|s| s.contacts_received >= 200));
+    assert_eq!(stats.contact_rejected.iter().sum::<u64>(), 0, "the daemon rejected C contacts: {stats:?}");
+    let map = wait_for("cells measured by both kinds of wheel", WATCHDOG, || {
+        planner.latest_map().filter(|m| m.cells.iter().filter(|c| c.measurements > 0).count() >= 8)
+    });
+    let measured: Vec<&Cell> = map.cells.iter().filter(|c| c.measurements > 0).collect();
+    for cell in &measured {
+        assert!(cell.provenance & terraspec_ipc::map::provenance::MEASURED != 0, "{cell:?}");
+        // Friction samples and slip samples both say 0.6.
+        assert!((cell.friction_mean - 0.6).abs() < 0.01, "{cell:?}");
+    }
 }

@@ -338,3 +338,80 @@ fn a_taken_publisher_or_server_slot_stops_the_daemon_by_name() {
     let log = refused_start(&prefix);
     assert!(log.contains(&format!("service '{}'", names.query())) && log.contains("only server slot"), "{log}");
 }
+
+#[test]
+fn lying_and_flooding_contact_peers_are_counted_and_an_honest_wheel_still_measures() {
+    use terraspec_ipc::contact::{contact_flags, ContactRejection, ContactSample};
+    use terraspec_ipc::map::provenance;
+    let mut rig = Rig::start("contacts");
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    let node = transport::create_node("rogue-contacts").unwrap();
+    let service = transport::contacts(&node, &ServiceNames::new(&rig.prefix).contact()).unwrap();
+    let publisher = service.publisher_builder().create().unwrap();
+    // Behind the robot, where the camera never looks: the cell is known from contacts alone.
+    let (x, y) = (-2.1, 0.1);
+    let sample = |source: u32, stamp_ns: u64| ContactSample {
+        version: terraspec_ipc::IPC_VERSION,
+        source,
+        stamp_ns,
+        x,
+        y,
+        friction: 0.6,
+        friction_var: 4e-4,
+        flags: contact_flags::FRICTION,
+        ..ContactSample::default()
+    };
+    let t0 = wall_ns();
+    let lies = [
+        (ContactSample { version: 1, ..sample(0, t0) }, ContactRejection::Version),
+        (ContactSample { flags: 0, ..sample(0, t0) }, ContactRejection::Flags),
+        (ContactSample { friction: f32::NAN, ..sample(0, t0) }, ContactRejection::Invalid),
+        (ContactSample { friction_var: -1.0, ..sample(0, t0) }, ContactRejection::Invalid),
+        (ContactSample { x: 1e19, ..sample(0, t0) }, ContactRejection::Range),
+        (ContactSample { stamp_ns: 0, ..sample(0, t0) }, ContactRejection::Stamp),
+        (ContactSample { stamp_ns: t0 + 3_600_000 * MS, ..sample(0, t0) }, ContactRejection::FutureStamp),
+        (
+            ContactSample { flags: contact_flags::SLIP, slip_ratio: 0.001, normal_load_n: 500.0, ..sample(0, t0) },
+            ContactRejection::Unobservable,
+        ),
+    ];
+    for (lie, _) in &lies {
+        publisher.send_copy(*lie).unwrap();
+    }
+    // The honest wheel (source 0) sends ten samples; a rogue invents a thousand wheels, one
+    // sample each, elsewhere: seven fill the remaining source slots, the rest are refused.
+    for i in 0..10 {
+        publisher.send_copy(sample(0, t0 + (i + 1) * MS)).unwrap();
+    }
+    for id in 0..1000u32 {
+        publisher.send_copy(ContactSample { x: 5.0, ..sample(100 + id, t0 + 20 * MS) }).unwrap();
+        if id % 200 == 199 {
+            // The contact service buffers 256 samples: let the daemon drain it.
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    let total = (lies.len() + 10 + 1000) as u64;
+    let s = rig.stats_until("every contact counted", |s| s.contacts_received >= total);
+    assert_eq!(s.contacts_received, total, "{s:?}");
+    let rejected = |r: ContactRejection| s.contact_rejected[r as usize];
+    for reason in [ContactRejection::Version, ContactRejection::Flags, ContactRejection::Range] {
+        assert_eq!(rejected(reason), 1, "{}: {s:?}", reason.name());
+    }
+    assert_eq!(rejected(ContactRejection::Invalid), 2);
+    assert_eq!(rejected(ContactRejection::Stamp), 1);
+    assert_eq!(rejected(ContactRejection::FutureStamp), 1);
+    assert_eq!(rejected(ContactRejection::Unobservable), 1);
+    assert_eq!(rejected(ContactRejection::Rate), 1000 - 7, "only contact.max-sources (8) sources get state");
+    let map = wait_for("the honest wheel's cell measured", WATCHDOG, || {
+        rig.planner.latest_map().filter(|m| {
+            let i = m.header.cell_index(x, y).expect("inside the map");
+            m.cells[i].measurements == 10
+        })
+    });
+    let cell = map.cells[map.header.cell_index(x, y).unwrap()];
+    assert!(cell.provenance & provenance::MEASURED != 0 && cell.provenance & provenance::SEEN == 0, "{cell:?}");
+    assert!((cell.friction_mean - 0.6).abs() < 1e-3, "{cell:?}");
+    // One wheel's samples share its calibration error: the std does not shrink below it.
+    assert!((0.019..0.03).contains(&cell.friction_std), "{cell:?}");
+    assert!(rig.daemon.is_running());
+}

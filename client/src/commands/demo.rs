@@ -2,16 +2,17 @@
 //! and shipped model, the synthetic robot with rain partway, and a live view or a line of
 //! stats per second; at the end a PNG of the map and a summary scored against the truth.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::{mpsc, Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
+use terraspec_ipc::map::provenance;
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::truth::condition;
 use terraspecd::config::Config;
@@ -23,10 +24,15 @@ use super::render::{write_png, Layer};
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
-use crate::snapshot::{score_map, MapSnapshot, TruthGrid};
+use crate::snapshot::{score_friction, score_map, FrictionScore, MapSnapshot, TruthGrid};
 
-/// A wet cell has followed the rain once its friction is this close to the wet truth.
+/// A wet cell has followed the rain once its friction is this close to the wet truth...
 const FOLLOWED_WITHIN: f32 = 0.1;
+/// ...within this many observations of its first one after the rain.
+const FOLLOW_OBSERVATIONS: u32 = 5;
+/// Only cells whose truth the rain moved at least this far are tracked: one that stays
+/// within [`FOLLOWED_WITHIN`] of both truths "follows" without changing.
+const MIN_TRUTH_GAP: f32 = 0.1;
 /// Longest wait for the daemon to load the model and open its services.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(120);
 
@@ -44,17 +50,50 @@ pub struct Summary {
     /// Fraction of observed cells with a condition whose condition matches the truth (null
     /// while the model has no condition head).
     pub condition_accuracy: Option<f64>,
-    /// Median frames between a wet cell's first observation after the rain and its friction
-    /// coming within 0.1 of the wet truth (null if no cell was seen both dry and wet).
+    /// Median frames between a tracked wet cell's first observation after the rain and its
+    /// friction coming within 0.1 of the wet truth, over the cells that did (null if none).
     pub wet_follow_frames: Option<f64>,
-    /// Median observations of a wet cell until it followed (same cells).
+    /// Median observations of a tracked wet cell until it followed (same cells).
     pub wet_follow_observations: Option<f64>,
-    /// Wet cells seen dry before the rain and again after it.
+    /// Wet cells seen dry before the rain and again after it, whose truth the rain moved by
+    /// at least 0.1.
     pub wet_cells_tracked: usize,
-    /// Of those, how many followed within the run.
+    /// Of those, how many came within 0.1 of the wet truth within 5 observations.
     pub wet_cells_followed: usize,
     /// `wet_cells_followed / wet_cells_tracked` (null when none was tracked).
     pub wet_cells_followed_fraction: Option<f64>,
+    /// Fraction of observed cells whose friction is within 2 reported std of the truth.
+    pub friction_coverage_2sigma: f64,
+    /// Whether the wheels published their contacts (`--no-contacts`: they drove silently).
+    pub contacts: bool,
+    /// Bias of the miscalibrated wheel (0 for none).
+    pub contact_bias: f64,
+    /// Observed cells the wheels drove over.
+    pub cells_driven: usize,
+    /// Observed cells the wheels never touched whose true class some driven cell has.
+    pub cells_seen_only: usize,
+    /// Observed cells whose friction contacts measured (provenance MEASURED).
+    pub cells_measured: usize,
+    /// Observed cells whose model friction the online correction adjusted (CORRECTED).
+    pub cells_corrected: usize,
+    /// Friction MAE over the driven cells, contacts on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_driven_contacts: Option<f64>,
+    /// Friction MAE over the seen-only cells of driven classes, contacts on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_seen_only_contacts: Option<f64>,
+    /// ±2σ coverage over all observed cells, contacts on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_coverage_2sigma_contacts: Option<f64>,
+    /// Friction MAE over the driven cells, contacts off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_driven_no_contacts: Option<f64>,
+    /// Friction MAE over the seen-only cells of driven classes, contacts off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_seen_only_no_contacts: Option<f64>,
+    /// ±2σ coverage over all observed cells, contacts off.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_coverage_2sigma_no_contacts: Option<f64>,
     /// Frame stamp to map published, median (ms).
     pub latency_p50_ms: f64,
     /// Frame stamp to map published, 99th percentile (ms).
@@ -121,17 +160,19 @@ impl Scorer {
         self.truth = Some(truth);
     }
 
-    /// Wet cells already observed dry are the ones whose change we can time.
+    /// Wet cells already observed dry, whose truth the rain moved, are the ones whose change
+    /// we can time (`self.truth` still holds the dry truth).
     fn start_tracking(&mut self, truth: &TruthGrid, map: &MapSnapshot) {
         let res = f64::from(map.header.resolution);
+        let at =
+            |grid: &TruthGrid, x: f64, y: f64| grid.header.cell_index(x, y).and_then(|j| grid.cells.get(j)).copied();
         for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
             let (x, y) = map.header.cell_centre(i);
-            let wet = truth
-                .header
-                .cell_index(x, y)
-                .and_then(|j| truth.cells.get(j))
-                .is_some_and(|t| t.condition == condition::WET);
-            if wet && cell.last_observed_ns < self.rain_ns {
+            let Some(wet) = at(truth, x, y).filter(|t| t.condition == condition::WET) else { continue };
+            let moved = self.truth.as_ref().and_then(|dry| at(dry, x, y)).is_some_and(|dry| {
+                dry.condition != condition::WET && (dry.friction - wet.friction).abs() >= MIN_TRUTH_GAP
+            });
+            if moved && cell.last_observed_ns < self.rain_ns {
                 self.wet.insert(
                     ((x / res).floor() as i64, (y / res).floor() as i64),
                     WetTrack { first: None, followed: None },
@@ -163,7 +204,8 @@ impl Scorer {
         let seen: Vec<_> = self.wet.values().filter(|t| t.first.is_some()).collect();
         let mut frames: Vec<f64> = seen.iter().filter_map(|t| t.followed.map(|f| f.0 as f64)).collect();
         let mut obs: Vec<f64> = seen.iter().filter_map(|t| t.followed.map(|f| f64::from(f.1))).collect();
-        (median(&mut frames), median(&mut obs), seen.len(), frames.len())
+        let in_time = obs.iter().filter(|&&o| o <= f64::from(FOLLOW_OBSERVATIONS)).count();
+        (median(&mut frames), median(&mut obs), seen.len(), in_time)
     }
 }
 
@@ -244,8 +286,9 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
     let (daemon, classes) = start_daemon(config, signals.clone())?;
     let stop = signals.stop_flag();
     let camera_done = Arc::new(AtomicBool::new(false));
-    let camera = start_camera(global, args, classes, &stop, &camera_done);
-    let outcome = watch_and_score(global, args, &stop, &camera_done);
+    let driven = Arc::new(Mutex::new(HashSet::new()));
+    let camera = start_camera(global, args, classes, &stop, &camera_done, &driven)?;
+    let outcome = watch_and_score(global, args, &stop, &camera_done, &driven);
     signals.request_stop();
     let frames_published = camera.join().map_err(|_| anyhow::anyhow!("camera thread panicked"))??;
     daemon.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
@@ -260,7 +303,9 @@ fn start_camera(
     classes: Vec<String>,
     stop: &Arc<AtomicBool>,
     done: &Arc<AtomicBool>,
-) -> JoinHandle<Result<u64>> {
+    driven: &Arc<Mutex<HashSet<(i64, i64)>>>,
+) -> Result<JoinHandle<Result<u64>>> {
+    let (wheels, contact_hz, publish_contacts) = SyntheticOptions::wheels_from(&args.contacts)?;
     let opts = SyntheticOptions {
         fps: args.fps,
         duration: Some(args.duration),
@@ -269,13 +314,17 @@ fn start_camera(
         speed: args.speed,
         assets: args.assets.clone().unwrap_or_else(crate::synthetic::tiles::default_assets_dir),
         config: args.config.clone(),
+        wheels,
+        contact_hz,
+        publish_contacts,
+        driven: Some(Arc::clone(driven)),
     };
     let (prefix, stop, done) = (global.prefix.clone(), Arc::clone(stop), Arc::clone(done));
-    std::thread::spawn(move || {
+    Ok(std::thread::spawn(move || {
         let report = drive_synthetic(&prefix, &opts, &classes, &stop);
         done.store(true, Ordering::Relaxed);
         Ok(report?.frames)
-    })
+    }))
 }
 
 fn watch_and_score(
@@ -283,6 +332,7 @@ fn watch_and_score(
     args: &DemoArgs,
     stop: &AtomicBool,
     camera_done: &AtomicBool,
+    driven: &Mutex<HashSet<(i64, i64)>>,
 ) -> Result<Summary> {
     let conn = Connection::open(&global.prefix, global.timeout)?;
     let mut feed: MapFeed = conn.map_feed()?;
@@ -316,19 +366,49 @@ fn watch_and_score(
     if let Some(s) = stats_feed.latest()? {
         stats = Some(s);
     }
-    finish(args, &map, stats, &scorer)
+    let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?;
+    finish(args, &map, stats, &scorer, &driven)
 }
 
-fn finish(args: &DemoArgs, map: &MapSnapshot, stats: Option<StatsSample>, scorer: &Scorer) -> Result<Summary> {
+/// Friction scores of the driven cells and of the seen-only cells of driven classes.
+fn score_driven(map: &MapSnapshot, truth: &TruthGrid, driven: &HashSet<(i64, i64)>) -> (FrictionScore, FrictionScore) {
+    let mut driven_classes = HashSet::new();
+    let on_wheels = score_friction(map, truth, |_, cell, t| {
+        let hit = driven.contains(&cell);
+        if hit {
+            driven_classes.insert(t.class_id);
+        }
+        hit
+    });
+    let seen_only = score_friction(map, truth, |i, cell, t| {
+        !driven.contains(&cell)
+            && driven_classes.contains(&t.class_id)
+            && map.cells[i].provenance & provenance::SEEN != 0
+    });
+    (on_wheels, seen_only)
+}
+
+fn finish(
+    args: &DemoArgs,
+    map: &MapSnapshot,
+    stats: Option<StatsSample>,
+    scorer: &Scorer,
+    driven: &HashSet<(i64, i64)>,
+) -> Result<Summary> {
     if let Some(dir) = args.output.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     write_png(map, &Layer::Class, 4, &args.output)?;
     let friction_png = args.output.with_file_name("demo-friction.png");
     write_png(map, &Layer::Friction, 4, &friction_png)?;
+    write_png(map, &Layer::Measured, 4, &args.output.with_file_name("demo-measured.png"))?;
     let score = scorer.truth.as_ref().map(|t| score_map(map, t));
     let e2e = stats.map(|s| s.stages[Stage::EndToEnd as usize]).unwrap_or_default();
     let (wet_follow_frames, wet_follow_observations, tracked, followed) = scorer.wet_follow();
+    let (on_wheels, seen_only) = scorer.truth.as_ref().map(|t| score_driven(map, t, driven)).unwrap_or_default();
+    let coverage = score.map_or(f64::NAN, |s| s.friction_coverage_2sigma);
+    let contacts = !args.contacts.no_contacts;
+    let count = |bit: u8| map.cells.iter().filter(|c| c.is_observed() && c.provenance & bit != 0).count();
     Ok(Summary {
         frames: stats.map_or(0, |s| s.frames_processed),
         cells_observed: map.observed_count(),
@@ -340,6 +420,19 @@ fn finish(args: &DemoArgs, map: &MapSnapshot, stats: Option<StatsSample>, scorer
         wet_cells_tracked: tracked,
         wet_cells_followed: followed,
         wet_cells_followed_fraction: (tracked > 0).then(|| followed as f64 / tracked as f64),
+        friction_coverage_2sigma: coverage,
+        contacts,
+        contact_bias: args.contacts.contact_bias,
+        cells_driven: on_wheels.cells,
+        cells_seen_only: seen_only.cells,
+        cells_measured: count(provenance::MEASURED),
+        cells_corrected: count(provenance::CORRECTED),
+        friction_mae_driven_contacts: contacts.then_some(on_wheels.mae),
+        friction_mae_seen_only_contacts: contacts.then_some(seen_only.mae),
+        friction_coverage_2sigma_contacts: contacts.then_some(coverage),
+        friction_mae_driven_no_contacts: (!contacts).then_some(on_wheels.mae),
+        friction_mae_seen_only_no_contacts: (!contacts).then_some(seen_only.mae),
+        friction_coverage_2sigma_no_contacts: (!contacts).then_some(coverage),
         latency_p50_ms: f64::from(e2e.p50_us) / 1e3,
         latency_p99_ms: f64::from(e2e.p99_us) / 1e3,
         map_png: args.output.display().to_string(),
@@ -368,7 +461,19 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
         opt(s.wet_follow_frames),
         opt(s.wet_follow_observations)
     );
+    println!("  friction ±2σ coverage {:.3}", s.friction_coverage_2sigma);
+    let driven = s.friction_mae_driven_contacts.or(s.friction_mae_driven_no_contacts).unwrap_or(f64::NAN);
+    let seen = s.friction_mae_seen_only_contacts.or(s.friction_mae_seen_only_no_contacts).unwrap_or(f64::NAN);
+    println!(
+        "  wheel contacts        {} (bias {:+.2} on one wheel): {} cells measured, {} corrected",
+        if s.contacts { "on" } else { "off" },
+        s.contact_bias,
+        s.cells_measured,
+        s.cells_corrected
+    );
+    println!("  friction MAE driven   {driven:.3} ({} cells)", s.cells_driven);
+    println!("  friction MAE seen     {seen:.3} ({} cells only seen, of driven classes)", s.cells_seen_only);
     println!("  latency frame→map     p50 {:.1} ms, p99 {:.1} ms", s.latency_p50_ms, s.latency_p99_ms);
-    println!("  map                   {} (and demo-friction.png)", s.map_png);
+    println!("  map                   {} (and demo-friction.png, demo-measured.png)", s.map_png);
     Ok(())
 }

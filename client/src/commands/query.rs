@@ -114,6 +114,14 @@ pub struct QueryRecord {
     pub last_observed_ns: u64,
     /// Stamp of the last condition shift (ns).
     pub last_shift_ns: u64,
+    /// Wheel-contact samples fused into the cell since it was first touched.
+    pub measurements: u32,
+    /// Samples behind the measured friction in use (0 when none counts any more).
+    pub measured_evidence: f32,
+    /// Seconds since the last contact sample (map stamp clock), `None` if never.
+    pub measured_age_s: Option<f64>,
+    /// Stamp of the last contact sample (ns), 0 if never.
+    pub last_measured_ns: u64,
     /// Fused spectrum with its uncertainty.
     pub spectrum: Vec<Band>,
 }
@@ -185,6 +193,10 @@ impl QueryRecord {
             last_shift_age_s: map.age_s(cell.last_shift_ns),
             last_observed_ns: cell.last_observed_ns,
             last_shift_ns: cell.last_shift_ns,
+            measurements: cell.measurements,
+            measured_evidence: cell.measured_evidence,
+            measured_age_s: map.age_s(cell.last_measured_ns),
+            last_measured_ns: cell.last_measured_ns,
             spectrum,
         })
     }
@@ -222,6 +234,18 @@ impl QueryRecord {
         out += &format!("evidence  {:.2} ({})\n", self.evidence, self.provenance.join(", "));
         out += &format!("confidence {:.2}, novelty {:.3}{}\n", self.confidence, self.novelty, flag_text(&flags));
         out += &format!("observed  {} times, {} ago\n", self.observations, seconds(self.age_s));
+        if self.measurements > 0 {
+            let state = if self.provenance.contains(&"measured") {
+                format!("in use ({:.0} samples)", self.measured_evidence)
+            } else {
+                "no longer used (a shift or a newer view contradicts it)".into()
+            };
+            out += &format!(
+                "contacts  {} samples, last {} ago, {state}\n",
+                self.measurements,
+                seconds(self.measured_age_s)
+            );
+        }
         out += &format!("shift     {}\n", self.last_shift_age_s.map_or("never".into(), |s| format!("{s:.1} s ago")));
         out += &format!("spectrum  {}\n", self.spectrum_summary());
         out

@@ -11,7 +11,7 @@ use image::RgbImage;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
-use terraspec_ipc::map::NO_CLASS;
+use terraspec_ipc::map::{provenance, NO_CLASS};
 
 use crate::cli::{GlobalArgs, RenderArgs};
 use crate::palette::{self, Rgb};
@@ -51,6 +51,9 @@ pub enum Layer {
     Age,
     /// Total class evidence (quality-weighted, forgotten observation count).
     Evidence,
+    /// Where friction comes from: measured by wheel contacts, corrected from contacts
+    /// elsewhere, or the model's own.
+    Measured,
     /// Probability of the named surface condition (e.g. `condition:wet`), 0..1.
     Condition(String),
     /// Fused reflectance of the band nearest to this wavelength (nm).
@@ -68,6 +71,7 @@ impl FromStr for Layer {
             "novelty" => Ok(Layer::Novelty),
             "age" => Ok(Layer::Age),
             "evidence" => Ok(Layer::Evidence),
+            "measured" => Ok(Layer::Measured),
             other if other.starts_with("condition:") && other.len() > "condition:".len() => {
                 Ok(Layer::Condition(other["condition:".len()..].to_string()))
             }
@@ -75,7 +79,7 @@ impl FromStr for Layer {
                 Some(Ok(nm)) if nm.is_finite() && nm > 0.0 => Ok(Layer::Band(nm)),
                 _ => Err(format!(
                     "unknown layer '{other}': use class, friction, confidence, novelty, age, evidence, \
-                     condition:NAME (e.g. condition:wet) or band:NM (e.g. band:550)"
+                     measured, condition:NAME (e.g. condition:wet) or band:NM (e.g. band:550)"
                 )),
             },
         }
@@ -91,6 +95,7 @@ impl fmt::Display for Layer {
             Layer::Novelty => f.write_str("novelty"),
             Layer::Age => f.write_str("age"),
             Layer::Evidence => f.write_str("evidence"),
+            Layer::Measured => f.write_str("measured"),
             Layer::Condition(name) => write!(f, "condition:{name}"),
             Layer::Band(nm) => write!(f, "band:{nm}"),
         }
@@ -208,10 +213,13 @@ fn draw_plot(area: &DrawingArea<BitMapBackend, Shift>, map: &MapSnapshot, paint:
     Ok(())
 }
 
-/// How cells are coloured: by class, or by a scalar through the colour map.
+/// How cells are coloured: by class, by friction provenance, or by a scalar through the
+/// colour map.
 enum Paint {
     /// Class palette.
     Class,
+    /// Measured, corrected or as the model gave it.
+    Provenance,
     /// A scalar per cell (`None` = unobserved) mapped from `lo..hi`.
     Scalar { values: Vec<Option<f32>>, lo: f32, hi: f32, label: String },
 }
@@ -223,6 +231,7 @@ impl Paint {
         };
         let (values, fixed, label) = match layer {
             Layer::Class => return Ok(Paint::Class),
+            Layer::Measured => return Ok(Paint::Provenance),
             Layer::Friction => (observed(&|i| map.cells[i].friction_mean), true, "friction coefficient".into()),
             Layer::Confidence => (observed(&|i| map.cells[i].confidence), true, "confidence".into()),
             Layer::Novelty => (observed(&|i| map.cells[i].novelty), false, "novelty (RMS reflectance)".into()),
@@ -261,6 +270,9 @@ impl Paint {
             _ if !cell.is_observed() => palette::UNOBSERVED,
             Paint::Class if cell.class_id == NO_CLASS => palette::NO_CLASS,
             Paint::Class => palette::class_colour(cell.class_id.into()),
+            Paint::Provenance if cell.provenance & provenance::MEASURED != 0 => palette::MEASURED,
+            Paint::Provenance if cell.provenance & provenance::CORRECTED != 0 => palette::CORRECTED,
+            Paint::Provenance => palette::SEEN,
             Paint::Scalar { values, lo, hi, .. } => {
                 values[i].map_or(palette::UNOBSERVED, |v| palette::colour_map((v - lo) / (hi - lo)))
             }
@@ -275,6 +287,15 @@ impl Paint {
                 entries.push(("no class".into(), palette::NO_CLASS));
                 entries.push(("unobserved".into(), palette::UNOBSERVED));
                 draw_swatches(area, "class", &entries)
+            }
+            Paint::Provenance => {
+                let entries = [
+                    ("measured (contacts)".to_string(), palette::MEASURED),
+                    ("corrected from contacts".to_string(), palette::CORRECTED),
+                    ("model only".to_string(), palette::SEEN),
+                    ("unobserved".to_string(), palette::UNOBSERVED),
+                ];
+                draw_swatches(area, "friction from", &entries)
             }
             Paint::Scalar { lo, hi, label, .. } => draw_colour_bar(area, label, *lo, *hi),
         }

@@ -220,6 +220,10 @@ mod tests {
             last_shift_age_s: None,
             last_observed_ns: 1,
             last_shift_ns: 0,
+            measurements: 0,
+            measured_evidence: 0.0,
+            measured_age_s: None,
+            last_measured_ns: 0,
             spectrum: (0..4).map(band).collect(),
         }
     }

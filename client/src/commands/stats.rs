@@ -1,5 +1,6 @@
-//! `terraspec stats`: the daemon's counters and stage latencies and, when ground truth is
-//! published, the live map's class accuracy and friction error.
+//! `terraspec stats`: the daemon's counters and stage latencies, its online friction
+//! correction from wheel contacts and, when ground truth is published, the live map's
+//! class accuracy and friction error.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -7,6 +8,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use serde_json::{json, Map, Value};
+use terraspec_ipc::contact::ContactRejection;
+use terraspec_ipc::correction::CorrectionTable;
+use terraspec_ipc::decode_name;
 use terraspec_ipc::frame::{FrameRejection, PoseRejection};
 use terraspec_ipc::stats::{InferencePrecision, InferenceProvider, Stage, StatsSample};
 
@@ -16,12 +20,15 @@ use crate::snapshot::{score_map, Score};
 
 /// Pause between checks for a new report in `--watch` (the daemon reports once a second).
 const WATCH_POLL: Duration = Duration::from_millis(50);
+/// How long to wait for the correction table once the stats arrived (the daemon sends both
+/// together, and history hands the last one over at once).
+const CORRECTIONS_GRACE: Duration = Duration::from_millis(500);
 
 /// Runs `stats`.
 pub fn run(global: &GlobalArgs, args: &StatsArgs) -> Result<()> {
     let conn = super::connect(global)?;
     let sample = conn.latest_stats()?;
-    print(&sample, live_score(&conn)?, args.json);
+    print(&sample, live_score(&conn)?, corrections(&conn)?.as_ref(), args.json);
     if args.watch {
         watch(&conn, sample.uptime_ns, args.json)?;
     }
@@ -44,7 +51,7 @@ fn watch(conn: &Connection, mut printed_uptime_ns: u64, as_json: bool) -> Result
             Some(sample) => {
                 last_report = Instant::now();
                 printed_uptime_ns = sample.uptime_ns;
-                print(&sample, live_score(conn)?, as_json);
+                print(&sample, live_score(conn)?, corrections(conn)?.as_ref(), as_json);
             }
             None if last_report.elapsed() > conn.timeout() => {
                 let prefix = conn.names().prefix().to_string();
@@ -62,19 +69,41 @@ fn live_score(conn: &Connection) -> Result<Option<Score>> {
     Ok(Some(score_map(&conn.latest_map()?, &truth)))
 }
 
-fn print(sample: &StatsSample, score: Option<Score>, as_json: bool) {
+/// The daemon's latest correction table (`None` from a daemon that sends none).
+fn corrections(conn: &Connection) -> Result<Option<CorrectionTable>> {
+    conn.corrections_within(CORRECTIONS_GRACE.min(conn.timeout()))
+}
+
+fn print(sample: &StatsSample, score: Option<Score>, corrections: Option<&CorrectionTable>, as_json: bool) {
     if as_json {
-        println!("{}", Value::Object(flat_record(sample, score)));
+        println!("{}", Value::Object(flat_record(sample, score, corrections)));
     } else {
-        print!("{}", table(sample, score));
+        print!("{}", table(sample, score, corrections));
     }
 }
 
-/// One flat JSON object: counters, `rejected_<reason>`, `<stage>_<p50_us|p99_us|max_us|samples>`
-/// and the score keys (null without truth).
-pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> {
+/// The (class, condition) names and entry of every correction with pairs.
+fn fitted(t: &CorrectionTable) -> impl Iterator<Item = (String, &terraspec_ipc::correction::Correction)> {
+    let m = t.condition_count.max(1) as usize;
+    (0..t.class_count as usize).flat_map(move |c| {
+        (0..m).filter_map(move |k| {
+            let e = t.entry(c, k).filter(|e| e.cells > 0.0)?;
+            let class = decode_name(&t.class_names[c]);
+            let name =
+                if m > 1 { format!("{class}_{}", decode_name(&t.condition_names[k])) } else { class.to_string() };
+            Some((name, e))
+        })
+    })
+}
+
+/// One flat JSON object: counters, `rejected_<reason>`, `pose_rejected_<reason>`,
+/// `contact_rejected_<reason>`, `<stage>_<p50_us|p99_us|max_us|samples>`, the score keys
+/// (null without truth), and per fitted (class, condition) and per contact source the
+/// correction keys `correction_<class>[_<condition>]_<offset|scale|residual_std|cells>` and
+/// `contact_source_<id>_<samples|variance_scale|bias>`.
+pub fn flat_record(s: &StatsSample, score: Option<Score>, corrections: Option<&CorrectionTable>) -> Map<String, Value> {
     let mut m = Map::new();
-    let counters: [(&str, Value); 26] = [
+    let counters: [(&str, Value); 27] = [
         ("uptime_s", json!(s.uptime_ns as f64 * 1e-9)),
         ("frames_received", json!(s.frames_received)),
         ("frames_processed", json!(s.frames_processed)),
@@ -101,6 +130,7 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> 
         ("inference_precision", json!(InferencePrecision::from_wire(s.inference_precision).unwrap_or_default().name())),
         ("epoch", json!(s.epoch)),
         ("cell_budget", json!(s.cell_budget)),
+        ("contacts_received", json!(s.contacts_received)),
     ];
     m.extend(counters.into_iter().map(|(k, v)| (k.to_string(), v)));
     for reason in FrameRejection::ALL {
@@ -108,6 +138,9 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> 
     }
     for reason in PoseRejection::ALL {
         m.insert(format!("pose_rejected_{}", reason.name()), json!(s.pose_rejected[reason as usize]));
+    }
+    for reason in ContactRejection::ALL {
+        m.insert(format!("contact_rejected_{}", reason.name()), json!(s.contact_rejected[reason as usize]));
     }
     for stage in Stage::ALL {
         let l = &s.stages[stage as usize];
@@ -120,11 +153,26 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>) -> Map<String, Value> 
     m.insert("class_accuracy".into(), json!(score.map(|s| s.class_accuracy)));
     m.insert("friction_mae".into(), json!(score.map(|s| s.friction_mae)));
     m.insert("cells_scored".into(), json!(score.map(|s| s.cells_scored)));
+    m.insert("friction_coverage_2sigma".into(), json!(score.map(|s| s.friction_coverage_2sigma)));
+    if let Some(t) = corrections {
+        m.insert("contacts_fused".into(), json!(t.contacts_fused));
+        for (name, e) in fitted(t) {
+            m.insert(format!("correction_{name}_offset"), json!(e.offset));
+            m.insert(format!("correction_{name}_scale"), json!(e.scale));
+            m.insert(format!("correction_{name}_residual_std"), json!(e.residual_std));
+            m.insert(format!("correction_{name}_cells"), json!(e.cells));
+        }
+        for src in t.sources.iter().filter(|s| s.samples > 0) {
+            m.insert(format!("contact_source_{}_samples", src.source), json!(src.samples));
+            m.insert(format!("contact_source_{}_variance_scale", src.source), json!(src.variance_scale));
+            m.insert(format!("contact_source_{}_bias", src.source), json!(src.bias));
+        }
+    }
     m
 }
 
 /// The human-readable table.
-pub fn table(s: &StatsSample, score: Option<Score>) -> String {
+pub fn table(s: &StatsSample, score: Option<Score>, corrections: Option<&CorrectionTable>) -> String {
     let rejected: Vec<String> = FrameRejection::ALL
         .iter()
         .filter(|r| s.rejected[**r as usize] > 0)
@@ -150,6 +198,17 @@ pub fn table(s: &StatsSample, score: Option<Score>) -> String {
         s.pose_rejected.iter().sum::<u64>(),
         if poses_rejected.is_empty() { String::new() } else { format!(" ({})", poses_rejected.join(", ")) },
         s.intake_resets
+    );
+    let contacts_rejected: Vec<String> = ContactRejection::ALL
+        .iter()
+        .filter(|r| s.contact_rejected[**r as usize] > 0)
+        .map(|r| format!("{} {}", r.name(), s.contact_rejected[*r as usize]))
+        .collect();
+    out += &format!(
+        "contacts      {} received, {} rejected{}\n",
+        s.contacts_received,
+        s.contact_rejected.iter().sum::<u64>(),
+        if contacts_rejected.is_empty() { String::new() } else { format!(" ({})", contacts_rejected.join(", ")) }
     );
     if s.receive_errors + s.publish_failures + s.queries_bad > 0 {
         out += &format!(
@@ -181,12 +240,44 @@ pub fn table(s: &StatsSample, score: Option<Score>) -> String {
             l.samples
         );
     }
+    if let Some(t) = corrections {
+        out += &correction_table(t);
+    }
     if let Some(sc) = score {
         out += &format!(
-            "accuracy      {:.1}% of {} scored cells, friction MAE {:.3}\n",
+            "accuracy      {:.1}% of {} scored cells, friction MAE {:.3}, ±2σ coverage {:.1}%\n",
             100.0 * sc.class_accuracy,
             sc.cells_scored,
-            sc.friction_mae
+            sc.friction_mae,
+            100.0 * sc.friction_coverage_2sigma
+        );
+    }
+    out
+}
+
+/// The correction per fitted (class, condition) and the contact sources' health.
+fn correction_table(t: &CorrectionTable) -> String {
+    let mut out = format!(
+        "correction    {} contact samples fused; measured ≈ offset + scale × model (cells count as corrected from {} cells of their own)\n",
+        t.contacts_fused, t.min_cells
+    );
+    let rows: Vec<_> = fitted(t).collect();
+    if rows.is_empty() {
+        out += "              no driven cell paired yet\n";
+        return out;
+    }
+    out += &format!("  {:<24} {:>8} {:>7} {:>9} {:>7}\n", "class_condition", "offset", "scale", "resid σ", "cells");
+    for (name, e) in rows {
+        let applied = if e.cells >= t.min_cells { "" } else { "  (few cells of its own)" };
+        out += &format!(
+            "  {:<24} {:>+8.3} {:>7.3} {:>9.3} {:>7.1}{applied}\n",
+            name, e.offset, e.scale, e.residual_std, e.cells
+        );
+    }
+    for src in t.sources.iter().filter(|s| s.samples > 0) {
+        out += &format!(
+            "  source {:<5} {:>7} samples, variance ×{:.2}, bias {:+.3}\n",
+            src.source, src.samples, src.variance_scale, src.bias
         );
     }
     out
@@ -206,8 +297,14 @@ mod tests {
 
     #[test]
     fn json_record_is_flat_with_every_counter_stage_and_score_key() {
-        let score = Score { class_accuracy: 0.75, friction_mae: 0.05, condition_accuracy: f64::NAN, cells_scored: 4 };
-        let record = flat_record(&sample(), Some(score));
+        let score = Score {
+            class_accuracy: 0.75,
+            friction_mae: 0.05,
+            friction_coverage_2sigma: 0.9,
+            condition_accuracy: f64::NAN,
+            cells_scored: 4,
+        };
+        let record = flat_record(&sample(), Some(score), None);
         assert!(record.values().all(|v| !v.is_object() && !v.is_array()), "not flat: {record:?}");
         assert_eq!(record["frames_received"], 10);
         assert_eq!(record["rejected_no_pose"], 2);
@@ -217,25 +314,77 @@ mod tests {
         assert_eq!(record["class_accuracy"], 0.75);
         assert_eq!(record["cells_scored"], 4);
         assert_eq!(record["inference_provider"], "unknown");
-        assert_eq!(record.len(), 26 + FrameRejection::COUNT + PoseRejection::COUNT + 4 * Stage::COUNT + 3);
+        assert_eq!(
+            record.len(),
+            27 + FrameRejection::COUNT + PoseRejection::COUNT + ContactRejection::COUNT + 4 * Stage::COUNT + 4
+        );
     }
 
     #[test]
     fn json_record_without_truth_has_null_scores() {
-        let record = flat_record(&sample(), None);
+        let record = flat_record(&sample(), None, None);
         assert!(record["class_accuracy"].is_null() && record["friction_mae"].is_null());
-        let nan =
-            Score { class_accuracy: f64::NAN, friction_mae: f64::NAN, condition_accuracy: f64::NAN, cells_scored: 0 };
-        assert!(flat_record(&sample(), Some(nan))["class_accuracy"].is_null());
+        let nan = Score {
+            class_accuracy: f64::NAN,
+            friction_mae: f64::NAN,
+            friction_coverage_2sigma: f64::NAN,
+            condition_accuracy: f64::NAN,
+            cells_scored: 0,
+        };
+        assert!(flat_record(&sample(), Some(nan), None)["class_accuracy"].is_null());
     }
 
     #[test]
     fn table_lists_rejections_latencies_and_accuracy() {
-        let score = Score { class_accuracy: 0.5, friction_mae: 0.125, condition_accuracy: f64::NAN, cells_scored: 8 };
-        let text = table(&sample(), Some(score));
+        let score = Score {
+            class_accuracy: 0.5,
+            friction_mae: 0.125,
+            friction_coverage_2sigma: 0.875,
+            condition_accuracy: f64::NAN,
+            cells_scored: 8,
+        };
+        let text = table(&sample(), Some(score), None);
         assert!(text.contains("2 rejected (no_pose 2)"), "{text}");
         assert!(text.contains("inference          1.500      4.000"), "{text}");
-        assert!(text.contains("50.0% of 8 scored cells, friction MAE 0.125"), "{text}");
-        assert!(!table(&sample(), None).contains("accuracy"));
+        assert!(text.contains("50.0% of 8 scored cells, friction MAE 0.125, ±2σ coverage 87.5%"), "{text}");
+        assert!(!table(&sample(), None, None).contains("accuracy"));
+    }
+
+    /// A table with asphalt dry fitted from 12 cells, asphalt wet from 2, and two wheels.
+    fn corrections() -> CorrectionTable {
+        use terraspec_ipc::correction::{Correction, SourceHealth};
+        let mut t = CorrectionTable {
+            class_count: 2,
+            condition_count: 2,
+            min_cells: 5.0,
+            contacts_fused: 900,
+            ..Default::default()
+        };
+        t.class_names[0] = terraspec_ipc::encode_name("asphalt");
+        t.class_names[1] = terraspec_ipc::encode_name("grass");
+        t.condition_names[0] = terraspec_ipc::encode_name("dry");
+        t.condition_names[1] = terraspec_ipc::encode_name("wet");
+        t.entries[0] = Correction { offset: 0.12, scale: 0.9, residual_std: 0.05, cells: 12.0 };
+        t.entries[1] = Correction { offset: -0.02, scale: 1.0, residual_std: 0.08, cells: 2.0 };
+        t.sources[0] = SourceHealth { source: 7, samples: 450, variance_scale: 1.0, bias: 0.01 };
+        t.sources[1] = SourceHealth { source: 9, samples: 450, variance_scale: 6.5, bias: -0.2 };
+        t
+    }
+
+    #[test]
+    fn corrections_are_shown_per_fitted_class_and_condition_and_per_wheel() {
+        let t = corrections();
+        let text = table(&sample(), None, Some(&t));
+        let words = text.split_whitespace().collect::<Vec<_>>().join(" ");
+        assert!(words.contains("asphalt_dry +0.120 0.900 0.050 12.0 asphalt_wet"), "{text}");
+        assert!(words.contains("asphalt_wet -0.020 1.000 0.080 2.0 (few cells of its own)"), "{text}");
+        assert!(!text.contains("grass"), "classes without pairs are left out: {text}");
+        assert!(words.contains("source 9 450 samples, variance ×6.50, bias -0.200"), "{text}");
+        let record = flat_record(&sample(), None, Some(&t));
+        assert_eq!(record["correction_asphalt_dry_offset"], json!(0.12f32));
+        assert_eq!(record["correction_asphalt_wet_cells"], 2.0);
+        assert_eq!(record["contact_source_9_variance_scale"], 6.5);
+        assert!(record.get("correction_grass_dry_offset").is_none());
+        assert!(record.values().all(|v| !v.is_object() && !v.is_array()), "not flat");
     }
 }

@@ -3,6 +3,7 @@
 
 pub mod render;
 pub mod tiles;
+pub mod wheels;
 pub mod world;
 
 /// A circular drive around the world's centre.

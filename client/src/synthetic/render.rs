@@ -43,7 +43,7 @@ impl Renderer {
         let scale = 1.0 / tiles.tile_size_m;
         for (ray, px) in self.rays.iter().zip(out.chunks_exact_mut(3)) {
             let dir = cam_in_map.rotate(*ray);
-            let rgb = FlatGround
+            let rgb = FlatGround::ZERO
                 .intersect(cam_in_map.t, dir)
                 .and_then(|p| world.surface_at(p[0], p[1]).map(|s| (p, s)))
                 .map_or(SKY, |(p, (class, cond))| {

@@ -233,7 +233,8 @@ fn validate(raw: &RawConfig) -> Result<(), ConfigError> {
     validate_inference(raw)?;
     validate_camera(raw)?;
     validate_map_and_intake(raw)?;
-    validate_fusion(raw)
+    validate_fusion(raw)?;
+    validate_contact(raw)
 }
 
 fn validate_service(raw: &RawConfig) -> Result<(), ConfigError> {
@@ -333,6 +334,25 @@ fn validate_fusion(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("fusion.cusum-threshold", f.cusum_threshold, 0.1, 1000.0)?;
     check_range("fusion.shift-min-observations", f64::from(f.shift_min_observations), 1.0, 1000.0)?;
     check_range("fusion.novelty-threshold", f.novelty_threshold, 0.0, 1.0)
+}
+
+fn validate_contact(raw: &RawConfig) -> Result<(), ConfigError> {
+    let c = &raw.contact;
+    check_range("contact.max-rate-hz", c.max_rate_hz, 1.0, 100_000.0)?;
+    let sources = terraspec_ipc::correction::MAX_CONTACT_SOURCES as f64;
+    check_range("contact.max-sources", f64::from(c.max_sources), 1.0, sources)?;
+    check_range("contact.max-per-cycle", c.max_per_cycle as f64, 1.0, 1_000_000.0)?;
+    check_range("contact.correlated-std", c.correlated_std, 0.0, 1.0)?;
+    check_range("contact.process-noise", c.process_noise, 0.0, 1.0)?;
+    check_range("contact.source-adapt-rate", c.source_adapt_rate, 1e-4, 1.0)?;
+    check_range("contact.min-slip", c.min_slip, 1e-4, 1.0)?;
+    check_range("contact.slip-scale", c.slip_scale, 1e-3, 1.0)?;
+    check_range("contact.slip-std", c.slip_std, 0.0, 1.0)?;
+    check_range("contact.force-rel-std", c.force_rel_std, 0.0, 1.0)?;
+    check_range("contact.pair-settle-ms", c.pair_settle_ms as f64, 1.0, 600_000.0)?;
+    check_range("contact.pair-min-observations", f64::from(c.pair_min_observations), 1.0, 10_000.0)?;
+    check_range("contact.min-cells", c.min_cells, 1.0, 1e6)?;
+    check_range("contact.correction-memory-s", c.correction_memory_s, 1.0, 1e7)
 }
 
 #[cfg(test)]

@@ -27,6 +27,8 @@ pub struct RawConfig {
     pub schedule: RawSchedule,
     /// `[fusion]`
     pub fusion: RawFusion,
+    /// `[contact]`
+    pub contact: RawContact,
     /// `[persistence]`
     pub persistence: RawPersistence,
     /// `[log]`
@@ -280,7 +282,7 @@ pub struct RawFusion {
     pub friction_process_noise: f64,
     /// Floor of the friction measurement variance.
     pub friction_min_variance: f64,
-    /// Class evidence kept per observation (exponential forgetting factor).
+    /// Class evidence kept per observation of quality 1 (λ^w for quality w).
     pub class_forgetting: f64,
     /// Spectrum process noise: variance per band added per second.
     pub spectrum_process_noise: f64,
@@ -311,6 +313,63 @@ impl Default for RawFusion {
             shift_min_observations: 3,
             shift_hold_ms: 10_000,
             novelty_threshold: 0.08,
+        }
+    }
+}
+
+/// `[contact]`: friction measured at wheel or foot contacts, and the online correction of
+/// the model's friction learned from it.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawContact {
+    /// Samples per second one source may send; more are rejected as `rate`.
+    pub max_rate_hz: f64,
+    /// Distinct sources (wheels, feet) tracked; a new source past this is rejected.
+    pub max_sources: u32,
+    /// Contact samples taken per cycle at most.
+    pub max_per_cycle: usize,
+    /// Std of the error all samples of one source share (calibration, tyre model).
+    pub correlated_std: f64,
+    /// Variance added per second to a cell's measured friction without a new sample.
+    pub process_noise: f64,
+    /// Weight of a new sample in a source's running innovation statistics.
+    pub source_adapt_rate: f64,
+    /// Smallest |slip ratio| a slip sample may have; below it friction is unobservable.
+    pub min_slip: f64,
+    /// Slip ratio at which a tyre uses 63 % of the available friction (exponential curve).
+    pub slip_scale: f64,
+    /// Std of a slip sample's slip ratio.
+    pub slip_std: f64,
+    /// Relative std of a slip sample's traction force over its normal load.
+    pub force_rel_std: f64,
+    /// A driven cell pairs its measured friction with the model's once no contact touched it
+    /// for this long (ms).
+    pub pair_settle_ms: u64,
+    /// Model observations a driven cell needs before it may pair.
+    pub pair_min_observations: u32,
+    /// Paired cells a (class, condition) fit needs before it is applied.
+    pub min_cells: f64,
+    /// A pair's weight falls by e every this long (s).
+    pub correction_memory_s: f64,
+}
+
+impl Default for RawContact {
+    fn default() -> Self {
+        RawContact {
+            max_rate_hz: 500.0,
+            max_sources: 8,
+            max_per_cycle: 1024,
+            correlated_std: 0.02,
+            process_noise: 5.0e-6,
+            source_adapt_rate: 0.02,
+            min_slip: 0.02,
+            slip_scale: 0.08,
+            slip_std: 0.005,
+            force_rel_std: 0.05,
+            pair_settle_ms: 1000,
+            pair_min_observations: 3,
+            min_cells: 5.0,
+            correction_memory_s: 600.0,
         }
     }
 }

@@ -162,6 +162,11 @@ fn start_camera(config: &Config, args: &PipelineArgs, shared: Arc<Shared>) -> Jo
         speed: 1.5,
         assets: args.assets.clone().unwrap_or_else(crate::synthetic::tiles::default_assets_dir),
         config: args.config.clone(),
+        // A robot's wheels report while it drives: the daemon fuses their contacts too.
+        wheels: crate::synthetic::wheels::DEFAULT_ERRORS,
+        contact_hz: crate::synthetic::wheels::DEFAULT_HZ,
+        publish_contacts: true,
+        driven: None,
     };
     std::thread::spawn(move || {
         alloc_count::exclude_this_thread();
