@@ -9,6 +9,9 @@
 //! The `*_levelled` cases warp as the daemon does: cells wider than the patch from the
 //! frame's half-resolution level ([`HalfScale`]), built once per frame (`level_build`).
 //!
+//! The plain cases run once per kernel the CPU has (`mixed/portable`, `mixed/avx2`,
+//! `mixed/avx512`), side by side; the levelled ones with the widest.
+//!
 //! Run: `cargo bench -p terraspecd --bench warp`.
 
 use std::hint::black_box;
@@ -19,7 +22,7 @@ use terraspec_ipc::frame::{FrameGeometry, PixelFormat, Pose};
 use terraspecd::config::raw::{RawCamera, RawProjection};
 use terraspecd::geometry::{mount_transform, Camera, FlatGround, Rigid};
 use terraspecd::half_scale::HalfScale;
-use terraspecd::patch::warp_patch;
+use terraspecd::patch::{warp_patch_with, WarpKernel};
 use terraspecd::projection::{quad_area, Candidate, Projector};
 use terraspecd::window::Window;
 
@@ -65,16 +68,18 @@ fn warp(c: &mut Criterion) {
     group.throughput(Throughput::Elements(1));
     group.sample_size(50).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
     let cases = [("nearest", &cells[..1]), ("farthest", &cells[cells.len() - 1..]), ("mixed", &cells[..])];
-    for (name, set) in cases {
-        let mut i = 0;
-        group.bench_function(name, |b| {
-            b.iter(|| {
-                let cell = &set[i % set.len()];
-                i += 1;
-                warp_patch(black_box(&pixels), &geometry, &cell.quad, [PATCH, PATCH], &mut out);
-                black_box(&out);
-            })
-        });
+    for kernel in WarpKernel::available() {
+        for (name, set) in cases {
+            let mut i = 0;
+            group.bench_function(format!("{name}/{}", kernel.name()), |b| {
+                b.iter(|| {
+                    let cell = &set[i % set.len()];
+                    i += 1;
+                    warp_patch_with(kernel, black_box(&pixels), &geometry, &cell.quad, [PATCH, PATCH], &mut out);
+                    black_box(&out);
+                })
+            });
+        }
     }
     let mut half = HalfScale::default();
     for (name, set) in [("nearest_levelled", &cells[..1]), ("mixed_levelled", &cells[..])] {

@@ -233,6 +233,12 @@ pub trait Ground {
     fn point(&self, x: f64, y: f64) -> Vec3;
     /// Where a ray from `origin` along `dir` first meets the ground, if it does.
     fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3>;
+    /// True when every ground point lies on one plane, so that a region of it lies on the
+    /// side of a plane through the camera when its corners do (projection culls blocks of
+    /// cells that way). An elevation model keeps the default, false.
+    fn is_plane(&self) -> bool {
+        false
+    }
 }
 
 /// A flat, level ground plane at height `z` (m, map frame).
@@ -256,6 +262,10 @@ impl FlatGround {
 impl Ground for FlatGround {
     fn point(&self, x: f64, y: f64) -> Vec3 {
         [x, y, self.z]
+    }
+
+    fn is_plane(&self) -> bool {
+        true
     }
 
     fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3> {

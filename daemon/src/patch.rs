@@ -56,6 +56,9 @@ struct Frame<'a> {
     y0_max: i32,
     right: usize,
     down: usize,
+    /// The largest byte offset a four-byte gather may start at, or `None` when the frame
+    /// is too large for 32-bit gather offsets.
+    gather_end: Option<i32>,
 }
 
 impl<'a> Frame<'a> {
@@ -69,6 +72,7 @@ impl<'a> Frame<'a> {
             y0_max: g.height.saturating_sub(2) as i32,
             right: if g.width > 1 { bpp } else { 0 },
             down: if g.height > 1 { g.stride } else { 0 },
+            gather_end: bytes.len().checked_sub(4).and_then(|end| i32::try_from(end).ok()),
         }
     }
 
@@ -147,6 +151,95 @@ impl Chunk {
         }
     }
 
+    /// [`Chunk::locate`], [`Chunk::gather`] and [`Chunk::interpolate`] fused into one
+    /// AVX-512 pass, 16 samples a step, the taps loaded with vector gathers. Returns false,
+    /// having written nothing useful, when a tap's four-byte read would pass the frame's
+    /// end (its last pixels) or the frame is too large for 32-bit offsets.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn sample_avx512<const BPP: usize, const R: usize, const B: usize>(
+        &mut self,
+        f: &Frame,
+        line: [f32; 3],
+        step: [f32; 3],
+        first: usize,
+        n: usize,
+    ) -> bool {
+        use std::arch::x86_64::*;
+        let n = n.min(CHUNK);
+        let Some(end) = f.gather_end else { return false };
+        let lane = _mm512_setr_ps(0., 1., 2., 3., 4., 5., 6., 7., 8., 9., 10., 11., 12., 13., 14., 15.);
+        let [l0, l1, l2] = line.map(|v| _mm512_set1_ps(v));
+        let [s0, s1, s2] = step.map(|v| _mm512_set1_ps(v));
+        let (zero, x_max, y_max) = (_mm512_setzero_ps(), _mm512_set1_ps(f.x_max), _mm512_set1_ps(f.y_max));
+        let (x0_max, y0_max) = (_mm512_set1_epi32(f.x0_max), _mm512_set1_epi32(f.y0_max));
+        // Frame offsets fit in i32 (`gather_end` exists), so these casts are exact.
+        let (stride, bpp) = (_mm512_set1_epi32(f.stride as i32), _mm512_set1_epi32(BPP as i32));
+        let (right, down, end) =
+            (_mm512_set1_epi32(f.right as i32), _mm512_set1_epi32(f.down as i32), _mm512_set1_epi32(end));
+        let byte = _mm512_set1_epi32(0xff);
+        let base = f.bytes.as_ptr().cast::<i32>();
+        for k in (0..n).step_by(16) {
+            let lanes = (n - k).min(16);
+            let mask: __mmask16 = if lanes == 16 { u16::MAX } else { (1 << lanes) - 1 };
+            let t = _mm512_add_ps(_mm512_set1_ps((first + k) as f32), lane);
+            let inv = _mm512_div_ps(_mm512_set1_ps(1.0), _mm512_fmadd_ps(s2, t, l2));
+            let x = _mm512_min_ps(_mm512_max_ps(_mm512_mul_ps(_mm512_fmadd_ps(s0, t, l0), inv), zero), x_max);
+            let y = _mm512_min_ps(_mm512_max_ps(_mm512_mul_ps(_mm512_fmadd_ps(s1, t, l1), inv), zero), y_max);
+            // Non-negative after the clamp, so truncation is the floor.
+            let x0 = _mm512_min_epi32(_mm512_cvttps_epi32(x), x0_max);
+            let y0 = _mm512_min_epi32(_mm512_cvttps_epi32(y), y0_max);
+            let fx = _mm512_sub_ps(x, _mm512_cvtepi32_ps(x0));
+            let fy = _mm512_sub_ps(y, _mm512_cvtepi32_ps(y0));
+            let top_left = _mm512_add_epi32(_mm512_mullo_epi32(y0, stride), _mm512_mullo_epi32(x0, bpp));
+            let bottom_left = _mm512_add_epi32(top_left, down);
+            let bottom_right = _mm512_add_epi32(bottom_left, right);
+            // The bottom-right tap's offset is the largest of the four.
+            if _mm512_mask_cmple_epi32_mask(mask, bottom_right, end) != mask {
+                return false;
+            }
+            // SAFETY: every masked lane's offset is at most `end`, so its four bytes lie
+            // inside `f.bytes`; unmasked lanes read nothing.
+            let [t00, t01, t10, t11] =
+                [top_left, _mm512_add_epi32(top_left, right), bottom_left, bottom_right].map(|offsets| unsafe {
+                    _mm512_mask_i32gather_epi32::<1>(_mm512_setzero_si512(), mask, offsets, base)
+                });
+            for (value, channel) in self.value.iter_mut().zip([R, 1, B]) {
+                let shift = _mm_cvtsi32_si128(8 * channel as i32);
+                let at = |taps| _mm512_cvtepi32_ps(_mm512_and_si512(_mm512_srl_epi32(taps, shift), byte));
+                let (a, b, c, d) = (at(t00), at(t01), at(t10), at(t11));
+                let upper = _mm512_fmadd_ps(fx, _mm512_sub_ps(b, a), a);
+                let lower = _mm512_fmadd_ps(fx, _mm512_sub_ps(d, c), c);
+                let v = _mm512_fmadd_ps(fy, _mm512_sub_ps(lower, upper), upper);
+                // SAFETY: lanes k .. k + 16 are written only where `mask` is set, below n ≤ CHUNK.
+                unsafe { _mm512_mask_storeu_ps(value[k..].as_mut_ptr(), mask, v) };
+            }
+        }
+        true
+    }
+
+    /// Locates, gathers and interpolates samples `first .. first + n` of a line into
+    /// `value`: in one AVX-512 pass where `GATHER` (set only by the AVX-512 build), else
+    /// (or where that pass declines) in the three portable passes.
+    #[inline(always)]
+    fn sample<const BPP: usize, const R: usize, const B: usize, const GATHER: bool>(
+        &mut self,
+        f: &Frame,
+        line: [f32; 3],
+        step: [f32; 3],
+        first: usize,
+        n: usize,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `GATHER` is set only by `warp_patch_avx512`, which runs on CPUs with AVX-512F.
+        if GATHER && unsafe { self.sample_avx512::<BPP, R, B>(f, line, step, first, n) } {
+            return;
+        }
+        self.locate(f, line, step, first, n);
+        self.gather::<BPP>(f, n);
+        self.interpolate::<R, B>(n);
+    }
+
     /// Bilinear red, green and blue (bytes `R`, 1 and `B` of a pixel) of the first `n`
     /// samples.
     #[inline(always)]
@@ -167,14 +260,81 @@ impl Chunk {
     }
 }
 
-/// Warps `quad` of a validated frame into `out` (H × W × 3 RGB bytes).
-pub fn warp_patch(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { warp_patch_avx2(frame, g, quad, hw, out) };
+/// A build of the warp for one vector unit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WarpKernel {
+    /// Baseline x86-64 (SSE2) or the target's own vectors; scalar tap loads.
+    Portable,
+    /// AVX2 vector passes, scalar tap loads.
+    Avx2,
+    /// AVX-512 (F and BW) vector passes, gathered tap loads and packed byte stores.
+    Avx512,
+}
+
+impl WarpKernel {
+    /// Every kernel this CPU can run, narrowest first.
+    pub fn available() -> Vec<WarpKernel> {
+        let mut kernels = vec![WarpKernel::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                kernels.push(WarpKernel::Avx2);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") {
+                kernels.push(WarpKernel::Avx512);
+            }
+        }
+        kernels
     }
-    warp_any_layout(frame, g, quad, hw, out);
+
+    /// The widest kernel this CPU can run (detected once).
+    pub fn best() -> WarpKernel {
+        static BEST: std::sync::OnceLock<WarpKernel> = std::sync::OnceLock::new();
+        *BEST.get_or_init(|| *WarpKernel::available().last().expect("the portable kernel is always there"))
+    }
+
+    /// Lower-case name, as benchmarks and logs print it.
+    pub fn name(self) -> &'static str {
+        match self {
+            WarpKernel::Portable => "portable",
+            WarpKernel::Avx2 => "avx2",
+            WarpKernel::Avx512 => "avx512",
+        }
+    }
+}
+
+/// Warps `quad` of a validated frame into `out` (H × W × 3 RGB bytes), with the widest
+/// kernel the CPU has.
+pub fn warp_patch(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
+    warp_patch_with(WarpKernel::best(), frame, g, quad, hw, out);
+}
+
+/// [`warp_patch`] with a chosen kernel; one the CPU lacks runs as [`WarpKernel::Portable`].
+pub fn warp_patch_with(
+    kernel: WarpKernel,
+    frame: &[u8],
+    g: &FrameGeometry,
+    quad: &[[f64; 2]; 4],
+    hw: [usize; 2],
+    out: &mut [u8],
+) {
+    #[cfg(target_arch = "x86_64")]
+    match kernel {
+        WarpKernel::Avx512
+            if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bw") =>
+        {
+            // SAFETY: the CPU supports AVX-512F and AVX-512BW, checked just above.
+            return unsafe { warp_patch_avx512(frame, g, quad, hw, out) };
+        }
+        WarpKernel::Avx2 if std::arch::is_x86_feature_detected!("avx2") => {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { warp_patch_avx2(frame, g, quad, hw, out) };
+        }
+        _ => {}
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = kernel; // Only x86-64 has kernels beyond the portable one.
+    warp_any_layout::<false>(frame, g, quad, hw, out);
 }
 
 /// [`warp_any_layout`] compiled for AVX2: the vector passes run eight lanes wide instead
@@ -182,21 +342,58 @@ pub fn warp_patch(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [us
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn warp_patch_avx2(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
-    warp_any_layout(frame, g, quad, hw, out);
+    warp_any_layout::<false>(frame, g, quad, hw, out);
 }
 
-/// One monomorphised loop per pixel layout, so the taps' byte offsets are constants.
+/// [`warp_any_layout`] compiled for AVX-512: sixteen-lane vector passes, and the taps
+/// gathered sixteen at a time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn warp_patch_avx512(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
+    warp_any_layout::<true>(frame, g, quad, hw, out);
+}
+
+/// One monomorphised loop per pixel layout, so the taps' byte offsets are constants;
+/// `GATHER` (only in the AVX-512 build) loads the taps with vector gathers.
 #[inline(always)]
-fn warp_any_layout(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [usize; 2], out: &mut [u8]) {
+fn warp_any_layout<const GATHER: bool>(
+    frame: &[u8],
+    g: &FrameGeometry,
+    quad: &[[f64; 2]; 4],
+    hw: [usize; 2],
+    out: &mut [u8],
+) {
     match g.format {
-        PixelFormat::Rgb8 => warp::<3, 0, 2>(frame, g, quad, hw, out),
-        PixelFormat::Bgr8 => warp::<3, 2, 0>(frame, g, quad, hw, out),
-        PixelFormat::Rgba8 => warp::<4, 0, 2>(frame, g, quad, hw, out),
-        PixelFormat::Bgra8 => warp::<4, 2, 0>(frame, g, quad, hw, out),
+        PixelFormat::Rgb8 => warp::<3, 0, 2, GATHER>(frame, g, quad, hw, out),
+        PixelFormat::Bgr8 => warp::<3, 2, 0, GATHER>(frame, g, quad, hw, out),
+        PixelFormat::Rgba8 => warp::<4, 0, 2, GATHER>(frame, g, quad, hw, out),
+        PixelFormat::Bgra8 => warp::<4, 2, 0, GATHER>(frame, g, quad, hw, out),
     }
 }
 
-/// [`warp_patch`] for `BPP` bytes per pixel with red at byte `R` and blue at byte `B`.
+/// [`warp_patch`] for `BPP` bytes per pixel with red at byte `R` and blue at byte `B`:
+/// picks the supersampling (1–3 samples per axis and patch pixel, from the cell's size)
+/// and runs the loop built for it.
+#[inline(always)]
+fn warp<const BPP: usize, const R: usize, const B: usize, const GATHER: bool>(
+    frame: &[u8],
+    g: &FrameGeometry,
+    quad: &[[f64; 2]; 4],
+    hw: [usize; 2],
+    out: &mut [u8],
+) {
+    debug_assert_eq!(out.len(), hw[0] * hw[1] * 3);
+    let side = crate::projection::quad_area(quad).sqrt();
+    let s = ((side / hw[1] as f64).ceil() as usize).clamp(1, MAX_SUPERSAMPLING);
+    const _: () = assert!(MAX_SUPERSAMPLING == 3, "one loop per supersampling factor below");
+    match s {
+        1 => warp_sampled::<BPP, R, B, GATHER, 1>(frame, g, quad, hw, out),
+        2 => warp_sampled::<BPP, R, B, GATHER, 2>(frame, g, quad, hw, out),
+        _ => warp_sampled::<BPP, R, B, GATHER, 3>(frame, g, quad, hw, out),
+    }
+}
+
+/// The warp with `S` × `S` bilinear samples per patch pixel.
 ///
 /// A patch row of sub-samples lies on one line v = const of the unit square, along which
 /// the homography's numerators and denominator are affine in u: each sample costs two
@@ -204,54 +401,93 @@ fn warp_any_layout(frame: &[u8], g: &FrameGeometry, quad: &[[f64; 2]; 4], hw: [u
 /// of a row is located, gathered and interpolated in separate passes, then summed into
 /// its patch pixels.
 #[inline(always)]
-fn warp<const BPP: usize, const R: usize, const B: usize>(
+fn warp_sampled<const BPP: usize, const R: usize, const B: usize, const GATHER: bool, const S: usize>(
     frame: &[u8],
     g: &FrameGeometry,
     quad: &[[f64; 2]; 4],
     [h, w]: [usize; 2],
     out: &mut [u8],
 ) {
-    debug_assert_eq!(out.len(), h * w * 3);
     let hom = Homography::square_to_quad(quad).h;
-    let side = crate::projection::quad_area(quad).sqrt();
-    let s = ((side / w as f64).ceil() as usize).clamp(1, MAX_SUPERSAMPLING);
     let f = Frame::new(frame, g, BPP);
-    let norm = 1.0 / (s * s) as f32;
+    let norm = 1.0 / (S * S) as f32;
     // Sample t of a sub-sample row sits at u = (t + 0.5) · du.
-    let du = 1.0 / (s * w) as f64;
+    let du = 1.0 / (S * w) as f64;
     let step = [(hom[0] * du) as f32, (hom[3] * du) as f32, (hom[6] * du) as f32];
-    let pixels_per_chunk = CHUNK / s;
+    let pixels_per_chunk = CHUNK / S;
     let mut chunk = Chunk::new();
     for (i, row) in out.chunks_exact_mut(w * 3).enumerate() {
         for (c, pixels) in row.chunks_mut(pixels_per_chunk * 3).enumerate() {
-            let (np, first) = (pixels.len() / 3, c * pixels_per_chunk * s);
-            let n = np * s;
+            let (np, first) = (pixels.len() / 3, c * pixels_per_chunk * S);
+            let n = np * S;
             let mut acc = [[0.0f32; CHUNK]; 3];
-            for si in 0..s {
-                let v = (i as f64 + (si as f64 + 0.5) / s as f64) / h as f64;
+            for si in 0..S {
+                let v = (i as f64 + (si as f64 + 0.5) / S as f64) / h as f64;
                 let u0 = 0.5 * du;
                 let line = [
                     (hom[0] * u0 + hom[1] * v + hom[2]) as f32,
                     (hom[3] * u0 + hom[4] * v + hom[5]) as f32,
                     (hom[6] * u0 + hom[7] * v + hom[8]) as f32,
                 ];
-                chunk.locate(&f, line, step, first, n);
-                chunk.gather::<BPP>(&f, n);
-                chunk.interpolate::<R, B>(n);
+                chunk.sample::<BPP, R, B, GATHER>(&f, line, step, first, n);
                 for (a, v) in acc.iter_mut().zip(&chunk.value) {
-                    for (a, samples) in a[..np].iter_mut().zip(v[..n].chunks_exact(s)) {
+                    for (a, samples) in a[..np].iter_mut().zip(v[..n].chunks_exact(S)) {
                         *a += samples.iter().sum::<f32>();
                     }
                 }
             }
-            for (p, px) in pixels.chunks_exact_mut(3).enumerate() {
-                for (o, a) in px.iter_mut().zip(&acc) {
-                    // Non-negative: adding one half and truncating (`as` saturates at 255)
-                    // rounds to nearest without a libm call.
-                    *o = (a[p] * norm + 0.5) as u8;
-                }
-            }
+            store_rgb::<GATHER>(&acc, norm, pixels);
         }
+    }
+}
+
+/// Writes the means `acc · norm` of the first `pixels.len() / 3` patch pixels as RGB
+/// bytes: with AVX-512 where `WIDE` (set only by the AVX-512 build).
+#[inline(always)]
+fn store_rgb<const WIDE: bool>(acc: &[[f32; CHUNK]; 3], norm: f32, pixels: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if WIDE {
+        // SAFETY: `WIDE` is set only by `warp_patch_avx512`, which runs on CPUs with
+        // AVX-512F and AVX-512BW.
+        return unsafe { store_rgb_avx512(acc, norm, pixels) };
+    }
+    for (p, px) in pixels.chunks_exact_mut(3).enumerate() {
+        for (o, a) in px.iter_mut().zip(acc) {
+            // Non-negative: adding one half and truncating (`as` saturates at 255) rounds
+            // to nearest without a libm call.
+            *o = (a[p] * norm + 0.5) as u8;
+        }
+    }
+}
+
+/// [`store_rgb`] sixteen pixels a step: the three channels packed into one word per
+/// pixel, the words' fourth bytes squeezed out, and 48 bytes stored at once.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw")]
+fn store_rgb_avx512(acc: &[[f32; CHUNK]; 3], norm: f32, pixels: &mut [u8]) {
+    use std::arch::x86_64::*;
+    let np = (pixels.len() / 3).min(CHUNK);
+    let (scale, half) = (_mm512_set1_ps(norm), _mm512_set1_ps(0.5));
+    // Within each 128-bit lane, bytes 0-2, 4-6, 8-10, 12-14 to the lane's first 12 bytes.
+    let squeeze = _mm512_broadcast_i32x4(_mm_setr_epi8(0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1));
+    // Then the lanes' first three words side by side.
+    let gather_words = _mm512_setr_epi32(0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, 0, 0, 0, 0);
+    for k in (0..np).step_by(16) {
+        let lanes = (np - k).min(16);
+        let mask: __mmask16 = if lanes == 16 { u16::MAX } else { (1 << lanes) - 1 };
+        // SAFETY: lanes below `lanes` lie inside the CHUNK-long arrays (k + lanes ≤ np ≤ CHUNK).
+        let channel = |a: &[f32; CHUNK]| unsafe {
+            let v = _mm512_maskz_loadu_ps(mask, a[k..].as_ptr());
+            // In [0.5, 255.5] for a mean of bytes: truncation rounds to nearest, and the
+            // clamp keeps any rounding excess inside the byte.
+            _mm512_min_epi32(_mm512_cvttps_epi32(_mm512_fmadd_ps(v, scale, half)), _mm512_set1_epi32(255))
+        };
+        let (r, g, b) = (channel(&acc[0]), channel(&acc[1]), channel(&acc[2]));
+        let words = _mm512_or_si512(r, _mm512_or_si512(_mm512_slli_epi32::<8>(g), _mm512_slli_epi32::<16>(b)));
+        let packed = _mm512_permutexvar_epi32(gather_words, _mm512_shuffle_epi8(words, squeeze));
+        let bytes: __mmask64 = (1u64 << (3 * lanes)) - 1;
+        // SAFETY: 3 · lanes bytes from 3k lie inside `pixels` (k + lanes ≤ np).
+        unsafe { _mm512_mask_storeu_epi8(pixels[3 * k..].as_mut_ptr().cast(), bytes, packed) };
     }
 }
 
@@ -488,13 +724,15 @@ mod tests {
             let (img, g) = noise(640, 480, format, 5 * n, 42 + n as u64);
             for quad in &quads {
                 let want = reference_warp(&img, &g, quad, [48, 48]);
-                // The dispatched warp (AVX2 where the CPU has it) and the portable build.
-                let (mut dispatched, mut portable) = (vec![0u8; 48 * 48 * 3], vec![0u8; 48 * 48 * 3]);
-                warp_patch(&img, &g, quad, [48, 48], &mut dispatched);
-                warp_any_layout(&img, &g, quad, [48, 48], &mut portable);
-                for (path, fast) in [("dispatched", &dispatched), ("portable", &portable)] {
+                // Every kernel this CPU runs, the dispatched one included.
+                for kernel in WarpKernel::available() {
+                    let mut fast = vec![0u8; 48 * 48 * 3];
+                    warp_patch_with(kernel, &img, &g, quad, [48, 48], &mut fast);
                     let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
-                    assert!(worst <= 1, "{path} {format:?} {quad:?}: differs from the plain warp by {worst} levels");
+                    assert!(
+                        worst <= 1,
+                        "{kernel:?} {format:?} {quad:?}: differs from the plain warp by {worst} levels"
+                    );
                 }
             }
         }
@@ -505,13 +743,12 @@ mod tests {
         let quad = [[-3.0, -2.0], [4.0, -2.0], [4.0, 5.0], [-3.0, 5.0]];
         for (w, h) in [(1, 1), (1, 7), (9, 1)] {
             let (img, g) = noise(w, h, PixelFormat::Rgba8, 0, 7);
-            let (mut dispatched, mut portable) = (vec![0u8; 8 * 8 * 3], vec![0u8; 8 * 8 * 3]);
-            warp_patch(&img, &g, &quad, [8, 8], &mut dispatched);
-            warp_any_layout(&img, &g, &quad, [8, 8], &mut portable);
             let want = reference_warp(&img, &g, &quad, [8, 8]);
-            for (path, fast) in [("dispatched", &dispatched), ("portable", &portable)] {
+            for kernel in WarpKernel::available() {
+                let mut fast = vec![0u8; 8 * 8 * 3];
+                warp_patch_with(kernel, &img, &g, &quad, [8, 8], &mut fast);
                 let worst = fast.iter().zip(&want).map(|(a, b)| a.abs_diff(*b)).max().unwrap();
-                assert!(worst <= 1, "{path}, {w} × {h} frame: differs from the plain warp by {worst} levels");
+                assert!(worst <= 1, "{kernel:?}, {w} × {h} frame: differs from the plain warp by {worst} levels");
             }
         }
     }

@@ -8,8 +8,11 @@
 //! carry their image quad and a quality weight in (0, 1].
 
 use crate::config::raw::RawProjection;
-use crate::geometry::{Camera, Ground, Rigid};
+use crate::geometry::{Camera, Ground, Rigid, Vec3};
 use crate::window::Window;
+
+/// Cells per side of the blocks culled whole when they lie outside the view.
+const BLOCK: i64 = 8;
 
 /// A cell that can be observed in this frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,13 +61,50 @@ impl Projector {
         let (lo, hi) =
             (window.world_cell(eye[0] - reach, eye[1] - reach), window.world_cell(eye[0] + reach, eye[1] + reach));
         let (o, w, h) = (window.origin(), window.width() as i64, window.height() as i64);
-        for gy in lo.1.max(o.1)..=hi.1.min(o.1 + h - 1) {
-            for gx in lo.0.max(o.0)..=hi.0.min(o.0 + w - 1) {
-                if let Some(c) = self.candidate((gx, gy), window, ground, &map_to_cam, eye) {
-                    out.push(c);
+        let (x_lo, x_hi, y_lo, y_hi) = (lo.0.max(o.0), hi.0.min(o.0 + w - 1), lo.1.max(o.1), hi.1.min(o.1 + h - 1));
+        let cull = ground.is_plane();
+        for by in (y_lo..=y_hi).step_by(BLOCK as usize) {
+            for bx in (x_lo..=x_hi).step_by(BLOCK as usize) {
+                let (bx_end, by_end) = ((bx + BLOCK - 1).min(x_hi), (by + BLOCK - 1).min(y_hi));
+                if cull && self.block_out_of_view([bx, by], [bx_end, by_end], window, ground, &map_to_cam) {
+                    continue;
+                }
+                for gy in by..=by_end {
+                    for gx in bx..=bx_end {
+                        if let Some(c) = self.candidate((gx, gy), window, ground, &map_to_cam, eye) {
+                            out.push(c);
+                        }
+                    }
                 }
             }
         }
+    }
+
+    /// True when no corner of any cell in `first ..= last` (a block of cells on planar
+    /// ground) can project within the trusted radius: the block's four corners all lie
+    /// behind the camera, or all beyond one of the planes x = ±R z, y = ±R z through it
+    /// (R² = [`Camera::trusted_r2`]). Each is a half-space and the block is their convex
+    /// hull, so the block's every point lies there too, and [`Camera::project_within`]
+    /// refuses them all.
+    fn block_out_of_view(
+        &self,
+        first: [i64; 2],
+        last: [i64; 2],
+        window: &Window,
+        ground: &dyn Ground,
+        map_to_cam: &Rigid,
+    ) -> bool {
+        let res = window.resolution();
+        let (x0, y0, x1, y1) =
+            (first[0] as f64 * res, first[1] as f64 * res, (last[0] + 1) as f64 * res, (last[1] + 1) as f64 * res);
+        let r = self.trusted_r2.sqrt();
+        let corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)].map(|(x, y)| map_to_cam.apply(ground.point(x, y)));
+        let all = |side: fn(&Vec3, f64) -> bool| corners.iter().all(|p| side(p, r));
+        all(|p, _| p[2] <= 1e-6)
+            || all(|p, r| p[0] - r * p[2] > 0.0)
+            || all(|p, r| -p[0] - r * p[2] > 0.0)
+            || all(|p, r| p[1] - r * p[2] > 0.0)
+            || all(|p, r| -p[1] - r * p[2] > 0.0)
     }
 
     fn candidate(
@@ -148,6 +188,46 @@ mod tests {
             })
             .count();
         (out.len(), folded)
+    }
+
+    /// [`FlatGround`] without the plane promise, so projection tests every cell.
+    struct Uncullable(FlatGround);
+
+    impl Ground for Uncullable {
+        fn point(&self, x: f64, y: f64) -> Vec3 {
+            self.0.point(x, y)
+        }
+        fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3> {
+            self.0.intersect(origin, dir)
+        }
+    }
+
+    #[test]
+    fn culling_blocks_outside_the_view_keeps_every_visible_cell() {
+        let poses = [
+            Pose::planar(0.0, 0.0, 0.0),
+            Pose::planar(3.3, -1.7, 2.4),
+            // Tilted (a unit quaternion with roll and pitch) and raised 0.4 m.
+            Pose { z: 0.4, qx: 0.0499, qy: -0.0698, qz: -0.4777, qw: 0.8746, ..Pose::planar(-5.1, 4.2, 0.0) },
+        ];
+        for k1 in [0.0, -0.3, 0.2] {
+            let raw = RawCamera { distortion: [k1, 0.0, 0.0, 0.0, 0.0], ..RawCamera::default() };
+            let projector = Projector::new(Camera::from_config(&raw), RawProjection::default(), 48);
+            let window = Window::new(0.25, 160, 160, (-80, -80));
+            for pose in &poses {
+                let base = Rigid::from_pose(pose);
+                let cam_in_map = base.compose(&mount_transform(&raw));
+                let ground = FlatGround::under(&base);
+                let (mut culled, mut every) = (Vec::new(), Vec::new());
+                projector.visible_cells(&cam_in_map, &window, &ground, &mut culled);
+                projector.visible_cells(&cam_in_map, &window, &Uncullable(ground), &mut every);
+                let key = |c: &Candidate| c.cell;
+                culled.sort_by_key(key);
+                every.sort_by_key(key);
+                assert!(every.len() > 50, "k1 {k1}, {pose:?}: only {} cells visible", every.len());
+                assert_eq!(culled, every, "k1 {k1}, {pose:?}: culling changed the visible cells");
+            }
+        }
     }
 
     #[test]
