@@ -22,10 +22,25 @@ const SPECTRUM_ADAPT_RATE: f32 = 0.2;
 /// Cap on the model's friction log-variance (variance 5e8: no information, still finite).
 const MAX_LOG_VARIANCE: f32 = 20.0;
 
-/// Index of each CUSUM run counter in [`CellState::run_len`].
+/// Friction innovations beyond this many standard deviations get Huber weights: the view
+/// counts as if its variance were larger by |ν| / HUBER_K, so one wild view (a glare, a
+/// heavy tail) cannot drag the estimate, while a run of them still moves it.
+const HUBER_K: f32 = 2.5;
+
+/// The friction CUSUM's input is clipped to this many standard deviations, so no single
+/// heavy-tailed view, nor two, confirms a shift; a real shift (persistent) still fires
+/// within four views at the default drift and threshold (4 × (4 − 1) > 9).
+const FRICTION_CUSUM_CLIP: f32 = 4.0;
+
+/// Views' worth of independent noise added to the friction variance when the spectrum
+/// shifts: the friction estimate is kept, and the next views may move it fast if the
+/// shift (rain, say) changed it too.
+const SPECTRAL_SHIFT_DOUBT: f32 = 4.0;
+
+/// Index of the friction CUSUMs' run counters in [`CellState::run_len`] (the spectral
+/// one's is 2).
 const RUN_UP: usize = 0;
 const RUN_DOWN: usize = 1;
-const RUN_SPECTRUM: usize = 2;
 
 /// Per-cell filter state (snapshots store it field by field, `snapshot.rs`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -140,6 +155,12 @@ impl CellState {
         self.ring_head = ((slot + 1) % RING_LEN) as u32;
     }
 
+    /// The newest ring entry: a friction measurement and its variance.
+    fn newest_ring(&self) -> (f32, f32) {
+        let slot = (self.ring_head as usize + RING_LEN - 1) % RING_LEN;
+        (self.ring_z[slot], self.ring_r[slot])
+    }
+
     /// Inverse-variance mean and variance of the newest `n` ring entries.
     fn ring_estimate(&self, n: usize) -> (f32, f32) {
         let (mut sw, mut swz) = (0.0, 0.0);
@@ -149,6 +170,12 @@ impl CellState {
             swz += self.ring_z[slot] / self.ring_r[slot];
         }
         (swz / sw, 1.0 / sw)
+    }
+
+    fn reset_spectral_detector(&mut self) {
+        self.cusum_spectrum = 0.0;
+        self.run_len[2] = 0;
+        self.spectrum_nis = 1.0;
     }
 
     fn reset_detectors(&mut self) {
@@ -208,6 +235,14 @@ pub struct FusionParams {
     pub shift_hold_ns: u64,
     /// RMS reflectance distance to the nearest prototype above which a cell is novel.
     pub novelty_threshold: f32,
+    /// Share of the class and condition evidence kept through a confirmed shift.
+    pub shift_evidence_keep: f32,
+    /// κ: the share of the model's friction variance that is independent from view to view
+    /// ([`crate::calibration`]); 1 from the config, the map's running estimate at run time.
+    pub friction_independent_share: f32,
+    /// The share of a view's variance no number of views averages away
+    /// ([`crate::calibration::FrictionCalibration::shared_share`]); 0 from the config.
+    pub friction_shared_share: f32,
 }
 
 impl From<&RawFusion> for FusionParams {
@@ -223,15 +258,30 @@ impl From<&RawFusion> for FusionParams {
             shift_min_observations: raw.shift_min_observations,
             shift_hold_ns: raw.shift_hold_ms.saturating_mul(1_000_000),
             novelty_threshold: raw.novelty_threshold as f32,
+            shift_evidence_keep: raw.shift_evidence_keep as f32,
+            friction_independent_share: 1.0,
+            friction_shared_share: 0.0,
         }
     }
 }
 
 /// Outcome of one [`fuse`] call.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FuseOutcome {
-    /// A condition shift was confirmed and the cell re-initialised.
+    /// A condition shift was confirmed and the shifted layer re-initialised.
     pub shifted: bool,
+    /// The repeat-view statistic u of this view and the cell's previous one
+    /// ([`crate::calibration`]), when both came after the cell's last shift.
+    pub repeat_view: Option<f32>,
+}
+
+/// Which layer a confirmed shift re-initialises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Shift {
+    /// The friction CUSUM fired (run length of its triggering run).
+    Friction(u32),
+    /// The spectral CUSUM fired.
+    Spectrum,
 }
 
 /// Fuses one observation into a cell.
@@ -248,26 +298,36 @@ pub fn fuse(
     prototypes: &[Vec<f32>],
 ) -> FuseOutcome {
     if !is_valid(obs) {
-        return FuseOutcome { shifted: false };
+        return FuseOutcome { shifted: false, repeat_view: None };
     }
     let r = friction_variance(obs, params);
+    let mut repeat_view = (state.is_observed() && state.since_reset > 0).then(|| {
+        let (z, r_prev) = state.newest_ring();
+        (obs.friction_mean - z).powi(2) / (r + r_prev)
+    });
     state.push_ring(obs.friction_mean, r);
-    let shifted = if state.is_observed() {
+    let shift = if state.is_observed() {
         fuse_observed(state, spectrum_mean, spectrum_var, obs, params, r)
     } else {
         initialise(state, spectrum_mean, spectrum_var, obs, params, r);
-        false
+        None
     };
-    if shifted {
+    if let Some(shift) = shift {
         state.shift_ns = obs.stamp_ns;
-        crate::contact::measured::forget(state);
+        repeat_view = None;
+        // Wheels measured the friction that just changed; a lighting-only (spectral)
+        // shift leaves it.
+        if matches!(shift, Shift::Friction(_)) {
+            crate::contact::measured::forget(state);
+        }
     }
+    let shifted = shift.is_some();
     state.observations = state.observations.saturating_add(1);
     state.since_reset = state.since_reset.saturating_add(1);
     state.last_ns = state.last_ns.max(obs.stamp_ns);
     state.restored = 0;
     state.novelty = novelty(spectrum_mean, prototypes);
-    FuseOutcome { shifted }
+    FuseOutcome { shifted, repeat_view }
 }
 
 /// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`; `contacts` gives its
@@ -318,13 +378,22 @@ pub fn to_cell(
     out.flags = flags(state, now_ns, stale_after_ns, params);
 }
 
-/// Friction std of a cell predicted forward to `now_ns`; infinite for a cell never observed.
+/// Friction std of a cell predicted forward to `now_ns`, the shared-error floor included;
+/// infinite for a cell never observed.
 pub fn friction_std_at(state: &CellState, now_ns: u64, params: &FusionParams) -> f32 {
     if !state.is_observed() {
         return f32::INFINITY;
     }
     let dt = seconds_between(state.last_ns, now_ns);
-    (state.friction_var + params.friction_process_noise * dt).sqrt()
+    (state.friction_var + params.friction_process_noise * dt + shared_error_floor(state, params)).sqrt()
+}
+
+/// The variance no number of views of a cell averages away: the shared share of its best
+/// recent view's reported variance.
+fn shared_error_floor(state: &CellState, params: &FusionParams) -> f32 {
+    let shared = params.friction_shared_share;
+    let best = state.ring_r.iter().copied().filter(|r| *r > 0.0).reduce(f32::min).unwrap_or(0.0);
+    shared * best
 }
 
 fn is_valid(obs: &Observation) -> bool {
@@ -352,7 +421,7 @@ fn initialise(
     params: &FusionParams,
     r: f32,
 ) {
-    (state.friction_mean, state.friction_var) = (obs.friction_mean, r);
+    (state.friction_mean, state.friction_var) = (obs.friction_mean, params.friction_independent_share * r);
     reset_spectrum(mean, var, obs, params);
     state.class_evidence = [0.0; MAX_CLASSES];
     state.condition_evidence = [0.0; MAX_CONDITIONS];
@@ -360,7 +429,15 @@ fn initialise(
     state.reset_detectors();
 }
 
-/// Predicts, tests for a shift and either re-initialises the cell (returns true) or updates it.
+/// Predicts, tests for a shift, re-initialises the layer that shifted, and updates the
+/// rest; returns the shift, if one was confirmed.
+///
+/// The filter takes κ r as a view's independent noise (κ the map's running estimate,
+/// [`crate::calibration`]) and Huber-weights friction innovations beyond [`HUBER_K`]. A
+/// friction shift re-initialises friction from the views of its CUSUM run; a spectral one
+/// re-initialises the spectrum and adds [`SPECTRAL_SHIFT_DOUBT`] views' worth of doubt to
+/// friction instead of replacing it. Either keeps [`FusionParams::shift_evidence_keep`] of the class and
+/// condition evidence.
 fn fuse_observed(
     state: &mut CellState,
     mean: &mut [f32],
@@ -368,45 +445,59 @@ fn fuse_observed(
     obs: &Observation,
     params: &FusionParams,
     r: f32,
-) -> bool {
+) -> Option<Shift> {
     let dt = seconds_between(state.last_ns, obs.stamp_ns);
-    let p = state.friction_var + params.friction_process_noise * dt;
-    let nu = (obs.friction_mean - state.friction_mean) / (p + r).sqrt();
+    let r_own = params.friction_independent_share * r;
+    let mut p = state.friction_var + params.friction_process_noise * dt;
+    let nu = (obs.friction_mean - state.friction_mean) / (p + r_own).sqrt();
     let r_band = params.spectrum_noise / obs.quality;
     let q_band = params.spectrum_process_noise * dt;
     let nis = spectral_nis(mean, var, obs.spectrum, q_band, r_band);
-    if let Some(run) = update_cusums(state, nu, nis, params) {
-        reinitialise(state, mean, var, obs, params, run);
-        return true;
+    let shift = update_cusums(state, nu, nis, params);
+    match shift {
+        Some(Shift::Friction(run)) => {
+            let (x, ring_var) = state.ring_estimate(run as usize);
+            (state.friction_mean, state.friction_var) = (x, params.friction_independent_share * ring_var);
+        }
+        Some(Shift::Spectrum) => {
+            reset_spectrum(mean, var, obs, params);
+            p += SPECTRAL_SHIFT_DOUBT * r_own;
+        }
+        None => {}
     }
-    let gain = p / (p + r);
-    state.friction_mean += gain * (obs.friction_mean - state.friction_mean);
-    state.friction_var = (1.0 - gain) * p;
-    state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis - state.spectrum_nis);
-    update_spectrum(mean, var, obs.spectrum, q_band, r_band, state.spectrum_nis.max(1.0));
-    // Forgetting per unit of evidence: a view at quality w forgets λ^w, so a run of poor
-    // views cannot erase what good ones established faster than it adds its own weight.
-    let keep = params.class_forgetting.powf(obs.quality);
-    for a in state.class_evidence.iter_mut().chain(&mut state.condition_evidence) {
-        *a *= keep;
+    if !matches!(shift, Some(Shift::Friction(_))) {
+        let nu = (obs.friction_mean - state.friction_mean) / (p + r_own).sqrt();
+        let weight = (HUBER_K / nu.abs()).min(1.0);
+        let gain = p / (p + r_own / weight);
+        state.friction_mean += gain * (obs.friction_mean - state.friction_mean);
+        state.friction_var = (1.0 - gain) * p;
+    }
+    if let Some(shift) = shift {
+        let keep = params.shift_evidence_keep;
+        for a in state.class_evidence.iter_mut().chain(&mut state.condition_evidence) {
+            *a *= keep;
+        }
+        match shift {
+            Shift::Friction(_) => state.reset_detectors(),
+            // The friction detectors run on: rain moves friction too, and their sums
+            // confirm it a view or two later.
+            Shift::Spectrum => state.reset_spectral_detector(),
+        }
+    } else {
+        // Forgetting per unit of evidence: a view at quality w forgets λ^w, so a run of
+        // poor views cannot erase what good ones established faster than it adds its own
+        // weight.
+        let keep = params.class_forgetting.powf(obs.quality);
+        for a in state.class_evidence.iter_mut().chain(&mut state.condition_evidence) {
+            *a *= keep;
+        }
+    }
+    if !matches!(shift, Some(Shift::Spectrum)) {
+        state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis - state.spectrum_nis);
+        update_spectrum(mean, var, obs.spectrum, q_band, r_band, state.spectrum_nis.max(1.0));
     }
     add_class_evidence(state, obs);
-    false
-}
-
-/// Re-initialises a cell after a confirmed shift: friction from the ring entries of the
-/// triggering CUSUM run, spectrum and class from the latest observation.
-fn reinitialise(
-    state: &mut CellState,
-    mean: &mut [f32],
-    var: &mut [f32],
-    obs: &Observation,
-    params: &FusionParams,
-    run: u32,
-) {
-    let (x, p) = state.ring_estimate(run as usize);
-    initialise(state, mean, var, obs, params, p);
-    state.friction_mean = x;
+    shift
 }
 
 fn reset_spectrum(mean: &mut [f32], var: &mut [f32], obs: &Observation, params: &FusionParams) {
@@ -452,12 +543,15 @@ fn update_spectrum(mean: &mut [f32], var: &mut [f32], y: &[f32], q: f32, r: f32,
     }
 }
 
-/// Advances the three CUSUM sums; returns the run length of the one that confirmed a shift.
+/// Advances the three CUSUM sums; returns the shift one of them confirmed.
 ///
 /// The spectral statistic `(nis − 1) / √2` has mean 0 and at most unit variance under no
-/// change, whatever the correlation between bands.
-fn update_cusums(state: &mut CellState, nu: f32, nis: f32, params: &FusionParams) -> Option<u32> {
+/// change, whatever the correlation between bands (its tail is not: with noise common to
+/// all bands it is a scaled χ²₁, which is why a spectral shift only re-initialises the
+/// spectrum). The friction input is clipped to ±[`FRICTION_CUSUM_CLIP`].
+fn update_cusums(state: &mut CellState, nu: f32, nis: f32, params: &FusionParams) -> Option<Shift> {
     let k = params.cusum_drift;
+    let nu = nu.clamp(-FRICTION_CUSUM_CLIP, FRICTION_CUSUM_CLIP);
     let spectral = (nis - 1.0) * std::f32::consts::FRAC_1_SQRT_2;
     let sums =
         [(&mut state.cusum_up, nu - k), (&mut state.cusum_down, -nu - k), (&mut state.cusum_spectrum, spectral - k)];
@@ -469,8 +563,13 @@ fn update_cusums(state: &mut CellState, nu: f32, nis: f32, params: &FusionParams
         return None;
     }
     let h = params.cusum_threshold;
-    let fired = [state.cusum_up > h, state.cusum_down > h, state.cusum_spectrum > h];
-    [RUN_UP, RUN_DOWN, RUN_SPECTRUM].into_iter().find(|&i| fired[i]).map(|i| state.run_len[i])
+    if state.cusum_up > h {
+        Some(Shift::Friction(state.run_len[RUN_UP]))
+    } else if state.cusum_down > h {
+        Some(Shift::Friction(state.run_len[RUN_DOWN]))
+    } else {
+        (state.cusum_spectrum > h).then_some(Shift::Spectrum)
+    }
 }
 
 /// RMS distance of `spectrum` to the nearest prototype; 0 without prototypes.
@@ -777,6 +876,196 @@ mod tests {
             let h = sim.params.cusum_threshold;
             eprintln!("10000 stationary obs, seed {seed}: max CUSUM up {up:.2}, down {down:.2}, spectral {spectral:.2} (h {h})");
         }
+    }
+
+    /// How the simulated model errs on friction, beyond what it reports.
+    #[derive(Debug, Clone, Copy)]
+    enum FrictionErrors {
+        /// Gaussian, independent between views, reported exactly (the filter's own model).
+        Independent,
+        /// Student-t₃ of the reported std, independent between views.
+        StudentT3,
+        /// A per-cell bias of std 0.05 shared by every view, plus view noise of 0.05; the
+        /// model reports the total (std 0.0707).
+        BiasedViews,
+        /// Gaussian with 1.5 × the reported std.
+        UnderReported,
+        /// Gaussian, but a fifth of the views offset by +3 reported std (glare, shadow).
+        OffsetViews,
+    }
+
+    /// Friction std the simulated model reports.
+    const REPORTED_STD: f32 = 0.05;
+
+    impl FrictionErrors {
+        fn reported_std(self) -> f32 {
+            match self {
+                FrictionErrors::BiasedViews => (2.0 * REPORTED_STD * REPORTED_STD).sqrt(),
+                _ => REPORTED_STD,
+            }
+        }
+
+        fn cell_bias(self, rng: &mut Rng) -> f32 {
+            match self {
+                FrictionErrors::BiasedViews => REPORTED_STD * rng.normal32(),
+                _ => 0.0,
+            }
+        }
+
+        fn view_error(self, rng: &mut Rng) -> f32 {
+            match self {
+                FrictionErrors::Independent | FrictionErrors::BiasedViews => REPORTED_STD * rng.normal32(),
+                FrictionErrors::StudentT3 => REPORTED_STD * rng.student3() as f32,
+                FrictionErrors::UnderReported => 1.5 * REPORTED_STD * rng.normal32(),
+                FrictionErrors::OffsetViews => {
+                    let offset = if rng.uniform() < 0.2 { 3.0 * REPORTED_STD } else { 0.0 };
+                    offset + REPORTED_STD * rng.normal32()
+                }
+            }
+        }
+    }
+
+    /// What a map of unchanging cells made of: ±2σ coverage and RMS error after 20 views,
+    /// false shifts, and the κ it learned.
+    struct MapRun {
+        coverage: f32,
+        rms: f32,
+        reported: f32,
+        shifts: usize,
+        kappa: f32,
+    }
+
+    /// Views `cells` cells `views` times each (after `warmup` cells that teach the map's κ),
+    /// their surfaces unchanged but for the slow drift the process noise allows, the
+    /// friction erring as `errors` says; the 20th view of each cell is scored.
+    fn map_run(errors: FrictionErrors, warmup: usize, cells: usize, views: usize, seed: u64) -> MapRun {
+        let mut sim = Sim::new(seed);
+        let mut calibration = crate::calibration::FrictionCalibration::default();
+        let log_var = (errors.reported_std() * errors.reported_std()).ln();
+        let (mut covered, mut sum_sq, mut sum_var, mut scored, mut shifts) = (0, 0.0f64, 0.0f64, 0, 0);
+        for n in 0..warmup + cells {
+            let mut cell = Fused::new();
+            let bias = errors.cell_bias(&mut sim.rng);
+            // The truth drifts as slowly as the filter's process noise says surfaces do.
+            let (mut truth, drift) = (DRY.friction, (sim.params.friction_process_noise * DT_NS as f32 * 1e-9).sqrt());
+            for view in 1..=views {
+                truth += drift * sim.rng.normal32();
+                sim.stamp_ns += DT_NS;
+                for (s, p) in sim.spectrum.iter_mut().zip(&sim.protos[DRY.class]) {
+                    *s = p + SPECTRUM_STD * sim.rng.normal32();
+                }
+                sim.draw_probs(DRY.class);
+                let params = calibration.applied(&sim.params);
+                let obs = Observation {
+                    stamp_ns: sim.stamp_ns,
+                    quality: 1.0,
+                    spectrum: &sim.spectrum,
+                    class_probs: &sim.probs,
+                    condition_probs: &[],
+                    friction_mean: truth + bias + errors.view_error(&mut sim.rng),
+                    friction_log_var: log_var,
+                };
+                let outcome = fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &params, &sim.protos);
+                calibration.observe_outcome(&outcome);
+                if n >= warmup {
+                    shifts += usize::from(outcome.shifted);
+                    if view == 20 {
+                        let error = cell.state.friction_mean - truth;
+                        let std = friction_std_at(&cell.state, sim.stamp_ns, &params);
+                        covered += usize::from(error.abs() <= 2.0 * std);
+                        (sum_sq, sum_var, scored) =
+                            (sum_sq + f64::from(error * error), sum_var + f64::from(std * std), scored + 1);
+                    }
+                }
+            }
+        }
+        let scored_f = scored.max(1) as f64;
+        MapRun {
+            coverage: covered as f32 / scored.max(1) as f32,
+            rms: (sum_sq / scored_f).sqrt() as f32,
+            reported: (sum_var / scored_f).sqrt() as f32,
+            shifts,
+            kappa: calibration.independent_share(),
+        }
+    }
+
+    impl crate::calibration::FrictionCalibration {
+        fn observe_outcome(&mut self, outcome: &FuseOutcome) {
+            if let Some(u) = outcome.repeat_view {
+                self.observe(u);
+            }
+        }
+    }
+
+    #[test]
+    fn friction_std_covers_the_error_under_errors_it_does_not_assume() {
+        use FrictionErrors::*;
+        let runs = [Independent, StudentT3, BiasedViews, UnderReported].map(|errors| {
+            let run = map_run(errors, 600, 1500, 20, 11);
+            eprintln!(
+                "{errors:?}: ±2σ coverage after 20 views {:.3}, RMS error {:.4}, reported std {:.4}, κ {:.2}",
+                run.coverage, run.rms, run.reported, run.kappa
+            );
+            (errors, run.coverage)
+        });
+        for (errors, coverage) in runs {
+            assert!((0.90..=0.98).contains(&coverage), "{errors:?}: coverage {coverage:.3}");
+        }
+    }
+
+    #[test]
+    fn at_most_one_false_shift_per_hundred_thousand_stationary_views() {
+        use FrictionErrors::*;
+        for errors in [Independent, StudentT3, UnderReported, OffsetViews, BiasedViews] {
+            // 100 cells of 1,000 views each, after 50 that teach κ.
+            let run = map_run(errors, 50, 100, 1000, 23);
+            eprintln!("{errors:?}: {} false shifts in 100,000 stationary views (κ {:.2})", run.shifts, run.kappa);
+            assert!(run.shifts <= 1, "{errors:?}: {} false shifts in 100,000 views", run.shifts);
+        }
+    }
+
+    #[test]
+    fn a_lighting_shift_keeps_the_friction_and_the_class() {
+        // The spectrum darkens ×0.6 (a cloud, a shadow) while the surface stays dry
+        // asphalt: the spectral detector fires, the friction estimate and the class stay.
+        let dark = Truth { brightness: 0.6, ..DRY };
+        let (mut sum_sq, mut shifted, mut class_kept) = (0.0f32, 0, 0);
+        for seed in 0..SEEDS {
+            let (mut sim, mut cell) = (Sim::new(300 + seed), Fused::new());
+            sim.run(&mut cell, DRY, 30);
+            shifted += usize::from(sim.run(&mut cell, dark, 5).is_some());
+            let out = cell.cell(sim.stamp_ns, &sim.params);
+            sum_sq += (out.friction_mean - DRY.friction).powi(2);
+            class_kept += usize::from(out.class_id as usize == DRY.class);
+        }
+        let rms = (sum_sq / SEEDS as f32).sqrt();
+        eprintln!("darkening ×0.6: shift in {shifted}/{SEEDS}, friction RMS error 5 views later {rms:.4}, class kept {class_kept}/{SEEDS}");
+        assert!(
+            shifted as f32 >= 0.95 * SEEDS as f32,
+            "the darkening went unnoticed in {} runs",
+            SEEDS as usize - shifted
+        );
+        // A full reset to the latest view leaves the raw view's error, 0.05.
+        assert!(rms < 0.025, "friction RMS error {rms} after a lighting shift");
+        assert_eq!(class_kept, SEEDS as usize);
+    }
+
+    #[test]
+    fn a_friction_shift_scales_the_class_evidence_down_instead_of_dropping_it() {
+        let icy = Truth { friction: 0.2, ..DRY };
+        let (mut sim, mut cell) = (Sim::new(77), Fused::new());
+        sim.run(&mut cell, DRY, 30);
+        let before: f32 = cell.state.class_evidence.iter().sum();
+        let mut views = 0;
+        while !sim.step(&mut cell, icy).shifted {
+            views += 1;
+            assert!(views < 10, "the friction shift was not confirmed");
+        }
+        let after: f32 = cell.state.class_evidence.iter().sum();
+        let keep = sim.params.shift_evidence_keep;
+        // The evidence kept, plus the confirming view's own (quality 1, probabilities summing to 1).
+        assert!(after > 0.8 * keep * before && after < 1.2 * keep * before + 1.0, "evidence {before} -> {after}");
+        assert!((cell.state.friction_mean - icy.friction).abs() < 0.1, "friction {}", cell.state.friction_mean);
     }
 
     #[test]

@@ -5,6 +5,7 @@
 
 pub mod alloc_count;
 pub mod budget;
+pub mod calibration;
 pub mod config;
 pub mod contact;
 pub mod context;

@@ -5,6 +5,7 @@ use std::mem::MaybeUninit;
 
 use terraspec_ipc::map::{Cell, CellUpdate};
 
+use crate::calibration::FrictionCalibration;
 use crate::config::raw::{RawContact, RawMap};
 use crate::contact::intake::ContactMeasurement;
 use crate::contact::{ContactLayer, ContactParams};
@@ -26,6 +27,9 @@ pub struct TerrainMap {
     changed: Vec<u32>,
     is_changed: Vec<bool>,
     contacts: ContactLayer,
+    /// How much of the model's friction error repeats between views of a cell, learned
+    /// from this map's repeat views (not kept in snapshots: it is re-learned in seconds).
+    calibration: FrictionCalibration,
     /// Stamp of the newest fused frame (ns).
     pub stamp_ns: u64,
     /// Robot base (x, y, yaw) at `stamp_ns`.
@@ -51,6 +55,7 @@ impl TerrainMap {
             changed: Vec::with_capacity(n),
             is_changed: vec![false; n],
             contacts: ContactLayer::new(ContactParams::new(&RawContact::default()), 0, 0),
+            calibration: FrictionCalibration::default(),
             stamp_ns: 0,
             robot: (0.0, 0.0, 0.0),
             sequence: 0,
@@ -128,6 +133,16 @@ impl TerrainMap {
         });
     }
 
+    /// The map's friction calibration (κ, [`crate::calibration`]).
+    pub fn calibration(&self) -> &FrictionCalibration {
+        &self.calibration
+    }
+
+    /// `p` with the map's running calibration in place of the configured one.
+    fn calibrated(&self, p: &FusionParams) -> FusionParams {
+        self.calibration.applied(p)
+    }
+
     /// Scheduling tier of world cell `cell` at `now_ns`.
     pub fn tier(
         &self,
@@ -139,6 +154,7 @@ impl TerrainMap {
     ) -> Tier {
         let Some(slot) = self.window.slot(cell) else { return Tier::Refresh };
         let s = &self.states[slot];
+        let p = &self.calibrated(p);
         if s.observations == 0 {
             Tier::Unobserved
         } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns
@@ -161,6 +177,7 @@ impl TerrainMap {
         let slot = self.window.slot(cell)?;
         let b = self.bands;
         let range = slot * b..(slot + 1) * b;
+        let p = &self.calibrated(p);
         let outcome = fusion::fuse(
             &mut self.states[slot],
             &mut self.spectrum_mean[range.clone()],
@@ -169,6 +186,9 @@ impl TerrainMap {
             p,
             prototypes,
         );
+        if let Some(u) = outcome.repeat_view {
+            self.calibration.observe(u);
+        }
         self.mark_changed(slot);
         Some(outcome)
     }
@@ -176,6 +196,7 @@ impl TerrainMap {
     /// Writes every cell, as seen at `now_ns`, in ring (storage) order into `out` (length =
     /// cells): slot `rem(gy, height) * width + rem(gx, width)` for world cell (gx, gy).
     pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], now_ns: u64, stale_after_ns: u64, p: &FusionParams) {
+        let p = &self.calibrated(p);
         for (state, d) in self.states.iter().zip(out) {
             let mut cell = Cell::UNOBSERVED;
             fusion::to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
@@ -201,7 +222,7 @@ impl TerrainMap {
     /// Writes the changed cells, with their spectra, as updates into `out` (length =
     /// [`Self::changed_count`]); indices are ring slots, as in [`Self::write_cells`].
     pub fn write_updates(&self, out: &mut [MaybeUninit<CellUpdate>], stale_after_ns: u64, p: &FusionParams) {
-        let b = self.bands;
+        let (b, p) = (self.bands, &self.calibrated(p));
         for (dst, &slot) in out.iter_mut().zip(&self.changed) {
             let i = slot as usize;
             let mut update = CellUpdate { index: slot, ..Default::default() };
@@ -235,6 +256,7 @@ impl TerrainMap {
             *s = v.max(0.0).sqrt();
         }
         let mut cell_out = Cell::UNOBSERVED;
+        let p = &self.calibrated(p);
         fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
         Some(cell_out)
     }

@@ -298,6 +298,8 @@ pub struct RawFusion {
     pub shift_hold_ms: u64,
     /// RMS reflectance distance to the nearest prototype above which a cell is novel.
     pub novelty_threshold: f64,
+    /// Share of the class and condition evidence kept through a confirmed shift.
+    pub shift_evidence_keep: f64,
 }
 
 impl Default for RawFusion {
@@ -313,6 +315,7 @@ impl Default for RawFusion {
             shift_min_observations: 3,
             shift_hold_ms: 10_000,
             novelty_threshold: 0.08,
+            shift_evidence_keep: 0.3,
         }
     }
 }
