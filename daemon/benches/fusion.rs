@@ -3,7 +3,8 @@
 //! Sizes are the shipped model's: 61 bands, 8 classes (prototypes included, for novelty),
 //! 3 surface conditions.
 //! `first_observation` initialises an empty cell; `update` fuses into an observed cell
-//! (Kalman friction, Dirichlet classes, per-band spectrum, CUSUM detectors, novelty);
+//! (Kalman friction, Dirichlet classes, per-band spectrum, CUSUM detectors, novelty), with
+//! bands taken as independent or (`update_whitened`) whitened with a 61 × 61 covariance;
 //! `to_cell` is the planner view the publisher writes for every cell of every map, with no
 //! contacts heard and with the online correction fitted from 2,048 pairs (`to_cell_corrected`).
 //!
@@ -18,6 +19,7 @@ use terraspecd::config::raw::{RawContact, RawFusion};
 use terraspecd::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
 use terraspecd::contact::{ContactLayer, ContactParams};
 use terraspecd::fusion::{fuse, to_cell, CellState, FusionParams, Observation};
+use terraspecd::spectral_noise::SpectralNoise;
 
 const BANDS: usize = 61;
 const CLASSES: usize = 8;
@@ -71,7 +73,7 @@ fn fusion(c: &mut Criterion) {
             || (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]),
             |(state, mean, var)| {
                 let obs = inputs.observation(PERIOD_NS);
-                black_box(fuse(state, mean, var, &obs, &inputs.params, &inputs.prototypes))
+                black_box(fuse(state, mean, var, &obs, &inputs.params, &inputs.prototypes, None))
             },
             BatchSize::SmallInput,
         )
@@ -79,16 +81,22 @@ fn fusion(c: &mut Criterion) {
     let (mut state, mut mean, mut var) = (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]);
     let mut stamp = PERIOD_NS;
     for _ in 0..10 {
-        fuse(&mut state, &mut mean, &mut var, &inputs.observation(stamp), &inputs.params, &inputs.prototypes);
+        fuse(&mut state, &mut mean, &mut var, &inputs.observation(stamp), &inputs.params, &inputs.prototypes, None);
         stamp += PERIOD_NS;
     }
-    group.bench_function("update", |b| {
-        b.iter(|| {
-            stamp += PERIOD_NS;
-            let obs = inputs.observation(stamp);
-            black_box(fuse(&mut state, &mut mean, &mut var, &obs, &inputs.params, &inputs.prototypes))
-        })
-    });
+    // Every band shares 90 % of its error variance with the others.
+    let covariance: Vec<Vec<f32>> =
+        (0..BANDS).map(|i| (0..BANDS).map(|j| 4e-4 * if i == j { 1.0 } else { 0.9 }).collect()).collect();
+    let noise = SpectralNoise::new(&covariance).expect("a covariance");
+    for (name, noise) in [("update", None), ("update_whitened", Some(&noise))] {
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                stamp += PERIOD_NS;
+                let obs = inputs.observation(stamp);
+                black_box(fuse(&mut state, &mut mean, &mut var, &obs, &inputs.params, &inputs.prototypes, noise))
+            })
+        });
+    }
     let mut cell = Cell::UNOBSERVED;
     let (plain, corrected) = (contact_layer(false), contact_layer(true));
     group.bench_function("to_cell", |b| {

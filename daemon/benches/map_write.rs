@@ -39,7 +39,7 @@ fn observed_map(params: &FusionParams) -> TerrainMap {
     let (ox, oy) = map.window().origin();
     for y in 0..map.window().height() as i64 {
         for x in 0..map.window().width() as i64 {
-            map.fuse((ox + x, oy + y), &obs, params, &prototypes);
+            map.fuse((ox + x, oy + y), &obs, params, &prototypes, None);
         }
     }
     map.stamp_ns = obs.stamp_ns;

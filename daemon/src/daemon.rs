@@ -318,7 +318,9 @@ impl Daemon {
                 friction_mean: predictions.friction[2 * i],
                 friction_log_var: predictions.friction[2 * i + 1],
             };
-            if let Some(outcome) = self.map.fuse(c.cell, &obs, &self.params, &info.prototypes) {
+            if let Some(outcome) =
+                self.map.fuse(c.cell, &obs, &self.params, &info.prototypes, info.spectral_noise.as_ref())
+            {
                 fused += 1;
                 self.stats.shifts_detected += u64::from(outcome.shifted);
             }

@@ -12,6 +12,7 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::config::raw::RawFusion;
 use crate::contact::ContactLayer;
+use crate::spectral_noise::SpectralNoise;
 
 /// Friction observations kept for re-initialising a cell after a shift.
 pub const RING_LEN: usize = 4;
@@ -288,7 +289,9 @@ enum Shift {
 ///
 /// `spectrum_mean`/`spectrum_var` are the cell's fused spectrum and per-band variance (B
 /// bands); `prototypes` are the model's class prototype spectra (C rows of B), used for
-/// novelty. Observations with a non-finite value or a quality outside (0, 1] are ignored.
+/// novelty; `noise`, the model's spectral error covariance, whitens the spectral change
+/// statistic (without it, bands count as independent). Observations with a non-finite
+/// value or a quality outside (0, 1] are ignored.
 pub fn fuse(
     state: &mut CellState,
     spectrum_mean: &mut [f32],
@@ -296,6 +299,7 @@ pub fn fuse(
     obs: &Observation,
     params: &FusionParams,
     prototypes: &[Vec<f32>],
+    noise: Option<&SpectralNoise>,
 ) -> FuseOutcome {
     if !is_valid(obs) {
         return FuseOutcome { shifted: false, repeat_view: None };
@@ -307,7 +311,7 @@ pub fn fuse(
     });
     state.push_ring(obs.friction_mean, r);
     let shift = if state.is_observed() {
-        fuse_observed(state, spectrum_mean, spectrum_var, obs, params, r)
+        fuse_observed(state, spectrum_mean, spectrum_var, obs, params, r, noise)
     } else {
         initialise(state, spectrum_mean, spectrum_var, obs, params, r);
         None
@@ -445,6 +449,7 @@ fn fuse_observed(
     obs: &Observation,
     params: &FusionParams,
     r: f32,
+    noise: Option<&SpectralNoise>,
 ) -> Option<Shift> {
     let dt = seconds_between(state.last_ns, obs.stamp_ns);
     let r_own = params.friction_independent_share * r;
@@ -452,7 +457,10 @@ fn fuse_observed(
     let nu = (obs.friction_mean - state.friction_mean) / (p + r_own).sqrt();
     let r_band = params.spectrum_noise / obs.quality;
     let q_band = params.spectrum_process_noise * dt;
-    let nis = spectral_nis(mean, var, obs.spectrum, q_band, r_band);
+    let nis = match noise.filter(|n| n.bands() == mean.len()) {
+        Some(noise) => noise.nis(mean, var, obs.spectrum, q_band, obs.quality),
+        None => spectral_nis(mean, var, obs.spectrum, q_band, r_band),
+    };
     let shift = update_cusums(state, nu, nis, params);
     match shift {
         Some(Shift::Friction(run)) => {
@@ -660,6 +668,8 @@ mod tests {
         probs: Vec<f32>,
         stamp_ns: u64,
         params: FusionParams,
+        /// The spectral error covariance the fusion is told (None: bands independent).
+        noise: Option<SpectralNoise>,
     }
 
     fn prototypes() -> Vec<Vec<f32>> {
@@ -679,6 +689,7 @@ mod tests {
                 probs: vec![0.0; CLASSES],
                 stamp_ns: 1_000_000_000,
                 params: defaults(),
+                noise: None,
             }
         }
 
@@ -715,7 +726,7 @@ mod tests {
                 friction_mean: truth.friction + FRICTION_STD * self.rng.normal32(),
                 friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
             };
-            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &self.params, &self.protos)
+            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &self.params, &self.protos, self.noise.as_ref())
         }
 
         /// Runs `n` observations of `truth`; returns the 1-based index of the first shift.
@@ -772,10 +783,16 @@ mod tests {
     }
 
     fn step_response(after: Truth, params: FusionParams) -> StepStats {
+        step_response_told(after, params, None)
+    }
+
+    /// [`step_response`] with the fusion told the spectral covariance `noise`.
+    fn step_response_told(after: Truth, params: FusionParams, noise: Option<&SpectralNoise>) -> StepStats {
         let mut stats = StepStats { delays: vec![], within: 0, worst: 0.0, class_right: 0, class_follow: vec![] };
         for seed in 0..SEEDS {
             let (mut sim, mut cell) = (Sim::new(seed), Fused::new());
             sim.params = params;
+            sim.noise = noise.cloned();
             assert_eq!(sim.run(&mut cell, DRY, 50), None, "false shift before the step");
             let (mut shift, mut follow) = (None, None);
             for i in 1..=5 {
@@ -844,6 +861,25 @@ mod tests {
         report("asphalt -> grass, detector off", &evidence_only);
         let followed = evidence_only.class_follow.iter().filter(|&&i| i <= 5).count();
         assert!(followed as f32 >= 0.95 * SEEDS as f32);
+    }
+
+    #[test]
+    fn whitening_with_the_true_covariance_keeps_steps_followed() {
+        // The simulated bands are independent with std 0.02: told exactly that, the
+        // whitened statistic must follow the steps as the plain one does.
+        let iid: Vec<Vec<f32>> = (0..BANDS)
+            .map(|i| (0..BANDS).map(|j| if i == j { SPECTRUM_STD * SPECTRUM_STD } else { 0.0 }).collect())
+            .collect();
+        let noise = SpectralNoise::new(&iid).unwrap();
+        let grass =
+            step_response_told(Truth { class: GRASS, friction: 0.55, brightness: 1.0 }, defaults(), Some(&noise));
+        report("asphalt -> grass, whitened", &grass);
+        assert!(grass.class_follow.iter().all(|&i| i <= 5));
+        let wet =
+            step_response_told(Truth { class: ASPHALT, friction: 0.45, brightness: 0.6 }, defaults(), Some(&noise));
+        report("dry -> wet, whitened", &wet);
+        assert_eq!(wet.delays.len(), SEEDS as usize);
+        assert!(wet.within as f32 >= 0.95 * SEEDS as f32);
     }
 
     #[test]
@@ -965,7 +1001,15 @@ mod tests {
                     friction_mean: truth + bias + errors.view_error(&mut sim.rng),
                     friction_log_var: log_var,
                 };
-                let outcome = fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &params, &sim.protos);
+                let outcome = fuse(
+                    &mut cell.state,
+                    &mut cell.mean,
+                    &mut cell.var,
+                    &obs,
+                    &params,
+                    &sim.protos,
+                    sim.noise.as_ref(),
+                );
                 calibration.observe_outcome(&outcome);
                 if n >= warmup {
                     shifts += usize::from(outcome.shifted);
@@ -1024,6 +1068,57 @@ mod tests {
         }
     }
 
+    /// False shifts in 100 cells × 1,000 stationary views whose spectral noise (std 0.02 a
+    /// band) is a share `rho` common to all bands, the fusion told the covariance or not.
+    fn spectral_false_shifts(rho: f32, whiten: bool) -> usize {
+        let mut sim = Sim::new(41);
+        let covariance: Vec<Vec<f32>> = (0..BANDS)
+            .map(|i| (0..BANDS).map(|j| SPECTRUM_STD * SPECTRUM_STD * if i == j { 1.0 } else { rho }).collect())
+            .collect();
+        sim.noise = whiten.then(|| SpectralNoise::new(&covariance).unwrap());
+        let mut shifts = 0;
+        for _ in 0..100 {
+            let mut cell = Fused::new();
+            for _ in 0..1000 {
+                sim.stamp_ns += DT_NS;
+                let shared = sim.rng.normal32();
+                for (s, p) in sim.spectrum.iter_mut().zip(&sim.protos[DRY.class]) {
+                    *s = p + SPECTRUM_STD * (rho.sqrt() * shared + (1.0 - rho).sqrt() * sim.rng.normal32());
+                }
+                sim.draw_probs(DRY.class);
+                let obs = Observation {
+                    friction_mean: DRY.friction + FRICTION_STD * sim.rng.normal32(),
+                    friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
+                    ..observation(&sim, sim.stamp_ns)
+                };
+                let outcome = fuse(
+                    &mut cell.state,
+                    &mut cell.mean,
+                    &mut cell.var,
+                    &obs,
+                    &sim.params,
+                    &sim.protos,
+                    sim.noise.as_ref(),
+                );
+                shifts += usize::from(outcome.shifted);
+            }
+        }
+        shifts
+    }
+
+    #[test]
+    fn noise_common_to_all_bands_confirms_no_shift_once_whitened() {
+        for rho in [0.99, 0.9, 0.75] {
+            let (plain, whitened) = (spectral_false_shifts(rho, false), spectral_false_shifts(rho, true));
+            eprintln!(
+                "band noise common share {rho}: {plain} false shifts in 100,000 views unwhitened, {whitened} whitened"
+            );
+            assert!(whitened <= 1, "ρ {rho}: {whitened} false shifts in 100,000 whitened views");
+        }
+        // The unwhitened statistic is what the covariance is for.
+        assert!(spectral_false_shifts(0.99, false) > 10, "common-mode noise no longer fools the plain statistic");
+    }
+
     #[test]
     fn a_lighting_shift_keeps_the_friction_and_the_class() {
         // The spectrum darkens ×0.6 (a cloud, a shadow) while the surface stays dry
@@ -1077,7 +1172,7 @@ mod tests {
         sim.spectrum.fill(0.9);
         for i in 0..10 {
             let obs = observation(&sim, (i + 1) * DT_NS);
-            fuse(&mut unknown.state, &mut unknown.mean, &mut unknown.var, &obs, &sim.params, &sim.protos);
+            fuse(&mut unknown.state, &mut unknown.mean, &mut unknown.var, &obs, &sim.params, &sim.protos, None);
         }
         let (k, u) = (known.cell(sim.stamp_ns, &sim.params), unknown.cell(DT_NS * 10, &sim.params));
         eprintln!(
@@ -1115,7 +1210,7 @@ mod tests {
             friction_mean: f32::NAN,
             friction_log_var: -6.0,
         };
-        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &nan, &params, &prototypes());
+        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &nan, &params, &prototypes(), None);
         assert_eq!(cell.state, CellState::EMPTY);
         let out = cell.cell(10, &params);
         assert_eq!(out, Cell::UNOBSERVED);
@@ -1132,7 +1227,7 @@ mod tests {
         for i in 0..10u64 {
             let probs: &[f32] = if i % 5 == 0 { &[0.7, 0.2, 0.1] } else { &[0.1, 0.8, 0.1] };
             let obs = Observation { condition_probs: probs, ..observation(&sim, sim.stamp_ns + i * DT_NS) };
-            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos);
+            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos, None);
         }
         let out = cell.cell(sim.stamp_ns + 10 * DT_NS, &sim.params);
         assert_eq!(out.condition_id, 1, "{:?}", out.condition_probs);
@@ -1180,7 +1275,7 @@ mod tests {
         sim.run(&mut cell, DRY, 10);
         let before = cell.state.friction_mean;
         let obs = Observation { friction_mean: 0.1, friction_log_var: 1e30, ..observation(&sim, sim.stamp_ns + DT_NS) };
-        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos);
+        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos, None);
         assert!((cell.state.friction_mean - before).abs() < 1e-6);
         assert!(cell.state.friction_var.is_finite());
     }

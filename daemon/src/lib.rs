@@ -33,6 +33,7 @@ pub mod schedule;
 pub mod session_slot;
 pub mod session_worker;
 pub mod snapshot;
+pub mod spectral_noise;
 pub mod stats_book;
 pub mod terrain_map;
 #[cfg(test)]

@@ -11,6 +11,7 @@ use sha2::{Digest, Sha256};
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::context::ContextSpec;
+use crate::spectral_noise::SpectralNoise;
 
 /// The newest contract version this daemon implements; it also loads version 1.
 pub const CONTRACT_VERSION: &str = "2";
@@ -40,6 +41,9 @@ pub struct ModelInfo {
     pub context: Option<ContextSpec>,
     /// Surface-condition names, in `condition_logits` order (empty for v1).
     pub conditions: Vec<String>,
+    /// The covariance of the model's spectral errors, factored (v2's
+    /// `terraspec.residual_covariance`); `None` for v1.
+    pub spectral_noise: Option<SpectralNoise>,
 }
 
 impl ModelInfo {
@@ -121,6 +125,7 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
         contract,
         context: None,
         conditions: Vec::new(),
+        spectral_noise: None,
     };
     check_metadata(&info).map_err(fault)?;
     if contract == 2 {
@@ -138,6 +143,9 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
         let novelty: serde_json::Map<String, serde_json::Value> =
             parse_json(&get("terraspec.novelty")?, "terraspec.novelty").map_err(fault)?;
         check_metadata_v2(&info, &prior, &covariance, &novelty).map_err(fault)?;
+        let noise = SpectralNoise::new(&covariance)
+            .map_err(|e| fault(format!("metadata `terraspec.residual_covariance`: {e}")))?;
+        info.spectral_noise = Some(noise);
     } else {
         tracing::warn!(
             model = %path.display(),

@@ -11,6 +11,7 @@ use crate::contact::intake::ContactMeasurement;
 use crate::contact::{ContactLayer, ContactParams};
 use crate::fusion::{self, CellState, FuseOutcome, FusionParams, Observation};
 use crate::schedule::Tier;
+use crate::spectral_noise::SpectralNoise;
 use crate::window::Window;
 
 /// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
@@ -173,6 +174,7 @@ impl TerrainMap {
         obs: &Observation,
         p: &FusionParams,
         prototypes: &[Vec<f32>],
+        noise: Option<&SpectralNoise>,
     ) -> Option<FuseOutcome> {
         let slot = self.window.slot(cell)?;
         let b = self.bands;
@@ -185,6 +187,7 @@ impl TerrainMap {
             obs,
             p,
             prototypes,
+            noise,
         );
         if let Some(u) = outcome.repeat_view {
             self.calibration.observe(u);
@@ -314,7 +317,7 @@ mod tests {
                     friction_mean: 0.1 + v,
                     friction_log_var: -4.0,
                 };
-                map.fuse((ox + x, oy + y), &obs, p, &[]);
+                map.fuse((ox + x, oy + y), &obs, p, &[], None);
             }
         }
         map.stamp_ns = 1_000;

@@ -84,7 +84,7 @@ impl World {
             friction_mean: friction,
             friction_log_var: (0.05f32 * 0.05).ln(),
         };
-        self.map.fuse(Self::cell(i), &obs, &self.params, &[]).expect("inside the window");
+        self.map.fuse(Self::cell(i), &obs, &self.params, &[], None).expect("inside the window");
     }
 
     /// Wheel `source` crosses cell `i`: one sample, `lie` off the truth, claiming `std`.

@@ -71,6 +71,7 @@ fn each_broken_model_names_its_fault() {
         ("missing-context-input.onnx", "expected inputs [\"rgb\", \"context\"]"),
         ("bad-friction-prior.onnx", "terraspec.friction_prior"),
         ("bad-novelty.onnx", "`quantiles`"),
+        ("bad-covariance.onnx", "`terraspec.residual_covariance`: the covariance is not positive definite"),
     ];
     for (file, fault) in cases {
         let err = load(file).err().unwrap_or_else(|| panic!("{file} should be refused"));

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import onnx
 
 from terraspec_train.context import KNOWN_FIELDS
@@ -29,6 +30,10 @@ MAX_CONDITIONS = 8
 MAX_CONTEXT = 16
 #: Relative asymmetry a residual covariance may have.
 SYMMETRY_TOL = 1e-6
+#: Ridge (relative to the mean diagonal) the daemon adds to the residual covariance before
+#: its Cholesky factorisation (`daemon/src/spectral_noise.rs`): a negative eigenvalue beyond
+#: it fails the contract.
+COV_RIDGE = 1e-4
 
 KEY_CONTRACT = "terraspec.contract"
 KEY_WAVELENGTHS = "terraspec.wavelengths_nm"
@@ -189,6 +194,11 @@ def _check_v2_metadata(info: ModelInfo) -> None:
     if any(cov[i][i] < 0 for i in range(b)) or any(
             abs(cov[i][j] - cov[j][i]) > SYMMETRY_TOL * scale for i in range(b) for j in range(i)):
         raise ContractError(f"{KEY_RESIDUAL_COV} must be symmetric with a non-negative diagonal")
+    # The daemon whitens spectral innovations with it (after adding COV_RIDGE of the mean
+    # diagonal), so it must be a covariance: no eigenvalue below minus that ridge.
+    mean_diag = sum(cov[i][i] for i in range(b)) / b
+    if mean_diag <= 0 or float(np.linalg.eigvalsh(np.asarray(cov, dtype=np.float64)).min()) < -COV_RIDGE * mean_diag:
+        raise ContractError(f"{KEY_RESIDUAL_COV} must be positive semi-definite with a positive diagonal")
     nov = info.novelty
     missing = [k for k in NOVELTY_KEYS if k not in nov]
     if missing:

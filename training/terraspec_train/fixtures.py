@@ -25,7 +25,7 @@ FIXTURE_FILES = (
     "valid.onnx", "valid-v1.onnx", "wrong-input-name.onnx", "wrong-input-dtype.onnx", "missing-metadata.onnx",
     "bad-metadata.onnx", "wrong-output-shape.onnx", "missing-output.onnx", "truncated.onnx",
     "wrong-context-width.onnx", "unknown-context-field.onnx", "missing-condition-output.onnx",
-    "missing-context-input.onnx", "bad-friction-prior.onnx", "bad-novelty.onnx",
+    "missing-context-input.onnx", "bad-friction-prior.onnx", "bad-novelty.onnx", "bad-covariance.onnx",
 )
 #: R of the fixtures' log2_exposure_rel (seconds x gain), a typical daylight exposure.
 FIXTURE_REFERENCE_EXPOSURE = 0.002
@@ -119,6 +119,9 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
     prior_short = json.dumps([row[:-1] for row in info.friction_prior])
     nov = dict(info.novelty)
     nov.pop("quantiles")
+    # Symmetric with a positive diagonal, yet indefinite: bands 0 and 1 "correlate" by 5.
+    indefinite = [list(row) for row in info.residual_covariance]
+    indefinite[0][1] = indefinite[1][0] = 5 * indefinite[0][0]
     variants = {
         "wrong-input-name.onnx": _variant(valid, _rename_input),
         "wrong-input-dtype.onnx": _variant(valid, _float_input),
@@ -133,6 +136,7 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
         "missing-context-input.onnx": _variant(valid, _context_as_constant),
         "bad-friction-prior.onnx": _variant(valid, _edit_meta(contract.KEY_FRICTION_PRIOR, prior_short)),
         "bad-novelty.onnx": _variant(valid, _edit_meta(contract.KEY_NOVELTY, json.dumps(nov, sort_keys=True))),
+        "bad-covariance.onnx": _variant(valid, _edit_meta(contract.KEY_RESIDUAL_COV, json.dumps(indefinite))),
     }
     for name, proto in variants.items():
         onnx.save(proto, str(out / name))

@@ -207,6 +207,7 @@ def test_v1_metadata_under_a_v2_graph_is_rejected(fixtures):
     ("missing-context-input.onnx", "inputs are ['rgb'], expected ['rgb', 'context']"),
     ("bad-friction-prior.onnx", "terraspec.friction_prior must be 8x3"),
     ("bad-novelty.onnx", "terraspec.novelty lacks ['quantiles']"),
+    ("bad-covariance.onnx", "terraspec.residual_covariance must be positive semi-definite"),
 ])
 def test_broken_fixture_fails_for_its_reason(fixtures, name, needle):
     with pytest.raises(contract.ContractError) as e:

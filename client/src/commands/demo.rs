@@ -62,6 +62,13 @@ pub struct Summary {
     pub wet_cells_followed: usize,
     /// `wet_cells_followed / wet_cells_tracked` (null when none was tracked).
     pub wet_cells_followed_fraction: Option<f64>,
+    /// Shifts the map confirmed before the rain, when no surface changed, per 10,000
+    /// cell observations of that phase.
+    pub dry_false_shifts_per_10k: Option<f64>,
+    /// Shifts confirmed before the rain.
+    pub dry_shifts: u64,
+    /// Cell observations fused before the rain.
+    pub dry_observations: u64,
     /// Fraction of observed cells whose friction is within 2 reported std of the truth.
     pub friction_coverage_2sigma: f64,
     /// Whether the wheels published their contacts (`--no-contacts`: they drove silently).
@@ -142,12 +149,18 @@ struct WetTrack {
     followed: Option<(u64, u32)>,
 }
 
-/// Scores maps as they arrive, and tracks how wet cells follow the rain.
+/// Scores maps as they arrive, tracks how wet cells follow the rain, and counts the
+/// shifts confirmed before it (false ones: no surface changes while it is dry).
 #[derive(Default)]
 struct Scorer {
     truth: Option<TruthGrid>,
     rain_ns: u64,
     wet: HashMap<(i64, i64), WetTrack>,
+    /// Per world cell seen before the rain: its observation count and last shift stamp
+    /// in the previous map.
+    dry_seen: HashMap<(i64, i64), (u32, u64)>,
+    dry_shifts: u64,
+    dry_observations: u64,
 }
 
 impl Scorer {
@@ -182,7 +195,10 @@ impl Scorer {
     }
 
     fn observe_map(&mut self, map: &MapSnapshot) {
-        let (Some(truth), true) = (&self.truth, self.rain_ns != 0) else { return };
+        if self.rain_ns == 0 {
+            return self.observe_dry(map);
+        }
+        let Some(truth) = &self.truth else { return };
         let res = f64::from(map.header.resolution);
         for (i, cell) in map.cells.iter().enumerate() {
             let (x, y) = map.header.cell_centre(i);
@@ -196,6 +212,21 @@ impl Scorer {
             if t.is_some_and(|t| (cell.friction_mean - t.friction).abs() <= FOLLOWED_WITHIN) {
                 track.followed = Some((now.0 - first.0, now.1.saturating_sub(first.1) + 1));
             }
+        }
+    }
+
+    /// Counts, before the rain, the observations each cell gained and the shifts it
+    /// confirmed since the previous map (at most one a map: the daemon fuses a cell at
+    /// most once a frame and maps come every frame or two).
+    fn observe_dry(&mut self, map: &MapSnapshot) {
+        let res = f64::from(map.header.resolution);
+        for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
+            let (x, y) = map.header.cell_centre(i);
+            let key = ((x / res).floor() as i64, (y / res).floor() as i64);
+            let now = (cell.observations, cell.last_shift_ns);
+            let (observations, shift_ns) = self.dry_seen.insert(key, now).unwrap_or((0, 0));
+            self.dry_observations += u64::from(now.0.saturating_sub(observations));
+            self.dry_shifts += u64::from(now.1 != shift_ns && now.1 != 0);
         }
     }
 
@@ -420,6 +451,10 @@ fn finish(
         wet_cells_tracked: tracked,
         wet_cells_followed: followed,
         wet_cells_followed_fraction: (tracked > 0).then(|| followed as f64 / tracked as f64),
+        dry_false_shifts_per_10k: (scorer.dry_observations > 0)
+            .then(|| scorer.dry_shifts as f64 * 1e4 / scorer.dry_observations as f64),
+        dry_shifts: scorer.dry_shifts,
+        dry_observations: scorer.dry_observations,
         friction_coverage_2sigma: coverage,
         contacts,
         contact_bias: args.contacts.contact_bias,
@@ -462,6 +497,12 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
         opt(s.wet_follow_observations)
     );
     println!("  friction ±2σ coverage {:.3}", s.friction_coverage_2sigma);
+    println!(
+        "  shifts while dry      {} in {} cell observations ({} per 10k)",
+        s.dry_shifts,
+        s.dry_observations,
+        s.dry_false_shifts_per_10k.map_or("n/a".into(), |v| format!("{v:.2}"))
+    );
     let driven = s.friction_mae_driven_contacts.or(s.friction_mae_driven_no_contacts).unwrap_or(f64::NAN);
     let seen = s.friction_mae_seen_only_contacts.or(s.friction_mae_seen_only_no_contacts).unwrap_or(f64::NAN);
     println!(

@@ -19,5 +19,6 @@ pub fn synthetic_model(bands: usize, classes: usize) -> ModelInfo {
         contract: 1,
         context: None,
         conditions: Vec::new(),
+        spectral_noise: None,
     }
 }
