@@ -181,6 +181,11 @@ pub struct DemoArgs {
     /// Where to write the class map PNG (friction and friction-provenance PNGs go beside it).
     #[arg(long, default_value = "demo-map.png")]
     pub output: PathBuf,
+    /// Make the synthetic robot differ from the daemon's model of it: pose jitter 2 cm /
+    /// 0.5°, frames stamped 30 ms late, lens k1 = −0.1 (told to the daemon), camera mount
+    /// off by 1 cm / 0.5° (not told).
+    #[arg(long)]
+    pub perturb: bool,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,

@@ -215,6 +215,40 @@ pub fn score_friction(
     FrictionScore { mae: ratio(abs), coverage_2sigma: ratio(covered as f64), cells: n }
 }
 
+/// Class accuracy and friction MAE of a baseline that publishes each cell's latest view
+/// unfused, over the observed map cells `view_of` has a view for (class id, friction).
+pub fn score_latest_views(
+    map: &MapSnapshot,
+    truth: &TruthGrid,
+    view_of: impl Fn((i64, i64)) -> Option<(u8, f32)>,
+) -> BaselineScore {
+    let res = f64::from(map.header.resolution);
+    let (mut n, mut correct, mut abs) = (0usize, 0usize, 0f64);
+    for (i, _) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
+        let Some(t) = truth_of(map, truth, i) else { continue };
+        let (x, y) = map.header.cell_centre(i);
+        let Some((class_id, friction)) = view_of(((x / res).floor() as i64, (y / res).floor() as i64)) else {
+            continue;
+        };
+        n += 1;
+        correct += usize::from(class_id == t.class_id);
+        abs += f64::from((friction - t.friction).abs());
+    }
+    let ratio = |v: f64| if n == 0 { f64::NAN } else { v / n as f64 };
+    BaselineScore { class_accuracy: ratio(correct as f64), friction_mae: ratio(abs), cells: n }
+}
+
+/// What a no-fusion baseline scores ([`score_latest_views`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BaselineScore {
+    /// Fraction of scored cells whose latest view's class matches the truth.
+    pub class_accuracy: f64,
+    /// Mean absolute friction error of the latest views.
+    pub friction_mae: f64,
+    /// Cells scored.
+    pub cells: usize,
+}
+
 /// Compares each observed map cell with the truth cell at its centre.
 pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
     let (mut classified, mut correct) = (0usize, 0usize);

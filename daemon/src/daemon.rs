@@ -1,6 +1,7 @@
 //! The run loop: intake → projection → scheduling → patching → inference → fusion →
 //! publish, plus queries, stats, snapshots and signals between frames.
 
+use std::sync::mpsc::SyncSender;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use anyhow::Context;
@@ -33,6 +34,20 @@ use crate::terrain_map::TerrainMap;
 const IDLE_WAIT: Duration = Duration::from_millis(5);
 /// Cells changed by contacts alone go out at most this often while no frame comes.
 const CONTACT_PUBLISH_PERIOD: Duration = Duration::from_millis(100);
+
+/// One fused view of a cell as the model saw it, before fusion: what a "latest view wins"
+/// baseline would publish (see [`Daemon::with_view_tap`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewRecord {
+    /// World cell.
+    pub cell: (i64, i64),
+    /// Frame stamp (ns).
+    pub stamp_ns: u64,
+    /// Argmax of the view's class probabilities.
+    pub class_id: u8,
+    /// The view's predicted friction.
+    pub friction: f32,
+}
 
 /// The assembled daemon.
 pub struct Daemon {
@@ -72,6 +87,8 @@ pub struct Daemon {
     last_stats: Instant,
     last_snapshot: Instant,
     last_reject_log: Option<Instant>,
+    /// Where every fused view is copied, for evaluation (`None`: nowhere).
+    view_tap: Option<SyncSender<ViewRecord>>,
     _node: IpcNode,
 }
 
@@ -162,8 +179,17 @@ impl Daemon {
             last_stats: now,
             last_snapshot: now,
             last_reject_log: None,
+            view_tap: None,
             _node: node,
         })
+    }
+
+    /// Copies every fused view to `tap`, so an evaluation can score the map against the
+    /// views it was fused from (`terraspec demo`'s no-fusion baseline). The copy never
+    /// blocks the daemon: a full channel drops the record, and so does a closed one.
+    pub fn with_view_tap(mut self, tap: SyncSender<ViewRecord>) -> Daemon {
+        self.view_tap = Some(tap);
+        self
     }
 
     /// Runs until SIGINT/SIGTERM, then persists the map.
@@ -323,6 +349,11 @@ impl Daemon {
             {
                 fused += 1;
                 self.stats.shifts_detected += u64::from(outcome.shifted);
+                if let Some(tap) = &self.view_tap {
+                    let class_id = crate::fusion::argmax(&self.probs).0 as u8;
+                    let view = ViewRecord { cell: c.cell, stamp_ns: stamp, class_id, friction: obs.friction_mean };
+                    let _ = tap.try_send(view);
+                }
             }
         }
         self.stats.record(Stage::Fusion, micros(fusion_start));

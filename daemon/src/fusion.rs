@@ -590,7 +590,8 @@ fn novelty(spectrum: &[f32], prototypes: &[Vec<f32>]) -> f32 {
     prototypes.iter().map(distance).reduce(f32::min).unwrap_or(0.0)
 }
 
-fn argmax(probs: &[f32]) -> (usize, f32) {
+/// Index and value of the largest probability (the first of equals).
+pub fn argmax(probs: &[f32]) -> (usize, f32) {
     probs.iter().copied().enumerate().fold((0, f32::MIN), |best, (i, p)| if p > best.1 { (i, p) } else { best })
 }
 

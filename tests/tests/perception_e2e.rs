@@ -12,8 +12,10 @@ use terraspec_tests::{bin, repo_root, unique_prefix};
 // (docs/perception.md); a 70 s run with rain at 35 s, which sees more wet cells (the model
 // predicts a dry surface's brightness), 0.25 and 0.204. That is what the model transfers
 // to an unseen camera, not a bug, and it leaves these floors little to tell a broken warp
-// or fusion from a weak model: chance is 1/8 = 0.125. Issue 15 replaces them with floors
-// against a no-fusion baseline computed in the same run.
+// or fusion from a weak model: chance is 1/8 = 0.125. The floors that discriminate are
+// against the no-fusion baseline the demo computes in the same run, for the same cells
+// (each cell's latest view, unfused): fusion must not lose class accuracy to it and must
+// beat its friction, and the map must confirm (almost) no shift while nothing changes.
 /// Lowest class accuracy over observed cells accepted.
 const MIN_CLASS_ACCURACY: f64 = 0.25;
 /// Highest friction MAE over observed cells accepted.
@@ -28,6 +30,16 @@ const MAX_WET_FOLLOW_OBSERVATIONS: f64 = 5.0;
 const MAX_DRIVEN_MAE: f64 = 0.05;
 /// The ±2σ coverage over observed cells must lie in this range.
 const COVERAGE: std::ops::RangeInclusive<f64> = 0.85..=0.995;
+// A 60 s release run measured class accuracy 0.548 against the latest view's 0.550, and
+// friction MAE 0.077 against 0.129 (docs/perception.md, fusion v2): a fusion that averaged
+// in stale or misplaced views falls below the baseline.
+/// Class accuracy the fused map may lose to the latest-view baseline.
+const MAX_CLASS_LOSS_TO_BASELINE: f64 = 0.03;
+/// Friction MAE the fused map must beat the latest-view baseline's by (contacts on).
+const MIN_FRICTION_GAIN_OVER_BASELINE: f64 = 0.02;
+/// Most shifts per 10,000 cell observations of the dry phase (measured 0.19; 9.3 with the
+/// spectral statistic unwhitened).
+const MAX_DRY_SHIFTS_PER_10K: f64 = 2.0;
 
 #[test]
 fn shipped_model_maps_the_synthetic_world_and_follows_the_rain() {
@@ -57,5 +69,13 @@ fn shipped_model_maps_the_synthetic_world_and_follows_the_rain() {
     assert!(number("cells_measured") > 100.0, "the wheels' contacts measured too few cells: {summary}");
     assert!(number("friction_mae_driven_contacts") <= MAX_DRIVEN_MAE, "{summary}");
     assert!(COVERAGE.contains(&number("friction_coverage_2sigma_contacts")), "{summary}");
+    let baseline = number("class_accuracy_latest_baseline");
+    assert!(number("class_accuracy") >= baseline - MAX_CLASS_LOSS_TO_BASELINE, "{summary}");
+    assert!(
+        number("friction_mae") <= number("friction_mae_latest_baseline") - MIN_FRICTION_GAIN_OVER_BASELINE,
+        "{summary}"
+    );
+    assert!(number("cells_latest_baseline") >= 0.95 * number("cells_observed"), "{summary}");
+    assert!(number("dry_false_shifts_per_10k") <= MAX_DRY_SHIFTS_PER_10K, "{summary}");
     assert!(png.is_file() && dir.path().join("demo-friction.png").is_file());
 }

@@ -18,10 +18,11 @@ use terraspecd::config::Config;
 use terraspecd::geometry::{Camera, Rigid};
 
 use crate::cli::{CameraArgs, CameraSource, ContactArgs, GlobalArgs};
+use crate::synthetic::perturb::Perturbation;
 use crate::synthetic::render::Renderer;
 use crate::synthetic::tiles::TileSet;
 use crate::synthetic::wheels::{DrivenCells, WheelErrors, Wheels};
-use crate::synthetic::world::World;
+use crate::synthetic::world::{Rng, World};
 use crate::synthetic::LoopPath;
 
 /// Settings of a synthetic drive.
@@ -49,6 +50,8 @@ pub struct SyntheticOptions {
     pub publish_contacts: bool,
     /// Where to record the map cells (world cell indices) the wheels drove over.
     pub driven: Option<DrivenCells>,
+    /// How the robot differs from the daemon's model of it (None: its exact twin).
+    pub perturb: Option<Perturbation>,
 }
 
 impl SyntheticOptions {
@@ -221,10 +224,19 @@ pub fn drive_synthetic(
     model_classes: &[String],
     stop: &AtomicBool,
 ) -> anyhow::Result<DriveReport> {
-    let config = match &opts.config {
+    let mut config = match &opts.config {
         Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
         None => Config::default_config(),
     };
+    // The daemon's view of the camera (`config`) and where the camera really is.
+    let mut mounted = config.clone();
+    if let Some(p) = &opts.perturb {
+        p.calibrated_lens(&mut config.raw.camera);
+        p.calibrated_lens(&mut mounted.raw.camera);
+        p.true_mount(&mut mounted.raw.camera);
+    }
+    let mut jitter = Rng::new(opts.seed ^ 0x9e37_79b9);
+    let latency_ns = opts.perturb.map_or(0, |p| p.latency.as_nanos() as u64);
     let tiles = TileSet::load(&opts.assets)?;
     let ids = class_ids(&tiles, model_classes)?;
     let mut world = World::generate(tiles.class_count(), config.raw.map.resolution, opts.seed);
@@ -264,13 +276,22 @@ pub fn drive_synthetic(
         let _ = ports.truth.update_connections();
         let (x, y, yaw) = path.at(t.as_secs_f64());
         let base = Pose::planar(x, y, yaw);
-        let cam = terraspecd::daemon::camera_in_map(&Rigid::from_pose(&base), &config);
+        let cam = terraspecd::daemon::camera_in_map(&Rigid::from_pose(&base), &mounted);
         report.frames += 1;
         let sequence = report.frames;
         let mut exposed = |stamp: u64| -> anyhow::Result<FrameHeader> {
             // Pose and wheel samples carry the frame's clock: the robot was at `base` when
-            // the frame was exposed, and the wheels sampled the path up to then.
-            ports.send_pose(stamp, base)?;
+            // the frame was exposed, and the wheels sampled the path up to then. Perturbed,
+            // the pose is reported with jitter and the frame stamped `latency` late, when
+            // the robot had moved on.
+            match &opts.perturb {
+                None => ports.send_pose(stamp, base)?,
+                Some(p) => {
+                    ports.send_pose(stamp, p.reported((x, y, yaw), &mut jitter))?;
+                    let later = path.at(t.as_secs_f64() + p.latency.as_secs_f64());
+                    ports.send_pose(stamp + latency_ns, p.reported(later, &mut jitter))?;
+                }
+            }
             contacts.clear();
             for k in (0..per_frame).rev() {
                 let dt = k as f64 / (per_frame as f64 * opts.fps);
@@ -287,7 +308,7 @@ pub fn drive_synthetic(
             if opts.publish_contacts {
                 ports.send_contacts(&contacts)?;
             }
-            Ok(rgb_header(sequence, stamp, w, h))
+            Ok(rgb_header(sequence, stamp + latency_ns, w, h))
         };
         ports.send_frame(w * h * 3, |px| renderer.render(&world, &tiles, &cam, px), || exposed(wall_ns()))?;
         let next = period * report.frames as u32;
@@ -469,6 +490,7 @@ pub fn run(global: &GlobalArgs, args: &CameraArgs) -> anyhow::Result<()> {
                 contact_hz,
                 publish_contacts,
                 driven: None,
+                perturb: None,
             };
             let report = drive_synthetic(&global.prefix, &opts, &[], &stop)?;
             eprintln!("published {} frames", report.frames);

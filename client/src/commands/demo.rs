@@ -6,6 +6,7 @@ use std::collections::{HashMap, HashSet};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender};
 use std::sync::{mpsc, Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -16,7 +17,7 @@ use terraspec_ipc::map::provenance;
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::truth::condition;
 use terraspecd::config::Config;
-use terraspecd::daemon::Daemon;
+use terraspecd::daemon::{Daemon, ViewRecord};
 use terraspecd::lifecycle::Signals;
 
 use super::camera::{drive_synthetic, SyntheticOptions};
@@ -24,7 +25,8 @@ use super::render::{write_png, Layer};
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
-use crate::snapshot::{score_friction, score_map, FrictionScore, MapSnapshot, TruthGrid};
+use crate::snapshot::{score_friction, score_latest_views, score_map, FrictionScore, MapSnapshot, TruthGrid};
+use crate::synthetic::perturb::Perturbation;
 
 /// A wet cell has followed the rain once its friction is this close to the wet truth...
 const FOLLOWED_WITHIN: f32 = 0.1;
@@ -47,6 +49,12 @@ pub struct Summary {
     pub class_accuracy: f64,
     /// Mean absolute friction error over observed cells.
     pub friction_mae: f64,
+    /// Class accuracy of a no-fusion baseline: each observed cell's latest view, unfused.
+    pub class_accuracy_latest_baseline: f64,
+    /// Friction MAE of the same baseline (the latest view's own prediction).
+    pub friction_mae_latest_baseline: f64,
+    /// Cells the baseline scored (observed cells with a camera view).
+    pub cells_latest_baseline: usize,
     /// Fraction of observed cells with a condition whose condition matches the truth (null
     /// while the model has no condition head).
     pub condition_accuracy: Option<f64>,
@@ -119,13 +127,18 @@ fn shipped_model(config: &Config) -> PathBuf {
 }
 
 /// Starts the daemon in a thread; returns its class names once it is ready.
-fn start_daemon(config: Config, signals: Signals) -> Result<(JoinHandle<Result<()>>, Vec<String>)> {
+fn start_daemon(
+    config: Config,
+    signals: Signals,
+    tap: SyncSender<ViewRecord>,
+) -> Result<(JoinHandle<Result<()>>, Vec<String>)> {
     let (ready_tx, ready_rx) = mpsc::channel();
     let handle = std::thread::spawn(move || -> Result<()> {
         let mut progress = |line: &str| eprintln!("[demo] {line}");
         let built = Daemon::build(config, None, signals, None, &mut progress);
         match built {
-            Ok(mut daemon) => {
+            Ok(daemon) => {
+                let mut daemon = daemon.with_view_tap(tap);
                 let _ = ready_tx.send(Ok(daemon.classes().to_vec()));
                 daemon.run()
             }
@@ -161,6 +174,8 @@ struct Scorer {
     dry_seen: HashMap<(i64, i64), (u32, u64)>,
     dry_shifts: u64,
     dry_observations: u64,
+    /// Each cell's latest view, unfused (class id, friction): the no-fusion baseline.
+    latest: HashMap<(i64, i64), (u8, f32)>,
 }
 
 impl Scorer {
@@ -227,6 +242,13 @@ impl Scorer {
             let (observations, shift_ns) = self.dry_seen.insert(key, now).unwrap_or((0, 0));
             self.dry_observations += u64::from(now.0.saturating_sub(observations));
             self.dry_shifts += u64::from(now.1 != shift_ns && now.1 != 0);
+        }
+    }
+
+    /// Takes the views the daemon fused since the last call.
+    fn take_views(&mut self, views: &Receiver<ViewRecord>) {
+        while let Ok(v) = views.try_recv() {
+            self.latest.insert(v.cell, (v.class_id, v.friction));
         }
     }
 
@@ -311,15 +333,21 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
     raw.service.prefix = global.prefix.clone();
     raw.model.path = args.model.clone().unwrap_or_else(|| shipped_model(&config)).display().to_string();
     raw.persistence.path = String::new();
+    if args.perturb {
+        // The lens is calibrated; the mount error, jitter and latency stay unknown.
+        Perturbation::STANDARD.calibrated_lens(&mut raw.camera);
+    }
     config = Config::from_raw(raw, config.base_dir.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
     let signals = Signals::install().context("cannot install signal handlers")?;
     eprintln!("[demo] starting terraspecd on prefix '{}' with {}", global.prefix, config.raw.model.path);
-    let (daemon, classes) = start_daemon(config, signals.clone())?;
+    // Room for ten seconds of views at 2,000 a second; the scorer drains it ten times a second.
+    let (tap, views) = mpsc::sync_channel(1 << 15);
+    let (daemon, classes) = start_daemon(config, signals.clone(), tap)?;
     let stop = signals.stop_flag();
     let camera_done = Arc::new(AtomicBool::new(false));
     let driven = Arc::new(Mutex::new(HashSet::new()));
     let camera = start_camera(global, args, classes, &stop, &camera_done, &driven)?;
-    let outcome = watch_and_score(global, args, &stop, &camera_done, &driven);
+    let outcome = watch_and_score(global, args, &stop, &camera_done, &driven, &views);
     signals.request_stop();
     let frames_published = camera.join().map_err(|_| anyhow::anyhow!("camera thread panicked"))??;
     daemon.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
@@ -349,6 +377,7 @@ fn start_camera(
         contact_hz,
         publish_contacts,
         driven: Some(Arc::clone(driven)),
+        perturb: args.perturb.then_some(Perturbation::STANDARD),
     };
     let (prefix, stop, done) = (global.prefix.clone(), Arc::clone(stop), Arc::clone(done));
     Ok(std::thread::spawn(move || {
@@ -364,6 +393,7 @@ fn watch_and_score(
     stop: &AtomicBool,
     camera_done: &AtomicBool,
     driven: &Mutex<HashSet<(i64, i64)>>,
+    views: &Receiver<ViewRecord>,
 ) -> Result<Summary> {
     let conn = Connection::open(&global.prefix, global.timeout)?;
     let mut feed: MapFeed = conn.map_feed()?;
@@ -383,6 +413,7 @@ fn watch_and_score(
             scorer.observe_truth(truth_feed.latest()?, &map);
             scorer.observe_map(&map);
         }
+        scorer.take_views(views);
         if let Some(s) = stats_feed.latest()? {
             stats = Some(s);
         }
@@ -397,6 +428,7 @@ fn watch_and_score(
     if let Some(s) = stats_feed.latest()? {
         stats = Some(s);
     }
+    scorer.take_views(views);
     let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?;
     finish(args, &map, stats, &scorer, &driven)
 }
@@ -434,6 +466,7 @@ fn finish(
     write_png(map, &Layer::Friction, 4, &friction_png)?;
     write_png(map, &Layer::Measured, 4, &args.output.with_file_name("demo-measured.png"))?;
     let score = scorer.truth.as_ref().map(|t| score_map(map, t));
+    let baseline = scorer.truth.as_ref().map(|t| score_latest_views(map, t, |cell| scorer.latest.get(&cell).copied()));
     let e2e = stats.map(|s| s.stages[Stage::EndToEnd as usize]).unwrap_or_default();
     let (wet_follow_frames, wet_follow_observations, tracked, followed) = scorer.wet_follow();
     let (on_wheels, seen_only) = scorer.truth.as_ref().map(|t| score_driven(map, t, driven)).unwrap_or_default();
@@ -445,6 +478,9 @@ fn finish(
         cells_observed: map.observed_count(),
         class_accuracy: score.map_or(f64::NAN, |s| s.class_accuracy),
         friction_mae: score.map_or(f64::NAN, |s| s.friction_mae),
+        class_accuracy_latest_baseline: baseline.map_or(f64::NAN, |b| b.class_accuracy),
+        friction_mae_latest_baseline: baseline.map_or(f64::NAN, |b| b.friction_mae),
+        cells_latest_baseline: baseline.map_or(0, |b| b.cells),
         condition_accuracy: score.map(|s| s.condition_accuracy).filter(|v| v.is_finite()),
         wet_follow_frames,
         wet_follow_observations,
@@ -485,6 +521,10 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     println!("  cells observed        {}", s.cells_observed);
     println!("  class accuracy        {:.3}", s.class_accuracy);
     println!("  friction MAE          {:.3}", s.friction_mae);
+    println!(
+        "  latest view, unfused  accuracy {:.3}, friction MAE {:.3} ({} cells)",
+        s.class_accuracy_latest_baseline, s.friction_mae_latest_baseline, s.cells_latest_baseline
+    );
     println!(
         "  condition accuracy    {}",
         s.condition_accuracy.map_or("n/a (no condition head)".into(), |v| format!("{v:.3}"))

@@ -1,6 +1,7 @@
 //! The synthetic robot: a world of material tiles, a camera renderer using the daemon's
 //! camera model, and a path to drive.
 
+pub mod perturb;
 pub mod render;
 pub mod tiles;
 pub mod wheels;

@@ -167,6 +167,7 @@ fn start_camera(config: &Config, args: &PipelineArgs, shared: Arc<Shared>) -> Jo
         contact_hz: crate::synthetic::wheels::DEFAULT_HZ,
         publish_contacts: true,
         driven: None,
+        perturb: None,
     };
     std::thread::spawn(move || {
         alloc_count::exclude_this_thread();
