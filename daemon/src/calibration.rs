@@ -67,7 +67,7 @@ impl FrictionCalibration {
     }
 
     /// The share of a view's reported variance taken as shared by the cell's other views:
-    /// 1 − κ beyond [`SHARED_MARGIN`], never negative.
+    /// 1 − κ beyond a margin of 0.1 (the estimate's own shortfall), never negative.
     pub fn shared_share(&self) -> f32 {
         (1.0 - self.share - SHARED_MARGIN).max(0.0) as f32
     }

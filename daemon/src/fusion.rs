@@ -238,6 +238,10 @@ pub struct FusionParams {
     pub novelty_threshold: f32,
     /// Share of the class and condition evidence kept through a confirmed shift.
     pub shift_evidence_keep: f32,
+    /// Time constant (s) of the class evidence's fading while unseen (0: never).
+    pub class_memory_s: f32,
+    /// Time constant (s) of the condition evidence's fading while unseen (0: never).
+    pub condition_memory_s: f32,
     /// κ: the share of the model's friction variance that is independent from view to view
     /// ([`crate::calibration`]); 1 from the config, the map's running estimate at run time.
     pub friction_independent_share: f32,
@@ -260,6 +264,8 @@ impl From<&RawFusion> for FusionParams {
             shift_hold_ns: raw.shift_hold_ms.saturating_mul(1_000_000),
             novelty_threshold: raw.novelty_threshold as f32,
             shift_evidence_keep: raw.shift_evidence_keep as f32,
+            class_memory_s: raw.class_memory_s as f32,
+            condition_memory_s: raw.condition_memory_s as f32,
             friction_independent_share: 1.0,
             friction_shared_share: 0.0,
         }
@@ -492,13 +498,14 @@ fn fuse_observed(
             Shift::Spectrum => state.reset_spectral_detector(),
         }
     } else {
-        // Forgetting per unit of evidence: a view at quality w forgets λ^w, so a run of
-        // poor views cannot erase what good ones established faster than it adds its own
-        // weight.
+        // Forgetting per unit of evidence and of time: a view at quality w forgets λ^w, so
+        // a run of poor views cannot erase what good ones established faster than it adds
+        // its own weight, and Δt unseen forgets exp(−Δt / T).
         let keep = params.class_forgetting.powf(obs.quality);
-        for a in state.class_evidence.iter_mut().chain(&mut state.condition_evidence) {
-            *a *= keep;
-        }
+        let faded = |memory_s: f32| if memory_s > 0.0 { keep * (-dt / memory_s).exp() } else { keep };
+        let (class_keep, condition_keep) = (faded(params.class_memory_s), faded(params.condition_memory_s));
+        state.class_evidence.iter_mut().for_each(|a| *a *= class_keep);
+        state.condition_evidence.iter_mut().for_each(|a| *a *= condition_keep);
     }
     if !matches!(shift, Some(Shift::Spectrum)) {
         state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis - state.spectrum_nis);
@@ -1239,6 +1246,34 @@ mod tests {
         assert_eq!(out.provenance, provenance::SEEN, "fusing clears the restored mark");
         cell.state.restored = 1;
         assert_eq!(cell.cell(sim.stamp_ns, &sim.params).provenance, provenance::SEEN | provenance::RESTORED);
+    }
+
+    #[test]
+    fn evidence_fades_with_the_time_a_cell_goes_unseen() {
+        let (mut sim, mut cell) = (Sim::new(9), Fused::new());
+        sim.run(&mut cell, DRY, 30);
+        let class_total = |c: &Fused| c.state.class_evidence.iter().sum::<f32>();
+        // Seen again 0.1 s later: only λ forgets (the time factor is e^(−0.1/600)).
+        let before = class_total(&cell);
+        sim.step(&mut cell, DRY);
+        let (lambda, memory) = (sim.params.class_forgetting, sim.params.class_memory_s);
+        let added = 1.0; // a quality-1 view's probabilities sum to 1
+        assert!((class_total(&cell) - (before * lambda * (-0.1 / memory).exp() + added)).abs() < 1e-3);
+        // Seen again after 2 T: the old evidence is down by e^(−2) on top of λ.
+        let before = class_total(&cell);
+        sim.stamp_ns += (2.0 * memory * 1e9) as u64;
+        sim.step(&mut cell, DRY);
+        let want = before * lambda * (-2.0f32 - 0.1 / memory).exp() + added;
+        assert!((class_total(&cell) - want).abs() < 1e-2 * want, "{} vs {want}", class_total(&cell));
+        // A config of 0 turns the fading off.
+        let mut off = Sim::new(9);
+        off.params.class_memory_s = 0.0;
+        let mut kept = Fused::new();
+        off.run(&mut kept, DRY, 30);
+        let before = class_total(&kept);
+        off.stamp_ns += 1_000_000_000_000;
+        off.step(&mut kept, DRY);
+        assert!((class_total(&kept) - (before * lambda + added)).abs() < 1e-3);
     }
 
     #[test]

@@ -300,6 +300,10 @@ pub struct RawFusion {
     pub novelty_threshold: f64,
     /// Share of the class and condition evidence kept through a confirmed shift.
     pub shift_evidence_keep: f64,
+    /// Time constant (s) over which class evidence fades while a cell is not seen (0: never).
+    pub class_memory_s: f64,
+    /// Time constant (s) over which condition evidence fades while a cell is not seen (0: never).
+    pub condition_memory_s: f64,
 }
 
 impl Default for RawFusion {
@@ -316,6 +320,8 @@ impl Default for RawFusion {
             shift_hold_ms: 10_000,
             novelty_threshold: 0.08,
             shift_evidence_keep: 0.3,
+            class_memory_s: 600.0,
+            condition_memory_s: 120.0,
         }
     }
 }
