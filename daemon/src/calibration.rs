@@ -12,7 +12,7 @@
 //! means the model under-reports even its view-to-view scatter; the noise is then scaled up
 //! and there is no floor. A shared share under a margin is read as estimation noise.
 
-use crate::fusion::FusionParams;
+use crate::fusion::{FuseOutcome, FusionParams};
 
 /// Weight of the newest pair once warmed up: the estimate spans the last ~10,000 repeat
 /// views, about ten seconds of a map fusing 1,000 views a second, so one cell's shift
@@ -29,6 +29,13 @@ const CLIP: f64 = 400.0;
 /// per cent to a tenth low) and puts no floor under the fused variance; above it, only
 /// the excess does.
 const SHARED_MARGIN: f64 = 0.1;
+
+/// The share of a view's reported variance taken as shared by the cell's other views, for
+/// an independent share κ: 1 − κ beyond a margin of 0.1 (the estimate's own shortfall),
+/// never negative.
+pub fn shared_share(independent_share: f32) -> f32 {
+    (1.0 - f64::from(independent_share) - SHARED_MARGIN).max(0.0) as f32
+}
 
 /// Range the estimate is kept in.
 const MIN_SHARE: f64 = 0.05;
@@ -66,19 +73,17 @@ impl FrictionCalibration {
         self.share.clamp(MIN_SHARE, MAX_SHARE) as f32
     }
 
-    /// The share of a view's reported variance taken as shared by the cell's other views:
-    /// 1 − κ beyond a margin of 0.1 (the estimate's own shortfall), never negative.
-    pub fn shared_share(&self) -> f32 {
-        (1.0 - self.share - SHARED_MARGIN).max(0.0) as f32
+    /// Adds the repeat-view statistic of one [`fuse`](crate::fusion::fuse) call, if it
+    /// has one.
+    pub fn observe_outcome(&mut self, outcome: &FuseOutcome) {
+        if let Some(u) = outcome.repeat_view {
+            self.observe(u);
+        }
     }
 
-    /// `params` with this calibration's shares in place of the configured ones.
+    /// `params` with this calibration's κ in place of the configured one.
     pub fn applied(&self, params: &FusionParams) -> FusionParams {
-        FusionParams {
-            friction_independent_share: self.independent_share(),
-            friction_shared_share: self.shared_share(),
-            ..*params
-        }
+        FusionParams { friction_independent_share: self.independent_share(), ..*params }
     }
 
     /// Repeat-view pairs seen.

@@ -38,10 +38,10 @@ const FRICTION_CUSUM_CLIP: f32 = 4.0;
 /// shift (rain, say) changed it too.
 const SPECTRAL_SHIFT_DOUBT: f32 = 4.0;
 
-/// Index of the friction CUSUMs' run counters in [`CellState::run_len`] (the spectral
-/// one's is 2).
+/// Index of each CUSUM run counter in [`CellState::run_len`].
 const RUN_UP: usize = 0;
 const RUN_DOWN: usize = 1;
+const RUN_SPECTRUM: usize = 2;
 
 /// Per-cell filter state (snapshots store it field by field, `snapshot.rs`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -175,7 +175,7 @@ impl CellState {
 
     fn reset_spectral_detector(&mut self) {
         self.cusum_spectrum = 0.0;
-        self.run_len[2] = 0;
+        self.run_len[RUN_SPECTRUM] = 0;
         self.spectrum_nis = 1.0;
     }
 
@@ -245,9 +245,6 @@ pub struct FusionParams {
     /// κ: the share of the model's friction variance that is independent from view to view
     /// ([`crate::calibration`]); 1 from the config, the map's running estimate at run time.
     pub friction_independent_share: f32,
-    /// The share of a view's variance no number of views averages away
-    /// ([`crate::calibration::FrictionCalibration::shared_share`]); 0 from the config.
-    pub friction_shared_share: f32,
 }
 
 impl From<&RawFusion> for FusionParams {
@@ -267,7 +264,6 @@ impl From<&RawFusion> for FusionParams {
             class_memory_s: raw.class_memory_s as f32,
             condition_memory_s: raw.condition_memory_s as f32,
             friction_independent_share: 1.0,
-            friction_shared_share: 0.0,
         }
     }
 }
@@ -398,10 +394,10 @@ pub fn friction_std_at(state: &CellState, now_ns: u64, params: &FusionParams) ->
     (state.friction_var + params.friction_process_noise * dt + shared_error_floor(state, params)).sqrt()
 }
 
-/// The variance no number of views of a cell averages away: the shared share of its best
-/// recent view's reported variance.
+/// The variance no number of views of a cell averages away: the shared share
+/// ([`crate::calibration::shared_share`] of κ) of its best recent view's reported variance.
 fn shared_error_floor(state: &CellState, params: &FusionParams) -> f32 {
-    let shared = params.friction_shared_share;
+    let shared = crate::calibration::shared_share(params.friction_independent_share);
     let best = state.ring_r.iter().copied().filter(|r| *r > 0.0).reduce(f32::min).unwrap_or(0.0);
     shared * best
 }
@@ -446,8 +442,8 @@ fn initialise(
 /// [`crate::calibration`]) and Huber-weights friction innovations beyond [`HUBER_K`]. A
 /// friction shift re-initialises friction from the views of its CUSUM run; a spectral one
 /// re-initialises the spectrum and adds [`SPECTRAL_SHIFT_DOUBT`] views' worth of doubt to
-/// friction instead of replacing it. Either keeps [`FusionParams::shift_evidence_keep`] of the class and
-/// condition evidence.
+/// friction instead of replacing it. Either keeps [`FusionParams::shift_evidence_keep`] of
+/// the class and condition evidence.
 fn fuse_observed(
     state: &mut CellState,
     mean: &mut [f32],
@@ -1038,14 +1034,6 @@ mod tests {
             reported: (sum_var / scored_f).sqrt() as f32,
             shifts,
             kappa: calibration.independent_share(),
-        }
-    }
-
-    impl crate::calibration::FrictionCalibration {
-        fn observe_outcome(&mut self, outcome: &FuseOutcome) {
-            if let Some(u) = outcome.repeat_view {
-                self.observe(u);
-            }
         }
     }
 

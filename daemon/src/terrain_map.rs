@@ -189,9 +189,7 @@ impl TerrainMap {
             prototypes,
             noise,
         );
-        if let Some(u) = outcome.repeat_view {
-            self.calibration.observe(u);
-        }
+        self.calibration.observe_outcome(&outcome);
         self.mark_changed(slot);
         Some(outcome)
     }
