@@ -1,7 +1,7 @@
 //! Per-cell fusion: ns per observation fused into one cell, and per cell written out.
 //!
-//! Sizes are the shipped model's: 61 bands, 8 classes (prototypes included, for novelty),
-//! 3 surface conditions.
+//! Sizes are the shipped model's: 61 bands, 8 classes, 3 surface conditions, and a
+//! calibrated novelty score of 8 principal components.
 //! `first_observation` initialises an empty cell; `update` fuses into an observed cell
 //! (Kalman friction, Dirichlet classes, per-band spectrum, CUSUM detectors, novelty), with
 //! bands taken as independent or (`update_whitened`) whitened with a 61 × 61 covariance;
@@ -19,6 +19,7 @@ use terraspecd::config::raw::{RawContact, RawFusion};
 use terraspecd::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
 use terraspecd::contact::{ContactLayer, ContactParams};
 use terraspecd::fusion::{fuse, to_cell, CellState, FusionParams, Observation};
+use terraspecd::novelty::Novelty;
 use terraspecd::spectral_noise::SpectralNoise;
 
 const BANDS: usize = 61;
@@ -30,7 +31,7 @@ struct Inputs {
     spectrum: Vec<f32>,
     probs: Vec<f32>,
     conditions: Vec<f32>,
-    prototypes: Vec<Vec<f32>>,
+    novelty: Novelty,
     params: FusionParams,
 }
 
@@ -39,14 +40,13 @@ impl Inputs {
         let spectrum = (0..BANDS).map(|b| 0.2 + 0.3 * b as f32 / BANDS as f32).collect();
         let mut probs = vec![0.02; CLASSES];
         probs[3] = 1.0 - 0.02 * (CLASSES - 1) as f32;
-        let prototypes =
-            (0..CLASSES).map(|c| (0..BANDS).map(|b| 0.1 + 0.05 * c as f32 + 0.001 * b as f32).collect()).collect();
+        let novelty = calibrated_novelty();
         Inputs {
             spectrum,
             probs,
             conditions: vec![0.6, 0.3, 0.1],
-            prototypes,
-            params: FusionParams::from(&RawFusion::default()),
+            params: FusionParams::for_novelty(&RawFusion::default(), &novelty),
+            novelty,
         }
     }
 
@@ -63,6 +63,20 @@ impl Inputs {
     }
 }
 
+/// A `terraspec.novelty` of the shipped size: 8 orthonormal components, 103 quantiles.
+fn calibrated_novelty() -> Novelty {
+    let components: Vec<Vec<f32>> =
+        (0..8).map(|j| (0..BANDS).map(|b| if b == 7 * j { 1.0 } else { 0.0 }).collect()).collect();
+    let p: Vec<f64> = (0..=102).map(|i| f64::from(i) / 102.0).collect();
+    let d: Vec<f64> = p.iter().map(|p| 10.0 * p).collect();
+    let json = serde_json::json!({
+        "kind": "pca_mahalanobis", "input": "spectrum", "mean": vec![0.3f32; BANDS],
+        "components": components, "variances": vec![1e-3f32; 8], "residual_variance": 1e-2,
+        "quantiles": {"p": p, "d": d},
+    });
+    Novelty::calibrated(&json.to_string(), BANDS).expect("a valid novelty calibration")
+}
+
 fn fusion(c: &mut Criterion) {
     let inputs = Inputs::new();
     let mut group = c.benchmark_group("fusion_per_cell");
@@ -73,7 +87,7 @@ fn fusion(c: &mut Criterion) {
             || (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]),
             |(state, mean, var)| {
                 let obs = inputs.observation(PERIOD_NS);
-                black_box(fuse(state, mean, var, &obs, &inputs.params, &inputs.prototypes, None))
+                black_box(fuse(state, mean, var, &obs, &inputs.params, &inputs.novelty, None))
             },
             BatchSize::SmallInput,
         )
@@ -81,7 +95,7 @@ fn fusion(c: &mut Criterion) {
     let (mut state, mut mean, mut var) = (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]);
     let mut stamp = PERIOD_NS;
     for _ in 0..10 {
-        fuse(&mut state, &mut mean, &mut var, &inputs.observation(stamp), &inputs.params, &inputs.prototypes, None);
+        fuse(&mut state, &mut mean, &mut var, &inputs.observation(stamp), &inputs.params, &inputs.novelty, None);
         stamp += PERIOD_NS;
     }
     // Every band shares 90 % of its error variance with the others.
@@ -93,7 +107,7 @@ fn fusion(c: &mut Criterion) {
             b.iter(|| {
                 stamp += PERIOD_NS;
                 let obs = inputs.observation(stamp);
-                black_box(fuse(&mut state, &mut mean, &mut var, &obs, &inputs.params, &inputs.prototypes, noise))
+                black_box(fuse(&mut state, &mut mean, &mut var, &obs, &inputs.params, &inputs.novelty, noise))
             })
         });
     }

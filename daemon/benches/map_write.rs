@@ -15,6 +15,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use terraspec_ipc::map::Cell;
 use terraspecd::config::raw::{RawFusion, RawMap};
 use terraspecd::fusion::{FusionParams, Observation};
+use terraspecd::novelty::Novelty;
 use terraspecd::terrain_map::TerrainMap;
 
 const BANDS: usize = 61;
@@ -26,7 +27,7 @@ fn observed_map(params: &FusionParams) -> TerrainMap {
     map.recentre(37.0 * 0.25, -23.0 * 0.25);
     let spectrum = vec![0.3; BANDS];
     let probs = vec![1.0 / CLASSES as f32; CLASSES];
-    let prototypes = vec![vec![0.25; BANDS]; CLASSES];
+    let novelty = Novelty::Prototypes(vec![vec![0.25; BANDS]; CLASSES]);
     let obs = Observation {
         stamp_ns: 1_000_000_000,
         quality: 0.8,
@@ -39,7 +40,7 @@ fn observed_map(params: &FusionParams) -> TerrainMap {
     let (ox, oy) = map.window().origin();
     for y in 0..map.window().height() as i64 {
         for x in 0..map.window().width() as i64 {
-            map.fuse((ox + x, oy + y), &obs, params, &prototypes, None);
+            map.fuse((ox + x, oy + y), &obs, params, &novelty, None);
         }
     }
     map.stamp_ns = obs.stamp_ns;

@@ -145,7 +145,7 @@ impl Daemon {
         let projector = Projector::new(Camera::from_config(&raw.camera), raw.projection.clone(), info.input_hw[1]);
         let now = Instant::now();
         Ok(Daemon {
-            params: FusionParams::from(&raw.fusion),
+            params: FusionParams::for_novelty(&raw.fusion, &info.novelty),
             stale_after_ns: raw.schedule.stale_after_ms * 1_000_000,
             probs: vec![0.0; info.class_count()],
             condition_probs: vec![0.0; info.condition_count()],
@@ -345,7 +345,7 @@ impl Daemon {
                 friction_log_var: predictions.friction[2 * i + 1],
             };
             if let Some(outcome) =
-                self.map.fuse(c.cell, &obs, &self.params, &info.prototypes, info.spectral_noise.as_ref())
+                self.map.fuse(c.cell, &obs, &self.params, &info.novelty, info.spectral_noise.as_ref())
             {
                 fused += 1;
                 self.stats.shifts_detected += u64::from(outcome.shifted);
@@ -448,7 +448,7 @@ impl Daemon {
         });
         match outcome {
             Ok((new, changed)) => {
-                self.params = FusionParams::from(&new.raw.fusion);
+                self.params = FusionParams::for_novelty(&new.raw.fusion, &self.engine.info().novelty);
                 if let Some(handle) = &self.log {
                     crate::logging::set_level(handle, &new.raw.log.level);
                 }

@@ -12,6 +12,7 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::config::raw::RawFusion;
 use crate::contact::ContactLayer;
+use crate::novelty::Novelty;
 use crate::spectral_noise::SpectralNoise;
 
 /// Friction observations kept for re-initialising a cell after a shift.
@@ -234,8 +235,13 @@ pub struct FusionParams {
     pub shift_min_observations: u32,
     /// How long the SHIFTED flag stays on after a shift (ns).
     pub shift_hold_ns: u64,
-    /// RMS reflectance distance to the nearest prototype above which a cell is novel.
+    /// Novelty above which a cell is NOVEL: `fusion.novelty-score-threshold` for a model with
+    /// a calibrated score, `fusion.novelty-threshold` (RMS distance) for prototypes
+    /// ([`FusionParams::for_novelty`]).
     pub novelty_threshold: f32,
+    /// Friction variance a NOVEL cell's model friction gains: ground unlike any training
+    /// surface has a friction the model does not know.
+    pub novelty_friction_var: f32,
     /// Share of the class and condition evidence kept through a confirmed shift.
     pub shift_evidence_keep: f32,
     /// Time constant (s) of the class evidence's fading while unseen (0: never).
@@ -260,11 +266,22 @@ impl From<&RawFusion> for FusionParams {
             shift_min_observations: raw.shift_min_observations,
             shift_hold_ns: raw.shift_hold_ms.saturating_mul(1_000_000),
             novelty_threshold: raw.novelty_threshold as f32,
+            novelty_friction_var: (raw.novelty_friction_std * raw.novelty_friction_std) as f32,
             shift_evidence_keep: raw.shift_evidence_keep as f32,
             class_memory_s: raw.class_memory_s as f32,
             condition_memory_s: raw.condition_memory_s as f32,
             friction_independent_share: 1.0,
         }
+    }
+}
+
+impl FusionParams {
+    /// The parameters for a model scoring novelty with `novelty`: a calibrated score
+    /// compares with `fusion.novelty-score-threshold`, a prototype distance with
+    /// `fusion.novelty-threshold`.
+    pub fn for_novelty(raw: &RawFusion, novelty: &Novelty) -> FusionParams {
+        let threshold = if novelty.is_calibrated() { raw.novelty_score_threshold } else { raw.novelty_threshold };
+        FusionParams { novelty_threshold: threshold as f32, ..FusionParams::from(raw) }
     }
 }
 
@@ -290,8 +307,7 @@ enum Shift {
 /// Fuses one observation into a cell.
 ///
 /// `spectrum_mean`/`spectrum_var` are the cell's fused spectrum and per-band variance (B
-/// bands); `prototypes` are the model's class prototype spectra (C rows of B), used for
-/// novelty; `noise`, the model's spectral error covariance, whitens the spectral change
+/// bands); `novelty` scores the fused spectrum; `noise`, the model's spectral error covariance, whitens the spectral change
 /// statistic (without it, bands count as independent). Observations with a non-finite
 /// value or a quality outside (0, 1] are ignored.
 pub fn fuse(
@@ -300,7 +316,7 @@ pub fn fuse(
     spectrum_var: &mut [f32],
     obs: &Observation,
     params: &FusionParams,
-    prototypes: &[Vec<f32>],
+    novelty: &Novelty,
     noise: Option<&SpectralNoise>,
 ) -> FuseOutcome {
     if !is_valid(obs) {
@@ -332,7 +348,7 @@ pub fn fuse(
     state.since_reset = state.since_reset.saturating_add(1);
     state.last_ns = state.last_ns.max(obs.stamp_ns);
     state.restored = 0;
-    state.novelty = novelty(spectrum_mean, prototypes);
+    state.novelty = novelty.score(spectrum_mean);
     FuseOutcome { shifted, repeat_view }
 }
 
@@ -384,14 +400,20 @@ pub fn to_cell(
     out.flags = flags(state, now_ns, stale_after_ns, params);
 }
 
-/// Friction std of a cell predicted forward to `now_ns`, the shared-error floor included;
-/// infinite for a cell never observed.
+/// Friction std of a cell predicted forward to `now_ns`, the shared-error floor and a
+/// NOVEL cell's unknown-ground variance included; infinite for a cell never observed.
 pub fn friction_std_at(state: &CellState, now_ns: u64, params: &FusionParams) -> f32 {
     if !state.is_observed() {
         return f32::INFINITY;
     }
     let dt = seconds_between(state.last_ns, now_ns);
-    (state.friction_var + params.friction_process_noise * dt + shared_error_floor(state, params)).sqrt()
+    let unknown_ground = if is_novel(state, params) { params.novelty_friction_var } else { 0.0 };
+    (state.friction_var + params.friction_process_noise * dt + shared_error_floor(state, params) + unknown_ground)
+        .sqrt()
+}
+
+fn is_novel(state: &CellState, params: &FusionParams) -> bool {
+    state.novelty > params.novelty_threshold
 }
 
 /// The variance no number of views of a cell averages away: the shared share
@@ -583,16 +605,6 @@ fn update_cusums(state: &mut CellState, nu: f32, nis: f32, params: &FusionParams
     }
 }
 
-/// RMS distance of `spectrum` to the nearest prototype; 0 without prototypes.
-fn novelty(spectrum: &[f32], prototypes: &[Vec<f32>]) -> f32 {
-    let distance = |proto: &Vec<f32>| {
-        let n = spectrum.len().min(proto.len()).max(1) as f32;
-        let sum: f32 = spectrum.iter().zip(proto).map(|(s, p)| (s - p) * (s - p)).sum();
-        (sum / n).sqrt()
-    };
-    prototypes.iter().map(distance).reduce(f32::min).unwrap_or(0.0)
-}
-
 /// Index and value of the largest probability (the first of equals).
 pub fn argmax(probs: &[f32]) -> (usize, f32) {
     probs.iter().copied().enumerate().fold((0, f32::MIN), |best, (i, p)| if p > best.1 { (i, p) } else { best })
@@ -601,7 +613,7 @@ pub fn argmax(probs: &[f32]) -> (usize, f32) {
 fn flags(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &FusionParams) -> u8 {
     let mut flags = cell_flags::OBSERVED;
     let newest = state.last_ns.max(state.measured_ns);
-    if state.novelty > params.novelty_threshold {
+    if is_novel(state, params) {
         flags |= cell_flags::NOVEL;
     }
     if state.shift_ns != 0 && now_ns.saturating_sub(state.shift_ns) < params.shift_hold_ns {
@@ -668,6 +680,7 @@ mod tests {
     struct Sim {
         rng: Rng,
         protos: Vec<Vec<f32>>,
+        novelty: Novelty,
         spectrum: Vec<f32>,
         probs: Vec<f32>,
         stamp_ns: u64,
@@ -689,6 +702,7 @@ mod tests {
             Sim {
                 rng: Rng(seed),
                 protos: prototypes(),
+                novelty: Novelty::Prototypes(prototypes()),
                 spectrum: vec![0.0; BANDS],
                 probs: vec![0.0; CLASSES],
                 stamp_ns: 1_000_000_000,
@@ -730,7 +744,7 @@ mod tests {
                 friction_mean: truth.friction + FRICTION_STD * self.rng.normal32(),
                 friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
             };
-            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &self.params, &self.protos, self.noise.as_ref())
+            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &self.params, &self.novelty, self.noise.as_ref())
         }
 
         /// Runs `n` observations of `truth`; returns the 1-based index of the first shift.
@@ -1011,7 +1025,7 @@ mod tests {
                     &mut cell.var,
                     &obs,
                     &params,
-                    &sim.protos,
+                    &sim.novelty,
                     sim.noise.as_ref(),
                 );
                 calibration.observe_outcome(&outcome);
@@ -1093,7 +1107,7 @@ mod tests {
                     &mut cell.var,
                     &obs,
                     &sim.params,
-                    &sim.protos,
+                    &sim.novelty,
                     sim.noise.as_ref(),
                 );
                 shifts += usize::from(outcome.shifted);
@@ -1159,24 +1173,114 @@ mod tests {
         assert!((cell.state.friction_mean - icy.friction).abs() < 0.1, "friction {}", cell.state.friction_mean);
     }
 
-    #[test]
-    fn out_of_library_spectrum_is_novel() {
-        let mut sim = Sim::new(7);
-        let mut known = Fused::new();
-        sim.run(&mut known, Truth { class: 2, friction: 0.6, brightness: 1.0 }, 10);
-        let mut unknown = Fused::new();
-        sim.spectrum.fill(0.9);
-        for i in 0..10 {
-            let obs = observation(&sim, (i + 1) * DT_NS);
-            fuse(&mut unknown.state, &mut unknown.mean, &mut unknown.var, &obs, &sim.params, &sim.protos, None);
+    /// A `terraspec.novelty` calibration built as export builds it, from single views of
+    /// every class (brightness N(1, 0.05), Gaussian band noise): the mean and the leading
+    /// principal components (power iteration) of the even views, the distance quantiles of
+    /// the odd ones.
+    fn calibrated_novelty(sim: &mut Sim, views: usize, components: usize) -> Novelty {
+        let spectra: Vec<Vec<f64>> = (0..views)
+            .map(|i| {
+                let brightness = 1.0 + 0.05 * sim.rng.normal();
+                let class = &sim.protos[i % CLASSES];
+                class.iter().map(|p| f64::from(*p) * brightness + f64::from(SPECTRUM_STD) * sim.rng.normal()).collect()
+            })
+            .collect();
+        let basis_views: Vec<&Vec<f64>> = spectra.iter().step_by(2).collect();
+        let n = basis_views.len() as f64;
+        let mean: Vec<f64> = (0..BANDS).map(|b| basis_views.iter().map(|v| v[b]).sum::<f64>() / n).collect();
+        let mut cov = vec![vec![0.0f64; BANDS]; BANDS];
+        for v in &basis_views {
+            for i in 0..BANDS {
+                for j in 0..BANDS {
+                    cov[i][j] += (v[i] - mean[i]) * (v[j] - mean[j]) / (n - 1.0);
+                }
+            }
         }
-        let (k, u) = (known.cell(sim.stamp_ns, &sim.params), unknown.cell(DT_NS * 10, &sim.params));
-        eprintln!(
-            "novelty: in-library {:.4}, out-of-library {:.4} (threshold {})",
-            k.novelty, u.novelty, sim.params.novelty_threshold
-        );
-        assert_eq!(k.flags & cell_flags::NOVEL, 0);
-        assert_ne!(u.flags & cell_flags::NOVEL, 0);
+        let total: f64 = (0..BANDS).map(|i| cov[i][i]).sum();
+        let (mut basis, mut variances) = (Vec::<Vec<f64>>::new(), Vec::new());
+        for _ in 0..components {
+            let mut e: Vec<f64> = (0..BANDS).map(|b| 1.0 + b as f64 * 0.01).collect();
+            let mut lambda = 0.0;
+            for _ in 0..300 {
+                let mut next: Vec<f64> = (0..BANDS).map(|i| (0..BANDS).map(|j| cov[i][j] * e[j]).sum()).collect();
+                for u in &basis {
+                    let dot: f64 = next.iter().zip(u).map(|(a, b)| a * b).sum();
+                    next.iter_mut().zip(u).for_each(|(a, b)| *a -= dot * b);
+                }
+                lambda = next.iter().map(|a| a * a).sum::<f64>().sqrt();
+                e = next.iter().map(|a| a / lambda).collect();
+            }
+            basis.push(e);
+            variances.push(lambda);
+        }
+        let residual_variance = (total - variances.iter().sum::<f64>()).max(1e-12);
+        let distance = |v: &Vec<f64>| {
+            let x: Vec<f64> = v.iter().zip(&mean).map(|(s, m)| s - m).collect();
+            let z: Vec<f64> = basis.iter().map(|e| e.iter().zip(&x).map(|(a, b)| a * b).sum()).collect();
+            let r = x.iter().map(|a| a * a).sum::<f64>() - z.iter().map(|a| a * a).sum::<f64>();
+            let inside: f64 = z.iter().zip(&variances).map(|(z, l)| z * z / l).sum();
+            (inside + r.max(0.0) / residual_variance).sqrt()
+        };
+        let mut d: Vec<f64> = spectra.iter().skip(1).step_by(2).map(distance).collect();
+        d.sort_by(f64::total_cmp);
+        let p: Vec<f64> = (0..=100).map(|i| f64::from(i) / 100.0).collect();
+        let qd: Vec<f64> = p.iter().map(|p| d[(p * (d.len() - 1) as f64).round() as usize]).collect();
+        let json = serde_json::json!({
+            "kind": "pca_mahalanobis", "input": "spectrum", "mean": mean, "components": basis,
+            "variances": variances, "residual_variance": residual_variance, "quantiles": {"p": p, "d": qd},
+        });
+        Novelty::calibrated(&json.to_string(), BANDS).expect("a valid calibration")
+    }
+
+    /// Fuses `views` views of `spectrum` (a cell's true spectrum times a per-cell brightness
+    /// error) with Student-t₃ band noise of the calibration's std; returns the cell.
+    fn fuse_heavy_tailed(sim: &mut Sim, truth: &[f32], views: usize) -> Cell {
+        let mut cell = Fused::new();
+        let bias = 1.0 + 0.05 * sim.rng.normal32();
+        for _ in 0..views {
+            sim.stamp_ns += DT_NS;
+            for (s, t) in sim.spectrum.iter_mut().zip(truth) {
+                *s = t * bias + SPECTRUM_STD * (sim.rng.student3() / 3f64.sqrt()) as f32;
+            }
+            sim.draw_probs(ASPHALT);
+            let obs = observation(sim, sim.stamp_ns);
+            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.novelty, None);
+        }
+        cell.cell(sim.stamp_ns, &sim.params)
+    }
+
+    #[test]
+    fn calibrated_novelty_flags_ground_unlike_training_and_widens_its_friction() {
+        let mut sim = Sim::new(7);
+        sim.novelty = calibrated_novelty(&mut sim, 4000, 8);
+        sim.params = FusionParams::for_novelty(&RawFusion::default(), &sim.novelty);
+        // An unseen material: a known class's spectrum with two absorption bands no
+        // training class has.
+        let unseen: Vec<f32> = (0..BANDS)
+            .map(|b| {
+                let dip = |centre: f32| 0.5 * (-0.5 * ((b as f32 - centre) / 1.5).powi(2)).exp();
+                sim.protos[3][b] - dip(20.0) - dip(40.0)
+            })
+            .collect();
+        let v1 = Novelty::Prototypes(sim.protos.clone()).score(&unseen);
+        let cells = 300;
+        let (mut known_novel, mut unseen_novel, mut known_var, mut unseen_var) = (0, 0, 0.0f32, 0.0f32);
+        for i in 0..cells {
+            let truth = sim.protos[i % CLASSES].clone();
+            let k = fuse_heavy_tailed(&mut sim, &truth, 10);
+            let u = fuse_heavy_tailed(&mut sim, &unseen, 10);
+            known_novel += usize::from(k.flags & cell_flags::NOVEL != 0);
+            unseen_novel += usize::from(u.flags & cell_flags::NOVEL != 0);
+            if k.flags & cell_flags::NOVEL == 0 && u.flags & cell_flags::NOVEL != 0 {
+                (known_var, unseen_var) = (k.friction_std.powi(2), u.friction_std.powi(2));
+            }
+        }
+        let (known_rate, unseen_rate) = (known_novel as f32 / cells as f32, unseen_novel as f32 / cells as f32);
+        eprintln!("calibrated novelty after 10 heavy-tailed, brightness-biased views: known ground flagged {known_rate:.3}, unseen {unseen_rate:.3} (v1 distance {v1:.3})");
+        assert!(known_rate <= 0.03, "known ground flagged in {known_rate}");
+        assert!(unseen_rate >= 0.95, "unseen ground flagged in only {unseen_rate}");
+        let widened = unseen_var - known_var;
+        assert!((widened - sim.params.novelty_friction_var).abs() < 1e-4, "friction variance widened by {widened}");
     }
 
     #[test]
@@ -1206,7 +1310,7 @@ mod tests {
             friction_mean: f32::NAN,
             friction_log_var: -6.0,
         };
-        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &nan, &params, &prototypes(), None);
+        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &nan, &params, &Novelty::Prototypes(prototypes()), None);
         assert_eq!(cell.state, CellState::EMPTY);
         let out = cell.cell(10, &params);
         assert_eq!(out, Cell::UNOBSERVED);
@@ -1223,7 +1327,7 @@ mod tests {
         for i in 0..10u64 {
             let probs: &[f32] = if i % 5 == 0 { &[0.7, 0.2, 0.1] } else { &[0.1, 0.8, 0.1] };
             let obs = Observation { condition_probs: probs, ..observation(&sim, sim.stamp_ns + i * DT_NS) };
-            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos, None);
+            fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.novelty, None);
         }
         let out = cell.cell(sim.stamp_ns + 10 * DT_NS, &sim.params);
         assert_eq!(out.condition_id, 1, "{:?}", out.condition_probs);
@@ -1299,7 +1403,7 @@ mod tests {
         sim.run(&mut cell, DRY, 10);
         let before = cell.state.friction_mean;
         let obs = Observation { friction_mean: 0.1, friction_log_var: 1e30, ..observation(&sim, sim.stamp_ns + DT_NS) };
-        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.protos, None);
+        fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &sim.params, &sim.novelty, None);
         assert!((cell.state.friction_mean - before).abs() < 1e-6);
         assert!(cell.state.friction_var.is_finite());
     }

@@ -21,6 +21,7 @@ pub mod lifecycle;
 pub mod logging;
 pub mod model;
 pub mod model_file;
+pub mod novelty;
 pub mod patch;
 pub mod pose_buffer;
 pub mod projection;

@@ -11,6 +11,7 @@ use sha2::{Digest, Sha256};
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::context::ContextSpec;
+use crate::novelty::Novelty;
 use crate::spectral_noise::SpectralNoise;
 
 /// The newest contract version this daemon implements; it also loads version 1.
@@ -44,6 +45,9 @@ pub struct ModelInfo {
     /// The covariance of the model's spectral errors, factored (v2's
     /// `terraspec.residual_covariance`); `None` for v1.
     pub spectral_noise: Option<SpectralNoise>,
+    /// What a cell's novelty is scored against: v2's calibrated `terraspec.novelty`, or
+    /// v1's class prototypes.
+    pub novelty: Novelty,
 }
 
 impl ModelInfo {
@@ -119,6 +123,7 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
         input_hw,
         classes,
         wavelengths_nm,
+        novelty: Novelty::Prototypes(prototypes.clone()),
         prototypes,
         preset: get("terraspec.preset")?,
         metrics: meta.custom("terraspec.metrics").unwrap_or_else(|| "{}".into()),
@@ -140,9 +145,9 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
             parse_json(&get("terraspec.friction_prior")?, "terraspec.friction_prior").map_err(fault)?;
         let covariance: Vec<Vec<f32>> =
             parse_json(&get("terraspec.residual_covariance")?, "terraspec.residual_covariance").map_err(fault)?;
-        let novelty: serde_json::Map<String, serde_json::Value> =
-            parse_json(&get("terraspec.novelty")?, "terraspec.novelty").map_err(fault)?;
-        check_metadata_v2(&info, &prior, &covariance, &novelty).map_err(fault)?;
+        check_metadata_v2(&info, &prior, &covariance).map_err(fault)?;
+        info.novelty = Novelty::calibrated(&get("terraspec.novelty")?, info.bands())
+            .map_err(|e| fault(format!("metadata `terraspec.novelty` {e}")))?;
         let noise = SpectralNoise::new(&covariance)
             .map_err(|e| fault(format!("metadata `terraspec.residual_covariance`: {e}")))?;
         info.spectral_noise = Some(noise);
@@ -158,17 +163,9 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
     Ok(info)
 }
 
-/// Keys `terraspec.novelty` must hold (docs/model-contract.md says what each is).
-const NOVELTY_KEYS: [&str; 7] = ["kind", "input", "mean", "components", "variances", "residual_variance", "quantiles"];
-
 /// The v2 metadata's shapes: 1..=MAX_CONDITIONS conditions, a C × M friction prior of finite
-/// values, a B × B covariance, and a novelty object with every key.
-fn check_metadata_v2(
-    info: &ModelInfo,
-    prior: &[Vec<f32>],
-    covariance: &[Vec<f32>],
-    novelty: &serde_json::Map<String, serde_json::Value>,
-) -> Result<(), String> {
+/// values and a B × B covariance.
+fn check_metadata_v2(info: &ModelInfo, prior: &[Vec<f32>], covariance: &[Vec<f32>]) -> Result<(), String> {
     let (b, c, m) = (info.bands(), info.class_count(), info.condition_count());
     if m == 0 || m > MAX_CONDITIONS {
         return Err(format!("metadata `terraspec.conditions` has {m} conditions, expected 1..={MAX_CONDITIONS}"));
@@ -183,9 +180,6 @@ fn check_metadata_v2(
     }
     if covariance.len() != b || covariance.iter().any(|row| row.len() != b || row.iter().any(|v| !v.is_finite())) {
         return Err(format!("metadata `terraspec.residual_covariance` must be {b} rows of {b} finite numbers"));
-    }
-    if let Some(key) = NOVELTY_KEYS.iter().find(|k| !novelty.contains_key(**k)) {
-        return Err(format!("metadata `terraspec.novelty` has no `{key}` (it needs {NOVELTY_KEYS:?})"));
     }
     Ok(())
 }

@@ -10,6 +10,7 @@ use crate::config::raw::{RawContact, RawMap};
 use crate::contact::intake::ContactMeasurement;
 use crate::contact::{ContactLayer, ContactParams};
 use crate::fusion::{self, CellState, FuseOutcome, FusionParams, Observation};
+use crate::novelty::Novelty;
 use crate::schedule::Tier;
 use crate::spectral_noise::SpectralNoise;
 use crate::window::Window;
@@ -173,7 +174,7 @@ impl TerrainMap {
         cell: (i64, i64),
         obs: &Observation,
         p: &FusionParams,
-        prototypes: &[Vec<f32>],
+        novelty: &Novelty,
         noise: Option<&SpectralNoise>,
     ) -> Option<FuseOutcome> {
         let slot = self.window.slot(cell)?;
@@ -186,7 +187,7 @@ impl TerrainMap {
             &mut self.spectrum_var[range],
             obs,
             p,
-            prototypes,
+            novelty,
             noise,
         );
         self.calibration.observe_outcome(&outcome);
@@ -315,7 +316,7 @@ mod tests {
                     friction_mean: 0.1 + v,
                     friction_log_var: -4.0,
                 };
-                map.fuse((ox + x, oy + y), &obs, p, &[], None);
+                map.fuse((ox + x, oy + y), &obs, p, &Novelty::Prototypes(Vec::new()), None);
             }
         }
         map.stamp_ns = 1_000;

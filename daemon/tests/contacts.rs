@@ -11,6 +11,7 @@ use terraspecd::config::raw::{RawContact, RawFusion, RawMap};
 use terraspecd::contact::intake::ContactMeasurement;
 use terraspecd::contact::{ContactLayer, ContactParams};
 use terraspecd::fusion::{FusionParams, Observation};
+use terraspecd::novelty::Novelty;
 use terraspecd::terrain_map::TerrainMap;
 
 /// Cells along the strip.
@@ -84,7 +85,9 @@ impl World {
             friction_mean: friction,
             friction_log_var: (0.05f32 * 0.05).ln(),
         };
-        self.map.fuse(Self::cell(i), &obs, &self.params, &[], None).expect("inside the window");
+        self.map
+            .fuse(Self::cell(i), &obs, &self.params, &Novelty::Prototypes(Vec::new()), None)
+            .expect("inside the window");
     }
 
     /// Wheel `source` crosses cell `i`: one sample, `lie` off the truth, claiming `std`.

@@ -44,6 +44,24 @@ fn the_context_input_reaches_the_model() {
 }
 
 #[test]
+fn the_novelty_score_matches_the_reference_implementation() {
+    let engine = load("valid.onnx").expect("valid fixture loads");
+    let novelty = &engine.info().novelty;
+    assert!(novelty.is_calibrated(), "a contract-2 model scores novelty with its calibration");
+    let path = fixtures().join("novelty-reference.json");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let reference: serde_json::Value = serde_json::from_str(&text).expect("reference JSON");
+    let spectra: Vec<Vec<f32>> = serde_json::from_value(reference["spectra"].clone()).expect("spectra");
+    let scores: Vec<f32> = serde_json::from_value(reference["scores"].clone()).expect("scores");
+    assert!(spectra.len() >= 10 && spectra.len() == scores.len());
+    for (spectrum, expected) in spectra.iter().zip(&scores) {
+        let got = novelty.score(spectrum);
+        assert!((got - expected).abs() < 2e-3, "daemon {got} against terraspec_train {expected}");
+    }
+    assert!(scores.iter().any(|s| *s < 0.9) && scores.iter().any(|s| *s > 0.99), "{scores:?}: no spread to test");
+}
+
+#[test]
 fn a_contract_1_model_still_loads_without_context_or_conditions() {
     let mut engine = load("valid-v1.onnx").expect("the v1 fixture loads");
     let info = engine.info().clone();

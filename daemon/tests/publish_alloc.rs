@@ -50,7 +50,7 @@ fn warmed_up_publish_allocates_nothing() {
             friction_log_var: -6.0,
         };
         for cell in 0..40 {
-            map.fuse((cell, (step % 5) as i64), &obs, &params, &info.prototypes, None);
+            map.fuse((cell, (step % 5) as i64), &obs, &params, &info.novelty, None);
         }
         map.stamp_ns = obs.stamp_ns;
         publisher.publish_changes(map, obs.stamp_ns, 4_000_000_000, &params).unwrap();
@@ -107,7 +107,7 @@ fn a_window_jump_is_one_reset_and_a_keyframe() {
     };
     let origin = map.window().origin();
     for i in 0..map.window().len() as i64 {
-        map.fuse((origin.0 + i % 64, origin.1 + i / 64), &obs, &params, &info.prototypes, None);
+        map.fuse((origin.0 + i % 64, origin.1 + i / 64), &obs, &params, &info.novelty, None);
     }
     map.clear_changed();
     map.recentre(1000.0, -1000.0);

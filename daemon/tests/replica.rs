@@ -95,7 +95,7 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
                 friction_mean: 0.3 + 0.5 * rng.unit(),
                 friction_log_var: -5.0,
             };
-            map.fuse(cell, &obs, &params, &info.prototypes, None);
+            map.fuse(cell, &obs, &params, &info.novelty, None);
         }
         map.stamp_ns = stamp;
         changed_this_frame.fill(false);

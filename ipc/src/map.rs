@@ -59,7 +59,10 @@ pub struct Cell {
     pub friction_std: f32,
     /// Probability of the argmax class.
     pub confidence: f32,
-    /// Distance of the fused spectrum to the nearest class prototype (RMS reflectance).
+    /// How unlike known ground the fused spectrum is: with a v2 model the calibrated score
+    /// in [0, 1] (the share of the model's validation patches lying closer; the NOVEL flag
+    /// says when it passes `fusion.novelty-score-threshold`), with a v1 model the RMS
+    /// reflectance distance to the nearest class prototype.
     pub novelty: f32,
     /// Total class evidence behind [`Self::class_probs`]: the quality-weighted, forgotten
     /// count of observations (0 when unobserved).

@@ -26,6 +26,7 @@ FIXTURE_FILES = (
     "bad-metadata.onnx", "wrong-output-shape.onnx", "missing-output.onnx", "truncated.onnx",
     "wrong-context-width.onnx", "unknown-context-field.onnx", "missing-condition-output.onnx",
     "missing-context-input.onnx", "bad-friction-prior.onnx", "bad-novelty.onnx", "bad-covariance.onnx",
+    "novelty-reference.json",
 )
 #: R of the fixtures' log2_exposure_rel (seconds x gain), a typical daylight exposure.
 FIXTURE_REFERENCE_EXPOSURE = 0.002
@@ -142,4 +143,18 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
         onnx.save(proto, str(out / name))
     data = (out / "valid.onnx").read_bytes()
     (out / "truncated.onnx").write_bytes(data[: len(data) // 2])
+    _write_novelty_reference(out / "novelty-reference.json", info, seed)
     return [out / f for f in FIXTURE_FILES]
+
+
+def _write_novelty_reference(path: Path, info: contract.ModelInfo, seed: int) -> None:
+    """Spectra and their scores under valid.onnx's `terraspec.novelty`, by the reference
+    implementation, for other implementations (the daemon's) to match: prototypes at
+    several brightnesses, a flat grey and a prototype with an absorption band."""
+    protos = np.asarray(info.class_prototypes)
+    rng = np.random.default_rng(seed + 1)
+    dip = 0.3 * np.exp(-0.5 * ((np.arange(protos.shape[1]) - 30) / 2.0) ** 2)
+    spectra = np.concatenate([protos * rng.uniform(0.5, 1.5, (len(protos), 1)), np.full((1, protos.shape[1]), 0.3),
+                              np.clip(protos[:1] - dip, 0, 1)]).round(6)
+    scores = calibrate.novelty_score(spectra, info.novelty)
+    path.write_text(json.dumps({"spectra": spectra.tolist(), "scores": scores.tolist()}) + "\n")

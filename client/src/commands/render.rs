@@ -234,7 +234,11 @@ impl Paint {
             Layer::Measured => return Ok(Paint::Provenance),
             Layer::Friction => (observed(&|i| map.cells[i].friction_mean), true, "friction coefficient".into()),
             Layer::Confidence => (observed(&|i| map.cells[i].confidence), true, "confidence".into()),
-            Layer::Novelty => (observed(&|i| map.cells[i].novelty), false, "novelty (RMS reflectance)".into()),
+            Layer::Novelty => (
+                observed(&|i| map.cells[i].novelty),
+                false,
+                "novelty (v2 model: calibrated score; v1: RMS distance)".into(),
+            ),
             Layer::Age => {
                 let age = |i: usize| map.age_s(map.cells[i].last_observed_ns).unwrap_or(0.0) as f32;
                 (observed(&age), false, "age (s)".into())

@@ -334,6 +334,8 @@ fn validate_fusion(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("fusion.cusum-threshold", f.cusum_threshold, 0.1, 1000.0)?;
     check_range("fusion.shift-min-observations", f64::from(f.shift_min_observations), 1.0, 1000.0)?;
     check_range("fusion.novelty-threshold", f.novelty_threshold, 0.0, 1.0)?;
+    check_range("fusion.novelty-score-threshold", f.novelty_score_threshold, 0.0, 1.0)?;
+    check_range("fusion.novelty-friction-std", f.novelty_friction_std, 0.0, 1.0)?;
     check_range("fusion.shift-evidence-keep", f.shift_evidence_keep, 0.0, 1.0)?;
     check_range("fusion.class-memory-s", f.class_memory_s, 0.0, 1e7)?;
     check_range("fusion.condition-memory-s", f.condition_memory_s, 0.0, 1e7)

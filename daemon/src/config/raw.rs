@@ -296,8 +296,13 @@ pub struct RawFusion {
     pub shift_min_observations: u32,
     /// How long the SHIFTED flag stays on after a shift (ms).
     pub shift_hold_ms: u64,
-    /// RMS reflectance distance to the nearest prototype above which a cell is novel.
+    /// RMS reflectance distance to the nearest prototype above which a cell is novel (a v1
+    /// model, which has only prototypes).
     pub novelty_threshold: f64,
+    /// Calibrated novelty score above which a cell is novel (a v2 model's `terraspec.novelty`).
+    pub novelty_score_threshold: f64,
+    /// Friction std added in quadrature to a novel cell's model friction.
+    pub novelty_friction_std: f64,
     /// Share of the class and condition evidence kept through a confirmed shift.
     pub shift_evidence_keep: f64,
     /// Time constant (s) over which class evidence fades while a cell is not seen (0: never).
@@ -319,6 +324,8 @@ impl Default for RawFusion {
             shift_min_observations: 3,
             shift_hold_ms: 10_000,
             novelty_threshold: 0.08,
+            novelty_score_threshold: 0.99,
+            novelty_friction_std: 0.2,
             shift_evidence_keep: 0.3,
             class_memory_s: 600.0,
             condition_memory_s: 120.0,

@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use terraspecd::model::ModelInfo;
+use terraspecd::novelty::Novelty;
 
 /// A contract-1 model of `bands` bands (400 nm on, 10 nm apart) and `classes` classes.
 pub fn synthetic_model(bands: usize, classes: usize) -> ModelInfo {
@@ -20,5 +21,6 @@ pub fn synthetic_model(bands: usize, classes: usize) -> ModelInfo {
         context: None,
         conditions: Vec::new(),
         spectral_noise: None,
+        novelty: Novelty::Prototypes(vec![vec![0.3; bands]; classes]),
     }
 }
