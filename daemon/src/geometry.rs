@@ -231,6 +231,15 @@ impl Camera {
 pub trait Ground {
     /// The ground point under map-frame (x, y).
     fn point(&self, x: f64, y: f64) -> Vec3;
+    /// The ground's upward unit normal at map-frame (x, y): projection measures a cell's
+    /// incidence angle against it.
+    fn normal(&self, x: f64, y: f64) -> Vec3;
+    /// Whether `point` on the ground can be seen from `eye`: the default asks only that
+    /// it faces the eye; an elevation model also tests what lies between them.
+    fn visible_from(&self, eye: Vec3, point: Vec3) -> bool {
+        let n = self.normal(point[0], point[1]);
+        (eye[0] - point[0]) * n[0] + (eye[1] - point[1]) * n[1] + (eye[2] - point[2]) * n[2] > 0.0
+    }
     /// Where a ray from `origin` along `dir` first meets the ground, if it does.
     fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3>;
     /// True when every ground point lies on one plane, so that a region of it lies on the
@@ -262,6 +271,10 @@ impl FlatGround {
 impl Ground for FlatGround {
     fn point(&self, x: f64, y: f64) -> Vec3 {
         [x, y, self.z]
+    }
+
+    fn normal(&self, _x: f64, _y: f64) -> Vec3 {
+        [0.0, 0.0, 1.0]
     }
 
     fn is_plane(&self) -> bool {

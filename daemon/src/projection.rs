@@ -117,10 +117,14 @@ impl Projector {
     ) -> Option<Candidate> {
         let (cx, cy) = window.cell_centre(cell);
         let centre = ground.point(cx, cy);
-        let v = [centre[0] - eye[0], centre[1] - eye[1], centre[2] - eye[2]];
+        let v = [eye[0] - centre[0], eye[1] - centre[1], eye[2] - centre[2]];
         let range = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        let cos_incidence = v[2].abs() / range.max(1e-9);
-        if range > self.limits.max_range_m || cos_incidence < self.cos_max_incidence {
+        let n = ground.normal(cx, cy);
+        let cos_incidence = (v[0] * n[0] + v[1] * n[1] + v[2] * n[2]) / range.max(1e-9);
+        if range > self.limits.max_range_m
+            || cos_incidence < self.cos_max_incidence
+            || !ground.visible_from(eye, centre)
+        {
             return None;
         }
         let res = window.resolution();
@@ -197,6 +201,9 @@ mod tests {
         fn point(&self, x: f64, y: f64) -> Vec3 {
             self.0.point(x, y)
         }
+        fn normal(&self, x: f64, y: f64) -> Vec3 {
+            self.0.normal(x, y)
+        }
         fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3> {
             self.0.intersect(origin, dir)
         }
@@ -241,5 +248,63 @@ mod tests {
         assert_eq!(kept, all - folded_before, "every cell inside the view is kept");
         // An undistorted camera loses nothing to the check.
         assert_eq!(accepted(0.0, None).0, accepted(0.0, Some(f64::INFINITY)).0);
+    }
+
+    /// A plane rising `grade` metres per metre along +x (ahead of a robot at yaw 0), with
+    /// ground beyond `horizon_x` hidden from view (a crest the camera cannot see past).
+    struct Slope {
+        grade: f64,
+        horizon_x: f64,
+    }
+
+    impl Ground for Slope {
+        fn point(&self, x: f64, y: f64) -> Vec3 {
+            [x, y, self.grade * x]
+        }
+        fn normal(&self, _x: f64, _y: f64) -> Vec3 {
+            let n = (1.0 + self.grade * self.grade).sqrt();
+            [-self.grade / n, 0.0, 1.0 / n]
+        }
+        fn visible_from(&self, eye: Vec3, point: Vec3) -> bool {
+            let n = self.normal(point[0], point[1]);
+            let faces = (0..3).map(|i| (eye[i] - point[i]) * n[i]).sum::<f64>() > 0.0;
+            faces && point[0] <= self.horizon_x
+        }
+        fn intersect(&self, origin: Vec3, dir: Vec3) -> Option<Vec3> {
+            let (above, closing) = (origin[2] - self.grade * origin[0], dir[2] - self.grade * dir[0]);
+            let s = -above / closing;
+            (closing < 0.0 && s > 0.0).then(|| [origin[0] + s * dir[0], origin[1] + s * dir[1], origin[2] + s * dir[2]])
+        }
+    }
+
+    fn visible(ground: &dyn Ground) -> Vec<Candidate> {
+        let raw = RawCamera::default();
+        let projector = Projector::new(Camera::from_config(&raw), RawProjection::default(), 48);
+        let cam_in_map = Rigid::from_pose(&Pose::planar(0.0, 0.0, 0.0)).compose(&mount_transform(&raw));
+        let mut out = Vec::new();
+        projector.visible_cells(&cam_in_map, &Window::new(0.25, 160, 160, (-80, -80)), ground, &mut out);
+        out
+    }
+
+    #[test]
+    fn incidence_and_visibility_come_from_the_ground() {
+        let flat = visible(&FlatGround::ZERO);
+        assert!(flat.iter().all(|c| c.cell.0 >= 0), "the camera looks along +x");
+        // Ground rising ahead faces the camera: a cell seen at a grazing angle on the level
+        // is seen nearer head-on, so it scores a higher quality.
+        let uphill = visible(&Slope { grade: 0.15, horizon_x: f64::INFINITY });
+        let quality = |cells: &[Candidate], cell: (i64, i64)| cells.iter().find(|c| c.cell == cell).map(|c| c.quality);
+        let common: Vec<_> =
+            flat.iter().filter_map(|c| Some((quality(&flat, c.cell)?, quality(&uphill, c.cell)?))).collect();
+        assert!(common.len() > 20, "{} cells in common", common.len());
+        assert!(common.iter().all(|(level, up)| up > level), "{common:?}");
+        // Falling away, the same ground is seen at grazing angles: fewer cells pass the
+        // incidence limit.
+        let downhill = visible(&Slope { grade: -0.1, horizon_x: f64::INFINITY });
+        assert!(downhill.len() < flat.len(), "downhill {} vs level {}", downhill.len(), flat.len());
+        // Cells the ground hides are never cut, though they lie inside the image.
+        let crest = visible(&Slope { grade: 0.15, horizon_x: 2.0 });
+        assert!(crest.iter().all(|c| (c.cell.0 as f64 + 0.5) * 0.25 <= 2.0));
+        assert!(!crest.is_empty() && crest.len() < uphill.len());
     }
 }
