@@ -98,6 +98,12 @@ pub struct SyntheticArgs {
     /// terraspecd config giving the camera, its mount and the map resolution.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Take every frame at one auto-exposure and report it (see `demo --frame-exposure`).
+    #[arg(long)]
+    pub frame_exposure: bool,
+    /// With `--frame-exposure`, keep the exposure out of the frame header.
+    #[arg(long, requires = "frame_exposure")]
+    pub no_metadata: bool,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,
@@ -186,6 +192,20 @@ pub struct DemoArgs {
     /// off by 1 cm / 0.5° (not told).
     #[arg(long)]
     pub perturb: bool,
+    /// Also lay out ground no model was trained on (char, paint, metal: one region each),
+    /// and score the map's novelty on it.
+    #[arg(long)]
+    pub unseen: bool,
+    /// Take every frame at one auto-exposure and report it in the frame header (exposure,
+    /// gains, white balance): the world's tiles, each rendered under its own light, are
+    /// re-exposed to it. Without it each tile keeps its own exposure and frames carry no
+    /// metadata.
+    #[arg(long)]
+    pub frame_exposure: bool,
+    /// With `--frame-exposure`, keep the exposure out of the frame header: the model runs
+    /// its no-metadata path on the same pixels, to measure what the metadata adds.
+    #[arg(long, requires = "frame_exposure")]
+    pub no_metadata: bool,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,

@@ -1,7 +1,7 @@
 //! Owned copies of what the daemon publishes (map, spectra, truth), so every view and score
 //! works on plain data and is testable without a daemon.
 
-use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader, NO_CLASS, NO_CONDITION};
+use terraspec_ipc::map::{cell_flags, provenance, Cell, MapHeader, SpectraHeader, NO_CLASS, NO_CONDITION};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES};
 
@@ -162,7 +162,8 @@ pub struct TruthGrid {
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Score {
     /// Fraction of scored cells with a class whose class matches the truth (NaN when none
-    /// has one; a cell known only from wheel contacts has none).
+    /// has one; a cell known only from wheel contacts has none). Cells of ground no model
+    /// was trained on (truth `NO_CLASS`) have no right class and are left out.
     pub class_accuracy: f64,
     /// Mean absolute friction error over scored cells (NaN when none were scored).
     pub friction_mae: f64,
@@ -223,7 +224,7 @@ pub fn score_latest_views(
     view_of: impl Fn((i64, i64)) -> Option<(u8, f32)>,
 ) -> BaselineScore {
     let res = f64::from(map.header.resolution);
-    let (mut n, mut correct, mut abs) = (0usize, 0usize, 0f64);
+    let (mut n, mut classified, mut correct, mut abs) = (0usize, 0usize, 0usize, 0f64);
     for (i, _) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
         let Some(t) = truth_of(map, truth, i) else { continue };
         let (x, y) = map.header.cell_centre(i);
@@ -231,17 +232,20 @@ pub fn score_latest_views(
             continue;
         };
         n += 1;
-        correct += usize::from(class_id == t.class_id);
+        if t.class_id != NO_CLASS {
+            classified += 1;
+            correct += usize::from(class_id == t.class_id);
+        }
         abs += f64::from((friction - t.friction).abs());
     }
-    let ratio = |v: f64| if n == 0 { f64::NAN } else { v / n as f64 };
-    BaselineScore { class_accuracy: ratio(correct as f64), friction_mae: ratio(abs), cells: n }
+    let ratio = |v: f64, n: usize| if n == 0 { f64::NAN } else { v / n as f64 };
+    BaselineScore { class_accuracy: ratio(correct as f64, classified), friction_mae: ratio(abs, n), cells: n }
 }
 
 /// What a no-fusion baseline scores ([`score_latest_views`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BaselineScore {
-    /// Fraction of scored cells whose latest view's class matches the truth.
+    /// Fraction of scored cells of a trained class whose latest view's class matches the truth.
     pub class_accuracy: f64,
     /// Mean absolute friction error of the latest views.
     pub friction_mae: f64,
@@ -255,7 +259,7 @@ pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
     let (mut with_condition, mut condition_correct) = (0usize, 0usize);
     for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
         let Some(t) = truth_of(map, truth, i) else { continue };
-        if cell.class_id != NO_CLASS {
+        if cell.class_id != NO_CLASS && t.class_id != NO_CLASS {
             classified += 1;
             correct += usize::from(cell.class_id == t.class_id);
         }
@@ -274,6 +278,66 @@ pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
         condition_accuracy: ratio(condition_correct, with_condition),
         cells_scored: friction.cells,
     }
+}
+
+/// How the map's novelty tells ground no model was trained on (truth `NO_CLASS`) from
+/// trained ground, over the observed cells with a camera view.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NoveltyScore {
+    /// Area under the ROC curve of the cells' novelty, unseen against trained ground
+    /// (0.5: no better than chance; NaN without both kinds).
+    pub auroc: f64,
+    /// Fraction of unseen-ground cells flagged NOVEL.
+    pub flagged_unseen: f64,
+    /// Fraction of trained-ground cells flagged NOVEL.
+    pub flagged_known: f64,
+    /// Unseen-ground cells scored.
+    pub cells_unseen: usize,
+    /// Trained-ground cells scored.
+    pub cells_known: usize,
+}
+
+/// Scores the observed, camera-seen cells' novelty against the truth's unseen ground.
+pub fn score_novelty(map: &MapSnapshot, truth: &TruthGrid) -> NoveltyScore {
+    let (mut known, mut unseen) = (Vec::new(), Vec::new());
+    let (mut flagged_known, mut flagged_unseen) = (0usize, 0usize);
+    for (i, cell) in map.cells.iter().enumerate() {
+        if !cell.is_observed() || cell.provenance & provenance::SEEN == 0 {
+            continue;
+        }
+        let Some(t) = truth_of(map, truth, i) else { continue };
+        let novel = usize::from(cell.flags & cell_flags::NOVEL != 0);
+        let (scores, flagged) =
+            if t.class_id == NO_CLASS { (&mut unseen, &mut flagged_unseen) } else { (&mut known, &mut flagged_known) };
+        scores.push(cell.novelty);
+        *flagged += novel;
+    }
+    let ratio = |v: usize, n: usize| if n == 0 { f64::NAN } else { v as f64 / n as f64 };
+    NoveltyScore {
+        auroc: auroc(&known, &unseen),
+        flagged_unseen: ratio(flagged_unseen, unseen.len()),
+        flagged_known: ratio(flagged_known, known.len()),
+        cells_unseen: unseen.len(),
+        cells_known: known.len(),
+    }
+}
+
+/// P(a positive's score > a negative's), ties counting half; NaN without both.
+fn auroc(negatives: &[f32], positives: &[f32]) -> f64 {
+    if negatives.is_empty() || positives.is_empty() {
+        return f64::NAN;
+    }
+    let mut sorted = negatives.to_vec();
+    sorted.sort_by(f32::total_cmp);
+    let wins: f64 = positives
+        .iter()
+        .map(|p| {
+            let below = sorted.partition_point(|n| n < p);
+            let ties = sorted[below..].partition_point(|n| n <= p);
+            below as f64 + 0.5 * ties as f64
+        })
+        .sum();
+    wins / (negatives.len() as f64 * positives.len() as f64)
 }
 
 /// The truth's condition names, by [`terraspec_ipc::truth::condition`] value.
@@ -343,6 +407,38 @@ mod tests {
         assert_eq!(score.cells_scored, 28);
         assert!((score.class_accuracy - 16.0 / 28.0).abs() < 1e-9);
         assert!((score.friction_mae - 0.5 * 12.0 / 28.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn auroc_counts_wins_and_half_ties() {
+        assert_eq!(auroc(&[0.1, 0.2], &[0.3, 0.4]), 1.0);
+        assert_eq!(auroc(&[0.3, 0.4], &[0.1, 0.2]), 0.0);
+        assert_eq!(auroc(&[0.5], &[0.5]), 0.5);
+        assert!((auroc(&[0.1, 0.5], &[0.3]) - 0.5).abs() < 1e-12);
+        assert!(auroc(&[], &[0.3]).is_nan());
+    }
+
+    #[test]
+    fn unseen_ground_is_left_out_of_class_accuracy_and_scored_for_novelty() {
+        let mut map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let mut truth = truth_like(&map);
+        // Half the cells are unseen ground; the map flags those and scores them higher.
+        for (i, (c, t)) in map.cells.iter_mut().zip(&mut truth.cells).enumerate().filter(|(_, (c, _))| c.is_observed())
+        {
+            c.provenance |= provenance::SEEN;
+            if i % 2 == 0 {
+                t.class_id = NO_CLASS;
+                (c.novelty, c.flags) = (0.995, c.flags | cell_flags::NOVEL);
+                c.class_id ^= 1;
+            } else {
+                c.novelty = 0.5;
+            }
+        }
+        let score = score_map(&map, &truth);
+        assert_eq!(score.class_accuracy, 1.0, "a wrong class on unseen ground is not counted");
+        let novelty = score_novelty(&map, &truth);
+        assert_eq!((novelty.auroc, novelty.flagged_unseen, novelty.flagged_known), (1.0, 1.0, 0.0));
+        assert_eq!(novelty.cells_unseen + novelty.cells_known, 7 * 4, "the unobserved column is not scored");
     }
 
     #[test]

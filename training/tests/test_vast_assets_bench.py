@@ -13,7 +13,7 @@ from terraspec_train import cli, vast
 from terraspec_train.assets import TILE_PX, make_assets
 from terraspec_train.bench import bench, bench_train
 from terraspec_train.data.generate import load_split
-from terraspec_train.data.spectra import TRAINED_CLASSES
+from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES
 from terraspec_train.train import joint_loss
 
 N_BINS = 2048  # StellarNet BlueWave pixels: spectra are 2 x 2048 interleaved columns
@@ -128,13 +128,14 @@ def test_make_assets_tiles(tmp_path):
     m = make_assets(tmp_path, seed=0, variants=2)
     assert m["version"] == 2 and m["variants"] == 2 and m["family"] == "demo" and m["spectra_split"] == "test"
     assert m["tile_px"] == TILE_PX == 192 and m["cell_size_m"] == 0.25 and m["tile_size_m"] == 1.0
-    assert m["classes"] == list(TRAINED_CLASSES) and len(m["tiles"]) == 2 * 3 * len(TRAINED_CLASSES)
+    assert m["classes"] == list(TRAINED_CLASSES) and m["unseen_classes"] == list(UNSEEN_CLASSES)
+    assert len(m["tiles"]) == 2 * 3 * (len(TRAINED_CLASSES) + len(UNSEEN_CLASSES))
     assert m["not_held_out"] == ["sand", "tile"]
     assert json.loads((tmp_path / "manifest.json").read_text()) == m
     by = {(t["class"], t["condition"], t["variant"]): t for t in m["tiles"]}
     assert len(by) == len(m["tiles"])
     corr = []
-    for cls in TRAINED_CLASSES:
+    for cls in [*TRAINED_CLASSES, *UNSEEN_CLASSES]:
         for v in range(2):
             dry, wet, icy = (by[(cls, c, v)] for c in ("dry", "wet", "icy"))
             assert dry["file"] == f"{cls}_dry_{v}.png"
@@ -142,6 +143,7 @@ def test_make_assets_tiles(tmp_path):
             assert img["dry"].shape == (192, 192, 3) and img["dry"].dtype == np.uint8
             assert np.all(np.asarray(wet["spectrum"]) < np.asarray(dry["spectrum"]))
             assert icy["friction"] < wet["friction"] <= dry["friction"]
+            assert dry["meta"] == wet["meta"] == icy["meta"] and dry["meta"]["exposure_s"] > 0
             g = {c: x.mean(-1).ravel() for c, x in img.items()}
             corr.append(np.corrcoef(g["dry"], g["wet"])[0, 1])
         # Variants are different ground.

@@ -11,6 +11,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::contact::{contact_flags, ContactSample};
 use terraspec_ipc::frame::{meta_flags, CameraMetadata, FrameHeader, PixelFormat, Pose, PoseStamped};
+use terraspec_ipc::map::NO_CLASS;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
@@ -19,7 +20,7 @@ use terraspecd::geometry::{Camera, Rigid};
 
 use crate::cli::{CameraArgs, CameraSource, ContactArgs, GlobalArgs};
 use crate::synthetic::perturb::Perturbation;
-use crate::synthetic::render::Renderer;
+use crate::synthetic::render::{AutoExposure, Renderer};
 use crate::synthetic::tiles::TileSet;
 use crate::synthetic::wheels::{DrivenCells, WheelErrors, Wheels};
 use crate::synthetic::world::{Rng, World};
@@ -52,6 +53,13 @@ pub struct SyntheticOptions {
     pub driven: Option<DrivenCells>,
     /// How the robot differs from the daemon's model of it (None: its exact twin).
     pub perturb: Option<Perturbation>,
+    /// Lay out the assets' unseen classes too, one region each (truth class `NO_CLASS`).
+    pub unseen: bool,
+    /// Take each frame at one auto-exposure, re-exposing the tiles to it (false: every
+    /// tile keeps the exposure it was rendered at, and no single exposure made a frame).
+    pub frame_exposure: bool,
+    /// With `frame_exposure`, report each frame's exposure in its header.
+    pub metadata: bool,
 }
 
 impl SyntheticOptions {
@@ -199,22 +207,24 @@ fn rgb_header(sequence: u64, stamp_ns: u64, w: usize, h: usize) -> FrameHeader {
 
 /// Model class ids of the tile classes, by name: truth must use the model's numbering.
 /// With no model classes given, the manifest's order (which `make-assets` writes in the
-/// model's order) is used.
+/// model's order) is used. Unseen classes follow, as `NO_CLASS`: the model has none of them.
 fn class_ids(tiles: &TileSet, model_classes: &[String]) -> anyhow::Result<Vec<u8>> {
-    if model_classes.is_empty() {
-        return Ok((0..tiles.class_count() as u8).collect());
-    }
-    tiles
-        .classes
-        .iter()
-        .map(|c| {
-            model_classes
-                .iter()
-                .position(|m| m == c)
-                .map(|i| i as u8)
-                .with_context(|| format!("asset class {c:?} is not a class of the model ({model_classes:?})"))
-        })
-        .collect()
+    let trained: Vec<u8> = if model_classes.is_empty() {
+        (0..tiles.class_count() as u8).collect()
+    } else {
+        tiles
+            .classes
+            .iter()
+            .map(|c| {
+                model_classes
+                    .iter()
+                    .position(|m| m == c)
+                    .map(|i| i as u8)
+                    .with_context(|| format!("asset class {c:?} is not a class of the model ({model_classes:?})"))
+            })
+            .collect::<anyhow::Result<_>>()?
+    };
+    Ok(trained.into_iter().chain(std::iter::repeat_n(NO_CLASS, tiles.unseen_count())).collect())
 }
 
 /// Drives the synthetic robot until the duration ends or `stop` is set.
@@ -239,7 +249,11 @@ pub fn drive_synthetic(
     let latency_ns = opts.perturb.map_or(0, |p| p.latency.as_nanos() as u64);
     let tiles = TileSet::load(&opts.assets)?;
     let ids = class_ids(&tiles, model_classes)?;
-    let mut world = World::generate(tiles.class_count(), config.raw.map.resolution, opts.seed);
+    if opts.unseen && tiles.unseen_count() == 0 {
+        anyhow::bail!("{}: the assets have no unseen classes to lay out", opts.assets.display());
+    }
+    let unseen = if opts.unseen { tiles.unseen_count() } else { 0 };
+    let mut world = World::generate(tiles.class_count(), unseen, config.raw.map.resolution, opts.seed);
     let mut renderer = Renderer::new(Camera::from_config(&config.raw.camera), opts.seed);
     let (w, h) = renderer.size();
     let names = ServiceNames::new(prefix);
@@ -256,6 +270,7 @@ pub fn drive_synthetic(
     let start = Instant::now();
     let period = Duration::from_secs_f64(1.0 / opts.fps);
     let mut truth_dirty = true;
+    let mut exposure = AutoExposure::default();
     while !stop.load(Ordering::Relaxed) && opts.duration.is_none_or(|d| start.elapsed() < d) {
         let t = start.elapsed();
         let now = wall_ns();
@@ -310,7 +325,16 @@ pub fn drive_synthetic(
             }
             Ok(rgb_header(sequence, stamp + latency_ns, w, h))
         };
-        ports.send_frame(w * h * 3, |px| renderer.render(&world, &tiles, &cam, px), || exposed(wall_ns()))?;
+        // With one exposure per frame, the frame is taken at auto-exposure's current
+        // exposure and reports it unless told not to; what it meters sets the next frame's.
+        let taken_at = if opts.frame_exposure { exposure.current() } else { CameraMetadata::NONE };
+        let reported = if opts.metadata { taken_at } else { CameraMetadata::NONE };
+        let metered = std::cell::Cell::new(CameraMetadata::NONE);
+        let fill = |px: &mut [std::mem::MaybeUninit<u8>]| {
+            metered.set(renderer.render(&world, &tiles, &cam, &taken_at, px));
+        };
+        ports.send_frame(w * h * 3, fill, || Ok(FrameHeader { meta: reported, ..exposed(wall_ns())? }))?;
+        exposure.update(&metered.get(), period.as_secs_f64());
         let next = period * report.frames as u32;
         if let Some(wait) = next.checked_sub(start.elapsed()) {
             std::thread::sleep(wait);
@@ -491,6 +515,9 @@ pub fn run(global: &GlobalArgs, args: &CameraArgs) -> anyhow::Result<()> {
                 publish_contacts,
                 driven: None,
                 perturb: None,
+                unseen: false,
+                frame_exposure: a.frame_exposure,
+                metadata: !a.no_metadata,
             };
             let report = drive_synthetic(&global.prefix, &opts, &[], &stop)?;
             eprintln!("published {} frames", report.frames);

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
-use terraspec_ipc::map::provenance;
+use terraspec_ipc::map::{provenance, NO_CLASS};
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::truth::condition;
 use terraspecd::config::Config;
@@ -25,7 +25,9 @@ use super::render::{write_png, Layer};
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
-use crate::snapshot::{score_friction, score_latest_views, score_map, FrictionScore, MapSnapshot, TruthGrid};
+use crate::snapshot::{
+    score_friction, score_latest_views, score_map, score_novelty, FrictionScore, MapSnapshot, TruthGrid,
+};
 use crate::synthetic::perturb::Perturbation;
 
 /// A wet cell has followed the rain once its friction is this close to the wet truth...
@@ -109,6 +111,24 @@ pub struct Summary {
     /// ±2σ coverage over all observed cells, contacts off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub friction_coverage_2sigma_no_contacts: Option<f64>,
+    /// `--unseen`: observed, camera-seen cells of ground no model was trained on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cells_unseen: Option<usize>,
+    /// `--unseen`: AUROC of the cells' novelty, unseen against trained ground (0.5: chance).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub novelty_auroc_unseen: Option<f64>,
+    /// `--unseen`: fraction of unseen-ground cells flagged NOVEL.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub novel_fraction_unseen: Option<f64>,
+    /// `--unseen`: fraction of trained-ground cells flagged NOVEL.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub novel_fraction_known: Option<f64>,
+    /// `--unseen`: friction MAE over the unseen-ground cells.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_unseen: Option<f64>,
+    /// `--unseen`: ±2σ coverage over the unseen-ground cells.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_coverage_2sigma_unseen: Option<f64>,
     /// Frame stamp to map published, median (ms).
     pub latency_p50_ms: f64,
     /// Frame stamp to map published, 99th percentile (ms).
@@ -378,6 +398,9 @@ fn start_camera(
         publish_contacts,
         driven: Some(Arc::clone(driven)),
         perturb: args.perturb.then_some(Perturbation::STANDARD),
+        unseen: args.unseen,
+        frame_exposure: args.frame_exposure,
+        metadata: !args.no_metadata,
     };
     let (prefix, stop, done) = (global.prefix.clone(), Arc::clone(stop), Arc::clone(done));
     Ok(std::thread::spawn(move || {
@@ -473,6 +496,9 @@ fn finish(
     let coverage = score.map_or(f64::NAN, |s| s.friction_coverage_2sigma);
     let contacts = !args.contacts.no_contacts;
     let count = |bit: u8| map.cells.iter().filter(|c| c.is_observed() && c.provenance & bit != 0).count();
+    let truth = scorer.truth.as_ref().filter(|_| args.unseen);
+    let novelty = truth.map(|t| score_novelty(map, t));
+    let unseen_friction = truth.map(|t| score_friction(map, t, |_, _, t| t.class_id == NO_CLASS));
     Ok(Summary {
         frames: stats.map_or(0, |s| s.frames_processed),
         cells_observed: map.observed_count(),
@@ -504,6 +530,12 @@ fn finish(
         friction_mae_driven_no_contacts: (!contacts).then_some(on_wheels.mae),
         friction_mae_seen_only_no_contacts: (!contacts).then_some(seen_only.mae),
         friction_coverage_2sigma_no_contacts: (!contacts).then_some(coverage),
+        cells_unseen: novelty.map(|n| n.cells_unseen),
+        novelty_auroc_unseen: novelty.map(|n| n.auroc),
+        novel_fraction_unseen: novelty.map(|n| n.flagged_unseen),
+        novel_fraction_known: novelty.map(|n| n.flagged_known),
+        friction_mae_unseen: unseen_friction.map(|f| f.mae),
+        friction_coverage_2sigma_unseen: unseen_friction.map(|f| f.coverage_2sigma),
         latency_p50_ms: f64::from(e2e.p50_us) / 1e3,
         latency_p99_ms: f64::from(e2e.p99_us) / 1e3,
         map_png: args.output.display().to_string(),
@@ -554,6 +586,16 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     );
     println!("  friction MAE driven   {driven:.3} ({} cells)", s.cells_driven);
     println!("  friction MAE seen     {seen:.3} ({} cells only seen, of driven classes)", s.cells_seen_only);
+    if let (Some(auroc), Some(unseen), Some(known)) =
+        (s.novelty_auroc_unseen, s.novel_fraction_unseen, s.novel_fraction_known)
+    {
+        println!(
+            "  unseen ground         {} cells: novelty AUROC {auroc:.3}, NOVEL {unseen:.3} (trained ground {known:.3}), friction MAE {:.3}, ±2σ {:.3}",
+            s.cells_unseen.unwrap_or(0),
+            s.friction_mae_unseen.unwrap_or(f64::NAN),
+            s.friction_coverage_2sigma_unseen.unwrap_or(f64::NAN)
+        );
+    }
     println!("  latency frame→map     p50 {:.1} ms, p99 {:.1} ms", s.latency_p50_ms, s.latency_p99_ms);
     println!("  map                   {} (and demo-friction.png, demo-measured.png)", s.map_png);
     Ok(())

@@ -47,15 +47,16 @@ impl Rng {
 }
 
 impl World {
-    /// Lays out `class_count` materials on cells of `resolution` metres. The wet zone (the
-    /// half with x > 0) turns wet when rain starts.
-    pub fn generate(class_count: usize, resolution: f64, seed: u64) -> World {
+    /// Lays out `class_count` trained materials and `unseen` unseen ones (class indices
+    /// `class_count..class_count + unseen`, one region each) on cells of `resolution`
+    /// metres. The wet zone (the half with x > 0) turns wet when rain starts.
+    pub fn generate(class_count: usize, unseen: usize, resolution: f64, seed: u64) -> World {
         let side = (2.0 * WORLD_HALF_SIZE_M / resolution).round() as usize;
         let mut rng = Rng::new(seed);
-        // Every class appears at least once; the rest are drawn at random.
+        // Every class appears at least once; the rest are drawn at random among the trained.
         let seeds: Vec<(f64, f64, u8)> = (0..REGIONS)
             .map(|i| {
-                let class = if i < class_count { i } else { (rng.uniform() * class_count as f64) as usize };
+                let class = if i < class_count + unseen { i } else { (rng.uniform() * class_count as f64) as usize };
                 let span = 2.0 * WORLD_HALF_SIZE_M * 0.8;
                 ((rng.uniform() - 0.5) * span, (rng.uniform() - 0.5) * span, class as u8)
             })

@@ -168,6 +168,9 @@ fn start_camera(config: &Config, args: &PipelineArgs, shared: Arc<Shared>) -> Jo
         publish_contacts: true,
         driven: None,
         perturb: None,
+        unseen: false,
+        frame_exposure: false,
+        metadata: false,
     };
     std::thread::spawn(move || {
         alloc_count::exclude_this_thread();
