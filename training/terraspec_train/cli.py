@@ -45,7 +45,7 @@ def _fit(a: argparse.Namespace) -> None:
                   threads=a.threads, device=a.device, trunk_weights=str(a.trunk_weights or ""),
                   freeze_trunk=a.freeze_trunk, limit_train=a.limit_train,
                   init_from=str(a.init_from or ""), exclude_family=a.exclude_family,
-                  precision=a.precision, freeze_stem=a.freeze_stem))
+                  precision=a.precision, freeze_stem=a.freeze_stem, compile=a.compile))
 
 
 def _evaluate(a: argparse.Namespace) -> None:
@@ -145,6 +145,8 @@ def _parser() -> argparse.ArgumentParser:
                         "4 rotations/flips per patch (about 2.5x fewer FLOPs per step)")
     t.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
                    help="bf16: autocast the forward pass (bench-train measures the gain)")
+    t.add_argument("--compile", action="store_true",
+                   help="torch.compile the forward pass (needs a C++ compiler; bench-train measures the gain)")
     t.set_defaults(func=_fit)
     e = sub.add_parser("evaluate", help="metrics, plots and a baseline for a .onnx or .pt model")
     e.add_argument("--model", type=Path, required=True, help=".onnx model or .pt checkpoint")

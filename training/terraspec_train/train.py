@@ -18,6 +18,7 @@ import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -62,6 +63,7 @@ class FitConfig:
     exclude_family: str = ""  # render family left out of train and val (leave-one-family-out)
     precision: str = "fp32"  # "fp32" or "bf16" (CPU/CUDA autocast; bench-train measures both)
     freeze_stem: bool = False  # freeze stem + dense block 1 + transition 1 and cache their output
+    compile: bool = False  # torch.compile the training forward pass (bench-train measures the gain)
 
 
 def joint_loss(out: dict[str, torch.Tensor], spec: torch.Tensor, label: torch.Tensor, fric: torch.Tensor,
@@ -247,11 +249,32 @@ def _build(cfg: FitConfig, man: dict, reference: float) -> RSNet:
     return model
 
 
-def _train_epoch(ddp: torch.nn.Module, opt: torch.optim.Optimizer, train: dict[str, torch.Tensor],
-                 perm: torch.Tensor, cfg: FitConfig, device: torch.device, gen: torch.Generator,
-                 sched: tuple[Schedule, int], show: bool, desc: str) -> tuple[dict[str, float], int, bool]:
+Forward = Callable[[torch.Tensor, torch.Tensor], dict]
+
+
+def forward_passes(ddp: torch.nn.Module, compile_: bool) -> tuple[Forward, Forward]:
+    """The training forward passes (all outputs): from images, and from the cached frozen
+    stem's output; `torch.compile`d when asked (the module and its checkpoints are unchanged)."""
+    net = ddp.module if isinstance(ddp, DistributedDataParallel) else ddp
+
+    def full(x: torch.Tensor, ctx: torch.Tensor) -> dict:
+        return ddp(x, ctx, all_outputs=True)
+
+    def from_stem(t1: torch.Tensor, ctx: torch.Tensor) -> dict:
+        return net.heads(net.trunk.from_stem(t1), ctx)
+
+    if compile_:
+        return torch.compile(full), torch.compile(from_stem)  # type: ignore[return-value]
+    return full, from_stem
+
+
+def _train_epoch(ddp: torch.nn.Module, forward: tuple[Forward, Forward], opt: torch.optim.Optimizer,
+                 train: dict[str, torch.Tensor], perm: torch.Tensor, cfg: FitConfig, device: torch.device,
+                 gen: torch.Generator, sched: tuple[Schedule, int], show: bool,
+                 desc: str) -> tuple[dict[str, float], int, bool]:
     """One pass over `perm`; returns (mean parts, samples seen, stopped by the deadline)."""
     ddp.train()
+    full, from_stem = forward
     sums = {"loss": 0.0, "mse": 0.0, "ce": 0.0, "ce_spec": 0.0, "ce_cond": 0.0, "nll": 0.0}
     seen, steps, stopped = 0, 0, False
     schedule, epoch = sched
@@ -271,11 +294,7 @@ def _train_epoch(ddp: torch.nn.Module, opt: torch.optim.Optimizer, train: dict[s
         keep = (torch.rand(len(idx), generator=gen) >= DROP_PROB).float()[:, None]
         ctx = (train["context"][idx] * keep).to(device)
         with autocast(cfg.precision, device):
-            if "stem" in train:
-                out = ddp.module.heads(ddp.module.trunk.from_stem(t1), ctx) if isinstance(
-                    ddp, DistributedDataParallel) else ddp.heads(ddp.trunk.from_stem(t1), ctx)
-            else:
-                out = ddp(x, ctx, all_outputs=True)
+            out = from_stem(t1, ctx) if "stem" in train else full(x, ctx)
         loss, parts = joint_loss(out, spec, lab, fr, cond)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -347,6 +366,7 @@ def fit(cfg: FitConfig) -> dict:
             print(f"fit: cached the frozen stem's output of {STEM_VERSIONS} rotations/flips of "
                   f"{len(train['rgb'])} patches in {time.time() - t0:.0f} s", flush=True)
     ddp = DistributedDataParallel(model) if world > 1 else model
+    forward = forward_passes(ddp, cfg.compile)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     schedule = Schedule(cfg, time.time())
     stopped = False
@@ -355,7 +375,7 @@ def fit(cfg: FitConfig) -> dict:
         perm = torch.randperm(len(train["label"]), generator=torch.Generator().manual_seed(cfg.seed + ep))
         perm = perm[rank::world]
         t0 = time.time()
-        parts, seen, stopped = _train_epoch(ddp, opt, train, perm, cfg, device, gen, (schedule, ep),
+        parts, seen, stopped = _train_epoch(ddp, forward, opt, train, perm, cfg, device, gen, (schedule, ep),
                                             rank == 0, f"epoch {ep + 1}/{cfg.epochs}")
         dt = time.time() - t0
         state["train_seconds"] += dt

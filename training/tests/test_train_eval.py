@@ -220,3 +220,19 @@ def test_fit_freeze_stem_trains_block2_and_heads_only(tiny_data, tiny_run, tmp_p
     assert not torch.equal(init["trunk.features.denseblock2.denselayer1.conv1.weight"],
                            got["trunk.features.denseblock2.denselayer1.conv1.weight"])
     assert not torch.equal(init["condition.0.weight"], got["condition.0.weight"])
+
+
+def test_compiled_forward_matches_eager_and_leaves_the_module(tiny_data):
+    from terraspec_train.train import forward_passes
+
+    torch.manual_seed(0)
+    model = build_model("cell", 61, 8, list(CLASSES), ["dry", "wet", "icy"]).eval()
+    t1 = model.trunk.stem(to_input(torch.from_numpy(load_split(tiny_data, "val")["rgb"][:4])))
+    ctx = torch.zeros(4, 4)
+    (_, eager), (_, compiled) = forward_passes(model, False), forward_passes(model, True)
+    with torch.no_grad():
+        a, b = eager(t1, ctx), compiled(t1, ctx)
+    for k in ("spectrum", "friction", "condition_logits"):
+        assert torch.allclose(a[k], b[k], atol=1e-4), k
+    # fit checkpoints the module itself, which compiling leaves as it was.
+    assert type(model).__name__ == "RSNet" and not any("_orig_mod" in k for k in model.state_dict())
