@@ -22,6 +22,7 @@ pub mod logging;
 pub mod model;
 pub mod model_file;
 pub mod novelty;
+pub mod onnx_proto;
 pub mod patch;
 pub mod pose_buffer;
 pub mod projection;

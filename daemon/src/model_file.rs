@@ -1,26 +1,12 @@
 //! Reading a model file's `metadata_props` without ONNX Runtime, for tools (the CLI's
-//! spectrum plot) that need the class prototypes but not the network.
-//!
-//! Only field 14 of ONNX's `ModelProto` is declared; prost skips every other field.
+//! spectrum plot) that need the class prototypes but not the network
+//! ([`crate::onnx_proto`] declares the schema).
 
 use std::collections::HashMap;
 use std::path::Path;
 
 use crate::model::ModelError;
-
-#[derive(Clone, PartialEq, prost::Message)]
-struct ModelProto {
-    #[prost(message, repeated, tag = "14")]
-    metadata_props: Vec<StringStringEntryProto>,
-}
-
-#[derive(Clone, PartialEq, prost::Message)]
-struct StringStringEntryProto {
-    #[prost(string, tag = "1")]
-    key: String,
-    #[prost(string, tag = "2")]
-    value: String,
-}
+use crate::onnx_proto::ModelProto;
 
 /// The model's metadata as key → value.
 pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>, ModelError> {

@@ -1,13 +1,10 @@
 //! FLOPs of an ONNX model, counted from its graph.
 //!
-//! A minimal hand-written protobuf walker reads what the count needs and nothing else:
-//! `ModelProto.graph` (7) → `GraphProto` nodes (1), initializers (5) and inputs (11);
-//! `NodeProto` inputs (1), outputs (2), name (3), op type (4) and attributes (5);
-//! `AttributeProto` name (1), int (3), tensor (5), ints (8); `TensorProto` dims (1);
-//! `ValueInfoProto` → `TypeProto.tensor_type.shape.dim` values (numbers from
-//! onnx/onnx.proto3). Shapes are propagated through the graph at batch 1 for the operators
-//! the terraspec models use; an operator it does not know leaves its outputs unknown, which
-//! is only an error when a Conv, Gemm or MatMul needs them.
+//! The graph is decoded with the daemon's ONNX schema subset
+//! ([`terraspecd::onnx_proto`]: nodes, initializer dims, input shapes; the weights' data
+//! is skipped). Shapes are propagated through the graph at batch 1 for the operators the
+//! terraspec models use; an operator it does not know leaves its outputs unknown, which is
+//! only an error when a Conv, Gemm or MatMul needs them.
 //!
 //! Convention: one multiply-add is 2 FLOPs; Conv counts `2 · Cout · Cin/group · kh · kw ·
 //! Hout · Wout`, Gemm/MatMul `2 · M · K · N`. Bias adds, activations, normalisation and
@@ -16,127 +13,15 @@
 use std::collections::HashMap;
 
 use anyhow::{bail, Context, Result};
+use prost::Message;
+use terraspecd::onnx_proto::{ModelProto, NodeProto, ValueInfoProto};
 
-/// One protobuf field value.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Wire<'a> {
-    Varint(u64),
-    Bytes(&'a [u8]),
-    Fixed,
-}
-
-/// Iterates over the fields of one protobuf message.
-struct Fields<'a> {
-    buf: &'a [u8],
-    pos: usize,
-}
-
-impl<'a> Fields<'a> {
-    fn new(buf: &'a [u8]) -> Self {
-        Fields { buf, pos: 0 }
-    }
-
-    fn varint(&mut self) -> Result<u64> {
-        let mut value = 0u64;
-        for shift in (0..64).step_by(7) {
-            let byte = *self.buf.get(self.pos).context("protobuf: truncated varint")?;
-            self.pos += 1;
-            value |= u64::from(byte & 0x7f) << shift;
-            if byte & 0x80 == 0 {
-                return Ok(value);
-            }
-        }
-        bail!("protobuf: varint longer than 10 bytes")
-    }
-
-    fn skip(&mut self, n: usize) -> Result<&'a [u8]> {
-        let end = self.pos.checked_add(n).filter(|&e| e <= self.buf.len()).context("protobuf: truncated field")?;
-        let bytes = &self.buf[self.pos..end];
-        self.pos = end;
-        Ok(bytes)
-    }
-
-    /// The next (field number, value), `None` at the end of the message.
-    fn next_field(&mut self) -> Result<Option<(u64, Wire<'a>)>> {
-        if self.pos >= self.buf.len() {
-            return Ok(None);
-        }
-        let key = self.varint()?;
-        let value = match key & 7 {
-            0 => Wire::Varint(self.varint()?),
-            1 => {
-                self.skip(8)?;
-                Wire::Fixed
-            }
-            2 => {
-                let n = usize::try_from(self.varint()?).context("protobuf: length overflows")?;
-                Wire::Bytes(self.skip(n)?)
-            }
-            5 => {
-                self.skip(4)?;
-                Wire::Fixed
-            }
-            other => bail!("protobuf: unsupported wire type {other}"),
-        };
-        Ok(Some((key >> 3, value)))
-    }
-
-    /// Every field, for a `for` loop.
-    fn all(buf: &'a [u8]) -> impl Iterator<Item = Result<(u64, Wire<'a>)>> {
-        let mut f = Fields::new(buf);
-        std::iter::from_fn(move || f.next_field().transpose())
-    }
-}
-
-/// Appends the int64 values of a repeated field, packed or not.
-fn push_ints(value: Wire, out: &mut Vec<i64>) -> Result<()> {
-    match value {
-        Wire::Varint(v) => out.push(v as i64),
-        Wire::Bytes(packed) => {
-            let mut f = Fields::new(packed);
-            while f.pos < packed.len() {
-                out.push(f.varint()? as i64);
-            }
-        }
-        Wire::Fixed => bail!("protobuf: int64 field with a fixed-width encoding"),
-    }
-    Ok(())
-}
-
-fn text(value: Wire) -> Result<String> {
-    match value {
-        Wire::Bytes(b) => Ok(String::from_utf8_lossy(b).into_owned()),
-        _ => bail!("protobuf: expected a string"),
-    }
-}
-
-/// The parts of an `AttributeProto` the count reads.
-#[derive(Debug, Clone, Default, PartialEq)]
-struct Attribute {
-    name: String,
-    int: i64,
-    ints: Vec<i64>,
-    /// Dims of the `t` tensor (Constant's `value`).
-    tensor_dims: Option<Vec<i64>>,
-}
-
-/// The parts of a `NodeProto` the count reads.
-#[derive(Debug, Clone, Default, PartialEq)]
-struct Node {
-    op: String,
-    name: String,
-    inputs: Vec<String>,
-    outputs: Vec<String>,
-    attributes: Vec<Attribute>,
-}
-
-impl Node {
-    fn attr(&self, name: &str) -> Option<&Attribute> {
-        self.attributes.iter().find(|a| a.name == name)
-    }
+/// Node helpers for the attributes the count reads.
+trait Attributes {
+    fn attr(&self, name: &str) -> Option<&terraspecd::onnx_proto::AttributeProto>;
 
     fn int(&self, name: &str, default: i64) -> i64 {
-        self.attr(name).map_or(default, |a| a.int)
+        self.attr(name).map_or(default, |a| a.i)
     }
 
     fn ints(&self, name: &str) -> Option<&[i64]> {
@@ -144,83 +29,16 @@ impl Node {
     }
 }
 
-/// Dims of a `TensorProto` (field 1) and its name (field 8).
-fn tensor(buf: &[u8]) -> Result<(String, Vec<i64>)> {
-    let (mut name, mut dims) = (String::new(), Vec::new());
-    for field in Fields::all(buf) {
-        match field? {
-            (1, v) => push_ints(v, &mut dims)?,
-            (8, v) => name = text(v)?,
-            _ => {}
-        }
+impl Attributes for NodeProto {
+    fn attr(&self, name: &str) -> Option<&terraspecd::onnx_proto::AttributeProto> {
+        self.attribute.iter().find(|a| a.name == name)
     }
-    Ok((name, dims))
 }
 
-fn attribute(buf: &[u8]) -> Result<Attribute> {
-    let mut a = Attribute::default();
-    for field in Fields::all(buf) {
-        match field? {
-            (1, v) => a.name = text(v)?,
-            (3, Wire::Varint(v)) => a.int = v as i64,
-            (5, Wire::Bytes(t)) => a.tensor_dims = Some(tensor(t)?.1),
-            (8, v) => push_ints(v, &mut a.ints)?,
-            _ => {}
-        }
-    }
-    Ok(a)
-}
-
-fn node(buf: &[u8]) -> Result<Node> {
-    let mut n = Node::default();
-    for field in Fields::all(buf) {
-        match field? {
-            (1, v) => n.inputs.push(text(v)?),
-            (2, v) => n.outputs.push(text(v)?),
-            (3, v) => n.name = text(v)?,
-            (4, v) => n.op = text(v)?,
-            (5, Wire::Bytes(a)) => n.attributes.push(attribute(a)?),
-            _ => {}
-        }
-    }
-    Ok(n)
-}
-
-/// A graph input: name and dims, a symbolic dim (the batch) read as 1.
-fn value_info(buf: &[u8]) -> Result<(String, Vec<i64>)> {
-    let (mut name, mut dims) = (String::new(), Vec::new());
-    for field in Fields::all(buf) {
-        match field? {
-            (1, v) => name = text(v)?,
-            (2, Wire::Bytes(type_proto)) => {
-                let tensor_type = sub_message(type_proto, 1)?.unwrap_or_default();
-                let shape = sub_message(tensor_type, 2)?.unwrap_or_default();
-                for dim in Fields::all(shape) {
-                    if let (1, Wire::Bytes(d)) = dim? {
-                        let value = Fields::all(d).find_map(|f| match f {
-                            Ok((1, Wire::Varint(v))) => Some(v as i64),
-                            _ => None,
-                        });
-                        dims.push(value.unwrap_or(1));
-                    }
-                }
-            }
-            _ => {}
-        }
-    }
-    Ok((name, dims))
-}
-
-/// The first occurrence of sub-message `field` in `buf`.
-fn sub_message(buf: &[u8], field: u64) -> Result<Option<&[u8]>> {
-    for f in Fields::all(buf) {
-        if let (n, Wire::Bytes(b)) = f? {
-            if n == field {
-                return Ok(Some(b));
-            }
-        }
-    }
-    Ok(None)
+/// A graph input's dims, a symbolic dim (the batch) read as 1.
+fn input_dims(v: &ValueInfoProto) -> Vec<i64> {
+    let shape = v.r#type.as_ref().and_then(|t| t.tensor_type.as_ref()).and_then(|t| t.shape.as_ref());
+    shape.map_or_else(Vec::new, |s| s.dim.iter().map(|d| d.dim_value.unwrap_or(1)).collect())
 }
 
 /// FLOPs of one model run, by operator kind.
@@ -245,28 +63,17 @@ impl FlopCount {
 
 /// Counts the FLOPs of one sample (batch 1) of the ONNX model in `bytes`.
 pub fn count_flops(bytes: &[u8]) -> Result<FlopCount> {
-    let graph = sub_message(bytes, 7)?.context("the file holds no ONNX graph (ModelProto.graph)")?;
-    let mut shapes: HashMap<String, Vec<i64>> = HashMap::new();
-    let mut nodes = Vec::new();
-    for field in Fields::all(graph) {
-        match field? {
-            (1, Wire::Bytes(b)) => nodes.push(node(b)?),
-            (5, Wire::Bytes(b)) => {
-                let (name, dims) = tensor(b)?;
-                shapes.insert(name, dims);
-            }
-            (11, Wire::Bytes(b)) => {
-                let (name, dims) = value_info(b)?;
-                shapes.entry(name).or_insert(dims);
-            }
-            _ => {}
-        }
+    let model = ModelProto::decode(bytes).context("not an ONNX model")?;
+    let graph = model.graph.context("the file holds no ONNX graph (ModelProto.graph)")?;
+    let mut shapes: HashMap<String, Vec<i64>> = graph.initializer.into_iter().map(|t| (t.name, t.dims)).collect();
+    for input in &graph.input {
+        shapes.entry(input.name.clone()).or_insert_with(|| input_dims(input));
     }
     let mut count = FlopCount::default();
-    for n in &nodes {
-        let inputs: Vec<Option<&Vec<i64>>> = n.inputs.iter().map(|i| shapes.get(i)).collect();
-        let output = infer(n, &inputs, &mut count).with_context(|| format!("node {:?} ({})", n.name, n.op))?;
-        if let (Some(shape), Some(name)) = (output, n.outputs.first()) {
+    for n in &graph.node {
+        let inputs: Vec<Option<&Vec<i64>>> = n.input.iter().map(|i| shapes.get(i)).collect();
+        let output = infer(n, &inputs, &mut count).with_context(|| format!("node {:?} ({})", n.name, n.op_type))?;
+        if let (Some(shape), Some(name)) = (output, n.output.first()) {
             shapes.insert(name.clone(), shape);
         }
     }
@@ -274,17 +81,17 @@ pub fn count_flops(bytes: &[u8]) -> Result<FlopCount> {
 }
 
 /// Shape of `n`'s first output from its input shapes, adding its FLOPs to `count`.
-fn infer(n: &Node, inputs: &[Option<&Vec<i64>>], count: &mut FlopCount) -> Result<Option<Vec<i64>>> {
+fn infer(n: &NodeProto, inputs: &[Option<&Vec<i64>>], count: &mut FlopCount) -> Result<Option<Vec<i64>>> {
     let input = |i: usize| inputs.get(i).copied().flatten();
-    let need = |i: usize| input(i).with_context(|| format!("shape of input {i} ({:?}) unknown", n.inputs.get(i)));
-    Ok(match n.op.as_str() {
+    let need = |i: usize| input(i).with_context(|| format!("shape of input {i} ({:?}) unknown", n.input.get(i)));
+    Ok(match n.op_type.as_str() {
         "Identity" | "Relu" | "Sigmoid" | "Clip" | "Cast" | "BatchNormalization" | "Softmax" | "LeakyRelu"
         | "Dropout" | "Tanh" | "Exp" | "Neg" | "Sqrt" => input(0).cloned(),
         "Add" | "Sub" | "Mul" | "Div" | "Pow" | "Max" | "Min" => match (input(0), input(1)) {
             (Some(a), Some(b)) => Some(broadcast(a, b)),
             (a, b) => a.or(b).cloned(),
         },
-        "Constant" => n.attr("value").and_then(|a| a.tensor_dims.clone()),
+        "Constant" => n.attr("value").and_then(|a| a.t.as_ref()).map(|t| t.dims.clone()),
         "Transpose" => input(0).map(|s| {
             let perm: Vec<usize> = n
                 .ints("perm")
@@ -318,7 +125,7 @@ fn window_out(size: i64, k: i64, stride: i64, pad: i64, dilation: i64) -> i64 {
     (size + pad - dilation * (k - 1) - 1).div_euclid(stride.max(1)) + 1
 }
 
-fn conv(n: &Node, x: &[i64], w: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
+fn conv(n: &NodeProto, x: &[i64], w: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
     if x.len() != 4 || w.len() != 4 {
         bail!("only 2-D convolutions are counted (input {x:?}, weight {w:?})");
     }
@@ -336,7 +143,7 @@ fn conv(n: &Node, x: &[i64], w: &[i64], count: &mut FlopCount) -> Result<Vec<i64
     Ok(vec![x[0], w[0], oh, ow])
 }
 
-fn pool(n: &Node, x: &[i64]) -> Result<Vec<i64>> {
+fn pool(n: &NodeProto, x: &[i64]) -> Result<Vec<i64>> {
     let k = n.ints("kernel_shape").context("pool without kernel_shape")?;
     if x.len() != 4 || k.len() != 2 {
         bail!("only 2-D pooling is supported");
@@ -357,7 +164,7 @@ fn pool(n: &Node, x: &[i64]) -> Result<Vec<i64>> {
     Ok(vec![x[0], x[1], side(0), side(1)])
 }
 
-fn concat(n: &Node, inputs: &[Option<&Vec<i64>>]) -> Option<Vec<i64>> {
+fn concat(n: &NodeProto, inputs: &[Option<&Vec<i64>>]) -> Option<Vec<i64>> {
     let first = inputs.first().copied().flatten()?;
     let axis = n.int("axis", 0).rem_euclid(first.len() as i64) as usize;
     let mut out = first.clone();
@@ -368,7 +175,7 @@ fn concat(n: &Node, inputs: &[Option<&Vec<i64>>]) -> Option<Vec<i64>> {
     Some(out)
 }
 
-fn gemm(n: &Node, a: &[i64], b: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
+fn gemm(n: &NodeProto, a: &[i64], b: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
     if a.len() != 2 || b.len() != 2 {
         bail!("Gemm needs 2-D inputs, got {a:?} and {b:?}");
     }
@@ -389,7 +196,7 @@ fn matmul(a: &[i64], b: &[i64], count: &mut FlopCount) -> Result<Vec<i64>> {
     Ok([&a[..a.len() - 1], &[b[1]][..]].concat())
 }
 
-fn reduce(n: &Node, x: &[i64]) -> Vec<i64> {
+fn reduce(n: &NodeProto, x: &[i64]) -> Vec<i64> {
     let all: Vec<i64> = (0..x.len() as i64).collect();
     let axes: Vec<usize> =
         n.ints("axes").unwrap_or(&all).iter().map(|&a| a.rem_euclid(x.len() as i64) as usize).collect();
@@ -529,6 +336,16 @@ mod tests {
         bytes_field(7, &g, &mut model);
         let e = format!("{:#}", count_flops(&model).unwrap_err());
         assert!(e.contains("Conv_0") && e.contains("unknown"), "{e}");
+    }
+
+    #[test]
+    fn the_shipped_model_counts_as_before_the_prost_reader() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/terraspec-rsnet-cell.onnx");
+        let count = count_flops(&std::fs::read(&path).expect("the shipped model")).unwrap();
+        // The hand-written protobuf walker this reader replaced counted 40 Conv nodes of
+        // 0.1883 GFLOP and 16 Gemm/MatMul nodes of 0.0010 GFLOP: 0.18934 GFLOP per patch.
+        assert_eq!((count.conv_nodes, count.dense_nodes), (40, 16));
+        assert!((count.total() / 1e9 - 0.18934).abs() < 5e-6, "{count:?}");
     }
 
     #[test]
