@@ -32,7 +32,7 @@ int main(int argc, char **argv) {
     }
     TerraspecFramePublisher *camera = terraspec_frames_open(prefix, "front", sizeof pixels);
     if (camera == NULL) {
-        fprintf(stderr, "cannot open the frames service on prefix '%s'\n", prefix);
+        fprintf(stderr, "cannot open the frames service on prefix '%s': %s\n", prefix, terraspec_last_error());
         return 2;
     }
     TerraspecFrameHeader header;
@@ -57,7 +57,7 @@ int main(int argc, char **argv) {
         header.stamp_ns = stamp != 0 ? stamp + (uint64_t)i * 100000000ull : host_ns();
         int rc = terraspec_frame_publish(camera, &header, pixels, sizeof pixels);
         if (rc != TERRASPEC_OK) {
-            fprintf(stderr, "frame %d not sent (code %d)\n", i, rc);
+            fprintf(stderr, "frame %d not sent (code %d): %s\n", i, rc, terraspec_last_error());
             terraspec_frames_close(camera);
             return 1;
         }

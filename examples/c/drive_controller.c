@@ -32,7 +32,7 @@ int main(int argc, char **argv) {
 
     TerraspecContactPublisher *contacts = terraspec_contacts_open(prefix);
     if (contacts == NULL) {
-        fprintf(stderr, "cannot open the contact service on prefix '%s'\n", prefix);
+        fprintf(stderr, "cannot open the contact service on prefix '%s': %s\n", prefix, terraspec_last_error());
         return 2;
     }
     int sent = 0;
@@ -59,7 +59,7 @@ int main(int argc, char **argv) {
             }
             int rc = terraspec_contact_publish(contacts, &s);
             if (rc != TERRASPEC_OK) {
-                fprintf(stderr, "contact %d not sent (code %d)\n", sent, rc);
+                fprintf(stderr, "contact %d not sent (code %d): %s\n", sent, rc, terraspec_last_error());
                 terraspec_contacts_close(contacts);
                 return 1;
             }

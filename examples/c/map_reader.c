@@ -14,12 +14,12 @@ int main(int argc, char **argv) {
 
     TerraspecMap *map = terraspec_map_open(prefix);
     if (map == NULL) {
-        fprintf(stderr, "cannot open the terraspec map on prefix '%s'\n", prefix);
+        fprintf(stderr, "cannot open the terraspec map on prefix '%s': %s\n", prefix, terraspec_last_error());
         return 2;
     }
     int rc = terraspec_map_wait(map, timeout_ms);
     if (rc != TERRASPEC_OK) {
-        fprintf(stderr, "no map within %u ms (code %d)\n", timeout_ms, rc);
+        fprintf(stderr, "no map within %u ms (code %d): %s\n", timeout_ms, rc, terraspec_last_error());
         terraspec_map_close(map);
         return 2;
     }

@@ -513,6 +513,12 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, bias) == 12, "offsetof(
 #define TERRASPEC_ERR_VERSION -6   /* the daemon speaks another IPC version */
 #define TERRASPEC_ERR_RECEIVE -7   /* iceoryx2 failed to receive */
 #define TERRASPEC_ERR_SEND -8      /* iceoryx2 failed to loan or send */
+#define TERRASPEC_ERR_PANIC -9     /* the library panicked (a bug); see terraspec_last_error */
+
+/* Why this thread's last failing call failed (a status code other than TERRASPEC_OK, or
+ * NULL from an open function): a sentence, "" before any failure, valid until this
+ * thread's next failing call. Never NULL. */
+const char *terraspec_last_error(void);
 
 /* An open subscription to a daemon's map; owned by the caller until terraspec_map_close.
  * Thread safety: a handle is single-threaded. Use it from one thread at a time (it may

@@ -6,9 +6,12 @@
 //! `terraspec_ipc::replica::MapReplica`) and hands C a row-major copy, so a C planner
 //! written against v1 (`row * width + col`) keeps working on protocol v2.
 //!
-//! Every function checks its pointers and never unwinds into C.
+//! Every function checks its pointers and never unwinds into C. Every failure returns a
+//! reason code (NULL for the open functions) and leaves a sentence saying why for
+//! `terraspec_last_error`, per thread.
 
-use std::ffi::{c_char, c_int, CStr};
+use std::cell::RefCell;
+use std::ffi::{c_char, c_int, CStr, CString};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::publisher::Publisher;
@@ -40,6 +43,52 @@ pub const TERRASPEC_ERR_VERSION: c_int = -6;
 pub const TERRASPEC_ERR_RECEIVE: c_int = -7;
 /// iceoryx2 failed to loan or send (shared memory exhausted, a frame above `max_bytes`).
 pub const TERRASPEC_ERR_SEND: c_int = -8;
+/// The library panicked (a bug); `terraspec_last_error` holds the panic message.
+pub const TERRASPEC_ERR_PANIC: c_int = -9;
+
+/// A failed call: its code and why.
+struct Failure {
+    code: c_int,
+    why: String,
+}
+
+impl Failure {
+    fn new(code: c_int, why: impl Into<String>) -> Failure {
+        Failure { code, why: why.into() }
+    }
+
+    /// A closure turning an iceoryx2 error into a failure of `code` while doing `what`.
+    fn of<E: std::fmt::Debug>(code: c_int, what: &'static str) -> impl FnOnce(E) -> Failure {
+        move |e| Failure::new(code, format!("{what}: {e:?}"))
+    }
+
+    /// Records the reason for `terraspec_last_error` and returns the code.
+    fn record(self) -> c_int {
+        let why = CString::new(self.why.replace('\0', " ")).unwrap_or_default();
+        LAST_ERROR.with(|last| *last.borrow_mut() = why);
+        self.code
+    }
+}
+
+thread_local! {
+    /// The reason of this thread's last failed call.
+    static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
+}
+
+/// A failure to open while doing `what`.
+fn opening<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> Failure {
+    Failure::of(TERRASPEC_ERR_OPEN, what)
+}
+
+/// The panic's message, for `TERRASPEC_ERR_PANIC`.
+fn panic_failure(payload: Box<dyn std::any::Any + Send>) -> Failure {
+    let text = payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into());
+    Failure::new(TERRASPEC_ERR_PANIC, format!("terraspec_capi panicked: {text}"))
+}
 
 /// An open map subscription (opaque to C).
 pub struct TerraspecMap {
@@ -56,16 +105,16 @@ pub struct TerraspecMap {
 }
 
 impl TerraspecMap {
-    fn open(prefix: &str) -> Option<TerraspecMap> {
+    fn open(prefix: &str) -> Result<TerraspecMap, Failure> {
         let names = ServiceNames::new(prefix);
-        let node = transport::create_node("terraspec-capi").ok()?;
-        let service = transport::map(&node, &names.map()).ok()?;
-        let updates = transport::updates(&node, &names.updates()).ok()?;
-        let events = transport::events(&node, &names.map()).ok()?;
-        Some(TerraspecMap {
-            keyframes: service.subscriber_builder().create().ok()?,
-            updates: updates.subscriber_builder().create().ok()?,
-            listener: events.listener_builder().create().ok()?,
+        let node = transport::create_node("terraspec-capi").map_err(opening("creating the iceoryx2 node"))?;
+        let service = transport::map(&node, &names.map()).map_err(opening("opening the map service"))?;
+        let updates = transport::updates(&node, &names.updates()).map_err(opening("opening the updates service"))?;
+        let events = transport::events(&node, &names.map()).map_err(opening("opening the map event service"))?;
+        Ok(TerraspecMap {
+            keyframes: service.subscriber_builder().create().map_err(opening("subscribing to the map"))?,
+            updates: updates.subscriber_builder().create().map_err(opening("subscribing to the updates"))?,
+            listener: events.listener_builder().create().map_err(opening("listening for map events"))?,
             replica: MapReplica::new(),
             shown: None,
             foreign: false,
@@ -75,7 +124,7 @@ impl TerraspecMap {
     }
 
     /// Applies every waiting keyframe and update; true if the map C sees changed.
-    fn drain(&mut self) -> Result<bool, c_int> {
+    fn drain(&mut self) -> Result<bool, Failure> {
         loop {
             match self.keyframes.receive() {
                 Ok(Some(sample)) => {
@@ -83,7 +132,7 @@ impl TerraspecMap {
                     self.replica.apply_keyframe(sample.user_header(), sample.payload());
                 }
                 Ok(None) => break,
-                Err(_) => return Err(TERRASPEC_ERR_RECEIVE),
+                Err(e) => return Err(Failure::of(TERRASPEC_ERR_RECEIVE, "receiving a keyframe")(e)),
             }
         }
         loop {
@@ -92,7 +141,7 @@ impl TerraspecMap {
                     self.replica.apply_update(sample.user_header(), sample.payload());
                 }
                 Ok(None) => break,
-                Err(_) => return Err(TERRASPEC_ERR_RECEIVE),
+                Err(e) => return Err(Failure::of(TERRASPEC_ERR_RECEIVE, "receiving an update")(e)),
             }
         }
         let Some(header) = self.replica.row_major_header() else { return Ok(false) };
@@ -105,19 +154,52 @@ impl TerraspecMap {
         Ok(true)
     }
 
-    fn shown(&self) -> Result<&(MapHeader, Vec<Cell>), c_int> {
+    fn shown(&self) -> Result<&(MapHeader, Vec<Cell>), Failure> {
         match &self.shown {
             Some(shown) => Ok(shown),
-            None if self.foreign => Err(TERRASPEC_ERR_VERSION),
-            None => Err(TERRASPEC_ERR_NO_MAP),
+            None if self.foreign => Err(Failure::new(
+                TERRASPEC_ERR_VERSION,
+                format!("the daemon publishes another IPC version (this library speaks {IPC_VERSION})"),
+            )),
+            None => Err(Failure::new(TERRASPEC_ERR_NO_MAP, "no map received yet")),
         }
     }
 }
 
-fn guarded(f: impl FnOnce() -> Result<c_int, c_int>) -> c_int {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f))
-        .unwrap_or(Err(TERRASPEC_ERR_RECEIVE))
-        .unwrap_or_else(|e| e)
+/// Runs `f`, turning a failure or a panic into its code and recorded reason.
+fn guarded(f: impl FnOnce() -> Result<c_int, Failure>) -> c_int {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        Ok(Ok(code)) => code,
+        Ok(Err(failure)) => failure.record(),
+        Err(payload) => panic_failure(payload).record(),
+    }
+}
+
+/// Runs an open function, boxing its handle; NULL with a recorded reason on failure.
+fn opened<T>(f: impl FnOnce() -> Result<T, Failure>) -> *mut T {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        Ok(Ok(handle)) => Box::into_raw(Box::new(handle)),
+        Ok(Err(failure)) => {
+            failure.record();
+            std::ptr::null_mut()
+        }
+        Err(payload) => {
+            panic_failure(payload).record();
+            std::ptr::null_mut()
+        }
+    }
+}
+
+/// An argument failure: `what` is NULL or not a valid string.
+fn bad_argument(what: &str) -> c_int {
+    Failure::new(TERRASPEC_ERR_ARGUMENT, format!("{what} is NULL or not valid UTF-8")).record()
+}
+
+/// Why this thread's last failing call failed: a NUL-terminated sentence, empty before any
+/// failure, valid until this thread's next failing call. Never NULL.
+#[no_mangle]
+pub extern "C" fn terraspec_last_error() -> *const c_char {
+    LAST_ERROR.with(|last| last.borrow().as_ptr())
 }
 
 /// Opens the map of the daemon on `prefix` (NULL: the default prefix); NULL on failure.
@@ -126,11 +208,11 @@ fn guarded(f: impl FnOnce() -> Result<c_int, c_int>) -> c_int {
 /// `prefix` is NULL or a NUL-terminated string.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut TerraspecMap {
-    let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else { return std::ptr::null_mut() };
-    std::panic::catch_unwind(|| TerraspecMap::open(&prefix))
-        .ok()
-        .flatten()
-        .map_or(std::ptr::null_mut(), |m| Box::into_raw(Box::new(m)))
+    let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else {
+        bad_argument("prefix");
+        return std::ptr::null_mut();
+    };
+    opened(|| TerraspecMap::open(&prefix))
 }
 
 /// Waits up to `timeout_ms` for a newer map; `TERRASPEC_OK` when one arrived, TIMEOUT only
@@ -140,7 +222,7 @@ pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut Terra
 /// `map` comes from `terraspec_map_open` and is not closed.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: u32) -> c_int {
-    let Some(map) = (unsafe { map.as_mut() }) else { return TERRASPEC_ERR_ARGUMENT };
+    let Some(map) = (unsafe { map.as_mut() }) else { return bad_argument("map") };
     guarded(|| {
         // An event left over from a map already drained wakes the wait early: wait again
         // for what is left of the timeout rather than report TIMEOUT before it has passed.
@@ -151,9 +233,11 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
             }
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
-                return Err(TERRASPEC_ERR_TIMEOUT);
+                return Err(Failure::new(TERRASPEC_ERR_TIMEOUT, format!("no newer map within {timeout_ms} ms")));
             }
-            map.listener.timed_wait(|_| {}, left).map_err(|_| TERRASPEC_ERR_RECEIVE)?;
+            map.listener
+                .timed_wait(|_| {}, left)
+                .map_err(Failure::of(TERRASPEC_ERR_RECEIVE, "waiting for a map event"))?;
         }
     })
 }
@@ -165,7 +249,9 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
 /// `map` is open; `header_out` points to writable memory for one `TerraspecMapHeader`.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_latest(map: *mut TerraspecMap, header_out: *mut MapHeader) -> c_int {
-    let (Some(map), false) = (unsafe { map.as_mut() }, header_out.is_null()) else { return TERRASPEC_ERR_ARGUMENT };
+    let (Some(map), false) = (unsafe { map.as_mut() }, header_out.is_null()) else {
+        return bad_argument("map or header_out");
+    };
     guarded(|| {
         map.drain()?;
         let header = map.shown()?.0;
@@ -186,7 +272,7 @@ pub unsafe extern "C" fn terraspec_map_cells(
     count_out: *mut usize,
 ) -> c_int {
     let (Some(map), false) = (unsafe { map.as_mut() }, cells_out.is_null() || count_out.is_null()) else {
-        return TERRASPEC_ERR_ARGUMENT;
+        return bad_argument("map, cells_out or count_out");
     };
     guarded(|| {
         let cells = &map.shown()?.1;
@@ -204,11 +290,14 @@ pub unsafe extern "C" fn terraspec_map_cells(
 /// `map` is open; `cell_out` is writable.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_cell_at(map: *mut TerraspecMap, x: f64, y: f64, cell_out: *mut Cell) -> c_int {
-    let (Some(map), false) = (unsafe { map.as_mut() }, cell_out.is_null()) else { return TERRASPEC_ERR_ARGUMENT };
+    let (Some(map), false) = (unsafe { map.as_mut() }, cell_out.is_null()) else {
+        return bad_argument("map or cell_out");
+    };
     guarded(|| {
         let (header, cells) = map.shown()?;
-        let index = header.cell_index(x, y).ok_or(TERRASPEC_ERR_OUTSIDE)?;
-        let cell = *cells.get(index).ok_or(TERRASPEC_ERR_OUTSIDE)?;
+        let outside = || Failure::new(TERRASPEC_ERR_OUTSIDE, format!("({x}, {y}) lies outside the map window"));
+        let index = header.cell_index(x, y).ok_or_else(outside)?;
+        let cell = *cells.get(index).ok_or_else(outside)?;
         unsafe { cell_out.write(cell) };
         Ok(TERRASPEC_OK)
     })
@@ -248,23 +337,24 @@ pub unsafe extern "C" fn terraspec_frames_open(
     let (Some(prefix), Some(camera)) =
         (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }, unsafe { c_str_or(camera, "front") })
     else {
+        bad_argument("prefix or camera");
         return std::ptr::null_mut();
     };
-    let open = || -> Option<TerraspecFramePublisher> {
+    opened(|| {
         let names = ServiceNames::new(&prefix);
-        let node = transport::create_node("terraspec-capi-camera").ok()?;
-        let service = transport::frames(&node, &names.frames(&camera)).ok()?;
-        let events = transport::events(&node, &names.frames(&camera)).ok()?;
+        let node = transport::create_node("terraspec-capi-camera").map_err(opening("creating the iceoryx2 node"))?;
+        let service = transport::frames(&node, &names.frames(&camera)).map_err(opening("opening the frame service"))?;
+        let events =
+            transport::events(&node, &names.frames(&camera)).map_err(opening("opening the frame event service"))?;
         let frames = service
             .publisher_builder()
             .initial_max_slice_len(max_bytes)
             .allocation_strategy(AllocationStrategy::Static)
             .create()
-            .ok()?;
-        let notifier = events.notifier_builder().create().ok()?;
-        Some(TerraspecFramePublisher { frames, notifier, sequence: 0, _services: (service, events), _node: node })
-    };
-    std::panic::catch_unwind(open).ok().flatten().map_or(std::ptr::null_mut(), |p| Box::into_raw(Box::new(p)))
+            .map_err(opening("creating the frame publisher"))?;
+        let notifier = events.notifier_builder().create().map_err(opening("creating the frame notifier"))?;
+        Ok(TerraspecFramePublisher { frames, notifier, sequence: 0, _services: (service, events), _node: node })
+    })
 }
 
 /// Publishes one frame: `header` (its `version` and `sequence` are filled in here; set
@@ -283,17 +373,20 @@ pub unsafe extern "C" fn terraspec_frame_publish(
     let (Some(publisher), Some(header), false) =
         (unsafe { publisher.as_mut() }, unsafe { header.as_ref() }, pixels.is_null())
     else {
-        return TERRASPEC_ERR_ARGUMENT;
+        return bad_argument("publisher, header or pixels");
     };
     // SAFETY: the caller passes `len` readable bytes at `pixels`.
     let pixels = unsafe { std::slice::from_raw_parts(pixels, len) };
     guarded(|| {
-        let sample = publisher.frames.loan_slice_uninit(len).map_err(|_| TERRASPEC_ERR_SEND)?;
+        let sample = publisher
+            .frames
+            .loan_slice_uninit(len)
+            .map_err(Failure::of(TERRASPEC_ERR_SEND, "loaning shared memory for the frame"))?;
         let mut sample = sample.write_from_slice(pixels);
         publisher.sequence += 1;
         *sample.user_header_mut() = FrameHeader { version: IPC_VERSION, sequence: publisher.sequence, ..*header };
-        sample.send().map_err(|_| TERRASPEC_ERR_SEND)?;
-        publisher.notifier.notify().map_err(|_| TERRASPEC_ERR_SEND)?;
+        sample.send().map_err(Failure::of(TERRASPEC_ERR_SEND, "sending the frame"))?;
+        publisher.notifier.notify().map_err(Failure::of(TERRASPEC_ERR_SEND, "waking the daemon"))?;
         Ok(TERRASPEC_OK)
     })
 }
@@ -323,14 +416,17 @@ pub struct TerraspecContactPublisher {
 /// `prefix` is NULL or a NUL-terminated string.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_contacts_open(prefix: *const c_char) -> *mut TerraspecContactPublisher {
-    let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else { return std::ptr::null_mut() };
-    let open = || -> Option<TerraspecContactPublisher> {
-        let node = transport::create_node("terraspec-capi-contacts").ok()?;
-        let service = transport::contacts(&node, &ServiceNames::new(&prefix).contact()).ok()?;
-        let contacts = service.publisher_builder().create().ok()?;
-        Some(TerraspecContactPublisher { contacts, _service: service, _node: node })
+    let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else {
+        bad_argument("prefix");
+        return std::ptr::null_mut();
     };
-    std::panic::catch_unwind(open).ok().flatten().map_or(std::ptr::null_mut(), |p| Box::into_raw(Box::new(p)))
+    opened(|| {
+        let node = transport::create_node("terraspec-capi-contacts").map_err(opening("creating the iceoryx2 node"))?;
+        let service = transport::contacts(&node, &ServiceNames::new(&prefix).contact())
+            .map_err(opening("opening the contact service"))?;
+        let contacts = service.publisher_builder().create().map_err(opening("creating the contact publisher"))?;
+        Ok(TerraspecContactPublisher { contacts, _service: service, _node: node })
+    })
 }
 
 /// Publishes one contact sample (its `version` is filled in here).
@@ -343,14 +439,14 @@ pub unsafe extern "C" fn terraspec_contact_publish(
     sample: *const ContactSample,
 ) -> c_int {
     let (Some(publisher), Some(sample)) = (unsafe { publisher.as_mut() }, unsafe { sample.as_ref() }) else {
-        return TERRASPEC_ERR_ARGUMENT;
+        return bad_argument("publisher or sample");
     };
     guarded(|| {
         publisher
             .contacts
             .send_copy(ContactSample { version: IPC_VERSION, ..*sample })
             .map(|_| TERRASPEC_OK)
-            .map_err(|_| TERRASPEC_ERR_SEND)
+            .map_err(Failure::of(TERRASPEC_ERR_SEND, "sending the contact sample"))
     })
 }
 
@@ -431,11 +527,39 @@ mod tests {
         );
         // SAFETY: NULL pointers are refused, not read.
         assert_eq!(unsafe { terraspec_contact_publish(drive, std::ptr::null()) }, TERRASPEC_ERR_ARGUMENT);
+        assert!(last_error().contains("sample"), "{}", last_error());
+        // SAFETY: `camera` is open; 65 readable bytes, more than it was opened for.
+        assert_eq!(unsafe { terraspec_frame_publish(camera, &header, [0u8; 65].as_ptr(), 65) }, TERRASPEC_ERR_SEND);
+        assert!(last_error().starts_with("loaning shared memory for the frame"), "{}", last_error());
         // SAFETY: both are open and not used afterwards.
         unsafe {
             terraspec_frames_close(camera);
             terraspec_contacts_close(drive);
         }
+    }
+
+    /// This thread's last error, as C reads it.
+    fn last_error() -> String {
+        // SAFETY: terraspec_last_error never returns NULL and its string lives until the
+        // next failing call on this thread.
+        unsafe { CStr::from_ptr(terraspec_last_error()) }.to_string_lossy().into_owned()
+    }
+
+    #[test]
+    fn every_failure_leaves_its_reason_and_a_panic_its_own_code() {
+        // SAFETY: NULL handles are refused, not read.
+        assert_eq!(unsafe { terraspec_map_wait(std::ptr::null_mut(), 1) }, TERRASPEC_ERR_ARGUMENT);
+        assert!(last_error().contains("map is NULL"), "{}", last_error());
+        let invalid = [0xffu8, 0xfe, 0];
+        // SAFETY: a NUL-terminated string that is not UTF-8.
+        assert!(unsafe { terraspec_map_open(invalid.as_ptr().cast()) }.is_null());
+        assert!(last_error().contains("prefix"), "{}", last_error());
+        assert_eq!(guarded(|| panic!("a bug")), TERRASPEC_ERR_PANIC);
+        assert_eq!(last_error(), "terraspec_capi panicked: a bug");
+        assert!(opened(|| -> Result<u8, Failure> { Err(Failure::new(TERRASPEC_ERR_OPEN, "no service")) }).is_null());
+        assert_eq!(last_error(), "no service");
+        let other_thread = std::thread::spawn(last_error).join().unwrap();
+        assert_eq!(other_thread, "", "reasons are per thread");
     }
 
     #[test]
