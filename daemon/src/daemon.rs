@@ -2,13 +2,14 @@
 //! publish, plus queries, stats, snapshots and signals between frames.
 
 use std::sync::mpsc::SyncSender;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use terraspec_ipc::frame::{FrameHeader, FrameRejection};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::Stage;
 use terraspec_ipc::transport::{self, IpcNode};
+use terraspec_ipc::wall_ns;
 
 use crate::budget::CellBudget;
 use crate::config::{Config, ConfigSource};
@@ -92,10 +93,6 @@ pub struct Daemon {
     _node: IpcNode,
 }
 
-fn now_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
-}
-
 fn micros(since: Instant) -> f32 {
     since.elapsed().as_secs_f32() * 1e6
 }
@@ -128,7 +125,7 @@ impl Daemon {
         let mut map = TerrainMap::new(&raw.map, info.bands()).with_contacts(layer);
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
-        let epoch = now_ns();
+        let epoch = wall_ns();
         let publisher = MapPublisher::open(&node, &names, map.window().len(), &info, epoch)?;
         let queries = QueryServer::open(&node, &names, raw.intake.max_queries_per_cycle)?;
         let shape = MapShape {
@@ -213,7 +210,7 @@ impl Daemon {
         self.publisher.update_connections();
         self.take_contacts();
         let intake_start = Instant::now();
-        let frame = self.intake.newest_frame(now_ns(), |reason, header| {
+        let frame = self.intake.newest_frame(wall_ns(), |reason, header| {
             log_rejection(&mut self.last_reject_log, reason, header, &self.config)
         });
         match frame {
@@ -247,7 +244,7 @@ impl Daemon {
     /// cells that settled.
     fn take_contacts(&mut self) {
         self.measurements.clear();
-        self.contacts.drain(now_ns(), &mut self.measurements);
+        self.contacts.drain(wall_ns(), &mut self.measurements);
         let mut newest = self.map.stamp_ns;
         for m in &self.measurements {
             self.map.fuse_contact(m);
@@ -290,7 +287,7 @@ impl Daemon {
         let fixed_us = micros(patch_start) - work_us;
         self.budget.record(self.candidates.len(), f64::from(work_us), f64::from(fixed_us));
         self.stats.cell_budget = self.budget.cells() as u32;
-        let age_ns = now_ns().saturating_sub(stamp);
+        let age_ns = wall_ns().saturating_sub(stamp);
         if age_ns > 0 && age_ns < 60_000_000_000 {
             self.stats.record(Stage::EndToEnd, age_ns as f32 / 1e3);
         }
@@ -471,7 +468,7 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
         return;
     }
     match snapshot::restore(std::path::Path::new(path), shape, map) {
-        Ok(Some(_)) if map.stamp_ns > now_ns().saturating_add(config.intake_limits().max_stamp_lead_ns) => {
+        Ok(Some(_)) if map.stamp_ns > wall_ns().saturating_add(config.intake_limits().max_stamp_lead_ns) => {
             tracing::warn!(
                 path,
                 stamp_ns = map.stamp_ns,
@@ -564,8 +561,8 @@ mod tests {
     fn a_snapshot_stamped_beyond_the_lead_is_not_restored() {
         // A snapshot from before the hardening could carry a stamp an hour ahead: restored,
         // every cell would read STALE until the clock caught up.
-        let hour_ahead = now_ns() + 3_600_000_000_000;
+        let hour_ahead = wall_ns() + 3_600_000_000_000;
         assert_eq!(restored(hour_ahead).sequence, 0, "a future-stamped snapshot was restored");
-        assert_eq!(restored(now_ns()).sequence, 77, "a current snapshot was not restored");
+        assert_eq!(restored(wall_ns()).sequence, 77, "a current snapshot was not restored");
     }
 }

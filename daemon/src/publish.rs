@@ -284,8 +284,7 @@ impl MapPublisher {
 /// An epoch after `epoch`: the wall clock (ns since the Unix epoch), or `epoch + 1` when the
 /// clock is not ahead of it.
 fn next_epoch(epoch: u64) -> u64 {
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
-    now.max(epoch + 1)
+    terraspec_ipc::wall_ns().max(epoch + 1)
 }
 
 /// The constant part of the map header: version, classes, bands, model id.

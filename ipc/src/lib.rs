@@ -87,6 +87,12 @@ pub const MAX_BANDS: usize = 64;
 /// Bytes for one class name, NUL-padded UTF-8.
 pub const CLASS_NAME_LEN: usize = 24;
 
+/// The host's wall clock in ns since the Unix epoch: the clock every stamp on the wire
+/// uses (frames, poses, contacts, maps). 0 if the clock reads before 1970.
+pub fn wall_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
 /// Encodes `name` into a fixed NUL-padded buffer, truncating at a char boundary.
 pub fn encode_name<const N: usize>(name: &str) -> [u8; N] {
     let mut out = [0u8; N];

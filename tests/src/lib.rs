@@ -16,9 +16,7 @@ pub mod ports;
 pub const WATCHDOG: Duration = Duration::from_secs(60);
 
 /// The host's wall clock (ns since the Unix epoch), the clock test frames are stamped with.
-pub fn wall_ns() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).expect("clock after 1970").as_nanos() as u64
-}
+pub use terraspec_ipc::wall_ns;
 
 /// A service prefix no other test or run uses.
 pub fn unique_prefix(test: &str) -> String {
@@ -76,105 +74,63 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Opt
     }
 }
 
-/// A `terraspecd` child process, killed when dropped.
-pub struct DaemonProcess {
-    child: Child,
-    /// File receiving the daemon's stderr.
-    pub log: PathBuf,
-}
+/// A `terraspecd` child process, killed when dropped (printing its log's end if the test
+/// is failing).
+pub struct DaemonProcess(ChildGuard);
 
 impl DaemonProcess {
     /// Starts `terraspecd` with `args`, logging to `dir/<name>.log`.
     pub fn start(dir: &Path, name: &str, args: &[&str]) -> DaemonProcess {
-        let log = dir.join(format!("{name}.log"));
-        let file = std::fs::File::create(&log).expect("log file");
-        let child = Command::new(bin("terraspecd"))
-            .args(args)
-            .env("RUST_LOG", "info")
-            .stdout(Stdio::null())
-            .stderr(file)
-            .spawn()
-            .expect("spawn terraspecd");
-        DaemonProcess { child, log }
+        let mut cmd = Command::new(bin("terraspecd"));
+        cmd.args(args).env("RUST_LOG", "info");
+        DaemonProcess(ChildGuard::spawn("terraspecd", cmd, &dir.join(format!("{name}.log"))))
     }
 
     /// The daemon's log so far.
     pub fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
+        self.0.log_text()
     }
 
     /// Sends `signal` (e.g. `libc::SIGTERM`).
     pub fn signal(&self, signal: i32) {
         // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(self.child.id() as i32, signal) };
+        unsafe { libc::kill(self.0.child.id() as i32, signal) };
     }
 
     /// Waits for the process to exit and returns its exit code (None if killed by a signal).
     pub fn wait_exit(&mut self, timeout: Duration) -> Option<i32> {
-        let status = wait_for("terraspecd to exit", timeout, || self.child.try_wait().expect("try_wait"));
+        let status = wait_for("terraspecd to exit", timeout, || self.0.child.try_wait().expect("try_wait"));
         status.code()
     }
 
     /// True while the process runs.
     pub fn is_running(&mut self) -> bool {
-        self.child.try_wait().expect("try_wait").is_none()
+        self.0.is_running()
     }
 
     /// Process id.
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        self.0.child.id()
     }
 }
 
-impl Drop for DaemonProcess {
-    /// Kills the daemon; when the test is failing, prints the end of its log first, so a
-    /// failure on a CI machine shows what the daemon did.
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        if std::thread::panicking() {
-            let log = self.log_text();
-            let tail: Vec<&str> = log.lines().rev().take(LOG_TAIL_LINES).collect();
-            eprintln!("--- last {} lines of {} ---", tail.len(), self.log.display());
-            for line in tail.iter().rev() {
-                eprintln!("{line}");
-            }
-        }
-    }
-}
-
-/// Lines of a daemon's log a failing test prints.
+/// Lines of a child's log a failing test prints.
 const LOG_TAIL_LINES: usize = 60;
 
-/// A child process (camera, CLI) killed when dropped.
-pub struct ChildProcess {
-    /// The process.
-    pub child: Child,
-}
+/// A child process (camera, CLI) whose output is discarded, killed when dropped.
+pub struct ChildProcess(ChildGuard);
 
 impl ChildProcess {
     /// Runs workspace binary `name` with `args` from the repository root, output discarded.
     pub fn start(name: &str, args: &[&str]) -> ChildProcess {
-        let child = Command::new(bin(name))
-            .args(args)
-            .current_dir(repo_root())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
-        ChildProcess { child }
+        let mut cmd = Command::new(bin(name));
+        cmd.args(args).current_dir(repo_root());
+        ChildProcess(ChildGuard::start(name, cmd, None))
     }
 
     /// SIGKILL, as a crash would.
     pub fn kill_9(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for ChildProcess {
-    fn drop(&mut self) {
-        self.kill_9();
+        self.0.kill();
     }
 }
 
@@ -279,43 +235,64 @@ pub fn run_bounded(what: &str, mut cmd: Command, timeout: Duration) -> RunOutput
     out
 }
 
-/// A long-running child process (e.g. the synthetic camera), killed when dropped.
+/// A child process killed (SIGKILL) and reaped when dropped; with a log file, a failing
+/// test prints the log's end first, so a CI failure shows what the child did. The one
+/// guard behind [`DaemonProcess`] and [`ChildProcess`].
 pub struct ChildGuard {
     child: Child,
     /// What it is, for messages.
     pub what: String,
-    /// File receiving its stdout and stderr.
-    pub log: PathBuf,
+    /// File receiving its stdout and stderr (None: discarded).
+    pub log: Option<PathBuf>,
 }
 
 impl ChildGuard {
     /// Starts `cmd` with stdin closed and stdout and stderr appended to `log`.
-    pub fn spawn(what: &str, mut cmd: Command, log: &Path) -> ChildGuard {
-        let file = std::fs::File::create(log).expect("log file");
-        let child = cmd
-            .stdin(Stdio::null())
-            .stdout(file.try_clone().expect("log file"))
-            .stderr(file)
-            .spawn()
-            .unwrap_or_else(|e| panic!("cannot start {what} ({cmd:?}): {e}"));
-        ChildGuard { child, what: what.to_string(), log: log.to_path_buf() }
+    pub fn spawn(what: &str, cmd: Command, log: &Path) -> ChildGuard {
+        ChildGuard::start(what, cmd, Some(log))
     }
 
-    /// The child's output so far.
+    /// Starts `cmd` with stdin closed and its output in `log`, or discarded.
+    fn start(what: &str, mut cmd: Command, log: Option<&Path>) -> ChildGuard {
+        cmd.stdin(Stdio::null());
+        match log {
+            Some(path) => {
+                let file = std::fs::File::create(path).expect("log file");
+                cmd.stdout(file.try_clone().expect("log file")).stderr(file)
+            }
+            None => cmd.stdout(Stdio::null()).stderr(Stdio::null()),
+        };
+        let child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {what} ({cmd:?}): {e}"));
+        ChildGuard { child, what: what.to_string(), log: log.map(Path::to_path_buf) }
+    }
+
+    /// The child's output so far (empty when discarded).
     pub fn log_text(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
+        self.log.as_ref().and_then(|p| std::fs::read_to_string(p).ok()).unwrap_or_default()
     }
 
     /// True while the process runs.
     pub fn is_running(&mut self) -> bool {
         self.child.try_wait().expect("try_wait").is_none()
     }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
 }
 
 impl Drop for ChildGuard {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.kill();
+        if let (true, Some(path)) = (std::thread::panicking(), &self.log) {
+            let log = std::fs::read_to_string(path).unwrap_or_default();
+            let tail: Vec<&str> = log.lines().rev().take(LOG_TAIL_LINES).collect();
+            eprintln!("--- last {} lines of {} ({}) ---", tail.len(), self.what, path.display());
+            for line in tail.iter().rev() {
+                eprintln!("{line}");
+            }
+        }
     }
 }
 

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use iceoryx2::port::publisher::Publisher;
@@ -15,6 +15,7 @@ use terraspec_ipc::map::NO_CLASS;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
+use terraspec_ipc::wall_ns;
 use terraspecd::config::Config;
 use terraspecd::geometry::{Camera, Rigid};
 
@@ -185,11 +186,6 @@ impl CameraPorts {
         self.notifier.notify().map_err(|e| anyhow::anyhow!("frame event not sent: {e:?}"))?;
         Ok(())
     }
-}
-
-/// Wall-clock stamp (ns): frames carry the time they were captured.
-pub fn wall_ns() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(0)
 }
 
 fn rgb_header(sequence: u64, stamp_ns: u64, w: usize, h: usize) -> FrameHeader {

@@ -21,13 +21,14 @@ use terraspec_ipc::map::{MapHeader, MapMessageKind, SpectraHeader};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::transport;
+use terraspec_ipc::wall_ns;
 use terraspecd::config::Config;
 use terraspecd::daemon::Daemon;
 use terraspecd::lifecycle::Signals;
 
 use super::report::{fmt, Report, Table};
 use super::{bench_prefix, machine_report, model_path, PipelineArgs, RunOptions, Summary};
-use crate::commands::camera::{drive_synthetic, wall_ns, SyntheticOptions};
+use crate::commands::camera::{drive_synthetic, SyntheticOptions};
 use terraspecd::alloc_count;
 
 /// Longest wait for the daemon to load the model and open its services.
