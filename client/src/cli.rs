@@ -266,7 +266,8 @@ pub struct SpectrumArgs {
     /// PNG file to write.
     #[arg(long, short)]
     pub output: PathBuf,
-    /// Model whose JSON sidecar (`<model>.json`) holds the class prototypes.
+    /// Model whose metadata (`terraspec.classes`, `terraspec.class_prototypes`) holds the
+    /// class prototypes.
     #[arg(long, default_value = "models/terraspec-rsnet-cell.onnx")]
     pub model: PathBuf,
 }

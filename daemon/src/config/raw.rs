@@ -1,6 +1,6 @@
 //! The config file as written: serde structs that mirror the TOML, with defaults.
 //!
-//! Nothing here is checked beyond types; [`super::Config`]'s `TryFrom` validates values and
+//! Nothing here is checked beyond types; [`super::Config::from_raw`] validates values and
 //! how fields relate. Each default's reason is in `config/terraspecd.toml`.
 
 use serde::{Deserialize, Serialize};
