@@ -65,6 +65,8 @@ pub struct Daemon {
     queries: QueryServer,
     map: TerrainMap,
     shape: MapShape,
+    /// The snapshot encoding buffer, reused by every save.
+    snapshot_bytes: Vec<u8>,
     stats: StatsBook,
     candidates: Vec<Candidate>,
     scheduler: Scheduler,
@@ -165,6 +167,7 @@ impl Daemon {
             queries,
             map,
             shape,
+            snapshot_bytes: Vec::new(),
             stats,
             signals,
             log,
@@ -422,13 +425,13 @@ impl Daemon {
     }
 
     /// Writes a snapshot now (also called at shutdown).
-    pub fn persist(&self) {
+    pub fn persist(&mut self) {
         let path = &self.config.raw.persistence.path;
         if path.is_empty() {
             return;
         }
-        let bytes = snapshot::encode(&self.map, &self.shape);
-        match snapshot::write_atomic(std::path::Path::new(path), &bytes) {
+        snapshot::encode_into(&self.map, &self.shape, &mut self.snapshot_bytes);
+        match snapshot::write_atomic(std::path::Path::new(path), &self.snapshot_bytes) {
             Ok(()) => tracing::debug!(path, sequence = self.map.sequence, "snapshot written"),
             Err(e) => tracing::warn!(error = %e, "snapshot not written"),
         }

@@ -253,11 +253,20 @@ const _: () = assert!(<[f32; MAX_CONDITIONS] as Words>::COUNT == MAX_CONDITIONS)
 
 /// Encodes the map into snapshot bytes.
 pub fn encode(map: &TerrainMap, shape: &MapShape) -> Vec<u8> {
+    let mut out = Vec::new();
+    encode_into(map, shape, &mut out);
+    out
+}
+
+/// Encodes the map into `out` (cleared first). A daemon passes the same buffer every
+/// time, so saving every few seconds allocates the ~10 MB once instead of per save.
+pub fn encode_into(map: &TerrainMap, shape: &MapShape, out: &mut Vec<u8>) {
     let (states, mean, var) = map.parts();
     let w = map.window();
     let fields = current_fields();
     let state_bytes: usize = fields.iter().map(|f| f.kind.bytes() * f.count).sum();
-    let mut out = Vec::with_capacity(256 + states.len() * state_bytes + 8 * mean.len());
+    out.clear();
+    out.reserve(256 + states.len() * state_bytes + 8 * mean.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&SNAPSHOT_VERSION.to_le_bytes());
     out.extend_from_slice(&shape.resolution.to_le_bytes());
@@ -280,7 +289,7 @@ pub fn encode(map: &TerrainMap, shape: &MapShape) -> Vec<u8> {
         out.extend_from_slice(&(f.count as u32).to_le_bytes());
     }
     for state in states {
-        write_state(state, &mut out);
+        write_state(state, out);
     }
     for v in mean.iter().chain(var) {
         out.extend_from_slice(&v.to_le_bytes());
@@ -290,9 +299,8 @@ pub fn encode(map: &TerrainMap, shape: &MapShape) -> Vec<u8> {
     for v in &contacts {
         out.extend_from_slice(&v.to_le_bytes());
     }
-    let crc = crc32fast::hash(&out);
+    let crc = crc32fast::hash(out);
     out.extend_from_slice(&crc.to_le_bytes());
-    out
 }
 
 /// Most fields a snapshot's table may list.
