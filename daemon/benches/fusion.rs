@@ -13,7 +13,7 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
+use criterion::{criterion_main, BatchSize, Criterion, Throughput};
 use terraspec_ipc::map::Cell;
 use terraspecd::config::raw::{RawContact, RawFusion};
 use terraspecd::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
@@ -153,5 +153,8 @@ fn contact_layer(with_pairs: bool) -> ContactLayer {
     layer
 }
 
-criterion_group!(benches, fusion);
-criterion_main!(benches);
+/// The bench entry point (criterion's macro writes it; private, so it needs no docs).
+mod entry {
+    criterion::criterion_group!(benches, super::fusion);
+}
+criterion_main!(entry::benches);

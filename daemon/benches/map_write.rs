@@ -11,7 +11,7 @@ use std::hint::black_box;
 use std::mem::MaybeUninit;
 use std::time::Duration;
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_main, Criterion};
 use terraspec_ipc::map::Cell;
 use terraspecd::config::raw::{RawFusion, RawMap};
 use terraspecd::fusion::{FusionParams, Observation};
@@ -70,5 +70,8 @@ fn map_write(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, map_write);
-criterion_main!(benches);
+/// The bench entry point (criterion's macro writes it; private, so it needs no docs).
+mod entry {
+    criterion::criterion_group!(benches, super::map_write);
+}
+criterion_main!(entry::benches);

@@ -17,7 +17,7 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_main, Criterion, Throughput};
 use terraspec_ipc::frame::{FrameGeometry, PixelFormat, Pose};
 use terraspecd::config::raw::{RawCamera, RawProjection};
 use terraspecd::geometry::{mount_transform, Camera, FlatGround, Rigid};
@@ -105,5 +105,8 @@ fn warp(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, warp);
-criterion_main!(benches);
+/// The bench entry point (criterion's macro writes it; private, so it needs no docs).
+mod entry {
+    criterion::criterion_group!(benches, super::warp);
+}
+criterion_main!(entry::benches);

@@ -63,6 +63,7 @@ impl SessionWorker {
                     let input = unsafe { std::slice::from_raw_parts(job.input.0, job.input.1) };
                     // SAFETY: as above.
                     let context = unsafe { std::slice::from_raw_parts(job.context.0, job.context.1) };
+                    // SAFETY: as above; the output view is this job's alone.
                     let out = job.out.map(|(ptr, len)| unsafe { std::slice::from_raw_parts_mut(ptr, len) });
                     slot.run(input, context, job.shape, out)
                 }))

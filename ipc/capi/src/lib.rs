@@ -208,6 +208,7 @@ pub extern "C" fn terraspec_last_error() -> *const c_char {
 /// `prefix` is NULL or a NUL-terminated string.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut TerraspecMap {
+    // SAFETY: the caller passes NULL or a NUL-terminated string (the function's contract).
     let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else {
         bad_argument("prefix");
         return std::ptr::null_mut();
@@ -222,6 +223,7 @@ pub unsafe extern "C" fn terraspec_map_open(prefix: *const c_char) -> *mut Terra
 /// `map` comes from `terraspec_map_open` and is not closed.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: u32) -> c_int {
+    // SAFETY: the caller passes NULL or a handle from terraspec_map_open that is not closed.
     let Some(map) = (unsafe { map.as_mut() }) else { return bad_argument("map") };
     guarded(|| {
         // An event left over from a map already drained wakes the wait early: wait again
@@ -249,12 +251,14 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
 /// `map` is open; `header_out` points to writable memory for one `TerraspecMapHeader`.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_latest(map: *mut TerraspecMap, header_out: *mut MapHeader) -> c_int {
+    // SAFETY: the caller passes NULL or an open handle; header_out is checked for NULL here.
     let (Some(map), false) = (unsafe { map.as_mut() }, header_out.is_null()) else {
         return bad_argument("map or header_out");
     };
     guarded(|| {
         map.drain()?;
         let header = map.shown()?.0;
+        // SAFETY: header_out is not NULL and points to writable memory for one header (the contract).
         unsafe { header_out.write(header) };
         Ok(TERRASPEC_OK)
     })
@@ -271,11 +275,13 @@ pub unsafe extern "C" fn terraspec_map_cells(
     cells_out: *mut *const Cell,
     count_out: *mut usize,
 ) -> c_int {
+    // SAFETY: the caller passes NULL or an open handle; the out-pointers are checked for NULL here.
     let (Some(map), false) = (unsafe { map.as_mut() }, cells_out.is_null() || count_out.is_null()) else {
         return bad_argument("map, cells_out or count_out");
     };
     guarded(|| {
         let cells = &map.shown()?.1;
+        // SAFETY: both out-pointers are not NULL and writable (the contract).
         unsafe {
             cells_out.write(cells.as_ptr());
             count_out.write(cells.len());
@@ -290,6 +296,7 @@ pub unsafe extern "C" fn terraspec_map_cells(
 /// `map` is open; `cell_out` is writable.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_cell_at(map: *mut TerraspecMap, x: f64, y: f64, cell_out: *mut Cell) -> c_int {
+    // SAFETY: the caller passes NULL or an open handle; cell_out is checked for NULL here.
     let (Some(map), false) = (unsafe { map.as_mut() }, cell_out.is_null()) else {
         return bad_argument("map or cell_out");
     };
@@ -298,6 +305,7 @@ pub unsafe extern "C" fn terraspec_map_cell_at(map: *mut TerraspecMap, x: f64, y
         let outside = || Failure::new(TERRASPEC_ERR_OUTSIDE, format!("({x}, {y}) lies outside the map window"));
         let index = header.cell_index(x, y).ok_or_else(outside)?;
         let cell = *cells.get(index).ok_or_else(outside)?;
+        // SAFETY: cell_out is not NULL and writable (the contract).
         unsafe { cell_out.write(cell) };
         Ok(TERRASPEC_OK)
     })
@@ -310,6 +318,7 @@ pub unsafe extern "C" fn terraspec_map_cell_at(map: *mut TerraspecMap, x: f64, y
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_map_close(map: *mut TerraspecMap) {
     if !map.is_null() {
+        // SAFETY: a non-NULL map came from terraspec_map_open's Box and is not used afterwards.
         drop(unsafe { Box::from_raw(map) });
     }
 }
@@ -335,6 +344,7 @@ pub unsafe extern "C" fn terraspec_frames_open(
     max_bytes: usize,
 ) -> *mut TerraspecFramePublisher {
     let (Some(prefix), Some(camera)) =
+        // SAFETY: the caller passes NULL or NUL-terminated strings.
         (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }, unsafe { c_str_or(camera, "front") })
     else {
         bad_argument("prefix or camera");
@@ -371,6 +381,7 @@ pub unsafe extern "C" fn terraspec_frame_publish(
     len: usize,
 ) -> c_int {
     let (Some(publisher), Some(header), false) =
+        // SAFETY: the caller passes NULL or an open publisher and NULL or a readable header.
         (unsafe { publisher.as_mut() }, unsafe { header.as_ref() }, pixels.is_null())
     else {
         return bad_argument("publisher, header or pixels");
@@ -398,6 +409,7 @@ pub unsafe extern "C" fn terraspec_frame_publish(
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_frames_close(publisher: *mut TerraspecFramePublisher) {
     if !publisher.is_null() {
+        // SAFETY: a non-NULL publisher came from terraspec_frames_open's Box and is not used afterwards.
         drop(unsafe { Box::from_raw(publisher) });
     }
 }
@@ -416,6 +428,7 @@ pub struct TerraspecContactPublisher {
 /// `prefix` is NULL or a NUL-terminated string.
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_contacts_open(prefix: *const c_char) -> *mut TerraspecContactPublisher {
+    // SAFETY: the caller passes NULL or a NUL-terminated string.
     let Some(prefix) = (unsafe { c_str_or(prefix, DEFAULT_PREFIX) }) else {
         bad_argument("prefix");
         return std::ptr::null_mut();
@@ -438,6 +451,7 @@ pub unsafe extern "C" fn terraspec_contact_publish(
     publisher: *mut TerraspecContactPublisher,
     sample: *const ContactSample,
 ) -> c_int {
+    // SAFETY: the caller passes NULL or an open publisher and NULL or a readable sample.
     let (Some(publisher), Some(sample)) = (unsafe { publisher.as_mut() }, unsafe { sample.as_ref() }) else {
         return bad_argument("publisher or sample");
     };
@@ -457,6 +471,7 @@ pub unsafe extern "C" fn terraspec_contact_publish(
 #[no_mangle]
 pub unsafe extern "C" fn terraspec_contacts_close(publisher: *mut TerraspecContactPublisher) {
     if !publisher.is_null() {
+        // SAFETY: a non-NULL publisher came from terraspec_contacts_open's Box and is not used afterwards.
         drop(unsafe { Box::from_raw(publisher) });
     }
 }

@@ -293,7 +293,8 @@ unsafe fn fma_rounds_avx512(rounds: u64) -> f32 {
 unsafe fn dpbf16_rounds_avx512(rounds: u64) -> f32 {
     use std::arch::x86_64::*;
     // Pairs of bf16 1/1024 (0x3a80): products stay tiny, the sums finite for any rounds.
-    let pairs: __m512bh = std::mem::transmute(_mm512_set1_epi16(0x3a80));
+    // SAFETY: __m512i and __m512bh are both 512-bit vectors: the bits are reinterpreted.
+    let pairs: __m512bh = unsafe { std::mem::transmute(_mm512_set1_epi16(0x3a80)) };
     let mut acc = [_mm512_setzero_ps(); CHAINS];
     for (i, x) in acc.iter_mut().enumerate() {
         *x = _mm512_set1_ps(i as f32);
