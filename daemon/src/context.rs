@@ -80,19 +80,12 @@ impl ContextSpec {
     /// pixels `pixels` of geometry `geometry`. Without exposure metadata every
     /// metadata-derived column and the flag are 0.
     pub fn fill(&self, meta: &CameraMetadata, pixels: &[u8], geometry: &FrameGeometry, out: &mut [f32]) {
-        let has = |bit: u32| meta.valid & bit != 0;
-        let exposed = has(meta_flags::EXPOSURE);
-        let gain = |bit: u32, g: f32| if has(bit) { f64::from(g) } else { 1.0 };
-        let wb = |g: f32| if exposed && has(meta_flags::WHITE_BALANCE) { f64::from(g) } else { 1.0 };
+        let product = meta.exposure_product();
+        let exposed = product.is_some();
+        let wb = |g: f32| if exposed && meta.valid & meta_flags::WHITE_BALANCE != 0 { f64::from(g) } else { 1.0 };
         for (field, slot) in self.fields.iter().zip(out.iter_mut()) {
             let value = match field {
-                ContextField::Log2ExposureRel if exposed => {
-                    let product = f64::from(meta.exposure_s)
-                        * gain(meta_flags::ANALOG_GAIN, meta.analog_gain)
-                        * gain(meta_flags::DIGITAL_GAIN, meta.digital_gain);
-                    (product / self.reference_exposure).log2()
-                }
-                ContextField::Log2ExposureRel => 0.0,
+                ContextField::Log2ExposureRel => product.map_or(0.0, |p| (p / self.reference_exposure).log2()),
                 ContextField::MetadataValid => f64::from(u8::from(exposed)),
                 ContextField::Log2WbR => (wb(meta.wb_gains[0]) / wb(meta.wb_gains[1])).log2(),
                 ContextField::Log2WbB => (wb(meta.wb_gains[2]) / wb(meta.wb_gains[1])).log2(),

@@ -307,9 +307,10 @@ enum Shift {
 /// Fuses one observation into a cell.
 ///
 /// `spectrum_mean`/`spectrum_var` are the cell's fused spectrum and per-band variance (B
-/// bands); `novelty` scores the fused spectrum; `noise`, the model's spectral error covariance, whitens the spectral change
-/// statistic (without it, bands count as independent). Observations with a non-finite
-/// value or a quality outside (0, 1] are ignored.
+/// bands); `novelty` scores the fused spectrum; `noise`, the model's spectral error
+/// covariance, whitens the spectral change statistic (without it, bands count as
+/// independent). Observations with a non-finite value or a quality outside (0, 1] are
+/// ignored.
 pub fn fuse(
     state: &mut CellState,
     spectrum_mean: &mut [f32],

@@ -25,9 +25,9 @@ struct Quantiles {
     d: Vec<f64>,
 }
 
-/// A calibrated PCA-Mahalanobis novelty score (model v2).
+/// A v2 model's calibrated PCA-Mahalanobis novelty score (built by [`Novelty::calibrated`]).
 #[derive(Debug, Clone, PartialEq)]
-struct Mahalanobis {
+pub struct NoveltyCalibration {
     bands: usize,
     mean: Vec<f32>,
     /// k rows of B, orthonormal.
@@ -46,10 +46,6 @@ pub enum Novelty {
     /// v2: the calibrated score in [0, 1] of `terraspec.novelty`.
     Calibrated(NoveltyCalibration),
 }
-
-/// A v2 model's calibrated novelty score (opaque; built by [`Novelty::calibrated`]).
-#[derive(Debug, Clone, PartialEq)]
-pub struct NoveltyCalibration(Mahalanobis);
 
 impl Novelty {
     /// Parses a `terraspec.novelty` JSON object for `bands` bands; the fault names the field.
@@ -84,7 +80,7 @@ impl Novelty {
             return Err("`mean` and `components` must be finite".into());
         }
         let f = |v: &[f64]| v.iter().map(|&x| x as f32).collect::<Vec<f32>>();
-        Ok(Novelty::Calibrated(NoveltyCalibration(Mahalanobis {
+        Ok(Novelty::Calibrated(NoveltyCalibration {
             bands,
             mean: f(&c.mean),
             components: c.components.iter().flat_map(|row| f(row)).collect(),
@@ -92,14 +88,14 @@ impl Novelty {
             inverse_residual_variance: (1.0 / c.residual_variance) as f32,
             distances: f(&q.d),
             shares: f(&q.p),
-        })))
+        }))
     }
 
     /// The novelty of `spectrum`. Allocation-free.
     pub fn score(&self, spectrum: &[f32]) -> f32 {
         match self {
             Novelty::Prototypes(prototypes) => nearest_prototype(spectrum, prototypes),
-            Novelty::Calibrated(NoveltyCalibration(m)) => m.score(spectrum),
+            Novelty::Calibrated(c) => c.score(spectrum),
         }
     }
 
@@ -109,7 +105,7 @@ impl Novelty {
     }
 }
 
-impl Mahalanobis {
+impl NoveltyCalibration {
     /// `d = √(Σ_j z_j² / λ_j + |r|² / σ_r²)`, then the share of validation distances below d.
     fn score(&self, spectrum: &[f32]) -> f32 {
         let b = self.bands.min(spectrum.len());

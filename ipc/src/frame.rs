@@ -189,6 +189,20 @@ impl CameraMetadata {
     /// Largest gain (analog, digital or white-balance) accepted.
     pub const MAX_GAIN: f32 = 1.0e4;
 
+    /// Exposure time × analog gain × digital gain (s × gain), a gain not marked valid
+    /// counting as 1; `None` without an exposure time.
+    pub fn exposure_product(&self) -> Option<f64> {
+        if self.valid & meta_flags::EXPOSURE == 0 {
+            return None;
+        }
+        let gain = |bit: u32, g: f32| if self.valid & bit != 0 { f64::from(g) } else { 1.0 };
+        Some(
+            f64::from(self.exposure_s)
+                * gain(meta_flags::ANALOG_GAIN, self.analog_gain)
+                * gain(meta_flags::DIGITAL_GAIN, self.digital_gain),
+        )
+    }
+
     /// True when every field marked valid holds a positive, finite, plausible value and no
     /// unknown bit is set.
     pub fn is_valid(&self) -> bool {

@@ -31,8 +31,8 @@ pub struct Renderer {
     rng: Rng,
     /// Per tile, its 8-bit values re-exposed to the frame's exposure.
     exposed: Vec<[u8; 256]>,
-    /// The exposure product `exposed` was built for (NaN: as rendered).
-    exposed_for: f64,
+    /// The exposure product `exposed` was built for (None: as rendered).
+    exposed_for: Option<f64>,
 }
 
 impl Renderer {
@@ -40,7 +40,7 @@ impl Renderer {
     pub fn new(camera: Camera, seed: u64) -> Renderer {
         let (w, h) = (camera.width as usize, camera.height as usize);
         let rays = (0..w * h).map(|i| camera.ray([(i % w) as f64, (i / w) as f64])).collect();
-        Renderer { camera, rays, rng: Rng::new(seed), exposed: Vec::new(), exposed_for: f64::NAN }
+        Renderer { camera, rays, rng: Rng::new(seed), exposed: Vec::new(), exposed_for: None }
     }
 
     /// Width and height (px).
@@ -93,32 +93,22 @@ impl Renderer {
 
     /// Builds each tile's re-exposure table for `exposure`, unless already built for it.
     fn expose(&mut self, tiles: &TileSet, exposure: &CameraMetadata) {
-        let frame = exposure_product(exposure);
-        let same = (frame.is_nan() && self.exposed_for.is_nan()) || frame == self.exposed_for;
-        if same && self.exposed.len() == tiles.tile_count() {
+        let frame = exposure.exposure_product();
+        if frame == self.exposed_for && self.exposed.len() == tiles.tile_count() {
             return;
         }
         self.exposed = tiles
             .tiles()
             .map(|t| {
-                let gain = t.meta.map_or(f64::NAN, |m| frame / exposure_product(&m));
-                reexposure_table(if gain.is_finite() { gain } else { 1.0 })
+                let gain = match (frame, t.meta.and_then(|m| m.exposure_product())) {
+                    (Some(frame), Some(tile)) => frame / tile,
+                    _ => 1.0,
+                };
+                reexposure_table(gain)
             })
             .collect();
         self.exposed_for = frame;
     }
-}
-
-/// Exposure time × analog × digital gain (NaN without an exposure time).
-fn exposure_product(m: &CameraMetadata) -> f64 {
-    use terraspec_ipc::frame::meta_flags;
-    if m.valid & meta_flags::EXPOSURE == 0 {
-        return f64::NAN;
-    }
-    let gain = |bit: u32, g: f32| if m.valid & bit != 0 { f64::from(g) } else { 1.0 };
-    f64::from(m.exposure_s)
-        * gain(meta_flags::ANALOG_GAIN, m.analog_gain)
-        * gain(meta_flags::DIGITAL_GAIN, m.digital_gain)
 }
 
 /// 8-bit sRGB values re-exposed by `gain`: decoded to linear, scaled, clipped at white,
