@@ -8,18 +8,11 @@ mod commands;
 mod connect;
 mod palette;
 mod snapshot;
-mod synthetic;
 
 use std::process::ExitCode;
 
 use clap::Parser;
-use terraspecd::alloc_count::CountingAllocator;
 use tracing_subscriber::EnvFilter;
-
-/// Counts heap allocations for `bench pipeline` (one relaxed atomic increment per
-/// allocation; `terraspecd` itself runs on the plain system allocator).
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
 
 /// Log filter when `RUST_LOG` is unset: the CLI's stdout and stderr belong to its output, so
 /// only warnings and errors are logged.

@@ -14,13 +14,13 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_main, BatchSize, Criterion, Throughput};
+use terraspec_core::config::raw::{RawContact, RawFusion};
 use terraspec_ipc::map::Cell;
-use terraspecd::config::raw::{RawContact, RawFusion};
-use terraspecd::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
-use terraspecd::contact::{ContactLayer, ContactParams};
-use terraspecd::fusion::{fuse, to_cell, CellState, FusionParams, Observation};
-use terraspecd::novelty::Novelty;
-use terraspecd::spectral_noise::SpectralNoise;
+use terraspecd::map::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
+use terraspecd::map::contact::{ContactLayer, ContactParams};
+use terraspecd::map::fusion::{fuse, to_cell, CellState, FusionParams, Observation};
+use terraspecd::map::novelty::Novelty;
+use terraspecd::map::spectral_noise::SpectralNoise;
 
 const BANDS: usize = 61;
 const CLASSES: usize = 8;

@@ -12,11 +12,11 @@ use std::mem::MaybeUninit;
 use std::time::Duration;
 
 use criterion::{criterion_main, Criterion};
+use terraspec_core::config::raw::{RawFusion, RawMap};
 use terraspec_ipc::map::Cell;
-use terraspecd::config::raw::{RawFusion, RawMap};
-use terraspecd::fusion::{FusionParams, Observation};
-use terraspecd::novelty::Novelty;
-use terraspecd::terrain_map::TerrainMap;
+use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::novelty::Novelty;
+use terraspecd::map::terrain_map::TerrainMap;
 
 const BANDS: usize = 61;
 const CLASSES: usize = 8;

@@ -18,13 +18,13 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{criterion_main, Criterion, Throughput};
+use terraspec_core::config::raw::{RawCamera, RawProjection};
+use terraspec_core::geometry::{mount_transform, Camera, FlatGround, Rigid};
 use terraspec_ipc::frame::{FrameGeometry, PixelFormat, Pose};
-use terraspecd::config::raw::{RawCamera, RawProjection};
-use terraspecd::geometry::{mount_transform, Camera, FlatGround, Rigid};
-use terraspecd::half_scale::HalfScale;
-use terraspecd::patch::{warp_patch_with, WarpKernel};
-use terraspecd::projection::{quad_area, Candidate, Projector};
-use terraspecd::window::Window;
+use terraspecd::map::window::Window;
+use terraspecd::patches::half_scale::HalfScale;
+use terraspecd::patches::patch::{warp_patch_with, WarpKernel};
+use terraspecd::patches::projection::{quad_area, Candidate, Projector};
 
 /// Patch side of the shipped model (px).
 const PATCH: usize = 48;

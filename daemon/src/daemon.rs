@@ -11,25 +11,25 @@ use terraspec_ipc::stats::Stage;
 use terraspec_ipc::transport::{self, IpcNode};
 use terraspec_ipc::wall_ns;
 
-use crate::budget::CellBudget;
-use crate::config::{Config, ConfigSource};
-use crate::contact::intake::{ContactIntake, ContactLimits, ContactMeasurement};
-use crate::contact::{ContactLayer, ContactParams};
-use crate::fusion::{FusionParams, Observation};
-use crate::geometry::{mount_transform, Camera, FlatGround, Rigid};
-use crate::half_scale::HalfScale;
+use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
 use crate::intake::{Frame, Intake};
-use crate::lifecycle::Signals;
-use crate::logging::LevelHandle;
-use crate::projection::{Candidate, Projector};
-use crate::publish::{MapPublisher, Sent};
-use crate::query_server::QueryServer;
-use crate::runtime_library::hex;
-use crate::schedule::Scheduler;
-use crate::snapshot::{self, MapShape};
-use crate::stats_book::StatsBook;
-use crate::terrain_map::TerrainMap;
+use crate::map::contact::intake::{ContactIntake, ContactLimits, ContactMeasurement};
+use crate::map::contact::{ContactLayer, ContactParams};
+use crate::map::fusion::{FusionParams, Observation};
+use crate::map::terrain_map::TerrainMap;
+use crate::ops::lifecycle::Signals;
+use crate::ops::logging::LevelHandle;
+use crate::ops::stats_book::StatsBook;
+use crate::output::publish::{MapPublisher, Sent};
+use crate::output::query_server::QueryServer;
+use crate::output::snapshot::{self, MapShape};
+use crate::patches::budget::CellBudget;
+use crate::patches::half_scale::HalfScale;
+use crate::patches::projection::{Candidate, Projector};
+use crate::patches::schedule::Scheduler;
+use terraspec_core::config::{Config, ConfigSource};
+use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.
 const IDLE_WAIT: Duration = Duration::from_millis(5);
@@ -350,7 +350,7 @@ impl Daemon {
                 fused += 1;
                 self.stats.shifts_detected += u64::from(outcome.shifted);
                 if let Some(tap) = &self.view_tap {
-                    let class_id = crate::fusion::argmax(&self.probs).0 as u8;
+                    let class_id = crate::map::fusion::argmax(&self.probs).0 as u8;
                     let view = ViewRecord { cell: c.cell, stamp_ns: stamp, class_id, friction: obs.friction_mean };
                     let _ = tap.try_send(view);
                 }
@@ -393,7 +393,7 @@ impl Daemon {
         self.map.stamp_ns.saturating_add(self.last_frame.elapsed().as_nanos() as u64)
     }
 
-    fn count_publish(&mut self, sent: Result<(), crate::publish::PublishError>) {
+    fn count_publish(&mut self, sent: Result<(), crate::output::publish::PublishError>) {
         if let Err(e) = sent {
             self.stats.publish_failures += 1;
             tracing::warn!(error = %e, "map not published");
@@ -450,7 +450,7 @@ impl Daemon {
             Ok((new, changed)) => {
                 self.params = FusionParams::for_novelty(&new.raw.fusion, &self.engine.info().novelty);
                 if let Some(handle) = &self.log {
-                    crate::logging::set_level(handle, &new.raw.log.level);
+                    crate::ops::logging::set_level(handle, &new.raw.log.level);
                 }
                 tracing::info!(?changed, "SIGHUP: settings reloaded");
                 self.config = new;
@@ -527,11 +527,6 @@ fn softmax(logits: &[f32], out: &mut [f32]) {
         sum += *o;
     }
     out.iter_mut().for_each(|o| *o /= sum);
-}
-
-/// The camera-in-map transform for a base pose, for tools that render what the daemon sees.
-pub fn camera_in_map(base: &Rigid, config: &Config) -> Rigid {
-    base.compose(&mount_transform(&config.raw.camera))
 }
 
 #[cfg(test)]

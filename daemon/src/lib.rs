@@ -1,43 +1,37 @@
 //! terraspecd: camera frames in over iceoryx2, a per-cell terrain map out.
 //!
-//! One module per pipeline stage; [`daemon::Daemon`] wires them into the run loop.
-#![warn(missing_docs)]
+//! The library's one entry point is [`Daemon`]: build it from a validated [`Config`]
+//! ([`Daemon::build`]), then [`Daemon::run`] it until [`Signals`] asks it to stop, or step it
+//! one [`Daemon::cycle`] at a time. `terraspecd` (the binary) and `terraspec demo` use
+//! nothing else.
+//!
+//! The pipeline stages live in folders that follow the data (`docs/architecture.md`):
+//! `intake` (frames and poses), `patches` (visible cells, scheduling, warping), `inference`
+//! (ONNX Runtime and the model contract), `map` (fusion, contacts, the rolling window),
+//! `output` (publishing, queries, snapshots) and `ops` (signals, logging, counters). They
+//! are private; the `internals` feature exposes them, unstable and hidden from the docs,
+//! for the project's own tests and benchmarks (`terraspec-bench`).
 
-pub mod alloc_count;
-pub mod budget;
-pub mod calibration;
-pub mod config;
-pub mod contact;
-pub mod context;
-pub mod daemon;
-pub mod ep_plugin;
-pub mod fusion;
-pub mod geometry;
-pub mod half_scale;
-pub mod inference;
-pub mod intake;
-pub mod latency;
-pub mod lifecycle;
-pub mod logging;
-pub mod model;
-pub mod model_file;
-pub mod novelty;
-pub mod onnx_proto;
-pub mod patch;
-pub mod pose_buffer;
-pub mod projection;
-pub mod provider_check;
-pub mod providers;
-pub mod publish;
-pub mod query_server;
-pub mod runtime_library;
-pub mod schedule;
-pub mod session_slot;
-pub mod session_worker;
-pub mod snapshot;
-pub mod spectral_noise;
-pub mod stats_book;
-pub mod terrain_map;
+/// Declares the stage folders: private, or public with the `internals` feature.
+macro_rules! stages {
+    ($($(#[$doc:meta])* $name:ident),* $(,)?) => {$(
+        $(#[$doc])*
+        #[cfg(feature = "internals")]
+        #[doc(hidden)]
+        pub mod $name;
+        $(#[$doc])*
+        #[cfg(not(feature = "internals"))]
+        mod $name;
+    )*};
+}
+
+stages!(inference, intake, map, ops, output, patches);
+
+mod daemon;
 #[cfg(test)]
 mod test_rng;
-pub mod window;
+
+pub use daemon::{Daemon, ViewRecord};
+pub use ops::lifecycle::Signals;
+pub use ops::logging::{init as init_logging, LevelHandle};
+pub use terraspec_core::config::{Config, ConfigError, ConfigSource, Overrides, DEFAULT_CONFIG_TOML};

@@ -4,9 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use terraspecd::config::{Config, ConfigSource, Overrides, DEFAULT_CONFIG_TOML};
-use terraspecd::daemon::Daemon;
-use terraspecd::lifecycle::Signals;
+use terraspecd::{Config, ConfigSource, Daemon, Overrides, Signals, DEFAULT_CONFIG_TOML};
 
 /// Camera frames in, per-cell terrain map out, over iceoryx2 shared memory.
 #[derive(Debug, Parser)]
@@ -58,7 +56,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         println!("config OK");
         return Ok(());
     }
-    let log = terraspecd::logging::init(&config.raw.log.level, config.raw.log.json);
+    let log = terraspecd::init_logging(&config.raw.log.level, config.raw.log.json);
     let signals = Signals::install()?;
     let mut progress = |line: &str| tracing::info!("{line}");
     let source = args.config.clone().map(|path| ConfigSource { path, overrides: overrides(&args) });

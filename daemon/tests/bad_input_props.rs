@@ -3,10 +3,10 @@
 //! panic, and a reader never accepts a snapshot that was damaged.
 
 use proptest::prelude::*;
-use terraspecd::config::raw::RawMap;
-use terraspecd::config::{Config, DEFAULT_CONFIG_TOML};
-use terraspecd::snapshot::{decode, encode, MapShape};
-use terraspecd::terrain_map::TerrainMap;
+use terraspec_core::config::raw::RawMap;
+use terraspec_core::config::{Config, DEFAULT_CONFIG_TOML};
+use terraspecd::map::terrain_map::TerrainMap;
+use terraspecd::output::snapshot::{decode, encode, MapShape};
 
 const CASES: u32 = 100_000;
 

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use terraspecd::config::Config;
+use terraspec_core::config::Config;
 
 fn cases(prefix: &str) -> Vec<std::path::PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/config_cases");

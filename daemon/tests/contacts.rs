@@ -6,13 +6,13 @@
 //! known per cell. Contacts arrive as a drive controller would send them, through
 //! [`TerrainMap::fuse_contact`].
 
+use terraspec_core::config::raw::{RawContact, RawFusion, RawMap};
 use terraspec_ipc::map::{provenance, Cell};
-use terraspecd::config::raw::{RawContact, RawFusion, RawMap};
-use terraspecd::contact::intake::ContactMeasurement;
-use terraspecd::contact::{ContactLayer, ContactParams};
-use terraspecd::fusion::{FusionParams, Observation};
-use terraspecd::novelty::Novelty;
-use terraspecd::terrain_map::TerrainMap;
+use terraspecd::map::contact::intake::ContactMeasurement;
+use terraspecd::map::contact::{ContactLayer, ContactParams};
+use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::novelty::Novelty;
+use terraspecd::map::terrain_map::TerrainMap;
 
 /// Cells along the strip.
 const CELLS: i64 = 600;

@@ -1,11 +1,8 @@
 //! Model files that are missing, truncated or break the contract are refused with an
 //! error naming the file and the fault; the valid fixture loads and runs.
 
-#[path = "support/fixtures.rs"]
-mod support;
-
-use support::fixtures;
-use terraspecd::config::raw::RawInference;
+use terraspec_core::config::raw::RawInference;
+use terraspec_tests::fixtures_dir as fixtures;
 use terraspecd::inference::InferenceEngine;
 
 fn load(name: &str) -> Result<InferenceEngine, String> {
@@ -117,12 +114,12 @@ fn split_sessions_predict_what_one_session_predicts() {
 
 #[test]
 fn prototypes_are_read_from_the_file_without_onnx_runtime() {
-    let protos = terraspecd::model_file::read_prototypes(&fixtures().join("valid.onnx")).expect("prototypes");
+    let protos = terraspec_core::model_file::read_prototypes(&fixtures().join("valid.onnx")).expect("prototypes");
     let engine = load("valid.onnx").expect("loads");
     let names: Vec<&String> = protos.iter().map(|(n, _)| n).collect();
     assert_eq!(names, engine.info().classes.iter().collect::<Vec<_>>());
     assert!(protos.iter().all(|(_, p)| p.len() == engine.info().bands()));
     let err =
-        terraspecd::model_file::read_prototypes(&fixtures().join("missing-metadata.onnx")).unwrap_err().to_string();
+        terraspec_core::model_file::read_prototypes(&fixtures().join("missing-metadata.onnx")).unwrap_err().to_string();
     assert!(err.contains("terraspec.classes"), "{err}");
 }

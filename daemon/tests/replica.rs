@@ -12,14 +12,14 @@
 mod support;
 
 use support::synthetic_model;
+use terraspec_core::config::raw::{RawFusion, RawMap};
 use terraspec_ipc::map::MapHeader;
 use terraspec_ipc::replica::{Applied, MapReplica};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
-use terraspecd::config::raw::{RawFusion, RawMap};
-use terraspecd::fusion::{FusionParams, Observation};
-use terraspecd::publish::{MapPublisher, Sent};
-use terraspecd::terrain_map::TerrainMap;
+use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::terrain_map::TerrainMap;
+use terraspecd::output::publish::{MapPublisher, Sent};
 
 const BANDS: usize = 6;
 const CLASSES: usize = 3;

@@ -2,9 +2,9 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use terraspecd::config::raw::RawMap;
-use terraspecd::snapshot::{decode, MapShape};
-use terraspecd::terrain_map::TerrainMap;
+use terraspec_core::config::raw::RawMap;
+use terraspecd::output::snapshot::{decode, MapShape};
+use terraspecd::map::terrain_map::TerrainMap;
 
 fuzz_target!(|data: &[u8]| {
     let shape = MapShape { resolution: 0.5, width: 6, height: 4, bands: 3, classes: vec!["a".into(), "b".into()] };

@@ -13,14 +13,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
+use terraspec_core::config::Config;
 use terraspec_ipc::map::{provenance, NO_CLASS};
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::truth::condition;
-use terraspecd::config::Config;
-use terraspecd::daemon::{Daemon, ViewRecord};
-use terraspecd::lifecycle::Signals;
+use terraspec_sim::drive::{drive_synthetic, SyntheticOptions};
+use terraspec_sim::perturb::Perturbation;
+use terraspecd::{Daemon, Signals, ViewRecord};
 
-use super::camera::{drive_synthetic, SyntheticOptions};
+use super::camera::wheels_from;
 use super::render::{write_png, Layer};
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
@@ -28,7 +29,6 @@ use crate::connect::{Connection, MapFeed};
 use crate::snapshot::{
     score_friction, score_latest_views, score_map, score_novelty, FrictionScore, MapSnapshot, TruthGrid,
 };
-use crate::synthetic::perturb::Perturbation;
 
 /// A wet cell has followed the rain once its friction is this close to the wet truth...
 const FOLLOWED_WITHIN: f32 = 0.1;
@@ -384,14 +384,14 @@ fn start_camera(
     done: &Arc<AtomicBool>,
     driven: &Arc<Mutex<HashSet<(i64, i64)>>>,
 ) -> Result<JoinHandle<Result<u64>>> {
-    let (wheels, contact_hz, publish_contacts) = SyntheticOptions::wheels_from(&args.contacts)?;
+    let (wheels, contact_hz, publish_contacts) = wheels_from(&args.contacts)?;
     let opts = SyntheticOptions {
         fps: args.fps,
         duration: Some(args.duration),
         rain_at: Some(args.rain_at.unwrap_or(args.duration / 2)),
         seed: args.seed,
         speed: args.speed,
-        assets: args.assets.clone().unwrap_or_else(crate::synthetic::tiles::default_assets_dir),
+        assets: args.assets.clone().unwrap_or_else(terraspec_sim::tiles::default_assets_dir),
         config: args.config.clone(),
         wheels,
         contact_hz,

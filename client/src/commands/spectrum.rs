@@ -39,7 +39,7 @@ pub fn run(global: &GlobalArgs, args: &SpectrumArgs) -> Result<()> {
 /// The prototypes of `model` as `(class name, spectrum)` pairs in class-id order, read from
 /// the model file's metadata (`terraspec.classes`, `terraspec.class_prototypes`).
 pub fn load_prototypes(model: &Path) -> Result<Vec<(String, Vec<f32>)>> {
-    Ok(terraspecd::model_file::read_prototypes(model)?)
+    Ok(terraspec_core::model_file::read_prototypes(model)?)
 }
 
 /// Everything the spectrum plot shows.

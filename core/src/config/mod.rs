@@ -1,0 +1,427 @@
+//! Configuration: parse TOML into [`raw::RawConfig`], then validate into [`Config`].
+//!
+//! Errors always name the dotted key at fault (`map.resolution`) and, when the key is in
+//! the file, its line. The defaults are embedded, so the daemon runs with no file at all;
+//! `terraspecd --print-default-config` prints the documented default file.
+
+pub mod raw;
+
+use std::path::{Path, PathBuf};
+
+use raw::RawConfig;
+use terraspec_ipc::frame::FrameLimits;
+
+/// The documented default config file, shipped as `config/terraspecd.toml`.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../../config/terraspecd.toml");
+
+/// Every limit intake applies, from the `[intake]` config table.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IntakeLimits {
+    /// Header limits (dimensions, bytes, pose bounds).
+    pub frame: FrameLimits,
+    /// Largest lead of a frame or pose stamp over the host clock (ns).
+    pub max_stamp_lead_ns: u64,
+    /// Largest gap between two poses that is still interpolated (ns).
+    pub pose_max_gap_ns: u64,
+    /// Longest a pose is held or extrapolated beyond the newest one (ns).
+    pub pose_max_lead_ns: u64,
+    /// Longest a frame waits for a bracketing pose (ns).
+    pub pose_wait_ns: u64,
+    /// Consecutive stamp-order rejections after which intake resets.
+    pub reset_after_rejects: u32,
+    /// Frames taken per cycle at most.
+    pub max_frames_per_cycle: usize,
+    /// Poses taken per cycle at most.
+    pub max_poses_per_cycle: usize,
+}
+
+/// A config that failed to parse or validate.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}{key}: {message}", line.map(|l| format!("line {l}: ")).unwrap_or_default())]
+pub struct ConfigError {
+    /// Dotted key at fault, e.g. `fusion.cusum-threshold`.
+    pub key: String,
+    /// Line in the file (1-based), when known.
+    pub line: Option<usize>,
+    /// What is wrong and what is expected.
+    pub message: String,
+}
+
+/// A validated configuration. Fields are public for reading; build it only through
+/// [`Config::parse`] or [`Config::from_raw`] so every check runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// The raw values, all validated.
+    pub raw: RawConfig,
+    /// Folder relative model paths resolve against (the config file's folder).
+    pub base_dir: Option<PathBuf>,
+}
+
+impl Config {
+    /// Parses and validates TOML text. `base_dir` is the folder of the file it came from.
+    pub fn parse(text: &str, base_dir: Option<&Path>) -> Result<Config, ConfigError> {
+        let raw = parse_raw(text)?;
+        Config::from_raw(raw, base_dir).map_err(|e| ConfigError { line: locate_key(text, &e.key), ..e })
+    }
+
+    /// Reads, parses and validates a config file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            key: "<file>".into(),
+            line: None,
+            message: format!("cannot read {}: {e}", path.display()),
+        })?;
+        Config::parse(&text, path.parent())
+    }
+
+    /// The embedded defaults.
+    pub fn default_config() -> Config {
+        Config::parse(DEFAULT_CONFIG_TOML, None).expect("the embedded default config is valid")
+    }
+
+    /// Validates raw values and how they relate.
+    pub fn from_raw(raw: RawConfig, base_dir: Option<&Path>) -> Result<Config, ConfigError> {
+        validate(&raw)?;
+        Ok(Config { raw, base_dir: base_dir.map(Path::to_path_buf) })
+    }
+
+    /// The model path, resolved: relative to the config folder if it exists there, else
+    /// to the working directory.
+    pub fn model_path(&self) -> PathBuf {
+        let p = PathBuf::from(&self.raw.model.path);
+        match &self.base_dir {
+            Some(dir) if p.is_relative() && dir.join(&p).exists() => dir.join(p),
+            _ => p,
+        }
+    }
+
+    /// The `[intake]` limits in the units intake works in.
+    pub fn intake_limits(&self) -> IntakeLimits {
+        let i = &self.raw.intake;
+        let ms = |v: u64| v.saturating_mul(1_000_000);
+        IntakeLimits {
+            frame: FrameLimits {
+                max_dimension: i.max_dimension,
+                max_bytes: i.max_frame_bytes,
+                max_pose_abs_m: i.max_pose_abs_m,
+            },
+            max_stamp_lead_ns: ms(i.max_stamp_lead_ms),
+            pose_max_gap_ns: ms(i.pose_max_gap_ms),
+            pose_max_lead_ns: ms(i.pose_max_lead_ms),
+            pose_wait_ns: ms(i.pose_wait_ms),
+            reset_after_rejects: i.reset_after_rejects,
+            max_frames_per_cycle: i.max_frames_per_cycle,
+            max_poses_per_cycle: i.max_poses_per_cycle,
+        }
+    }
+
+    /// The check batch providers are compared on: `inference.check-batch`, else
+    /// `check-batch.png` beside the model.
+    pub fn check_batch_path(&self) -> PathBuf {
+        let configured = &self.raw.inference.check_batch;
+        if configured.is_empty() {
+            return self.model_path().with_file_name("check-batch.png");
+        }
+        let p = PathBuf::from(configured);
+        match &self.base_dir {
+            Some(dir) if p.is_relative() && dir.join(&p).exists() => dir.join(p),
+            _ => p,
+        }
+    }
+
+    /// Settings that SIGHUP may change without a restart; everything else must match.
+    pub fn live_reloadable_diff(&self, new: &Config) -> Result<Vec<String>, ConfigError> {
+        let mut frozen_old = self.raw.clone();
+        let mut frozen_new = new.raw.clone();
+        frozen_old.fusion = new.raw.fusion.clone();
+        frozen_old.log = new.raw.log.clone();
+        frozen_new.fusion = new.raw.fusion.clone();
+        frozen_new.log = new.raw.log.clone();
+        if frozen_old != frozen_new {
+            return Err(ConfigError {
+                key: "<reload>".into(),
+                line: None,
+                message: "only [fusion] and [log] can change on SIGHUP; restart for the rest".into(),
+            });
+        }
+        let mut changed = Vec::new();
+        let (old_f, new_f) = (toml::Value::try_from(&self.raw.fusion), toml::Value::try_from(&new.raw.fusion));
+        if let (Ok(toml::Value::Table(a)), Ok(toml::Value::Table(b))) = (old_f, new_f) {
+            for (k, v) in &b {
+                if a.get(k) != Some(v) {
+                    changed.push(format!("fusion.{k} = {v}"));
+                }
+            }
+        }
+        if self.raw.log != new.raw.log {
+            changed.push(format!("log.level = {:?}, log.json = {}", new.raw.log.level, new.raw.log.json));
+        }
+        Ok(changed)
+    }
+}
+
+/// Command-line values that take precedence over the file; re-applied on every reload so a
+/// SIGHUP compares like with like.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    /// `service.prefix`.
+    pub prefix: Option<String>,
+    /// `model.path`.
+    pub model: Option<String>,
+    /// `persistence.path`.
+    pub snapshot: Option<String>,
+}
+
+impl Overrides {
+    /// `config` with the overrides applied, validated again.
+    pub fn apply(&self, config: Config) -> Result<Config, ConfigError> {
+        let mut raw = config.raw;
+        if let Some(p) = &self.prefix {
+            raw.service.prefix = p.clone();
+        }
+        if let Some(m) = &self.model {
+            raw.model.path = m.clone();
+        }
+        if let Some(s) = &self.snapshot {
+            raw.persistence.path = s.clone();
+        }
+        Config::from_raw(raw, config.base_dir.as_deref())
+    }
+}
+
+/// Where the running config came from, so SIGHUP can read it again.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigSource {
+    /// The config file.
+    pub path: PathBuf,
+    /// Command-line overrides.
+    pub overrides: Overrides,
+}
+
+impl ConfigSource {
+    /// Reads the file again and applies the overrides.
+    pub fn load(&self) -> Result<Config, ConfigError> {
+        self.overrides.apply(Config::load(&self.path)?)
+    }
+}
+
+fn parse_raw(text: &str) -> Result<RawConfig, ConfigError> {
+    let de = toml::Deserializer::parse(text).map_err(|e| toml_error(text, &e, "<syntax>"))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        toml_error(text, e.inner(), &key)
+    })
+}
+
+fn toml_error(text: &str, e: &toml::de::Error, key: &str) -> ConfigError {
+    let line = e.span().map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+    let key = if key.is_empty() || key == "." { "<root>".to_string() } else { key.replace('_', "-") };
+    ConfigError { key, line, message: e.message().trim().to_string() }
+}
+
+/// Finds the line of `section.key` in TOML text by a plain scan (enough for config files,
+/// which use one `[section]` header per table).
+fn locate_key(text: &str, dotted: &str) -> Option<usize> {
+    let (section, key) = dotted.split_once('.')?;
+    let mut in_section = false;
+    for (i, line) in text.lines().enumerate() {
+        let t = line.trim();
+        if t.starts_with('[') {
+            in_section = t.trim_matches(|c| c == '[' || c == ']').trim() == section;
+        } else if in_section && t.split('=').next().map(str::trim) == Some(key) {
+            return Some(i + 1);
+        }
+    }
+    None
+}
+
+fn fail(key: &str, message: String) -> Result<(), ConfigError> {
+    Err(ConfigError { key: key.into(), line: None, message })
+}
+
+fn check_range(key: &str, value: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value >= lo && value <= hi {
+        Ok(())
+    } else {
+        fail(key, format!("must be within [{lo}, {hi}], got {value}"))
+    }
+}
+
+fn validate(raw: &RawConfig) -> Result<(), ConfigError> {
+    validate_service(raw)?;
+    validate_inference(raw)?;
+    validate_camera(raw)?;
+    validate_map_and_intake(raw)?;
+    validate_fusion(raw)?;
+    validate_contact(raw)
+}
+
+fn validate_service(raw: &RawConfig) -> Result<(), ConfigError> {
+    let s = &raw.service;
+    let name_ok = |v: &str| !v.is_empty() && v.chars().all(|c| c.is_ascii_alphanumeric() || "-_/".contains(c));
+    if !name_ok(&s.prefix) || s.prefix.ends_with('/') {
+        return fail(
+            "service.prefix",
+            format!("must be non-empty [A-Za-z0-9_-/] without a trailing '/', got {:?}", s.prefix),
+        );
+    }
+    if !name_ok(&s.camera) || s.camera.contains('/') {
+        return fail("service.camera", format!("must be non-empty [A-Za-z0-9_-], got {:?}", s.camera));
+    }
+    check_range("service.stats-interval-ms", s.stats_interval_ms as f64, 50.0, 60_000.0)?;
+    check_range("service.keyframe-interval-ms", s.keyframe_interval_ms as f64, 50.0, 3_600_000.0)?;
+    if raw.model.path.is_empty() {
+        return fail("model.path", "must name the ONNX model file".into());
+    }
+    Ok(())
+}
+
+fn validate_inference(raw: &RawConfig) -> Result<(), ConfigError> {
+    let i = &raw.inference;
+    check_range("inference.intra-threads", i.intra_threads as f64, 1.0, 256.0)?;
+    check_range("inference.sessions", i.sessions as f64, 0.0, 64.0)?;
+    check_range("inference.optimization-level", f64::from(i.optimization_level), 0.0, 3.0)?;
+    check_range("inference.max-batch", i.max_batch as f64, 1.0, 1024.0)?;
+    // The thresholds may be tightened, never loosened past what keeps the map's figures.
+    check_range("inference.check-max-spectrum-mse", i.check_max_spectrum_mse, 0.0, 1e-5)?;
+    check_range("inference.check-min-class-agreement", i.check_min_class_agreement, 0.995, 1.0)?;
+    if !["auto", "cpu", "openvino", "cuda", "tensorrt"].contains(&i.provider.as_str()) {
+        return fail(
+            "inference.provider",
+            format!("must be one of auto, cpu, openvino, cuda, tensorrt, got {:?}", i.provider),
+        );
+    }
+    Ok(())
+}
+
+fn validate_camera(raw: &RawConfig) -> Result<(), ConfigError> {
+    let c = &raw.camera;
+    check_range("camera.width", f64::from(c.width), 1.0, f64::from(raw.intake.max_dimension))?;
+    check_range("camera.height", f64::from(c.height), 1.0, f64::from(raw.intake.max_dimension))?;
+    check_range("camera.fx", c.fx, 1.0, 1e6)?;
+    check_range("camera.fy", c.fy, 1.0, 1e6)?;
+    check_range("camera.cx", c.cx, 0.0, f64::from(c.width))?;
+    check_range("camera.cy", c.cy, 0.0, f64::from(c.height))?;
+    for (i, d) in c.distortion.iter().enumerate() {
+        check_range(&format!("camera.distortion[{i}]"), *d, -10.0, 10.0)?;
+    }
+    check_range("camera.mount-xyz[2]", c.mount_xyz[2], 0.05, 20.0)?;
+    check_range("camera.mount-rpy[1]", c.mount_rpy[1], 0.05, std::f64::consts::FRAC_PI_2)
+}
+
+fn validate_map_and_intake(raw: &RawConfig) -> Result<(), ConfigError> {
+    let m = &raw.map;
+    check_range("map.resolution", m.resolution, 0.01, 10.0)?;
+    check_range("map.width", f64::from(m.width), 4.0, 2048.0)?;
+    check_range("map.height", f64::from(m.height), 4.0, 2048.0)?;
+    if u64::from(m.width) * u64::from(m.height) > 1 << 20 {
+        return fail("map.width", "width × height must be at most 1,048,576 cells".into());
+    }
+    let i = &raw.intake;
+    check_range("intake.max-dimension", f64::from(i.max_dimension), 16.0, 16384.0)?;
+    check_range("intake.max-frame-bytes", i.max_frame_bytes as f64, 1024.0, (1u64 << 30) as f64)?;
+    check_range("intake.max-pose-abs-m", i.max_pose_abs_m, 1.0, 1e9)?;
+    check_range("intake.max-stamp-lead-ms", i.max_stamp_lead_ms as f64, 0.0, 60_000.0)?;
+    check_range("intake.pose-max-gap-ms", i.pose_max_gap_ms as f64, 1.0, 60_000.0)?;
+    check_range("intake.pose-max-lead-ms", i.pose_max_lead_ms as f64, 0.0, i.pose_max_gap_ms as f64)?;
+    check_range("intake.pose-wait-ms", i.pose_wait_ms as f64, 0.0, 1000.0)?;
+    check_range("intake.reset-after-rejects", f64::from(i.reset_after_rejects), 1.0, 1e6)?;
+    check_range("intake.max-frames-per-cycle", i.max_frames_per_cycle as f64, 1.0, 4096.0)?;
+    check_range("intake.max-poses-per-cycle", i.max_poses_per_cycle as f64, 1.0, 65_536.0)?;
+    check_range("intake.max-queries-per-cycle", i.max_queries_per_cycle as f64, 1.0, 65_536.0)?;
+    let p = &raw.projection;
+    check_range("projection.min-pixels", p.min_pixels, 1.0, 4096.0)?;
+    check_range("projection.max-incidence-deg", p.max_incidence_deg, 1.0, 89.9)?;
+    check_range("projection.max-range-m", p.max_range_m, 0.1, 1000.0)?;
+    check_range("projection.border-px", p.border_px, 0.0, 1000.0)?;
+    let s = &raw.schedule;
+    check_range("schedule.budget-cells", s.budget_cells as f64, 1.0, 100_000.0)?;
+    check_range("schedule.latency-target-ms", s.latency_target_ms, 0.0, 10_000.0)?;
+    check_range("schedule.max-budget-cells", s.max_budget_cells as f64, s.budget_cells as f64, 100_000.0)?;
+    check_range("schedule.uncertain-std", s.uncertain_std, 0.0, 10.0)?;
+    check_range("persistence.interval-s", raw.persistence.interval_s as f64, 1.0, 86_400.0)
+}
+
+fn validate_fusion(raw: &RawConfig) -> Result<(), ConfigError> {
+    let f = &raw.fusion;
+    check_range("fusion.friction-process-noise", f.friction_process_noise, 0.0, 1.0)?;
+    check_range("fusion.friction-min-variance", f.friction_min_variance, 1e-8, 1.0)?;
+    check_range("fusion.class-forgetting", f.class_forgetting, 0.0, 1.0)?;
+    check_range("fusion.spectrum-process-noise", f.spectrum_process_noise, 0.0, 1.0)?;
+    check_range("fusion.spectrum-noise", f.spectrum_noise, 1e-8, 1.0)?;
+    check_range("fusion.cusum-drift", f.cusum_drift, 0.0, 100.0)?;
+    check_range("fusion.cusum-threshold", f.cusum_threshold, 0.1, 1000.0)?;
+    check_range("fusion.shift-min-observations", f64::from(f.shift_min_observations), 1.0, 1000.0)?;
+    check_range("fusion.novelty-threshold", f.novelty_threshold, 0.0, 1.0)?;
+    check_range("fusion.novelty-score-threshold", f.novelty_score_threshold, 0.0, 1.0)?;
+    check_range("fusion.novelty-friction-std", f.novelty_friction_std, 0.0, 1.0)?;
+    check_range("fusion.shift-evidence-keep", f.shift_evidence_keep, 0.0, 1.0)?;
+    check_range("fusion.class-memory-s", f.class_memory_s, 0.0, 1e7)?;
+    check_range("fusion.condition-memory-s", f.condition_memory_s, 0.0, 1e7)
+}
+
+fn validate_contact(raw: &RawConfig) -> Result<(), ConfigError> {
+    let c = &raw.contact;
+    check_range("contact.max-rate-hz", c.max_rate_hz, 1.0, 100_000.0)?;
+    let sources = terraspec_ipc::correction::MAX_CONTACT_SOURCES as f64;
+    check_range("contact.max-sources", f64::from(c.max_sources), 1.0, sources)?;
+    check_range("contact.max-per-cycle", c.max_per_cycle as f64, 1.0, 1_000_000.0)?;
+    check_range("contact.correlated-std", c.correlated_std, 0.0, 1.0)?;
+    check_range("contact.process-noise", c.process_noise, 0.0, 1.0)?;
+    check_range("contact.source-adapt-rate", c.source_adapt_rate, 1e-4, 1.0)?;
+    check_range("contact.min-slip", c.min_slip, 1e-4, 1.0)?;
+    check_range("contact.slip-scale", c.slip_scale, 1e-3, 1.0)?;
+    check_range("contact.slip-std", c.slip_std, 0.0, 1.0)?;
+    check_range("contact.force-rel-std", c.force_rel_std, 0.0, 1.0)?;
+    check_range("contact.pair-settle-ms", c.pair_settle_ms as f64, 1.0, 600_000.0)?;
+    check_range("contact.pair-min-observations", f64::from(c.pair_min_observations), 1.0, 10_000.0)?;
+    check_range("contact.min-cells", c.min_cells, 1.0, 1e6)?;
+    check_range("contact.correction-memory-s", c.correction_memory_s, 1.0, 1e7)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_equals_the_serde_defaults() {
+        assert_eq!(Config::default_config().raw, RawConfig::default());
+    }
+
+    #[test]
+    fn empty_file_is_the_default() {
+        assert_eq!(Config::parse("", None).unwrap().raw, RawConfig::default());
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_line() {
+        let e = Config::parse("[map]\nresolution = 0.5\ncolour = 3\n", None).unwrap_err();
+        assert_eq!(e.line, Some(3), "{e}");
+        assert!(e.message.contains("colour"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_names_the_dotted_key() {
+        let e = Config::parse("[map]\nwidth = \"wide\"\n", None).unwrap_err();
+        assert_eq!(e.key, "map.width", "{e}");
+        assert_eq!(e.line, Some(2));
+    }
+
+    #[test]
+    fn out_of_range_names_key_and_line() {
+        let e = Config::parse("[fusion]\n\ncusum-threshold = -1.0\n", None).unwrap_err();
+        assert_eq!(e.key, "fusion.cusum-threshold");
+        assert_eq!(e.line, Some(3));
+        assert!(e.to_string().starts_with("line 3: fusion.cusum-threshold: must be within"), "{e}");
+    }
+
+    #[test]
+    fn sighup_accepts_fusion_changes_and_refuses_map_changes() {
+        let old = Config::default_config();
+        let new = Config::parse("[fusion]\ncusum-threshold = 12.0\n", None).unwrap();
+        let changed = old.live_reloadable_diff(&new).unwrap();
+        assert_eq!(changed, vec!["fusion.cusum-threshold = 12.0".to_string()]);
+        let moved = Config::parse("[map]\nwidth = 100\n", None).unwrap();
+        assert!(old.live_reloadable_diff(&moved).is_err());
+    }
+}

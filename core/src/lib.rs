@@ -1,0 +1,14 @@
+//! terraspec-core: what both sides of the shared memory need beyond the wire types.
+//!
+//! - [`config`]: the `terraspecd.toml` schema, parsed and validated into [`config::Config`]
+//!   (the daemon runs on it; the synthetic camera and the demo read its camera and map);
+//! - [`geometry`]: rigid transforms, the distorted pinhole camera and the ground;
+//! - [`model_file`] and [`onnx_proto`]: the one ONNX reader, for a model file's metadata
+//!   and graph without ONNX Runtime;
+//! - [`units`]: durations as people write them ("500ms", "2m").
+
+pub mod config;
+pub mod geometry;
+pub mod model_file;
+pub mod onnx_proto;
+pub mod units;

@@ -1,0 +1,205 @@
+//! Choosing an execution provider by measurement: each candidate runs the committed check
+//! batch (real patches of the demo render family, every class), and the fastest whose
+//! outputs agree with the CPU EP's fp32 ones is kept.
+//!
+//! Agreement: mean squared difference of the spectra at most `inference.check-max-spectrum-mse`
+//! (≤ 1e-5) and the same argmax class on at least `inference.check-min-class-agreement`
+//! (≥ 99.5 %) of the patches. An all-zero batch would agree trivially; this one does not.
+
+use std::path::Path;
+use std::time::Instant;
+
+use crate::inference::{EngineError, InferenceEngine};
+use crate::inference::model::ModelInfo;
+use crate::inference::providers::Backend;
+
+/// Timed passes over the check batch per provider, after the one that yields its outputs
+/// (and warms the provider up): one keeps the start-up cost near a second on two cores.
+const TIMED_PASSES: usize = 1;
+
+/// The check batch: `count` patches of the model's input size, RGB8.
+#[derive(Debug, Clone)]
+pub struct CheckBatch {
+    patches: Vec<u8>,
+    count: usize,
+}
+
+impl CheckBatch {
+    /// Loads a PNG mosaic of patches laid out in rows, each the model's input size.
+    pub fn load(path: &Path, info: &ModelInfo) -> Result<CheckBatch, String> {
+        let img = image::open(path).map_err(|e| format!("cannot read check batch {}: {e}", path.display()))?.to_rgb8();
+        let [h, w] = info.input_hw;
+        let (cols, rows) = (img.width() as usize / w, img.height() as usize / h);
+        let (width, height) = (img.width() as usize, img.height() as usize);
+        if cols == 0 || rows == 0 || !width.is_multiple_of(w) || !height.is_multiple_of(h) {
+            return Err(format!(
+                "check batch {} is {}x{}, not a grid of {w}x{h} patches (the model's input)",
+                path.display(),
+                img.width(),
+                img.height()
+            ));
+        }
+        let mut patches = Vec::with_capacity(cols * rows * info.patch_bytes());
+        for r in 0..rows {
+            for c in 0..cols {
+                for y in 0..h {
+                    let start = ((r * h + y) * img.width() as usize + c * w) * 3;
+                    patches.extend_from_slice(&img.as_raw()[start..start + w * 3]);
+                }
+            }
+        }
+        Ok(CheckBatch { patches, count: cols * rows })
+    }
+
+    /// Number of patches.
+    #[cfg(any(test, feature = "internals"))]
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    /// True for a batch of no patches (never, once loaded).
+    #[cfg(any(test, feature = "internals"))]
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+}
+
+/// Agreement thresholds (validated: at most as loose as the defaults).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Thresholds {
+    /// Largest mean squared spectrum difference.
+    pub max_spectrum_mse: f64,
+    /// Smallest fraction of patches with the same class.
+    pub min_class_agreement: f64,
+}
+
+/// One provider's result on the check batch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckReport {
+    /// The provider.
+    pub provider: &'static str,
+    /// Patches checked.
+    pub patches: usize,
+    /// Best wall time of one pass, per patch (µs).
+    pub per_patch_us: f64,
+    /// Mean squared spectrum difference from the CPU EP.
+    pub spectrum_mse_delta: f64,
+    /// Fraction of patches whose class equals the CPU EP's.
+    pub class_agreement: f64,
+    /// Whether it met the thresholds.
+    pub agrees: bool,
+}
+
+/// Outputs of one provider on the batch.
+struct Outputs {
+    spectra: Vec<f32>,
+    classes: Vec<usize>,
+    per_patch_us: f64,
+}
+
+fn run_batch(engine: &mut InferenceEngine, batch: &CheckBatch) -> Result<Outputs, EngineError> {
+    let patch = engine.info().patch_bytes();
+    let max = engine.max_batch();
+    let k = engine.info().class_count();
+    let mut spectra = Vec::new();
+    let mut classes = Vec::with_capacity(batch.count);
+    let mut best = f64::INFINITY;
+    for pass in 0..=TIMED_PASSES {
+        let start = Instant::now();
+        for chunk in batch.patches.chunks(max * patch) {
+            let n = chunk.len() / patch;
+            engine.input_mut()[..chunk.len()].copy_from_slice(chunk);
+            engine.run(n)?;
+            if pass == 0 {
+                let p = engine.predictions(n);
+                spectra.extend_from_slice(p.spectrum);
+                classes.extend(p.class_logits.chunks(k).map(argmax));
+            }
+        }
+        if pass > 0 {
+            best = best.min(start.elapsed().as_secs_f64() * 1e6 / batch.count as f64);
+        }
+    }
+    Ok(Outputs { spectra, classes, per_patch_us: best })
+}
+
+fn argmax(v: &[f32]) -> usize {
+    v.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i)
+}
+
+fn compare(provider: &'static str, reference: &Outputs, other: &Outputs, t: &Thresholds) -> CheckReport {
+    let n = reference.spectra.len().max(1) as f64;
+    let mse = reference.spectra.iter().zip(&other.spectra).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>() / n;
+    let same = reference.classes.iter().zip(&other.classes).filter(|(a, b)| a == b).count();
+    let agreement = same as f64 / reference.classes.len().max(1) as f64;
+    CheckReport {
+        provider,
+        patches: reference.classes.len(),
+        per_patch_us: other.per_patch_us,
+        spectrum_mse_delta: mse,
+        class_agreement: agreement,
+        agrees: mse <= t.max_spectrum_mse && agreement >= t.min_class_agreement,
+    }
+}
+
+/// Runs the check batch on the CPU engine and on each candidate `build` yields, and returns
+/// the fastest engine that agrees (the CPU one when none does), with every report.
+pub fn choose(
+    mut cpu: InferenceEngine,
+    candidates: Vec<Backend>,
+    batch: &CheckBatch,
+    thresholds: &Thresholds,
+    mut build: impl FnMut(Backend) -> Result<InferenceEngine, EngineError>,
+) -> Result<(InferenceEngine, Vec<CheckReport>), EngineError> {
+    let reference = run_batch(&mut cpu, batch)?;
+    let mut reports = vec![compare("cpu", &reference, &reference, thresholds)];
+    let mut best = (cpu, reference.per_patch_us);
+    for backend in candidates {
+        let name = backend.name();
+        let mut engine = match build(backend) {
+            Ok(engine) => engine,
+            Err(e) => {
+                tracing::warn!(provider = name, error = %e, "provider failed to load; not a candidate");
+                continue;
+            }
+        };
+        let outputs = match run_batch(&mut engine, batch) {
+            Ok(o) => o,
+            Err(e) => {
+                tracing::warn!(provider = name, error = %e, "provider failed on the check batch; not a candidate");
+                continue;
+            }
+        };
+        let report = compare(name, &reference, &outputs, thresholds);
+        if report.agrees {
+            tracing::info!(
+                provider = name,
+                per_patch_us = report.per_patch_us,
+                spectrum_mse_delta = report.spectrum_mse_delta,
+                class_agreement = report.class_agreement,
+                "provider agrees with the CPU EP"
+            );
+            if report.per_patch_us < best.1 {
+                best = (engine, report.per_patch_us);
+            }
+        } else {
+            tracing::warn!(
+                provider = name,
+                spectrum_mse_delta = report.spectrum_mse_delta,
+                class_agreement = report.class_agreement,
+                ?thresholds,
+                "provider disagrees with the CPU EP; not used"
+            );
+        }
+        reports.push(report);
+    }
+    tracing::info!(
+        provider = best.0.backend().name(),
+        precision = best.0.backend().precision().name(),
+        per_patch_us = best.1,
+        cpu_per_patch_us = reference.per_patch_us,
+        patches = batch.count,
+        "execution provider chosen by the check batch"
+    );
+    Ok((best.0, reports))
+}

@@ -1,0 +1,264 @@
+//! Contact intake: takes samples from `<prefix>/contact`, judges every field once, and
+//! turns the ones it keeps into friction measurements.
+//!
+//! Like frames, nothing another process wrote is trusted: [`ContactSample::validate`]
+//! checks values and ranges, and this module adds what needs state: stamps must rise per
+//! source and may not lead the host clock, each source has a token bucket of
+//! `contact.max-rate-hz` (host time), and only `contact.max-sources` distinct ids get state,
+//! so a flood of samples or of source ids costs a counter, not memory or time.
+
+use iceoryx2::port::subscriber::Subscriber;
+use terraspec_ipc::contact::{contact_flags, ContactRejection, ContactSample};
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::stats::MAX_CONTACT_REJECTIONS;
+use terraspec_ipc::transport::{self, Ipc, IpcNode, OpenError};
+
+use super::slip::SlipModel;
+use terraspec_core::config::raw::RawContact;
+
+/// A bucket holds this many seconds of a source's rate: a controller may send a burst.
+const BURST_S: f64 = 0.25;
+/// A bucket holds at least this many samples.
+const MIN_BURST: f64 = 8.0;
+
+/// A contact sample accepted as a friction measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactMeasurement {
+    /// Source index (below `contact.max-sources`).
+    pub source: u32,
+    /// Stamp of the measurement (ns).
+    pub stamp_ns: u64,
+    /// Contact point in the map frame (m).
+    pub x: f64,
+    /// Contact point in the map frame (m).
+    pub y: f64,
+    /// Friction coefficient.
+    pub friction: f32,
+    /// Its variance, as the source reported it (or as the slip model derived it).
+    pub variance: f32,
+}
+
+/// What contact intake saw; `received = accepted + Σ rejected`.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ContactCounters {
+    /// Samples taken from the service.
+    pub received: u64,
+    /// Samples rejected, by [`ContactRejection`].
+    pub rejected: [u64; MAX_CONTACT_REJECTIONS],
+    /// Receive calls that failed.
+    pub receive_errors: u64,
+    /// Cycles that stopped at `contact.max-per-cycle`.
+    pub receive_capped: u64,
+}
+
+/// Limits contact intake applies.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactLimits {
+    /// Largest |x| or |y| of a contact point (m), `intake.max-pose-abs-m`.
+    pub max_abs_m: f64,
+    /// Largest lead of a stamp over the host clock (ns), `intake.max-stamp-lead-ms`.
+    pub max_stamp_lead_ns: u64,
+    /// Samples per second per source.
+    pub max_rate_hz: f64,
+    /// Distinct sources.
+    pub max_sources: usize,
+    /// Samples per cycle.
+    pub max_per_cycle: usize,
+    /// Slip-to-friction conversion.
+    pub slip: SlipModel,
+}
+
+impl ContactLimits {
+    /// The limits of `contact` and the shared intake bounds.
+    pub fn new(contact: &RawContact, max_abs_m: f64, max_stamp_lead_ns: u64) -> ContactLimits {
+        ContactLimits {
+            max_abs_m,
+            max_stamp_lead_ns,
+            max_rate_hz: contact.max_rate_hz,
+            max_sources: contact.max_sources as usize,
+            max_per_cycle: contact.max_per_cycle,
+            slip: SlipModel::from(contact),
+        }
+    }
+}
+
+/// Per-source intake state.
+#[derive(Debug, Clone, Copy)]
+struct SourceState {
+    id: u32,
+    last_stamp_ns: u64,
+    tokens: f64,
+    refilled_ns: u64,
+}
+
+/// The contact subscription and its per-source state.
+pub struct ContactIntake {
+    subscriber: Subscriber<Ipc, ContactSample, ()>,
+    limits: ContactLimits,
+    sources: Vec<SourceState>,
+    /// What intake has seen.
+    pub counters: ContactCounters,
+    _service: transport::ContactService,
+}
+
+impl ContactIntake {
+    /// Subscribes to `<prefix>/contact`.
+    pub fn open(node: &IpcNode, names: &ServiceNames, limits: ContactLimits) -> Result<ContactIntake, OpenError> {
+        let service = transport::contacts(node, &names.contact())?;
+        let subscriber = service.subscriber_builder().create().map_err(|e| OpenError::new(&names.contact(), e))?;
+        Ok(ContactIntake {
+            subscriber,
+            limits,
+            sources: Vec::with_capacity(limits.max_sources),
+            counters: ContactCounters::default(),
+            _service: service,
+        })
+    }
+
+    /// Takes waiting samples (at most the per-cycle cap) and appends the accepted ones to
+    /// `out`, oldest first; `now_ns` is the host clock.
+    pub fn drain(&mut self, now_ns: u64, out: &mut Vec<ContactMeasurement>) {
+        for _ in 0..self.limits.max_per_cycle {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    let message = *sample.payload();
+                    drop(sample);
+                    self.counters.received += 1;
+                    match judge(&mut self.sources, &self.limits, &message, now_ns) {
+                        Ok(m) => out.push(m),
+                        Err(reason) => self.counters.rejected[reason as usize] += 1,
+                    }
+                }
+                Ok(None) => return,
+                Err(e) => {
+                    self.counters.receive_errors += 1;
+                    tracing::debug!(error = ?e, "contact receive failed");
+                    return;
+                }
+            }
+        }
+        self.counters.receive_capped += 1;
+    }
+}
+
+impl ContactIntake {
+    /// The writers' ids of the sources heard so far, by dense index.
+    pub fn source_ids(&self) -> impl Iterator<Item = u32> + '_ {
+        self.sources.iter().map(|s| s.id)
+    }
+}
+
+/// Validates one sample against the limits and its source's state; converts slip samples.
+fn judge(
+    sources: &mut Vec<SourceState>,
+    limits: &ContactLimits,
+    message: &ContactSample,
+    now_ns: u64,
+) -> Result<ContactMeasurement, ContactRejection> {
+    message.validate(limits.max_abs_m)?;
+    if message.stamp_ns > now_ns.saturating_add(limits.max_stamp_lead_ns) {
+        return Err(ContactRejection::FutureStamp);
+    }
+    let index = match sources.iter().position(|s| s.id == message.source) {
+        Some(i) => i,
+        None if sources.len() < limits.max_sources => {
+            let burst = (limits.max_rate_hz * BURST_S).max(MIN_BURST);
+            sources.push(SourceState { id: message.source, last_stamp_ns: 0, tokens: burst, refilled_ns: now_ns });
+            sources.len() - 1
+        }
+        None => return Err(ContactRejection::Rate),
+    };
+    let source = &mut sources[index];
+    if message.stamp_ns <= source.last_stamp_ns {
+        return Err(ContactRejection::Stamp);
+    }
+    let burst = (limits.max_rate_hz * BURST_S).max(MIN_BURST);
+    let elapsed_s = now_ns.saturating_sub(source.refilled_ns) as f64 * 1e-9;
+    source.tokens = (source.tokens + elapsed_s * limits.max_rate_hz).min(burst);
+    source.refilled_ns = now_ns;
+    if source.tokens < 1.0 {
+        return Err(ContactRejection::Rate);
+    }
+    let (friction, variance) = if message.flags & contact_flags::FRICTION != 0 {
+        (message.friction, message.friction_var)
+    } else {
+        limits.slip.friction(message.slip_ratio, message.normal_load_n, message.traction_force_n)?
+    };
+    source.tokens -= 1.0;
+    source.last_stamp_ns = message.stamp_ns;
+    Ok(ContactMeasurement {
+        source: index as u32,
+        stamp_ns: message.stamp_ns,
+        x: message.x,
+        y: message.y,
+        friction,
+        variance,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NOW: u64 = 1_000_000_000_000;
+
+    fn limits() -> ContactLimits {
+        ContactLimits::new(&RawContact::default(), 1e4, 1_000_000_000)
+    }
+
+    fn sample(source: u32, stamp_ns: u64) -> ContactSample {
+        ContactSample {
+            version: terraspec_ipc::IPC_VERSION,
+            source,
+            stamp_ns,
+            x: 1.0,
+            y: 2.0,
+            friction: 0.6,
+            friction_var: 4e-4,
+            flags: contact_flags::FRICTION,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn stamps_rise_per_source_and_may_not_lead_the_clock() {
+        let (mut sources, l) = (Vec::new(), limits());
+        assert!(judge(&mut sources, &l, &sample(3, NOW - 10), NOW).is_ok());
+        assert_eq!(judge(&mut sources, &l, &sample(3, NOW - 10), NOW), Err(ContactRejection::Stamp));
+        // Another source has its own order.
+        assert!(judge(&mut sources, &l, &sample(4, NOW - 20), NOW).is_ok());
+        assert_eq!(judge(&mut sources, &l, &sample(4, NOW + 2_000_000_000), NOW), Err(ContactRejection::FutureStamp));
+    }
+
+    #[test]
+    fn a_flood_of_samples_or_of_source_ids_is_rate_limited() {
+        let (mut sources, l) = (Vec::new(), limits());
+        let burst = (l.max_rate_hz * BURST_S) as u64;
+        let accepted = (1..=10 * burst).filter(|i| judge(&mut sources, &l, &sample(0, *i), NOW).is_ok()).count();
+        assert_eq!(accepted as u64, burst, "a burst at one instant gets the bucket, no more");
+        // A second later the bucket is full again.
+        assert!(judge(&mut sources, &l, &sample(0, 100 * burst), NOW + 1_000_000_000).is_ok());
+        for id in 1..l.max_sources as u32 {
+            assert!(judge(&mut sources, &l, &sample(id, 5), NOW).is_ok());
+        }
+        assert_eq!(judge(&mut sources, &l, &sample(999, 5), NOW), Err(ContactRejection::Rate));
+        assert_eq!(sources.len(), l.max_sources, "no state for sources past the limit");
+    }
+
+    #[test]
+    fn slip_samples_are_converted_and_sources_renumbered() {
+        let (mut sources, l) = (Vec::new(), limits());
+        let slip = ContactSample {
+            flags: contact_flags::SLIP,
+            slip_ratio: 0.5,
+            normal_load_n: 1000.0,
+            traction_force_n: 700.0,
+            ..sample(77, 5)
+        };
+        let m = judge(&mut sources, &l, &slip, NOW).unwrap();
+        assert_eq!(m.source, 0, "source ids are mapped to dense indices");
+        assert!((m.friction - 0.7).abs() < 0.01, "{m:?}");
+        let idle = ContactSample { slip_ratio: 0.0, stamp_ns: 6, ..slip };
+        assert_eq!(judge(&mut sources, &l, &idle, NOW), Err(ContactRejection::Unobservable));
+    }
+}

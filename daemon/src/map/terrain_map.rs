@@ -1,0 +1,348 @@
+//! The terrain map: the rolling window's cell states and fused spectra, and their
+//! planner-facing views.
+
+use std::mem::MaybeUninit;
+
+use terraspec_ipc::map::{Cell, CellUpdate};
+
+use crate::map::calibration::FrictionCalibration;
+use terraspec_core::config::raw::{RawContact, RawMap};
+use crate::map::contact::intake::ContactMeasurement;
+use crate::map::contact::{ContactLayer, ContactParams};
+use crate::map::fusion::{self, CellState, FuseOutcome, FusionParams, Observation};
+use crate::map::novelty::Novelty;
+use crate::patches::schedule::Tier;
+use crate::map::spectral_noise::SpectralNoise;
+use crate::map::window::Window;
+
+/// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
+const UNKNOWN_BAND_VARIANCE: f32 = 1.0;
+
+/// Per-cell state of the window, in storage-slot order.
+#[derive(Debug, Clone)]
+pub struct TerrainMap {
+    window: Window,
+    states: Vec<CellState>,
+    spectrum_mean: Vec<f32>,
+    spectrum_var: Vec<f32>,
+    bands: usize,
+    changed: Vec<u32>,
+    is_changed: Vec<bool>,
+    contacts: ContactLayer,
+    /// How much of the model's friction error repeats between views of a cell, learned
+    /// from this map's repeat views (not kept in snapshots: it is re-learned in seconds).
+    calibration: FrictionCalibration,
+    /// Stamp of the newest fused frame (ns).
+    pub stamp_ns: u64,
+    /// Robot base (x, y, yaw) at `stamp_ns`.
+    pub robot: (f64, f64, f64),
+    /// Sequence of the last published snapshot.
+    pub sequence: u64,
+}
+
+impl TerrainMap {
+    /// An empty map of the configured size, centred on the map-frame origin, whose contact
+    /// layer has the default settings and no classes (see [`Self::with_contacts`]).
+    pub fn new(cfg: &RawMap, bands: usize) -> TerrainMap {
+        let mut window = Window::new(cfg.resolution, cfg.width, cfg.height, (0, 0));
+        let origin = window.centred_origin(0.0, 0.0);
+        window.move_to(origin, |_| {});
+        let n = window.len();
+        TerrainMap {
+            window,
+            states: vec![CellState::EMPTY; n],
+            spectrum_mean: vec![0.0; n * bands],
+            spectrum_var: vec![UNKNOWN_BAND_VARIANCE; n * bands],
+            bands,
+            changed: Vec::with_capacity(n),
+            is_changed: vec![false; n],
+            contacts: ContactLayer::new(ContactParams::new(&RawContact::default()), 0, 0),
+            calibration: FrictionCalibration::default(),
+            stamp_ns: 0,
+            robot: (0.0, 0.0, 0.0),
+            sequence: 0,
+        }
+    }
+
+    /// The map with `contacts` as its contact layer.
+    pub fn with_contacts(mut self, contacts: ContactLayer) -> TerrainMap {
+        self.contacts = contacts;
+        self
+    }
+
+    /// The contact layer: pairs, corrections, source statistics.
+    pub fn contacts(&self) -> &ContactLayer {
+        &self.contacts
+    }
+
+    /// The contact layer, for a snapshot restore.
+    pub fn contacts_mut(&mut self) -> &mut ContactLayer {
+        &mut self.contacts
+    }
+
+    /// Fuses a contact measurement into the cell under it (scaled by its source's trust);
+    /// false when the point is outside the window.
+    pub fn fuse_contact(&mut self, m: &ContactMeasurement) -> bool {
+        let cell = self.window.world_cell(m.x, m.y);
+        let Some(slot) = self.window.slot(cell) else { return false };
+        self.contacts.fuse(&mut self.states[slot], cell, m);
+        self.mark_changed(slot);
+        true
+    }
+
+    /// Pairs the driven cells that settled by `now_ns` (see [`ContactLayer::settle`]).
+    pub fn settle_contacts(&mut self, now_ns: u64) {
+        let window = &self.window;
+        self.contacts.settle(now_ns, &mut self.states, |c| window.slot(c));
+    }
+
+    fn mark_changed(&mut self, slot: usize) {
+        if !self.is_changed[slot] {
+            self.is_changed[slot] = true;
+            self.changed.push(slot as u32);
+        }
+    }
+
+    /// The window.
+    pub fn window(&self) -> &Window {
+        &self.window
+    }
+
+    /// Bands per cell.
+    pub fn bands(&self) -> usize {
+        self.bands
+    }
+
+    /// Moves the window to centre on (x, y); cells that leave are cleared. Only the slots of
+    /// observed cells count as changed: an unobserved cell leaves its slot exactly as the
+    /// entering cell finds it (empty state, zero spectrum), so a planner's copy needs no
+    /// update for it.
+    pub fn recentre(&mut self, x: f64, y: f64) {
+        let origin = self.window.centred_origin(x, y);
+        let (states, mean, var, b) = (&mut self.states, &mut self.spectrum_mean, &mut self.spectrum_var, self.bands);
+        let (changed, is_changed) = (&mut self.changed, &mut self.is_changed);
+        self.window.move_to(origin, |slot| {
+            if !states[slot].is_observed() && states[slot].measurements == 0 {
+                return;
+            }
+            states[slot] = CellState::EMPTY;
+            mean[slot * b..(slot + 1) * b].fill(0.0);
+            var[slot * b..(slot + 1) * b].fill(UNKNOWN_BAND_VARIANCE);
+            if !is_changed[slot] {
+                is_changed[slot] = true;
+                changed.push(slot as u32);
+            }
+        });
+    }
+
+    /// The map's friction calibration (κ, [`crate::map::calibration`]).
+    #[cfg(any(test, feature = "internals"))]
+    pub fn calibration(&self) -> &FrictionCalibration {
+        &self.calibration
+    }
+
+    /// `p` with the map's running calibration in place of the configured one.
+    fn calibrated(&self, p: &FusionParams) -> FusionParams {
+        self.calibration.applied(p)
+    }
+
+    /// Scheduling tier of world cell `cell` at `now_ns`.
+    pub fn tier(
+        &self,
+        cell: (i64, i64),
+        now_ns: u64,
+        stale_after_ns: u64,
+        uncertain_std: f32,
+        p: &FusionParams,
+    ) -> Tier {
+        let Some(slot) = self.window.slot(cell) else { return Tier::Refresh };
+        let s = &self.states[slot];
+        let p = &self.calibrated(p);
+        if s.observations == 0 {
+            Tier::Unobserved
+        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns
+            || fusion::friction_std_at(s, now_ns, p) > uncertain_std
+        {
+            Tier::UncertainOrStale
+        } else {
+            Tier::Refresh
+        }
+    }
+
+    /// Fuses one observation into world cell `cell`; `None` when it is outside the window.
+    pub fn fuse(
+        &mut self,
+        cell: (i64, i64),
+        obs: &Observation,
+        p: &FusionParams,
+        novelty: &Novelty,
+        noise: Option<&SpectralNoise>,
+    ) -> Option<FuseOutcome> {
+        let slot = self.window.slot(cell)?;
+        let b = self.bands;
+        let range = slot * b..(slot + 1) * b;
+        let p = &self.calibrated(p);
+        let outcome = fusion::fuse(
+            &mut self.states[slot],
+            &mut self.spectrum_mean[range.clone()],
+            &mut self.spectrum_var[range],
+            obs,
+            p,
+            novelty,
+            noise,
+        );
+        self.calibration.observe_outcome(&outcome);
+        self.mark_changed(slot);
+        Some(outcome)
+    }
+
+    /// Writes every cell, as seen at `now_ns`, in ring (storage) order into `out` (length =
+    /// cells): slot `rem(gy, height) * width + rem(gx, width)` for world cell (gx, gy).
+    pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], now_ns: u64, stale_after_ns: u64, p: &FusionParams) {
+        let p = &self.calibrated(p);
+        for (state, d) in self.states.iter().zip(out) {
+            let mut cell = Cell::UNOBSERVED;
+            fusion::to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
+            d.write(cell);
+        }
+    }
+
+    /// Writes every cell's fused spectrum, ring order, `bands` values each.
+    pub fn write_spectra(&self, out: &mut [MaybeUninit<f32>]) {
+        out.write_copy_of_slice(&self.spectrum_mean);
+    }
+
+    /// Cells changed since [`Self::clear_changed`].
+    pub fn changed_count(&self) -> usize {
+        self.changed.len()
+    }
+
+    /// Ring slots of the cells changed since [`Self::clear_changed`].
+    #[cfg(any(test, feature = "internals"))]
+    pub fn changed_slots(&self) -> impl Iterator<Item = usize> + '_ {
+        self.changed.iter().map(|&s| s as usize)
+    }
+
+    /// Writes the changed cells, with their spectra, as updates into `out` (length =
+    /// [`Self::changed_count`]); indices are ring slots, as in [`Self::write_cells`].
+    pub fn write_updates(&self, out: &mut [MaybeUninit<CellUpdate>], stale_after_ns: u64, p: &FusionParams) {
+        let (b, p) = (self.bands, &self.calibrated(p));
+        for (dst, &slot) in out.iter_mut().zip(&self.changed) {
+            let i = slot as usize;
+            let mut update = CellUpdate { index: slot, ..Default::default() };
+            fusion::to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut update.cell);
+            update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
+            dst.write(update);
+        }
+    }
+
+    /// Forgets which cells changed.
+    pub fn clear_changed(&mut self) {
+        for &slot in &self.changed {
+            self.is_changed[slot as usize] = false;
+        }
+        self.changed.clear();
+    }
+
+    /// The planner view, spectrum and per-band std of world cell `cell`.
+    pub fn lookup(
+        &self,
+        cell: (i64, i64),
+        stale_after_ns: u64,
+        p: &FusionParams,
+        spectrum: &mut [f32],
+        std: &mut [f32],
+    ) -> Option<Cell> {
+        let slot = self.window.slot(cell)?;
+        let b = self.bands;
+        spectrum[..b].copy_from_slice(&self.spectrum_mean[slot * b..(slot + 1) * b]);
+        for (s, v) in std[..b].iter_mut().zip(&self.spectrum_var[slot * b..(slot + 1) * b]) {
+            *s = v.max(0.0).sqrt();
+        }
+        let mut cell_out = Cell::UNOBSERVED;
+        let p = &self.calibrated(p);
+        fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
+        Some(cell_out)
+    }
+
+    /// Cells observed at least once, and the age (ms) of each observed cell into `ages`.
+    pub fn coverage(&self, ages: &mut Vec<f32>) -> u32 {
+        ages.clear();
+        for s in self.states.iter().filter(|s| s.observations > 0) {
+            ages.push(self.stamp_ns.saturating_sub(s.last_ns) as f32 / 1e6);
+        }
+        ages.len() as u32
+    }
+
+    /// Raw parts for the snapshot writer: states, spectrum means, spectrum variances.
+    pub fn parts(&self) -> (&[CellState], &[f32], &[f32]) {
+        (&self.states, &self.spectrum_mean, &self.spectrum_var)
+    }
+
+    /// Replaces the whole state (snapshot restore); lengths must match this map's size.
+    pub fn restore(&mut self, origin: (i64, i64), states: Vec<CellState>, mean: Vec<f32>, var: Vec<f32>) {
+        assert_eq!(states.len(), self.states.len());
+        assert_eq!(mean.len(), self.spectrum_mean.len());
+        assert_eq!(var.len(), self.spectrum_var.len());
+        self.window =
+            Window::new(self.window.resolution(), self.window.width() as u32, self.window.height() as u32, origin);
+        self.states = states;
+        self.spectrum_mean = mean;
+        self.spectrum_var = var;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use terraspec_core::config::raw::RawFusion;
+
+    /// A 7 × 5 map whose cells each hold a distinct spectrum and friction, after a move
+    /// that wraps its storage in both axes.
+    fn wrapped_map(p: &FusionParams) -> TerrainMap {
+        let bands = 3;
+        let mut map = TerrainMap::new(&RawMap { resolution: 1.0, width: 7, height: 5 }, bands);
+        map.recentre(5.0, -2.0);
+        let probs = [0.5, 0.5];
+        let (ox, oy) = map.window().origin();
+        for y in 0..5 {
+            for x in 0..7 {
+                let v = (y * 7 + x) as f32 / 40.0;
+                let spectrum = [v, v + 0.01, v + 0.02];
+                let obs = Observation {
+                    stamp_ns: 1_000,
+                    quality: 1.0,
+                    spectrum: &spectrum,
+                    class_probs: &probs,
+                    condition_probs: &[],
+                    friction_mean: 0.1 + v,
+                    friction_log_var: -4.0,
+                };
+                map.fuse((ox + x, oy + y), &obs, p, &Novelty::Prototypes(Vec::new()), None);
+            }
+        }
+        map.stamp_ns = 1_000;
+        map
+    }
+
+    #[test]
+    fn whole_map_writes_follow_ring_order_across_the_wrap() {
+        let p = FusionParams::from(&RawFusion::default());
+        let map = wrapped_map(&p);
+        let (w, b) = (map.window().width(), map.bands());
+        assert_ne!(map.window().origin().0.rem_euclid(w as i64), 0, "the move must wrap x");
+        let mut cells = vec![MaybeUninit::<Cell>::uninit(); map.window().len()];
+        let mut spectra = vec![MaybeUninit::<f32>::uninit(); map.window().len() * b];
+        map.write_cells(&mut cells, map.stamp_ns, u64::MAX, &p);
+        map.write_spectra(&mut spectra);
+        let (mut spectrum, mut std) = (vec![0.0; b], vec![0.0; b]);
+        for i in 0..map.window().len() {
+            let c = map.window().world_of_slot(i);
+            let want = map.lookup(c, u64::MAX, &p, &mut spectrum, &mut std).unwrap();
+            // SAFETY: write_cells and write_spectra initialise every element.
+            let (cell, got) = unsafe { (cells[i].assume_init(), spectra[i * b..(i + 1) * b].assume_init_ref()) };
+            assert_eq!(cell, want, "cell {i}");
+            assert_eq!(got, &spectrum[..], "spectrum of cell {i}");
+        }
+    }
+}

@@ -1,0 +1,91 @@
+//! The daemon's counters and stage latencies, assembled into a [`StatsSample`].
+
+use terraspec_ipc::stats::{InferencePrecision, InferenceProvider, Stage, StageLatency, StatsSample};
+
+use crate::intake::IntakeCounters;
+use crate::ops::latency::{percentile, LatencyWindow};
+use crate::output::query_server::QueryCounters;
+
+/// Counters the pipeline bumps, plus one latency window per stage.
+#[derive(Debug, Default)]
+pub struct StatsBook {
+    /// Frames fused into the map.
+    pub frames_processed: u64,
+    /// Cell observations fused.
+    pub cells_updated: u64,
+    /// Model runs.
+    pub inference_batches: u64,
+    /// Patches inferred.
+    pub inference_patches: u64,
+    /// Shifts confirmed.
+    pub shifts_detected: u64,
+    /// Publishes that failed.
+    pub publish_failures: u64,
+    /// Provider running the model.
+    pub provider: InferenceProvider,
+    /// Precision it runs at.
+    pub precision: InferencePrecision,
+    /// Cells the next frame may run.
+    pub cell_budget: u32,
+    stages: [LatencyWindow; Stage::COUNT],
+    ages: Vec<f32>,
+}
+
+impl StatsBook {
+    /// Records a stage duration.
+    pub fn record(&mut self, stage: Stage, micros: f32) {
+        self.stages[stage as usize].record(micros);
+    }
+
+    /// Scratch for cell ages, filled by the caller before [`Self::sample`].
+    pub fn ages_mut(&mut self) -> &mut Vec<f32> {
+        &mut self.ages
+    }
+
+    /// A stats report from the counters, intake's counters and the map's coverage.
+    pub fn sample(
+        &mut self,
+        intake: &IntakeCounters,
+        queries: &QueryCounters,
+        uptime_ns: u64,
+        map_sequence: u64,
+        observed: u32,
+        total: u32,
+    ) -> StatsSample {
+        let mut s = StatsSample {
+            version: terraspec_ipc::IPC_VERSION,
+            uptime_ns,
+            frames_received: intake.received,
+            frames_processed: self.frames_processed,
+            frames_dropped: intake.dropped,
+            frames_overwritten: intake.overwritten,
+            rejected: intake.rejected,
+            poses_received: intake.poses_received,
+            pose_rejected: intake.pose_rejected,
+            intake_resets: intake.resets,
+            receive_errors: intake.receive_errors + queries.receive_errors,
+            receive_capped: intake.receive_capped + queries.capped,
+            queries_served: queries.served,
+            queries_bad: queries.bad,
+            publish_failures: self.publish_failures,
+            inference_provider: self.provider as u32,
+            inference_precision: self.precision as u32,
+            cell_budget: self.cell_budget,
+            cells_updated: self.cells_updated,
+            inference_batches: self.inference_batches,
+            inference_patches: self.inference_patches,
+            map_sequence,
+            shifts_detected: self.shifts_detected,
+            cells_observed: observed,
+            cells_total: total,
+            age_p50_ms: percentile(&mut self.ages, 0.5),
+            age_p99_ms: percentile(&mut self.ages, 0.99),
+            ..StatsSample::default()
+        };
+        for (out, window) in s.stages.iter_mut().zip(&mut self.stages) {
+            let (p50_us, p99_us, max_us, samples) = window.summary();
+            *out = StageLatency { p50_us, p99_us, max_us, samples };
+        }
+        s
+    }
+}

@@ -1,0 +1,116 @@
+//! The publishers of one camera: frames (with their wake-up event), base poses, wheel
+//! contacts and, for the synthetic world, ground truth.
+
+use anyhow::Context;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::prelude::AllocationStrategy;
+use terraspec_ipc::contact::ContactSample;
+use terraspec_ipc::frame::{FrameHeader, PixelFormat, Pose, PoseStamped};
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode};
+use terraspec_ipc::truth::{TruthCell, TruthHeader};
+
+/// Publishers of one camera: frames (+ event), poses, wheel contacts, optionally truth.
+pub(crate) struct CameraPorts {
+    pub(crate) frames: Publisher<Ipc, [u8], FrameHeader>,
+    poses: Publisher<Ipc, PoseStamped, ()>,
+    contacts: Publisher<Ipc, ContactSample, ()>,
+    pub(crate) truth: Publisher<Ipc, [TruthCell], TruthHeader>,
+    notifier: EventNotifier,
+    _services: (
+        transport::FrameService,
+        transport::PoseService,
+        transport::ContactService,
+        transport::TruthService,
+        transport::EventService,
+    ),
+}
+
+impl CameraPorts {
+    pub(crate) fn open(
+        node: &IpcNode,
+        names: &ServiceNames,
+        camera: &str,
+        frame_bytes: usize,
+        truth_cells: usize,
+    ) -> anyhow::Result<Self> {
+        let frames_s = transport::frames(node, &names.frames(camera))?;
+        let poses_s = transport::poses(node, &names.pose())?;
+        let contacts_s = transport::contacts(node, &names.contact())?;
+        let truth_s = transport::truth(node, &names.truth())?;
+        let events = transport::events(node, &names.frames(camera))?;
+        let err = |what: &str| format!("cannot create the {what} publisher");
+        let frames = frames_s
+            .publisher_builder()
+            .initial_max_slice_len(frame_bytes)
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(1)
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))
+            .context(err("frames"))?;
+        let poses = poses_s.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("pose"))?;
+        let contacts =
+            contacts_s.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("contact"))?;
+        let truth = truth_s
+            .publisher_builder()
+            .initial_max_slice_len(truth_cells.max(1))
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))
+            .context(err("truth"))?;
+        let notifier =
+            events.notifier_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("event"))?;
+        Ok(CameraPorts {
+            frames,
+            poses,
+            contacts,
+            truth,
+            notifier,
+            _services: (frames_s, poses_s, contacts_s, truth_s, events),
+        })
+    }
+
+    pub(crate) fn send_pose(&self, stamp_ns: u64, pose: Pose) -> anyhow::Result<()> {
+        let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, reserved: 0, stamp_ns, pose };
+        self.poses.send_copy(msg).map_err(|e| anyhow::anyhow!("pose not sent: {e:?}"))?;
+        Ok(())
+    }
+
+    pub(crate) fn send_contacts(&self, samples: &[ContactSample]) -> anyhow::Result<()> {
+        for sample in samples {
+            self.contacts.send_copy(*sample).map_err(|e| anyhow::anyhow!("contact not sent: {e:?}"))?;
+        }
+        Ok(())
+    }
+
+    /// Loans a frame of `len` bytes, lets `fill` write its pixels, then takes its header
+    /// from `header` (a camera stamps a frame when it is exposed, and the synthetic one's
+    /// exposure is its rendering), sends it and wakes the daemon.
+    pub(crate) fn send_frame(
+        &self,
+        len: usize,
+        fill: impl FnOnce(&mut [std::mem::MaybeUninit<u8>]),
+        header: impl FnOnce() -> anyhow::Result<FrameHeader>,
+    ) -> anyhow::Result<()> {
+        let mut sample = self.frames.loan_slice_uninit(len).map_err(|e| anyhow::anyhow!("frame not loaned: {e:?}"))?;
+        fill(sample.payload_mut());
+        *sample.user_header_mut() = header()?;
+        // SAFETY: `fill` wrote every byte of the payload.
+        unsafe { sample.assume_init() }.send().map_err(|e| anyhow::anyhow!("frame not sent: {e:?}"))?;
+        self.notifier.notify().map_err(|e| anyhow::anyhow!("frame event not sent: {e:?}"))?;
+        Ok(())
+    }
+}
+
+/// The header of an RGB8 frame of `w × h`, without camera metadata.
+pub(crate) fn rgb_header(sequence: u64, stamp_ns: u64, w: usize, h: usize) -> FrameHeader {
+    FrameHeader {
+        version: terraspec_ipc::IPC_VERSION,
+        pixel_format: PixelFormat::Rgb8 as u32,
+        sequence,
+        stamp_ns,
+        width: w as u32,
+        height: h as u32,
+        stride: (w * 3) as u32,
+        ..FrameHeader::default()
+    }
+}
