@@ -14,7 +14,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use terraspec_core::config::raw::RawInference;
+use terraspec_core::config::sections::{Inference, ProviderChoice};
 use terraspec_ipc::stats::InferenceProvider;
 use terraspecd::inference::provider_check::CheckReport;
 use terraspecd::inference::InferenceEngine;
@@ -62,13 +62,13 @@ impl Layout {
         }
     }
 
-    fn config(self, max_batch: usize) -> RawInference {
+    fn config(self, max_batch: usize) -> Inference {
         let (intra_threads, sessions, provider) = match self {
-            Layout::Threads(t) => (t, 0, "cpu"),
-            Layout::Split(k) => (1, k, "cpu"),
-            Layout::OpenVino(t) => (t, 0, "openvino"),
+            Layout::Threads(t) => (t, 0, ProviderChoice::Cpu),
+            Layout::Split(k) => (1, k, ProviderChoice::Cpu),
+            Layout::OpenVino(t) => (t, 0, ProviderChoice::OpenVino),
         };
-        RawInference { intra_threads, sessions, max_batch, provider: provider.into(), ..RawInference::default() }
+        Inference { intra_threads, sessions, max_batch, provider, ..Inference::default() }
     }
 }
 

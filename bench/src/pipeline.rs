@@ -69,15 +69,14 @@ pub fn run(prefix: &str, args: &PipelineArgs, opts: RunOptions) -> Result<Report
     let measured = args.duration.unwrap_or(Duration::from_secs(if opts.quick { 5 } else { 20 }));
     let warmup = Duration::from_secs(if opts.quick { 2 } else { 4 });
     let mut report = machine_report("terraspec bench pipeline");
-    let raw = &config.raw;
-    report.header_text("pipeline_model", &raw.model.path);
-    report.header_number("pipeline_inference_intra_threads", raw.inference.intra_threads as f64);
-    report.header_number("pipeline_inference_sessions", raw.inference.sessions as f64);
-    report.header_number("pipeline_budget_cells", raw.schedule.budget_cells as f64);
+    report.header_text("pipeline_model", &config.model_path.display().to_string());
+    report.header_number("pipeline_inference_intra_threads", config.inference.intra_threads as f64);
+    report.header_number("pipeline_inference_sessions", config.inference.sessions as f64);
+    report.header_number("pipeline_budget_cells", config.schedule.budget_cells as f64);
     report.header_number("pipeline_camera_fps", args.fps);
     alloc_count::exclude_this_thread();
     let shared = Arc::new(Shared::default());
-    let names = ServiceNames::new(&raw.service.prefix);
+    let names = ServiceNames::new(&config.service.prefix);
     let daemon = start_daemon(config.clone(), shared.clone())?;
     let subscriber = start_subscriber(names.clone(), shared.clone());
     let camera = start_camera(&config, args, shared.clone());
@@ -103,26 +102,29 @@ fn bench_config(prefix: &str, args: &PipelineArgs) -> Result<Config> {
         None => Config::default_config(),
     };
     let model = model_path(args.model.as_deref())?;
-    let mut raw = config.raw.clone();
-    raw.service.prefix = bench_prefix(prefix, "pipeline");
-    raw.service.stats_interval_ms = STATS_INTERVAL_MS;
-    raw.persistence.path = String::new();
-    if let Some(sessions) = args.sessions {
-        raw.inference.sessions = sessions;
-    }
-    if let Some(cells) = args.budget_cells {
-        raw.schedule.budget_cells = cells;
-        raw.schedule.max_budget_cells = raw.schedule.max_budget_cells.max(cells);
-    }
-    if let Some(target) = args.latency_target_ms {
-        raw.schedule.latency_target_ms = target;
-    }
-    if let Some(provider) = &args.provider {
-        raw.inference.provider = provider.clone();
-    }
-    raw.inference.max_batch = raw.inference.max_batch.max(raw.schedule.budget_cells);
-    raw.model.path = std::fs::canonicalize(&model).unwrap_or(model).display().to_string();
-    Config::from_raw(raw, config.base_dir.as_deref()).map_err(|e| anyhow!("bench config: {e}"))
+    let model = std::fs::canonicalize(&model).unwrap_or(model);
+    config
+        .edit(|raw| {
+            raw.service.prefix = bench_prefix(prefix, "pipeline");
+            raw.service.stats_interval_ms = STATS_INTERVAL_MS;
+            raw.persistence.path = String::new();
+            if let Some(sessions) = args.sessions {
+                raw.inference.sessions = sessions;
+            }
+            if let Some(cells) = args.budget_cells {
+                raw.schedule.budget_cells = cells;
+                raw.schedule.max_budget_cells = raw.schedule.max_budget_cells.max(cells);
+            }
+            if let Some(target) = args.latency_target_ms {
+                raw.schedule.latency_target_ms = target;
+            }
+            if let Some(provider) = &args.provider {
+                raw.inference.provider = provider.clone();
+            }
+            raw.inference.max_batch = raw.inference.max_batch.max(raw.schedule.budget_cells);
+            raw.model.path = model.display().to_string();
+        })
+        .map_err(|e| anyhow!("bench config: {e}"))
 }
 
 /// Builds the daemon in its own thread (iceoryx2 ports stay on the thread that made them)
@@ -153,7 +155,7 @@ fn start_daemon(config: Config, shared: Arc<Shared>) -> Result<JoinHandle<Result
 
 /// The synthetic robot, until `stop_camera`.
 fn start_camera(config: &Config, args: &PipelineArgs, shared: Arc<Shared>) -> JoinHandle<Result<()>> {
-    let prefix = config.raw.service.prefix.clone();
+    let prefix = config.service.prefix.clone();
     let opts = SyntheticOptions {
         fps: args.fps,
         duration: None,

@@ -4,7 +4,7 @@
 //! mixes up another's outputs.
 
 use terraspec_bench::alloc_count::{thread_allocations as allocations, CountingAllocator};
-use terraspec_core::config::raw::RawInference;
+use terraspec_core::config::sections::{Inference, ProviderChoice};
 use terraspecd::inference::InferenceEngine;
 
 #[global_allocator]
@@ -16,7 +16,7 @@ const SIZES: [usize; 3] = [8, 5, 1];
 /// Heap allocations of 30 runs (10 of each size in [`SIZES`]) after one of each, with
 /// `sessions` split sessions (0 = one multi-threaded session).
 fn allocations_of_warmed_up_runs(sessions: usize) -> u64 {
-    let cfg = RawInference { max_batch: 8, sessions, provider: "cpu".into(), ..RawInference::default() };
+    let cfg = Inference { max_batch: 8, sessions, provider: ProviderChoice::Cpu, ..Inference::default() };
     let mut engine = InferenceEngine::load(
         &cfg,
         &terraspec_tests::fixtures_dir().join("valid.onnx"),
@@ -54,7 +54,7 @@ fn a_warmed_up_split_run_allocates_nothing() {
 
 #[test]
 fn each_batch_size_predicts_the_same_for_the_same_patch() {
-    let cfg = RawInference { max_batch: 8, sessions: 0, provider: "cpu".into(), ..RawInference::default() };
+    let cfg = Inference { max_batch: 8, sessions: 0, provider: ProviderChoice::Cpu, ..Inference::default() };
     let mut engine = InferenceEngine::load(
         &cfg,
         &terraspec_tests::fixtures_dir().join("valid.onnx"),

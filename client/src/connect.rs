@@ -377,14 +377,16 @@ mod tests {
             let node = transport::create_node("fake-daemon").unwrap();
             let service = transport::map(&node, &names.map()).unwrap();
             let publisher = service.publisher_builder().initial_max_slice_len(map.cells.len()).create().unwrap();
-            let mut sample = publisher.loan_slice(map.cells.len()).unwrap();
-            *sample.user_header_mut() = map.header;
-            sample.payload_mut().copy_from_slice(&map.cells);
-            sample.send().unwrap();
+            // Both services open before either message goes out, as the daemon opens its
+            // services at start: a reader that sees the map finds the spectra service.
             let spectra = map.spectra.as_ref().unwrap();
             let s_service = transport::spectra(&node, &names.spectra()).unwrap();
             let s_publisher =
                 s_service.publisher_builder().initial_max_slice_len(spectra.values.len()).create().unwrap();
+            let mut sample = publisher.loan_slice(map.cells.len()).unwrap();
+            *sample.user_header_mut() = map.header;
+            sample.payload_mut().copy_from_slice(&map.cells);
+            sample.send().unwrap();
             let mut s_sample = s_publisher.loan_slice(spectra.values.len()).unwrap();
             *s_sample.user_header_mut() = spectra.header;
             s_sample.payload_mut().copy_from_slice(&spectra.values);

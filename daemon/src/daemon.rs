@@ -109,31 +109,30 @@ impl Daemon {
         log: Option<LevelHandle>,
         progress: &mut dyn FnMut(&str),
     ) -> anyhow::Result<Daemon> {
-        let raw = &config.raw;
-        let engine = InferenceEngine::load(&raw.inference, &config.model_path(), &config.check_batch_path(), progress)?;
+        let engine = InferenceEngine::load(&config.inference, &config.model_path, &config.check_batch_path, progress)?;
         let info = engine.info().clone();
         tracing::info!(model = %info.path.display(), preset = %info.preset, classes = ?info.classes, bands = info.bands(), "model loaded");
-        let names = ServiceNames::new(&raw.service.prefix);
+        let names = ServiceNames::new(&config.service.prefix);
         let node = transport::create_node("terraspecd")?;
         // A crashed earlier run leaves its node behind; removing it frees its services.
         let _ = node.try_cleanup_dead_nodes();
-        let mount = mount_transform(&raw.camera);
-        let intake = Intake::open(&node, &names, &raw.service.camera, config.intake_limits(), mount)?;
-        let max_lead_ns = config.intake_limits().max_stamp_lead_ns;
-        let contact_limits = ContactLimits::new(&raw.contact, raw.intake.max_pose_abs_m, max_lead_ns);
+        let mount = mount_transform(&config.camera);
+        let intake = Intake::open(&node, &names, &config.service.camera, config.intake, mount)?;
+        let max_lead_ns = config.intake.max_stamp_lead_ns;
+        let contact_limits = ContactLimits::new(&config.contact, config.intake.frame.max_pose_abs_m, max_lead_ns);
         let contacts = ContactIntake::open(&node, &names, contact_limits)?;
-        let max_per_cycle = raw.contact.max_per_cycle;
-        let layer = ContactLayer::new(ContactParams::new(&raw.contact), info.class_count(), info.condition_count());
-        let mut map = TerrainMap::new(&raw.map, info.bands()).with_contacts(layer);
+        let max_per_cycle = config.contact.max_per_cycle;
+        let layer = ContactLayer::new(ContactParams::new(&config.contact), info.class_count(), info.condition_count());
+        let mut map = TerrainMap::new(&config.map, info.bands()).with_contacts(layer);
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
         let epoch = wall_ns();
         let publisher = MapPublisher::open(&node, &names, map.window().len(), &info, epoch)?;
-        let queries = QueryServer::open(&node, &names, raw.intake.max_queries_per_cycle)?;
+        let queries = QueryServer::open(&node, &names, config.intake.max_queries_per_cycle)?;
         let shape = MapShape {
-            resolution: raw.map.resolution,
-            width: raw.map.width,
-            height: raw.map.height,
+            resolution: config.map.resolution,
+            width: config.map.width,
+            height: config.map.height,
             bands: info.bands() as u32,
             classes: info.classes.clone(),
             model_id: info.model_id,
@@ -141,11 +140,12 @@ impl Daemon {
         restore_snapshot(&config, &shape, &mut map);
         let mut stats = StatsBook::default();
         (stats.provider, stats.precision) = (engine.backend().provider(), engine.backend().precision());
-        let projector = Projector::new(Camera::from_config(&raw.camera), raw.projection.clone(), info.input_hw[1]);
+        let projector =
+            Projector::new(Camera::from_config(&config.camera), config.projection.clone(), info.input_hw[1]);
         let now = Instant::now();
         Ok(Daemon {
-            params: FusionParams::for_novelty(&raw.fusion, &info.novelty),
-            stale_after_ns: raw.schedule.stale_after_ms * 1_000_000,
+            params: FusionParams::for_novelty(&config.fusion, &info.novelty),
+            stale_after_ns: config.schedule.stale_after.as_nanos() as u64,
             probs: vec![0.0; info.class_count()],
             condition_probs: vec![0.0; info.condition_count()],
             frame_context: vec![0.0; info.context_width()],
@@ -153,9 +153,9 @@ impl Daemon {
             scheduler: Scheduler::default(),
             half_scale: HalfScale::default(),
             budget: CellBudget::new(
-                raw.schedule.budget_cells,
-                raw.schedule.max_budget_cells,
-                raw.schedule.latency_target_ms,
+                config.schedule.budget_cells,
+                config.schedule.max_budget_cells,
+                config.schedule.latency_target,
             ),
             config,
             engine,
@@ -194,7 +194,7 @@ impl Daemon {
 
     /// Runs until SIGINT/SIGTERM, then persists the map.
     pub fn run(&mut self) -> anyhow::Result<()> {
-        tracing::info!(prefix = %self.config.raw.service.prefix, camera = %self.config.raw.service.camera, "terraspecd running");
+        tracing::info!(prefix = %self.config.service.prefix, camera = %self.config.service.camera, "terraspecd running");
         self.publish_keyframe();
         while !self.signals.stop_requested() {
             if self.signals.take_reload() {
@@ -228,16 +228,16 @@ impl Daemon {
                 self.intake.wait(IDLE_WAIT)
             }
         }
-        let keyframe_period = Duration::from_millis(self.config.raw.service.keyframe_interval_ms);
+        let keyframe_period = self.config.service.keyframe_interval;
         if self.last_keyframe.elapsed() >= keyframe_period {
             self.publish_keyframe();
         }
-        let stats_period = Duration::from_millis(self.config.raw.service.stats_interval_ms);
+        let stats_period = self.config.service.stats_interval;
         if self.last_stats.elapsed() >= stats_period {
             self.last_stats = Instant::now();
             self.report_stats();
         }
-        if self.last_snapshot.elapsed() >= Duration::from_secs(self.config.raw.persistence.interval_s) {
+        if self.config.persistence.as_ref().is_some_and(|p| self.last_snapshot.elapsed() >= p.interval) {
             self.last_snapshot = Instant::now();
             self.persist();
         }
@@ -264,8 +264,7 @@ impl Daemon {
         self.candidates.clear();
         let ground = FlatGround::under(&base);
         self.projector.visible_cells(&frame.camera_in_map, self.map.window(), &ground, &mut self.candidates);
-        let raw = &self.config.raw.schedule;
-        let (stale, uncertain) = (self.stale_after_ns, raw.uncertain_std as f32);
+        let (stale, uncertain) = (self.stale_after_ns, self.config.schedule.uncertain_std as f32);
         let (map, params) = (&self.map, &self.params);
         let budget = self.budget.cells();
         if let Some(spec) = &self.engine.info().context {
@@ -426,13 +425,12 @@ impl Daemon {
 
     /// Writes a snapshot now (also called at shutdown).
     pub fn persist(&mut self) {
-        let path = &self.config.raw.persistence.path;
-        if path.is_empty() {
-            return;
-        }
+        let Some(persistence) = &self.config.persistence else { return };
         snapshot::encode_into(&self.map, &self.shape, &mut self.snapshot_bytes);
-        match snapshot::write_atomic(std::path::Path::new(path), &self.snapshot_bytes) {
-            Ok(()) => tracing::debug!(path, sequence = self.map.sequence, "snapshot written"),
+        match snapshot::write_atomic(&persistence.path, &self.snapshot_bytes) {
+            Ok(()) => {
+                tracing::debug!(path = %persistence.path.display(), sequence = self.map.sequence, "snapshot written")
+            }
             Err(e) => tracing::warn!(error = %e, "snapshot not written"),
         }
     }
@@ -448,9 +446,9 @@ impl Daemon {
         });
         match outcome {
             Ok((new, changed)) => {
-                self.params = FusionParams::for_novelty(&new.raw.fusion, &self.engine.info().novelty);
+                self.params = FusionParams::for_novelty(&new.fusion, &self.engine.info().novelty);
                 if let Some(handle) = &self.log {
-                    crate::ops::logging::set_level(handle, &new.raw.log.level);
+                    crate::ops::logging::set_level(handle, &new.log.level);
                 }
                 tracing::info!(?changed, "SIGHUP: settings reloaded");
                 self.config = new;
@@ -466,12 +464,10 @@ impl Daemon {
 }
 
 fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
-    let path = &config.raw.persistence.path;
-    if path.is_empty() {
-        return;
-    }
-    match snapshot::restore(std::path::Path::new(path), shape, map) {
-        Ok(Some(_)) if map.stamp_ns > wall_ns().saturating_add(config.intake_limits().max_stamp_lead_ns) => {
+    let Some(persistence) = &config.persistence else { return };
+    let path = persistence.path.display().to_string();
+    match snapshot::restore(&persistence.path, shape, map) {
+        Ok(Some(_)) if map.stamp_ns > wall_ns().saturating_add(config.intake.max_stamp_lead_ns) => {
             tracing::warn!(
                 path,
                 stamp_ns = map.stamp_ns,
@@ -479,7 +475,7 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
                  starting with an empty map"
             );
             let contacts = map.contacts().cleared();
-            *map = TerrainMap::new(&config.raw.map, shape.bands as usize).with_contacts(contacts);
+            *map = TerrainMap::new(&config.map, shape.bands as usize).with_contacts(contacts);
         }
         Ok(Some(found)) if found.model_id != Some(shape.model_id) => tracing::warn!(
             path,
@@ -503,7 +499,7 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
 }
 
 fn log_rejection(last: &mut Option<Instant>, reason: FrameRejection, header: &FrameHeader, config: &Config) {
-    let period = Duration::from_millis(config.raw.intake.log_interval_ms);
+    let period = config.intake.log_interval;
     if last.is_none_or(|t| t.elapsed() >= period) {
         *last = Some(Instant::now());
         tracing::warn!(
@@ -536,21 +532,20 @@ mod tests {
     fn restored(stamp_ns: u64) -> TerrainMap {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("map.snapshot");
-        let mut config = Config::default_config();
-        config.raw.persistence.path = path.display().to_string();
+        let config = Config::default_config().edit(|raw| raw.persistence.path = path.display().to_string()).unwrap();
         let shape = MapShape {
-            resolution: config.raw.map.resolution,
-            width: config.raw.map.width,
-            height: config.raw.map.height,
+            resolution: config.map.resolution,
+            width: config.map.width,
+            height: config.map.height,
             bands: 4,
             classes: vec!["a".into(), "b".into()],
             model_id: [7; 16],
         };
-        let mut saved = TerrainMap::new(&config.raw.map, 4);
+        let mut saved = TerrainMap::new(&config.map, 4);
         saved.stamp_ns = stamp_ns;
         saved.sequence = 77;
         snapshot::write_atomic(&path, &snapshot::encode(&saved, &shape)).unwrap();
-        let mut map = TerrainMap::new(&config.raw.map, 4);
+        let mut map = TerrainMap::new(&config.map, 4);
         restore_snapshot(&config, &shape, &mut map);
         map
     }

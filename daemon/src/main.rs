@@ -56,7 +56,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         println!("config OK");
         return Ok(());
     }
-    let log = terraspecd::init_logging(&config.raw.log.level, config.raw.log.json);
+    let log = terraspecd::init_logging(&config.log.level, config.log.json);
     let signals = Signals::install()?;
     let mut progress = |line: &str| tracing::info!("{line}");
     let source = args.config.clone().map(|path| ConfigSource { path, overrides: overrides(&args) });

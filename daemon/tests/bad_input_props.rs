@@ -43,7 +43,7 @@ proptest! {
         let mut text: Vec<String> = picks.iter().map(|&i| lines[i % lines.len()].to_string()).collect();
         text.insert(at.min(text.len()), junk);
         match Config::parse(&text.join("\n"), None) {
-            Ok(c) => prop_assert!(c.raw.map.resolution > 0.0),
+            Ok(c) => prop_assert!(c.map.resolution > 0.0),
             Err(e) => prop_assert!(!e.key.is_empty() && !e.message.is_empty()),
         }
     }

@@ -1,12 +1,12 @@
 //! Model files that are missing, truncated or break the contract are refused with an
 //! error naming the file and the fault; the valid fixture loads and runs.
 
-use terraspec_core::config::raw::RawInference;
+use terraspec_core::config::sections::{Inference, ProviderChoice};
 use terraspec_tests::fixtures_dir as fixtures;
 use terraspecd::inference::InferenceEngine;
 
 fn load(name: &str) -> Result<InferenceEngine, String> {
-    let cfg = RawInference { max_batch: 4, provider: "cpu".into(), ..RawInference::default() };
+    let cfg = Inference { max_batch: 4, provider: ProviderChoice::Cpu, ..Inference::default() };
     InferenceEngine::load(&cfg, &fixtures().join(name), std::path::Path::new(""), &mut |_| {})
         .map_err(|e| e.to_string())
 }
@@ -99,7 +99,7 @@ fn each_broken_model_names_its_fault() {
 fn split_sessions_predict_what_one_session_predicts() {
     let path = fixtures().join("valid.onnx");
     let run = |sessions: usize| {
-        let cfg = RawInference { max_batch: 5, sessions, provider: "cpu".into(), ..RawInference::default() };
+        let cfg = Inference { max_batch: 5, sessions, provider: ProviderChoice::Cpu, ..Inference::default() };
         let mut engine = InferenceEngine::load(&cfg, &path, std::path::Path::new(""), &mut |_| {}).expect("loads");
         engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 7 % 256) as u8);
         engine.context_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 5) as f32 * 0.5);

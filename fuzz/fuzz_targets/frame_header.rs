@@ -1,4 +1,4 @@
-//! Any 96 bytes as a frame header over any payload length: validation never panics, and an
+//! Any 96 bytes as a frame header (camera metadata left unset) over any payload length: validation never panics, and an
 //! accepted geometry fits the payload.
 #![no_main]
 
@@ -30,9 +30,10 @@ fuzz_target!(|data: &[u8]| {
             qz: f64_at(80),
             qw: f64_at(88),
         },
+        ..FrameHeader::default()
     };
     let payload = u64_at(96) as usize;
-    let limits = FrameLimits { max_dimension: 8192, max_bytes: 64 << 20 };
+    let limits = FrameLimits { max_dimension: 8192, max_bytes: 64 << 20, max_pose_abs_m: 1e6 };
     if let Ok(g) = header.validate(payload, &limits) {
         let bpp = g.format.bytes_per_pixel();
         assert!((g.height - 1) * g.stride + g.width * bpp <= payload);

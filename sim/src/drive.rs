@@ -98,16 +98,17 @@ pub fn drive_synthetic(
     model_classes: &[String],
     stop: &AtomicBool,
 ) -> anyhow::Result<DriveReport> {
-    let mut config = match &opts.config {
+    let config = match &opts.config {
         Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
         None => Config::default_config(),
     };
-    // The daemon's view of the camera (`config`) and where the camera really is.
-    let mut mounted = config.clone();
+    // The lens the camera really has, and where it is really mounted: the daemon's view of
+    // both (`config.camera`) unless perturbed.
+    let (mut lens, mut mounted) = (config.camera.clone(), config.camera.clone());
     if let Some(p) = &opts.perturb {
-        p.calibrated_lens(&mut config.raw.camera);
-        p.calibrated_lens(&mut mounted.raw.camera);
-        p.true_mount(&mut mounted.raw.camera);
+        p.calibrated_lens(&mut lens);
+        p.calibrated_lens(&mut mounted);
+        p.true_mount(&mut mounted);
     }
     let mut jitter = Rng::new(opts.seed ^ 0x9e37_79b9);
     let latency_ns = opts.perturb.map_or(0, |p| p.latency.as_nanos() as u64);
@@ -117,18 +118,18 @@ pub fn drive_synthetic(
         anyhow::bail!("{}: the assets have no unseen classes to lay out", opts.assets.display());
     }
     let unseen = if opts.unseen { tiles.unseen_count() } else { 0 };
-    let mut world = World::generate(tiles.class_count(), unseen, config.raw.map.resolution, opts.seed);
-    let mut renderer = Renderer::new(Camera::from_config(&config.raw.camera), opts.seed);
+    let mut world = World::generate(tiles.class_count(), unseen, config.map.resolution, opts.seed);
+    let mut renderer = Renderer::new(Camera::from_config(&lens), opts.seed);
     let (w, h) = renderer.size();
     let names = ServiceNames::new(prefix);
     let node = transport::create_node("terraspec-camera")?;
-    let ports = CameraPorts::open(&node, &names, &config.raw.service.camera, w * h * 3, world.cell_count())?;
+    let ports = CameraPorts::open(&node, &names, &config.service.camera, w * h * 3, world.cell_count())?;
     let path = LoopPath { radius: 11.0, speed: opts.speed };
     let mut wheels = Wheels::new(opts.wheels, opts.seed);
     let mut contacts = Vec::new();
     // Contact samples per frame, spread evenly over the frame period before its stamp.
     let per_frame = (opts.contact_hz / opts.fps).round().max(1.0) as usize;
-    let resolution = config.raw.map.resolution;
+    let resolution = config.map.resolution;
     let mut report = DriveReport::default();
     let mut truth = vec![TruthCell::default(); world.cell_count()];
     let start = Instant::now();
@@ -155,7 +156,7 @@ pub fn drive_synthetic(
         let _ = ports.truth.update_connections();
         let (x, y, yaw) = path.at(t.as_secs_f64());
         let base = Pose::planar(x, y, yaw);
-        let cam = Rigid::from_pose(&base).compose(&mount_transform(&mounted.raw.camera));
+        let cam = Rigid::from_pose(&base).compose(&mount_transform(&mounted));
         report.frames += 1;
         let sequence = report.frames;
         let mut exposed = |stamp: u64| -> anyhow::Result<FrameHeader> {

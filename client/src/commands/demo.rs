@@ -139,11 +139,11 @@ pub struct Summary {
 
 /// Resolves the shipped model: the config's path if it exists, else the source tree's.
 fn shipped_model(config: &Config) -> PathBuf {
-    let p = config.model_path();
-    if p.is_file() {
-        return p;
+    let p = &config.model_path;
+    if p.is_file() || p.is_absolute() {
+        return p.clone();
     }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(&config.raw.model.path)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
 }
 
 /// Starts the daemon in a thread; returns its class names once it is ready.
@@ -345,21 +345,24 @@ impl View {
 
 /// Runs the demo.
 pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
-    let mut config = match &args.config {
+    let loaded = match &args.config {
         Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
         None => Config::default_config(),
     };
-    let mut raw = config.raw.clone();
-    raw.service.prefix = global.prefix.clone();
-    raw.model.path = args.model.clone().unwrap_or_else(|| shipped_model(&config)).display().to_string();
-    raw.persistence.path = String::new();
-    if args.perturb {
-        // The lens is calibrated; the mount error, jitter and latency stay unknown.
-        Perturbation::STANDARD.calibrated_lens(&mut raw.camera);
-    }
-    config = Config::from_raw(raw, config.base_dir.as_deref()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let model = args.model.clone().unwrap_or_else(|| shipped_model(&loaded));
+    let config = loaded
+        .edit(|raw| {
+            raw.service.prefix = global.prefix.clone();
+            raw.model.path = model.display().to_string();
+            raw.persistence.path = String::new();
+            if args.perturb {
+                // The lens is calibrated; the mount error, jitter and latency stay unknown.
+                Perturbation::STANDARD.calibrated_lens(&mut raw.camera);
+            }
+        })
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let signals = Signals::install().context("cannot install signal handlers")?;
-    eprintln!("[demo] starting terraspecd on prefix '{}' with {}", global.prefix, config.raw.model.path);
+    eprintln!("[demo] starting terraspecd on prefix '{}' with {}", global.prefix, config.model_path.display());
     // Room for ten seconds of views at 2,000 a second; the scorer drains it ten times a second.
     let (tap, views) = mpsc::sync_channel(1 << 15);
     let (daemon, classes) = start_daemon(config, signals.clone(), tap)?;

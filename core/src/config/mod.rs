@@ -1,39 +1,22 @@
-//! Configuration: parse TOML into [`raw::RawConfig`], then validate into [`Config`].
+//! Configuration: parse TOML into [`raw::RawConfig`], then validate into [`Config`], whose
+//! sections ([`sections`]) are in the types their users work in.
 //!
 //! Errors always name the dotted key at fault (`map.resolution`) and, when the key is in
 //! the file, its line. The defaults are embedded, so the daemon runs with no file at all;
 //! `terraspecd --print-default-config` prints the documented default file.
 
 pub mod raw;
+pub mod sections;
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
-use raw::RawConfig;
+use raw::{RawCamera, RawConfig, RawContact, RawFusion, RawLog, RawMap, RawProjection};
+use sections::{Inference, IntakeLimits, Persistence, ProviderChoice, Schedule, Service};
 use terraspec_ipc::frame::FrameLimits;
 
 /// The documented default config file, shipped as `config/terraspecd.toml`.
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../../config/terraspecd.toml");
-
-/// Every limit intake applies, from the `[intake]` config table.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct IntakeLimits {
-    /// Header limits (dimensions, bytes, pose bounds).
-    pub frame: FrameLimits,
-    /// Largest lead of a frame or pose stamp over the host clock (ns).
-    pub max_stamp_lead_ns: u64,
-    /// Largest gap between two poses that is still interpolated (ns).
-    pub pose_max_gap_ns: u64,
-    /// Longest a pose is held or extrapolated beyond the newest one (ns).
-    pub pose_max_lead_ns: u64,
-    /// Longest a frame waits for a bracketing pose (ns).
-    pub pose_wait_ns: u64,
-    /// Consecutive stamp-order rejections after which intake resets.
-    pub reset_after_rejects: u32,
-    /// Frames taken per cycle at most.
-    pub max_frames_per_cycle: usize,
-    /// Poses taken per cycle at most.
-    pub max_poses_per_cycle: usize,
-}
 
 /// A config that failed to parse or validate.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -47,14 +30,43 @@ pub struct ConfigError {
     pub message: String,
 }
 
-/// A validated configuration. Fields are public for reading; build it only through
-/// [`Config::parse`] or [`Config::from_raw`] so every check runs.
+/// A validated configuration, in typed sections. Build it only through [`Config::parse`],
+/// [`Config::load`], [`Config::from_raw`] or [`Config::edit`], so every check runs and every
+/// derived value (durations, resolved paths) is computed once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
-    /// The raw values, all validated.
-    pub raw: RawConfig,
-    /// Folder relative model paths resolve against (the config file's folder).
-    pub base_dir: Option<PathBuf>,
+    /// `[service]`.
+    pub service: Service,
+    /// `model.path`, resolved: relative to the config folder if the file is there, else to
+    /// the working directory.
+    pub model_path: PathBuf,
+    /// `[inference]`.
+    pub inference: Inference,
+    /// The check batch providers are compared on: `inference.check-batch` (resolved like
+    /// the model), else `check-batch.png` beside the model.
+    pub check_batch_path: PathBuf,
+    /// `[camera]`.
+    pub camera: RawCamera,
+    /// `[map]`.
+    pub map: RawMap,
+    /// `[intake]`.
+    pub intake: IntakeLimits,
+    /// `[projection]`.
+    pub projection: RawProjection,
+    /// `[schedule]`.
+    pub schedule: Schedule,
+    /// `[fusion]` (safe to change on SIGHUP).
+    pub fusion: RawFusion,
+    /// `[contact]`.
+    pub contact: RawContact,
+    /// `[persistence]`; `None` when `persistence.path` is empty.
+    pub persistence: Option<Persistence>,
+    /// `[log]` (`level` is safe to change on SIGHUP).
+    pub log: RawLog,
+    /// The values as written, for reloads and edits.
+    raw: RawConfig,
+    /// Folder relative paths resolve against (the config file's folder).
+    base_dir: Option<PathBuf>,
 }
 
 impl Config {
@@ -79,54 +91,77 @@ impl Config {
         Config::parse(DEFAULT_CONFIG_TOML, None).expect("the embedded default config is valid")
     }
 
-    /// Validates raw values and how they relate.
+    /// Validates raw values and how they relate, and builds the typed sections.
     pub fn from_raw(raw: RawConfig, base_dir: Option<&Path>) -> Result<Config, ConfigError> {
         validate(&raw)?;
-        Ok(Config { raw, base_dir: base_dir.map(Path::to_path_buf) })
-    }
-
-    /// The model path, resolved: relative to the config folder if it exists there, else
-    /// to the working directory.
-    pub fn model_path(&self) -> PathBuf {
-        let p = PathBuf::from(&self.raw.model.path);
-        match &self.base_dir {
-            Some(dir) if p.is_relative() && dir.join(&p).exists() => dir.join(p),
-            _ => p,
-        }
-    }
-
-    /// The `[intake]` limits in the units intake works in.
-    pub fn intake_limits(&self) -> IntakeLimits {
-        let i = &self.raw.intake;
-        let ms = |v: u64| v.saturating_mul(1_000_000);
-        IntakeLimits {
-            frame: FrameLimits {
-                max_dimension: i.max_dimension,
-                max_bytes: i.max_frame_bytes,
-                max_pose_abs_m: i.max_pose_abs_m,
+        let base_dir = base_dir.map(Path::to_path_buf);
+        let resolve = |p: &str| {
+            let p = PathBuf::from(p);
+            match &base_dir {
+                Some(dir) if p.is_relative() && dir.join(&p).exists() => dir.join(p),
+                _ => p,
+            }
+        };
+        let model_path = resolve(&raw.model.path);
+        let i = &raw.inference;
+        let check_batch_path = if i.check_batch.is_empty() {
+            model_path.with_file_name("check-batch.png")
+        } else {
+            resolve(&i.check_batch)
+        };
+        let optional = |p: &str| (!p.is_empty()).then(|| PathBuf::from(p));
+        let ms = Duration::from_millis;
+        let inference = Inference {
+            onnxruntime: optional(&i.onnxruntime),
+            intra_threads: i.intra_threads,
+            sessions: i.sessions,
+            optimization_level: i.optimization_level,
+            max_batch: i.max_batch,
+            provider: ProviderChoice::from_name(&i.provider).expect("validated"),
+            openvino_plugin: optional(&i.openvino_plugin),
+            check_max_spectrum_mse: i.check_max_spectrum_mse,
+            check_min_class_agreement: i.check_min_class_agreement,
+        };
+        let s = &raw.schedule;
+        Ok(Config {
+            service: Service {
+                prefix: raw.service.prefix.clone(),
+                camera: raw.service.camera.clone(),
+                stats_interval: ms(raw.service.stats_interval_ms),
+                keyframe_interval: ms(raw.service.keyframe_interval_ms),
             },
-            max_stamp_lead_ns: ms(i.max_stamp_lead_ms),
-            pose_max_gap_ns: ms(i.pose_max_gap_ms),
-            pose_max_lead_ns: ms(i.pose_max_lead_ms),
-            pose_wait_ns: ms(i.pose_wait_ms),
-            reset_after_rejects: i.reset_after_rejects,
-            max_frames_per_cycle: i.max_frames_per_cycle,
-            max_poses_per_cycle: i.max_poses_per_cycle,
-        }
+            model_path,
+            inference,
+            check_batch_path,
+            camera: raw.camera.clone(),
+            map: raw.map.clone(),
+            intake: intake_limits(&raw),
+            projection: raw.projection.clone(),
+            schedule: Schedule {
+                budget_cells: s.budget_cells,
+                latency_target: (s.latency_target_ms > 0.0).then(|| Duration::from_secs_f64(s.latency_target_ms / 1e3)),
+                max_budget_cells: s.max_budget_cells,
+                stale_after: ms(s.stale_after_ms),
+                uncertain_std: s.uncertain_std,
+            },
+            fusion: raw.fusion.clone(),
+            contact: raw.contact.clone(),
+            persistence: (!raw.persistence.path.is_empty()).then(|| Persistence {
+                path: PathBuf::from(&raw.persistence.path),
+                interval: Duration::from_secs(raw.persistence.interval_s),
+            }),
+            log: raw.log.clone(),
+            raw,
+            base_dir,
+        })
     }
 
-    /// The check batch providers are compared on: `inference.check-batch`, else
-    /// `check-batch.png` beside the model.
-    pub fn check_batch_path(&self) -> PathBuf {
-        let configured = &self.raw.inference.check_batch;
-        if configured.is_empty() {
-            return self.model_path().with_file_name("check-batch.png");
-        }
-        let p = PathBuf::from(configured);
-        match &self.base_dir {
-            Some(dir) if p.is_relative() && dir.join(&p).exists() => dir.join(p),
-            _ => p,
-        }
+    /// This config with `change` applied to its values as written, validated again (a
+    /// benchmark or the demo adjusting a loaded config).
+    pub fn edit(&self, change: impl FnOnce(&mut RawConfig)) -> Result<Config, ConfigError> {
+        let mut raw = self.raw.clone();
+        change(&mut raw);
+        Config::from_raw(raw, self.base_dir.as_deref())
     }
 
     /// Settings that SIGHUP may change without a restart; everything else must match.
@@ -175,17 +210,17 @@ pub struct Overrides {
 impl Overrides {
     /// `config` with the overrides applied, validated again.
     pub fn apply(&self, config: Config) -> Result<Config, ConfigError> {
-        let mut raw = config.raw;
-        if let Some(p) = &self.prefix {
-            raw.service.prefix = p.clone();
-        }
-        if let Some(m) = &self.model {
-            raw.model.path = m.clone();
-        }
-        if let Some(s) = &self.snapshot {
-            raw.persistence.path = s.clone();
-        }
-        Config::from_raw(raw, config.base_dir.as_deref())
+        config.edit(|raw| {
+            if let Some(p) = &self.prefix {
+                raw.service.prefix = p.clone();
+            }
+            if let Some(m) = &self.model {
+                raw.model.path = m.clone();
+            }
+            if let Some(s) = &self.snapshot {
+                raw.persistence.path = s.clone();
+            }
+        })
     }
 }
 
@@ -202,6 +237,28 @@ impl ConfigSource {
     /// Reads the file again and applies the overrides.
     pub fn load(&self) -> Result<Config, ConfigError> {
         self.overrides.apply(Config::load(&self.path)?)
+    }
+}
+
+/// The `[intake]` limits in the units intake works in.
+fn intake_limits(raw: &RawConfig) -> IntakeLimits {
+    let i = &raw.intake;
+    let ms = |v: u64| v.saturating_mul(1_000_000);
+    IntakeLimits {
+        frame: FrameLimits {
+            max_dimension: i.max_dimension,
+            max_bytes: i.max_frame_bytes,
+            max_pose_abs_m: i.max_pose_abs_m,
+        },
+        max_stamp_lead_ns: ms(i.max_stamp_lead_ms),
+        pose_max_gap_ns: ms(i.pose_max_gap_ms),
+        pose_max_lead_ns: ms(i.pose_max_lead_ms),
+        pose_wait_ns: ms(i.pose_wait_ms),
+        reset_after_rejects: i.reset_after_rejects,
+        max_frames_per_cycle: i.max_frames_per_cycle,
+        max_poses_per_cycle: i.max_poses_per_cycle,
+        max_queries_per_cycle: i.max_queries_per_cycle,
+        log_interval: Duration::from_millis(i.log_interval_ms),
     }
 }
 
@@ -285,11 +342,9 @@ fn validate_inference(raw: &RawConfig) -> Result<(), ConfigError> {
     // The thresholds may be tightened, never loosened past what keeps the map's figures.
     check_range("inference.check-max-spectrum-mse", i.check_max_spectrum_mse, 0.0, 1e-5)?;
     check_range("inference.check-min-class-agreement", i.check_min_class_agreement, 0.995, 1.0)?;
-    if !["auto", "cpu", "openvino", "cuda", "tensorrt"].contains(&i.provider.as_str()) {
-        return fail(
-            "inference.provider",
-            format!("must be one of auto, cpu, openvino, cuda, tensorrt, got {:?}", i.provider),
-        );
+    if ProviderChoice::from_name(&i.provider).is_none() {
+        let names: Vec<&str> = ProviderChoice::ALL.iter().map(|c| c.name()).collect();
+        return fail("inference.provider", format!("must be one of {}, got {:?}", names.join(", "), i.provider));
     }
     Ok(())
 }
@@ -386,6 +441,7 @@ mod tests {
     #[test]
     fn embedded_default_equals_the_serde_defaults() {
         assert_eq!(Config::default_config().raw, RawConfig::default());
+        assert_eq!(Config::default_config(), Config::from_raw(RawConfig::default(), None).unwrap());
     }
 
     #[test]

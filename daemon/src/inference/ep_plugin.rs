@@ -47,10 +47,10 @@ pub fn cached_plugin() -> PathBuf {
 
 /// Finds the plugin library, provisioning it into the cache when no path is given and the
 /// cache is empty. `progress` receives a line per download step.
-pub fn locate(config_path: &str, progress: &mut dyn FnMut(&str)) -> Result<PathBuf, PluginError> {
-    let explicit = std::env::var_os(PLUGIN_ENV).map(|p| (PathBuf::from(p), PLUGIN_ENV.to_string())).or_else(|| {
-        (!config_path.is_empty()).then(|| (PathBuf::from(config_path), "inference.openvino-plugin".into()))
-    });
+pub fn locate(configured: Option<&Path>, progress: &mut dyn FnMut(&str)) -> Result<PathBuf, PluginError> {
+    let explicit = std::env::var_os(PLUGIN_ENV)
+        .map(|p| (PathBuf::from(p), PLUGIN_ENV.to_string()))
+        .or_else(|| configured.map(|p| (p.to_path_buf(), "inference.openvino-plugin".into())));
     if let Some((path, from)) = explicit {
         return if path.is_file() {
             Ok(path)
@@ -127,7 +127,7 @@ mod tests {
     #[test]
     fn an_explicit_path_that_does_not_exist_is_an_error_not_a_download() {
         std::env::remove_var(PLUGIN_ENV);
-        let err = locate("/nonexistent/libonnxruntime_providers_openvino_plugin.so", &mut |_| {});
+        let err = locate(Some(Path::new("/nonexistent/libonnxruntime_providers_openvino_plugin.so")), &mut |_| {});
         let reason = err.unwrap_err().reason;
         assert!(reason.contains("inference.openvino-plugin") && reason.contains("no such file"), "{reason}");
     }

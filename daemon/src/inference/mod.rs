@@ -26,7 +26,7 @@ use ort::environment::Environment;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 
-use terraspec_core::config::raw::RawInference;
+use terraspec_core::config::sections::Inference;
 use terraspec_core::model_file::ModelError;
 
 use model::ModelInfo;
@@ -91,8 +91,8 @@ pub struct InferenceEngine {
 static ENVIRONMENT: OnceLock<Result<Environment, String>> = OnceLock::new();
 
 /// Loads ONNX Runtime once per process from the located library.
-fn init_runtime(cfg: &RawInference, progress: &mut dyn FnMut(&str)) -> Result<Environment, EngineError> {
-    let (path, source) = runtime_library::locate(&cfg.onnxruntime, progress)?;
+fn init_runtime(cfg: &Inference, progress: &mut dyn FnMut(&str)) -> Result<Environment, EngineError> {
+    let (path, source) = runtime_library::locate(cfg.onnxruntime.as_deref(), progress)?;
     let result = ENVIRONMENT.get_or_init(|| {
         tracing::info!(library = %path.display(), ?source, "loading ONNX Runtime");
         let builder = ort::init_from(&path).map_err(|e| e.to_string())?;
@@ -112,7 +112,7 @@ fn optimization_level(level: u8) -> GraphOptimizationLevel {
 
 fn open_session(
     env: &Environment,
-    cfg: &RawInference,
+    cfg: &Inference,
     threads: usize,
     path: &Path,
     backend: &Backend,
@@ -136,7 +136,7 @@ impl InferenceEngine {
     /// (`inference.provider`; see [`crate::inference::providers`]) and warms up at every batch size.
     /// `check_batch` is the committed batch the providers are compared on.
     pub fn load(
-        cfg: &RawInference,
+        cfg: &Inference,
         path: &Path,
         check_batch: &Path,
         progress: &mut dyn FnMut(&str),
@@ -166,7 +166,7 @@ impl InferenceEngine {
     }
 
     /// One engine on `backend`, warmed up at full batch.
-    fn build(env: &Environment, cfg: &RawInference, path: &Path, backend: Backend) -> Result<Self, EngineError> {
+    fn build(env: &Environment, cfg: &Inference, path: &Path, backend: Backend) -> Result<Self, EngineError> {
         // OpenVINO schedules its own threads: one session, however the CPU EP is split.
         let split = cfg.sessions > 0 && backend == Backend::Cpu;
         let (count, threads) = if split { (cfg.sessions, 1) } else { (1, cfg.intra_threads) };

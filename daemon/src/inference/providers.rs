@@ -14,7 +14,7 @@ use ort::memory::DeviceType;
 use ort::session::builder::SessionBuilder;
 use terraspec_ipc::stats::{InferencePrecision, InferenceProvider};
 
-use terraspec_core::config::raw::RawInference;
+use terraspec_core::config::sections::{Inference, ProviderChoice};
 use crate::inference::ep_plugin;
 
 /// Where a session runs.
@@ -105,8 +105,8 @@ fn register_openvino(env: &Environment, library: &std::path::Path) -> Result<(),
 
 /// The providers to try besides the CPU EP, in preference order, for `inference.provider`.
 /// Those that cannot be had are logged and left out.
-pub fn candidates(cfg: &RawInference, progress: &mut dyn FnMut(&str)) -> Vec<Backend> {
-    let mut openvino = || match ep_plugin::locate(&cfg.openvino_plugin, progress) {
+pub fn candidates(cfg: &Inference, progress: &mut dyn FnMut(&str)) -> Vec<Backend> {
+    let mut openvino = || match ep_plugin::locate(cfg.openvino_plugin.as_deref(), progress) {
         Ok(path) => Some(Backend::OpenVino(path)),
         Err(e) => {
             tracing::warn!(error = %e, "OpenVINO is not a candidate; the CPU EP remains");
@@ -121,11 +121,11 @@ pub fn candidates(cfg: &RawInference, progress: &mut dyn FnMut(&str)) -> Vec<Bac
             None
         }
     };
-    match cfg.provider.as_str() {
-        "openvino" => openvino().into_iter().collect(),
-        "cuda" => gpu(Backend::Cuda, cfg!(feature = "cuda")).into_iter().collect(),
-        "tensorrt" => gpu(Backend::TensorRt, cfg!(feature = "tensorrt")).into_iter().collect(),
-        "auto" => {
+    match cfg.provider {
+        ProviderChoice::OpenVino => openvino().into_iter().collect(),
+        ProviderChoice::Cuda => gpu(Backend::Cuda, cfg!(feature = "cuda")).into_iter().collect(),
+        ProviderChoice::TensorRt => gpu(Backend::TensorRt, cfg!(feature = "tensorrt")).into_iter().collect(),
+        ProviderChoice::Auto => {
             let mut found = Vec::new();
             if cfg!(feature = "tensorrt") {
                 found.push(Backend::TensorRt);
@@ -136,6 +136,6 @@ pub fn candidates(cfg: &RawInference, progress: &mut dyn FnMut(&str)) -> Vec<Bac
             found.extend(openvino());
             found
         }
-        _ => Vec::new(),
+        ProviderChoice::Cpu => Vec::new(),
     }
 }

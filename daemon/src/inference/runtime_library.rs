@@ -89,7 +89,7 @@ pub fn cached_library() -> PathBuf {
 /// Finds the library, provisioning it into the cache when absent. `progress` receives a
 /// line per step of a download, which can take a minute.
 pub fn locate(
-    config_path: &str,
+    configured: Option<&Path>,
     progress: &mut dyn FnMut(&str),
 ) -> Result<(PathBuf, LibrarySource), RuntimeLibraryError> {
     let mut tried = Vec::new();
@@ -100,12 +100,11 @@ pub fn locate(
         }
         tried.push(format!("  ORT_DYLIB_PATH={}: no such file", p.display()));
     }
-    if !config_path.is_empty() {
-        let p = PathBuf::from(config_path);
+    if let Some(p) = configured {
         if p.is_file() {
-            return Ok((p, LibrarySource::Config));
+            return Ok((p.to_path_buf(), LibrarySource::Config));
         }
-        tried.push(format!("  inference.onnxruntime = {:?}: no such file", config_path));
+        tried.push(format!("  inference.onnxruntime = {:?}: no such file", p.display().to_string()));
     }
     let cached = cached_library();
     if cached.is_file() {
@@ -209,7 +208,7 @@ mod tests {
         // every place that was tried.
         std::env::set_var("TERRASPEC_CACHE_DIR", "/proc/terraspec-cannot-exist");
         std::env::remove_var("ORT_DYLIB_PATH");
-        let err = locate("/nonexistent/libonnxruntime.so", &mut |_| {}).unwrap_err().to_string();
+        let err = locate(Some(Path::new("/nonexistent/libonnxruntime.so")), &mut |_| {}).unwrap_err().to_string();
         std::env::remove_var("TERRASPEC_CACHE_DIR");
         assert!(err.contains("inference.onnxruntime = \"/nonexistent/libonnxruntime.so\": no such file"), "{err}");
         assert!(err.contains("provisioning: cannot create"), "{err}");

@@ -19,7 +19,7 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::{MAX_FRAME_REJECTIONS, MAX_POSE_REJECTIONS};
 use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode, OpenError};
 
-use terraspec_core::config::IntakeLimits;
+use terraspec_core::config::sections::IntakeLimits;
 use terraspec_core::geometry::Rigid;
 use crate::intake::pose_buffer::{PoseBuffer, PoseLookup};
 

@@ -6,6 +6,8 @@
 //! near T. A faster execution provider buys more cells per frame, a slower machine or a
 //! busy core fewer. With T = 0 the budget is `schedule.budget-cells`, fixed.
 
+use std::time::Duration;
+
 /// Weight of the newest frame in the running cost estimates: about the last 4 frames.
 const SMOOTHING: f64 = 0.25;
 
@@ -20,9 +22,10 @@ pub struct CellBudget {
 }
 
 impl CellBudget {
-    /// Starts at `start` cells; adapts within 1..=`max` toward `target_ms` (0: fixed).
-    pub fn new(start: usize, max: usize, target_ms: f64) -> CellBudget {
-        CellBudget { target_us: target_ms * 1e3, max, per_cell_us: None, fixed_us: None, current: start.min(max) }
+    /// Starts at `start` cells; adapts within 1..=`max` toward `target` (`None`: fixed).
+    pub fn new(start: usize, max: usize, target: Option<Duration>) -> CellBudget {
+        let target_us = target.map_or(0.0, |t| t.as_secs_f64() * 1e6);
+        CellBudget { target_us, max, per_cell_us: None, fixed_us: None, current: start.min(max) }
     }
 
     /// Cells the next frame may run.
@@ -51,7 +54,7 @@ mod tests {
 
     #[test]
     fn a_fixed_budget_never_moves() {
-        let mut b = CellBudget::new(48, 256, 0.0);
+        let mut b = CellBudget::new(48, 256, None);
         b.record(48, 48_000.0, 5_000.0);
         assert_eq!(b.cells(), 48);
     }
@@ -59,7 +62,7 @@ mod tests {
     #[test]
     fn the_budget_settles_where_the_frame_meets_its_target() {
         // 200 µs a cell and 4 ms fixed: a 40 ms target affords 180 cells.
-        let mut b = CellBudget::new(48, 1000, 40.0);
+        let mut b = CellBudget::new(48, 1000, Some(Duration::from_millis(40)));
         for _ in 0..40 {
             let n = b.cells();
             b.record(n, n as f64 * 200.0, 4_000.0);
@@ -75,7 +78,7 @@ mod tests {
 
     #[test]
     fn the_budget_stays_within_one_and_the_maximum() {
-        let mut b = CellBudget::new(48, 64, 40.0);
+        let mut b = CellBudget::new(48, 64, Some(Duration::from_millis(40)));
         b.record(10, 10.0, 0.0);
         assert_eq!(b.cells(), 64);
         b.record(10, 1e9, 1e9);

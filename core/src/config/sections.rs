@@ -1,0 +1,152 @@
+//! The validated config in the units and types its users work in: durations instead of
+//! millisecond counts, an enum for the execution provider, resolved paths, and `None` for
+//! what a setting turns off. [`super::Config::from_raw`] builds every section once.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use terraspec_ipc::frame::FrameLimits;
+
+/// `[service]`: where the daemon listens and publishes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Service {
+    /// Prefix of every service name.
+    pub prefix: String,
+    /// Camera name: frames come from `<prefix>/camera/<camera>/frames`.
+    pub camera: String,
+    /// Stats publish period.
+    pub stats_interval: Duration,
+    /// Keyframe period, whether frames come or not.
+    pub keyframe_interval: Duration,
+}
+
+/// `inference.provider`: the execution provider to use, or `Auto` to measure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProviderChoice {
+    /// Every candidate this build and machine offer runs the check batch; the fastest that
+    /// agrees with the CPU EP is kept.
+    Auto,
+    /// ONNX Runtime's CPU execution provider.
+    Cpu,
+    /// OpenVINO as a plugin execution provider.
+    OpenVino,
+    /// CUDA (a build with the `cuda` feature).
+    Cuda,
+    /// TensorRT (a build with the `tensorrt` feature).
+    TensorRt,
+}
+
+impl ProviderChoice {
+    /// Every choice, in the order the config documents them.
+    pub const ALL: [ProviderChoice; 5] = [Self::Auto, Self::Cpu, Self::OpenVino, Self::Cuda, Self::TensorRt];
+
+    /// The name the config file uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Cpu => "cpu",
+            Self::OpenVino => "openvino",
+            Self::Cuda => "cuda",
+            Self::TensorRt => "tensorrt",
+        }
+    }
+
+    /// The choice a config name stands for.
+    pub fn from_name(name: &str) -> Option<ProviderChoice> {
+        Self::ALL.into_iter().find(|c| c.name() == name)
+    }
+}
+
+/// `[inference]`: ONNX Runtime settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Inference {
+    /// `libonnxruntime.so`; `None`: `ORT_DYLIB_PATH`, then the provisioned cache.
+    pub onnxruntime: Option<PathBuf>,
+    /// Threads per session (intra-op).
+    pub intra_threads: usize,
+    /// Independent single-threaded sessions run side by side; 0 = one multi-threaded session.
+    pub sessions: usize,
+    /// Graph optimisation level 0..=3.
+    pub optimization_level: u8,
+    /// Largest batch per model run.
+    pub max_batch: usize,
+    /// The execution provider.
+    pub provider: ProviderChoice,
+    /// The OpenVINO plugin library; `None`: `TERRASPEC_OPENVINO_PLUGIN`, then the cache.
+    pub openvino_plugin: Option<PathBuf>,
+    /// Largest mean squared spectrum difference from the CPU EP a provider may have.
+    pub check_max_spectrum_mse: f64,
+    /// Smallest fraction of check patches whose class must equal the CPU EP's.
+    pub check_min_class_agreement: f64,
+}
+
+impl Default for Inference {
+    /// The documented defaults (`config/terraspecd.toml`).
+    fn default() -> Self {
+        super::Config::default_config().inference
+    }
+}
+
+/// `[intake]`: every limit on what other processes send, in the units intake compares
+/// (stamps are nanoseconds on the wire).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IntakeLimits {
+    /// Header limits (dimensions, bytes, pose bounds).
+    pub frame: FrameLimits,
+    /// Largest lead of a frame or pose stamp over the host clock (ns).
+    pub max_stamp_lead_ns: u64,
+    /// Largest gap between two poses that is still interpolated (ns).
+    pub pose_max_gap_ns: u64,
+    /// Longest a pose is held or extrapolated beyond the newest one (ns).
+    pub pose_max_lead_ns: u64,
+    /// Longest a frame waits for a bracketing pose (ns).
+    pub pose_wait_ns: u64,
+    /// Consecutive stamp-order rejections after which intake resets.
+    pub reset_after_rejects: u32,
+    /// Frames taken per cycle at most.
+    pub max_frames_per_cycle: usize,
+    /// Poses taken per cycle at most.
+    pub max_poses_per_cycle: usize,
+    /// Query requests answered per cycle at most.
+    pub max_queries_per_cycle: usize,
+    /// Rejected frames are logged at most once per this period.
+    pub log_interval: Duration,
+}
+
+/// `[schedule]`: which cells get the model's time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Schedule {
+    /// Most cells inferred per frame (the start, when the budget adapts).
+    pub budget_cells: usize,
+    /// Per-frame processing time the budget adapts to; `None` keeps `budget_cells` fixed.
+    pub latency_target: Option<Duration>,
+    /// Most cells a frame may run when the budget adapts.
+    pub max_budget_cells: usize,
+    /// A cell not observed for this long counts as stale.
+    pub stale_after: Duration,
+    /// A cell whose friction std exceeds this is uncertain and preferred.
+    pub uncertain_std: f64,
+}
+
+/// `[persistence]` when it is on: where and how often the map is saved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Persistence {
+    /// The map's file (relative paths resolve against the working directory).
+    pub path: PathBuf,
+    /// Period between saves; a crash loses at most this much.
+    pub interval: Duration,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn provider_names_round_trip_and_unknown_names_are_refused() {
+        for c in ProviderChoice::ALL {
+            assert_eq!(ProviderChoice::from_name(c.name()), Some(c));
+        }
+        assert_eq!(ProviderChoice::from_name("CPU"), None);
+        assert_eq!(ProviderChoice::from_name("rocm"), None);
+    }
+}
