@@ -1,8 +1,7 @@
 //! FLOPs of an ONNX model, counted from its graph.
 //!
-//! The graph is decoded with the daemon's ONNX schema subset
-//! ([`terraspec_core::onnx_proto`]: nodes, initializer dims, input shapes; the weights' data
-//! is skipped). Shapes are propagated through the graph at batch 1 for the operators the
+//! The graph is decoded with ONNX's prost-generated types ([`terraspec_core::onnx_proto`]):
+//! nodes, initializer dims and input shapes. Shapes are propagated through the graph at batch 1 for the operators the
 //! terraspec models use; an operator it does not know leaves its outputs unknown, which is
 //! only an error when a Conv, Gemm or MatMul needs them.
 //!
@@ -14,14 +13,16 @@ use std::collections::HashMap;
 
 use anyhow::{bail, Context, Result};
 use prost::Message;
-use terraspec_core::onnx_proto::{ModelProto, NodeProto, ValueInfoProto};
+use terraspec_core::onnx_proto::tensor_shape_proto::dimension::Value as Dim;
+use terraspec_core::onnx_proto::type_proto::Value as Type;
+use terraspec_core::onnx_proto::{AttributeProto, ModelProto, NodeProto, ValueInfoProto};
 
 /// Node helpers for the attributes the count reads.
 trait Attributes {
-    fn attr(&self, name: &str) -> Option<&terraspec_core::onnx_proto::AttributeProto>;
+    fn attr(&self, name: &str) -> Option<&AttributeProto>;
 
     fn int(&self, name: &str, default: i64) -> i64 {
-        self.attr(name).map_or(default, |a| a.i)
+        self.attr(name).map_or(default, |a| a.i())
     }
 
     fn ints(&self, name: &str) -> Option<&[i64]> {
@@ -30,15 +31,22 @@ trait Attributes {
 }
 
 impl Attributes for NodeProto {
-    fn attr(&self, name: &str) -> Option<&terraspec_core::onnx_proto::AttributeProto> {
-        self.attribute.iter().find(|a| a.name == name)
+    fn attr(&self, name: &str) -> Option<&AttributeProto> {
+        self.attribute.iter().find(|a| a.name() == name)
     }
 }
 
 /// A graph input's dims, a symbolic dim (the batch) read as 1.
 fn input_dims(v: &ValueInfoProto) -> Vec<i64> {
-    let shape = v.r#type.as_ref().and_then(|t| t.tensor_type.as_ref()).and_then(|t| t.shape.as_ref());
-    shape.map_or_else(Vec::new, |s| s.dim.iter().map(|d| d.dim_value.unwrap_or(1)).collect())
+    let shape = match v.r#type.as_ref().and_then(|t| t.value.as_ref()) {
+        Some(Type::TensorType(t)) => t.shape.as_ref(),
+        _ => None,
+    };
+    let dim = |d: &Option<Dim>| match d {
+        Some(Dim::DimValue(v)) => *v,
+        _ => 1,
+    };
+    shape.map_or_else(Vec::new, |s| s.dim.iter().map(|d| dim(&d.value)).collect())
 }
 
 /// FLOPs of one model run, by operator kind.
@@ -65,14 +73,15 @@ impl FlopCount {
 pub fn count_flops(bytes: &[u8]) -> Result<FlopCount> {
     let model = ModelProto::decode(bytes).context("not an ONNX model")?;
     let graph = model.graph.context("the file holds no ONNX graph (ModelProto.graph)")?;
-    let mut shapes: HashMap<String, Vec<i64>> = graph.initializer.into_iter().map(|t| (t.name, t.dims)).collect();
+    let mut shapes: HashMap<String, Vec<i64>> =
+        graph.initializer.into_iter().map(|t| (t.name().to_string(), t.dims)).collect();
     for input in &graph.input {
-        shapes.entry(input.name.clone()).or_insert_with(|| input_dims(input));
+        shapes.entry(input.name().to_string()).or_insert_with(|| input_dims(input));
     }
     let mut count = FlopCount::default();
     for n in &graph.node {
         let inputs: Vec<Option<&Vec<i64>>> = n.input.iter().map(|i| shapes.get(i)).collect();
-        let output = infer(n, &inputs, &mut count).with_context(|| format!("node {:?} ({})", n.name, n.op_type))?;
+        let output = infer(n, &inputs, &mut count).with_context(|| format!("node {:?} ({})", n.name(), n.op_type()))?;
         if let (Some(shape), Some(name)) = (output, n.output.first()) {
             shapes.insert(name.clone(), shape);
         }
@@ -84,7 +93,7 @@ pub fn count_flops(bytes: &[u8]) -> Result<FlopCount> {
 fn infer(n: &NodeProto, inputs: &[Option<&Vec<i64>>], count: &mut FlopCount) -> Result<Option<Vec<i64>>> {
     let input = |i: usize| inputs.get(i).copied().flatten();
     let need = |i: usize| input(i).with_context(|| format!("shape of input {i} ({:?}) unknown", n.input.get(i)));
-    Ok(match n.op_type.as_str() {
+    Ok(match n.op_type() {
         "Identity" | "Relu" | "Sigmoid" | "Clip" | "Cast" | "BatchNormalization" | "Softmax" | "LeakyRelu"
         | "Dropout" | "Tanh" | "Exp" | "Neg" | "Sqrt" => input(0).cloned(),
         "Add" | "Sub" | "Mul" | "Div" | "Pow" | "Max" | "Min" => match (input(0), input(1)) {

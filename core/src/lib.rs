@@ -5,10 +5,12 @@
 //! - [`geometry`]: rigid transforms, the distorted pinhole camera and the ground;
 //! - [`model_file`] and [`onnx_proto`]: the one ONNX reader, for a model file's metadata
 //!   and graph without ONNX Runtime;
+//! - [`metadata_keys`]: the model-metadata keys, one table with Python;
 //! - [`units`]: durations as people write them ("500ms", "2m").
 
 pub mod config;
 pub mod geometry;
+pub mod metadata_keys;
 pub mod model_file;
 pub mod onnx_proto;
 pub mod units;

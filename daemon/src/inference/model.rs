@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 use sha2::{Digest, Sha256};
+use terraspec_core::metadata_keys as keys;
 use terraspec_core::model_file::ModelError;
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
@@ -93,7 +94,7 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
     let fault = |fault: String| ModelError { path: path.into(), fault };
     let meta = session.metadata().map_err(|e| fault(format!("cannot read metadata: {e}")))?;
     let get = |key: &str| meta.custom(key).ok_or_else(|| fault(format!("metadata `{key}` is missing")));
-    let contract = match get("terraspec.contract")?.as_str() {
+    let contract = match get(keys::CONTRACT)?.as_str() {
         "1" => 1,
         "2" => 2,
         other => {
@@ -103,11 +104,11 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
         }
     };
     let wavelengths_nm: Vec<f32> =
-        parse_json(&get("terraspec.wavelengths_nm")?, "terraspec.wavelengths_nm").map_err(fault)?;
-    let classes: Vec<String> = parse_json(&get("terraspec.classes")?, "terraspec.classes").map_err(fault)?;
+        parse_json(&get(keys::WAVELENGTHS)?, keys::WAVELENGTHS).map_err(fault)?;
+    let classes: Vec<String> = parse_json(&get(keys::CLASSES)?, keys::CLASSES).map_err(fault)?;
     let prototypes: Vec<Vec<f32>> =
-        parse_json(&get("terraspec.class_prototypes")?, "terraspec.class_prototypes").map_err(fault)?;
-    let input_hw: [usize; 2] = parse_json(&get("terraspec.input_hw")?, "terraspec.input_hw").map_err(fault)?;
+        parse_json(&get(keys::PROTOTYPES)?, keys::PROTOTYPES).map_err(fault)?;
+    let input_hw: [usize; 2] = parse_json(&get(keys::INPUT_HW)?, keys::INPUT_HW).map_err(fault)?;
     let mut info = ModelInfo {
         path: path.into(),
         model_id: model_id(path)?,
@@ -116,8 +117,8 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
         wavelengths_nm,
         novelty: Novelty::Prototypes(prototypes.clone()),
         prototypes,
-        preset: get("terraspec.preset")?,
-        metrics: meta.custom("terraspec.metrics").unwrap_or_else(|| "{}".into()),
+        preset: get(keys::PRESET)?,
+        metrics: meta.custom(keys::METRICS).unwrap_or_else(|| "{}".into()),
         contract,
         context: None,
         conditions: Vec::new(),
@@ -126,18 +127,18 @@ pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, ModelError>
     check_metadata(&info).map_err(fault)?;
     if contract == 2 {
         let names: Vec<String> =
-            parse_json(&get("terraspec.context_fields")?, "terraspec.context_fields").map_err(fault)?;
+            parse_json(&get(keys::CONTEXT_FIELDS)?, keys::CONTEXT_FIELDS).map_err(fault)?;
         let reference: f64 =
-            parse_json(&get("terraspec.context_reference_exposure")?, "terraspec.context_reference_exposure")
+            parse_json(&get(keys::CONTEXT_REFERENCE_EXPOSURE)?, keys::CONTEXT_REFERENCE_EXPOSURE)
                 .map_err(fault)?;
         info.context = Some(ContextSpec::parse(&names, reference).map_err(fault)?);
-        info.conditions = parse_json(&get("terraspec.conditions")?, "terraspec.conditions").map_err(fault)?;
+        info.conditions = parse_json(&get(keys::CONDITIONS)?, keys::CONDITIONS).map_err(fault)?;
         let prior: Vec<Vec<f32>> =
-            parse_json(&get("terraspec.friction_prior")?, "terraspec.friction_prior").map_err(fault)?;
+            parse_json(&get(keys::FRICTION_PRIOR)?, keys::FRICTION_PRIOR).map_err(fault)?;
         let covariance: Vec<Vec<f32>> =
-            parse_json(&get("terraspec.residual_covariance")?, "terraspec.residual_covariance").map_err(fault)?;
+            parse_json(&get(keys::RESIDUAL_COVARIANCE)?, keys::RESIDUAL_COVARIANCE).map_err(fault)?;
         check_metadata_v2(&info, &prior, &covariance).map_err(fault)?;
-        info.novelty = Novelty::calibrated(&get("terraspec.novelty")?, info.bands())
+        info.novelty = Novelty::calibrated(&get(keys::NOVELTY)?, info.bands())
             .map_err(|e| fault(format!("metadata `terraspec.novelty` {e}")))?;
         let noise = SpectralNoise::new(&covariance)
             .map_err(|e| fault(format!("metadata `terraspec.residual_covariance`: {e}")))?;
