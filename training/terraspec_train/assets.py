@@ -35,9 +35,10 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
-from terraspec_train.data import camera, conditions, splits, texture
+from terraspec_train.aliases import Json
+from terraspec_train.data import camera, conditions, light, splits, texture
 from terraspec_train.data.families import BY_NAME, DEMO_FAMILY
-from terraspec_train.data.patches import draw_light, render
+from terraspec_train.data.patches import Patch, draw_light, render
 from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES, WAVELENGTHS_NM, load_library
 
 MANIFEST_VERSION = 2
@@ -51,8 +52,8 @@ ROUGHNESS = (0.5, 0.8)
 SEVERITY = (0.5, 0.7)
 
 
-def _tile(cls: str, cond: str, pools: dict, split: str, tex: texture.Texture, rough: float, sev: float, lt, cam,
-          seed_key: list[int]):
+def _tile(cls: str, cond: str, pools: dict[str, np.ndarray], split: str, tex: texture.Texture, rough: float,
+          sev: float, lt: light.Illumination, cam: camera.CameraState, seed_key: list[int]) -> Patch:
     """One tile; the same seed key picks the same endmembers for every condition."""
     fam = BY_NAME[DEMO_FAMILY]
     state = conditions.draw_condition(cond, np.random.default_rng(seed_key + [7]), fam.wet_model, fam.ice_model)
@@ -61,13 +62,13 @@ def _tile(cls: str, cond: str, pools: dict, split: str, tex: texture.Texture, ro
                   np.random.default_rng(seed_key), None)
 
 
-def _meta_json(m) -> dict:
+def _meta_json(m: camera.CameraMeta) -> Json:
     """A tile's camera metadata as the manifest stores it (what the synthetic camera reports)."""
     return {"exposure_s": float(f"{m.exposure_s:.6g}"), "analog_gain": float(f"{m.analog_gain:.6g}"),
             "digital_gain": float(f"{m.digital_gain:.6g}"), "wb_gains": [float(f"{g:.6g}") for g in m.wb_gains]}
 
 
-def make_assets(out: Path, seed: int = 0, variants: int = VARIANTS) -> dict:
+def make_assets(out: Path, seed: int = 0, variants: int = VARIANTS) -> Json:
     """Write the tiles and assets/manifest.json; returns the manifest."""
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("*.png"):

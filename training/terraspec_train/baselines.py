@@ -16,7 +16,8 @@ RIDGE = 1e-4  # relative ridge weight of the quadratic fit (keeps it stable, bar
 
 def mean_rgb(rgb: np.ndarray) -> np.ndarray:
     """Mean colour [N, 3] in [0, 1] of uint8 patches [N, H, W, 3]."""
-    return rgb.reshape(len(rgb), -1, 3).mean(axis=1) / 255.0
+    mean: np.ndarray = rgb.reshape(len(rgb), -1, 3).mean(axis=1) / 255.0
+    return mean
 
 
 class MeanRGBBaseline:
@@ -33,7 +34,8 @@ class MeanRGBBaseline:
 
     @staticmethod
     def _mean_rgb(rgb: np.ndarray) -> np.ndarray:
-        return rgb.reshape(len(rgb), -1, 3).mean(axis=1)
+        mean: np.ndarray = rgb.reshape(len(rgb), -1, 3).mean(axis=1)
+        return mean
 
     def __call__(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(spectrum, class, friction) for uint8 patches."""
@@ -58,7 +60,8 @@ class QuadraticRGBRegression:
 
     def __call__(self, rgb: np.ndarray) -> np.ndarray:
         """Predicted spectra [N, B], clipped to [0, 1]."""
-        return np.clip(quadratic_features(mean_rgb(rgb)) @ self.w, 0.0, 1.0)
+        spec: np.ndarray = np.clip(quadratic_features(mean_rgb(rgb)) @ self.w, 0.0, 1.0)
+        return spec
 
 
 class FrictionLookup:
@@ -75,4 +78,5 @@ class FrictionLookup:
 
     def __call__(self, cls: np.ndarray, condition: np.ndarray) -> np.ndarray:
         """Friction for each (class, condition) pair."""
-        return self.table[cls.astype(int), condition.astype(int)]
+        friction: np.ndarray = self.table[cls.astype(int), condition.astype(int)]
+        return friction

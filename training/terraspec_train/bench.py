@@ -11,6 +11,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ import torch
 from tqdm import tqdm
 
 from terraspec_train import contract
+from terraspec_train.aliases import Json
 from terraspec_train.export import ContractWrapper, to_onnx
 from terraspec_train.model import PRESETS, RSNet
 
@@ -34,7 +36,7 @@ def _rate(fn: Callable[[], object], batch: int, seconds: float) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def bench_size(hw: int, batches: list[int], threads: list[int], seconds: float) -> list[dict]:
+def bench_size(hw: int, batches: list[int], threads: list[int], seconds: float) -> list[Json]:
     """img/s for the cell architecture at hw x hw: PyTorch eager and ORT, per batch/threads."""
     model = RSNet(replace(PRESETS["cell"], input_hw=(hw, hw)), N_BANDS, N_CLASSES).eval()
     wrapped = ContractWrapper(model).eval()
@@ -51,15 +53,15 @@ def bench_size(hw: int, batches: list[int], threads: list[int], seconds: float) 
             c = np.zeros((b, model.n_context), np.float32)
             ct = torch.from_numpy(c)
             with torch.no_grad():
-                eager = _rate(lambda xt=xt, ct=ct: wrapped(xt, ct), b, seconds)
+                eager = _rate(partial(wrapped, xt, ct), b, seconds)
             feeds = {contract.INPUT_NAME: x, contract.CONTEXT_NAME: c}
-            onnxrt = _rate(lambda s=sess, f=feeds: s.run(None, f), b, seconds)
+            onnxrt = _rate(partial(sess.run, None, feeds), b, seconds)
             rows.append({"input": f"{hw}x{hw}", "threads": th, "batch": b,
                          "torch_img_s": round(eager, 1), "ort_img_s": round(onnxrt, 1)})
     return rows
 
 
-def bench(sizes: list[int], batches: list[int], threads: list[int], seconds: float, out: Path | None) -> list[dict]:
+def bench(sizes: list[int], batches: list[int], threads: list[int], seconds: float, out: Path | None) -> list[Json]:
     """Run all configurations, print a Markdown table, optionally write JSON."""
     rows = []
     for hw in tqdm(sizes, desc="bench", unit="size"):
@@ -142,7 +144,7 @@ class _TrainStep:
             self.step()
         self.rates.append(self.batch * steps / (time.perf_counter() - t0))
 
-    def row(self, threads: int) -> dict:
+    def row(self, threads: int) -> Json:
         return {"variant": self.variant, "precision": self.precision, "compiled": self.variant.endswith("compile"),
                 "batch": self.batch, "threads": threads, "samples_per_s": round(float(np.median(self.rates)), 1),
                 "samples_per_s_rounds": [round(r, 1) for r in self.rates], "warmup_s": round(self.warmup_s, 1),
@@ -157,7 +159,7 @@ def _loadavg() -> list[float]:
 
 
 def bench_train(variants: list[str], batch: int, steps: int, threads: int, out: Path | None,
-                rounds: int = 3) -> dict:
+                rounds: int = 3) -> Json:
     """Training throughput of model v2 per variant (fp32, bf16 autocast, + torch.compile),
     measured in one process in alternating rounds (so a change of machine load hits every
     variant alike; the median round is reported); prints and optionally writes JSON.
@@ -165,7 +167,8 @@ def bench_train(variants: list[str], batch: int, steps: int, threads: int, out: 
     The losses after the same steps from the same start say whether bf16 changes the
     optimisation (`loss_last`)."""
     torch.set_num_threads(threads)
-    runs, rows = [], []
+    runs: list[_TrainStep] = []
+    rows: list[Json] = []
     for v in variants:
         try:
             runs.append(_TrainStep(v, batch))
@@ -174,13 +177,13 @@ def bench_train(variants: list[str], batch: int, steps: int, threads: int, out: 
             print(json.dumps(rows[-1]), flush=True)
     load_before = _loadavg()
     for _ in range(rounds):
-        for r in list(runs):
+        for run in list(runs):
             try:
-                r.measure(steps)
+                run.measure(steps)
             except Exception as e:  # noqa: BLE001  (a variant that fails is reported, not fatal)
-                rows.append({"variant": r.variant, "error": f"{type(e).__name__}: {str(e)[:300]}"})
-                runs.remove(r)
-    rows += [r.row(threads) for r in runs]
+                rows.append({"variant": run.variant, "error": f"{type(e).__name__}: {str(e)[:300]}"})
+                runs.remove(run)
+    rows += [run.row(threads) for run in runs]
     for r in rows:
         print(json.dumps(r), flush=True)
     ok = [r for r in rows if "samples_per_s" in r]

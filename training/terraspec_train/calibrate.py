@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from terraspec_train.aliases import Json
+
 #: Coverage the ±2 sigma interval is calibrated to on the validation split.
 TARGET_COVERAGE = 0.95
 #: Principal components kept for the novelty distance.
@@ -38,26 +40,29 @@ def logvar_offset(mean: np.ndarray, logvar: np.ndarray, true: np.ndarray,
 def residual_covariance(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     """Covariance [B, B] of the spectral residuals pred - true (symmetric)."""
     c = np.cov((pred - true).astype(np.float64), rowvar=False)
-    return 0.5 * (c + c.T)
+    sym: np.ndarray = 0.5 * (c + c.T)
+    return sym
 
 
-def novelty_distance(spec: np.ndarray, nov: dict) -> np.ndarray:
+def novelty_distance(spec: np.ndarray, nov: Json) -> np.ndarray:
     """Distance d per spectrum [N] (see the module docstring)."""
     x = np.asarray(spec, np.float64) - np.asarray(nov["mean"])
     comp = np.asarray(nov["components"])
     z = x @ comp.T
     r = x - z @ comp
     d2 = (z**2 / np.asarray(nov["variances"])).sum(1) + (r**2).sum(1) / float(nov["residual_variance"])
-    return np.sqrt(d2)
+    d: np.ndarray = np.sqrt(d2)
+    return d
 
 
-def novelty_score(spec: np.ndarray, nov: dict) -> np.ndarray:
+def novelty_score(spec: np.ndarray, nov: Json) -> np.ndarray:
     """Calibrated novelty score in [0, 1] per spectrum [N]."""
     q = nov["quantiles"]
-    return np.interp(novelty_distance(spec, nov), q["d"], q["p"], left=0.0, right=1.0)
+    p: np.ndarray = np.interp(novelty_distance(spec, nov), q["d"], q["p"], left=0.0, right=1.0)
+    return p
 
 
-def novelty_stats(val_spec: np.ndarray, k: int = NOVELTY_COMPONENTS) -> dict:
+def novelty_stats(val_spec: np.ndarray, k: int = NOVELTY_COMPONENTS) -> Json:
     """The `terraspec.novelty` object from predicted validation spectra [N, B]: the basis
     from the even-indexed patches, the distance quantiles from the odd-indexed ones (a
     basis scores its own patches too well, so in-sample quantiles would over-flag)."""
@@ -70,7 +75,7 @@ def novelty_stats(val_spec: np.ndarray, k: int = NOVELTY_COMPONENTS) -> dict:
     var = sv[:k] ** 2 / max(1, len(x) - 1)
     r = xc - (xc @ comp.T) @ comp
     res_var = float(max(1e-12, (r**2).sum(1).mean()))
-    nov = {"kind": "pca_mahalanobis", "input": "spectrum", "mean": mean.tolist(), "components": comp.tolist(),
+    nov: Json = {"kind": "pca_mahalanobis", "input": "spectrum", "mean": mean.tolist(), "components": comp.tolist(),
            "variances": var.tolist(), "residual_variance": res_var}
     d = novelty_distance(held, nov)
     qd = np.quantile(d, NOVELTY_P)

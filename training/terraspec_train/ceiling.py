@@ -42,6 +42,7 @@ def spectral_ceiling(root: Path, epochs: int = 40, seed: int = 0) -> dict[str, f
             if val > best_val:
                 best_val, best_pred = val, net(x["test"]).argmax(1).numpy()
     truth = y["test"].numpy()
+    assert best_pred is not None, "epochs must be at least 1"
     cm = confusion(truth, best_pred, n_classes)
     return {"val_accuracy": best_val, "test_accuracy": float((best_pred == truth).mean()),
             "test_macro_f1": macro_f1(cm)}

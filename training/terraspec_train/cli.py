@@ -14,6 +14,13 @@ def _fixtures(a: argparse.Namespace) -> None:
     print(f"wrote {len(paths)} contract fixtures to {a.dir}: {' '.join(p.name for p in paths)}")
 
 
+def _novelty_reference(a: argparse.Namespace) -> None:
+    from terraspec_train.fixtures import write_model_novelty_reference
+
+    write_model_novelty_reference(a.model, a.out, a.seed)
+    print(f"wrote the novelty reference of {a.model} to {a.out}")
+
+
 def _ceiling(a: argparse.Namespace) -> None:
     import torch
 
@@ -222,6 +229,11 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("dir", type=Path)
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=_fixtures)
+    n = sub.add_parser("novelty-reference", help="write spectra and reference novelty scores for a model file")
+    n.add_argument("model", type=Path)
+    n.add_argument("out", type=Path)
+    n.add_argument("--seed", type=int, default=0)
+    n.set_defaults(func=_novelty_reference)
     return p
 
 

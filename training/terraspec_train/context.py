@@ -39,7 +39,8 @@ def context_vector(exposure_s: float, analog_gain: float, digital_gain: float,
 
 def exposure_product(arrays: dict[str, np.ndarray]) -> np.ndarray:
     """exposure_s * analog_gain * digital_gain per patch (seconds x gain)."""
-    return (arrays["exposure_s"].astype(np.float64) * arrays["analog_gain"] * arrays["digital_gain"])
+    product: np.ndarray = arrays["exposure_s"].astype(np.float64) * arrays["analog_gain"] * arrays["digital_gain"]
+    return product
 
 
 def reference_exposure(train: dict[str, np.ndarray]) -> float:
@@ -71,4 +72,5 @@ def context_arrays(arrays: dict[str, np.ndarray], reference: float,
 def fixed_drop_mask(n: int, every: int = 5) -> np.ndarray:
     """Deterministic "metadata present" mask for validation: every `every`-th patch has none
     (the same 20 % share as training's random drop)."""
-    return (np.arange(n) % every) != 0
+    present: np.ndarray = (np.arange(n) % every) != 0
+    return present

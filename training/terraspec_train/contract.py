@@ -11,11 +11,13 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
 import onnx
 
+from terraspec_train.aliases import Json
 from terraspec_train.context import KNOWN_FIELDS
 
 CONTRACT_VERSION = "2"
@@ -31,7 +33,7 @@ MAX_CONTEXT = 16
 #: Relative asymmetry a residual covariance may have.
 SYMMETRY_TOL = 1e-6
 #: Ridge (relative to the mean diagonal) the daemon adds to the residual covariance before
-#: its Cholesky factorisation (`daemon/src/spectral_noise.rs`): a negative eigenvalue beyond
+#: its Cholesky factorisation (`daemon/src/map/spectral_noise.rs`): a negative eigenvalue beyond
 #: it fails the contract.
 COV_RIDGE = 1e-4
 
@@ -73,15 +75,15 @@ class ModelInfo:
     class_prototypes: list[list[float]]
     input_hw: tuple[int, int]
     preset: str
-    metrics: dict
-    dataset: dict
+    metrics: Json
+    dataset: Json
     version: str = CONTRACT_VERSION
     context_fields: list[str] = field(default_factory=list)
     context_reference_exposure: float = 0.0
     conditions: list[str] = field(default_factory=list)
     friction_prior: list[list[float]] = field(default_factory=list)
     residual_covariance: list[list[float]] = field(default_factory=list)
-    novelty: dict = field(default_factory=dict)
+    novelty: Json = field(default_factory=dict)
 
 
 class ContractError(ValueError):
@@ -211,7 +213,7 @@ def _check_v2_metadata(info: ModelInfo) -> None:
           and _finite(nov["residual_variance"]) and nov["residual_variance"] > 0
           and isinstance(q, dict) and isinstance(q.get("p"), list) and isinstance(q.get("d"), list)
           and len(q["p"]) == len(q["d"]) >= 2 and all(_finite(v) for v in q["p"] + q["d"])
-          and all(x <= y for x, y in zip(q["p"], q["p"][1:])) and all(x <= y for x, y in zip(q["d"], q["d"][1:])))
+          and all(x <= y for x, y in pairwise(q["p"])) and all(x <= y for x, y in pairwise(q["d"])))
     if not ok:
         raise ContractError(f"{KEY_NOVELTY} is malformed: kind pca_mahalanobis on the spectrum, mean [B], "
                             "components [k][B], variances [k] > 0, residual_variance > 0, quantiles "

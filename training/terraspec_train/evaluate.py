@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from terraspec_train import contract, lofo, metrics, plots, report
+from terraspec_train.aliases import Arrays, Json
 from terraspec_train.baselines import FrictionLookup, MeanRGBBaseline, QuadraticRGBRegression
 from terraspec_train.data.generate import DEFAULT_SIZES, load_split, make_dataset, select
 from terraspec_train.data.manifest import GENERATOR_VERSION, MANIFEST_NAME, read_manifest
@@ -29,7 +30,7 @@ FLAT = ("spectral_mse", "macro_f1", "condition_accuracy", "friction_mae", "frict
         "friction_interval_width_median")
 
 
-def ensure_data(root: Path, pred: Predictor) -> dict:
+def ensure_data(root: Path, pred: Predictor) -> Json:
     """The dataset manifest; generates it if absent (from the model's seed and sizes when
     the model was trained on this generator version, else the default dataset)."""
     ds = pred.dataset or {}
@@ -55,8 +56,8 @@ def best_gain_mse(pred: np.ndarray, true: np.ndarray) -> float:
     return metrics.spectral_mse(pred * g[:, None], true)
 
 
-def _per_condition(spec: np.ndarray, fr: np.ndarray, data: dict, conditions: list[str],
-                   cond_logits: np.ndarray | None = None, logits: np.ndarray | None = None) -> dict:
+def _per_condition(spec: np.ndarray, fr: np.ndarray, data: Arrays, conditions: list[str],
+                   cond_logits: np.ndarray | None = None, logits: np.ndarray | None = None) -> Json:
     out = {}
     for k, name in enumerate(conditions):
         m = data["condition"] == k
@@ -75,7 +76,7 @@ def _per_condition(spec: np.ndarray, fr: np.ndarray, data: dict, conditions: lis
     return out
 
 
-def condition_report(cond_logits: np.ndarray, data: dict, classes: list[str], conditions: list[str]) -> dict:
+def condition_report(cond_logits: np.ndarray, data: Arrays, classes: list[str], conditions: list[str]) -> Json:
     """Condition accuracy overall, per material class and per condition, and the confusion."""
     if cond_logits.shape[1] == 0:
         return {"condition_accuracy": None}
@@ -86,8 +87,10 @@ def condition_report(cond_logits: np.ndarray, data: dict, classes: list[str], co
             "condition_confusion": metrics.confusion(true, pred, len(conditions)).tolist()}
 
 
-def score(outputs: Outputs, data: dict[str, np.ndarray], classes: list[str], conditions: list[str]) -> dict:
-    """A model's report on some patches: spectra, classes, conditions, friction, per condition."""
+def score(outputs: Outputs | tuple[np.ndarray, np.ndarray, np.ndarray], data: dict[str, np.ndarray],
+          classes: list[str], conditions: list[str]) -> Json:
+    """A model's report on some patches: spectra, classes, conditions, friction, per condition
+    (`outputs` without condition logits: a baseline's)."""
     spec, logits, fr = outputs[:3]
     cond = outputs[3] if len(outputs) > 3 else np.zeros((len(spec), 0), np.float32)
     return {"n": len(data["label"]), **metrics.spectral_report(spec, data["spectrum"]),
@@ -99,11 +102,12 @@ def score(outputs: Outputs, data: dict[str, np.ndarray], classes: list[str], con
 
 
 def _prior_lookup(prior: np.ndarray, cls: np.ndarray, cond: np.ndarray) -> np.ndarray:
-    return prior[cls.astype(int), cond.astype(int)]
+    looked_up: np.ndarray = prior[cls.astype(int), cond.astype(int)]
+    return looked_up
 
 
-def _baselines(train: dict, test: dict, outs: Outputs, classes: list[str], conditions: list[str],
-               prior: np.ndarray | None) -> dict:
+def _baselines(train: Arrays, test: Arrays, outs: Outputs, classes: list[str], conditions: list[str],
+               prior: np.ndarray | None) -> Json:
     model_cls = outs[1].argmax(1)
     near = MeanRGBBaseline(train, len(classes))
     b_spec, b_cls, b_fr = near(test["rgb"])
@@ -130,7 +134,7 @@ def _baselines(train: dict, test: dict, outs: Outputs, classes: list[str], condi
     return out
 
 
-def brightness_report(with_meta: Outputs, without: Outputs, data: dict, ctx: np.ndarray) -> dict:
+def brightness_report(with_meta: Outputs, without: Outputs, data: Arrays, ctx: np.ndarray) -> Json:
     """How much of the brightness gap the metadata closes, and how much brightness each
     part of it carries.
 
@@ -161,13 +165,13 @@ def brightness_report(with_meta: Outputs, without: Outputs, data: dict, ctx: np.
             "probe_r2": probe}
 
 
-def held_mask(data: dict, man: dict) -> np.ndarray:
+def held_mask(data: Arrays, man: Json) -> np.ndarray:
     """Patches of classes whose test surfaces are independent of the train ones."""
     held = [i for i, c in enumerate(man["classes"]) if man.get("held_out", {}).get(c, True)]
     return np.isin(data["label"], held)
 
 
-def flat_metrics(own: dict, lofo_result: dict | None, own_no_meta: dict | None = None) -> dict:
+def flat_metrics(own: Json, lofo_result: Json | None, own_no_meta: Json | None = None) -> Json:
     """The `terraspec.metrics` keys: test_* from the own split, lofo_* as fold means, and
     test_no_metadata_* from the own split without camera metadata."""
     out = {f"test_{k}": (None if own.get(k) is None else round(float(own[k]), 5)) for k in FLAT}
@@ -181,8 +185,8 @@ def flat_metrics(own: dict, lofo_result: dict | None, own_no_meta: dict | None =
     return out
 
 
-def _by_family(pred: Predictor, data: dict, man: dict, split: str) -> dict:
-    out: dict = {}
+def _by_family(pred: Predictor, data: Arrays, man: Json, split: str) -> Json:
+    out: Json = {}
     if "family" not in data:  # VAST has no render families
         return out
     for fi, name in enumerate(man["family_order"]):
@@ -194,14 +198,14 @@ def _by_family(pred: Predictor, data: dict, man: dict, split: str) -> dict:
     return out
 
 
-def _ctx(pred: Predictor, data: dict, valid: bool = True) -> np.ndarray | None:
+def _ctx(pred: Predictor, data: Arrays, valid: bool = True) -> np.ndarray | None:
     """The model's context for `data` (None for v1 models or data without camera metadata)."""
     if not pred.context_fields or "exposure_s" not in data:
         return None
     return pred.context(data, valid)
 
 
-def _novelty(pred_info: dict | None, test_spec: np.ndarray, unseen_spec: np.ndarray) -> dict | None:
+def _novelty(pred_info: Json | None, test_spec: np.ndarray, unseen_spec: np.ndarray) -> Json | None:
     from terraspec_train.calibrate import auroc, novelty_score
 
     if not pred_info:
@@ -214,7 +218,7 @@ def _novelty(pred_info: dict | None, test_spec: np.ndarray, unseen_spec: np.ndar
 
 def evaluate(model_path: Path, data_root: Path, out: Path, threads: int = 2, lofo_dir: Path | None = None,
              lofo_minutes: float = lofo.FOLD_MINUTES, lofo_epochs: int = lofo.FOLD_EPOCHS,
-             lofo_recipe: str = "fit", lofo_init_from: str = "", lofo_precision: str = "fp32") -> dict:
+             lofo_recipe: str = "fit", lofo_init_from: str = "", lofo_precision: str = "fp32") -> Json:
     """Evaluate a model; writes out/metrics.json, report.md, PNGs; returns the result."""
     pred = load_predictor(model_path, threads)
     man = ensure_data(data_root, pred)
@@ -232,7 +236,9 @@ def evaluate(model_path: Path, data_root: Path, out: Path, threads: int = 2, lof
         outs0 = predict_all(pred, test["rgb"], _ctx(pred, test, False), desc="test, no metadata")
         no_meta = score(outs0, test, classes, conds)
         rep["no_metadata"] = no_meta
-        rep["brightness"] = brightness_report(outs, outs0, test, pred.context(test))
+        ctx = pred.context(test)
+        assert ctx is not None  # a model with context fields has a context
+        rep["brightness"] = brightness_report(outs, outs0, test, ctx)
     not_held = select(test_all, ~held)
     rep["not_held_out"] = (score(predict_all(pred, not_held["rgb"], _ctx(pred, not_held), desc="not held out"),
                                  not_held, classes, conds) if len(not_held["label"]) else None)

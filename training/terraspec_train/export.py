@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from terraspec_train import contract
+from terraspec_train.aliases import Json
 from terraspec_train.model import RSNet
 
 OPSET = 17
@@ -62,7 +63,7 @@ def to_onnx(model: RSNet, version: str = contract.CONTRACT_VERSION) -> onnx.Mode
     buf = io.BytesIO()
     if version == "1":
         wrapper: nn.Module = ContractV1Wrapper(model)
-        args: tuple = (dummy,)
+        args: tuple[torch.Tensor, ...] = (dummy,)
         ins, outs = [contract.INPUT_NAME], list(contract.OUTPUT_NAMES_V1)
     else:
         wrapper = ContractWrapper(model)
@@ -71,8 +72,10 @@ def to_onnx(model: RSNet, version: str = contract.CONTRACT_VERSION) -> onnx.Mode
     wrapper.eval()  # export restores the wrapper's mode afterwards: keep the model in eval mode
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
-        torch.onnx.export(wrapper, args, buf, dynamo=False, opset_version=OPSET, input_names=ins,
-                          output_names=outs, dynamic_axes={n: {0: N_DIM} for n in (*ins, *outs)})
+        # The TorchScript exporter (dynamo=False) writes to a file object too; torch annotates paths only.
+        torch.onnx.export(wrapper, args, buf, dynamo=False,  # type: ignore[arg-type]
+                          opset_version=OPSET, input_names=ins, output_names=outs,
+                          dynamic_axes={n: {0: N_DIM} for n in (*ins, *outs)})
     return onnx.load_from_string(buf.getvalue())
 
 
@@ -86,7 +89,7 @@ def max_abs_diff(model: RSNet, onnx_bytes: bytes, rgb: np.ndarray, ctx: np.ndarr
         else:
             got = sess.run(list(contract.OUTPUT_NAMES), {contract.INPUT_NAME: rgb, contract.CONTEXT_NAME: ctx})
             want = ContractWrapper(model.eval())(torch.from_numpy(rgb), torch.from_numpy(ctx))
-    return max(float(np.abs(g - w.numpy()).max()) for g, w in zip(got, want))
+    return max(float(np.abs(g - w.numpy()).max()) for g, w in zip(got, want, strict=True))
 
 
 def check_inputs(model: RSNet, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -119,7 +122,7 @@ def export_model(model: RSNet, info: contract.ModelInfo, path: Path, seed: int =
     return diff
 
 
-def validation_statistics(model: RSNet, data_root: Path, threads: int = 2) -> dict:
+def validation_statistics(model: RSNet, data_root: Path, threads: int = 2) -> Json:
     """Calibrate the friction variance on the validation split (every fifth patch without
     metadata, as fit validates) and derive the residual covariance and novelty statistics.
 

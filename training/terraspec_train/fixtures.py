@@ -12,6 +12,7 @@ import onnx
 import torch
 
 from terraspec_train import calibrate, contract
+from terraspec_train.aliases import Json
 from terraspec_train.context import CONTEXT_FIELDS
 from terraspec_train.data.conditions import CONDITIONS
 from terraspec_train.data.manifest import GENERATOR_VERSION
@@ -39,7 +40,7 @@ def fixture_info(seed: int, version: str = contract.CONTRACT_VERSION) -> contrac
     lib = load_library()
     protos = lib.prototypes(classes)
     b = WAVELENGTHS_NM.size
-    base: dict = {"wavelengths_nm": WAVELENGTHS_NM.tolist(), "classes": classes,
+    base: Json = {"wavelengths_nm": WAVELENGTHS_NM.tolist(), "classes": classes,
                   "class_prototypes": protos.tolist(), "input_hw": (48, 48), "preset": "cell", "metrics": {},
                   "dataset": {"generator_version": GENERATOR_VERSION, "seed": seed, "hash": "", "sizes": {}}}
     if version == "1":
@@ -145,6 +146,13 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
     (out / "truncated.onnx").write_bytes(data[: len(data) // 2])
     _write_novelty_reference(out / "novelty-reference.json", info, seed)
     return [out / f for f in FIXTURE_FILES]
+
+
+def write_model_novelty_reference(model: Path, out: Path, seed: int = 0) -> None:
+    """The novelty reference for a model file's own `terraspec.novelty` (the daemon's
+    torch-free contract tests derive their fixtures from the shipped model and check its
+    score against `tests/fixtures/novelty-reference.json`, which this writes)."""
+    _write_novelty_reference(out, contract.validate_file(model), seed)
 
 
 def _write_novelty_reference(path: Path, info: contract.ModelInfo, seed: int) -> None:

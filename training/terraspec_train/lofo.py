@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from terraspec_train import metrics
+from terraspec_train.aliases import Json
 from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask
 from terraspec_train.data.families import family_index
 from terraspec_train.data.generate import load_split, select
@@ -67,7 +68,7 @@ def train_fold(data: Path, out: Path, family: str, minutes: float, epochs: int, 
     return out / "best.pt"
 
 
-def _calibrate_and_save(model: RSNet, data: Path, family: str, path: Path, ck: dict) -> float:
+def _calibrate_and_save(model: RSNet, data: Path, family: str, path: Path, ck: Json) -> float:
     """Set the friction variance offset from the fold's validation patches; rewrite `path`."""
     from terraspec_train.calibrate import logvar_offset
 
@@ -103,7 +104,8 @@ def _features(out: Path, model: RSNet, data: Path, split: str) -> np.ndarray:
         np.save(path.with_suffix(".tmp.npy"), f)
         path.with_suffix(".tmp.npy").replace(path)
         print(f"lofo: trunk features of {split} ({len(f)} patches) in {time.time() - t0:.0f} s", flush=True)
-    return np.load(path)
+    feats: np.ndarray = np.load(path)
+    return feats
 
 
 def _head_tensors(arr: dict[str, np.ndarray], feats: np.ndarray, ref: float) -> dict[str, torch.Tensor]:
@@ -188,7 +190,7 @@ def train_fold_frozen(data: Path, out: Path, family: str, init_from: str, epochs
     return fold / "best.pt"
 
 
-def classifier_comparison(best: Path, data: dict[str, np.ndarray], classes: list[str]) -> dict:
+def classifier_comparison(best: Path, data: dict[str, np.ndarray], classes: list[str]) -> Json:
     """Macro F1 and accuracy of both material classifiers of a checkpoint on `data`
     (with metadata)."""
     model, _ = load_checkpoint(best)
@@ -203,10 +205,10 @@ def classifier_comparison(best: Path, data: dict[str, np.ndarray], classes: list
 
 
 def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
-             score: Callable[[Outputs, dict[str, np.ndarray]], dict], minutes: float = FOLD_MINUTES,
+             score: Callable[[Outputs, dict[str, np.ndarray]], Json], minutes: float = FOLD_MINUTES,
              epochs: int = FOLD_EPOCHS, threads: int = 1, recipe: str = "fit", init_from: str = "",
              precision: str = "fp32", with_context: Callable[[dict[str, np.ndarray], bool], np.ndarray] | None = None
-             ) -> dict:
+             ) -> Json:
     """Train every fold on `data` and score it on `test` (the test patches to count,
     e.g. the held-out classes); `score(pred_outputs, arrays)` makes a report dict.
 
@@ -239,7 +241,7 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
     return {"folds": folds, "recipe": recipe, "minutes": minutes, "epochs": epochs, "init_from": init_from}
 
 
-def fold_mean(lofo: dict, key: str, part: str = "held_out") -> float:
+def fold_mean(lofo: Json, key: str, part: str = "held_out") -> float:
     """Mean of one figure over the folds (NaN where a fold lacks it)."""
     vals = [f[part].get(key) for f in lofo["folds"].values()]
     vals = [np.nan if v is None else float(v) for v in vals]

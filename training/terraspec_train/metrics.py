@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from terraspec_train.aliases import Json
+
 
 def spectral_mse(pred: np.ndarray, true: np.ndarray) -> float:
     """Mean squared error over all patches and bands (the paper's metric)."""
@@ -12,14 +14,16 @@ def spectral_mse(pred: np.ndarray, true: np.ndarray) -> float:
 
 def per_band_rmse(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     """RMSE per band, [B]."""
-    return np.sqrt(np.mean((pred - true) ** 2, axis=0))
+    rmse: np.ndarray = np.sqrt(np.mean((pred - true) ** 2, axis=0))
+    return rmse
 
 
 def spectral_angle_deg(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     """Spectral angle per patch in degrees, [N]."""
     num = np.sum(pred * true, axis=1)
     den = np.linalg.norm(pred, axis=1) * np.linalg.norm(true, axis=1) + 1e-12
-    return np.degrees(np.arccos(np.clip(num / den, -1.0, 1.0)))
+    angle: np.ndarray = np.degrees(np.arccos(np.clip(num / den, -1.0, 1.0)))
+    return angle
 
 
 def confusion(true: np.ndarray, pred: np.ndarray, n: int) -> np.ndarray:
@@ -31,7 +35,8 @@ def confusion(true: np.ndarray, pred: np.ndarray, n: int) -> np.ndarray:
 
 def per_class_accuracy(cm: np.ndarray) -> np.ndarray:
     """Recall per class from a confusion matrix."""
-    return np.diag(cm) / np.maximum(1, cm.sum(axis=1))
+    recall: np.ndarray = np.diag(cm) / np.maximum(1, cm.sum(axis=1))
+    return recall
 
 
 def macro_f1(cm: np.ndarray) -> float:
@@ -57,22 +62,22 @@ def coverage_2sigma(mean: np.ndarray, logvar: np.ndarray, true: np.ndarray) -> f
     return float(np.mean(np.abs(true - mean) <= 2 * sigma))
 
 
-def spectral_report(spec: np.ndarray, true_spec: np.ndarray) -> dict:
+def spectral_report(spec: np.ndarray, true_spec: np.ndarray) -> Json:
     """The spectrum part of a report."""
     return {"spectral_mse": spectral_mse(spec, true_spec),
             "spectral_angle_deg": float(spectral_angle_deg(spec, true_spec).mean()),
             "per_band_rmse": per_band_rmse(spec, true_spec).tolist()}
 
 
-def class_report(true: np.ndarray, pred: np.ndarray, classes: list[str]) -> dict:
+def class_report(true: np.ndarray, pred: np.ndarray, classes: list[str]) -> Json:
     """The classification part of a report."""
     cm = confusion(true, pred, len(classes))
     return {"accuracy": float(np.mean(true == pred)), "macro_f1": macro_f1(cm),
-            "per_class_accuracy": dict(zip(classes, per_class_accuracy(cm).tolist())),
+            "per_class_accuracy": dict(zip(classes, per_class_accuracy(cm).tolist(), strict=True)),
             "confusion": cm.tolist()}
 
 
-def friction_report(fr: np.ndarray, true: np.ndarray) -> dict:
+def friction_report(fr: np.ndarray, true: np.ndarray) -> Json:
     """The friction part of a report; `fr` is [N, 2] = (mean, log-variance)."""
     ok = np.isfinite(true)
     return {"friction_mae": friction_mae(fr[ok, 0], true[ok]),

@@ -15,6 +15,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from terraspec_train.aliases import Json
+
 GROWTH = 32  # DenseNet-169 growth rate
 BN_SIZE = 4  # bottleneck width multiplier
 INIT_FEATURES = 64
@@ -95,7 +97,8 @@ class DenseLayer(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Return the GROWTH new feature channels for input `x`."""
-        return self.conv2(self.relu2(self.norm2(self.conv1(self.relu1(self.norm1(x))))))
+        out: torch.Tensor = self.conv2(self.relu2(self.norm2(self.conv1(self.relu1(self.norm1(x))))))
+        return out
 
 
 class DenseBlock(nn.Module):
@@ -127,21 +130,27 @@ class Transition(nn.Sequential):
         self.pool = nn.AvgPool2d(2, 2)
 
 
+class Features(nn.Module):
+    """The trunk's layers under torchvision's `features.*` names (not called as a whole)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv0 = nn.Conv2d(3, INIT_FEATURES, 7, stride=2, padding=3, bias=False)
+        self.norm0 = nn.BatchNorm2d(INIT_FEATURES)
+        self.relu0 = nn.ReLU(inplace=True)
+        self.pool0 = nn.MaxPool2d(3, stride=2, padding=1)
+        self.denseblock1 = DenseBlock(BLOCK1_LAYERS, INIT_FEATURES)
+        ch1 = INIT_FEATURES + BLOCK1_LAYERS * GROWTH
+        self.transition1 = Transition(ch1, ch1 // 2)
+        self.denseblock2 = DenseBlock(BLOCK2_LAYERS, ch1 // 2)
+
+
 class Trunk(nn.Module):
     """DenseNet-169 up to dense block 2; returns the 160-channel fused features."""
 
     def __init__(self) -> None:
         super().__init__()
-        self.features = nn.Module()
-        f = self.features
-        f.conv0 = nn.Conv2d(3, INIT_FEATURES, 7, stride=2, padding=3, bias=False)
-        f.norm0 = nn.BatchNorm2d(INIT_FEATURES)
-        f.relu0 = nn.ReLU(inplace=True)
-        f.pool0 = nn.MaxPool2d(3, stride=2, padding=1)
-        f.denseblock1 = DenseBlock(BLOCK1_LAYERS, INIT_FEATURES)
-        ch1 = INIT_FEATURES + BLOCK1_LAYERS * GROWTH
-        f.transition1 = Transition(ch1, ch1 // 2)
-        f.denseblock2 = DenseBlock(BLOCK2_LAYERS, ch1 // 2)
+        self.features = Features()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Map normalized NCHW images to fused features [N, 160, H/8, W/8]."""
@@ -153,7 +162,8 @@ class Trunk(nn.Module):
         f = self.features
         x = f.pool0(f.relu0(f.norm0(f.conv0(x))))
         x, _ = f.denseblock1(x)
-        return f.transition1(x)
+        t1: torch.Tensor = f.transition1(x)
+        return t1
 
     def from_stem(self, t1: torch.Tensor) -> torch.Tensor:
         """Dense block 2 on transition 1's output; the fused features."""
@@ -177,6 +187,12 @@ class RSNet(nn.Module):
     `class_logits` and the friction prior, so a leave-one-family-out comparison of the two
     needs one training per fold.
     """
+
+    # Buffers (register_buffer), declared for the type checker.
+    mean: torch.Tensor
+    std: torch.Tensor
+    friction_prior: torch.Tensor
+    logvar_offset: torch.Tensor
 
     def __init__(self, preset: Preset, n_bands: int, n_classes: int, n_context: int = 4,
                  n_conditions: int = 3, friction_prior: list[list[float]] | None = None,
@@ -243,7 +259,8 @@ class RSNet(nn.Module):
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """The trunk's fused features [N, 160, H/8, W/8] of images in [0, 1]."""
-        return self.trunk((x - self.mean) / self.std)
+        fused: torch.Tensor = self.trunk((x - self.mean) / self.std)
+        return fused
 
     def forward_all(self, x: torch.Tensor, ctx: torch.Tensor) -> dict[str, torch.Tensor]:
         """Every head's output, the unshipped classifier's logits included."""
@@ -280,7 +297,7 @@ class RSNet(nn.Module):
             return o
         return o["spectrum"], o["class_logits"], o["condition_logits"], o["friction"]
 
-    def config(self) -> dict:
+    def config(self) -> Json:
         """Constructor arguments, for checkpoints."""
         return {"preset": asdict(self.preset), "n_bands": self.n_bands, "n_classes": self.n_classes,
                 "n_context": self.n_context, "n_conditions": self.n_conditions,
@@ -312,7 +329,7 @@ def build_model(preset: str, n_bands: int, n_classes: int, classes: list[str] | 
     return RSNet(PRESETS[preset], n_bands, n_classes, n_context, len(conds), prior, class_head)
 
 
-def model_from_config(cfg: dict) -> RSNet:
+def model_from_config(cfg: Json) -> RSNet:
     """Rebuild an RS-Net from `RSNet.config()` output."""
     p = dict(cfg["preset"])
     p["input_hw"] = tuple(p["input_hw"])

@@ -13,6 +13,7 @@ and about that with batch statistics). Every other tensor keeps its name.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -61,14 +62,14 @@ def import_onnx(model: RSNet, onnx_path: Path, rgb: np.ndarray, batch: int = 128
     model.load_state_dict(picked, strict=False)
     modules = dict(model.named_modules())
     # Identity BatchNorms: var + eps must be 1.
-    for conv, (bn, _, _) in pairs.items():
+    for bn, _, _ in pairs.values():
         norm = modules[bn]
-        assert isinstance(norm, nn.BatchNorm2d)
+        assert isinstance(norm, nn.BatchNorm2d) and norm.running_var is not None
         norm.running_var.fill_(1.0 - norm.eps)
     sums: dict[str, list[torch.Tensor]] = {c: [] for c in pairs}
 
-    def hook(name: str):
-        def f(_m: nn.Module, _i: tuple, out: torch.Tensor) -> None:
+    def hook(name: str) -> Callable[[nn.Module, tuple[torch.Tensor, ...], torch.Tensor], None]:
+        def f(_m: nn.Module, _i: tuple[torch.Tensor, ...], out: torch.Tensor) -> None:
             sums[name].append(torch.stack([out.mean((0, 2, 3)), (out**2).mean((0, 2, 3))]) * len(out))
         return f
 
@@ -88,6 +89,7 @@ def import_onnx(model: RSNet, onnx_path: Path, rgb: np.ndarray, batch: int = 128
             m, v = s[0], (s[1] - s[0] ** 2).clamp(min=1e-8)
             norm = modules[bn]
             assert isinstance(norm, nn.BatchNorm2d)
+            assert norm.running_mean is not None and norm.running_var is not None
             norm.running_mean.copy_(m)
             norm.running_var.copy_(v)
             norm.weight.copy_(torch.sqrt(v + norm.eps))

@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from terraspec_train.aliases import Arrays, Json  # noqa: E402
+
 DPI = 72  # keeps every PNG well under 100 kB
 
 
@@ -55,7 +57,7 @@ def _spectra_png(path: Path, wl: np.ndarray, names: list[str], true: np.ndarray,
     plt.close(fig)
 
 
-def _rmse_png(path: Path, wl: np.ndarray, rep: dict, brep: dict) -> None:
+def _rmse_png(path: Path, wl: np.ndarray, rep: Json, brep: Json) -> None:
     fig, ax = plt.subplots(figsize=(5, 3))
     ax.plot(wl, rep["per_band_rmse"], label="RS-Net")
     ax.plot(wl, brep["per_band_rmse"], label="baseline")
@@ -67,8 +69,8 @@ def _rmse_png(path: Path, wl: np.ndarray, rep: dict, brep: dict) -> None:
     plt.close(fig)
 
 
-def write_all(out: Path, man: dict, test: dict, uns: dict, model_test: tuple, model_unseen: tuple,
-              rep: dict, brep: dict) -> None:
+def write_all(out: Path, man: Json, test: Arrays, uns: Arrays, model_test: tuple[np.ndarray, np.ndarray],
+              model_unseen: tuple[np.ndarray, np.ndarray], rep: Json, brep: Json) -> None:
     """confusion.png, confusion-baseline.png, spectra.png, unseen-spectra.png, band-rmse.png."""
     wl = np.asarray(man["wavelengths_nm"])
     classes = man["classes"]

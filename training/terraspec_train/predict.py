@@ -17,6 +17,7 @@ import torch
 from tqdm import tqdm
 
 from terraspec_train import contract
+from terraspec_train.aliases import Json
 from terraspec_train.context import CONTEXT_FIELDS, context_arrays
 from terraspec_train.export import ContractWrapper
 
@@ -39,7 +40,7 @@ class Predictor:
 
     run: Callable[[np.ndarray, np.ndarray | None], Outputs]
     kind: str
-    dataset: dict
+    dataset: Json
     version: str = contract.CONTRACT_VERSION
     context_fields: list[str] = field(default_factory=list)
     reference: float = 1.0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from terraspec_train import metrics
+from terraspec_train.aliases import Json
 
 PAPER = {"spectral_mse": "0.0015", "macro_f1": "0.79"}
 TARGETS = {"spectral_mse": "<= 0.0015", "macro_f1": ">= 0.90", "condition_accuracy": ">= 0.95",
@@ -14,7 +15,7 @@ ROW = ("spectral_mse", "macro_f1", "condition_accuracy", "friction_mae", "fricti
 
 
 def unseen_report(spec: np.ndarray, cls: np.ndarray, data: dict[str, np.ndarray], unseen: list[str],
-                  classes: list[str], prototypes: np.ndarray) -> dict:
+                  classes: list[str], prototypes: np.ndarray) -> Json:
     """Per unseen class: MSE, the known class it is mostly taken for, nearest prototype."""
     out = {}
     for u, name in enumerate(unseen):
@@ -38,11 +39,11 @@ def novelty(spec: np.ndarray, prototypes: np.ndarray) -> float:
     return float(angs.min(1).mean())
 
 
-def _f(v: object, nd: int = 5) -> str:
+def _f(v: float | None, nd: int = 5) -> str:
     return "-" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{float(v):.{nd}f}"
 
 
-def _row(name: str, r: dict) -> str:
+def _row(name: str, r: Json) -> str:
     return f"| {name} | {r.get('n', '-')} | " + " | ".join(_f(r.get(k)) for k in ROW) + " |"
 
 
@@ -51,13 +52,13 @@ _HEAD = [("| set | n | spectral MSE | macro F1 | condition accuracy | friction M
          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
 
 
-def _samples(training: dict) -> str:
+def _samples(training: Json) -> str:
     if "state" in training:
         return str(training["state"].get("samples", "-"))
     return f"{training.get('train_patches', '-')} x {training.get('epochs', '-')} ep"
 
 
-def lofo_table(lofo: dict) -> list[str]:
+def lofo_table(lofo: Json) -> list[str]:
     """Per fold: the model trained without F on F (with and without metadata), on the
     families it saw, and both material classifiers on F."""
     if lofo.get("recipe") == "frozen":
@@ -113,7 +114,7 @@ def lofo_table(lofo: dict) -> list[str]:
     return lines
 
 
-def _conditions(rep: dict) -> list[str]:
+def _conditions(rep: Json) -> list[str]:
     q = rep["baselines"]["quadratic_rgb"]["per_condition"]
     nm = (rep.get("no_metadata") or {}).get("per_condition", {})
     lines = [("| condition | n | spectral MSE | condition accuracy | class accuracy | friction MAE | ±2σ coverage "
@@ -128,7 +129,7 @@ def _conditions(rep: dict) -> list[str]:
     return lines
 
 
-def _brightness(rep: dict) -> list[str]:
+def _brightness(rep: Json) -> list[str]:
     br = rep.get("brightness")
     if not br:
         return []
@@ -144,7 +145,7 @@ def _brightness(rep: dict) -> list[str]:
             f"{_f(p['exposure_and_white_balance'], 3)}."), ""]
 
 
-def _condition_classes(rep: dict, held: list[str]) -> list[str]:
+def _condition_classes(rep: Json, held: list[str]) -> list[str]:
     pc = rep.get("condition_accuracy_per_class")
     if not pc:
         return ["Condition accuracy: not measured (the model has no condition head).", ""]
@@ -152,7 +153,7 @@ def _condition_classes(rep: dict, held: list[str]) -> list[str]:
             "| --- | --- |", *[f"| {c} | {pc[c]:.3f} |" for c in held if c in pc], ""]
 
 
-def _surfaces(result: dict, classes: list[str]) -> list[str]:
+def _surfaces(result: Json, classes: list[str]) -> list[str]:
     lines = ["| class | surfaces train | val | test | held out |", "| --- | --- | --- | --- | --- |"]
     for c in classes:
         s = result["surfaces"].get(c, {})
@@ -167,7 +168,7 @@ def _surfaces(result: dict, classes: list[str]) -> list[str]:
     return lines
 
 
-def markdown(result: dict, man: dict) -> str:
+def markdown(result: Json, man: Json) -> str:
     """The report.md text (also printed by evaluate)."""
     rep, classes = result["model_report"], man["classes"]
     b = rep["baselines"]

@@ -16,9 +16,9 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -27,6 +27,7 @@ from torch.nn import functional as F
 from torch.nn.parallel import DistributedDataParallel
 from tqdm import tqdm
 
+from terraspec_train.aliases import Json
 from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask, reference_exposure
 from terraspec_train.data.families import family_index
 from terraspec_train.data.generate import load_split, select
@@ -211,16 +212,16 @@ class Schedule:
         return p
 
 
-def _save(path: Path, model: RSNet, opt: torch.optim.Optimizer, state: dict, cfg: FitConfig) -> None:
+def _save(path: Path, model: RSNet, opt: torch.optim.Optimizer, state: Json, cfg: FitConfig) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save({"model": model.state_dict(), "model_config": model.config(), "optimizer": opt.state_dict(),
                 "state": state, "fit_config": asdict(cfg)}, tmp)
     tmp.replace(path)
 
 
-def load_checkpoint(path: Path) -> tuple[RSNet, dict]:
+def load_checkpoint(path: Path) -> tuple[RSNet, Json]:
     """Rebuild the model from a checkpoint; returns (model in eval mode, checkpoint dict)."""
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    ck: Json = torch.load(path, map_location="cpu", weights_only=False)
     model = model_from_config(ck["model_config"])
     model.load_state_dict(ck["model"])
     return model.eval(), ck
@@ -239,7 +240,7 @@ def warm_start(model: RSNet, path: Path) -> tuple[int, list[str]]:
     return len(picked), sorted(k for k in ours if k not in picked)
 
 
-def _build(cfg: FitConfig, man: dict, reference: float) -> RSNet:
+def _build(cfg: FitConfig, man: Json, reference: float) -> RSNet:
     model = build_model(cfg.preset, len(man["wavelengths_nm"]), len(man["classes"]), man["classes"],
                         man.get("conditions", ["dry", "wet", "icy"]))
     model.context_reference = reference
@@ -249,22 +250,24 @@ def _build(cfg: FitConfig, man: dict, reference: float) -> RSNet:
     return model
 
 
-Forward = Callable[[torch.Tensor, torch.Tensor], dict]
+Forward = Callable[[torch.Tensor, torch.Tensor], dict[str, torch.Tensor]]
 
 
 def forward_passes(ddp: torch.nn.Module, compile_: bool) -> tuple[Forward, Forward]:
     """The training forward passes (all outputs): from images, and from the cached frozen
     stem's output; `torch.compile`d when asked (the module and its checkpoints are unchanged)."""
     net = ddp.module if isinstance(ddp, DistributedDataParallel) else ddp
+    assert isinstance(net, RSNet)
 
-    def full(x: torch.Tensor, ctx: torch.Tensor) -> dict:
-        return ddp(x, ctx, all_outputs=True)
+    def full(x: torch.Tensor, ctx: torch.Tensor) -> dict[str, torch.Tensor]:
+        out: dict[str, torch.Tensor] = ddp(x, ctx, all_outputs=True)
+        return out
 
-    def from_stem(t1: torch.Tensor, ctx: torch.Tensor) -> dict:
+    def from_stem(t1: torch.Tensor, ctx: torch.Tensor) -> dict[str, torch.Tensor]:
         return net.heads(net.trunk.from_stem(t1), ctx)
 
     if compile_:
-        return torch.compile(full), torch.compile(from_stem)  # type: ignore[return-value]
+        return torch.compile(full), torch.compile(from_stem)
     return full, from_stem
 
 
@@ -300,8 +303,8 @@ def _train_epoch(ddp: torch.nn.Module, forward: tuple[Forward, Forward], opt: to
         loss.backward()
         opt.step()
         sums["loss"] += loss.item()
-        for k, v in parts.items():
-            sums[k] += v
+        for k, part in parts.items():
+            sums[k] += part
         seen += len(idx)
         steps += 1
         bar.set_postfix(loss=f"{loss.item():.3f}", mse=f"{parts['mse']:.4f}")
@@ -319,7 +322,7 @@ def _any_rank(flag: bool) -> bool:
     return bool(t.item() > 0)
 
 
-def fit(cfg: FitConfig) -> dict:
+def fit(cfg: FitConfig) -> Json:
     """Train (or resume from out/last.pt) and return the final state.
 
     Checkpoints: out/last.pt after every epoch (and when the time budget ends) and
@@ -346,7 +349,7 @@ def fit(cfg: FitConfig) -> dict:
             for prm in mod.parameters():
                 prm.requires_grad_(False)
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
-    state = {"epoch": 0, "best_val": float("inf"), "train_seconds": 0.0, "samples": 0}
+    state: Json = {"epoch": 0, "best_val": float("inf"), "train_seconds": 0.0, "samples": 0}
     out.mkdir(parents=True, exist_ok=True)
     if (out / "last.pt").exists():
         ck = torch.load(out / "last.pt", map_location=device, weights_only=False)

@@ -31,6 +31,7 @@ import numpy as np
 from PIL import Image
 from tqdm import tqdm
 
+from terraspec_train.aliases import Json
 from terraspec_train.data import manifest
 from terraspec_train.data.generate import class_prototypes
 from terraspec_train.data.splits import split_indices
@@ -77,7 +78,8 @@ def calibrate(spec: np.ndarray, dark: np.ndarray, light: np.ndarray) -> np.ndarr
         return None
     d = _vector(dark, x.shape[1], "dark_min")[BIN_LO:BIN_HI]
     lt = np.maximum(_vector(light, x.shape[1], "light_max"), LIGHT_FLOOR)[BIN_LO:BIN_HI]
-    return np.clip((x[:, BIN_LO:BIN_HI] - d) / (lt - d + 1e-6), 0.0, 1.0).mean(axis=0)
+    refl: np.ndarray = np.clip((x[:, BIN_LO:BIN_HI] - d) / (lt - d + 1e-6), 0.0, 1.0).mean(axis=0)
+    return refl
 
 
 def wavelengths(spec: np.ndarray) -> list[float]:
@@ -86,9 +88,11 @@ def wavelengths(spec: np.ndarray) -> list[float]:
     a = np.atleast_2d(np.asarray(spec, dtype=np.float64))
     wl = a[0, 0::2][BIN_LO:BIN_HI]
     if np.all(np.diff(wl) > 0) and 300.0 < wl[0] and wl[-1] < 1200.0:
-        return wl.tolist()
+        centres: list[float] = wl.tolist()
+        return centres
     n = a.shape[1] // 2
-    return np.linspace(*SPECTROMETER_NM, n)[BIN_LO:BIN_HI].tolist()
+    spread: list[float] = np.linspace(*SPECTROMETER_NM, n)[BIN_LO:BIN_HI].tolist()
+    return spread
 
 
 def tiles(img: Image.Image, size: int) -> list[np.ndarray]:
@@ -119,19 +123,21 @@ def read_labels(path: Path) -> dict[str, str]:
 def sequences(indices: list[int], labels: list[str]) -> list[int]:
     """Sequence id per sample: a new sequence starts where the index jumps or the class changes."""
     seq, out = -1, []
-    for k, (i, c) in enumerate(zip(indices, labels)):
+    for k, (i, c) in enumerate(zip(indices, labels, strict=True)):
         if k == 0 or i != indices[k - 1] + 1 or c != labels[k - 1]:
             seq += 1
         out.append(seq)
     return out
 
 
-def _read_samples(root: Path, labels: Path, size: int, tile: bool) -> tuple[list[dict], list[float], int]:
+def _read_samples(root: Path, labels: Path, size: int, tile: bool) -> tuple[list[Json], list[float], int]:
     """Usable samples (index, class, spectrum, images), the wavelengths, and the skipped count."""
     dark = np.load(root / "calibration" / "dark_min.npy")
     light = np.load(root / "calibration" / "light_max.npy")
     lab = read_labels(labels)
-    samples, wl, skipped = [], None, 0
+    samples: list[Json] = []
+    wl: list[float] | None = None
+    skipped = 0
     for img_path in tqdm(sorted((root / "data").glob("*_img.jpg")), desc="load-vast", unit="sample"):
         idx = img_path.name.split("_")[0]
         raw = np.load(root / "data" / f"{idx}_spec.npy")
@@ -145,13 +151,14 @@ def _read_samples(root: Path, labels: Path, size: int, tile: bool) -> tuple[list
                         "images": tiles(img, size) if tile else whole(img, size)})
     if not samples:
         raise RuntimeError(f"{root}: no usable VAST samples")
+    assert wl is not None  # set with the first sample
     seq = sequences([s["index"] for s in samples], [s["class"] for s in samples])
-    for s, q in zip(samples, seq):
-        s["sequence"] = q
+    for sample, q in zip(samples, seq, strict=True):
+        sample["sequence"] = q
     return samples, wl, skipped
 
 
-def _arrays(samples: list[dict], classes: list[str]) -> dict[str, np.ndarray]:
+def _arrays(samples: list[Json], classes: list[str]) -> dict[str, np.ndarray]:
     rep = [(s, im) for s in samples for im in s["images"]]
     return {"rgb": np.stack([im for _, im in rep]),
             "spectrum": np.stack([s["spectrum"] for s, _ in rep]),
@@ -161,10 +168,10 @@ def _arrays(samples: list[dict], classes: list[str]) -> dict[str, np.ndarray]:
             "sequence": np.asarray([s["sequence"] for s, _ in rep], np.int32)}
 
 
-def split_sequences(samples: list[dict], trained: list[str], seed: int) -> dict[str, list[dict]]:
+def split_sequences(samples: list[Json], trained: list[str], seed: int) -> dict[str, list[Json]]:
     """train/val/test by sequence, per class (a class with < 3 sequences goes to train)."""
     rng = np.random.default_rng([seed, 2])
-    parts: dict[str, list[dict]] = {"train": [], "val": [], "test": []}
+    parts: dict[str, list[Json]] = {"train": [], "val": [], "test": []}
     for c in trained:
         mine = [s for s in samples if s["class"] == c]
         seqs = sorted({s["sequence"] for s in mine})
@@ -178,7 +185,7 @@ def split_sequences(samples: list[dict], trained: list[str], seed: int) -> dict[
 
 
 def load_vast(root: Path, labels: Path, out: Path, size: int, trained: list[str], seed: int = 0,
-              tile: bool = False) -> dict:
+              tile: bool = False) -> Json:
     """Convert a VAST tree into train/val/test (by sequence) and unseen (classes not in
     `trained`) splits plus a manifest."""
     samples, wl, skipped = _read_samples(root, labels, size, tile)
@@ -191,10 +198,11 @@ def load_vast(root: Path, labels: Path, out: Path, size: int, trained: list[str]
         if not members:
             raise RuntimeError(f"load-vast: split {split} is empty; need more sequences")
         arrays = _arrays(members, names)
-        np.savez(out / f"{split}.npz", **arrays)
+        np.savez(out / f"{split}.npz", **arrays)  # type: ignore[arg-type]  # numpy stub: ** might fill allow_pickle
         sizes[split] = len(arrays["label"])
         if split == "train":
             protos = class_prototypes(arrays, len(trained))
+    assert protos is not None  # groups always has a train split
     m = {"generator_version": "vast", "seed": seed, "sizes": sizes, "wavelengths_nm": wl,
          "classes": list(trained), "unseen_classes": unseen, "conditions": ["dry"],
          "input_hw": [size, size], "source": str(root), "bins": [BIN_LO, BIN_HI],

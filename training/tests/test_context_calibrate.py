@@ -34,9 +34,10 @@ def test_missing_metadata_is_all_zero():
 
 
 def test_context_arrays_match_the_scalar_definition_and_drop_rows():
-    arr = {"exposure_s": np.array([1 / 500, 1 / 60], np.float32), "analog_gain": np.array([2.0, 4.0], np.float32),
-           "digital_gain": np.array([1.5, 1.0], np.float32),
-           "wb_gains": np.array([[2.0, 1.0, 1.6], [1.4, 1.0, 2.2]], np.float32), "label": np.zeros(2)}
+    arr: dict[str, np.ndarray] = {
+        "exposure_s": np.array([1 / 500, 1 / 60], np.float32), "analog_gain": np.array([2.0, 4.0], np.float32),
+        "digital_gain": np.array([1.5, 1.0], np.float32),
+        "wb_gains": np.array([[2.0, 1.0, 1.6], [1.4, 1.0, 2.2]], np.float32), "label": np.zeros(2)}
     ctx = context_arrays(arr, 0.003)
     assert ctx.dtype == np.float32 and ctx.shape == (2, 4)
     for i in range(2):
@@ -92,6 +93,7 @@ def test_import_onnx_reproduces_the_exported_model(tmp_path):
     # Non-trivial BatchNorm statistics, so the folded conv + BN pairs matter.
     for mod in src.modules():
         if isinstance(mod, torch.nn.BatchNorm2d):
+            assert mod.running_mean is not None and mod.running_var is not None
             mod.running_mean.uniform_(-0.2, 0.2)
             mod.running_var.uniform_(0.5, 2.0)
             mod.weight.data.uniform_(0.5, 1.5)

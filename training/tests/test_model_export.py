@@ -219,11 +219,13 @@ def test_predictor_runs_v2_and_v1_files(fixtures):
     from terraspec_train.predict import load_predictor, predict_all
 
     rgb = np.zeros((3, 48, 48, 3), np.uint8)
-    arrays = {"exposure_s": np.full(3, 0.004, np.float32), "analog_gain": np.ones(3, np.float32),
-              "digital_gain": np.ones(3, np.float32), "wb_gains": np.tile(np.float32([2.0, 1.0, 1.5]), (3, 1)),
-              "label": np.zeros(3)}
+    arrays: dict[str, np.ndarray] = {
+        "exposure_s": np.full(3, 0.004, np.float32), "analog_gain": np.ones(3, np.float32),
+        "digital_gain": np.ones(3, np.float32), "wb_gains": np.tile(np.array([2.0, 1.0, 1.5], np.float32), (3, 1)),
+        "label": np.zeros(3)}
     v2 = load_predictor(fixtures / "valid.onnx", threads=1)
     ctx = v2.context(arrays)
+    assert ctx is not None
     assert v2.version == "2" and ctx.shape == (3, 4) and np.allclose(ctx[:, 0], np.log2(0.004 / 0.002))
     s, c, f, m = predict_all(v2, rgb, ctx)
     assert s.shape == (3, 61) and c.shape == (3, 8) and f.shape == (3, 2) and m.shape == (3, 3)

@@ -7,7 +7,7 @@ import pytest
 
 from terraspec_train.data import texture
 from terraspec_train.data.leakage import check_split
-from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES, load_library
+from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES, SpectralLibrary, load_library
 from terraspec_train.data.splits import split_indices, split_library
 
 
@@ -16,11 +16,15 @@ def lib():
     return load_library()
 
 
-def _name_split(lib, seed: int = 0) -> tuple[dict, dict]:
+Pools = dict[str, dict[str, np.ndarray]]
+Groups = dict[str, dict[str, list[str]]]
+
+
+def _name_split(lib: SpectralLibrary, seed: int = 0) -> tuple[Pools, Groups]:
     """The generator-v1 split: per class, distinct earthlib *names* shuffled 70/15/15."""
     rng = np.random.default_rng([seed, 1])
-    pools = {s: {} for s in ("train", "val", "test")}
-    groups = {s: {} for s in ("train", "val", "test")}
+    pools: Pools = {s: {} for s in ("train", "val", "test")}
+    groups: Groups = {s: {} for s in ("train", "val", "test")}
     for cls in TRAINED_CLASSES:
         names = lib.names[cls]
         uniq = sorted(set(names))

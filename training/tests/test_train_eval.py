@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,7 +26,7 @@ from terraspec_train.model import build_model
 from terraspec_train.train import FitConfig, fit, joint_loss, to_input, warm_start
 
 
-def _history(out: Path) -> list[dict]:
+def _history(out: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
 
 

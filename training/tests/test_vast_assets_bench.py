@@ -60,7 +60,7 @@ def test_calibrate_uses_calibration_vectors_as_they_are():
     light[:300] = 1500.0
     counts = np.full((2, N_BINS), 3000.0)
     r = vast.calibrate(_readings(counts, wl), dark, light)
-    assert r.shape == (1550,)
+    assert r is not None and r.shape == (1550,)
     np.testing.assert_allclose(r[100], 0.5, atol=1e-6)  # (3000 - 1000) / (5000 - 1000)
     np.testing.assert_allclose(r[10], 1.0)  # bin 260 < 300: light floored to 2000 -> clipped
     # Dark readings are judged on the mean of *all* counts, as the authors do: bright in
@@ -83,7 +83,7 @@ def test_load_vast_authors_layout_sequences_and_friction(tmp_path):
     np.testing.assert_allclose(m["wavelengths_nm"], wl[250:1800])
     parts = {s: load_split(tmp_path / "out", s) for s in ("train", "val", "test")}
     assert sum(len(p["label"]) for p in parts.values()) == 12  # whole image resized: one per sample
-    seq_split = {}
+    seq_split: dict[int, str] = {}
     for s, p in parts.items():
         for q in p["sequence"].tolist():
             assert seq_split.setdefault(q, s) == s  # a sequence never straddles splits

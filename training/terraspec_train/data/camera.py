@@ -44,7 +44,8 @@ def camera_rgb(refl: np.ndarray, illum: np.ndarray, sens: np.ndarray) -> np.ndar
     """White-balanced linear camera RGB [..., 3] of reflectances [..., B] under `illum`:
     a perfect white reflector maps to (1, 1, 1)."""
     s = sens * illum[:, None]
-    return (refl @ s) / s.sum(axis=0)
+    rgb: np.ndarray = (refl @ s) / s.sum(axis=0)
+    return rgb
 
 
 @dataclass(frozen=True)
@@ -69,10 +70,16 @@ class CameraState:
 
 def draw_camera(family: Family, wl: np.ndarray, rng: np.random.Generator, size: int) -> CameraState:
     """Draw a shot's camera state from `family`."""
-    u = lambda r: float(rng.uniform(*r))  # noqa: E731
-    jpeg = int(rng.integers(family.jpeg_quality[0], family.jpeg_quality[1] + 1)) if rng.random() < family.jpeg_prob else 0
+
+    def u(r: tuple[float, float]) -> float:
+        return float(rng.uniform(*r))
+
+    jpeg_lo, jpeg_hi = family.jpeg_quality
+    jpeg = int(rng.integers(jpeg_lo, jpeg_hi + 1)) if rng.random() < family.jpeg_prob else 0
     resample = int(rng.integers(14, size - 3)) if rng.random() < family.resample_prob else 0
-    return CameraState(sensor_for(family, wl, rng), tuple(float(v) for v in np.exp(rng.normal(0, family.wb_error, 3))),
+    sensor = sensor_for(family, wl, rng)  # the generator's draws keep their order: sensor, white balance, ...
+    wb_r, wb_g, wb_b = (float(v) for v in np.exp(rng.normal(0, family.wb_error, 3)))
+    return CameraState(sensor, (wb_r, wb_g, wb_b),
                        u(family.full_well_e), u(family.read_noise_e), u(family.blur_px), u(family.vignette),
                        u(family.speed_m_s), float(rng.uniform(0, np.pi)), u(family.contrast),
                        float(np.exp(rng.normal(0, family.meter_sd))), float(rng.uniform(0.05, 0.35)), jpeg, resample)

@@ -35,7 +35,8 @@ DIFFUSE_PATH = 2.0  # mean path length factor of diffuse light crossing a film
 
 
 def _interp(table: np.ndarray, wl: np.ndarray) -> np.ndarray:
-    return np.interp(wl, _ABS_NM, table)
+    values: np.ndarray = np.interp(wl, _ABS_NM, table)
+    return values
 
 
 def film(refl: np.ndarray, wl: np.ndarray, n: float, abs_table: np.ndarray,
@@ -53,7 +54,8 @@ def film(refl: np.ndarray, wl: np.ndarray, n: float, abs_table: np.ndarray,
 
 def frost_spectrum(wl: np.ndarray, k: float = FROST_K) -> np.ndarray:
     """Albedo of a frost layer on wavelengths `wl` (`k`: grain-size exponent)."""
-    return FROST_VIS * np.exp(-k * np.sqrt(_interp(_ICE_ABS, wl)))
+    albedo: np.ndarray = FROST_VIS * np.exp(-k * np.sqrt(_interp(_ICE_ABS, wl)))
+    return albedo
 
 
 #: Wetting models a family can use (the dataset's metadata names them).

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+from terraspec_train.aliases import Json
+
 
 @dataclass(frozen=True)
 class Family:
@@ -64,7 +66,7 @@ class Family:
     jpeg_quality: tuple[int, int]
     resample_prob: float
 
-    def describe(self) -> dict:
+    def describe(self) -> Json:
         """The family's parameters as plain JSON (for the dataset manifest)."""
         return asdict(self)
 

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from terraspec_train.aliases import Json
 from terraspec_train.data import leakage, manifest, splits, texture
 from terraspec_train.data.conditions import CONDITIONS
 from terraspec_train.data.families import BY_NAME, DEMO_FAMILY, FAMILIES, TRAINING_FAMILIES, family_index
 from terraspec_train.data.patches import make_patch
-from terraspec_train.data.spectra import (TRAINED_CLASSES, UNSEEN_CLASSES, WAVELENGTHS_NM, SpectralLibrary,
-                                          load_library)
+from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES, WAVELENGTHS_NM, SpectralLibrary, load_library
 
 #: Splits make-dataset can render (the index seeds each split's patches).
 RENDER_SPLITS: tuple[str, ...] = (*splits.SPLITS, "demo")
@@ -72,7 +72,7 @@ def class_prototypes(train: dict[str, np.ndarray], n_classes: int) -> np.ndarray
     return np.stack([train["spectrum"][train["label"] == c].mean(0) for c in range(n_classes)])
 
 
-def _leakage_record(sp: splits.Split) -> dict:
+def _leakage_record(sp: splits.Split) -> Json:
     held = [c for c in TRAINED_CLASSES if sp.held_out[c]]
     res = leakage.check_split(sp.pools, sp.groups, held)
     return {c: {"ok": r.ok, "shared_surfaces": r.shared_groups, "median_test_to_train": r.test_to_train,
@@ -80,7 +80,7 @@ def _leakage_record(sp: splits.Split) -> dict:
 
 
 def _manifest(seed: int, sizes: dict[str, int], size: int, lib: SpectralLibrary, sp: splits.Split,
-              protos: np.ndarray, out: Path) -> dict:
+              protos: np.ndarray, out: Path) -> Json:
     return {
         "generator_version": manifest.GENERATOR_VERSION, "seed": seed, "sizes": sizes,
         "wavelengths_nm": WAVELENGTHS_NM.tolist(), "band_grid": "400-1000 nm, 10 nm steps (61 bands)",
@@ -96,7 +96,7 @@ def _manifest(seed: int, sizes: dict[str, int], size: int, lib: SpectralLibrary,
     }
 
 
-def make_dataset(out: Path, seed: int, sizes: dict[str, int], size: int = INPUT_SIZE) -> dict:
+def make_dataset(out: Path, seed: int, sizes: dict[str, int], size: int = INPUT_SIZE) -> Json:
     """Generate all splits into `out` (train.npz, ..., manifest.json); returns the manifest."""
     t0 = time.time()
     out.mkdir(parents=True, exist_ok=True)
@@ -106,7 +106,7 @@ def make_dataset(out: Path, seed: int, sizes: dict[str, int], size: int = INPUT_
     for split, n in sizes.items():
         pools = sp.pools["test" if split == "demo" else split]
         arrays = render_split(split, n, pools, seed, size)
-        np.savez(out / f"{split}.npz", **arrays)
+        np.savez(out / f"{split}.npz", **arrays)  # type: ignore[arg-type]  # numpy stub: ** might fill allow_pickle
         if split == "train":
             protos = class_prototypes(arrays, len(TRAINED_CLASSES))
     if protos is None:
@@ -123,7 +123,7 @@ def select(arrays: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndar
     return {k: v[mask] for k, v in arrays.items()}
 
 
-def ensure_dataset(root: Path, seed: int, sizes: dict[str, int]) -> dict:
+def ensure_dataset(root: Path, seed: int, sizes: dict[str, int]) -> Json:
     """Return root's manifest, generating the dataset first if it is absent."""
     if (root / manifest.MANIFEST_NAME).exists():
         return manifest.read_manifest(root)

@@ -12,6 +12,7 @@ Distance = mean squared difference over bands (the scale of spectral MSE).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,7 +50,7 @@ def _nearest(a: np.ndarray, b: np.ndarray, ga: np.ndarray | None = None,
 
 
 def class_leakage(train: np.ndarray, train_groups: list[str], test: np.ndarray,
-                  test_groups: list[str], val_groups: list[str] = ()) -> ClassLeakage:
+                  test_groups: list[str], val_groups: Sequence[str] = ()) -> ClassLeakage:
     """Leakage figures of one class's train/test spectra and surfaces."""
     tr, te, va = set(train_groups), set(test_groups), set(val_groups)
     shared = len(tr & te) + len(tr & va) + len(te & va)

@@ -34,7 +34,8 @@ def _daylight(cct_rounded: int, wl_key: tuple[float, ...]) -> np.ndarray:
     xy = colour.temperature.CCT_to_xy_CIE_D(cct_rounded * 1.4388 / 1.4380)
     sd = colour.sd_CIE_illuminant_D_series(xy)
     wl = np.asarray(wl_key)
-    return np.interp(wl, sd.wavelengths, sd.values) / 100.0
+    spd: np.ndarray = np.interp(wl, sd.wavelengths, sd.values) / 100.0
+    return spd
 
 
 def _key(wl: np.ndarray) -> tuple[float, ...]:
@@ -53,7 +54,8 @@ def blackbody(cct: float, wl: np.ndarray) -> np.ndarray:
     def planck(lam_nm: np.ndarray) -> np.ndarray:
         lam = lam_nm * 1e-9
         return 1.0 / (lam**5 * (np.exp(c2 / (lam * cct)) - 1.0))
-    return planck(np.asarray(wl, float)) / planck(np.array(560.0))
+    spd: np.ndarray = planck(np.asarray(wl, float)) / planck(np.array(560.0))
+    return spd
 
 
 @lru_cache(maxsize=64)
@@ -61,7 +63,8 @@ def _table_light(name: str, wl_key: tuple[float, ...]) -> np.ndarray:
     sd = colour.SDS_ILLUMINANTS.get(name) or colour.SDS_LIGHT_SOURCES[name]
     wl = np.asarray(wl_key)
     v = np.interp(wl, sd.wavelengths, sd.values, left=0.0, right=0.0)
-    return v / np.interp(560.0, wl, v)
+    spd: np.ndarray = v / np.interp(560.0, wl, v)
+    return spd
 
 
 def table_light(name: str, wl: np.ndarray) -> np.ndarray:
@@ -145,4 +148,5 @@ def shading(height: np.ndarray, light: Illumination) -> np.ndarray:
     el, az = np.radians(light.sun_elev_deg), np.radians(light.sun_azim_deg)
     s = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     lam = np.clip((-gx * s[0] - gy * s[1] + s[2]) / norm, 0.0, None) / s[2]
-    return light.ambient + (1.0 - light.ambient) * lam
+    irradiance: np.ndarray = light.ambient + (1.0 - light.ambient) * lam
+    return irradiance

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from terraspec_train.aliases import Json
+
 #: Bumped whenever the generator's output for a given seed changes.
 GENERATOR_VERSION = "2"
 MANIFEST_NAME = "manifest.json"
@@ -22,14 +24,15 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def write_manifest(root: Path, manifest: dict) -> None:
+def write_manifest(root: Path, manifest: Json) -> None:
     """Write `manifest` as root/manifest.json."""
     (root / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
 
 
-def read_manifest(root: Path) -> dict:
+def read_manifest(root: Path) -> Json:
     """Read root/manifest.json."""
-    return json.loads((root / MANIFEST_NAME).read_text())
+    manifest: Json = json.loads((root / MANIFEST_NAME).read_text())
+    return manifest
 
 
 def dataset_hash(root: Path, splits: list[str]) -> str:
@@ -47,7 +50,7 @@ def dataset_hash(root: Path, splits: list[str]) -> str:
     return h.hexdigest()
 
 
-def dataset_info(manifest: dict) -> dict:
+def dataset_info(manifest: Json) -> Json:
     """The `terraspec.dataset` metadata object for a model trained on `manifest`."""
     return {"generator_version": manifest["generator_version"], "seed": manifest["seed"],
             "hash": manifest["hash"], "sizes": manifest["sizes"]}

@@ -61,7 +61,8 @@ def _shadow_mask(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
     ang = rng.uniform(0, 2 * np.pi)
     yy, xx = np.mgrid[0:h, 0:w]
     d = (yy - h / 2) * np.sin(ang) + (xx - w / 2) * np.cos(ang) - rng.uniform(-0.3, 0.3) * h
-    return 1.0 / (1.0 + np.exp(-d / rng.uniform(0.5, 3.0)))
+    mask: np.ndarray = 1.0 / (1.0 + np.exp(-d / rng.uniform(0.5, 3.0)))
+    return mask
 
 
 def _jitter_abundance(tex: texture.Texture, mod: np.ndarray, sd: float, rng: np.random.Generator) -> None:
@@ -69,7 +70,7 @@ def _jitter_abundance(tex: texture.Texture, mod: np.ndarray, sd: float, rng: np.
     spectra, so the label stays the patch mean of what is shown), in place."""
     if sd <= 0 or tex.abundance.shape[0] < 2:
         return
-    beta = rng.normal(0.0, sd, tex.abundance.shape[0])
+    beta = rng.normal(0.0, sd, int(tex.abundance.shape[0]))
     a = tex.abundance * np.exp(beta[:, None, None] * mod[None])
     tex.abundance = a / np.maximum(a.sum(0, keepdims=True), 1e-12)
 
@@ -82,7 +83,8 @@ def _sheen(height: np.ndarray, state: conditions.ConditionState) -> np.ndarray:
     """
     z = (height - height.mean()) / (height.std() + 1e-6)
     puddle = np.clip(-z - (1.5 - 2.0 * state.severity), 0.0, 1.5)
-    return state.glare * (FRESNEL_WATER + 0.05 * puddle)
+    sheen: np.ndarray = state.glare * (FRESNEL_WATER + 0.05 * puddle)
+    return sheen
 
 
 def scene_image(tex: texture.Texture, em: np.ndarray, lt: light.Illumination, sens: np.ndarray,

@@ -67,7 +67,8 @@ def vignette(h: int, w: int, strength: float, rng: np.random.Generator) -> np.nd
     yy, xx = np.mgrid[0:h, 0:w]
     span = rng.uniform(0.1, 0.4)  # the patch's share of the frame's half-width
     r2 = (cy + span * (yy / h - 0.5)) ** 2 + (cx + span * (xx / w - 0.5)) ** 2
-    return 1.0 - strength * np.clip(r2, 0, 2) / 2
+    falloff: np.ndarray = 1.0 - strength * np.clip(r2, 0, 2) / 2
+    return falloff
 
 
 def motion_blur(img: np.ndarray, length_px: float, angle: float) -> np.ndarray:
@@ -97,7 +98,8 @@ def tone(x: np.ndarray, curve: str, contrast: float) -> np.ndarray:
         return srgb_encode(x)
     if curve == "gamma_s_curve":
         y = np.clip(x, 0, 1) ** (1 / 2.2)
-        return (1 - contrast) * y + contrast * (3 * y**2 - 2 * y**3)
+        s_curve: np.ndarray = (1 - contrast) * y + contrast * (3 * y**2 - 2 * y**3)
+        return s_curve
     if curve == "reinhard":
         white = 2.0
         return srgb_encode(x * (1 + x / white**2) / (1 + x) * 1.6)

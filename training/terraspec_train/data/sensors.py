@@ -2,10 +2,11 @@
 
 Three kinds: the DSLR sets colour-science ships (Nikon D5100 and Sigma SD Merrill, both
 measured by NPL, Darrodi et al. 2015); a "CIE camera" whose sensitivities are the CIE
-1931 2-degree colour-matching functions, with a fitted colour matrix; and randomly perturbed smooth sensitivities (Gaussian bands with random
-centres and widths, an IR-cut edge at a random wavelength and a random NIR leak, as in
-cheap robot cameras). A camera's colour matrix (camera RGB -> linear sRGB, white
-preserved) is fitted by least squares on the ISO 17321-1 chart under D65.
+1931 2-degree colour-matching functions, with a fitted colour matrix; and randomly
+perturbed smooth sensitivities (Gaussian bands with random centres and widths, an IR-cut
+edge at a random wavelength and a random NIR leak, as in cheap robot cameras). A camera's
+colour matrix (camera RGB -> linear sRGB, white preserved) is fitted by least squares on
+the ISO 17321-1 chart under D65.
 """
 
 from __future__ import annotations
@@ -60,7 +61,8 @@ def fit_ccm(sens: np.ndarray, wl: np.ndarray) -> np.ndarray:
     # small spectral difference and all noise into saturated colour.
     lam = RIDGE * np.trace(cam.T @ cam) / 3
     m = np.linalg.solve(cam.T @ cam + lam * np.eye(3), cam.T @ srgb + lam * np.eye(3)).T
-    return m / m.sum(1, keepdims=True)
+    white_preserving: np.ndarray = m / m.sum(1, keepdims=True)
+    return white_preserving
 
 
 def shipped(name: str, wl: np.ndarray) -> Sensor:

@@ -11,9 +11,10 @@ physical surface share it, so splits can keep a surface on one side.
 from __future__ import annotations
 
 import csv
-import re
 import importlib.resources
+import re
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -108,7 +109,7 @@ def load_library() -> SpectralLibrary:
     """
     rows, raw = _read_raw()
     bands = raw[:, : WAVELENGTHS_NM.size].astype(np.float64)
-    lib: dict[str, dict] = {"spectra": {}, "names": {}, "groups": {}, "simulated": {}}
+    lib: dict[str, dict[str, Any]] = {"spectra": {}, "names": {}, "groups": {}, "simulated": {}}
     for cls, labels in {**TRAINED_CLASSES, **UNSEEN_CLASSES}.items():
         idx = [i for i, r in enumerate(rows) if r["LEVEL_3"] in labels]
         good = [i for i in idx if np.all(np.isfinite(bands[i])) and 0 < bands[i].max() <= 1.0]

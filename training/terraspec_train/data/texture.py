@@ -11,9 +11,9 @@ class property: a family picks its style, and photos come from the current split
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Callable
 
 import numpy as np
 import skimage.data
@@ -45,7 +45,8 @@ def _photo(name: str) -> np.ndarray:
     img = getattr(skimage.data, name)().astype(np.float64)
     if img.ndim == 3:
         img = img.mean(-1)
-    return (img - img.mean()) / img.std()
+    standard: np.ndarray = (img - img.mean()) / img.std()
+    return standard
 
 
 def photo_modulation(name: str, h: int, w: int, rng: np.random.Generator, zoom: float = 1.0) -> np.ndarray:
@@ -58,7 +59,8 @@ def photo_modulation(name: str, h: int, w: int, rng: np.random.Generator, zoom: 
     ys = (np.round(np.arange(h) * zoom).astype(int) + y0) % img.shape[0]
     xs = (np.round(np.arange(w) * zoom).astype(int) + x0) % img.shape[1]
     m = img[np.ix_(ys, xs)]
-    return (m - m.mean()) / (m.std() + 1e-9)
+    standard: np.ndarray = (m - m.mean()) / (m.std() + 1e-9)
+    return standard
 
 
 def modulation(style: str, split: str, h: int, w: int, rng: np.random.Generator) -> np.ndarray:
@@ -73,7 +75,9 @@ def modulation(style: str, split: str, h: int, w: int, rng: np.random.Generator)
         m = sum(0.6**o * (1 - np.abs(noise(rng, h, w, rng.uniform(1, 3) * 2.0**o))) for o in range(3))
     else:
         raise ValueError(f"unknown texture style {style!r}")
-    return (m - m.mean()) / (m.std() + 1e-9)
+    assert isinstance(m, np.ndarray)  # sum() of a non-empty generator of arrays
+    standard: np.ndarray = (m - m.mean()) / (m.std() + 1e-9)
+    return standard
 
 
 def noise(rng: np.random.Generator, h: int, w: int, scale_px: float) -> np.ndarray:
@@ -82,7 +86,8 @@ def noise(rng: np.random.Generator, h: int, w: int, scale_px: float) -> np.ndarr
     fx = np.fft.fftfreq(w)[None, :]
     filt = np.exp(-2.0 * (np.pi * scale_px) ** 2 * (fx**2 + fy**2))
     n = np.real(np.fft.ifft2(np.fft.fft2(rng.normal(size=(h, w))) * filt))
-    return (n - n.mean()) / (n.std() + 1e-12)
+    standard: np.ndarray = (n - n.mean()) / (n.std() + 1e-12)
+    return standard
 
 
 def voronoi(rng: np.random.Generator, h: int, w: int, radius_px: float
@@ -90,9 +95,10 @@ def voronoi(rng: np.random.Generator, h: int, w: int, radius_px: float
     """Periodic Voronoi cells of mean radius `radius_px`: (cell id, edge distance, n cells)."""
     n = max(2, int(h * w / (np.pi * radius_px**2)))
     pts = rng.uniform(0, 1, (n, 2)) * [h, w]
-    tree = cKDTree(pts, boxsize=[h, w])
+    tree = cKDTree(pts, boxsize=[h, w])  # type: ignore[list-item]  # scipy-stubs wants 2-D; scipy takes [m]
     yy, xx = np.mgrid[0:h, 0:w]
-    d, idx = tree.query(np.stack([yy.ravel(), xx.ravel()], 1) + 0.5, k=2)
+    dist, near = tree.query(np.stack([yy.ravel(), xx.ravel()], 1) + 0.5, k=2)
+    d, idx = np.asarray(dist), np.asarray(near)  # arrays for k=2 (the stubs also allow scalars)
     edge = (d[:, 1] - d[:, 0]).reshape(h, w) / 2.0
     return idx[:, 0].reshape(h, w), edge, n
 
@@ -115,13 +121,15 @@ def strokes(rng: np.random.Generator, h: int, w: int, n: int, length: tuple[floa
 
 
 def _onehot(labels: np.ndarray, k: int) -> np.ndarray:
-    return (labels[None] == np.arange(k)[:, None, None]).astype(np.float64)
+    onehot: np.ndarray = (labels[None] == np.arange(k)[:, None, None]).astype(np.float64)
+    return onehot
 
 
 def _soft_mix(rng: np.random.Generator, h: int, w: int, k: int, scale: float) -> np.ndarray:
     logits = np.stack([noise(rng, h, w, scale) for _ in range(k)]) * rng.uniform(1.0, 3.0)
     e = np.exp(logits - logits.max(0))
-    return e / e.sum(0)
+    shares: np.ndarray = e / e.sum(0)
+    return shares
 
 
 def asphalt(rng: np.random.Generator, h: int, w: int, rough: float) -> Texture:
