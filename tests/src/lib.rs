@@ -10,6 +10,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
+pub mod contract_fixtures;
 pub mod ports;
 
 /// Longest any test waits for one condition before failing.
@@ -42,13 +43,20 @@ pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ is in the repo").to_path_buf()
 }
 
-/// Folder of the model fixtures made by `terraspec-train make-contract-fixtures`
-/// (`TERRASPEC_FIXTURES`, set by `scripts/test`).
+/// Folder of the model contract fixtures: those `terraspec-train make-contract-fixtures`
+/// exported from a fresh network when `TERRASPEC_FIXTURES` names them (the Python tier of
+/// `scripts/test`), else those derived without Python from the shipped model
+/// ([`contract_fixtures`], written once under `target/contract-fixtures/`).
 pub fn fixtures_dir() -> PathBuf {
-    let dir = std::env::var_os("TERRASPEC_FIXTURES")
-        .map(PathBuf::from)
-        .expect("TERRASPEC_FIXTURES is not set: run the tests through scripts/test, which makes the model fixtures");
-    assert!(dir.join("valid.onnx").is_file(), "{} has no valid.onnx", dir.display());
+    let Some(dir) = std::env::var_os("TERRASPEC_FIXTURES").map(PathBuf::from) else {
+        let root = repo_root();
+        return contract_fixtures::derived(
+            &root.join("models/terraspec-rsnet-cell.onnx"),
+            &root.join("tests/fixtures/novelty-reference.json"),
+            &root.join("target/contract-fixtures"),
+        );
+    };
+    assert!(dir.join("valid.onnx").is_file(), "TERRASPEC_FIXTURES={} has no valid.onnx", dir.display());
     dir
 }
 

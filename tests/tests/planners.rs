@@ -150,6 +150,7 @@ fn run_python(prefix: &str, x: f64, y: f64, timeout_s: f64) -> RunOutput {
 }
 
 #[test]
+#[ignore = "Python tier (needs TERRASPEC_PYTHON with the iceoryx2 bindings): scripts/test runs it"]
 fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     let dir = tempfile::tempdir().unwrap();
     let c_reader = build_c_reader(dir.path());
@@ -235,6 +236,7 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
 }
 
 #[test]
+#[ignore = "Python tier (needs TERRASPEC_PYTHON with the iceoryx2 bindings): scripts/test runs it"]
 fn c_and_python_planners_exit_2_without_a_daemon() {
     let dir = tempfile::tempdir().unwrap();
     let c_reader = build_c_reader(dir.path());
