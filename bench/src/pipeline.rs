@@ -95,7 +95,7 @@ pub fn run(prefix: &str, args: &PipelineArgs, opts: RunOptions) -> Result<Report
 }
 
 /// The daemon config: the given file or the defaults, on a private prefix, without
-/// snapshots, one model run per frame, `--sessions` applied.
+/// map files saved, one model run per frame, `--sessions` applied.
 fn bench_config(prefix: &str, args: &PipelineArgs) -> Result<Config> {
     let config = match &args.config {
         Some(p) => Config::load(p).map_err(|e| anyhow!("{}: {e}", p.display()))?,

@@ -1,5 +1,5 @@
 //! `bench read`: the planner's side. A planner blocks on the map event; when it wakes it
-//! takes the newest snapshot from shared memory (dropping any older one it holds), finds
+//! takes the newest map from shared memory (dropping any older one it holds), finds
 //! the cell under a point and copies it, as the C ABI's `terraspec_map_wait` +
 //! `terraspec_map_cell_at` do.
 //!

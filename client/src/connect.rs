@@ -21,7 +21,7 @@ use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode, OpenError};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspec_ipc::IPC_VERSION;
 
-use crate::snapshot::{MapSnapshot, TruthGrid};
+use crate::map_copy::{MapCopy, TruthGrid};
 
 /// Pause between polls of a subscriber or pending response: short enough that a reply is
 /// seen within a frame of a 60 Hz terminal, long enough not to spin a core.
@@ -80,7 +80,7 @@ impl Connection {
         self.timeout
     }
 
-    /// Opens a live feed of map snapshots, their spectra and map events.
+    /// Opens a live feed of the published map, its spectra and map events.
     pub fn map_feed(&self) -> Result<MapFeed> {
         let map = transport::map(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
         let spectra = transport::spectra(&self.node, &self.names.spectra()).map_err(|e| self.open_error(e))?;
@@ -98,14 +98,14 @@ impl Connection {
     }
 
     /// Waits for the latest map (with spectra when the daemon publishes them).
-    pub fn latest_map(&self) -> Result<MapSnapshot> {
+    pub fn latest_map(&self) -> Result<MapCopy> {
         let mut feed = self.map_feed()?;
-        let snapshot = feed.wait_first(self.timeout)?;
-        if snapshot.spectra.is_some() {
-            return Ok(snapshot);
+        let map = feed.wait_first(self.timeout)?;
+        if map.spectra.is_some() {
+            return Ok(map);
         }
         let deadline = Instant::now() + SPECTRA_GRACE.min(self.timeout);
-        Ok(poll_until(deadline, || Ok(feed.try_latest()?.filter(|s| s.spectra.is_some())))?.unwrap_or(snapshot))
+        Ok(poll_until(deadline, || Ok(feed.try_latest()?.filter(|s| s.spectra.is_some())))?.unwrap_or(map))
     }
 
     /// Opens a feed of the daemon's stats reports.
@@ -224,7 +224,7 @@ pub struct MapFeed {
 impl MapFeed {
     /// The map as of the newest message received, when it changed since the last call:
     /// row-major cells, with spectra once a keyframe's are in.
-    pub fn try_latest(&mut self) -> Result<Option<MapSnapshot>> {
+    pub fn try_latest(&mut self) -> Result<Option<MapCopy>> {
         while let Some(sample) = self.map.receive().map_err(port_error).context("receiving map")? {
             let header = sample.user_header();
             if header.version != IPC_VERSION {
@@ -261,11 +261,11 @@ impl MapFeed {
         self.shown = Some(now);
         let mut cells = Vec::new();
         self.replica.row_major(&mut cells);
-        let mut snapshot = MapSnapshot::from_sample(&header, &cells);
+        let mut map = MapCopy::from_sample(&header, &cells);
         if let Some((h, values)) = spectra {
-            snapshot.attach_spectra(&h, &values);
+            map.attach_spectra(&h, &values);
         }
-        Ok(Some(snapshot))
+        Ok(Some(map))
     }
 
     /// Waits up to `timeout` for a map event; returns whether one arrived.
@@ -275,7 +275,7 @@ impl MapFeed {
     }
 
     /// Waits up to `timeout` for the first map.
-    pub fn wait_first(&mut self, timeout: Duration) -> Result<MapSnapshot> {
+    pub fn wait_first(&mut self, timeout: Duration) -> Result<MapCopy> {
         let deadline = Instant::now() + timeout;
         poll_until(deadline, || self.try_latest())?
             .ok_or_else(|| DaemonError::NotReachable { prefix: self.prefix.clone(), what: "map", timeout }.into())
@@ -369,7 +369,7 @@ mod tests {
     /// A fake daemon thread publishing `map` and its spectra once, then refreshing its
     /// connections (which hands history to late subscribers, as the daemon's cycle does)
     /// until the returned sender is dropped.
-    fn fake_daemon(prefix: &str, map: MapSnapshot) -> (std::sync::mpsc::Sender<()>, thread::JoinHandle<()>) {
+    fn fake_daemon(prefix: &str, map: MapCopy) -> (std::sync::mpsc::Sender<()>, thread::JoinHandle<()>) {
         use iceoryx2::port::update_connections::UpdateConnections;
         let names = ServiceNames::new(prefix);
         let (stop_tx, stop) = std::sync::mpsc::channel::<()>();
@@ -414,9 +414,9 @@ mod tests {
     }
 
     #[test]
-    fn latest_map_returns_the_published_snapshot_with_spectra() {
+    fn latest_map_returns_the_published_map_with_spectra() {
         let p = prefix("map");
-        let expected = MapSnapshot::synthetic(6, 4, &["asphalt", "grass"], 3);
+        let expected = MapCopy::synthetic(6, 4, &["asphalt", "grass"], 3);
         let (stop, daemon) = fake_daemon(&p, expected.clone());
         let got = Connection::open(&p, Duration::from_secs(5)).unwrap().latest_map();
         drop(stop);
@@ -427,7 +427,7 @@ mod tests {
     #[test]
     fn another_ipc_version_is_reported_as_incompatible() {
         let p = prefix("version");
-        let mut map = MapSnapshot::synthetic(2, 2, &["a"], 1);
+        let mut map = MapCopy::synthetic(2, 2, &["a"], 1);
         map.header.version = IPC_VERSION + 1;
         let (stop, daemon) = fake_daemon(&p, map);
         let got = Connection::open(&p, Duration::from_secs(5)).unwrap().latest_map();

@@ -6,8 +6,8 @@
 mod cli;
 mod commands;
 mod connect;
+mod map_copy;
 mod palette;
-mod snapshot;
 
 use std::process::ExitCode;
 

@@ -5,7 +5,7 @@ use terraspec_ipc::map::{cell_flags, provenance, Cell, MapHeader, SpectraHeader,
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES};
 
-/// Per-cell fused spectra of one snapshot.
+/// Per-cell fused spectra of one map.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Spectra {
     /// The spectra header (band count and wavelengths).
@@ -35,7 +35,7 @@ impl Spectra {
 
 /// The latest map: header, cells and (when published for the same cells) spectra.
 #[derive(Debug, Clone, PartialEq)]
-pub struct MapSnapshot {
+pub struct MapCopy {
     /// The map header.
     pub header: MapHeader,
     /// `width × height` cells, row-major from the lower-left corner.
@@ -44,10 +44,10 @@ pub struct MapSnapshot {
     pub spectra: Option<Spectra>,
 }
 
-impl MapSnapshot {
+impl MapCopy {
     /// Copies a received map sample.
     pub fn from_sample(header: &MapHeader, cells: &[Cell]) -> Self {
-        MapSnapshot { header: *header, cells: cells.to_vec(), spectra: None }
+        MapCopy { header: *header, cells: cells.to_vec(), spectra: None }
     }
 
     /// Attaches spectra when they describe the same number of cells (they may lag the map by
@@ -110,7 +110,7 @@ impl MapSnapshot {
         }
         let classes = header.class_count.max(1) as usize;
         let cells = (0..width * height).map(|i| synthetic_cell(i % width, i / width, width, height, classes)).collect();
-        let mut snapshot = MapSnapshot { header, cells, spectra: None };
+        let mut map = MapCopy { header, cells, spectra: None };
         let mut spectra = SpectraHeader {
             band_count: bands as u32,
             cell_count: width * height,
@@ -120,17 +120,17 @@ impl MapSnapshot {
         for (b, w) in spectra.wavelengths_nm.iter_mut().take(bands).enumerate() {
             *w = 400.0 + 50.0 * b as f32;
         }
-        let values: Vec<f32> = snapshot
+        let values: Vec<f32> = map
             .cells
             .iter()
             .flat_map(|c| (0..bands).map(move |b| c.friction_mean * (b + 1) as f32 / bands as f32))
             .collect();
-        snapshot.attach_spectra(&spectra, &values);
-        snapshot
+        map.attach_spectra(&spectra, &values);
+        map
     }
 }
 
-/// One cell of [`MapSnapshot::synthetic`].
+/// One cell of [`MapCopy::synthetic`].
 #[cfg(test)]
 fn synthetic_cell(col: u32, row: u32, width: u32, height: u32, classes: usize) -> Cell {
     if col == 0 {
@@ -188,14 +188,14 @@ pub struct FrictionScore {
 }
 
 /// Map cell `i`'s truth, if its centre lies inside the truth grid.
-fn truth_of<'a>(map: &MapSnapshot, truth: &'a TruthGrid, i: usize) -> Option<&'a TruthCell> {
+fn truth_of<'a>(map: &MapCopy, truth: &'a TruthGrid, i: usize) -> Option<&'a TruthCell> {
     let (x, y) = map.header.cell_centre(i);
     truth.header.cell_index(x, y).and_then(|j| truth.cells.get(j))
 }
 
 /// Friction error over the observed cells `keep` selects (by index and world cell).
 pub fn score_friction(
-    map: &MapSnapshot,
+    map: &MapCopy,
     truth: &TruthGrid,
     mut keep: impl FnMut(usize, (i64, i64), &TruthCell) -> bool,
 ) -> FrictionScore {
@@ -219,7 +219,7 @@ pub fn score_friction(
 /// Class accuracy and friction MAE of a baseline that publishes each cell's latest view
 /// unfused, over the observed map cells `view_of` has a view for (class id, friction).
 pub fn score_latest_views(
-    map: &MapSnapshot,
+    map: &MapCopy,
     truth: &TruthGrid,
     view_of: impl Fn((i64, i64)) -> Option<(u8, f32)>,
 ) -> BaselineScore {
@@ -254,7 +254,7 @@ pub struct BaselineScore {
 }
 
 /// Compares each observed map cell with the truth cell at its centre.
-pub fn score_map(map: &MapSnapshot, truth: &TruthGrid) -> Score {
+pub fn score_map(map: &MapCopy, truth: &TruthGrid) -> Score {
     let (mut classified, mut correct) = (0usize, 0usize);
     let (mut with_condition, mut condition_correct) = (0usize, 0usize);
     for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
@@ -298,7 +298,7 @@ pub struct NoveltyScore {
 }
 
 /// Scores the observed, camera-seen cells' novelty against the truth's unseen ground.
-pub fn score_novelty(map: &MapSnapshot, truth: &TruthGrid) -> NoveltyScore {
+pub fn score_novelty(map: &MapCopy, truth: &TruthGrid) -> NoveltyScore {
     let (mut known, mut unseen) = (Vec::new(), Vec::new());
     let (mut flagged_known, mut flagged_unseen) = (0usize, 0usize);
     for (i, cell) in map.cells.iter().enumerate() {
@@ -347,7 +347,7 @@ const TRUTH_CONDITIONS: [&str; 3] = ["dry", "wet", "icy"];
 mod tests {
     use super::*;
 
-    fn truth_like(map: &MapSnapshot) -> TruthGrid {
+    fn truth_like(map: &MapCopy) -> TruthGrid {
         let h = &map.header;
         let header = TruthHeader {
             resolution: h.resolution,
@@ -367,7 +367,7 @@ mod tests {
 
     #[test]
     fn score_map_is_perfect_against_its_own_truth() {
-        let map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let map = MapCopy::synthetic(8, 4, &["a", "b"], 4);
         let score = score_map(&map, &truth_like(&map));
         assert_eq!(score.cells_scored, 7 * 4, "the unobserved column is not scored");
         assert_eq!(score.class_accuracy, 1.0);
@@ -377,7 +377,7 @@ mod tests {
 
     #[test]
     fn condition_accuracy_compares_by_name() {
-        let mut map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let mut map = MapCopy::synthetic(8, 4, &["a", "b"], 4);
         map.header.condition_count = 2;
         map.header.condition_names[0] = terraspec_ipc::encode_name("dry");
         map.header.condition_names[1] = terraspec_ipc::encode_name("wet");
@@ -395,7 +395,7 @@ mod tests {
 
     #[test]
     fn score_map_counts_wrong_classes_and_friction_error() {
-        let map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let map = MapCopy::synthetic(8, 4, &["a", "b"], 4);
         let mut truth = truth_like(&map);
         for t in truth.cells.iter_mut().step_by(2) {
             t.class_id = 9;
@@ -420,7 +420,7 @@ mod tests {
 
     #[test]
     fn unseen_ground_is_left_out_of_class_accuracy_and_scored_for_novelty() {
-        let mut map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let mut map = MapCopy::synthetic(8, 4, &["a", "b"], 4);
         let mut truth = truth_like(&map);
         // Half the cells are unseen ground; the map flags those and scores them higher.
         for (i, (c, t)) in map.cells.iter_mut().zip(&mut truth.cells).enumerate().filter(|(_, (c, _))| c.is_observed())
@@ -443,7 +443,7 @@ mod tests {
 
     #[test]
     fn score_map_skips_cells_outside_the_truth_and_reports_nan_when_empty() {
-        let map = MapSnapshot::synthetic(8, 4, &["a", "b"], 4);
+        let map = MapCopy::synthetic(8, 4, &["a", "b"], 4);
         let mut truth = truth_like(&map);
         truth.header.origin_x += 100.0;
         let score = score_map(&map, &truth);
@@ -453,7 +453,7 @@ mod tests {
 
     #[test]
     fn nearest_band_and_values() {
-        let map = MapSnapshot::synthetic(4, 2, &["a"], 5);
+        let map = MapCopy::synthetic(4, 2, &["a"], 5);
         let spectra = map.spectra.as_ref().expect("synthetic spectra");
         assert_eq!(spectra.nearest_band(530.0), Some((3, 550.0)));
         assert_eq!(spectra.nearest_band(10.0), Some((0, 400.0)));

@@ -9,7 +9,7 @@
 //! One module per direction:
 //! - [`frame`]: camera frames and base poses, into the daemon;
 //! - [`contact`]: friction measured at wheel or foot contacts, into the daemon;
-//! - [`map`]: the map snapshot, its spectra and per-cycle updates, out to planners;
+//! - [`map`]: the published map (keyframes), its spectra and per-cycle updates, out to planners;
 //! - [`replica`]: a planner's copy of the map, kept current from keyframes and updates;
 //! - [`query`]: request-response lookups of one cell;
 //! - [`stats`]: the daemon's counters and latencies;

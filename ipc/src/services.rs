@@ -30,7 +30,7 @@ impl ServiceNames {
         format!("{}/pose", self.prefix)
     }
 
-    /// Map snapshots, and the paired event service of the same name.
+    /// The published map (keyframes and updates), and the paired event service of the same name.
     pub fn map(&self) -> String {
         format!("{}/map", self.prefix)
     }

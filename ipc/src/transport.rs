@@ -59,7 +59,7 @@ pub type FrameSubscriber = Subscriber<Ipc, [u8], FrameHeader>;
 pub type PoseService = publish_subscribe::PortFactory<Ipc, PoseStamped, ()>;
 /// Contact-sample service factory.
 pub type ContactService = publish_subscribe::PortFactory<Ipc, ContactSample, ()>;
-/// Map snapshot service factory.
+/// Map service factory.
 pub type MapService = publish_subscribe::PortFactory<Ipc, [crate::map::Cell], MapHeader>;
 /// Spectra service factory.
 pub type SpectraService = publish_subscribe::PortFactory<Ipc, [f32], SpectraHeader>;
@@ -379,7 +379,7 @@ pub const POSES: PubSubSpec =
 /// Contact samples: a drive controller per wheel group, at up to a few hundred Hz.
 pub const CONTACTS: PubSubSpec =
     PubSubSpec { safe_overflow: true, buffer: 256, borrowed: 2, history: 0, publishers: 4, subscribers: 4 };
-/// Map snapshots: late joiners get the latest map; one publisher, the daemon.
+/// The published map: late joiners get the latest keyframe; one publisher, the daemon.
 pub const MAP: PubSubSpec = PubSubSpec {
     safe_overflow: true,
     buffer: 1,
@@ -476,7 +476,7 @@ pubsub_opener!(
     contacts, ContactService, CONTACTS, ContactSample
 );
 pubsub_opener!(
-    /// Opens (or creates) the map snapshot service ([`MAP`]).
+    /// Opens (or creates) the map service ([`MAP`]).
     map, MapService, MAP, [crate::map::Cell], MapHeader
 );
 pubsub_opener!(

@@ -98,7 +98,7 @@ struct Replica {
     updates: u64,
 }
 
-/// An owned copy of one map snapshot.
+/// An owned copy of one published map.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapCopy {
     /// The header.

@@ -26,8 +26,8 @@ use super::render::{write_png, Layer};
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
-use crate::snapshot::{
-    score_friction, score_latest_views, score_map, score_novelty, FrictionScore, MapSnapshot, TruthGrid,
+use crate::map_copy::{
+    score_friction, score_latest_views, score_map, score_novelty, FrictionScore, MapCopy, TruthGrid,
 };
 
 /// A wet cell has followed the rain once its friction is this close to the wet truth...
@@ -199,7 +199,7 @@ struct Scorer {
 }
 
 impl Scorer {
-    fn observe_truth(&mut self, truth: Option<TruthGrid>, map: &MapSnapshot) {
+    fn observe_truth(&mut self, truth: Option<TruthGrid>, map: &MapCopy) {
         let Some(truth) = truth else { return };
         if truth.header.rain_started_ns != 0 && self.rain_ns == 0 {
             self.rain_ns = truth.header.rain_started_ns;
@@ -210,7 +210,7 @@ impl Scorer {
 
     /// Wet cells already observed dry, whose truth the rain moved, are the ones whose change
     /// we can time (`self.truth` still holds the dry truth).
-    fn start_tracking(&mut self, truth: &TruthGrid, map: &MapSnapshot) {
+    fn start_tracking(&mut self, truth: &TruthGrid, map: &MapCopy) {
         let res = f64::from(map.header.resolution);
         let at =
             |grid: &TruthGrid, x: f64, y: f64| grid.header.cell_index(x, y).and_then(|j| grid.cells.get(j)).copied();
@@ -229,7 +229,7 @@ impl Scorer {
         }
     }
 
-    fn observe_map(&mut self, map: &MapSnapshot) {
+    fn observe_map(&mut self, map: &MapCopy) {
         if self.rain_ns == 0 {
             return self.observe_dry(map);
         }
@@ -253,7 +253,7 @@ impl Scorer {
     /// Counts, before the rain, the observations each cell gained and the shifts it
     /// confirmed since the previous map (at most one a map: the daemon fuses a cell at
     /// most once a frame and maps come every frame or two).
-    fn observe_dry(&mut self, map: &MapSnapshot) {
+    fn observe_dry(&mut self, map: &MapCopy) {
         let res = f64::from(map.header.resolution);
         for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
             let (x, y) = map.header.cell_centre(i);
@@ -315,7 +315,7 @@ impl View {
         Ok(false)
     }
 
-    fn show(&mut self, map: &MapSnapshot, stats: Option<&StatsSample>, scorer: &Scorer) -> Result<()> {
+    fn show(&mut self, map: &MapCopy, stats: Option<&StatsSample>, scorer: &Scorer) -> Result<()> {
         match self {
             View::Terminal(_) => {
                 let (cols, rows) = crossterm::terminal::size().unwrap_or((80, 24));
@@ -460,7 +460,7 @@ fn watch_and_score(
 }
 
 /// Friction scores of the driven cells and of the seen-only cells of driven classes.
-fn score_driven(map: &MapSnapshot, truth: &TruthGrid, driven: &HashSet<(i64, i64)>) -> (FrictionScore, FrictionScore) {
+fn score_driven(map: &MapCopy, truth: &TruthGrid, driven: &HashSet<(i64, i64)>) -> (FrictionScore, FrictionScore) {
     let mut driven_classes = HashSet::new();
     let on_wheels = score_friction(map, truth, |_, cell, t| {
         let hit = driven.contains(&cell);
@@ -479,7 +479,7 @@ fn score_driven(map: &MapSnapshot, truth: &TruthGrid, driven: &HashSet<(i64, i64
 
 fn finish(
     args: &DemoArgs,
-    map: &MapSnapshot,
+    map: &MapCopy,
     stats: Option<StatsSample>,
     scorer: &Scorer,
     driven: &HashSet<(i64, i64)>,

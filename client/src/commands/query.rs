@@ -7,7 +7,7 @@ use terraspec_ipc::query::{QueryRequest, QueryResponse, QueryStatus};
 use terraspec_ipc::MAX_BANDS;
 
 use crate::cli::{GlobalArgs, QueryArgs};
-use crate::snapshot::MapSnapshot;
+use crate::map_copy::MapCopy;
 
 /// How many classes the text output names.
 const TOP_CLASSES: usize = 3;
@@ -27,7 +27,7 @@ pub fn run(global: &GlobalArgs, args: &QueryArgs) -> Result<()> {
 }
 
 /// Fails with a clear message unless the daemon answered with a cell.
-pub fn check_status(x: f64, y: f64, response: &QueryResponse, map: &MapSnapshot) -> Result<()> {
+pub fn check_status(x: f64, y: f64, response: &QueryResponse, map: &MapCopy) -> Result<()> {
     match QueryStatus::from_wire(response.status) {
         Some(QueryStatus::Ok) => Ok(()),
         Some(QueryStatus::OutsideMap) => {
@@ -129,7 +129,7 @@ pub struct QueryRecord {
 impl QueryRecord {
     /// Builds the record from a daemon answer and the map it was taken from (class names,
     /// stamp and wavelengths live in the map's headers).
-    pub fn new(x: f64, y: f64, response: &QueryResponse, map: &MapSnapshot) -> Result<Self> {
+    pub fn new(x: f64, y: f64, response: &QueryResponse, map: &MapCopy) -> Result<Self> {
         check_status(x, y, response, map)?;
         let cell = &response.cell;
         let mut probabilities: Vec<ClassProbability> = (0..map.class_count())
@@ -294,7 +294,7 @@ fn sparkline(values: &[f32], min: f32, max: f32) -> String {
 mod tests {
     use super::*;
 
-    fn answer(map: &MapSnapshot, index: usize) -> QueryResponse {
+    fn answer(map: &MapCopy, index: usize) -> QueryResponse {
         let (centre_x, centre_y) = map.header.cell_centre(index);
         let mut r = QueryResponse {
             status: QueryStatus::Ok as u32,
@@ -313,7 +313,7 @@ mod tests {
 
     #[test]
     fn record_json_has_every_field_and_the_full_spectrum() {
-        let map = MapSnapshot::synthetic(8, 4, &["asphalt", "grass"], 3);
+        let map = MapCopy::synthetic(8, 4, &["asphalt", "grass"], 3);
         let (x, y) = map.header.cell_centre(13);
         let record = QueryRecord::new(x, y, &answer(&map, 13), &map).unwrap();
         let json: serde_json::Value = serde_json::to_value(&record).unwrap();
@@ -332,7 +332,7 @@ mod tests {
 
     #[test]
     fn text_names_top_classes_and_draws_a_sparkline() {
-        let map = MapSnapshot::synthetic(8, 4, &["asphalt", "grass"], 3);
+        let map = MapCopy::synthetic(8, 4, &["asphalt", "grass"], 3);
         let text = QueryRecord::new(0.0, 0.0, &answer(&map, 9), &map).unwrap().to_text();
         assert!(text.contains("class     asphalt  [asphalt 70%, grass 30%]"), "{text}");
         assert!(text.contains("shift     never"), "{text}");
@@ -341,7 +341,7 @@ mod tests {
 
     #[test]
     fn outside_the_map_is_an_error_naming_the_window() {
-        let map = MapSnapshot::synthetic(8, 4, &["asphalt"], 0);
+        let map = MapCopy::synthetic(8, 4, &["asphalt"], 0);
         let response = QueryResponse { status: QueryStatus::OutsideMap as u32, ..Default::default() };
         let err = QueryRecord::new(50.0, 0.0, &response, &map).unwrap_err().to_string();
         assert!(err.contains("outside the map window x -1.00..1.00"), "{err}");

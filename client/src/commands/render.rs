@@ -14,8 +14,8 @@ use plotters::style::FontStyle;
 use terraspec_ipc::map::{provenance, NO_CLASS};
 
 use crate::cli::{GlobalArgs, RenderArgs};
+use crate::map_copy::MapCopy;
 use crate::palette::{self, Rgb};
-use crate::snapshot::MapSnapshot;
 
 /// Pixels for the caption and top margin.
 const TOP: u32 = 45;
@@ -112,7 +112,7 @@ pub fn run(global: &GlobalArgs, args: &RenderArgs) -> Result<()> {
 }
 
 /// Renders `layer` of `map` at `scale` pixels per cell and writes it as a PNG to `path`.
-pub fn write_png(map: &MapSnapshot, layer: &Layer, scale: u32, path: &Path) -> Result<()> {
+pub fn write_png(map: &MapCopy, layer: &Layer, scale: u32, path: &Path) -> Result<()> {
     let image = render_image(map, layer, scale)?;
     image.save(path).with_context(|| format!("cannot write {}", path.display()))
 }
@@ -128,7 +128,7 @@ pub fn register_font() {
 }
 
 /// The plot's pixel size for `map` at `scale` pixels per cell.
-fn plot_size(map: &MapSnapshot, scale: u32) -> Result<(u32, u32)> {
+fn plot_size(map: &MapCopy, scale: u32) -> Result<(u32, u32)> {
     let (w, h) = (map.header.width.saturating_mul(scale), map.header.height.saturating_mul(scale));
     if w == 0 || h == 0 {
         bail!("the map is empty ({}×{} cells)", map.header.width, map.header.height);
@@ -141,7 +141,7 @@ fn plot_size(map: &MapSnapshot, scale: u32) -> Result<(u32, u32)> {
 
 /// Renders `layer` of `map` into an RGB image: the plot on the left, the legend on the right
 /// (its left edge at `width - LEGEND_WIDTH`).
-pub fn render_image(map: &MapSnapshot, layer: &Layer, scale: u32) -> Result<RgbImage> {
+pub fn render_image(map: &MapCopy, layer: &Layer, scale: u32) -> Result<RgbImage> {
     register_font();
     let paint = Paint::new(map, layer)?;
     let (plot_w, plot_h) = plot_size(map, scale)?;
@@ -165,7 +165,7 @@ pub fn draw_error<E: std::error::Error>(e: E) -> anyhow::Error {
 }
 
 /// Draws the cells, axes and robot.
-fn draw_plot(area: &DrawingArea<BitMapBackend, Shift>, map: &MapSnapshot, paint: &Paint, layer: &Layer) -> Result<()> {
+fn draw_plot(area: &DrawingArea<BitMapBackend, Shift>, map: &MapCopy, paint: &Paint, layer: &Layer) -> Result<()> {
     let (x0, x1, y0, y1) = map.extent();
     // The title goes top-left rather than as a centred chart caption, which a narrow map
     // would clip.
@@ -225,7 +225,7 @@ enum Paint {
 }
 
 impl Paint {
-    fn new(map: &MapSnapshot, layer: &Layer) -> Result<Self> {
+    fn new(map: &MapCopy, layer: &Layer) -> Result<Self> {
         let observed = |f: &dyn Fn(usize) -> f32| -> Vec<Option<f32>> {
             map.cells.iter().enumerate().map(|(i, c)| c.is_observed().then(|| f(i))).collect()
         };
@@ -268,7 +268,7 @@ impl Paint {
     }
 
     /// Colour of cell `i`.
-    fn colour(&self, map: &MapSnapshot, i: usize) -> Rgb {
+    fn colour(&self, map: &MapCopy, i: usize) -> Rgb {
         let cell = &map.cells[i];
         match self {
             _ if !cell.is_observed() => palette::UNOBSERVED,
@@ -283,7 +283,7 @@ impl Paint {
         }
     }
 
-    fn draw_legend(&self, area: &DrawingArea<BitMapBackend, Shift>, map: &MapSnapshot) -> Result<()> {
+    fn draw_legend(&self, area: &DrawingArea<BitMapBackend, Shift>, map: &MapCopy) -> Result<()> {
         match self {
             Paint::Class => {
                 let mut entries: Vec<(String, Rgb)> =
@@ -390,7 +390,7 @@ mod tests {
 
     #[test]
     fn band_layer_without_spectra_is_a_clear_error() {
-        let mut map = MapSnapshot::synthetic(4, 4, &["a"], 3);
+        let mut map = MapCopy::synthetic(4, 4, &["a"], 3);
         map.spectra = None;
         let err = render_image(&map, &Layer::Condition("wet".into()), 2).unwrap_err().to_string();
         assert!(err.contains("no condition head"), "{err}");
@@ -399,7 +399,7 @@ mod tests {
     }
 
     /// Writes `layer` of `map` as a PNG and decodes it again.
-    fn png_round_trip(map: &MapSnapshot, layer: &Layer, scale: u32, test: &str) -> RgbImage {
+    fn png_round_trip(map: &MapCopy, layer: &Layer, scale: u32, test: &str) -> RgbImage {
         let path = std::env::temp_dir().join(format!("terraspec-render-{}-{test}-{layer}.png", std::process::id()));
         write_png(map, layer, scale, &path).unwrap();
         let image = image::open(&path).expect("a decodable PNG").to_rgb8();
@@ -416,8 +416,8 @@ mod tests {
         image.pixels().filter(|p| p.0 == [r, g, b]).count()
     }
 
-    fn test_map() -> MapSnapshot {
-        let mut map = MapSnapshot::synthetic(40, 30, &["asphalt", "grass", "gravel", "water"], 6);
+    fn test_map() -> MapCopy {
+        let mut map = MapCopy::synthetic(40, 30, &["asphalt", "grass", "gravel", "water"], 6);
         (map.header.robot_x, map.header.robot_y, map.header.robot_yaw) = (1.0, 0.5, 0.7);
         map
     }
@@ -461,7 +461,7 @@ mod tests {
 
     #[test]
     fn oversized_renders_are_refused() {
-        let map = MapSnapshot::synthetic(200, 10, &["a"], 0);
+        let map = MapCopy::synthetic(200, 10, &["a"], 0);
         assert!(render_image(&map, &Layer::Class, 64).unwrap_err().to_string().contains("lower --scale"));
     }
 }

@@ -19,8 +19,8 @@ use terraspec_ipc::stats::{Stage, StatsSample};
 
 use crate::cli::{GlobalArgs, WatchArgs};
 use crate::connect::{Connection, MapFeed};
+use crate::map_copy::MapCopy;
 use crate::palette::{self, Rgb};
-use crate::snapshot::MapSnapshot;
 
 /// Longest wait for a map event before keys are checked again: keeps `q` prompt.
 const EVENT_WAIT: Duration = Duration::from_millis(100);
@@ -83,7 +83,7 @@ fn ansi(colour: Option<Rgb>) -> Color {
 }
 
 /// Composes the view of `map` (and `stats`) for a `cols × rows` terminal.
-pub fn compose(map: &MapSnapshot, stats: Option<&StatsSample>, cols: u16, rows: u16) -> Screen {
+pub fn compose(map: &MapCopy, stats: Option<&StatsSample>, cols: u16, rows: u16) -> Screen {
     let (cols, rows) = (usize::from(cols.max(1)), usize::from(rows.max(1)));
     let mut lines = vec![text_line(&status_text(map, stats), cols)];
     let grid_rows = rows.saturating_sub(CHROME_LINES);
@@ -102,7 +102,7 @@ fn text_line(text: &str, cols: usize) -> Vec<Glyph> {
     text.chars().chain(std::iter::repeat(' ')).take(cols).map(Glyph::plain).collect()
 }
 
-fn status_text(map: &MapSnapshot, stats: Option<&StatsSample>) -> String {
+fn status_text(map: &MapCopy, stats: Option<&StatsSample>) -> String {
     let h = &map.header;
     let mut s = format!(
         "#{} @({:.1},{:.1}) {:.0}°",
@@ -138,7 +138,7 @@ fn status_text(map: &MapSnapshot, stats: Option<&StatsSample>) -> String {
 
 /// The share of observed cells in each surface condition (argmax), e.g. "dry 70% wet 30%";
 /// `None` while the model has no condition head or no cell has a condition yet.
-fn condition_shares(map: &MapSnapshot) -> Option<String> {
+fn condition_shares(map: &MapCopy) -> Option<String> {
     let h = &map.header;
     let m = (h.condition_count as usize).min(terraspec_ipc::MAX_CONDITIONS);
     let mut counts = [0usize; terraspec_ipc::MAX_CONDITIONS];
@@ -155,7 +155,7 @@ fn condition_shares(map: &MapSnapshot) -> Option<String> {
 }
 
 /// "q quits" first, so that a narrow terminal cuts the class list rather than the way out.
-fn legend_text(map: &MapSnapshot) -> String {
+fn legend_text(map: &MapCopy) -> String {
     let names = map.class_names();
     let glyphs = palette::class_glyphs(&names);
     let classes: Vec<String> = glyphs.iter().zip(&names).map(|(g, n)| format!("{g} {n}")).collect();
@@ -163,7 +163,7 @@ fn legend_text(map: &MapSnapshot) -> String {
 }
 
 /// The map, downsampled by a whole factor so that two characters show one square block.
-fn map_lines(map: &MapSnapshot, cols: usize, grid_rows: usize) -> Vec<Vec<Glyph>> {
+fn map_lines(map: &MapCopy, cols: usize, grid_rows: usize) -> Vec<Vec<Glyph>> {
     let (w, h) = (map.header.width as usize, map.header.height as usize);
     let block = w.div_ceil((cols / 2).max(1)).max(h.div_ceil(grid_rows)).max(1);
     let (bw, bh) = (w.div_ceil(block), h.div_ceil(block));
@@ -201,7 +201,7 @@ fn robot_glyphs(yaw: f64) -> [Glyph; 2] {
 
 /// The two glyphs of the block whose lower-left cell is (`col0`, `row0`): majority class
 /// and mean friction over its observed cells.
-fn block_glyphs(map: &MapSnapshot, glyphs: &[char], col0: usize, row0: usize, block: usize) -> [Glyph; 2] {
+fn block_glyphs(map: &MapCopy, glyphs: &[char], col0: usize, row0: usize, block: usize) -> [Glyph; 2] {
     let (w, h) = (map.header.width as usize, map.header.height as usize);
     let mut votes = [0usize; terraspec_ipc::MAX_CLASSES + 1];
     let (mut friction, mut observed) = (0f32, 0usize);
@@ -285,7 +285,7 @@ fn restore_terminal() {
 }
 
 /// Redraws on map events and stats until `q`, Esc, Ctrl-C or SIGTERM.
-fn live(conn: &Connection, feed: &mut MapFeed, first: MapSnapshot) -> Result<()> {
+fn live(conn: &Connection, feed: &mut MapFeed, first: MapCopy) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("cannot install signal handler")?;
@@ -337,7 +337,7 @@ fn quit_requested(dirty: &mut bool) -> Result<bool> {
 mod tests {
     #[test]
     fn the_status_line_shows_the_condition_shares_once_cells_have_one() {
-        let mut map = MapSnapshot::synthetic(4, 2, &["asphalt", "grass"], 1);
+        let mut map = MapCopy::synthetic(4, 2, &["asphalt", "grass"], 1);
         assert_eq!(condition_shares(&map), None, "no condition head");
         map.header.condition_count = 2;
         map.header.condition_names[0] = terraspec_ipc::encode_name("dry");
@@ -361,7 +361,7 @@ mod tests {
 
     #[test]
     fn once_frame_fits_80x24_with_status_map_and_legend() {
-        let mut map = MapSnapshot::synthetic(160, 160, &["asphalt", "grass", "gravel"], 0);
+        let mut map = MapCopy::synthetic(160, 160, &["asphalt", "grass", "gravel"], 0);
         map.header.robot_x = 0.1;
         map.header.robot_yaw = std::f64::consts::FRAC_PI_2;
         let text = compose(&map, None, 80, 24).to_plain();
@@ -380,7 +380,7 @@ mod tests {
 
     #[test]
     fn tiny_terminals_do_not_panic() {
-        let map = MapSnapshot::synthetic(10, 10, &["a"], 0);
+        let map = MapCopy::synthetic(10, 10, &["a"], 0);
         for (c, r) in [(1, 1), (2, 2), (3, 5), (0, 0)] {
             let screen = compose(&map, None, c, r);
             assert!(screen.lines.len() <= usize::from(r.max(1)));
@@ -390,7 +390,7 @@ mod tests {
 
     #[test]
     fn status_line_reports_stats() {
-        let map = MapSnapshot::synthetic(10, 10, &["a"], 0);
+        let map = MapCopy::synthetic(10, 10, &["a"], 0);
         let mut stats = StatsSample { frames_processed: 42, cells_observed: 9, cells_total: 100, ..Default::default() };
         stats.stages[Stage::Inference as usize].p99_us = 2500.0;
         let text = compose(&map, Some(&stats), 120, 10).to_plain();
