@@ -12,9 +12,9 @@ use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::client::Client;
 use iceoryx2::port::subscriber::Subscriber;
 use terraspec_ipc::correction::CorrectionTable;
-use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use terraspec_ipc::ports::MapReader;
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
-use terraspec_ipc::replica::{Applied, MapReplica};
+use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode, OpenError};
@@ -82,15 +82,12 @@ impl Connection {
 
     /// Opens a live feed of the published map, its spectra and map events.
     pub fn map_feed(&self) -> Result<MapFeed> {
-        let map = transport::map(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
-        let spectra = transport::spectra(&self.node, &self.names.spectra()).map_err(|e| self.open_error(e))?;
-        let updates = transport::updates(&self.node, &self.names.updates()).map_err(|e| self.open_error(e))?;
+        let reader = MapReader::open(&self.node, &self.names, true).map_err(|e| self.open_error(e))?;
         let events = transport::events(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
         Ok(MapFeed {
-            map: map.subscriber_builder().create().map_err(port_error).context("map subscriber")?,
-            spectra: spectra.subscriber_builder().create().map_err(port_error).context("spectra subscriber")?,
-            updates: updates.subscriber_builder().create().map_err(port_error).context("updates subscriber")?,
+            reader,
             listener: events.listener_builder().create().map_err(port_error).context("map event listener")?,
+            _events: events,
             replica: MapReplica::new(),
             shown: None,
             prefix: self.names.prefix().to_string(),
@@ -211,10 +208,9 @@ fn poll_until<T>(deadline: Instant, mut poll: impl FnMut() -> Result<Option<T>>)
 /// A live subscription to the map: keyframes, their spectra and updates, applied to a
 /// [`MapReplica`], and the map event.
 pub struct MapFeed {
-    map: Subscriber<Ipc, [Cell], MapHeader>,
-    spectra: Subscriber<Ipc, [f32], SpectraHeader>,
-    updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
+    reader: MapReader,
     listener: EventListener,
+    _events: transport::EventService,
     replica: MapReplica,
     /// (epoch, sequence, spectra in) of the last map returned.
     shown: Option<(u64, u64, bool)>,
@@ -225,32 +221,15 @@ impl MapFeed {
     /// The map as of the newest message received, when it changed since the last call:
     /// row-major cells, with spectra once a keyframe's are in.
     pub fn try_latest(&mut self) -> Result<Option<MapCopy>> {
-        while let Some(sample) = self.map.receive().map_err(port_error).context("receiving map")? {
-            let header = sample.user_header();
-            if header.version != IPC_VERSION {
-                return Err(incompatible(&self.prefix, "map", header.version));
-            }
-            if self.replica.apply_keyframe(header, sample.payload()) == Applied::Rejected {
-                bail!(
-                    "malformed map #{}: {} cells for a {}x{} window",
-                    header.sequence,
-                    sample.payload().len(),
-                    header.width,
-                    header.height
-                );
-            }
+        let drained = self.reader.drain_into(&mut self.replica).map_err(port_error).context("receiving the map")?;
+        if let Some(version) = drained.foreign_version {
+            return Err(incompatible(&self.prefix, "map", version));
         }
-        while let Some(sample) = self.spectra.receive().map_err(port_error).context("receiving spectra")? {
-            if sample.user_header().version != IPC_VERSION {
-                return Err(incompatible(&self.prefix, "spectra", sample.user_header().version));
-            }
-            self.replica.apply_spectra(sample.user_header(), sample.payload());
-        }
-        while let Some(sample) = self.updates.receive().map_err(port_error).context("receiving updates")? {
-            if sample.user_header().version != IPC_VERSION {
-                return Err(incompatible(&self.prefix, "updates", sample.user_header().version));
-            }
-            self.replica.apply_update(sample.user_header(), sample.payload());
+        if drained.rejected > 0 {
+            bail!(
+                "{} malformed map messages (cells that do not fill the window, or an unknown order)",
+                drained.rejected
+            );
         }
         let Some(header) = self.replica.row_major_header() else { return Ok(None) };
         let spectra = self.replica.row_major_spectra();

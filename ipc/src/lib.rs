@@ -11,6 +11,7 @@
 //! - [`contact`]: friction measured at wheel or foot contacts, into the daemon;
 //! - [`map`]: the published map (keyframes), its spectra and per-cycle updates, out to planners;
 //! - [`replica`]: a planner's copy of the map, kept current from keyframes and updates;
+//! - [`ports`]: typed ports for a camera (frames and their event) and a planner (the map into a replica);
 //! - [`query`]: request-response lookups of one cell;
 //! - [`stats`]: the daemon's counters and latencies;
 //! - [`correction`]: the daemon's online friction correction learned from contacts;
@@ -57,6 +58,7 @@ pub mod contact;
 pub mod correction;
 pub mod frame;
 pub mod map;
+pub mod ports;
 pub mod query;
 pub mod replica;
 pub mod services;

@@ -3,27 +3,20 @@
 
 use anyhow::Context;
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::contact::ContactSample;
 use terraspec_ipc::frame::{FrameHeader, PixelFormat, Pose, PoseStamped};
+use terraspec_ipc::ports::FrameWriter;
 use terraspec_ipc::services::ServiceNames;
-use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode};
+use terraspec_ipc::transport::{self, Ipc, IpcNode};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 
 /// Publishers of one camera: frames (+ event), poses, wheel contacts, optionally truth.
 pub(crate) struct CameraPorts {
-    pub(crate) frames: Publisher<Ipc, [u8], FrameHeader>,
+    frames: FrameWriter,
     poses: Publisher<Ipc, PoseStamped, ()>,
     contacts: Publisher<Ipc, ContactSample, ()>,
     pub(crate) truth: Publisher<Ipc, [TruthCell], TruthHeader>,
-    notifier: EventNotifier,
-    _services: (
-        transport::FrameService,
-        transport::PoseService,
-        transport::ContactService,
-        transport::TruthService,
-        transport::EventService,
-    ),
+    _services: (transport::PoseService, transport::ContactService, transport::TruthService),
 }
 
 impl CameraPorts {
@@ -34,20 +27,11 @@ impl CameraPorts {
         frame_bytes: usize,
         truth_cells: usize,
     ) -> anyhow::Result<Self> {
-        let frames_s = transport::frames(node, &names.frames(camera))?;
+        let frames = FrameWriter::open(node, names, camera, frame_bytes)?;
         let poses_s = transport::poses(node, &names.pose())?;
         let contacts_s = transport::contacts(node, &names.contact())?;
         let truth_s = transport::truth(node, &names.truth())?;
-        let events = transport::events(node, &names.frames(camera))?;
         let err = |what: &str| format!("cannot create the {what} publisher");
-        let frames = frames_s
-            .publisher_builder()
-            .initial_max_slice_len(frame_bytes)
-            .allocation_strategy(AllocationStrategy::Static)
-            .max_loaned_samples(1)
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))
-            .context(err("frames"))?;
         let poses = poses_s.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("pose"))?;
         let contacts =
             contacts_s.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("contact"))?;
@@ -57,16 +41,7 @@ impl CameraPorts {
             .create()
             .map_err(|e| anyhow::anyhow!("{e:?}"))
             .context(err("truth"))?;
-        let notifier =
-            events.notifier_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("event"))?;
-        Ok(CameraPorts {
-            frames,
-            poses,
-            contacts,
-            truth,
-            notifier,
-            _services: (frames_s, poses_s, contacts_s, truth_s, events),
-        })
+        Ok(CameraPorts { frames, poses, contacts, truth, _services: (poses_s, contacts_s, truth_s) })
     }
 
     pub(crate) fn send_pose(&self, stamp_ns: u64, pose: Pose) -> anyhow::Result<()> {
@@ -91,13 +66,7 @@ impl CameraPorts {
         fill: impl FnOnce(&mut [std::mem::MaybeUninit<u8>]),
         header: impl FnOnce() -> anyhow::Result<FrameHeader>,
     ) -> anyhow::Result<()> {
-        let mut sample = self.frames.loan_slice_uninit(len).map_err(|e| anyhow::anyhow!("frame not loaned: {e:?}"))?;
-        fill(sample.payload_mut());
-        *sample.user_header_mut() = header()?;
-        // SAFETY: `fill` wrote every byte of the payload.
-        unsafe { sample.assume_init() }.send().map_err(|e| anyhow::anyhow!("frame not sent: {e:?}"))?;
-        self.notifier.notify().map_err(|e| anyhow::anyhow!("frame event not sent: {e:?}"))?;
-        Ok(())
+        self.frames.send(len, fill, header)
     }
 }
 

@@ -5,14 +5,14 @@ use std::time::Duration;
 
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, PixelFormat, Pose, PoseStamped};
-use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader};
+use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
-use terraspec_ipc::replica::{Applied, MapReplica};
+use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
-use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode};
+use terraspec_ipc::transport::{self, Ipc, IpcNode};
 
 /// Test frames are this size: small enough to be quick, big enough to see many cells.
 pub const WIDTH: u32 = 640;
@@ -21,12 +21,10 @@ pub const HEIGHT: u32 = 480;
 
 /// Publishes frames and poses like a camera driver.
 pub struct TestCamera {
-    /// Frames publisher (public so fault tests can send lying headers).
-    pub frames: Publisher<Ipc, [u8], FrameHeader>,
+    frames: FrameWriter,
     poses: Publisher<Ipc, PoseStamped, ()>,
-    notifier: EventNotifier,
     sequence: u64,
-    _services: (transport::FrameService, transport::PoseService, transport::EventService),
+    _services: transport::PoseService,
     _node: IpcNode,
 }
 
@@ -35,18 +33,10 @@ impl TestCamera {
     pub fn open(prefix: &str) -> TestCamera {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("test-camera").expect("node");
-        let fs = transport::frames(&node, &names.frames("front")).expect("frames service");
+        let frames = FrameWriter::open(&node, &names, "front", (WIDTH * HEIGHT * 4) as usize).expect("frames");
         let ps = transport::poses(&node, &names.pose()).expect("pose service");
-        let es = transport::events(&node, &names.frames("front")).expect("frame events");
-        let frames = fs
-            .publisher_builder()
-            .initial_max_slice_len((WIDTH * HEIGHT * 4) as usize)
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .expect("frames publisher");
         let poses = ps.publisher_builder().create().expect("pose publisher");
-        let notifier = es.notifier_builder().create().expect("notifier");
-        TestCamera { frames, poses, notifier, sequence: 0, _services: (fs, ps, es), _node: node }
+        TestCamera { frames, poses, sequence: 0, _services: ps, _node: node }
     }
 
     /// A valid RGB8 header for the next frame at `stamp_ns`.
@@ -74,11 +64,12 @@ impl TestCamera {
 
     /// Publishes `header` over `len` payload bytes of a textured pattern, and notifies.
     pub fn send(&self, header: FrameHeader, len: usize) {
-        let sample = self.frames.loan_slice_uninit(len).expect("loan");
-        let mut sample = sample.write_from_fn(|i| ((i * 31 + i / 1920 * 17) % 251) as u8);
-        *sample.user_header_mut() = header;
-        sample.send().expect("frame sent");
-        self.notifier.notify().expect("notify");
+        let pattern = |px: &mut [std::mem::MaybeUninit<u8>]| {
+            for (i, p) in px.iter_mut().enumerate() {
+                p.write(((i * 31 + i / 1920 * 17) % 251) as u8);
+            }
+        };
+        self.frames.send(len, pattern, || Ok::<_, FrameSendError>(header)).expect("frame sent");
     }
 
     /// Publishes pose and a valid frame at `stamp_ns` with the robot at `pose`.
@@ -110,20 +101,13 @@ pub struct MapCopy {
 /// Reads the map (keyframes and updates, applied to a replica), spectra and stats like a
 /// planner.
 pub struct TestPlanner {
-    map: Subscriber<Ipc, [Cell], MapHeader>,
-    updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
+    map: MapReader,
     /// Spectra subscriber.
     pub spectra: Subscriber<Ipc, [f32], SpectraHeader>,
     replica: RefCell<Replica>,
     stats: Subscriber<Ipc, StatsSample, ()>,
     query: iceoryx2::port::client::Client<Ipc, QueryRequest, (), QueryResponse, ()>,
-    _services: (
-        transport::MapService,
-        transport::UpdatesService,
-        transport::SpectraService,
-        transport::StatsService,
-        transport::QueryService,
-    ),
+    _services: (transport::SpectraService, transport::StatsService, transport::QueryService),
     _node: IpcNode,
 }
 
@@ -132,19 +116,16 @@ impl TestPlanner {
     pub fn open(prefix: &str) -> TestPlanner {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("test-planner").expect("node");
-        let ms = transport::map(&node, &names.map()).expect("map service");
-        let us = transport::updates(&node, &names.updates()).expect("updates service");
         let ss = transport::spectra(&node, &names.spectra()).expect("spectra service");
         let st = transport::stats(&node, &names.stats()).expect("stats service");
         let qs = transport::query(&node, &names.query()).expect("query service");
         TestPlanner {
-            map: ms.subscriber_builder().create().expect("map subscriber"),
-            updates: us.subscriber_builder().create().expect("updates subscriber"),
+            map: MapReader::open(&node, &names, false).expect("map subscription"),
             replica: RefCell::new(Replica::default()),
             spectra: ss.subscriber_builder().create().expect("spectra subscriber"),
             stats: st.subscriber_builder().create().expect("stats subscriber"),
             query: qs.client_builder().create().expect("query client"),
-            _services: (ms, us, ss, st, qs),
+            _services: (ss, st, qs),
             _node: node,
         }
     }
@@ -153,15 +134,10 @@ impl TestPlanner {
     /// last call (cells in the daemon's ring order; use the header's index methods).
     pub fn latest_map(&self) -> Option<MapCopy> {
         let mut r = self.replica.borrow_mut();
-        while let Some(s) = self.map.receive().expect("receive map") {
-            assert_ne!(r.map.apply_keyframe(s.user_header(), s.payload()), Applied::Rejected, "malformed keyframe");
-            r.keyframes += 1;
-        }
-        while let Some(s) = self.updates.receive().expect("receive updates") {
-            let applied = r.map.apply_update(s.user_header(), s.payload());
-            assert_ne!(applied, Applied::Rejected, "malformed update");
-            r.updates += 1;
-        }
+        let drained = self.map.drain_into(&mut r.map).expect("receive map");
+        assert_eq!((drained.rejected, drained.foreign_version), (0, None), "malformed or foreign map messages");
+        r.keyframes += drained.keyframes;
+        r.updates += drained.updates;
         let header = *r.map.header()?;
         if r.shown == Some((header.epoch, header.sequence)) {
             return None;

@@ -15,14 +15,13 @@ use std::ffi::{c_char, c_int, CStr, CString};
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::contact::ContactSample;
 use terraspec_ipc::frame::FrameHeader;
-use terraspec_ipc::map::{Cell, CellUpdate, MapHeader};
+use terraspec_ipc::map::{Cell, MapHeader};
+use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
-use terraspec_ipc::transport::{self, EventListener, EventNotifier, Ipc, IpcNode};
+use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode};
 use terraspec_ipc::IPC_VERSION;
 
 /// Success.
@@ -50,6 +49,12 @@ pub const TERRASPEC_ERR_PANIC: c_int = -9;
 struct Failure {
     code: c_int,
     why: String,
+}
+
+impl From<FrameSendError> for Failure {
+    fn from(e: FrameSendError) -> Failure {
+        Failure::new(TERRASPEC_ERR_SEND, e.to_string())
+    }
 }
 
 impl Failure {
@@ -92,15 +97,14 @@ fn panic_failure(payload: Box<dyn std::any::Any + Send>) -> Failure {
 
 /// An open map subscription (opaque to C).
 pub struct TerraspecMap {
-    keyframes: Subscriber<Ipc, [Cell], MapHeader>,
-    updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
+    reader: MapReader,
     listener: EventListener,
     replica: MapReplica,
     /// The row-major copy C reads, and its header.
     shown: Option<(MapHeader, Vec<Cell>)>,
     /// A keyframe of another IPC version arrived.
     foreign: bool,
-    _services: (transport::MapService, transport::UpdatesService, transport::EventService),
+    _events: transport::EventService,
     _node: IpcNode,
 }
 
@@ -108,42 +112,26 @@ impl TerraspecMap {
     fn open(prefix: &str) -> Result<TerraspecMap, Failure> {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("terraspec-capi").map_err(opening("creating the iceoryx2 node"))?;
-        let service = transport::map(&node, &names.map()).map_err(opening("opening the map service"))?;
-        let updates = transport::updates(&node, &names.updates()).map_err(opening("opening the updates service"))?;
+        let reader = MapReader::open(&node, &names, false).map_err(opening("subscribing to the map"))?;
         let events = transport::events(&node, &names.map()).map_err(opening("opening the map event service"))?;
         Ok(TerraspecMap {
-            keyframes: service.subscriber_builder().create().map_err(opening("subscribing to the map"))?,
-            updates: updates.subscriber_builder().create().map_err(opening("subscribing to the updates"))?,
+            reader,
             listener: events.listener_builder().create().map_err(opening("listening for map events"))?,
             replica: MapReplica::new(),
             shown: None,
             foreign: false,
-            _services: (service, updates, events),
+            _events: events,
             _node: node,
         })
     }
 
     /// Applies every waiting keyframe and update; true if the map C sees changed.
     fn drain(&mut self) -> Result<bool, Failure> {
-        loop {
-            match self.keyframes.receive() {
-                Ok(Some(sample)) => {
-                    self.foreign |= sample.user_header().version != IPC_VERSION;
-                    self.replica.apply_keyframe(sample.user_header(), sample.payload());
-                }
-                Ok(None) => break,
-                Err(e) => return Err(Failure::of(TERRASPEC_ERR_RECEIVE, "receiving a keyframe")(e)),
-            }
-        }
-        loop {
-            match self.updates.receive() {
-                Ok(Some(sample)) => {
-                    self.replica.apply_update(sample.user_header(), sample.payload());
-                }
-                Ok(None) => break,
-                Err(e) => return Err(Failure::of(TERRASPEC_ERR_RECEIVE, "receiving an update")(e)),
-            }
-        }
+        let drained = self
+            .reader
+            .drain_into(&mut self.replica)
+            .map_err(Failure::of(TERRASPEC_ERR_RECEIVE, "receiving the map"))?;
+        self.foreign |= drained.foreign_version.is_some();
         let Some(header) = self.replica.row_major_header() else { return Ok(false) };
         if self.shown.as_ref().is_some_and(|(h, _)| (h.epoch, h.sequence) == (header.epoch, header.sequence)) {
             return Ok(false);
@@ -325,10 +313,8 @@ pub unsafe extern "C" fn terraspec_map_close(map: *mut TerraspecMap) {
 
 /// A camera driver's frame publisher (opaque to C).
 pub struct TerraspecFramePublisher {
-    frames: Publisher<Ipc, [u8], FrameHeader>,
-    notifier: EventNotifier,
+    frames: FrameWriter,
     sequence: u64,
-    _services: (transport::FrameService, transport::EventService),
     _node: IpcNode,
 }
 
@@ -353,17 +339,8 @@ pub unsafe extern "C" fn terraspec_frames_open(
     opened(|| {
         let names = ServiceNames::new(&prefix);
         let node = transport::create_node("terraspec-capi-camera").map_err(opening("creating the iceoryx2 node"))?;
-        let service = transport::frames(&node, &names.frames(&camera)).map_err(opening("opening the frame service"))?;
-        let events =
-            transport::events(&node, &names.frames(&camera)).map_err(opening("opening the frame event service"))?;
-        let frames = service
-            .publisher_builder()
-            .initial_max_slice_len(max_bytes)
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .map_err(opening("creating the frame publisher"))?;
-        let notifier = events.notifier_builder().create().map_err(opening("creating the frame notifier"))?;
-        Ok(TerraspecFramePublisher { frames, notifier, sequence: 0, _services: (service, events), _node: node })
+        let frames = FrameWriter::open(&node, &names, &camera, max_bytes).map_err(opening("opening the frames"))?;
+        Ok(TerraspecFramePublisher { frames, sequence: 0, _node: node })
     })
 }
 
@@ -389,15 +366,14 @@ pub unsafe extern "C" fn terraspec_frame_publish(
     // SAFETY: the caller passes `len` readable bytes at `pixels`.
     let pixels = unsafe { std::slice::from_raw_parts(pixels, len) };
     guarded(|| {
-        let sample = publisher
-            .frames
-            .loan_slice_uninit(len)
-            .map_err(Failure::of(TERRASPEC_ERR_SEND, "loaning shared memory for the frame"))?;
-        let mut sample = sample.write_from_slice(pixels);
+        let stamped = FrameHeader { version: IPC_VERSION, sequence: publisher.sequence + 1, ..*header };
+        let copy = |out: &mut [std::mem::MaybeUninit<u8>]| {
+            // SAFETY: `out` is the loaned payload of exactly `len` bytes, `pixels` holds `len`
+            // readable bytes, and the two do not overlap (one is shared memory just loaned).
+            unsafe { std::ptr::copy_nonoverlapping(pixels.as_ptr(), out.as_mut_ptr().cast::<u8>(), len) }
+        };
+        publisher.frames.send(len, copy, || Ok::<_, Failure>(stamped))?;
         publisher.sequence += 1;
-        *sample.user_header_mut() = FrameHeader { version: IPC_VERSION, sequence: publisher.sequence, ..*header };
-        sample.send().map_err(Failure::of(TERRASPEC_ERR_SEND, "sending the frame"))?;
-        publisher.notifier.notify().map_err(Failure::of(TERRASPEC_ERR_SEND, "waking the daemon"))?;
         Ok(TERRASPEC_OK)
     })
 }
