@@ -262,7 +262,29 @@ fn intake_limits(raw: &RawConfig) -> IntakeLimits {
     }
 }
 
+/// Keys renamed since an earlier release, as (old dotted key, new dotted key): a file that
+/// still uses an old name is refused with the new one, never silently read with a default.
+const RENAMED: [(&str, &str); 1] = [("fusion.novelty-threshold", "fusion.novelty-prototype-distance")];
+
+/// Refuses a file that uses a key of [`RENAMED`] by its old name.
+fn check_renamed(text: &str) -> Result<(), ConfigError> {
+    // A syntax error is reported by the full parse, with its line.
+    let Ok(table) = text.parse::<toml::Table>() else { return Ok(()) };
+    for (old, new) in RENAMED {
+        let (section, key) = old.split_once('.').expect("dotted");
+        if table.get(section).and_then(|s| s.get(key)).is_some() {
+            return Err(ConfigError {
+                key: old.into(),
+                line: locate_key(text, old),
+                message: format!("was renamed to `{new}` (same meaning and units); use the new name"),
+            });
+        }
+    }
+    Ok(())
+}
+
 fn parse_raw(text: &str) -> Result<RawConfig, ConfigError> {
+    check_renamed(text)?;
     let de = toml::Deserializer::parse(text).map_err(|e| toml_error(text, &e, "<syntax>"))?;
     serde_path_to_error::deserialize(de).map_err(|e| {
         let key = e.path().to_string();
@@ -407,7 +429,7 @@ fn validate_fusion(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("fusion.cusum-drift", f.cusum_drift, 0.0, 100.0)?;
     check_range("fusion.cusum-threshold", f.cusum_threshold, 0.1, 1000.0)?;
     check_range("fusion.shift-min-observations", f64::from(f.shift_min_observations), 1.0, 1000.0)?;
-    check_range("fusion.novelty-threshold", f.novelty_threshold, 0.0, 1.0)?;
+    check_range("fusion.novelty-prototype-distance", f.novelty_prototype_distance, 0.0, 1.0)?;
     check_range("fusion.novelty-score-threshold", f.novelty_score_threshold, 0.0, 1.0)?;
     check_range("fusion.novelty-friction-std", f.novelty_friction_std, 0.0, 1.0)?;
     check_range("fusion.shift-evidence-keep", f.shift_evidence_keep, 0.0, 1.0)?;
@@ -454,6 +476,15 @@ mod tests {
         let e = Config::parse("[map]\nresolution = 0.5\ncolour = 3\n", None).unwrap_err();
         assert_eq!(e.line, Some(3), "{e}");
         assert!(e.message.contains("colour"), "{e}");
+    }
+
+    #[test]
+    fn a_renamed_key_is_refused_with_its_new_name() {
+        let e = Config::parse("[fusion]\nnovelty-threshold = 0.1\n", None).unwrap_err();
+        assert_eq!((e.key.as_str(), e.line), ("fusion.novelty-threshold", Some(2)), "{e}");
+        assert!(e.message.contains("`fusion.novelty-prototype-distance`"), "{e}");
+        let renamed = Config::parse("[fusion]\nnovelty-prototype-distance = 0.1\n", None).unwrap();
+        assert_eq!(renamed.fusion.novelty_prototype_distance, 0.1);
     }
 
     #[test]

@@ -298,7 +298,7 @@ pub struct RawFusion {
     pub shift_hold_ms: u64,
     /// RMS reflectance distance to the nearest prototype above which a cell is novel (a v1
     /// model, which has only prototypes).
-    pub novelty_threshold: f64,
+    pub novelty_prototype_distance: f64,
     /// Calibrated novelty score above which a cell is novel (a v2 model's `terraspec.novelty`).
     pub novelty_score_threshold: f64,
     /// Friction std added in quadrature to a novel cell's model friction.
@@ -323,7 +323,7 @@ impl Default for RawFusion {
             cusum_threshold: 9.0,
             shift_min_observations: 3,
             shift_hold_ms: 10_000,
-            novelty_threshold: 0.08,
+            novelty_prototype_distance: 0.08,
             novelty_score_threshold: 0.99,
             novelty_friction_std: 0.2,
             shift_evidence_keep: 0.3,

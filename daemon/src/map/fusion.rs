@@ -236,7 +236,7 @@ pub struct FusionParams {
     /// How long the SHIFTED flag stays on after a shift (ns).
     pub shift_hold_ns: u64,
     /// Novelty above which a cell is NOVEL: `fusion.novelty-score-threshold` for a model with
-    /// a calibrated score, `fusion.novelty-threshold` (RMS distance) for prototypes
+    /// a calibrated score, `fusion.novelty-prototype-distance` (RMS distance) for prototypes
     /// ([`FusionParams::for_novelty`]).
     pub novelty_threshold: f32,
     /// Friction variance a NOVEL cell's model friction gains: ground unlike any training
@@ -265,7 +265,7 @@ impl From<&RawFusion> for FusionParams {
             cusum_threshold: raw.cusum_threshold as f32,
             shift_min_observations: raw.shift_min_observations,
             shift_hold_ns: raw.shift_hold_ms.saturating_mul(1_000_000),
-            novelty_threshold: raw.novelty_threshold as f32,
+            novelty_threshold: raw.novelty_prototype_distance as f32,
             novelty_friction_var: (raw.novelty_friction_std * raw.novelty_friction_std) as f32,
             shift_evidence_keep: raw.shift_evidence_keep as f32,
             class_memory_s: raw.class_memory_s as f32,
@@ -278,9 +278,9 @@ impl From<&RawFusion> for FusionParams {
 impl FusionParams {
     /// The parameters for a model scoring novelty with `novelty`: a calibrated score
     /// compares with `fusion.novelty-score-threshold`, a prototype distance with
-    /// `fusion.novelty-threshold`.
+    /// `fusion.novelty-prototype-distance`.
     pub fn for_novelty(raw: &RawFusion, novelty: &Novelty) -> FusionParams {
-        let threshold = if novelty.is_calibrated() { raw.novelty_score_threshold } else { raw.novelty_threshold };
+        let threshold = if novelty.is_calibrated() { raw.novelty_score_threshold } else { raw.novelty_prototype_distance };
         FusionParams { novelty_threshold: threshold as f32, ..FusionParams::from(raw) }
     }
 }
