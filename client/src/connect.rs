@@ -12,7 +12,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::client::Client;
 use iceoryx2::port::subscriber::Subscriber;
 use terraspec_ipc::correction::CorrectionTable;
-use terraspec_ipc::ports::MapReader;
+use terraspec_ipc::ports::{MapReader, Message, ReadError, Reader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
@@ -105,19 +105,21 @@ impl Connection {
         Ok(poll_until(deadline, || Ok(feed.try_latest()?.filter(|s| s.spectra.is_some())))?.unwrap_or(map))
     }
 
+    /// Opens a feed of the newest `T` the daemon publishes.
+    fn latest_feed<T: Message>(&self) -> Result<LatestFeed<T>> {
+        let reader = Reader::open(&self.node, &self.names).map_err(|e| self.open_error(e))?;
+        Ok(LatestFeed { reader, prefix: self.names.prefix().to_string() })
+    }
+
     /// Opens a feed of the daemon's stats reports.
     pub fn stats_feed(&self) -> Result<StatsFeed> {
-        let service = transport::stats(&self.node, &self.names.stats()).map_err(|e| self.open_error(e))?;
-        let subscriber = service.subscriber_builder().create().map_err(port_error).context("stats subscriber")?;
-        Ok(LatestFeed { subscriber, prefix: self.names.prefix().to_string() })
+        self.latest_feed()
     }
 
     /// Waits up to `wait` for the daemon's friction-correction table; `None` when none
     /// arrived.
     pub fn corrections_within(&self, wait: Duration) -> Result<Option<CorrectionTable>> {
-        let service = transport::corrections(&self.node, &self.names.corrections()).map_err(|e| self.open_error(e))?;
-        let subscriber = service.subscriber_builder().create().map_err(port_error).context("corrections subscriber")?;
-        let feed = LatestFeed { subscriber, prefix: self.names.prefix().to_string() };
+        let feed: LatestFeed<CorrectionTable> = self.latest_feed()?;
         poll_until(Instant::now() + wait, || feed.latest())
     }
 
@@ -281,50 +283,22 @@ impl TruthFeed {
     }
 }
 
-/// A fixed-size report that carries its writer's IPC version.
-pub trait Report: Debug + Copy + iceoryx2::prelude::ZeroCopySend + 'static {
-    /// What it is, for errors.
-    const WHAT: &'static str;
-    /// The writer's [`IPC_VERSION`].
-    fn version(&self) -> u32;
-}
-
-impl Report for StatsSample {
-    const WHAT: &'static str = "stats";
-    fn version(&self) -> u32 {
-        self.version
-    }
-}
-
-impl Report for CorrectionTable {
-    const WHAT: &'static str = "corrections";
-    fn version(&self) -> u32 {
-        self.version
-    }
-}
-
 /// A live subscription to a report service, keeping only the newest report.
-pub struct LatestFeed<T: Report> {
-    subscriber: Subscriber<Ipc, T, ()>,
+pub struct LatestFeed<T: Message> {
+    reader: Reader<T>,
     prefix: String,
 }
 
 /// A live subscription to stats reports.
 pub type StatsFeed = LatestFeed<StatsSample>;
 
-impl<T: Report> LatestFeed<T> {
+impl<T: Message> LatestFeed<T> {
     /// The newest report received since the last call.
     pub fn latest(&self) -> Result<Option<T>> {
-        let mut latest = None;
-        while let Some(sample) =
-            self.subscriber.receive().map_err(port_error).with_context(|| format!("receiving {}", T::WHAT))?
-        {
-            if sample.payload().version() != IPC_VERSION {
-                return Err(incompatible(&self.prefix, T::WHAT, sample.payload().version()));
-            }
-            latest = Some(*sample.payload());
-        }
-        Ok(latest)
+        self.reader.latest().map_err(|e| match e {
+            ReadError::Foreign { what, version } => incompatible(&self.prefix, what, version),
+            ReadError::Receive(e) => port_error(e).context(format!("receiving a {}", T::WHAT)),
+        })
     }
 }
 

@@ -1,19 +1,27 @@
 //! Typed ports for the roles every side plays: a camera publishing frames (with the event
-//! that wakes the daemon for each) and a planner reading the published map into a
-//! [`MapReplica`]. Each port owns the services it opened ([`crate::transport`], where every
-//! service's settings live), so the synthetic camera, the C ABI, the CLI and the tests open
-//! them one way.
+//! that wakes the daemon for each), a planner reading the published map into a
+//! [`MapReplica`], and a [`Writer`] and [`Reader`] for each fixed-size [`Message`] (base
+//! poses, contact samples, stats reports, friction corrections). Each port owns the
+//! services it opened ([`crate::transport`], where every service's settings live), so the
+//! daemon, the synthetic camera, the C ABI, the CLI and the tests open them one way.
 
+use std::fmt::Debug;
 use std::mem::MaybeUninit;
 
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
-use iceoryx2::prelude::AllocationStrategy;
+use iceoryx2::prelude::{AllocationStrategy, ZeroCopySend};
+use iceoryx2::service::port_factory::publish_subscribe;
 
-use crate::frame::FrameHeader;
+use crate::contact::ContactSample;
+use crate::correction::CorrectionTable;
+use crate::frame::{FrameHeader, PoseStamped};
 use crate::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use crate::replica::{Applied, MapReplica};
 use crate::services::ServiceNames;
+use crate::stats::StatsSample;
 use crate::transport::{self, EventNotifier, EventService, FramePublisher, FrameService, Ipc, IpcNode, OpenError};
 use crate::IPC_VERSION;
 
@@ -77,6 +85,38 @@ impl FrameWriter {
     /// The publisher itself, for tests that send what no honest camera would.
     pub fn publisher(&self) -> &FramePublisher {
         &self.publisher
+    }
+}
+
+/// A received frame, in shared memory until dropped.
+pub type FrameSample = iceoryx2::sample::Sample<Ipc, [u8], FrameHeader>;
+
+/// The daemon's side of a camera: its frames and the event that announces each.
+pub struct FrameReader {
+    subscriber: Subscriber<Ipc, [u8], FrameHeader>,
+    listener: transport::EventListener,
+    _services: (FrameService, EventService),
+}
+
+impl FrameReader {
+    /// Subscribes to camera `camera`'s frames under `names` and listens for their event.
+    pub fn open(node: &IpcNode, names: &ServiceNames, camera: &str) -> Result<Self, OpenError> {
+        let name = names.frames(camera);
+        let service = transport::frames(node, &name)?;
+        let events = transport::events(node, &name)?;
+        let subscriber = service.subscriber_builder().create().map_err(|e| OpenError::new(&name, e))?;
+        let listener = events.listener_builder().create().map_err(|e| OpenError::new(&name, e))?;
+        Ok(FrameReader { subscriber, listener, _services: (service, events) })
+    }
+
+    /// The next waiting frame.
+    pub fn receive(&self) -> Result<Option<FrameSample>, ReceiveError> {
+        self.subscriber.receive()
+    }
+
+    /// Waits up to `timeout` for a frame event (returns early on one).
+    pub fn wait(&self, timeout: std::time::Duration) -> Result<(), iceoryx2::port::listener::ListenerWaitError> {
+        self.listener.timed_wait(|_| {}, timeout).map(|_| ())
     }
 }
 
@@ -145,5 +185,120 @@ impl MapReader {
         }
         take!(self.updates, apply_update, updates);
         Ok(drained)
+    }
+}
+
+/// The service of one [`Message`] type.
+pub type MessageService<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
+
+/// A fixed-size message with a service of its own.
+pub trait Message: Debug + Copy + ZeroCopySend + 'static {
+    /// What it is, for errors ("stats report").
+    const WHAT: &'static str;
+    /// Its service's name under `names`.
+    fn service_name(names: &ServiceNames) -> String;
+    /// Opens (or creates) its service with the settings [`crate::transport`] gives it.
+    fn open_service(node: &IpcNode, name: &str) -> Result<MessageService<Self>, OpenError>;
+    /// The [`IPC_VERSION`] its writer speaks.
+    fn version(&self) -> u32;
+}
+
+macro_rules! message {
+    ($type:ty, $what:literal, $name:ident, $opener:ident) => {
+        impl Message for $type {
+            const WHAT: &'static str = $what;
+            fn service_name(names: &ServiceNames) -> String {
+                names.$name()
+            }
+            fn open_service(node: &IpcNode, name: &str) -> Result<MessageService<Self>, OpenError> {
+                transport::$opener(node, name)
+            }
+            fn version(&self) -> u32 {
+                self.version
+            }
+        }
+    };
+}
+
+message!(PoseStamped, "base pose", pose, poses);
+message!(ContactSample, "contact sample", contact, contacts);
+message!(StatsSample, "stats report", stats, stats);
+message!(CorrectionTable, "friction-correction table", corrections, corrections);
+
+/// Publishes messages of type `T`.
+pub struct Writer<T: Message> {
+    publisher: Publisher<Ipc, T, ()>,
+    _service: MessageService<T>,
+}
+
+impl<T: Message> Writer<T> {
+    /// Opens `T`'s service under `names` and a publisher on it.
+    pub fn open(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
+        let name = T::service_name(names);
+        let service = T::open_service(node, &name)?;
+        let publisher = service.publisher_builder().create().map_err(|e| OpenError::publisher(&name, e))?;
+        Ok(Writer { publisher, _service: service })
+    }
+
+    /// Sends a copy of `message`.
+    pub fn send(&self, message: T) -> Result<(), SendError> {
+        self.publisher.send_copy(message).map(|_| ())
+    }
+
+    /// Connects subscribers that joined since the last send (a service with history hands
+    /// them the last message).
+    pub fn update_connections(&self) -> Result<(), ConnectionFailure> {
+        self.publisher.update_connections()
+    }
+}
+
+/// A message of another IPC version, or a failed receive.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// The writer speaks another IPC version.
+    #[error("a {what} of IPC version {version} (this side speaks {IPC_VERSION})")]
+    Foreign {
+        /// What was read.
+        what: &'static str,
+        /// The version it carried.
+        version: u32,
+    },
+    /// iceoryx2 could not receive.
+    #[error("receiving: {0:?}")]
+    Receive(ReceiveError),
+}
+
+/// Receives messages of type `T`.
+pub struct Reader<T: Message> {
+    subscriber: Subscriber<Ipc, T, ()>,
+    _service: MessageService<T>,
+}
+
+impl<T: Message> Reader<T> {
+    /// Opens `T`'s service under `names` and a subscriber on it.
+    pub fn open(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
+        let name = T::service_name(names);
+        let service = T::open_service(node, &name)?;
+        let subscriber = service.subscriber_builder().create().map_err(|e| OpenError::new(&name, e))?;
+        Ok(Reader { subscriber, _service: service })
+    }
+
+    /// The next waiting message, copied out of shared memory (whatever its version: the
+    /// caller judges it).
+    pub fn receive(&self) -> Result<Option<T>, ReceiveError> {
+        Ok(self.subscriber.receive()?.map(|sample| *sample.payload()))
+    }
+
+    /// The newest waiting message, the older ones dropped; one of another IPC version is
+    /// an error.
+    pub fn latest(&self) -> Result<Option<T>, ReadError> {
+        let mut latest = None;
+        while let Some(message) = self.receive().map_err(ReadError::Receive)? {
+            if message.version() != IPC_VERSION {
+                return Err(ReadError::Foreign { what: T::WHAT, version: message.version() });
+            }
+            latest = Some(message);
+        }
+        Ok(latest)
     }
 }

@@ -5,7 +5,7 @@ use anyhow::Context;
 use iceoryx2::port::publisher::Publisher;
 use terraspec_ipc::contact::ContactSample;
 use terraspec_ipc::frame::{FrameHeader, PixelFormat, Pose, PoseStamped};
-use terraspec_ipc::ports::FrameWriter;
+use terraspec_ipc::ports::{FrameWriter, Writer};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{self, Ipc, IpcNode};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
@@ -13,10 +13,10 @@ use terraspec_ipc::truth::{TruthCell, TruthHeader};
 /// Publishers of one camera: frames (+ event), poses, wheel contacts, optionally truth.
 pub(crate) struct CameraPorts {
     frames: FrameWriter,
-    poses: Publisher<Ipc, PoseStamped, ()>,
-    contacts: Publisher<Ipc, ContactSample, ()>,
+    poses: Writer<PoseStamped>,
+    contacts: Writer<ContactSample>,
     pub(crate) truth: Publisher<Ipc, [TruthCell], TruthHeader>,
-    _services: (transport::PoseService, transport::ContactService, transport::TruthService),
+    _truth_service: transport::TruthService,
 }
 
 impl CameraPorts {
@@ -28,31 +28,28 @@ impl CameraPorts {
         truth_cells: usize,
     ) -> anyhow::Result<Self> {
         let frames = FrameWriter::open(node, names, camera, frame_bytes)?;
-        let poses_s = transport::poses(node, &names.pose())?;
-        let contacts_s = transport::contacts(node, &names.contact())?;
+        let poses = Writer::open(node, names)?;
+        let contacts = Writer::open(node, names)?;
         let truth_s = transport::truth(node, &names.truth())?;
         let err = |what: &str| format!("cannot create the {what} publisher");
-        let poses = poses_s.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("pose"))?;
-        let contacts =
-            contacts_s.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}")).context(err("contact"))?;
         let truth = truth_s
             .publisher_builder()
             .initial_max_slice_len(truth_cells.max(1))
             .create()
             .map_err(|e| anyhow::anyhow!("{e:?}"))
             .context(err("truth"))?;
-        Ok(CameraPorts { frames, poses, contacts, truth, _services: (poses_s, contacts_s, truth_s) })
+        Ok(CameraPorts { frames, poses, contacts, truth, _truth_service: truth_s })
     }
 
     pub(crate) fn send_pose(&self, stamp_ns: u64, pose: Pose) -> anyhow::Result<()> {
         let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, reserved: 0, stamp_ns, pose };
-        self.poses.send_copy(msg).map_err(|e| anyhow::anyhow!("pose not sent: {e:?}"))?;
+        self.poses.send(msg).map_err(|e| anyhow::anyhow!("pose not sent: {e:?}"))?;
         Ok(())
     }
 
     pub(crate) fn send_contacts(&self, samples: &[ContactSample]) -> anyhow::Result<()> {
         for sample in samples {
-            self.contacts.send_copy(*sample).map_err(|e| anyhow::anyhow!("contact not sent: {e:?}"))?;
+            self.contacts.send(*sample).map_err(|e| anyhow::anyhow!("contact not sent: {e:?}"))?;
         }
         Ok(())
     }

@@ -3,11 +3,10 @@
 use std::cell::RefCell;
 use std::time::Duration;
 
-use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, PixelFormat, Pose, PoseStamped};
 use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader};
-use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader};
+use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader, Reader, Writer};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
@@ -22,9 +21,8 @@ pub const HEIGHT: u32 = 480;
 /// Publishes frames and poses like a camera driver.
 pub struct TestCamera {
     frames: FrameWriter,
-    poses: Publisher<Ipc, PoseStamped, ()>,
+    poses: Writer<PoseStamped>,
     sequence: u64,
-    _services: transport::PoseService,
     _node: IpcNode,
 }
 
@@ -34,9 +32,8 @@ impl TestCamera {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("test-camera").expect("node");
         let frames = FrameWriter::open(&node, &names, "front", (WIDTH * HEIGHT * 4) as usize).expect("frames");
-        let ps = transport::poses(&node, &names.pose()).expect("pose service");
-        let poses = ps.publisher_builder().create().expect("pose publisher");
-        TestCamera { frames, poses, sequence: 0, _services: ps, _node: node }
+        let poses = Writer::open(&node, &names).expect("pose publisher");
+        TestCamera { frames, poses, sequence: 0, _node: node }
     }
 
     /// A valid RGB8 header for the next frame at `stamp_ns`.
@@ -59,7 +56,7 @@ impl TestCamera {
     /// Publishes a base pose.
     pub fn pose(&self, stamp_ns: u64, pose: Pose) {
         let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, reserved: 0, stamp_ns, pose };
-        self.poses.send_copy(msg).expect("pose sent");
+        self.poses.send(msg).expect("pose sent");
     }
 
     /// Publishes `header` over `len` payload bytes of a textured pattern, and notifies.
@@ -105,9 +102,9 @@ pub struct TestPlanner {
     /// Spectra subscriber.
     pub spectra: Subscriber<Ipc, [f32], SpectraHeader>,
     replica: RefCell<Replica>,
-    stats: Subscriber<Ipc, StatsSample, ()>,
+    stats: Reader<StatsSample>,
     query: iceoryx2::port::client::Client<Ipc, QueryRequest, (), QueryResponse, ()>,
-    _services: (transport::SpectraService, transport::StatsService, transport::QueryService),
+    _services: (transport::SpectraService, transport::QueryService),
     _node: IpcNode,
 }
 
@@ -117,15 +114,14 @@ impl TestPlanner {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("test-planner").expect("node");
         let ss = transport::spectra(&node, &names.spectra()).expect("spectra service");
-        let st = transport::stats(&node, &names.stats()).expect("stats service");
         let qs = transport::query(&node, &names.query()).expect("query service");
         TestPlanner {
             map: MapReader::open(&node, &names, false).expect("map subscription"),
             replica: RefCell::new(Replica::default()),
             spectra: ss.subscriber_builder().create().expect("spectra subscriber"),
-            stats: st.subscriber_builder().create().expect("stats subscriber"),
+            stats: Reader::open(&node, &names).expect("stats subscriber"),
             query: qs.client_builder().create().expect("query client"),
-            _services: (ss, st, qs),
+            _services: (ss, qs),
             _node: node,
         }
     }
@@ -155,11 +151,7 @@ impl TestPlanner {
 
     /// The newest stats report waiting.
     pub fn latest_stats(&self) -> Option<StatsSample> {
-        let mut latest = None;
-        while let Some(s) = self.stats.receive().expect("receive stats") {
-            latest = Some(*s.payload());
-        }
-        latest
+        self.stats.latest().expect("receive stats")
     }
 
     /// Sends `req` and waits (bounded) for the answer.

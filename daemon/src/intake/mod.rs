@@ -12,12 +12,11 @@ pub mod pose_buffer;
 
 use std::time::Duration;
 
-use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::sample::Sample;
 use terraspec_ipc::frame::{FrameGeometry, FrameHeader, FrameRejection, Pose, PoseRejection, PoseStamped};
+use terraspec_ipc::ports::{FrameReader, FrameSample, Reader};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::{MAX_FRAME_REJECTIONS, MAX_POSE_REJECTIONS};
-use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode, OpenError};
+use terraspec_ipc::transport::{IpcNode, OpenError};
 
 use terraspec_core::config::sections::IntakeLimits;
 use terraspec_core::geometry::Rigid;
@@ -53,7 +52,7 @@ pub struct IntakeCounters {
 /// A validated frame, still in shared memory, with the camera pose at its stamp.
 pub struct Frame {
     /// Keeps the chunk borrowed (and mapped) while the frame lives.
-    _sample: Sample<Ipc, [u8], FrameHeader>,
+    _sample: FrameSample,
     header: FrameHeader,
     pixels: *const u8,
     len: usize,
@@ -94,9 +93,8 @@ struct Pending {
 
 /// Frame and pose subscriptions.
 pub struct Intake {
-    frames: Subscriber<Ipc, [u8], FrameHeader>,
-    poses: Subscriber<Ipc, PoseStamped, ()>,
-    listener: EventListener,
+    frames: FrameReader,
+    poses: Reader<PoseStamped>,
     pose_buffer: PoseBuffer,
     limits: IntakeLimits,
     mount: Rigid,
@@ -108,7 +106,6 @@ pub struct Intake {
     pending: Option<Pending>,
     /// What intake has seen.
     pub counters: IntakeCounters,
-    _services: (transport::FrameService, transport::PoseService, transport::EventService),
 }
 
 impl Intake {
@@ -120,17 +117,11 @@ impl Intake {
         limits: IntakeLimits,
         mount: Rigid,
     ) -> Result<Intake, OpenError> {
-        let frame_service = transport::frames(node, &names.frames(camera))?;
-        let pose_service = transport::poses(node, &names.pose())?;
-        let events = transport::events(node, &names.frames(camera))?;
-        let frames =
-            frame_service.subscriber_builder().create().map_err(|e| OpenError::new(&names.frames(camera), e))?;
-        let poses = pose_service.subscriber_builder().create().map_err(|e| OpenError::new(&names.pose(), e))?;
-        let listener = events.listener_builder().create().map_err(|e| OpenError::new(&names.frames(camera), e))?;
+        let frames = FrameReader::open(node, names, camera)?;
+        let poses = Reader::open(node, names)?;
         Ok(Intake {
             frames,
             poses,
-            listener,
             pose_buffer: PoseBuffer::new(limits.pose_max_gap_ns, limits.pose_max_lead_ns),
             limits,
             mount,
@@ -141,13 +132,12 @@ impl Intake {
             reset_pending: false,
             pending: None,
             counters: IntakeCounters::default(),
-            _services: (frame_service, pose_service, events),
         })
     }
 
     /// Waits up to `timeout` for a camera to announce a frame (returns early on one).
     pub fn wait(&mut self, timeout: Duration) {
-        if let Err(e) = self.listener.timed_wait(|_| {}, timeout) {
+        if let Err(e) = self.frames.wait(timeout) {
             self.counters.receive_errors += 1;
             tracing::debug!(error = ?e, "waiting for a frame event failed");
             std::thread::sleep(timeout);
@@ -159,9 +149,7 @@ impl Intake {
     pub fn drain_poses(&mut self, now_ns: u64) {
         for _ in 0..self.limits.max_poses_per_cycle {
             match self.poses.receive() {
-                Ok(Some(p)) => {
-                    let message = *p.payload();
-                    drop(p);
+                Ok(Some(message)) => {
                     self.counters.poses_received += 1;
                     if let Err(reason) = self.take_pose(&message, now_ns) {
                         self.counters.pose_rejected[reason as usize] += 1;
@@ -333,7 +321,7 @@ impl Intake {
     /// Judges the header copy and the stamp; the pose comes next.
     fn accept(
         &self,
-        sample: Sample<Ipc, [u8], FrameHeader>,
+        sample: FrameSample,
         header: FrameHeader,
         now_ns: u64,
     ) -> Result<Frame, FrameRejection> {

@@ -9,6 +9,7 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::correction::CorrectionTable;
 use terraspec_ipc::map::{Cell, CellOrder, CellUpdate, MapHeader, MapMessageKind, SpectraHeader};
+use terraspec_ipc::ports::Writer;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode, OpenError};
@@ -52,14 +53,13 @@ pub struct MapPublisher {
     map: Publisher<Ipc, [Cell], MapHeader>,
     spectra: Publisher<Ipc, [f32], SpectraHeader>,
     updates: Publisher<Ipc, [CellUpdate], MapHeader>,
-    stats: Publisher<Ipc, StatsSample, ()>,
-    corrections: Publisher<Ipc, CorrectionTable, ()>,
+    stats: Writer<StatsSample>,
+    corrections: Writer<CorrectionTable>,
     notifier: EventNotifier,
     header: MapHeader,
     spectra_header: SpectraHeader,
     // Services must outlive their ports.
-    _services: (transport::MapService, transport::SpectraService, transport::UpdatesService, transport::StatsService),
-    _corrections_service: transport::CorrectionService,
+    _services: (transport::MapService, transport::SpectraService, transport::UpdatesService),
     _event: transport::EventService,
 }
 
@@ -76,8 +76,6 @@ impl MapPublisher {
         let map_service = transport::map(node, &names.map())?;
         let spectra_service = transport::spectra(node, &names.spectra())?;
         let updates_service = transport::updates(node, &names.updates())?;
-        let stats_service = transport::stats(node, &names.stats())?;
-        let corrections_service = transport::corrections(node, &names.corrections())?;
         let event = transport::events(node, &names.map())?;
         let bands = model.bands();
         let map = map_service
@@ -100,11 +98,8 @@ impl MapPublisher {
             .allocation_strategy(AllocationStrategy::Static)
             .create()
             .map_err(|e| OpenError::publisher(&names.updates(), e))?;
-        let stats = stats_service.publisher_builder().create().map_err(|e| OpenError::publisher(&names.stats(), e))?;
-        let corrections = corrections_service
-            .publisher_builder()
-            .create()
-            .map_err(|e| OpenError::publisher(&names.corrections(), e))?;
+        let stats = Writer::open(node, names)?;
+        let corrections = Writer::open(node, names)?;
         let notifier = event.notifier_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
         Ok(MapPublisher {
             map,
@@ -115,8 +110,7 @@ impl MapPublisher {
             notifier,
             header: MapHeader { epoch, cell_order: CellOrder::Ring as u32, ..header_for(model) },
             spectra_header: SpectraHeader { cell_order: CellOrder::Ring as u32, ..spectra_header_for(model) },
-            _services: (map_service, spectra_service, updates_service, stats_service),
-            _corrections_service: corrections_service,
+            _services: (map_service, spectra_service, updates_service),
             _event: event,
         })
     }
@@ -272,12 +266,12 @@ impl MapPublisher {
         table.stamp_ns = map.stamp_ns;
         table.class_names = self.header.class_names;
         table.condition_names = self.header.condition_names;
-        self.corrections.send_copy(table).map(|_| ()).map_err(|e| publish_error("corrections")(&e))
+        self.corrections.send(table).map_err(|e| publish_error("corrections")(&e))
     }
 
     /// Publishes one stats report.
     pub fn publish_stats(&self, stats: &StatsSample) -> Result<(), PublishError> {
-        self.stats.send_copy(*stats).map(|_| ()).map_err(|e| publish_error("stats")(&e))
+        self.stats.send(*stats).map_err(|e| publish_error("stats")(&e))
     }
 }
 

@@ -14,14 +14,13 @@ use std::cell::RefCell;
 use std::ffi::{c_char, c_int, CStr, CString};
 use std::time::{Duration, Instant};
 
-use iceoryx2::port::publisher::Publisher;
 use terraspec_ipc::contact::ContactSample;
 use terraspec_ipc::frame::FrameHeader;
 use terraspec_ipc::map::{Cell, MapHeader};
-use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader};
+use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader, Writer};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
-use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode};
+use terraspec_ipc::transport::{self, EventListener, IpcNode};
 use terraspec_ipc::IPC_VERSION;
 
 /// Success.
@@ -392,8 +391,7 @@ pub unsafe extern "C" fn terraspec_frames_close(publisher: *mut TerraspecFramePu
 
 /// A drive controller's contact-sample publisher (opaque to C).
 pub struct TerraspecContactPublisher {
-    contacts: Publisher<Ipc, ContactSample, ()>,
-    _service: transport::ContactService,
+    contacts: Writer<ContactSample>,
     _node: IpcNode,
 }
 
@@ -411,10 +409,8 @@ pub unsafe extern "C" fn terraspec_contacts_open(prefix: *const c_char) -> *mut 
     };
     opened(|| {
         let node = transport::create_node("terraspec-capi-contacts").map_err(opening("creating the iceoryx2 node"))?;
-        let service = transport::contacts(&node, &ServiceNames::new(&prefix).contact())
-            .map_err(opening("opening the contact service"))?;
-        let contacts = service.publisher_builder().create().map_err(opening("creating the contact publisher"))?;
-        Ok(TerraspecContactPublisher { contacts, _service: service, _node: node })
+        let contacts = Writer::open(&node, &ServiceNames::new(&prefix)).map_err(opening("opening the contacts"))?;
+        Ok(TerraspecContactPublisher { contacts, _node: node })
     })
 }
 
@@ -434,8 +430,8 @@ pub unsafe extern "C" fn terraspec_contact_publish(
     guarded(|| {
         publisher
             .contacts
-            .send_copy(ContactSample { version: IPC_VERSION, ..*sample })
-            .map(|_| TERRASPEC_OK)
+            .send(ContactSample { version: IPC_VERSION, ..*sample })
+            .map(|()| TERRASPEC_OK)
             .map_err(Failure::of(TERRASPEC_ERR_SEND, "sending the contact sample"))
     })
 }

@@ -7,11 +7,11 @@
 //! `contact.max-rate-hz` (host time), and only `contact.max-sources` distinct ids get state,
 //! so a flood of samples or of source ids costs a counter, not memory or time.
 
-use iceoryx2::port::subscriber::Subscriber;
 use terraspec_ipc::contact::{contact_flags, ContactRejection, ContactSample};
+use terraspec_ipc::ports::Reader;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::MAX_CONTACT_REJECTIONS;
-use terraspec_ipc::transport::{self, Ipc, IpcNode, OpenError};
+use terraspec_ipc::transport::{IpcNode, OpenError};
 
 use super::slip::SlipModel;
 use terraspec_core::config::raw::RawContact;
@@ -93,25 +93,21 @@ struct SourceState {
 
 /// The contact subscription and its per-source state.
 pub struct ContactIntake {
-    subscriber: Subscriber<Ipc, ContactSample, ()>,
+    subscriber: Reader<ContactSample>,
     limits: ContactLimits,
     sources: Vec<SourceState>,
     /// What intake has seen.
     pub counters: ContactCounters,
-    _service: transport::ContactService,
 }
 
 impl ContactIntake {
     /// Subscribes to `<prefix>/contact`.
     pub fn open(node: &IpcNode, names: &ServiceNames, limits: ContactLimits) -> Result<ContactIntake, OpenError> {
-        let service = transport::contacts(node, &names.contact())?;
-        let subscriber = service.subscriber_builder().create().map_err(|e| OpenError::new(&names.contact(), e))?;
         Ok(ContactIntake {
-            subscriber,
+            subscriber: Reader::open(node, names)?,
             limits,
             sources: Vec::with_capacity(limits.max_sources),
             counters: ContactCounters::default(),
-            _service: service,
         })
     }
 
@@ -120,9 +116,7 @@ impl ContactIntake {
     pub fn drain(&mut self, now_ns: u64, out: &mut Vec<ContactMeasurement>) {
         for _ in 0..self.limits.max_per_cycle {
             match self.subscriber.receive() {
-                Ok(Some(sample)) => {
-                    let message = *sample.payload();
-                    drop(sample);
+                Ok(Some(message)) => {
                     self.counters.received += 1;
                     match judge(&mut self.sources, &self.limits, &message, now_ns) {
                         Ok(m) => out.push(m),
