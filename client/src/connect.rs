@@ -9,15 +9,14 @@ use std::thread::sleep;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
-use iceoryx2::port::client::Client;
 use iceoryx2::port::subscriber::Subscriber;
 use terraspec_ipc::correction::CorrectionTable;
-use terraspec_ipc::ports::{MapReader, Message, ReadError, Reader};
+use terraspec_ipc::ports::{MapReader, Message, Query, ReadError, Reader, Truth};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
-use terraspec_ipc::transport::{self, EventListener, Ipc, IpcNode, OpenError};
+use terraspec_ipc::transport::{self, Ipc, IpcNode, OpenError};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspec_ipc::IPC_VERSION;
 
@@ -83,15 +82,7 @@ impl Connection {
     /// Opens a live feed of the published map, its spectra and map events.
     pub fn map_feed(&self) -> Result<MapFeed> {
         let reader = MapReader::open(&self.node, &self.names, true).map_err(|e| self.open_error(e))?;
-        let events = transport::events(&self.node, &self.names.map()).map_err(|e| self.open_error(e))?;
-        Ok(MapFeed {
-            reader,
-            listener: events.listener_builder().create().map_err(port_error).context("map event listener")?,
-            _events: events,
-            replica: MapReplica::new(),
-            shown: None,
-            prefix: self.names.prefix().to_string(),
-        })
+        Ok(MapFeed { reader, replica: MapReplica::new(), shown: None, prefix: self.names.prefix().to_string() })
     }
 
     /// Waits for the latest map (with spectra when the daemon publishes them).
@@ -136,8 +127,7 @@ impl Connection {
 
     /// A live subscription to the ground truth of a synthetic world.
     pub fn truth_feed(&self) -> Result<TruthFeed> {
-        let service = transport::truth(&self.node, &self.names.truth()).map_err(|e| self.open_error(e))?;
-        let subscriber = service.subscriber_builder().create().map_err(port_error).context("truth subscriber")?;
+        let subscriber = Truth::reader(&self.node, &self.names).map_err(|e| self.open_error(e))?;
         Ok(TruthFeed { subscriber, prefix: self.names.prefix().to_string() })
     }
 
@@ -149,10 +139,8 @@ impl Connection {
 
     /// Sends `request` on the query service and waits for the daemon's answer.
     pub fn query(&self, request: QueryRequest) -> Result<QueryResponse> {
-        let service = transport::query(&self.node, &self.names.query()).map_err(|e| self.open_error(e))?;
-        let client: Client<Ipc, QueryRequest, (), QueryResponse, ()> =
-            service.client_builder().create().map_err(port_error).context("query client")?;
-        let pending = client.send_copy(request).map_err(port_error).context("sending query")?;
+        let client = Query::client(&self.node, &self.names).map_err(|e| self.open_error(e))?;
+        let pending = client.port().send_copy(request).map_err(port_error).context("sending query")?;
         let deadline = Instant::now() + self.timeout;
         let response = poll_until(deadline, || {
             Ok(pending.receive().map_err(port_error).context("receiving query response")?.map(|r| *r.payload()))
@@ -211,8 +199,6 @@ fn poll_until<T>(deadline: Instant, mut poll: impl FnMut() -> Result<Option<T>>)
 /// [`MapReplica`], and the map event.
 pub struct MapFeed {
     reader: MapReader,
-    listener: EventListener,
-    _events: transport::EventService,
     replica: MapReplica,
     /// (epoch, sequence, spectra in) of the last map returned.
     shown: Option<(u64, u64, bool)>,
@@ -251,7 +237,7 @@ impl MapFeed {
 
     /// Waits up to `timeout` for a map event; returns whether one arrived.
     pub fn wait_event(&self, timeout: Duration) -> Result<bool> {
-        let count = self.listener.timed_wait(|_| {}, timeout).map_err(port_error).context("waiting for map event")?;
+        let count = self.reader.wait(timeout).map_err(port_error).context("waiting for map event")?;
         Ok(count > 0)
     }
 
@@ -265,7 +251,7 @@ impl MapFeed {
 
 /// A live subscription to the ground truth.
 pub struct TruthFeed {
-    subscriber: Subscriber<Ipc, [TruthCell], TruthHeader>,
+    subscriber: Truth<Subscriber<Ipc, [TruthCell], TruthHeader>>,
     prefix: String,
 }
 
@@ -273,7 +259,7 @@ impl TruthFeed {
     /// The newest truth grid received since the last call.
     pub fn latest(&self) -> Result<Option<TruthGrid>> {
         let mut latest = None;
-        while let Some(s) = self.subscriber.receive().map_err(port_error).context("receiving truth")? {
+        while let Some(s) = self.subscriber.port().receive().map_err(port_error).context("receiving truth")? {
             if s.user_header().version != IPC_VERSION {
                 return Err(incompatible(&self.prefix, "truth", s.user_header().version));
             }

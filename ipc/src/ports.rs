@@ -19,10 +19,12 @@ use crate::contact::ContactSample;
 use crate::correction::CorrectionTable;
 use crate::frame::{FrameHeader, PoseStamped};
 use crate::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use crate::query::{QueryRequest, QueryResponse};
 use crate::replica::{Applied, MapReplica};
 use crate::services::ServiceNames;
 use crate::stats::StatsSample;
 use crate::transport::{self, EventNotifier, EventService, FramePublisher, FrameService, Ipc, IpcNode, OpenError};
+use crate::truth::{TruthCell, TruthHeader};
 use crate::IPC_VERSION;
 
 /// Why a frame did not go out.
@@ -120,6 +122,87 @@ impl FrameReader {
     }
 }
 
+/// The daemon's side of the published map: keyframe, spectra and update publishers, all
+/// allocated once at their largest size, and the notifier of the map event.
+pub struct MapWriter {
+    keyframes: Publisher<Ipc, [Cell], MapHeader>,
+    spectra: Publisher<Ipc, [f32], SpectraHeader>,
+    updates: Publisher<Ipc, [CellUpdate], MapHeader>,
+    notifier: EventNotifier,
+    _services: (transport::MapService, transport::SpectraService, transport::UpdatesService, EventService),
+}
+
+impl MapWriter {
+    /// Opens the map services under `names` for keyframes of `cells` cells with `bands`
+    /// bands each and updates of at most `max_update_cells` cells.
+    pub fn open(
+        node: &IpcNode,
+        names: &ServiceNames,
+        cells: usize,
+        bands: usize,
+        max_update_cells: usize,
+    ) -> Result<Self, OpenError> {
+        let map_service = transport::map(node, &names.map())?;
+        let spectra_service = transport::spectra(node, &names.spectra())?;
+        let updates_service = transport::updates(node, &names.updates())?;
+        let events = transport::events(node, &names.map())?;
+        let keyframes = map_service
+            .publisher_builder()
+            .initial_max_slice_len(cells)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(|e| OpenError::publisher(&names.map(), e))?;
+        let spectra = spectra_service
+            .publisher_builder()
+            .initial_max_slice_len(cells * bands)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(|e| OpenError::publisher(&names.spectra(), e))?;
+        let updates = updates_service
+            .publisher_builder()
+            .initial_max_slice_len(cells.min(max_update_cells))
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(|e| OpenError::publisher(&names.updates(), e))?;
+        let notifier = events.notifier_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
+        Ok(MapWriter {
+            keyframes,
+            spectra,
+            updates,
+            notifier,
+            _services: (map_service, spectra_service, updates_service, events),
+        })
+    }
+
+    /// The keyframe publisher.
+    pub fn keyframes(&self) -> &Publisher<Ipc, [Cell], MapHeader> {
+        &self.keyframes
+    }
+
+    /// The spectra publisher.
+    pub fn spectra(&self) -> &Publisher<Ipc, [f32], SpectraHeader> {
+        &self.spectra
+    }
+
+    /// The update (and reset) publisher.
+    pub fn updates(&self) -> &Publisher<Ipc, [CellUpdate], MapHeader> {
+        &self.updates
+    }
+
+    /// Wakes the planners waiting on the map event.
+    pub fn notify(&self) -> Result<(), iceoryx2::port::notifier::NotifierNotifyError> {
+        self.notifier.notify().map(|_| ())
+    }
+
+    /// Connects subscribers that joined since the last send, handing them the latest
+    /// keyframe and spectra; the first failure is returned, every publisher is tried.
+    pub fn update_connections(&self) -> Result<(), ConnectionFailure> {
+        let results =
+            [self.keyframes.update_connections(), self.spectra.update_connections(), self.updates.update_connections()];
+        results.into_iter().collect()
+    }
+}
+
 /// What one [`MapReader::drain_into`] took.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Drained {
@@ -135,13 +218,14 @@ pub struct Drained {
     pub foreign_version: Option<u32>,
 }
 
-/// A planner's subscription to the published map: keyframes, updates and, when asked
-/// for, the keyframes' spectra.
+/// A planner's subscription to the published map: keyframes, updates, when asked for the
+/// keyframes' spectra, and the map event that announces each message.
 pub struct MapReader {
     keyframes: Subscriber<Ipc, [Cell], MapHeader>,
     updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
     spectra: Option<Subscriber<Ipc, [f32], SpectraHeader>>,
-    _services: (transport::MapService, transport::UpdatesService, Option<transport::SpectraService>),
+    listener: transport::EventListener,
+    _services: (transport::MapService, transport::UpdatesService, Option<transport::SpectraService>, EventService),
 }
 
 impl MapReader {
@@ -150,6 +234,7 @@ impl MapReader {
         let map_service = transport::map(node, &names.map())?;
         let updates_service = transport::updates(node, &names.updates())?;
         let spectra_service = if spectra { Some(transport::spectra(node, &names.spectra())?) } else { None };
+        let events = transport::events(node, &names.map())?;
         let subscriber_error = |name: String| move |e| OpenError::new(&name, e);
         let keyframes = map_service.subscriber_builder().create().map_err(subscriber_error(names.map()))?;
         let updates = updates_service.subscriber_builder().create().map_err(subscriber_error(names.updates()))?;
@@ -157,7 +242,19 @@ impl MapReader {
             Some(s) => Some(s.subscriber_builder().create().map_err(subscriber_error(names.spectra()))?),
             None => None,
         };
-        Ok(MapReader { keyframes, updates, spectra, _services: (map_service, updates_service, spectra_service) })
+        let listener = events.listener_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
+        Ok(MapReader {
+            keyframes,
+            updates,
+            spectra,
+            listener,
+            _services: (map_service, updates_service, spectra_service, events),
+        })
+    }
+
+    /// Waits up to `timeout` for map events; returns how many arrived (0: none).
+    pub fn wait(&self, timeout: std::time::Duration) -> Result<u64, iceoryx2::port::listener::ListenerWaitError> {
+        self.listener.timed_wait(|_| {}, timeout)
     }
 
     /// Applies every keyframe, then every spectra message, then every update waiting to
@@ -300,5 +397,76 @@ impl<T: Message> Reader<T> {
             latest = Some(message);
         }
         Ok(latest)
+    }
+}
+
+/// The query service's client side.
+pub type QueryClientPort = iceoryx2::port::client::Client<Ipc, QueryRequest, (), QueryResponse, ()>;
+/// The query service's server side.
+pub type QueryServerPort = iceoryx2::port::server::Server<Ipc, QueryRequest, (), QueryResponse, ()>;
+
+/// A port of the query service: a planner's client or the daemon's one server.
+pub struct Query<P> {
+    port: P,
+    _service: transport::QueryService,
+}
+
+impl<P> Query<P> {
+    /// The port.
+    pub fn port(&self) -> &P {
+        &self.port
+    }
+}
+
+impl Query<QueryClientPort> {
+    /// A client of the query service under `names`.
+    pub fn client(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
+        let service = transport::query(node, &names.query())?;
+        let port = service.client_builder().create().map_err(|e| OpenError::new(&names.query(), e))?;
+        Ok(Query { port, _service: service })
+    }
+}
+
+impl Query<QueryServerPort> {
+    /// The query service's only server (the daemon's).
+    pub fn server(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
+        let service = transport::query(node, &names.query())?;
+        let port = service.server_builder().create().map_err(|e| OpenError::server(&names.query(), e))?;
+        Ok(Query { port, _service: service })
+    }
+}
+
+/// A synthetic world's ground truth: the camera's publisher or a scorer's subscriber.
+pub struct Truth<P> {
+    port: P,
+    _service: transport::TruthService,
+}
+
+impl<P> Truth<P> {
+    /// The port.
+    pub fn port(&self) -> &P {
+        &self.port
+    }
+}
+
+impl Truth<Publisher<Ipc, [TruthCell], TruthHeader>> {
+    /// The truth publisher of a world of `cells` cells.
+    pub fn writer(node: &IpcNode, names: &ServiceNames, cells: usize) -> Result<Self, OpenError> {
+        let service = transport::truth(node, &names.truth())?;
+        let port = service
+            .publisher_builder()
+            .initial_max_slice_len(cells.max(1))
+            .create()
+            .map_err(|e| OpenError::publisher(&names.truth(), e))?;
+        Ok(Truth { port, _service: service })
+    }
+}
+
+impl Truth<Subscriber<Ipc, [TruthCell], TruthHeader>> {
+    /// A subscriber to the ground truth.
+    pub fn reader(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
+        let service = transport::truth(node, &names.truth())?;
+        let port = service.subscriber_builder().create().map_err(|e| OpenError::new(&names.truth(), e))?;
+        Ok(Truth { port, _service: service })
     }
 }

@@ -147,13 +147,13 @@ pub fn drive_synthetic(
         if truth_dirty {
             world.write_truth(&tiles, &ids, &mut truth);
             let header = world.truth_header(now, report.rain_started_ns);
-            let mut sample = ports.truth.loan_slice_uninit(truth.len()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let mut sample = ports.truth.port().loan_slice_uninit(truth.len()).map_err(|e| anyhow::anyhow!("{e:?}"))?;
             *sample.user_header_mut() = header;
             sample.write_from_slice(&truth).send().map_err(|e| anyhow::anyhow!("truth not sent: {e:?}"))?;
             truth_dirty = false;
         }
         // Late subscribers (stats, the demo's scorer) get the truth without a resend.
-        let _ = ports.truth.update_connections();
+        let _ = ports.truth.port().update_connections();
         let (x, y, yaw) = path.at(t.as_secs_f64());
         let base = Pose::planar(x, y, yaw);
         let cam = Rigid::from_pose(&base).compose(&mount_transform(&mounted));

@@ -1,13 +1,12 @@
 //! The publishers of one camera: frames (with their wake-up event), base poses, wheel
 //! contacts and, for the synthetic world, ground truth.
 
-use anyhow::Context;
 use iceoryx2::port::publisher::Publisher;
 use terraspec_ipc::contact::ContactSample;
 use terraspec_ipc::frame::{FrameHeader, PixelFormat, Pose, PoseStamped};
-use terraspec_ipc::ports::{FrameWriter, Writer};
+use terraspec_ipc::ports::{FrameWriter, Truth, Writer};
 use terraspec_ipc::services::ServiceNames;
-use terraspec_ipc::transport::{self, Ipc, IpcNode};
+use terraspec_ipc::transport::{Ipc, IpcNode};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 
 /// Publishers of one camera: frames (+ event), poses, wheel contacts, optionally truth.
@@ -15,8 +14,7 @@ pub(crate) struct CameraPorts {
     frames: FrameWriter,
     poses: Writer<PoseStamped>,
     contacts: Writer<ContactSample>,
-    pub(crate) truth: Publisher<Ipc, [TruthCell], TruthHeader>,
-    _truth_service: transport::TruthService,
+    pub(crate) truth: Truth<Publisher<Ipc, [TruthCell], TruthHeader>>,
 }
 
 impl CameraPorts {
@@ -30,15 +28,8 @@ impl CameraPorts {
         let frames = FrameWriter::open(node, names, camera, frame_bytes)?;
         let poses = Writer::open(node, names)?;
         let contacts = Writer::open(node, names)?;
-        let truth_s = transport::truth(node, &names.truth())?;
-        let err = |what: &str| format!("cannot create the {what} publisher");
-        let truth = truth_s
-            .publisher_builder()
-            .initial_max_slice_len(truth_cells.max(1))
-            .create()
-            .map_err(|e| anyhow::anyhow!("{e:?}"))
-            .context(err("truth"))?;
-        Ok(CameraPorts { frames, poses, contacts, truth, _truth_service: truth_s })
+        let truth = Truth::writer(node, names, truth_cells)?;
+        Ok(CameraPorts { frames, poses, contacts, truth })
     }
 
     pub(crate) fn send_pose(&self, stamp_ns: u64, pose: Pose) -> anyhow::Result<()> {

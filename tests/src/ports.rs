@@ -6,7 +6,7 @@ use std::time::Duration;
 use iceoryx2::port::subscriber::Subscriber;
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, PixelFormat, Pose, PoseStamped};
 use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader};
-use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader, Reader, Writer};
+use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader, Query, QueryClientPort, Reader, Writer};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
@@ -103,8 +103,8 @@ pub struct TestPlanner {
     pub spectra: Subscriber<Ipc, [f32], SpectraHeader>,
     replica: RefCell<Replica>,
     stats: Reader<StatsSample>,
-    query: iceoryx2::port::client::Client<Ipc, QueryRequest, (), QueryResponse, ()>,
-    _services: (transport::SpectraService, transport::QueryService),
+    query: Query<QueryClientPort>,
+    _services: transport::SpectraService,
     _node: IpcNode,
 }
 
@@ -114,14 +114,13 @@ impl TestPlanner {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("test-planner").expect("node");
         let ss = transport::spectra(&node, &names.spectra()).expect("spectra service");
-        let qs = transport::query(&node, &names.query()).expect("query service");
         TestPlanner {
             map: MapReader::open(&node, &names, false).expect("map subscription"),
             replica: RefCell::new(Replica::default()),
             spectra: ss.subscriber_builder().create().expect("spectra subscriber"),
             stats: Reader::open(&node, &names).expect("stats subscriber"),
-            query: qs.client_builder().create().expect("query client"),
-            _services: (ss, qs),
+            query: Query::client(&node, &names).expect("query client"),
+            _services: ss,
             _node: node,
         }
     }
@@ -156,7 +155,7 @@ impl TestPlanner {
 
     /// Sends `req` and waits (bounded) for the answer.
     pub fn ask(&self, req: QueryRequest, timeout: Duration) -> Option<QueryResponse> {
-        let pending = self.query.send_copy(req).ok()?;
+        let pending = self.query.port().send_copy(req).ok()?;
         let start = std::time::Instant::now();
         while start.elapsed() < timeout {
             if let Ok(Some(r)) = pending.receive() {

@@ -4,15 +4,12 @@
 //! planners. Once the services are
 //! open this path allocates nothing (a test with a counting allocator checks it).
 
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::AllocationStrategy;
 use terraspec_ipc::correction::CorrectionTable;
-use terraspec_ipc::map::{Cell, CellOrder, CellUpdate, MapHeader, MapMessageKind, SpectraHeader};
-use terraspec_ipc::ports::Writer;
+use terraspec_ipc::map::{CellOrder, MapHeader, MapMessageKind, SpectraHeader};
+use terraspec_ipc::ports::{MapWriter, Writer};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
-use terraspec_ipc::transport::{self, EventNotifier, Ipc, IpcNode, OpenError};
+use terraspec_ipc::transport::{IpcNode, OpenError};
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::map::fusion::FusionParams;
@@ -50,17 +47,11 @@ fn publish_error(what: &'static str) -> impl Fn(&dyn std::fmt::Debug) -> Publish
 
 /// The daemon's output ports.
 pub struct MapPublisher {
-    map: Publisher<Ipc, [Cell], MapHeader>,
-    spectra: Publisher<Ipc, [f32], SpectraHeader>,
-    updates: Publisher<Ipc, [CellUpdate], MapHeader>,
+    ports: MapWriter,
     stats: Writer<StatsSample>,
     corrections: Writer<CorrectionTable>,
-    notifier: EventNotifier,
     header: MapHeader,
     spectra_header: SpectraHeader,
-    // Services must outlive their ports.
-    _services: (transport::MapService, transport::SpectraService, transport::UpdatesService),
-    _event: transport::EventService,
 }
 
 impl MapPublisher {
@@ -73,45 +64,17 @@ impl MapPublisher {
         model: &ModelInfo,
         epoch: u64,
     ) -> Result<Self, OpenError> {
-        let map_service = transport::map(node, &names.map())?;
-        let spectra_service = transport::spectra(node, &names.spectra())?;
-        let updates_service = transport::updates(node, &names.updates())?;
-        let event = transport::events(node, &names.map())?;
-        let bands = model.bands();
-        let map = map_service
-            .publisher_builder()
-            .initial_max_slice_len(cells)
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .map_err(|e| OpenError::publisher(&names.map(), e))?;
-        let spectra = spectra_service
-            .publisher_builder()
-            .initial_max_slice_len(cells * bands)
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .map_err(|e| OpenError::publisher(&names.spectra(), e))?;
         // A cycle changes a few hundred cells; a window jump, which changes them all, goes out
         // as a reset and a keyframe instead.
-        let updates = updates_service
-            .publisher_builder()
-            .initial_max_slice_len(cells.min(MAX_UPDATE_CELLS))
-            .allocation_strategy(AllocationStrategy::Static)
-            .create()
-            .map_err(|e| OpenError::publisher(&names.updates(), e))?;
+        let ports = MapWriter::open(node, names, cells, model.bands(), MAX_UPDATE_CELLS)?;
         let stats = Writer::open(node, names)?;
         let corrections = Writer::open(node, names)?;
-        let notifier = event.notifier_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
         Ok(MapPublisher {
-            map,
-            spectra,
-            updates,
+            ports,
             stats,
             corrections,
-            notifier,
             header: MapHeader { epoch, cell_order: CellOrder::Ring as u32, ..header_for(model) },
             spectra_header: SpectraHeader { cell_order: CellOrder::Ring as u32, ..spectra_header_for(model) },
-            _services: (map_service, spectra_service, updates_service),
-            _event: event,
         })
     }
 
@@ -190,20 +153,20 @@ impl MapPublisher {
         let h = &mut self.header;
         h.keyframe_sequence = map.sequence;
         (h.kind, h.cell_count) = (MapMessageKind::Keyframe as u32, len as u32);
-        let mut sample = self.map.loan_slice_uninit(len).map_err(|e| publish_error("map")(&e))?;
+        let mut sample = self.ports.keyframes().loan_slice_uninit(len).map_err(|e| publish_error("map")(&e))?;
         *sample.user_header_mut() = *h;
         map.write_cells(sample.payload_mut(), now_ns.max(map.stamp_ns), stale_after_ns, params);
         // SAFETY: write_cells initialised every element of the payload.
         unsafe { sample.assume_init() }.send().map_err(|e| publish_error("map")(&e))?;
 
-        let mut sample = self.spectra.loan_slice_uninit(len * map.bands()).map_err(|e| publish_error("spectra")(&e))?;
+        let mut sample = self.ports.spectra().loan_slice_uninit(len * map.bands()).map_err(|e| publish_error("spectra")(&e))?;
         let sh = &mut self.spectra_header;
         (sh.sequence, sh.epoch, sh.cell_count) = (map.sequence, self.header.epoch, len as u32);
         *sample.user_header_mut() = *sh;
         map.write_spectra(sample.payload_mut());
         // SAFETY: write_spectra initialised every element of the payload.
         unsafe { sample.assume_init() }.send().map_err(|e| publish_error("spectra")(&e))?;
-        self.notifier.notify().map(|_| ()).map_err(|e| publish_error("map event")(&e))
+        self.ports.notify().map_err(|e| publish_error("map event")(&e))
     }
 
     /// Publishes the cells changed since the last publish (with their spectra) as an update
@@ -218,12 +181,12 @@ impl MapPublisher {
         let changed = map.changed_count();
         let h = &mut self.header;
         (h.kind, h.cell_count) = (MapMessageKind::Update as u32, changed as u32);
-        let mut sample = self.updates.loan_slice_uninit(changed).map_err(|e| publish_error("updates")(&e))?;
+        let mut sample = self.ports.updates().loan_slice_uninit(changed).map_err(|e| publish_error("updates")(&e))?;
         *sample.user_header_mut() = *h;
         map.write_updates(sample.payload_mut(), stale_after_ns, params);
         // SAFETY: write_updates initialised every element of the payload.
         unsafe { sample.assume_init() }.send().map_err(|e| publish_error("updates")(&e))?;
-        self.notifier.notify().map(|_| ()).map_err(|e| publish_error("map event")(&e))
+        self.ports.notify().map_err(|e| publish_error("map event")(&e))
     }
 
     /// Publishes a reset with sequence `map.sequence` (the window jumped or the map was
@@ -232,7 +195,7 @@ impl MapPublisher {
         self.refresh_header(map);
         let h = &mut self.header;
         (h.kind, h.cell_count) = (MapMessageKind::Reset as u32, 0);
-        let mut sample = self.updates.loan_slice_uninit(0).map_err(|e| publish_error("reset")(&e))?;
+        let mut sample = self.ports.updates().loan_slice_uninit(0).map_err(|e| publish_error("reset")(&e))?;
         *sample.user_header_mut() = *h;
         // SAFETY: an empty payload has nothing to initialise.
         unsafe { sample.assume_init() }.send().map_err(|e| publish_error("reset")(&e))?;
@@ -244,9 +207,7 @@ impl MapPublisher {
     /// history only when the publisher updates its connections).
     pub fn update_connections(&self) {
         let results = [
-            self.map.update_connections(),
-            self.spectra.update_connections(),
-            self.updates.update_connections(),
+            self.ports.update_connections(),
             self.stats.update_connections(),
             self.corrections.update_connections(),
         ];

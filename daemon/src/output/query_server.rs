@@ -1,9 +1,9 @@
 //! Answers cell lookups on `<prefix>/query` from the current map state.
 
-use iceoryx2::port::server::Server;
+use terraspec_ipc::ports::{Query, QueryServerPort};
 use terraspec_ipc::query::{QueryKind, QueryRequest, QueryResponse, QueryStatus};
 use terraspec_ipc::services::ServiceNames;
-use terraspec_ipc::transport::{self, Ipc, IpcNode, OpenError};
+use terraspec_ipc::transport::{IpcNode, OpenError};
 use terraspec_ipc::IPC_VERSION;
 
 use crate::map::fusion::FusionParams;
@@ -24,11 +24,10 @@ pub struct QueryCounters {
 
 /// The query server port.
 pub struct QueryServer {
-    server: Server<Ipc, QueryRequest, (), QueryResponse, ()>,
+    server: Query<QueryServerPort>,
     max_per_cycle: usize,
     /// What the server has seen.
     pub counters: QueryCounters,
-    _service: transport::QueryService,
 }
 
 impl QueryServer {
@@ -36,9 +35,8 @@ impl QueryServer {
     /// Opens the query service and takes its only server slot; answers at most
     /// `max_per_cycle` requests per [`Self::serve`].
     pub fn open(node: &IpcNode, names: &ServiceNames, max_per_cycle: usize) -> Result<QueryServer, OpenError> {
-        let service = transport::query(node, &names.query())?;
-        let server = service.server_builder().create().map_err(|e| OpenError::server(&names.query(), e))?;
-        Ok(QueryServer { server, max_per_cycle, counters: QueryCounters::default(), _service: service })
+        let server = Query::server(node, names)?;
+        Ok(QueryServer { server, max_per_cycle, counters: QueryCounters::default() })
     }
 
     /// Answers waiting requests, at most the per-cycle cap; returns how many. A client
@@ -46,7 +44,7 @@ impl QueryServer {
     pub fn serve(&mut self, map: &TerrainMap, stale_after_ns: u64, params: &FusionParams) -> usize {
         let mut served = 0;
         while served < self.max_per_cycle {
-            let active = match self.server.receive() {
+            let active = match self.server.port().receive() {
                 Ok(Some(active)) => active,
                 Ok(None) => return served,
                 Err(e) => {

@@ -20,7 +20,7 @@ use terraspec_ipc::map::{Cell, MapHeader};
 use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader, Writer};
 use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
-use terraspec_ipc::transport::{self, EventListener, IpcNode};
+use terraspec_ipc::transport::{self, IpcNode};
 use terraspec_ipc::IPC_VERSION;
 
 /// Success.
@@ -97,13 +97,11 @@ fn panic_failure(payload: Box<dyn std::any::Any + Send>) -> Failure {
 /// An open map subscription (opaque to C).
 pub struct TerraspecMap {
     reader: MapReader,
-    listener: EventListener,
     replica: MapReplica,
     /// The row-major copy C reads, and its header.
     shown: Option<(MapHeader, Vec<Cell>)>,
     /// A keyframe of another IPC version arrived.
     foreign: bool,
-    _events: transport::EventService,
     _node: IpcNode,
 }
 
@@ -112,16 +110,7 @@ impl TerraspecMap {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("terraspec-capi").map_err(opening("creating the iceoryx2 node"))?;
         let reader = MapReader::open(&node, &names, false).map_err(opening("subscribing to the map"))?;
-        let events = transport::events(&node, &names.map()).map_err(opening("opening the map event service"))?;
-        Ok(TerraspecMap {
-            reader,
-            listener: events.listener_builder().create().map_err(opening("listening for map events"))?,
-            replica: MapReplica::new(),
-            shown: None,
-            foreign: false,
-            _events: events,
-            _node: node,
-        })
+        Ok(TerraspecMap { reader, replica: MapReplica::new(), shown: None, foreign: false, _node: node })
     }
 
     /// Applies every waiting keyframe and update; true if the map C sees changed.
@@ -224,9 +213,7 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
             if left.is_zero() {
                 return Err(Failure::new(TERRASPEC_ERR_TIMEOUT, format!("no newer map within {timeout_ms} ms")));
             }
-            map.listener
-                .timed_wait(|_| {}, left)
-                .map_err(Failure::of(TERRASPEC_ERR_RECEIVE, "waiting for a map event"))?;
+            map.reader.wait(left).map_err(Failure::of(TERRASPEC_ERR_RECEIVE, "waiting for a map event"))?;
         }
     })
 }
