@@ -66,10 +66,14 @@ impl FrameWriter {
         Ok(FrameWriter { publisher, notifier, _services: (service, events) })
     }
 
-    /// Loans a frame of `len` bytes, lets `fill` write every byte, then stamps it with
-    /// `header()` (a camera stamps a frame when it is exposed, which may be while `fill`
-    /// runs), sends it and wakes the daemon.
-    pub fn send<E: From<FrameSendError>>(
+    /// Loans a frame of `len` bytes, lets `fill` write its pixels straight into shared
+    /// memory, then stamps it with `header()` (a camera stamps a frame when it is exposed,
+    /// which may be while `fill` runs), sends it and wakes the daemon.
+    ///
+    /// # Safety
+    /// `fill` writes every byte of the `len`-byte slice it is given: the frame goes out as
+    /// written, and a byte left unwritten would be read uninitialised.
+    pub unsafe fn send<E: From<FrameSendError>>(
         &self,
         len: usize,
         fill: impl FnOnce(&mut [MaybeUninit<u8>]),
@@ -78,15 +82,10 @@ impl FrameWriter {
         let mut sample = self.publisher.loan_slice_uninit(len).map_err(FrameSendError::Loan)?;
         fill(sample.payload_mut());
         *sample.user_header_mut() = header()?;
-        // SAFETY: `fill` wrote every byte of the payload (its contract above).
+        // SAFETY: `fill` wrote every byte of the payload (the caller's promise above).
         unsafe { sample.assume_init() }.send().map_err(FrameSendError::Send)?;
         self.notifier.notify().map_err(FrameSendError::Notify)?;
         Ok(())
-    }
-
-    /// The publisher itself, for tests that send what no honest camera would.
-    pub fn publisher(&self) -> &FramePublisher {
-        &self.publisher
     }
 }
 

@@ -198,7 +198,9 @@ pub fn drive_synthetic(
         let fill = |px: &mut [std::mem::MaybeUninit<u8>]| {
             metered.set(renderer.render(&world, &tiles, &cam, &taken_at, px));
         };
-        ports.send_frame(w * h * 3, fill, || Ok(FrameHeader { meta: reported, ..exposed(wall_ns())? }))?;
+        let header = || -> anyhow::Result<FrameHeader> { Ok(FrameHeader { meta: reported, ..exposed(wall_ns())? }) };
+        // SAFETY: the renderer writes the three bytes of every one of the w × h pixels.
+        unsafe { ports.frames.send(w * h * 3, fill, header) }?;
         exposure.update(&metered.get(), period.as_secs_f64());
         let next = period * report.frames as u32;
         if let Some(wait) = next.checked_sub(start.elapsed()) {

@@ -158,7 +158,9 @@ pub fn publish_images(
             }
         };
         let meta = exif_metadata(file);
-        ports.send_frame(w * h * 3, fill, || Ok(FrameHeader { meta, ..rgb_header(sent, stamp, w, h) }))?;
+        let header = || Ok::<_, anyhow::Error>(FrameHeader { meta, ..rgb_header(sent, stamp, w, h) });
+        // SAFETY: `fill` copies the decoded image, exactly w × h × 3 bytes, over the slice.
+        unsafe { ports.frames.send(w * h * 3, fill, header) }?;
         std::thread::sleep(period);
     }
     Ok(sent)

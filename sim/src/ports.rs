@@ -11,7 +11,7 @@ use terraspec_ipc::truth::{TruthCell, TruthHeader};
 
 /// Publishers of one camera: frames (+ event), poses, wheel contacts, optionally truth.
 pub(crate) struct CameraPorts {
-    frames: FrameWriter,
+    pub(crate) frames: FrameWriter,
     poses: Writer<PoseStamped>,
     contacts: Writer<ContactSample>,
     pub(crate) truth: Truth<Publisher<Ipc, [TruthCell], TruthHeader>>,
@@ -43,18 +43,6 @@ impl CameraPorts {
             self.contacts.send(*sample).map_err(|e| anyhow::anyhow!("contact not sent: {e:?}"))?;
         }
         Ok(())
-    }
-
-    /// Loans a frame of `len` bytes, lets `fill` write its pixels, then takes its header
-    /// from `header` (a camera stamps a frame when it is exposed, and the synthetic one's
-    /// exposure is its rendering), sends it and wakes the daemon.
-    pub(crate) fn send_frame(
-        &self,
-        len: usize,
-        fill: impl FnOnce(&mut [std::mem::MaybeUninit<u8>]),
-        header: impl FnOnce() -> anyhow::Result<FrameHeader>,
-    ) -> anyhow::Result<()> {
-        self.frames.send(len, fill, header)
     }
 }
 

@@ -44,7 +44,7 @@ pub fn derived(shipped: &Path, reference: &Path, target: &Path) -> PathBuf {
     let bytes = std::fs::read(shipped).unwrap_or_else(|e| panic!("{}: {e}", shipped.display()));
     let id = crc32fast::hash(&bytes) ^ RECIPES_VERSION;
     let dir = target.join(format!("{id:08x}"));
-    // One writer per process (test threads share the temporary names); processes rename.
+    // One writer per process (temporary names carry the process id); processes rename.
     static WRITING: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _one = WRITING.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     if dir.join("complete").is_file() {

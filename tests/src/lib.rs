@@ -49,12 +49,18 @@ pub fn repo_root() -> PathBuf {
 /// ([`contract_fixtures`], written once under `target/contract-fixtures/`).
 pub fn fixtures_dir() -> PathBuf {
     let Some(dir) = std::env::var_os("TERRASPEC_FIXTURES").map(PathBuf::from) else {
-        let root = repo_root();
-        return contract_fixtures::derived(
-            &root.join("models/terraspec-rsnet-cell.onnx"),
-            &root.join("tests/fixtures/novelty-reference.json"),
-            &root.join("target/contract-fixtures"),
-        );
+        // Derived (and the shipped model read and hashed) once per test process.
+        static DERIVED: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+        return DERIVED
+            .get_or_init(|| {
+                let root = repo_root();
+                contract_fixtures::derived(
+                    &root.join("models/terraspec-rsnet-cell.onnx"),
+                    &root.join("tests/fixtures/novelty-reference.json"),
+                    &root.join("target/contract-fixtures"),
+                )
+            })
+            .clone();
     };
     assert!(dir.join("valid.onnx").is_file(), "TERRASPEC_FIXTURES={} has no valid.onnx", dir.display());
     dir

@@ -66,7 +66,8 @@ impl TestCamera {
                 p.write(((i * 31 + i / 1920 * 17) % 251) as u8);
             }
         };
-        self.frames.send(len, pattern, || Ok::<_, FrameSendError>(header)).expect("frame sent");
+        // SAFETY: `pattern` writes every byte of the slice.
+        unsafe { self.frames.send(len, pattern, || Ok::<_, FrameSendError>(header)) }.expect("frame sent");
     }
 
     /// Publishes pose and a valid frame at `stamp_ns` with the robot at `pose`.

@@ -358,7 +358,8 @@ pub unsafe extern "C" fn terraspec_frame_publish(
             // readable bytes, and the two do not overlap (one is shared memory just loaned).
             unsafe { std::ptr::copy_nonoverlapping(pixels.as_ptr(), out.as_mut_ptr().cast::<u8>(), len) }
         };
-        publisher.frames.send(len, copy, || Ok::<_, Failure>(stamped))?;
+        // SAFETY: `copy` writes all `len` bytes of the loaned slice.
+        unsafe { publisher.frames.send(len, copy, || Ok::<_, Failure>(stamped)) }?;
         publisher.sequence += 1;
         Ok(TERRASPEC_OK)
     })
