@@ -3,8 +3,10 @@
 //! systemd as PID 1, so `systemd-run` cannot apply them). `ProtectSystem=strict` is `/`
 //! remounted read-only, `ProtectHome=yes` an empty read-only tmpfs over `/root` and
 //! `/home`, `PrivateTmp=yes` a fresh tmpfs on `/tmp`, and the state, cache and runtime
-//! directories writable bind mounts. A planner outside the namespace, with the unit's
-//! `TERRASPEC_IPC_ROOT`, reads the daemon's map. The unit as it was (`PrivateTmp=no`,
+//! directories writable bind mounts, staged under `/run` as the unit's are. A planner
+//! outside the namespace, with the unit's `TERRASPEC_IPC_ROOT` seen from the host, reads
+//! the daemon's map. The test's folder is under `/tmp`, so it also holds for a checkout
+//! that PrivateTmp hides. The unit as it was (`PrivateTmp=no`,
 //! iceoryx2 under `/tmp/iceoryx2`) does not start under the same protection.
 
 use std::path::{Path, PathBuf};
@@ -14,7 +16,7 @@ use std::time::Duration;
 use terraspec_ipc::transport::IPC_ROOT_ENV;
 use terraspec_tests::ports::TestPlanner;
 use terraspec_tests::{
-    bin, repo_root, require_tool, target_dir, test_model, unique_prefix, wait_for, ChildGuard, WATCHDOG,
+    bin, repo_root, require_tool, test_model, unique_prefix, wait_for, ChildGuard, WATCHDOG,
 };
 
 /// The unit's properties this test emulates; each must be in the shipped unit.
@@ -58,49 +60,63 @@ fn host_ort_cache() -> Option<PathBuf> {
     dir.is_dir().then_some(dir)
 }
 
+/// Where the namespace shows the daemon its files: a tmpfs moved onto `/run`, so the
+/// daemon's binary, model, state and cache stay visible whatever `/tmp`, `/root` or
+/// `/home` hide, and wherever the checkout lives (under `/tmp` too).
+const STAGE: &str = "/run";
+
 /// A shell script that builds the namespace and execs the daemon; `private_tmp` and
-/// `ipc_root` choose between the shipped unit and the old one.
-fn confine_script(layout: &Layout, private_tmp: bool, ipc_root: Option<&Path>, daemon_args: &str) -> String {
+/// `old_ipc` choose between the shipped unit and the old one. Every host path the daemon
+/// needs is bind-mounted into a staging tmpfs first, while it is still visible, and the
+/// staging tmpfs is then moved onto [`STAGE`] before `/`, the homes and `/tmp` are hidden.
+fn confine_script(layout: &Layout, stage: &Path, private_tmp: bool, old_ipc: bool, daemon_args: &str) -> String {
     let q = |p: &Path| format!("'{}'", p.display());
+    let model_dir = test_model().parent().expect("the model is in a folder").to_path_buf();
+    let cache = host_ort_cache().unwrap_or_else(|| layout.cache.clone());
+    // `mount -n`: libmount's table lives under /run, which the staging mount replaces.
     let mut s = String::from("set -e\n");
-    // ReadWritePaths (state, cache, runtime): separate mounts made before / turns read-only.
-    for dir in [&layout.runtime, &layout.state, &layout.cache] {
-        s += &format!("mount --bind {0} {0}\n", q(dir));
+    s += &format!("mount -n -t tmpfs -o mode=0755 tmpfs {}\n", q(stage));
+    let binds: [(&Path, &str); 4] = [
+        (&layout.runtime, "terraspec"),
+        (&layout.state, "terraspec-test/state"),
+        (&cache, "terraspec-test/cache"),
+        (&model_dir, "terraspec-test/models"),
+    ];
+    for (host, inside) in binds {
+        s += &format!("mkdir -p {0}/{inside}\nmount -n --bind {1} {0}/{inside}\n", q(stage), q(host));
     }
-    if let Some(host) = host_ort_cache() {
-        s += &format!("mount --bind {} {}\n", q(&host), q(&layout.cache));
-    }
-    s += "mount -o remount,bind,ro /\n";
-    s += "for home in /root /home; do [ -d $home ] && mount -t tmpfs -o ro,mode=0755 tmpfs $home; done\n";
+    s += &format!("mkdir -p {0}/terraspec-test/bin\ntouch {0}/terraspec-test/bin/terraspecd\n", q(stage));
+    s += &format!("mount -n --bind {} {}/terraspec-test/bin/terraspecd\n", q(&bin("terraspecd")), q(stage));
+    s += &format!("mount -n --move {} {STAGE}\n", q(stage));
+    // ProtectSystem=strict: everything else read-only; the staged binds stay writable.
+    s += "mount -n -o remount,bind,ro /\n";
+    s += "for home in /root /home; do [ -d $home ] && mount -n -t tmpfs -o ro,mode=0755 tmpfs $home; done\n";
     if private_tmp {
-        s += "mount -t tmpfs -o mode=1777 tmpfs /tmp\n";
+        s += "mount -n -t tmpfs -o mode=1777 tmpfs /tmp\n";
     }
-    s += &format!("cd {}\n", q(&layout.state));
-    s += &format!("export TERRASPEC_CACHE_DIR={}\n", q(&layout.cache));
-    match ipc_root {
-        Some(root) => s += &format!("export {IPC_ROOT_ENV}={}\n", q(root)),
-        None => s += &format!("unset {IPC_ROOT_ENV}\n"),
+    s += &format!("cd {STAGE}/terraspec-test/state\n");
+    s += &format!("export TERRASPEC_CACHE_DIR={STAGE}/terraspec-test/cache\n");
+    if old_ipc {
+        s += &format!("unset {IPC_ROOT_ENV}\n");
+    } else {
+        s += &format!("export {IPC_ROOT_ENV}={STAGE}/terraspec/iceoryx2\n");
     }
-    s += &format!("exec {} {daemon_args}\n", q(&bin("terraspecd")));
+    s += &format!("exec {STAGE}/terraspec-test/bin/terraspecd {daemon_args}\n");
     s
 }
 
-fn confined_daemon(
-    dir: &Path,
-    layout: &Layout,
-    private_tmp: bool,
-    ipc_root: Option<&Path>,
-    prefix: &str,
-) -> ChildGuard {
+fn confined_daemon(dir: &Path, layout: &Layout, private_tmp: bool, old_ipc: bool, prefix: &str) -> ChildGuard {
     let model = test_model();
+    let model_name = model.file_name().expect("a model file").to_string_lossy();
     let args = format!(
-        "--prefix {prefix} --model '{}' --snapshot '{}'",
-        model.display(),
-        layout.state.join("map.snapshot").display()
+        "--prefix {prefix} --model '{STAGE}/terraspec-test/models/{model_name}' \
+         --snapshot '{STAGE}/terraspec-test/state/map.snapshot'"
     );
+    let stage = dir.join(format!("stage-{prefix}"));
+    std::fs::create_dir_all(&stage).unwrap();
     let mut cmd = Command::new(require_tool("unshare"));
     cmd.args(["--mount", "--propagation", "private", "sh", "-c"])
-        .arg(confine_script(layout, private_tmp, ipc_root, &args))
+        .arg(confine_script(layout, &stage, private_tmp, old_ipc, &args))
         .env("RUST_LOG", "info")
         .stdin(Stdio::null());
     ChildGuard::spawn("terraspecd under the unit's namespace", cmd, &dir.join(format!("{prefix}.log")))
@@ -112,13 +128,13 @@ fn the_hardened_unit_starts_and_serves_planners_and_the_old_one_did_not() {
     for property in UNIT_PROPERTIES {
         assert!(unit.lines().any(|l| l.trim() == property), "the unit lost `{property}`; update this test with it");
     }
-    // Outside /tmp, which PrivateTmp hides inside the namespace.
-    let dir = tempfile::tempdir_in(target_dir()).unwrap();
+    // Anywhere: under /tmp too, which PrivateTmp hides inside the namespace.
+    let dir = tempfile::tempdir().unwrap();
     let layout = Layout::new(dir.path());
     let ipc_root = layout.runtime.join("iceoryx2");
 
     let prefix = unique_prefix("unit");
-    let mut daemon = confined_daemon(dir.path(), &layout, true, Some(&ipc_root), &prefix);
+    let mut daemon = confined_daemon(dir.path(), &layout, true, false, &prefix);
     // SAFETY (of the test's intent): this binary has one test, so no other thread reads
     // the environment while it changes.
     std::env::set_var(IPC_ROOT_ENV, &ipc_root);
@@ -136,7 +152,7 @@ fn the_hardened_unit_starts_and_serves_planners_and_the_old_one_did_not() {
 
     // The unit as it was: iceoryx2 at its default /tmp/iceoryx2 on a read-only /tmp.
     let prefix = unique_prefix("old-unit");
-    let mut old = confined_daemon(dir.path(), &layout, false, None, &prefix);
+    let mut old = confined_daemon(dir.path(), &layout, false, true, &prefix);
     wait_for("the old unit's daemon to give up", WATCHDOG, || {
         std::thread::sleep(Duration::from_millis(100));
         (!old.is_running()).then_some(())
