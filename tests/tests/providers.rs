@@ -45,16 +45,21 @@ fn a_missing_plugin_leaves_the_cpu_ep_with_a_warning() {
 }
 
 #[test]
-fn a_plugin_that_disagrees_with_the_cpu_ep_is_not_used() {
-    // Exact agreement is a legal tightening no other kernel meets: OpenVINO loads, runs
-    // the check batch, and is refused.
+fn a_forced_plugin_that_cannot_serve_leaves_the_cpu_ep_with_its_reason() {
+    // Exact agreement is a legal tightening no other kernel meets. Where the plugin offers
+    // this CPU a device (Intel), it loads, runs the check batch and is refused for
+    // disagreeing; where it offers none (AMD), it fails to load. Either way the CPU EP
+    // serves and the log names which of the two happened, so the test holds on every x86
+    // CPU. The disagreement rule itself is unit-tested in `provider_check`.
     let (stats, log) = start_with("disagree", "[inference]\nprovider = \"openvino\"\ncheck-max-spectrum-mse = 0.0\n");
     assert_eq!(
         InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(),
         InferenceProvider::Cpu,
         "{log}"
     );
-    assert!(log.contains("disagrees with the CPU EP"), "{log}");
+    let disagreed = log.contains("disagrees with the CPU EP");
+    let unavailable = log.contains("provider failed to load; not a candidate") && log.contains("openvino");
+    assert!(disagreed ^ unavailable, "neither (or both) reasons logged for refusing OpenVINO:\n{log}");
 }
 
 #[test]

@@ -203,3 +203,39 @@ pub fn choose(
     );
     Ok((best.0, reports))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LOOSE: Thresholds = Thresholds { max_spectrum_mse: 1e-5, min_class_agreement: 0.995 };
+
+    fn outputs(spectra: Vec<f32>, classes: Vec<usize>) -> Outputs {
+        Outputs { spectra, classes, per_patch_us: 1.0 }
+    }
+
+    #[test]
+    fn identical_outputs_agree_and_exact_agreement_refuses_any_difference() {
+        let reference = outputs(vec![0.2, 0.4, 0.6, 0.8], vec![1, 2]);
+        assert!(compare("cpu", &reference, &reference, &LOOSE).agrees);
+        let nudged = outputs(vec![0.2, 0.4, 0.6, 0.8 + 1e-4], vec![1, 2]);
+        assert!(compare("x", &reference, &nudged, &LOOSE).agrees, "a 1e-4 nudge is within 1e-5 MSE");
+        let exact = Thresholds { max_spectrum_mse: 0.0, ..LOOSE };
+        let report = compare("x", &reference, &nudged, &exact);
+        assert!(!report.agrees && report.spectrum_mse_delta > 0.0, "{report:?}");
+    }
+
+    #[test]
+    fn a_spectrum_or_class_difference_beyond_the_thresholds_disagrees() {
+        let reference = outputs(vec![0.5; 8], (0..200).map(|i| i % 4).collect());
+        let far = outputs(vec![0.51; 8], reference.classes.clone());
+        let report = compare("x", &reference, &far, &LOOSE);
+        assert!(!report.agrees && (report.spectrum_mse_delta - 1e-4).abs() < 1e-6, "{report:?}");
+        // Two classes in 200 differ: 99 % agreement, below 99.5 %.
+        let mut classes = reference.classes.clone();
+        classes[0] += 1;
+        classes[1] += 1;
+        let report = compare("x", &reference, &outputs(vec![0.5; 8], classes), &LOOSE);
+        assert!(!report.agrees && (report.class_agreement - 0.99).abs() < 1e-9, "{report:?}");
+    }
+}
