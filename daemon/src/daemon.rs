@@ -138,6 +138,12 @@ impl Daemon {
             model_id: info.model_id,
         };
         restore_snapshot(&config, &shape, &mut map);
+        // The snapshot buffer at its working size (every cell is encoded, ~15 MB at the
+        // default window) before the loop, so the first save under load grows no memory.
+        let mut snapshot_bytes = Vec::new();
+        if config.persistence.is_some() {
+            snapshot::encode_into(&map, &shape, &mut snapshot_bytes);
+        }
         let mut stats = StatsBook::default();
         (stats.provider, stats.precision) = (engine.backend().provider(), engine.backend().precision());
         let projector =
@@ -167,7 +173,7 @@ impl Daemon {
             queries,
             map,
             shape,
-            snapshot_bytes: Vec::new(),
+            snapshot_bytes,
             stats,
             signals,
             log,
