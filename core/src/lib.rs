@@ -6,6 +6,7 @@
 //! - [`model_file`] and [`onnx_proto`]: the one ONNX reader, for a model file's metadata
 //!   and graph without ONNX Runtime;
 //! - [`metadata_keys`]: the model-metadata keys, one table with Python;
+//! - [`probs`]: softmax and argmax of probability vectors;
 //! - [`units`]: durations as people write them ("500ms", "2m").
 
 pub mod config;
@@ -13,4 +14,5 @@ pub mod geometry;
 pub mod metadata_keys;
 pub mod model_file;
 pub mod onnx_proto;
+pub mod probs;
 pub mod units;

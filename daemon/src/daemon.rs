@@ -30,6 +30,7 @@ use crate::patches::projection::{Candidate, Projector};
 use crate::patches::schedule::Scheduler;
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
+use terraspec_core::probs::{argmax, softmax_into};
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.
 const IDLE_WAIT: Duration = Duration::from_millis(5);
@@ -335,10 +336,10 @@ impl Daemon {
         let (b, k) = (info.bands(), info.class_count());
         let mut fused = 0;
         for (i, c) in chosen.iter().enumerate() {
-            softmax(&predictions.class_logits[i * k..(i + 1) * k], &mut self.probs);
+            softmax_into(&predictions.class_logits[i * k..(i + 1) * k], &mut self.probs);
             let m = self.condition_probs.len();
             if m > 0 {
-                softmax(&predictions.condition_logits[i * m..(i + 1) * m], &mut self.condition_probs);
+                softmax_into(&predictions.condition_logits[i * m..(i + 1) * m], &mut self.condition_probs);
             }
             let obs = Observation {
                 stamp_ns: stamp,
@@ -355,7 +356,7 @@ impl Daemon {
                 fused += 1;
                 self.stats.shifts_detected += u64::from(outcome.shifted);
                 if let Some(tap) = &self.view_tap {
-                    let class_id = crate::map::fusion::argmax(&self.probs).0 as u8;
+                    let class_id = argmax(&self.probs).0 as u8;
                     let view = ViewRecord { cell: c.cell, stamp_ns: stamp, class_id, friction: obs.friction_mean };
                     let _ = tap.try_send(view);
                 }
@@ -518,17 +519,6 @@ fn log_rejection(last: &mut Option<Instant>, reason: FrameRejection, header: &Fr
     } else {
         tracing::debug!(reason = reason.name(), sequence = header.sequence, "frame rejected");
     }
-}
-
-/// Softmax of `logits` into `out`.
-fn softmax(logits: &[f32], out: &mut [f32]) {
-    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut sum = 0.0;
-    for (o, &l) in out.iter_mut().zip(logits) {
-        *o = (l - max).exp();
-        sum += *o;
-    }
-    out.iter_mut().for_each(|o| *o /= sum);
 }
 
 #[cfg(test)]

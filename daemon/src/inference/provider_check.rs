@@ -12,6 +12,7 @@ use std::time::Instant;
 use crate::inference::{EngineError, InferenceEngine};
 use crate::inference::model::ModelInfo;
 use crate::inference::providers::Backend;
+use terraspec_core::probs::argmax;
 
 /// Timed passes over the check batch per provider, after the one that yields its outputs
 /// (and warms the provider up): one keeps the start-up cost near a second on two cores.
@@ -113,7 +114,7 @@ fn run_batch(engine: &mut InferenceEngine, batch: &CheckBatch) -> Result<Outputs
             if pass == 0 {
                 let p = engine.predictions(n);
                 spectra.extend_from_slice(p.spectrum);
-                classes.extend(p.class_logits.chunks(k).map(argmax));
+                classes.extend(p.class_logits.chunks(k).map(|logits| argmax(logits).0));
             }
         }
         if pass > 0 {
@@ -121,10 +122,6 @@ fn run_batch(engine: &mut InferenceEngine, batch: &CheckBatch) -> Result<Outputs
         }
     }
     Ok(Outputs { spectra, classes, per_patch_us: best })
-}
-
-fn argmax(v: &[f32]) -> usize {
-    v.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i)
 }
 
 fn compare(provider: &'static str, reference: &Outputs, other: &Outputs, t: &Thresholds) -> CheckReport {

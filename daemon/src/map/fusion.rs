@@ -11,6 +11,7 @@ use terraspec_ipc::map::{cell_flags, provenance, Cell};
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use terraspec_core::config::raw::RawFusion;
+use terraspec_core::probs::argmax;
 use crate::map::contact::ContactLayer;
 use crate::map::novelty::Novelty;
 use crate::map::spectral_noise::SpectralNoise;
@@ -604,11 +605,6 @@ fn update_cusums(state: &mut CellState, nu: f32, nis: f32, params: &FusionParams
     } else {
         (state.cusum_spectrum > h).then_some(Shift::Spectrum)
     }
-}
-
-/// Index and value of the largest probability (the first of equals).
-pub fn argmax(probs: &[f32]) -> (usize, f32) {
-    probs.iter().copied().enumerate().fold((0, f32::MIN), |best, (i, p)| if p > best.1 { (i, p) } else { best })
 }
 
 fn flags(state: &CellState, now_ns: u64, stale_after_ns: u64, params: &FusionParams) -> u8 {
