@@ -23,7 +23,7 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::transport;
 use terraspec_ipc::wall_ns;
-use terraspecd::{Daemon, Signals};
+use terraspecd::{Daemon, HostClock, Signals};
 
 use super::report::{fmt, Report, Table};
 use super::{bench_prefix, machine_report, model_path, PipelineArgs, RunOptions, Summary};
@@ -133,9 +133,11 @@ fn start_daemon(config: Config, shared: Arc<Shared>) -> Result<JoinHandle<Result
     let (ready_tx, ready_rx) = mpsc::channel();
     let handle = std::thread::spawn(move || -> Result<()> {
         let mut progress = |line: &str| eprintln!("[bench] {line}");
-        let mut daemon = match Daemon::build(config, None, Signals::detached(), None, &mut progress) {
+        let clock = Arc::new(HostClock::new());
+        let mut daemon = match Daemon::build(config, None, Signals::detached(), None, clock, &mut progress) {
             Ok(d) => d,
             Err(e) => {
+                let e = anyhow::Error::from(e);
                 let _ = ready_tx.send(Err(format!("{e:#}")));
                 return Err(e);
             }

@@ -19,7 +19,9 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
 use terraspecd::map::fusion::{FusionParams, Observation};
 use terraspecd::map::terrain_map::TerrainMap;
-use terraspecd::output::publish::{MapPublisher, Sent, MAX_UPDATE_CELLS};
+use terraspecd::output::iceoryx2_sink::Iceoryx2Sink;
+use terraspecd::output::outputs::{Moment, Outputs, Sent, MAX_UPDATE_CELLS};
+use terraspecd::output::snapshot::MapShape;
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -35,11 +37,12 @@ fn warmed_up_publish_allocates_nothing() {
     let probs = vec![1.0 / classes as f32; classes];
     let prefix = format!("alloc-{}", std::process::id());
     let node = transport::create_node("alloc-test").unwrap();
-    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info, 1).unwrap();
+    let sink = Iceoryx2Sink::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info).unwrap();
+    let mut publisher = Outputs::new(&info, MapShape::of(&map, &info), 1).with(Box::new(sink));
     // A planner is subscribed, as in production.
     let map_service = transport::map(&node, &format!("{prefix}/map")).unwrap();
     let planner = map_service.subscriber_builder().create().unwrap();
-    let cycle = |map: &mut TerrainMap, publisher: &mut MapPublisher, step: u64| {
+    let cycle = |map: &mut TerrainMap, publisher: &mut Outputs, step: u64| {
         let obs = Observation {
             stamp_ns: 1_000_000_000 + step * 100_000_000,
             quality: 0.8,
@@ -53,9 +56,11 @@ fn warmed_up_publish_allocates_nothing() {
             map.fuse((cell, (step % 5) as i64), &obs, &params, &info.novelty, None);
         }
         map.stamp_ns = obs.stamp_ns;
-        publisher.publish_changes(map, obs.stamp_ns, 4_000_000_000, &params).unwrap();
+        let at = Moment { now_ns: obs.stamp_ns, wall_ns: obs.stamp_ns, stale_after_ns: 4_000_000_000, params: &params };
+        publisher.publish_changes(map, at);
+        assert_eq!(publisher.failures(), 0, "step {step}: a message was not sent");
         if step.is_multiple_of(KEYFRAME_EVERY) {
-            publisher.publish_keyframe(map, obs.stamp_ns, 4_000_000_000, &params).unwrap();
+            publisher.publish_keyframe(map, at);
             // The planner's side is not the daemon's hot path: keep it out of the count.
             uncounted(|| {
                 let sample = planner.receive().unwrap().expect("the keyframe");
@@ -90,7 +95,8 @@ fn a_window_jump_is_one_reset_and_a_keyframe() {
     let params = FusionParams::from(&RawFusion::default());
     let prefix = format!("jump-{}", std::process::id());
     let node = transport::create_node("jump-test").unwrap();
-    let mut publisher = MapPublisher::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info, 1).unwrap();
+    let sink = Iceoryx2Sink::open(&node, &ServiceNames::new(&prefix), map.window().len(), &info).unwrap();
+    let mut publisher = Outputs::new(&info, MapShape::of(&map, &info), 1).with(Box::new(sink));
     let updates =
         transport::updates(&node, &format!("{prefix}/map/updates")).unwrap().subscriber_builder().create().unwrap();
     let keyframes = transport::map(&node, &format!("{prefix}/map")).unwrap().subscriber_builder().create().unwrap();
@@ -112,7 +118,9 @@ fn a_window_jump_is_one_reset_and_a_keyframe() {
     map.clear_changed();
     map.recentre(1000.0, -1000.0);
     assert!(map.changed_count() > MAX_UPDATE_CELLS);
-    assert_eq!(publisher.publish_changes(&mut map, 1, 1, &params).unwrap(), Sent::ResetAndKeyframe);
+    let at = Moment { now_ns: 1, wall_ns: 1, stale_after_ns: 1, params: &params };
+    assert_eq!(publisher.publish_changes(&mut map, at), Sent::ResetAndKeyframe);
+    assert_eq!(publisher.failures(), 0);
     let reset = updates.receive().unwrap().expect("the reset");
     assert_eq!((reset.user_header().message_kind(), reset.payload().len()), (Some(MapMessageKind::Reset), 0));
     assert_eq!(reset.user_header().sequence, 1);

@@ -2,15 +2,15 @@
 //! publish, plus queries, stats, snapshots and signals between frames.
 
 use std::sync::mpsc::SyncSender;
-use std::time::{Duration, Instant};
+use std::sync::Arc;
+use std::time::Duration;
 
-use anyhow::Context;
 use terraspec_ipc::frame::{FrameHeader, FrameRejection};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::Stage;
 use terraspec_ipc::transport::{self, IpcNode};
-use terraspec_ipc::wall_ns;
 
+use crate::errors::{BuildError, RunError};
 use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
 use crate::intake::{Frame, Intake};
@@ -18,16 +18,21 @@ use crate::map::contact::intake::{ContactIntake, ContactLimits, ContactMeasureme
 use crate::map::contact::{ContactLayer, ContactParams};
 use crate::map::fusion::{FusionParams, Observation};
 use crate::map::terrain_map::TerrainMap;
+use crate::ops::clock::{micros_since, Clock};
 use crate::ops::lifecycle::Signals;
 use crate::ops::logging::LevelHandle;
+use crate::ops::periodic::{Job, Periodic};
 use crate::ops::stats_book::StatsBook;
-use crate::output::publish::{MapPublisher, Sent};
+use crate::output::iceoryx2_sink::Iceoryx2Sink;
+use crate::output::outputs::{Moment, Outputs, Sent, SinkCounters};
 use crate::output::query_server::QueryServer;
 use crate::output::snapshot::{self, MapShape};
+use crate::output::snapshot_sink::SnapshotWriter;
 use crate::patches::budget::CellBudget;
 use crate::patches::half_scale::HalfScale;
 use crate::patches::projection::{Candidate, Projector};
 use crate::patches::schedule::Scheduler;
+use terraspec_core::config::sections::SinkKind;
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
 use terraspec_core::probs::{argmax, softmax_into};
@@ -62,12 +67,10 @@ pub struct Daemon {
     contacts: ContactIntake,
     /// Contact measurements of one cycle (reused).
     measurements: Vec<ContactMeasurement>,
-    publisher: MapPublisher,
+    /// The map's message stream and its sinks (`[output]`).
+    outputs: Outputs,
     queries: QueryServer,
     map: TerrainMap,
-    shape: MapShape,
-    /// The snapshot encoding buffer, reused by every save.
-    snapshot_bytes: Vec<u8>,
     stats: StatsBook,
     candidates: Vec<Candidate>,
     scheduler: Scheduler,
@@ -81,75 +84,72 @@ pub struct Daemon {
     signals: Signals,
     log: Option<LevelHandle>,
     source: Option<ConfigSource>,
-    started: Instant,
-    /// When the last frame was fused.
-    last_frame: Instant,
-    /// When the last keyframe went out.
-    last_keyframe: Instant,
-    /// When the last map message went out.
-    last_publish: Instant,
-    last_stats: Instant,
-    last_snapshot: Instant,
-    last_reject_log: Option<Instant>,
+    /// Where the loop reads the time (the host's, or a test's manual clock).
+    clock: Arc<dyn Clock>,
+    /// The periodic jobs: keyframes, stats, snapshots, contact-only publishes, log lines.
+    jobs: Periodic,
+    /// When the daemon was built, on `clock`.
+    started: Duration,
+    /// When the last frame was fused, on `clock`.
+    last_frame: Duration,
     /// Where every fused view is copied, for evaluation (`None`: nowhere).
     view_tap: Option<SyncSender<ViewRecord>>,
     _node: IpcNode,
 }
 
-fn micros(since: Instant) -> f32 {
-    since.elapsed().as_secs_f32() * 1e6
-}
-
 impl Daemon {
-    /// Loads the model, opens every service and restores the last snapshot. `source` is
-    /// where SIGHUP rereads the config from (None: running on the embedded defaults).
+    /// Loads the model, opens every service, restores the last snapshot and starts the
+    /// sinks `[output]` names. `source` is where SIGHUP rereads the config from (None:
+    /// running on the embedded defaults); `clock` is where the loop reads the time
+    /// ([`crate::HostClock`] in production).
     pub fn build(
         config: Config,
         source: Option<ConfigSource>,
         signals: Signals,
         log: Option<LevelHandle>,
+        clock: Arc<dyn Clock>,
         progress: &mut dyn FnMut(&str),
-    ) -> anyhow::Result<Daemon> {
-        let engine = InferenceEngine::load(&config.inference, &config.model_path, &config.check_batch_path, progress)?;
+    ) -> Result<Daemon, BuildError> {
+        let engine = InferenceEngine::load(&config.inference, &config.model_path, &config.check_batch_path, progress)
+            .map_err(BuildError::Model)?;
         let info = engine.info().clone();
         tracing::info!(model = %info.path.display(), preset = %info.preset, classes = ?info.classes, bands = info.bands(), "model loaded");
         let names = ServiceNames::new(&config.service.prefix);
-        let node = transport::create_node("terraspecd")?;
+        let node = transport::create_node("terraspecd").map_err(BuildError::Node)?;
         // A crashed earlier run leaves its node behind; removing it frees its services.
         let _ = node.try_cleanup_dead_nodes();
         let mount = mount_transform(&config.camera);
-        let intake = Intake::open(&node, &names, &config.service.camera, config.intake, mount)?;
+        let intake =
+            Intake::open(&node, &names, &config.service.camera, config.intake, mount).map_err(BuildError::Intake)?;
         let max_lead_ns = config.intake.max_stamp_lead_ns;
         let contact_limits = ContactLimits::new(&config.contact, config.intake.frame.max_pose_abs_m, max_lead_ns);
-        let contacts = ContactIntake::open(&node, &names, contact_limits)?;
+        let contacts = ContactIntake::open(&node, &names, contact_limits).map_err(BuildError::Contacts)?;
         let max_per_cycle = config.contact.max_per_cycle;
         let layer = ContactLayer::new(ContactParams::new(&config.contact), info.class_count(), info.condition_count());
         let mut map = TerrainMap::new(&config.map, info.bands()).with_contacts(layer);
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
-        let epoch = wall_ns();
-        let publisher = MapPublisher::open(&node, &names, map.window().len(), &info, epoch)?;
-        let queries = QueryServer::open(&node, &names, config.intake.max_queries_per_cycle)?;
-        let shape = MapShape {
-            resolution: config.map.resolution,
-            width: config.map.width,
-            height: config.map.height,
-            bands: info.bands() as u32,
-            classes: info.classes.clone(),
-            model_id: info.model_id,
-        };
-        restore_snapshot(&config, &shape, &mut map);
-        // The snapshot buffer at its working size (every cell is encoded, ~15 MB at the
-        // default window) before the loop, so the first save under load grows no memory.
-        let mut snapshot_bytes = Vec::new();
-        if config.persistence.is_some() {
-            snapshot::encode_into(&map, &shape, &mut snapshot_bytes);
-        }
+        let epoch = clock.wall_ns();
+        let queries =
+            QueryServer::open(&node, &names, config.intake.max_queries_per_cycle).map_err(BuildError::Queries)?;
+        let shape = MapShape::of(&map, &info);
+        restore_snapshot(&config, &shape, &mut map, clock.wall_ns());
+        let outputs = open_outputs(&config, &node, &names, &info, &map, shape, epoch)?;
         let mut stats = StatsBook::default();
         (stats.provider, stats.precision) = (engine.backend().provider(), engine.backend().precision());
         let projector =
             Projector::new(Camera::from_config(&config.camera), config.projection.clone(), info.input_hw[1]);
-        let now = Instant::now();
+        let now = clock.elapsed();
+        let mut jobs = Periodic::new();
+        jobs.set_period(Job::Keyframe, Some(config.service.keyframe_interval));
+        jobs.set_period(Job::Stats, Some(config.service.stats_interval));
+        let snapshots = config.output.has(SinkKind::Snapshot).then_some(config.persistence.as_ref()).flatten();
+        jobs.set_period(Job::Snapshot, snapshots.map(|p| p.interval));
+        jobs.set_period(Job::ContactPublish, Some(CONTACT_PUBLISH_PERIOD));
+        jobs.set_period(Job::RejectLog, Some(config.intake.log_interval));
+        for job in [Job::Keyframe, Job::Stats, Job::Snapshot, Job::ContactPublish] {
+            jobs.ran(job, now);
+        }
         Ok(Daemon {
             params: FusionParams::for_novelty(&config.fusion, &info.novelty),
             stale_after_ns: config.schedule.stale_after.as_nanos() as u64,
@@ -170,22 +170,17 @@ impl Daemon {
             intake,
             contacts,
             measurements: Vec::with_capacity(max_per_cycle),
-            publisher,
+            outputs,
             queries,
             map,
-            shape,
-            snapshot_bytes,
             stats,
             signals,
             log,
             source,
+            clock,
+            jobs,
             started: now,
             last_frame: now,
-            last_keyframe: now,
-            last_publish: now,
-            last_stats: now,
-            last_snapshot: now,
-            last_reject_log: None,
             view_tap: None,
             _node: node,
         })
@@ -199,8 +194,9 @@ impl Daemon {
         self
     }
 
-    /// Runs until SIGINT/SIGTERM, then persists the map.
-    pub fn run(&mut self) -> anyhow::Result<()> {
+    /// Runs until SIGINT/SIGTERM, then hands every sink the final map (the snapshot sink
+    /// writes it) and waits for them.
+    pub fn run(&mut self) -> Result<(), RunError> {
         tracing::info!(prefix = %self.config.service.prefix, camera = %self.config.service.camera, "terraspecd running");
         self.publish_keyframe();
         while !self.signals.stop_requested() {
@@ -210,42 +206,50 @@ impl Daemon {
             self.cycle();
         }
         tracing::info!("stopping: persisting the map");
-        self.persist();
-        Ok(())
+        self.shutdown()
     }
 
-    /// One pass: queries, at most one frame, periodic stats and snapshots.
+    /// Hands every sink the final map and waits for them (the snapshot sink writes it).
+    pub fn shutdown(&mut self) -> Result<(), RunError> {
+        let before = self.outputs.failures();
+        let at = moment(&*self.clock, self.last_frame, self.map.stamp_ns, self.stale_after_ns, &self.params);
+        self.outputs.shutdown(&self.map, at);
+        match self.outputs.failures() - before {
+            0 => Ok(()),
+            failed => Err(RunError::Shutdown { failed }),
+        }
+    }
+
+    /// One pass: queries, at most one frame, the periodic jobs that are due.
     pub fn cycle(&mut self) {
         self.queries.serve(&self.map, self.stale_after_ns, &self.params);
-        self.publisher.update_connections();
+        self.outputs.poll();
         self.take_contacts();
-        let intake_start = Instant::now();
-        let frame = self.intake.newest_frame(wall_ns(), |reason, header| {
-            log_rejection(&mut self.last_reject_log, reason, header, &self.config)
+        let intake_start = self.clock.elapsed();
+        let (jobs, clock) = (&mut self.jobs, &*self.clock);
+        let frame = self.intake.newest_frame(clock.wall_ns(), |reason, header| {
+            log_rejection(jobs.take_if_due(Job::RejectLog, clock.elapsed()), reason, header)
         });
         match frame {
             Some(frame) => {
-                self.stats.record(Stage::Intake, micros(intake_start));
+                self.stats.record(Stage::Intake, micros_since(&*self.clock, intake_start));
                 self.process(&frame);
             }
             None => {
-                if self.map.changed_count() > 0 && self.last_publish.elapsed() >= CONTACT_PUBLISH_PERIOD {
+                if self.map.changed_count() > 0 && self.jobs.is_due(Job::ContactPublish, self.clock.elapsed()) {
                     self.publish_changes();
                 }
                 self.intake.wait(IDLE_WAIT)
             }
         }
-        let keyframe_period = self.config.service.keyframe_interval;
-        if self.last_keyframe.elapsed() >= keyframe_period {
+        let now = self.clock.elapsed();
+        if self.jobs.is_due(Job::Keyframe, now) {
             self.publish_keyframe();
         }
-        let stats_period = self.config.service.stats_interval;
-        if self.last_stats.elapsed() >= stats_period {
-            self.last_stats = Instant::now();
+        if self.jobs.take_if_due(Job::Stats, now) {
             self.report_stats();
         }
-        if self.config.persistence.as_ref().is_some_and(|p| self.last_snapshot.elapsed() >= p.interval) {
-            self.last_snapshot = Instant::now();
+        if self.jobs.take_if_due(Job::Snapshot, now) {
             self.persist();
         }
     }
@@ -254,7 +258,7 @@ impl Daemon {
     /// cells that settled.
     fn take_contacts(&mut self) {
         self.measurements.clear();
-        self.contacts.drain(wall_ns(), &mut self.measurements);
+        self.contacts.drain(self.clock.wall_ns(), &mut self.measurements);
         let mut newest = self.map.stamp_ns;
         for m in &self.measurements {
             self.map.fuse_contact(m);
@@ -267,7 +271,7 @@ impl Daemon {
         let stamp = frame.header().stamp_ns;
         let base = frame.base_in_map;
         self.map.recentre(base.t[0], base.t[1]);
-        let patch_start = Instant::now();
+        let patch_start = self.clock.elapsed();
         self.candidates.clear();
         let ground = FlatGround::under(&base);
         self.projector.visible_cells(&frame.camera_in_map, self.map.window(), &ground, &mut self.candidates);
@@ -278,38 +282,38 @@ impl Daemon {
             spec.fill(&frame.header().meta, frame.pixels(), &frame.geometry, &mut self.frame_context);
         }
         self.scheduler.select(&mut self.candidates, budget, |c| map.tier(c.cell, stamp, stale, uncertain, params));
-        let work_start = Instant::now();
+        let work_start = self.clock.elapsed();
         let mut fused = 0;
         for batch in 0..self.candidates.len().div_ceil(self.engine.max_batch()) {
             fused += self.infer_and_fuse(frame, batch, stamp, patch_start);
         }
-        let work_us = micros(work_start);
+        let work_us = micros_since(&*self.clock, work_start);
         // After an intake reset (a camera on an earlier clock) the map's clock follows the
         // camera; otherwise it only moves forward.
         self.map.stamp_ns = if frame.after_reset { stamp } else { self.map.stamp_ns.max(stamp) };
         self.map.robot = (base.t[0], base.t[1], base.to_pose().yaw());
         self.stats.frames_processed += 1;
         self.stats.cells_updated += fused as u64;
-        self.last_frame = Instant::now();
+        self.last_frame = self.clock.elapsed();
         self.publish_changes();
         // Projection, ranking and publishing: what the frame costs whatever its budget.
-        let fixed_us = micros(patch_start) - work_us;
+        let fixed_us = micros_since(&*self.clock, patch_start) - work_us;
         self.budget.record(self.candidates.len(), f64::from(work_us), f64::from(fixed_us));
         self.stats.cell_budget = self.budget.cells() as u32;
-        let age_ns = wall_ns().saturating_sub(stamp);
+        let age_ns = self.clock.wall_ns().saturating_sub(stamp);
         if age_ns > 0 && age_ns < 60_000_000_000 {
             self.stats.record(Stage::EndToEnd, age_ns as f32 / 1e3);
         }
     }
 
     /// Warps, infers and fuses batch `batch` of the chosen candidates; returns cells fused.
-    fn infer_and_fuse(&mut self, frame: &Frame, batch: usize, stamp: u64, patch_start: Instant) -> usize {
+    fn infer_and_fuse(&mut self, frame: &Frame, batch: usize, stamp: u64, patch_start: Duration) -> usize {
         let max = self.engine.max_batch();
         let chosen = &self.candidates[batch * max..((batch + 1) * max).min(self.candidates.len())];
         let info = self.engine.info();
         let (hw, patch_bytes) = (info.input_hw, info.patch_bytes());
         let input = self.engine.input_mut();
-        let start = if batch == 0 { patch_start } else { Instant::now() };
+        let start = if batch == 0 { patch_start } else { self.clock.elapsed() };
         let key = (frame.header().sequence, stamp);
         for (c, out) in chosen.iter().zip(input.chunks_exact_mut(patch_bytes)) {
             self.half_scale.warp(key, frame.pixels(), &frame.geometry, &c.quad, hw, out);
@@ -320,18 +324,18 @@ impl Daemon {
                 row.copy_from_slice(&self.frame_context);
             }
         }
-        self.stats.record(Stage::Patching, micros(start));
-        let infer_start = Instant::now();
+        self.stats.record(Stage::Patching, micros_since(&*self.clock, start));
+        let infer_start = self.clock.elapsed();
         let n = chosen.len();
         if let Err(e) = self.engine.run(n) {
             tracing::error!(error = %e, "inference failed; frame skipped");
             return 0;
         }
         let predictions = self.engine.predictions(n);
-        self.stats.record(Stage::Inference, micros(infer_start));
+        self.stats.record(Stage::Inference, micros_since(&*self.clock, infer_start));
         self.stats.inference_batches += 1;
         self.stats.inference_patches += n as u64;
-        let fusion_start = Instant::now();
+        let fusion_start = self.clock.elapsed();
         let info = self.engine.info();
         let (b, k) = (info.bands(), info.class_count());
         let mut fused = 0;
@@ -362,84 +366,62 @@ impl Daemon {
                 }
             }
         }
-        self.stats.record(Stage::Fusion, micros(fusion_start));
+        self.stats.record(Stage::Fusion, micros_since(&*self.clock, fusion_start));
         fused
     }
 
     /// Publishes what the frame changed: an update, or a reset and a keyframe after a
     /// window jump.
     fn publish_changes(&mut self) {
-        let start = Instant::now();
-        let now = self.map_clock();
-        let sent = self.publisher.publish_changes(&mut self.map, now, self.stale_after_ns, &self.params);
-        self.last_publish = Instant::now();
-        let stage = if matches!(sent, Ok(Sent::ResetAndKeyframe)) {
-            self.last_keyframe = Instant::now();
+        let start = self.clock.elapsed();
+        let at = moment(&*self.clock, self.last_frame, self.map.stamp_ns, self.stale_after_ns, &self.params);
+        let sent = self.outputs.publish_changes(&mut self.map, at);
+        let now = self.clock.elapsed();
+        self.jobs.ran(Job::ContactPublish, now);
+        let stage = if sent == Sent::ResetAndKeyframe {
+            self.jobs.ran(Job::Keyframe, now);
             Stage::Keyframe
         } else {
             Stage::Publish
         };
-        self.count_publish(sent.map(|_| ()));
-        self.stats.record(stage, micros(start));
+        self.stats.record(stage, micros_since(&*self.clock, start));
     }
 
     /// Publishes a keyframe.
     fn publish_keyframe(&mut self) {
-        let start = Instant::now();
-        let now = self.map_clock();
-        let sent = self.publisher.publish_keyframe(&mut self.map, now, self.stale_after_ns, &self.params);
-        self.count_publish(sent);
-        self.last_keyframe = Instant::now();
-        self.stats.record(Stage::Keyframe, micros(start));
-    }
-
-    /// The map's clock carried forward by the host time since the last frame, so a keyframe
-    /// sent while the camera is silent shows ages, STALE flags and std growing.
-    fn map_clock(&self) -> u64 {
-        self.map.stamp_ns.saturating_add(self.last_frame.elapsed().as_nanos() as u64)
-    }
-
-    fn count_publish(&mut self, sent: Result<(), crate::output::publish::PublishError>) {
-        if let Err(e) = sent {
-            self.stats.publish_failures += 1;
-            tracing::warn!(error = %e, "map not published");
-        }
+        let start = self.clock.elapsed();
+        let at = moment(&*self.clock, self.last_frame, self.map.stamp_ns, self.stale_after_ns, &self.params);
+        self.outputs.publish_keyframe(&mut self.map, at);
+        self.jobs.ran(Job::Keyframe, self.clock.elapsed());
+        self.stats.record(Stage::Keyframe, micros_since(&*self.clock, start));
     }
 
     fn report_stats(&mut self) {
+        self.stats.publish_failures = self.outputs.failures();
         let observed = self.map.coverage(self.stats.ages_mut());
         let mut sample = self.stats.sample(
             &self.intake.counters,
             &self.queries.counters,
-            self.started.elapsed().as_nanos() as u64,
+            self.clock.elapsed().saturating_sub(self.started).as_nanos() as u64,
             self.map.sequence,
             observed,
             self.map.window().len() as u32,
         );
-        sample.epoch = self.publisher.epoch();
+        sample.epoch = self.outputs.epoch();
         let c = &self.contacts.counters;
         sample.contacts_received = c.received;
         sample.contact_rejected = c.rejected;
         sample.receive_errors += c.receive_errors;
         sample.receive_capped += c.receive_capped;
-        if let Err(e) = self.publisher.publish_stats(&sample) {
-            tracing::warn!(error = %e, "stats not published");
-        }
-        if let Err(e) = self.publisher.publish_corrections(&self.map, self.contacts.source_ids()) {
-            tracing::warn!(error = %e, "corrections not published");
-        }
+        self.outputs.publish_stats(&sample);
+        self.outputs.publish_corrections(&self.map, self.contacts.source_ids());
     }
 
-    /// Writes a snapshot now (also called at shutdown).
+    /// Hands the sinks the whole map state to keep (the snapshot sink writes it on its own
+    /// thread).
     pub fn persist(&mut self) {
-        let Some(persistence) = &self.config.persistence else { return };
-        snapshot::encode_into(&self.map, &self.shape, &mut self.snapshot_bytes);
-        match snapshot::write_atomic(&persistence.path, &self.snapshot_bytes) {
-            Ok(()) => {
-                tracing::debug!(path = %persistence.path.display(), sequence = self.map.sequence, "snapshot written")
-            }
-            Err(e) => tracing::warn!(error = %e, "snapshot not written"),
-        }
+        let at = moment(&*self.clock, self.last_frame, self.map.stamp_ns, self.stale_after_ns, &self.params);
+        self.outputs.persist(&self.map, at);
     }
 
     fn reload(&mut self) {
@@ -447,7 +429,7 @@ impl Daemon {
             tracing::info!("SIGHUP: no config file to reload (running on defaults)");
             return;
         };
-        let outcome = source.load().context("reloading config").and_then(|new| {
+        let outcome = source.load().and_then(|new| {
             let changed = self.config.live_reloadable_diff(&new)?;
             Ok((new, changed))
         });
@@ -460,8 +442,13 @@ impl Daemon {
                 tracing::info!(?changed, "SIGHUP: settings reloaded");
                 self.config = new;
             }
-            Err(e) => tracing::warn!(error = format!("{e:#}"), "SIGHUP: reload refused, settings unchanged"),
+            Err(e) => tracing::warn!(error = %e, "SIGHUP: reload refused, settings unchanged"),
         }
+    }
+
+    /// Each sink's name and what it took, refused and dropped so far.
+    pub fn sink_counters(&self) -> Vec<(&'static str, SinkCounters)> {
+        self.outputs.counters().collect()
     }
 
     /// The model's class names, in map order.
@@ -470,11 +457,62 @@ impl Daemon {
     }
 }
 
-fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
+/// The moment a message sent now describes: the map's clock (`map_stamp_ns`, the newest
+/// frame's) carried forward by the time since the last frame, so a keyframe sent while the
+/// camera is silent shows ages, STALE flags and std growing.
+fn moment<'a>(
+    clock: &dyn Clock,
+    last_frame: Duration,
+    map_stamp_ns: u64,
+    stale_after_ns: u64,
+    params: &'a FusionParams,
+) -> Moment<'a> {
+    let since_frame = clock.elapsed().saturating_sub(last_frame);
+    Moment {
+        now_ns: map_stamp_ns.saturating_add(since_frame.as_nanos() as u64),
+        wall_ns: clock.wall_ns(),
+        stale_after_ns,
+        params,
+    }
+}
+
+/// The message stream and the sinks `[output]` names, opened on `node`.
+fn open_outputs(
+    config: &Config,
+    node: &IpcNode,
+    names: &ServiceNames,
+    info: &crate::inference::model::ModelInfo,
+    map: &TerrainMap,
+    shape: MapShape,
+    epoch: u64,
+) -> Result<Outputs, BuildError> {
+    let mut outputs = Outputs::new(info, shape.clone(), epoch);
+    for kind in &config.output.sinks {
+        outputs = match kind {
+            SinkKind::Iceoryx2 => {
+                let sink = Iceoryx2Sink::open(node, names, map.window().len(), info).map_err(BuildError::Outputs)?;
+                outputs.with(Box::new(sink))
+            }
+            SinkKind::Snapshot => {
+                let Some(persistence) = &config.persistence else { continue };
+                // The buffer at its working size (every cell is encoded, ~15 MB at the default
+                // window) before the loop, so the first save under load grows no memory.
+                let buffer = snapshot::encode(map, &shape);
+                let sink = SnapshotWriter::new(persistence.path.clone())
+                    .detach(config.output.detached_queue, buffer)
+                    .map_err(|source| BuildError::SinkThread { sink: "snapshot", source })?;
+                outputs.with(Box::new(sink))
+            }
+        };
+    }
+    Ok(outputs)
+}
+
+fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap, wall_ns: u64) {
     let Some(persistence) = &config.persistence else { return };
     let path = persistence.path.display().to_string();
     match snapshot::restore(&persistence.path, shape, map) {
-        Ok(Some(_)) if map.stamp_ns > wall_ns().saturating_add(config.intake.max_stamp_lead_ns) => {
+        Ok(Some(_)) if map.stamp_ns > wall_ns.saturating_add(config.intake.max_stamp_lead_ns) => {
             tracing::warn!(
                 path,
                 stamp_ns = map.stamp_ns,
@@ -505,10 +543,10 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap) {
     }
 }
 
-fn log_rejection(last: &mut Option<Instant>, reason: FrameRejection, header: &FrameHeader, config: &Config) {
-    let period = config.intake.log_interval;
-    if last.is_none_or(|t| t.elapsed() >= period) {
-        *last = Some(Instant::now());
+/// Logs a rejected frame: a WARN line when `loud` (at most once per `intake.log-interval-ms`),
+/// else a DEBUG line.
+fn log_rejection(loud: bool, reason: FrameRejection, header: &FrameHeader) {
+    if loud {
         tracing::warn!(
             reason = reason.name(),
             sequence = header.sequence,
@@ -542,7 +580,7 @@ mod tests {
         saved.sequence = 77;
         snapshot::write_atomic(&path, &snapshot::encode(&saved, &shape)).unwrap();
         let mut map = TerrainMap::new(&config.map, 4);
-        restore_snapshot(&config, &shape, &mut map);
+        restore_snapshot(&config, &shape, &mut map, terraspec_ipc::wall_ns());
         map
     }
 
@@ -550,8 +588,8 @@ mod tests {
     fn a_snapshot_stamped_beyond_the_lead_is_not_restored() {
         // A snapshot from before the hardening could carry a stamp an hour ahead: restored,
         // every cell would read STALE until the clock caught up.
-        let hour_ahead = wall_ns() + 3_600_000_000_000;
+        let hour_ahead = terraspec_ipc::wall_ns() + 3_600_000_000_000;
         assert_eq!(restored(hour_ahead).sequence, 0, "a future-stamped snapshot was restored");
-        assert_eq!(restored(wall_ns()).sequence, 77, "a current snapshot was not restored");
+        assert_eq!(restored(terraspec_ipc::wall_ns()).sequence, 77, "a current snapshot was not restored");
     }
 }

@@ -1,8 +1,9 @@
 //! terraspecd: camera frames in over iceoryx2, a per-cell terrain map out.
 //!
-//! The library's one entry point is [`Daemon`]: build it from a validated [`Config`]
-//! ([`Daemon::build`]), then [`Daemon::run`] it until [`Signals`] asks it to stop, or step it
-//! one [`Daemon::cycle`] at a time. `terraspecd` (the binary) and `terraspec demo` use
+//! The library's one entry point is [`Daemon`]: build it from a validated [`Config`] and a
+//! [`Clock`] ([`Daemon::build`]; [`HostClock`] in production, [`ManualClock`] in tests),
+//! then [`Daemon::run`] it until [`Signals`] asks it to stop, or step it one
+//! [`Daemon::cycle`] at a time. `terraspecd` (the binary) and `terraspec demo` use
 //! nothing else.
 //!
 //! The pipeline stages live in folders that follow the data (`docs/architecture.md`):
@@ -28,10 +29,14 @@ macro_rules! stages {
 stages!(inference, intake, map, ops, output, patches);
 
 mod daemon;
+mod errors;
 #[cfg(test)]
 mod test_rng;
 
 pub use daemon::{Daemon, ViewRecord};
+pub use errors::{BuildError, RunError};
+pub use ops::clock::{Clock, HostClock, ManualClock};
 pub use ops::lifecycle::Signals;
 pub use ops::logging::{init as init_logging, LevelHandle};
+pub use output::outputs::SinkCounters;
 pub use terraspec_core::config::{Config, ConfigError, ConfigSource, Overrides, DEFAULT_CONFIG_TOML};

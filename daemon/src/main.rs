@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use terraspecd::{Config, ConfigSource, Daemon, Overrides, Signals, DEFAULT_CONFIG_TOML};
+use terraspecd::{Config, ConfigSource, Daemon, HostClock, Overrides, Signals, DEFAULT_CONFIG_TOML};
 
 /// Camera frames in, per-cell terrain map out, over iceoryx2 shared memory.
 #[derive(Debug, Parser)]
@@ -60,8 +60,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let signals = Signals::install()?;
     let mut progress = |line: &str| tracing::info!("{line}");
     let source = args.config.clone().map(|path| ConfigSource { path, overrides: overrides(&args) });
-    let mut daemon = Daemon::build(config, source, signals, Some(log), &mut progress)?;
-    daemon.run()
+    let clock = std::sync::Arc::new(HostClock::new());
+    let mut daemon = Daemon::build(config, source, signals, Some(log), clock, &mut progress)
+        .map_err(|e| anyhow::Error::new(e).context("terraspecd cannot start"))?;
+    Ok(daemon.run()?)
 }
 
 fn main() -> ExitCode {

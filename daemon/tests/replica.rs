@@ -19,7 +19,9 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
 use terraspecd::map::fusion::{FusionParams, Observation};
 use terraspecd::map::terrain_map::TerrainMap;
-use terraspecd::output::publish::{MapPublisher, Sent};
+use terraspecd::output::iceoryx2_sink::Iceoryx2Sink;
+use terraspecd::output::outputs::{Moment, Outputs, Sent};
+use terraspecd::output::snapshot::MapShape;
 
 const BANDS: usize = 6;
 const CLASSES: usize = 3;
@@ -52,7 +54,8 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
     let prefix = format!("replica-{}", std::process::id());
     let node = transport::create_node("replica-test").unwrap();
     let names = ServiceNames::new(&prefix);
-    let mut publisher = MapPublisher::open(&node, &names, map.window().len(), &info, 77).unwrap();
+    let sink = Iceoryx2Sink::open(&node, &names, map.window().len(), &info).unwrap();
+    let mut outputs = Outputs::new(&info, MapShape::of(&map, &info), 77).with(Box::new(sink));
     let keyframes = transport::map(&node, &names.map()).unwrap().subscriber_builder().create().unwrap();
     let spectra = transport::spectra(&node, &names.spectra()).unwrap().subscriber_builder().create().unwrap();
     let updates = transport::updates(&node, &names.updates()).unwrap().subscriber_builder().create().unwrap();
@@ -102,13 +105,15 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
         for slot in map.changed_slots() {
             changed_this_frame[slot] = true;
         }
-        let sent = publisher.publish_changes(&mut map, stamp, u64::MAX, &params).unwrap();
+        let at = Moment { now_ns: stamp, wall_ns: terraspec_ipc::wall_ns(), stale_after_ns: u64::MAX, params: &params };
+        let sent = outputs.publish_changes(&mut map, at);
         resets += u64::from(sent == Sent::ResetAndKeyframe);
         let keyframe_due = frame.is_multiple_of(KEYFRAME_EVERY);
         if keyframe_due {
-            publisher.publish_keyframe(&mut map, stamp, u64::MAX, &params).unwrap();
+            outputs.publish_keyframe(&mut map, at);
         }
 
+        assert_eq!(outputs.failures(), 0, "frame {frame}: a message was not sent");
         // The planner: updates first (they may overtake a keyframe), then keyframes.
         while let Some(u) = updates.receive().unwrap() {
             let applied = replica.apply_update(u.user_header(), u.payload());

@@ -19,7 +19,7 @@ use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::truth::condition;
 use terraspec_sim::drive::{drive_synthetic, SyntheticOptions};
 use terraspec_sim::perturb::Perturbation;
-use terraspecd::{Daemon, Signals, ViewRecord};
+use terraspecd::{Daemon, HostClock, Signals, ViewRecord};
 
 use super::camera::wheels_from;
 use super::render::{write_png, Layer};
@@ -155,12 +155,13 @@ fn start_daemon(
     let (ready_tx, ready_rx) = mpsc::channel();
     let handle = std::thread::spawn(move || -> Result<()> {
         let mut progress = |line: &str| eprintln!("[demo] {line}");
-        let built = Daemon::build(config, None, signals, None, &mut progress);
+        let clock = Arc::new(HostClock::new());
+        let built = Daemon::build(config, None, signals, None, clock, &mut progress).map_err(anyhow::Error::from);
         match built {
             Ok(daemon) => {
                 let mut daemon = daemon.with_view_tap(tap);
                 let _ = ready_tx.send(Ok(daemon.classes().to_vec()));
-                daemon.run()
+                Ok(daemon.run()?)
             }
             Err(e) => {
                 let _ = ready_tx.send(Err(format!("{e:#}")));

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use raw::{RawCamera, RawConfig, RawContact, RawFusion, RawLog, RawMap, RawProjection};
-use sections::{Inference, IntakeLimits, Persistence, ProviderChoice, Schedule, Service};
+use sections::{Inference, IntakeLimits, Output, Persistence, ProviderChoice, Schedule, Service, SinkKind};
 use terraspec_ipc::frame::FrameLimits;
 
 /// The documented default config file, shipped as `config/terraspecd.toml`.
@@ -61,6 +61,8 @@ pub struct Config {
     pub contact: RawContact,
     /// `[persistence]`; `None` when `persistence.path` is empty.
     pub persistence: Option<Persistence>,
+    /// `[output]`.
+    pub output: Output,
     /// `[log]` (`level` is safe to change on SIGHUP).
     pub log: RawLog,
     /// The values as written, for reloads and edits.
@@ -150,6 +152,10 @@ impl Config {
                 path: PathBuf::from(&raw.persistence.path),
                 interval: Duration::from_secs(raw.persistence.interval_s),
             }),
+            output: Output {
+                sinks: raw.output.sinks.iter().map(|n| SinkKind::from_name(n).expect("validated")).collect(),
+                detached_queue: raw.output.detached_queue,
+            },
             log: raw.log.clone(),
             raw,
             base_dir,
@@ -332,7 +338,22 @@ fn validate(raw: &RawConfig) -> Result<(), ConfigError> {
     validate_camera(raw)?;
     validate_map_and_intake(raw)?;
     validate_fusion(raw)?;
-    validate_contact(raw)
+    validate_contact(raw)?;
+    validate_output(raw)
+}
+
+fn validate_output(raw: &RawConfig) -> Result<(), ConfigError> {
+    let o = &raw.output;
+    for (i, name) in o.sinks.iter().enumerate() {
+        if SinkKind::from_name(name).is_none() {
+            let known: Vec<&str> = SinkKind::ALL.iter().map(|(_, n)| *n).collect();
+            return fail("output.sinks", format!("unknown sink {name:?}; known: {known:?}"));
+        }
+        if o.sinks[..i].contains(name) {
+            return fail("output.sinks", format!("{name:?} is listed twice"));
+        }
+    }
+    check_range("output.detached-queue", o.detached_queue as f64, 1.0, 64.0)
 }
 
 fn validate_service(raw: &RawConfig) -> Result<(), ConfigError> {

@@ -31,6 +31,8 @@ pub struct RawConfig {
     pub contact: RawContact,
     /// `[persistence]`
     pub persistence: RawPersistence,
+    /// `[output]`
+    pub output: RawOutput,
     /// `[log]`
     pub log: RawLog,
 }
@@ -404,6 +406,24 @@ pub struct RawPersistence {
 impl Default for RawPersistence {
     fn default() -> Self {
         RawPersistence { path: "terraspecd-map.snapshot".into(), interval_s: 10 }
+    }
+}
+
+/// `[output]`: where the map goes.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawOutput {
+    /// The sinks, by name: `iceoryx2` (planners on this host), `snapshot` (the map state on
+    /// disk, `[persistence]`).
+    pub sinks: Vec<String>,
+    /// Messages a detached sink (disk, network) may have waiting before new ones are
+    /// dropped and counted.
+    pub detached_queue: usize,
+}
+
+impl Default for RawOutput {
+    fn default() -> Self {
+        RawOutput { sinks: vec!["iceoryx2".into(), "snapshot".into()], detached_queue: 1 }
     }
 }
 

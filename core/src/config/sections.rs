@@ -137,6 +137,41 @@ pub struct Persistence {
     pub interval: Duration,
 }
 
+/// One of `output.sinks`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SinkKind {
+    /// The map zero-copy over iceoryx2 to planners on this host.
+    Iceoryx2,
+    /// The map state to `persistence.path`, on its own thread.
+    Snapshot,
+}
+
+impl SinkKind {
+    /// Every sink, by its config name.
+    pub const ALL: [(SinkKind, &'static str); 2] = [(SinkKind::Iceoryx2, "iceoryx2"), (SinkKind::Snapshot, "snapshot")];
+
+    /// The sink `name` names, if any.
+    pub fn from_name(name: &str) -> Option<SinkKind> {
+        SinkKind::ALL.iter().find(|(_, n)| *n == name).map(|(k, _)| *k)
+    }
+}
+
+/// `[output]`: the sinks the map goes to.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Output {
+    /// The sinks, in the order they are given each message.
+    pub sinks: Vec<SinkKind>,
+    /// Messages a detached sink may have waiting before new ones are dropped.
+    pub detached_queue: usize,
+}
+
+impl Output {
+    /// True when `kind` is one of the sinks.
+    pub fn has(&self, kind: SinkKind) -> bool {
+        self.sinks.contains(&kind)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

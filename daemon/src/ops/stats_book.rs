@@ -19,7 +19,7 @@ pub struct StatsBook {
     pub inference_patches: u64,
     /// Shifts confirmed.
     pub shifts_detected: u64,
-    /// Publishes that failed.
+    /// Messages the sinks refused or dropped.
     pub publish_failures: u64,
     /// Provider running the model.
     pub provider: InferenceProvider,

@@ -1,6 +1,12 @@
-//! What leaves the daemon: the published map ([`publish`]), query answers
-//! ([`query_server`]) and the map saved to disk ([`snapshot`]).
+//! What leaves the daemon: the map's message stream and its sinks ([`outputs`], [`sink`]):
+//! zero-copy to planners ([`iceoryx2_sink`]) and to disk ([`snapshot_sink`], in the
+//! [`snapshot`] format), slow sinks on their own thread ([`detached`]); and query answers
+//! ([`query_server`]).
 
-pub mod publish;
+pub mod detached;
+pub mod iceoryx2_sink;
+pub mod outputs;
 pub mod query_server;
+pub mod sink;
 pub mod snapshot;
+pub mod snapshot_sink;

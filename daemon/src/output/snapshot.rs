@@ -39,6 +39,7 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 #[cfg(doc)]
 use crate::map::contact::ContactLayer;
 use crate::map::fusion::{CellState, RING_LEN};
+use crate::inference::model::ModelInfo;
 use crate::map::terrain_map::TerrainMap;
 
 const MAGIC: &[u8; 8] = b"TSPSNAP\0";
@@ -66,6 +67,19 @@ pub struct MapShape {
 }
 
 impl MapShape {
+    /// The shape of `map` holding `model`'s classes and bands.
+    pub fn of(map: &TerrainMap, model: &ModelInfo) -> MapShape {
+        let w = map.window();
+        MapShape {
+            resolution: w.resolution(),
+            width: w.width() as u32,
+            height: w.height() as u32,
+            bands: model.bands() as u32,
+            classes: model.classes.clone(),
+            model_id: model.model_id,
+        }
+    }
+
     fn classes_crc(&self) -> u32 {
         crc32fast::hash(self.classes.join("\n").as_bytes())
     }
