@@ -15,9 +15,7 @@ use std::time::Duration;
 
 use terraspec_ipc::transport::IPC_ROOT_ENV;
 use terraspec_tests::ports::TestPlanner;
-use terraspec_tests::{
-    bin, repo_root, require_tool, test_model, unique_prefix, wait_for, ChildGuard, WATCHDOG,
-};
+use terraspec_tests::{bin, repo_root, require_tool, test_model, unique_prefix, wait_for, ChildGuard, WATCHDOG};
 
 /// The unit's properties this test emulates; each must be in the shipped unit.
 const UNIT_PROPERTIES: [&str; 8] = [
