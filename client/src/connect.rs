@@ -20,7 +20,7 @@ use terraspec_ipc::transport::{self, Ipc, IpcNode, OpenError};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
 use terraspec_ipc::IPC_VERSION;
 
-use crate::map_copy::{MapCopy, TruthGrid};
+use terraspec_eval::{MapCopy, TruthGrid};
 
 /// Pause between polls of a subscriber or pending response: short enough that a reply is
 /// seen within a frame of a 60 Hz terminal, long enough not to spin a core.

@@ -6,7 +6,6 @@
 mod cli;
 mod commands;
 mod connect;
-mod map_copy;
 mod palette;
 
 use std::process::ExitCode;

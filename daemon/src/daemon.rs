@@ -497,7 +497,8 @@ fn open_outputs(
                 let Some(persistence) = &config.persistence else { continue };
                 // The buffer at its working size (every cell is encoded, ~15 MB at the default
                 // window) before the loop, so the first save under load grows no memory.
-                let buffer = snapshot::encode(map, &shape);
+                let mut buffer = Vec::new();
+                snapshot::encode_into(map, &shape, &mut buffer);
                 let sink = SnapshotWriter::new(persistence.path.clone())
                     .detach(config.output.detached_queue, buffer)
                     .map_err(|source| BuildError::SinkThread { sink: "snapshot", source })?;

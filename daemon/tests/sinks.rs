@@ -15,7 +15,7 @@ use terraspecd::map::fusion::{FusionParams, Observation};
 use terraspecd::map::terrain_map::TerrainMap;
 use terraspecd::output::detached::{Detached, Owned, Wants, Worker};
 use terraspecd::output::outputs::{Moment, Outputs, SinkCounters};
-use terraspecd::output::sink::{MapSink, MapView, Message, SinkError};
+use terraspecd::output::sink::{MapSink, MapView, Message, Product, SinkError};
 use terraspecd::output::snapshot::MapShape;
 
 /// Refuses everything, like a transport that is down.
@@ -151,4 +151,38 @@ fn observation<'a>(spectrum: &'a [f32], probs: &'a [f32], stamp_ns: u64) -> Obse
         friction_mean: 0.5,
         friction_log_var: -4.0,
     }
+}
+
+/// Keeps the sum of every `Vec<f32>` product named "evidence".
+struct EvidenceSum(Arc<Mutex<f32>>);
+
+impl MapSink for EvidenceSum {
+    fn name(&self) -> &'static str {
+        "evidence"
+    }
+    fn takes(&self, message: Message) -> bool {
+        message == Message::Product
+    }
+    fn product(&mut self, product: &Product<'_>) -> Result<(), SinkError> {
+        if let ("evidence", Some(values)) = (product.name, product.value.downcast_ref::<Vec<f32>>()) {
+            *self.0.lock().unwrap() += values.iter().sum::<f32>();
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_product_reaches_the_sinks_that_take_it_and_only_those() {
+    let info = synthetic_model(4, 2);
+    let map = TerrainMap::new(&RawMap { width: 8, height: 8, ..RawMap::default() }, 4);
+    let sum = Arc::new(Mutex::new(0.0));
+    let mut outputs = Outputs::new(&info, MapShape::of(&map, &info), 1)
+        .with(Box::new(EvidenceSum(sum.clone())))
+        .with(Box::new(Refusing));
+    let evidence = vec![0.25f32, 0.5];
+    outputs.publish_product(&Product { name: "evidence", value: &evidence });
+    outputs.publish_product(&Product { name: "other", value: &7u32 });
+    assert_eq!(counters(&outputs, "evidence").delivered, 2);
+    assert_eq!(*sum.lock().unwrap(), 0.75, "the product was not read as what it is");
+    assert_eq!(counters(&outputs, "refusing"), SinkCounters::default(), "a sink was handed what it does not take");
 }

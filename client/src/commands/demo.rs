@@ -26,9 +26,7 @@ use super::render::{write_png, Layer};
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
-use crate::map_copy::{
-    score_friction, score_latest_views, score_map, score_novelty, FrictionScore, MapCopy, TruthGrid,
-};
+use terraspec_eval::{score_friction, score_latest_views, score_map, score_novelty, FrictionScore, MapCopy, TruthGrid};
 
 /// A wet cell has followed the rain once its friction is this close to the wet truth...
 const FOLLOWED_WITHIN: f32 = 0.1;

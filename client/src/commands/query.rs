@@ -7,7 +7,7 @@ use terraspec_ipc::query::{QueryRequest, QueryResponse, QueryStatus};
 use terraspec_ipc::MAX_BANDS;
 
 use crate::cli::{GlobalArgs, QueryArgs};
-use crate::map_copy::MapCopy;
+use terraspec_eval::MapCopy;
 
 /// How many classes the text output names.
 const TOP_CLASSES: usize = 3;

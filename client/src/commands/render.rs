@@ -14,8 +14,8 @@ use plotters::style::FontStyle;
 use terraspec_ipc::map::{provenance, NO_CLASS};
 
 use crate::cli::{GlobalArgs, RenderArgs};
-use crate::map_copy::MapCopy;
 use crate::palette::{self, Rgb};
+use terraspec_eval::MapCopy;
 
 /// Pixels for the caption and top margin.
 const TOP: u32 = 45;

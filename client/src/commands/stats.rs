@@ -16,7 +16,7 @@ use terraspec_ipc::stats::{InferencePrecision, InferenceProvider, Stage, StatsSa
 
 use crate::cli::{GlobalArgs, StatsArgs};
 use crate::connect::{Connection, DaemonError, TRUTH_GRACE};
-use crate::map_copy::{score_map, Score};
+use terraspec_eval::{score_map, Score};
 
 /// Pause between checks for a new report in `--watch` (the daemon reports once a second).
 const WATCH_POLL: Duration = Duration::from_millis(50);

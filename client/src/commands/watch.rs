@@ -19,8 +19,8 @@ use terraspec_ipc::stats::{Stage, StatsSample};
 
 use crate::cli::{GlobalArgs, WatchArgs};
 use crate::connect::{Connection, MapFeed};
-use crate::map_copy::MapCopy;
 use crate::palette::{self, Rgb};
+use terraspec_eval::MapCopy;
 
 /// Longest wait for a map event before keys are checked again: keeps `q` prompt.
 const EVENT_WAIT: Duration = Duration::from_millis(100);

@@ -27,7 +27,10 @@ pub struct Wants {
 }
 
 /// A message handed to a worker, owned (its buffers come back to the loop to be reused).
+/// The one detached sink of this build (snapshots) reads only `Snapshot`; the map's messages
+/// are for detached transports, which the tests drive.
 #[derive(Debug)]
+#[cfg_attr(not(feature = "internals"), allow(dead_code))]
 pub enum Owned {
     /// A keyframe: its header, every cell and every spectrum (band-major per cell).
     Keyframe {

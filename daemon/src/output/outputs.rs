@@ -114,11 +114,6 @@ impl Outputs {
         self.header.epoch
     }
 
-    /// What the map snapshots must match (classes, bands, geometry, model).
-    pub fn shape(&self) -> &MapShape {
-        &self.shape
-    }
-
     /// Each sink's name and counters.
     pub fn counters(&self) -> impl Iterator<Item = (&'static str, SinkCounters)> + '_ {
         self.sinks.iter().map(|s| (s.sink.name(), s.counters))
@@ -178,7 +173,9 @@ impl Outputs {
         }
     }
 
-    /// Hands every sink a further per-cycle product.
+    /// Hands every sink a further per-cycle product (the learner and fleet issues' evidence;
+    /// no product is published in this build yet, the tests drive it).
+    #[cfg_attr(not(feature = "internals"), allow(dead_code))]
     pub fn publish_product(&mut self, product: &Product<'_>) {
         for slot in &mut self.sinks {
             slot.offer(Message::Product, product.name, |sink| sink.product(product));

@@ -111,7 +111,9 @@ impl<'a> MapView<'a> {
 }
 
 /// A per-cycle product beyond the map (contact evidence, a learner's state): sinks that know
-/// its type downcast it; the others ignore it.
+/// its type downcast it; the others ignore it. None is published in this build yet (the
+/// learner and fleet issues add them); the tests drive the path.
+#[cfg_attr(not(feature = "internals"), allow(dead_code))]
 pub struct Product<'a> {
     /// What it is, for logs and routing ("contact_evidence", …).
     pub name: &'static str,

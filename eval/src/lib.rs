@@ -1,0 +1,15 @@
+//! terraspec-eval: what a planner-side program needs to judge a map, shared by the CLI
+//! (`terraspec demo`, `stats`), the end-to-end tests and the benches.
+//!
+//! - [`map_copy`]: owned copies of the published map, its spectra and the synthetic
+//!   camera's ground truth;
+//! - [`score`]: the map against the truth (class, condition and friction accuracy, the
+//!   no-fusion baseline, novelty).
+
+pub mod map_copy;
+pub mod score;
+
+pub use map_copy::{MapCopy, Spectra, TruthGrid};
+pub use score::{
+    score_friction, score_latest_views, score_map, score_novelty, BaselineScore, FrictionScore, NoveltyScore, Score,
+};
