@@ -17,7 +17,7 @@ use terraspec_core::config::raw::{RawFusion, RawMap};
 use terraspec_ipc::map::MapMessageKind;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
-use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::cell::{FusionParams, Observation};
 use terraspecd::map::terrain_map::TerrainMap;
 use terraspecd::output::publish::{MapPublisher, Sent, MAX_UPDATE_CELLS};
 

@@ -16,10 +16,12 @@ use std::time::Duration;
 use criterion::{criterion_main, BatchSize, Criterion, Throughput};
 use terraspec_core::config::raw::{RawContact, RawFusion};
 use terraspec_ipc::map::Cell;
+use terraspecd::map::cell::{CellState, FusionParams, Observation};
 use terraspecd::map::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
 use terraspecd::map::contact::{ContactLayer, ContactParams};
-use terraspecd::map::fusion::{fuse, to_cell, CellState, FusionParams, Observation};
+use terraspecd::map::fusion::fuse;
 use terraspecd::map::novelty::Novelty;
+use terraspecd::map::planner_cell::to_cell;
 use terraspecd::map::spectral_noise::SpectralNoise;
 
 const BANDS: usize = 61;

@@ -14,7 +14,7 @@ use std::time::Duration;
 use criterion::{criterion_main, Criterion};
 use terraspec_core::config::raw::{RawFusion, RawMap};
 use terraspec_ipc::map::Cell;
-use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::cell::{FusionParams, Observation};
 use terraspecd::map::novelty::Novelty;
 use terraspecd::map::terrain_map::TerrainMap;
 

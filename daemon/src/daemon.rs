@@ -13,10 +13,10 @@ use terraspec_ipc::wall_ns;
 
 use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
+use crate::intake::contact::{ContactIntake, ContactLimits};
 use crate::intake::{Frame, Intake};
-use crate::map::contact::intake::{ContactIntake, ContactLimits, ContactMeasurement};
-use crate::map::contact::{ContactLayer, ContactParams};
-use crate::map::fusion::{FusionParams, Observation};
+use crate::map::cell::{FusionParams, Observation};
+use crate::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
 use crate::map::terrain_map::TerrainMap;
 use crate::ops::lifecycle::Signals;
 use crate::ops::logging::LevelHandle;

@@ -8,9 +8,8 @@
 
 use terraspec_core::config::raw::{RawContact, RawFusion, RawMap};
 use terraspec_ipc::map::{provenance, Cell};
-use terraspecd::map::contact::intake::ContactMeasurement;
-use terraspecd::map::contact::{ContactLayer, ContactParams};
-use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::cell::{FusionParams, Observation};
+use terraspecd::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
 use terraspecd::map::novelty::Novelty;
 use terraspecd::map::terrain_map::TerrainMap;
 

@@ -17,7 +17,7 @@ use terraspec_ipc::map::MapHeader;
 use terraspec_ipc::replica::{Applied, MapReplica};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport;
-use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::cell::{FusionParams, Observation};
 use terraspecd::map::terrain_map::TerrainMap;
 use terraspecd::output::publish::{MapPublisher, Sent};
 

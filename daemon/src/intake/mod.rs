@@ -7,8 +7,12 @@
 //! slice under the warp. Stamps may not lead the host clock by more than a configured
 //! margin, poses must lie within configured bounds, and a run of rejections that only a
 //! reset can end (a camera or localiser restarted on an earlier clock) resets intake.
+//! Wheel contact samples have an intake of their own ([`contact`], slip samples converted by
+//! [`slip`]).
 
+pub mod contact;
 pub mod pose_buffer;
+pub mod slip;
 
 use std::time::Duration;
 

@@ -12,7 +12,7 @@
 //! means the model under-reports even its view-to-view scatter; the noise is then scaled up
 //! and there is no floor. A shared share under a margin is read as estimation noise.
 
-use crate::map::fusion::{FuseOutcome, FusionParams};
+use crate::map::cell::{FuseOutcome, FusionParams};
 
 /// Weight of the newest pair once warmed up: the estimate spans the last ~10,000 repeat
 /// views, about ten seconds of a map fusing 1,000 views a second, so one cell's shift

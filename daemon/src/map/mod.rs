@@ -1,11 +1,25 @@
-//! The map's state and how predictions change it: per-cell fusion ([`fusion`]) with its
-//! error models ([`calibration`], [`spectral_noise`], [`novelty`]), wheel contacts
-//! ([`contact`]), and the rolling window the cells live in ([`window`], [`terrain_map`]).
+//! The map's state and how predictions change it, in floors that import only downwards
+//! (`docs/architecture.md`, "The map's floors"; `daemon/tests/module_structure.rs` checks them):
+//!
+//! 1. leaves: the model's error models ([`spectral_noise`], [`novelty`]), the rolling window
+//!    ([`window`]), the contact layer's pair book and source statistics;
+//! 2. [`cell`]: a cell's state, an observation, the fusion parameters;
+//! 3. the filters ([`fusion`]), κ's running estimate ([`calibration`]), a cell's measured
+//!    friction ([`contact::measured`]);
+//! 4. the contact layer ([`contact`]);
+//! 5. the planner-facing cell ([`planner_cell`]);
+//! 6. the map itself ([`terrain_map`]).
+//!
+//! Nothing here imports another folder of the daemon.
 
 pub mod calibration;
+pub mod cell;
 pub mod contact;
 pub mod fusion;
 pub mod novelty;
+pub mod planner_cell;
 pub mod spectral_noise;
 pub mod terrain_map;
+#[cfg(test)]
+mod test_sim;
 pub mod window;

@@ -1,19 +1,22 @@
 //! The terrain map: the rolling window's cell states and fused spectra, and their
-//! planner-facing views.
+//! planner-facing views. The top floor of `map/`: it puts the filters, the contact layer and
+//! the planner-facing cell to work on every cell of the window.
 
 use std::mem::MaybeUninit;
 
 use terraspec_ipc::map::{Cell, CellUpdate};
 
-use crate::map::calibration::FrictionCalibration;
 use terraspec_core::config::raw::{RawContact, RawMap};
-use crate::map::contact::intake::ContactMeasurement;
-use crate::map::contact::{ContactLayer, ContactParams};
-use crate::map::fusion::{self, CellState, FuseOutcome, FusionParams, Observation};
+
+use crate::map::calibration::FrictionCalibration;
+use crate::map::cell::{CellState, FuseOutcome, FusionParams, Observation};
+use crate::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
+use crate::map::fusion;
 use crate::map::novelty::Novelty;
-use crate::patches::schedule::Tier;
+use crate::map::planner_cell::{friction_std_at, to_cell};
 use crate::map::spectral_noise::SpectralNoise;
 use crate::map::window::Window;
+use crate::patches::schedule::Tier;
 
 /// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
 const UNKNOWN_BAND_VARIANCE: f32 = 1.0;
@@ -160,9 +163,7 @@ impl TerrainMap {
         let p = &self.calibrated(p);
         if s.observations == 0 {
             Tier::Unobserved
-        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns
-            || fusion::friction_std_at(s, now_ns, p) > uncertain_std
-        {
+        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns || friction_std_at(s, now_ns, p) > uncertain_std {
             Tier::UncertainOrStale
         } else {
             Tier::Refresh
@@ -202,7 +203,7 @@ impl TerrainMap {
         let p = &self.calibrated(p);
         for (state, d) in self.states.iter().zip(out) {
             let mut cell = Cell::UNOBSERVED;
-            fusion::to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
+            to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
             d.write(cell);
         }
     }
@@ -230,7 +231,7 @@ impl TerrainMap {
         for (dst, &slot) in out.iter_mut().zip(&self.changed) {
             let i = slot as usize;
             let mut update = CellUpdate { index: slot, ..Default::default() };
-            fusion::to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut update.cell);
+            to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut update.cell);
             update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
             dst.write(update);
         }
@@ -261,7 +262,7 @@ impl TerrainMap {
         }
         let mut cell_out = Cell::UNOBSERVED;
         let p = &self.calibrated(p);
-        fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
+        to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
         Some(cell_out)
     }
 

@@ -12,7 +12,7 @@ use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{IpcNode, OpenError};
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
-use crate::map::fusion::FusionParams;
+use crate::map::cell::FusionParams;
 use crate::inference::model::ModelInfo;
 use crate::map::terrain_map::TerrainMap;
 

@@ -6,7 +6,7 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{IpcNode, OpenError};
 use terraspec_ipc::IPC_VERSION;
 
-use crate::map::fusion::FusionParams;
+use crate::map::cell::FusionParams;
 use crate::map::terrain_map::TerrainMap;
 
 /// What the query server has seen.

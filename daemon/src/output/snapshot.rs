@@ -38,7 +38,7 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 #[cfg(doc)]
 use crate::map::contact::ContactLayer;
-use crate::map::fusion::{CellState, RING_LEN};
+use crate::map::cell::{CellState, RING_LEN};
 use crate::map::terrain_map::TerrainMap;
 
 const MAGIC: &[u8; 8] = b"TSPSNAP\0";
@@ -598,7 +598,7 @@ mod tests {
 
     #[test]
     fn the_contact_layer_round_trips_and_a_version_2_file_starts_it_empty() {
-        use crate::map::contact::intake::ContactMeasurement;
+        use crate::map::contact::ContactMeasurement;
         let mut map = observed_map();
         map = map.with_contacts(layer());
         let (x, y) = map.window().cell_centre(map.window().world_of_slot(4));

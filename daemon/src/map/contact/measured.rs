@@ -3,16 +3,14 @@
 //! Samples of one source share an error (its calibration, its tyre model) that averaging
 //! cannot remove, so the variance a cell reports never falls below `contact.correlated-std`²
 //! divided by the number of distinct sources that touched it. The state lives in
-//! [`CellState`] (its `measured_*` fields) so snapshots keep it.
+//! [`CellState`] (its `measured_*` fields) so snapshots keep it; a confirmed shift forgets it
+//! ([`CellState::forget_measured`]).
 
-use crate::map::fusion::CellState;
+use crate::map::cell::{seconds_between, CellState, FORGET_VARIANCE};
 
 /// Measured friction whose variance grew past this (std 0.1) no longer counts: the cell is
 /// "seen", not "measured", again.
 pub const LIVE_VARIANCE: f32 = 0.01;
-/// Variance added when the model confirms a shift in the cell: the contacts describe the
-/// surface as it was.
-const FORGET_VARIANCE: f32 = 1.0;
 
 /// What the measured layer needs from the config.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -53,14 +51,6 @@ pub fn estimate(state: &CellState, now_ns: u64, p: &MeasuredParams) -> Option<(f
     (var < LIVE_VARIANCE).then_some((state.measured_mean, var))
 }
 
-/// The model saw the surface change: what the contacts said no longer holds.
-pub fn forget(state: &mut CellState) {
-    if state.measurements > 0 {
-        state.measured_var += FORGET_VARIANCE;
-        state.measured_since_reset = 0;
-    }
-}
-
 /// True if `source` already contributed to the cell's measured friction since its reset.
 pub fn has_source(state: &CellState, source: u32) -> bool {
     state.measured_sources & source_bit(source) != 0
@@ -68,10 +58,6 @@ pub fn has_source(state: &CellState, source: u32) -> bool {
 
 fn source_bit(source: u32) -> u32 {
     1u32.checked_shl(source).unwrap_or(0)
-}
-
-fn seconds_between(from_ns: u64, to_ns: u64) -> f32 {
-    (to_ns.saturating_sub(from_ns) as f64 * 1e-9) as f32
 }
 
 #[cfg(test)]
@@ -104,7 +90,7 @@ mod tests {
         assert!(estimate(&s, 1, &P).is_some());
         // Process noise: after ~190 s the std passes 0.1.
         assert!(estimate(&s, 200_000_000_000, &P).is_none());
-        forget(&mut s);
+        s.forget_measured();
         assert!(estimate(&s, 1, &P).is_none());
         // The next sample starts afresh.
         fuse(&mut s, 0.3, 4e-4, 2, 3, &P);

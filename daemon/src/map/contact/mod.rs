@@ -1,28 +1,26 @@
 //! Wheels that teach the map friction (`docs/perception.md`, section Contacts).
 //!
-//! - [`intake`]: samples from `<prefix>/contact`, validated and rate-limited per source;
-//! - [`slip`]: the one place slip ratio, load and traction force become friction;
+//! - [`ContactMeasurement`]: one accepted sample, as contact intake (`crate::intake::contact`)
+//!   hands it over;
 //! - [`measured`]: a cell's measured friction, fused from the samples under it;
 //! - [`sources`]: how far each wheel can be trusted;
 //! - [`correction`]: the per-(class, condition) correction of the model's friction;
 //! - [`ContactLayer`]: all of it for one map, and the friction a cell publishes.
 
 pub mod correction;
-pub mod intake;
 pub mod measured;
-pub mod slip;
 pub mod sources;
 
 use terraspec_ipc::correction::{Correction, CorrectionTable, MAX_CORRECTIONS};
 use terraspec_ipc::map::provenance;
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
-use self::correction::{Pair, PairBook, MAX_PAIR_KEYS};
-use self::intake::ContactMeasurement;
-use self::measured::MeasuredParams;
-use self::sources::{SourceBook, SourceStats};
 use terraspec_core::config::raw::RawContact;
-use crate::map::fusion::CellState;
+
+use crate::map::cell::CellState;
+use crate::map::contact::correction::{Pair, PairBook, MAX_PAIR_KEYS};
+use crate::map::contact::measured::MeasuredParams;
+use crate::map::contact::sources::{SourceBook, SourceStats};
 
 /// Smallest probability of a (class, condition) that takes part in a cell's correction or
 /// in its pair.
@@ -71,6 +69,23 @@ impl ContactParams {
             max_sources: contact.max_sources as usize,
         }
     }
+}
+
+/// A contact sample accepted as a friction measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactMeasurement {
+    /// Source index (below `contact.max-sources`).
+    pub source: u32,
+    /// Stamp of the measurement (ns).
+    pub stamp_ns: u64,
+    /// Contact point in the map frame (m).
+    pub x: f64,
+    /// Contact point in the map frame (m).
+    pub y: f64,
+    /// Friction coefficient.
+    pub friction: f32,
+    /// Its variance, as the source reported it (or as the slip model derived it).
+    pub variance: f32,
 }
 
 /// The friction a cell publishes, and where it came from.

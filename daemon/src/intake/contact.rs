@@ -13,30 +13,15 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::MAX_CONTACT_REJECTIONS;
 use terraspec_ipc::transport::{IpcNode, OpenError};
 
-use super::slip::SlipModel;
 use terraspec_core::config::raw::RawContact;
+
+use crate::intake::slip::SlipModel;
+use crate::map::contact::ContactMeasurement;
 
 /// A bucket holds this many seconds of a source's rate: a controller may send a burst.
 const BURST_S: f64 = 0.25;
 /// A bucket holds at least this many samples.
 const MIN_BURST: f64 = 8.0;
-
-/// A contact sample accepted as a friction measurement.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ContactMeasurement {
-    /// Source index (below `contact.max-sources`).
-    pub source: u32,
-    /// Stamp of the measurement (ns).
-    pub stamp_ns: u64,
-    /// Contact point in the map frame (m).
-    pub x: f64,
-    /// Contact point in the map frame (m).
-    pub y: f64,
-    /// Friction coefficient.
-    pub friction: f32,
-    /// Its variance, as the source reported it (or as the slip model derived it).
-    pub variance: f32,
-}
 
 /// What contact intake saw; `received = accepted + Σ rejected`.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
