@@ -27,7 +27,7 @@ use crate::output::snapshot::{self, MapShape};
 use crate::patches::budget::CellBudget;
 use crate::patches::half_scale::HalfScale;
 use crate::patches::projection::{Candidate, Projector};
-use crate::patches::schedule::Scheduler;
+use crate::patches::schedule::{Scheduler, Tier};
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
 use terraspec_core::probs::{argmax, softmax_into};
@@ -277,7 +277,8 @@ impl Daemon {
         if let Some(spec) = &self.engine.info().context {
             spec.fill(&frame.header().meta, frame.pixels(), &frame.geometry, &mut self.frame_context);
         }
-        self.scheduler.select(&mut self.candidates, budget, |c| map.tier(c.cell, stamp, stale, uncertain, params));
+        self.scheduler
+            .select(&mut self.candidates, budget, |c| Tier::of(map.facts(c.cell, stamp, params), stale, uncertain));
         let work_start = Instant::now();
         let mut fused = 0;
         for batch in 0..self.candidates.len().div_ceil(self.engine.max_batch()) {

@@ -16,10 +16,22 @@ use crate::map::novelty::Novelty;
 use crate::map::planner_cell::{friction_std_at, to_cell};
 use crate::map::spectral_noise::SpectralNoise;
 use crate::map::window::Window;
-use crate::patches::schedule::Tier;
 
 /// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
 const UNKNOWN_BAND_VARIANCE: f32 = 1.0;
+
+/// What the map knows of one cell at a given time: what the scheduler ranks it by
+/// (`patches::schedule::Tier::of`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CellFacts {
+    /// Model observations fused into the cell.
+    pub observations: u32,
+    /// Time since its newest observation (ns).
+    pub age_ns: u64,
+    /// Its friction std, predicted to that time with the map's calibration
+    /// ([`friction_std_at`]); infinite for a cell never observed.
+    pub friction_std: f32,
+}
 
 /// Per-cell state of the window, in storage-slot order.
 #[derive(Debug, Clone)]
@@ -149,25 +161,15 @@ impl TerrainMap {
         self.calibration.applied(p)
     }
 
-    /// Scheduling tier of world cell `cell` at `now_ns`.
-    pub fn tier(
-        &self,
-        cell: (i64, i64),
-        now_ns: u64,
-        stale_after_ns: u64,
-        uncertain_std: f32,
-        p: &FusionParams,
-    ) -> Tier {
-        let Some(slot) = self.window.slot(cell) else { return Tier::Refresh };
-        let s = &self.states[slot];
-        let p = &self.calibrated(p);
-        if s.observations == 0 {
-            Tier::Unobserved
-        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns || friction_std_at(s, now_ns, p) > uncertain_std {
-            Tier::UncertainOrStale
-        } else {
-            Tier::Refresh
-        }
+    /// What the map knows of world cell `cell` at `now_ns`; `None` when it is outside the
+    /// window.
+    pub fn facts(&self, cell: (i64, i64), now_ns: u64, p: &FusionParams) -> Option<CellFacts> {
+        let s = &self.states[self.window.slot(cell)?];
+        Some(CellFacts {
+            observations: s.observations,
+            age_ns: now_ns.saturating_sub(s.last_ns),
+            friction_std: friction_std_at(s, now_ns, &self.calibrated(p)),
+        })
     }
 
     /// Fuses one observation into world cell `cell`; `None` when it is outside the window.

@@ -4,8 +4,10 @@
 //! cells a frame shows. Candidates are ranked by tier — never observed, then uncertain or
 //! stale, then the rest — and by distance within a tier, and the best `budget` are kept.
 //! Observed cells drop a tier once fused, so coverage spreads instead of revisiting the
-//! nearest cells every frame.
+//! nearest cells every frame. The map reports what it knows of a cell ([`CellFacts`]); the
+//! tier is decided here.
 
+use crate::map::terrain_map::CellFacts;
 use crate::patches::projection::Candidate;
 
 /// Priority tier of a candidate; lower runs first.
@@ -18,6 +20,20 @@ pub enum Tier {
     UncertainOrStale = 1,
     /// Everything else.
     Refresh = 2,
+}
+
+impl Tier {
+    /// The tier of a cell the map describes by `facts` (`None`: outside the map's window):
+    /// uncertain when its friction std exceeds `uncertain_std`, stale when its newest
+    /// observation is older than `stale_after_ns`.
+    pub fn of(facts: Option<CellFacts>, stale_after_ns: u64, uncertain_std: f32) -> Tier {
+        match facts {
+            None => Tier::Refresh,
+            Some(f) if f.observations == 0 => Tier::Unobserved,
+            Some(f) if f.age_ns > stale_after_ns || f.friction_std > uncertain_std => Tier::UncertainOrStale,
+            Some(_) => Tier::Refresh,
+        }
+    }
 }
 
 /// Ranks candidates with scratch buffers that are reused, so a warmed-up cycle does not
@@ -64,6 +80,17 @@ mod tests {
         Scheduler::default().select(&mut c, 4, |k| tiers[k.cell.0 as usize]);
         let order: Vec<i64> = c.iter().map(|k| k.cell.0).collect();
         assert_eq!(order, vec![4, 1, 2, 3]);
+    }
+
+    #[test]
+    fn tiers_follow_the_facts() {
+        let seen = CellFacts { observations: 3, age_ns: 1_000, friction_std: 0.05 };
+        let tier = |facts| Tier::of(facts, 2_000, 0.1);
+        assert_eq!(tier(None), Tier::Refresh, "outside the window");
+        assert_eq!(tier(Some(CellFacts { observations: 0, friction_std: f32::INFINITY, ..seen })), Tier::Unobserved);
+        assert_eq!(tier(Some(seen)), Tier::Refresh);
+        assert_eq!(tier(Some(CellFacts { age_ns: 2_001, ..seen })), Tier::UncertainOrStale, "stale");
+        assert_eq!(tier(Some(CellFacts { friction_std: 0.11, ..seen })), Tier::UncertainOrStale, "uncertain");
     }
 
     #[test]
