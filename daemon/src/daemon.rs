@@ -13,10 +13,10 @@ use terraspec_ipc::transport::{self, IpcNode};
 use crate::errors::{BuildError, RunError};
 use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
+use crate::intake::contact::{ContactIntake, ContactLimits};
 use crate::intake::{Frame, Intake};
-use crate::map::contact::intake::{ContactIntake, ContactLimits, ContactMeasurement};
-use crate::map::contact::{ContactLayer, ContactParams};
-use crate::map::fusion::{FusionParams, Observation};
+use crate::map::cell::{FusionParams, Observation};
+use crate::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
 use crate::map::terrain_map::TerrainMap;
 use crate::ops::clock::{micros_since, Clock};
 use crate::ops::lifecycle::Signals;
@@ -31,7 +31,7 @@ use crate::output::snapshot_sink::SnapshotWriter;
 use crate::patches::budget::CellBudget;
 use crate::patches::half_scale::HalfScale;
 use crate::patches::projection::{Candidate, Projector};
-use crate::patches::schedule::Scheduler;
+use crate::patches::schedule::{Scheduler, Tier};
 use terraspec_core::config::sections::SinkKind;
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
@@ -281,7 +281,8 @@ impl Daemon {
         if let Some(spec) = &self.engine.info().context {
             spec.fill(&frame.header().meta, frame.pixels(), &frame.geometry, &mut self.frame_context);
         }
-        self.scheduler.select(&mut self.candidates, budget, |c| map.tier(c.cell, stamp, stale, uncertain, params));
+        self.scheduler
+            .select(&mut self.candidates, budget, |c| Tier::of(map.facts(c.cell, stamp, params), stale, uncertain));
         let work_start = self.clock.elapsed();
         let mut fused = 0;
         for batch in 0..self.candidates.len().div_ceil(self.engine.max_batch()) {

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use support::synthetic_model;
 use terraspec_core::config::raw::{RawFusion, RawMap};
-use terraspecd::map::fusion::{FusionParams, Observation};
+use terraspecd::map::cell::{FusionParams, Observation};
 use terraspecd::map::terrain_map::TerrainMap;
 use terraspecd::output::detached::{Detached, Owned, Wants, Worker};
 use terraspecd::output::outputs::{Moment, Outputs, SinkCounters};

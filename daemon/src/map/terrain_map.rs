@@ -1,22 +1,37 @@
 //! The terrain map: the rolling window's cell states and fused spectra, and their
-//! planner-facing views.
+//! planner-facing views. The top floor of `map/`: it puts the filters, the contact layer and
+//! the planner-facing cell to work on every cell of the window.
 
 use std::mem::MaybeUninit;
 
 use terraspec_ipc::map::{Cell, CellUpdate};
 
-use crate::map::calibration::FrictionCalibration;
 use terraspec_core::config::raw::{RawContact, RawMap};
-use crate::map::contact::intake::ContactMeasurement;
-use crate::map::contact::{ContactLayer, ContactParams};
-use crate::map::fusion::{self, CellState, FuseOutcome, FusionParams, Observation};
+
+use crate::map::calibration::FrictionCalibration;
+use crate::map::cell::{CellState, FuseOutcome, FusionParams, Observation};
+use crate::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
+use crate::map::fusion;
 use crate::map::novelty::Novelty;
-use crate::patches::schedule::Tier;
+use crate::map::planner_cell::{friction_std_at, to_cell};
 use crate::map::spectral_noise::SpectralNoise;
 use crate::map::window::Window;
 
 /// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
 const UNKNOWN_BAND_VARIANCE: f32 = 1.0;
+
+/// What the map knows of one cell at a given time: what the scheduler ranks it by
+/// (`patches::schedule::Tier::of`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CellFacts {
+    /// Model observations fused into the cell.
+    pub observations: u32,
+    /// Time since its newest observation (ns).
+    pub age_ns: u64,
+    /// Its friction std, predicted to that time with the map's calibration
+    /// ([`friction_std_at`]); infinite for a cell never observed.
+    pub friction_std: f32,
+}
 
 /// Per-cell state of the window, in storage-slot order.
 #[derive(Debug, Clone)]
@@ -146,27 +161,15 @@ impl TerrainMap {
         self.calibration.applied(p)
     }
 
-    /// Scheduling tier of world cell `cell` at `now_ns`.
-    pub fn tier(
-        &self,
-        cell: (i64, i64),
-        now_ns: u64,
-        stale_after_ns: u64,
-        uncertain_std: f32,
-        p: &FusionParams,
-    ) -> Tier {
-        let Some(slot) = self.window.slot(cell) else { return Tier::Refresh };
-        let s = &self.states[slot];
-        let p = &self.calibrated(p);
-        if s.observations == 0 {
-            Tier::Unobserved
-        } else if now_ns.saturating_sub(s.last_ns) > stale_after_ns
-            || fusion::friction_std_at(s, now_ns, p) > uncertain_std
-        {
-            Tier::UncertainOrStale
-        } else {
-            Tier::Refresh
-        }
+    /// What the map knows of world cell `cell` at `now_ns`; `None` when it is outside the
+    /// window.
+    pub fn facts(&self, cell: (i64, i64), now_ns: u64, p: &FusionParams) -> Option<CellFacts> {
+        let s = &self.states[self.window.slot(cell)?];
+        Some(CellFacts {
+            observations: s.observations,
+            age_ns: now_ns.saturating_sub(s.last_ns),
+            friction_std: friction_std_at(s, now_ns, &self.calibrated(p)),
+        })
     }
 
     /// Fuses one observation into world cell `cell`; `None` when it is outside the window.
@@ -202,7 +205,7 @@ impl TerrainMap {
         let p = &self.calibrated(p);
         for (state, d) in self.states.iter().zip(out) {
             let mut cell = Cell::UNOBSERVED;
-            fusion::to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
+            to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
             d.write(cell);
         }
     }
@@ -230,7 +233,7 @@ impl TerrainMap {
         for (dst, &slot) in out.iter_mut().zip(&self.changed) {
             let i = slot as usize;
             let mut update = CellUpdate { index: slot, ..Default::default() };
-            fusion::to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut update.cell);
+            to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut update.cell);
             update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
             dst.write(update);
         }
@@ -261,7 +264,7 @@ impl TerrainMap {
         }
         let mut cell_out = Cell::UNOBSERVED;
         let p = &self.calibrated(p);
-        fusion::to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
+        to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
         Some(cell_out)
     }
 

@@ -14,7 +14,7 @@ use terraspec_ipc::correction::CorrectionTable;
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader};
 use terraspec_ipc::stats::StatsSample;
 
-use crate::map::fusion::FusionParams;
+use crate::map::cell::FusionParams;
 use crate::map::terrain_map::TerrainMap;
 use crate::output::snapshot::{self, MapShape};
 
