@@ -5,6 +5,7 @@
 
 use terraspec_bench::alloc_count::{thread_allocations as allocations, CountingAllocator};
 use terraspec_core::config::sections::{Inference, ProviderChoice};
+use terraspecd::inference::io_table::Output;
 use terraspecd::inference::InferenceEngine;
 
 #[global_allocator]
@@ -67,7 +68,7 @@ fn each_batch_size_predicts_the_same_for_the_same_patch() {
     let mut first_patch = Vec::new();
     for n in SIZES {
         engine.run(n).unwrap();
-        first_patch.push(engine.predictions(n).spectrum[..bands].to_vec());
+        first_patch.push(engine.predictions(n).output(Output::Spectrum)[..bands].to_vec());
     }
     for (n, spectrum) in SIZES.iter().zip(&first_patch) {
         let worst = spectrum.iter().zip(&first_patch[0]).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);

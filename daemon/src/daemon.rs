@@ -11,6 +11,8 @@ use terraspec_ipc::stats::Stage;
 use terraspec_ipc::transport::{self, IpcNode};
 use terraspec_ipc::wall_ns;
 
+use crate::inference::decode::Decoder;
+use crate::inference::error::Chain;
 use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
 use crate::intake::{Frame, Intake};
@@ -30,7 +32,6 @@ use crate::patches::projection::{Candidate, Projector};
 use crate::patches::schedule::Scheduler;
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
-use terraspec_core::probs::{argmax, softmax_into};
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.
 const IDLE_WAIT: Duration = Duration::from_millis(5);
@@ -73,9 +74,8 @@ pub struct Daemon {
     scheduler: Scheduler,
     budget: CellBudget,
     half_scale: HalfScale,
-    probs: Vec<f32>,
-    /// Condition probabilities of one patch (empty for a model without a condition head).
-    condition_probs: Vec<f32>,
+    /// Turns each patch's outputs into what the map fuses.
+    decoder: Decoder,
     /// The frame's context row (the model's `context` input; empty for contract 1).
     frame_context: Vec<f32>,
     signals: Signals,
@@ -153,8 +153,7 @@ impl Daemon {
         Ok(Daemon {
             params: FusionParams::for_novelty(&config.fusion, &info.novelty),
             stale_after_ns: config.schedule.stale_after.as_nanos() as u64,
-            probs: vec![0.0; info.class_count()],
-            condition_probs: vec![0.0; info.condition_count()],
+            decoder: Decoder::new(&info.io),
             frame_context: vec![0.0; info.context_width()],
             candidates: Vec::with_capacity(4096),
             scheduler: Scheduler::default(),
@@ -324,7 +323,7 @@ impl Daemon {
         let infer_start = Instant::now();
         let n = chosen.len();
         if let Err(e) = self.engine.run(n) {
-            tracing::error!(error = %e, "inference failed; frame skipped");
+            tracing::error!(error = %Chain(&e), "inference failed; frame skipped");
             return 0;
         }
         let predictions = self.engine.predictions(n);
@@ -333,22 +332,17 @@ impl Daemon {
         self.stats.inference_patches += n as u64;
         let fusion_start = Instant::now();
         let info = self.engine.info();
-        let (b, k) = (info.bands(), info.class_count());
         let mut fused = 0;
         for (i, c) in chosen.iter().enumerate() {
-            softmax_into(&predictions.class_logits[i * k..(i + 1) * k], &mut self.probs);
-            let m = self.condition_probs.len();
-            if m > 0 {
-                softmax_into(&predictions.condition_logits[i * m..(i + 1) * m], &mut self.condition_probs);
-            }
+            let row = self.decoder.decode(&predictions, i);
             let obs = Observation {
                 stamp_ns: stamp,
                 quality: c.quality.max(1e-3),
-                spectrum: &predictions.spectrum[i * b..(i + 1) * b],
-                class_probs: &self.probs,
-                condition_probs: &self.condition_probs,
-                friction_mean: predictions.friction[2 * i],
-                friction_log_var: predictions.friction[2 * i + 1],
+                spectrum: row.spectrum,
+                class_probs: row.class_probs,
+                condition_probs: row.condition_probs,
+                friction_mean: row.friction_mean,
+                friction_log_var: row.friction_log_var,
             };
             if let Some(outcome) =
                 self.map.fuse(c.cell, &obs, &self.params, &info.novelty, info.spectral_noise.as_ref())
@@ -356,7 +350,7 @@ impl Daemon {
                 fused += 1;
                 self.stats.shifts_detected += u64::from(outcome.shifted);
                 if let Some(tap) = &self.view_tap {
-                    let class_id = argmax(&self.probs).0 as u8;
+                    let class_id = row.class() as u8;
                     let view = ViewRecord { cell: c.cell, stamp_ns: stamp, class_id, friction: obs.friction_mean };
                     let _ = tap.try_send(view);
                 }

@@ -1,14 +1,27 @@
 //! Model files that are missing, truncated or break the contract are refused with an
-//! error naming the file and the fault; the valid fixture loads and runs.
+//! error naming the file and the fault; the valid fixtures load and run, and an output the
+//! contract does not know is ignored.
 
 use terraspec_core::config::sections::{Inference, ProviderChoice};
 use terraspec_tests::fixtures_dir as fixtures;
-use terraspecd::inference::InferenceEngine;
+use terraspecd::inference::buffers::Predictions;
+use terraspecd::inference::error::Chain;
+use terraspecd::inference::io_table::{IoTableError, Output, OUTPUTS};
+use terraspecd::inference::{EngineError, InferenceEngine};
 
-fn load(name: &str) -> Result<InferenceEngine, String> {
+fn load_engine(name: &str) -> Result<InferenceEngine, EngineError> {
     let cfg = Inference { max_batch: 4, provider: ProviderChoice::Cpu, ..Inference::default() };
     InferenceEngine::load(&cfg, &fixtures().join(name), std::path::Path::new(""), &mut |_| {})
-        .map_err(|e| e.to_string())
+}
+
+/// The engine, or its error with every source.
+fn load(name: &str) -> Result<InferenceEngine, String> {
+    load_engine(name).map_err(|e| Chain(&e).to_string())
+}
+
+/// Every output of a run, in contract order.
+fn all_outputs(p: &Predictions<'_>) -> Vec<f32> {
+    OUTPUTS.iter().flat_map(|o| p.output(o.kind).iter().copied()).collect()
 }
 
 #[test]
@@ -17,13 +30,38 @@ fn valid_model_loads_and_predicts_in_range() {
     let info = engine.info().clone();
     assert_eq!((info.contract, info.context_width(), info.conditions.len()), (2, 4, 3));
     assert_eq!(info.prototypes.len(), info.classes.len());
+    let table: Vec<_> = info.io.outputs.iter().map(|e| (e.name(), e.width(), e.required)).collect();
+    let b = info.bands();
+    assert_eq!(
+        table,
+        [("spectrum", b, true), ("class_logits", 8, true), ("condition_logits", 3, true), ("friction", 2, true)]
+    );
+    assert!(info.io.ignored.is_empty());
     engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 256) as u8);
     engine.context_mut()[..12].copy_from_slice(&[1.0, 1.0, 0.678, 1.0].repeat(3));
     engine.run(3).expect("runs");
     let p = engine.predictions(3);
-    assert_eq!((p.spectrum.len(), p.condition_logits.len()), (3 * info.bands(), 3 * 3));
-    assert!(p.spectrum.iter().all(|v| (0.0..=1.0).contains(v)), "reflectance outside [0, 1]");
-    assert!(p.friction.iter().chain(p.condition_logits).all(|v| v.is_finite()));
+    let (spectrum, conditions) = (p.output(Output::Spectrum), p.output(Output::ConditionLogits));
+    assert_eq!((spectrum.len(), conditions.len()), (3 * b, 3 * 3));
+    assert!(spectrum.iter().all(|v| (0.0..=1.0).contains(v)), "reflectance outside [0, 1]");
+    assert!(p.output(Output::Friction).iter().chain(conditions).all(|v| v.is_finite()));
+    assert!(p.output(Output::Embedding).is_empty(), "no embedding in this model");
+}
+
+#[test]
+fn an_output_the_contract_does_not_know_is_ignored_and_changes_nothing() {
+    let run = |name: &str| {
+        let mut engine = load(name).unwrap_or_else(|e| panic!("{name} loads: {e}"));
+        engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i * 11 % 256) as u8);
+        engine.context_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 4) as f32 * 0.25);
+        engine.run(4).expect("runs");
+        (engine.info().io.clone(), all_outputs(&engine.predictions(4)))
+    };
+    let (valid, expected) = run("valid.onnx");
+    let (extra, got) = run("extra-output.onnx");
+    assert_eq!(extra.ignored, ["debug_features"]);
+    assert_eq!(extra.outputs, valid.outputs, "the table holds the contract's outputs only");
+    assert_eq!(got, expected, "the extra output changed what the daemon reads");
 }
 
 #[test]
@@ -34,8 +72,7 @@ fn the_context_input_reaches_the_model() {
     for context in [[0.0, 0.0, 0.0, 0.0], [2.0, 0.5, -0.5, 1.0]] {
         engine.context_mut()[..4].copy_from_slice(&context);
         engine.run(1).expect("runs");
-        let p = engine.predictions(1);
-        outputs.push([p.spectrum, p.class_logits, p.condition_logits, p.friction].concat());
+        outputs.push(all_outputs(&engine.predictions(1)));
     }
     assert_ne!(outputs[0], outputs[1], "the same patch under another exposure predicts the same");
 }
@@ -66,7 +103,7 @@ fn a_contract_1_model_still_loads_without_context_or_conditions() {
     assert!(engine.context_mut().is_empty());
     engine.run(2).expect("runs");
     let p = engine.predictions(2);
-    assert_eq!((p.spectrum.len(), p.condition_logits.len()), (2 * info.bands(), 0));
+    assert_eq!((p.output(Output::Spectrum).len(), p.output(Output::ConditionLogits).len()), (2 * info.bands(), 0));
 }
 
 #[test]
@@ -74,16 +111,17 @@ fn each_broken_model_names_its_fault() {
     let cases = [
         ("missing-file.onnx", "no such file"),
         ("truncated.onnx", "cannot load"),
-        ("wrong-input-name.onnx", "expected inputs [\"rgb\", \"context\"]"),
-        ("wrong-input-dtype.onnx", "must be uint8"),
-        ("missing-metadata.onnx", "terraspec.classes"),
+        ("wrong-input-name.onnx", "input `rgb` is missing: contract 2 requires it"),
+        ("wrong-input-dtype.onnx", "input `rgb` must be uint8"),
+        ("missing-metadata.onnx", "metadata `terraspec.classes` is missing"),
         ("bad-metadata.onnx", "class_prototypes"),
-        ("wrong-output-shape.onnx", "output `spectrum`"),
-        ("missing-output.onnx", "output `friction` is missing"),
-        ("wrong-context-width.onnx", "input `context` must have shape [N, 5]"),
+        ("wrong-output-shape.onnx", "output `spectrum` has width 64, expected 61"),
+        ("wrong-output-name.onnx", "output `class_logits` is missing: contract 2 requires it"),
+        ("missing-output.onnx", "output `friction` is missing: contract 2 requires it"),
+        ("wrong-context-width.onnx", "input `context` has width 4, expected 5"),
         ("unknown-context-field.onnx", "sun_elevation"),
-        ("missing-condition-output.onnx", "output `condition_logits` is missing"),
-        ("missing-context-input.onnx", "expected inputs [\"rgb\", \"context\"]"),
+        ("missing-condition-output.onnx", "output `condition_logits` is missing: contract 2 requires it"),
+        ("missing-context-input.onnx", "input `context` is missing: contract 2 requires it"),
         ("bad-friction-prior.onnx", "terraspec.friction_prior"),
         ("bad-novelty.onnx", "`quantiles`"),
         ("bad-covariance.onnx", "`terraspec.residual_covariance`: the covariance is not positive definite"),
@@ -93,6 +131,32 @@ fn each_broken_model_names_its_fault() {
         assert!(err.contains(file), "{file}: error does not name the file: {err}");
         assert!(err.contains(fault), "{file}: expected {fault:?} in {err}");
     }
+}
+
+/// A required output the graph lacks, or has under another name, is a load error naming
+/// it, with the outputs the graph does have (so a renamed one is seen at a glance).
+#[test]
+fn a_missing_or_renamed_required_output_is_a_typed_load_error_naming_it() {
+    let cases = [
+        ("missing-output.onnx", "friction", None),
+        ("missing-condition-output.onnx", "condition_logits", None),
+        ("wrong-output-name.onnx", "class_logits", Some("logits")),
+    ];
+    for (file, output, renamed) in cases {
+        match load_engine(file) {
+            Err(EngineError::Io { contract: 2, source: IoTableError::Missing { side: "output", name, found, .. }, .. }) => {
+                assert_eq!(name, output, "{file}");
+                assert!(!found.iter().any(|f| f == output), "{file}: {found:?}");
+                if let Some(renamed) = renamed {
+                    assert!(found.iter().any(|f| f == renamed), "{file}: the model's outputs {found:?} lack {renamed}");
+                }
+            }
+            Err(other) => panic!("{file}: {}", Chain(&other)),
+            Ok(_) => panic!("{file} should be refused"),
+        }
+    }
+    let err = load("wrong-output-name.onnx").err().expect("refused");
+    assert!(err.contains("output `class_logits` is missing") && err.contains("\"logits\""), "{err}");
 }
 
 #[test]
@@ -105,7 +169,7 @@ fn split_sessions_predict_what_one_session_predicts() {
         engine.context_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 5) as f32 * 0.5);
         engine.run(5).expect("runs");
         let p = engine.predictions(5);
-        [p.spectrum, p.class_logits, p.friction, p.condition_logits].map(<[f32]>::to_vec)
+        OUTPUTS.map(|o| p.output(o.kind).to_vec())
     };
     let (one, split) = (run(0), run(2));
     let close = |a: &[f32], b: &[f32]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);

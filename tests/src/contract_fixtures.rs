@@ -1,6 +1,6 @@
 //! The model contract fixtures, derived without Python from the shipped model: the valid
-//! v2 model itself, a v1 model cut from it, and one single-fault variant per contract rule
-//! (the same files `terraspec-train make-contract-fixtures` exports from a fresh network,
+//! v2 model itself, a v1 model cut from it, the model with an output the contract does not
+//! know, and one single-fault variant per contract rule (the same files `terraspec-train make-contract-fixtures` exports from a fresh network,
 //! docs/model-contract.md). Each variant is an edit of the decoded model
 //! ([`terraspec_core::onnx_proto`]) that breaks exactly one rule.
 //!
@@ -21,7 +21,7 @@ use terraspec_core::onnx_proto::{
 };
 
 /// Bumped when a recipe changes, so stale derived files are never reused.
-const RECIPES_VERSION: u32 = 1;
+const RECIPES_VERSION: u32 = 2;
 
 /// The model input with the RGB patches, and the v2 context input.
 const RGB: &str = "rgb";
@@ -84,11 +84,13 @@ fn variants(valid: &ModelProto) -> Vec<(&'static str, ModelProto)> {
     *unknown.last_mut().expect("a context field") = "sun_elevation".into();
     vec![
         ("valid-v1.onnx", edit(&contract_1)),
+        ("extra-output.onnx", edit(&|m| add_output(m, "spectrum", "debug_features"))),
         ("wrong-input-name.onnx", edit(&|m| rename_value(m, RGB, "image"))),
         ("wrong-input-dtype.onnx", edit(&|m| set_input_type(m, RGB, DataType::Float))),
         ("missing-metadata.onnx", edit(&|m| remove_meta(m, keys::CLASSES))),
         ("bad-metadata.onnx", edit(&|m| edit_json(m, keys::WAVELENGTHS, pop))),
         ("wrong-output-shape.onnx", edit(&|m| pad_output(m, "spectrum", 3))),
+        ("wrong-output-name.onnx", edit(&|m| rename_value(m, "class_logits", "logits"))),
         ("missing-output.onnx", edit(&|m| drop_output(m, "friction"))),
         ("wrong-context-width.onnx", edit(&|m| set_meta(m, keys::CONTEXT_FIELDS, &Value::from(wider.clone())))),
         ("unknown-context-field.onnx", edit(&|m| set_meta(m, keys::CONTEXT_FIELDS, &Value::from(unknown.clone())))),
@@ -199,24 +201,48 @@ fn node(op: &str, inputs: &[&str], output: &str, attribute: Vec<AttributeProto>)
     }
 }
 
-/// The network really outputs `extra` more columns of `name` than its metadata declares.
+/// The network really outputs `extra` more columns of `name` than its metadata declares,
+/// and says so in its output's shape.
 fn pad_output(m: &mut ModelProto, name: &str, extra: i64) {
     let inner = format!("{name}_unpadded");
     rename_value(m, name, &inner);
     let g = graph(m);
     let out = value_info(&mut g.output, &inner);
     out.name = Some(name.into());
-    if let Some(TypeValue::TensorType(t)) = out.r#type.as_mut().and_then(|t| t.value.as_mut()) {
-        t.shape = None;
-    }
+    *row_width(out) += extra;
     g.initializer.push(int64s("fixture_pads", &[0, 0, 0, extra]));
     g.node.push(node("Pad", &[&inner, "fixture_pads"], name, Vec::new()));
+}
+
+/// A further output `extra`, the negated `of` (same shape): a debugging head the contract
+/// does not know.
+fn add_output(m: &mut ModelProto, of: &str, extra: &str) {
+    let g = graph(m);
+    let mut out = value_info(&mut g.output, of).clone();
+    out.name = Some(extra.into());
+    g.output.push(out);
+    g.node.push(node("Neg", &[of], extra, Vec::new()));
+}
+
+/// The declared width (second dimension) of a `[N, width]` graph value.
+fn row_width(v: &mut ValueInfoProto) -> &mut i64 {
+    use terraspec_core::onnx_proto::tensor_shape_proto::dimension::Value as Dim;
+    let name = v.name().to_string();
+    match v.r#type.as_mut().and_then(|t| t.value.as_mut()) {
+        Some(TypeValue::TensorType(t)) => {
+            match t.shape.as_mut().and_then(|s| s.dim.get_mut(1)).and_then(|d| d.value.as_mut()) {
+                Some(Dim::DimValue(k)) => k,
+                _ => panic!("`{name}`'s width is not fixed"),
+            }
+        }
+        _ => panic!("`{name}` is not a tensor"),
+    }
 }
 
 /// The context input replaced by a constant zero row, as a model that forgot it would be.
 fn context_as_initializer(m: &mut ModelProto) {
     let g = graph(m);
-    let width = context_width(&g.input);
+    let width = context_width(&mut g.input);
     g.input.retain(|i| i.name() != CONTEXT);
     g.initializer.push(TensorProto {
         name: Some(CONTEXT.into()),
@@ -227,25 +253,15 @@ fn context_as_initializer(m: &mut ModelProto) {
     });
 }
 
-fn context_width(inputs: &[ValueInfoProto]) -> i64 {
-    use terraspec_core::onnx_proto::tensor_shape_proto::dimension::Value as Dim;
-    let ctx = inputs.iter().find(|i| i.name() == CONTEXT).expect("a v2 model has a context input");
-    match ctx.r#type.as_ref().and_then(|t| t.value.as_ref()) {
-        Some(TypeValue::TensorType(t)) => {
-            match t.shape.as_ref().and_then(|s| s.dim.get(1)).and_then(|d| d.value.as_ref()) {
-                Some(Dim::DimValue(k)) => *k,
-                _ => panic!("the context input's width is not fixed"),
-            }
-        }
-        _ => panic!("the context input is not a tensor"),
-    }
+fn context_width(inputs: &mut [ValueInfoProto]) -> i64 {
+    *row_width(value_info(inputs, CONTEXT))
 }
 
 /// Contract 1: `rgb` in (the context fed as zeros [N, K] built from the batch size), no
 /// condition output, and only v1 metadata.
 fn contract_1(m: &mut ModelProto) {
     let g = graph(m);
-    let width = context_width(&g.input);
+    let width = context_width(&mut g.input);
     g.input.retain(|i| i.name() != CONTEXT);
     g.output.retain(|o| o.name() != "condition_logits");
     g.initializer.extend([int64s("fixture_zero", &[0]), int64s("fixture_one", &[1]), int64s("fixture_k", &[width])]);

@@ -1,9 +1,12 @@
 """Model contract v2 (and v1) between terraspec-train and the terraspec daemon.
 
-See docs/model-contract.md. v2: inputs uint8 NHWC `rgb` and float32 `context` [N, K];
-outputs `spectrum` [N, B], `class_logits` [N, C], `condition_logits` [N, M], `friction`
-[N, 2]; string metadata_props. v1 (still accepted): input `rgb` only; outputs
-`spectrum`, `class_logits`, `friction`.
+See docs/model-contract.md. The graph's inputs and outputs are one named table, `INPUTS`
+and `OUTPUTS` (the same as `models/model-io.json` and the daemon's
+`daemon/src/inference/io_table.rs`). v2: inputs uint8 NHWC `rgb` and float32 `context`
+[N, K]; outputs `spectrum` [N, B], `class_logits` [N, C], `condition_logits` [N, M],
+`friction` [N, 2], optionally `embedding` [N, D]; any other output is allowed and ignored.
+String metadata_props. v1 (still accepted): input `rgb` only; outputs `spectrum`,
+`class_logits`, `friction`.
 """
 
 from __future__ import annotations
@@ -22,10 +25,54 @@ from terraspec_train.context import KNOWN_FIELDS
 
 CONTRACT_VERSION = "2"
 SUPPORTED_VERSIONS = ("1", "2")
-INPUT_NAME = "rgb"
-CONTEXT_NAME = "context"
-OUTPUT_NAMES = ("spectrum", "class_logits", "condition_logits", "friction")
-OUTPUT_NAMES_V1 = ("spectrum", "class_logits", "friction")
+
+
+@dataclass(frozen=True)
+class TensorSpec:
+    """What the contract says of one graph input or output."""
+
+    name: str
+    #: ONNX element type: "uint8" or "float32".
+    element: str
+    #: Shape of one row (one patch): "[H, W, 3]", "[K]", "[B]", "[C]", "[M]", "[2]" or "[D]"
+    #: (D: a fixed width the graph declares and no metadata states).
+    row: str
+    #: The first contract version that has it.
+    since: int
+    #: Whether a model of that version or later must have it (else it may).
+    required: bool
+
+
+#: The graph's inputs: a model has each required one of its version and no other.
+INPUTS = (
+    TensorSpec("rgb", "uint8", "[H, W, 3]", 1, True),
+    TensorSpec("context", "float32", "[K]", 2, True),
+)
+#: The graph's outputs, in export order: each required one of the model's version must be
+#: there; one the contract does not know is allowed (the daemon ignores it).
+OUTPUTS = (
+    TensorSpec("spectrum", "float32", "[B]", 1, True),
+    TensorSpec("class_logits", "float32", "[C]", 1, True),
+    TensorSpec("condition_logits", "float32", "[M]", 2, True),
+    TensorSpec("friction", "float32", "[2]", 1, True),
+    TensorSpec("embedding", "float32", "[D]", 2, False),
+)
+
+
+def tensor_specs(table: tuple[TensorSpec, ...], version: str) -> tuple[TensorSpec, ...]:
+    """The entries of `table` (INPUTS or OUTPUTS) that contract `version` has."""
+    return tuple(s for s in table if s.since <= int(version))
+
+
+def _required(table: tuple[TensorSpec, ...], version: str) -> tuple[str, ...]:
+    return tuple(s.name for s in tensor_specs(table, version) if s.required)
+
+
+INPUT_NAME, CONTEXT_NAME = _required(INPUTS, "2")
+#: The outputs `export` writes, in their order.
+OUTPUT_NAMES = _required(OUTPUTS, "2")
+OUTPUT_NAMES_V1 = _required(OUTPUTS, "1")
+_ELEMENTS = {"uint8": onnx.TensorProto.UINT8, "float32": onnx.TensorProto.FLOAT}
 MIN_OPSET = 17
 MAX_CLASSES = 16
 MAX_CONDITIONS = 8
@@ -220,41 +267,50 @@ def _check_v2_metadata(info: ModelInfo) -> None:
                             "{p, d} ascending and of equal length")
 
 
+def _row_dims(spec: TensorSpec, info: ModelInfo) -> list[int] | None:
+    """The dims of one row of `spec` for a model declaring `info`; None for "[D]"."""
+    h, w = info.input_hw
+    return {"[H, W, 3]": [h, w, 3], "[K]": [len(info.context_fields)], "[B]": [len(info.wavelengths_nm)],
+            "[C]": [len(info.classes)], "[M]": [len(info.conditions)], "[2]": [2]}.get(spec.row)
+
+
+def _check_tensor(side: str, spec: TensorSpec, vi: onnx.ValueInfoProto, info: ModelInfo) -> None:
+    if vi.type.tensor_type.elem_type != _ELEMENTS[spec.element]:
+        raise ContractError(f"{side} {spec.name} must be {spec.element}")
+    d = _dims(vi)
+    want = _row_dims(spec, info)
+    row = ", ".join(str(x) for x in want) if want is not None else "D"
+    # The daemon sets an input's batch size, so it must be symbolic; an output's may be inferred.
+    batch_ok = side == "output" or isinstance(d[0] if d else None, str)
+    fixed = all(isinstance(x, int) and x > 0 for x in d[1:])
+    if len(d) != 1 + (len(want) if want is not None else 1) or not batch_ok or not fixed or (
+            want is not None and d[1:] != want):
+        extra = f" ({KEY_CONTEXT_FIELDS} has {want[0]} fields)" if spec.row == "[K]" and want else ""
+        raise ContractError(f"{side} {spec.name} dims {d}, expected [N, {row}]{extra}")
+
+
+def _check_side(side: str, found: dict[str, onnx.ValueInfoProto], table: tuple[TensorSpec, ...],
+                info: ModelInfo) -> None:
+    for spec in tensor_specs(table, info.version):
+        if spec.name in found:
+            _check_tensor(side, spec, found[spec.name], info)
+        elif spec.required:
+            raise ContractError(f"{side} {spec.name} is missing: contract {info.version} requires it "
+                                f"(the model's {side}s: {sorted(found)})")
+
+
 def _check_io(model: onnx.ModelProto, info: ModelInfo) -> None:
     g = model.graph
     inits = {i.name for i in g.initializer}
     inputs = {i.name: i for i in g.input if i.name not in inits}
-    want_in = [INPUT_NAME] if info.version == "1" else [INPUT_NAME, CONTEXT_NAME]
-    if sorted(inputs) != sorted(want_in):
-        raise ContractError(f"inputs are {sorted(inputs)}, expected {want_in}")
-    inp = inputs[INPUT_NAME]
-    if inp.type.tensor_type.elem_type != onnx.TensorProto.UINT8:
-        raise ContractError(f"input {INPUT_NAME} must be uint8")
-    d = _dims(inp)
-    if len(d) != 4 or not isinstance(d[0], str) or d[1:] != [*info.input_hw, 3]:
-        raise ContractError(f"input dims {d}, expected [N, {info.input_hw[0]}, {info.input_hw[1]}, 3]")
-    if info.version == "2":
-        ctx = inputs[CONTEXT_NAME]
-        if ctx.type.tensor_type.elem_type != onnx.TensorProto.FLOAT:
-            raise ContractError(f"input {CONTEXT_NAME} must be float32")
-        cd = _dims(ctx)
-        k = len(info.context_fields)
-        if len(cd) != 2 or not isinstance(cd[0], str) or cd[1] != k:
-            raise ContractError(f"input {CONTEXT_NAME} dims {cd}, expected [N, {k}] "
-                                f"({KEY_CONTEXT_FIELDS} has {k} fields)")
-    names = OUTPUT_NAMES_V1 if info.version == "1" else OUTPUT_NAMES
-    outs = {o.name: o for o in g.output}
-    if sorted(outs) != sorted(names):
-        raise ContractError(f"outputs are {sorted(outs)}, expected {sorted(names)}")
-    widths = {"spectrum": len(info.wavelengths_nm), "class_logits": len(info.classes),
-              "condition_logits": len(info.conditions), "friction": 2}
-    for name in names:
-        o = outs[name]
-        if o.type.tensor_type.elem_type != onnx.TensorProto.FLOAT:
-            raise ContractError(f"output {name} must be float32")
-        od = _dims(o)
-        if len(od) != 2 or od[1] != widths[name]:
-            raise ContractError(f"output {name} dims {od}, expected [N, {widths[name]}]")
+    _check_side("input", inputs, INPUTS, info)
+    known = [s.name for s in tensor_specs(INPUTS, info.version)]
+    unknown = sorted(set(inputs) - set(known))
+    if unknown:
+        raise ContractError(f"input {unknown[0]} is not in contract {info.version}, so the daemon cannot feed it "
+                            f"(its inputs: {known})")
+    # An output the contract does not know is allowed: the daemon ignores it.
+    _check_side("output", {o.name: o for o in g.output}, OUTPUTS, info)
 
 
 def validate(model: onnx.ModelProto) -> ModelInfo:

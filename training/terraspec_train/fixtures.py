@@ -1,5 +1,6 @@
-"""Contract test fixtures for the daemon: a valid v2 and a valid v1 model and
-single-fault variants (docs/model-contract.md lists them)."""
+"""Contract test fixtures for the daemon: a valid v2 and a valid v1 model, the valid model
+with an output the contract does not know, and single-fault variants
+(docs/model-contract.md lists them)."""
 
 from __future__ import annotations
 
@@ -21,10 +22,11 @@ from terraspec_train.export import export_model, to_onnx
 from terraspec_train.model import build_model, friction_prior_table
 
 #: Files written by `write_fixtures`, each breaking exactly one contract rule (except
-#: the two valid ones).
+#: the three valid ones).
 FIXTURE_FILES = (
-    "valid.onnx", "valid-v1.onnx", "wrong-input-name.onnx", "wrong-input-dtype.onnx", "missing-metadata.onnx",
-    "bad-metadata.onnx", "wrong-output-shape.onnx", "missing-output.onnx", "truncated.onnx",
+    "valid.onnx", "valid-v1.onnx", "extra-output.onnx", "wrong-input-name.onnx", "wrong-input-dtype.onnx",
+    "missing-metadata.onnx", "bad-metadata.onnx", "wrong-output-shape.onnx", "wrong-output-name.onnx",
+    "missing-output.onnx", "truncated.onnx",
     "wrong-context-width.onnx", "unknown-context-field.onnx", "missing-condition-output.onnx",
     "missing-context-input.onnx", "bad-friction-prior.onnx", "bad-novelty.onnx", "bad-covariance.onnx",
     "novelty-reference.json",
@@ -71,6 +73,15 @@ def _rename_input(m: onnx.ModelProto) -> None:
         node.input[:] = ["image" if i == contract.INPUT_NAME else i for i in node.input]
 
 
+def _rename_output(name: str, to: str) -> Callable[[onnx.ModelProto], None]:
+    def edit(m: onnx.ModelProto) -> None:
+        next(o for o in m.graph.output if o.name == name).name = to
+        for node in m.graph.node:
+            node.input[:] = [to if i == name else i for i in node.input]
+            node.output[:] = [to if o == name else o for o in node.output]
+    return edit
+
+
 def _float_input(m: onnx.ModelProto) -> None:
     next(i for i in m.graph.input if i.name == contract.INPUT_NAME).type.tensor_type.elem_type = onnx.TensorProto.FLOAT
 
@@ -91,6 +102,18 @@ def _drop_output(name: str) -> Callable[[onnx.ModelProto], None]:
         keep = [o for o in m.graph.output if o.name != name]
         del m.graph.output[:]
         m.graph.output.extend(keep)
+    return edit
+
+
+def _add_output(of: str, extra: str) -> Callable[[onnx.ModelProto], None]:
+    """A further output `extra`, the negated `of` (same shape): a debugging head the
+    contract does not know."""
+    def edit(m: onnx.ModelProto) -> None:
+        out = onnx.ValueInfoProto()
+        out.CopyFrom(next(o for o in m.graph.output if o.name == of))
+        out.name = extra
+        m.graph.output.append(out)
+        m.graph.node.append(onnx.helper.make_node("Neg", [of], [extra], name=f"fixture_{extra}"))
     return edit
 
 
@@ -125,12 +148,14 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
     indefinite = [list(row) for row in info.residual_covariance]
     indefinite[0][1] = indefinite[1][0] = 5 * indefinite[0][0]
     variants = {
+        "extra-output.onnx": _variant(valid, _add_output("spectrum", "debug_features")),
         "wrong-input-name.onnx": _variant(valid, _rename_input),
         "wrong-input-dtype.onnx": _variant(valid, _float_input),
         "missing-metadata.onnx": _variant(valid, _edit_meta(contract.KEY_CLASSES, None)),
         "bad-metadata.onnx": _variant(valid, _edit_meta(contract.KEY_WAVELENGTHS,
                                                         json.dumps(WAVELENGTHS_NM[:-1].tolist()))),
         "wrong-output-shape.onnx": wider,
+        "wrong-output-name.onnx": _variant(valid, _rename_output("class_logits", "logits")),
         "missing-output.onnx": _variant(valid, _drop_output("friction")),
         "wrong-context-width.onnx": _variant(valid, _edit_meta(contract.KEY_CONTEXT_FIELDS, fields5)),
         "unknown-context-field.onnx": _variant(valid, _edit_meta(contract.KEY_CONTEXT_FIELDS, bad_fields)),

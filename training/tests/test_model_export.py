@@ -185,7 +185,7 @@ def test_v1_metadata_under_a_v2_graph_is_rejected(fixtures):
     v1_props = {p.key: p.value for p in onnx.load(str(fixtures / "valid-v1.onnx")).metadata_props}
     m = onnx.load(str(fixtures / "valid.onnx"))
     contract.set_metadata(m, v1_props)
-    with pytest.raises(contract.ContractError, match="inputs are"):
+    with pytest.raises(contract.ContractError, match="input context is not in contract 1"):
         contract.validate(m)
     props = {**v1_props, contract.KEY_CONTRACT: "3"}
     contract.set_metadata(m, props)
@@ -193,18 +193,47 @@ def test_v1_metadata_under_a_v2_graph_is_rejected(fixtures):
         contract.validate(m)
 
 
+def test_an_unknown_output_is_allowed_and_changes_no_contract_output(fixtures):
+    assert contract.validate_file(fixtures / "extra-output.onnx") == contract.validate_file(fixtures / "valid.onnx")
+    feeds = {"rgb": np.full((2, 48, 48, 3), 90, np.uint8), "context": np.ones((2, 4), np.float32)}
+    valid = ort.InferenceSession(str(fixtures / "valid.onnx")).run(list(contract.OUTPUT_NAMES), feeds)
+    sess = ort.InferenceSession(str(fixtures / "extra-output.onnx"))
+    assert [o.name for o in sess.get_outputs()] == [*contract.OUTPUT_NAMES, "debug_features"]
+    extra = sess.run([*contract.OUTPUT_NAMES, "debug_features"], feeds)
+    assert all(np.array_equal(a, b) for a, b in zip(valid, extra[:-1], strict=True))
+    assert np.array_equal(extra[-1], -extra[0])
+
+
+def _with_output(model: onnx.ModelProto, name: str, width: int | str) -> onnx.ModelProto:
+    """`model` declaring a further output `name` of shape [N, width] (no node makes it: the
+    validator reads declarations only)."""
+    m = onnx.ModelProto()
+    m.CopyFrom(model)
+    m.graph.output.append(onnx.helper.make_tensor_value_info(name, onnx.TensorProto.FLOAT, ["N", width]))
+    return m
+
+
+def test_an_embedding_is_optional_at_a_fixed_width(fixtures):
+    valid = onnx.load(str(fixtures / "valid.onnx"))
+    contract.validate(_with_output(valid, "embedding", 16))
+    with pytest.raises(contract.ContractError, match=r"output embedding dims \['N', 'D'\], expected \[N, D\]"):
+        contract.validate(_with_output(valid, "embedding", "D"))
+
+
 @pytest.mark.parametrize("name,needle", [
-    ("wrong-input-name.onnx", "inputs are ['context', 'image']"),
+    ("wrong-input-name.onnx", "input rgb is missing: contract 2 requires it (the model's inputs: ['context', 'image'])"),
     ("wrong-input-dtype.onnx", "must be uint8"),
     ("missing-metadata.onnx", "terraspec.classes"),
     ("bad-metadata.onnx", "class_prototypes must be 8x60"),
     ("wrong-output-shape.onnx", "output spectrum dims"),
-    ("missing-output.onnx", "expected ['class_logits', 'condition_logits', 'friction', 'spectrum']"),
+    ("wrong-output-name.onnx", "output class_logits is missing: contract 2 requires it (the model's outputs: "
+                               "['condition_logits', 'friction', 'logits', 'spectrum'])"),
+    ("missing-output.onnx", "output friction is missing: contract 2 requires it"),
     ("truncated.onnx", "not a readable ONNX model"),
     ("wrong-context-width.onnx", "input context dims ['N', 4], expected [N, 5]"),
     ("unknown-context-field.onnx", "unknown fields ['sun_elevation']"),
-    ("missing-condition-output.onnx", "expected ['class_logits', 'condition_logits', 'friction', 'spectrum']"),
-    ("missing-context-input.onnx", "inputs are ['rgb'], expected ['rgb', 'context']"),
+    ("missing-condition-output.onnx", "output condition_logits is missing: contract 2 requires it"),
+    ("missing-context-input.onnx", "input context is missing: contract 2 requires it (the model's inputs: ['rgb'])"),
     ("bad-friction-prior.onnx", "terraspec.friction_prior must be 8x3"),
     ("bad-novelty.onnx", "terraspec.novelty lacks ['quantiles']"),
     ("bad-covariance.onnx", "terraspec.residual_covariance must be positive semi-definite"),

@@ -1,5 +1,5 @@
-"""Tables the Rust side reads too: the metadata key names and the novelty reference of
-the shipped model (the daemon's torch-free contract tests score against it)."""
+"""Tables the Rust side reads too: the metadata key names, the I/O table and the novelty
+reference of the shipped model (the daemon's torch-free contract tests score against it)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,12 @@ REPO = Path(__file__).resolve().parents[2]
 def test_contract_keys_are_the_shared_table() -> None:
     table = json.loads((REPO / "models" / "metadata-keys.json").read_text())
     ours = {name: getattr(contract, name) for name in dir(contract) if name.startswith("KEY_")}
+    assert ours == table
+
+
+def test_the_io_table_is_the_shared_one() -> None:
+    table = json.loads((REPO / "models" / "model-io.json").read_text())
+    ours = {side: [vars(s) for s in specs] for side, specs in (("inputs", contract.INPUTS), ("outputs", contract.OUTPUTS))}
     assert ours == table
 
 

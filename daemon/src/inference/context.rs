@@ -6,7 +6,10 @@
 //! `terraspec.context_fields`, and the daemon fills them, in that order, for every patch of
 //! the frame. A name this daemon does not know fails the model at load.
 
+use terraspec_core::metadata_keys as keys;
 use terraspec_ipc::frame::{meta_flags, CameraMetadata, FrameGeometry};
+
+use crate::inference::model::MetadataError;
 
 /// One context column.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,20 +56,20 @@ pub struct ContextSpec {
 
 impl ContextSpec {
     /// Reads the field names; an unknown one is named in the error.
-    pub fn parse(names: &[String], reference_exposure: f64) -> Result<ContextSpec, String> {
+    pub fn parse(names: &[String], reference_exposure: f64) -> Result<ContextSpec, MetadataError> {
         let fields = names
             .iter()
             .map(|n| {
                 ContextField::from_name(n).ok_or_else(|| {
                     let known: Vec<&str> = ContextField::ALL.iter().map(|(_, n)| *n).collect();
-                    format!("metadata `terraspec.context_fields` names `{n}`, which this daemon cannot fill (known: {known:?})")
+                    let rule = format!("names `{n}`, which this daemon cannot fill (known: {known:?})");
+                    MetadataError::Invalid { key: keys::CONTEXT_FIELDS, rule }
                 })
             })
             .collect::<Result<Vec<_>, _>>()?;
         if !(reference_exposure.is_finite() && reference_exposure > 0.0) {
-            return Err(format!(
-                "metadata `terraspec.context_reference_exposure` must be a positive number, not {reference_exposure}"
-            ));
+            let rule = format!("must be a positive number, not {reference_exposure}");
+            return Err(MetadataError::Invalid { key: keys::CONTEXT_REFERENCE_EXPOSURE, rule });
         }
         Ok(ContextSpec { fields, reference_exposure })
     }
@@ -184,9 +187,9 @@ mod tests {
 
     #[test]
     fn an_unknown_field_or_a_bad_reference_is_named() {
-        let err = ContextSpec::parse(&["sun_elevation".into()], 0.003).unwrap_err();
-        assert!(err.contains("sun_elevation"), "{err}");
-        let err = ContextSpec::parse(&["metadata_valid".into()], 0.0).unwrap_err();
+        let err = ContextSpec::parse(&["sun_elevation".into()], 0.003).unwrap_err().to_string();
+        assert!(err.contains("terraspec.context_fields`: names `sun_elevation`"), "{err}");
+        let err = ContextSpec::parse(&["metadata_valid".into()], 0.0).unwrap_err().to_string();
         assert!(err.contains("context_reference_exposure"), "{err}");
     }
 }

@@ -9,10 +9,13 @@
 use std::path::Path;
 use std::time::Instant;
 
-use crate::inference::{EngineError, InferenceEngine};
+use terraspec_core::probs::argmax;
+
+use crate::inference::error::{Chain, EngineError};
+use crate::inference::io_table::Output;
 use crate::inference::model::ModelInfo;
 use crate::inference::providers::Backend;
-use terraspec_core::probs::argmax;
+use crate::inference::InferenceEngine;
 
 /// Timed passes over the check batch per provider, after the one that yields its outputs
 /// (and warms the provider up): one keeps the start-up cost near a second on two cores.
@@ -27,18 +30,16 @@ pub struct CheckBatch {
 
 impl CheckBatch {
     /// Loads a PNG mosaic of patches laid out in rows, each the model's input size.
-    pub fn load(path: &Path, info: &ModelInfo) -> Result<CheckBatch, String> {
-        let img = image::open(path).map_err(|e| format!("cannot read check batch {}: {e}", path.display()))?.to_rgb8();
+    pub fn load(path: &Path, info: &ModelInfo) -> Result<CheckBatch, EngineError> {
+        let img = image::open(path)
+            .map_err(|source| EngineError::CheckBatchRead { path: path.into(), source })?
+            .to_rgb8();
         let [h, w] = info.input_hw;
         let (cols, rows) = (img.width() as usize / w, img.height() as usize / h);
         let (width, height) = (img.width() as usize, img.height() as usize);
         if cols == 0 || rows == 0 || !width.is_multiple_of(w) || !height.is_multiple_of(h) {
-            return Err(format!(
-                "check batch {} is {}x{}, not a grid of {w}x{h} patches (the model's input)",
-                path.display(),
-                img.width(),
-                img.height()
-            ));
+            let size = [img.width(), img.height()];
+            return Err(EngineError::CheckBatchGrid { path: path.into(), size, patch: info.input_hw });
         }
         let mut patches = Vec::with_capacity(cols * rows * info.patch_bytes());
         for r in 0..rows {
@@ -113,8 +114,8 @@ fn run_batch(engine: &mut InferenceEngine, batch: &CheckBatch) -> Result<Outputs
             engine.run(n)?;
             if pass == 0 {
                 let p = engine.predictions(n);
-                spectra.extend_from_slice(p.spectrum);
-                classes.extend(p.class_logits.chunks(k).map(|logits| argmax(logits).0));
+                spectra.extend_from_slice(p.output(Output::Spectrum));
+                classes.extend(p.output(Output::ClassLogits).chunks(k).map(|logits| argmax(logits).0));
             }
         }
         if pass > 0 {
@@ -156,14 +157,18 @@ pub fn choose(
         let mut engine = match build(backend) {
             Ok(engine) => engine,
             Err(e) => {
-                tracing::warn!(provider = name, error = %e, "provider failed to load; not a candidate");
+                tracing::warn!(provider = name, error = %Chain(&e), "provider failed to load; not a candidate");
                 continue;
             }
         };
         let outputs = match run_batch(&mut engine, batch) {
             Ok(o) => o,
             Err(e) => {
-                tracing::warn!(provider = name, error = %e, "provider failed on the check batch; not a candidate");
+                tracing::warn!(
+                    provider = name,
+                    error = %Chain(&e),
+                    "provider failed on the check batch; not a candidate"
+                );
                 continue;
             }
         };

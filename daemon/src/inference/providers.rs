@@ -6,8 +6,8 @@
 //! with the CPU EP on the check batch. A provider that is not compiled in, fails to load or
 //! disagrees is a warning, never an error: the CPU EP always remains.
 
-use std::path::PathBuf;
-use std::sync::OnceLock;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, OnceLock};
 
 use ort::environment::Environment;
 use ort::memory::DeviceType;
@@ -16,6 +16,33 @@ use terraspec_ipc::stats::{InferencePrecision, InferenceProvider};
 
 use terraspec_core::config::sections::{Inference, ProviderChoice};
 use crate::inference::ep_plugin;
+use crate::inference::error::Chain;
+
+/// Why a provider cannot be added to a session.
+#[derive(Debug, thiserror::Error)]
+pub enum ProviderError {
+    /// ONNX Runtime refused to register the plugin library.
+    #[error("cannot register the plugin {}", library.display())]
+    Register {
+        /// The plugin library.
+        library: PathBuf,
+        /// ONNX Runtime's error (shared: registration is tried once per process).
+        #[source]
+        source: Arc<ort::Error>,
+    },
+    /// The OpenVINO plugin loaded but offers this machine no CPU device.
+    #[error("the OpenVINO plugin offers no CPU device")]
+    NoCpuDevice,
+    /// ONNX Runtime refused the provider for the session.
+    #[error("ONNX Runtime refused it for the session")]
+    Configure(#[source] ort::Error),
+    /// The provider is behind a cargo feature this build lacks.
+    #[error("{provider} is not compiled into this build")]
+    NotCompiled {
+        /// The provider's name.
+        provider: &'static str,
+    },
+}
 
 /// Where a session runs.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -56,7 +83,8 @@ impl Backend {
     }
 
     /// Adds this provider to a session builder.
-    pub fn configure(&self, env: &Environment, builder: SessionBuilder) -> Result<SessionBuilder, String> {
+    pub fn configure(&self, env: &Environment, builder: SessionBuilder) -> Result<SessionBuilder, ProviderError> {
+        let refused = |e: ort::Error<SessionBuilder>| ProviderError::Configure(e.into());
         match self {
             Self::Cpu => Ok(builder),
             Self::OpenVino(library) => {
@@ -67,20 +95,18 @@ impl Backend {
                     .filter(|d| d.hardware_device().ty() == DeviceType::CPU)
                     .collect();
                 if devices.is_empty() {
-                    return Err("the OpenVINO plugin offers no CPU device".into());
+                    return Err(ProviderError::NoCpuDevice);
                 }
-                builder.with_devices(devices, None).map_err(|e| e.to_string())
+                builder.with_devices(devices, None).map_err(refused)
             }
             #[cfg(feature = "cuda")]
-            Self::Cuda => {
-                builder.with_execution_providers([ort::ep::CUDA::default().build()]).map_err(|e| e.to_string())
-            }
+            Self::Cuda => builder.with_execution_providers([ort::ep::CUDA::default().build()]).map_err(refused),
             #[cfg(feature = "tensorrt")]
             Self::TensorRt => builder
                 .with_execution_providers([ort::ep::TensorRT::default().build(), ort::ep::CUDA::default().build()])
-                .map_err(|e| e.to_string()),
+                .map_err(refused),
             #[allow(unreachable_patterns)]
-            other => Err(format!("{} is not compiled into this build", other.name())),
+            other => Err(ProviderError::NotCompiled { provider: other.name() }),
         }
     }
 }
@@ -98,9 +124,10 @@ pub fn cpu_has_bf16() -> bool {
 }
 
 /// Registers the plugin library with the environment once per process.
-fn register_openvino(env: &Environment, library: &std::path::Path) -> Result<(), String> {
-    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
-    REGISTERED.get_or_init(|| env.register_ep_library(ep_plugin::EP_NAME, library).map_err(|e| e.to_string())).clone()
+fn register_openvino(env: &Environment, library: &Path) -> Result<(), ProviderError> {
+    static REGISTERED: OnceLock<Result<(), Arc<ort::Error>>> = OnceLock::new();
+    let registered = REGISTERED.get_or_init(|| env.register_ep_library(ep_plugin::EP_NAME, library).map_err(Arc::new));
+    registered.clone().map_err(|source| ProviderError::Register { library: library.into(), source })
 }
 
 /// The providers to try besides the CPU EP, in preference order, for `inference.provider`.
@@ -109,7 +136,7 @@ pub fn candidates(cfg: &Inference, progress: &mut dyn FnMut(&str)) -> Vec<Backen
     let mut openvino = || match ep_plugin::locate(cfg.openvino_plugin.as_deref(), progress) {
         Ok(path) => Some(Backend::OpenVino(path)),
         Err(e) => {
-            tracing::warn!(error = %e, "OpenVINO is not a candidate; the CPU EP remains");
+            tracing::warn!(error = %Chain(&e), "OpenVINO is not a candidate; the CPU EP remains");
             None
         }
     };

@@ -13,6 +13,8 @@ use std::process::Command;
 
 use sha2::{Digest, Sha256};
 
+use crate::inference::error::Chain;
+
 /// ONNX Runtime version the `ort` crate's API level targets.
 pub const ORT_VERSION: &str = "1.31.1";
 /// File name of the library inside the wheel and in the cache.
@@ -53,6 +55,79 @@ pub struct RuntimeLibraryError {
     pub tried: String,
     /// What the user can do.
     pub fix: String,
+}
+
+/// Why provisioning a pinned wheel's library failed: the step and its cause.
+#[derive(Debug, thiserror::Error)]
+pub enum ProvisionError {
+    /// A file or folder could not be created, read, written or moved.
+    #[error("cannot {action} {}", path.display())]
+    Io {
+        /// What was being done ("create", "write", …).
+        action: &'static str,
+        /// To what.
+        path: PathBuf,
+        /// The system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A cache path without a parent folder.
+    #[error("{} has no parent folder", path.display())]
+    NoParent {
+        /// The path.
+        path: PathBuf,
+    },
+    /// No wheel is pinned for this architecture.
+    #[error("no pinned {package} wheel for {arch}")]
+    NoPinnedWheel {
+        /// The package.
+        package: &'static str,
+        /// This machine's architecture.
+        arch: &'static str,
+    },
+    /// pip could not be started.
+    #[error("cannot run python3 -m pip")]
+    Pip(#[source] std::io::Error),
+    /// pip ran and failed.
+    #[error("pip download failed: {stderr}")]
+    PipFailed {
+        /// What pip printed.
+        stderr: String,
+    },
+    /// pip succeeded but no wheel is there.
+    #[error("pip reported success but left no wheel")]
+    NoWheel,
+    /// The wheel is not the pinned one.
+    #[error("{} has SHA-256 {digest}, expected {expected}", file.display())]
+    Checksum {
+        /// The wheel.
+        file: PathBuf,
+        /// Its digest.
+        digest: String,
+        /// The pinned digest.
+        expected: &'static str,
+    },
+    /// The wheel is not a readable zip archive.
+    #[error("bad wheel")]
+    Wheel(#[source] zip::result::ZipError),
+    /// A file the wheel should hold is not in it.
+    #[error("{member} not in the wheel")]
+    MissingMember {
+        /// The file.
+        member: String,
+    },
+}
+
+impl ProvisionError {
+    /// The error of `action` on `path`.
+    pub fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> ProvisionError + 'a {
+        move |source| ProvisionError::Io { action, path: path.into(), source }
+    }
+
+    /// The parent folder of `path`.
+    pub fn parent(path: &Path) -> Result<&Path, ProvisionError> {
+        path.parent().ok_or_else(|| ProvisionError::NoParent { path: path.into() })
+    }
 }
 
 /// Where the library was found.
@@ -119,7 +194,7 @@ pub fn locate(
     match provision(&cached, progress) {
         Ok(()) => Ok((cached, LibrarySource::Provisioned)),
         Err(step) => {
-            tried.push(format!("  provisioning: {step}"));
+            tried.push(format!("  provisioning: {}", Chain(&step)));
             Err(RuntimeLibraryError {
                 tried: tried.join("\n"),
                 fix: format!(
@@ -130,16 +205,16 @@ pub fn locate(
     }
 }
 
-fn provision(target: &Path, progress: &mut dyn FnMut(&str)) -> Result<(), String> {
+fn provision(target: &Path, progress: &mut dyn FnMut(&str)) -> Result<(), ProvisionError> {
     let arch = std::env::consts::ARCH;
     let wheel = PINNED_WHEELS
         .iter()
         .find(|w| w.arch == arch)
-        .ok_or_else(|| format!("no pinned onnxruntime wheel for {arch}"))?;
-    let dir = target.parent().ok_or("cache path has no parent")?;
-    fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        .ok_or(ProvisionError::NoPinnedWheel { package: "onnxruntime", arch })?;
+    let dir = ProvisionError::parent(target)?;
+    fs::create_dir_all(dir).map_err(ProvisionError::io("create", dir))?;
     let download = dir.join(format!("download-{}", std::process::id()));
-    fs::create_dir_all(&download).map_err(|e| format!("cannot create {}: {e}", download.display()))?;
+    fs::create_dir_all(&download).map_err(ProvisionError::io("create", &download))?;
     progress(&format!("downloading onnxruntime=={ORT_VERSION} ({}) with pip…", wheel.platform));
     let result = download_and_extract(wheel, &download, target, progress);
     let _ = fs::remove_dir_all(&download);
@@ -151,23 +226,29 @@ fn download_and_extract(
     download: &Path,
     target: &Path,
     progress: &mut dyn FnMut(&str),
-) -> Result<(), String> {
+) -> Result<(), ProvisionError> {
     let bytes = download_wheel(&format!("onnxruntime=={ORT_VERSION}"), wheel.platform, wheel.sha256, download)?;
     progress("wheel verified, extracting the library…");
-    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes)).map_err(|e| format!("bad wheel: {e}"))?;
-    let mut member = archive.by_name(WHEEL_MEMBER).map_err(|e| format!("{WHEEL_MEMBER} not in wheel: {e}"))?;
+    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(bytes)).map_err(ProvisionError::Wheel)?;
+    let mut member =
+        archive.by_name(WHEEL_MEMBER).map_err(|_| ProvisionError::MissingMember { member: WHEEL_MEMBER.into() })?;
     let mut library = Vec::with_capacity(member.size() as usize);
-    member.read_to_end(&mut library).map_err(|e| format!("cannot extract {WHEEL_MEMBER}: {e}"))?;
+    member.read_to_end(&mut library).map_err(ProvisionError::io("extract", Path::new(WHEEL_MEMBER)))?;
     let partial = download.join(LIBRARY_FILE);
-    fs::write(&partial, &library).map_err(|e| format!("cannot write {}: {e}", partial.display()))?;
-    fs::rename(&partial, target).map_err(|e| format!("cannot move library into {}: {e}", target.display()))?;
+    fs::write(&partial, &library).map_err(ProvisionError::io("write", &partial))?;
+    fs::rename(&partial, target).map_err(ProvisionError::io("move the library into", target))?;
     progress(&format!("ONNX Runtime {ORT_VERSION} ready at {}", target.display()));
     Ok(())
 }
 
 /// Downloads the wheel `requirement` for `platform` with pip into `download` (a folder of
 /// this process's own) and returns its bytes once their SHA-256 is `sha256`.
-pub fn download_wheel(requirement: &str, platform: &str, sha256: &str, download: &Path) -> Result<Vec<u8>, String> {
+pub fn download_wheel(
+    requirement: &str,
+    platform: &str,
+    sha256: &'static str,
+    download: &Path,
+) -> Result<Vec<u8>, ProvisionError> {
     let output = Command::new("python3")
         .args(["-m", "pip", "download", "--quiet", "--no-deps", "--only-binary=:all:"])
         .args(["--python-version", "3.11", "--implementation", "cp", "--abi", "cp311", "--platform", platform])
@@ -175,20 +256,20 @@ pub fn download_wheel(requirement: &str, platform: &str, sha256: &str, download:
         .arg(download)
         .arg(requirement)
         .output()
-        .map_err(|e| format!("cannot run python3 -m pip: {e}"))?;
+        .map_err(ProvisionError::Pip)?;
     if !output.status.success() {
-        return Err(format!("pip download failed: {}", String::from_utf8_lossy(&output.stderr).trim()));
+        return Err(ProvisionError::PipFailed { stderr: String::from_utf8_lossy(&output.stderr).trim().into() });
     }
     let file = fs::read_dir(download)
-        .map_err(|e| e.to_string())?
+        .map_err(ProvisionError::io("list", download))?
         .filter_map(Result::ok)
         .map(|e| e.path())
         .find(|p| p.extension().is_some_and(|x| x == "whl"))
-        .ok_or("pip reported success but left no wheel")?;
-    let bytes = fs::read(&file).map_err(|e| format!("cannot read {}: {e}", file.display()))?;
+        .ok_or(ProvisionError::NoWheel)?;
+    let bytes = fs::read(&file).map_err(ProvisionError::io("read", &file))?;
     let digest = hex(&Sha256::digest(&bytes));
     if digest != sha256 {
-        return Err(format!("{} has SHA-256 {digest}, expected {sha256}", file.display()));
+        return Err(ProvisionError::Checksum { file, digest, expected: sha256 });
     }
     Ok(bytes)
 }

@@ -1,86 +1,155 @@
-//! One ONNX Runtime session with a prepared run per batch size it has been given: an input
-//! tensor and output tensors owned by ONNX Runtime, bound to the run's options, so that
-//! once a size has been seen a run creates no values and allocates nothing on the Rust
-//! heap.
+//! One ONNX Runtime session with a prepared run per batch size it has been given: input
+//! tensors and output tensors owned by ONNX Runtime, one per entry of the model's I/O table,
+//! bound to the run's options, so that once a size has been seen a run creates no values
+//! and allocates nothing on the Rust heap.
+//!
+//! Inputs are bound by name: at construction each of the session's inputs is matched to
+//! its table entry, and a prepared run holds them in the session's order (which ONNX
+//! Runtime takes without a name list, and so without allocating).
 
 use ort::memory::Allocator;
-use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
-use ort::value::Tensor;
+use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session, SessionInputValue};
+use ort::value::{DynTensor, DynValue, Shape, Tensor};
 
-/// Names of the contract's outputs, in the order the engine's buffers hold them; the last
-/// exists from contract 2 on.
-const OUTPUTS: [&str; 4] = ["spectrum", "class_logits", "friction", "condition_logits"];
+use crate::inference::buffers::{Rows, Share};
+use crate::inference::io_table::{Entry, IoTable, IoTableError, Kind};
 
-/// The model's input sizes and output widths.
-#[derive(Debug, Clone, Copy)]
-pub struct RunShape {
-    /// Input height and width (px).
-    pub hw: [usize; 2],
-    /// Context columns (0: a contract-1 model without the `context` input).
-    pub context: usize,
-    /// Spectrum bands.
-    pub bands: usize,
-    /// Classes.
-    pub classes: usize,
-    /// Surface conditions (0: no condition head).
-    pub conditions: usize,
-}
-
-impl RunShape {
-    /// Output widths, in [`OUTPUTS`] order (0 for an output the model lacks).
-    fn widths(&self) -> [usize; 4] {
-        [self.bands, self.classes, 2, self.conditions]
-    }
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The tensors of a new batch size could not be made.
+    #[error("cannot prepare a run on {rows} patches")]
+    Prepare {
+        /// The batch size.
+        rows: usize,
+        /// ONNX Runtime's error.
+        #[source]
+        source: ort::Error,
+    },
+    /// An input tensor could not be written.
+    #[error("cannot write input `{name}`")]
+    Input {
+        /// The input.
+        name: &'static str,
+        /// ONNX Runtime's error.
+        #[source]
+        source: ort::Error,
+    },
+    /// ONNX Runtime failed the run.
+    #[error("ONNX Runtime failed the run")]
+    Session(#[source] ort::Error),
+    /// A selected output did not come back.
+    #[error("output `{name}` missing from the run")]
+    MissingOutput {
+        /// The output.
+        name: &'static str,
+    },
+    /// An output could not be read as float32.
+    #[error("cannot read output `{name}`")]
+    Output {
+        /// The output.
+        name: &'static str,
+        /// ONNX Runtime's error.
+        #[source]
+        source: ort::Error,
+    },
+    /// A tensor and its buffer rows differ in size.
+    #[error("`{name}`: {found} values where {expected} fit")]
+    Size {
+        /// The tensor.
+        name: &'static str,
+        /// Values offered.
+        found: usize,
+        /// Values the destination holds.
+        expected: usize,
+    },
+    /// The thread of a split session panicked.
+    #[error("an inference thread panicked")]
+    Panicked,
 }
 
 /// A run of one session on a fixed number of patches, prepared once.
 struct PreparedRun {
-    /// `[rows, H, W, 3]` input, filled from the engine's batch buffer before each run.
-    input: Tensor<u8>,
-    /// `[rows, K]` context input (contract 2).
-    context: Option<Tensor<f32>>,
-    /// Run options whose selected outputs are preallocated tensors of `rows` rows.
+    /// `[rows, …]` inputs in the session's order, always owned values, filled from the
+    /// engine's buffers before each run.
+    inputs: Vec<SessionInputValue<'static>>,
+    /// Run options whose selected outputs are preallocated tensors of `rows` rows, one per
+    /// output entry.
     options: RunOptions<HasSelectedOutputs>,
 }
 
+/// `rows` rows of `entry`'s per-row shape.
+fn shape<K: Kind>(rows: usize, entry: &Entry<K>) -> Shape {
+    Shape::new(std::iter::once(rows).chain(entry.shape.iter().copied()).map(|d| d as i64))
+}
+
 impl PreparedRun {
-    /// Tensors for a run on `rows` patches, allocated by ONNX Runtime's CPU allocator.
-    fn new(rows: usize, shape: RunShape) -> ort::Result<Self> {
+    /// Tensors for a run on `rows` patches, allocated by ONNX Runtime's CPU allocator;
+    /// `bound[p]` is the table entry of the session's input `p`.
+    fn new(rows: usize, io: &IoTable, bound: &[usize]) -> ort::Result<Self> {
         let allocator = Allocator::default();
-        let [h, w] = shape.hw;
-        let input = Tensor::<u8>::new(&allocator, [rows, h, w, 3])?;
-        let context =
-            if shape.context > 0 { Some(Tensor::<f32>::new(&allocator, [rows, shape.context])?) } else { None };
+        let inputs = bound
+            .iter()
+            .map(|&entry| {
+                let entry = &io.inputs[entry];
+                DynTensor::new(&allocator, entry.element.ort(), shape(rows, entry)).map(SessionInputValue::from)
+            })
+            .collect::<ort::Result<_>>()?;
         let mut selector = OutputSelector::no_default();
-        for (name, width) in OUTPUTS.into_iter().zip(shape.widths()).filter(|(_, w)| *w > 0) {
-            selector = selector.with(name).preallocate(name, Tensor::<f32>::new(&allocator, [rows, width])?);
+        for entry in &io.outputs {
+            let tensor = Tensor::<f32>::new(&allocator, shape(rows, entry))?;
+            selector = selector.with(entry.name()).preallocate(entry.name(), tensor);
         }
-        Ok(PreparedRun { input, context, options: RunOptions::new()?.with_outputs(selector) })
+        Ok(PreparedRun { inputs, options: RunOptions::new()?.with_outputs(selector) })
     }
+}
+
+/// The tensor of a prepared input.
+fn owned<'a>(input: &'a mut SessionInputValue<'static>) -> &'a mut DynValue {
+    match input {
+        SessionInputValue::Owned(value) => value,
+        _ => unreachable!("a prepared run holds its inputs owned"),
+    }
+}
+
+/// Copies `rows` into input tensor `value` of `name`.
+fn fill(value: &mut DynValue, rows: Rows<'_>, name: &'static str) -> Result<(), RunError> {
+    let input = |source| RunError::Input { name, source };
+    match rows {
+        Rows::U8(src) => copy(value.try_extract_tensor_mut::<u8>().map_err(input)?.1, src, name),
+        Rows::F32(src) => copy(value.try_extract_tensor_mut::<f32>().map_err(input)?.1, src, name),
+    }
+}
+
+/// `dest.copy_from_slice(src)`, or the error naming tensor `name` when their sizes differ.
+fn copy<T: Copy>(dest: &mut [T], src: &[T], name: &'static str) -> Result<(), RunError> {
+    if dest.len() != src.len() {
+        return Err(RunError::Size { name, found: src.len(), expected: dest.len() });
+    }
+    dest.copy_from_slice(src);
+    Ok(())
 }
 
 /// A session and its prepared runs, by number of patches (index = rows - 1).
 pub struct SessionSlot {
     session: Session,
+    io: IoTable,
+    /// For each of the session's inputs, in its order, the table entry bound to it.
+    bound: Vec<usize>,
     runs: Vec<Option<PreparedRun>>,
-    /// The session lists `context` before `rgb` (inputs are passed by position, which
-    /// allocates nothing).
-    context_first: bool,
 }
 
 impl SessionSlot {
-    /// A session with no run prepared yet.
-    pub fn new(session: Session) -> Self {
-        let context_first = session.inputs().first().is_some_and(|i| i.name() == "context");
-        SessionSlot { session, runs: Vec::new(), context_first }
+    /// A session with no run prepared yet, its inputs bound by name to the entries of `io`.
+    pub fn new(session: Session, io: &IoTable, contract: u32) -> Result<Self, IoTableError> {
+        let bound = io.bind(session.inputs().iter().map(|i| i.name()), contract)?;
+        Ok(SessionSlot { session, io: io.clone(), bound, runs: Vec::new() })
     }
 
-    /// Runs the session on the patches in `input` (with their `context` rows for a
-    /// contract-2 model) and copies its outputs (spectrum, class logits, friction,
-    /// condition logits) into `out`.
-    pub fn run(&mut self, input: &[u8], context: &[f32], shape: RunShape, out: [&mut [f32]; 4]) -> Result<(), String> {
-        let [h, w] = shape.hw;
-        let rows = input.len() / (h * w * 3);
+    /// Runs the session on `share`'s input rows and copies its outputs into `share`'s
+    /// output rows.
+    pub fn run(&mut self, share: Share<'_>) -> Result<(), RunError> {
+        let rows = share.rows;
         if rows == 0 {
             return Ok(());
         }
@@ -89,29 +158,20 @@ impl SessionSlot {
         }
         let prepared = match &mut self.runs[rows - 1] {
             Some(prepared) => prepared,
-            empty => empty.insert(PreparedRun::new(rows, shape).map_err(|e| e.to_string())?),
+            empty => empty.insert(
+                PreparedRun::new(rows, &self.io, &self.bound).map_err(|source| RunError::Prepare { rows, source })?,
+            ),
         };
-        prepared.input.extract_tensor_mut().1.copy_from_slice(input);
-        let outputs = match &mut prepared.context {
-            None => self.session.run_with_options(ort::inputs![&prepared.input], &prepared.options),
-            Some(ctx) => {
-                ctx.extract_tensor_mut().1.copy_from_slice(context);
-                let inputs = if self.context_first {
-                    ort::inputs![&*ctx, &prepared.input]
-                } else {
-                    ort::inputs![&prepared.input, &*ctx]
-                };
-                self.session.run_with_options(inputs, &prepared.options)
-            }
+        for (input, &entry) in prepared.inputs.iter_mut().zip(&self.bound) {
+            fill(owned(input), share.inputs[entry], self.io.inputs[entry].name())?;
         }
-        .map_err(|e| e.to_string())?;
-        for ((name, dest), _) in OUTPUTS.into_iter().zip(out).zip(shape.widths()).filter(|(_, w)| *w > 0) {
-            let value = outputs.get(name).ok_or_else(|| format!("output `{name}` missing from the run"))?;
-            let (_, data) = value.try_extract_tensor::<f32>().map_err(|e| e.to_string())?;
-            if data.len() != dest.len() {
-                return Err(format!("output `{name}` has {} values, expected {}", data.len(), dest.len()));
-            }
-            dest.copy_from_slice(data);
+        let outputs =
+            self.session.run_with_options(prepared.inputs.as_slice(), &prepared.options).map_err(RunError::Session)?;
+        for (entry, dest) in self.io.outputs.iter().zip(share.outputs) {
+            let name = entry.name();
+            let value = outputs.get(name).ok_or(RunError::MissingOutput { name })?;
+            let (_, data) = value.try_extract_tensor::<f32>().map_err(|source| RunError::Output { name, source })?;
+            copy(dest, data, name)?;
         }
         Ok(())
     }

@@ -10,25 +10,60 @@ use std::panic::{self, AssertUnwindSafe};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 
-use crate::inference::session_slot::{RunShape, SessionSlot};
+use crate::inference::buffers::{Rows, Share, MAX_INPUTS, MAX_OUTPUTS};
+use crate::inference::session_slot::{RunError, SessionSlot};
+
+/// Raw view of one input's rows.
+#[derive(Clone, Copy)]
+enum RawRows {
+    U8(*const u8, usize),
+    F32(*const f32, usize),
+}
 
 /// One share of a batch: raw views of the engine's input and output buffers.
 struct Job {
-    input: (*const u8, usize),
-    context: (*const f32, usize),
-    out: [(*mut f32, usize); 4],
-    shape: RunShape,
+    rows: usize,
+    inputs: [RawRows; MAX_INPUTS],
+    outputs: [(*mut f32, usize); MAX_OUTPUTS],
 }
 
 // SAFETY: a Job's pointers are views of buffers the poster keeps borrowed (shared for the
-// input, exclusive and disjoint per share for the outputs) until `Pending` has seen the job
+// inputs, exclusive and disjoint per share for the outputs) until `Pending` has seen the job
 // done, so sending them to the worker thread cannot outlive or alias those borrows.
 unsafe impl Send for Job {}
+
+impl Job {
+    fn new(share: Share<'_>) -> Job {
+        let inputs = share.inputs.map(|rows| match rows {
+            Rows::U8(v) => RawRows::U8(v.as_ptr(), v.len()),
+            Rows::F32(v) => RawRows::F32(v.as_ptr(), v.len()),
+        });
+        Job { rows: share.rows, inputs, outputs: share.outputs.map(|o| (o.as_mut_ptr(), o.len())) }
+    }
+
+    /// The share again.
+    ///
+    /// # Safety
+    /// The buffers the job was made from must still be borrowed as [`Job::new`]'s share
+    /// borrowed them, and the share returned must be dropped before the job is reported done.
+    unsafe fn share<'a>(&self) -> Share<'a> {
+        // SAFETY: the caller keeps the views live and unaliased (see `Job`'s Send impl).
+        let inputs = self.inputs.map(|raw| unsafe {
+            match raw {
+                RawRows::U8(ptr, len) => Rows::U8(std::slice::from_raw_parts(ptr, len)),
+                RawRows::F32(ptr, len) => Rows::F32(std::slice::from_raw_parts(ptr, len)),
+            }
+        });
+        // SAFETY: as above; the output views are this job's alone.
+        let outputs = self.outputs.map(|(ptr, len)| unsafe { std::slice::from_raw_parts_mut(ptr, len) });
+        Share { rows: self.rows, inputs, outputs }
+    }
+}
 
 enum Mailbox {
     Idle,
     Posted(Job),
-    Done(Result<(), String>),
+    Done(Result<(), RunError>),
     Exit,
 }
 
@@ -59,15 +94,10 @@ impl SessionWorker {
             while let Some(job) = next_job(&theirs) {
                 let result = panic::catch_unwind(AssertUnwindSafe(|| {
                     // SAFETY: see `Job`'s Send impl: the views are live and unaliased
-                    // until this job is reported done.
-                    let input = unsafe { std::slice::from_raw_parts(job.input.0, job.input.1) };
-                    // SAFETY: as above.
-                    let context = unsafe { std::slice::from_raw_parts(job.context.0, job.context.1) };
-                    // SAFETY: as above; the output view is this job's alone.
-                    let out = job.out.map(|(ptr, len)| unsafe { std::slice::from_raw_parts_mut(ptr, len) });
-                    slot.run(input, context, job.shape, out)
+                    // until this job is reported done, after the share is dropped here.
+                    slot.run(unsafe { job.share() })
                 }))
-                .unwrap_or_else(|_| Err("inference thread panicked".into()));
+                .unwrap_or(Err(RunError::Panicked));
                 *theirs.lock() = Mailbox::Done(result);
                 theirs.changed.notify_all();
             }
@@ -113,31 +143,25 @@ impl<'w> Pending<'w> {
         Pending { workers, posted: 0 }
     }
 
-    /// Hands the next worker the share `input` (and its `context` rows) → `out`; it runs
-    /// until [`Self::wait`] (or drop). Panics when every worker already has a share.
+    /// Hands the next worker `share`; it runs until [`Self::wait`] (or drop). Panics when
+    /// every worker already has a share.
     ///
     /// # Safety
-    /// `input`, `context` and `out` must stay borrowed (not read mutably or written
+    /// The buffers `share` borrows must stay borrowed (not read mutably or written
     /// elsewhere) until this `Pending` has been waited for or dropped.
-    pub unsafe fn post(&mut self, input: &[u8], context: &[f32], out: [&mut [f32]; 4], shape: RunShape) {
+    pub unsafe fn post(&mut self, share: Share<'_>) {
         let worker = &self.workers[self.posted];
-        let job = Job {
-            input: (input.as_ptr(), input.len()),
-            context: (context.as_ptr(), context.len()),
-            out: out.map(|o| (o.as_mut_ptr(), o.len())),
-            shape,
-        };
-        *worker.shared.lock() = Mailbox::Posted(job);
+        *worker.shared.lock() = Mailbox::Posted(Job::new(share));
         worker.shared.changed.notify_all();
         self.posted += 1;
     }
 
     /// Waits for every posted share; the first error wins.
-    pub fn wait(mut self) -> Result<(), String> {
+    pub fn wait(mut self) -> Result<(), RunError> {
         self.collect()
     }
 
-    fn collect(&mut self) -> Result<(), String> {
+    fn collect(&mut self) -> Result<(), RunError> {
         let mut result = Ok(());
         for worker in &self.workers[..self.posted] {
             let mut mailbox = worker.shared.lock();

@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use terraspecd::inference::io_table::IoTable;
 use terraspecd::inference::model::ModelInfo;
 use terraspecd::map::novelty::Novelty;
 
@@ -22,5 +23,6 @@ pub fn synthetic_model(bands: usize, classes: usize) -> ModelInfo {
         conditions: Vec::new(),
         spectral_noise: None,
         novelty: Novelty::Prototypes(vec![vec![0.3; bands]; classes]),
+        io: IoTable::default(),
     }
 }
