@@ -421,7 +421,7 @@ fn describe_providers(cases: &[Case], checks: &[CheckReport], batches: &[usize],
         ]);
     }
     report.table(table);
-    if let Some(ov) = checks.iter().find(|c| c.provider == "openvino") {
+    if let Some(ov) = checks.iter().find(|c| c.provider == InferenceProvider::OpenVino) {
         report.figure("inference_check_spectrum_mse_delta", ov.spectrum_mse_delta);
         report.figure("inference_check_class_agreement", ov.class_agreement);
         report.figure("inference_check_patches", ov.patches as f64);
@@ -430,7 +430,7 @@ fn describe_providers(cases: &[Case], checks: &[CheckReport], batches: &[usize],
             ov.patches,
             ov.spectrum_mse_delta,
             ov.class_agreement * 100.0,
-            if ov.agrees { "agrees" } else { "disagrees" }
+            if ov.agrees() { "agrees" } else { "disagrees" }
         ));
     }
 }

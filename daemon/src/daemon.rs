@@ -147,6 +147,7 @@ impl Daemon {
         }
         let mut stats = StatsBook::default();
         (stats.provider, stats.precision) = (engine.backend().provider(), engine.backend().precision());
+        stats.set_candidates(engine.candidates());
         let projector =
             Projector::new(Camera::from_config(&config.camera), config.projection.clone(), info.input_hw[1]);
         let now = Instant::now();

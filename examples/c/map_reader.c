@@ -35,9 +35,10 @@ int main(int argc, char **argv) {
                                 ? header.condition_names[cell.condition_id]
                                 : "none";
     printf("sequence=%llu cells=%ux%u class=%s confidence=%.3f friction=%.3f+-%.3f observations=%u flags=%u "
-           "condition=%s provenance=%u\n",
+           "condition=%s provenance=%u condition_evidence=%u condition_since_ns=%llu\n",
            (unsigned long long)header.sequence, header.width, header.height, name, cell.confidence,
-           cell.friction_mean, cell.friction_std, cell.observations, cell.flags, condition, cell.provenance);
+           cell.friction_mean, cell.friction_std, cell.observations, cell.flags, condition, cell.provenance,
+           cell.condition_evidence, (unsigned long long)cell.condition_since_ns);
     terraspec_map_close(map);
     return 0;
 }

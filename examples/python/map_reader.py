@@ -2,7 +2,7 @@
 """A Python planner: subscribe to the live terraspec map and print the cell at (x, y).
 
 Uses the iceoryx2 Python bindings (``pip install iceoryx2==0.10.0``) and ctypes structures
-that mirror ``TerraspecCellV2`` and ``TerraspecMapHeaderV2`` of terraspec-ipc (and
+that mirror ``TerraspecCellV3`` and ``TerraspecMapHeaderV3`` of terraspec-ipc (and
 ``ipc/include/terraspec.h``) byte for byte. The cells are read in place: a numpy structured
 array is a view over the shared-memory sample (no copy of the 25,600 cells), and only the
 one cell printed is copied out before the sample is released. It reads keyframes (every
@@ -15,7 +15,7 @@ Usage: map_reader.py --prefix P --x X --y Y --timeout S
 Prints two lines::
 
     map sequence=... size=WxH resolution=... origin=(..., ...) classes=a,b,...
-    cell index=... centre=(..., ...) class=... confidence=... friction=...+-... observations=... flags=... condition=... provenance=...
+    cell index=... centre=(..., ...) class=... confidence=... friction=...+-... observations=... flags=... condition=... provenance=... condition_evidence=... condition_since_ns=...
 
 Exit codes: 0 printed, 1 the point is outside the map window, 2 no map arrived within the
 timeout (no daemon on the prefix) or the daemon speaks another IPC version.
@@ -29,7 +29,7 @@ import time
 import iceoryx2 as iox2
 import numpy as np
 
-IPC_VERSION = 2
+IPC_VERSION = 3
 MAX_CLASSES = 16
 MAX_CONDITIONS = 4
 CLASS_NAME_LEN = 24
@@ -44,7 +44,7 @@ ORDER_RING = 1
 
 
 class Cell(ctypes.Structure):
-    """`TerraspecCellV2`: 144 bytes, align 8."""
+    """`TerraspecCellV3`: 152 bytes, align 8."""
 
     _fields_ = [
         ("class_probs", ctypes.c_float * MAX_CLASSES),
@@ -58,18 +58,20 @@ class Cell(ctypes.Structure):
         ("last_observed_ns", ctypes.c_uint64),
         ("last_shift_ns", ctypes.c_uint64),
         ("last_measured_ns", ctypes.c_uint64),
+        ("condition_since_ns", ctypes.c_uint64),
         ("observations", ctypes.c_uint32),
         ("measurements", ctypes.c_uint32),
         ("class_id", ctypes.c_uint8),
         ("condition_id", ctypes.c_uint8),
         ("flags", ctypes.c_uint8),
         ("provenance", ctypes.c_uint8),
-        ("reserved", ctypes.c_uint8 * 4),
+        ("condition_evidence", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 3),
     ]
 
     @classmethod
     def type_name(cls) -> str:
-        return "TerraspecCellV2"
+        return "TerraspecCellV3"
 
 
 # The same layout as a numpy structured dtype, for views over shared memory.
@@ -84,7 +86,7 @@ CELL_DTYPE = np.dtype(
 
 
 class MapHeader(ctypes.Structure):
-    """`TerraspecMapHeaderV2`: 624 bytes, align 8."""
+    """`TerraspecMapHeaderV3`: 624 bytes, align 8."""
 
     _fields_ = [
         ("version", ctypes.c_uint32),
@@ -115,7 +117,7 @@ class MapHeader(ctypes.Structure):
 
     @classmethod
     def type_name(cls) -> str:
-        return "TerraspecMapHeaderV2"
+        return "TerraspecMapHeaderV3"
 
     def class_name(self, class_id: int) -> str:
         if class_id >= min(self.class_count, MAX_CLASSES):
@@ -158,8 +160,9 @@ class MapHeader(ctypes.Structure):
         return self.origin_x + (col + 0.5) * res, self.origin_y + (row + 0.5) * res
 
 
-assert ctypes.sizeof(Cell) == 144 and ctypes.alignment(Cell) == 8, "Cell layout drifted"
-assert CELL_DTYPE.itemsize == 144 and CELL_DTYPE.fields["class_id"][1] == 136, "Cell dtype drifted"
+assert ctypes.sizeof(Cell) == 152 and ctypes.alignment(Cell) == 8, "Cell layout drifted"
+assert Cell.condition_since_ns.offset == 128 and Cell.condition_evidence.offset == 148, "Cell layout drifted"
+assert CELL_DTYPE.itemsize == 152 and CELL_DTYPE.fields["class_id"][1] == 144, "Cell dtype drifted"
 assert ctypes.sizeof(MapHeader) == 624 and ctypes.alignment(MapHeader) == 8, "MapHeader layout drifted"
 
 
@@ -272,7 +275,8 @@ def main() -> int:
         f"cell index={index} centre=({cx:.3f}, {cy:.3f}) class={name} confidence={cell['confidence']:.3f} "
         f"friction={cell['friction_mean']:.3f}+-{cell['friction_std']:.3f} "
         f"observations={cell['observations']} flags={cell['flags']} condition={condition} "
-        f"provenance={cell['provenance']}"
+        f"provenance={cell['provenance']} condition_evidence={cell['condition_evidence']} "
+        f"condition_since_ns={cell['condition_since_ns']}"
     )
     return 0
 

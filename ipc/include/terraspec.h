@@ -1,10 +1,16 @@
 /*
- * terraspec.h: the terraspec shared-memory contract (IPC version 2) and the C ABI of
+ * terraspec.h: the terraspec shared-memory contract (IPC version 3) and the C ABI of
  * libterraspec_capi for C and C++ planners.
  *
  * The structs mirror terraspec-ipc's #[repr(C)] types byte for byte; a test in ipc/tests
  * compiles a program against this header and compares every size and offset with Rust's.
  * Change both together and bump TERRASPEC_IPC_VERSION and the type names' V suffix.
+ *
+ * Version 3 (from 2): TerraspecCell is 152 bytes (condition_since_ns at 128 moves every
+ * later field by 8; condition_evidence at 148), TerraspecStats is 960 bytes (16 pose and
+ * contact rejection reasons, provider candidates), and new provenance bits, condition
+ * evidence bits, rejection reasons and the openvino_direct provider. See terraspec-ipc's
+ * crate docs, "Upgrading from IPC version 2 to 3".
  */
 #ifndef TERRASPEC_H
 #define TERRASPEC_H
@@ -16,7 +22,7 @@
 extern "C" {
 #endif
 
-#define TERRASPEC_IPC_VERSION 2u
+#define TERRASPEC_IPC_VERSION 3u
 #define TERRASPEC_MAX_CLASSES 16
 #define TERRASPEC_MAX_BANDS 64
 #define TERRASPEC_CLASS_NAME_LEN 24
@@ -35,6 +41,14 @@ extern "C" {
 #define TERRASPEC_PROVENANCE_MEASURED 2u  /* friction fused from wheel/foot contacts */
 #define TERRASPEC_PROVENANCE_CORRECTED 4u /* model friction corrected online from contacts */
 #define TERRASPEC_PROVENANCE_RESTORED 8u  /* restored from a snapshot, not observed since */
+#define TERRASPEC_PROVENANCE_LEARNED 16u  /* friction learned online from the wheels (not set until issue 27) */
+#define TERRASPEC_PROVENANCE_REMOTE 32u   /* evidence received from another robot (not set until issue 29) */
+
+/* Cell.condition_evidence bits: what decided condition_id */
+#define TERRASPEC_CONDITION_EVIDENCE_HEAD 1u       /* the model's condition head */
+#define TERRASPEC_CONDITION_EVIDENCE_CHANGE 2u     /* the cell's own change over time (not set until issue 28) */
+#define TERRASPEC_CONDITION_EVIDENCE_NEIGHBOURS 4u /* its neighbours (not set until issue 28) */
+#define TERRASPEC_CONDITION_EVIDENCE_WHEELS 8u     /* measured friction from contacts (not set until issue 28) */
 
 /* MapHeader.kind */
 #define TERRASPEC_MAP_KEYFRAME 0u /* every cell of the window */
@@ -121,13 +135,15 @@ typedef struct TerraspecCell {
     uint64_t last_observed_ns;
     uint64_t last_shift_ns;
     uint64_t last_measured_ns;
+    uint64_t condition_since_ns; /* since when condition_id has held, 0 if unknown (0 until issue 28) */
     uint32_t observations;
     uint32_t measurements;
     uint8_t class_id;
     uint8_t condition_id;
     uint8_t flags;
-    uint8_t provenance;
-    uint8_t reserved[4];
+    uint8_t provenance;         /* TERRASPEC_PROVENANCE_* bits */
+    uint8_t condition_evidence; /* TERRASPEC_CONDITION_EVIDENCE_* bits; 0 without a condition */
+    uint8_t reserved[3];
 } TerraspecCell;
 
 typedef struct TerraspecMapHeader {
@@ -203,12 +219,88 @@ typedef struct TerraspecStageLatency {
     uint32_t samples;
 } TerraspecStageLatency;
 
-/* Stats layout 2 (iceoryx2 type name TerraspecStatsV2). Arrays have room for reasons
+/* Stats layout 3 (iceoryx2 type name TerraspecStatsV3). Arrays have room for reasons
  * not yet defined; unused entries stay zero. */
 #define TERRASPEC_MAX_FRAME_REJECTIONS 16
-#define TERRASPEC_MAX_POSE_REJECTIONS 8
-#define TERRASPEC_MAX_CONTACT_REJECTIONS 8
+#define TERRASPEC_MAX_POSE_REJECTIONS 16
+#define TERRASPEC_MAX_CONTACT_REJECTIONS 16
 #define TERRASPEC_MAX_STAGES 8
+#define TERRASPEC_MAX_PROVIDER_CANDIDATES 8
+
+/* Indices of TerraspecStats.rejected: why a frame was rejected */
+#define TERRASPEC_FRAME_REJECTED_VERSION 0u
+#define TERRASPEC_FRAME_REJECTED_PIXEL_FORMAT 1u
+#define TERRASPEC_FRAME_REJECTED_DIMENSIONS 2u
+#define TERRASPEC_FRAME_REJECTED_STRIDE 3u
+#define TERRASPEC_FRAME_REJECTED_SIZE 4u
+#define TERRASPEC_FRAME_REJECTED_POSE 5u
+#define TERRASPEC_FRAME_REJECTED_NO_POSE 6u
+#define TERRASPEC_FRAME_REJECTED_STAMP 7u
+#define TERRASPEC_FRAME_REJECTED_POSE_RANGE 8u
+#define TERRASPEC_FRAME_REJECTED_FUTURE_STAMP 9u
+#define TERRASPEC_FRAME_REJECTED_POSE_LEAD 10u
+#define TERRASPEC_FRAME_REJECTED_METADATA 11u
+
+/* Indices of TerraspecStats.pose_rejected: why a pose was rejected */
+#define TERRASPEC_POSE_REJECTED_VERSION 0u
+#define TERRASPEC_POSE_REJECTED_INVALID 1u
+#define TERRASPEC_POSE_REJECTED_RANGE 2u
+#define TERRASPEC_POSE_REJECTED_STAMP 3u
+#define TERRASPEC_POSE_REJECTED_FUTURE_STAMP 4u
+#define TERRASPEC_POSE_REJECTED_SPEED 5u         /* not counted until issue 24 */
+#define TERRASPEC_POSE_REJECTED_ACCELERATION 6u  /* not counted until issue 24 */
+#define TERRASPEC_POSE_REJECTED_ANGULAR_RATE 7u  /* not counted until issue 24 */
+#define TERRASPEC_POSE_REJECTED_STALE 8u         /* not counted until issue 24 */
+#define TERRASPEC_POSE_REJECTED_OUT_OF_WINDOW 9u /* not counted until issue 24 */
+#define TERRASPEC_POSE_REJECTED_OVERWRITTEN 10u  /* not counted until issue 24 */
+
+/* Indices of TerraspecStats.contact_rejected: why a contact sample was rejected */
+#define TERRASPEC_CONTACT_REJECTED_VERSION 0u
+#define TERRASPEC_CONTACT_REJECTED_FLAGS 1u
+#define TERRASPEC_CONTACT_REJECTED_INVALID 2u
+#define TERRASPEC_CONTACT_REJECTED_RANGE 3u
+#define TERRASPEC_CONTACT_REJECTED_STAMP 4u
+#define TERRASPEC_CONTACT_REJECTED_FUTURE_STAMP 5u
+#define TERRASPEC_CONTACT_REJECTED_RATE 6u
+#define TERRASPEC_CONTACT_REJECTED_UNOBSERVABLE 7u
+#define TERRASPEC_CONTACT_REJECTED_SPEED 8u          /* not counted until issue 24 */
+#define TERRASPEC_CONTACT_REJECTED_STALE 9u          /* not counted until issue 24 */
+#define TERRASPEC_CONTACT_REJECTED_OUT_OF_WINDOW 10u /* not counted until issue 24 */
+#define TERRASPEC_CONTACT_REJECTED_OVERWRITTEN 11u   /* not counted until issue 24 */
+
+/* TerraspecStats.inference_provider, TerraspecProviderCandidate.provider */
+#define TERRASPEC_PROVIDER_UNKNOWN 0u /* not reported; an empty candidate slot */
+#define TERRASPEC_PROVIDER_CPU 1u
+#define TERRASPEC_PROVIDER_CUDA 2u
+#define TERRASPEC_PROVIDER_TENSORRT 3u
+#define TERRASPEC_PROVIDER_OPENVINO 4u        /* the OpenVINO plugin execution provider */
+#define TERRASPEC_PROVIDER_OPENVINO_DIRECT 5u /* the OpenVINO runtime driven directly (issue 25) */
+
+/* TerraspecStats.inference_precision, TerraspecProviderCandidate.precision */
+#define TERRASPEC_PRECISION_UNKNOWN 0u
+#define TERRASPEC_PRECISION_FP32 1u
+#define TERRASPEC_PRECISION_BF16 2u
+#define TERRASPEC_PRECISION_FP16 3u
+#define TERRASPEC_PRECISION_INT8 4u
+
+/* TerraspecProviderCandidate.outcome */
+#define TERRASPEC_CANDIDATE_UNKNOWN 0u        /* an empty slot */
+#define TERRASPEC_CANDIDATE_CHOSEN 1u         /* agreed with the CPU EP and was the fastest */
+#define TERRASPEC_CANDIDATE_SLOWER 2u         /* agreed, but slower than the chosen one */
+#define TERRASPEC_CANDIDATE_DISAGREED 3u      /* failed the agreement check against the CPU EP */
+#define TERRASPEC_CANDIDATE_FAILED_TO_LOAD 4u /* could not load, or failed on the check batch */
+
+/* One provider the start-up provider check tried (TerraspecProviderCandidateV3). */
+typedef struct TerraspecProviderCandidate {
+    uint32_t provider;   /* TERRASPEC_PROVIDER_*; 0 marks an empty slot */
+    uint32_t precision;  /* TERRASPEC_PRECISION_* */
+    uint32_t outcome;    /* TERRASPEC_CANDIDATE_* */
+    uint32_t reserved;
+    float per_patch_us;    /* best time per patch at the check batch, 0 if not measured */
+    float spectrum_mse;    /* mean squared spectrum difference from the CPU EP */
+    float class_agreement; /* share of check patches with the CPU EP's class */
+    float reserved2;
+} TerraspecProviderCandidate;
 
 typedef struct TerraspecStats {
     uint32_t version;
@@ -235,18 +327,19 @@ typedef struct TerraspecStats {
     uint64_t inference_patches;
     uint64_t map_sequence;
     uint64_t shifts_detected;
-    uint32_t inference_provider;  /* 0 unknown, 1 cpu, 2 cuda, 3 tensorrt, 4 openvino */
-    uint32_t inference_precision; /* 0 unknown, 1 fp32, 2 bf16, 3 fp16, 4 int8 */
+    uint32_t inference_provider;  /* TERRASPEC_PROVIDER_* */
+    uint32_t inference_precision; /* TERRASPEC_PRECISION_* */
     uint32_t cell_budget;         /* cells the next frame may run through the model */
-    uint32_t reserved_budget;
+    uint32_t candidate_count;     /* entries of candidates in use */
     uint32_t cells_observed;
     uint32_t cells_total;
     float age_p50_ms;
     float age_p99_ms;
     TerraspecStageLatency stages[TERRASPEC_MAX_STAGES]; /* intake, patching, inference, fusion, publish, end_to_end, keyframe, (unused) */
+    TerraspecProviderCandidate candidates[TERRASPEC_MAX_PROVIDER_CANDIDATES]; /* the CPU EP first; empty when no check ran */
 } TerraspecStats;
 
-/* Online friction correction (<prefix>/corrections, TerraspecCorrectionTableV2): per
+/* Online friction correction (<prefix>/corrections, TerraspecCorrectionTableV3): per
  * (class, condition), measured friction ~ offset + scale * model friction. */
 #define TERRASPEC_MAX_CORRECTIONS (TERRASPEC_MAX_CLASSES * TERRASPEC_MAX_CONDITIONS)
 
@@ -350,7 +443,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, slip_ratio) == 40, "off
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, normal_load_n) == 44, "offsetof(TerraspecContactSample, normal_load_n)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, flags) == 48, "offsetof(TerraspecContactSample, flags)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, traction_force_n) == 52, "offsetof(TerraspecContactSample, traction_force_n)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCell) == 144, "sizeof(TerraspecCell)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCell) == 152, "sizeof(TerraspecCell)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_probs) == 0, "offsetof(TerraspecCell, class_probs)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_probs) == 64, "offsetof(TerraspecCell, condition_probs)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, friction_mean) == 80, "offsetof(TerraspecCell, friction_mean)");
@@ -362,13 +455,15 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, measured_evidence) == 100, "offs
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_observed_ns) == 104, "offsetof(TerraspecCell, last_observed_ns)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_shift_ns) == 112, "offsetof(TerraspecCell, last_shift_ns)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, last_measured_ns) == 120, "offsetof(TerraspecCell, last_measured_ns)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, observations) == 128, "offsetof(TerraspecCell, observations)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, measurements) == 132, "offsetof(TerraspecCell, measurements)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_id) == 136, "offsetof(TerraspecCell, class_id)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_id) == 137, "offsetof(TerraspecCell, condition_id)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, flags) == 138, "offsetof(TerraspecCell, flags)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, provenance) == 139, "offsetof(TerraspecCell, provenance)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, reserved) == 140, "offsetof(TerraspecCell, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_since_ns) == 128, "offsetof(TerraspecCell, condition_since_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, observations) == 136, "offsetof(TerraspecCell, observations)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, measurements) == 140, "offsetof(TerraspecCell, measurements)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_id) == 144, "offsetof(TerraspecCell, class_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_id) == 145, "offsetof(TerraspecCell, condition_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, flags) == 146, "offsetof(TerraspecCell, flags)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, provenance) == 147, "offsetof(TerraspecCell, provenance)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_evidence) == 148, "offsetof(TerraspecCell, condition_evidence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, reserved) == 149, "offsetof(TerraspecCell, reserved)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecMapHeader) == 624, "sizeof(TerraspecMapHeader)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, version) == 0, "offsetof(TerraspecMapHeader, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecMapHeader, class_count) == 4, "offsetof(TerraspecMapHeader, class_count)");
@@ -402,11 +497,11 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, epoch) == 16, "offsetof
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, cell_count) == 24, "offsetof(TerraspecSpectraHeader, cell_count)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, cell_order) == 28, "offsetof(TerraspecSpectraHeader, cell_order)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecSpectraHeader, wavelengths_nm) == 32, "offsetof(TerraspecSpectraHeader, wavelengths_nm)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCellUpdate) == 408, "sizeof(TerraspecCellUpdate)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCellUpdate) == 416, "sizeof(TerraspecCellUpdate)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, index) == 0, "offsetof(TerraspecCellUpdate, index)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, reserved) == 4, "offsetof(TerraspecCellUpdate, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, cell) == 8, "offsetof(TerraspecCellUpdate, cell)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, spectrum) == 152, "offsetof(TerraspecCellUpdate, spectrum)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCellUpdate, spectrum) == 160, "offsetof(TerraspecCellUpdate, spectrum)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryRequest) == 32, "sizeof(TerraspecQueryRequest)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, version) == 0, "offsetof(TerraspecQueryRequest, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, kind) == 4, "offsetof(TerraspecQueryRequest, kind)");
@@ -414,7 +509,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, x) == 8, "offsetof(Terra
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, y) == 16, "offsetof(TerraspecQueryRequest, y)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, index) == 24, "offsetof(TerraspecQueryRequest, index)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryRequest, reserved) == 28, "offsetof(TerraspecQueryRequest, reserved)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryResponse) == 696, "sizeof(TerraspecQueryResponse)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecQueryResponse) == 704, "sizeof(TerraspecQueryResponse)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, version) == 0, "offsetof(TerraspecQueryResponse, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, status) == 4, "offsetof(TerraspecQueryResponse, status)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, map_sequence) == 8, "offsetof(TerraspecQueryResponse, map_sequence)");
@@ -423,14 +518,14 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, band_count) == 20, "off
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, centre_x) == 24, "offsetof(TerraspecQueryResponse, centre_x)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, centre_y) == 32, "offsetof(TerraspecQueryResponse, centre_y)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, cell) == 40, "offsetof(TerraspecQueryResponse, cell)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum) == 184, "offsetof(TerraspecQueryResponse, spectrum)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum_std) == 440, "offsetof(TerraspecQueryResponse, spectrum_std)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum) == 192, "offsetof(TerraspecQueryResponse, spectrum)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecQueryResponse, spectrum_std) == 448, "offsetof(TerraspecQueryResponse, spectrum_std)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStageLatency) == 16, "sizeof(TerraspecStageLatency)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p50_us) == 0, "offsetof(TerraspecStageLatency, p50_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, p99_us) == 4, "offsetof(TerraspecStageLatency, p99_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, max_us) == 8, "offsetof(TerraspecStageLatency, max_us)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStageLatency, samples) == 12, "offsetof(TerraspecStageLatency, samples)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 576, "sizeof(TerraspecStats)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecStats) == 960, "sizeof(TerraspecStats)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, version) == 0, "offsetof(TerraspecStats, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, reserved) == 4, "offsetof(TerraspecStats, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, uptime_ns) == 8, "offsetof(TerraspecStats, uptime_ns)");
@@ -442,28 +537,38 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, frames_overwritten) == 48, "off
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, rejected) == 56, "offsetof(TerraspecStats, rejected)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, poses_received) == 184, "offsetof(TerraspecStats, poses_received)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, pose_rejected) == 192, "offsetof(TerraspecStats, pose_rejected)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, contacts_received) == 256, "offsetof(TerraspecStats, contacts_received)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, contact_rejected) == 264, "offsetof(TerraspecStats, contact_rejected)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, intake_resets) == 328, "offsetof(TerraspecStats, intake_resets)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, receive_errors) == 336, "offsetof(TerraspecStats, receive_errors)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, receive_capped) == 344, "offsetof(TerraspecStats, receive_capped)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, queries_served) == 352, "offsetof(TerraspecStats, queries_served)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, queries_bad) == 360, "offsetof(TerraspecStats, queries_bad)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, publish_failures) == 368, "offsetof(TerraspecStats, publish_failures)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_updated) == 376, "offsetof(TerraspecStats, cells_updated)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_batches) == 384, "offsetof(TerraspecStats, inference_batches)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_patches) == 392, "offsetof(TerraspecStats, inference_patches)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, map_sequence) == 400, "offsetof(TerraspecStats, map_sequence)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, shifts_detected) == 408, "offsetof(TerraspecStats, shifts_detected)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_provider) == 416, "offsetof(TerraspecStats, inference_provider)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_precision) == 420, "offsetof(TerraspecStats, inference_precision)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cell_budget) == 424, "offsetof(TerraspecStats, cell_budget)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, reserved_budget) == 428, "offsetof(TerraspecStats, reserved_budget)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_observed) == 432, "offsetof(TerraspecStats, cells_observed)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_total) == 436, "offsetof(TerraspecStats, cells_total)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p50_ms) == 440, "offsetof(TerraspecStats, age_p50_ms)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p99_ms) == 444, "offsetof(TerraspecStats, age_p99_ms)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, stages) == 448, "offsetof(TerraspecStats, stages)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, contacts_received) == 320, "offsetof(TerraspecStats, contacts_received)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, contact_rejected) == 328, "offsetof(TerraspecStats, contact_rejected)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, intake_resets) == 456, "offsetof(TerraspecStats, intake_resets)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, receive_errors) == 464, "offsetof(TerraspecStats, receive_errors)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, receive_capped) == 472, "offsetof(TerraspecStats, receive_capped)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, queries_served) == 480, "offsetof(TerraspecStats, queries_served)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, queries_bad) == 488, "offsetof(TerraspecStats, queries_bad)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, publish_failures) == 496, "offsetof(TerraspecStats, publish_failures)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_updated) == 504, "offsetof(TerraspecStats, cells_updated)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_batches) == 512, "offsetof(TerraspecStats, inference_batches)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_patches) == 520, "offsetof(TerraspecStats, inference_patches)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, map_sequence) == 528, "offsetof(TerraspecStats, map_sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, shifts_detected) == 536, "offsetof(TerraspecStats, shifts_detected)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_provider) == 544, "offsetof(TerraspecStats, inference_provider)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, inference_precision) == 548, "offsetof(TerraspecStats, inference_precision)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cell_budget) == 552, "offsetof(TerraspecStats, cell_budget)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, candidate_count) == 556, "offsetof(TerraspecStats, candidate_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_observed) == 560, "offsetof(TerraspecStats, cells_observed)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, cells_total) == 564, "offsetof(TerraspecStats, cells_total)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p50_ms) == 568, "offsetof(TerraspecStats, age_p50_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, age_p99_ms) == 572, "offsetof(TerraspecStats, age_p99_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, stages) == 576, "offsetof(TerraspecStats, stages)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecStats, candidates) == 704, "offsetof(TerraspecStats, candidates)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecProviderCandidate) == 32, "sizeof(TerraspecProviderCandidate)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, provider) == 0, "offsetof(TerraspecProviderCandidate, provider)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, precision) == 4, "offsetof(TerraspecProviderCandidate, precision)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, outcome) == 8, "offsetof(TerraspecProviderCandidate, outcome)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, reserved) == 12, "offsetof(TerraspecProviderCandidate, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, per_patch_us) == 16, "offsetof(TerraspecProviderCandidate, per_patch_us)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, spectrum_mse) == 20, "offsetof(TerraspecProviderCandidate, spectrum_mse)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, class_agreement) == 24, "offsetof(TerraspecProviderCandidate, class_agreement)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecProviderCandidate, reserved2) == 28, "offsetof(TerraspecProviderCandidate, reserved2)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecTruthHeader) == 48, "sizeof(TerraspecTruthHeader)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, version) == 0, "offsetof(TerraspecTruthHeader, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthHeader, resolution) == 4, "offsetof(TerraspecTruthHeader, resolution)");

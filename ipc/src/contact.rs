@@ -25,7 +25,7 @@ pub mod contact_flags {
 /// One contact's measurement, published on `<prefix>/contact`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecContactSampleV2")]
+#[type_name("TerraspecContactSampleV3")]
 pub struct ContactSample {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -73,6 +73,18 @@ crate::wire_enum! {
         Rate = 6 => "rate",
         /// A slip sample whose slip is too small to tell friction (below `contact.min-slip`).
         Unobservable = 7 => "unobservable",
+        /// The contact point moved faster than the configured limit since the source's last
+        /// accepted sample (not produced until the hardening issue, 24).
+        Speed = 8 => "speed",
+        /// Older than the source's newest accepted sample by more than the configured window
+        /// (not produced until the hardening issue, 24).
+        Stale = 9 => "stale",
+        /// The contact lies outside the map window (not produced until the hardening issue,
+        /// 24).
+        OutOfWindow = 10 => "out_of_window",
+        /// Lost in shared memory before the daemon read it: the receive buffer overflowed
+        /// (not produced until the hardening issue, 24).
+        Overwritten = 11 => "overwritten",
     }
 }
 

@@ -19,7 +19,7 @@ pub const MAX_CONTACT_SOURCES: usize = 16;
 /// How one contact source (a wheel or foot) agrees with the map.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecContactSourceV2")]
+#[type_name("TerraspecContactSourceV3")]
 pub struct SourceHealth {
     /// The writer's id of the source ([`crate::contact::ContactSample::source`]).
     pub source: u32,
@@ -37,7 +37,7 @@ pub struct SourceHealth {
 /// The fitted correction of one (class, condition).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecCorrectionV2")]
+#[type_name("TerraspecCorrectionV3")]
 pub struct Correction {
     /// Added to the scaled model friction.
     pub offset: f32,
@@ -56,7 +56,7 @@ pub struct Correction {
 /// condition` (condition 0 alone for a model without a condition head).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecCorrectionTableV2")]
+#[type_name("TerraspecCorrectionTableV3")]
 pub struct CorrectionTable {
     /// [`crate::IPC_VERSION`].
     pub version: u32,

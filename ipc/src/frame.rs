@@ -41,7 +41,7 @@ impl PixelFormat {
 /// A rigid pose in the map frame: position in metres and a unit quaternion (x, y, z, w).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecPoseV2")]
+#[type_name("TerraspecPoseV3")]
 pub struct Pose {
     /// Position x (m).
     pub x: f64,
@@ -99,7 +99,7 @@ impl Pose {
 /// The robot base pose at one instant, published on `<prefix>/pose`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecPoseStampedV2")]
+#[type_name("TerraspecPoseStampedV3")]
 pub struct PoseStamped {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -114,7 +114,7 @@ pub struct PoseStamped {
 /// User header of one camera frame on `<prefix>/camera/<name>/frames`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecFrameHeaderV2")]
+#[type_name("TerraspecFrameHeaderV3")]
 pub struct FrameHeader {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -157,7 +157,7 @@ pub mod meta_flags {
 /// whose bit in `valid` is clear is ignored, whatever it holds.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecCameraMetadataV2")]
+#[type_name("TerraspecCameraMetadataV3")]
 pub struct CameraMetadata {
     /// [`meta_flags`] bits.
     pub valid: u32,
@@ -282,6 +282,24 @@ crate::wire_enum! {
         Stamp = 3 => "stamp",
         /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
         FutureStamp = 4 => "future_stamp",
+        /// The speed implied since the last accepted pose is above the configured limit
+        /// (not produced until the hardening issue, 24).
+        Speed = 5 => "speed",
+        /// The implied acceleration is above the configured limit (not produced until the
+        /// hardening issue, 24).
+        Acceleration = 6 => "acceleration",
+        /// The implied yaw, pitch or roll rate is above the configured limit (not produced
+        /// until the hardening issue, 24).
+        AngularRate = 7 => "angular_rate",
+        /// Older than the newest accepted pose by more than the configured window (not
+        /// produced until the hardening issue, 24).
+        Stale = 8 => "stale",
+        /// The stamp falls before the span the pose buffer holds, so no frame can use it
+        /// (not produced until the hardening issue, 24).
+        OutOfWindow = 9 => "out_of_window",
+        /// Lost in shared memory before the daemon read it: the receive buffer overflowed
+        /// (not produced until the hardening issue, 24).
+        Overwritten = 10 => "overwritten",
     }
 }
 

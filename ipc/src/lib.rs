@@ -3,8 +3,9 @@
 //! Everything here is plain data: `#[repr(C)]`, fixed-size arrays, no pointers, so a Rust,
 //! C or C++ planner reads the same bytes (`include/terraspec.h` declares the same layout and a
 //! test compiles a C program against it). Every type carries an explicit iceoryx2 type name
-//! ending in `V2` (the contract's version): a layout change must bump it, so an old planner fails with
-//! `IncompatibleTypes` instead of reading garbage.
+//! ending in `V3` (the contract's version, [`IPC_VERSION`]): a layout change must bump it, so an
+//! old planner fails with `IncompatibleTypes` instead of reading garbage. What changed from
+//! version 2, for planners, is in [Upgrading from IPC version 2 to 3](#upgrading-from-ipc-version-2-to-3).
 //!
 //! One module per direction:
 //! - [`frame`]: camera frames and base poses, into the daemon;
@@ -31,7 +32,7 @@
 //! | `<p>/corrections` | pub/sub (history 1) | — | [`correction::CorrectionTable`] |
 //! | `<p>/truth` | pub/sub (history 1) | [`truth::TruthHeader`] | `[`[`truth::TruthCell`]`]` |
 //!
-//! ## `Cell` byte layout (144 bytes, align 8)
+//! ## `Cell` byte layout (152 bytes, align 8)
 //! | offset | field | type |
 //! | --- | --- | --- |
 //! | 0 | `class_probs` | `f32[16]` |
@@ -45,13 +46,56 @@
 //! | 104 | `last_observed_ns` | `u64` |
 //! | 112 | `last_shift_ns` | `u64` |
 //! | 120 | `last_measured_ns` | `u64` |
-//! | 128 | `observations` | `u32` |
-//! | 132 | `measurements` | `u32` |
-//! | 136 | `class_id` | `u8` (255 = none) |
-//! | 137 | `condition_id` | `u8` (255 = none) |
-//! | 138 | `flags` | `u8` ([`map::cell_flags`]) |
-//! | 139 | `provenance` | `u8` ([`map::provenance`]) |
-//! | 140 | `reserved` | `u8[4]` |
+//! | 128 | `condition_since_ns` | `u64` |
+//! | 136 | `observations` | `u32` |
+//! | 140 | `measurements` | `u32` |
+//! | 144 | `class_id` | `u8` (255 = none) |
+//! | 145 | `condition_id` | `u8` (255 = none) |
+//! | 146 | `flags` | `u8` ([`map::cell_flags`]) |
+//! | 147 | `provenance` | `u8` ([`map::provenance`]) |
+//! | 148 | `condition_evidence` | `u8` ([`map::condition_evidence`]) |
+//! | 149 | `reserved` | `u8[3]` |
+//!
+//! ## Upgrading from IPC version 2 to 3
+//! Version 3 makes room, once, for what the next issues publish. Every new field is zero
+//! (or a bit that is never set) until the issue named beside it fills it, except the two
+//! the daemon can fill already (the `HEAD` condition-evidence bit and the provider
+//! candidates), so a planner that ignores them sees the map it saw on version 2.
+//!
+//! - **A v2 planner fails to open, it does not misread.** Every type name ends in `V3` now
+//!   (`TerraspecCellV3`, `TerraspecMapHeaderV3`, `TerraspecStatsV3`, …) and every header
+//!   carries `version = 3`, so a v2 planner's open fails with `IncompatibleTypes`, and a
+//!   v2 message that still reaches a v3 reader is refused by its version. Rebuild against
+//!   the new `terraspec.h` (and `libterraspec_capi.so.3`) or update a Python mirror.
+//! - **What moved.** [`map::Cell`] grew from 144 to 152 bytes: `condition_since_ns` is new
+//!   at 128, so `observations` moved 128 → 136, `measurements` 132 → 140, `class_id` 136 →
+//!   144, `condition_id` 137 → 145, `flags` 138 → 146, `provenance` 139 → 147; `reserved`
+//!   shrank to 3 bytes at 149. [`map::CellUpdate`] (408 → 416 bytes) and
+//!   [`query::QueryResponse`] (696 → 704) hold a cell, so their spectra moved by 8 bytes.
+//!   [`stats::StatsSample`] grew from 576 to 960 bytes: `pose_rejected` and
+//!   `contact_rejected` have room for 16 reasons each (was 8), which moves every field
+//!   after `pose_rejected`; `reserved_budget` became `candidate_count` (same offset), and
+//!   `candidates` is appended after `stages`. No other type changed its layout.
+//! - **New in the cell.** `condition_since_ns`: the stamp since which the current
+//!   `condition_id` has held, 0 if unknown; 0 until issue 28 tracks it (`last_shift_ns`
+//!   is a friction or spectral shift, not a condition change, so it is not a stand-in).
+//!   `condition_evidence`: which evidence decided the condition, [`map::condition_evidence`]
+//!   bits: `HEAD` (the model's condition head, set now for every cell with condition
+//!   probabilities), `CHANGE` (the cell's own change over time), `NEIGHBOURS` (its
+//!   neighbours) and `WHEELS` (measured friction from contacts), the last three never set
+//!   until issue 28 fuses them. Two [`map::provenance`] bits: `LEARNED` (friction learned
+//!   online from the wheels by an appearance→friction regressor, issue 27) and `REMOTE`
+//!   (evidence received from another robot, issue 29), never set until then.
+//! - **New rejection reasons** (never counted until the hardening issue, 24): poses
+//!   `speed`, `acceleration`, `angular_rate`, `stale`, `out_of_window`, `overwritten`
+//!   ([`frame::PoseRejection`]); contacts `speed`, `stale`, `out_of_window`, `overwritten`
+//!   ([`contact::ContactRejection`]).
+//! - **New in the stats.** `candidates` / `candidate_count`: what the provider check
+//!   measured for each execution provider it tried ([`stats::ProviderCandidate`]: provider,
+//!   precision, [`stats::CandidateOutcome`], time per patch, spectrum MSE and class agreement
+//!   against the CPU EP), filled by the daemon now; empty when no provider besides the CPU
+//!   EP was a candidate, so no check ran (issue 25 adds candidates). [`stats::InferenceProvider::OpenVinoDirect`] (5, the
+//!   OpenVINO runtime driven directly) is reported once issue 25 adds it.
 #![warn(missing_docs)]
 
 pub mod contact;
@@ -75,7 +119,11 @@ mod wire_enum;
 ///   headers, cells with condition probabilities, evidence and provenance, epochs, message
 ///   kinds and cell order in map headers, spectra in updates, contact samples, stats with
 ///   every rejection reason and the inference provider.
-pub const IPC_VERSION: u32 = 2;
+/// - 3: room for the issues after 23, once: a cell's `condition_since_ns` and
+///   `condition_evidence` bits, provenance `LEARNED` and `REMOTE`, six pose and four contact
+///   rejection reasons (room for 16 each), the provider check's per-candidate results in
+///   the stats, and the `openvino_direct` provider (see [the upgrade note](crate#upgrading-from-ipc-version-2-to-3)).
+pub const IPC_VERSION: u32 = 3;
 
 /// Most surface conditions a map can carry (capacity of [`map::Cell::condition_probs`]).
 pub const MAX_CONDITIONS: usize = 4;

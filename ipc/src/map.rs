@@ -35,6 +35,23 @@ pub mod provenance {
     pub const CORRECTED: u8 = 4;
     /// Restored from a snapshot and not observed since.
     pub const RESTORED: u8 = 8;
+    /// Friction learned online from the wheels by an appearance→friction regressor (not
+    /// set until the learner issue, 27).
+    pub const LEARNED: u8 = 16;
+    /// Evidence received from another robot (not set until the fleet issue, 29).
+    pub const REMOTE: u8 = 32;
+}
+
+/// Bits of [`Cell::condition_evidence`]: which evidence decided the cell's condition.
+pub mod condition_evidence {
+    /// The model's condition head (set for every cell with condition probabilities).
+    pub const HEAD: u8 = 1;
+    /// The cell's own change over time (not set until the condition issue, 28).
+    pub const CHANGE: u8 = 2;
+    /// Its neighbours (not set until the condition issue, 28).
+    pub const NEIGHBOURS: u8 = 4;
+    /// Measured friction from wheel contacts (not set until the condition issue, 28).
+    pub const WHEELS: u8 = 8;
 }
 
 /// Sentinel for [`Cell::class_id`] when no class is known.
@@ -46,7 +63,7 @@ pub const NO_CONDITION: u8 = u8::MAX;
 /// One map cell, planner-first: everything needed to plan, no spectrum.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecCellV2")]
+#[type_name("TerraspecCellV3")]
 pub struct Cell {
     /// Fused class probabilities; entries past the map's class count are zero.
     pub class_probs: [f32; MAX_CLASSES],
@@ -77,6 +94,11 @@ pub struct Cell {
     /// Stamp of the last fused contact measurement (ns), 0 if never (zero until the contact
     /// issue).
     pub last_measured_ns: u64,
+    /// Stamp since which the current [`Self::condition_id`] has held (ns), 0 if unknown.
+    /// 0 until the condition issue (28) lands: the map does not track yet when a cell's
+    /// condition last changed ([`Self::last_shift_ns`] is a friction or spectral shift,
+    /// not a condition change).
+    pub condition_since_ns: u64,
     /// Number of fused observations.
     pub observations: u32,
     /// Number of fused contact measurements (zero until the contact issue).
@@ -89,8 +111,10 @@ pub struct Cell {
     pub flags: u8,
     /// [`provenance`] bits.
     pub provenance: u8,
+    /// [`condition_evidence`] bits: what decided [`Self::condition_id`] (0 without one).
+    pub condition_evidence: u8,
     /// Reserved, zero.
-    pub reserved: [u8; 4],
+    pub reserved: [u8; 3],
 }
 
 impl Cell {
@@ -107,13 +131,15 @@ impl Cell {
         last_observed_ns: 0,
         last_shift_ns: 0,
         last_measured_ns: 0,
+        condition_since_ns: 0,
         observations: 0,
         measurements: 0,
         class_id: NO_CLASS,
         condition_id: NO_CONDITION,
         flags: 0,
         provenance: 0,
-        reserved: [0; 4],
+        condition_evidence: 0,
+        reserved: [0; 3],
     };
 
     /// True when the cell holds at least one observation.
@@ -163,7 +189,7 @@ crate::wire_enum! {
 /// User header of the map (`<prefix>/map`) and of updates (`<prefix>/map/updates`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecMapHeaderV2")]
+#[type_name("TerraspecMapHeaderV3")]
 pub struct MapHeader {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -330,7 +356,7 @@ impl MapHeader {
 /// (cell `i`'s bands at `i * band_count ..`), in the same cell order as the snapshot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecSpectraHeaderV2")]
+#[type_name("TerraspecSpectraHeaderV3")]
 pub struct SpectraHeader {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -365,7 +391,7 @@ impl Default for SpectraHeader {
 /// One changed cell on `<prefix>/map/updates`, with its spectrum.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecCellUpdateV2")]
+#[type_name("TerraspecCellUpdateV3")]
 pub struct CellUpdate {
     /// Index in the header's [`CellOrder`].
     pub index: u32,

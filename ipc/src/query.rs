@@ -18,7 +18,7 @@ pub enum QueryKind {
 /// A lookup of one cell.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecQueryRequestV2")]
+#[type_name("TerraspecQueryRequestV3")]
 pub struct QueryRequest {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -61,7 +61,7 @@ crate::wire_enum! {
 /// The answer to a [`QueryRequest`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("TerraspecQueryResponseV2")]
+#[type_name("TerraspecQueryResponseV3")]
 pub struct QueryResponse {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,

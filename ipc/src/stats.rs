@@ -32,7 +32,7 @@ const _: () = assert!(Stage::COUNT <= MAX_STAGES);
 /// Latency percentiles of one stage over the recent window (µs).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecStageLatencyV2")]
+#[type_name("TerraspecStageLatencyV3")]
 pub struct StageLatency {
     /// Median (µs).
     pub p50_us: f32,
@@ -48,9 +48,9 @@ pub struct StageLatency {
 /// are in use, the rest stay zero so new reasons need no layout change.
 pub const MAX_FRAME_REJECTIONS: usize = 16;
 /// Room for pose rejection reasons in [`StatsSample::pose_rejected`].
-pub const MAX_POSE_REJECTIONS: usize = 8;
+pub const MAX_POSE_REJECTIONS: usize = 16;
 /// Room for contact-sample rejection reasons in [`StatsSample::contact_rejected`].
-pub const MAX_CONTACT_REJECTIONS: usize = 8;
+pub const MAX_CONTACT_REJECTIONS: usize = 16;
 
 // Every reason in use has its slot: adding one past the room is a compile error.
 const _: () = assert!(FrameRejection::COUNT <= MAX_FRAME_REJECTIONS);
@@ -72,6 +72,9 @@ crate::wire_enum! {
         TensorRt = 3 => "tensorrt",
         /// Intel OpenVINO (plugin execution provider).
         OpenVino = 4 => "openvino",
+        /// The OpenVINO runtime driven directly, without ONNX Runtime (not reported until
+        /// the inference issue, 25).
+        OpenVinoDirect = 5 => "openvino_direct",
     }
 }
 
@@ -93,14 +96,62 @@ crate::wire_enum! {
     }
 }
 
-/// One stats report.
-///
-/// Layout 2 (type name `TerraspecStatsV2`): room for every rejection reason of frames,
-/// poses and contact samples, intake resets, swallowed receive errors, and the inference
-/// provider and precision. Fields that a later change fills are documented "zero until …".
+crate::wire_enum! {
+    /// What the provider check made of one candidate, [`ProviderCandidate::outcome`].
+    #[derive(Default)]
+    pub enum CandidateOutcome {
+        /// Not reported (an empty slot).
+        #[default]
+        Unknown = 0 => "unknown",
+        /// Agreed with the CPU EP and was the fastest: it runs the model.
+        Chosen = 1 => "chosen",
+        /// Agreed with the CPU EP but was slower than the chosen one.
+        Slower = 2 => "slower",
+        /// Failed the agreement check against the CPU EP.
+        Disagreed = 3 => "disagreed",
+        /// Could not be loaded, or failed to run the check batch.
+        FailedToLoad = 4 => "failed_to_load",
+    }
+}
+
+/// One execution provider the provider check (`inference.provider = "auto"`) tried, with
+/// what it measured on the check batch.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecStatsV2")]
+#[type_name("TerraspecProviderCandidateV3")]
+pub struct ProviderCandidate {
+    /// [`InferenceProvider`] wire value; 0 (unknown) marks an empty slot.
+    pub provider: u32,
+    /// [`InferencePrecision`] wire value it ran at.
+    pub precision: u32,
+    /// [`CandidateOutcome`] wire value.
+    pub outcome: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Best measured time per patch at the check batch (µs), 0 if not measured.
+    pub per_patch_us: f32,
+    /// Mean squared spectrum difference from the CPU EP on the check batch (0 if not
+    /// measured).
+    pub spectrum_mse: f32,
+    /// Share of check patches whose class equals the CPU EP's, in [0, 1] (0 if not
+    /// measured).
+    pub class_agreement: f32,
+    /// Reserved, zero.
+    pub reserved2: f32,
+}
+
+/// Room for provider-check candidates in [`StatsSample::candidates`].
+pub const MAX_PROVIDER_CANDIDATES: usize = 8;
+
+/// One stats report.
+///
+/// Layout 3 (type name `TerraspecStatsV3`): room for every rejection reason of frames,
+/// poses and contact samples (16 each), intake resets, swallowed receive errors, the
+/// inference provider and precision, and each provider candidate's check results. Fields
+/// that a later change fills are documented "zero until …".
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("TerraspecStatsV3")]
 pub struct StatsSample {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -160,8 +211,8 @@ pub struct StatsSample {
     /// Cells the next frame may send through the model (`schedule.*`: fixed, or adapted to
     /// measured costs).
     pub cell_budget: u32,
-    /// Reserved, zero.
-    pub reserved_budget: u32,
+    /// Entries of [`Self::candidates`] in use.
+    pub candidate_count: u32,
     /// Cells of the window observed at least once.
     pub cells_observed: u32,
     /// Cells in the window.
@@ -172,6 +223,11 @@ pub struct StatsSample {
     pub age_p99_ms: f32,
     /// Per-stage latency, by [`Stage`].
     pub stages: [StageLatency; MAX_STAGES],
+    /// The providers the provider check tried at start-up, the CPU EP (its reference)
+    /// first; empty when no provider besides the CPU EP was a candidate (`provider = "cpu"`,
+    /// the plugin not found, no check batch), so no check ran. Entries past
+    /// [`Self::candidate_count`] are zero.
+    pub candidates: [ProviderCandidate; MAX_PROVIDER_CANDIDATES],
 }
 
 impl StatsSample {
@@ -189,6 +245,12 @@ impl StatsSample {
     pub fn pose_rejected_for(&self, reason: crate::frame::PoseRejection) -> u64 {
         self.pose_rejected[reason as usize]
     }
+
+    /// The candidates in use (the first [`Self::candidate_count`], at most
+    /// [`MAX_PROVIDER_CANDIDATES`]).
+    pub fn candidates(&self) -> &[ProviderCandidate] {
+        &self.candidates[..(self.candidate_count as usize).min(MAX_PROVIDER_CANDIDATES)]
+    }
 }
 
 #[cfg(test)]
@@ -196,13 +258,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn provider_and_precision_round_trip() {
+    fn provider_precision_and_outcome_round_trip() {
         for p in InferenceProvider::ALL {
             assert_eq!(InferenceProvider::from_wire(p as u32), Some(p));
         }
         for p in InferencePrecision::ALL {
             assert_eq!(InferencePrecision::from_wire(p as u32), Some(p));
         }
+        for o in CandidateOutcome::ALL {
+            assert_eq!(CandidateOutcome::from_wire(o as u32), Some(o));
+        }
         assert_eq!(InferenceProvider::from_wire(99).unwrap_or_default(), InferenceProvider::Unknown);
+    }
+
+    #[test]
+    fn candidates_are_the_slots_in_use_and_a_lying_count_is_capped() {
+        let mut s = StatsSample { candidate_count: 2, ..Default::default() };
+        s.candidates[0].provider = InferenceProvider::Cpu as u32;
+        s.candidates[1].provider = InferenceProvider::OpenVino as u32;
+        let providers: Vec<u32> = s.candidates().iter().map(|c| c.provider).collect();
+        assert_eq!(providers, [1, 4]);
+        s.candidate_count = 99;
+        assert_eq!(s.candidates().len(), MAX_PROVIDER_CANDIDATES);
     }
 }

@@ -18,7 +18,7 @@ pub mod condition {
 /// User header of the truth grid.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecTruthHeaderV2")]
+#[type_name("TerraspecTruthHeaderV3")]
 pub struct TruthHeader {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
@@ -41,7 +41,7 @@ pub struct TruthHeader {
 /// The true material and friction of one world cell.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("TerraspecTruthCellV2")]
+#[type_name("TerraspecTruthCellV3")]
 pub struct TruthCell {
     /// Class index in the model's class list.
     pub class_id: u8,

@@ -4,13 +4,17 @@
 use std::mem::{align_of, offset_of, size_of};
 use std::process::Command;
 
-use terraspec_ipc::contact::ContactSample;
+use terraspec_ipc::contact::{ContactRejection, ContactSample};
 use terraspec_ipc::correction::{Correction, CorrectionTable, SourceHealth};
-use terraspec_ipc::frame::{CameraMetadata, FrameHeader, Pose, PoseStamped};
-use terraspec_ipc::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use terraspec_ipc::frame::{CameraMetadata, FrameHeader, FrameRejection, Pose, PoseRejection, PoseStamped};
+use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
-use terraspec_ipc::stats::{StageLatency, StatsSample};
+use terraspec_ipc::stats::{
+    CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate, StageLatency, StatsSample,
+    MAX_CONTACT_REJECTIONS, MAX_FRAME_REJECTIONS, MAX_POSE_REJECTIONS, MAX_PROVIDER_CANDIDATES, MAX_STAGES,
+};
 use terraspec_ipc::truth::{TruthCell, TruthHeader};
+use terraspec_ipc::{CLASS_NAME_LEN, IPC_VERSION, MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 /// One measured fact: a C expression and the value Rust gives it.
 struct Fact {
@@ -67,12 +71,14 @@ fn all_facts() -> Vec<Fact> {
             last_observed_ns,
             last_shift_ns,
             last_measured_ns,
+            condition_since_ns,
             observations,
             measurements,
             class_id,
             condition_id,
             flags,
             provenance,
+            condition_evidence,
             reserved
         ]
     );
@@ -154,13 +160,20 @@ fn all_facts() -> Vec<Fact> {
             inference_provider,
             inference_precision,
             cell_budget,
-            reserved_budget,
+            candidate_count,
             cells_observed,
             cells_total,
             age_p50_ms,
             age_p99_ms,
-            stages
+            stages,
+            candidates
         ]
+    );
+    layout!(
+        f,
+        ProviderCandidate,
+        "TerraspecProviderCandidate",
+        [provider, precision, outcome, reserved, per_patch_us, spectrum_mse, class_agreement, reserved2]
     );
     layout!(
         f,
@@ -192,26 +205,105 @@ fn all_facts() -> Vec<Fact> {
     f
 }
 
+/// One `#define` of the header and the value Rust gives it.
+fn constant(facts: &mut Vec<Fact>, c_name: &str, rust: impl TryInto<usize>) {
+    let rust = rust.try_into().unwrap_or_else(|_| panic!("{c_name} does not fit usize"));
+    facts.push(Fact { c_expr: c_name.to_string(), rust });
+}
+
+/// Every constant a C planner needs to read the structs: the version, the capacities, the
+/// bits and every wire enum's values, the names derived from Rust's, so a value added in
+/// Rust without its `#define` fails to compile.
+fn all_constants() -> Vec<Fact> {
+    let mut f = Vec::new();
+    constant(&mut f, "TERRASPEC_IPC_VERSION", IPC_VERSION);
+    constant(&mut f, "TERRASPEC_MAX_CLASSES", MAX_CLASSES);
+    constant(&mut f, "TERRASPEC_MAX_CONDITIONS", MAX_CONDITIONS);
+    constant(&mut f, "TERRASPEC_MAX_BANDS", MAX_BANDS);
+    constant(&mut f, "TERRASPEC_CLASS_NAME_LEN", CLASS_NAME_LEN);
+    constant(&mut f, "TERRASPEC_MAX_FRAME_REJECTIONS", MAX_FRAME_REJECTIONS);
+    constant(&mut f, "TERRASPEC_MAX_POSE_REJECTIONS", MAX_POSE_REJECTIONS);
+    constant(&mut f, "TERRASPEC_MAX_CONTACT_REJECTIONS", MAX_CONTACT_REJECTIONS);
+    constant(&mut f, "TERRASPEC_MAX_STAGES", MAX_STAGES);
+    constant(&mut f, "TERRASPEC_MAX_PROVIDER_CANDIDATES", MAX_PROVIDER_CANDIDATES);
+    let bits: [(&str, u8); 14] = [
+        ("CELL_OBSERVED", cell_flags::OBSERVED),
+        ("CELL_NOVEL", cell_flags::NOVEL),
+        ("CELL_SHIFTED", cell_flags::SHIFTED),
+        ("CELL_STALE", cell_flags::STALE),
+        ("PROVENANCE_SEEN", provenance::SEEN),
+        ("PROVENANCE_MEASURED", provenance::MEASURED),
+        ("PROVENANCE_CORRECTED", provenance::CORRECTED),
+        ("PROVENANCE_RESTORED", provenance::RESTORED),
+        ("PROVENANCE_LEARNED", provenance::LEARNED),
+        ("PROVENANCE_REMOTE", provenance::REMOTE),
+        ("CONDITION_EVIDENCE_HEAD", condition_evidence::HEAD),
+        ("CONDITION_EVIDENCE_CHANGE", condition_evidence::CHANGE),
+        ("CONDITION_EVIDENCE_NEIGHBOURS", condition_evidence::NEIGHBOURS),
+        ("CONDITION_EVIDENCE_WHEELS", condition_evidence::WHEELS),
+    ];
+    for (name, bit) in bits {
+        constant(&mut f, &format!("TERRASPEC_{name}"), bit);
+    }
+    let upper = |name: &str| name.to_uppercase();
+    for r in FrameRejection::ALL {
+        constant(&mut f, &format!("TERRASPEC_FRAME_REJECTED_{}", upper(r.name())), r as u32);
+    }
+    for r in PoseRejection::ALL {
+        constant(&mut f, &format!("TERRASPEC_POSE_REJECTED_{}", upper(r.name())), r as u32);
+    }
+    for r in ContactRejection::ALL {
+        constant(&mut f, &format!("TERRASPEC_CONTACT_REJECTED_{}", upper(r.name())), r as u32);
+    }
+    for p in InferenceProvider::ALL {
+        constant(&mut f, &format!("TERRASPEC_PROVIDER_{}", upper(p.name())), p as u32);
+    }
+    for p in InferencePrecision::ALL {
+        constant(&mut f, &format!("TERRASPEC_PRECISION_{}", upper(p.name())), p as u32);
+    }
+    for o in CandidateOutcome::ALL {
+        constant(&mut f, &format!("TERRASPEC_CANDIDATE_{}", upper(o.name())), o as u32);
+    }
+    f
+}
+
 #[test]
 fn rust_layout_is_pinned() {
-    assert_eq!(size_of::<Cell>(), 144);
+    assert_eq!(size_of::<Cell>(), 152);
     assert_eq!(align_of::<Cell>(), 8);
     assert_eq!(offset_of!(Cell, last_observed_ns), 104);
-    assert_eq!(offset_of!(Cell, class_id), 136);
+    assert_eq!(offset_of!(Cell, condition_since_ns), 128);
+    assert_eq!(offset_of!(Cell, observations), 136);
+    assert_eq!(offset_of!(Cell, class_id), 144);
+    assert_eq!(offset_of!(Cell, provenance), 147);
+    assert_eq!(offset_of!(Cell, condition_evidence), 148);
+    assert_eq!(offset_of!(Cell, reserved), 149);
     assert_eq!(size_of::<CameraMetadata>(), 32);
     assert_eq!(size_of::<FrameHeader>(), 96 + 32);
     assert_eq!(size_of::<ContactSample>(), 56);
     assert_eq!(size_of::<MapHeader>(), 128 + 16 + 16 * 24 + 4 * 24);
-    assert_eq!(size_of::<CellUpdate>(), 8 + 144 + 64 * 4);
+    assert_eq!(size_of::<CellUpdate>(), 8 + 152 + 64 * 4);
     assert_eq!(size_of::<SpectraHeader>(), 32 + 64 * 4);
-    assert_eq!(size_of::<QueryResponse>(), 40 + 144 + 2 * 64 * 4);
+    assert_eq!(size_of::<QueryResponse>(), 40 + 152 + 2 * 64 * 4);
+    assert_eq!(size_of::<ProviderCandidate>(), 32);
+    assert_eq!(align_of::<ProviderCandidate>(), 4);
+    assert_eq!(offset_of!(StatsSample, pose_rejected), 192);
+    assert_eq!(offset_of!(StatsSample, contacts_received), 192 + 16 * 8);
+    assert_eq!(offset_of!(StatsSample, contact_rejected), 328);
+    assert_eq!(offset_of!(StatsSample, intake_resets), 328 + 16 * 8);
+    assert_eq!(offset_of!(StatsSample, candidate_count), 556);
+    assert_eq!(offset_of!(StatsSample, stages), 576);
+    assert_eq!(offset_of!(StatsSample, candidates), 576 + 8 * 16);
+    assert_eq!(size_of::<StatsSample>(), 576 + 8 * 16 + 8 * 32);
+    assert_eq!(align_of::<StatsSample>(), 8);
     assert_eq!(size_of::<TruthCell>(), 8);
     assert_eq!(size_of::<CorrectionTable>(), 40 + 16 * 24 + 4 * 24 + 64 * 16 + 16 * 16);
 }
 
 #[test]
-fn c_header_matches_rust_layout() {
-    let facts = all_facts();
+fn c_header_matches_rust_layout_and_constants() {
+    let mut facts = all_facts();
+    facts.extend(all_constants());
     let dir = tempfile::tempdir().expect("temp dir");
     let source = dir.path().join("layout.c");
     let mut program =

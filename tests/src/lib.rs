@@ -338,7 +338,7 @@ pub fn capi_library() -> PathBuf {
 }
 
 /// The C ABI library's soname (`ipc/capi/build.rs`): the IPC contract's major version.
-pub const CAPI_SONAME: &str = "libterraspec_capi.so.2";
+pub const CAPI_SONAME: &str = "libterraspec_capi.so.3";
 
 /// Full path of `tool` on `PATH`; fails the test (never skips) when it is missing.
 pub fn require_tool(tool: &str) -> PathBuf {

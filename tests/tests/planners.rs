@@ -9,7 +9,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use terraspec_ipc::frame::Pose;
-use terraspec_ipc::map::Cell;
+use terraspec_ipc::map::{condition_evidence, Cell};
 use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
 use terraspec_tests::{
     capi_library, nearest_observed, python, repo_root, require_tool, run_bounded, settled_map, target_dir, test_model,
@@ -186,8 +186,10 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     };
     assert_ne!(condition, "none", "the test model has a condition head: every observed cell has a condition");
 
+    assert_eq!(cell.condition_evidence, condition_evidence::HEAD, "the condition comes from the model's head: {cell:?}");
+
     // (a) C: "sequence=.. cells=WxH class=.. confidence=.. friction=m+-s observations=.. flags=..
-    // condition=.. provenance=..".
+    // condition=.. provenance=.. condition_evidence=.. condition_since_ns=..".
     let out = run_c(&c_reader, &prefix, x, y, 5000);
     assert_eq!(out.code, Some(0), "C reader: {}", out.describe());
     let line = out.stdout.lines().find(|l| l.starts_with("sequence=")).unwrap_or_else(|| panic!("{}", out.describe()));
@@ -203,6 +205,8 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     assert_same_flags(field(&f, "flags", line), cell.flags, line);
     assert_eq!(field(&f, "condition", line), condition, "{line}");
     assert_eq!(field(&f, "provenance", line), cell.provenance.to_string(), "{line}");
+    assert_eq!(field(&f, "condition_evidence", line), cell.condition_evidence.to_string(), "{line}");
+    assert_eq!(field(&f, "condition_since_ns", line), cell.condition_since_ns.to_string(), "{line}");
 
     // (b) Python: a "map ..." line and a "cell ..." line.
     let out = run_python(&prefix, x, y, 10.0);
@@ -219,6 +223,9 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     assert_eq!(field(&f, "observations", line), cell.observations.to_string(), "{line}");
     assert_same_flags(field(&f, "flags", line), cell.flags, line);
     assert_eq!(field(&f, "condition", line), condition, "{line}");
+    assert_eq!(field(&f, "provenance", line), cell.provenance.to_string(), "{line}");
+    assert_eq!(field(&f, "condition_evidence", line), cell.condition_evidence.to_string(), "{line}");
+    assert_eq!(field(&f, "condition_since_ns", line), cell.condition_since_ns.to_string(), "{line}");
     let (friction, friction_std) = mean_std(&f, "friction", line);
     assert_printed("Python friction", friction, cell.friction_mean);
     assert_aged("Python friction std", friction_std, cell.friction_std);

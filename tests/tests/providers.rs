@@ -1,8 +1,8 @@
 //! `inference.provider = "auto"` against a real daemon: a missing plugin and a plugin that
 //! disagrees with the CPU EP both fall back to the CPU EP with a warning, never a crash;
-//! whatever is chosen is what the stats report.
+//! whatever is chosen is what the stats report, with every candidate's check result.
 
-use terraspec_ipc::stats::{InferenceProvider, StatsSample};
+use terraspec_ipc::stats::{CandidateOutcome, InferenceProvider, StatsSample};
 use terraspec_tests::ports::TestPlanner;
 use terraspec_tests::{test_model, unique_prefix, wait_for, write_config, DaemonProcess, WATCHDOG};
 
@@ -42,6 +42,25 @@ fn a_missing_plugin_leaves_the_cpu_ep_with_a_warning() {
     );
     assert_eq!(InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(), InferenceProvider::Cpu);
     assert!(log.contains("OpenVINO is not a candidate") && log.contains("no such file"), "{log}");
+    assert_eq!(stats.candidate_count, 0, "no candidate besides the CPU EP, so no check ran: {stats:?}");
+}
+
+/// The stats' candidates as (provider, outcome), checking the chosen one is the provider
+/// in use and the CPU EP, the reference, comes first.
+fn candidates(stats: &StatsSample) -> Vec<(InferenceProvider, CandidateOutcome)> {
+    let list: Vec<_> = stats
+        .candidates()
+        .iter()
+        .map(|c| {
+            let provider = InferenceProvider::from_wire(c.provider).unwrap_or_default();
+            (provider, CandidateOutcome::from_wire(c.outcome).unwrap_or_default())
+        })
+        .collect();
+    assert_eq!(list.first().map(|c| c.0), Some(InferenceProvider::Cpu), "{list:?}");
+    let chosen: Vec<_> = list.iter().filter(|c| c.1 == CandidateOutcome::Chosen).map(|c| c.0).collect();
+    assert_eq!(chosen, [InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default()], "{list:?}");
+    assert!(stats.candidates()[0].per_patch_us > 0.0, "the CPU EP was timed: {:?}", stats.candidates()[0]);
+    list
 }
 
 #[test]
@@ -60,6 +79,11 @@ fn a_forced_plugin_that_cannot_serve_leaves_the_cpu_ep_with_its_reason() {
     let disagreed = log.contains("disagrees with the CPU EP");
     let unavailable = log.contains("provider failed to load; not a candidate") && log.contains("openvino");
     assert!(disagreed ^ unavailable, "neither (or both) reasons logged for refusing OpenVINO:\n{log}");
+    let refused = if disagreed { CandidateOutcome::Disagreed } else { CandidateOutcome::FailedToLoad };
+    assert_eq!(
+        candidates(&stats),
+        [(InferenceProvider::Cpu, CandidateOutcome::Chosen), (InferenceProvider::OpenVino, refused)]
+    );
 }
 
 #[test]
@@ -72,6 +96,12 @@ fn auto_reports_the_provider_the_check_batch_chose() {
         .find(|l| l.contains("execution provider chosen by the check batch"))
         .unwrap_or_else(|| panic!("no choice logged:\n{log}"));
     assert!(line.contains(&format!("provider=\"{}\"", chosen.name())), "stats say {chosen:?}, the log: {line}");
+    // A choice was logged, so the check ran: the CPU EP and every candidate are listed, and
+    // OpenVINO among them unless it was not found (whether it then loaded on this CPU or not).
+    let list = candidates(&stats);
+    assert!(list.len() >= 2, "the CPU EP and at least one candidate: {list:?}");
+    let found = !log.contains("OpenVINO is not a candidate");
+    assert_eq!(list.iter().any(|c| c.0 == InferenceProvider::OpenVino), found, "{list:?}\n{log}");
 }
 
 /// A log line without its ANSI colour sequences.

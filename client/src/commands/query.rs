@@ -2,7 +2,7 @@
 
 use anyhow::{bail, Result};
 use serde::Serialize;
-use terraspec_ipc::map::{cell_flags, provenance, NO_CLASS, NO_CONDITION};
+use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, NO_CLASS, NO_CONDITION};
 use terraspec_ipc::query::{QueryRequest, QueryResponse, QueryStatus};
 use terraspec_ipc::MAX_BANDS;
 
@@ -94,9 +94,15 @@ pub struct QueryRecord {
     pub condition: Option<String>,
     /// Every condition's probability, most probable first (empty without a condition head).
     pub condition_probabilities: Vec<ClassProbability>,
+    /// What decided the condition: `head`, `change`, `neighbours`, `wheels` (empty without
+    /// a condition).
+    pub condition_evidence: Vec<&'static str>,
+    /// Stamp since which the condition has held (ns), 0 if unknown.
+    pub condition_since_ns: u64,
     /// Total class evidence (quality-weighted, forgotten observation count).
     pub evidence: f32,
-    /// Where the values came from: `seen`, `measured`, `corrected`, `restored`.
+    /// Where the values came from: `seen`, `measured`, `corrected`, `restored`, `learned`,
+    /// `remote`.
     pub provenance: Vec<&'static str>,
     /// At least one observation.
     pub observed: bool,
@@ -147,16 +153,23 @@ impl QueryRecord {
         condition_probabilities.sort_by(|a, b| b.probability.total_cmp(&a.probability));
         let condition = (cell.condition_id != NO_CONDITION && usize::from(cell.condition_id) < conditions)
             .then(|| map.header.condition_name(cell.condition_id.into()).to_string());
-        let provenance = [
+        let provenance_names = [
             (provenance::SEEN, "seen"),
             (provenance::MEASURED, "measured"),
             (provenance::CORRECTED, "corrected"),
             (provenance::RESTORED, "restored"),
-        ]
-        .into_iter()
-        .filter(|(bit, _)| cell.provenance & bit != 0)
-        .map(|(_, name)| name)
-        .collect();
+            (provenance::LEARNED, "learned"),
+            (provenance::REMOTE, "remote"),
+        ];
+        let evidence_names = [
+            (condition_evidence::HEAD, "head"),
+            (condition_evidence::CHANGE, "change"),
+            (condition_evidence::NEIGHBOURS, "neighbours"),
+            (condition_evidence::WHEELS, "wheels"),
+        ];
+        let names = |bits: u8, table: &[(u8, &'static str)]| -> Vec<&'static str> {
+            table.iter().filter(|(bit, _)| bits & bit != 0).map(|(_, name)| *name).collect()
+        };
         let wavelengths = map.spectra.as_ref().map(|s| s.wavelengths().to_vec()).unwrap_or_default();
         let bands = (response.band_count as usize).min(MAX_BANDS);
         let spectrum = (0..bands)
@@ -183,8 +196,10 @@ impl QueryRecord {
             observations: cell.observations,
             condition,
             condition_probabilities,
+            condition_evidence: names(cell.condition_evidence, &evidence_names),
+            condition_since_ns: cell.condition_since_ns,
             evidence: cell.evidence,
-            provenance,
+            provenance: names(cell.provenance, &provenance_names),
             observed: cell.is_observed(),
             novel: cell.flags & cell_flags::NOVEL != 0,
             shifted: cell.flags & cell_flags::SHIFTED != 0,
@@ -229,7 +244,12 @@ impl QueryRecord {
                 .iter()
                 .map(|p| format!("{} {:.0}%", p.name, 100.0 * p.probability))
                 .collect();
-            out += &format!("condition {condition}  [{}]\n", all.join(", "));
+            let from = if self.condition_evidence.is_empty() {
+                String::new()
+            } else {
+                format!("  (from {})", self.condition_evidence.join(", "))
+            };
+            out += &format!("condition {condition}  [{}]{from}\n", all.join(", "));
         }
         out += &format!("evidence  {:.2} ({})\n", self.evidence, self.provenance.join(", "));
         out += &format!("confidence {:.2}, novelty {:.3}{}\n", self.confidence, self.novelty, flag_text(&flags));
@@ -337,6 +357,25 @@ mod tests {
         assert!(text.contains("class     asphalt  [asphalt 70%, grass 30%]"), "{text}");
         assert!(text.contains("shift     never"), "{text}");
         assert!(text.contains("3 bands 400–500 nm: min 0.100 max 0.500 mean 0.300  ▁█▅"), "{text}");
+    }
+
+    #[test]
+    fn provenance_and_condition_evidence_bits_are_named() {
+        let mut map = MapCopy::synthetic(8, 4, &["asphalt", "grass"], 3);
+        map.header.condition_count = 2;
+        map.header.condition_names[0] = terraspec_ipc::encode_name("dry");
+        map.header.condition_names[1] = terraspec_ipc::encode_name("icy");
+        let mut response = answer(&map, 13);
+        response.cell.provenance = provenance::SEEN | provenance::LEARNED | provenance::REMOTE;
+        response.cell.condition_id = 1;
+        response.cell.condition_probs[..2].copy_from_slice(&[0.25, 0.75]);
+        response.cell.condition_evidence = condition_evidence::HEAD | condition_evidence::WHEELS;
+        response.cell.condition_since_ns = 42;
+        let record = QueryRecord::new(0.0, 0.0, &response, &map).unwrap();
+        assert_eq!(record.provenance, ["seen", "learned", "remote"]);
+        assert_eq!((record.condition_evidence.as_slice(), record.condition_since_ns), (["head", "wheels"].as_slice(), 42));
+        let text = record.to_text();
+        assert!(text.contains("condition icy  [icy 75%, dry 25%]  (from head, wheels)"), "{text}");
     }
 
     #[test]

@@ -210,6 +210,8 @@ mod tests {
             observations: 3,
             condition: Some("wet".into()),
             condition_probabilities: vec![probability("wet", 0.7), probability("dry", 0.3)],
+            condition_evidence: vec!["head"],
+            condition_since_ns: 0,
             evidence: 2.5,
             provenance: vec!["seen"],
             observed: true,

@@ -12,7 +12,7 @@ use terraspec_ipc::contact::ContactRejection;
 use terraspec_ipc::correction::CorrectionTable;
 use terraspec_ipc::decode_name;
 use terraspec_ipc::frame::{FrameRejection, PoseRejection};
-use terraspec_ipc::stats::{InferencePrecision, InferenceProvider, Stage, StatsSample};
+use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate, Stage, StatsSample};
 
 use crate::cli::{GlobalArgs, StatsArgs};
 use crate::connect::{Connection, DaemonError, TRUTH_GRACE};
@@ -97,7 +97,8 @@ fn fitted(t: &CorrectionTable) -> impl Iterator<Item = (String, &terraspec_ipc::
 }
 
 /// One flat JSON object: counters, `rejected_<reason>`, `pose_rejected_<reason>`,
-/// `contact_rejected_<reason>`, `<stage>_<p50_us|p99_us|max_us|samples>`, the score keys
+/// `contact_rejected_<reason>`, `<stage>_<p50_us|p99_us|max_us|samples>`, per provider
+/// candidate `candidate_<provider>_<precision>_<outcome|per_patch_us|spectrum_mse|class_agreement>`, the score keys
 /// (null without truth), and per fitted (class, condition) and per contact source the
 /// correction keys `correction_<class>[_<condition>]_<offset|scale|residual_std|cells>` and
 /// `contact_source_<id>_<samples|variance_scale|bias>`.
@@ -142,6 +143,14 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>, corrections: Option<&C
     for reason in ContactRejection::ALL {
         m.insert(format!("contact_rejected_{}", reason.name()), json!(s.contact_rejected[reason as usize]));
     }
+    for c in s.candidates() {
+        let (provider, precision) = candidate_names(c);
+        let key = format!("{provider}_{precision}");
+        m.insert(format!("candidate_{key}_outcome"), json!(outcome_of(c).name()));
+        m.insert(format!("candidate_{key}_per_patch_us"), json!(c.per_patch_us));
+        m.insert(format!("candidate_{key}_spectrum_mse"), json!(c.spectrum_mse));
+        m.insert(format!("candidate_{key}_class_agreement"), json!(c.class_agreement));
+    }
     for stage in Stage::ALL {
         let l = &s.stages[stage as usize];
         m.insert(format!("{}_p50_us", stage.name()), json!(l.p50_us));
@@ -169,6 +178,16 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>, corrections: Option<&C
         }
     }
     m
+}
+
+/// A candidate's provider and precision names.
+fn candidate_names(c: &ProviderCandidate) -> (&'static str, &'static str) {
+    let provider = InferenceProvider::from_wire(c.provider).unwrap_or_default().name();
+    (provider, InferencePrecision::from_wire(c.precision).unwrap_or_default().name())
+}
+
+fn outcome_of(c: &ProviderCandidate) -> CandidateOutcome {
+    CandidateOutcome::from_wire(c.outcome).unwrap_or_default()
 }
 
 /// The human-readable table.
@@ -227,6 +246,19 @@ pub fn table(s: &StatsSample, score: Option<Score>, corrections: Option<&Correct
         InferencePrecision::from_wire(s.inference_precision).unwrap_or_default().name(),
         s.cell_budget
     );
+    for c in s.candidates() {
+        let measured = match outcome_of(c) {
+            CandidateOutcome::FailedToLoad | CandidateOutcome::Unknown => String::new(),
+            _ => format!(
+                ", {:.1} µs/patch, spectrum MSE {:.2e}, classes {:.1}% as the CPU EP",
+                c.per_patch_us,
+                c.spectrum_mse,
+                100.0 * c.class_agreement
+            ),
+        };
+        let (provider, precision) = candidate_names(c);
+        out += &format!("candidate     {provider} {precision} {}{measured}\n", outcome_of(c).name());
+    }
     out += &format!("{:<13} {:>10} {:>10} {:>10} {:>8}\n", "stage (ms)", "p50", "p99", "max", "samples");
     for stage in Stage::ALL {
         let l = &s.stages[stage as usize];
@@ -348,6 +380,33 @@ mod tests {
         assert!(text.contains("inference          1.500      4.000"), "{text}");
         assert!(text.contains("50.0% of 8 scored cells, friction MAE 0.125, ±2σ coverage 87.5%"), "{text}");
         assert!(!table(&sample(), None, None).contains("accuracy"));
+    }
+
+    #[test]
+    fn provider_candidates_are_listed_with_what_the_check_measured() {
+        let mut s = sample();
+        s.candidate_count = 2;
+        s.candidates[0] = ProviderCandidate {
+            provider: InferenceProvider::Cpu as u32,
+            precision: InferencePrecision::Fp32 as u32,
+            outcome: CandidateOutcome::Chosen as u32,
+            per_patch_us: 812.5,
+            class_agreement: 1.0,
+            ..Default::default()
+        };
+        s.candidates[1] = ProviderCandidate {
+            provider: InferenceProvider::OpenVino as u32,
+            precision: InferencePrecision::Bf16 as u32,
+            outcome: CandidateOutcome::FailedToLoad as u32,
+            ..Default::default()
+        };
+        let record = flat_record(&s, None, None);
+        assert_eq!(record["candidate_cpu_fp32_outcome"], "chosen");
+        assert_eq!(record["candidate_cpu_fp32_per_patch_us"], 812.5);
+        assert_eq!(record["candidate_openvino_bf16_outcome"], "failed_to_load");
+        let text = table(&s, None, None);
+        assert!(text.contains("candidate     cpu fp32 chosen, 812.5 µs/patch, spectrum MSE 0.00e0, classes 100.0% as the CPU EP"), "{text}");
+        assert!(text.contains("candidate     openvino bf16 failed_to_load\n"), "{text}");
     }
 
     /// A table with asphalt dry fitted from 12 cells, asphalt wet from 2, and two wheels.

@@ -28,6 +28,7 @@ use ort::session::Session;
 
 use terraspec_core::config::sections::Inference;
 use terraspec_core::model_file::ModelError;
+use terraspec_ipc::stats::ProviderCandidate;
 
 use model::ModelInfo;
 use self::provider_check::{CheckBatch, CheckReport, Thresholds};
@@ -213,6 +214,12 @@ impl InferenceEngine {
     #[cfg(any(test, feature = "internals"))]
     pub fn check_reports(&self) -> &[CheckReport] {
         &self.checks
+    }
+
+    /// The check-batch results as the stats publish them, the CPU EP's first (none when
+    /// no provider besides the CPU EP was a candidate).
+    pub fn candidates(&self) -> impl Iterator<Item = ProviderCandidate> + '_ {
+        self.checks.iter().map(CheckReport::candidate)
     }
 
     /// The model's metadata.

@@ -13,6 +13,7 @@ use crate::inference::{EngineError, InferenceEngine};
 use crate::inference::model::ModelInfo;
 use crate::inference::providers::Backend;
 use terraspec_core::probs::argmax;
+use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate};
 
 /// Timed passes over the check batch per provider, after the one that yields its outputs
 /// (and warms the provider up): one keeps the start-up cost near a second on two cores.
@@ -78,8 +79,10 @@ pub struct Thresholds {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CheckReport {
     /// The provider.
-    pub provider: &'static str,
-    /// Patches checked.
+    pub provider: InferenceProvider,
+    /// The precision it ran at.
+    pub precision: InferencePrecision,
+    /// Patches checked (0 when it failed).
     pub patches: usize,
     /// Best wall time of one pass, per patch (µs).
     pub per_patch_us: f64,
@@ -87,8 +90,41 @@ pub struct CheckReport {
     pub spectrum_mse_delta: f64,
     /// Fraction of patches whose class equals the CPU EP's.
     pub class_agreement: f64,
+    /// What the check made of it.
+    pub outcome: CandidateOutcome,
+}
+
+impl CheckReport {
     /// Whether it met the thresholds.
-    pub agrees: bool,
+    pub fn agrees(&self) -> bool {
+        matches!(self.outcome, CandidateOutcome::Chosen | CandidateOutcome::Slower)
+    }
+
+    /// A provider that failed to load or to run the check batch.
+    fn failed(backend: &Backend) -> CheckReport {
+        CheckReport {
+            provider: backend.provider(),
+            precision: backend.precision(),
+            patches: 0,
+            per_patch_us: 0.0,
+            spectrum_mse_delta: 0.0,
+            class_agreement: 0.0,
+            outcome: CandidateOutcome::FailedToLoad,
+        }
+    }
+
+    /// The report as the stats publish it.
+    pub fn candidate(&self) -> ProviderCandidate {
+        ProviderCandidate {
+            provider: self.provider as u32,
+            precision: self.precision as u32,
+            outcome: self.outcome as u32,
+            per_patch_us: self.per_patch_us as f32,
+            spectrum_mse: self.spectrum_mse_delta as f32,
+            class_agreement: self.class_agreement as f32,
+            ..ProviderCandidate::default()
+        }
+    }
 }
 
 /// Outputs of one provider on the batch.
@@ -124,23 +160,27 @@ fn run_batch(engine: &mut InferenceEngine, batch: &CheckBatch) -> Result<Outputs
     Ok(Outputs { spectra, classes, per_patch_us: best })
 }
 
-fn compare(provider: &'static str, reference: &Outputs, other: &Outputs, t: &Thresholds) -> CheckReport {
+fn compare(backend: &Backend, reference: &Outputs, other: &Outputs, t: &Thresholds) -> CheckReport {
     let n = reference.spectra.len().max(1) as f64;
     let mse = reference.spectra.iter().zip(&other.spectra).map(|(a, b)| f64::from(a - b).powi(2)).sum::<f64>() / n;
     let same = reference.classes.iter().zip(&other.classes).filter(|(a, b)| a == b).count();
     let agreement = same as f64 / reference.classes.len().max(1) as f64;
+    let agrees = mse <= t.max_spectrum_mse && agreement >= t.min_class_agreement;
     CheckReport {
-        provider,
+        provider: backend.provider(),
+        precision: backend.precision(),
         patches: reference.classes.len(),
         per_patch_us: other.per_patch_us,
         spectrum_mse_delta: mse,
         class_agreement: agreement,
-        agrees: mse <= t.max_spectrum_mse && agreement >= t.min_class_agreement,
+        outcome: if agrees { CandidateOutcome::Slower } else { CandidateOutcome::Disagreed },
     }
 }
 
 /// Runs the check batch on the CPU engine and on each candidate `build` yields, and returns
-/// the fastest engine that agrees (the CPU one when none does), with every report.
+/// the fastest engine that agrees (the CPU one when none does), with every report (the CPU
+/// EP's first, the chosen one marked [`CandidateOutcome::Chosen`]; a candidate that failed
+/// to load or run is [`CandidateOutcome::FailedToLoad`]).
 pub fn choose(
     mut cpu: InferenceEngine,
     candidates: Vec<Backend>,
@@ -149,14 +189,17 @@ pub fn choose(
     mut build: impl FnMut(Backend) -> Result<InferenceEngine, EngineError>,
 ) -> Result<(InferenceEngine, Vec<CheckReport>), EngineError> {
     let reference = run_batch(&mut cpu, batch)?;
-    let mut reports = vec![compare("cpu", &reference, &reference, thresholds)];
-    let mut best = (cpu, reference.per_patch_us);
+    let mut reports = vec![compare(&Backend::Cpu, &reference, &reference, thresholds)];
+    // The engine, its time per patch and its report's index.
+    let mut best = (cpu, reference.per_patch_us, 0);
     for backend in candidates {
         let name = backend.name();
+        let failed = CheckReport::failed(&backend);
         let mut engine = match build(backend) {
             Ok(engine) => engine,
             Err(e) => {
                 tracing::warn!(provider = name, error = %e, "provider failed to load; not a candidate");
+                reports.push(failed);
                 continue;
             }
         };
@@ -164,11 +207,12 @@ pub fn choose(
             Ok(o) => o,
             Err(e) => {
                 tracing::warn!(provider = name, error = %e, "provider failed on the check batch; not a candidate");
+                reports.push(failed);
                 continue;
             }
         };
-        let report = compare(name, &reference, &outputs, thresholds);
-        if report.agrees {
+        let report = compare(engine.backend(), &reference, &outputs, thresholds);
+        if report.agrees() {
             tracing::info!(
                 provider = name,
                 per_patch_us = report.per_patch_us,
@@ -177,7 +221,7 @@ pub fn choose(
                 "provider agrees with the CPU EP"
             );
             if report.per_patch_us < best.1 {
-                best = (engine, report.per_patch_us);
+                best = (engine, report.per_patch_us, reports.len());
             }
         } else {
             tracing::warn!(
@@ -198,6 +242,7 @@ pub fn choose(
         patches = batch.count,
         "execution provider chosen by the check batch"
     );
+    reports[best.2].outcome = CandidateOutcome::Chosen;
     Ok((best.0, reports))
 }
 
@@ -214,25 +259,41 @@ mod tests {
     #[test]
     fn identical_outputs_agree_and_exact_agreement_refuses_any_difference() {
         let reference = outputs(vec![0.2, 0.4, 0.6, 0.8], vec![1, 2]);
-        assert!(compare("cpu", &reference, &reference, &LOOSE).agrees);
+        assert!(compare(&Backend::Cpu, &reference, &reference, &LOOSE).agrees());
         let nudged = outputs(vec![0.2, 0.4, 0.6, 0.8 + 1e-4], vec![1, 2]);
-        assert!(compare("x", &reference, &nudged, &LOOSE).agrees, "a 1e-4 nudge is within 1e-5 MSE");
+        assert!(compare(&Backend::Cpu, &reference, &nudged, &LOOSE).agrees(), "a 1e-4 nudge is within 1e-5 MSE");
         let exact = Thresholds { max_spectrum_mse: 0.0, ..LOOSE };
-        let report = compare("x", &reference, &nudged, &exact);
-        assert!(!report.agrees && report.spectrum_mse_delta > 0.0, "{report:?}");
+        let report = compare(&Backend::Cpu, &reference, &nudged, &exact);
+        assert!(!report.agrees() && report.spectrum_mse_delta > 0.0, "{report:?}");
     }
 
     #[test]
     fn a_spectrum_or_class_difference_beyond_the_thresholds_disagrees() {
         let reference = outputs(vec![0.5; 8], (0..200).map(|i| i % 4).collect());
         let far = outputs(vec![0.51; 8], reference.classes.clone());
-        let report = compare("x", &reference, &far, &LOOSE);
-        assert!(!report.agrees && (report.spectrum_mse_delta - 1e-4).abs() < 1e-6, "{report:?}");
+        let report = compare(&Backend::Cpu, &reference, &far, &LOOSE);
+        assert!(!report.agrees() && (report.spectrum_mse_delta - 1e-4).abs() < 1e-6, "{report:?}");
         // Two classes in 200 differ: 99 % agreement, below 99.5 %.
         let mut classes = reference.classes.clone();
         classes[0] += 1;
         classes[1] += 1;
-        let report = compare("x", &reference, &outputs(vec![0.5; 8], classes), &LOOSE);
-        assert!(!report.agrees && (report.class_agreement - 0.99).abs() < 1e-9, "{report:?}");
+        let report = compare(&Backend::Cpu, &reference, &outputs(vec![0.5; 8], classes), &LOOSE);
+        assert!(!report.agrees() && (report.class_agreement - 0.99).abs() < 1e-9, "{report:?}");
+    }
+
+    #[test]
+    fn reports_become_stats_candidates_with_their_outcome() {
+        let reference = outputs(vec![0.2, 0.4], vec![1]);
+        let agreed = compare(&Backend::Cpu, &reference, &reference, &LOOSE).candidate();
+        assert_eq!(
+            (agreed.provider, agreed.precision, agreed.outcome),
+            (InferenceProvider::Cpu as u32, InferencePrecision::Fp32 as u32, CandidateOutcome::Slower as u32)
+        );
+        assert_eq!((agreed.per_patch_us, agreed.spectrum_mse, agreed.class_agreement), (1.0, 0.0, 1.0));
+        let failed = CheckReport::failed(&Backend::Cuda);
+        assert!(!failed.agrees());
+        let failed = failed.candidate();
+        assert_eq!((failed.provider, failed.outcome), (InferenceProvider::Cuda as u32, CandidateOutcome::FailedToLoad as u32));
+        assert_eq!(failed.per_patch_us, 0.0, "nothing measured");
     }
 }

@@ -7,7 +7,7 @@
 //! Time comes from observation stamps only, never from the wall clock. Neither [`fuse`] nor
 //! [`to_cell`] allocates.
 
-use terraspec_ipc::map::{cell_flags, provenance, Cell};
+use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, Cell};
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use terraspec_core::config::raw::RawFusion;
@@ -383,6 +383,11 @@ pub fn to_cell(
             *p = a / conditions;
         }
         out.condition_id = argmax(&out.condition_probs).0 as u8;
+        // The head is the condition's only evidence so far. `condition_since_ns` stays 0
+        // (unknown): the map does not track when the argmax condition last changed (its
+        // `shift_ns` is the last CUSUM shift, which neither implies nor follows one) until
+        // the condition issue (28) does.
+        out.condition_evidence = condition_evidence::HEAD;
     }
     let model_var = friction_std_at(state, now_ns, params).powi(2);
     let friction = contacts.cell_friction(state, model_var, now_ns);
@@ -1328,6 +1333,7 @@ mod tests {
         }
         let out = cell.cell(sim.stamp_ns + 10 * DT_NS, &sim.params);
         assert_eq!(out.condition_id, 1, "{:?}", out.condition_probs);
+        assert_eq!((out.condition_evidence, out.condition_since_ns), (condition_evidence::HEAD, 0), "0: not tracked yet");
         let sum: f32 = out.condition_probs.iter().sum();
         assert!((sum - 1.0).abs() < 1e-5 && out.condition_probs[1] > 0.6, "{:?}", out.condition_probs);
         assert_eq!(out.condition_probs[3], 0.0, "no fourth condition");
@@ -1418,6 +1424,7 @@ mod tests {
         to_cell(&cell.state, shift_ns + hold, 1_000, &sim.params, &no_contacts(), &mut out);
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::STALE);
         assert_eq!((out.class_id as usize, out.last_shift_ns, out.observations), (GRASS, shift_ns, 15));
+        assert_eq!((out.condition_evidence, out.condition_since_ns), (0, 0), "no condition head, no condition");
         assert!((out.class_probs.iter().sum::<f32>() - 1.0).abs() < 1e-5);
     }
 }

@@ -1,6 +1,8 @@
 //! The daemon's counters and stage latencies, assembled into a [`StatsSample`].
 
-use terraspec_ipc::stats::{InferencePrecision, InferenceProvider, Stage, StageLatency, StatsSample};
+use terraspec_ipc::stats::{
+    InferencePrecision, InferenceProvider, ProviderCandidate, Stage, StageLatency, StatsSample, MAX_PROVIDER_CANDIDATES,
+};
 
 use crate::intake::IntakeCounters;
 use crate::ops::latency::{percentile, LatencyWindow};
@@ -27,6 +29,10 @@ pub struct StatsBook {
     pub precision: InferencePrecision,
     /// Cells the next frame may run.
     pub cell_budget: u32,
+    /// What the provider check measured, per candidate ([`Self::set_candidates`]).
+    candidates: [ProviderCandidate; MAX_PROVIDER_CANDIDATES],
+    /// Entries of `candidates` in use.
+    candidate_count: u32,
     stages: [LatencyWindow; Stage::COUNT],
     ages: Vec<f32>,
 }
@@ -35,6 +41,17 @@ impl StatsBook {
     /// Records a stage duration.
     pub fn record(&mut self, stage: Stage, micros: f32) {
         self.stages[stage as usize].record(micros);
+    }
+
+    /// Keeps the provider check's candidates for every report (the first
+    /// [`MAX_PROVIDER_CANDIDATES`]).
+    pub fn set_candidates(&mut self, candidates: impl IntoIterator<Item = ProviderCandidate>) {
+        self.candidates = [ProviderCandidate::default(); MAX_PROVIDER_CANDIDATES];
+        self.candidate_count = 0;
+        for (slot, candidate) in self.candidates.iter_mut().zip(candidates) {
+            *slot = candidate;
+            self.candidate_count += 1;
+        }
     }
 
     /// Scratch for cell ages, filled by the caller before [`Self::sample`].
@@ -71,6 +88,8 @@ impl StatsBook {
             inference_provider: self.provider as u32,
             inference_precision: self.precision as u32,
             cell_budget: self.cell_budget,
+            candidate_count: self.candidate_count,
+            candidates: self.candidates,
             cells_updated: self.cells_updated,
             inference_batches: self.inference_batches,
             inference_patches: self.inference_patches,
@@ -87,5 +106,23 @@ impl StatsBook {
             *out = StageLatency { p50_us, p99_us, max_us, samples };
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn candidates_reach_every_report_and_past_the_room_are_dropped() {
+        let mut book = StatsBook::default();
+        let candidate = |provider: u32| ProviderCandidate { provider, ..ProviderCandidate::default() };
+        book.set_candidates((1..=10).map(candidate));
+        let s = book.sample(&IntakeCounters::default(), &QueryCounters::default(), 0, 0, 0, 0);
+        let providers: Vec<u32> = s.candidates().iter().map(|c| c.provider).collect();
+        assert_eq!(providers, (1..=MAX_PROVIDER_CANDIDATES as u32).collect::<Vec<_>>());
+        book.set_candidates([candidate(1)]);
+        let s = book.sample(&IntakeCounters::default(), &QueryCounters::default(), 0, 0, 0, 0);
+        assert_eq!((s.candidate_count, s.candidates[1]), (1, ProviderCandidate::default()), "a new set clears the old");
     }
 }

@@ -4,7 +4,7 @@
 //!
 //! The library applies the daemon's keyframes and updates itself (a
 //! `terraspec_ipc::replica::MapReplica`) and hands C a row-major copy, so a C planner
-//! written against v1 (`row * width + col`) keeps working on protocol v2.
+//! written against v1 (`row * width + col`) keeps working on protocols v2 and v3.
 //!
 //! Every function checks its pointers and never unwinds into C. Every failure returns a
 //! reason code (NULL for the open functions) and leaves a sentence saying why for
