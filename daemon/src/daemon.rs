@@ -137,6 +137,7 @@ impl Daemon {
         let outputs = open_outputs(&config, &node, &names, &info, &map, shape, epoch)?;
         let mut stats = StatsBook::default();
         (stats.provider, stats.precision) = (engine.backend().provider(), engine.backend().precision());
+        stats.set_candidates(engine.candidates());
         let projector =
             Projector::new(Camera::from_config(&config.camera), config.projection.clone(), info.input_hw[1]);
         let now = clock.elapsed();
