@@ -11,9 +11,8 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::subscriber::Subscriber;
 use terraspec_ipc::correction::CorrectionTable;
-use terraspec_ipc::ports::{MapReader, Message, Query, ReadError, Reader, Truth};
+use terraspec_ipc::ports::{Message, Query, ReadError, Reader, Truth};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
-use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, Ipc, IpcNode, OpenError};
@@ -81,8 +80,8 @@ impl Connection {
 
     /// Opens a live feed of the published map, its spectra and map events.
     pub fn map_feed(&self) -> Result<MapFeed> {
-        let reader = MapReader::open(&self.node, &self.names, true).map_err(|e| self.open_error(e))?;
-        Ok(MapFeed { reader, replica: MapReplica::new(), shown: None, prefix: self.names.prefix().to_string() })
+        let feed = terraspec_ipc::feed::MapFeed::open(&self.node, &self.names, true).map_err(|e| self.open_error(e))?;
+        Ok(MapFeed { feed, prefix: self.names.prefix().to_string() })
     }
 
     /// Waits for the latest map (with spectra when the daemon publishes them).
@@ -195,41 +194,35 @@ fn poll_until<T>(deadline: Instant, mut poll: impl FnMut() -> Result<Option<T>>)
     }
 }
 
-/// A live subscription to the map: keyframes, their spectra and updates, applied to a
-/// [`MapReplica`], and the map event.
+/// A live subscription to the map (keyframes, their spectra, updates and the map event),
+/// as row-major copies.
 pub struct MapFeed {
-    reader: MapReader,
-    replica: MapReplica,
-    /// (epoch, sequence, spectra in) of the last map returned.
-    shown: Option<(u64, u64, bool)>,
+    feed: terraspec_ipc::feed::MapFeed,
     prefix: String,
 }
 
 impl MapFeed {
     /// The map as of the newest message received, when it changed since the last call:
-    /// row-major cells, with spectra once a keyframe's are in.
+    /// row-major cells, with spectra once a keyframe's are in. A message of another IPC
+    /// version or a malformed one is an error.
     pub fn try_latest(&mut self) -> Result<Option<MapCopy>> {
-        let drained = self.reader.drain_into(&mut self.replica).map_err(port_error).context("receiving the map")?;
-        if let Some(version) = drained.foreign_version {
+        let changed = self.feed.poll()?;
+        let received = self.feed.received();
+        if let Some(version) = received.foreign_version {
             return Err(incompatible(&self.prefix, "map", version));
         }
-        if drained.rejected > 0 {
+        if received.rejected > 0 {
             bail!(
                 "{} malformed map messages (cells that do not fill the window, or an unknown order)",
-                drained.rejected
+                received.rejected
             );
         }
-        let Some(header) = self.replica.row_major_header() else { return Ok(None) };
-        let spectra = self.replica.row_major_spectra();
-        let now = (header.epoch, header.sequence, spectra.is_some());
-        if self.shown == Some(now) {
-            return Ok(None);
-        }
-        self.shown = Some(now);
+        let replica = self.feed.replica();
+        let Some(header) = replica.row_major_header().filter(|_| changed) else { return Ok(None) };
         let mut cells = Vec::new();
-        self.replica.row_major(&mut cells);
+        replica.row_major(&mut cells);
         let mut map = MapCopy::from_sample(&header, &cells);
-        if let Some((h, values)) = spectra {
+        if let Some((h, values)) = replica.row_major_spectra() {
             map.attach_spectra(&h, &values);
         }
         Ok(Some(map))
@@ -237,8 +230,7 @@ impl MapFeed {
 
     /// Waits up to `timeout` for a map event; returns whether one arrived.
     pub fn wait_event(&self, timeout: Duration) -> Result<bool> {
-        let count = self.reader.wait(timeout).map_err(port_error).context("waiting for map event")?;
-        Ok(count > 0)
+        Ok(self.feed.wait_event(timeout)?)
     }
 
     /// Waits up to `timeout` for the first map.

@@ -6,10 +6,12 @@
 //! - [`model_file`] and [`onnx_proto`]: the one ONNX reader, for a model file's metadata
 //!   and graph without ONNX Runtime;
 //! - [`metadata_keys`]: the model-metadata keys, one table with Python;
+//! - [`error_chain`]: an error with every source beneath it, for log lines;
 //! - [`probs`]: softmax and argmax of probability vectors;
 //! - [`units`]: durations as people write them ("500ms", "2m").
 
 pub mod config;
+pub mod error_chain;
 pub mod geometry;
 pub mod metadata_keys;
 pub mod model_file;

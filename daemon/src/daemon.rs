@@ -12,7 +12,6 @@ use terraspec_ipc::transport::{self, IpcNode};
 
 use crate::errors::{BuildError, RunError};
 use crate::inference::decode::Decoder;
-use crate::inference::error::Chain;
 use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
 use crate::intake::contact::{ContactIntake, ContactLimits};
@@ -36,6 +35,7 @@ use crate::patches::projection::{Candidate, Projector};
 use crate::patches::schedule::{Scheduler, Tier};
 use terraspec_core::config::sections::SinkKind;
 use terraspec_core::config::{Config, ConfigSource};
+use terraspec_core::error_chain::Chain;
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.

@@ -3,9 +3,9 @@
 //! contract does not know is ignored.
 
 use terraspec_core::config::sections::{Inference, ProviderChoice};
+use terraspec_core::error_chain::Chain;
 use terraspec_tests::fixtures_dir as fixtures;
 use terraspecd::inference::buffers::Predictions;
-use terraspecd::inference::error::Chain;
 use terraspecd::inference::io_table::{IoTableError, Output, OUTPUTS};
 use terraspecd::inference::{EngineError, InferenceEngine};
 
@@ -144,7 +144,11 @@ fn a_missing_or_renamed_required_output_is_a_typed_load_error_naming_it() {
     ];
     for (file, output, renamed) in cases {
         match load_engine(file) {
-            Err(EngineError::Io { contract: 2, source: IoTableError::Missing { side: "output", name, found, .. }, .. }) => {
+            Err(EngineError::Io {
+                contract: 2,
+                source: IoTableError::Missing { side: "output", name, found, .. },
+                ..
+            }) => {
                 assert_eq!(name, output, "{file}");
                 assert!(!found.iter().any(|f| f == output), "{file}: {found:?}");
                 if let Some(renamed) = renamed {

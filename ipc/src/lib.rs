@@ -100,6 +100,7 @@
 
 pub mod contact;
 pub mod correction;
+pub mod feed;
 pub mod frame;
 pub mod map;
 pub mod ports;

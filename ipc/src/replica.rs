@@ -79,6 +79,11 @@ impl MapReplica {
         }
     }
 
+    /// Whether the keyframe's spectra are in.
+    pub fn has_spectra(&self) -> bool {
+        self.header().is_some() && self.spectra_header.is_some()
+    }
+
     /// Spectrum of cell `index` (ring order), when the keyframe's spectra are in.
     pub fn spectrum(&self, index: usize) -> Option<&[f32]> {
         let h = self.header()?;

@@ -4,11 +4,11 @@ use std::cell::RefCell;
 use std::time::Duration;
 
 use iceoryx2::port::subscriber::Subscriber;
+use terraspec_ipc::feed::MapFeed;
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, PixelFormat, Pose, PoseStamped};
 use terraspec_ipc::map::{Cell, MapHeader, SpectraHeader};
-use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader, Query, QueryClientPort, Reader, Writer};
+use terraspec_ipc::ports::{FrameSendError, FrameWriter, Query, QueryClientPort, Reader, Writer};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
-use terraspec_ipc::replica::MapReplica;
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::transport::{self, Ipc, IpcNode};
@@ -78,15 +78,6 @@ impl TestCamera {
     }
 }
 
-/// The planner's replica and what it applied.
-#[derive(Default)]
-struct Replica {
-    map: MapReplica,
-    shown: Option<(u64, u64)>,
-    keyframes: u64,
-    updates: u64,
-}
-
 /// An owned copy of one published map.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapCopy {
@@ -99,10 +90,9 @@ pub struct MapCopy {
 /// Reads the map (keyframes and updates, applied to a replica), spectra and stats like a
 /// planner.
 pub struct TestPlanner {
-    map: MapReader,
+    map: RefCell<MapFeed>,
     /// Spectra subscriber.
     pub spectra: Subscriber<Ipc, [f32], SpectraHeader>,
-    replica: RefCell<Replica>,
     stats: Reader<StatsSample>,
     query: Query<QueryClientPort>,
     _services: transport::SpectraService,
@@ -116,8 +106,7 @@ impl TestPlanner {
         let node = transport::create_node("test-planner").expect("node");
         let ss = transport::spectra(&node, &names.spectra()).expect("spectra service");
         TestPlanner {
-            map: MapReader::open(&node, &names, false).expect("map subscription"),
-            replica: RefCell::new(Replica::default()),
+            map: RefCell::new(MapFeed::open(&node, &names, false).expect("map subscription")),
             spectra: ss.subscriber_builder().create().expect("spectra subscriber"),
             stats: Reader::open(&node, &names).expect("stats subscriber"),
             query: Query::client(&node, &names).expect("query client"),
@@ -129,24 +118,19 @@ impl TestPlanner {
     /// The map as of the newest keyframe or update received, when it changed since the
     /// last call (cells in the daemon's ring order; use the header's index methods).
     pub fn latest_map(&self) -> Option<MapCopy> {
-        let mut r = self.replica.borrow_mut();
-        let drained = self.map.drain_into(&mut r.map).expect("receive map");
-        assert_eq!((drained.rejected, drained.foreign_version), (0, None), "malformed or foreign map messages");
-        r.keyframes += drained.keyframes;
-        r.updates += drained.updates;
-        let header = *r.map.header()?;
-        if r.shown == Some((header.epoch, header.sequence)) {
-            return None;
-        }
-        r.shown = Some((header.epoch, header.sequence));
-        Some(MapCopy { header, cells: r.map.cells().to_vec() })
+        let mut feed = self.map.borrow_mut();
+        let changed = feed.poll().expect("receive map");
+        let received = feed.received();
+        assert_eq!((received.rejected, received.foreign_version), (0, None), "malformed or foreign map messages");
+        let header = *feed.replica().header().filter(|_| changed)?;
+        Some(MapCopy { header, cells: feed.replica().cells().to_vec() })
     }
 
     /// Keyframes and updates received so far (an update older than a keyframe that
     /// overtook it counts, though the replica had no use for it).
     pub fn applied(&self) -> (u64, u64) {
-        let r = self.replica.borrow();
-        (r.keyframes, r.updates)
+        let feed = self.map.borrow();
+        (feed.received().keyframes, feed.received().updates)
     }
 
     /// The newest stats report waiting.

@@ -186,7 +186,11 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
     };
     assert_ne!(condition, "none", "the test model has a condition head: every observed cell has a condition");
 
-    assert_eq!(cell.condition_evidence, condition_evidence::HEAD, "the condition comes from the model's head: {cell:?}");
+    assert_eq!(
+        cell.condition_evidence,
+        condition_evidence::HEAD,
+        "the condition comes from the model's head: {cell:?}"
+    );
 
     // (a) C: "sequence=.. cells=WxH class=.. confidence=.. friction=m+-s observations=.. flags=..
     // condition=.. provenance=.. condition_evidence=.. condition_since_ns=..".

@@ -373,7 +373,10 @@ mod tests {
         response.cell.condition_since_ns = 42;
         let record = QueryRecord::new(0.0, 0.0, &response, &map).unwrap();
         assert_eq!(record.provenance, ["seen", "learned", "remote"]);
-        assert_eq!((record.condition_evidence.as_slice(), record.condition_since_ns), (["head", "wheels"].as_slice(), 42));
+        assert_eq!(
+            (record.condition_evidence.as_slice(), record.condition_since_ns),
+            (["head", "wheels"].as_slice(), 42)
+        );
         let text = record.to_text();
         assert!(text.contains("condition icy  [icy 75%, dry 25%]  (from head, wheels)"), "{text}");
     }

@@ -12,7 +12,9 @@ use terraspec_ipc::contact::ContactRejection;
 use terraspec_ipc::correction::CorrectionTable;
 use terraspec_ipc::decode_name;
 use terraspec_ipc::frame::{FrameRejection, PoseRejection};
-use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate, Stage, StatsSample};
+use terraspec_ipc::stats::{
+    CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate, Stage, StatsSample,
+};
 
 use crate::cli::{GlobalArgs, StatsArgs};
 use crate::connect::{Connection, DaemonError, TRUTH_GRACE};
@@ -405,7 +407,12 @@ mod tests {
         assert_eq!(record["candidate_cpu_fp32_per_patch_us"], 812.5);
         assert_eq!(record["candidate_openvino_bf16_outcome"], "failed_to_load");
         let text = table(&s, None, None);
-        assert!(text.contains("candidate     cpu fp32 chosen, 812.5 µs/patch, spectrum MSE 0.00e0, classes 100.0% as the CPU EP"), "{text}");
+        assert!(
+            text.contains(
+                "candidate     cpu fp32 chosen, 812.5 µs/patch, spectrum MSE 0.00e0, classes 100.0% as the CPU EP"
+            ),
+            "{text}"
+        );
         assert!(text.contains("candidate     openvino bf16 failed_to_load\n"), "{text}");
     }
 

@@ -9,7 +9,7 @@
 use terraspec_core::metadata_keys as keys;
 use terraspec_ipc::frame::{meta_flags, CameraMetadata, FrameGeometry};
 
-use crate::inference::model::MetadataError;
+use crate::inference::contract::MetadataError;
 
 /// One context column.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

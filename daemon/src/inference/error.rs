@@ -3,16 +3,14 @@
 //! table, an execution provider, the check batch, a run) and keeps what failed beneath it
 //! as its [`source`](std::error::Error::source).
 //!
-//! A message states its own stage only; [`Chain`] (or anyhow's `{:#}`) prints it with every
+//! A message states its own stage only; [`Chain`](terraspec_core::error_chain::Chain) (or anyhow's `{:#}`) prints it with every
 //! source, as the log lines and the command line do.
 
-use std::error::Error;
-use std::fmt;
 use std::path::PathBuf;
 use std::sync::Arc;
 
 use crate::inference::io_table::IoTableError;
-use crate::inference::model::MetadataError;
+use crate::inference::contract::MetadataError;
 use crate::inference::providers::ProviderError;
 use crate::inference::runtime_library::RuntimeLibraryError;
 use crate::inference::session_slot::RunError;
@@ -134,25 +132,10 @@ pub enum EngineError {
     Run(#[source] RunError),
 }
 
-/// An error with every source after it, joined by ": ", for a log line.
-#[derive(Clone, Copy)]
-pub struct Chain<'a>(pub &'a (dyn Error + 'static));
-
-impl fmt::Display for Chain<'_> {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.0)?;
-        let mut source = self.0.source();
-        while let Some(e) = source {
-            write!(f, ": {e}")?;
-            source = e.source();
-        }
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use terraspec_core::error_chain::Chain;
 
     #[test]
     fn the_chain_prints_every_stage_once() {

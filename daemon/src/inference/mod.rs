@@ -14,6 +14,7 @@
 
 pub mod buffers;
 pub mod context;
+pub mod contract;
 pub mod decode;
 pub mod ep_plugin;
 pub mod error;
@@ -37,7 +38,7 @@ use terraspec_ipc::stats::ProviderCandidate;
 
 pub use self::error::EngineError;
 use self::buffers::{Buffers, InputBuffer, Predictions};
-use self::error::Chain;
+use terraspec_core::error_chain::Chain;
 use self::io_table::Input;
 use self::model::ModelInfo;
 use self::provider_check::{CheckBatch, CheckReport, Thresholds};

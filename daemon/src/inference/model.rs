@@ -12,13 +12,11 @@ use terraspec_core::metadata_keys as keys;
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::inference::context::ContextSpec;
+use crate::inference::contract::{invalid, MetadataError};
 use crate::inference::error::EngineError;
 use crate::inference::io_table::{Declared, IoTable};
 use crate::map::novelty::Novelty;
 use crate::map::spectral_noise::SpectralNoise;
-
-/// The newest contract version this daemon implements; it also loads version 1.
-pub const CONTRACT_VERSION: &str = "2";
 
 /// What the model declares about itself, validated.
 #[derive(Debug, Clone, PartialEq)]
@@ -92,47 +90,6 @@ impl ModelInfo {
             conditions: self.condition_count(),
         }
     }
-}
-
-/// Why a model's metadata breaks the contract.
-#[derive(Debug, thiserror::Error)]
-pub enum MetadataError {
-    /// ONNX Runtime could not read the metadata.
-    #[error("ONNX Runtime cannot read the metadata")]
-    Read(#[source] ort::Error),
-    /// A key of the model's contract version is absent.
-    #[error("metadata `{key}` is missing")]
-    Missing {
-        /// The key.
-        key: &'static str,
-    },
-    /// A value is not the JSON its key calls for.
-    #[error("metadata `{key}` is not valid")]
-    Json {
-        /// The key.
-        key: &'static str,
-        /// The parser's error.
-        #[source]
-        source: serde_json::Error,
-    },
-    /// `terraspec.contract` names a version this daemon does not speak.
-    #[error("metadata `terraspec.contract` is {found:?}, this daemon speaks \"1\" and {CONTRACT_VERSION:?}")]
-    Contract {
-        /// The value found.
-        found: String,
-    },
-    /// A value breaks a rule of the contract.
-    #[error("metadata `{key}`: {rule}")]
-    Invalid {
-        /// The key.
-        key: &'static str,
-        /// The rule and how the value breaks it.
-        rule: String,
-    },
-}
-
-fn invalid(key: &'static str, rule: impl Into<String>) -> MetadataError {
-    MetadataError::Invalid { key, rule: rule.into() }
 }
 
 /// Hashes the model file into its id.

@@ -11,7 +11,8 @@ use std::time::Instant;
 
 use terraspec_core::probs::argmax;
 
-use crate::inference::error::{Chain, EngineError};
+use crate::inference::error::EngineError;
+use terraspec_core::error_chain::Chain;
 use crate::inference::io_table::Output;
 use crate::inference::model::ModelInfo;
 use crate::inference::providers::Backend;

@@ -16,7 +16,7 @@ use terraspec_ipc::stats::{InferencePrecision, InferenceProvider};
 
 use terraspec_core::config::sections::{Inference, ProviderChoice};
 use crate::inference::ep_plugin;
-use crate::inference::error::Chain;
+use terraspec_core::error_chain::Chain;
 
 /// Why a provider cannot be added to a session.
 #[derive(Debug, thiserror::Error)]

@@ -13,7 +13,7 @@ use std::process::Command;
 
 use sha2::{Digest, Sha256};
 
-use crate::inference::error::Chain;
+use terraspec_core::error_chain::Chain;
 
 /// ONNX Runtime version the `ort` crate's API level targets.
 pub const ORT_VERSION: &str = "1.31.1";

@@ -2,8 +2,9 @@
 //! `ipc/include/terraspec.h`): open the map, wait for an update, read the latest map, look a
 //! cell up by map-frame coordinates, close.
 //!
-//! The library applies the daemon's keyframes and updates itself (a
-//! `terraspec_ipc::replica::MapReplica`) and hands C a row-major copy, so a C planner
+//! The library applies the daemon's keyframes and updates itself (through
+//! `terraspec_ipc::feed::MapFeed`, the planner-side client the CLI and the tests use too)
+//! and hands C a row-major copy, so a C planner
 //! written against v1 (`row * width + col`) keeps working on protocols v2 and v3.
 //!
 //! Every function checks its pointers and never unwinds into C. Every failure returns a
@@ -12,13 +13,13 @@
 
 use std::cell::RefCell;
 use std::ffi::{c_char, c_int, CStr, CString};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use terraspec_ipc::contact::ContactSample;
+use terraspec_ipc::feed::MapFeed;
 use terraspec_ipc::frame::FrameHeader;
 use terraspec_ipc::map::{Cell, MapHeader};
-use terraspec_ipc::ports::{FrameSendError, FrameWriter, MapReader, Writer};
-use terraspec_ipc::replica::MapReplica;
+use terraspec_ipc::ports::{FrameSendError, FrameWriter, Writer};
 use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
 use terraspec_ipc::transport::{self, IpcNode};
 use terraspec_ipc::IPC_VERSION;
@@ -96,12 +97,9 @@ fn panic_failure(payload: Box<dyn std::any::Any + Send>) -> Failure {
 
 /// An open map subscription (opaque to C).
 pub struct TerraspecMap {
-    reader: MapReader,
-    replica: MapReplica,
+    feed: MapFeed,
     /// The row-major copy C reads, and its header.
     shown: Option<(MapHeader, Vec<Cell>)>,
-    /// A keyframe of another IPC version arrived.
-    foreign: bool,
     _node: IpcNode,
 }
 
@@ -109,23 +107,20 @@ impl TerraspecMap {
     fn open(prefix: &str) -> Result<TerraspecMap, Failure> {
         let names = ServiceNames::new(prefix);
         let node = transport::create_node("terraspec-capi").map_err(opening("creating the iceoryx2 node"))?;
-        let reader = MapReader::open(&node, &names, false).map_err(opening("subscribing to the map"))?;
-        Ok(TerraspecMap { reader, replica: MapReplica::new(), shown: None, foreign: false, _node: node })
+        let feed = MapFeed::open(&node, &names, false).map_err(opening("subscribing to the map"))?;
+        Ok(TerraspecMap { feed, shown: None, _node: node })
     }
 
-    /// Applies every waiting keyframe and update; true if the map C sees changed.
-    fn drain(&mut self) -> Result<bool, Failure> {
-        let drained = self
-            .reader
-            .drain_into(&mut self.replica)
-            .map_err(Failure::of(TERRASPEC_ERR_RECEIVE, "receiving the map"))?;
-        self.foreign |= drained.foreign_version.is_some();
-        let Some(header) = self.replica.row_major_header() else { return Ok(false) };
-        if self.shown.as_ref().is_some_and(|(h, _)| (h.epoch, h.sequence) == (header.epoch, header.sequence)) {
+    /// Applies every waiting keyframe and update, waiting up to `timeout` for a change;
+    /// true if the map C sees changed.
+    fn refresh(&mut self, timeout: Duration) -> Result<bool, Failure> {
+        if !self.feed.wait_change(timeout).map_err(Failure::of(TERRASPEC_ERR_RECEIVE, "receiving the map"))? {
             return Ok(false);
         }
+        let replica = self.feed.replica();
+        let Some(header) = replica.row_major_header() else { return Ok(false) };
         let mut cells = self.shown.take().map(|(_, c)| c).unwrap_or_default();
-        self.replica.row_major(&mut cells);
+        replica.row_major(&mut cells);
         self.shown = Some((header, cells));
         Ok(true)
     }
@@ -133,7 +128,7 @@ impl TerraspecMap {
     fn shown(&self) -> Result<&(MapHeader, Vec<Cell>), Failure> {
         match &self.shown {
             Some(shown) => Ok(shown),
-            None if self.foreign => Err(Failure::new(
+            None if self.feed.received().foreign_version.is_some() => Err(Failure::new(
                 TERRASPEC_ERR_VERSION,
                 format!("the daemon publishes another IPC version (this library speaks {IPC_VERSION})"),
             )),
@@ -202,18 +197,10 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
     // SAFETY: the caller passes NULL or a handle from terraspec_map_open that is not closed.
     let Some(map) = (unsafe { map.as_mut() }) else { return bad_argument("map") };
     guarded(|| {
-        // An event left over from a map already drained wakes the wait early: wait again
-        // for what is left of the timeout rather than report TIMEOUT before it has passed.
-        let deadline = Instant::now() + Duration::from_millis(u64::from(timeout_ms));
-        loop {
-            if map.drain()? {
-                return Ok(TERRASPEC_OK);
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Err(Failure::new(TERRASPEC_ERR_TIMEOUT, format!("no newer map within {timeout_ms} ms")));
-            }
-            map.reader.wait(left).map_err(Failure::of(TERRASPEC_ERR_RECEIVE, "waiting for a map event"))?;
+        if map.refresh(Duration::from_millis(u64::from(timeout_ms)))? {
+            Ok(TERRASPEC_OK)
+        } else {
+            Err(Failure::new(TERRASPEC_ERR_TIMEOUT, format!("no newer map within {timeout_ms} ms")))
         }
     })
 }
@@ -230,7 +217,7 @@ pub unsafe extern "C" fn terraspec_map_latest(map: *mut TerraspecMap, header_out
         return bad_argument("map or header_out");
     };
     guarded(|| {
-        map.drain()?;
+        map.refresh(Duration::ZERO)?;
         let header = map.shown()?.0;
         // SAFETY: header_out is not NULL and points to writable memory for one header (the contract).
         unsafe { header_out.write(header) };
@@ -558,7 +545,7 @@ mod tests {
         notifier.notify().unwrap();
         // SAFETY: `map` is open.
         assert_eq!(unsafe { terraspec_map_wait(map, 1000) }, TERRASPEC_OK);
-        let start = Instant::now();
+        let start = std::time::Instant::now();
         // SAFETY: `map` is open.
         let status = unsafe { terraspec_map_wait(map, 300) };
         let waited = start.elapsed();
