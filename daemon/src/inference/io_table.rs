@@ -465,8 +465,11 @@ mod tests {
         tensor(TensorElementType::Float32, &[-1, width])
     }
 
+    /// A graph's tensors, by name.
+    type Tensors = Vec<(&'static str, ValueType)>;
+
     /// The inputs and outputs of the shipped model's graph, plus `extra` outputs.
-    fn graph(extra: &[(&'static str, ValueType)]) -> (Vec<(&'static str, ValueType)>, Vec<(&'static str, ValueType)>) {
+    fn graph(extra: &[(&'static str, ValueType)]) -> (Tensors, Tensors) {
         let inputs = vec![("rgb", tensor(TensorElementType::Uint8, &[-1, 48, 48, 3])), ("context", f32s(4))];
         let mut outputs =
             vec![("spectrum", f32s(61)), ("class_logits", f32s(8)), ("condition_logits", f32s(3)), ("friction", f32s(2))];

@@ -31,6 +31,10 @@ pub struct Wants {
 /// are for detached transports, which the tests drive.
 #[derive(Debug)]
 #[cfg_attr(not(feature = "internals"), allow(dead_code))]
+#[expect(
+    clippy::large_enum_variant,
+    reason = "a stats report (960 bytes) travels by value: the queue holds one or two, and boxing it would allocate once a second in the loop"
+)]
 pub enum Owned {
     /// A keyframe: its header, every cell and every spectrum (band-major per cell).
     Keyframe {
