@@ -221,14 +221,16 @@ fn probe(isa: Isa, rounds: u64) -> Option<f32> {
     let rounds = std::hint::black_box(rounds);
     #[cfg(target_arch = "x86_64")]
     {
-        // SAFETY: the CPU has the instruction set, checked just above.
-        Some(unsafe {
-            match isa {
-                Isa::Avx2 => fma_rounds_avx2(rounds),
-                Isa::Avx512 => fma_rounds_avx512(rounds),
-                Isa::Avx512Bf16 => dpbf16_rounds_avx512(rounds),
-                Isa::AmxBf16 => amx::tdpbf16_rounds(rounds),
-            }
+        // SAFETY (each arm): the CPU has the instruction set, checked just above.
+        Some(match isa {
+            // SAFETY: see above.
+            Isa::Avx2 => unsafe { fma_rounds_avx2(rounds) },
+            // SAFETY: see above.
+            Isa::Avx512 => unsafe { fma_rounds_avx512(rounds) },
+            // SAFETY: see above.
+            Isa::Avx512Bf16 => unsafe { dpbf16_rounds_avx512(rounds) },
+            // SAFETY: see above.
+            Isa::AmxBf16 => unsafe { amx::tdpbf16_rounds(rounds) },
         })
     }
     #[cfg(not(target_arch = "x86_64"))]
@@ -293,8 +295,9 @@ unsafe fn fma_rounds_avx512(rounds: u64) -> f32 {
 unsafe fn dpbf16_rounds_avx512(rounds: u64) -> f32 {
     use std::arch::x86_64::*;
     // Pairs of bf16 1/1024 (0x3a80): products stay tiny, the sums finite for any rounds.
+    let bits = _mm512_set1_epi16(0x3a80);
     // SAFETY: __m512i and __m512bh are both 512-bit vectors: the bits are reinterpreted.
-    let pairs: __m512bh = unsafe { std::mem::transmute(_mm512_set1_epi16(0x3a80)) };
+    let pairs: __m512bh = unsafe { std::mem::transmute(bits) };
     let mut acc = [_mm512_setzero_ps(); CHAINS];
     for (i, x) in acc.iter_mut().enumerate() {
         *x = _mm512_set1_ps(i as f32);

@@ -3,6 +3,8 @@
 //! size and reused; split sessions run on persistent threads), and a prepared size never
 //! mixes up another's outputs.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use terraspec_bench::alloc_count::{thread_allocations as allocations, CountingAllocator};
 use terraspec_core::config::sections::{Inference, ProviderChoice};
 use terraspecd::inference::io_table::Output;

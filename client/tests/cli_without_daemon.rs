@@ -4,6 +4,8 @@
 //! Rendering itself is tested in the binary's unit tests (`commands::render`, `watch`,
 //! `spectrum`), which work on synthetic snapshots.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::io::Read;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};

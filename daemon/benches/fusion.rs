@@ -92,7 +92,7 @@ fn fusion(c: &mut Criterion) {
                 black_box(fuse(state, mean, var, &obs, &inputs.params, &inputs.novelty, None))
             },
             BatchSize::SmallInput,
-        )
+        );
     });
     let (mut state, mut mean, mut var) = (CellState::EMPTY, vec![0.0f32; BANDS], vec![1.0f32; BANDS]);
     let mut stamp = PERIOD_NS;
@@ -110,7 +110,7 @@ fn fusion(c: &mut Criterion) {
                 stamp += PERIOD_NS;
                 let obs = inputs.observation(stamp);
                 black_box(fuse(&mut state, &mut mean, &mut var, &obs, &inputs.params, &inputs.novelty, noise))
-            })
+            });
         });
     }
     let mut cell = Cell::UNOBSERVED;
@@ -119,13 +119,13 @@ fn fusion(c: &mut Criterion) {
         b.iter(|| {
             to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &plain, &mut cell);
             black_box(&cell);
-        })
+        });
     });
     group.bench_function("to_cell_corrected", |b| {
         b.iter(|| {
             to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &corrected, &mut cell);
             black_box(&cell);
-        })
+        });
     });
     group.finish();
 }

@@ -59,13 +59,13 @@ fn map_write(c: &mut Criterion) {
         b.iter(|| {
             map.write_cells(&mut cell_buf, 4_000_000_000, 4_000_000_000, &params);
             black_box(&cell_buf);
-        })
+        });
     });
     group.bench_function("spectra", |b| {
         b.iter(|| {
             map.write_spectra(&mut spectra_buf);
             black_box(&spectra_buf);
-        })
+        });
     });
     group.finish();
 }

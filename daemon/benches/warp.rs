@@ -77,7 +77,7 @@ fn warp(c: &mut Criterion) {
                     i += 1;
                     warp_patch_with(kernel, black_box(&pixels), &geometry, &cell.quad, [PATCH, PATCH], &mut out);
                     black_box(&out);
-                })
+                });
             });
         }
     }
@@ -90,7 +90,7 @@ fn warp(c: &mut Criterion) {
                 i += 1;
                 half.warp((1, 1), black_box(&pixels), &geometry, &cell.quad, [PATCH, PATCH], &mut out);
                 black_box(&out);
-            })
+            });
         });
     }
     let mut frame_key = 0;
@@ -100,7 +100,7 @@ fn warp(c: &mut Criterion) {
             frame_key += 1;
             half.warp((frame_key, 0), black_box(&pixels), &geometry, &nearest, [PATCH, PATCH], &mut out);
             black_box(&out);
-        })
+        });
     });
     group.finish();
 }

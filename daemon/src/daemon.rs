@@ -228,7 +228,7 @@ impl Daemon {
         let intake_start = self.clock.elapsed();
         let (jobs, clock) = (&mut self.jobs, &*self.clock);
         let frame = self.intake.newest_frame(clock.wall_ns(), |reason, header| {
-            log_rejection(jobs.take_if_due(Job::RejectLog, clock.elapsed()), reason, header)
+            log_rejection(jobs.take_if_due(Job::RejectLog, clock.elapsed()), reason, header);
         });
         match frame {
             Some(frame) => {
@@ -239,7 +239,7 @@ impl Daemon {
                 if self.map.changed_count() > 0 && self.jobs.is_due(Job::ContactPublish, self.clock.elapsed()) {
                     self.publish_changes();
                 }
-                self.intake.wait(IDLE_WAIT)
+                self.intake.wait(IDLE_WAIT);
             }
         }
         let now = self.clock.elapsed();
@@ -529,7 +529,7 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap, wal
              marked restored until observed again"
         ),
         Ok(Some(found)) => {
-            tracing::info!(path, sequence = map.sequence, format = found.version, "map restored from snapshot")
+            tracing::info!(path, sequence = map.sequence, format = found.version, "map restored from snapshot");
         }
         Ok(None) => tracing::info!(path, "no snapshot; starting with an empty map"),
         Err((e, aside)) => tracing::warn!(

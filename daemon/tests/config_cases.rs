@@ -2,6 +2,8 @@
 //! key its first line (`# expect: KEY`) promises, with a line number where the key is in
 //! the file.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::path::Path;
 
 use terraspec_core::config::Config;

@@ -11,6 +11,8 @@
 //! loop search (a test that imports back is a loop too), but may stand above the floors:
 //! a filter's tests read what they fused through the planner-facing cell.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::Path;
 use std::str::FromStr;
@@ -218,7 +220,7 @@ impl Graph {
                 match floor_of(to) {
                     _ if !inside(to) => out.push(format!("{name} imports {to}, outside {folder}/ ({})", edge.at)),
                     Some(f) if f >= floor => {
-                        out.push(format!("{name} (floor {floor}) imports {to} (floor {f}) ({})", edge.at))
+                        out.push(format!("{name} (floor {floor}) imports {to} (floor {f}) ({})", edge.at));
                     }
                     _ => {}
                 }

@@ -148,13 +148,12 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
         assert!(replica.is_valid() || !keyframe_due, "frame {frame}: the replica lost the map");
         if replica.is_valid() {
             let (mut header, mut cells, mut count) = (MapHeader::default(), std::ptr::null(), 0usize);
-            // SAFETY: `c_map` is open and the out-pointers are writable; the cells stay
-            // valid until the next call on `c_map`, and are copied before it.
-            let c_cells = unsafe {
-                assert_eq!(terraspec_capi::terraspec_map_latest(c_map, &mut header), 0, "frame {frame}");
-                assert_eq!(terraspec_capi::terraspec_map_cells(c_map, &mut cells, &mut count), 0);
-                std::slice::from_raw_parts(cells, count).to_vec()
-            };
+            // SAFETY: `c_map` is open and the out-pointer is writable.
+            assert_eq!(unsafe { terraspec_capi::terraspec_map_latest(c_map, &mut header) }, 0, "frame {frame}");
+            // SAFETY: as above, for both out-pointers.
+            assert_eq!(unsafe { terraspec_capi::terraspec_map_cells(c_map, &mut cells, &mut count) }, 0);
+            // SAFETY: the cells stay valid until the next call on `c_map`, and are copied before it.
+            let c_cells = unsafe { std::slice::from_raw_parts(cells, count) }.to_vec();
             replica.row_major(&mut rows);
             assert_eq!(header.sequence, replica.header().unwrap().sequence, "frame {frame}");
             assert!(c_cells == rows, "frame {frame}: the C ABI's row-major cells differ from the replica's");

@@ -2,6 +2,8 @@
 //! the healthy sink, the failing one is counted, and a detached sink whose worker is stuck
 //! drops (and counts) what it cannot hold instead of holding up the loop.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 #[path = "support/synthetic_model.rs"]
 mod support;
 

@@ -386,17 +386,17 @@ pub fn parse_png(bytes: &[u8]) -> Result<PngInfo, String> {
             return Err(format!("{} bytes after IEND", bytes.len() - at));
         }
         let header = bytes.get(at..at + 8).ok_or("truncated chunk header")?;
-        let len = u32::from_be_bytes(header[..4].try_into().unwrap()) as usize;
+        let len = u32::from_be_bytes(header[..4].try_into().expect("8 bytes")) as usize;
         let kind = &header[4..8];
         let body = bytes.get(at + 8..at + 8 + len).ok_or("truncated chunk data")?;
         let crc = bytes.get(at + 8 + len..at + 12 + len).ok_or("truncated chunk CRC")?;
         let name = String::from_utf8_lossy(kind).into_owned();
-        if crc32fast::hash(&bytes[at + 4..at + 8 + len]) != u32::from_be_bytes(crc.try_into().unwrap()) {
+        if crc32fast::hash(&bytes[at + 4..at + 8 + len]) != u32::from_be_bytes(crc.try_into().expect("4 bytes")) {
             return Err(format!("bad CRC in chunk {name}"));
         }
         match (kind, info.as_mut()) {
             (b"IHDR", None) if len == 13 => {
-                let be = |i: usize| u32::from_be_bytes(body[i..i + 4].try_into().unwrap());
+                let be = |i: usize| u32::from_be_bytes(body[i..i + 4].try_into().expect("4 bytes"));
                 info = Some(PngInfo {
                     width: be(0),
                     height: be(4),

@@ -2,6 +2,8 @@
 //! counted by reason with the map untouched; under a flood the newest frame wins, memory
 //! stays bounded and `received = processed + dropped + rejected`.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::time::{Duration, Instant};
 
 use terraspec_ipc::frame::{FrameHeader, FrameRejection, PixelFormat, Pose};

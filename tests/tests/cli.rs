@@ -3,6 +3,8 @@
 //! the live `watch` view in a real terminal (tmux), and every command's failure without a
 //! daemon.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;

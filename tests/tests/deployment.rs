@@ -9,6 +9,8 @@
 //! that PrivateTmp hides. The unit as it was (`PrivateTmp=no`,
 //! iceoryx2 under `/tmp/iceoryx2`) does not start under the same protection.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;

@@ -1,6 +1,8 @@
 //! Faults with real processes and real iceoryx2: crashing cameras, planners, query clients
 //! and the daemon itself, and damaged snapshot files.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::path::Path;
 use std::time::Duration;
 

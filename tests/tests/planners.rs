@@ -3,6 +3,8 @@
 //! reader (`examples/python/map_reader.py`, iceoryx2 Python bindings) must print the same
 //! map sequence and cell as a Rust planner sees.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::Command;

@@ -2,6 +2,8 @@
 //! disagrees with the CPU EP both fall back to the CPU EP with a warning, never a crash;
 //! whatever is chosen is what the stats report, with every candidate's check result.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use terraspec_ipc::stats::{CandidateOutcome, InferenceProvider, StatsSample};
 use terraspec_tests::ports::TestPlanner;
 use terraspec_tests::{test_model, unique_prefix, wait_for, write_config, DaemonProcess, WATCHDOG};

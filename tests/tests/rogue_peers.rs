@@ -5,6 +5,8 @@
 //! frame fused (its stamp is the map's), or the daemon refusing to start with the
 //! service and setting named.
 
+#![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
+
 use std::time::Duration;
 
 use iceoryx2::prelude::*;

@@ -47,12 +47,13 @@ impl Job {
     /// The buffers the job was made from must still be borrowed as [`Job::new`]'s share
     /// borrowed them, and the share returned must be dropped before the job is reported done.
     unsafe fn share<'a>(&self) -> Share<'a> {
-        // SAFETY: the caller keeps the views live and unaliased (see `Job`'s Send impl).
-        let inputs = self.inputs.map(|raw| unsafe {
-            match raw {
-                RawRows::U8(ptr, len) => Rows::U8(std::slice::from_raw_parts(ptr, len)),
-                RawRows::F32(ptr, len) => Rows::F32(std::slice::from_raw_parts(ptr, len)),
-            }
+        // SAFETY (both arms): the caller keeps the views live and unaliased (see `Job`'s
+        // Send impl).
+        let inputs = self.inputs.map(|raw| match raw {
+            // SAFETY: see above.
+            RawRows::U8(ptr, len) => Rows::U8(unsafe { std::slice::from_raw_parts(ptr, len) }),
+            // SAFETY: see above.
+            RawRows::F32(ptr, len) => Rows::F32(unsafe { std::slice::from_raw_parts(ptr, len) }),
         });
         // SAFETY: as above; the output views are this job's alone.
         let outputs = self.outputs.map(|(ptr, len)| unsafe { std::slice::from_raw_parts_mut(ptr, len) });

@@ -342,8 +342,10 @@ mod tests {
         for i in 0..map.window().len() {
             let c = map.window().world_of_slot(i);
             let want = map.lookup(c, u64::MAX, &p, &mut spectrum, &mut std).unwrap();
-            // SAFETY: write_cells and write_spectra initialise every element.
-            let (cell, got) = unsafe { (cells[i].assume_init(), spectra[i * b..(i + 1) * b].assume_init_ref()) };
+            // SAFETY: write_cells initialises every element.
+            let cell = unsafe { cells[i].assume_init() };
+            // SAFETY: write_spectra initialises every element.
+            let got = unsafe { spectra[i * b..(i + 1) * b].assume_init_ref() };
             assert_eq!(cell, want, "cell {i}");
             assert_eq!(got, &spectrum[..], "spectrum of cell {i}");
         }

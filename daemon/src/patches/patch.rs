@@ -199,11 +199,12 @@ impl Chunk {
             if _mm512_mask_cmple_epi32_mask(mask, bottom_right, end) != mask {
                 return false;
             }
+            let zero = _mm512_setzero_si512();
             // SAFETY: every masked lane's offset is at most `end`, so its four bytes lie
             // inside `f.bytes`; unmasked lanes read nothing.
             let [t00, t01, t10, t11] =
                 [top_left, _mm512_add_epi32(top_left, right), bottom_left, bottom_right].map(|offsets| unsafe {
-                    _mm512_mask_i32gather_epi32::<1>(_mm512_setzero_si512(), mask, offsets, base)
+                    _mm512_mask_i32gather_epi32::<1>(zero, mask, offsets, base)
                 });
             for (value, channel) in self.value.iter_mut().zip([R, 1, B]) {
                 let shift = _mm_cvtsi32_si128(8 * channel as i32);
@@ -477,9 +478,9 @@ fn store_rgb_avx512(acc: &[[f32; CHUNK]; 3], norm: f32, pixels: &mut [u8]) {
     for k in (0..np).step_by(16) {
         let lanes = (np - k).min(16);
         let mask: __mmask16 = if lanes == 16 { u16::MAX } else { (1 << lanes) - 1 };
-        // SAFETY: lanes below `lanes` lie inside the CHUNK-long arrays (k + lanes ≤ np ≤ CHUNK).
-        let channel = |a: &[f32; CHUNK]| unsafe {
-            let v = _mm512_maskz_loadu_ps(mask, a[k..].as_ptr());
+        let channel = |a: &[f32; CHUNK]| {
+            // SAFETY: lanes below `lanes` lie inside the CHUNK-long arrays (k + lanes ≤ np ≤ CHUNK).
+            let v = unsafe { _mm512_maskz_loadu_ps(mask, a[k..].as_ptr()) };
             // In [0.5, 255.5] for a mean of bytes: truncation rounds to nearest, and the
             // clamp keeps any rounding excess inside the byte.
             _mm512_min_epi32(_mm512_cvttps_epi32(_mm512_fmadd_ps(v, scale, half)), _mm512_set1_epi32(255))

@@ -242,11 +242,10 @@ pub unsafe extern "C" fn terraspec_map_cells(
     };
     guarded(|| {
         let cells = &map.shown()?.1;
-        // SAFETY: both out-pointers are not NULL and writable (the contract).
-        unsafe {
-            cells_out.write(cells.as_ptr());
-            count_out.write(cells.len());
-        }
+        // SAFETY: cells_out is not NULL and writable (the contract).
+        unsafe { cells_out.write(cells.as_ptr()) };
+        // SAFETY: count_out is not NULL and writable (the contract).
+        unsafe { count_out.write(cells.len()) };
         Ok(TERRASPEC_OK)
     })
 }
@@ -493,11 +492,10 @@ mod tests {
         // SAFETY: `camera` is open; 65 readable bytes, more than it was opened for.
         assert_eq!(unsafe { terraspec_frame_publish(camera, &header, [0u8; 65].as_ptr(), 65) }, TERRASPEC_ERR_SEND);
         assert!(last_error().starts_with("loaning shared memory for the frame"), "{}", last_error());
-        // SAFETY: both are open and not used afterwards.
-        unsafe {
-            terraspec_frames_close(camera);
-            terraspec_contacts_close(drive);
-        }
+        // SAFETY: `camera` is open and not used afterwards.
+        unsafe { terraspec_frames_close(camera) };
+        // SAFETY: `drive` is open and not used afterwards.
+        unsafe { terraspec_contacts_close(drive) };
     }
 
     /// This thread's last error, as C reads it.
