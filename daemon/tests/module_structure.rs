@@ -37,24 +37,10 @@ const MAP_FLOORS: &[&[&str]] = &[
     &["map::terrain_map"],
 ];
 
-/// Loops known and left to their owners, each as its modules in name order. Any other loop
-/// fails the test, and so does a listed one that is gone: then delete its entry.
-const KNOWN_LOOPS: &[&[&str]] = &[
-    // `InferenceEngine::load` calls `provider_check::choose`, which builds and returns
-    // engines (issue 23, item 4, reworks inference/).
-    &["inference", "inference::provider_check"],
-];
-
 #[test]
 fn no_module_imports_one_that_imports_it_back() {
-    let loops = daemon_graph().loops();
-    let is_known = |set: &[String]| KNOWN_LOOPS.iter().any(|k| k.iter().eq(set.iter()));
-    let new: Vec<&str> = loops.iter().filter(|(set, _)| !is_known(set)).map(|(_, line)| line.as_str()).collect();
-    assert!(new.is_empty(), "import loops in daemon/src:\n{}", new.join("\n"));
-    for known in KNOWN_LOOPS {
-        let found = loops.iter().any(|(set, _)| known.iter().eq(set.iter()));
-        assert!(found, "{known:?} is no longer a loop: delete it from KNOWN_LOOPS");
-    }
+    let loops: Vec<String> = daemon_graph().loops().into_iter().map(|(_, line)| line).collect();
+    assert!(loops.is_empty(), "import loops in daemon/src:\n{}", loops.join("\n"));
 }
 
 #[test]

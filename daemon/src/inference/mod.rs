@@ -41,7 +41,7 @@ use self::buffers::{Buffers, InputBuffer, Predictions};
 use terraspec_core::error_chain::Chain;
 use self::io_table::Input;
 use self::model::ModelInfo;
-use self::provider_check::{CheckBatch, CheckReport, Thresholds};
+use self::provider_check::{CheckBatch, CheckReport, CheckedEngine, Thresholds};
 use self::providers::Backend;
 use self::session_slot::SessionSlot;
 use self::session_worker::{Pending, SessionWorker};
@@ -276,5 +276,26 @@ impl InferenceEngine {
     /// Outputs of the last run for its first `n` patches, by name.
     pub fn predictions(&self, n: usize) -> Predictions<'_> {
         Predictions::new(&self.info.io, &self.buffers, n.min(self.max_batch))
+    }
+}
+
+impl CheckedEngine for InferenceEngine {
+    fn info(&self) -> &ModelInfo {
+        self.info()
+    }
+    fn max_batch(&self) -> usize {
+        self.max_batch()
+    }
+    fn input_mut(&mut self) -> &mut [u8] {
+        self.input_mut()
+    }
+    fn run(&mut self, n: usize) -> Result<(), EngineError> {
+        self.run(n)
+    }
+    fn predictions(&self, n: usize) -> Predictions<'_> {
+        self.predictions(n)
+    }
+    fn backend(&self) -> &Backend {
+        self.backend()
     }
 }

@@ -16,7 +16,7 @@ use terraspec_core::error_chain::Chain;
 use crate::inference::io_table::Output;
 use crate::inference::model::ModelInfo;
 use crate::inference::providers::Backend;
-use crate::inference::InferenceEngine;
+use crate::inference::buffers::Predictions;
 use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate};
 
 /// Timed passes over the check batch per provider, after the one that yields its outputs
@@ -129,6 +129,23 @@ impl CheckReport {
     }
 }
 
+/// What the check needs of an engine (`InferenceEngine` is the one there is): the
+/// check stands below the engine, which calls it, and never names it.
+pub trait CheckedEngine {
+    /// The model it runs.
+    fn info(&self) -> &ModelInfo;
+    /// The largest batch one run takes.
+    fn max_batch(&self) -> usize;
+    /// Its patch input, `max_batch` patches long.
+    fn input_mut(&mut self) -> &mut [u8];
+    /// Runs the first `n` patches of the input.
+    fn run(&mut self, n: usize) -> Result<(), EngineError>;
+    /// The outputs of the last run's `n` patches.
+    fn predictions(&self, n: usize) -> Predictions<'_>;
+    /// Its execution provider.
+    fn backend(&self) -> &Backend;
+}
+
 /// Outputs of one provider on the batch.
 struct Outputs {
     spectra: Vec<f32>,
@@ -136,7 +153,7 @@ struct Outputs {
     per_patch_us: f64,
 }
 
-fn run_batch(engine: &mut InferenceEngine, batch: &CheckBatch) -> Result<Outputs, EngineError> {
+fn run_batch(engine: &mut impl CheckedEngine, batch: &CheckBatch) -> Result<Outputs, EngineError> {
     let patch = engine.info().patch_bytes();
     let max = engine.max_batch();
     let k = engine.info().class_count();
@@ -183,13 +200,13 @@ fn compare(backend: &Backend, reference: &Outputs, other: &Outputs, t: &Threshol
 /// the fastest engine that agrees (the CPU one when none does), with every report (the CPU
 /// EP's first, the chosen one marked [`CandidateOutcome::Chosen`]; a candidate that failed
 /// to load or run is [`CandidateOutcome::FailedToLoad`]).
-pub fn choose(
-    mut cpu: InferenceEngine,
+pub fn choose<E: CheckedEngine>(
+    mut cpu: E,
     candidates: Vec<Backend>,
     batch: &CheckBatch,
     thresholds: &Thresholds,
-    mut build: impl FnMut(Backend) -> Result<InferenceEngine, EngineError>,
-) -> Result<(InferenceEngine, Vec<CheckReport>), EngineError> {
+    mut build: impl FnMut(Backend) -> Result<E, EngineError>,
+) -> Result<(E, Vec<CheckReport>), EngineError> {
     let reference = run_batch(&mut cpu, batch)?;
     let mut reports = vec![compare(&Backend::Cpu, &reference, &reference, thresholds)];
     // The engine, its time per patch and its report's index.
