@@ -44,6 +44,15 @@ pub enum DaemonError {
         /// How long.
         timeout: Duration,
     },
+    /// The service exists but is not terraspecd's: another process created it with other
+    /// settings (a squatter, or a build of another contract).
+    #[error("the service on prefix '{prefix}' is not terraspecd's service ({detail}): stop the process that created it, or pass another --prefix")]
+    NotOurs {
+        /// The service prefix.
+        prefix: String,
+        /// What differed.
+        detail: String,
+    },
     /// The daemon speaks another version of the IPC contract.
     #[error("terraspecd on prefix '{prefix}' speaks an incompatible IPC version ({detail}): use a terraspec CLI from the same release as the daemon")]
     Incompatible {
@@ -162,7 +171,9 @@ impl Connection {
     /// An open failure; a type or attribute mismatch means the other side was built against
     /// another contract, which the user fixes by matching versions, not by retrying.
     fn open_error(&self, e: OpenError) -> anyhow::Error {
-        if e.is_incompatible() {
+        if matches!(e, OpenError::ForeignService { .. }) {
+            DaemonError::NotOurs { prefix: self.names.prefix().into(), detail: e.to_string() }.into()
+        } else if e.is_incompatible() {
             DaemonError::Incompatible { prefix: self.names.prefix().into(), detail: e.to_string() }.into()
         } else {
             anyhow::Error::new(e)

@@ -4,11 +4,14 @@
 #![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
 
 use std::path::Path;
+use std::process::Command;
 use std::time::Duration;
 
 use terraspec_ipc::query::{QueryRequest, QueryStatus};
 use terraspec_tests::ports::TestPlanner;
-use terraspec_tests::{test_model, unique_prefix, wait_for, write_config, ChildProcess, DaemonProcess, WATCHDOG};
+use terraspec_tests::{
+    bin, test_model, unique_prefix, wait_for, write_config, ChildGuard, ChildProcess, DaemonProcess, WATCHDOG,
+};
 
 fn daemon_args<'a>(prefix: &'a str, model: &'a str, snapshot: &'a str) -> Vec<&'a str> {
     vec!["--prefix", prefix, "--model", model, "--snapshot", snapshot]
@@ -88,12 +91,20 @@ fn daemon_killed_a_restart_cleans_up_restores_the_periodic_snapshot_and_planners
     let planner = TestPlanner::open(&prefix);
     let mut cam = camera(&prefix);
     wait_for("observed cells", WATCHDOG, || planner.latest_map().filter(|m| m.cells.iter().any(|c| c.is_observed())));
+    // `stats --watch` outlives the crash: it says it waits, and prints the new daemon's
+    // reports once it is back (2 s: twice the daemon's report interval).
+    let watch_log = dir.path().join("watch.log");
+    let mut watch = Command::new(bin("terraspec"));
+    watch.args(["--prefix", &prefix, "--timeout", "2s", "stats", "--watch", "--json"]);
+    let mut watcher = ChildGuard::spawn("stats --watch", watch, &watch_log);
     std::thread::sleep(Duration::from_millis(2500));
     cam.kill_9();
     first.signal(libc::SIGKILL);
     assert_eq!(first.wait_exit(WATCHDOG), None, "killed by a signal");
     assert!(snapshot.is_file(), "no periodic snapshot within 2.5 s at interval 1 s");
     let last_seen = planner.latest_map().map_or(0, |m| m.header.sequence);
+    // Longer than the watcher's --timeout, however fast the restart.
+    std::thread::sleep(Duration::from_millis(2500));
     let _second = DaemonProcess::start(dir.path(), "second", &args);
     // The planner opened before the crash keeps working: it sees the new daemon's maps.
     let restored = wait_for("a map from the restarted daemon", WATCHDOG, || {
@@ -104,6 +115,13 @@ fn daemon_killed_a_restart_cleans_up_restores_the_periodic_snapshot_and_planners
         "restored sequence {} vs {last_seen}",
         restored.header.sequence
     );
+    let deadline = std::time::Instant::now() + WATCHDOG;
+    while !watcher.log_text().contains("reports again") {
+        assert!(std::time::Instant::now() < deadline, "stats --watch lost the daemon:\n{}", watcher.log_text());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let log = watcher.log_text();
+    assert!(watcher.is_running() && log.contains("waiting for it"), "{log}");
 }
 
 fn valid_snapshot(dir: &Path, prefix: &str, model: &str) -> Vec<u8> {

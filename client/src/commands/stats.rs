@@ -37,32 +37,64 @@ pub fn run(global: &GlobalArgs, args: &StatsArgs) -> Result<()> {
     Ok(())
 }
 
-/// Prints every report newer than `printed_uptime_ns` until Ctrl-C or SIGTERM; a daemon
-/// silent for `--timeout` ends it.
+/// Prints every report newer than `printed_uptime_ns` until Ctrl-C or SIGTERM. A daemon
+/// silent for `--timeout` (stopped, or restarting) is waited for, said once on stderr, and
+/// its reports are printed again when it is back.
 fn watch(conn: &Connection, mut printed_uptime_ns: u64, as_json: bool) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, Arc::clone(&stop)).context("cannot install signal handler")?;
     }
-    let feed = conn.stats_feed()?;
+    let prefix = conn.names().prefix().to_string();
+    let mut feed = Some(conn.stats_feed()?);
     let mut last_report = Instant::now();
+    let mut waiting = false;
     while !stop.load(Ordering::Relaxed) {
-        match feed.latest()? {
+        // A daemon that died may leave the feed broken: it is reopened while waiting.
+        let latest = match feed.as_ref().map(|f| f.latest()) {
+            Some(Ok(latest)) => latest,
+            Some(Err(_)) | None => None,
+        };
+        match latest {
             // The new subscriber first receives the report already printed.
             Some(sample) if sample.uptime_ns == printed_uptime_ns => {}
             Some(sample) => {
-                last_report = Instant::now();
-                printed_uptime_ns = sample.uptime_ns;
-                print(&sample, live_score(conn)?, corrections(conn)?.as_ref(), as_json);
+                if waiting || sample.uptime_ns < printed_uptime_ns {
+                    eprintln!(
+                        "terraspecd on prefix '{prefix}' reports again (uptime {:.1} s)",
+                        sample.uptime_ns as f64 * 1e-9
+                    );
+                }
+                (last_report, waiting, printed_uptime_ns) = (Instant::now(), false, sample.uptime_ns);
+                // A daemon that went away again between its report and the score's map is
+                // waited for like a silent one: the report is printed without a score.
+                let score = live_score(conn).or_else(absent_daemon)?;
+                print(&sample, score, corrections(conn).unwrap_or(None).as_ref(), as_json);
             }
             None if last_report.elapsed() > conn.timeout() => {
-                let prefix = conn.names().prefix().to_string();
-                return Err(DaemonError::NotReachable { prefix, what: "stats report", timeout: conn.timeout() }.into());
+                if !waiting {
+                    eprintln!(
+                        "no stats report from terraspecd on prefix '{prefix}' for {:?}: waiting for it (Ctrl-C ends)",
+                        conn.timeout()
+                    );
+                    waiting = true;
+                }
+                // Reopened once per timeout, so a restarted daemon's service is found.
+                feed = conn.stats_feed().ok();
+                last_report = Instant::now();
             }
             None => std::thread::sleep(WATCH_POLL),
         }
     }
     Ok(())
+}
+
+/// `None` for a daemon that is not reachable; other errors stay errors.
+fn absent_daemon<T>(e: anyhow::Error) -> Result<Option<T>> {
+    match e.downcast_ref::<DaemonError>() {
+        Some(DaemonError::NotReachable { .. }) => Ok(None),
+        _ => Err(e),
+    }
 }
 
 /// The map's score against the published truth, `None` without truth.
