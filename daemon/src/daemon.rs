@@ -5,6 +5,7 @@ use std::sync::mpsc::SyncSender;
 use std::sync::Arc;
 use std::time::Duration;
 
+use terraspec_ipc::contact::ContactRejection;
 use terraspec_ipc::frame::{FrameHeader, FrameRejection};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::stats::Stage;
@@ -261,7 +262,10 @@ impl Daemon {
         self.contacts.drain(self.clock.wall_ns(), &mut self.measurements);
         let mut newest = self.map.stamp_ns;
         for m in &self.measurements {
-            self.map.fuse_contact(m);
+            if !self.map.fuse_contact(m) {
+                self.contacts.counters.rejected[ContactRejection::OutOfWindow as usize] += 1;
+                continue;
+            }
             newest = newest.max(m.stamp_ns);
         }
         self.map.settle_contacts(newest);

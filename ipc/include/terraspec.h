@@ -240,6 +240,7 @@ typedef struct TerraspecStageLatency {
 #define TERRASPEC_FRAME_REJECTED_FUTURE_STAMP 9u
 #define TERRASPEC_FRAME_REJECTED_POSE_LEAD 10u
 #define TERRASPEC_FRAME_REJECTED_METADATA 11u
+#define TERRASPEC_FRAME_REJECTED_MOTION 12u
 
 /* Indices of TerraspecStats.pose_rejected: why a pose was rejected */
 #define TERRASPEC_POSE_REJECTED_VERSION 0u
@@ -247,10 +248,10 @@ typedef struct TerraspecStageLatency {
 #define TERRASPEC_POSE_REJECTED_RANGE 2u
 #define TERRASPEC_POSE_REJECTED_STAMP 3u
 #define TERRASPEC_POSE_REJECTED_FUTURE_STAMP 4u
-#define TERRASPEC_POSE_REJECTED_SPEED 5u         /* not counted until issue 24 */
-#define TERRASPEC_POSE_REJECTED_ACCELERATION 6u  /* not counted until issue 24 */
-#define TERRASPEC_POSE_REJECTED_ANGULAR_RATE 7u  /* not counted until issue 24 */
-#define TERRASPEC_POSE_REJECTED_STALE 8u         /* not counted until issue 24 */
+#define TERRASPEC_POSE_REJECTED_SPEED 5u
+#define TERRASPEC_POSE_REJECTED_ACCELERATION 6u
+#define TERRASPEC_POSE_REJECTED_ANGULAR_RATE 7u
+#define TERRASPEC_POSE_REJECTED_STALE 8u
 #define TERRASPEC_POSE_REJECTED_OUT_OF_WINDOW 9u /* not counted until issue 24 */
 #define TERRASPEC_POSE_REJECTED_OVERWRITTEN 10u  /* not counted until issue 24 */
 
@@ -265,7 +266,7 @@ typedef struct TerraspecStageLatency {
 #define TERRASPEC_CONTACT_REJECTED_UNOBSERVABLE 7u
 #define TERRASPEC_CONTACT_REJECTED_SPEED 8u          /* not counted until issue 24 */
 #define TERRASPEC_CONTACT_REJECTED_STALE 9u          /* not counted until issue 24 */
-#define TERRASPEC_CONTACT_REJECTED_OUT_OF_WINDOW 10u /* not counted until issue 24 */
+#define TERRASPEC_CONTACT_REJECTED_OUT_OF_WINDOW 10u
 #define TERRASPEC_CONTACT_REJECTED_OVERWRITTEN 11u   /* not counted until issue 24 */
 
 /* TerraspecStats.inference_provider, TerraspecProviderCandidate.provider */

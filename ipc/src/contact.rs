@@ -79,8 +79,7 @@ crate::wire_enum! {
         /// Older than the source's newest accepted sample by more than the configured window
         /// (not produced until the hardening issue, 24).
         Stale = 9 => "stale",
-        /// The contact lies outside the map window (not produced until the hardening issue,
-        /// 24).
+        /// The contact lies outside the map window: no cell holds it.
         OutOfWindow = 10 => "out_of_window",
         /// Lost in shared memory before the daemon read it: the receive buffer overflowed
         /// (not produced until the hardening issue, 24).

@@ -265,6 +265,9 @@ crate::wire_enum! {
         /// [`FrameHeader::meta`] sets an unknown bit or holds a value that is not positive,
         /// finite and plausible ([`CameraMetadata::is_valid`]).
         Metadata = 11 => "metadata",
+        /// The frame's own camera pose moved implausibly since the poses accepted before it
+        /// (`[intake]`'s speed, acceleration and angular-rate limits).
+        Motion = 12 => "motion",
     }
 }
 
@@ -282,17 +285,15 @@ crate::wire_enum! {
         Stamp = 3 => "stamp",
         /// The stamp leads the host clock by more than `intake.max-stamp-lead-ms`.
         FutureStamp = 4 => "future_stamp",
-        /// The speed implied since the last accepted pose is above the configured limit
-        /// (not produced until the hardening issue, 24).
+        /// The speed implied since the poses accepted before it is above
+        /// `intake.max-speed-mps` (judged over `intake.motion-window-ms`).
         Speed = 5 => "speed",
-        /// The implied acceleration is above the configured limit (not produced until the
-        /// hardening issue, 24).
+        /// The implied acceleration is above `intake.max-acceleration-mps2`.
         Acceleration = 6 => "acceleration",
-        /// The implied yaw, pitch or roll rate is above the configured limit (not produced
-        /// until the hardening issue, 24).
+        /// The implied rotation rate is above `intake.max-angular-rate-dps`.
         AngularRate = 7 => "angular_rate",
-        /// Older than the newest accepted pose by more than the configured window (not
-        /// produced until the hardening issue, 24).
+        /// Older than the newest accepted pose by more than `intake.pose-max-gap-ms`, so no
+        /// frame can use it (a stale or replayed pose).
         Stale = 8 => "stale",
         /// The stamp falls before the span the pose buffer holds, so no frame can use it
         /// (not produced until the hardening issue, 24).

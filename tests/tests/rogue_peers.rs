@@ -288,6 +288,155 @@ fn a_pose_flood_does_not_stall_frames() {
     assert!(rig.daemon.is_running());
 }
 
+/// Fuses good frames with the robot standing at `pose` for about half a second, so the
+/// motion gates have a history; returns the last map.
+fn stand(rig: &mut Rig, pose: Pose) -> MapCopy {
+    let mut map = rig.fuse_good(wall_ns(), pose);
+    for _ in 0..5 {
+        std::thread::sleep(Duration::from_millis(100));
+        map = rig.fuse_good(wall_ns(), pose);
+    }
+    map
+}
+
+#[test]
+fn an_impossible_pose_inside_the_bounds_is_rejected_and_the_window_holds() {
+    let mut rig = Rig::start("far-pose");
+    let before = stand(&mut rig, Pose::IDENTITY);
+    assert!(observed(&before.cells) > 0, "the good frames observed no cells");
+    // 900 km away, inside intake.max-pose-abs-m (1000 km): one frame carrying it as its
+    // own camera pose, then three base poses there. Before the motion gates, each wiped
+    // most of the map (the window jumped and the epoch changed).
+    let far = Pose { x: -9e5, ..Pose::IDENTITY };
+    let mut header = rig.camera.header(wall_ns());
+    header.camera_pose_valid = 1;
+    header.camera_pose = far;
+    rig.camera.send(header, FULL);
+    for _ in 0..3 {
+        std::thread::sleep(Duration::from_millis(10));
+        rig.camera.pose(wall_ns(), far);
+    }
+    let s = rig.stats_until("the far poses counted", |s| {
+        s.rejected_for(FrameRejection::Motion) == 1 && s.pose_rejected_for(PoseRejection::Speed) == 3
+    });
+    assert_eq!(s.intake_resets, 0, "{s:?}");
+    rig.assert_map_kept(&before);
+    let after = rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    assert_eq!(after.header.epoch, before.header.epoch, "the window jumped");
+    assert!(observed(&after.cells) >= observed(&before.cells), "the map was cleared");
+    assert!(rig.daemon.log_text().contains("implausible motion rejected"), "nothing was logged");
+}
+
+#[test]
+fn a_relocalisation_that_persists_is_followed_once_and_logged_with_its_distance() {
+    let mut rig = Rig::start("relocalise");
+    stand(&mut rig, Pose::IDENTITY);
+    // The localiser relocalises 50 m away and stays there: its poses are rejected until
+    // they have agreed for intake.relocalise-after-ms (1 s), then followed.
+    let there = Pose { x: 50.0, ..Pose::IDENTITY };
+    for _ in 0..30 {
+        rig.camera.pose(wall_ns(), there);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let after = rig.fuse_good(wall_ns(), there);
+    assert!((after.header.robot_x - 50.0).abs() < 1.0, "the window did not follow: {:?}", after.header.robot_x);
+    let s = rig.stats_until("the relocalisation counted", |s| s.intake_resets >= 1);
+    assert_eq!(s.intake_resets, 1, "{s:?}");
+    assert!(s.pose_rejected_for(PoseRejection::Speed) >= 10, "{s:?}");
+    let log = rig.daemon.log_text();
+    let lines: Vec<&str> = log.lines().filter(|l| l.contains("relocalised")).collect();
+    assert_eq!(lines.len(), 1, "{log}");
+    assert!(lines[0].contains("distance_m") && lines[0].contains("50"), "{log}");
+}
+
+/// Frames processed while a rogue floods the pose service with `poses` (as fast as the
+/// host allows) and the camera sends 20 good frames at 10 Hz, each with its base pose;
+/// returns the stats afterwards.
+fn frames_under_pose_flood(test: &str, poses: fn(u64) -> terraspec_ipc::frame::PoseStamped) -> StatsSample {
+    let mut rig = Rig::start(test);
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    let start = rig.stats_until("the first frame counted", |s| s.frames_processed >= 1).frames_processed;
+    let prefix = rig.prefix.clone();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flood = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let node = transport::create_node("rogue-poses").unwrap();
+            let service = transport::poses(&node, &ServiceNames::new(&prefix).pose()).unwrap();
+            let publisher = service.publisher_builder().create().unwrap();
+            let mut sent = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = publisher.send_copy(poses(sent));
+                sent += 1;
+            }
+            sent
+        })
+    };
+    for _ in 0..20 {
+        rig.camera.send_valid(wall_ns(), Pose::IDENTITY);
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let sent = flood.join().unwrap();
+    assert!(sent > 10_000, "the flood sent only {sent} poses");
+    std::thread::sleep(Duration::from_millis(300));
+    let mut s = rig.stats_until("the flood counted", |s| s.poses_received > 10_000);
+    s.frames_processed -= start;
+    assert!(rig.daemon.is_running());
+    s
+}
+
+#[test]
+fn a_flood_of_stale_poses_is_dropped_without_resets_and_frames_keep_flowing() {
+    // Poses stamped 1…1000 ns, against a control flood of invalid poses at the same rate.
+    fn stale(i: u64) -> terraspec_ipc::frame::PoseStamped {
+        terraspec_ipc::frame::PoseStamped {
+            version: terraspec_ipc::IPC_VERSION,
+            reserved: 0,
+            stamp_ns: 1 + i % 1000,
+            pose: Pose::IDENTITY,
+        }
+    }
+    fn invalid(i: u64) -> terraspec_ipc::frame::PoseStamped {
+        terraspec_ipc::frame::PoseStamped { version: 0, ..stale(i) }
+    }
+    let control = frames_under_pose_flood("flood-control", invalid);
+    let flooded = frames_under_pose_flood("flood-stale", stale);
+    assert_eq!(flooded.intake_resets, 0, "stale poses reset the pose buffer: {flooded:?}");
+    assert!(flooded.pose_rejected_for(PoseRejection::Stale) > 10_000, "{flooded:?}");
+    assert!(
+        flooded.frames_processed * 10 >= control.frames_processed * 8,
+        "frames processed under the stale flood {} < 80 % of the control's {}",
+        flooded.frames_processed,
+        control.frames_processed
+    );
+    assert_eq!(flooded.rejected_for(FrameRejection::NoPose), 0, "{flooded:?}");
+}
+
+#[test]
+fn rejected_frames_never_reset_intake_and_warnings_are_rate_limited() {
+    let mut rig = Rig::start("reject-flood");
+    let before = rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    // 100 frames of another IPC version claiming a fresh camera's sequence, at 50 Hz: each
+    // used to run the "camera restarted" reset (one WARN line each) before its header was
+    // judged.
+    for _ in 0..100 {
+        let mut header = rig.camera.header(wall_ns());
+        header.version = terraspec_ipc::IPC_VERSION + 1;
+        header.sequence = 1;
+        rig.camera.send(header, FULL);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let s = rig.stats_until("the bad frames counted", |s| s.rejected_for(FrameRejection::Version) == 100);
+    assert_eq!(s.intake_resets, 0, "{s:?}");
+    rig.assert_map_kept(&before);
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    let log = rig.daemon.log_text();
+    assert_eq!(log.matches("intake reset").count(), 0, "{log}");
+    let warnings = log.lines().filter(|l| l.contains("WARN")).count();
+    assert!(warnings <= 2, "{warnings} warnings for 100 rejected frames in 2 s:\n{log}");
+}
+
 /// Starts a daemon on `prefix` that must refuse to start; returns its log.
 fn refused_start(prefix: &str) -> String {
     let dir = tempfile::tempdir().unwrap();

@@ -12,7 +12,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use raw::{RawCamera, RawConfig, RawContact, RawFusion, RawLog, RawMap, RawProjection};
-use sections::{Inference, IntakeLimits, Output, Persistence, ProviderChoice, Schedule, Service, SinkKind};
+use sections::{
+    Inference, IntakeLimits, MotionLimits, Output, Persistence, ProviderChoice, Schedule, Service, SinkKind,
+};
 use terraspec_ipc::frame::FrameLimits;
 
 /// The documented default config file, shipped as `config/terraspecd.toml`.
@@ -265,6 +267,16 @@ fn intake_limits(raw: &RawConfig) -> IntakeLimits {
         max_poses_per_cycle: i.max_poses_per_cycle,
         max_queries_per_cycle: i.max_queries_per_cycle,
         log_interval: Duration::from_millis(i.log_interval_ms),
+        motion: MotionLimits {
+            max_speed_mps: i.max_speed_mps,
+            max_acceleration_mps2: i.max_acceleration_mps2,
+            max_angular_rate_rps: i.max_angular_rate_dps.to_radians(),
+            window_ns: ms(i.motion_window_ms),
+            noise_m: i.pose_noise_m,
+            noise_rad: i.pose_noise_deg.to_radians(),
+            relocalise_after_ns: ms(i.relocalise_after_ms),
+            relocalise_poses: i.relocalise_poses,
+        },
     }
 }
 
@@ -356,17 +368,32 @@ fn validate_output(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("output.detached-queue", o.detached_queue as f64, 1.0, 64.0)
 }
 
+/// Longest `service.prefix` and `service.camera`: the longest service name they make,
+/// `<prefix>/camera/<camera>/frames`, stays far inside iceoryx2's 255 bytes.
+pub const MAX_PREFIX_LEN: usize = 100;
+/// See [`MAX_PREFIX_LEN`].
+pub const MAX_CAMERA_LEN: usize = 32;
+
 fn validate_service(raw: &RawConfig) -> Result<(), ConfigError> {
     let s = &raw.service;
     let name_ok = |v: &str| !v.is_empty() && v.chars().all(|c| c.is_ascii_alphanumeric() || "-_/".contains(c));
-    if !name_ok(&s.prefix) || s.prefix.ends_with('/') {
+    if !name_ok(&s.prefix) || s.prefix.starts_with('/') || s.prefix.ends_with('/') || s.prefix.contains("//") {
         return fail(
             "service.prefix",
-            format!("must be non-empty [A-Za-z0-9_-/] without a trailing '/', got {:?}", s.prefix),
+            format!("must be non-empty [A-Za-z0-9_-/] without a leading, trailing or double '/', got {:?}", s.prefix),
+        );
+    }
+    if s.prefix.len() > MAX_PREFIX_LEN {
+        return fail(
+            "service.prefix",
+            format!("must be at most {MAX_PREFIX_LEN} characters (service names are limited), got {}", s.prefix.len()),
         );
     }
     if !name_ok(&s.camera) || s.camera.contains('/') {
         return fail("service.camera", format!("must be non-empty [A-Za-z0-9_-], got {:?}", s.camera));
+    }
+    if s.camera.len() > MAX_CAMERA_LEN {
+        return fail("service.camera", format!("must be at most {MAX_CAMERA_LEN} characters, got {}", s.camera.len()));
     }
     check_range("service.stats-interval-ms", s.stats_interval_ms as f64, 50.0, 60_000.0)?;
     check_range("service.keyframe-interval-ms", s.keyframe_interval_ms as f64, 50.0, 3_600_000.0)?;
@@ -427,6 +454,14 @@ fn validate_map_and_intake(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("intake.max-frames-per-cycle", i.max_frames_per_cycle as f64, 1.0, 4096.0)?;
     check_range("intake.max-poses-per-cycle", i.max_poses_per_cycle as f64, 1.0, 65_536.0)?;
     check_range("intake.max-queries-per-cycle", i.max_queries_per_cycle as f64, 1.0, 65_536.0)?;
+    check_range("intake.max-speed-mps", i.max_speed_mps, 0.1, 1000.0)?;
+    check_range("intake.max-acceleration-mps2", i.max_acceleration_mps2, 0.1, 10_000.0)?;
+    check_range("intake.max-angular-rate-dps", i.max_angular_rate_dps, 1.0, 100_000.0)?;
+    check_range("intake.motion-window-ms", i.motion_window_ms as f64, 100.0, 10_000.0)?;
+    check_range("intake.pose-noise-m", i.pose_noise_m, 0.0, 100.0)?;
+    check_range("intake.pose-noise-deg", i.pose_noise_deg, 0.0, 180.0)?;
+    check_range("intake.relocalise-after-ms", i.relocalise_after_ms as f64, 0.0, 600_000.0)?;
+    check_range("intake.relocalise-poses", i.relocalise_poses as f64, 1.0, 64.0)?;
     let p = &raw.projection;
     check_range("projection.min-pixels", p.min_pixels, 1.0, 4096.0)?;
     check_range("projection.max-incidence-deg", p.max_incidence_deg, 1.0, 89.9)?;
@@ -490,6 +525,16 @@ mod tests {
     #[test]
     fn empty_file_is_the_default() {
         assert_eq!(Config::parse("", None).unwrap().raw, RawConfig::default());
+    }
+
+    #[test]
+    fn a_prefix_too_long_for_a_service_name_is_refused_with_key_and_line() {
+        let text = format!("[service]\nprefix = \"{}\"\n", "p".repeat(300));
+        let e = Config::parse(&text, None).unwrap_err();
+        assert_eq!((e.key.as_str(), e.line), ("service.prefix", Some(2)), "{e}");
+        assert!(e.to_string().contains("at most 100 characters"), "{e}");
+        let ok = format!("[service]\nprefix = \"{}\"\n", "p".repeat(MAX_PREFIX_LEN));
+        assert!(Config::parse(&ok, None).is_ok());
     }
 
     #[test]

@@ -207,6 +207,22 @@ pub struct RawIntake {
     pub max_queries_per_cycle: usize,
     /// Rejected frames are logged at most once per this period (ms).
     pub log_interval_ms: u64,
+    /// Largest speed of a pose (m/s).
+    pub max_speed_mps: f64,
+    /// Largest acceleration of a pose (m/s²).
+    pub max_acceleration_mps2: f64,
+    /// Largest rotation rate of a pose (°/s).
+    pub max_angular_rate_dps: f64,
+    /// Motion is judged over at least this span (ms).
+    pub motion_window_ms: u64,
+    /// Position noise of the localiser, allowed for before judging motion (m).
+    pub pose_noise_m: f64,
+    /// Orientation noise of the localiser, allowed for before judging motion (°).
+    pub pose_noise_deg: f64,
+    /// A jump in the poses is a relocalisation once it persists this long (ms)…
+    pub relocalise_after_ms: u64,
+    /// …over at least this many poses.
+    pub relocalise_poses: usize,
 }
 
 impl Default for RawIntake {
@@ -224,6 +240,14 @@ impl Default for RawIntake {
             max_poses_per_cycle: 512,
             max_queries_per_cycle: 64,
             log_interval_ms: 5000,
+            max_speed_mps: 20.0,
+            max_acceleration_mps2: 20.0,
+            max_angular_rate_dps: 360.0,
+            motion_window_ms: 200,
+            pose_noise_m: 0.25,
+            pose_noise_deg: 6.0,
+            relocalise_after_ms: 1000,
+            relocalise_poses: 5,
         }
     }
 }

@@ -111,6 +111,30 @@ pub struct IntakeLimits {
     pub max_queries_per_cycle: usize,
     /// Rejected frames are logged at most once per this period.
     pub log_interval: Duration,
+    /// How far a pose may move, and when a jump is a relocalisation.
+    pub motion: MotionLimits,
+}
+
+/// How far a pose (a base pose or a frame's camera pose) may move, judged over a window,
+/// and when a jump counts as a relocalisation (`[intake]`'s motion keys).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionLimits {
+    /// Largest speed (m/s).
+    pub max_speed_mps: f64,
+    /// Largest acceleration (m/s²).
+    pub max_acceleration_mps2: f64,
+    /// Largest rotation rate about any axis (rad/s).
+    pub max_angular_rate_rps: f64,
+    /// Motion is judged over at least this span (ns).
+    pub window_ns: u64,
+    /// Position noise allowance taken off every displacement (m).
+    pub noise_m: f64,
+    /// Orientation noise allowance taken off every rotation (rad).
+    pub noise_rad: f64,
+    /// A jump is accepted once its poses agree for this long (ns)…
+    pub relocalise_after_ns: u64,
+    /// …and number at least this many.
+    pub relocalise_poses: usize,
 }
 
 /// `[schedule]`: which cells get the model's time.

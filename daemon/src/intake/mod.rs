@@ -5,12 +5,16 @@
 //! judged once, and its payload length is taken once; the returned [`Frame`] keeps both, so
 //! a publisher that rewrites its chunk after sending cannot change the stamp or shrink the
 //! slice under the warp. Stamps may not lead the host clock by more than a configured
-//! margin, poses must lie within configured bounds, and a run of rejections that only a
-//! reset can end (a camera or localiser restarted on an earlier clock) resets intake.
+//! margin, poses must lie within configured bounds and move plausibly ([`motion_gate`]),
+//! and a run of rejections that only a reset can end (a camera or localiser restarted on an
+//! earlier clock, told from a flood of stale poses by [`new_clock`]) resets intake. Every
+//! reset and relocalisation warning is rate-limited per kind.
 //! Wheel contact samples have an intake of their own ([`contact`], slip samples converted by
 //! [`slip`]).
 
 pub mod contact;
+pub mod motion_gate;
+pub mod new_clock;
 pub mod pose_buffer;
 pub mod slip;
 
@@ -24,7 +28,10 @@ use terraspec_ipc::transport::{IpcNode, OpenError};
 
 use terraspec_core::config::sections::IntakeLimits;
 use terraspec_core::geometry::Rigid;
+use crate::intake::motion_gate::{Implausible, MotionGate, Verdict};
+use crate::intake::new_clock::NewClock;
 use crate::intake::pose_buffer::{PoseBuffer, PoseLookup};
+use crate::ops::throttle::Throttle;
 
 /// A camera whose sequence falls back to at most this value has restarted: a fresh
 /// camera counts from 0 or 1, and a few frames may be lost while it starts.
@@ -105,11 +112,25 @@ pub struct Intake {
     last_sequence: Option<u64>,
     last_stamp: u64,
     order_rejects: u32,
-    pose_order_rejects: u32,
+    /// Judges base poses' motion.
+    pose_gate: MotionGate,
+    /// Judges frames' own camera poses' motion.
+    camera_gate: MotionGate,
+    /// Tells a localiser on a new clock from stale poses.
+    new_clock: NewClock,
     reset_pending: bool,
     pending: Option<Pending>,
+    warnings: Warnings,
     /// What intake has seen.
     pub counters: IntakeCounters,
+}
+
+/// The rate limits of intake's warnings, one per kind.
+struct Warnings {
+    reset: Throttle,
+    pose_clock: Throttle,
+    relocalised: Throttle,
+    implausible: Throttle,
 }
 
 impl Intake {
@@ -132,9 +153,17 @@ impl Intake {
             last_sequence: None,
             last_stamp: 0,
             order_rejects: 0,
-            pose_order_rejects: 0,
+            pose_gate: MotionGate::new(limits.motion),
+            camera_gate: MotionGate::new(limits.motion),
+            new_clock: NewClock::new(limits.reset_after_rejects, limits.motion.window_ns),
             reset_pending: false,
             pending: None,
+            warnings: Warnings {
+                reset: Throttle::new(limits.log_interval),
+                pose_clock: Throttle::new(limits.log_interval),
+                relocalised: Throttle::new(limits.log_interval),
+                implausible: Throttle::new(limits.log_interval),
+            },
             counters: IntakeCounters::default(),
         })
     }
@@ -175,30 +204,66 @@ impl Intake {
         if message.stamp_ns > now_ns.saturating_add(self.limits.max_stamp_lead_ns) {
             return Err(PoseRejection::FutureStamp);
         }
-        if self.pose_buffer.push(message.stamp_ns, message.pose) {
-            self.pose_order_rejects = 0;
-            return Ok(());
-        }
-        self.pose_order_rejects += 1;
-        if self.pose_order_rejects >= self.limits.reset_after_rejects {
-            tracing::warn!(
-                rejected = self.pose_order_rejects,
-                stamp_ns = message.stamp_ns,
-                "poses keep going back in time (localiser restarted?): pose buffer reset"
-            );
+        let (stamp, pose) = (message.stamp_ns, message.pose);
+        if let Some((newest, _)) = self.pose_buffer.newest().filter(|(newest, _)| stamp <= *newest) {
+            if !self.new_clock.refused(stamp, now_ns) {
+                let stale = newest - stamp > self.limits.pose_max_gap_ns;
+                return Err(if stale { PoseRejection::Stale } else { PoseRejection::Stamp });
+            }
+            if let Some(held) = self.warnings.pose_clock.due(now_ns) {
+                tracing::warn!(
+                    stamp_ns = stamp,
+                    newest_ns = newest,
+                    earlier_resets = held,
+                    "poses run on an earlier clock (localiser restarted?): pose buffer reset"
+                );
+            }
             self.counters.resets += 1;
-            self.pose_order_rejects = 0;
             self.pose_buffer.clear();
-            self.pose_buffer.push(message.stamp_ns, message.pose);
-            return Ok(());
+            self.pose_gate.clear();
         }
-        Err(PoseRejection::Stamp)
+        match self.pose_gate.judge(stamp, &pose) {
+            Verdict::Accepted => {}
+            Verdict::Relocalised { distance_m } => {
+                self.relocalised("base pose", distance_m, now_ns);
+                self.pose_buffer.clear();
+                for (t, p) in self.pose_gate.history() {
+                    self.pose_buffer.push(*t, *p);
+                }
+                self.new_clock.accepted();
+                return Ok(());
+            }
+            Verdict::Rejected(why) => {
+                self.warn_implausible("base pose", why, now_ns);
+                return Err(match why {
+                    Implausible::Speed => PoseRejection::Speed,
+                    Implausible::Acceleration => PoseRejection::Acceleration,
+                    Implausible::AngularRate => PoseRejection::AngularRate,
+                });
+            }
+        }
+        self.new_clock.accepted();
+        self.pose_buffer.push(stamp, pose);
+        Ok(())
+    }
+
+    fn relocalised(&mut self, what: &'static str, distance_m: f64, now_ns: u64) {
+        self.counters.resets += 1;
+        if let Some(held) = self.warnings.relocalised.due(now_ns) {
+            tracing::warn!(what, distance_m, earlier = held, "relocalised: a jump in the poses persisted and is accepted");
+        }
+    }
+
+    fn warn_implausible(&mut self, what: &'static str, why: Implausible, now_ns: u64) {
+        if let Some(held) = self.warnings.implausible.due(now_ns) {
+            tracing::warn!(what, reason = ?why, held_back = held, "implausible motion rejected (counted in the stats)");
+        }
     }
 
     /// The newest pose received.
     #[cfg(any(test, feature = "internals"))]
     pub fn latest_pose(&self) -> Option<(u64, Pose)> {
-        self.pose_buffer.latest()
+        self.pose_buffer.newest()
     }
 
     /// Takes waiting frames (at most the per-cycle cap) and returns the newest valid one
@@ -213,7 +278,7 @@ impl Intake {
         self.drain_poses(now_ns);
         let mut newest: Option<Frame> = None;
         if let Some(pending) = self.pending.take() {
-            match self.resolve(pending.frame) {
+            match self.resolve(pending.frame, now_ns) {
                 Resolved::Ready(frame) => newest = Some(frame),
                 Resolved::Wait(frame, _) if now_ns.saturating_sub(pending.since_ns) <= self.limits.pose_wait_ns => {
                     self.pending = Some(Pending { frame, since_ns: pending.since_ns });
@@ -226,9 +291,10 @@ impl Intake {
                     } else {
                         FrameRejection::NoPose
                     };
-                    self.reject(reason, frame.header, &mut on_reject);
+                    self.reject(reason, frame.header, now_ns, &mut on_reject);
                 }
-                Resolved::Missing(frame) => self.reject(FrameRejection::NoPose, frame.header, &mut on_reject),
+                Resolved::Missing(frame) => self.reject(FrameRejection::NoPose, frame.header, now_ns, &mut on_reject),
+                Resolved::Implausible(frame) => self.reject(FrameRejection::Motion, frame.header, now_ns, &mut on_reject),
             }
         }
         let mut taken = 0;
@@ -249,15 +315,14 @@ impl Intake {
             taken += 1;
             self.counters.received += 1;
             let header = *sample.user_header();
-            self.count_gap(header.sequence, header.stamp_ns);
             let frame = match self.accept(sample, header, now_ns) {
                 Ok(frame) => frame,
                 Err(reason) => {
-                    self.reject(reason, header, &mut on_reject);
+                    self.reject(reason, header, now_ns, &mut on_reject);
                     continue;
                 }
             };
-            match self.resolve(frame) {
+            match self.resolve(frame, now_ns) {
                 Resolved::Ready(frame) => {
                     if newest.replace(frame).is_some() {
                         self.counters.dropped += 1;
@@ -271,7 +336,8 @@ impl Intake {
                         self.counters.dropped += 1;
                     }
                 }
-                Resolved::Missing(frame) => self.reject(FrameRejection::NoPose, frame.header, &mut on_reject),
+                Resolved::Missing(frame) => self.reject(FrameRejection::NoPose, frame.header, now_ns, &mut on_reject),
+                Resolved::Implausible(frame) => self.reject(FrameRejection::Motion, frame.header, now_ns, &mut on_reject),
             }
         }
         if let Some(f) = &newest {
@@ -285,6 +351,7 @@ impl Intake {
         &mut self,
         reason: FrameRejection,
         header: FrameHeader,
+        now_ns: u64,
         on_reject: &mut impl FnMut(FrameRejection, &FrameHeader),
     ) {
         self.counters.rejected[reason as usize] += 1;
@@ -294,27 +361,37 @@ impl Intake {
             self.order_rejects += 1;
             if self.order_rejects >= self.limits.reset_after_rejects {
                 let why = format!("{} consecutive '{}' rejections", self.order_rejects, reason.name());
-                self.reset(&why, header.stamp_ns);
+                self.reset(&why, header.stamp_ns, now_ns);
             }
         }
     }
 
     /// Forgets the newest stamp, the camera sequence, and the poses newer than `stamp_ns`
     /// (the stamp of the frame that shows the clock went back): they belong to the old clock.
-    fn reset(&mut self, why: &str, stamp_ns: u64) {
-        tracing::warn!(reason = %why, last_stamp_ns = self.last_stamp, "intake reset: stamp order and pose buffer forgotten");
+    fn reset(&mut self, why: &str, stamp_ns: u64, now_ns: u64) {
+        if let Some(held) = self.warnings.reset.due(now_ns) {
+            tracing::warn!(
+                reason = %why,
+                last_stamp_ns = self.last_stamp,
+                earlier_resets = held,
+                "intake reset: stamp order and pose buffer forgotten"
+            );
+        }
         self.counters.resets += 1;
         self.last_stamp = 0;
         self.last_sequence = None;
         self.order_rejects = 0;
         self.pose_buffer.forget_after(stamp_ns.saturating_add(self.limits.pose_max_gap_ns));
+        // The motion gates start over with the clock: what they held may lie in its future.
+        self.pose_gate.clear();
+        self.camera_gate.clear();
         self.reset_pending = true;
     }
 
-    fn count_gap(&mut self, sequence: u64, stamp_ns: u64) {
+    fn count_gap(&mut self, sequence: u64, stamp_ns: u64, now_ns: u64) {
         if let Some(last) = self.last_sequence {
             if sequence <= last && sequence <= RESTART_SEQUENCE_MAX {
-                self.reset(&format!("camera restarted (sequence {last} -> {sequence})"), stamp_ns);
+                self.reset(&format!("camera restarted (sequence {last} -> {sequence})"), stamp_ns, now_ns);
             } else if let Some(gap) = sequence.checked_sub(last).and_then(|d| d.checked_sub(1)) {
                 self.counters.overwritten = self.counters.overwritten.saturating_add(gap);
             }
@@ -322,9 +399,11 @@ impl Intake {
         self.last_sequence = Some(sequence);
     }
 
-    /// Judges the header copy and the stamp; the pose comes next.
+    /// Judges the header copy and the stamp; the pose comes next. A camera restart (its
+    /// sequence falling back) is judged on a header that passed its checks only, so a
+    /// rejected frame (another version, a lying size) never resets intake.
     fn accept(
-        &self,
+        &mut self,
         sample: FrameSample,
         header: FrameHeader,
         now_ns: u64,
@@ -335,6 +414,7 @@ impl Intake {
         if header.stamp_ns > now_ns.saturating_add(self.limits.max_stamp_lead_ns) {
             return Err(FrameRejection::FutureStamp);
         }
+        self.count_gap(header.sequence, header.stamp_ns, now_ns);
         if header.stamp_ns < self.last_stamp {
             return Err(FrameRejection::Stamp);
         }
@@ -351,10 +431,24 @@ impl Intake {
         })
     }
 
-    /// Finds the frame's camera and base pose.
-    fn resolve(&mut self, mut frame: Frame) -> Resolved {
+    /// Finds the frame's camera and base pose; a frame's own camera pose must move
+    /// plausibly.
+    fn resolve(&mut self, mut frame: Frame, now_ns: u64) -> Resolved {
         let header = frame.header;
         let (camera, base) = if header.camera_pose_valid != 0 {
+            if let Some((t, base)) = self.pose_buffer.newest().filter(|_| self.camera_gate.is_empty()) {
+                // No camera pose judged yet: the base poses say where the camera is.
+                let camera = Rigid::from_pose(&base).compose(&self.mount).to_pose();
+                self.camera_gate.seed(t.min(header.stamp_ns), camera);
+            }
+            match self.camera_gate.judge(header.stamp_ns, &header.camera_pose) {
+                Verdict::Accepted => {}
+                Verdict::Relocalised { distance_m } => self.relocalised("camera pose", distance_m, now_ns),
+                Verdict::Rejected(why) => {
+                    self.warn_implausible("camera pose", why, now_ns);
+                    return Resolved::Implausible(frame);
+                }
+            }
             let cam = Rigid::from_pose(&header.camera_pose);
             (cam, cam.compose(&self.mount.inverse()))
         } else {
@@ -382,4 +476,6 @@ enum Resolved {
     Wait(Frame, u64),
     /// Among the poses known, but none close enough.
     Missing(Frame),
+    /// Its own camera pose moved implausibly.
+    Implausible(Frame),
 }

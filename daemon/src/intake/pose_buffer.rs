@@ -63,8 +63,7 @@ impl PoseBuffer {
     }
 
     /// The newest pose.
-    #[cfg(any(test, feature = "internals"))]
-    pub fn latest(&self) -> Option<(u64, Pose)> {
+    pub fn newest(&self) -> Option<(u64, Pose)> {
         self.poses.back().copied()
     }
 
