@@ -14,9 +14,9 @@ use std::time::Duration;
 use criterion::{criterion_main, Criterion};
 use terraspec_core::config::raw::{RawFusion, RawMap};
 use terraspec_ipc::map::Cell;
-use terraspecd::map::cell::{FusionParams, Observation};
-use terraspecd::map::novelty::Novelty;
-use terraspecd::map::terrain_map::TerrainMap;
+use terraspec_map::cell::{FusionParams, Observation};
+use terraspec_map::novelty::Novelty;
+use terraspec_map::terrain_map::TerrainMap;
 
 const BANDS: usize = 61;
 const CLASSES: usize = 8;

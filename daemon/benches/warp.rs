@@ -21,7 +21,7 @@ use criterion::{criterion_main, Criterion, Throughput};
 use terraspec_core::config::raw::{RawCamera, RawProjection};
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround, Rigid};
 use terraspec_ipc::frame::{FrameGeometry, PixelFormat, Pose};
-use terraspecd::map::window::Window;
+use terraspec_map::window::Window;
 use terraspecd::patches::half_scale::HalfScale;
 use terraspecd::patches::patch::{warp_patch_with, WarpKernel};
 use terraspecd::patches::projection::{quad_area, Candidate, Projector};

@@ -17,9 +17,6 @@ use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
 use crate::intake::contact::{ContactIntake, ContactLimits};
 use crate::intake::{Frame, Intake};
-use crate::map::cell::{FusionParams, Observation};
-use crate::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
-use crate::map::terrain_map::TerrainMap;
 use crate::ops::clock::{micros_since, Clock};
 use crate::ops::lifecycle::Signals;
 use crate::ops::logging::LevelHandle;
@@ -38,6 +35,9 @@ use terraspec_core::config::sections::SinkKind;
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::error_chain::Chain;
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
+use terraspec_map::cell::{FusionParams, Observation};
+use terraspec_map::contact::{ContactLayer, ContactMeasurement, ContactParams};
+use terraspec_map::terrain_map::TerrainMap;
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.
 const IDLE_WAIT: Duration = Duration::from_millis(5);

@@ -8,8 +8,9 @@
 //!
 //! The pipeline stages live in folders that follow the data (`docs/architecture.md`):
 //! `intake` (frames and poses), `patches` (visible cells, scheduling, warping), `inference`
-//! (ONNX Runtime and the model contract), `map` (fusion, contacts, the rolling window),
-//! `output` (publishing, queries, snapshots) and `ops` (signals, logging, counters). They
+//! (ONNX Runtime and the model contract), `output` (publishing, queries, snapshots) and
+//! `ops` (signals, logging, counters); the map itself (fusion, contacts, the rolling
+//! window) is the `terraspec-map` library. They
 //! are private; the `internals` feature exposes them, unstable and hidden from the docs,
 //! for the project's own tests and benchmarks (`terraspec-bench`).
 
@@ -26,12 +27,10 @@ macro_rules! stages {
     )*};
 }
 
-stages!(inference, intake, map, ops, output, patches);
+stages!(inference, intake, ops, output, patches);
 
 mod daemon;
 mod errors;
-#[cfg(test)]
-mod test_rng;
 
 pub use daemon::{Daemon, ViewRecord};
 pub use errors::{BuildError, RunError};

@@ -5,7 +5,7 @@
 use proptest::prelude::*;
 use terraspec_core::config::raw::RawMap;
 use terraspec_core::config::{Config, DEFAULT_CONFIG_TOML};
-use terraspecd::map::terrain_map::TerrainMap;
+use terraspec_map::terrain_map::TerrainMap;
 use terraspecd::output::snapshot::{decode, encode, MapShape};
 
 const CASES: u32 = 100_000;

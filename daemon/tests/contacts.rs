@@ -8,16 +8,16 @@
 
 use terraspec_core::config::raw::{RawContact, RawFusion, RawMap};
 use terraspec_ipc::map::{provenance, Cell};
-use terraspecd::map::cell::{FusionParams, Observation};
-use terraspecd::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
-use terraspecd::map::novelty::Novelty;
-use terraspecd::map::terrain_map::TerrainMap;
+use terraspec_map::cell::{FusionParams, Observation};
+use terraspec_map::contact::{ContactLayer, ContactMeasurement, ContactParams};
+use terraspec_map::novelty::Novelty;
+use terraspec_map::terrain_map::TerrainMap;
 
 /// Cells along the strip.
 const CELLS: i64 = 600;
 const SECOND: u64 = 1_000_000_000;
 
-#[path = "../src/test_rng.rs"]
+#[path = "../../map/src/test_rng.rs"]
 mod test_rng;
 use test_rng::Rng;
 

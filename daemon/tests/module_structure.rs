@@ -1,9 +1,10 @@
-//! The daemon's import structure (`docs/architecture.md`, "The map's floors"): no module
-//! imports one that imports it back, directly or around a longer loop, and the modules of
-//! `map/` import only from floors below their own and nothing outside `map/`.
+//! The import structure of the daemon and of the map library (`docs/architecture.md`,
+//! "The map's floors"): in neither crate does a module import one that imports it back,
+//! directly or around a longer loop, and the modules of `terraspec-map` import only from
+//! floors below their own (that the map imports nothing of the daemon, its manifest says).
 //!
-//! Every `daemon/src/**/*.rs` file (but `main.rs`, the binary's own crate root) and every
-//! inline module in one (`mod tests { … }`) is a module. A module imports another when one
+//! Every `src/**/*.rs` file of either crate (but `main.rs`, the binary's own crate root) and
+//! every inline module in one (`mod tests { … }`) is a module. A module imports another when one
 //! of its paths names it: `use crate::…`, `use self::…`, `use super::…`, a child module by
 //! name, or a qualified path anywhere in its code, macro arguments included. The files are
 //! read as Rust tokens (proc-macro2), so comments, doc links and string literals never
@@ -19,59 +20,71 @@ use std::str::FromStr;
 
 use proc_macro2::{Delimiter, Spacing, TokenStream, TokenTree};
 
-/// The floors of `map/`, bottom first. A module may import only modules of `map/` on
-/// floors below its own, and nothing else of the daemon; a new file of `map/` must be given
-/// a floor here (and in `docs/architecture.md`).
+/// The floors of `terraspec-map`, bottom first; its root (`lib.rs`) stands above them all.
+/// A module may import only modules on floors below its own; a new file of the map must be
+/// given a floor here (and in `docs/architecture.md`).
 const MAP_FLOORS: &[&[&str]] = &[
     // Leaves: the model's error models, the window, the contact layer's book-keeping.
-    &["map::novelty", "map::spectral_noise", "map::window", "map::contact::correction", "map::contact::sources"],
+    &["novelty", "spectral_noise", "window", "contact::correction", "contact::sources"],
     // A cell's state, an observation, the fusion parameters.
-    &["map::cell"],
+    &["cell"],
     // What changes a cell's state: the filters, κ's estimate, the measured friction.
-    &["map::fusion", "map::calibration", "map::contact::measured"],
+    &["fusion", "calibration", "contact::measured"],
     // The contact layer: pairs, corrections, sources, the friction a cell publishes.
-    &["map::contact"],
+    &["contact"],
     // The planner-facing cell.
-    &["map::planner_cell"],
+    &["planner_cell"],
     // The map.
-    &["map::terrain_map"],
+    &["terrain_map"],
 ];
 
 #[test]
 fn no_module_imports_one_that_imports_it_back() {
-    let loops: Vec<String> = daemon_graph().loops().into_iter().map(|(_, line)| line).collect();
-    assert!(loops.is_empty(), "import loops in daemon/src:\n{}", loops.join("\n"));
+    for (name, graph) in [("daemon/src", daemon_graph()), ("map/src", map_graph())] {
+        let loops: Vec<String> = graph.loops().into_iter().map(|(_, line)| line).collect();
+        assert!(loops.is_empty(), "import loops in {name}:\n{}", loops.join("\n"));
+    }
 }
 
 #[test]
-fn map_imports_only_downwards_and_nothing_outside_map() {
-    let violations = daemon_graph().floor_violations("map", MAP_FLOORS);
-    assert!(violations.is_empty(), "map/'s floors (MAP_FLOORS):\n{}", violations.join("\n"));
+fn the_map_imports_only_downwards() {
+    let violations = map_graph().floor_violations(MAP_FLOORS);
+    assert!(violations.is_empty(), "the map's floors (MAP_FLOORS):\n{}", violations.join("\n"));
 }
 
 #[test]
-fn the_checker_sees_the_daemons_imports() {
-    // Guards the two checks above against passing on a graph that lost its edges.
-    let graph = daemon_graph();
-    assert!(graph.modules.len() > 40, "{} modules", graph.modules.len());
-    for (from, to) in [
-        ("map::terrain_map", "map::planner_cell"),
-        ("map::contact", "map::contact::measured"),
-        ("intake::contact", "map::contact"),
-        ("patches::schedule", "map::terrain_map"),
-        ("map::fusion::tests", "map::test_sim"),
-        ("crate", "daemon"),
+fn the_checker_sees_both_crates_imports() {
+    // Guards the two checks above against passing on graphs that lost their edges.
+    let (daemon, map) = (daemon_graph(), map_graph());
+    assert!(daemon.modules.len() > 30, "{} daemon modules", daemon.modules.len());
+    assert!(map.modules.len() > 15, "{} map modules", map.modules.len());
+    for (graph, from, to) in [
+        (&map, "terrain_map", "planner_cell"),
+        (&map, "contact", "contact::measured"),
+        (&map, "fusion::tests", "test_sim"),
+        (&daemon, "daemon", "intake::contact"),
+        (&daemon, "daemon", "inference::decode"),
+        (&daemon, "crate", "daemon"),
     ] {
         assert!(graph.imports(from, to), "{from} → {to} not seen");
     }
-    assert!(graph.modules["map::test_sim"].test_only && !graph.modules["map::fusion"].test_only);
+    assert!(map.modules["test_sim"].test_only && !map.modules["fusion"].test_only);
 }
 
-/// The daemon library's sources, as (path under `src/`, text).
+/// The daemon library's sources.
 fn daemon_graph() -> Graph {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    crate_graph(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"))
+}
+
+/// The map library's sources.
+fn map_graph() -> Graph {
+    crate_graph(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../map/src"))
+}
+
+/// The graph of the crate whose sources are under `src`, without a binary's `main.rs`.
+fn crate_graph(src: &Path) -> Graph {
     let mut files = Vec::new();
-    collect_rs(&src, &src, &mut files);
+    collect_rs(src, src, &mut files);
     files.retain(|(path, _)| path != "main.rs");
     Graph::of(&files)
 }
@@ -181,13 +194,12 @@ impl Graph {
             .collect()
     }
 
-    /// The imports of folder `folder`'s modules that break `floors` (bottom first): an
-    /// import from the same floor or above, from outside the folder, or by a module given
-    /// no floor. The folder's own `mod.rs` stands above every floor; test code is exempt.
-    fn floor_violations(&self, folder: &str, floors: &[&[&str]]) -> Vec<String> {
-        let inside = |m: &str| m == folder || m.starts_with(&format!("{folder}::"));
+    /// The imports that break `floors` (bottom first): an import from the same floor or
+    /// above, or by a module given no floor. The crate root stands above every floor; test
+    /// code is exempt.
+    fn floor_violations(&self, floors: &[&[&str]]) -> Vec<String> {
         let floor_of = |m: &str| {
-            if m == folder {
+            if m == "crate" {
                 Some(floors.len())
             } else {
                 floors.iter().position(|floor| floor.contains(&m))
@@ -195,7 +207,7 @@ impl Graph {
         };
         let mut out = Vec::new();
         for (name, module) in &self.modules {
-            if !inside(name) || module.test_only {
+            if module.test_only {
                 continue;
             }
             let Some(floor) = floor_of(name) else {
@@ -203,12 +215,8 @@ impl Graph {
                 continue;
             };
             for (to, edge) in self.edges.get(name).into_iter().flatten().filter(|(_, e)| !e.test_only) {
-                match floor_of(to) {
-                    _ if !inside(to) => out.push(format!("{name} imports {to}, outside {folder}/ ({})", edge.at)),
-                    Some(f) if f >= floor => {
-                        out.push(format!("{name} (floor {floor}) imports {to} (floor {f}) ({})", edge.at));
-                    }
-                    _ => {}
+                if let Some(f) = floor_of(to).filter(|&f| f >= floor) {
+                    out.push(format!("{name} (floor {floor}) imports {to} (floor {f}) ({})", edge.at));
                 }
             }
         }
@@ -545,30 +553,24 @@ mod checker {
     }
 
     #[test]
-    fn upward_sideways_and_outside_imports_break_the_floors() {
-        let floors: &[&[&str]] = &[&["m::low", "m::side"], &["m::high"]];
+    fn upward_and_sideways_imports_and_a_module_on_no_floor_break_the_floors() {
+        let floors: &[&[&str]] = &[&["low", "side"], &["high"]];
         let files = |low: &str| {
             graph(&[
-                ("lib.rs", "mod m;\nmod other;"),
-                ("other.rs", "pub struct O;"),
-                ("m/mod.rs", "pub mod low;\npub mod side;\npub mod high;"),
-                ("m/low.rs", low),
-                ("m/side.rs", "pub struct S;"),
-                ("m/high.rs", "use crate::m::low::L;\npub struct H;\n#[cfg(test)]\nmod tests { use crate::other::O; }"),
+                ("lib.rs", "pub mod low;\npub mod side;\npub mod high;\nuse high::H;"),
+                ("low.rs", low),
+                ("side.rs", "pub struct S;"),
+                ("high.rs", "use crate::low::L;\npub struct H;\n#[cfg(test)]\nmod tests { use crate::H; }"),
             ])
         };
-        let fine = files("pub struct L;\n#[cfg(test)]\nuse crate::m::high::H;");
-        assert!(fine.floor_violations("m", floors).is_empty(), "{:?}", fine.floor_violations("m", floors));
-        let bad = files("use crate::m::high::H;\nuse super::side::S;\nfn f() { crate::other::O; }\npub struct L;");
+        let fine = files("pub struct L;\n#[cfg(test)]\nuse crate::high::H;");
+        assert!(fine.floor_violations(floors).is_empty(), "{:?}", fine.floor_violations(floors));
+        let bad = files("use crate::high::H;\nfn f() { super::side::S; }\npub struct L;");
         assert_eq!(
-            bad.floor_violations("m", floors),
-            [
-                "m::low (floor 0) imports m::high (floor 1) (m/low.rs:1)",
-                "m::low (floor 0) imports m::side (floor 0) (m/low.rs:2)",
-                "m::low imports other, outside m/ (m/low.rs:3)",
-            ]
+            bad.floor_violations(floors),
+            ["low (floor 0) imports high (floor 1) (low.rs:1)", "low (floor 0) imports side (floor 0) (low.rs:2)"]
         );
-        let unlisted = graph(&[("lib.rs", "mod m;"), ("m/mod.rs", "pub mod new;"), ("m/new.rs", "")]);
-        assert_eq!(unlisted.floor_violations("m", floors), ["m::new is on no floor"]);
+        let unlisted = graph(&[("lib.rs", "mod new;"), ("new.rs", "")]);
+        assert_eq!(unlisted.floor_violations(floors), ["new is on no floor"]);
     }
 }

@@ -13,8 +13,8 @@ use std::time::Duration;
 
 use support::synthetic_model;
 use terraspec_core::config::raw::{RawFusion, RawMap};
-use terraspecd::map::cell::{FusionParams, Observation};
-use terraspecd::map::terrain_map::TerrainMap;
+use terraspec_map::cell::{FusionParams, Observation};
+use terraspec_map::terrain_map::TerrainMap;
 use terraspecd::output::detached::{Detached, Owned, Wants, Worker};
 use terraspecd::output::outputs::{Moment, Outputs, SinkCounters};
 use terraspecd::output::sink::{MapSink, MapView, Message, Product, SinkError};

@@ -3,7 +3,7 @@
 
 use libfuzzer_sys::fuzz_target;
 use terraspec_core::config::raw::RawMap;
-use terraspecd::map::terrain_map::TerrainMap;
+use terraspec_map::terrain_map::TerrainMap;
 use terraspecd::output::snapshot::{decode, MapShape};
 
 fuzz_target!(|data: &[u8]| {

@@ -149,13 +149,15 @@ fn a_camera_restarted_on_an_earlier_clock_is_followed() {
 #[test]
 fn a_clock_that_jumps_back_without_a_restart_resets_intake_after_a_run_of_rejections() {
     let mut rig = Rig::start("clock-back");
-    let ahead = wall_ns() + 900 * MS;
+    let host = wall_ns();
+    let ahead = host + 900 * MS;
     let first = rig.fuse_good(ahead, Pose::IDENTITY);
-    // Same camera, sequence going on, clock back on the host's: rejected as `stamp` until
-    // the run of rejections resets intake (30 by default), then followed.
+    // Same camera, sequence going on, clock back on the host's (stamped from `host`, so
+    // they stay behind `first` however slowly this machine runs): rejected as `stamp`
+    // until the run of rejections resets intake (30 by default), then followed.
     let mut last = 0;
-    for _ in 0..40 {
-        last = wall_ns();
+    for i in 0..40 {
+        last = host + i * 5 * MS;
         rig.camera.send_valid(last, Pose::IDENTITY);
         std::thread::sleep(Duration::from_millis(5));
     }

@@ -80,7 +80,7 @@ MAX_CONTEXT = 16
 #: Relative asymmetry a residual covariance may have.
 SYMMETRY_TOL = 1e-6
 #: Ridge (relative to the mean diagonal) the daemon adds to the residual covariance before
-#: its Cholesky factorisation (`daemon/src/map/spectral_noise.rs`): a negative eigenvalue beyond
+#: its Cholesky factorisation (`map/src/spectral_noise.rs`): a negative eigenvalue beyond
 #: it fails the contract.
 COV_RIDGE = 1e-4
 

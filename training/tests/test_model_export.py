@@ -221,7 +221,8 @@ def test_an_embedding_is_optional_at_a_fixed_width(fixtures):
 
 
 @pytest.mark.parametrize("name,needle", [
-    ("wrong-input-name.onnx", "input rgb is missing: contract 2 requires it (the model's inputs: ['context', 'image'])"),
+    ("wrong-input-name.onnx",
+     "input rgb is missing: contract 2 requires it (the model's inputs: ['context', 'image'])"),
     ("wrong-input-dtype.onnx", "must be uint8"),
     ("missing-metadata.onnx", "terraspec.classes"),
     ("bad-metadata.onnx", "class_prototypes must be 8x60"),

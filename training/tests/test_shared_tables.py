@@ -22,7 +22,8 @@ def test_contract_keys_are_the_shared_table() -> None:
 
 def test_the_io_table_is_the_shared_one() -> None:
     table = json.loads((REPO / "models" / "model-io.json").read_text())
-    ours = {side: [vars(s) for s in specs] for side, specs in (("inputs", contract.INPUTS), ("outputs", contract.OUTPUTS))}
+    sides = (("inputs", contract.INPUTS), ("outputs", contract.OUTPUTS))
+    ours = {side: [vars(s) for s in specs] for side, specs in sides}
     assert ours == table
 
 

@@ -15,8 +15,8 @@ use crate::inference::context::ContextSpec;
 use crate::inference::contract::{invalid, MetadataError};
 use crate::inference::error::EngineError;
 use crate::inference::io_table::{Declared, IoTable};
-use crate::map::novelty::Novelty;
-use crate::map::spectral_noise::SpectralNoise;
+use terraspec_map::novelty::Novelty;
+use terraspec_map::spectral_noise::SpectralNoise;
 
 /// What the model declares about itself, validated.
 #[derive(Debug, Clone, PartialEq)]

@@ -16,7 +16,7 @@ use terraspec_ipc::transport::{IpcNode, OpenError};
 use terraspec_core::config::raw::RawContact;
 
 use crate::intake::slip::SlipModel;
-use crate::map::contact::ContactMeasurement;
+use terraspec_map::contact::ContactMeasurement;
 
 /// A bucket holds this many seconds of a source's rate: a controller may send a burst.
 const BURST_S: f64 = 0.25;

@@ -12,8 +12,8 @@ use terraspec_ipc::stats::StatsSample;
 use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::inference::model::ModelInfo;
-use crate::map::cell::FusionParams;
-use crate::map::terrain_map::TerrainMap;
+use terraspec_map::cell::FusionParams;
+use terraspec_map::terrain_map::TerrainMap;
 use crate::output::sink::{MapSink, MapView, Message, Product, SinkError};
 use crate::output::snapshot::MapShape;
 

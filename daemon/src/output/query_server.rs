@@ -6,8 +6,8 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{IpcNode, OpenError};
 use terraspec_ipc::IPC_VERSION;
 
-use crate::map::cell::FusionParams;
-use crate::map::terrain_map::TerrainMap;
+use terraspec_map::cell::FusionParams;
+use terraspec_map::terrain_map::TerrainMap;
 
 /// What the query server has seen.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

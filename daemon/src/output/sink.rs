@@ -14,8 +14,8 @@ use terraspec_ipc::correction::CorrectionTable;
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader};
 use terraspec_ipc::stats::StatsSample;
 
-use crate::map::cell::FusionParams;
-use crate::map::terrain_map::TerrainMap;
+use terraspec_map::cell::FusionParams;
+use terraspec_map::terrain_map::TerrainMap;
 use crate::output::snapshot::{self, MapShape};
 
 /// Why a sink could not take a message.

@@ -37,10 +37,10 @@ use std::path::{Path, PathBuf};
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 #[cfg(doc)]
-use crate::map::contact::ContactLayer;
+use terraspec_map::contact::ContactLayer;
 use crate::inference::model::ModelInfo;
-use crate::map::cell::{CellState, RING_LEN};
-use crate::map::terrain_map::TerrainMap;
+use terraspec_map::cell::{CellState, RING_LEN};
+use terraspec_map::terrain_map::TerrainMap;
 
 const MAGIC: &[u8; 8] = b"TSPSNAP\0";
 /// Snapshot format version. History: 1 — raw cell states; 2 — field table and model id;
@@ -604,15 +604,15 @@ mod tests {
     }
 
     /// A contact layer for [`shape`]'s two classes and four conditions.
-    fn layer() -> crate::map::contact::ContactLayer {
+    fn layer() -> terraspec_map::contact::ContactLayer {
         use terraspec_core::config::raw::RawContact;
-        let params = crate::map::contact::ContactParams::new(&RawContact::default());
-        crate::map::contact::ContactLayer::new(params, 2, 4)
+        let params = terraspec_map::contact::ContactParams::new(&RawContact::default());
+        terraspec_map::contact::ContactLayer::new(params, 2, 4)
     }
 
     #[test]
     fn the_contact_layer_round_trips_and_a_version_2_file_starts_it_empty() {
-        use crate::map::contact::ContactMeasurement;
+        use terraspec_map::contact::ContactMeasurement;
         let mut map = observed_map();
         map = map.with_contacts(layer());
         let (x, y) = map.window().cell_centre(map.window().world_of_slot(4));

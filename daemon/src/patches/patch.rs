@@ -500,7 +500,7 @@ mod tests {
     use terraspec_core::config::raw::{RawCamera, RawProjection};
     use terraspec_core::geometry::{mount_transform, Camera, FlatGround, Ground, Rigid};
     use crate::patches::projection::Projector;
-    use crate::map::window::Window;
+    use terraspec_map::window::Window;
     use terraspec_ipc::frame::{PixelFormat, Pose};
 
     const RES: f64 = 0.25;

@@ -9,7 +9,7 @@
 
 use terraspec_core::config::raw::RawProjection;
 use terraspec_core::geometry::{Camera, Ground, Rigid, Vec3};
-use crate::map::window::Window;
+use terraspec_map::window::Window;
 
 /// Cells per side of the blocks culled whole when they lie outside the view.
 const BLOCK: i64 = 8;

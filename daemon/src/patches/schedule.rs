@@ -7,7 +7,7 @@
 //! nearest cells every frame. The map reports what it knows of a cell ([`CellFacts`]); the
 //! tier is decided here.
 
-use crate::map::terrain_map::CellFacts;
+use terraspec_map::terrain_map::CellFacts;
 use crate::patches::projection::Candidate;
 
 /// Priority tier of a candidate; lower runs first.

@@ -3,9 +3,9 @@
 
 use std::path::PathBuf;
 
+use terraspec_map::novelty::Novelty;
 use terraspecd::inference::io_table::IoTable;
 use terraspecd::inference::model::ModelInfo;
-use terraspecd::map::novelty::Novelty;
 
 /// A contract-1 model of `bands` bands (400 nm on, 10 nm apart) and `classes` classes.
 pub fn synthetic_model(bands: usize, classes: usize) -> ModelInfo {

@@ -7,13 +7,13 @@
 //! per-band Kalman smoother whose gain rises when the innovations stay larger than
 //! predicted. Time comes from observation stamps only, never from the wall clock. [`fuse`]
 //! does not allocate. What a planner reads of a cell is built above this floor, in
-//! [`crate::map::planner_cell`].
+//! [`crate::planner_cell`].
 
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
-use crate::map::cell::{seconds_between, CellState, FuseOutcome, FusionParams, Observation, RING_LEN};
-use crate::map::novelty::Novelty;
-use crate::map::spectral_noise::SpectralNoise;
+use crate::cell::{seconds_between, CellState, FuseOutcome, FusionParams, Observation, RING_LEN};
+use crate::novelty::Novelty;
+use crate::spectral_noise::SpectralNoise;
 
 /// Weight of the newest observation in the running mean of normalised spectral innovations.
 const SPECTRUM_ADAPT_RATE: f32 = 0.2;
@@ -132,7 +132,7 @@ fn initialise(
 /// rest; returns the shift, if one was confirmed.
 ///
 /// The filter takes κ r as a view's independent noise (κ the map's running estimate,
-/// [`crate::map::calibration`]) and Huber-weights friction innovations beyond [`HUBER_K`]. A
+/// [`crate::calibration`]) and Huber-weights friction innovations beyond [`HUBER_K`]. A
 /// friction shift re-initialises friction from the views of its CUSUM run; a spectral one
 /// re-initialises the spectrum and adds [`SPECTRAL_SHIFT_DOUBT`] views' worth of doubt to
 /// friction instead of replacing it. Either keeps [`FusionParams::shift_evidence_keep`] of
@@ -317,10 +317,10 @@ fn reset_detectors(state: &mut CellState) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::calibration::FrictionCalibration;
-    use crate::map::planner_cell::friction_std_at;
-    use crate::map::test_sim::*;
+    use crate::calibration::FrictionCalibration;
+    use crate::planner_cell::friction_std_at;
     use crate::test_rng::Rng;
+    use crate::test_sim::*;
 
     const SEEDS: u64 = 200;
 

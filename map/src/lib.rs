@@ -1,5 +1,7 @@
-//! The map's state and how predictions change it, in floors that import only downwards
-//! (`docs/architecture.md`, "The map's floors"; `daemon/tests/module_structure.rs` checks them):
+//! terraspec-map: the terrain map's state and how predictions and wheel contacts change it,
+//! a library with no I/O (the daemon's `patches/` schedules from it, `output/` publishes
+//! it). Its modules stand in floors that import only downwards (`docs/architecture.md`,
+//! "The map's floors"; `daemon/tests/module_structure.rs` checks them):
 //!
 //! 1. leaves: the model's error models ([`spectral_noise`], [`novelty`]), the rolling window
 //!    ([`window`]), the contact layer's pair book and source statistics;
@@ -10,7 +12,7 @@
 //! 5. the planner-facing cell ([`planner_cell`]);
 //! 6. the map itself ([`terrain_map`]).
 //!
-//! Nothing here imports another folder of the daemon.
+//! It depends on the IPC contract and the core types only, never on the daemon.
 
 pub mod calibration;
 pub mod cell;
@@ -20,6 +22,8 @@ pub mod novelty;
 pub mod planner_cell;
 pub mod spectral_noise;
 pub mod terrain_map;
+#[cfg(test)]
+mod test_rng;
 #[cfg(test)]
 mod test_sim;
 pub mod window;

@@ -3,12 +3,12 @@
 use terraspec_core::config::raw::{RawContact, RawFusion};
 use terraspec_ipc::map::Cell;
 
-use crate::map::cell::{CellState, FuseOutcome, FusionParams, Observation};
-use crate::map::contact::{ContactLayer, ContactParams};
-use crate::map::fusion::fuse;
-use crate::map::novelty::Novelty;
-use crate::map::planner_cell::to_cell;
-use crate::map::spectral_noise::SpectralNoise;
+use crate::cell::{CellState, FuseOutcome, FusionParams, Observation};
+use crate::contact::{ContactLayer, ContactParams};
+use crate::fusion::fuse;
+use crate::novelty::Novelty;
+use crate::planner_cell::to_cell;
+use crate::spectral_noise::SpectralNoise;
 use crate::test_rng::Rng;
 
 /// Bands of a simulated spectrum.

@@ -9,9 +9,9 @@
 use terraspec_core::probs::argmax;
 use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, Cell};
 
-use crate::map::calibration::shared_share;
-use crate::map::cell::{seconds_between, CellState, FusionParams};
-use crate::map::contact::ContactLayer;
+use crate::calibration::shared_share;
+use crate::cell::{seconds_between, CellState, FusionParams};
+use crate::contact::ContactLayer;
 
 /// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`; `contacts` gives its
 /// friction where wheels measured it or taught the model.
@@ -83,7 +83,7 @@ fn is_novel(state: &CellState, params: &FusionParams) -> bool {
 }
 
 /// The variance no number of views of a cell averages away: the shared share
-/// ([`crate::map::calibration::shared_share`] of κ) of its best recent view's reported variance.
+/// ([`crate::calibration::shared_share`] of κ) of its best recent view's reported variance.
 fn shared_error_floor(state: &CellState, params: &FusionParams) -> f32 {
     let shared = shared_share(params.friction_independent_share);
     let best = state.ring_r.iter().copied().filter(|r| *r > 0.0).reduce(f32::min).unwrap_or(0.0);
@@ -113,10 +113,10 @@ mod tests {
     use terraspec_ipc::map::{NO_CLASS, NO_CONDITION};
     use terraspec_ipc::MAX_CONDITIONS;
 
-    use crate::map::cell::Observation;
-    use crate::map::fusion::fuse;
-    use crate::map::novelty::Novelty;
-    use crate::map::test_sim::*;
+    use crate::cell::Observation;
+    use crate::fusion::fuse;
+    use crate::novelty::Novelty;
+    use crate::test_sim::*;
 
     /// A `terraspec.novelty` calibration built as export builds it, from single views of
     /// every class (brightness N(1, 0.05), Gaussian band noise): the mean and the leading
@@ -276,7 +276,11 @@ mod tests {
         }
         let out = cell.cell(sim.stamp_ns + 10 * DT_NS, &sim.params);
         assert_eq!(out.condition_id, 1, "{:?}", out.condition_probs);
-        assert_eq!((out.condition_evidence, out.condition_since_ns), (condition_evidence::HEAD, 0), "0: not tracked yet");
+        assert_eq!(
+            (out.condition_evidence, out.condition_since_ns),
+            (condition_evidence::HEAD, 0),
+            "0: not tracked yet"
+        );
         let sum: f32 = out.condition_probs.iter().sum();
         assert!((sum - 1.0).abs() < 1e-5 && out.condition_probs[1] > 0.6, "{:?}", out.condition_probs);
         assert_eq!(out.condition_probs[3], 0.0, "no fourth condition");

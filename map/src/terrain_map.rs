@@ -8,14 +8,14 @@ use terraspec_ipc::map::{Cell, CellUpdate};
 
 use terraspec_core::config::raw::{RawContact, RawMap};
 
-use crate::map::calibration::FrictionCalibration;
-use crate::map::cell::{CellState, FuseOutcome, FusionParams, Observation};
-use crate::map::contact::{ContactLayer, ContactMeasurement, ContactParams};
-use crate::map::fusion;
-use crate::map::novelty::Novelty;
-use crate::map::planner_cell::{friction_std_at, to_cell};
-use crate::map::spectral_noise::SpectralNoise;
-use crate::map::window::Window;
+use crate::calibration::FrictionCalibration;
+use crate::cell::{CellState, FuseOutcome, FusionParams, Observation};
+use crate::contact::{ContactLayer, ContactMeasurement, ContactParams};
+use crate::fusion;
+use crate::novelty::Novelty;
+use crate::planner_cell::{friction_std_at, to_cell};
+use crate::spectral_noise::SpectralNoise;
+use crate::window::Window;
 
 /// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
 const UNKNOWN_BAND_VARIANCE: f32 = 1.0;
@@ -150,8 +150,7 @@ impl TerrainMap {
         });
     }
 
-    /// The map's friction calibration (κ, [`crate::map::calibration`]).
-    #[cfg(any(test, feature = "internals"))]
+    /// The map's friction calibration (κ, [`crate::calibration`]).
     pub fn calibration(&self) -> &FrictionCalibration {
         &self.calibration
     }
@@ -221,7 +220,6 @@ impl TerrainMap {
     }
 
     /// Ring slots of the cells changed since [`Self::clear_changed`].
-    #[cfg(any(test, feature = "internals"))]
     pub fn changed_slots(&self) -> impl Iterator<Item = usize> + '_ {
         self.changed.iter().map(|&s| s as usize)
     }

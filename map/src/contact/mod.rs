@@ -1,6 +1,6 @@
 //! Wheels that teach the map friction (`docs/perception.md`, section Contacts).
 //!
-//! - [`ContactMeasurement`]: one accepted sample, as contact intake (`crate::intake::contact`)
+//! - [`ContactMeasurement`]: one accepted sample, as the daemon's contact intake (`intake::contact`)
 //!   hands it over;
 //! - [`measured`]: a cell's measured friction, fused from the samples under it;
 //! - [`sources`]: how far each wheel can be trusted;
@@ -17,10 +17,10 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use terraspec_core::config::raw::RawContact;
 
-use crate::map::cell::CellState;
-use crate::map::contact::correction::{Pair, PairBook, MAX_PAIR_KEYS};
-use crate::map::contact::measured::MeasuredParams;
-use crate::map::contact::sources::{SourceBook, SourceStats};
+use crate::cell::CellState;
+use crate::contact::correction::{Pair, PairBook, MAX_PAIR_KEYS};
+use crate::contact::measured::MeasuredParams;
+use crate::contact::sources::{SourceBook, SourceStats};
 
 /// Smallest probability of a (class, condition) that takes part in a cell's correction or
 /// in its pair.

@@ -44,7 +44,6 @@ impl Window {
     }
 
     /// True for a window of no cells (never, once validated).
-    #[cfg(any(test, feature = "internals"))]
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }

@@ -2,15 +2,15 @@
 //! ([`CellState`]), one model observation ([`Observation`]), the fusion parameters
 //! ([`FusionParams`]) and a fusion's outcome ([`FuseOutcome`]).
 //!
-//! This is the map's bottom floor: the filters ([`crate::map::fusion`]), the error
-//! calibration ([`crate::map::calibration`]), the contact layer ([`crate::map::contact`]) and
-//! the planner-facing cell ([`crate::map::planner_cell`]) all build on it, and it imports
+//! This is the map's bottom floor: the filters ([`crate::fusion`]), the error
+//! calibration ([`crate::calibration`]), the contact layer ([`crate::contact`]) and
+//! the planner-facing cell ([`crate::planner_cell`]) all build on it, and it imports
 //! none of them.
 
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
+use crate::novelty::Novelty;
 use terraspec_core::config::raw::RawFusion;
-use crate::map::novelty::Novelty;
 
 /// Friction observations kept for re-initialising a cell after a shift.
 pub const RING_LEN: usize = 4;
@@ -196,7 +196,7 @@ pub struct FusionParams {
     /// Time constant (s) of the condition evidence's fading while unseen (0: never).
     pub condition_memory_s: f32,
     /// κ: the share of the model's friction variance that is independent from view to view
-    /// ([`crate::map::calibration`]); 1 from the config, the map's running estimate at run time.
+    /// ([`crate::calibration`]); 1 from the config, the map's running estimate at run time.
     pub friction_independent_share: f32,
 }
 
@@ -227,18 +227,19 @@ impl FusionParams {
     /// compares with `fusion.novelty-score-threshold`, a prototype distance with
     /// `fusion.novelty-prototype-distance`.
     pub fn for_novelty(raw: &RawFusion, novelty: &Novelty) -> FusionParams {
-        let threshold = if novelty.is_calibrated() { raw.novelty_score_threshold } else { raw.novelty_prototype_distance };
+        let threshold =
+            if novelty.is_calibrated() { raw.novelty_score_threshold } else { raw.novelty_prototype_distance };
         FusionParams { novelty_threshold: threshold as f32, ..FusionParams::from(raw) }
     }
 }
 
-/// Outcome of one [`fuse`](crate::map::fusion::fuse) call.
+/// Outcome of one [`fuse`](crate::fusion::fuse) call.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FuseOutcome {
     /// A condition shift was confirmed and the shifted layer re-initialised.
     pub shifted: bool,
     /// The repeat-view statistic u of this view and the cell's previous one
-    /// ([`crate::map::calibration`]), when both came after the cell's last shift.
+    /// ([`crate::calibration`]), when both came after the cell's last shift.
     pub repeat_view: Option<f32>,
 }
 

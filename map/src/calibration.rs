@@ -12,7 +12,7 @@
 //! means the model under-reports even its view-to-view scatter; the noise is then scaled up
 //! and there is no floor. A shared share under a margin is read as estimation noise.
 
-use crate::map::cell::{FuseOutcome, FusionParams};
+use crate::cell::{FuseOutcome, FusionParams};
 
 /// Weight of the newest pair once warmed up: the estimate spans the last ~10,000 repeat
 /// views, about ten seconds of a map fusing 1,000 views a second, so one cell's shift
@@ -73,7 +73,7 @@ impl FrictionCalibration {
         self.share.clamp(MIN_SHARE, MAX_SHARE) as f32
     }
 
-    /// Adds the repeat-view statistic of one [`fuse`](crate::map::fusion::fuse) call, if it
+    /// Adds the repeat-view statistic of one [`fuse`](crate::fusion::fuse) call, if it
     /// has one.
     pub fn observe_outcome(&mut self, outcome: &FuseOutcome) {
         if let Some(u) = outcome.repeat_view {
@@ -87,7 +87,6 @@ impl FrictionCalibration {
     }
 
     /// Repeat-view pairs seen.
-    #[cfg(any(test, feature = "internals"))]
     pub fn pairs(&self) -> u64 {
         self.pairs
     }

@@ -6,7 +6,7 @@
 //! [`CellState`] (its `measured_*` fields) so snapshots keep it; a confirmed shift forgets it
 //! ([`CellState::forget_measured`]).
 
-use crate::map::cell::{seconds_between, CellState, FORGET_VARIANCE};
+use crate::cell::{seconds_between, CellState, FORGET_VARIANCE};
 
 /// Measured friction whose variance grew past this (std 0.1) no longer counts: the cell is
 /// "seen", not "measured", again.
