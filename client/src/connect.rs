@@ -46,11 +46,19 @@ pub enum DaemonError {
     },
     /// The service exists but is not terraspecd's: another process created it with other
     /// settings (a squatter, or a build of another contract).
-    #[error("the service on prefix '{prefix}' is not terraspecd's service ({detail}): stop the process that created it, or pass another --prefix")]
+    #[error("on prefix '{prefix}': {detail}: stop the process that created it, or pass another --prefix")]
     NotOurs {
         /// The service prefix.
         prefix: String,
         /// What differed.
+        detail: String,
+    },
+    /// Every slot of a service is taken: too many readers on this host, or a hog.
+    #[error("terraspecd on prefix '{prefix}' has no slot left for this reader: {detail}")]
+    NoSlotLeft {
+        /// The service prefix.
+        prefix: String,
+        /// Which service and port, and the limit.
         detail: String,
     },
     /// The daemon speaks another version of the IPC contract.
@@ -171,10 +179,13 @@ impl Connection {
     /// An open failure; a type or attribute mismatch means the other side was built against
     /// another contract, which the user fixes by matching versions, not by retrying.
     fn open_error(&self, e: OpenError) -> anyhow::Error {
+        let prefix = self.names.prefix().into();
         if matches!(e, OpenError::ForeignService { .. }) {
-            DaemonError::NotOurs { prefix: self.names.prefix().into(), detail: e.to_string() }.into()
+            DaemonError::NotOurs { prefix, detail: e.to_string() }.into()
+        } else if matches!(e, OpenError::NoSlotLeft { .. }) {
+            DaemonError::NoSlotLeft { prefix, detail: e.to_string() }.into()
         } else if e.is_incompatible() {
-            DaemonError::Incompatible { prefix: self.names.prefix().into(), detail: e.to_string() }.into()
+            DaemonError::Incompatible { prefix, detail: e.to_string() }.into()
         } else {
             anyhow::Error::new(e)
         }

@@ -17,14 +17,22 @@ Prints two lines::
     map sequence=... size=WxH resolution=... origin=(..., ...) classes=a,b,...
     cell index=... centre=(..., ...) class=... confidence=... friction=...+-... observations=... flags=... condition=... provenance=... condition_evidence=... condition_since_ns=...
 
+Before it reads, it checks the service's settings against the ones terraspecd creates it
+with (``terraspec_ipc::transport::MAP``), as every Rust and C reader does: a service created
+by another process with other limits is "not terraspecd's service". A reader of the same
+user cannot tell a squatter that copies the exact settings from the daemon (see
+``docs/reliability.md``, "Threat model").
+
 Exit codes: 0 printed, 1 the point is outside the map window, 2 no map arrived within the
-timeout (no daemon on the prefix) or the daemon speaks another IPC version.
+timeout (no daemon on the prefix), the service is not terraspecd's, every subscriber slot
+is taken, or the daemon speaks another IPC version.
 """
 
 import argparse
 import ctypes
 import sys
 import time
+from typing import NoReturn
 
 import iceoryx2 as iox2
 import numpy as np
@@ -38,6 +46,18 @@ NO_CONDITION = 255
 CELL_OBSERVED = 1
 ORDER_ROW_MAJOR = 0
 ORDER_RING = 1
+
+# `<prefix>/map` as terraspecd creates it (terraspec_ipc::transport::MAP, MAX_NODES): the
+# settings a reader compares, named as iceoryx2's static config names them.
+MAP_SERVICE_SETTINGS = {
+    "has_safe_overflow": True,
+    "subscriber_max_buffer_size": 1,
+    "subscriber_max_borrowed_samples": 2,
+    "history_size": 1,
+    "max_publishers": 1,
+    "max_subscribers": 16,
+    "max_nodes": 32,
+}
 
 # iceoryx2 matches services by type name, size and alignment. The names are the Rust
 # `#[type_name(...)]` of terraspec-ipc; Python's default would be the class name.
@@ -166,11 +186,18 @@ assert CELL_DTYPE.itemsize == 152 and CELL_DTYPE.fields["class_id"][1] == 144, "
 assert ctypes.sizeof(MapHeader) == 624 and ctypes.alignment(MapHeader) == 8, "MapHeader layout drifted"
 
 
+def fail(message: str) -> NoReturn:
+    """Says why on stderr and exits 2: what will not change by waiting."""
+    print(f"map_reader: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def open_map(node, prefix: str):
-    """Opens (never creates) `<prefix>/map`; None while no daemon has created it."""
+    """Opens (never creates) `<prefix>/map` and checks it is terraspecd's; None while no
+    daemon has created it."""
     name = iox2.ServiceName.new(f"{prefix}/map")
     try:
-        return (
+        service = (
             node.service_builder(name)
             .publish_subscribe(iox2.Slice[Cell])
             .user_header(MapHeader)
@@ -179,9 +206,26 @@ def open_map(node, prefix: str):
     except iox2.PublishSubscribeOpenError as e:
         # A type mismatch will not go away by waiting: say so and stop.
         if "Incompatible" in repr(e):
-            print(f"map_reader: service '{prefix}/map' has other types ({e!r}): IPC version mismatch", file=sys.stderr)
-            raise SystemExit(2)
+            fail(f"service '{prefix}/map' has other types ({e!r}): IPC version mismatch")
         return None
+    found = service.static_config
+    for setting, required in MAP_SERVICE_SETTINGS.items():
+        if getattr(found, setting) != required:
+            fail(f"service '{prefix}/map' is not terraspecd's service: another process created it "
+                 f"with {setting} = {getattr(found, setting)} (terraspec requires {required})")
+    return service
+
+
+def subscribe(service, prefix: str):
+    """A subscriber of the map service; every slot taken is said, not raised."""
+    try:
+        return service.subscriber_builder().create()
+    except iox2.SubscriberCreateError as e:
+        if "ExceedsMaxSupportedSubscribers" in repr(e):
+            fail(f"service '{prefix}/map': all {MAP_SERVICE_SETTINGS['max_subscribers']} subscriber slots "
+                 f"are taken (each planner and CLI call on this host holds one; a process holding many "
+                 f"shuts the others out, see docs/reliability.md, \"Slot exhaustion\")")
+        fail(f"cannot subscribe to '{prefix}/map': {e!r}")
 
 
 def latest_sample(subscriber):
@@ -236,7 +280,7 @@ def main() -> int:
         if service is None:
             service = open_map(node, args.prefix)
             if service is not None:
-                subscriber = service.subscriber_builder().create()
+                subscriber = subscribe(service, args.prefix)
         if subscriber is not None:
             found = latest_sample(subscriber)
             if found is not None:

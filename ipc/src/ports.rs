@@ -12,8 +12,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
-use iceoryx2::prelude::{AllocationStrategy, ZeroCopySend};
-use iceoryx2::service::port_factory::publish_subscribe;
+use iceoryx2::prelude::{AllocationStrategy, IceoryxSend, ZeroCopySend};
+use iceoryx2::service::port_factory::{publish_subscribe, PortFactory};
 
 use crate::contact::ContactSample;
 use crate::correction::CorrectionTable;
@@ -62,7 +62,7 @@ impl FrameWriter {
             .max_loaned_samples(1)
             .create()
             .map_err(|e| OpenError::publisher(&name, e))?;
-        let notifier = events.notifier_builder().create().map_err(|e| OpenError::new(&name, e))?;
+        let notifier = events.notifier_builder().create().map_err(|e| OpenError::notifier(&name, e))?;
         Ok(FrameWriter { publisher, notifier, _services: (service, events) })
     }
 
@@ -105,8 +105,8 @@ impl FrameReader {
         let name = names.frames(camera);
         let service = transport::frames(node, &name)?;
         let events = transport::events(node, &name)?;
-        let subscriber = service.subscriber_builder().create().map_err(|e| OpenError::new(&name, e))?;
-        let listener = events.listener_builder().create().map_err(|e| OpenError::new(&name, e))?;
+        let subscriber = subscribe(&service, &name)?;
+        let listener = events.listener_builder().create().map_err(|e| OpenError::listener(&name, e))?;
         Ok(FrameReader { subscriber, listener, _services: (service, events) })
     }
 
@@ -163,7 +163,7 @@ impl MapWriter {
             .allocation_strategy(AllocationStrategy::Static)
             .create()
             .map_err(|e| OpenError::publisher(&names.updates(), e))?;
-        let notifier = events.notifier_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
+        let notifier = events.notifier_builder().create().map_err(|e| OpenError::notifier(&names.map(), e))?;
         Ok(MapWriter {
             keyframes,
             spectra,
@@ -234,14 +234,13 @@ impl MapReader {
         let updates_service = transport::updates(node, &names.updates())?;
         let spectra_service = if spectra { Some(transport::spectra(node, &names.spectra())?) } else { None };
         let events = transport::events(node, &names.map())?;
-        let subscriber_error = |name: String| move |e| OpenError::new(&name, e);
-        let keyframes = map_service.subscriber_builder().create().map_err(subscriber_error(names.map()))?;
-        let updates = updates_service.subscriber_builder().create().map_err(subscriber_error(names.updates()))?;
+        let keyframes = subscribe(&map_service, &names.map())?;
+        let updates = subscribe(&updates_service, &names.updates())?;
         let spectra = match &spectra_service {
-            Some(s) => Some(s.subscriber_builder().create().map_err(subscriber_error(names.spectra()))?),
+            Some(s) => Some(subscribe(s, &names.spectra())?),
             None => None,
         };
-        let listener = events.listener_builder().create().map_err(|e| OpenError::new(&names.map(), e))?;
+        let listener = events.listener_builder().create().map_err(|e| OpenError::listener(&names.map(), e))?;
         Ok(MapReader {
             keyframes,
             updates,
@@ -282,6 +281,16 @@ impl MapReader {
         take!(self.updates, apply_update, updates);
         Ok(drained)
     }
+}
+
+/// A subscriber of pub/sub service `name`; every slot taken is [`OpenError::NoSlotLeft`]
+/// with the service's limit.
+fn subscribe<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    service: &publish_subscribe::PortFactory<Ipc, P, H>,
+    name: &str,
+) -> Result<Subscriber<Ipc, P, H>, OpenError> {
+    let limit = service.static_config().max_subscribers();
+    service.subscriber_builder().create().map_err(|e| OpenError::subscriber(name, limit, e))
 }
 
 /// The service of one [`Message`] type.
@@ -375,7 +384,7 @@ impl<T: Message> Reader<T> {
     pub fn open(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
         let name = T::service_name(names);
         let service = T::open_service(node, &name)?;
-        let subscriber = service.subscriber_builder().create().map_err(|e| OpenError::new(&name, e))?;
+        let subscriber = subscribe(&service, &name)?;
         Ok(Reader { subscriber, _service: service })
     }
 
@@ -421,7 +430,7 @@ impl Query<QueryClientPort> {
     /// A client of the query service under `names`.
     pub fn client(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
         let service = transport::query(node, &names.query())?;
-        let port = service.client_builder().create().map_err(|e| OpenError::new(&names.query(), e))?;
+        let port = service.client_builder().create().map_err(|e| OpenError::client(&names.query(), e))?;
         Ok(Query { port, _service: service })
     }
 }
@@ -465,7 +474,7 @@ impl Truth<Subscriber<Ipc, [TruthCell], TruthHeader>> {
     /// A subscriber to the ground truth.
     pub fn reader(node: &IpcNode, names: &ServiceNames) -> Result<Self, OpenError> {
         let service = transport::truth(node, &names.truth())?;
-        let port = service.subscriber_builder().create().map_err(|e| OpenError::new(&names.truth(), e))?;
+        let port = subscribe(&service, &names.truth())?;
         Ok(Truth { port, _service: service })
     }
 }

@@ -20,11 +20,11 @@ use std::fmt::{self, Debug};
 use std::thread::sleep;
 use std::time::Duration;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::listener::{Listener, ListenerCreateError};
+use iceoryx2::port::notifier::{Notifier, NotifierCreateError};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::publisher::PublisherCreateError;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
 use iceoryx2::service::builder::publish_subscribe::{
@@ -33,6 +33,7 @@ use iceoryx2::service::builder::publish_subscribe::{
 use iceoryx2::service::builder::request_response::{
     RequestResponseCreateError, RequestResponseOpenError, RequestResponseOpenOrCreateError,
 };
+use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response, PortFactory};
 use iceoryx2::service::static_config;
@@ -83,8 +84,11 @@ pub type EventListener = Listener<Ipc>;
 /// Environment variable naming the iceoryx2 root folder (default: iceoryx2's own,
 /// `/tmp/iceoryx2/`). Every process of one deployment must agree on it.
 pub const IPC_ROOT_ENV: &str = "TERRASPEC_IPC_ROOT";
-/// Subscribers a map-like service accepts: planners, CLI tools and tests side by side.
-pub const MAX_MAP_SUBSCRIBERS: usize = 8;
+/// Subscribers a map-like service accepts (map, spectra, updates, stats, corrections,
+/// truth): sized for 8 planners and 8 CLI calls or tools side by side on one host. Each
+/// slot reserves its buffered and borrowed samples in the publisher's shared memory
+/// (docs/reliability.md, "Slot exhaustion", states the cost).
+pub const MAX_MAP_SUBSCRIBERS: usize = 16;
 /// Subscribers a frames service accepts (the daemon, plus a recorder or viewer).
 pub const MAX_FRAME_SUBSCRIBERS: usize = 2;
 /// Publishers a frames service accepts: a restarted camera may overlap its predecessor.
@@ -151,6 +155,16 @@ pub enum OpenError {
         /// `"publisher"` or `"server"`.
         port: &'static str,
     },
+    /// Every slot of a port kind is taken: more planners and CLI calls than the service
+    /// was sized for, or one process holding many (a hog).
+    NoSlotLeft {
+        /// Service name.
+        service: String,
+        /// `"subscriber"`, `"listener"`, `"notifier"` or `"client"`.
+        port: &'static str,
+        /// The service's slots of that kind.
+        limit: usize,
+    },
     /// A port (publisher, subscriber, listener, ...) could not be created.
     Port {
         /// Service name.
@@ -170,13 +184,19 @@ impl fmt::Display for OpenError {
             Self::RequestResponse { service, cause } => write!(f, "cannot open service '{service}': {cause:?}"),
             Self::ForeignService { service, setting, required, found } => write!(
                 f,
-                "service '{service}' was created by another process with {setting} = {found} \
-                 (terraspec requires {required}); refusing to use it"
+                "service '{service}' is not terraspecd's service: another process created it \
+                 with {setting} = {found} (terraspec requires {required}); refusing to use it"
             ),
             Self::SlotTaken { service, port } => write!(
                 f,
                 "service '{service}': its only {port} slot is held by another process \
                  (another terraspecd on this prefix, or a squatter)"
+            ),
+            Self::NoSlotLeft { service, port, limit } => write!(
+                f,
+                "service '{service}': all {limit} {port} slots are taken (each planner and CLI call \
+                 on this host holds one; a process holding many shuts the others out, see \
+                 docs/reliability.md, \"Slot exhaustion\")"
             ),
             Self::Port { service, cause } => write!(f, "cannot open a port of service '{service}': {cause}"),
         }
@@ -206,6 +226,46 @@ impl OpenError {
         match cause {
             ServerCreateError::ExceedsMaxSupportedServers => {
                 OpenError::SlotTaken { service: service.into(), port: "server" }
+            }
+            other => OpenError::new(service, other),
+        }
+    }
+
+    /// A subscriber of `service` (with `limit` subscriber slots) could not be created.
+    pub fn subscriber(service: &str, limit: usize, cause: SubscriberCreateError) -> OpenError {
+        match cause {
+            SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
+                OpenError::NoSlotLeft { service: service.into(), port: "subscriber", limit }
+            }
+            other => OpenError::new(service, other),
+        }
+    }
+
+    /// A listener of event service `service` could not be created.
+    pub fn listener(service: &str, cause: ListenerCreateError) -> OpenError {
+        match cause {
+            ListenerCreateError::ExceedsMaxSupportedListeners => {
+                OpenError::NoSlotLeft { service: service.into(), port: "listener", limit: EVENT_LISTENERS }
+            }
+            other => OpenError::new(service, other),
+        }
+    }
+
+    /// A notifier of event service `service` could not be created.
+    pub fn notifier(service: &str, cause: NotifierCreateError) -> OpenError {
+        match cause {
+            NotifierCreateError::ExceedsMaxSupportedNotifiers => {
+                OpenError::NoSlotLeft { service: service.into(), port: "notifier", limit: EVENT_NOTIFIERS }
+            }
+            other => OpenError::new(service, other),
+        }
+    }
+
+    /// A query client could not be created.
+    pub fn client(service: &str, cause: ClientCreateError) -> OpenError {
+        match cause {
+            ClientCreateError::ExceedsMaxSupportedClients => {
+                OpenError::NoSlotLeft { service: service.into(), port: "client", limit: QUERY_CLIENTS }
             }
             other => OpenError::new(service, other),
         }
@@ -503,7 +563,7 @@ pubsub_opener!(
 /// Query service limits: one server (the daemon), many clients.
 const QUERY_SERVERS: usize = 1;
 /// Query clients side by side (CLI calls, planners).
-const QUERY_CLIENTS: usize = 16;
+pub const QUERY_CLIENTS: usize = 16;
 /// Requests one client may have in flight.
 const QUERY_ACTIVE_PER_CLIENT: usize = 4;
 
@@ -533,9 +593,10 @@ pub fn query(node: &IpcNode, name: &str) -> Result<QueryService, OpenError> {
 }
 
 /// Notifier slots of an event service.
-const EVENT_NOTIFIERS: usize = 4;
-/// Listener slots of an event service.
-const EVENT_LISTENERS: usize = 16;
+pub const EVENT_NOTIFIERS: usize = 4;
+/// Listener slots of an event service: one per map subscriber, and as many again for
+/// tools that only wait for events.
+pub const EVENT_LISTENERS: usize = 2 * MAX_MAP_SUBSCRIBERS;
 
 /// Opens (or creates) the event service paired with pub/sub service `name`.
 pub fn events(node: &IpcNode, name: &str) -> Result<EventService, OpenError> {

@@ -287,3 +287,109 @@ fn a_c_drive_controller_publishes_contacts_that_the_daemon_measures_cells_with()
         assert!((cell.friction_mean - 0.6).abs() < 0.01, "{cell:?}");
     }
 }
+
+/// A squatter's `<prefix>/map`, created before any daemon with one publisher slot more than
+/// terraspecd's (room to publish beside it); held while the returned factory lives.
+fn squatted_map(prefix: &str) -> (terraspec_ipc::transport::IpcNode, impl Sized) {
+    use iceoryx2::prelude::*;
+    use terraspec_ipc::transport::{self, MAP, MAX_NODES};
+    let node = transport::create_node("squatter").unwrap();
+    let name = terraspec_ipc::services::ServiceNames::new(prefix).map();
+    let service = node
+        .service_builder(&ServiceName::new(&name).unwrap())
+        .publish_subscribe::<[Cell]>()
+        .user_header::<terraspec_ipc::map::MapHeader>()
+        .enable_safe_overflow(MAP.safe_overflow)
+        .subscriber_max_buffer_size(MAP.buffer)
+        .subscriber_max_borrowed_samples(MAP.borrowed)
+        .history_size(MAP.history)
+        .max_publishers(2)
+        .max_subscribers(MAP.subscribers)
+        .max_nodes(MAX_NODES)
+        .create()
+        .unwrap();
+    (node, service)
+}
+
+/// A hog: one process holding every subscriber slot of `<prefix>/map` left. Returns its
+/// subscribers (held while they live) after checking that none is left.
+fn hog_every_map_slot(prefix: &str, held_by_others: usize) -> (terraspec_ipc::transport::IpcNode, Vec<impl Sized>) {
+    use terraspec_ipc::transport::{self, MAX_MAP_SUBSCRIBERS};
+    let node = transport::create_node("hog").unwrap();
+    let service = transport::map(&node, &terraspec_ipc::services::ServiceNames::new(prefix).map()).unwrap();
+    let mut held = Vec::new();
+    while let Ok(subscriber) = service.subscriber_builder().create() {
+        held.push(subscriber);
+        assert!(held.len() <= MAX_MAP_SUBSCRIBERS, "more subscribers than the limit");
+    }
+    assert_eq!(held.len() + held_by_others, MAX_MAP_SUBSCRIBERS, "the hog holds every slot left");
+    (node, held)
+}
+
+/// `terraspec watch --once` on `prefix`, bounded.
+fn cli_watch_once(prefix: &str) -> RunOutput {
+    let mut cmd = Command::new(terraspec_tests::bin("terraspec"));
+    cmd.args(["--prefix", prefix, "--timeout", "2s", "watch", "--once"]);
+    run_bounded("terraspec watch --once", cmd, RUN_LIMIT)
+}
+
+/// A reader's refusal: exit code `code`, the reason on stderr, no panic or
+/// traceback, nothing printed as a map.
+fn assert_refused(what: &str, out: &RunOutput, code: i32, needles: &[&str]) {
+    assert_eq!(out.code, Some(code), "{what}: {}", out.describe());
+    for needle in needles {
+        assert!(out.stderr.contains(needle), "{what} does not say {needle:?}: {}", out.describe());
+    }
+    for crash in ["panicked", "Traceback"] {
+        assert!(!out.stderr.contains(crash), "{what} crashed: {}", out.describe());
+    }
+    assert!(!out.stdout.contains("map sequence="), "{what} printed a map: {}", out.describe());
+}
+
+#[test]
+fn the_cli_and_the_c_reader_refuse_a_squatted_map_as_not_terraspecds() {
+    let dir = tempfile::tempdir().unwrap();
+    let c_reader = build_c_reader(dir.path());
+    let prefix = unique_prefix("planners-squat");
+    let _squatter = squatted_map(&prefix);
+    let needles = ["max_publishers = 2", "terraspec requires 1"];
+    assert_refused("the C reader", &run_c(&c_reader, &prefix, 0.0, 0.0, 500), 2, &needles);
+    let cli = cli_watch_once(&prefix);
+    assert_refused("terraspec watch", &cli, 2, &["not terraspecd's service", "max_publishers = 2"]);
+}
+
+#[test]
+fn a_hog_holding_every_map_slot_gets_other_readers_a_clear_error_and_they_recover() {
+    let dir = tempfile::tempdir().unwrap();
+    let c_reader = build_c_reader(dir.path());
+    let prefix = unique_prefix("planners-hog");
+    let (_daemon, _planner) = daemon_with_planner(dir.path(), &prefix);
+    let hog = hog_every_map_slot(&prefix, 1);
+    let needle = format!("all {} subscriber slots are taken", terraspec_ipc::transport::MAX_MAP_SUBSCRIBERS);
+    assert_refused("the C reader", &run_c(&c_reader, &prefix, 0.0, 0.0, 500), 2, &[&needle]);
+    assert_refused("terraspec watch", &cli_watch_once(&prefix), 2, &[&needle]);
+    // Only the hog is shut out of nothing: once it lets go, the others read again.
+    drop(hog);
+    let cli = cli_watch_once(&prefix);
+    assert_eq!(cli.code, Some(0), "terraspec watch after the hog left: {}", cli.describe());
+}
+
+#[test]
+#[ignore = "Python tier (needs TERRASPEC_PYTHON with the iceoryx2 bindings): scripts/test runs it"]
+fn the_python_reader_refuses_a_squatter_and_says_when_every_slot_is_taken() {
+    let prefix = unique_prefix("planners-py-squat");
+    let squatter = squatted_map(&prefix);
+    let out = run_python(&prefix, 0.0, 0.0, 1.0);
+    assert_refused("the Python reader", &out, 2, &["not terraspecd's service", "max_publishers = 2"]);
+    drop(squatter);
+
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = unique_prefix("planners-py-hog");
+    let (_daemon, _planner) = daemon_with_planner(dir.path(), &prefix);
+    let hog = hog_every_map_slot(&prefix, 1);
+    let needle = format!("all {} subscriber slots are taken", terraspec_ipc::transport::MAX_MAP_SUBSCRIBERS);
+    assert_refused("the Python reader", &run_python(&prefix, 0.0, 0.0, 1.0), 2, &[&needle]);
+    drop(hog);
+    let out = run_python(&prefix, 0.0, 0.0, 5.0);
+    assert_ne!(out.code, Some(2), "the Python reader after the hog left: {}", out.describe());
+}

@@ -21,7 +21,7 @@ use terraspec_ipc::frame::FrameHeader;
 use terraspec_ipc::map::{Cell, MapHeader};
 use terraspec_ipc::ports::{FrameSendError, FrameWriter, Writer};
 use terraspec_ipc::services::{ServiceNames, DEFAULT_PREFIX};
-use terraspec_ipc::transport::{self, IpcNode};
+use terraspec_ipc::transport::{self, IpcNode, OpenError};
 use terraspec_ipc::IPC_VERSION;
 
 /// Success.
@@ -80,9 +80,10 @@ thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
 }
 
-/// A failure to open while doing `what`.
-fn opening<E: std::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> Failure {
-    Failure::of(TERRASPEC_ERR_OPEN, what)
+/// A failure to open while doing `what`, said as the transport says it (the service, and
+/// what differed or which slots are taken).
+fn opening(what: &'static str) -> impl FnOnce(OpenError) -> Failure {
+    move |e| Failure::new(TERRASPEC_ERR_OPEN, format!("{what}: {e}"))
 }
 
 /// The panic's message, for `TERRASPEC_ERR_PANIC`.
