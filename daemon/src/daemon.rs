@@ -122,8 +122,7 @@ impl Daemon {
         let mount = mount_transform(&config.camera);
         let intake =
             Intake::open(&node, &names, &config.service.camera, config.intake, mount).map_err(BuildError::Intake)?;
-        let max_lead_ns = config.intake.max_stamp_lead_ns;
-        let contact_limits = ContactLimits::new(&config.contact, config.intake.frame.max_pose_abs_m, max_lead_ns);
+        let contact_limits = ContactLimits::new(&config.contact, &config.intake);
         let contacts = ContactIntake::open(&node, &names, contact_limits).map_err(BuildError::Contacts)?;
         let max_per_cycle = config.contact.max_per_cycle;
         let layer = ContactLayer::new(ContactParams::new(&config.contact), info.class_count(), info.condition_count());

@@ -82,7 +82,7 @@ typedef struct TerraspecPose {
 
 typedef struct TerraspecPoseStamped {
     uint32_t version;
-    uint32_t reserved;
+    uint32_t sequence; /* the writer's count of poses sent, from 1; 0: not numbered */
     uint64_t stamp_ns;
     TerraspecPose pose;
 } TerraspecPoseStamped;
@@ -121,6 +121,8 @@ typedef struct TerraspecContactSample {
     float normal_load_n;
     uint32_t flags;
     float traction_force_n; /* with TERRASPEC_CONTACT_SLIP */
+    uint32_t sequence; /* the writer's count of samples sent, from 1 (terraspec_contact_publish fills it in); 0: not numbered */
+    uint32_t reserved;
 } TerraspecContactSample;
 
 typedef struct TerraspecCell {
@@ -252,8 +254,8 @@ typedef struct TerraspecStageLatency {
 #define TERRASPEC_POSE_REJECTED_ACCELERATION 6u
 #define TERRASPEC_POSE_REJECTED_ANGULAR_RATE 7u
 #define TERRASPEC_POSE_REJECTED_STALE 8u
-#define TERRASPEC_POSE_REJECTED_OUT_OF_WINDOW 9u /* not counted until issue 24 */
-#define TERRASPEC_POSE_REJECTED_OVERWRITTEN 10u  /* not counted until issue 24 */
+#define TERRASPEC_POSE_REJECTED_OUT_OF_WINDOW 9u /* reserved: a pose before the buffer is stale */
+#define TERRASPEC_POSE_REJECTED_OVERWRITTEN 10u  /* lost before read: a gap in the writer's sequence */
 
 /* Indices of TerraspecStats.contact_rejected: why a contact sample was rejected */
 #define TERRASPEC_CONTACT_REJECTED_VERSION 0u
@@ -264,10 +266,10 @@ typedef struct TerraspecStageLatency {
 #define TERRASPEC_CONTACT_REJECTED_FUTURE_STAMP 5u
 #define TERRASPEC_CONTACT_REJECTED_RATE 6u
 #define TERRASPEC_CONTACT_REJECTED_UNOBSERVABLE 7u
-#define TERRASPEC_CONTACT_REJECTED_SPEED 8u          /* not counted until issue 24 */
-#define TERRASPEC_CONTACT_REJECTED_STALE 9u          /* not counted until issue 24 */
+#define TERRASPEC_CONTACT_REJECTED_SPEED 8u
+#define TERRASPEC_CONTACT_REJECTED_STALE 9u
 #define TERRASPEC_CONTACT_REJECTED_OUT_OF_WINDOW 10u
-#define TERRASPEC_CONTACT_REJECTED_OVERWRITTEN 11u   /* not counted until issue 24 */
+#define TERRASPEC_CONTACT_REJECTED_OVERWRITTEN 11u   /* lost before read: a gap in the writer's sequence */
 
 /* TerraspecStats.inference_provider, TerraspecProviderCandidate.provider */
 #define TERRASPEC_PROVIDER_UNKNOWN 0u /* not reported; an empty candidate slot */
@@ -411,7 +413,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, qz) == 40, "offsetof(TerraspecPo
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPose, qw) == 48, "offsetof(TerraspecPose, qw)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecPoseStamped) == 72, "sizeof(TerraspecPoseStamped)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, version) == 0, "offsetof(TerraspecPoseStamped, version)");
-TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, reserved) == 4, "offsetof(TerraspecPoseStamped, reserved)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, sequence) == 4, "offsetof(TerraspecPoseStamped, sequence)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, stamp_ns) == 8, "offsetof(TerraspecPoseStamped, stamp_ns)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecPoseStamped, pose) == 16, "offsetof(TerraspecPoseStamped, pose)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecFrameHeader) == 128, "sizeof(TerraspecFrameHeader)");
@@ -432,7 +434,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, analog_gain) == 8, "of
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, digital_gain) == 12, "offsetof(TerraspecCameraMetadata, digital_gain)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, wb_gains) == 16, "offsetof(TerraspecCameraMetadata, wb_gains)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCameraMetadata, reserved) == 28, "offsetof(TerraspecCameraMetadata, reserved)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecContactSample) == 56, "sizeof(TerraspecContactSample)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecContactSample) == 64, "sizeof(TerraspecContactSample)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, version) == 0, "offsetof(TerraspecContactSample, version)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, source) == 4, "offsetof(TerraspecContactSample, source)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, stamp_ns) == 8, "offsetof(TerraspecContactSample, stamp_ns)");
@@ -444,6 +446,8 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, slip_ratio) == 40, "off
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, normal_load_n) == 44, "offsetof(TerraspecContactSample, normal_load_n)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, flags) == 48, "offsetof(TerraspecContactSample, flags)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, traction_force_n) == 52, "offsetof(TerraspecContactSample, traction_force_n)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, sequence) == 56, "offsetof(TerraspecContactSample, sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSample, reserved) == 60, "offsetof(TerraspecContactSample, reserved)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCell) == 152, "sizeof(TerraspecCell)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, class_probs) == 0, "offsetof(TerraspecCell, class_probs)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCell, condition_probs) == 64, "offsetof(TerraspecCell, condition_probs)");
@@ -670,7 +674,7 @@ void terraspec_frames_close(TerraspecFramePublisher *publisher);
 /* A contact-sample publisher on `prefix` (NULL: "terraspec"); NULL on failure. */
 typedef struct TerraspecContactPublisher TerraspecContactPublisher;
 TerraspecContactPublisher *terraspec_contacts_open(const char *prefix);
-/* Publishes one contact sample (version is filled in). */
+/* Publishes one contact sample (version and sequence are filled in). */
 int terraspec_contact_publish(TerraspecContactPublisher *publisher, const TerraspecContactSample *sample);
 void terraspec_contacts_close(TerraspecContactPublisher *publisher);
 

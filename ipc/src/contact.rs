@@ -49,6 +49,13 @@ pub struct ContactSample {
     pub flags: u32,
     /// Longitudinal traction force the contact transmits (N, with [`contact_flags::SLIP`]).
     pub traction_force_n: f32,
+    /// The writer's count of samples it sent, from 1 (0: not numbered). terraspec's
+    /// [`crate::ports::Writer`] (the C ABI's publisher too) fills it in; the daemon counts
+    /// a gap in one writer's count as samples lost before it read them
+    /// (`contact_rejected_overwritten`).
+    pub sequence: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
 }
 
 crate::wire_enum! {
@@ -73,16 +80,16 @@ crate::wire_enum! {
         Rate = 6 => "rate",
         /// A slip sample whose slip is too small to tell friction (below `contact.min-slip`).
         Unobservable = 7 => "unobservable",
-        /// The contact point moved faster than the configured limit since the source's last
-        /// accepted sample (not produced until the hardening issue, 24).
+        /// The contact point moved farther than `intake.max-speed-mps` × the time since the
+        /// source's last accepted sample, plus `intake.pose-noise-m`.
         Speed = 8 => "speed",
-        /// Older than the source's newest accepted sample by more than the configured window
-        /// (not produced until the hardening issue, 24).
+        /// Older than the source's newest accepted sample by more than
+        /// `intake.pose-max-gap-ms`.
         Stale = 9 => "stale",
         /// The contact lies outside the map window: no cell holds it.
         OutOfWindow = 10 => "out_of_window",
-        /// Lost in shared memory before the daemon read it: the receive buffer overflowed
-        /// (not produced until the hardening issue, 24).
+        /// Lost in shared memory before the daemon read it (the receive buffer overflowed
+        /// while the daemon fell behind): the gap in a writer's [`ContactSample::sequence`].
         Overwritten = 11 => "overwritten",
     }
 }

@@ -103,8 +103,10 @@ impl Pose {
 pub struct PoseStamped {
     /// [`crate::IPC_VERSION`] of the writer.
     pub version: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// The writer's count of poses it sent, from 1 (0: not numbered). terraspec's
+    /// [`crate::ports::Writer`] fills it in; the daemon counts a gap in one writer's count
+    /// as poses lost before it read them (`pose_rejected_overwritten`).
+    pub sequence: u32,
     /// Time of the pose (ns, same clock as frame stamps).
     pub stamp_ns: u64,
     /// Base pose in the map frame.
@@ -295,11 +297,11 @@ crate::wire_enum! {
         /// Older than the newest accepted pose by more than `intake.pose-max-gap-ms`, so no
         /// frame can use it (a stale or replayed pose).
         Stale = 8 => "stale",
-        /// The stamp falls before the span the pose buffer holds, so no frame can use it
-        /// (not produced until the hardening issue, 24).
+        /// Reserved, never produced: the pose buffer takes poses in order only, so a pose
+        /// before the span it holds is [`PoseRejection::Stale`] or [`PoseRejection::Stamp`].
         OutOfWindow = 9 => "out_of_window",
-        /// Lost in shared memory before the daemon read it: the receive buffer overflowed
-        /// (not produced until the hardening issue, 24).
+        /// Lost in shared memory before the daemon read it (the receive buffer overflowed
+        /// while the daemon fell behind): the gap in a writer's [`PoseStamped::sequence`].
         Overwritten = 10 => "overwritten",
     }
 }
@@ -472,7 +474,7 @@ mod tests {
 
     #[test]
     fn pose_messages_are_judged_by_version_value_range_and_stamp() {
-        let ok = PoseStamped { version: crate::IPC_VERSION, reserved: 0, stamp_ns: 5, pose: Pose::IDENTITY };
+        let ok = PoseStamped { version: crate::IPC_VERSION, sequence: 0, stamp_ns: 5, pose: Pose::IDENTITY };
         assert_eq!(ok.validate(1e6), Ok(()));
         assert_eq!(PoseStamped { version: 0, ..ok }.validate(1e6), Err(PoseRejection::Version));
         assert_eq!(

@@ -75,7 +75,13 @@
 //!   [`stats::StatsSample`] grew from 576 to 960 bytes: `pose_rejected` and
 //!   `contact_rejected` have room for 16 reasons each (was 8), which moves every field
 //!   after `pose_rejected`; `reserved_budget` became `candidate_count` (same offset), and
-//!   `candidates` is appended after `stages`. No other type changed its layout.
+//!   `candidates` is appended after `stages`. [`contact::ContactSample`] grew from 56 to
+//!   64 bytes: `sequence` (u32) and `reserved` (u32) are appended. No other type changed
+//!   its layout.
+//! - **Numbered writers.** [`frame::PoseStamped`]'s `reserved` word is now `sequence`, and
+//!   [`contact::ContactSample`] has one: the writer's count of messages sent, from 1;
+//!   [`ports::Writer`] and the C ABI's contact publisher fill it in. A writer of its own
+//!   may leave it 0 (not numbered); if it numbers, a gap is counted as messages lost.
 //! - **New in the cell.** `condition_since_ns`: the stamp since which the current
 //!   `condition_id` has held, 0 if unknown; 0 until issue 28 tracks it (`last_shift_ns`
 //!   is a friction or spectral shift, not a condition change, so it is not a stand-in).
@@ -86,10 +92,10 @@
 //!   until issue 28 fuses them. Two [`map::provenance`] bits: `LEARNED` (friction learned
 //!   online from the wheels by an appearance→friction regressor, issue 27) and `REMOTE`
 //!   (evidence received from another robot, issue 29), never set until then.
-//! - **New rejection reasons** (never counted until the hardening issue, 24): poses
-//!   `speed`, `acceleration`, `angular_rate`, `stale`, `out_of_window`, `overwritten`
-//!   ([`frame::PoseRejection`]); contacts `speed`, `stale`, `out_of_window`, `overwritten`
-//!   ([`contact::ContactRejection`]).
+//! - **New rejection reasons** (the hardening issue, 24): poses `speed`, `acceleration`,
+//!   `angular_rate`, `stale`, `overwritten` (`out_of_window` is reserved and stays zero)
+//!   ([`frame::PoseRejection`]); frames `motion` ([`frame::FrameRejection`]); contacts
+//!   `speed`, `stale`, `out_of_window`, `overwritten` ([`contact::ContactRejection`]).
 //! - **New in the stats.** `candidates` / `candidate_count`: what the provider check
 //!   measured for each execution provider it tried ([`stats::ProviderCandidate`]: provider,
 //!   precision, [`stats::CandidateOutcome`], time per patch, spectrum MSE and class agreement

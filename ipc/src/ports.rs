@@ -306,10 +306,25 @@ pub trait Message: Debug + Copy + ZeroCopySend + 'static {
     fn open_service(node: &IpcNode, name: &str) -> Result<MessageService<Self>, OpenError>;
     /// The [`IPC_VERSION`] its writer speaks.
     fn version(&self) -> u32;
+    /// The message with the writer's count of messages sent set, for the types that carry
+    /// one ([`PoseStamped::sequence`], [`ContactSample::sequence`]); others are unchanged.
+    fn numbered(self, _sequence: u32) -> Self {
+        self
+    }
 }
 
 macro_rules! message {
+    ($type:ty, $what:literal, $name:ident, $opener:ident, numbered) => {
+        message!($type, $what, $name, $opener, {
+            fn numbered(self, sequence: u32) -> Self {
+                Self { sequence, ..self }
+            }
+        });
+    };
     ($type:ty, $what:literal, $name:ident, $opener:ident) => {
+        message!($type, $what, $name, $opener, {});
+    };
+    ($type:ty, $what:literal, $name:ident, $opener:ident, { $($numbered:tt)* }) => {
         impl Message for $type {
             const WHAT: &'static str = $what;
             fn service_name(names: &ServiceNames) -> String {
@@ -321,18 +336,21 @@ macro_rules! message {
             fn version(&self) -> u32 {
                 self.version
             }
+            $($numbered)*
         }
     };
 }
 
-message!(PoseStamped, "base pose", pose, poses);
-message!(ContactSample, "contact sample", contact, contacts);
+message!(PoseStamped, "base pose", pose, poses, numbered);
+message!(ContactSample, "contact sample", contact, contacts, numbered);
 message!(StatsSample, "stats report", stats, stats);
 message!(CorrectionTable, "friction-correction table", corrections, corrections);
 
-/// Publishes messages of type `T`.
+/// Publishes messages of type `T`, numbering those that carry a sequence.
 pub struct Writer<T: Message> {
     publisher: Publisher<Ipc, T, ()>,
+    /// Messages sent so far (the next one is numbered one more).
+    sent: std::cell::Cell<u32>,
     _service: MessageService<T>,
 }
 
@@ -342,12 +360,16 @@ impl<T: Message> Writer<T> {
         let name = T::service_name(names);
         let service = T::open_service(node, &name)?;
         let publisher = service.publisher_builder().create().map_err(|e| OpenError::publisher(&name, e))?;
-        Ok(Writer { publisher, _service: service })
+        Ok(Writer { publisher, sent: std::cell::Cell::new(0), _service: service })
     }
 
-    /// Sends a copy of `message`.
+    /// Sends a copy of `message`, numbered with this writer's count (from 1, skipping 0
+    /// when it wraps) where the type carries one.
     pub fn send(&self, message: T) -> Result<(), SendError> {
-        self.publisher.send_copy(message).map(|_| ())
+        let sequence = self.sent.get().checked_add(1).unwrap_or(1);
+        self.publisher.send_copy(message.numbered(sequence))?;
+        self.sent.set(sequence);
+        Ok(())
     }
 
     /// Connects subscribers that joined since the last send (a service with history hands
@@ -392,6 +414,12 @@ impl<T: Message> Reader<T> {
     /// caller judges it).
     pub fn receive(&self) -> Result<Option<T>, ReceiveError> {
         Ok(self.subscriber.receive()?.map(|sample| *sample.payload()))
+    }
+
+    /// The next waiting message and the id of the iceoryx2 publisher that sent it (set by
+    /// iceoryx2 in the sample's header, not by the message's own fields).
+    pub fn receive_from(&self) -> Result<Option<(T, u128)>, ReceiveError> {
+        Ok(self.subscriber.receive()?.map(|sample| (*sample.payload(), sample.header().publisher_id().value())))
     }
 
     /// The newest waiting message, the older ones dropped; one of another IPC version is

@@ -36,7 +36,7 @@ macro_rules! layout {
 fn all_facts() -> Vec<Fact> {
     let mut f = Vec::new();
     layout!(f, Pose, "TerraspecPose", [x, y, z, qx, qy, qz, qw]);
-    layout!(f, PoseStamped, "TerraspecPoseStamped", [version, reserved, stamp_ns, pose]);
+    layout!(f, PoseStamped, "TerraspecPoseStamped", [version, sequence, stamp_ns, pose]);
     layout!(
         f,
         FrameHeader,
@@ -53,7 +53,21 @@ fn all_facts() -> Vec<Fact> {
         f,
         ContactSample,
         "TerraspecContactSample",
-        [version, source, stamp_ns, x, y, friction, friction_var, slip_ratio, normal_load_n, flags, traction_force_n]
+        [
+            version,
+            source,
+            stamp_ns,
+            x,
+            y,
+            friction,
+            friction_var,
+            slip_ratio,
+            normal_load_n,
+            flags,
+            traction_force_n,
+            sequence,
+            reserved
+        ]
     );
     layout!(
         f,
@@ -280,7 +294,7 @@ fn rust_layout_is_pinned() {
     assert_eq!(offset_of!(Cell, reserved), 149);
     assert_eq!(size_of::<CameraMetadata>(), 32);
     assert_eq!(size_of::<FrameHeader>(), 96 + 32);
-    assert_eq!(size_of::<ContactSample>(), 56);
+    assert_eq!(size_of::<ContactSample>(), 64);
     assert_eq!(size_of::<MapHeader>(), 128 + 16 + 16 * 24 + 4 * 24);
     assert_eq!(size_of::<CellUpdate>(), 8 + 152 + 64 * 4);
     assert_eq!(size_of::<SpectraHeader>(), 32 + 64 * 4);

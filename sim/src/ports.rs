@@ -33,7 +33,7 @@ impl CameraPorts {
     }
 
     pub(crate) fn send_pose(&self, stamp_ns: u64, pose: Pose) -> anyhow::Result<()> {
-        let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, reserved: 0, stamp_ns, pose };
+        let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, sequence: 0, stamp_ns, pose };
         self.poses.send(msg).map_err(|e| anyhow::anyhow!("pose not sent: {e:?}"))?;
         Ok(())
     }

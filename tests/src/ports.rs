@@ -55,7 +55,7 @@ impl TestCamera {
 
     /// Publishes a base pose.
     pub fn pose(&self, stamp_ns: u64, pose: Pose) {
-        let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, reserved: 0, stamp_ns, pose };
+        let msg = PoseStamped { version: terraspec_ipc::IPC_VERSION, sequence: 0, stamp_ns, pose };
         self.poses.send(msg).expect("pose sent");
     }
 

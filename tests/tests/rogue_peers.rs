@@ -261,7 +261,7 @@ fn a_pose_flood_does_not_stall_frames() {
                 // Out-of-order poses as fast as the host allows: all are refused, none stall.
                 let msg = terraspec_ipc::frame::PoseStamped {
                     version: terraspec_ipc::IPC_VERSION,
-                    reserved: 0,
+                    sequence: 0,
                     stamp_ns: 1 + sent % 1000,
                     pose: Pose::IDENTITY,
                 };
@@ -394,7 +394,7 @@ fn a_flood_of_stale_poses_is_dropped_without_resets_and_frames_keep_flowing() {
     fn stale(i: u64) -> terraspec_ipc::frame::PoseStamped {
         terraspec_ipc::frame::PoseStamped {
             version: terraspec_ipc::IPC_VERSION,
-            reserved: 0,
+            sequence: 0,
             stamp_ns: 1 + i % 1000,
             pose: Pose::IDENTITY,
         }
@@ -567,4 +567,68 @@ fn lying_and_flooding_contact_peers_are_counted_and_an_honest_wheel_still_measur
     // One wheel's samples share its calibration error: the std does not shrink below it.
     assert!((0.019..0.03).contains(&cell.friction_std), "{cell:?}");
     assert!(rig.daemon.is_running());
+}
+
+#[test]
+fn messages_overwritten_before_the_daemon_reads_them_are_counted_exactly() {
+    use terraspec_ipc::contact::{contact_flags, ContactRejection, ContactSample};
+    use terraspec_ipc::frame::PoseStamped;
+    use terraspec_ipc::ports::Writer;
+    let mut rig = Rig::start("overwritten");
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
+    let names = ServiceNames::new(&rig.prefix);
+    let node = transport::create_node("burst").unwrap();
+    let before = rig.stats_until("a report", |_| true);
+    let poses = Writer::<PoseStamped>::open(&node, &names).unwrap();
+    let contacts = Writer::<ContactSample>::open(&node, &names).unwrap();
+    let t0 = wall_ns();
+    let send = |i: u64| {
+        let stamp_ns = t0 + i * 1_000;
+        let pose = PoseStamped { version: terraspec_ipc::IPC_VERSION, stamp_ns, pose: Pose::IDENTITY, sequence: 0 };
+        poses.send(pose).unwrap();
+        let sample = ContactSample {
+            version: terraspec_ipc::IPC_VERSION,
+            stamp_ns,
+            x: 0.1,
+            y: 0.1,
+            friction: 0.6,
+            friction_var: 4e-4,
+            flags: contact_flags::FRICTION,
+            ..ContactSample::default()
+        };
+        contacts.send(sample).unwrap();
+    };
+    // The daemon counts a writer's losses from the first message it read from it (one that
+    // starts after its writers lost nothing), so each writer is heard once first...
+    send(0);
+    rig.stats_until("the first pose and contact read", |s| {
+        s.poses_received > before.poses_received && s.contacts_received > before.contacts_received
+    });
+    // ...then sends far more than the 256-sample receive buffers, as fast as it can: the
+    // daemon drains a capped number per cycle, so most are overwritten in shared memory.
+    const SENT: u64 = 5001;
+    for i in 1..SENT {
+        send(i);
+    }
+    // Every message sent was either read or counted as lost: nothing vanishes uncounted.
+    let accounted = |s: &StatsSample| {
+        let poses = s.poses_received - before.poses_received + s.pose_rejected_for(PoseRejection::Overwritten)
+            - before.pose_rejected_for(PoseRejection::Overwritten);
+        let contacts = s.contacts_received - before.contacts_received
+            + s.contact_rejected[ContactRejection::Overwritten as usize]
+            - before.contact_rejected[ContactRejection::Overwritten as usize];
+        (poses, contacts)
+    };
+    // The daemon drains what is left within a few cycles; then the counts must add up.
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let mut s = before;
+    while std::time::Instant::now() < deadline && accounted(&s) != (SENT, SENT) {
+        std::thread::sleep(Duration::from_millis(200));
+        s = rig.planner.latest_stats().unwrap_or(s);
+    }
+    assert_eq!(accounted(&s), (SENT, SENT), "(poses, contacts) read or counted lost: {s:?}");
+    assert!(s.pose_rejected_for(PoseRejection::Overwritten) > 0, "the burst overflowed nothing: {s:?}");
+    assert!(s.contact_rejected[ContactRejection::Overwritten as usize] > 0, "{s:?}");
+    // The daemon goes on: the next good frame is fused.
+    rig.fuse_good(wall_ns(), Pose::IDENTITY);
 }

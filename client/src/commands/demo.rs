@@ -2,7 +2,7 @@
 //! and shipped model, the synthetic robot with rain partway, and a live view or a line of
 //! stats per second; at the end a PNG of the map and a summary scored against the truth.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -23,6 +23,7 @@ use terraspecd::{Daemon, HostClock, Signals, ViewRecord};
 
 use super::camera::wheels_from;
 use super::render::{write_png, Layer};
+use super::stats::rejection_counts;
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
@@ -43,6 +44,10 @@ const STARTUP_TIMEOUT: Duration = Duration::from_secs(120);
 pub struct Summary {
     /// Frames the daemon fused.
     pub frames: u64,
+    /// Every nonzero rejection counter of the final stats report (`rejected_<reason>`,
+    /// `pose_rejected_<reason>`, `contact_rejected_<reason>`, as `terraspec stats` names
+    /// them): a run without perturbations rejects nothing a well-behaved camera or wheel sent.
+    pub rejections: BTreeMap<String, u64>,
     /// Cells of the final map with at least one observation.
     pub cells_observed: usize,
     /// Fraction of observed cells whose class matches the truth.
@@ -501,8 +506,10 @@ fn finish(
     let truth = scorer.truth.as_ref().filter(|_| args.unseen);
     let novelty = truth.map(|t| score_novelty(map, t));
     let unseen_friction = truth.map(|t| score_friction(map, t, |_, _, t| t.class_id == NO_CLASS));
+    let rejections = stats.map(|s| rejection_counts(&s).filter(|(_, n)| *n > 0).collect()).unwrap_or_default();
     Ok(Summary {
         frames: stats.map_or(0, |s| s.frames_processed),
+        rejections,
         cells_observed: map.observed_count(),
         class_accuracy: score.map_or(f64::NAN, |s| s.class_accuracy),
         friction_mae: score.map_or(f64::NAN, |s| s.friction_mae),
@@ -552,6 +559,8 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     let opt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.1}"));
     println!("terraspec demo summary");
     println!("  frames fused          {}", s.frames);
+    let rejected: Vec<String> = s.rejections.iter().map(|(k, n)| format!("{k} {n}")).collect();
+    println!("  rejected              {}", if rejected.is_empty() { "nothing".into() } else { rejected.join(", ") });
     println!("  cells observed        {}", s.cells_observed);
     println!("  class accuracy        {:.3}", s.class_accuracy);
     println!("  friction MAE          {:.3}", s.friction_mae);

@@ -130,6 +130,18 @@ fn fitted(t: &CorrectionTable) -> impl Iterator<Item = (String, &terraspec_ipc::
     })
 }
 
+/// Every rejection counter by its key: `rejected_<reason>` (frames), `pose_rejected_<reason>`
+/// and `contact_rejected_<reason>`.
+pub fn rejection_counts(s: &StatsSample) -> impl Iterator<Item = (String, u64)> + '_ {
+    let frames = FrameRejection::ALL.into_iter().map(|r| (format!("rejected_{}", r.name()), s.rejected[r as usize]));
+    let poses =
+        PoseRejection::ALL.into_iter().map(|r| (format!("pose_rejected_{}", r.name()), s.pose_rejected[r as usize]));
+    let contacts = ContactRejection::ALL
+        .into_iter()
+        .map(|r| (format!("contact_rejected_{}", r.name()), s.contact_rejected[r as usize]));
+    frames.chain(poses).chain(contacts)
+}
+
 /// One flat JSON object: counters, `rejected_<reason>`, `pose_rejected_<reason>`,
 /// `contact_rejected_<reason>`, `<stage>_<p50_us|p99_us|max_us|samples>`, per provider
 /// candidate `candidate_<provider>_<precision>_<outcome|per_patch_us|spectrum_mse|class_agreement>`, the score keys
@@ -168,15 +180,7 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>, corrections: Option<&C
         ("contacts_received", json!(s.contacts_received)),
     ];
     m.extend(counters.into_iter().map(|(k, v)| (k.to_string(), v)));
-    for reason in FrameRejection::ALL {
-        m.insert(format!("rejected_{}", reason.name()), json!(s.rejected[reason as usize]));
-    }
-    for reason in PoseRejection::ALL {
-        m.insert(format!("pose_rejected_{}", reason.name()), json!(s.pose_rejected[reason as usize]));
-    }
-    for reason in ContactRejection::ALL {
-        m.insert(format!("contact_rejected_{}", reason.name()), json!(s.contact_rejected[reason as usize]));
-    }
+    m.extend(rejection_counts(s).map(|(k, v)| (k, json!(v))));
     for c in s.candidates() {
         let (provider, precision) = candidate_names(c);
         let key = format!("{provider}_{precision}");

@@ -3,9 +3,14 @@
 //!
 //! Like frames, nothing another process wrote is trusted: [`ContactSample::validate`]
 //! checks values and ranges, and this module adds what needs state: stamps must rise per
-//! source and may not lead the host clock, each source has a token bucket of
-//! `contact.max-rate-hz` (host time), and only `contact.max-sources` distinct ids get state,
-//! so a flood of samples or of source ids costs a counter, not memory or time.
+//! source (an older one is `stamp`, or `stale` beyond `intake.pose-max-gap-ms`) and may not
+//! lead the host clock; a source's contact point may not move faster than
+//! `intake.max-speed-mps` plus `intake.pose-noise-m` since its last accepted sample (so one
+//! sample far away is refused, and a relocalised map is followed once the time since
+//! allows the jump); each source has a token bucket of `contact.max-rate-hz` (host time),
+//! and only `contact.max-sources` distinct ids get state, so a flood of samples or of
+//! source ids costs a counter, not memory or time. Samples a writer numbered but the
+//! daemon never read (overwritten in the receive buffer) are counted as `overwritten`.
 
 use terraspec_ipc::contact::{contact_flags, ContactRejection, ContactSample};
 use terraspec_ipc::ports::Reader;
@@ -14,7 +19,9 @@ use terraspec_ipc::stats::MAX_CONTACT_REJECTIONS;
 use terraspec_ipc::transport::{IpcNode, OpenError};
 
 use terraspec_core::config::raw::RawContact;
+use terraspec_core::config::sections::IntakeLimits;
 
+use crate::intake::sequence_gaps::SequenceGaps;
 use crate::intake::slip::SlipModel;
 use terraspec_map::contact::ContactMeasurement;
 
@@ -43,6 +50,13 @@ pub struct ContactLimits {
     pub max_abs_m: f64,
     /// Largest lead of a stamp over the host clock (ns), `intake.max-stamp-lead-ms`.
     pub max_stamp_lead_ns: u64,
+    /// An out-of-order sample older than its source's newest by more is stale (ns),
+    /// `intake.pose-max-gap-ms`.
+    pub stale_ns: u64,
+    /// Fastest a contact point may move (m/s), `intake.max-speed-mps`.
+    pub max_speed_mps: f64,
+    /// Position noise allowed on top (m), `intake.pose-noise-m`.
+    pub noise_m: f64,
     /// Samples per second per source.
     pub max_rate_hz: f64,
     /// Distinct sources.
@@ -55,10 +69,13 @@ pub struct ContactLimits {
 
 impl ContactLimits {
     /// The limits of `contact` and the shared intake bounds.
-    pub fn new(contact: &RawContact, max_abs_m: f64, max_stamp_lead_ns: u64) -> ContactLimits {
+    pub fn new(contact: &RawContact, intake: &IntakeLimits) -> ContactLimits {
         ContactLimits {
-            max_abs_m,
-            max_stamp_lead_ns,
+            max_abs_m: intake.frame.max_pose_abs_m,
+            max_stamp_lead_ns: intake.max_stamp_lead_ns,
+            stale_ns: intake.pose_max_gap_ns,
+            max_speed_mps: intake.motion.max_speed_mps,
+            noise_m: intake.motion.noise_m,
             max_rate_hz: contact.max_rate_hz,
             max_sources: contact.max_sources as usize,
             max_per_cycle: contact.max_per_cycle,
@@ -72,6 +89,8 @@ impl ContactLimits {
 struct SourceState {
     id: u32,
     last_stamp_ns: u64,
+    /// Where its last accepted sample touched the ground.
+    last_xy: (f64, f64),
     tokens: f64,
     refilled_ns: u64,
 }
@@ -81,6 +100,7 @@ pub struct ContactIntake {
     subscriber: Reader<ContactSample>,
     limits: ContactLimits,
     sources: Vec<SourceState>,
+    gaps: SequenceGaps,
     /// What intake has seen.
     pub counters: ContactCounters,
 }
@@ -92,6 +112,7 @@ impl ContactIntake {
             subscriber: Reader::open(node, names)?,
             limits,
             sources: Vec::with_capacity(limits.max_sources),
+            gaps: SequenceGaps::default(),
             counters: ContactCounters::default(),
         })
     }
@@ -100,9 +121,11 @@ impl ContactIntake {
     /// `out`, oldest first; `now_ns` is the host clock.
     pub fn drain(&mut self, now_ns: u64, out: &mut Vec<ContactMeasurement>) {
         for _ in 0..self.limits.max_per_cycle {
-            match self.subscriber.receive() {
-                Ok(Some(message)) => {
+            match self.subscriber.receive_from() {
+                Ok(Some((message, writer))) => {
                     self.counters.received += 1;
+                    let lost = self.gaps.lost(writer, message.sequence);
+                    self.counters.rejected[ContactRejection::Overwritten as usize] += lost;
                     match judge(&mut self.sources, &self.limits, &message, now_ns) {
                         Ok(m) => out.push(m),
                         Err(reason) => self.counters.rejected[reason as usize] += 1,
@@ -142,14 +165,29 @@ fn judge(
         Some(i) => i,
         None if sources.len() < limits.max_sources => {
             let burst = (limits.max_rate_hz * BURST_S).max(MIN_BURST);
-            sources.push(SourceState { id: message.source, last_stamp_ns: 0, tokens: burst, refilled_ns: now_ns });
+            let state = SourceState {
+                id: message.source,
+                last_stamp_ns: 0,
+                last_xy: (message.x, message.y),
+                tokens: burst,
+                refilled_ns: now_ns,
+            };
+            sources.push(state);
             sources.len() - 1
         }
         None => return Err(ContactRejection::Rate),
     };
     let source = &mut sources[index];
     if message.stamp_ns <= source.last_stamp_ns {
-        return Err(ContactRejection::Stamp);
+        let stale = source.last_stamp_ns - message.stamp_ns > limits.stale_ns;
+        return Err(if stale { ContactRejection::Stale } else { ContactRejection::Stamp });
+    }
+    if source.last_stamp_ns > 0 {
+        let dt_s = (message.stamp_ns - source.last_stamp_ns) as f64 * 1e-9;
+        let moved = (message.x - source.last_xy.0).hypot(message.y - source.last_xy.1);
+        if moved > limits.noise_m + limits.max_speed_mps * dt_s {
+            return Err(ContactRejection::Speed);
+        }
     }
     let burst = (limits.max_rate_hz * BURST_S).max(MIN_BURST);
     let elapsed_s = now_ns.saturating_sub(source.refilled_ns) as f64 * 1e-9;
@@ -165,6 +203,7 @@ fn judge(
     };
     source.tokens -= 1.0;
     source.last_stamp_ns = message.stamp_ns;
+    source.last_xy = (message.x, message.y);
     Ok(ContactMeasurement {
         source: index as u32,
         stamp_ns: message.stamp_ns,
@@ -182,7 +221,8 @@ mod tests {
     const NOW: u64 = 1_000_000_000_000;
 
     fn limits() -> ContactLimits {
-        ContactLimits::new(&RawContact::default(), 1e4, 1_000_000_000)
+        let intake = terraspec_core::config::Config::default_config().intake;
+        ContactLimits { max_abs_m: 1e4, ..ContactLimits::new(&RawContact::default(), &intake) }
     }
 
     fn sample(source: u32, stamp_ns: u64) -> ContactSample {
@@ -207,6 +247,28 @@ mod tests {
         // Another source has its own order.
         assert!(judge(&mut sources, &l, &sample(4, NOW - 20), NOW).is_ok());
         assert_eq!(judge(&mut sources, &l, &sample(4, NOW + 2_000_000_000), NOW), Err(ContactRejection::FutureStamp));
+    }
+
+    #[test]
+    fn a_contact_point_that_jumps_is_refused_until_the_time_since_allows_the_jump() {
+        let (mut sources, l) = (Vec::new(), limits());
+        assert!(judge(&mut sources, &l, &sample(0, NOW - 2_000_000_000), NOW).is_ok());
+        let far = |stamp_ns| ContactSample { x: 1.0 + 50.0, ..sample(0, stamp_ns) };
+        // 50 m in 10 ms: refused, and the source keeps its place.
+        assert_eq!(judge(&mut sources, &l, &far(NOW - 1_990_000_000), NOW), Err(ContactRejection::Speed));
+        assert!(judge(&mut sources, &l, &sample(0, NOW - 1_980_000_000), NOW).is_ok());
+        // A relocalised map: 50 m is followed once 50 m / 20 m/s = 2.5 s have passed.
+        assert_eq!(judge(&mut sources, &l, &far(NOW - 1_000_000_000), NOW), Err(ContactRejection::Speed));
+        assert!(judge(&mut sources, &l, &far(NOW + 600_000_000), NOW).is_ok());
+    }
+
+    #[test]
+    fn an_old_sample_is_stale_beyond_the_gap_and_out_of_order_within_it() {
+        let (mut sources, l) = (Vec::new(), limits());
+        assert!(judge(&mut sources, &l, &sample(0, NOW), NOW).is_ok());
+        assert_eq!(judge(&mut sources, &l, &sample(0, NOW - 1_000_000), NOW), Err(ContactRejection::Stamp));
+        let stale = NOW - l.stale_ns - 1;
+        assert_eq!(judge(&mut sources, &l, &sample(0, stale), NOW), Err(ContactRejection::Stale));
     }
 
     #[test]

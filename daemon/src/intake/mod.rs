@@ -16,6 +16,7 @@ pub mod contact;
 pub mod motion_gate;
 pub mod new_clock;
 pub mod pose_buffer;
+pub mod sequence_gaps;
 pub mod slip;
 
 use std::time::Duration;
@@ -31,6 +32,7 @@ use terraspec_core::geometry::Rigid;
 use crate::intake::motion_gate::{Implausible, MotionGate, Verdict};
 use crate::intake::new_clock::NewClock;
 use crate::intake::pose_buffer::{PoseBuffer, PoseLookup};
+use crate::intake::sequence_gaps::SequenceGaps;
 use crate::ops::throttle::Throttle;
 
 /// A camera whose sequence falls back to at most this value has restarted: a fresh
@@ -114,6 +116,8 @@ pub struct Intake {
     order_rejects: u32,
     /// Judges base poses' motion.
     pose_gate: MotionGate,
+    /// Base poses lost before they were read, per writer.
+    pose_gaps: SequenceGaps,
     /// Judges frames' own camera poses' motion.
     camera_gate: MotionGate,
     /// Tells a localiser on a new clock from stale poses.
@@ -154,6 +158,7 @@ impl Intake {
             last_stamp: 0,
             order_rejects: 0,
             pose_gate: MotionGate::new(limits.motion),
+            pose_gaps: SequenceGaps::default(),
             camera_gate: MotionGate::new(limits.motion),
             new_clock: NewClock::new(limits.reset_after_rejects, limits.motion.window_ns),
             reset_pending: false,
@@ -181,9 +186,11 @@ impl Intake {
     /// host clock.
     pub fn drain_poses(&mut self, now_ns: u64) {
         for _ in 0..self.limits.max_poses_per_cycle {
-            match self.poses.receive() {
-                Ok(Some(message)) => {
+            match self.poses.receive_from() {
+                Ok(Some((message, writer))) => {
                     self.counters.poses_received += 1;
+                    let lost = self.pose_gaps.lost(writer, message.sequence);
+                    self.counters.pose_rejected[PoseRejection::Overwritten as usize] += lost;
                     if let Err(reason) = self.take_pose(&message, now_ns) {
                         self.counters.pose_rejected[reason as usize] += 1;
                     }

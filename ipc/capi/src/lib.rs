@@ -389,7 +389,7 @@ pub unsafe extern "C" fn terraspec_contacts_open(prefix: *const c_char) -> *mut 
     })
 }
 
-/// Publishes one contact sample (its `version` is filled in here).
+/// Publishes one contact sample (its `version` is filled in here, its `sequence` by the writer).
 ///
 /// # Safety
 /// `publisher` is open; `sample` points to a sample.
@@ -485,7 +485,8 @@ mod tests {
         assert_eq!(unsafe { terraspec_contact_publish(drive, &sample) }, TERRASPEC_OK);
         assert_eq!(
             *contacts.receive().unwrap().expect("the contact").payload(),
-            ContactSample { version: IPC_VERSION, ..sample }
+            ContactSample { version: IPC_VERSION, sequence: 1, ..sample },
+            "the version and the writer's count filled in"
         );
         // SAFETY: NULL pointers are refused, not read.
         assert_eq!(unsafe { terraspec_contact_publish(drive, std::ptr::null()) }, TERRASPEC_ERR_ARGUMENT);
