@@ -30,6 +30,7 @@ is taken, or the daemon speaks another IPC version.
 
 import argparse
 import ctypes
+import os
 import sys
 import time
 from typing import NoReturn
@@ -208,12 +209,33 @@ def open_map(node, prefix: str):
         if "Incompatible" in repr(e):
             fail(f"service '{prefix}/map' has other types ({e!r}): IPC version mismatch")
         return None
+    check_owner(service, prefix)
     found = service.static_config
     for setting, required in MAP_SERVICE_SETTINGS.items():
         if getattr(found, setting) != required:
             fail(f"service '{prefix}/map' is not terraspecd's service: another process created it "
                  f"with {setting} = {getattr(found, setting)} (terraspec requires {required})")
     return service
+
+
+def check_owner(service, prefix: str) -> None:
+    """With TERRASPEC_IPC_OWNER set (the deployment user's numeric uid), refuses a service
+    whose static config file another user owns, as terraspec_ipc::transport does."""
+    required = os.environ.get("TERRASPEC_IPC_OWNER", "")
+    if not required:
+        return
+    if not required.isdigit():
+        fail(f"TERRASPEC_IPC_OWNER={required!r} is not a numeric uid")
+    g = iox2.config.global_config().global_cfg
+    path = (f"{g.service_dir.to_string()}/{g.prefix.to_string()}{service.service_hash.as_str}"
+            f"{g.service.static_config_storage_suffix.to_string()}")
+    try:
+        owner = os.stat(path).st_uid
+    except OSError as e:
+        fail(f"service '{prefix}/map': cannot check its owner (TERRASPEC_IPC_OWNER): {e}")
+    if owner != int(required):
+        fail(f"service '{prefix}/map' is not terraspecd's service: another process created it "
+             f"with owner uid = {owner} (terraspec requires {required})")
 
 
 def subscribe(service, prefix: str):

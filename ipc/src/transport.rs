@@ -15,6 +15,9 @@
 //! The iceoryx2 root folder (its node and service files, `/tmp/iceoryx2/` by default) can
 //! be moved per deployment with the environment variable [`IPC_ROOT_ENV`], so a hardened
 //! service unit keeps it in its runtime directory and other users cannot pre-create it.
+//! Where [`IPC_OWNER_ENV`] names the deployment's user (a numeric uid), every opener also
+//! checks that the service's static config file belongs to it: a reader that may open
+//! other users' files (root) then refuses a service another user created.
 
 use std::fmt::{self, Debug};
 use std::thread::sleep;
@@ -36,6 +39,7 @@ use iceoryx2::service::builder::request_response::{
 use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::server::ServerCreateError;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response, PortFactory};
+use iceoryx2::service::service_hash::ServiceHash;
 use iceoryx2::service::static_config;
 
 use crate::contact::ContactSample;
@@ -84,6 +88,9 @@ pub type EventListener = Listener<Ipc>;
 /// Environment variable naming the iceoryx2 root folder (default: iceoryx2's own,
 /// `/tmp/iceoryx2/`). Every process of one deployment must agree on it.
 pub const IPC_ROOT_ENV: &str = "TERRASPEC_IPC_ROOT";
+/// Environment variable holding the numeric uid that must own every service opened
+/// (the daemon's deployment user, e.g. `$(id -u terraspec)`); unset or empty: no check.
+pub const IPC_OWNER_ENV: &str = "TERRASPEC_IPC_OWNER";
 /// Subscribers a map-like service accepts (map, spectra, updates, stats, corrections,
 /// truth): sized for 8 planners and 8 CLI calls or tools side by side on one host. Each
 /// slot reserves its buffered and borrowed samples in the publisher's shared memory
@@ -148,6 +155,14 @@ pub enum OpenError {
         /// What the existing service has.
         found: String,
     },
+    /// The owner check ([`IPC_OWNER_ENV`]) could not be made: the variable is not a uid,
+    /// or the service's file cannot be read.
+    OwnerCheck {
+        /// Service name.
+        service: String,
+        /// What went wrong.
+        cause: String,
+    },
     /// The service's only publisher or server slot is held by another process.
     SlotTaken {
         /// Service name.
@@ -187,6 +202,9 @@ impl fmt::Display for OpenError {
                 "service '{service}' is not terraspecd's service: another process created it \
                  with {setting} = {found} (terraspec requires {required}); refusing to use it"
             ),
+            Self::OwnerCheck { service, cause } => {
+                write!(f, "service '{service}': cannot check its owner ({IPC_OWNER_ENV}): {cause}")
+            }
             Self::SlotTaken { service, port } => write!(
                 f,
                 "service '{service}': its only {port} slot is held by another process \
@@ -489,6 +507,26 @@ fn require_same(service: &str, settings: &[(&'static str, usize, usize)]) -> Res
     }
 }
 
+/// With [`IPC_OWNER_ENV`] set, refuses `service` (of hash `hash`) unless its static config
+/// file belongs to that uid.
+fn check_owner(node: &IpcNode, service: &str, hash: &ServiceHash) -> Result<(), OpenError> {
+    use std::os::unix::fs::MetadataExt;
+    let Some(required) = std::env::var_os(IPC_OWNER_ENV).filter(|v| !v.is_empty()) else { return Ok(()) };
+    let owner_error = |cause: String| OpenError::OwnerCheck { service: service.into(), cause };
+    let required = required.to_string_lossy();
+    let uid: u32 = required.parse().map_err(|_| owner_error(format!("'{required}' is not a numeric uid")))?;
+    let global = &node.config().global;
+    let file = format!(
+        "{}/{}{}{}",
+        global.service_dir(),
+        global.prefix,
+        hash.as_str(),
+        global.service.static_config_storage_suffix
+    );
+    let found = std::fs::metadata(&file).map_err(|e| owner_error(format!("{file}: {e}")))?.uid();
+    require_same(service, &[("owner uid", uid as usize, found as usize)])
+}
+
 fn check_pubsub(
     service: &str,
     found: &static_config::publish_subscribe::StaticConfig,
@@ -518,6 +556,7 @@ macro_rules! pubsub_opener {
                     .open_or_create()
             })?;
             check_pubsub(name, factory.static_config(), &$spec)?;
+            check_owner(node, name, factory.service_hash())?;
             Ok(factory)
         }
     };
@@ -589,6 +628,7 @@ pub fn query(node: &IpcNode, name: &str) -> Result<QueryService, OpenError> {
             ("max_nodes", MAX_NODES, found.max_nodes()),
         ],
     )?;
+    check_owner(node, name, factory.service_hash())?;
     Ok(factory)
 }
 
@@ -618,5 +658,6 @@ pub fn events(node: &IpcNode, name: &str) -> Result<EventService, OpenError> {
             ("max_nodes", MAX_NODES, found.max_nodes()),
         ],
     )?;
+    check_owner(node, name, factory.service_hash())?;
     Ok(factory)
 }

@@ -376,7 +376,7 @@ fn a_hog_holding_every_map_slot_gets_other_readers_a_clear_error_and_they_recove
 
 #[test]
 #[ignore = "Python tier (needs TERRASPEC_PYTHON with the iceoryx2 bindings): scripts/test runs it"]
-fn the_python_reader_refuses_a_squatter_and_says_when_every_slot_is_taken() {
+fn the_python_reader_refuses_a_squatter_or_a_foreign_owner_and_says_when_every_slot_is_taken() {
     let prefix = unique_prefix("planners-py-squat");
     let squatter = squatted_map(&prefix);
     let out = run_python(&prefix, 0.0, 0.0, 1.0);
@@ -392,4 +392,46 @@ fn the_python_reader_refuses_a_squatter_and_says_when_every_slot_is_taken() {
     drop(hog);
     let out = run_python(&prefix, 0.0, 0.0, 5.0);
     assert_ne!(out.code, Some(2), "the Python reader after the hog left: {}", out.describe());
+
+    // With an expected owner, a service of another user is refused, the own user's read.
+    let (own, other) = (own_uid().to_string(), own_uid().wrapping_add(1).to_string());
+    let python_as = |owner: &str| {
+        let mut cmd = Command::new(python());
+        cmd.arg(repo_root().join("examples/python/map_reader.py"))
+            .args(["--prefix", &prefix, "--timeout", "5"])
+            .env("TERRASPEC_IPC_OWNER", owner)
+            .current_dir(repo_root());
+        run_bounded("the Python map reader", cmd, RUN_LIMIT)
+    };
+    let out = python_as(&own);
+    assert_ne!(out.code, Some(2), "the Python reader, its own user expected: {}", out.describe());
+    let needle = format!("owner uid = {own} (terraspec requires {other})");
+    assert_refused("the Python reader", &python_as(&other), 2, &["not terraspecd's service", &needle]);
+}
+
+/// This process's uid (the owner of every service it or its children create).
+fn own_uid() -> u32 {
+    use std::os::unix::fs::MetadataExt;
+    std::fs::metadata("/proc/self").unwrap().uid()
+}
+
+#[test]
+fn with_an_expected_owner_readers_refuse_services_of_another_user() {
+    let dir = tempfile::tempdir().unwrap();
+    let c_reader = build_c_reader(dir.path());
+    let prefix = unique_prefix("planners-owner");
+    let (_daemon, _planner) = daemon_with_planner(dir.path(), &prefix);
+    let (own, other) = (own_uid().to_string(), own_uid().wrapping_add(1).to_string());
+    let watch = |owner: &str| {
+        let mut cmd = Command::new(terraspec_tests::bin("terraspec"));
+        cmd.args(["--prefix", &prefix, "--timeout", "2s", "watch", "--once"]).env("TERRASPEC_IPC_OWNER", owner);
+        run_bounded("terraspec watch --once", cmd, RUN_LIMIT)
+    };
+    let out = watch(&own);
+    assert_eq!(out.code, Some(0), "the deployment's own user: {}", out.describe());
+    let needle = format!("owner uid = {own} (terraspec requires {other})");
+    assert_refused("terraspec watch", &watch(&other), 2, &["not terraspecd's service", &needle]);
+    let mut c = Command::new(&c_reader);
+    c.args([prefix.as_str(), "0", "0", "500"]).env("TERRASPEC_IPC_OWNER", &other);
+    assert_refused("the C reader", &run_bounded("the C map reader", c, RUN_LIMIT), 2, &[&needle]);
 }
