@@ -137,18 +137,28 @@ fn a_c_camera_driver_publishes_frames_with_metadata_that_the_daemon_fuses() {
     assert!(stats.frames_processed >= 1 && stats.cells_updated > 0, "{stats:?}");
 }
 
-fn run_c(exe: &Path, prefix: &str, x: f64, y: f64, timeout_ms: u32) -> RunOutput {
+/// The C map reader's command line for the point (x, y).
+fn c_reader_cmd(exe: &Path, prefix: &str, x: f64, y: f64, timeout_ms: u32) -> Command {
     let mut cmd = Command::new(exe);
     cmd.args([prefix.to_string(), x.to_string(), y.to_string(), timeout_ms.to_string()]);
-    run_bounded("the C map reader", cmd, RUN_LIMIT)
+    cmd
 }
 
-fn run_python(prefix: &str, x: f64, y: f64, timeout_s: f64) -> RunOutput {
+fn run_c(exe: &Path, prefix: &str, x: f64, y: f64, timeout_ms: u32) -> RunOutput {
+    run_bounded("the C map reader", c_reader_cmd(exe, prefix, x, y, timeout_ms), RUN_LIMIT)
+}
+
+/// The Python map reader's command line for the point (x, y).
+fn python_reader_cmd(prefix: &str, x: f64, y: f64, timeout_s: f64) -> Command {
     let mut cmd = Command::new(python());
     cmd.arg(repo_root().join("examples/python/map_reader.py"))
         .args(["--prefix", prefix, "--x", &x.to_string(), "--y", &y.to_string(), "--timeout", &timeout_s.to_string()])
         .current_dir(repo_root());
-    run_bounded("the Python map reader", cmd, RUN_LIMIT)
+    cmd
+}
+
+fn run_python(prefix: &str, x: f64, y: f64, timeout_s: f64) -> RunOutput {
+    run_bounded("the Python map reader", python_reader_cmd(prefix, x, y, timeout_s), RUN_LIMIT)
 }
 
 #[test]
@@ -326,11 +336,21 @@ fn hog_every_map_slot(prefix: &str, held_by_others: usize) -> (terraspec_ipc::tr
     (node, held)
 }
 
-/// `terraspec watch --once` on `prefix`, bounded.
-fn cli_watch_once(prefix: &str) -> RunOutput {
+/// `terraspec watch --once` on `prefix`.
+fn cli_watch_once_cmd(prefix: &str) -> Command {
     let mut cmd = Command::new(terraspec_tests::bin("terraspec"));
     cmd.args(["--prefix", prefix, "--timeout", "2s", "watch", "--once"]);
-    run_bounded("terraspec watch --once", cmd, RUN_LIMIT)
+    cmd
+}
+
+fn cli_watch_once(prefix: &str) -> RunOutput {
+    run_bounded("terraspec watch --once", cli_watch_once_cmd(prefix), RUN_LIMIT)
+}
+
+/// `cmd` with `TERRASPEC_IPC_OWNER` set to `uid`, run bounded as `what`.
+fn run_expecting_owner(what: &str, mut cmd: Command, uid: &str) -> RunOutput {
+    cmd.env("TERRASPEC_IPC_OWNER", uid);
+    run_bounded(what, cmd, RUN_LIMIT)
 }
 
 /// A reader's refusal: exit code `code`, the reason on stderr, no panic or
@@ -395,14 +415,8 @@ fn the_python_reader_refuses_a_squatter_or_a_foreign_owner_and_says_when_every_s
 
     // With an expected owner, a service of another user is refused, the own user's read.
     let (own, other) = (own_uid().to_string(), own_uid().wrapping_add(1).to_string());
-    let python_as = |owner: &str| {
-        let mut cmd = Command::new(python());
-        cmd.arg(repo_root().join("examples/python/map_reader.py"))
-            .args(["--prefix", &prefix, "--timeout", "5"])
-            .env("TERRASPEC_IPC_OWNER", owner)
-            .current_dir(repo_root());
-        run_bounded("the Python map reader", cmd, RUN_LIMIT)
-    };
+    let python_as =
+        |owner: &str| run_expecting_owner("the Python map reader", python_reader_cmd(&prefix, 0.0, 0.0, 5.0), owner);
     let out = python_as(&own);
     assert_ne!(out.code, Some(2), "the Python reader, its own user expected: {}", out.describe());
     let needle = format!("owner uid = {own} (terraspec requires {other})");
@@ -422,16 +436,11 @@ fn with_an_expected_owner_readers_refuse_services_of_another_user() {
     let prefix = unique_prefix("planners-owner");
     let (_daemon, _planner) = daemon_with_planner(dir.path(), &prefix);
     let (own, other) = (own_uid().to_string(), own_uid().wrapping_add(1).to_string());
-    let watch = |owner: &str| {
-        let mut cmd = Command::new(terraspec_tests::bin("terraspec"));
-        cmd.args(["--prefix", &prefix, "--timeout", "2s", "watch", "--once"]).env("TERRASPEC_IPC_OWNER", owner);
-        run_bounded("terraspec watch --once", cmd, RUN_LIMIT)
-    };
+    let watch = |owner: &str| run_expecting_owner("terraspec watch --once", cli_watch_once_cmd(&prefix), owner);
     let out = watch(&own);
     assert_eq!(out.code, Some(0), "the deployment's own user: {}", out.describe());
     let needle = format!("owner uid = {own} (terraspec requires {other})");
     assert_refused("terraspec watch", &watch(&other), 2, &["not terraspecd's service", &needle]);
-    let mut c = Command::new(&c_reader);
-    c.args([prefix.as_str(), "0", "0", "500"]).env("TERRASPEC_IPC_OWNER", &other);
-    assert_refused("the C reader", &run_bounded("the C map reader", c, RUN_LIMIT), 2, &[&needle]);
+    let c = run_expecting_owner("the C map reader", c_reader_cmd(&c_reader, &prefix, 0.0, 0.0, 500), &other);
+    assert_refused("the C reader", &c, 2, &[&needle]);
 }

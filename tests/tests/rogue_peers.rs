@@ -244,33 +244,44 @@ fn a_nan_query_is_a_bad_request_and_a_far_one_is_outside() {
     assert!(rig.daemon.is_running());
 }
 
+/// The `i`-th pose of a rogue localiser's flood: stamped 1…1000 ns, far behind any real pose.
+fn stale_pose(i: u64) -> terraspec_ipc::frame::PoseStamped {
+    terraspec_ipc::frame::PoseStamped {
+        version: terraspec_ipc::IPC_VERSION,
+        sequence: 0,
+        stamp_ns: 1 + i % 1000,
+        pose: Pose::IDENTITY,
+    }
+}
+
+/// A thread that publishes `poses(0)`, `poses(1)`, … on `prefix`'s pose service as fast as
+/// the host allows until `stop` is set; it returns how many it sent.
+fn flood_poses(
+    prefix: &str,
+    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+    poses: fn(u64) -> terraspec_ipc::frame::PoseStamped,
+) -> std::thread::JoinHandle<u64> {
+    let (prefix, stop) = (prefix.to_string(), std::sync::Arc::clone(stop));
+    std::thread::spawn(move || {
+        let node = transport::create_node("rogue-poses").unwrap();
+        let service = transport::poses(&node, &ServiceNames::new(&prefix).pose()).unwrap();
+        let publisher = service.publisher_builder().create().unwrap();
+        let mut sent = 0u64;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let _ = publisher.send_copy(poses(sent));
+            sent += 1;
+        }
+        sent
+    })
+}
+
 #[test]
 fn a_pose_flood_does_not_stall_frames() {
     let mut rig = Rig::start("pose-flood");
     rig.fuse_good(wall_ns(), Pose::IDENTITY);
-    let prefix = rig.prefix.clone();
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flood = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let node = transport::create_node("rogue-poses").unwrap();
-            let service = transport::poses(&node, &ServiceNames::new(&prefix).pose()).unwrap();
-            let publisher = service.publisher_builder().create().unwrap();
-            let mut sent = 0u64;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                // Out-of-order poses as fast as the host allows: all are refused, none stall.
-                let msg = terraspec_ipc::frame::PoseStamped {
-                    version: terraspec_ipc::IPC_VERSION,
-                    sequence: 0,
-                    stamp_ns: 1 + sent % 1000,
-                    pose: Pose::IDENTITY,
-                };
-                let _ = publisher.send_copy(msg);
-                sent += 1;
-            }
-            sent
-        })
-    };
+    // Out-of-order poses as fast as the host allows: all are refused, none stall.
+    let flood = flood_poses(&rig.prefix, &stop, stale_pose);
     let mut last = 0;
     for _ in 0..10 {
         last = wall_ns();
@@ -358,22 +369,8 @@ fn frames_under_pose_flood(test: &str, poses: fn(u64) -> terraspec_ipc::frame::P
     let mut rig = Rig::start(test);
     rig.fuse_good(wall_ns(), Pose::IDENTITY);
     let start = rig.stats_until("the first frame counted", |s| s.frames_processed >= 1).frames_processed;
-    let prefix = rig.prefix.clone();
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let flood = {
-        let stop = stop.clone();
-        std::thread::spawn(move || {
-            let node = transport::create_node("rogue-poses").unwrap();
-            let service = transport::poses(&node, &ServiceNames::new(&prefix).pose()).unwrap();
-            let publisher = service.publisher_builder().create().unwrap();
-            let mut sent = 0u64;
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                let _ = publisher.send_copy(poses(sent));
-                sent += 1;
-            }
-            sent
-        })
-    };
+    let flood = flood_poses(&rig.prefix, &stop, poses);
     for _ in 0..20 {
         rig.camera.send_valid(wall_ns(), Pose::IDENTITY);
         std::thread::sleep(Duration::from_millis(100));
@@ -391,19 +388,11 @@ fn frames_under_pose_flood(test: &str, poses: fn(u64) -> terraspec_ipc::frame::P
 #[test]
 fn a_flood_of_stale_poses_is_dropped_without_resets_and_frames_keep_flowing() {
     // Poses stamped 1…1000 ns, against a control flood of invalid poses at the same rate.
-    fn stale(i: u64) -> terraspec_ipc::frame::PoseStamped {
-        terraspec_ipc::frame::PoseStamped {
-            version: terraspec_ipc::IPC_VERSION,
-            sequence: 0,
-            stamp_ns: 1 + i % 1000,
-            pose: Pose::IDENTITY,
-        }
-    }
     fn invalid(i: u64) -> terraspec_ipc::frame::PoseStamped {
-        terraspec_ipc::frame::PoseStamped { version: 0, ..stale(i) }
+        terraspec_ipc::frame::PoseStamped { version: 0, ..stale_pose(i) }
     }
     let control = frames_under_pose_flood("flood-control", invalid);
-    let flooded = frames_under_pose_flood("flood-stale", stale);
+    let flooded = frames_under_pose_flood("flood-stale", stale_pose);
     assert_eq!(flooded.intake_resets, 0, "stale poses reset the pose buffer: {flooded:?}");
     assert!(flooded.pose_rejected_for(PoseRejection::Stale) > 10_000, "{flooded:?}");
     assert!(
