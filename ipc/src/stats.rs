@@ -162,7 +162,8 @@ pub struct StatsSample {
     /// The daemon run ([`crate::map::MapHeader::epoch`]): its start time, ns since the Unix epoch.
     pub epoch: u64,
     /// Frames taken from the camera service (valid or not):
-    /// `frames_received = frames_processed + frames_dropped + rejected_total()`.
+    /// `frames_received = frames_processed + frames_dropped + rejected_total()`, once the
+    /// frame waiting for a bracketing pose (at most one, for `intake.pose-wait-ms`) is decided.
     pub frames_received: u64,
     /// Frames fused into the map.
     pub frames_processed: u64,

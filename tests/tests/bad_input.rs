@@ -114,11 +114,16 @@ fn lying_headers_are_rejected_by_reason_and_leave_the_map_unchanged() {
     cam.send(header, FULL);
     expected[FrameRejection::NoPose as usize] += 1;
     sent += 1;
-    let stats =
-        wait_for("every bad frame counted", WATCHDOG, || planner.latest_stats().filter(|s| s.frames_received == sent));
+    // The last frame waits up to `intake.pose-wait-ms` for a pose after it is received, so
+    // wait until every received frame is decided, not only received (regression: on a slow
+    // machine the stats were published while it still waited).
+    let stats = wait_for("every bad frame counted", WATCHDOG, || {
+        planner.latest_stats().filter(|s| {
+            s.frames_received == sent && s.frames_received == s.frames_processed + s.frames_dropped + s.rejected_total()
+        })
+    });
     assert_eq!(stats.rejected, expected, "rejections by reason");
     assert_eq!(stats.frames_processed, 0);
-    assert_eq!(stats.frames_received, stats.frames_processed + stats.frames_dropped + stats.rejected_total());
     assert!(daemon.is_running());
     let after = planner.latest_map().unwrap_or(fresh.clone());
     assert_eq!(after.cells, fresh.cells, "a rejected frame changed the map");
