@@ -226,10 +226,14 @@ pub struct MapFeed {
 impl MapFeed {
     /// The map as of the newest message received, when it changed since the last call:
     /// row-major cells, with spectra once a keyframe's are in. A message of another IPC
-    /// version or a malformed one is an error.
+    /// version, a malformed one or one another node than terraspecd's sent is an error.
     pub fn try_latest(&mut self) -> Result<Option<MapCopy>> {
         let changed = self.feed.poll()?;
         let received = self.feed.received();
+        if let (Some(who), true) = (self.feed.impostor(), received.impostors > 0) {
+            let detail = format!("not terraspecd's map: it is published by {who}, not terraspecd; refusing it");
+            return Err(DaemonError::NotOurs { prefix: self.prefix.clone(), detail }.into());
+        }
         if let Some(version) = received.foreign_version {
             return Err(incompatible(&self.prefix, "map", version));
         }
@@ -327,7 +331,7 @@ mod tests {
         let names = ServiceNames::new(prefix);
         let (stop_tx, stop) = std::sync::mpsc::channel::<()>();
         let handle = thread::spawn(move || {
-            let node = transport::create_node("fake-daemon").unwrap();
+            let node = transport::create_node(terraspec_ipc::publisher::DAEMON_NODE).unwrap();
             let service = transport::map(&node, &names.map()).unwrap();
             let publisher = service.publisher_builder().initial_max_slice_len(map.cells.len()).create().unwrap();
             // Both services open before either message goes out, as the daemon opens its

@@ -52,7 +52,7 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
     let mut map = TerrainMap::new(&cfg, BANDS);
     let params = FusionParams::from(&RawFusion::default());
     let prefix = format!("replica-{}", std::process::id());
-    let node = transport::create_node("replica-test").unwrap();
+    let node = transport::create_node(terraspec_ipc::publisher::DAEMON_NODE).unwrap();
     let names = ServiceNames::new(&prefix);
     let sink = Iceoryx2Sink::open(&node, &names, map.window().len(), &info).unwrap();
     let mut outputs = Outputs::new(&info, MapShape::of(&map, &info), 77).with(Box::new(sink));

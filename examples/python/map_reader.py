@@ -19,13 +19,14 @@ Prints two lines::
 
 Before it reads, it checks the service's settings against the ones terraspecd creates it
 with (``terraspec_ipc::transport::MAP``), as every Rust and C reader does: a service created
-by another process with other limits is "not terraspecd's service". A reader of the same
-user cannot tell a squatter that copies the exact settings from the daemon (see
-``docs/reliability.md``, "Threat model").
+by another process with other limits is "not terraspecd's service". A squatter that copies
+the exact settings is caught by the map it sends: as ``terraspec_ipc::publisher``, a map is
+read only when the iceoryx2 node that published it is named ``terraspecd``. A node's name
+is not a credential (see ``docs/reliability.md``, "Threat model").
 
 Exit codes: 0 printed, 1 the point is outside the map window, 2 no map arrived within the
-timeout (no daemon on the prefix), the service is not terraspecd's, every subscriber slot
-is taken, or the daemon speaks another IPC version.
+timeout (no daemon on the prefix), the service or its publisher is not terraspecd's, every
+subscriber slot is taken, or the daemon speaks another IPC version.
 """
 
 import argparse
@@ -187,6 +188,10 @@ assert CELL_DTYPE.itemsize == 152 and CELL_DTYPE.fields["class_id"][1] == 144, "
 assert ctypes.sizeof(MapHeader) == 624 and ctypes.alignment(MapHeader) == 8, "MapHeader layout drifted"
 
 
+#: The name of terraspecd's iceoryx2 node (``terraspec_ipc::publisher::DAEMON_NODE``).
+DAEMON_NODE = "terraspecd"
+
+
 def fail(message: str) -> NoReturn:
     """Says why on stderr and exits 2: what will not change by waiting."""
     print(f"map_reader: {message}", file=sys.stderr)
@@ -250,14 +255,39 @@ def subscribe(service, prefix: str):
         fail(f"cannot subscribe to '{prefix}/map': {e!r}")
 
 
-def latest_sample(subscriber):
+def publisher_name(node_id) -> str:
+    """The name of the iceoryx2 node with `node_id`, described as the Rust readers describe it."""
+    for state in iox2.Node.list(iox2.ServiceType.Ipc, iox2.config.global_config()):
+        viewable = isinstance(state, (iox2.NodeState.Alive, iox2.NodeState.Dead))
+        if (state[0].id if viewable else state[0]) != node_id:
+            continue
+        if not viewable:
+            return "an unidentified node (its node file cannot be read)"
+        details = state[0].details
+        return f"node '{details.name.as_str()}'" if details else "an unidentified node (its node has no details)"
+    return "an unidentified node (not in the node list)"
+
+
+def check_publisher(sample, judged: dict) -> None:
+    """Refuses a map another node than terraspecd's published; each node is looked up once."""
+    node_id = sample.header.node_id
+    who = judged.get(node_id.value)
+    if who is None:
+        who = judged[node_id.value] = publisher_name(node_id)
+    if who != f"node '{DAEMON_NODE}'":
+        sample.delete()
+        fail(f"not terraspecd's map: it is published by {who}, not terraspecd; refusing it")
+
+
+def latest_sample(subscriber, judged: dict):
     """The newest waiting keyframe sample and a copy of its header, or None; older samples
-    are released unread."""
+    are released unread. `judged` remembers the publishing nodes already looked up."""
     latest = None
     while True:
         sample = subscriber.receive()
         if sample is None:
             return latest
+        check_publisher(sample, judged)
         if latest is not None:
             latest[0].delete()
         header = MapHeader.from_buffer_copy(sample.user_header().contents)
@@ -298,13 +328,14 @@ def main() -> int:
     )
     deadline = time.monotonic() + args.timeout
     service = subscriber = found = None
+    judged: dict = {}
     while time.monotonic() < deadline:
         if service is None:
             service = open_map(node, args.prefix)
             if service is not None:
                 subscriber = subscribe(service, args.prefix)
         if subscriber is not None:
-            found = latest_sample(subscriber)
+            found = latest_sample(subscriber, judged)
             if found is not None:
                 break
         time.sleep(0.02)

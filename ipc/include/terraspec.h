@@ -624,6 +624,7 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, bias) == 12, "offsetof(
 #define TERRASPEC_ERR_RECEIVE -7   /* iceoryx2 failed to receive */
 #define TERRASPEC_ERR_SEND -8      /* iceoryx2 failed to loan or send */
 #define TERRASPEC_ERR_PANIC -9     /* the library panicked (a bug); see terraspec_last_error */
+#define TERRASPEC_ERR_IMPOSTOR -10 /* the map is published by a process other than terraspecd: refused */
 
 /* Why this thread's last failing call failed (a status code other than TERRASPEC_OK, or
  * NULL from an open function): a sentence, "" before any failure, valid until this

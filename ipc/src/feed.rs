@@ -56,6 +56,7 @@ impl MapFeed {
         self.received.updates += drained.updates;
         self.received.rejected += drained.rejected;
         self.received.foreign_version = drained.foreign_version.or(self.received.foreign_version);
+        self.received.impostors += drained.impostors;
         let Some(header) = self.replica.header() else { return Ok(false) };
         let now = (header.epoch, header.sequence, self.replica.has_spectra());
         if self.shown == Some(now) {
@@ -97,6 +98,12 @@ impl MapFeed {
     pub fn received(&self) -> &Drained {
         &self.received
     }
+
+    /// The last node other than terraspecd's whose map messages were refused
+    /// ([`MapReader::impostor`]).
+    pub fn impostor(&self) -> Option<&str> {
+        self.reader.impostor()
+    }
 }
 
 #[cfg(test)]
@@ -105,6 +112,7 @@ mod tests {
 
     use super::*;
     use crate::map::{Cell, MapHeader};
+    use crate::publisher::DAEMON_NODE;
     use crate::transport;
     use crate::IPC_VERSION;
 
@@ -125,20 +133,28 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_feed_reports_each_new_map_once_and_counts_foreign_ones() {
-        let names = ServiceNames::new(&prefix("once"));
-        let node = transport::create_node("feed-test").unwrap();
-        let mut feed = MapFeed::open(&node, &names, false).unwrap();
+    /// A keyframe publisher on `names`' map from a node named `node_name`, and a function
+    /// sending one keyframe with header `h` through it.
+    fn keyframe_sender(names: &ServiceNames, node_name: &str) -> (impl Sized, impl Fn(MapHeader)) {
+        let node = transport::create_node(node_name).unwrap();
         let service = transport::map(&node, &names.map()).unwrap();
         let publisher = service.publisher_builder().initial_max_slice_len(12).create().unwrap();
-        let send = |h: MapHeader| {
+        publisher.update_connections().unwrap();
+        let send = move |h: MapHeader| {
             let mut s = publisher.loan_slice(12).unwrap();
             *s.user_header_mut() = h;
             s.payload_mut().copy_from_slice(&[Cell::default(); 12]);
             s.send().unwrap();
         };
-        publisher.update_connections().unwrap();
+        ((node, service), send)
+    }
+
+    #[test]
+    fn a_feed_reports_each_new_map_once_and_counts_foreign_ones() {
+        let names = ServiceNames::new(&prefix("once"));
+        let node = transport::create_node("feed-test").unwrap();
+        let mut feed = MapFeed::open(&node, &names, false).unwrap();
+        let (_daemon, send) = keyframe_sender(&names, DAEMON_NODE);
         assert!(!feed.wait_change(Duration::from_millis(30)).unwrap(), "nothing sent yet");
         send(header(1, IPC_VERSION));
         assert!(feed.wait_change(Duration::from_secs(5)).unwrap());
@@ -150,5 +166,25 @@ mod tests {
         send(header(3, IPC_VERSION));
         assert!(feed.wait_change(Duration::from_secs(5)).unwrap());
         assert_eq!(feed.replica().header().map(|h| h.sequence), Some(3));
+    }
+
+    #[test]
+    fn a_map_another_node_publishes_with_terraspecs_exact_settings_is_refused_and_named() {
+        let names = ServiceNames::new(&prefix("impostor"));
+        let node = transport::create_node("feed-test").unwrap();
+        let mut feed = MapFeed::open(&node, &names, false).unwrap();
+        let (squatter, send) = keyframe_sender(&names, "squatter");
+        send(header(1, IPC_VERSION));
+        assert!(!feed.wait_change(Duration::from_millis(100)).unwrap(), "a squatter's map is not applied");
+        assert!(feed.replica().header().is_none());
+        assert_eq!((feed.received().keyframes, feed.received().impostors), (0, 1));
+        assert_eq!(feed.impostor(), Some("node 'squatter'"));
+        // Once the squatter is gone, terraspecd's map is applied.
+        drop(send);
+        drop(squatter);
+        let (_daemon, send) = keyframe_sender(&names, DAEMON_NODE);
+        send(header(2, IPC_VERSION));
+        assert!(feed.wait_change(Duration::from_secs(5)).unwrap());
+        assert_eq!(feed.replica().header().map(|h| h.sequence), Some(2));
     }
 }

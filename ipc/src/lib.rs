@@ -13,6 +13,7 @@
 //! - [`map`]: the published map (keyframes), its spectra and per-cycle updates, out to planners;
 //! - [`replica`]: a planner's copy of the map, kept current from keyframes and updates;
 //! - [`ports`]: typed ports for a camera (frames and their event) and a planner (the map into a replica);
+//! - [`publisher`]: who sent a map message (a reader applies only terraspecd's);
 //! - [`query`]: request-response lookups of one cell;
 //! - [`stats`]: the daemon's counters and latencies;
 //! - [`correction`]: the daemon's online friction correction learned from contacts;
@@ -110,6 +111,7 @@ pub mod feed;
 pub mod frame;
 pub mod map;
 pub mod ports;
+pub mod publisher;
 pub mod query;
 pub mod replica;
 pub mod services;

@@ -12,13 +12,14 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
-use iceoryx2::prelude::{AllocationStrategy, IceoryxSend, ZeroCopySend};
+use iceoryx2::prelude::{AllocationStrategy, IceoryxSend, PayloadHeader, ZeroCopySend};
 use iceoryx2::service::port_factory::{publish_subscribe, PortFactory};
 
 use crate::contact::ContactSample;
 use crate::correction::CorrectionTable;
 use crate::frame::{FrameHeader, PoseStamped};
 use crate::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
+use crate::publisher::{Publishers, Verdict};
 use crate::query::{QueryRequest, QueryResponse};
 use crate::replica::{Applied, MapReplica};
 use crate::services::ServiceNames;
@@ -215,6 +216,9 @@ pub struct Drained {
     pub rejected: u64,
     /// The version of the last message of another IPC version (not applied), if any.
     pub foreign_version: Option<u32>,
+    /// Messages refused because a node other than terraspecd's published them
+    /// ([`crate::publisher`]); [`MapReader::impostor`] says which.
+    pub impostors: u64,
 }
 
 /// A planner's subscription to the published map: keyframes, updates, when asked for the
@@ -224,6 +228,8 @@ pub struct MapReader {
     updates: Subscriber<Ipc, [CellUpdate], MapHeader>,
     spectra: Option<Subscriber<Ipc, [f32], SpectraHeader>>,
     listener: transport::EventListener,
+    publishers: Publishers,
+    impostor: Option<String>,
     _services: (transport::MapService, transport::UpdatesService, Option<transport::SpectraService>, EventService),
 }
 
@@ -246,6 +252,8 @@ impl MapReader {
             updates,
             spectra,
             listener,
+            publishers: Publishers::new(node),
+            impostor: None,
             _services: (map_service, updates_service, spectra_service, events),
         })
     }
@@ -257,14 +265,20 @@ impl MapReader {
 
     /// Applies every keyframe, then every spectra message, then every update waiting to
     /// `replica`, in that order (an update needs the keyframe it follows). Messages of
-    /// another IPC version are counted in [`Drained::foreign_version`], never applied.
-    pub fn drain_into(&self, replica: &mut MapReplica) -> Result<Drained, ReceiveError> {
+    /// another IPC version are counted in [`Drained::foreign_version`], messages another
+    /// node than terraspecd's sent in [`Drained::impostors`]; neither is applied.
+    pub fn drain_into(&mut self, replica: &mut MapReplica) -> Result<Drained, ReceiveError> {
         let mut drained = Drained::default();
-        // Takes every waiting sample of `$port`, applying those of this IPC version.
+        // Takes every waiting sample of `$port`, applying terraspecd's of this IPC version.
         macro_rules! take {
             ($port:expr, $apply:ident, $count:ident) => {
                 while let Some(s) = $port.receive()? {
-                    if s.user_header().version != IPC_VERSION {
+                    if let Verdict::Impostor(who) = self.publishers.judge(s.header().node_id()) {
+                        drained.impostors += 1;
+                        if self.impostor.as_deref() != Some(who.as_str()) {
+                            self.impostor = Some(who.clone());
+                        }
+                    } else if s.user_header().version != IPC_VERSION {
                         drained.foreign_version = Some(s.user_header().version);
                     } else if replica.$apply(s.user_header(), s.payload()) == Applied::Rejected {
                         drained.rejected += 1;
@@ -280,6 +294,12 @@ impl MapReader {
         }
         take!(self.updates, apply_update, updates);
         Ok(drained)
+    }
+
+    /// The last node other than terraspecd's whose map messages were refused, described
+    /// (`node 'squatter'`); `None` while none was.
+    pub fn impostor(&self) -> Option<&str> {
+        self.impostor.as_deref()
     }
 }
 

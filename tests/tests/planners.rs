@@ -321,6 +321,63 @@ fn squatted_map(prefix: &str) -> (terraspec_ipc::transport::IpcNode, impl Sized)
     (node, service)
 }
 
+/// A squatter with terraspec's exact settings: `<prefix>/map` opened as terraspec opens it,
+/// its only publisher slot held (so no daemon can start) and a fake keyframe (every cell
+/// tile, friction 0.01) sent and announced every 100 ms, as the daemon sends its own, from a
+/// thread that stops when the returned guard drops.
+fn exact_squatter(prefix: &str) -> impl Sized {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use terraspec_ipc::map::MapHeader;
+    use terraspec_ipc::transport;
+
+    struct Squatter(Arc<AtomicBool>, Option<std::thread::JoinHandle<()>>);
+    impl Drop for Squatter {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Relaxed);
+            if let Some(thread) = self.1.take() {
+                thread.join().unwrap();
+            }
+        }
+    }
+    let name = terraspec_ipc::services::ServiceNames::new(prefix).map();
+    let stop = Arc::new(AtomicBool::new(false));
+    let (ready, up) = std::sync::mpsc::channel();
+    let stopped = stop.clone();
+    let thread = std::thread::spawn(move || {
+        let node = transport::create_node("squatter").unwrap();
+        let service = transport::map(&node, &name).unwrap();
+        let events = transport::events(&node, &name).unwrap();
+        let publisher = service.publisher_builder().initial_max_slice_len(12).create().unwrap();
+        let notifier = events.notifier_builder().create().unwrap();
+        let fake = Cell { class_id: 7, friction_mean: 0.01, confidence: 0.99, ..Cell::default() };
+        ready.send(()).unwrap();
+        for sequence in 1.. {
+            if stopped.load(Ordering::Relaxed) {
+                break;
+            }
+            let mut sample = publisher.loan_slice_uninit(12).unwrap().write_from_fn(|_| fake);
+            *sample.user_header_mut() = MapHeader {
+                version: terraspec_ipc::IPC_VERSION,
+                width: 4,
+                height: 3,
+                cell_count: 12,
+                resolution: 0.5,
+                origin_x: -1.0,
+                origin_y: -0.75,
+                epoch: 7,
+                sequence,
+                ..MapHeader::default()
+            };
+            sample.send().unwrap();
+            notifier.notify().unwrap();
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    });
+    up.recv().unwrap();
+    Squatter(stop, Some(thread))
+}
+
 /// A hog: one process holding every subscriber slot of `<prefix>/map` left. Returns its
 /// subscribers (held while they live) after checking that none is left.
 fn hog_every_map_slot(prefix: &str, held_by_others: usize) -> (terraspec_ipc::transport::IpcNode, Vec<impl Sized>) {
@@ -379,6 +436,17 @@ fn the_cli_and_the_c_reader_refuse_a_squatted_map_as_not_terraspecds() {
 }
 
 #[test]
+fn the_cli_and_the_c_reader_refuse_a_squatter_with_terraspecs_exact_settings() {
+    let dir = tempfile::tempdir().unwrap();
+    let c_reader = build_c_reader(dir.path());
+    let prefix = unique_prefix("planners-exact-squat");
+    let _squatter = exact_squatter(&prefix);
+    let needles = ["not terraspecd's map", "published by node 'squatter'"];
+    assert_refused("the C reader", &run_c(&c_reader, &prefix, 0.0, 0.0, 500), 2, &needles);
+    assert_refused("terraspec watch", &cli_watch_once(&prefix), 2, &needles);
+}
+
+#[test]
 fn a_hog_holding_every_map_slot_gets_other_readers_a_clear_error_and_they_recover() {
     let dir = tempfile::tempdir().unwrap();
     let c_reader = build_c_reader(dir.path());
@@ -401,6 +469,11 @@ fn the_python_reader_refuses_a_squatter_or_a_foreign_owner_and_says_when_every_s
     let squatter = squatted_map(&prefix);
     let out = run_python(&prefix, 0.0, 0.0, 1.0);
     assert_refused("the Python reader", &out, 2, &["not terraspecd's service", "max_publishers = 2"]);
+    drop(squatter);
+    let prefix = unique_prefix("planners-py-exact-squat");
+    let squatter = exact_squatter(&prefix);
+    let out = run_python(&prefix, 0.0, 0.0, 1.0);
+    assert_refused("the Python reader", &out, 2, &["not terraspecd's map", "published by node 'squatter'"]);
     drop(squatter);
 
     let dir = tempfile::tempdir().unwrap();

@@ -44,6 +44,9 @@ pub const TERRASPEC_ERR_RECEIVE: c_int = -7;
 pub const TERRASPEC_ERR_SEND: c_int = -8;
 /// The library panicked (a bug); `terraspec_last_error` holds the panic message.
 pub const TERRASPEC_ERR_PANIC: c_int = -9;
+/// The map is published by a process other than terraspecd (its node has another name):
+/// refused; `terraspec_last_error` names the node.
+pub const TERRASPEC_ERR_IMPOSTOR: c_int = -10;
 
 /// A failed call: its code and why.
 struct Failure {
@@ -126,15 +129,37 @@ impl TerraspecMap {
         Ok(true)
     }
 
+    /// Why no newer map arrived within `timeout_ms`: a refused impostor while no map was
+    /// ever shown, else a timeout.
+    fn nothing_new(&self, timeout_ms: u32) -> Failure {
+        match self.refused_impostor() {
+            Some(failure) if self.shown.is_none() => failure,
+            _ => Failure::new(TERRASPEC_ERR_TIMEOUT, format!("no newer map within {timeout_ms} ms")),
+        }
+    }
+
+    /// The failure naming the last node other than terraspecd's whose map was refused.
+    fn refused_impostor(&self) -> Option<Failure> {
+        self.feed.impostor().map(|who| {
+            Failure::new(
+                TERRASPEC_ERR_IMPOSTOR,
+                format!("not terraspecd's map: it is published by {who}, not terraspecd; refusing it"),
+            )
+        })
+    }
+
     fn shown(&self) -> Result<&(MapHeader, Vec<Cell>), Failure> {
-        match &self.shown {
-            Some(shown) => Ok(shown),
-            None if self.feed.received().foreign_version.is_some() => Err(Failure::new(
+        if let Some(shown) = &self.shown {
+            return Ok(shown);
+        }
+        Err(match self.refused_impostor() {
+            Some(failure) => failure,
+            None if self.feed.received().foreign_version.is_some() => Failure::new(
                 TERRASPEC_ERR_VERSION,
                 format!("the daemon publishes another IPC version (this library speaks {IPC_VERSION})"),
-            )),
-            None => Err(Failure::new(TERRASPEC_ERR_NO_MAP, "no map received yet")),
-        }
+            ),
+            None => Failure::new(TERRASPEC_ERR_NO_MAP, "no map received yet"),
+        })
     }
 }
 
@@ -201,7 +226,7 @@ pub unsafe extern "C" fn terraspec_map_wait(map: *mut TerraspecMap, timeout_ms: 
         if map.refresh(Duration::from_millis(u64::from(timeout_ms)))? {
             Ok(TERRASPEC_OK)
         } else {
-            Err(Failure::new(TERRASPEC_ERR_TIMEOUT, format!("no newer map within {timeout_ms} ms")))
+            Err(map.nothing_new(timeout_ms))
         }
     })
 }
@@ -528,7 +553,7 @@ mod tests {
     fn wait_lasts_the_whole_timeout_when_a_leftover_event_wakes_it() {
         let prefix = format!("capi-wait-{}", std::process::id());
         let names = ServiceNames::new(&prefix);
-        let node = transport::create_node("fake-daemon").unwrap();
+        let node = transport::create_node(terraspec_ipc::publisher::DAEMON_NODE).unwrap();
         let map_service = transport::map(&node, &names.map()).unwrap();
         let events = transport::events(&node, &names.map()).unwrap();
         let publisher = map_service.publisher_builder().initial_max_slice_len(4).create().unwrap();
