@@ -33,9 +33,12 @@ fn valid_model_loads_and_predicts_in_range() {
     let table: Vec<_> = info.io.outputs.iter().map(|e| (e.name(), e.width(), e.required)).collect();
     let b = info.bands();
     assert_eq!(
-        table,
+        table[..4],
         [("spectrum", b, true), ("class_logits", 8, true), ("condition_logits", 3, true), ("friction", 2, true)]
     );
+    // The exporter's fixture has no embedding; the one derived from the shipped model has
+    // its optional 160-wide one.
+    assert!(table[4..].is_empty() || table[4..] == [("embedding", 160, false)], "{table:?}");
     assert!(info.io.ignored.is_empty());
     engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 256) as u8);
     engine.context_mut()[..12].copy_from_slice(&[1.0, 1.0, 0.678, 1.0].repeat(3));
@@ -45,7 +48,10 @@ fn valid_model_loads_and_predicts_in_range() {
     assert_eq!((spectrum.len(), conditions.len()), (3 * b, 3 * 3));
     assert!(spectrum.iter().all(|v| (0.0..=1.0).contains(v)), "reflectance outside [0, 1]");
     assert!(p.output(Output::Friction).iter().chain(conditions).all(|v| v.is_finite()));
-    assert!(p.output(Output::Embedding).is_empty(), "no embedding in this model");
+    let width = if table.len() > 4 { 160 } else { 0 };
+    let embedding = p.output(Output::Embedding);
+    assert_eq!(embedding.len(), 3 * width, "the embedding has the graph's width, or none");
+    assert!(embedding.iter().all(|v| v.is_finite()));
 }
 
 #[test]

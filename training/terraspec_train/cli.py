@@ -99,6 +99,13 @@ def _import_onnx(a: argparse.Namespace) -> None:
     print(f"import-onnx: {n} tensors from {a.model} -> {a.output}; {len(fresh)} left as initialised")
 
 
+def _add_embedding(a: argparse.Namespace) -> None:
+    from terraspec_train.embedding import add_embedding
+
+    width = add_embedding(a.model, a.output or a.model)
+    print(f"add-embedding: {a.output or a.model} has output embedding [N, {width}] (the pooled trunk features)")
+
+
 def _load_vast(a: argparse.Namespace) -> None:
     from terraspec_train.vast import PAPER_TRAINED, load_vast
 
@@ -229,6 +236,10 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("dir", type=Path)
     f.add_argument("--seed", type=int, default=0)
     f.set_defaults(func=_fixtures)
+    ae = sub.add_parser("add-embedding", help="add the pooled trunk features as output embedding to an ONNX model")
+    ae.add_argument("model", type=Path)
+    ae.add_argument("--output", type=Path, help="where to write it (default: in place)")
+    ae.set_defaults(func=_add_embedding)
     n = sub.add_parser("novelty-reference", help="write spectra and reference novelty scores for a model file")
     n.add_argument("model", type=Path)
     n.add_argument("out", type=Path)

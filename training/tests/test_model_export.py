@@ -263,3 +263,29 @@ def test_predictor_runs_v2_and_v1_files(fixtures):
     assert v1.version == "1" and v1.context(arrays) is None
     s, c, f, m = predict_all(v1, rgb, None)
     assert s.shape == (3, 61) and f.shape == (3, 2) and m.shape == (3, 0)
+
+
+def test_add_embedding_exposes_the_pooled_trunk_features_and_changes_nothing_else(tmp_path):
+    from terraspec_train.embedding import EMBEDDING_KEY, add_embedding, with_embedding
+    from terraspec_train.fixtures import fixture_info
+
+    info = fixture_info(0)
+    m = build_model("cell", len(info.wavelengths_nm), len(info.classes), info.classes, info.conditions).eval()
+    src = tmp_path / "m.onnx"
+    proto = to_onnx(m)
+    contract.set_metadata(proto, contract.metadata_props(info))
+    onnx.save(proto, src)
+    width = add_embedding(src, tmp_path / "e.onnx")
+    assert width == FUSED_CHANNELS
+    out = onnx.load(tmp_path / "e.onnx")
+    assert EMBEDDING_KEY in {p.key for p in out.metadata_props}
+    assert len(out.metadata_props) == len(proto.metadata_props) + 1
+    rgb = np.random.default_rng(1).integers(0, 256, (3, 48, 48, 3), dtype=np.uint8)
+    ctx = np.zeros((3, m.n_context), dtype=np.float32)
+    (emb,) = ort.InferenceSession(out.SerializeToString()).run(["embedding"], {"rgb": rgb, "context": ctx})
+    with torch.no_grad():
+        x = torch.from_numpy(rgb).permute(0, 3, 1, 2).float() / 255.0
+        want = m.features(x).mean(dim=(2, 3)).numpy()
+    np.testing.assert_allclose(emb, want, atol=ATOL)
+    with pytest.raises(ValueError, match="already has an output named embedding"):
+        with_embedding(out)
