@@ -127,6 +127,9 @@ pub fn drive_synthetic(
     let path = LoopPath { radius: 11.0, speed: opts.speed };
     let mut wheels = Wheels::new(opts.wheels, opts.seed);
     let mut contacts = Vec::new();
+    // The newest wheel sample sent: a frame that comes early (the loop catching up after a
+    // late one) samples only the path since then, as a wheel's controller would.
+    let mut last_contact_ns = 0u64;
     // Contact samples per frame, spread evenly over the frame period before its stamp.
     let per_frame = (opts.contact_hz / opts.fps).round().max(1.0) as usize;
     let resolution = config.map.resolution;
@@ -177,6 +180,10 @@ pub fn drive_synthetic(
                 let dt = k as f64 / (per_frame as f64 * opts.fps);
                 let at = path.at((t.as_secs_f64() - dt).max(0.0));
                 let sample_ns = stamp.saturating_sub((dt * 1e9) as u64);
+                if sample_ns <= last_contact_ns {
+                    continue;
+                }
+                last_contact_ns = sample_ns;
                 wheels.measure(at, sample_ns, &world, &tiles, resolution, &mut contacts);
                 if let Some(driven) = &opts.driven {
                     let mut set = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?;
