@@ -305,6 +305,8 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Durati
     report.figure("pipeline_p50_ms", visible.p50);
     report.figure("pipeline_p99_ms", visible.p99);
     report.figure("pipeline_frames", visible.n as f64);
+    // The map's size when the run ended (the learner's cost grows with it).
+    report.figure("pipeline_cells_observed", f64::from(stats.cells_observed));
     let mut latency = Table::new("Frame stamp → map (ms)", &["span", "p50", "p99", "max", "samples"]);
     latency.row(vec![
         "frame stamp → update visible to a subscriber".into(),
@@ -322,7 +324,8 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Durati
         e2e.samples.to_string(),
     ]);
     report.table(latency);
-    let cycle_stages = [Stage::Intake, Stage::Patching, Stage::Inference, Stage::Fusion, Stage::Publish];
+    let cycle_stages =
+        [Stage::Intake, Stage::Patching, Stage::Inference, Stage::Fusion, Stage::Learner, Stage::Publish];
     let cycle_us: f64 = cycle_stages.iter().map(|&s| f64::from(stage(s).p50_us)).sum();
     let mut split =
         Table::new("Time split by stage (µs, daemon stats)", &["stage", "p50", "p99", "share of a cycle (p50)"]);

@@ -51,6 +51,7 @@ fn warmed_up_publish_allocates_nothing() {
             condition_probs: &[],
             friction_mean: 0.6,
             friction_log_var: -6.0,
+            embedding: &[],
         };
         for cell in 0..40 {
             map.fuse((cell, (step % 5) as i64), &obs, &params, &info.novelty, None);
@@ -110,6 +111,7 @@ fn a_window_jump_is_one_reset_and_a_keyframe() {
         condition_probs: &[],
         friction_mean: 0.5,
         friction_log_var: -4.0,
+        embedding: &[],
     };
     let origin = map.window().origin();
     for i in 0..map.window().len() as i64 {

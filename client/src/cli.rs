@@ -216,6 +216,10 @@ pub struct DemoArgs {
     /// its no-metadata path on the same pixels, to measure what the metadata adds.
     #[arg(long, requires = "frame_exposure")]
     pub no_metadata: bool,
+    /// The online friction learner: `on` learns friction by appearance from the wheels
+    /// (`[learner]`), `off` runs the class-keyed correction alone in the same world.
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    pub online: String,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,

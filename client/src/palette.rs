@@ -38,6 +38,8 @@ pub const NO_CLASS: Rgb = (0x5A, 0x5A, 0x5A);
 pub const MEASURED: Rgb = (0xE6, 0x9F, 0x00);
 /// Model friction corrected online from contacts elsewhere.
 pub const CORRECTED: Rgb = (0x00, 0x72, 0xB2);
+/// Friction learned by appearance from the wheels elsewhere (the online learner).
+pub const LEARNED: Rgb = (0x00, 0x9E, 0x73);
 /// Model friction as the model gave it.
 pub const SEEN: Rgb = (0xDD, 0xDD, 0xDD);
 

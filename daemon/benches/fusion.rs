@@ -61,6 +61,7 @@ impl Inputs {
             condition_probs: &self.conditions,
             friction_mean: 0.62,
             friction_log_var: -5.0,
+            embedding: &[],
         }
     }
 }
@@ -117,13 +118,13 @@ fn fusion(c: &mut Criterion) {
     let (plain, corrected) = (contact_layer(false), contact_layer(true));
     group.bench_function("to_cell", |b| {
         b.iter(|| {
-            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &plain, &mut cell);
+            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &plain, None, &mut cell);
             black_box(&cell);
         });
     });
     group.bench_function("to_cell_corrected", |b| {
         b.iter(|| {
-            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &corrected, &mut cell);
+            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &corrected, None, &mut cell);
             black_box(&cell);
         });
     });

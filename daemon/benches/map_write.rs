@@ -36,6 +36,7 @@ fn observed_map(params: &FusionParams) -> TerrainMap {
         condition_probs: &[],
         friction_mean: 0.6,
         friction_log_var: -5.0,
+        embedding: &[],
     };
     let (ox, oy) = map.window().origin();
     for y in 0..map.window().height() as i64 {

@@ -13,6 +13,8 @@ use terraspec_ipc::transport::{self, IpcNode};
 
 use crate::errors::{BuildError, RunError};
 use crate::inference::decode::Decoder;
+use crate::inference::io_table::Output;
+use crate::inference::model::ModelInfo;
 use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
 use crate::intake::contact::{ContactIntake, ContactLimits};
@@ -31,12 +33,15 @@ use crate::patches::budget::CellBudget;
 use crate::patches::half_scale::HalfScale;
 use crate::patches::projection::{Candidate, Projector};
 use crate::patches::schedule::{Scheduler, Tier};
+use terraspec_core::config::raw::RawMap;
 use terraspec_core::config::sections::SinkKind;
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::error_chain::Chain;
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
 use terraspec_map::cell::{FusionParams, Observation};
 use terraspec_map::contact::{ContactLayer, ContactMeasurement, ContactParams};
+use terraspec_map::learned::LearnedLayer;
+use terraspec_map::learner::{FrictionLearner, LearnerParams};
 use terraspec_map::terrain_map::TerrainMap;
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.
@@ -126,7 +131,8 @@ impl Daemon {
         let contacts = ContactIntake::open(&node, &names, contact_limits).map_err(BuildError::Contacts)?;
         let max_per_cycle = config.contact.max_per_cycle;
         let layer = ContactLayer::new(ContactParams::new(&config.contact), info.class_count(), info.condition_count());
-        let mut map = TerrainMap::new(&config.map, info.bands()).with_contacts(layer);
+        let learned = learned_layer(&config, &info, &config.map);
+        let mut map = TerrainMap::new(&config.map, info.bands()).with_contacts(layer).with_learned(learned);
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
         let epoch = clock.wall_ns();
@@ -299,6 +305,7 @@ impl Daemon {
         self.stats.frames_processed += 1;
         self.stats.cells_updated += fused as u64;
         self.last_frame = self.clock.elapsed();
+        self.refresh_learned();
         self.publish_changes();
         // Projection, ranking and publishing: what the frame costs whatever its budget.
         let fixed_us = micros_since(&*self.clock, patch_start) - work_us;
@@ -352,6 +359,7 @@ impl Daemon {
                 condition_probs: row.condition_probs,
                 friction_mean: row.friction_mean,
                 friction_log_var: row.friction_log_var,
+                embedding: row.embedding,
             };
             if let Some(outcome) =
                 self.map.fuse(c.cell, &obs, &self.params, &info.novelty, info.spectral_noise.as_ref())
@@ -367,6 +375,17 @@ impl Daemon {
         }
         self.stats.record(Stage::Fusion, micros_since(&*self.clock, fusion_start));
         fused
+    }
+
+    /// The learner's cycle: its fit brought to the map's stamp, the learned friction of the
+    /// changed cells and of a slice of the others refreshed.
+    fn refresh_learned(&mut self) {
+        if self.map.learned().is_none() {
+            return;
+        }
+        let start = self.clock.elapsed();
+        self.map.refresh_learned(self.map.stamp_ns);
+        self.stats.record(Stage::Learner, micros_since(&*self.clock, start));
     }
 
     /// Publishes what the frame changed: an update, or a reset and a keyframe after a
@@ -454,6 +473,16 @@ impl Daemon {
     pub fn classes(&self) -> &[String] {
         &self.engine.info().classes
     }
+
+    /// The map as it stands (the demo measures the friction learner on it after a run).
+    pub fn map(&self) -> &TerrainMap {
+        &self.map
+    }
+
+    /// The fusion parameters in use.
+    pub fn params(&self) -> &FusionParams {
+        &self.params
+    }
 }
 
 /// The moment a message sent now describes: the map's clock (`map_stamp_ns`, the newest
@@ -508,6 +537,23 @@ fn open_outputs(
     Ok(outputs)
 }
 
+/// The friction learner for a model with an embedding, unless `learner.enabled` is off;
+/// logs which friction the map will learn.
+fn learned_layer(config: &Config, info: &ModelInfo, map: &RawMap) -> Option<LearnedLayer> {
+    let width = info.io.output_width(Output::Embedding);
+    if !config.learner.enabled {
+        tracing::info!("friction learner off (learner.enabled = false): class-keyed correction only");
+        return None;
+    }
+    let Some(learner) = FrictionLearner::new(LearnerParams::new(&config.learner), width, info.condition_count()) else {
+        tracing::info!("the model has no embedding output: class-keyed friction correction only");
+        return None;
+    };
+    tracing::info!(embedding = width, features = learner.appearance_dim(), "friction learner on");
+    let cells = map.width as usize * map.height as usize;
+    Some(LearnedLayer::new(learner, cells, config.learner.refresh_cells as usize))
+}
+
 fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap, wall_ns: u64) {
     let Some(persistence) = &config.persistence else { return };
     let path = persistence.path.display().to_string();
@@ -519,8 +565,8 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap, wal
                 "snapshot is stamped in the future (a clock that jumped, or a stamp intake now rejects): \
                  starting with an empty map"
             );
-            let contacts = map.contacts().cleared();
-            *map = TerrainMap::new(&config.map, shape.bands as usize).with_contacts(contacts);
+            let (contacts, learned) = (map.contacts().cleared(), map.learned().map(|l| l.cleared()));
+            *map = TerrainMap::new(&config.map, shape.bands as usize).with_contacts(contacts).with_learned(learned);
         }
         Ok(Some(found)) if found.model_id != Some(shape.model_id) => tracing::warn!(
             path,

@@ -83,6 +83,7 @@ impl World {
             condition_probs: &[],
             friction_mean: friction,
             friction_log_var: (0.05f32 * 0.05).ln(),
+            embedding: &[],
         };
         self.map
             .fuse(Self::cell(i), &obs, &self.params, &Novelty::Prototypes(Vec::new()), None)

@@ -25,11 +25,19 @@ use proc_macro2::{Delimiter, Spacing, TokenStream, TokenTree};
 /// given a floor here (and in `docs/architecture.md`).
 const MAP_FLOORS: &[&[&str]] = &[
     // Leaves: the model's error models, the window, the contact layer's book-keeping.
-    &["novelty", "spectral_noise", "window", "contact::correction", "contact::sources"],
-    // A cell's state, an observation, the fusion parameters.
-    &["cell"],
+    &[
+        "novelty",
+        "spectral_noise",
+        "window",
+        "contact::correction",
+        "contact::sources",
+        "learner::features",
+        "learner::posterior",
+    ],
+    // A cell's state, an observation, the fusion parameters; the friction learner.
+    &["cell", "learner"],
     // What changes a cell's state: the filters, κ's estimate, the measured friction.
-    &["fusion", "calibration", "contact::measured"],
+    &["fusion", "calibration", "contact::measured", "learned"],
     // The contact layer: pairs, corrections, sources, the friction a cell publishes.
     &["contact"],
     // The planner-facing cell.

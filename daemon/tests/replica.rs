@@ -97,6 +97,7 @@ fn a_planner_applying_updates_keeps_the_daemons_map_through_ten_minutes_with_res
                 condition_probs: &[0.6, 0.3, 0.1],
                 friction_mean: 0.3 + 0.5 * rng.unit(),
                 friction_log_var: -5.0,
+                embedding: &[],
             };
             map.fuse(cell, &obs, &params, &info.novelty, None);
         }

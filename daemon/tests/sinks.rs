@@ -152,6 +152,7 @@ fn observation<'a>(spectrum: &'a [f32], probs: &'a [f32], stamp_ns: u64) -> Obse
         condition_probs: &[],
         friction_mean: 0.5,
         friction_log_var: -4.0,
+        embedding: &[],
     }
 }
 

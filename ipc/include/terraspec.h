@@ -41,7 +41,7 @@ extern "C" {
 #define TERRASPEC_PROVENANCE_MEASURED 2u  /* friction fused from wheel/foot contacts */
 #define TERRASPEC_PROVENANCE_CORRECTED 4u /* model friction corrected online from contacts */
 #define TERRASPEC_PROVENANCE_RESTORED 8u  /* restored from a snapshot, not observed since */
-#define TERRASPEC_PROVENANCE_LEARNED 16u  /* friction learned online from the wheels (not set until issue 27) */
+#define TERRASPEC_PROVENANCE_LEARNED 16u  /* friction learned online from the wheels, by appearance */
 #define TERRASPEC_PROVENANCE_REMOTE 32u   /* evidence received from another robot (not set until issue 29) */
 
 /* Cell.condition_evidence bits: what decided condition_id */
@@ -338,7 +338,7 @@ typedef struct TerraspecStats {
     uint32_t cells_total;
     float age_p50_ms;
     float age_p99_ms;
-    TerraspecStageLatency stages[TERRASPEC_MAX_STAGES]; /* intake, patching, inference, fusion, publish, end_to_end, keyframe, (unused) */
+    TerraspecStageLatency stages[TERRASPEC_MAX_STAGES]; /* intake, patching, inference, fusion, publish, end_to_end, keyframe, learner */
     TerraspecProviderCandidate candidates[TERRASPEC_MAX_PROVIDER_CANDIDATES]; /* the CPU EP first; empty when no check ran */
 } TerraspecStats;
 
@@ -362,6 +362,19 @@ typedef struct TerraspecContactSource {
     float bias;            /* estimated bias against the other sources, subtracted */
 } TerraspecContactSource;
 
+/* The friction learner (all zero while the daemon runs none). */
+typedef struct TerraspecLearnerSummary {
+    uint32_t enabled;
+    uint32_t pairs;               /* driven-and-seen cells it holds */
+    uint64_t learned;             /* pairs learned since start */
+    float effective_pairs;        /* their summed current weight */
+    float holdout_mae;            /* |error| of predictions made before each pair was learned; NaN before any */
+    float holdout_coverage_2sigma;
+    float calibration;            /* factor on its predicted variances */
+    uint32_t cells_predicted;     /* cells with a learned friction */
+    uint32_t reserved;
+} TerraspecLearnerSummary;
+
 typedef struct TerraspecCorrectionTable {
     uint32_t version;
     uint32_t class_count;
@@ -374,6 +387,7 @@ typedef struct TerraspecCorrectionTable {
     char condition_names[TERRASPEC_MAX_CONDITIONS][TERRASPEC_CLASS_NAME_LEN];
     TerraspecCorrection entries[TERRASPEC_MAX_CORRECTIONS]; /* [class * condition_count + condition] */
     TerraspecContactSource sources[TERRASPEC_MAX_CONTACT_SOURCES]; /* in the order first heard */
+    TerraspecLearnerSummary learner;
 } TerraspecCorrectionTable;
 
 typedef struct TerraspecTruthHeader {
@@ -604,7 +618,18 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, class_names) == 40, "
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, condition_names) == 424, "offsetof(TerraspecCorrectionTable, condition_names)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, entries) == 520, "offsetof(TerraspecCorrectionTable, entries)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecContactSource) == 16, "sizeof(TerraspecContactSource)");
-TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCorrectionTable) == 1800, "sizeof(TerraspecCorrectionTable)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCorrectionTable) == 1840, "sizeof(TerraspecCorrectionTable)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, learner) == 1800, "offsetof(TerraspecCorrectionTable, learner)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecLearnerSummary) == 40, "sizeof(TerraspecLearnerSummary)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, enabled) == 0, "offsetof(TerraspecLearnerSummary, enabled)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, pairs) == 4, "offsetof(TerraspecLearnerSummary, pairs)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, learned) == 8, "offsetof(TerraspecLearnerSummary, learned)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, effective_pairs) == 16, "offsetof(TerraspecLearnerSummary, effective_pairs)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, holdout_mae) == 20, "offsetof(TerraspecLearnerSummary, holdout_mae)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, holdout_coverage_2sigma) == 24, "offsetof(TerraspecLearnerSummary, holdout_coverage_2sigma)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, calibration) == 28, "offsetof(TerraspecLearnerSummary, calibration)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, cells_predicted) == 32, "offsetof(TerraspecLearnerSummary, cells_predicted)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecLearnerSummary, reserved) == 36, "offsetof(TerraspecLearnerSummary, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrectionTable, sources) == 1544, "offsetof(TerraspecCorrectionTable, sources)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, source) == 0, "offsetof(TerraspecContactSource, source)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecContactSource, samples) == 4, "offsetof(TerraspecContactSource, samples)");

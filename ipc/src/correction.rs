@@ -5,7 +5,8 @@
 //! friction with the friction the wheels measured. Per (class, condition) it fits
 //! `measured ≈ offset + scale × model` and applies that to cells it has only seen
 //! (`docs/perception.md`, section Contacts). This table is the fit, for operators
-//! (`terraspec stats`) and planners that want to judge it.
+//! (`terraspec stats`) and planners that want to judge it, with a summary of the friction
+//! learner that predicts friction by appearance ([`LearnerSummary`]).
 
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -32,6 +33,34 @@ pub struct SourceHealth {
     /// Its estimated bias against the other sources (friction units), subtracted from its
     /// samples.
     pub bias: f32,
+}
+
+/// What the daemon's friction learner holds (every field zero while it runs none: a model
+/// without an embedding, or `learner.enabled = false`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("TerraspecLearnerSummaryV3")]
+pub struct LearnerSummary {
+    /// 1 while the daemon runs a friction learner.
+    pub enabled: u32,
+    /// Pairs (driven-and-seen cells) it holds.
+    pub pairs: u32,
+    /// Pairs learned since start, forgotten ones included.
+    pub learned: u64,
+    /// The pairs' summed current weight (forgetting, robust weights, shifts applied).
+    pub effective_pairs: f32,
+    /// Mean |error| of its held-out predictions of the last pairs (each predicted before
+    /// it was learned); NaN before any.
+    pub holdout_mae: f32,
+    /// Share of those within 2 predicted std; NaN before any.
+    pub holdout_coverage_2sigma: f32,
+    /// Factor on its predicted variances, from the held-out residuals.
+    pub calibration: f32,
+    /// Cells of the window with a learned friction (published where its variance is below
+    /// the class-keyed correction's).
+    pub cells_predicted: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
 }
 
 /// The fitted correction of one (class, condition).
@@ -82,6 +111,8 @@ pub struct CorrectionTable {
     pub entries: [Correction; MAX_CORRECTIONS],
     /// Per contact source, in the order the daemon first heard them (unused entries zero).
     pub sources: [SourceHealth; MAX_CONTACT_SOURCES],
+    /// The friction learner.
+    pub learner: LearnerSummary,
 }
 
 impl Default for CorrectionTable {
@@ -98,6 +129,7 @@ impl Default for CorrectionTable {
             condition_names: [[0; CLASS_NAME_LEN]; MAX_CONDITIONS],
             entries: [Correction::default(); MAX_CORRECTIONS],
             sources: [SourceHealth::default(); MAX_CONTACT_SOURCES],
+            learner: LearnerSummary::default(),
         }
     }
 }

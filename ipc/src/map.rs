@@ -35,8 +35,9 @@ pub mod provenance {
     pub const CORRECTED: u8 = 4;
     /// Restored from a snapshot and not observed since.
     pub const RESTORED: u8 = 8;
-    /// Friction learned online from the wheels by an appearance→friction regressor (not
-    /// set until the learner issue, 27).
+    /// Friction learned online from the wheels by an appearance → friction regressor
+    /// (`[learner]`): set where the learner's variance is below the class-keyed
+    /// correction's, in place of [`CORRECTED`].
     pub const LEARNED: u8 = 16;
     /// Evidence received from another robot (not set until the fleet issue, 29).
     pub const REMOTE: u8 = 32;

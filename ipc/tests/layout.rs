@@ -5,7 +5,7 @@ use std::mem::{align_of, offset_of, size_of};
 use std::process::Command;
 
 use terraspec_ipc::contact::{ContactRejection, ContactSample};
-use terraspec_ipc::correction::{Correction, CorrectionTable, SourceHealth};
+use terraspec_ipc::correction::{Correction, CorrectionTable, LearnerSummary, SourceHealth};
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, FrameRejection, Pose, PoseRejection, PoseStamped};
 use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
@@ -212,7 +212,24 @@ fn all_facts() -> Vec<Fact> {
             class_names,
             condition_names,
             entries,
-            sources
+            sources,
+            learner
+        ]
+    );
+    layout!(
+        f,
+        LearnerSummary,
+        "TerraspecLearnerSummary",
+        [
+            enabled,
+            pairs,
+            learned,
+            effective_pairs,
+            holdout_mae,
+            holdout_coverage_2sigma,
+            calibration,
+            cells_predicted,
+            reserved
         ]
     );
     layout!(f, TruthCell, "TerraspecTruthCell", [class_id, condition, reserved, friction]);
@@ -311,7 +328,8 @@ fn rust_layout_is_pinned() {
     assert_eq!(size_of::<StatsSample>(), 576 + 8 * 16 + 8 * 32);
     assert_eq!(align_of::<StatsSample>(), 8);
     assert_eq!(size_of::<TruthCell>(), 8);
-    assert_eq!(size_of::<CorrectionTable>(), 40 + 16 * 24 + 4 * 24 + 64 * 16 + 16 * 16);
+    assert_eq!(size_of::<CorrectionTable>(), 40 + 16 * 24 + 4 * 24 + 64 * 16 + 16 * 16 + 40);
+    assert_eq!(size_of::<LearnerSummary>(), 40);
 }
 
 #[test]

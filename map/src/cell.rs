@@ -159,6 +159,9 @@ pub struct Observation<'a> {
     pub friction_mean: f32,
     /// Model log-variance of [`Self::friction_mean`].
     pub friction_log_var: f32,
+    /// The patch's embedding (the friction learner's appearance); empty for a model
+    /// without one.
+    pub embedding: &'a [f32],
 }
 
 /// Fusion parameters, built from the `[fusion]` config section.

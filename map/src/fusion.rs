@@ -561,6 +561,7 @@ mod tests {
                     condition_probs: &[],
                     friction_mean: truth + bias + errors.view_error(&mut sim.rng),
                     friction_log_var: log_var,
+                    embedding: &[],
                 };
                 let outcome = fuse(
                     &mut cell.state,
@@ -642,6 +643,7 @@ mod tests {
                 let obs = Observation {
                     friction_mean: DRY.friction + FRICTION_STD * sim.rng.normal32(),
                     friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
+                    embedding: &[],
                     ..observation(&sim, sim.stamp_ns)
                 };
                 let outcome = fuse(

@@ -4,10 +4,12 @@
 //! "The map's floors"; `daemon/tests/module_structure.rs` checks them):
 //!
 //! 1. leaves: the model's error models ([`spectral_noise`], [`novelty`]), the rolling window
-//!    ([`window`]), the contact layer's pair book and source statistics;
-//! 2. [`cell`]: a cell's state, an observation, the fusion parameters;
+//!    ([`window`]), the contact layer's pair book and source statistics, the learner's
+//!    features and posterior;
+//! 2. [`cell`]: a cell's state, an observation, the fusion parameters; [`learner`]: friction
+//!    learned online by appearance;
 //! 3. the filters ([`fusion`]), κ's running estimate ([`calibration`]), a cell's measured
-//!    friction ([`contact::measured`]);
+//!    friction ([`contact::measured`]), the learner at work on the window ([`learned`]);
 //! 4. the contact layer ([`contact`]);
 //! 5. the planner-facing cell ([`planner_cell`]);
 //! 6. the map itself ([`terrain_map`]).
@@ -18,6 +20,8 @@ pub mod calibration;
 pub mod cell;
 pub mod contact;
 pub mod fusion;
+pub mod learned;
+pub mod learner;
 pub mod novelty;
 pub mod planner_cell;
 pub mod spectral_noise;

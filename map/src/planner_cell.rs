@@ -14,13 +14,15 @@ use crate::cell::{seconds_between, CellState, FusionParams};
 use crate::contact::ContactLayer;
 
 /// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`; `contacts` gives its
-/// friction where wheels measured it or taught the model.
+/// friction where wheels measured it or taught the model, `learned` the friction the
+/// learner predicts for it (mean, variance), if any.
 pub fn to_cell(
     state: &CellState,
     now_ns: u64,
     stale_after_ns: u64,
     params: &FusionParams,
     contacts: &ContactLayer,
+    learned: Option<(f32, f32)>,
     out: &mut Cell,
 ) {
     *out = Cell::UNOBSERVED;
@@ -49,7 +51,7 @@ pub fn to_cell(
         out.condition_evidence = condition_evidence::HEAD;
     }
     let model_var = friction_std_at(state, now_ns, params).powi(2);
-    let friction = contacts.cell_friction(state, model_var, now_ns);
+    let friction = contacts.cell_friction(state, model_var, now_ns, learned);
     let seen = if state.is_observed() { provenance::SEEN } else { 0 };
     out.provenance = seen | friction.provenance | if state.restored != 0 { provenance::RESTORED } else { 0 };
     out.friction_mean = friction.mean;
@@ -254,6 +256,7 @@ mod tests {
             condition_probs: &[],
             friction_mean: f32::NAN,
             friction_log_var: -6.0,
+            embedding: &[],
         };
         fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &nan, &params, &Novelty::Prototypes(prototypes()), None);
         assert_eq!(cell.state, CellState::EMPTY);
@@ -306,9 +309,9 @@ mod tests {
         assert!(shift.is_some());
         let (shift_ns, hold) = (cell.state.shift_ns, sim.params.shift_hold_ns);
         let mut out = Cell::default();
-        to_cell(&cell.state, shift_ns + hold - 1, u64::MAX, &sim.params, &no_contacts(), &mut out);
+        to_cell(&cell.state, shift_ns + hold - 1, u64::MAX, &sim.params, &no_contacts(), None, &mut out);
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::SHIFTED);
-        to_cell(&cell.state, shift_ns + hold, 1_000, &sim.params, &no_contacts(), &mut out);
+        to_cell(&cell.state, shift_ns + hold, 1_000, &sim.params, &no_contacts(), None, &mut out);
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::STALE);
         assert_eq!((out.class_id as usize, out.last_shift_ns, out.observations), (GRASS, shift_ns, 15));
         assert_eq!((out.condition_evidence, out.condition_since_ns), (0, 0), "no condition head, no condition");

@@ -4,6 +4,7 @@
 
 use std::mem::MaybeUninit;
 
+use terraspec_ipc::correction::LearnerSummary;
 use terraspec_ipc::map::{Cell, CellUpdate};
 
 use terraspec_core::config::raw::{RawContact, RawMap};
@@ -12,6 +13,8 @@ use crate::calibration::FrictionCalibration;
 use crate::cell::{CellState, FuseOutcome, FusionParams, Observation};
 use crate::contact::{ContactLayer, ContactMeasurement, ContactParams};
 use crate::fusion;
+use crate::learned::LearnedLayer;
+use crate::learner::LearnerReport;
 use crate::novelty::Novelty;
 use crate::planner_cell::{friction_std_at, to_cell};
 use crate::spectral_noise::SpectralNoise;
@@ -44,6 +47,10 @@ pub struct TerrainMap {
     changed: Vec<u32>,
     is_changed: Vec<bool>,
     contacts: ContactLayer,
+    /// Friction learned by appearance, for a model with an embedding.
+    learned: Option<LearnedLayer>,
+    /// Slots whose learned friction moved in the last refresh (reused).
+    learned_moved: Vec<usize>,
     /// How much of the model's friction error repeats between views of a cell, learned
     /// from this map's repeat views (not kept in snapshots: it is re-learned in seconds).
     calibration: FrictionCalibration,
@@ -72,6 +79,8 @@ impl TerrainMap {
             changed: Vec::with_capacity(n),
             is_changed: vec![false; n],
             contacts: ContactLayer::new(ContactParams::new(&RawContact::default()), 0, 0),
+            learned: None,
+            learned_moved: Vec::new(),
             calibration: FrictionCalibration::default(),
             stamp_ns: 0,
             robot: (0.0, 0.0, 0.0),
@@ -85,9 +94,62 @@ impl TerrainMap {
         self
     }
 
+    /// The map with `learned` as its friction learner (`None`: the per-(class,
+    /// condition) correction alone).
+    pub fn with_learned(mut self, learned: Option<LearnedLayer>) -> TerrainMap {
+        self.learned = learned;
+        self
+    }
+
     /// The contact layer: pairs, corrections, source statistics.
     pub fn contacts(&self) -> &ContactLayer {
         &self.contacts
+    }
+
+    /// The friction learner and what it serves each cell, if the map has one.
+    pub fn learned(&self) -> Option<&LearnedLayer> {
+        self.learned.as_ref()
+    }
+
+    /// The friction learner, for a snapshot restore.
+    pub fn learned_mut(&mut self) -> Option<&mut LearnedLayer> {
+        self.learned.as_mut()
+    }
+
+    /// What the friction learner holds at the map's stamp, if the map has one.
+    pub fn learner_report(&self) -> Option<LearnerReport> {
+        self.learned.as_ref().map(|l| l.report(self.stamp_ns))
+    }
+
+    /// The friction learner's summary for the correction table (zero without one).
+    pub fn learner_summary(&self) -> LearnerSummary {
+        let (Some(layer), Some(r)) = (self.learned.as_ref(), self.learner_report()) else {
+            return LearnerSummary::default();
+        };
+        LearnerSummary {
+            enabled: 1,
+            pairs: r.pairs,
+            learned: r.learned,
+            effective_pairs: r.effective_pairs,
+            holdout_mae: r.holdout_mae,
+            holdout_coverage_2sigma: r.holdout_coverage_2sigma,
+            calibration: r.calibration,
+            cells_predicted: (0..self.states.len()).filter(|&s| layer.friction(s).is_some()).count() as u32,
+            reserved: 0,
+        }
+    }
+
+    /// The class-keyed friction (mean, variance, provenance) slot `slot` would publish at
+    /// `now_ns` without the learner: the shadow the learner is measured against.
+    pub fn class_keyed_friction(&self, slot: usize, now_ns: u64, p: &FusionParams) -> crate::contact::CellFriction {
+        let state = &self.states[slot];
+        let model_var = friction_std_at(state, now_ns, &self.calibrated(p)).powi(2);
+        self.contacts.cell_friction(state, model_var, now_ns, None)
+    }
+
+    /// Cell states in slot order.
+    pub fn states(&self) -> &[CellState] {
+        &self.states
     }
 
     /// The contact layer, for a snapshot restore.
@@ -105,10 +167,33 @@ impl TerrainMap {
         true
     }
 
-    /// Pairs the driven cells that settled by `now_ns` (see [`ContactLayer::settle`]).
+    /// Pairs the driven cells that settled by `now_ns` (see [`ContactLayer::settle`]); the
+    /// learner learns each pair.
     pub fn settle_contacts(&mut self, now_ns: u64) {
-        let window = &self.window;
-        self.contacts.settle(now_ns, &mut self.states, |c| window.slot(c));
+        let (window, learned) = (&self.window, &mut self.learned);
+        self.contacts.settle(
+            now_ns,
+            &mut self.states,
+            |c| window.slot(c),
+            |slot, cell, state, measured| {
+                if let Some(layer) = learned.as_mut() {
+                    layer.learn(slot, cell, state, measured, now_ns);
+                }
+            },
+        );
+    }
+
+    /// Brings the learner to `now_ns` and refreshes the learned friction of the changed
+    /// cells and of a slice of the others (those it moved count as changed).
+    pub fn refresh_learned(&mut self, now_ns: u64) {
+        let Some(layer) = self.learned.as_mut() else { return };
+        let moved = &mut self.learned_moved;
+        moved.clear();
+        let changed = self.changed.iter().map(|&s| s as usize);
+        layer.refresh(now_ns, &self.states, changed, |slot| moved.push(slot));
+        for i in 0..self.learned_moved.len() {
+            self.mark_changed(self.learned_moved[i]);
+        }
     }
 
     fn mark_changed(&mut self, slot: usize) {
@@ -135,8 +220,11 @@ impl TerrainMap {
     pub fn recentre(&mut self, x: f64, y: f64) {
         let origin = self.window.centred_origin(x, y);
         let (states, mean, var, b) = (&mut self.states, &mut self.spectrum_mean, &mut self.spectrum_var, self.bands);
-        let (changed, is_changed) = (&mut self.changed, &mut self.is_changed);
+        let (changed, is_changed, learned) = (&mut self.changed, &mut self.is_changed, &mut self.learned);
         self.window.move_to(origin, |slot| {
+            if let Some(layer) = learned.as_mut() {
+                layer.clear_slot(slot);
+            }
             if !states[slot].is_observed() && states[slot].measurements == 0 {
                 return;
             }
@@ -194,6 +282,9 @@ impl TerrainMap {
             noise,
         );
         self.calibration.observe_outcome(&outcome);
+        if let Some(layer) = self.learned.as_mut() {
+            layer.observe(slot, cell, obs.embedding, outcome.shifted, obs.stamp_ns);
+        }
         self.mark_changed(slot);
         Some(outcome)
     }
@@ -202,11 +293,16 @@ impl TerrainMap {
     /// cells): slot `rem(gy, height) * width + rem(gx, width)` for world cell (gx, gy).
     pub fn write_cells(&self, out: &mut [MaybeUninit<Cell>], now_ns: u64, stale_after_ns: u64, p: &FusionParams) {
         let p = &self.calibrated(p);
-        for (state, d) in self.states.iter().zip(out) {
+        for (slot, (state, d)) in self.states.iter().zip(out).enumerate() {
             let mut cell = Cell::UNOBSERVED;
-            to_cell(state, now_ns, stale_after_ns, p, &self.contacts, &mut cell);
+            to_cell(state, now_ns, stale_after_ns, p, &self.contacts, self.learned_friction(slot), &mut cell);
             d.write(cell);
         }
+    }
+
+    /// Slot `slot`'s learned friction (mean, variance), if the learner has one for it.
+    fn learned_friction(&self, slot: usize) -> Option<(f32, f32)> {
+        self.learned.as_ref().and_then(|l| l.friction(slot))
     }
 
     /// Writes every cell's fused spectrum, ring order, `bands` values each.
@@ -231,7 +327,8 @@ impl TerrainMap {
         for (dst, &slot) in out.iter_mut().zip(&self.changed) {
             let i = slot as usize;
             let mut update = CellUpdate { index: slot, ..Default::default() };
-            to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut update.cell);
+            let learned = self.learned_friction(i);
+            to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, learned, &mut update.cell);
             update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
             dst.write(update);
         }
@@ -262,7 +359,15 @@ impl TerrainMap {
         }
         let mut cell_out = Cell::UNOBSERVED;
         let p = &self.calibrated(p);
-        to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.contacts, &mut cell_out);
+        to_cell(
+            &self.states[slot],
+            self.stamp_ns,
+            stale_after_ns,
+            p,
+            &self.contacts,
+            self.learned_friction(slot),
+            &mut cell_out,
+        );
         Some(cell_out)
     }
 
@@ -318,6 +423,7 @@ mod tests {
                     condition_probs: &[],
                     friction_mean: 0.1 + v,
                     friction_log_var: -4.0,
+                    embedding: &[],
                 };
                 map.fuse((ox + x, oy + y), &obs, p, &Novelty::Prototypes(Vec::new()), None);
             }

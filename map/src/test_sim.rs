@@ -55,7 +55,7 @@ impl Fused {
 
     pub fn cell(&self, now_ns: u64, params: &FusionParams) -> Cell {
         let mut cell = Cell::default();
-        to_cell(&self.state, now_ns, u64::MAX, params, &no_contacts(), &mut cell);
+        to_cell(&self.state, now_ns, u64::MAX, params, &no_contacts(), None, &mut cell);
         cell
     }
 }
@@ -127,6 +127,7 @@ impl Sim {
             condition_probs: &[],
             friction_mean: truth.friction + FRICTION_STD * self.rng.normal32(),
             friction_log_var: (FRICTION_STD * FRICTION_STD).ln(),
+            embedding: &[],
         };
         fuse(&mut cell.state, &mut cell.mean, &mut cell.var, &obs, &self.params, &self.novelty, self.noise.as_ref())
     }
@@ -153,6 +154,7 @@ pub fn observation(sim: &Sim, stamp_ns: u64) -> Observation<'_> {
         condition_probs: &[],
         friction_mean: 0.5,
         friction_log_var: -6.0,
+        embedding: &[],
     }
 }
 

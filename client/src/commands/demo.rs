@@ -22,6 +22,7 @@ use terraspec_sim::perturb::Perturbation;
 use terraspecd::{Daemon, HostClock, Signals, ViewRecord};
 
 use super::camera::wheels_from;
+use super::demo_learning::{self, CurvePoint, FinalCells, CURVE_PERIOD_S};
 use super::render::{write_png, Layer};
 use super::stats::rejection_counts;
 use super::watch::{compose, TerminalGuard};
@@ -96,6 +97,30 @@ pub struct Summary {
     pub cells_measured: usize,
     /// Observed cells whose model friction the online correction adjusted (CORRECTED).
     pub cells_corrected: usize,
+    /// Whether the online friction learner ran (`--online`).
+    pub online: bool,
+    /// Observed cells that published friction learned by appearance (LEARNED).
+    pub cells_learned: usize,
+    /// The class-keyed correction's friction MAE on the seen-only cells, from the daemon's
+    /// final map: what the same run publishes without the learner (its shadow).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_seen_only_class_keyed: Option<f64>,
+    /// Offline ceiling on the final map: the seen-only cells' friction predicted from the
+    /// driven cells' measured friction by their 5 nearest appearances.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_seen_only_ceiling_knn: Option<f64>,
+    /// The same ceiling by a Bayesian linear regression on appearance fitted once.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_seen_only_ceiling_blr: Option<f64>,
+    /// Seen-only cells the ceilings scored, and driven cells they learned from.
+    pub ceiling_cells: usize,
+    /// See [`Self::ceiling_cells`].
+    pub ceiling_driven: usize,
+    /// The seen-only cells' friction MAE and ±2σ coverage every 10 s of the run, and at
+    /// its end.
+    pub friction_mae_seen_only_learning_curve: Vec<CurvePoint>,
+    /// The learning curve's PNG.
+    pub learning_curve_png: String,
     /// Friction MAE over the driven cells, contacts on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub friction_mae_driven_contacts: Option<f64>,
@@ -154,9 +179,9 @@ fn start_daemon(
     config: Config,
     signals: Signals,
     tap: SyncSender<ViewRecord>,
-) -> Result<(JoinHandle<Result<()>>, Vec<String>)> {
+) -> Result<(JoinHandle<Result<FinalCells>>, Vec<String>)> {
     let (ready_tx, ready_rx) = mpsc::channel();
-    let handle = std::thread::spawn(move || -> Result<()> {
+    let handle = std::thread::spawn(move || -> Result<FinalCells> {
         let mut progress = |line: &str| eprintln!("[demo] {line}");
         let clock = Arc::new(HostClock::new());
         let built = Daemon::build(config, None, signals, None, clock, &mut progress).map_err(anyhow::Error::from);
@@ -164,7 +189,8 @@ fn start_daemon(
             Ok(daemon) => {
                 let mut daemon = daemon.with_view_tap(tap);
                 let _ = ready_tx.send(Ok(daemon.classes().to_vec()));
-                Ok(daemon.run()?)
+                daemon.run()?;
+                Ok(demo_learning::final_cells(&daemon))
             }
             Err(e) => {
                 let _ = ready_tx.send(Err(format!("{e:#}")));
@@ -200,6 +226,9 @@ struct Scorer {
     dry_observations: u64,
     /// Each cell's latest view, unfused (class id, friction): the no-fusion baseline.
     latest: HashMap<(i64, i64), (u8, f32)>,
+    /// The learning curve, and when the first map came.
+    curve: Vec<CurvePoint>,
+    first_map: Option<Instant>,
 }
 
 impl Scorer {
@@ -266,6 +295,28 @@ impl Scorer {
             let (observations, shift_ns) = self.dry_seen.insert(key, now).unwrap_or((0, 0));
             self.dry_observations += u64::from(now.0.saturating_sub(observations));
             self.dry_shifts += u64::from(now.1 != shift_ns && now.1 != 0);
+        }
+    }
+
+    /// Adds the learning curve's point once another [`CURVE_PERIOD_S`] has passed since
+    /// the first map.
+    fn record_curve(&mut self, map: &MapCopy, driven: &Mutex<HashSet<(i64, i64)>>) -> Result<()> {
+        let first = *self.first_map.get_or_insert_with(Instant::now);
+        let t_s = first.elapsed().as_secs_f64();
+        let due = (self.curve.len() + 1) as f64 * CURVE_PERIOD_S;
+        let Some(truth) = self.truth.as_ref().filter(|_| t_s >= due) else { return Ok(()) };
+        let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?;
+        self.curve.push(demo_learning::curve_point(map, truth, &driven, due));
+        Ok(())
+    }
+
+    /// Ends the learning curve with the final map's point (the run's figure), unless a
+    /// point was recorded in the last second.
+    fn finish_curve(&mut self, map: &MapCopy, driven: &HashSet<(i64, i64)>) {
+        let (Some(first), Some(truth)) = (self.first_map, self.truth.as_ref()) else { return };
+        let t_s = first.elapsed().as_secs_f64();
+        if self.curve.last().is_none_or(|p| p.t_s + 1.0 < t_s) {
+            self.curve.push(demo_learning::curve_point(map, truth, driven, t_s));
         }
     }
 
@@ -359,12 +410,14 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
             raw.service.prefix = global.prefix.clone();
             raw.model.path = model.display().to_string();
             raw.persistence.path = String::new();
+            raw.learner.enabled = args.online == "on";
             if args.perturb {
                 // The lens is calibrated; the mount error, jitter and latency stay unknown.
                 Perturbation::STANDARD.calibrated_lens(&mut raw.camera);
             }
         })
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let learner = config.learner.clone();
     let signals = Signals::install().context("cannot install signal handlers")?;
     eprintln!("[demo] starting terraspecd on prefix '{}' with {}", global.prefix, config.model_path.display());
     // Room for ten seconds of views at 2,000 a second; the scorer drains it ten times a second.
@@ -377,10 +430,41 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
     let outcome = watch_and_score(global, args, &stop, &camera_done, &driven, &views);
     signals.request_stop();
     let frames_published = camera.join().map_err(|_| anyhow::anyhow!("camera thread panicked"))??;
-    daemon.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
-    let summary = outcome?;
+    let final_cells = daemon.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
+    let (mut summary, evidence) = outcome?;
+    learning_figures(&mut summary, &evidence, &final_cells, &learner)?;
     eprintln!("[demo] camera published {frames_published} frames");
     print_summary(&summary, args.json)
+}
+
+/// The final map as planners last saw it, its truth, and the cells the wheels drove over.
+struct Evidence {
+    map: MapCopy,
+    truth: Option<TruthGrid>,
+    driven: HashSet<(i64, i64)>,
+}
+
+/// Fills in the learner's shadow and ceilings from the daemon's final map, and draws the
+/// learning curve.
+fn learning_figures(
+    summary: &mut Summary,
+    evidence: &Evidence,
+    cells: &FinalCells,
+    learner: &terraspec_core::config::raw::RawLearner,
+) -> Result<()> {
+    if let Some(truth) = &evidence.truth {
+        let f = demo_learning::figures(&evidence.map, truth, &evidence.driven, cells, learner);
+        summary.friction_mae_seen_only_class_keyed = f.class_keyed;
+        summary.friction_mae_seen_only_ceiling_knn = f.ceiling_knn;
+        summary.friction_mae_seen_only_ceiling_blr = f.ceiling_blr;
+        (summary.ceiling_cells, summary.ceiling_driven) = (f.ceiling_cells, f.ceiling_driven);
+    }
+    let path = Path::new(&summary.learning_curve_png);
+    demo_learning::draw_curve(
+        &summary.friction_mae_seen_only_learning_curve,
+        summary.friction_mae_seen_only_class_keyed,
+        path,
+    )
 }
 
 fn start_camera(
@@ -424,7 +508,7 @@ fn watch_and_score(
     camera_done: &AtomicBool,
     driven: &Mutex<HashSet<(i64, i64)>>,
     views: &Receiver<ViewRecord>,
-) -> Result<Summary> {
+) -> Result<(Summary, Evidence)> {
     let conn = Connection::open(&global.prefix, global.timeout)?;
     let mut feed: MapFeed = conn.map_feed()?;
     let stats_feed = conn.stats_feed()?;
@@ -442,6 +526,7 @@ fn watch_and_score(
             map = latest;
             scorer.observe_truth(truth_feed.latest()?, &map);
             scorer.observe_map(&map);
+            scorer.record_curve(&map, driven)?;
         }
         scorer.take_views(views);
         if let Some(s) = stats_feed.latest()? {
@@ -459,25 +544,18 @@ fn watch_and_score(
         stats = Some(s);
     }
     scorer.take_views(views);
-    let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?;
-    finish(args, &map, stats, &scorer, &driven)
+    let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?.clone();
+    scorer.finish_curve(&map, &driven);
+    let summary = finish(args, &map, stats, &scorer, &driven)?;
+    Ok((summary, Evidence { map, truth: scorer.truth, driven }))
 }
 
 /// Friction scores of the driven cells and of the seen-only cells of driven classes.
 fn score_driven(map: &MapCopy, truth: &TruthGrid, driven: &HashSet<(i64, i64)>) -> (FrictionScore, FrictionScore) {
-    let mut driven_classes = HashSet::new();
-    let on_wheels = score_friction(map, truth, |_, cell, t| {
-        let hit = driven.contains(&cell);
-        if hit {
-            driven_classes.insert(t.class_id);
-        }
-        hit
-    });
-    let seen_only = score_friction(map, truth, |i, cell, t| {
-        !driven.contains(&cell)
-            && driven_classes.contains(&t.class_id)
-            && map.cells[i].provenance & provenance::SEEN != 0
-    });
+    let classes = demo_learning::driven_classes(map, truth, driven);
+    let on_wheels = score_friction(map, truth, |_, cell, _| driven.contains(&cell));
+    let seen_only =
+        score_friction(map, truth, |i, cell, t| demo_learning::is_seen_only(map, i, cell, t, driven, &classes));
     (on_wheels, seen_only)
 }
 
@@ -533,6 +611,15 @@ fn finish(
         cells_seen_only: seen_only.cells,
         cells_measured: count(provenance::MEASURED),
         cells_corrected: count(provenance::CORRECTED),
+        online: args.online == "on",
+        cells_learned: count(provenance::LEARNED),
+        friction_mae_seen_only_class_keyed: None,
+        friction_mae_seen_only_ceiling_knn: None,
+        friction_mae_seen_only_ceiling_blr: None,
+        ceiling_cells: 0,
+        ceiling_driven: 0,
+        friction_mae_seen_only_learning_curve: scorer.curve.clone(),
+        learning_curve_png: args.output.with_file_name("demo-learning.png").display().to_string(),
         friction_mae_driven_contacts: contacts.then_some(on_wheels.mae),
         friction_mae_seen_only_contacts: contacts.then_some(seen_only.mae),
         friction_coverage_2sigma_contacts: contacts.then_some(coverage),
@@ -597,6 +684,24 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     );
     println!("  friction MAE driven   {driven:.3} ({} cells)", s.cells_driven);
     println!("  friction MAE seen     {seen:.3} ({} cells only seen, of driven classes)", s.cells_seen_only);
+    let figure = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.3}"));
+    println!(
+        "  friction learner      {}: {} cells learned; seen-only MAE class-keyed {} (shadow), ceilings k-NN {}, \
+         BLR {} ({} cells from {} driven)",
+        if s.online { "on" } else { "off" },
+        s.cells_learned,
+        figure(s.friction_mae_seen_only_class_keyed),
+        figure(s.friction_mae_seen_only_ceiling_knn),
+        figure(s.friction_mae_seen_only_ceiling_blr),
+        s.ceiling_cells,
+        s.ceiling_driven
+    );
+    let curve: Vec<String> = s
+        .friction_mae_seen_only_learning_curve
+        .iter()
+        .map(|p| p.mae.map_or("-".into(), |m| format!("{m:.3}")))
+        .collect();
+    println!("  learning curve        {} (seen-only MAE every 10 s; {})", curve.join(" "), s.learning_curve_png);
     if let (Some(auroc), Some(unseen), Some(known)) =
         (s.novelty_auroc_unseen, s.novel_fraction_unseen, s.novel_fraction_known)
     {

@@ -51,8 +51,8 @@ pub enum Layer {
     Age,
     /// Total class evidence (quality-weighted, forgotten observation count).
     Evidence,
-    /// Where friction comes from: measured by wheel contacts, corrected from contacts
-    /// elsewhere, or the model's own.
+    /// Where friction comes from: measured by wheel contacts, learned by appearance or
+    /// corrected from contacts elsewhere, or the model's own.
     Measured,
     /// Probability of the named surface condition (e.g. `condition:wet`), 0..1.
     Condition(String),
@@ -162,6 +162,23 @@ pub fn render_image(map: &MapCopy, layer: &Layer, scale: u32) -> Result<RgbImage
 /// A plotters error as an `anyhow` error (plotters' errors are not `Send + Sync`).
 pub fn draw_error<E: std::error::Error>(e: E) -> anyhow::Error {
     anyhow!("drawing failed: {e}")
+}
+
+/// Draws `chart`'s series labels at `position` in `size` pt, on a white box with a black
+/// border (every chart's legend).
+pub fn draw_series_labels<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+    size: u32,
+) -> anyhow::Result<()> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .label_font((FONT, size))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(draw_error)
 }
 
 /// Draws the cells, axes and robot.
@@ -275,6 +292,7 @@ impl Paint {
             Paint::Class if cell.class_id == NO_CLASS => palette::NO_CLASS,
             Paint::Class => palette::class_colour(cell.class_id.into()),
             Paint::Provenance if cell.provenance & provenance::MEASURED != 0 => palette::MEASURED,
+            Paint::Provenance if cell.provenance & provenance::LEARNED != 0 => palette::LEARNED,
             Paint::Provenance if cell.provenance & provenance::CORRECTED != 0 => palette::CORRECTED,
             Paint::Provenance => palette::SEEN,
             Paint::Scalar { values, lo, hi, .. } => {
@@ -295,6 +313,7 @@ impl Paint {
             Paint::Provenance => {
                 let entries = [
                     ("measured (contacts)".to_string(), palette::MEASURED),
+                    ("learned by appearance".to_string(), palette::LEARNED),
                     ("corrected from contacts".to_string(), palette::CORRECTED),
                     ("model only".to_string(), palette::SEEN),
                     ("unobserved".to_string(), palette::UNOBSERVED),

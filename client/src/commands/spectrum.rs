@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use terraspec_ipc::query::QueryRequest;
 
 use super::query::QueryRecord;
-use super::render::{draw_error, register_font, FONT};
+use super::render::{draw_error, draw_series_labels, register_font, FONT};
 use crate::cli::{GlobalArgs, SpectrumArgs};
 use crate::palette;
 
@@ -153,14 +153,7 @@ pub fn draw(plot: &SpectrumPlot, path: &Path) -> Result<()> {
             .label(note.as_str())
             .legend(|(x, y)| Circle::new((x, y), 0, WHITE));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(draw_error)?;
+    draw_series_labels(&mut chart, SeriesLabelPosition::UpperLeft, 14)?;
     root.present().map_err(draw_error)?;
     Ok(())
 }

@@ -214,8 +214,22 @@ pub fn flat_record(s: &StatsSample, score: Option<Score>, corrections: Option<&C
             m.insert(format!("contact_source_{}_variance_scale", src.source), json!(src.variance_scale));
             m.insert(format!("contact_source_{}_bias", src.source), json!(src.bias));
         }
+        let l = &t.learner;
+        m.insert("learner_enabled".into(), json!(l.enabled != 0));
+        m.insert("learner_pairs".into(), json!(l.pairs));
+        m.insert("learner_learned".into(), json!(l.learned));
+        m.insert("learner_effective_pairs".into(), json!(l.effective_pairs));
+        m.insert("learner_holdout_mae".into(), json!(finite(l.holdout_mae)));
+        m.insert("learner_holdout_coverage_2sigma".into(), json!(finite(l.holdout_coverage_2sigma)));
+        m.insert("learner_calibration".into(), json!(l.calibration));
+        m.insert("learner_cells_predicted".into(), json!(l.cells_predicted));
     }
     m
+}
+
+/// `v`, or `None` (JSON null) when it is NaN or infinite.
+fn finite(v: f32) -> Option<f32> {
+    v.is_finite().then_some(v)
 }
 
 /// A candidate's provider and precision names.
@@ -350,7 +364,23 @@ fn correction_table(t: &CorrectionTable) -> String {
             src.source, src.samples, src.variance_scale, src.bias
         );
     }
+    out += &learner_line(&t.learner);
     out
+}
+
+/// The friction learner's line of the table.
+fn learner_line(l: &terraspec_ipc::correction::LearnerSummary) -> String {
+    if l.enabled == 0 {
+        return "learner       off (a model without an embedding, or learner.enabled = false)\n".into();
+    }
+    let held_out = match (finite(l.holdout_mae), finite(l.holdout_coverage_2sigma)) {
+        (Some(mae), Some(covered)) => format!("held-out MAE {mae:.3}, ±2σ coverage {:.0}%", 100.0 * covered),
+        _ => "nothing held out yet".into(),
+    };
+    format!(
+        "learner       {} pairs ({:.1} effective, {} learned since start), {held_out}, variance ×{:.2}; {} cells predicted\n",
+        l.pairs, l.effective_pairs, l.learned, l.calibration, l.cells_predicted
+    )
 }
 
 #[cfg(test)]
@@ -482,11 +512,35 @@ mod tests {
         assert!(words.contains("asphalt_wet -0.020 1.000 0.080 2.0 (few cells of its own)"), "{text}");
         assert!(!text.contains("grass"), "classes without pairs are left out: {text}");
         assert!(words.contains("source 9 450 samples, variance ×6.50, bias -0.200"), "{text}");
+        assert!(words.contains("learner off"), "{text}");
         let record = flat_record(&sample(), None, Some(&t));
         assert_eq!(record["correction_asphalt_dry_offset"], json!(0.12f32));
         assert_eq!(record["correction_asphalt_wet_cells"], 2.0);
         assert_eq!(record["contact_source_9_variance_scale"], 6.5);
         assert!(record.get("correction_grass_dry_offset").is_none());
         assert!(record.values().all(|v| !v.is_object() && !v.is_array()), "not flat");
+    }
+
+    #[test]
+    fn the_learner_is_shown_with_its_held_out_fit() {
+        let mut t = corrections();
+        t.learner = terraspec_ipc::correction::LearnerSummary {
+            enabled: 1,
+            pairs: 120,
+            learned: 130,
+            effective_pairs: 96.5,
+            holdout_mae: 0.031,
+            holdout_coverage_2sigma: 0.94,
+            calibration: 1.3,
+            cells_predicted: 2400,
+            reserved: 0,
+        };
+        let words = table(&sample(), None, Some(&t)).split_whitespace().collect::<Vec<_>>().join(" ");
+        let want = "learner 120 pairs (96.5 effective, 130 learned since start), held-out MAE 0.031, ±2σ coverage 94%";
+        assert!(words.contains(want), "{words}");
+        let record = flat_record(&sample(), None, Some(&t));
+        assert_eq!((record["learner_pairs"].clone(), record["learner_enabled"].clone()), (json!(120), json!(true)));
+        t.learner.holdout_mae = f32::NAN;
+        assert!(flat_record(&sample(), None, Some(&t))["learner_holdout_mae"].is_null());
     }
 }

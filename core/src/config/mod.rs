@@ -11,7 +11,7 @@ pub mod sections;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use raw::{RawCamera, RawConfig, RawContact, RawFusion, RawLog, RawMap, RawProjection};
+use raw::{RawCamera, RawConfig, RawContact, RawFusion, RawLearner, RawLog, RawMap, RawProjection};
 use sections::{
     Inference, IntakeLimits, MotionLimits, Output, Persistence, ProviderChoice, Schedule, Service, SinkKind,
 };
@@ -61,6 +61,8 @@ pub struct Config {
     pub fusion: RawFusion,
     /// `[contact]`.
     pub contact: RawContact,
+    /// `[learner]`.
+    pub learner: RawLearner,
     /// `[persistence]`; `None` when `persistence.path` is empty.
     pub persistence: Option<Persistence>,
     /// `[output]`.
@@ -150,6 +152,7 @@ impl Config {
             },
             fusion: raw.fusion.clone(),
             contact: raw.contact.clone(),
+            learner: raw.learner.clone(),
             persistence: (!raw.persistence.path.is_empty()).then(|| Persistence {
                 path: PathBuf::from(&raw.persistence.path),
                 interval: Duration::from_secs(raw.persistence.interval_s),
@@ -351,6 +354,7 @@ fn validate(raw: &RawConfig) -> Result<(), ConfigError> {
     validate_map_and_intake(raw)?;
     validate_fusion(raw)?;
     validate_contact(raw)?;
+    validate_learner(raw)?;
     validate_output(raw)
 }
 
@@ -510,6 +514,21 @@ fn validate_contact(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("contact.pair-min-observations", f64::from(c.pair_min_observations), 1.0, 10_000.0)?;
     check_range("contact.min-cells", c.min_cells, 1.0, 1e6)?;
     check_range("contact.correction-memory-s", c.correction_memory_s, 1.0, 1e7)
+}
+
+fn validate_learner(raw: &RawConfig) -> Result<(), ConfigError> {
+    let l = &raw.learner;
+    check_range("learner.dim", f64::from(l.dim), 1.0, 64.0)?;
+    check_range("learner.neighbours", f64::from(l.neighbours), 1.0, 16.0)?;
+    check_range("learner.lengthscale", l.lengthscale, 0.01, 100.0)?;
+    check_range("learner.warmup-views", l.warmup_views as f64, 2.0, 1e9)?;
+    check_range("learner.memory-s", l.memory_s, 1.0, 1e7)?;
+    check_range("learner.prior-std", l.prior_std, 1e-3, 1.0)?;
+    check_range("learner.noise-std", l.noise_std, 1e-3, 1.0)?;
+    check_range("learner.robust-nu", l.robust_nu, 0.5, 1e6)?;
+    check_range("learner.shift-keep", l.shift_keep, 0.0, 1.0)?;
+    check_range("learner.max-pairs", f64::from(l.max_pairs), 16.0, 65_536.0)?;
+    check_range("learner.refresh-cells", f64::from(l.refresh_cells), 1.0, 1e7)
 }
 
 #[cfg(test)]

@@ -29,6 +29,8 @@ pub struct RawConfig {
     pub fusion: RawFusion,
     /// `[contact]`
     pub contact: RawContact,
+    /// `[learner]`
+    pub learner: RawLearner,
     /// `[persistence]`
     pub persistence: RawPersistence,
     /// `[output]`
@@ -412,6 +414,58 @@ impl Default for RawContact {
             pair_min_observations: 3,
             min_cells: 5.0,
             correction_memory_s: 600.0,
+        }
+    }
+}
+
+/// `[learner]`: friction learned online from the wheels by appearance (the model's
+/// embedding), for models that have one.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawLearner {
+    /// Learn and publish friction by appearance (false: the per-(class, condition)
+    /// correction alone, as for a model without an embedding).
+    pub enabled: bool,
+    /// Dimensions the model's embedding is projected to.
+    pub dim: u32,
+    /// Nearest pairs (by appearance) a cell's learned friction reads.
+    pub neighbours: u32,
+    /// Distance at which a pair's evidence falls by e^(−1/2), in units of the typical
+    /// distance of two views.
+    pub lengthscale: f64,
+    /// Views whose appearance sets the standardisation of the features.
+    pub warmup_views: u64,
+    /// A pair's weight falls by e every this long (s).
+    pub memory_s: f64,
+    /// Std of a learned friction with no pair (the prior's).
+    pub prior_std: f64,
+    /// Std of what appearance cannot explain on a driven cell.
+    pub noise_std: f64,
+    /// Degrees of freedom of the robust (Student-t) pair weights.
+    pub robust_nu: f64,
+    /// Share of a cell's pairs kept when the map confirms a condition shift in it.
+    pub shift_keep: f64,
+    /// Pairs kept at most.
+    pub max_pairs: u32,
+    /// Observed cells whose learned friction is recomputed per cycle besides the changed ones.
+    pub refresh_cells: u32,
+}
+
+impl Default for RawLearner {
+    fn default() -> Self {
+        RawLearner {
+            enabled: true,
+            dim: 32,
+            neighbours: 5,
+            lengthscale: 0.2,
+            warmup_views: 2000,
+            memory_s: 600.0,
+            prior_std: 0.15,
+            noise_std: 0.03,
+            robust_nu: 4.0,
+            shift_keep: 0.1,
+            max_pairs: 1024,
+            refresh_cells: 160,
         }
     }
 }

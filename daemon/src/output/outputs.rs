@@ -160,6 +160,7 @@ impl Outputs {
     /// Hands every sink the contact layer's correction table, stamped and named like the map.
     pub fn publish_corrections(&mut self, map: &TerrainMap, source_ids: impl IntoIterator<Item = u32>) {
         let mut table = map.contacts().table(source_ids);
+        table.learner = map.learner_summary();
         table.epoch = self.header.epoch;
         table.stamp_ns = map.stamp_ns;
         table.class_names = self.header.class_names;

@@ -1,7 +1,7 @@
 //! Map snapshots on disk: written to a temp file, fsynced, renamed; read back with every
 //! field checked.
 //!
-//! Format (little-endian), version 3:
+//! Format (little-endian), version 4:
 //! | field | type |
 //! | --- | --- |
 //! | magic `TSPSNAP\0` | 8 bytes |
@@ -17,6 +17,7 @@
 //! | cell states: per cell, each field's words in table order | |
 //! | spectrum means, then variances | 2 × cells × bands × f32 |
 //! | contact layer: word count (u32), then its words ([`ContactLayer::to_words`]) | f64s |
+//! | friction learner: word count (u32, 0 without one), then its words ([`LearnedLayer::to_words`]) | f64s |
 //! | CRC-32 of everything above | u32 |
 //!
 //! The field table makes a snapshot outlive a change of [`CellState`]: a field the reader
@@ -24,7 +25,10 @@
 //! never drops a user's map. Version 1 (no model id, states as raw `#[repr(C)]` bytes) is
 //! read as version 2 with the table it implied (`V1_FIELDS`); versions 1 and 2 have no
 //! contact layer, which then starts empty, as does one of another shape (another class or
-//! condition count, another `contact.max-sources`), with a warning. Every restored cell is
+//! condition count, another `contact.max-sources`), with a warning; versions 1 to 3 have no
+//! friction learner, which then starts empty, as does one of another shape (another
+//! embedding or `learner.dim`) with a warning. Cells' appearances are not stored: a cell
+//! has its learned friction again from its next view. Every restored cell is
 //! marked restored (provenance `RESTORED`) until it is observed again. A snapshot of another
 //! model with the same classes and bands is restored with a warning (its cells are evidence
 //! about the same classes); one of another map geometry, band count or class list is moved
@@ -38,16 +42,20 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 #[cfg(doc)]
 use terraspec_map::contact::ContactLayer;
+#[cfg(doc)]
+use terraspec_map::learned::LearnedLayer;
 use crate::inference::model::ModelInfo;
 use terraspec_map::cell::{CellState, RING_LEN};
 use terraspec_map::terrain_map::TerrainMap;
 
 const MAGIC: &[u8; 8] = b"TSPSNAP\0";
 /// Snapshot format version. History: 1 — raw cell states; 2 — field table and model id;
-/// 3 — the contact layer (pairs, fits, source statistics).
-pub const SNAPSHOT_VERSION: u32 = 3;
+/// 3 — the contact layer (pairs, fits, source statistics); 4 — the friction learner.
+pub const SNAPSHOT_VERSION: u32 = 4;
 /// Most contact-layer words a snapshot may hold.
 const MAX_CONTACT_WORDS: usize = 1 << 17;
+/// Most friction-learner words a snapshot may hold (`learner.max-pairs` at its limit).
+const MAX_LEARNER_WORDS: usize = 1 << 23;
 
 /// What a snapshot must match to be restored.
 #[derive(Debug, Clone, PartialEq)]
@@ -309,10 +317,12 @@ pub fn encode_into(map: &TerrainMap, shape: &MapShape, out: &mut Vec<u8>) {
     for v in mean.iter().chain(var) {
         out.extend_from_slice(&v.to_le_bytes());
     }
-    let contacts = map.contacts().to_words();
-    out.extend_from_slice(&(contacts.len() as u32).to_le_bytes());
-    for v in &contacts {
-        out.extend_from_slice(&v.to_le_bytes());
+    let learner = map.learned().map(|l| l.to_words()).unwrap_or_default();
+    for words in [map.contacts().to_words(), learner] {
+        out.extend_from_slice(&(words.len() as u32).to_le_bytes());
+        for v in &words {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
     }
     let crc = crc32fast::hash(out);
     out.extend_from_slice(&crc.to_le_bytes());
@@ -369,10 +379,11 @@ impl<'a> Reader<'a> {
         Ok(fields)
     }
     /// A u32 count, then that many f64 words (at most [`MAX_CONTACT_WORDS`]).
-    fn f64s(&mut self) -> Result<Vec<f64>, SnapshotError> {
+    /// A word count and that many f64s, at most `max` (`what` names them in the error).
+    fn f64s(&mut self, max: usize, what: &str) -> Result<Vec<f64>, SnapshotError> {
         let n = self.u32()? as usize;
-        if n > MAX_CONTACT_WORDS {
-            return Err(SnapshotError::Corrupt(format!("{n} contact-layer words")));
+        if n > max {
+            return Err(SnapshotError::Corrupt(format!("{n} {what} words")));
         }
         let raw = self.take(n * 8)?;
         Ok(raw.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect())
@@ -424,7 +435,8 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
     }
     let n = cells * shape.bands as usize;
     let (mean, var) = (r.f32s(n)?, r.f32s(n)?);
-    let contacts = if version >= 3 { Some(r.f64s()?) } else { None };
+    let contacts = if version >= 3 { Some(r.f64s(MAX_CONTACT_WORDS, "contact-layer")?) } else { None };
+    let learner = if version >= 4 { r.f64s(MAX_LEARNER_WORDS, "friction-learner")? } else { Vec::new() };
     if !r.bytes.is_empty() {
         return Err(SnapshotError::Corrupt(format!("{} trailing bytes", r.bytes.len())));
     }
@@ -440,10 +452,26 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
             );
         }
     }
+    restore_learner(map, &learner);
     map.sequence = sequence;
     map.stamp_ns = stamp_ns;
     map.robot = robot;
     Ok(Restored { version, model_id })
+}
+
+/// Restores the friction learner from its snapshot `words` (none: it starts empty).
+fn restore_learner(map: &mut TerrainMap, words: &[f64]) {
+    if words.is_empty() {
+        return;
+    }
+    match map.learned_mut().map(|layer| layer.restore_words(words)) {
+        Some(true) => {}
+        Some(false) => tracing::warn!(
+            words = words.len(),
+            "the snapshot's friction learner has another shape or a bad value: it starts afresh"
+        ),
+        None => tracing::info!("the snapshot holds a friction learner this daemon does not run: left out"),
+    }
 }
 
 /// Writes `bytes` to `path` atomically: temp file in the same folder, fsync, rename, and
@@ -629,9 +657,9 @@ mod tests {
         decode(&bytes, &shape(), &mut back).unwrap();
         assert_eq!(back.contacts(), map.contacts());
         assert_eq!(back.parts().0[4].measurements, 4);
-        // The same file as a version-2 daemon wrote it: no contact section.
+        // The same file as a version-2 daemon wrote it: no contact or learner section.
         let words = map.contacts().to_words().len();
-        let mut v2 = bytes[..bytes.len() - 4 - 4 - 8 * words].to_vec();
+        let mut v2 = bytes[..bytes.len() - 4 - 4 - 4 - 8 * words].to_vec();
         v2[8..12].copy_from_slice(&2u32.to_le_bytes());
         let crc = crc32fast::hash(&v2);
         v2.extend_from_slice(&crc.to_le_bytes());
@@ -642,6 +670,67 @@ mod tests {
         let mut other = empty_map();
         decode(&bytes, &shape(), &mut other).unwrap();
         assert_eq!(other.contacts().table([]).contacts_fused, 0);
+    }
+
+    /// A friction learner for [`shape`]'s six cells: embeddings of 3, standardised after 8 views.
+    fn learned_layer() -> terraspec_map::learned::LearnedLayer {
+        use terraspec_core::config::raw::RawLearner;
+        use terraspec_map::learner::{FrictionLearner, LearnerParams};
+        let params = LearnerParams::new(&RawLearner { warmup_views: 8, ..RawLearner::default() });
+        let learner = FrictionLearner::new(params, 3, 4).expect("an embedding");
+        terraspec_map::learned::LearnedLayer::new(learner, 6, 6)
+    }
+
+    #[test]
+    fn the_friction_learner_round_trips_and_an_older_file_starts_it_empty() {
+        use terraspec_core::config::raw::RawFusion;
+        use terraspec_map::cell::{FusionParams, Observation};
+        use terraspec_map::contact::ContactMeasurement;
+        use terraspec_map::novelty::Novelty;
+        let mut map = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
+        let params = FusionParams::from(&RawFusion::default());
+        let mut stamp_ns = 100_000_000_000;
+        for (slot, look) in [(1usize, [1.0, 0.0, 0.5]), (4, [0.0, 1.0, 0.2])] {
+            let cell = map.window().world_of_slot(slot);
+            for _ in 0..4 {
+                stamp_ns += 1_000_000;
+                let obs = Observation {
+                    stamp_ns,
+                    quality: 1.0,
+                    spectrum: &[0.3, 0.3],
+                    class_probs: &[0.2, 0.8],
+                    condition_probs: &[0.7, 0.1, 0.1, 0.1],
+                    friction_mean: 0.5,
+                    friction_log_var: -5.0,
+                    embedding: &look,
+                };
+                map.fuse(cell, &obs, &params, &Novelty::Prototypes(Vec::new()), None).expect("inside");
+            }
+            let (x, y) = map.window().cell_centre(cell);
+            let m = ContactMeasurement { source: 0, stamp_ns, x, y, friction: 0.8, variance: 4e-4 };
+            assert!(map.fuse_contact(&m));
+        }
+        map.settle_contacts(stamp_ns + 10_000_000_000);
+        let report = map.learner_report().expect("a learner");
+        assert_eq!(report.learned, 2, "both driven cells taught the learner: {report:?}");
+        let bytes = encode(&map, &shape());
+        let mut back = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
+        decode(&bytes, &shape(), &mut back).unwrap();
+        assert_eq!(back.learner_report().map(|r| (r.pairs, r.learned)), Some((2, 2)));
+        assert_eq!(back.learned().map(|l| l.learner().to_words()), map.learned().map(|l| l.learner().to_words()));
+        // A daemon without a learner restores the rest and leaves the learner out.
+        let mut plain = empty_map().with_contacts(layer());
+        decode(&bytes, &shape(), &mut plain).unwrap();
+        assert_eq!(plain.contacts(), map.contacts());
+        // A version-3 file (no learner section) starts the learner empty.
+        let learner_words = map.learned().map_or(0, |l| l.to_words().len());
+        let mut v3 = bytes[..bytes.len() - 4 - 4 - 8 * learner_words].to_vec();
+        v3[8..12].copy_from_slice(&3u32.to_le_bytes());
+        let crc = crc32fast::hash(&v3);
+        v3.extend_from_slice(&crc.to_le_bytes());
+        let mut old = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
+        assert_eq!(decode(&v3, &shape(), &mut old).unwrap().version, 3);
+        assert_eq!(old.learner_report().map(|r| r.learned), Some(0));
     }
 
     #[test]

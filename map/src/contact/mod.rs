@@ -200,11 +200,18 @@ impl ContactLayer {
         (mean.clamp(0.0, max) as f32, var as f32, fitted >= 0.5)
     }
 
-    /// The friction cell `state` publishes at `now_ns`: the (corrected) model's and the
-    /// measured one combined by inverse variance. `model_var` is the model filter's variance
+    /// The friction cell `state` publishes at `now_ns`: the (corrected) model's, or the
+    /// `learned` one (mean, variance) where its variance is the smaller, and the measured
+    /// one, combined by inverse variance. `model_var` is the model filter's variance
     /// carried to `now_ns`. Measured friction older than the cell's last camera view that
     /// the view contradicts by more than 3 std of their difference is left out.
-    pub fn cell_friction(&self, state: &CellState, model_var: f32, now_ns: u64) -> CellFriction {
+    pub fn cell_friction(
+        &self,
+        state: &CellState,
+        model_var: f32,
+        now_ns: u64,
+        learned: Option<(f32, f32)>,
+    ) -> CellFriction {
         let measured = measured::estimate(state, now_ns, &self.params.measured);
         if !state.is_observed() {
             return match measured {
@@ -213,7 +220,10 @@ impl ContactLayer {
             };
         }
         let (m, v, corrected) = self.corrected_model(state, model_var);
-        let corrected_bit = if corrected { provenance::CORRECTED } else { 0 };
+        let (m, v, corrected_bit) = match learned {
+            Some((lm, lv)) if lv < v => (lm, lv, provenance::LEARNED),
+            _ => (m, v, if corrected { provenance::CORRECTED } else { 0 }),
+        };
         let contradicted = |z: f32, vz: f32| {
             state.last_ns > state.measured_ns && (m - z).powi(2) > CONTRADICTION_SIGMAS.powi(2) * (v + vz)
         };
@@ -254,11 +264,19 @@ impl ContactLayer {
     /// Settles the pending pairs at `now_ns`: each cell no contact touched for
     /// `contact.pair-settle-ms` pairs (if the model saw it enough) and leaves the queue; the
     /// correction is refitted once if any paired. `slot_of` gives a world cell's index in
-    /// `states`, `None` once it left the window.
-    pub fn settle(&mut self, now_ns: u64, states: &mut [CellState], slot_of: impl Fn((i64, i64)) -> Option<usize>) {
+    /// `states`, `None` once it left the window; `on_pair` is told each pair (slot, world
+    /// cell, state, measured friction).
+    pub fn settle(
+        &mut self,
+        now_ns: u64,
+        states: &mut [CellState],
+        slot_of: impl Fn((i64, i64)) -> Option<usize>,
+        mut on_pair: impl FnMut(usize, (i64, i64), &CellState, f32),
+    ) {
         let (mut i, mut paired) = (0, false);
         while i < self.pending.len() {
-            let Some(state) = slot_of(self.pending[i]).and_then(|slot| states.get_mut(slot)) else {
+            let cell = self.pending[i];
+            let Some((slot, state)) = slot_of(cell).and_then(|slot| Some((slot, states.get_mut(slot)?))) else {
                 self.pending.swap_remove(i);
                 continue;
             };
@@ -268,28 +286,26 @@ impl ContactLayer {
             }
             state.pair_pending = 0;
             self.pending.swap_remove(i);
-            paired |= self.pair(state, now_ns);
+            if let Some(measured) = self.pair(state, now_ns) {
+                on_pair(slot, cell, state, measured);
+                paired = true;
+            }
         }
         if paired {
             self.book.refit(now_ns);
         }
     }
 
-    /// Adds cell `state`'s pair if the model saw it enough; true if it did.
-    fn pair(&mut self, state: &CellState, now_ns: u64) -> bool {
+    /// Adds cell `state`'s pair if the model saw it enough; its measured friction if it did.
+    fn pair(&mut self, state: &CellState, now_ns: u64) -> Option<f32> {
         if state.observations < self.params.pair_min_observations {
-            return false;
+            return None;
         }
-        let Some((y, _)) = measured::estimate(state, state.measured_ns, &self.params.measured) else { return false };
-        let Some(keys) = self.keys_of(state) else { return false };
-        self.book.push(Pair {
-            stamp_ns: now_ns,
-            x: state.friction_mean,
-            y: y.clamp(0.0, terraspec_ipc::contact::ContactSample::MAX_FRICTION),
-            keys: keys.keys,
-            len: keys.len as u8,
-        });
-        true
+        let (y, _) = measured::estimate(state, state.measured_ns, &self.params.measured)?;
+        let keys = self.keys_of(state)?;
+        let y = y.clamp(0.0, terraspec_ipc::contact::ContactSample::MAX_FRICTION);
+        self.book.push(Pair { stamp_ns: now_ns, x: state.friction_mean, y, keys: keys.keys, len: keys.len as u8 });
+        Some(y)
     }
 
     /// The table planners and `terraspec stats` read; `source_ids` are the writers' ids by

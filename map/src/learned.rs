@@ -1,0 +1,178 @@
+//! The friction learner put to work on the window: every cell's appearance (its views'
+//! projected embeddings, averaged over the last few), the pairs its driven cells teach, and
+//! each cell's learned friction, refreshed for the changed cells every cycle and for the
+//! other observed cells in turn (`learner.refresh-cells` per cycle).
+
+use crate::cell::CellState;
+use crate::learner::{FrictionLearner, LearnerReport};
+
+/// A cell's appearance averages its last this many views (a running mean until then).
+const APPEARANCE_VIEWS: u32 = 4;
+/// A refreshed prediction that moved less than this (mean) ...
+const NOTABLE_MEAN: f32 = 0.005;
+/// ... and whose std moved by less than this share is not republished.
+const NOTABLE_STD: f32 = 0.05;
+
+/// The learner, every cell's appearance and its learned friction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedLayer {
+    learner: FrictionLearner,
+    dim: usize,
+    /// Per slot, `dim` values.
+    appearance: Vec<f32>,
+    /// Views behind each slot's appearance (capped at [`APPEARANCE_VIEWS`]).
+    views: Vec<u32>,
+    /// Per slot (mean, variance) of the learned friction; NaN mean: none.
+    cache: Vec<(f32, f32)>,
+    cursor: usize,
+    refresh_cells: usize,
+    /// Scratch: one view's projection, a prediction's distances.
+    view: Vec<f32>,
+    distances: Vec<f32>,
+}
+
+impl LearnedLayer {
+    /// A layer of `cells` slots around `learner`, refreshing `refresh_cells` observed cells
+    /// a cycle besides the changed ones.
+    pub fn new(learner: FrictionLearner, cells: usize, refresh_cells: usize) -> LearnedLayer {
+        let dim = learner.appearance_dim();
+        LearnedLayer {
+            learner,
+            dim,
+            appearance: vec![0.0; cells * dim],
+            views: vec![0; cells],
+            cache: vec![(f32::NAN, 0.0); cells],
+            cursor: 0,
+            refresh_cells: refresh_cells.max(1),
+            view: vec![0.0; dim],
+            distances: Vec::new(),
+        }
+    }
+
+    /// An empty layer of the same settings and shape (a map started afresh).
+    pub fn cleared(&self) -> LearnedLayer {
+        LearnedLayer::new(self.learner.cleared(), self.views.len(), self.refresh_cells)
+    }
+
+    /// The learner.
+    pub fn learner(&self) -> &FrictionLearner {
+        &self.learner
+    }
+
+    /// Slot `slot`'s projected appearance; `None` before its first view with an embedding.
+    pub fn appearance(&self, slot: usize) -> Option<&[f32]> {
+        (self.views.get(slot).copied().unwrap_or(0) > 0)
+            .then(|| &self.appearance[slot * self.dim..(slot + 1) * self.dim])
+    }
+
+    /// Slot `slot`'s learned friction (mean, variance) as of its last refresh.
+    pub fn friction(&self, slot: usize) -> Option<(f32, f32)> {
+        self.cache.get(slot).copied().filter(|(m, _)| !m.is_nan())
+    }
+
+    /// A view of world cell `cell` (slot `slot`) with `embedding` at `stamp_ns` was fused;
+    /// `shifted` when the fusion confirmed a condition shift (the cell's appearance starts
+    /// afresh and its pairs age).
+    pub fn observe(&mut self, slot: usize, cell: (i64, i64), embedding: &[f32], shifted: bool, stamp_ns: u64) {
+        if shifted {
+            self.views[slot] = 0;
+            self.learner.age_cell(stamp_ns, cell);
+        }
+        if embedding.is_empty() || !self.learner.project(embedding, &mut self.view) {
+            return;
+        }
+        let n = (self.views[slot] + 1).min(APPEARANCE_VIEWS);
+        let rate = 1.0 / n as f32;
+        for (a, v) in self.appearance[slot * self.dim..(slot + 1) * self.dim].iter_mut().zip(&self.view) {
+            *a += rate * (v - *a);
+        }
+        self.views[slot] = n;
+    }
+
+    /// Driven cell `cell` (slot `slot`, state `state`) paired with measured friction
+    /// `measured` at `now_ns`: the learner learns it if the cell has an appearance.
+    pub fn learn(&mut self, slot: usize, cell: (i64, i64), state: &CellState, measured: f32, now_ns: u64) {
+        if self.views[slot] == 0 {
+            return;
+        }
+        let (_, conditions) = state.probabilities();
+        let z = &self.appearance[slot * self.dim..(slot + 1) * self.dim];
+        self.learner.learn(now_ns, cell, z, &conditions, state.friction_mean, measured);
+    }
+
+    /// Slot `slot` left the window.
+    pub fn clear_slot(&mut self, slot: usize) {
+        self.views[slot] = 0;
+        self.appearance[slot * self.dim..(slot + 1) * self.dim].fill(0.0);
+        self.cache[slot] = (f32::NAN, 0.0);
+    }
+
+    /// Brings the learner to `now_ns` and refreshes the learned friction of the `changed`
+    /// slots and of the next `learner.refresh-cells` observed cells with an appearance (at
+    /// most one lap of the window per cycle); `moved` is told each of those whose learned
+    /// friction changed notably (to be republished).
+    pub fn refresh(
+        &mut self,
+        now_ns: u64,
+        states: &[CellState],
+        changed: impl Iterator<Item = usize>,
+        mut moved: impl FnMut(usize),
+    ) {
+        self.learner.refresh(now_ns);
+        for slot in changed {
+            self.predict_slot(slot, states);
+        }
+        let n = states.len();
+        let mut left = self.refresh_cells;
+        for _ in 0..n {
+            if left == 0 {
+                break;
+            }
+            self.cursor = (self.cursor + 1) % n;
+            if self.views[self.cursor] == 0 || !states[self.cursor].is_observed() {
+                continue;
+            }
+            left -= 1;
+            if self.predict_slot(self.cursor, states) {
+                moved(self.cursor);
+            }
+        }
+    }
+
+    /// Recomputes slot `slot`'s learned friction; true when it changed notably.
+    fn predict_slot(&mut self, slot: usize, states: &[CellState]) -> bool {
+        let before = self.cache[slot];
+        let state = &states[slot];
+        let fresh = if self.views[slot] > 0 && state.is_observed() {
+            let (_, conditions) = state.probabilities();
+            let z = &self.appearance[slot * self.dim..(slot + 1) * self.dim];
+            self.learner.predict(z, &conditions, state.friction_mean, &mut self.distances)
+        } else {
+            None
+        };
+        self.cache[slot] = fresh.unwrap_or((f32::NAN, 0.0));
+        match (fresh, before) {
+            (None, (m, _)) => !m.is_nan(),
+            (Some(_), (m, _)) if m.is_nan() => true,
+            (Some((m, v)), (m0, v0)) => {
+                (m - m0).abs() > NOTABLE_MEAN || (v.sqrt() / v0.sqrt().max(1e-6) - 1.0).abs() > NOTABLE_STD
+            }
+        }
+    }
+
+    /// What the learner holds at `now_ns`.
+    pub fn report(&self, now_ns: u64) -> LearnerReport {
+        self.learner.report(now_ns)
+    }
+
+    /// The learner as snapshot words ([`FrictionLearner::to_words`]).
+    pub fn to_words(&self) -> Vec<f64> {
+        self.learner.to_words()
+    }
+
+    /// Restores the learner from [`Self::to_words`] output; false (unchanged) if it does
+    /// not fit. Cells' appearances are not kept: they return with the next view.
+    pub fn restore_words(&mut self, words: &[f64]) -> bool {
+        self.learner.restore_words(words)
+    }
+}
