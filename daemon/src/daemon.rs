@@ -33,7 +33,6 @@ use crate::patches::budget::CellBudget;
 use crate::patches::half_scale::HalfScale;
 use crate::patches::projection::{Candidate, Projector};
 use crate::patches::schedule::{Scheduler, Tier};
-use terraspec_core::config::raw::RawMap;
 use terraspec_core::config::sections::SinkKind;
 use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::error_chain::Chain;
@@ -131,7 +130,7 @@ impl Daemon {
         let contacts = ContactIntake::open(&node, &names, contact_limits).map_err(BuildError::Contacts)?;
         let max_per_cycle = config.contact.max_per_cycle;
         let layer = ContactLayer::new(ContactParams::new(&config.contact), info.class_count(), info.condition_count());
-        let learned = learned_layer(&config, &info, &config.map);
+        let learned = learned_layer(&config, &info);
         let mut map = TerrainMap::new(&config.map, info.bands()).with_contacts(layer).with_learned(learned);
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
@@ -539,7 +538,7 @@ fn open_outputs(
 
 /// The friction learner for a model with an embedding, unless `learner.enabled` is off;
 /// logs which friction the map will learn.
-fn learned_layer(config: &Config, info: &ModelInfo, map: &RawMap) -> Option<LearnedLayer> {
+fn learned_layer(config: &Config, info: &ModelInfo) -> Option<LearnedLayer> {
     let width = info.io.output_width(Output::Embedding);
     if !config.learner.enabled {
         tracing::info!("friction learner off (learner.enabled = false): class-keyed correction only");
@@ -550,7 +549,7 @@ fn learned_layer(config: &Config, info: &ModelInfo, map: &RawMap) -> Option<Lear
         return None;
     };
     tracing::info!(embedding = width, features = learner.appearance_dim(), "friction learner on");
-    let cells = map.width as usize * map.height as usize;
+    let cells = config.map.width as usize * config.map.height as usize;
     Some(LearnedLayer::new(learner, cells, config.learner.refresh_cells as usize))
 }
 

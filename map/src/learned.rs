@@ -54,11 +54,6 @@ impl LearnedLayer {
         LearnedLayer::new(self.learner.cleared(), self.views.len(), self.refresh_cells)
     }
 
-    /// The learner.
-    pub fn learner(&self) -> &FrictionLearner {
-        &self.learner
-    }
-
     /// Slot `slot`'s projected appearance; `None` before its first view with an embedding.
     pub fn appearance(&self, slot: usize) -> Option<&[f32]> {
         (self.views.get(slot).copied().unwrap_or(0) > 0)

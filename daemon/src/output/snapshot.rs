@@ -717,7 +717,7 @@ mod tests {
         let mut back = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
         decode(&bytes, &shape(), &mut back).unwrap();
         assert_eq!(back.learner_report().map(|r| (r.pairs, r.learned)), Some((2, 2)));
-        assert_eq!(back.learned().map(|l| l.learner().to_words()), map.learned().map(|l| l.learner().to_words()));
+        assert_eq!(back.learned().map(|l| l.to_words()), map.learned().map(|l| l.to_words()));
         // A daemon without a learner restores the rest and leaves the learner out.
         let mut plain = empty_map().with_contacts(layer());
         decode(&bytes, &shape(), &mut plain).unwrap();

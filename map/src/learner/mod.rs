@@ -193,6 +193,8 @@ pub struct FrictionLearner {
     now_ns: u64,
     /// Scratch of a held-out prediction: a distance per pair.
     distances: Vec<f32>,
+    /// Scratch of the calibration: the held-out squared residuals.
+    quantile_scratch: Vec<f64>,
     /// (standardised residual², |residual|) of the last held-out predictions.
     holdout: VecDeque<(f64, f64)>,
     calibration: f64,
@@ -226,6 +228,7 @@ impl FrictionLearner {
             condition_scale: (k as f32 / 2.0).sqrt(),
             now_ns: 0,
             distances: Vec::with_capacity(params.max_pairs),
+            quantile_scratch: Vec::with_capacity(HOLDOUT_LEN),
             holdout: VecDeque::with_capacity(HOLDOUT_LEN),
             calibration: 1.0,
             learned: 0,
@@ -446,9 +449,11 @@ impl FrictionLearner {
         }
         self.holdout.push_back((z2, abs));
         if self.holdout.len() >= MIN_CALIBRATION {
-            let mut sorted: Vec<f64> = self.holdout.iter().map(|h| h.0).collect();
-            sorted.sort_by(f64::total_cmp);
-            let q = sorted[((sorted.len() as f64 * CALIBRATION_QUANTILE).ceil() as usize).min(sorted.len()) - 1];
+            let z2 = &mut self.quantile_scratch;
+            z2.clear();
+            z2.extend(self.holdout.iter().map(|h| h.0));
+            let k = ((z2.len() as f64 * CALIBRATION_QUANTILE).ceil() as usize).min(z2.len()) - 1;
+            let q = *z2.select_nth_unstable_by(k, f64::total_cmp).1;
             self.calibration = (q / CHI2_1_QUANTILE).clamp(CALIBRATION_RANGE.0, CALIBRATION_RANGE.1);
         }
     }

@@ -1,4 +1,4 @@
-//! Bayesian linear regression with weighted, forgettable data: the linear alternative to the
+//! Bayesian linear regression with weighted data: the linear alternative to the
 //! friction learner, which `terraspec demo` fits once on its final map as a ceiling to
 //! measure the learner against (`friction_mae_seen_only_ceiling_blr`).
 //!
@@ -7,10 +7,9 @@
 //! S = Σ ωᵢ ψᵢ ψᵢᵀ and t = Σ ωᵢ ψᵢ rᵢ; the posterior has precision Λ = S / σ² + diag(1 / τ²),
 //! mean μ = Λ⁻¹ t / σ² and covariance Λ⁻¹. A feature vector's predictive mean is μᵀψ and
 //! its variance ψᵀ Λ⁻¹ ψ + σ²: far from what the data span it tends to the prior's
-//! Σ τ²ᵢ ψᵢ² + σ², near many pairs to σ². Data are added one pair at a time, all of it
-//! fades by a factor per unit of time, and a pair can be taken out again (in part), each in
-//! O(F²) for F features; [`Posterior::solve`] refactors Λ (O(F³), F ≈ 70 here) once after
-//! any number of changes.
+//! Σ τ²ᵢ ψᵢ² + σ², near many pairs to σ². Data are added one pair at a time, and a pair can
+//! be taken out again (in part), each in O(F²) for F features; [`Posterior::solve`]
+//! refactors Λ (O(F³)) once after any number of changes.
 
 /// The posterior of one fit, in f64 (sums of up to thousands of rank-one terms).
 #[derive(Debug, Clone, PartialEq)]
@@ -65,12 +64,6 @@ impl Posterior {
                 *s += wa * f64::from(b);
             }
         }
-        self.solved = false;
-    }
-
-    /// Multiplies every pair's weight by `factor` (forgetting).
-    pub fn fade(&mut self, factor: f64) {
-        self.s.iter_mut().chain(self.t.iter_mut()).for_each(|v| *v *= factor);
         self.solved = false;
     }
 
@@ -206,7 +199,7 @@ mod tests {
     }
 
     #[test]
-    fn taking_a_pair_out_undoes_it_and_fading_moves_towards_the_prior() {
+    fn taking_a_pair_out_undoes_it() {
         let mut p = Posterior::new(&[1.0; 2], 0.01);
         p.add(&[1.0, 0.0], 0.5, 1.0);
         p.solve();
@@ -216,10 +209,6 @@ mod tests {
         p.solve();
         let again = p.predict(&[1.0, 0.0]);
         assert!((one.0 - again.0).abs() < 1e-12 && (one.1 - again.1).abs() < 1e-12);
-        p.fade(0.01);
-        p.solve();
-        let faded = p.predict(&[1.0, 0.0]);
-        assert!(faded.0.abs() < one.0.abs() && faded.1 > one.1, "{faded:?} vs {one:?}");
     }
 
     #[test]
