@@ -1,5 +1,7 @@
 //! A synthetic ground world: regions of several materials on a fixed grid, part of which
-//! turns wet when rain starts. The world is the ground truth the map is scored against.
+//! turns wet when rain starts, and a frozen patch in the dry half that stays icy (on the
+//! robot's loop, so its wheels cross it). The world is the ground truth the map is scored
+//! against.
 
 use terraspec_ipc::truth::{condition, TruthCell, TruthHeader};
 
@@ -9,6 +11,10 @@ use crate::tiles::TileSet;
 pub const WORLD_HALF_SIZE_M: f64 = 30.0;
 /// Material regions per world: enough that a loop crosses several materials.
 const REGIONS: usize = 24;
+/// Centre of the icy zone (m): on the demo's 11 m loop, in the half the rain does not wet.
+const ICE_CENTRE: (f64, f64) = (-7.8, -7.8);
+/// Radius of the icy zone (m).
+const ICE_RADIUS_M: f64 = 2.0;
 
 /// Cells of one material laid out by nearest region seed (a Voronoi partition).
 #[derive(Debug, Clone)]
@@ -17,6 +23,7 @@ pub struct World {
     side: usize,
     classes: Vec<u8>,
     wet_zone: Vec<bool>,
+    icy_zone: Vec<bool>,
     raining: bool,
 }
 
@@ -49,7 +56,8 @@ impl Rng {
 impl World {
     /// Lays out `class_count` trained materials and `unseen` unseen ones (class indices
     /// `class_count..class_count + unseen`, one region each) on cells of `resolution`
-    /// metres. The wet zone (the half with x > 0) turns wet when rain starts.
+    /// metres. The wet zone (the half with x > 0) turns wet when rain starts; the icy zone
+    /// (a disc of 2 m radius on the demo loop, in the west) is icy throughout.
     pub fn generate(class_count: usize, unseen: usize, resolution: f64, seed: u64) -> World {
         let side = (2.0 * WORLD_HALF_SIZE_M / resolution).round() as usize;
         let mut rng = Rng::new(seed);
@@ -63,6 +71,7 @@ impl World {
             .collect();
         let mut classes = vec![0u8; side * side];
         let mut wet_zone = vec![false; side * side];
+        let mut icy_zone = vec![false; side * side];
         for row in 0..side {
             for col in 0..side {
                 let (x, y) = Self::centre_of(resolution, col, row);
@@ -74,9 +83,10 @@ impl World {
                     .expect("regions exist");
                 classes[row * side + col] = nearest.2;
                 wet_zone[row * side + col] = x > 0.0;
+                icy_zone[row * side + col] = (x - ICE_CENTRE.0).hypot(y - ICE_CENTRE.1) <= ICE_RADIUS_M;
             }
         }
-        World { resolution, side, classes, wet_zone, raining: false }
+        World { resolution, side, classes, wet_zone, icy_zone, raining: false }
     }
 
     fn centre_of(resolution: f64, col: usize, row: usize) -> (f64, f64) {
@@ -101,8 +111,14 @@ impl World {
             return None;
         }
         let i = row as usize * self.side + col as usize;
-        let wet = self.raining && self.wet_zone[i];
-        Some((usize::from(self.classes[i]), if wet { condition::WET as usize } else { condition::DRY as usize }))
+        let condition = if self.icy_zone[i] {
+            condition::ICY
+        } else if self.raining && self.wet_zone[i] {
+            condition::WET
+        } else {
+            condition::DRY
+        };
+        Some((usize::from(self.classes[i]), usize::from(condition)))
     }
 
     /// The truth header for stamp `stamp_ns`.
@@ -136,5 +152,24 @@ impl World {
                 friction: tiles.tile_at(class, cond, x, y).friction,
             };
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_icy_zone_is_icy_before_and_after_the_rain_and_the_rest_of_the_west_stays_dry() {
+        let mut world = World::generate(8, 0, 0.25, 1);
+        for raining in [false, true] {
+            if raining {
+                world.start_rain();
+            }
+            assert_eq!(world.surface_at(ICE_CENTRE.0, ICE_CENTRE.1).map(|s| s.1), Some(usize::from(condition::ICY)));
+            assert_eq!(world.surface_at(-20.0, 10.0).map(|s| s.1), Some(usize::from(condition::DRY)));
+        }
+        let wet = world.surface_at(10.0, 5.0).map(|s| s.1);
+        assert_eq!(wet, Some(usize::from(condition::WET)));
     }
 }
