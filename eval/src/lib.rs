@@ -11,5 +11,6 @@ pub mod score;
 
 pub use map_copy::{MapCopy, Spectra, TruthGrid};
 pub use score::{
-    score_friction, score_latest_views, score_map, score_novelty, BaselineScore, FrictionScore, NoveltyScore, Score,
+    score_conditions, score_friction, score_latest_views, score_map, score_novelty, BaselineScore, ConditionScore,
+    FrictionScore, NoveltyScore, Score, TRUTH_CONDITIONS,
 };

@@ -111,10 +111,9 @@ pub fn score_map(map: &MapCopy, truth: &TruthGrid) -> Score {
             classified += 1;
             correct += usize::from(cell.class_id == t.class_id);
         }
-        if cell.condition_id != NO_CONDITION && u32::from(cell.condition_id) < map.header.condition_count {
+        if let Some(right) = condition_matches(map, cell.condition_id, t) {
             with_condition += 1;
-            let name = map.header.condition_name(cell.condition_id.into());
-            condition_correct += usize::from(TRUTH_CONDITIONS.get(usize::from(t.condition)) == Some(&name));
+            condition_correct += usize::from(right);
         }
     }
     let ratio = |v: usize, n: usize| if n == 0 { f64::NAN } else { v as f64 / n as f64 };
@@ -189,7 +188,47 @@ fn auroc(negatives: &[f32], positives: &[f32]) -> f64 {
 }
 
 /// The truth's condition names, by [`terraspec_ipc::truth::condition`] value.
-const TRUTH_CONDITIONS: [&str; 3] = ["dry", "wet", "icy"];
+pub const TRUTH_CONDITIONS: [&str; 3] = ["dry", "wet", "icy"];
+
+/// Whether condition `id` of `map`'s model names truth cell `t`'s condition (`None` for no
+/// condition).
+fn condition_matches(map: &MapCopy, id: u8, t: &TruthCell) -> Option<bool> {
+    if id == NO_CONDITION || u32::from(id) >= map.header.condition_count {
+        return None;
+    }
+    let name = map.header.condition_name(id.into());
+    Some(TRUTH_CONDITIONS.get(usize::from(t.condition)) == Some(&name))
+}
+
+/// Condition accuracy over the observed map cells with a condition, of the condition
+/// `id_of` gives each (by index; `None`: the cell is left out), and the confusion counts
+/// (rows: the truth's condition; columns: the model's condition by index).
+pub fn score_conditions(map: &MapCopy, truth: &TruthGrid, id_of: impl Fn(usize) -> Option<u8>) -> ConditionScore {
+    let conditions = map.header.condition_count as usize;
+    let mut confusion = vec![vec![0usize; conditions]; TRUTH_CONDITIONS.len()];
+    let (mut n, mut right) = (0usize, 0usize);
+    for i in (0..map.cells.len()).filter(|&i| map.cells[i].is_observed()) {
+        let (Some(t), Some(id)) = (truth_of(map, truth, i), id_of(i)) else { continue };
+        let Some(matches) = condition_matches(map, id, t) else { continue };
+        n += 1;
+        right += usize::from(matches);
+        if let Some(row) = confusion.get_mut(usize::from(t.condition)) {
+            row[usize::from(id)] += 1;
+        }
+    }
+    ConditionScore { accuracy: if n == 0 { f64::NAN } else { right as f64 / n as f64 }, cells: n, confusion }
+}
+
+/// What [`score_conditions`] finds.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ConditionScore {
+    /// Fraction of scored cells whose condition matches the truth (NaN for none).
+    pub accuracy: f64,
+    /// Cells scored.
+    pub cells: usize,
+    /// Counts by truth condition (rows, [`TRUTH_CONDITIONS`]) and the model's condition.
+    pub confusion: Vec<Vec<usize>>,
+}
 
 #[cfg(test)]
 mod tests {
