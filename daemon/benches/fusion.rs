@@ -21,7 +21,7 @@ use terraspec_map::contact::correction::{MAX_PAIRS, MAX_PAIR_KEYS, PAIR_WORDS};
 use terraspec_map::contact::{ContactLayer, ContactParams};
 use terraspec_map::fusion::fuse;
 use terraspec_map::novelty::Novelty;
-use terraspec_map::planner_cell::to_cell;
+use terraspec_map::planner_cell::{to_cell, CellLayers};
 use terraspec_map::spectral_noise::SpectralNoise;
 
 const BANDS: usize = 61;
@@ -118,13 +118,27 @@ fn fusion(c: &mut Criterion) {
     let (plain, corrected) = (contact_layer(false), contact_layer(true));
     group.bench_function("to_cell", |b| {
         b.iter(|| {
-            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &plain, None, &mut cell);
+            to_cell(
+                black_box(&state),
+                stamp,
+                4_000_000_000,
+                &inputs.params,
+                &CellLayers { contacts: &plain, learned: None, condition: None },
+                &mut cell,
+            );
             black_box(&cell);
         });
     });
     group.bench_function("to_cell_corrected", |b| {
         b.iter(|| {
-            to_cell(black_box(&state), stamp, 4_000_000_000, &inputs.params, &corrected, None, &mut cell);
+            to_cell(
+                black_box(&state),
+                stamp,
+                4_000_000_000,
+                &inputs.params,
+                &CellLayers { contacts: &corrected, learned: None, condition: None },
+                &mut cell,
+            );
             black_box(&cell);
         });
     });

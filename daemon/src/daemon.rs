@@ -38,6 +38,7 @@ use terraspec_core::config::{Config, ConfigSource};
 use terraspec_core::error_chain::Chain;
 use terraspec_core::geometry::{mount_transform, Camera, FlatGround};
 use terraspec_map::cell::{FusionParams, Observation};
+use terraspec_map::condition::ConditionLayer;
 use terraspec_map::contact::{ContactLayer, ContactMeasurement, ContactParams};
 use terraspec_map::learned::LearnedLayer;
 use terraspec_map::learner::{FrictionLearner, LearnerParams};
@@ -131,7 +132,11 @@ impl Daemon {
         let max_per_cycle = config.contact.max_per_cycle;
         let layer = ContactLayer::new(ContactParams::new(&config.contact), info.class_count(), info.condition_count());
         let learned = learned_layer(&config, &info);
-        let mut map = TerrainMap::new(&config.map, info.bands()).with_contacts(layer).with_learned(learned);
+        let conditions = condition_layer(&config, &info);
+        let mut map = TerrainMap::new(&config.map, info.bands())
+            .with_contacts(layer)
+            .with_learned(learned)
+            .with_conditions(conditions);
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
         let epoch = clock.wall_ns();
@@ -304,7 +309,7 @@ impl Daemon {
         self.stats.frames_processed += 1;
         self.stats.cells_updated += fused as u64;
         self.last_frame = self.clock.elapsed();
-        self.refresh_learned();
+        self.refresh_map();
         self.publish_changes();
         // Projection, ranking and publishing: what the frame costs whatever its budget.
         let fixed_us = micros_since(&*self.clock, patch_start) - work_us;
@@ -376,13 +381,15 @@ impl Daemon {
         fused
     }
 
-    /// The learner's cycle: its fit brought to the map's stamp, the learned friction of the
-    /// changed cells and of a slice of the others refreshed.
-    fn refresh_learned(&mut self) {
-        if self.map.learned().is_none() {
+    /// The map's cycle after a frame (stage `learner`): the condition estimator brings every
+    /// observed cell's condition to the map's stamp, then the learner its fit, and the
+    /// learned friction of the changed cells and of a slice of the others.
+    fn refresh_map(&mut self) {
+        if self.map.conditions().is_none() && self.map.learned().is_none() {
             return;
         }
         let start = self.clock.elapsed();
+        self.map.refresh_conditions(self.map.stamp_ns);
         self.map.refresh_learned(self.map.stamp_ns);
         self.stats.record(Stage::Learner, micros_since(&*self.clock, start));
     }
@@ -553,6 +560,19 @@ fn learned_layer(config: &Config, info: &ModelInfo) -> Option<LearnedLayer> {
     Some(LearnedLayer::new(learner, cells, config.learner.refresh_cells as usize))
 }
 
+fn condition_layer(config: &Config, info: &ModelInfo) -> Option<ConditionLayer> {
+    let (w, h) = (config.map.width as usize, config.map.height as usize);
+    let layer = ConditionLayer::new(&config.condition, &info.conditions, w, h, config.map.resolution);
+    match &layer {
+        None if !config.condition.enabled => {
+            tracing::info!("condition estimator off (condition.enabled = false): the head's conditions alone");
+        }
+        None => tracing::info!("the model has no condition head: no condition estimator"),
+        Some(_) => tracing::info!(conditions = ?info.conditions, "condition estimator on"),
+    }
+    layer
+}
+
 fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap, wall_ns: u64) {
     let Some(persistence) = &config.persistence else { return };
     let path = persistence.path.display().to_string();
@@ -565,7 +585,11 @@ fn restore_snapshot(config: &Config, shape: &MapShape, map: &mut TerrainMap, wal
                  starting with an empty map"
             );
             let (contacts, learned) = (map.contacts().cleared(), map.learned().map(|l| l.cleared()));
-            *map = TerrainMap::new(&config.map, shape.bands as usize).with_contacts(contacts).with_learned(learned);
+            let conditions = map.conditions().map(|c| c.cleared());
+            *map = TerrainMap::new(&config.map, shape.bands as usize)
+                .with_contacts(contacts)
+                .with_learned(learned)
+                .with_conditions(conditions);
         }
         Ok(Some(found)) if found.model_id != Some(shape.model_id) => tracing::warn!(
             path,

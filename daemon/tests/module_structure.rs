@@ -33,6 +33,7 @@ const MAP_FLOORS: &[&[&str]] = &[
         "contact::sources",
         "learner::features",
         "learner::posterior",
+        "condition::evidence",
     ],
     // A cell's state, an observation, the fusion parameters; the friction learner.
     &["cell", "learner"],
@@ -40,6 +41,8 @@ const MAP_FLOORS: &[&[&str]] = &[
     &["fusion", "calibration", "contact::measured", "learned"],
     // The contact layer: pairs, corrections, sources, the friction a cell publishes.
     &["contact"],
+    // The condition estimator: the head, change, wheels and neighbours over time.
+    &["condition"],
     // The planner-facing cell.
     &["planner_cell"],
     // The map.

@@ -46,9 +46,9 @@ extern "C" {
 
 /* Cell.condition_evidence bits: what decided condition_id */
 #define TERRASPEC_CONDITION_EVIDENCE_HEAD 1u       /* the model's condition head */
-#define TERRASPEC_CONDITION_EVIDENCE_CHANGE 2u     /* the cell's own change over time (not set until issue 28) */
-#define TERRASPEC_CONDITION_EVIDENCE_NEIGHBOURS 4u /* its neighbours (not set until issue 28) */
-#define TERRASPEC_CONDITION_EVIDENCE_WHEELS 8u     /* measured friction from contacts (not set until issue 28) */
+#define TERRASPEC_CONDITION_EVIDENCE_CHANGE 2u     /* the cell's own change of brightness */
+#define TERRASPEC_CONDITION_EVIDENCE_NEIGHBOURS 4u /* its observed neighbours */
+#define TERRASPEC_CONDITION_EVIDENCE_WHEELS 8u     /* measured friction against the dry one */
 
 /* MapHeader.kind */
 #define TERRASPEC_MAP_KEYFRAME 0u /* every cell of the window */
@@ -137,7 +137,7 @@ typedef struct TerraspecCell {
     uint64_t last_observed_ns;
     uint64_t last_shift_ns;
     uint64_t last_measured_ns;
-    uint64_t condition_since_ns; /* since when condition_id has held, 0 if unknown (0 until issue 28) */
+    uint64_t condition_since_ns; /* since when condition_id has held, 0 if unknown */
     uint32_t observations;
     uint32_t measurements;
     uint8_t class_id;

@@ -84,13 +84,13 @@
 //!   [`ports::Writer`] and the C ABI's contact publisher fill it in. A writer of its own
 //!   may leave it 0 (not numbered); if it numbers, a gap is counted as messages lost.
 //! - **New in the cell.** `condition_since_ns`: the stamp since which the current
-//!   `condition_id` has held, 0 if unknown; 0 until issue 28 tracks it (`last_shift_ns`
-//!   is a friction or spectral shift, not a condition change, so it is not a stand-in).
+//!   `condition_id` has held, 0 if unknown (the daemon's condition estimator, issue 28,
+//!   fills it; `last_shift_ns` is a friction or spectral shift, not a condition change).
 //!   `condition_evidence`: which evidence decided the condition, [`map::condition_evidence`]
-//!   bits: `HEAD` (the model's condition head, set now for every cell with condition
-//!   probabilities), `CHANGE` (the cell's own change over time), `NEIGHBOURS` (its
-//!   neighbours) and `WHEELS` (measured friction from contacts), the last three never set
-//!   until issue 28 fuses them. Two [`map::provenance`] bits: `LEARNED` (friction learned
+//!   bits: `HEAD` (the model's condition head), `CHANGE` (the cell's own change of
+//!   brightness), `NEIGHBOURS` (its observed neighbours) and `WHEELS` (measured friction
+//!   against the cell's dry friction), set by the estimator; `HEAD` alone while it is off.
+//!   Two [`map::provenance`] bits: `LEARNED` (friction learned
 //!   online from the wheels by an appearance→friction regressor, issue 27) and `REMOTE`
 //!   (evidence received from another robot, issue 29), never set until then.
 //! - **New rejection reasons** (the hardening issue, 24): poses `speed`, `acceleration`,

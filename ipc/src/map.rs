@@ -43,15 +43,18 @@ pub mod provenance {
     pub const REMOTE: u8 = 32;
 }
 
-/// Bits of [`Cell::condition_evidence`]: which evidence decided the cell's condition.
+/// Bits of [`Cell::condition_evidence`]: which evidence decided the cell's condition (each
+/// source that favours it over the strongest other condition by more than 2 : 1; `HEAD`
+/// alone when none does, and always `HEAD` alone while the daemon's condition estimator is
+/// off).
 pub mod condition_evidence {
-    /// The model's condition head (set for every cell with condition probabilities).
+    /// The model's condition head.
     pub const HEAD: u8 = 1;
-    /// The cell's own change over time (not set until the condition issue, 28).
+    /// The cell's own change of brightness against its reference.
     pub const CHANGE: u8 = 2;
-    /// Its neighbours (not set until the condition issue, 28).
+    /// Its observed neighbours.
     pub const NEIGHBOURS: u8 = 4;
-    /// Measured friction from wheel contacts (not set until the condition issue, 28).
+    /// Measured friction from wheel contacts against the cell's dry friction.
     pub const WHEELS: u8 = 8;
 }
 
@@ -95,10 +98,8 @@ pub struct Cell {
     /// Stamp of the last fused contact measurement (ns), 0 if never (zero until the contact
     /// issue).
     pub last_measured_ns: u64,
-    /// Stamp since which the current [`Self::condition_id`] has held (ns), 0 if unknown.
-    /// 0 until the condition issue (28) lands: the map does not track yet when a cell's
-    /// condition last changed ([`Self::last_shift_ns`] is a friction or spectral shift,
-    /// not a condition change).
+    /// Stamp since which the current [`Self::condition_id`] has held (ns), 0 if unknown (the
+    /// condition estimator off). Not [`Self::last_shift_ns`], a friction or spectral shift.
     pub condition_since_ns: u64,
     /// Number of fused observations.
     pub observations: u32,

@@ -21,8 +21,10 @@ crate::wire_enum! {
         EndToEnd = 5 => "end_to_end",
         /// Writing and sending a keyframe (every cell and spectrum).
         Keyframe = 6 => "keyframe",
-        /// The friction learner's cycle: fading and refactoring its fit, refreshing the
-        /// learned friction of the changed cells and of a slice of the others.
+        /// The map's cycle after a frame: the condition estimator (every observed cell's
+        /// condition from its views, wheels and neighbours), then the friction learner
+        /// (fading its fit, refreshing the learned friction of the changed cells and of a
+        /// slice of the others).
         Learner = 7 => "learner",
     }
 }

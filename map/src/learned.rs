@@ -84,15 +84,16 @@ impl LearnedLayer {
         self.views[slot] = n;
     }
 
-    /// Driven cell `cell` (slot `slot`, state `state`) paired with measured friction
-    /// `measured` at `now_ns`: the learner learns it if the cell has an appearance.
-    pub fn learn(&mut self, slot: usize, cell: (i64, i64), state: &CellState, measured: f32, now_ns: u64) {
+    /// Driven cell `cell` (slot `slot`, state `state`, its model friction as the map holds
+    /// it `model`) paired with measured friction `measured` at `now_ns`: the learner learns
+    /// it if the cell has an appearance.
+    pub fn learn(&mut self, slot: usize, cell: (i64, i64), state: &CellState, model: f32, measured: f32, now_ns: u64) {
         if self.views[slot] == 0 {
             return;
         }
         let (_, conditions) = state.probabilities();
         let z = &self.appearance[slot * self.dim..(slot + 1) * self.dim];
-        self.learner.learn(now_ns, cell, z, &conditions, state.friction_mean, measured);
+        self.learner.learn(now_ns, cell, z, &conditions, model, measured);
     }
 
     /// Slot `slot` left the window.
@@ -105,17 +106,19 @@ impl LearnedLayer {
     /// Brings the learner to `now_ns` and refreshes the learned friction of the `changed`
     /// slots and of the next `learner.refresh-cells` observed cells with an appearance (at
     /// most one lap of the window per cycle); `moved` is told each of those whose learned
-    /// friction changed notably (to be republished).
+    /// friction changed notably (to be republished). `prior` gives a slot's model friction
+    /// as the map holds it (following its condition).
     pub fn refresh(
         &mut self,
         now_ns: u64,
         states: &[CellState],
         changed: impl Iterator<Item = usize>,
+        prior: impl Fn(usize) -> f32,
         mut moved: impl FnMut(usize),
     ) {
         self.learner.refresh(now_ns);
         for slot in changed {
-            self.predict_slot(slot, states);
+            self.predict_slot(slot, states, &prior);
         }
         let n = states.len();
         let mut left = self.refresh_cells;
@@ -128,20 +131,24 @@ impl LearnedLayer {
                 continue;
             }
             left -= 1;
-            if self.predict_slot(self.cursor, states) {
+            // A change too small to republish is not kept either: what the map holds is what
+            // planners were sent, so a keyframe never differs from the updates.
+            let before = self.cache[self.cursor];
+            if self.predict_slot(self.cursor, states, &prior) {
                 moved(self.cursor);
+            } else {
+                self.cache[self.cursor] = before;
             }
         }
     }
 
     /// Recomputes slot `slot`'s learned friction; true when it changed notably.
-    fn predict_slot(&mut self, slot: usize, states: &[CellState]) -> bool {
+    fn predict_slot(&mut self, slot: usize, states: &[CellState], prior: &impl Fn(usize) -> f32) -> bool {
         let before = self.cache[slot];
-        let state = &states[slot];
-        let fresh = if self.views[slot] > 0 && state.is_observed() {
-            let (_, conditions) = state.probabilities();
+        let fresh = if self.views[slot] > 0 && states[slot].is_observed() {
+            let (_, conditions) = states[slot].probabilities();
             let z = &self.appearance[slot * self.dim..(slot + 1) * self.dim];
-            self.learner.predict(z, &conditions, state.friction_mean, &mut self.distances)
+            self.learner.predict(z, &conditions, prior(slot), &mut self.distances)
         } else {
             None
         };

@@ -11,13 +11,15 @@
 //! 3. the filters ([`fusion`]), κ's running estimate ([`calibration`]), a cell's measured
 //!    friction ([`contact::measured`]), the learner at work on the window ([`learned`]);
 //! 4. the contact layer ([`contact`]);
-//! 5. the planner-facing cell ([`planner_cell`]);
-//! 6. the map itself ([`terrain_map`]).
+//! 5. the condition estimator ([`condition`]; its evidence sources are a leaf);
+//! 6. the planner-facing cell ([`planner_cell`]);
+//! 7. the map itself ([`terrain_map`]).
 //!
 //! It depends on the IPC contract and the core types only, never on the daemon.
 
 pub mod calibration;
 pub mod cell;
+pub mod condition;
 pub mod contact;
 pub mod fusion;
 pub mod learned;

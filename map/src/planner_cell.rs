@@ -11,18 +11,27 @@ use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, Cell};
 
 use crate::calibration::shared_share;
 use crate::cell::{seconds_between, CellState, FusionParams};
+use crate::condition::FusedCondition;
 use crate::contact::ContactLayer;
 
-/// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`; `contacts` gives its
-/// friction where wheels measured it or taught the model, `learned` the friction the
-/// learner predicts for it (mean, variance), if any.
+/// What the layers above the filters say of one cell.
+#[derive(Debug, Clone, Copy)]
+pub struct CellLayers<'a> {
+    /// Its friction where wheels measured it or taught the model.
+    pub contacts: &'a ContactLayer,
+    /// The friction the learner predicts for it (mean, variance), if any.
+    pub learned: Option<(f32, f32)>,
+    /// The condition the estimator publishes for it, if any (else the head's alone).
+    pub condition: Option<&'a FusedCondition>,
+}
+
+/// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`.
 pub fn to_cell(
     state: &CellState,
     now_ns: u64,
     stale_after_ns: u64,
     params: &FusionParams,
-    contacts: &ContactLayer,
-    learned: Option<(f32, f32)>,
+    layers: &CellLayers,
     out: &mut Cell,
 ) {
     *out = Cell::UNOBSERVED;
@@ -38,20 +47,23 @@ pub fn to_cell(
         (out.class_id, out.confidence) = (id as u8, confidence);
     }
     out.evidence = total;
-    let conditions: f32 = state.condition_evidence.iter().sum();
-    if conditions > 0.0 {
-        for (p, a) in out.condition_probs.iter_mut().zip(&state.condition_evidence) {
-            *p = a / conditions;
+    let mut model = (state.friction_mean, friction_std_at(state, now_ns, params).powi(2));
+    if let Some(c) = layers.condition {
+        out.condition_probs = c.probs;
+        (out.condition_id, out.condition_since_ns, out.condition_evidence) = (c.id, c.since_ns, c.evidence);
+        model = (model.0 * c.friction_factor, model.1 * c.friction_factor.powi(2) + c.friction_extra_var);
+    } else {
+        let conditions: f32 = state.condition_evidence.iter().sum();
+        if conditions > 0.0 {
+            for (p, a) in out.condition_probs.iter_mut().zip(&state.condition_evidence) {
+                *p = a / conditions;
+            }
+            out.condition_id = argmax(&out.condition_probs).0 as u8;
+            // The head alone: `condition_since_ns` stays 0 (unknown) without the estimator.
+            out.condition_evidence = condition_evidence::HEAD;
         }
-        out.condition_id = argmax(&out.condition_probs).0 as u8;
-        // The head is the condition's only evidence so far. `condition_since_ns` stays 0
-        // (unknown): the map does not track when the argmax condition last changed (its
-        // `shift_ns` is the last CUSUM shift, which neither implies nor follows one) until
-        // the condition issue (28) does.
-        out.condition_evidence = condition_evidence::HEAD;
     }
-    let model_var = friction_std_at(state, now_ns, params).powi(2);
-    let friction = contacts.cell_friction(state, model_var, now_ns, learned);
+    let friction = layers.contacts.cell_friction(state, model, now_ns, layers.learned);
     let seen = if state.is_observed() { provenance::SEEN } else { 0 };
     out.provenance = seen | friction.provenance | if state.restored != 0 { provenance::RESTORED } else { 0 };
     out.friction_mean = friction.mean;
@@ -309,9 +321,23 @@ mod tests {
         assert!(shift.is_some());
         let (shift_ns, hold) = (cell.state.shift_ns, sim.params.shift_hold_ns);
         let mut out = Cell::default();
-        to_cell(&cell.state, shift_ns + hold - 1, u64::MAX, &sim.params, &no_contacts(), None, &mut out);
+        to_cell(
+            &cell.state,
+            shift_ns + hold - 1,
+            u64::MAX,
+            &sim.params,
+            &CellLayers { contacts: &no_contacts(), learned: None, condition: None },
+            &mut out,
+        );
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::SHIFTED);
-        to_cell(&cell.state, shift_ns + hold, 1_000, &sim.params, &no_contacts(), None, &mut out);
+        to_cell(
+            &cell.state,
+            shift_ns + hold,
+            1_000,
+            &sim.params,
+            &CellLayers { contacts: &no_contacts(), learned: None, condition: None },
+            &mut out,
+        );
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::STALE);
         assert_eq!((out.class_id as usize, out.last_shift_ns, out.observations), (GRASS, shift_ns, 15));
         assert_eq!((out.condition_evidence, out.condition_since_ns), (0, 0), "no condition head, no condition");

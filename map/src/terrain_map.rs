@@ -11,12 +11,13 @@ use terraspec_core::config::raw::{RawContact, RawMap};
 
 use crate::calibration::FrictionCalibration;
 use crate::cell::{CellState, FuseOutcome, FusionParams, Observation};
+use crate::condition::{ConditionLayer, FusedCondition};
 use crate::contact::{ContactLayer, ContactMeasurement, ContactParams};
 use crate::fusion;
 use crate::learned::LearnedLayer;
 use crate::learner::LearnerReport;
 use crate::novelty::Novelty;
-use crate::planner_cell::{friction_std_at, to_cell};
+use crate::planner_cell::{friction_std_at, to_cell, CellLayers};
 use crate::spectral_noise::SpectralNoise;
 use crate::window::Window;
 
@@ -51,6 +52,7 @@ pub struct TerrainMap {
     learned: Option<LearnedLayer>,
     /// Slots whose learned friction moved in the last refresh (reused).
     learned_moved: Vec<usize>,
+    conditions: Option<ConditionLayer>,
     /// How much of the model's friction error repeats between views of a cell, learned
     /// from this map's repeat views (not kept in snapshots: it is re-learned in seconds).
     calibration: FrictionCalibration,
@@ -81,6 +83,7 @@ impl TerrainMap {
             contacts: ContactLayer::new(ContactParams::new(&RawContact::default()), 0, 0),
             learned: None,
             learned_moved: Vec::new(),
+            conditions: None,
             calibration: FrictionCalibration::default(),
             stamp_ns: 0,
             robot: (0.0, 0.0, 0.0),
@@ -99,6 +102,22 @@ impl TerrainMap {
     pub fn with_learned(mut self, learned: Option<LearnedLayer>) -> TerrainMap {
         self.learned = learned;
         self
+    }
+
+    /// The map with condition estimator `conditions` (`None`: the head's conditions alone).
+    pub fn with_conditions(mut self, conditions: Option<ConditionLayer>) -> TerrainMap {
+        self.conditions = conditions;
+        self
+    }
+
+    /// The condition estimator, if any.
+    pub fn conditions(&self) -> Option<&ConditionLayer> {
+        self.conditions.as_ref()
+    }
+
+    /// The condition estimator, if any, for restoring it.
+    pub fn conditions_mut(&mut self) -> Option<&mut ConditionLayer> {
+        self.conditions.as_mut()
     }
 
     /// The contact layer: pairs, corrections, source statistics.
@@ -144,7 +163,13 @@ impl TerrainMap {
     pub fn class_keyed_friction(&self, slot: usize, now_ns: u64, p: &FusionParams) -> crate::contact::CellFriction {
         let state = &self.states[slot];
         let model_var = friction_std_at(state, now_ns, &self.calibrated(p)).powi(2);
-        self.contacts.cell_friction(state, model_var, now_ns, None)
+        let (mean, var) = match self.condition_of(slot) {
+            Some(c) => {
+                (state.friction_mean * c.friction_factor, model_var * c.friction_factor.powi(2) + c.friction_extra_var)
+            }
+            None => (state.friction_mean, model_var),
+        };
+        self.contacts.cell_friction(state, (mean, var), now_ns, None)
     }
 
     /// Cell states in slot order.
@@ -170,14 +195,15 @@ impl TerrainMap {
     /// Pairs the driven cells that settled by `now_ns` (see [`ContactLayer::settle`]); the
     /// learner learns each pair.
     pub fn settle_contacts(&mut self, now_ns: u64) {
-        let (window, learned) = (&self.window, &mut self.learned);
+        let (window, learned, conditions) = (&self.window, &mut self.learned, &self.conditions);
         self.contacts.settle(
             now_ns,
             &mut self.states,
             |c| window.slot(c),
             |slot, cell, state, measured| {
                 if let Some(layer) = learned.as_mut() {
-                    layer.learn(slot, cell, state, measured, now_ns);
+                    let prior = learner_prior(conditions.as_ref(), slot, state);
+                    layer.learn(slot, cell, state, prior, measured, now_ns);
                 }
             },
         );
@@ -190,9 +216,44 @@ impl TerrainMap {
         let moved = &mut self.learned_moved;
         moved.clear();
         let changed = self.changed.iter().map(|&s| s as usize);
-        layer.refresh(now_ns, &self.states, changed, |slot| moved.push(slot));
+        let conditions = self.conditions.as_ref();
+        let states = &self.states;
+        layer.refresh(
+            now_ns,
+            states,
+            changed,
+            |slot| learner_prior(conditions, slot, &states[slot]),
+            |slot| {
+                moved.push(slot);
+            },
+        );
         for i in 0..self.learned_moved.len() {
             self.mark_changed(self.learned_moved[i]);
+        }
+    }
+
+    /// The condition estimator's cycle at `now_ns` (after a frame's views): every observed
+    /// cell's published condition from its views, its wheels and its neighbours; the cells
+    /// whose condition moved notably are marked changed.
+    pub fn refresh_conditions(&mut self, now_ns: u64) {
+        let Some(layer) = self.conditions.as_mut() else { return };
+        let moved = &mut self.learned_moved;
+        moved.clear();
+        layer.refresh(now_ns, &self.window, &self.states, &self.contacts, |slot| moved.push(slot));
+        for i in 0..self.learned_moved.len() {
+            self.mark_changed(self.learned_moved[i]);
+        }
+    }
+
+    fn condition_of(&self, slot: usize) -> Option<&FusedCondition> {
+        self.conditions.as_ref().and_then(|c| c.published(slot))
+    }
+
+    fn layers(&self, slot: usize) -> CellLayers<'_> {
+        CellLayers {
+            contacts: &self.contacts,
+            learned: self.learned_friction(slot),
+            condition: self.condition_of(slot),
         }
     }
 
@@ -221,8 +282,12 @@ impl TerrainMap {
         let origin = self.window.centred_origin(x, y);
         let (states, mean, var, b) = (&mut self.states, &mut self.spectrum_mean, &mut self.spectrum_var, self.bands);
         let (changed, is_changed, learned) = (&mut self.changed, &mut self.is_changed, &mut self.learned);
+        let conditions = &mut self.conditions;
         self.window.move_to(origin, |slot| {
             if let Some(layer) = learned.as_mut() {
+                layer.clear_slot(slot);
+            }
+            if let Some(layer) = conditions.as_mut() {
                 layer.clear_slot(slot);
             }
             if !states[slot].is_observed() && states[slot].measurements == 0 {
@@ -285,6 +350,9 @@ impl TerrainMap {
         if let Some(layer) = self.learned.as_mut() {
             layer.observe(slot, cell, obs.embedding, outcome.shifted, obs.stamp_ns);
         }
+        if let Some(layer) = self.conditions.as_mut() {
+            layer.observe(slot, obs);
+        }
         self.mark_changed(slot);
         Some(outcome)
     }
@@ -295,7 +363,7 @@ impl TerrainMap {
         let p = &self.calibrated(p);
         for (slot, (state, d)) in self.states.iter().zip(out).enumerate() {
             let mut cell = Cell::UNOBSERVED;
-            to_cell(state, now_ns, stale_after_ns, p, &self.contacts, self.learned_friction(slot), &mut cell);
+            to_cell(state, now_ns, stale_after_ns, p, &self.layers(slot), &mut cell);
             d.write(cell);
         }
     }
@@ -327,8 +395,7 @@ impl TerrainMap {
         for (dst, &slot) in out.iter_mut().zip(&self.changed) {
             let i = slot as usize;
             let mut update = CellUpdate { index: slot, ..Default::default() };
-            let learned = self.learned_friction(i);
-            to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.contacts, learned, &mut update.cell);
+            to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.layers(i), &mut update.cell);
             update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
             dst.write(update);
         }
@@ -359,15 +426,7 @@ impl TerrainMap {
         }
         let mut cell_out = Cell::UNOBSERVED;
         let p = &self.calibrated(p);
-        to_cell(
-            &self.states[slot],
-            self.stamp_ns,
-            stale_after_ns,
-            p,
-            &self.contacts,
-            self.learned_friction(slot),
-            &mut cell_out,
-        );
+        to_cell(&self.states[slot], self.stamp_ns, stale_after_ns, p, &self.layers(slot), &mut cell_out);
         Some(cell_out)
     }
 
@@ -396,6 +455,12 @@ impl TerrainMap {
         self.spectrum_mean = mean;
         self.spectrum_var = var;
     }
+}
+
+/// The model friction the friction learner takes as its prior for cell `state` at `slot`:
+/// following the estimator's condition, or the model's own without it.
+fn learner_prior(conditions: Option<&ConditionLayer>, slot: usize, state: &CellState) -> f32 {
+    conditions.map_or(state.friction_mean, |layer| layer.learner_prior(slot, state))
 }
 
 #[cfg(test)]

@@ -7,7 +7,7 @@ use crate::cell::{CellState, FuseOutcome, FusionParams, Observation};
 use crate::contact::{ContactLayer, ContactParams};
 use crate::fusion::fuse;
 use crate::novelty::Novelty;
-use crate::planner_cell::to_cell;
+use crate::planner_cell::{to_cell, CellLayers};
 use crate::spectral_noise::SpectralNoise;
 use crate::test_rng::Rng;
 
@@ -55,7 +55,14 @@ impl Fused {
 
     pub fn cell(&self, now_ns: u64, params: &FusionParams) -> Cell {
         let mut cell = Cell::default();
-        to_cell(&self.state, now_ns, u64::MAX, params, &no_contacts(), None, &mut cell);
+        to_cell(
+            &self.state,
+            now_ns,
+            u64::MAX,
+            params,
+            &CellLayers { contacts: &no_contacts(), learned: None, condition: None },
+            &mut cell,
+        );
         cell
     }
 }

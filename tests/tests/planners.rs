@@ -196,13 +196,21 @@ fn c_and_python_planners_read_the_same_cell_as_a_rust_planner() {
         id if u32::from(id) < map.header.condition_count => map.header.condition_name(id.into()).to_string(),
         _ => "none".to_string(),
     };
-    assert_ne!(condition, "none", "the test model has a condition head: every observed cell has a condition");
-
-    assert_eq!(
-        cell.condition_evidence,
-        condition_evidence::HEAD,
-        "the condition comes from the model's head: {cell:?}"
-    );
+    // The test model has a condition head: an observed cell has a condition, unless its
+    // first one is still below `condition.decide-probability` (0.6).
+    let top = cell.condition_probs.iter().copied().fold(0.0f32, f32::max);
+    assert!(condition != "none" || top < 0.6, "a confident cell without a condition: {cell:?}");
+    if condition != "none" {
+        let known = condition_evidence::HEAD
+            | condition_evidence::CHANGE
+            | condition_evidence::NEIGHBOURS
+            | condition_evidence::WHEELS;
+        assert!(
+            cell.condition_evidence != 0 && cell.condition_evidence & !known == 0,
+            "the condition names the evidence that decided it: {cell:?}"
+        );
+        assert!(cell.condition_since_ns > 0, "the condition has an age: {cell:?}");
+    }
 
     // (a) C: "sequence=.. cells=WxH class=.. confidence=.. friction=m+-s observations=.. flags=..
     // condition=.. provenance=.. condition_evidence=.. condition_since_ns=..".

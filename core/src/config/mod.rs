@@ -11,7 +11,7 @@ pub mod sections;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use raw::{RawCamera, RawConfig, RawContact, RawFusion, RawLearner, RawLog, RawMap, RawProjection};
+use raw::{RawCamera, RawCondition, RawConfig, RawContact, RawFusion, RawLearner, RawLog, RawMap, RawProjection};
 use sections::{
     Inference, IntakeLimits, MotionLimits, Output, Persistence, ProviderChoice, Schedule, Service, SinkKind,
 };
@@ -63,6 +63,8 @@ pub struct Config {
     pub contact: RawContact,
     /// `[learner]`.
     pub learner: RawLearner,
+    /// `[condition]`.
+    pub condition: RawCondition,
     /// `[persistence]`; `None` when `persistence.path` is empty.
     pub persistence: Option<Persistence>,
     /// `[output]`.
@@ -153,6 +155,7 @@ impl Config {
             fusion: raw.fusion.clone(),
             contact: raw.contact.clone(),
             learner: raw.learner.clone(),
+            condition: raw.condition.clone(),
             persistence: (!raw.persistence.path.is_empty()).then(|| Persistence {
                 path: PathBuf::from(&raw.persistence.path),
                 interval: Duration::from_secs(raw.persistence.interval_s),
@@ -355,6 +358,7 @@ fn validate(raw: &RawConfig) -> Result<(), ConfigError> {
     validate_fusion(raw)?;
     validate_contact(raw)?;
     validate_learner(raw)?;
+    validate_condition(raw)?;
     validate_output(raw)
 }
 
@@ -514,6 +518,27 @@ fn validate_contact(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("contact.pair-min-observations", f64::from(c.pair_min_observations), 1.0, 10_000.0)?;
     check_range("contact.min-cells", c.min_cells, 1.0, 1e6)?;
     check_range("contact.correction-memory-s", c.correction_memory_s, 1.0, 1e7)
+}
+
+fn validate_condition(raw: &RawConfig) -> Result<(), ConfigError> {
+    let c = &raw.condition;
+    check_range("condition.head-weight", c.head_weight, 0.0, 20.0)?;
+    check_range("condition.hold-s", c.hold_s, 1.0, 1e7)?;
+    check_range("condition.switch-ratio", c.switch_ratio, 1.0, 1e6)?;
+    check_range("condition.decide-probability", c.decide_probability, 0.0, 1.0)?;
+    check_range("condition.wet-log-brightness", c.wet_log_brightness, -3.0, 3.0)?;
+    check_range("condition.wet-log-brightness-std", c.wet_log_brightness_std, 0.0, 3.0)?;
+    check_range("condition.icy-log-brightness", c.icy_log_brightness, -3.0, 3.0)?;
+    check_range("condition.icy-log-brightness-std", c.icy_log_brightness_std, 0.0, 3.0)?;
+    check_range("condition.change-std", c.change_std, 0.01, 3.0)?;
+    check_range("condition.neighbour-radius-m", c.neighbour_radius_m, 0.0, 20.0)?;
+    check_range("condition.neighbour-weight", c.neighbour_weight, 0.0, 20.0)?;
+    check_range("condition.wet-friction-ratio", c.wet_friction_ratio, 0.01, 2.0)?;
+    check_range("condition.wet-friction-ratio-std", c.wet_friction_ratio_std, 1e-3, 2.0)?;
+    check_range("condition.icy-friction-ratio", c.icy_friction_ratio, 0.01, 2.0)?;
+    check_range("condition.icy-friction-ratio-std", c.icy_friction_ratio_std, 1e-3, 2.0)?;
+    check_range("condition.dry-friction-ratio-std", c.dry_friction_ratio_std, 1e-3, 2.0)?;
+    check_range("condition.vision-floor", c.vision_floor, 0.0, 0.3)
 }
 
 fn validate_learner(raw: &RawConfig) -> Result<(), ConfigError> {

@@ -31,6 +31,8 @@ pub struct RawConfig {
     pub contact: RawContact,
     /// `[learner]`
     pub learner: RawLearner,
+    /// `[condition]`
+    pub condition: RawCondition,
     /// `[persistence]`
     pub persistence: RawPersistence,
     /// `[output]`
@@ -466,6 +468,92 @@ impl Default for RawLearner {
             shift_keep: 0.1,
             max_pairs: 1024,
             refresh_cells: 160,
+        }
+    }
+}
+
+/// `[condition]`: the map's condition estimator (`docs/perception.md`, "Conditions"): the
+/// head's views, a cell's change against its own reference, its neighbours and its wheels,
+/// with a hidden Markov model in time.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawCondition {
+    /// Run the estimator (false: a cell publishes the head's fused probabilities alone).
+    pub enabled: bool,
+    /// Use the condition head's views.
+    pub head: bool,
+    /// Use a cell's change of brightness against its own reference.
+    pub change: bool,
+    /// Use the observed neighbours' conditions.
+    pub neighbours: bool,
+    /// Use the friction the wheels measured.
+    pub wheels: bool,
+    /// What a cell's fused head probabilities are worth, in independent views (its views
+    /// share most of their error: the same surface under the same light).
+    pub head_weight: f64,
+    /// Mean time a condition holds on a cell (s): the hidden Markov model's switch rate.
+    pub hold_s: f64,
+    /// A cell's published condition gives way only to one this many times as likely.
+    pub switch_ratio: f64,
+    /// Probability a cell's first condition needs before it is published.
+    pub decide_probability: f64,
+    /// Natural log of a wet surface's brightness over its dry brightness.
+    pub wet_log_brightness: f64,
+    /// Std of [`Self::wet_log_brightness`] across surfaces and films.
+    pub wet_log_brightness_std: f64,
+    /// Natural log of an icy surface's brightness over its dry brightness.
+    pub icy_log_brightness: f64,
+    /// Std of [`Self::icy_log_brightness`] across surfaces and ices.
+    pub icy_log_brightness_std: f64,
+    /// Std of one view's log brightness against its cell's reference, same condition.
+    pub change_std: f64,
+    /// Radius of the neighbourhood whose conditions inform a cell (m).
+    pub neighbour_radius_m: f64,
+    /// Exponent of the neighbourhood's mean probabilities: its worth in independent views.
+    pub neighbour_weight: f64,
+    /// Wet friction over dry friction of the same surface, mean.
+    pub wet_friction_ratio: f64,
+    /// Std of [`Self::wet_friction_ratio`] across surfaces.
+    pub wet_friction_ratio_std: f64,
+    /// Icy friction over dry friction of the same surface, mean.
+    pub icy_friction_ratio: f64,
+    /// Std of [`Self::icy_friction_ratio`] across surfaces.
+    pub icy_friction_ratio_std: f64,
+    /// Relative std of the model's dry friction of a cell, as the wheels judge it.
+    pub dry_friction_ratio_std: f64,
+    /// Least probability the camera's evidence alone leaves any condition.
+    pub vision_floor: f64,
+    /// The published friction follows the fused condition (false: the model's friction as
+    /// it is; the learner takes the fused condition either way).
+    pub friction_follows: bool,
+}
+
+impl Default for RawCondition {
+    fn default() -> Self {
+        RawCondition {
+            enabled: true,
+            head: true,
+            change: true,
+            neighbours: true,
+            wheels: true,
+            head_weight: 2.0,
+            hold_s: 120.0,
+            switch_ratio: 3.0,
+            decide_probability: 0.6,
+            wet_log_brightness: -0.38,
+            wet_log_brightness_std: 0.11,
+            icy_log_brightness: 0.87,
+            icy_log_brightness_std: 0.54,
+            change_std: 0.2,
+            neighbour_radius_m: 1.5,
+            neighbour_weight: 2.0,
+            wet_friction_ratio: 0.74,
+            wet_friction_ratio_std: 0.15,
+            icy_friction_ratio: 0.22,
+            icy_friction_ratio_std: 0.08,
+            dry_friction_ratio_std: 0.15,
+            vision_floor: 0.001,
+            friction_follows: true,
         }
     }
 }

@@ -1,7 +1,7 @@
 //! Map snapshots on disk: written to a temp file, fsynced, renamed; read back with every
 //! field checked.
 //!
-//! Format (little-endian), version 4:
+//! Format (little-endian), version 5:
 //! | field | type |
 //! | --- | --- |
 //! | magic `TSPSNAP\0` | 8 bytes |
@@ -18,6 +18,7 @@
 //! | spectrum means, then variances | 2 × cells × bands × f32 |
 //! | contact layer: word count (u32), then its words ([`ContactLayer::to_words`]) | f64s |
 //! | friction learner: word count (u32, 0 without one), then its words ([`LearnedLayer::to_words`]) | f64s |
+//! | condition estimator: word count (u32, 0 without one), then its words ([`ConditionLayer::to_words`]) | f64s |
 //! | CRC-32 of everything above | u32 |
 //!
 //! The field table makes a snapshot outlive a change of [`CellState`]: a field the reader
@@ -28,7 +29,9 @@
 //! condition count, another `contact.max-sources`), with a warning; versions 1 to 3 have no
 //! friction learner, which then starts empty, as does one of another shape (another
 //! embedding or `learner.dim`) with a warning. Cells' appearances are not stored: a cell
-//! has its learned friction again from its next view. Every restored cell is
+//! has its learned friction again from its next view; versions 1 to 4 have no condition
+//! estimator, whose cells then publish their head's condition until their next view. Every
+//! restored cell is
 //! marked restored (provenance `RESTORED`) until it is observed again. A snapshot of another
 //! model with the same classes and bands is restored with a warning (its cells are evidence
 //! about the same classes); one of another map geometry, band count or class list is moved
@@ -43,6 +46,8 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 #[cfg(doc)]
 use terraspec_map::contact::ContactLayer;
 #[cfg(doc)]
+use terraspec_map::condition::ConditionLayer;
+#[cfg(doc)]
 use terraspec_map::learned::LearnedLayer;
 use crate::inference::model::ModelInfo;
 use terraspec_map::cell::{CellState, RING_LEN};
@@ -50,12 +55,15 @@ use terraspec_map::terrain_map::TerrainMap;
 
 const MAGIC: &[u8; 8] = b"TSPSNAP\0";
 /// Snapshot format version. History: 1 — raw cell states; 2 — field table and model id;
-/// 3 — the contact layer (pairs, fits, source statistics); 4 — the friction learner.
-pub const SNAPSHOT_VERSION: u32 = 4;
+/// 3 — the contact layer (pairs, fits, source statistics); 4 — the friction learner;
+/// 5 — the condition estimator.
+pub const SNAPSHOT_VERSION: u32 = 5;
 /// Most contact-layer words a snapshot may hold.
 const MAX_CONTACT_WORDS: usize = 1 << 17;
 /// Most friction-learner words a snapshot may hold (`learner.max-pairs` at its limit).
 const MAX_LEARNER_WORDS: usize = 1 << 23;
+/// Most condition-estimator words a snapshot may hold (every cell of a large window).
+const MAX_CONDITION_WORDS: usize = 1 << 25;
 
 /// What a snapshot must match to be restored.
 #[derive(Debug, Clone, PartialEq)]
@@ -318,7 +326,8 @@ pub fn encode_into(map: &TerrainMap, shape: &MapShape, out: &mut Vec<u8>) {
         out.extend_from_slice(&v.to_le_bytes());
     }
     let learner = map.learned().map(|l| l.to_words()).unwrap_or_default();
-    for words in [map.contacts().to_words(), learner] {
+    let conditions = map.conditions().map(|c| c.to_words()).unwrap_or_default();
+    for words in [map.contacts().to_words(), learner, conditions] {
         out.extend_from_slice(&(words.len() as u32).to_le_bytes());
         for v in &words {
             out.extend_from_slice(&v.to_le_bytes());
@@ -437,6 +446,7 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
     let (mean, var) = (r.f32s(n)?, r.f32s(n)?);
     let contacts = if version >= 3 { Some(r.f64s(MAX_CONTACT_WORDS, "contact-layer")?) } else { None };
     let learner = if version >= 4 { r.f64s(MAX_LEARNER_WORDS, "friction-learner")? } else { Vec::new() };
+    let conditions = if version >= 5 { r.f64s(MAX_CONDITION_WORDS, "condition-estimator")? } else { Vec::new() };
     if !r.bytes.is_empty() {
         return Err(SnapshotError::Corrupt(format!("{} trailing bytes", r.bytes.len())));
     }
@@ -453,6 +463,7 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
         }
     }
     restore_learner(map, &learner);
+    restore_conditions(map, &conditions);
     map.sequence = sequence;
     map.stamp_ns = stamp_ns;
     map.robot = robot;
@@ -471,6 +482,22 @@ fn restore_learner(map: &mut TerrainMap, words: &[f64]) {
             "the snapshot's friction learner has another shape or a bad value: it starts afresh"
         ),
         None => tracing::info!("the snapshot holds a friction learner this daemon does not run: left out"),
+    }
+}
+
+/// Restores the condition estimator from its snapshot `words` (none: its cells publish
+/// their head's condition until their next view).
+fn restore_conditions(map: &mut TerrainMap, words: &[f64]) {
+    if words.is_empty() {
+        return;
+    }
+    match map.conditions_mut().map(|layer| layer.restore_words(words)) {
+        Some(true) => {}
+        Some(false) => tracing::warn!(
+            words = words.len(),
+            "the snapshot's condition estimator has another shape or a bad value: it starts afresh"
+        ),
+        None => tracing::info!("the snapshot holds a condition estimator this daemon does not run: left out"),
     }
 }
 
@@ -657,9 +684,10 @@ mod tests {
         decode(&bytes, &shape(), &mut back).unwrap();
         assert_eq!(back.contacts(), map.contacts());
         assert_eq!(back.parts().0[4].measurements, 4);
-        // The same file as a version-2 daemon wrote it: no contact or learner section.
+        // The same file as a version-2 daemon wrote it: no contact, learner or condition
+        // section (CRC, three counts, the contact words).
         let words = map.contacts().to_words().len();
-        let mut v2 = bytes[..bytes.len() - 4 - 4 - 4 - 8 * words].to_vec();
+        let mut v2 = bytes[..bytes.len() - 4 - 3 * 4 - 8 * words].to_vec();
         v2[8..12].copy_from_slice(&2u32.to_le_bytes());
         let crc = crc32fast::hash(&v2);
         v2.extend_from_slice(&crc.to_le_bytes());
@@ -722,15 +750,66 @@ mod tests {
         let mut plain = empty_map().with_contacts(layer());
         decode(&bytes, &shape(), &mut plain).unwrap();
         assert_eq!(plain.contacts(), map.contacts());
-        // A version-3 file (no learner section) starts the learner empty.
+        // A version-3 file (no learner or condition section) starts the learner empty.
         let learner_words = map.learned().map_or(0, |l| l.to_words().len());
-        let mut v3 = bytes[..bytes.len() - 4 - 4 - 8 * learner_words].to_vec();
+        let mut v3 = bytes[..bytes.len() - 4 - 2 * 4 - 8 * learner_words].to_vec();
         v3[8..12].copy_from_slice(&3u32.to_le_bytes());
         let crc = crc32fast::hash(&v3);
         v3.extend_from_slice(&crc.to_le_bytes());
         let mut old = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
         assert_eq!(decode(&v3, &shape(), &mut old).unwrap().version, 3);
         assert_eq!(old.learner_report().map(|r| r.learned), Some(0));
+    }
+
+    /// A condition estimator for [`shape`]'s six cells (dry, wet, icy).
+    fn condition_layer() -> terraspec_map::condition::ConditionLayer {
+        use terraspec_core::config::raw::RawCondition;
+        let names: Vec<String> = ["dry", "wet", "icy"].iter().map(|s| s.to_string()).collect();
+        terraspec_map::condition::ConditionLayer::new(&RawCondition::default(), &names, 3, 2, 0.5).expect("a head")
+    }
+
+    #[test]
+    fn the_condition_estimator_round_trips_and_a_version_4_file_starts_it_empty() {
+        use terraspec_core::config::raw::RawFusion;
+        use terraspec_map::cell::{FusionParams, Observation};
+        use terraspec_map::novelty::Novelty;
+        let mut map = empty_map().with_conditions(Some(condition_layer()));
+        let novelty = Novelty::Prototypes(Vec::new());
+        let params = FusionParams::from(&RawFusion::default());
+        for k in 0..8u64 {
+            let stamp_ns = 1_000_000_000 + k * 100_000_000;
+            for (cell, wet) in [((-1, 0), 0.9f32), ((0, 0), 0.1), ((1, -1), 0.5)] {
+                let (spectrum, classes) = ([0.3; BANDS], [0.7, 0.3]);
+                let conditions = [1.0 - wet, wet, 0.0];
+                let obs = Observation {
+                    stamp_ns,
+                    quality: 1.0,
+                    spectrum: &spectrum,
+                    class_probs: &classes,
+                    condition_probs: &conditions,
+                    friction_mean: 0.6,
+                    friction_log_var: -5.0,
+                    embedding: &[],
+                };
+                map.fuse(cell, &obs, &params, &novelty, None).expect("inside");
+            }
+            map.stamp_ns = stamp_ns;
+            map.refresh_conditions(stamp_ns);
+        }
+        let words = map.conditions().map(|c| c.to_words()).expect("an estimator");
+        assert!(words.len() > 2, "cells tracked");
+        let bytes = encode(&map, &shape());
+        let mut back = empty_map().with_conditions(Some(condition_layer()));
+        decode(&bytes, &shape(), &mut back).unwrap();
+        assert_eq!(back.conditions().map(|c| c.to_words()), Some(words.clone()));
+        // A version-4 file (no condition section) starts the estimator empty.
+        let mut v4 = bytes[..bytes.len() - 4 - 4 - 8 * words.len()].to_vec();
+        v4[8..12].copy_from_slice(&4u32.to_le_bytes());
+        let crc = crc32fast::hash(&v4);
+        v4.extend_from_slice(&crc.to_le_bytes());
+        let mut old = empty_map().with_conditions(Some(condition_layer()));
+        assert_eq!(decode(&v4, &shape(), &mut old).unwrap().version, 4);
+        assert_eq!(old.conditions().map(|c| c.to_words().len()), Some(2), "only the header: no cell");
     }
 
     #[test]

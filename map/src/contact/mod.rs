@@ -184,8 +184,7 @@ impl ContactLayer {
     /// model's own; a cell whose keys were never driven keeps the model's friction, with at
     /// least the model's raw error on the pairs as its variance. `corrected` when keys with
     /// `contact.min-cells` cells of their own carry at least half its probability.
-    fn corrected_model(&self, state: &CellState, model_var: f32) -> (f32, f32, bool) {
-        let x = state.friction_mean;
+    fn corrected_model(&self, state: &CellState, (x, model_var): (f32, f32)) -> (f32, f32, bool) {
         let Some(keys) = self.keys_of(state) else { return (x, model_var, false) };
         let Some((mean, var)) = self.book.predict(keys.as_slice(), f64::from(x)) else {
             return (x, model_var, false);
@@ -200,15 +199,21 @@ impl ContactLayer {
         (mean.clamp(0.0, max) as f32, var as f32, fitted >= 0.5)
     }
 
+    /// The friction the wheels measured on cell `state` and its variance at `now_ns`, while
+    /// it still counts ([`measured::estimate`]).
+    pub fn measured(&self, state: &CellState, now_ns: u64) -> Option<(f32, f32)> {
+        measured::estimate(state, now_ns, &self.params.measured)
+    }
+
     /// The friction cell `state` publishes at `now_ns`: the (corrected) model's, or the
     /// `learned` one (mean, variance) where its variance is the smaller, and the measured
-    /// one, combined by inverse variance. `model_var` is the model filter's variance
-    /// carried to `now_ns`. Measured friction older than the cell's last camera view that
+    /// one, combined by inverse variance. `model` is the model filter's friction (following
+    /// the map's condition) and its variance carried to `now_ns`. Measured friction older than the cell's last camera view that
     /// the view contradicts by more than 3 std of their difference is left out.
     pub fn cell_friction(
         &self,
         state: &CellState,
-        model_var: f32,
+        model: (f32, f32),
         now_ns: u64,
         learned: Option<(f32, f32)>,
     ) -> CellFriction {
@@ -219,7 +224,7 @@ impl ContactLayer {
                 None => CellFriction { mean: 0.0, var: f32::INFINITY, provenance: 0 },
             };
         }
-        let (m, v, corrected) = self.corrected_model(state, model_var);
+        let (m, v, corrected) = self.corrected_model(state, model);
         let (m, v, corrected_bit) = match learned {
             Some((lm, lv)) if lv < v => (lm, lv, provenance::LEARNED),
             _ => (m, v, if corrected { provenance::CORRECTED } else { 0 }),

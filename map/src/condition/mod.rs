@@ -1,0 +1,675 @@
+//! The map's condition estimator (`docs/perception.md`, "Conditions"): per
+//! cell a hidden Markov model over the model's conditions, fed by the cell's change of
+//! brightness against its own reference (at each frame's end), judged at each cycle with
+//! the head's fused probabilities, the wheels' friction and the observed neighbours
+//! ([`ConditionLayer::refresh`]).
+//!
+//! Only the change accumulates in the hidden Markov model: its views are relative to the
+//! cell's own past, so their errors are nearly independent. The head's views of one cell
+//! share their error (the same surface under the same light), so its fused probabilities
+//! count as `condition.head-weight` views however many it fused. The head's, the wheels'
+//! and the neighbourhood's factors are recomputed each cycle from what they hold now and
+//! never fed back, so evidence does not echo between neighbours: a cell's neighbourhood
+//! reads its neighbours' own evidence (change, head, wheels), never their published
+//! (neighbour-informed) conditions. The published condition, its age and which evidence
+//! decided it come out as a [`FusedCondition`], with the factor by which the model's
+//! friction follows it.
+
+pub mod evidence;
+
+use terraspec_core::config::raw::RawCondition;
+use terraspec_ipc::map::{condition_evidence, NO_CONDITION};
+use terraspec_ipc::MAX_CONDITIONS;
+
+use crate::cell::{seconds_between, CellState, Observation};
+use crate::contact::ContactLayer;
+use crate::window::Window;
+use evidence::{margin, update, EvidenceParams, Likelihood};
+
+/// Views after which a cell's fused head probabilities count in full (before, its first
+/// views would move its condition most, and it would flicker).
+const HEAD_VIEWS: u32 = 3;
+
+/// A cell published this confidently takes the view's brightness as its reference.
+const CONFIDENT: f32 = 0.8;
+
+/// Views a brightness reference averages at most (its mean follows slow drift beyond).
+const REFERENCE_VIEWS: u32 = 20;
+
+/// Width of the interval of log-brightness changes whose densest place is a frame's offset.
+const OFFSET_WINDOW: f32 = 0.2;
+
+/// Views with a reference a frame needs before its offset can be found.
+const MIN_FRAME_PATCHES: usize = 6;
+
+/// Layout version of [`ConditionLayer::to_words`].
+const WORDS_VERSION: u16 = 1;
+
+/// A published probability that moved by more than this republishes the cell.
+const NOTABLE_CHANGE: f32 = 0.05;
+
+/// A source whose evidence favours the published condition by more than 2 : 1 decided it.
+const DECIDING_MARGIN: f32 = std::f32::consts::LN_2;
+
+/// The condition a cell publishes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusedCondition {
+    /// Probabilities over the model's conditions.
+    pub probs: [f32; MAX_CONDITIONS],
+    /// The published condition: their argmax, except that a condition holds until another
+    /// is `condition.switch-ratio` times as likely; [`NO_CONDITION`] until one first reaches
+    /// `condition.decide-probability`.
+    pub id: u8,
+    /// Stamp since which [`Self::id`] has held (ns).
+    pub since_ns: u64,
+    /// [`condition_evidence`] bits of the sources that decided it.
+    pub evidence: u8,
+    /// The model's friction under these probabilities over its friction under the head's.
+    pub friction_factor: f32,
+    /// Variance the friction gains for the condition the model's friction did not assume.
+    pub friction_extra_var: f32,
+}
+
+/// One cell's estimator state.
+#[derive(Debug, Clone, Copy)]
+struct Track {
+    /// Posterior from the change and time; all zero before the first view.
+    own: [f32; MAX_CONDITIONS],
+    /// Stamp the posterior was last predicted to (ns).
+    last_ns: u64,
+    /// Decaying sum of the change's log likelihoods (whether it decided).
+    change_llr: [f32; MAX_CONDITIONS],
+    /// Log brightness relative to its frame under `reference_condition`, over `reference_views`.
+    reference: f32,
+    reference_condition: u8,
+    reference_views: u32,
+    /// What the cell published last, if anything.
+    published: Option<FusedCondition>,
+}
+
+impl Track {
+    const EMPTY: Track = Track {
+        own: [0.0; MAX_CONDITIONS],
+        last_ns: 0,
+        change_llr: [0.0; MAX_CONDITIONS],
+        reference: 0.0,
+        reference_condition: 0,
+        reference_views: 0,
+        published: None,
+    };
+
+    fn has_posterior(&self) -> bool {
+        self.own.iter().any(|p| *p > 0.0)
+    }
+}
+
+/// Which sources the estimator uses (`[condition]`'s switches).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Sources {
+    head: bool,
+    change: bool,
+    neighbours: bool,
+    wheels: bool,
+}
+
+/// The condition estimator over the map's window.
+#[derive(Debug, Clone)]
+pub struct ConditionLayer {
+    params: EvidenceParams,
+    sources: Sources,
+    hold_s: f32,
+    switch_ratio: f32,
+    decide_probability: f32,
+    vision_floor: f32,
+    friction_follows: bool,
+    radius: usize,
+    tracks: Vec<Track>,
+    /// This frame's views: slot, log brightness and the view's head argmax, for the change
+    /// at the frame's end.
+    frame: Vec<(u32, f32, u8)>,
+    scratch: Vec<f32>,
+    /// Per window cell (row-major from the origin): its own evidence (change, head,
+    /// wheels) as probabilities and a 1 when observed, then the neighbourhood sums of those.
+    grid: Vec<f32>,
+    sums: Vec<f32>,
+    row: Vec<f32>,
+}
+
+impl ConditionLayer {
+    /// The estimator for a model whose conditions are `names` on a `width` × `height` window
+    /// of `resolution` m; `None` when `[condition]` is off or the model has no condition head.
+    pub fn new(raw: &RawCondition, names: &[String], width: usize, height: usize, resolution: f64) -> Option<Self> {
+        if !raw.enabled || names.is_empty() {
+            return None;
+        }
+        let params = EvidenceParams::new(raw, names);
+        let stride = params.conditions + 1;
+        Some(ConditionLayer {
+            sources: Sources { head: raw.head, change: raw.change, neighbours: raw.neighbours, wheels: raw.wheels },
+            hold_s: raw.hold_s as f32,
+            switch_ratio: raw.switch_ratio as f32,
+            decide_probability: raw.decide_probability as f32,
+            vision_floor: raw.vision_floor as f32,
+            friction_follows: raw.friction_follows,
+            radius: (raw.neighbour_radius_m / resolution).round() as usize,
+            tracks: vec![Track::EMPTY; width * height],
+            frame: Vec::with_capacity(1024),
+            scratch: Vec::with_capacity(1024),
+            grid: vec![0.0; width * height * stride],
+            sums: vec![0.0; width * height * stride],
+            row: vec![0.0; width.max(height) * stride],
+            params,
+        })
+    }
+
+    /// The same estimator with no cell known.
+    pub fn cleared(&self) -> ConditionLayer {
+        let mut layer = self.clone();
+        layer.tracks.fill(Track::EMPTY);
+        layer.frame.clear();
+        layer
+    }
+
+    /// What slot `slot` publishes, once refreshed after its first view.
+    pub fn published(&self, slot: usize) -> Option<&FusedCondition> {
+        self.tracks.get(slot).and_then(|t| t.published.as_ref())
+    }
+
+    /// The model friction the friction learner takes as its prior for cell `state` at slot
+    /// `slot`: the model's friction following the published condition. (Its features keep
+    /// the head's fused probabilities, a soft description of the patch like its embedding:
+    /// with the published, near one-hot conditions as features the demo's seen-only
+    /// friction error rose from 0.033 to 0.041.)
+    pub fn learner_prior(&self, slot: usize, state: &CellState) -> f32 {
+        state.friction_mean * self.published(slot).map_or(1.0, |c| c.friction_factor)
+    }
+
+    /// The estimator as snapshot words: the layout version, the condition count, then per
+    /// cell with a posterior its slot and its state (stamps split in two exact 32-bit
+    /// halves).
+    pub fn to_words(&self) -> Vec<f64> {
+        let n = self.params.conditions;
+        let mut out = vec![f64::from(WORDS_VERSION), n as f64];
+        for (slot, t) in self.tracks.iter().enumerate().filter(|(_, t)| t.has_posterior()) {
+            out.push(slot as f64);
+            out.extend(t.own[..n].iter().chain(&t.change_llr[..n]).map(|v| f64::from(*v)));
+            push_stamp(&mut out, t.last_ns);
+            out.extend([f64::from(t.reference), f64::from(t.reference_condition), f64::from(t.reference_views)]);
+            let p = t.published.unwrap_or(FusedCondition {
+                probs: [0.0; MAX_CONDITIONS],
+                id: NO_CONDITION,
+                since_ns: 0,
+                evidence: 0,
+                friction_factor: 1.0,
+                friction_extra_var: 0.0,
+            });
+            out.push(f64::from(u8::from(t.published.is_some())));
+            out.extend(p.probs[..n].iter().map(|v| f64::from(*v)));
+            out.extend([f64::from(p.id), f64::from(p.evidence)]);
+            push_stamp(&mut out, p.since_ns);
+            out.extend([f64::from(p.friction_factor), f64::from(p.friction_extra_var)]);
+        }
+        out
+    }
+
+    /// Restores the estimator from [`Self::to_words`] output; false (and the estimator left
+    /// empty) if the words do not fit it: another layout, condition count or window, or a
+    /// value out of range.
+    pub fn restore_words(&mut self, words: &[f64]) -> bool {
+        let restored = self.decode_words(words);
+        self.tracks.fill(Track::EMPTY);
+        let Some(tracks) = restored else { return false };
+        for (slot, track) in tracks {
+            self.tracks[slot] = track;
+        }
+        true
+    }
+
+    fn decode_words(&self, words: &[f64]) -> Option<Vec<(usize, Track)>> {
+        let n = self.params.conditions;
+        let (header, body) = words.split_at_checked(2)?;
+        if header != [f64::from(WORDS_VERSION), n as f64] || body.len() % track_words(n) != 0 {
+            return None;
+        }
+        let mut out = Vec::with_capacity(body.len() / track_words(n));
+        for w in body.chunks_exact(track_words(n)) {
+            let mut it = w.iter().copied();
+            let mut next = || it.next().filter(|v| v.is_finite());
+            let slot = whole(next()?, self.tracks.len() as f64 - 1.0)? as usize;
+            let mut t = Track::EMPTY;
+            for v in t.own.iter_mut().take(n) {
+                *v = probability(next()?)?;
+            }
+            for v in t.change_llr.iter_mut().take(n) {
+                *v = next()? as f32;
+            }
+            t.last_ns = stamp(next()?, next()?)?;
+            t.reference = next()? as f32;
+            t.reference_condition = whole(next()?, n as f64 - 1.0)? as u8;
+            t.reference_views = whole(next()?, f64::from(REFERENCE_VIEWS))? as u32;
+            let published = whole(next()?, 1.0)? == 1.0;
+            let mut probs = [0.0; MAX_CONDITIONS];
+            for v in probs.iter_mut().take(n) {
+                *v = probability(next()?)?;
+            }
+            let id = whole(next()?, 255.0)? as u8;
+            let evidence = whole(next()?, 255.0)? as u8;
+            let since_ns = stamp(next()?, next()?)?;
+            let (friction_factor, friction_extra_var) = (next()? as f32, next()? as f32);
+            if usize::from(id) >= n && id != NO_CONDITION || !t.has_posterior() {
+                return None;
+            }
+            t.published = published.then_some(FusedCondition {
+                probs,
+                id,
+                since_ns,
+                evidence,
+                friction_factor,
+                friction_extra_var,
+            });
+            out.push((slot, t));
+        }
+        Some(out)
+    }
+
+    /// Slot `slot` left the window.
+    pub fn clear_slot(&mut self, slot: usize) {
+        self.tracks[slot] = Track::EMPTY;
+    }
+
+    /// A view of slot `slot`: the hidden Markov model predicts to its stamp; its brightness
+    /// waits for the frame's end.
+    pub fn observe(&mut self, slot: usize, obs: &Observation) {
+        let n = self.params.conditions;
+        let track = &mut self.tracks[slot];
+        if !track.has_posterior() {
+            track.own[..n].fill(1.0 / n as f32);
+            track.last_ns = obs.stamp_ns;
+        }
+        predict(track, obs.stamp_ns, self.hold_s, n);
+        let brightness = mean_log(obs.spectrum);
+        if brightness.is_finite() {
+            let head = if obs.condition_probs.len() >= n { argmax(&obs.condition_probs[..n]) as u8 } else { u8::MAX };
+            self.frame.push((slot as u32, brightness, head));
+        }
+    }
+
+    /// The cycle after a frame: the change of each view's brightness against its cell's
+    /// reference, then every observed cell's published condition from its own posterior,
+    /// its wheels and its neighbours at `now_ns`; `moved` is told each slot whose published
+    /// condition changed notably.
+    pub fn refresh(
+        &mut self,
+        now_ns: u64,
+        window: &Window,
+        states: &[CellState],
+        contacts: &ContactLayer,
+        mut moved: impl FnMut(usize),
+    ) {
+        self.frame_change();
+        let n = self.params.conditions;
+        let stride = n + 1;
+        let (w, h, origin) = (window.width(), window.height(), window.origin());
+        // Each observed cell's own evidence (change, head, wheels), in world order.
+        self.grid.fill(0.0);
+        for gy in 0..h {
+            for gx in 0..w {
+                let Some(slot) = window.slot((origin.0 + gx as i64, origin.1 + gy as i64)) else { continue };
+                let track = &mut self.tracks[slot];
+                if !track.has_posterior() || !states[slot].is_observed() {
+                    continue;
+                }
+                // Time passes for cells out of view too: their condition may have changed.
+                predict(track, now_ns, self.hold_s, n);
+                let mut p = track.own;
+                if self.sources.head {
+                    update(&mut p, &self.head(&states[slot], now_ns), n);
+                }
+                if self.sources.wheels {
+                    update(&mut p, &self.wheels(&states[slot], now_ns, contacts), n);
+                }
+                let g = &mut self.grid[(gy * w + gx) * stride..(gy * w + gx + 1) * stride];
+                g[..n].copy_from_slice(&p[..n]);
+                g[n] = 1.0;
+            }
+        }
+        if self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0 {
+            box_sums(&self.grid, &mut self.sums, &mut self.row, w, h, stride, self.radius);
+        }
+        for gy in 0..h {
+            for gx in 0..w {
+                let Some(slot) = window.slot((origin.0 + gx as i64, origin.1 + gy as i64)) else { continue };
+                let i = (gy * w + gx) * stride;
+                if self.grid[i + n] == 0.0 {
+                    continue;
+                }
+                let fused = self.fuse_cell(slot, i, &states[slot], now_ns, contacts);
+                let track = &mut self.tracks[slot];
+                // Kept only when it moved notably, and then republished: what the map holds
+                // is what planners were sent, so a keyframe never differs from the updates.
+                if notably_changed(track.published.as_ref(), &fused, n) {
+                    moved(slot);
+                    track.published = Some(fused);
+                }
+            }
+        }
+    }
+
+    /// The published condition of slot `slot` (grid index `i`) at `now_ns`.
+    fn fuse_cell(
+        &self,
+        slot: usize,
+        i: usize,
+        state: &CellState,
+        now_ns: u64,
+        contacts: &ContactLayer,
+    ) -> FusedCondition {
+        let n = self.params.conditions;
+        let track = &self.tracks[slot];
+        let flat = [1.0; MAX_CONDITIONS];
+        let wheels = if self.sources.wheels { self.wheels(state, now_ns, contacts) } else { flat };
+        let head = if self.sources.head { self.head(state, now_ns) } else { flat };
+        let mut space = flat;
+        if self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0 {
+            // The neighbourhood's sums less the cell's own share.
+            let mut others = [0.0; MAX_CONDITIONS];
+            for (c, o) in others.iter_mut().enumerate().take(n) {
+                *o = self.sums[i + c] - self.grid[i + c];
+            }
+            space = self.params.neighbours(&others, self.sums[i + n] - 1.0);
+        }
+        // What the camera says (change, head, neighbours), floored: it cannot rule out a
+        // condition that looks like another (black ice, a clear film); then the wheels.
+        let mut probs = track.own;
+        update(&mut probs, &head, n);
+        update(&mut probs, &space, n);
+        let floored = probs.map(|p| p.max(self.vision_floor));
+        probs[..n].copy_from_slice(&floored[..n]);
+        update(&mut probs, &wheels, n);
+        // The published condition holds until another is `switch-ratio` times as likely, so
+        // a cell near a tie does not flicker.
+        let best = argmax(&probs[..n]);
+        let id = match track.published {
+            Some(p) if usize::from(p.id) < n && probs[usize::from(p.id)] * self.switch_ratio >= probs[best] => {
+                usize::from(p.id)
+            }
+            _ => best,
+        };
+        let mut bits = 0;
+        let change_margin = {
+            let llr = &track.change_llr;
+            let other = (0..n).filter(|&c| c != id).map(|c| llr[c]).fold(f32::NEG_INFINITY, f32::max);
+            llr[id] - other
+        };
+        if margin(&head, id, n) > DECIDING_MARGIN {
+            bits |= condition_evidence::HEAD;
+        }
+        if self.sources.change && change_margin > DECIDING_MARGIN {
+            bits |= condition_evidence::CHANGE;
+        }
+        if margin(&space, id, n) > DECIDING_MARGIN {
+            bits |= condition_evidence::NEIGHBOURS;
+        }
+        if margin(&wheels, id, n) > DECIDING_MARGIN {
+            bits |= condition_evidence::WHEELS;
+        }
+        if bits == 0 && self.sources.head {
+            bits = condition_evidence::HEAD;
+        }
+        let since_ns = match track.published {
+            Some(p) if usize::from(p.id) == id => p.since_ns,
+            _ => track.last_ns.min(now_ns),
+        };
+        let (_, head) = state.probabilities();
+        let (friction_factor, friction_extra_var) = self.friction_following(state, &head, &probs);
+        // A cell's first condition waits for `decide-probability`: a cell's first views
+        // (weak, and at the edge of what was seen) would otherwise set a condition its next
+        // views overturn.
+        let undecided = track.published.is_none_or(|p| p.id == NO_CONDITION) && probs[id] < self.decide_probability;
+        let (id, since_ns, evidence) = if undecided { (NO_CONDITION, 0, 0) } else { (id as u8, since_ns, bits) };
+        FusedCondition { probs, id, since_ns, evidence, friction_factor, friction_extra_var }
+    }
+
+    /// The factor by which the model's friction (which assumed the head's conditions
+    /// `head`) follows the published `probs`, and the variance the moved share adds.
+    fn friction_following(&self, state: &CellState, head: &[f32], probs: &[f32]) -> (f32, f32) {
+        let n = self.params.conditions;
+        let assumed = self.params.friction_ratio(&head[..n]);
+        if !self.friction_follows || head[..n].iter().sum::<f32>() <= 0.0 || assumed <= 0.0 {
+            return (1.0, 0.0);
+        }
+        let dry = state.friction_mean / assumed;
+        let factor = self.params.friction_ratio(&probs[..n]) / assumed;
+        let moved: f32 = 0.5 * head[..n].iter().zip(&probs[..n]).map(|(a, b)| (a - b).abs()).sum::<f32>();
+        let spread: f32 = probs[..n].iter().zip(&self.params.friction_ratio).map(|(p, (_, s))| p * s * s).sum();
+        (factor, dry * dry * spread * moved)
+    }
+
+    /// The head's factor for cell `state` at `now_ns`: its fused condition probabilities,
+    /// worth `condition.head-weight` views however many views it fused (they share their
+    /// error) once it has [`HEAD_VIEWS`], less before; what they say fades as the
+    /// condition may have changed since they were seen (by exp(−age / hold-s)).
+    fn head(&self, state: &CellState, now_ns: u64) -> Likelihood {
+        let (_, probs) = state.probabilities();
+        let views = state.observations.min(HEAD_VIEWS) as f32 / HEAD_VIEWS as f32;
+        let fresh = (-seconds_between(state.last_ns, now_ns) / self.hold_s).exp();
+        self.params.head(&probs, views * fresh)
+    }
+
+    /// The wheels' likelihood for cell `state` at `now_ns`: its measured friction against
+    /// its dry friction as the model's friction implies it (flat without a live measurement).
+    fn wheels(&self, state: &CellState, now_ns: u64, contacts: &ContactLayer) -> Likelihood {
+        let n = self.params.conditions;
+        let Some((z, var)) = contacts.measured(state, now_ns) else { return [1.0; MAX_CONDITIONS] };
+        let (_, head) = state.probabilities();
+        let assumed = self.params.friction_ratio(&head[..n]);
+        if !state.is_observed() || assumed <= 0.0 {
+            return [1.0; MAX_CONDITIONS];
+        }
+        self.params.wheels(z, var, state.friction_mean / assumed)
+    }
+
+    /// Each view of the frame against its cell's brightness reference, less the frame's
+    /// common offset, then the references learn from the views they explain.
+    ///
+    /// An exposure change moves every patch of a frame alike; a condition change moves a
+    /// region, which may be half the frame. The offset is taken where the frame's changes
+    /// are densest among the views whose own head agrees with their cell's reference
+    /// condition (the head errs, but independently of the change), or among all views
+    /// when too few agree.
+    fn frame_change(&mut self) {
+        let n = self.params.conditions;
+        self.scratch.clear();
+        for &(slot, b, head) in &self.frame {
+            let track = &self.tracks[slot as usize];
+            if track.reference_views > 0 && head == track.reference_condition {
+                self.scratch.push(b - track.reference);
+            }
+        }
+        if self.scratch.len() < MIN_FRAME_PATCHES {
+            self.scratch.clear();
+            let referenced = self.frame.iter().filter(|(slot, ..)| self.tracks[*slot as usize].reference_views > 0);
+            self.scratch.extend(referenced.map(|&(slot, b, _)| b - self.tracks[slot as usize].reference));
+        }
+        let offset = (self.scratch.len() >= MIN_FRAME_PATCHES).then(|| densest_centre(&mut self.scratch));
+        for &(slot, b, _) in &self.frame {
+            let track = &mut self.tracks[slot as usize];
+            let mut explained = track.reference_views == 0;
+            if let (Some(offset), true) = (offset, track.reference_views > 0) {
+                let reference = usize::from(track.reference_condition);
+                let l = self.params.change(b - offset - track.reference, reference, track.reference_views);
+                explained = argmax(&l[..n]) == reference;
+                if self.sources.change {
+                    update(&mut track.own, &l, n);
+                    add_log(&mut track.change_llr, &l, n);
+                }
+            }
+            // The reference is taken under the condition the cell was last published in with
+            // confidence, and learns only from views it explains (a change it does not
+            // explain is evidence, not drift).
+            let confident = |p: &FusedCondition| p.id != NO_CONDITION && p.probs[usize::from(p.id)] >= CONFIDENT;
+            let Some(published) = track.published.filter(confident) else {
+                continue;
+            };
+            let id = usize::from(published.id);
+            let relative = b - offset.unwrap_or(0.0);
+            if track.reference_views == 0 || usize::from(track.reference_condition) != id {
+                (track.reference, track.reference_condition, track.reference_views) = (relative, id as u8, 1);
+            } else if explained {
+                track.reference_views = (track.reference_views + 1).min(REFERENCE_VIEWS);
+                track.reference += (relative - track.reference) / track.reference_views as f32;
+            }
+        }
+        self.frame.clear();
+    }
+}
+
+/// The centre (median) of the densest interval of width [`OFFSET_WINDOW`] among `values`
+/// (sorted in place).
+fn densest_centre(values: &mut [f32]) -> f32 {
+    values.sort_unstable_by(f32::total_cmp);
+    let (mut best, mut start) = ((0, 1), 0);
+    for end in 0..values.len() {
+        while values[end] - values[start] > OFFSET_WINDOW {
+            start += 1;
+        }
+        if end + 1 - start > best.1 - best.0 {
+            best = (start, end + 1);
+        }
+    }
+    values[(best.0 + best.1) / 2]
+}
+
+/// The hidden Markov model's prediction to `stamp_ns`: with probability
+/// 1 − exp(−Δt / hold) the condition was redrawn uniformly; the attribution sums fade alike.
+fn predict(track: &mut Track, stamp_ns: u64, hold_s: f32, n: usize) {
+    let dt = seconds_between(track.last_ns, stamp_ns);
+    let keep = (-dt / hold_s).exp();
+    for p in track.own.iter_mut().take(n) {
+        *p = keep * *p + (1.0 - keep) / n as f32;
+    }
+    for l in track.change_llr.iter_mut() {
+        *l *= keep;
+    }
+    track.last_ns = track.last_ns.max(stamp_ns);
+}
+
+fn add_log(sums: &mut [f32; MAX_CONDITIONS], l: &Likelihood, n: usize) {
+    for (s, l) in sums.iter_mut().zip(l).take(n) {
+        *s += l.max(1e-30).ln();
+    }
+}
+
+/// Mean natural log of a spectrum's mean reflectance (NaN for an empty or dark one).
+fn mean_log(spectrum: &[f32]) -> f32 {
+    let mean = spectrum.iter().sum::<f32>() / spectrum.len() as f32;
+    if mean > 1e-3 {
+        mean.ln()
+    } else {
+        f32::NAN
+    }
+}
+
+/// Snapshot words per track for `n` conditions: slot, own and change sums (2n), last stamp
+/// (2), reference (3), published flag, probabilities (n), id, evidence, since stamp (2),
+/// friction factor and extra variance.
+fn track_words(n: usize) -> usize {
+    1 + 2 * n + 2 + 3 + 1 + n + 2 + 2 + 2
+}
+
+/// Appends stamp `ns` as two exact words (high and low 32 bits).
+fn push_stamp(out: &mut Vec<f64>, ns: u64) {
+    out.extend([(ns >> 32) as f64, (ns & 0xffff_ffff) as f64]);
+}
+
+/// The stamp of two words [`push_stamp`] wrote, if they are whole 32-bit numbers.
+fn stamp(hi: f64, lo: f64) -> Option<u64> {
+    let limit = f64::from(u32::MAX);
+    Some((whole(hi, limit)? as u64) << 32 | whole(lo, limit)? as u64)
+}
+
+/// `v` if it is a whole number in [0, max].
+fn whole(v: f64, max: f64) -> Option<f64> {
+    (v.fract() == 0.0 && (0.0..=max).contains(&v)).then_some(v)
+}
+
+/// `v` as a probability, if it is one.
+fn probability(v: f64) -> Option<f32> {
+    (0.0..=1.0).contains(&v).then_some(v as f32)
+}
+
+/// Index of the largest entry (the first of equals).
+fn argmax(p: &[f32]) -> usize {
+    terraspec_core::probs::argmax(p).0
+}
+
+fn notably_changed(before: Option<&FusedCondition>, after: &FusedCondition, n: usize) -> bool {
+    match before {
+        None => true,
+        Some(b) => {
+            b.id != after.id
+                || b.evidence != after.evidence
+                || b.probs[..n].iter().zip(&after.probs[..n]).any(|(x, y)| (x - y).abs() > NOTABLE_CHANGE)
+        }
+    }
+}
+
+/// Sums of `grid` (cells of `stride` values, `w` × `h`) over the square of half-side
+/// `radius` around each cell, into `sums` (a separable box filter; `row` is scratch).
+fn box_sums(grid: &[f32], sums: &mut [f32], row: &mut [f32], w: usize, h: usize, stride: usize, radius: usize) {
+    // Rows: running sums along x.
+    for y in 0..h {
+        let line = &grid[y * w * stride..(y + 1) * w * stride];
+        window_sums(line, &mut sums[y * w * stride..(y + 1) * w * stride], w, stride, radius);
+    }
+    // Columns: running sums along y of the row sums.
+    for x in 0..w {
+        for y in 0..h {
+            let src = (y * w + x) * stride;
+            row[y * stride..(y + 1) * stride].copy_from_slice(&sums[src..src + stride]);
+        }
+        let column = &row[..h * stride];
+        let mut acc = [0.0f32; MAX_CONDITIONS + 1];
+        for y in 0..h + radius {
+            if y < h {
+                add_to(&mut acc, &column[y * stride..(y + 1) * stride]);
+            }
+            if y > 2 * radius && y - 2 * radius - 1 < h {
+                sub_from(&mut acc, &column[(y - 2 * radius - 1) * stride..(y - 2 * radius) * stride]);
+            }
+            if y >= radius {
+                let cy = y - radius;
+                let dst = (cy * w + x) * stride;
+                sums[dst..dst + stride].copy_from_slice(&acc[..stride]);
+            }
+        }
+    }
+}
+
+/// Running window sums of one line of `len` cells of `stride` values.
+fn window_sums(line: &[f32], out: &mut [f32], len: usize, stride: usize, radius: usize) {
+    let mut acc = [0.0f32; MAX_CONDITIONS + 1];
+    for x in 0..len + radius {
+        if x < len {
+            add_to(&mut acc, &line[x * stride..(x + 1) * stride]);
+        }
+        if x > 2 * radius && x - 2 * radius - 1 < len {
+            sub_from(&mut acc, &line[(x - 2 * radius - 1) * stride..(x - 2 * radius) * stride]);
+        }
+        if x >= radius {
+            let cx = x - radius;
+            out[cx * stride..(cx + 1) * stride].copy_from_slice(&acc[..stride]);
+        }
+    }
+}
+
+fn add_to(acc: &mut [f32], v: &[f32]) {
+    acc.iter_mut().zip(v).for_each(|(a, v)| *a += v);
+}
+
+fn sub_from(acc: &mut [f32], v: &[f32]) {
+    acc.iter_mut().zip(v).for_each(|(a, v)| *a -= v);
+}
+
+#[cfg(test)]
+mod tests;
