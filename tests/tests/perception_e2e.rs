@@ -37,9 +37,16 @@ const COVERAGE: std::ops::RangeInclusive<f64> = 0.85..=0.995;
 const MAX_CLASS_LOSS_TO_BASELINE: f64 = 0.03;
 /// Friction MAE the fused map must beat the latest-view baseline's by (contacts on).
 const MIN_FRICTION_GAIN_OVER_BASELINE: f64 = 0.02;
-/// Most shifts per 10,000 cell observations of the dry phase (measured 0.19; 9.3 with the
-/// spectral statistic unwhitened).
-const MAX_DRY_SHIFTS_PER_10K: f64 = 2.0;
+/// Most false changes per 10,000 cell observations of the dry phase: confirmed shifts
+/// (measured 0.19; 9.3 with the spectral statistic unwhitened) plus changes of a dry cell's
+/// published condition away from dry (since the condition estimator; 60 s release runs on
+/// the AMD EPYC measured 0 to 1.2, the head's conditions alone 137 to 163; issue 28's target
+/// is 1: this guard fails on a regression toward the head alone).
+const MAX_DRY_SHIFTS_PER_10K: f64 = 6.0;
+// The condition estimator against its shadow in the same run (the head's fused conditions
+// alone, on the same cells): 60 s release runs measured 0.82-0.83 against 0.68-0.69.
+/// Condition accuracy the estimator must gain over the head alone.
+const MIN_CONDITION_GAIN_OVER_HEAD: f64 = 0.05;
 
 #[test]
 fn shipped_model_maps_the_synthetic_world_and_follows_the_rain() {
@@ -77,5 +84,7 @@ fn shipped_model_maps_the_synthetic_world_and_follows_the_rain() {
     );
     assert!(number("cells_latest_baseline") >= 0.95 * number("cells_observed"), "{summary}");
     assert!(number("dry_false_shifts_per_10k") <= MAX_DRY_SHIFTS_PER_10K, "{summary}");
+    let head = number("condition_accuracy_head_only");
+    assert!(number("condition_accuracy") >= head + MIN_CONDITION_GAIN_OVER_HEAD, "{summary}");
     assert!(png.is_file() && dir.path().join("demo-friction.png").is_file());
 }

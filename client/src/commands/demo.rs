@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use terraspec_core::config::Config;
-use terraspec_ipc::map::{provenance, NO_CLASS};
+use terraspec_ipc::map::{provenance, NO_CLASS, NO_CONDITION};
 use terraspec_ipc::stats::{Stage, StatsSample};
 use terraspec_ipc::truth::condition;
 use terraspec_sim::drive::{drive_synthetic, SyntheticOptions};
@@ -22,6 +22,7 @@ use terraspec_sim::perturb::Perturbation;
 use terraspecd::{Daemon, HostClock, Signals, ViewRecord};
 
 use super::camera::wheels_from;
+use super::demo_condition;
 use super::demo_learning::{self, CurvePoint, FinalCells, CURVE_PERIOD_S};
 use super::render::{write_png, Layer};
 use super::stats::rejection_counts;
@@ -64,6 +65,31 @@ pub struct Summary {
     /// Fraction of observed cells with a condition whose condition matches the truth (null
     /// while the model has no condition head).
     pub condition_accuracy: Option<f64>,
+    /// The same over the same cells, of the head's fused probabilities alone (the
+    /// condition estimator's shadow, from the daemon's final map).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub condition_accuracy_head_only: Option<f64>,
+    /// Published condition counts by truth condition (rows dry, wet, icy) and the model's
+    /// condition (columns, in its order).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub condition_confusion: Option<Vec<Vec<usize>>>,
+    /// The same of the head's fused probabilities alone.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub condition_confusion_head_only: Option<Vec<Vec<usize>>>,
+    /// Fraction of observed cells with a published condition (a cell's first condition
+    /// waits for `condition.decide-probability`).
+    pub condition_coverage: f64,
+    /// Condition accuracy of the published probabilities' argmax over every observed cell
+    /// with probabilities, decided or not (comparable across runs whatever their coverage).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub condition_accuracy_all_cells: Option<f64>,
+    /// The condition map beside the truth's (PNG).
+    pub condition_png: String,
+    /// Median time from a tracked wet cell's first observation after the rain started to
+    /// its published condition being wet (s), over the tracked cells that got there.
+    pub wet_follow_latency_s_p50: Option<f64>,
+    /// Tracked wet cells whose published condition became wet.
+    pub wet_cells_called_wet: usize,
     /// Median frames between a tracked wet cell's first observation after the rain and its
     /// friction coming within 0.1 of the wet truth, over the cells that did (null if none).
     pub wet_follow_frames: Option<f64>,
@@ -76,11 +102,14 @@ pub struct Summary {
     pub wet_cells_followed: usize,
     /// `wet_cells_followed / wet_cells_tracked` (null when none was tracked).
     pub wet_cells_followed_fraction: Option<f64>,
-    /// Shifts the map confirmed before the rain, when no surface changed, per 10,000
-    /// cell observations of that phase.
+    /// Before the rain, when no surface changed: the shifts the map confirmed plus every
+    /// change of a dry cell's published condition away from dry, per 10,000 cell
+    /// observations of that phase.
     pub dry_false_shifts_per_10k: Option<f64>,
     /// Shifts confirmed before the rain.
     pub dry_shifts: u64,
+    /// Changes of a dry cell's published condition away from dry before the rain.
+    pub dry_condition_changes: u64,
     /// Cell observations fused before the rain.
     pub dry_observations: u64,
     /// Fraction of observed cells whose friction is within 2 reported std of the truth.
@@ -205,11 +234,15 @@ fn start_daemon(
     }
 }
 
-/// Per wet cell: map sequence and observation count at its first post-rain observation.
+/// Per wet cell: map sequence and observation count at its first post-rain observation,
+/// when its friction followed, and the stamps of that observation and of its published
+/// condition first being wet.
 #[derive(Debug, Clone, Copy)]
 struct WetTrack {
     first: Option<(u64, u32)>,
     followed: Option<(u64, u32)>,
+    first_seen_ns: Option<u64>,
+    called_wet_ns: Option<u64>,
 }
 
 /// Scores maps as they arrive, tracks how wet cells follow the rain, and counts the
@@ -219,10 +252,11 @@ struct Scorer {
     truth: Option<TruthGrid>,
     rain_ns: u64,
     wet: HashMap<(i64, i64), WetTrack>,
-    /// Per world cell seen before the rain: its observation count and last shift stamp
-    /// in the previous map.
-    dry_seen: HashMap<(i64, i64), (u32, u64)>,
+    /// Per world cell seen before the rain: its observation count, last shift stamp and
+    /// published condition in the previous map.
+    dry_seen: HashMap<(i64, i64), (u32, u64, u8)>,
     dry_shifts: u64,
+    dry_condition_changes: u64,
     dry_observations: u64,
     /// Each cell's latest view, unfused (class id, friction): the no-fusion baseline.
     latest: HashMap<(i64, i64), (u8, f32)>,
@@ -256,7 +290,7 @@ impl Scorer {
             if moved && cell.last_observed_ns < self.rain_ns {
                 self.wet.insert(
                     ((x / res).floor() as i64, (y / res).floor() as i64),
-                    WetTrack { first: None, followed: None },
+                    WetTrack { first: None, followed: None, first_seen_ns: None, called_wet_ns: None },
                 );
             }
         }
@@ -268,10 +302,19 @@ impl Scorer {
         }
         let Some(truth) = &self.truth else { return };
         let res = f64::from(map.header.resolution);
+        let wet = condition_id(map, "wet");
         for (i, cell) in map.cells.iter().enumerate() {
             let (x, y) = map.header.cell_centre(i);
             let Some(track) = self.wet.get_mut(&((x / res).floor() as i64, (y / res).floor() as i64)) else { continue };
-            if cell.last_observed_ns <= self.rain_ns || track.followed.is_some() {
+            if cell.last_observed_ns <= self.rain_ns {
+                continue;
+            }
+            // Its first view after the rain: the earliest stamp a map shows it observed.
+            let first_seen = *track.first_seen_ns.get_or_insert(cell.last_observed_ns);
+            if track.called_wet_ns.is_none() && Some(cell.condition_id) == wet {
+                track.called_wet_ns = Some(map.header.stamp_ns.max(first_seen));
+            }
+            if track.followed.is_some() {
                 continue;
             }
             let now = (map.header.sequence, cell.observations);
@@ -283,18 +326,34 @@ impl Scorer {
         }
     }
 
-    /// Counts, before the rain, the observations each cell gained and the shifts it
-    /// confirmed since the previous map (at most one a map: the daemon fuses a cell at
+    /// Counts, before the rain, the observations each dry cell gained, the shifts it
+    /// confirmed and the changes of its published condition away from dry since the
+    /// previous map (at most one a map: the daemon fuses a cell at
     /// most once a frame and maps come every frame or two).
     fn observe_dry(&mut self, map: &MapCopy) {
         let res = f64::from(map.header.resolution);
+        let dry = condition_id(map, "dry");
+        let truth = self.truth.as_ref();
         for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
             let (x, y) = map.header.cell_centre(i);
+            // Dry ground only (the icy zone is icy from the start).
+            let t = truth.and_then(|t| t.header.cell_index(x, y).and_then(|j| t.cells.get(j)));
+            if t.is_some_and(|t| t.condition != condition::DRY) {
+                continue;
+            }
             let key = ((x / res).floor() as i64, (y / res).floor() as i64);
-            let now = (cell.observations, cell.last_shift_ns);
-            let (observations, shift_ns) = self.dry_seen.insert(key, now).unwrap_or((0, 0));
+            let now = (cell.observations, cell.last_shift_ns, cell.condition_id);
+            let Some((observations, shift_ns, condition)) = self.dry_seen.insert(key, now) else {
+                self.dry_observations += u64::from(now.0);
+                continue;
+            };
             self.dry_observations += u64::from(now.0.saturating_sub(observations));
             self.dry_shifts += u64::from(now.1 != shift_ns && now.1 != 0);
+            // A cell that left the window and came back is a new cell (its count restarted),
+            // and one without a condition yet has not changed it.
+            let same_cell = now.0 >= observations;
+            let changed = Some(condition) == dry && now.2 != condition && now.2 != NO_CONDITION;
+            self.dry_condition_changes += u64::from(dry.is_some() && same_cell && changed);
         }
     }
 
@@ -327,6 +386,18 @@ impl Scorer {
         }
     }
 
+    /// (median seconds from a tracked cell's first view after the rain to its published
+    /// condition being wet, cells called wet).
+    fn wet_latency(&self) -> (Option<f64>, usize) {
+        let mut latency: Vec<f64> = self
+            .wet
+            .values()
+            .filter_map(|t| Some(t.called_wet_ns?.saturating_sub(t.first_seen_ns?) as f64 / 1e9))
+            .collect();
+        let called = latency.len();
+        (median(&mut latency), called)
+    }
+
     /// (median frames, median observations, tracked, followed).
     fn wet_follow(&self) -> (Option<f64>, Option<f64>, usize, usize) {
         let seen: Vec<_> = self.wet.values().filter(|t| t.first.is_some()).collect();
@@ -335,6 +406,11 @@ impl Scorer {
         let in_time = obs.iter().filter(|&&o| o <= f64::from(FOLLOW_OBSERVATIONS)).count();
         (median(&mut frames), median(&mut obs), seen.len(), in_time)
     }
+}
+
+/// The index of the map's condition named `name`, if it has one.
+fn condition_id(map: &MapCopy, name: &str) -> Option<u8> {
+    (0..map.header.condition_count as usize).find(|&c| map.header.condition_name(c) == name).map(|c| c as u8)
 }
 
 fn median(v: &mut [f64]) -> Option<f64> {
@@ -453,6 +529,13 @@ fn learning_figures(
     learner: &terraspec_core::config::raw::RawLearner,
 ) -> Result<()> {
     if let Some(truth) = &evidence.truth {
+        let c = demo_condition::condition_figures(&evidence.map, truth, cells);
+        if c.head_only.cells > 0 {
+            summary.condition_accuracy_head_only = Some(c.head_only.accuracy);
+            summary.condition_accuracy_all_cells = Some(c.all_cells.accuracy);
+            summary.condition_confusion = Some(c.published.confusion);
+            summary.condition_confusion_head_only = Some(c.head_only.confusion);
+        }
         let f = demo_learning::figures(&evidence.map, truth, &evidence.driven, cells, learner);
         summary.friction_mae_seen_only_class_keyed = f.class_keyed;
         summary.friction_mae_seen_only_ceiling_knn = f.ceiling_knn;
@@ -577,6 +660,11 @@ fn finish(
     let baseline = scorer.truth.as_ref().map(|t| score_latest_views(map, t, |cell| scorer.latest.get(&cell).copied()));
     let e2e = stats.map(|s| s.stages[Stage::EndToEnd as usize]).unwrap_or_default();
     let (wet_follow_frames, wet_follow_observations, tracked, followed) = scorer.wet_follow();
+    let (wet_follow_latency_s_p50, wet_cells_called_wet) = scorer.wet_latency();
+    let condition_png = args.output.with_file_name("demo-condition.png");
+    if let Some(truth) = &scorer.truth {
+        demo_condition::draw_conditions(map, truth, &condition_png)?;
+    }
     let (on_wheels, seen_only) = scorer.truth.as_ref().map(|t| score_driven(map, t, driven)).unwrap_or_default();
     let coverage = score.map_or(f64::NAN, |s| s.friction_coverage_2sigma);
     let contacts = !args.contacts.no_contacts;
@@ -595,14 +683,25 @@ fn finish(
         friction_mae_latest_baseline: baseline.map_or(f64::NAN, |b| b.friction_mae),
         cells_latest_baseline: baseline.map_or(0, |b| b.cells),
         condition_accuracy: score.map(|s| s.condition_accuracy).filter(|v| v.is_finite()),
+        condition_accuracy_head_only: None,
+        condition_accuracy_all_cells: None,
+        condition_confusion: None,
+        condition_confusion_head_only: None,
+        condition_coverage: map.cells.iter().filter(|c| c.is_observed() && c.condition_id != NO_CONDITION).count()
+            as f64
+            / map.observed_count().max(1) as f64,
+        condition_png: condition_png.display().to_string(),
+        wet_follow_latency_s_p50,
+        wet_cells_called_wet,
         wet_follow_frames,
         wet_follow_observations,
         wet_cells_tracked: tracked,
         wet_cells_followed: followed,
         wet_cells_followed_fraction: (tracked > 0).then(|| followed as f64 / tracked as f64),
         dry_false_shifts_per_10k: (scorer.dry_observations > 0)
-            .then(|| scorer.dry_shifts as f64 * 1e4 / scorer.dry_observations as f64),
+            .then(|| (scorer.dry_shifts + scorer.dry_condition_changes) as f64 * 1e4 / scorer.dry_observations as f64),
         dry_shifts: scorer.dry_shifts,
+        dry_condition_changes: scorer.dry_condition_changes,
         dry_observations: scorer.dry_observations,
         friction_coverage_2sigma: coverage,
         contacts,
@@ -656,8 +755,16 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
         s.class_accuracy_latest_baseline, s.friction_mae_latest_baseline, s.cells_latest_baseline
     );
     println!(
-        "  condition accuracy    {}",
-        s.condition_accuracy.map_or("n/a (no condition head)".into(), |v| format!("{v:.3}"))
+        "  condition accuracy    {} (the head alone {}; map beside the truth: {})",
+        s.condition_accuracy.map_or("n/a (no condition head)".into(), |v| format!("{v:.3}")),
+        s.condition_accuracy_head_only.map_or("n/a".into(), |v| format!("{v:.3}")),
+        s.condition_png
+    );
+    println!(
+        "  wet cells called wet  {} of {} (median {} s after their first view in the rain)",
+        s.wet_cells_called_wet,
+        s.wet_cells_tracked,
+        s.wet_follow_latency_s_p50.map_or("n/a".into(), |v| format!("{v:.1}"))
     );
     println!(
         "  wet cells followed    {} of {} (median {} frames, {} observations)",
@@ -668,8 +775,9 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     );
     println!("  friction ±2σ coverage {:.3}", s.friction_coverage_2sigma);
     println!(
-        "  shifts while dry      {} in {} cell observations ({} per 10k)",
+        "  shifts while dry      {} shifts, {} condition changes in {} cell observations ({} per 10k)",
         s.dry_shifts,
+        s.dry_condition_changes,
         s.dry_observations,
         s.dry_false_shifts_per_10k.map_or("n/a".into(), |v| format!("{v:.2}"))
     );

@@ -36,6 +36,9 @@ pub struct FinalCell {
     pub measured: Option<f32>,
     /// Its projected appearance, where the model has an embedding and the learner runs.
     pub appearance: Option<Vec<f32>>,
+    /// The condition its head's fused probabilities alone give (the condition estimator's
+    /// shadow), where it has any.
+    pub head_condition: Option<u8>,
 }
 
 /// The final map's cells by world cell.
@@ -52,10 +55,17 @@ pub fn final_cells(daemon: &Daemon) -> FinalCells {
             class_keyed: map.class_keyed_friction(slot, now, daemon.params()).mean,
             measured: (state.measurements > 0).then_some(state.measured_mean),
             appearance: map.learned().and_then(|l| l.appearance(slot)).map(<[f32]>::to_vec),
+            head_condition: head_condition(state),
         };
         out.insert(map.window().world_of_slot(slot), cell);
     }
     out
+}
+
+/// The argmax of a cell's fused head condition probabilities, if it has any.
+fn head_condition(state: &terraspec_map::cell::CellState) -> Option<u8> {
+    let (_, probs) = state.probabilities();
+    (probs.iter().sum::<f32>() > 0.0).then(|| terraspec_core::probs::argmax(&probs).0 as u8)
 }
 
 /// One point of the learning curve.
