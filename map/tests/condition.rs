@@ -10,6 +10,7 @@ use terraspec_map::condition::ConditionLayer;
 use terraspec_map::contact::ContactMeasurement;
 use terraspec_map::novelty::Novelty;
 use terraspec_map::terrain_map::TerrainMap;
+use terraspec_sim::world::Rng;
 
 const DRY: usize = 0;
 const WET: usize = 1;
@@ -19,26 +20,20 @@ const FRAME_NS: u64 = 100_000_000;
 /// The site: world cells 0..SIDE in x and y (0.25 m each: 10 m square).
 const SIDE: i64 = 40;
 
-/// SplitMix64 with normal and Student-t₃ draws.
-struct Rng(u64);
+/// Student-t₃ draws from the simulator's seeded generator.
+trait StudentT {
+    fn normal32(&mut self) -> f32;
+    fn student3(&mut self) -> f32;
+}
 
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    fn normal(&mut self) -> f32 {
-        let (u, v) = (self.uniform().max(1e-12), self.uniform());
-        ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()) as f32
+impl StudentT for Rng {
+    fn normal32(&mut self) -> f32 {
+        self.normal() as f32
     }
 
     fn student3(&mut self) -> f32 {
-        let chi2: f32 = (0..3).map(|_| self.normal().powi(2)).sum();
-        self.normal() / (chi2 / 3.0).sqrt()
+        let chi2: f32 = (0..3).map(|_| self.normal32().powi(2)).sum();
+        self.normal32() / (chi2 / 3.0).sqrt()
     }
 }
 
@@ -63,8 +58,9 @@ impl Site {
         let layer = ConditionLayer::new(raw, &names(), cfg.width as usize, cfg.height as usize, cfg.resolution);
         let mut map = TerrainMap::new(&cfg, BANDS).with_conditions(layer);
         map.recentre(5.0, 5.0);
-        let mut rng = Rng(seed);
-        let bias = (0..SIDE * SIDE).map(|_| [0.6 * rng.normal(), 0.6 * rng.normal(), 0.6 * rng.normal()]).collect();
+        let mut rng = Rng::new(seed);
+        let bias =
+            (0..SIDE * SIDE).map(|_| [0.6 * rng.normal32(), 0.6 * rng.normal32(), 0.6 * rng.normal32()]).collect();
         Site {
             rng,
             map,
@@ -107,12 +103,12 @@ impl Site {
                 let conditions: Vec<f32> = e.iter().map(|v| v / total).collect();
                 let albedo = 0.15 + 0.05 * Self::material(c) as f32;
                 let film = [1.0, (-0.38f32).exp(), 0.87f32.exp()][truth];
-                let brightness = albedo * film * exposure * (1.0 + 0.1 * self.rng.normal());
+                let brightness = albedo * film * exposure * (1.0 + 0.1 * self.rng.normal32());
                 let spectrum = [brightness; BANDS];
                 let mut classes = [0.05f32; 4];
                 classes[Self::material(c)] = 0.85;
                 let dry_friction = 0.5 + 0.1 * Self::material(c) as f32;
-                let model_friction = dry_friction * [1.0, 0.74, 0.22][truth] + 0.05 * self.rng.normal();
+                let model_friction = dry_friction * [1.0, 0.74, 0.22][truth] + 0.05 * self.rng.normal32();
                 let obs = Observation {
                     stamp_ns: self.stamp_ns,
                     quality: 1.0,
