@@ -133,6 +133,8 @@ pub struct ConditionLayer {
     grid: Vec<f32>,
     sums: Vec<f32>,
     row: Vec<f32>,
+    /// Per window cell, this cycle's head and wheels factors (computed once, read twice).
+    factors: Vec<(Likelihood, Likelihood)>,
 }
 
 impl ConditionLayer {
@@ -158,6 +160,7 @@ impl ConditionLayer {
             grid: vec![0.0; width * height * stride],
             sums: vec![0.0; width * height * stride],
             row: vec![0.0; width.max(height) * stride],
+            factors: vec![([1.0; MAX_CONDITIONS], [1.0; MAX_CONDITIONS]); width * height],
             params,
         })
     }
@@ -322,12 +325,12 @@ impl ConditionLayer {
                 // Time passes for cells out of view too: their condition may have changed.
                 predict(track, now_ns, self.hold_s, n);
                 let mut p = track.own;
-                if self.sources.head {
-                    update(&mut p, &self.head(&states[slot], now_ns), n);
-                }
-                if self.sources.wheels {
-                    update(&mut p, &self.wheels(&states[slot], now_ns, contacts), n);
-                }
+                let flat = [1.0; MAX_CONDITIONS];
+                let head = if self.sources.head { self.head(&states[slot], now_ns) } else { flat };
+                let wheels = if self.sources.wheels { self.wheels(&states[slot], now_ns, contacts) } else { flat };
+                update(&mut p, &head, n);
+                update(&mut p, &wheels, n);
+                self.factors[gy * w + gx] = (head, wheels);
                 let g = &mut self.grid[(gy * w + gx) * stride..(gy * w + gx + 1) * stride];
                 g[..n].copy_from_slice(&p[..n]);
                 g[n] = 1.0;
@@ -343,7 +346,7 @@ impl ConditionLayer {
                 if self.grid[i + n] == 0.0 {
                     continue;
                 }
-                let fused = self.fuse_cell(slot, i, &states[slot], now_ns, contacts);
+                let fused = self.fuse_cell(slot, i, &states[slot]);
                 let track = &mut self.tracks[slot];
                 // Kept only when it moved notably, and then republished: what the map holds
                 // is what planners were sent, so a keyframe never differs from the updates.
@@ -355,21 +358,12 @@ impl ConditionLayer {
         }
     }
 
-    /// The published condition of slot `slot` (grid index `i`) at `now_ns`.
-    fn fuse_cell(
-        &self,
-        slot: usize,
-        i: usize,
-        state: &CellState,
-        now_ns: u64,
-        contacts: &ContactLayer,
-    ) -> FusedCondition {
+    /// The published condition of slot `slot` (grid offset `i`) from this cycle's factors.
+    fn fuse_cell(&self, slot: usize, i: usize, state: &CellState) -> FusedCondition {
         let n = self.params.conditions;
         let track = &self.tracks[slot];
-        let flat = [1.0; MAX_CONDITIONS];
-        let wheels = if self.sources.wheels { self.wheels(state, now_ns, contacts) } else { flat };
-        let head = if self.sources.head { self.head(state, now_ns) } else { flat };
-        let mut space = flat;
+        let (head, wheels) = self.factors[i / (n + 1)];
+        let mut space = [1.0; MAX_CONDITIONS];
         if self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0 {
             // The neighbourhood's sums less the cell's own share.
             let mut others = [0.0; MAX_CONDITIONS];
@@ -418,7 +412,8 @@ impl ConditionLayer {
         }
         let since_ns = match track.published {
             Some(p) if usize::from(p.id) == id => p.since_ns,
-            _ => track.last_ns.min(now_ns),
+            // The cycle predicted the track to now: the new condition begins now.
+            _ => track.last_ns,
         };
         let (_, head) = state.probabilities();
         let (friction_factor, friction_extra_var) = self.friction_following(state, &head, &probs);
