@@ -59,6 +59,13 @@ impl MapCopy {
         }
     }
 
+    /// The world cell (map-frame cell indices at the map's resolution) of cell `i`.
+    pub fn world_cell(&self, i: usize) -> (i64, i64) {
+        let res = f64::from(self.header.resolution);
+        let (x, y) = self.header.cell_centre(i);
+        ((x / res).floor() as i64, (y / res).floor() as i64)
+    }
+
     /// Class names in class-id order.
     pub fn class_names(&self) -> Vec<String> {
         (0..self.class_count()).map(|i| self.header.class_name(i).to_string()).collect()

@@ -47,12 +47,10 @@ pub fn score_friction(
     truth: &TruthGrid,
     mut keep: impl FnMut(usize, (i64, i64), &TruthCell) -> bool,
 ) -> FrictionScore {
-    let res = f64::from(map.header.resolution);
     let (mut n, mut abs, mut covered) = (0usize, 0f64, 0usize);
     for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
         let Some(t) = truth_of(map, truth, i) else { continue };
-        let (x, y) = map.header.cell_centre(i);
-        if !keep(i, ((x / res).floor() as i64, (y / res).floor() as i64), t) {
+        if !keep(i, map.world_cell(i), t) {
             continue;
         }
         let err = (cell.friction_mean - t.friction).abs();
@@ -71,14 +69,10 @@ pub fn score_latest_views(
     truth: &TruthGrid,
     view_of: impl Fn((i64, i64)) -> Option<(u8, f32)>,
 ) -> BaselineScore {
-    let res = f64::from(map.header.resolution);
     let (mut n, mut classified, mut correct, mut abs) = (0usize, 0usize, 0usize, 0f64);
     for (i, _) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
         let Some(t) = truth_of(map, truth, i) else { continue };
-        let (x, y) = map.header.cell_centre(i);
-        let Some((class_id, friction)) = view_of(((x / res).floor() as i64, (y / res).floor() as i64)) else {
-            continue;
-        };
+        let Some((class_id, friction)) = view_of(map.world_cell(i)) else { continue };
         n += 1;
         if t.class_id != NO_CLASS {
             classified += 1;

@@ -51,7 +51,7 @@ pub fn to_cell(
     if let Some(c) = layers.condition {
         out.condition_probs = c.probs;
         (out.condition_id, out.condition_since_ns, out.condition_evidence) = (c.id, c.since_ns, c.evidence);
-        model = (model.0 * c.friction_factor, model.1 * c.friction_factor.powi(2) + c.friction_extra_var);
+        model = c.model_friction(model);
     } else {
         let conditions: f32 = state.condition_evidence.iter().sum();
         if conditions > 0.0 {

@@ -50,8 +50,8 @@ pub struct TerrainMap {
     contacts: ContactLayer,
     /// Friction learned by appearance, for a model with an embedding.
     learned: Option<LearnedLayer>,
-    /// Slots whose learned friction moved in the last refresh (reused).
-    learned_moved: Vec<usize>,
+    /// Slots the last learner or condition refresh moved notably, to mark changed (reused).
+    moved: Vec<usize>,
     conditions: Option<ConditionLayer>,
     /// How much of the model's friction error repeats between views of a cell, learned
     /// from this map's repeat views (not kept in snapshots: it is re-learned in seconds).
@@ -82,7 +82,7 @@ impl TerrainMap {
             is_changed: vec![false; n],
             contacts: ContactLayer::new(ContactParams::new(&RawContact::default()), 0, 0),
             learned: None,
-            learned_moved: Vec::new(),
+            moved: Vec::new(),
             conditions: None,
             calibration: FrictionCalibration::default(),
             stamp_ns: 0,
@@ -163,12 +163,8 @@ impl TerrainMap {
     pub fn class_keyed_friction(&self, slot: usize, now_ns: u64, p: &FusionParams) -> crate::contact::CellFriction {
         let state = &self.states[slot];
         let model_var = friction_std_at(state, now_ns, &self.calibrated(p)).powi(2);
-        let (mean, var) = match self.condition_of(slot) {
-            Some(c) => {
-                (state.friction_mean * c.friction_factor, model_var * c.friction_factor.powi(2) + c.friction_extra_var)
-            }
-            None => (state.friction_mean, model_var),
-        };
+        let model = (state.friction_mean, model_var);
+        let (mean, var) = self.condition_of(slot).map_or(model, |c| c.model_friction(model));
         self.contacts.cell_friction(state, (mean, var), now_ns, None)
     }
 
@@ -213,7 +209,7 @@ impl TerrainMap {
     /// cells and of a slice of the others (those it moved count as changed).
     pub fn refresh_learned(&mut self, now_ns: u64) {
         let Some(layer) = self.learned.as_mut() else { return };
-        let moved = &mut self.learned_moved;
+        let moved = &mut self.moved;
         moved.clear();
         let changed = self.changed.iter().map(|&s| s as usize);
         let conditions = self.conditions.as_ref();
@@ -227,8 +223,8 @@ impl TerrainMap {
                 moved.push(slot);
             },
         );
-        for i in 0..self.learned_moved.len() {
-            self.mark_changed(self.learned_moved[i]);
+        for i in 0..self.moved.len() {
+            self.mark_changed(self.moved[i]);
         }
     }
 
@@ -237,11 +233,11 @@ impl TerrainMap {
     /// whose condition moved notably are marked changed.
     pub fn refresh_conditions(&mut self, now_ns: u64) {
         let Some(layer) = self.conditions.as_mut() else { return };
-        let moved = &mut self.learned_moved;
+        let moved = &mut self.moved;
         moved.clear();
         layer.refresh(now_ns, &self.window, &self.states, &self.contacts, |slot| moved.push(slot));
-        for i in 0..self.learned_moved.len() {
-            self.mark_changed(self.learned_moved[i]);
+        for i in 0..self.moved.len() {
+            self.mark_changed(self.moved[i]);
         }
     }
 

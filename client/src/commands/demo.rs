@@ -278,7 +278,6 @@ impl Scorer {
     /// Wet cells already observed dry, whose truth the rain moved, are the ones whose change
     /// we can time (`self.truth` still holds the dry truth).
     fn start_tracking(&mut self, truth: &TruthGrid, map: &MapCopy) {
-        let res = f64::from(map.header.resolution);
         let at =
             |grid: &TruthGrid, x: f64, y: f64| grid.header.cell_index(x, y).and_then(|j| grid.cells.get(j)).copied();
         for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
@@ -289,7 +288,7 @@ impl Scorer {
             });
             if moved && cell.last_observed_ns < self.rain_ns {
                 self.wet.insert(
-                    ((x / res).floor() as i64, (y / res).floor() as i64),
+                    map.world_cell(i),
                     WetTrack { first: None, followed: None, first_seen_ns: None, called_wet_ns: None },
                 );
             }
@@ -301,11 +300,10 @@ impl Scorer {
             return self.observe_dry(map);
         }
         let Some(truth) = &self.truth else { return };
-        let res = f64::from(map.header.resolution);
         let wet = condition_id(map, "wet");
         for (i, cell) in map.cells.iter().enumerate() {
             let (x, y) = map.header.cell_centre(i);
-            let Some(track) = self.wet.get_mut(&((x / res).floor() as i64, (y / res).floor() as i64)) else { continue };
+            let Some(track) = self.wet.get_mut(&map.world_cell(i)) else { continue };
             if cell.last_observed_ns <= self.rain_ns {
                 continue;
             }
@@ -331,7 +329,6 @@ impl Scorer {
     /// previous map (at most one a map: the daemon fuses a cell at
     /// most once a frame and maps come every frame or two).
     fn observe_dry(&mut self, map: &MapCopy) {
-        let res = f64::from(map.header.resolution);
         let dry = condition_id(map, "dry");
         let truth = self.truth.as_ref();
         for (i, cell) in map.cells.iter().enumerate().filter(|(_, c)| c.is_observed()) {
@@ -341,7 +338,7 @@ impl Scorer {
             if t.is_some_and(|t| t.condition != condition::DRY) {
                 continue;
             }
-            let key = ((x / res).floor() as i64, (y / res).floor() as i64);
+            let key = map.world_cell(i);
             let now = (cell.observations, cell.last_shift_ns, cell.condition_id);
             let Some((observations, shift_ns, condition)) = self.dry_seen.insert(key, now) else {
                 self.dry_observations += u64::from(now.0);

@@ -29,17 +29,10 @@ pub struct ConditionFigures {
     pub head_only: ConditionScore,
 }
 
-/// The world cell of map cell `i`.
-fn world_cell(map: &MapCopy, i: usize) -> (i64, i64) {
-    let res = f64::from(map.header.resolution);
-    let (x, y) = map.header.cell_centre(i);
-    ((x / res).floor() as i64, (y / res).floor() as i64)
-}
-
 /// Scores the final map's published conditions and the head's alone (from `cells`) over
 /// the observed cells both have.
 pub fn condition_figures(map: &MapCopy, truth: &TruthGrid, cells: &FinalCells) -> ConditionFigures {
-    let head = |i: usize| cells.get(&world_cell(map, i)).and_then(|c| c.head_condition);
+    let head = |i: usize| cells.get(&map.world_cell(i)).and_then(|c| c.head_condition);
     let both = |i: usize| head(i).is_some() && map.cells[i].condition_id != NO_CONDITION;
     ConditionFigures {
         published: score_conditions(map, truth, |i| both(i).then_some(map.cells[i].condition_id)),

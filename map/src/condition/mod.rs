@@ -70,6 +70,13 @@ pub struct FusedCondition {
     pub friction_extra_var: f32,
 }
 
+impl FusedCondition {
+    /// The model's friction (mean, variance) following this condition.
+    pub fn model_friction(&self, (mean, var): (f32, f32)) -> (f32, f32) {
+        (mean * self.friction_factor, var * self.friction_factor.powi(2) + self.friction_extra_var)
+    }
+}
+
 /// One cell's estimator state.
 #[derive(Debug, Clone, Copy)]
 struct Track {
@@ -132,7 +139,8 @@ pub struct ConditionLayer {
     /// wheels) as probabilities and a 1 when observed, then the neighbourhood sums of those.
     grid: Vec<f32>,
     sums: Vec<f32>,
-    row: Vec<f32>,
+    /// A column of the grid and its sums, for the box filter.
+    column: Vec<f32>,
     /// Per window cell, this cycle's head and wheels factors (computed once, read twice).
     factors: Vec<(Likelihood, Likelihood)>,
 }
@@ -159,7 +167,7 @@ impl ConditionLayer {
             scratch: Vec::with_capacity(1024),
             grid: vec![0.0; width * height * stride],
             sums: vec![0.0; width * height * stride],
-            row: vec![0.0; width.max(height) * stride],
+            column: vec![0.0; 2 * height * stride],
             factors: vec![([1.0; MAX_CONDITIONS], [1.0; MAX_CONDITIONS]); width * height],
             params,
         })
@@ -336,8 +344,8 @@ impl ConditionLayer {
                 g[n] = 1.0;
             }
         }
-        if self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0 {
-            box_sums(&self.grid, &mut self.sums, &mut self.row, w, h, stride, self.radius);
+        if self.uses_neighbours() {
+            box_sums(&self.grid, &mut self.sums, &mut self.column, w, h, stride, self.radius);
         }
         for gy in 0..h {
             for gx in 0..w {
@@ -358,13 +366,18 @@ impl ConditionLayer {
         }
     }
 
+    /// Whether the neighbours inform a cell (on, with a weight and a radius of a cell or more).
+    fn uses_neighbours(&self) -> bool {
+        self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0
+    }
+
     /// The published condition of slot `slot` (grid offset `i`) from this cycle's factors.
     fn fuse_cell(&self, slot: usize, i: usize, state: &CellState) -> FusedCondition {
         let n = self.params.conditions;
         let track = &self.tracks[slot];
         let (head, wheels) = self.factors[i / (n + 1)];
         let mut space = [1.0; MAX_CONDITIONS];
-        if self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0 {
+        if self.uses_neighbours() {
             // The neighbourhood's sums less the cell's own share.
             let mut others = [0.0; MAX_CONDITIONS];
             for (c, o) in others.iter_mut().enumerate().take(n) {
@@ -610,33 +623,25 @@ fn notably_changed(before: Option<&FusedCondition>, after: &FusedCondition, n: u
 }
 
 /// Sums of `grid` (cells of `stride` values, `w` × `h`) over the square of half-side
-/// `radius` around each cell, into `sums` (a separable box filter; `row` is scratch).
-fn box_sums(grid: &[f32], sums: &mut [f32], row: &mut [f32], w: usize, h: usize, stride: usize, radius: usize) {
+/// `radius` around each cell, into `sums` (a separable box filter; `scratch` holds a column
+/// and its sums, `2 × h × stride` values at least).
+fn box_sums(grid: &[f32], sums: &mut [f32], scratch: &mut [f32], w: usize, h: usize, stride: usize, radius: usize) {
+    let (column, column_sums) = scratch.split_at_mut(h * stride);
     // Rows: running sums along x.
     for y in 0..h {
         let line = &grid[y * w * stride..(y + 1) * w * stride];
         window_sums(line, &mut sums[y * w * stride..(y + 1) * w * stride], w, stride, radius);
     }
-    // Columns: running sums along y of the row sums.
+    // Columns: the same along y, of the row sums.
     for x in 0..w {
         for y in 0..h {
-            let src = (y * w + x) * stride;
-            row[y * stride..(y + 1) * stride].copy_from_slice(&sums[src..src + stride]);
+            let at = (y * w + x) * stride;
+            column[y * stride..(y + 1) * stride].copy_from_slice(&sums[at..at + stride]);
         }
-        let column = &row[..h * stride];
-        let mut acc = [0.0f32; MAX_CONDITIONS + 1];
-        for y in 0..h + radius {
-            if y < h {
-                add_to(&mut acc, &column[y * stride..(y + 1) * stride]);
-            }
-            if y > 2 * radius && y - 2 * radius - 1 < h {
-                sub_from(&mut acc, &column[(y - 2 * radius - 1) * stride..(y - 2 * radius) * stride]);
-            }
-            if y >= radius {
-                let cy = y - radius;
-                let dst = (cy * w + x) * stride;
-                sums[dst..dst + stride].copy_from_slice(&acc[..stride]);
-            }
+        window_sums(&column[..h * stride], &mut column_sums[..h * stride], h, stride, radius);
+        for y in 0..h {
+            let at = (y * w + x) * stride;
+            sums[at..at + stride].copy_from_slice(&column_sums[y * stride..(y + 1) * stride]);
         }
     }
 }

@@ -13,8 +13,8 @@ fn params() -> EvidenceParams {
 fn box_sums_match_a_direct_sum_at_every_cell_and_edge() {
     let (w, h, stride, radius) = (9, 7, 2, 2);
     let grid: Vec<f32> = (0..w * h * stride).map(|i| ((i * 37) % 11) as f32).collect();
-    let (mut sums, mut row) = (vec![0.0; grid.len()], vec![0.0; w.max(h) * stride]);
-    box_sums(&grid, &mut sums, &mut row, w, h, stride, radius);
+    let (mut sums, mut scratch) = (vec![0.0; grid.len()], vec![0.0; 2 * h * stride]);
+    box_sums(&grid, &mut sums, &mut scratch, w, h, stride, radius);
     for y in 0..h {
         for x in 0..w {
             for k in 0..stride {
