@@ -164,6 +164,7 @@ fn start_camera(config: &Config, args: &PipelineArgs, shared: Arc<Shared>) -> Jo
         rain_at: None,
         seed: 1,
         speed: 1.5,
+        phase: 0.0,
         assets: args.assets.clone().unwrap_or_else(terraspec_sim::tiles::default_assets_dir),
         config: args.config.clone(),
         // A robot's wheels report while it drives: the daemon fuses their contacts too.

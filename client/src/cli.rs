@@ -220,6 +220,10 @@ pub struct DemoArgs {
     /// (`[learner]`), `off` runs the class-keyed correction alone in the same world.
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]
     pub online: String,
+    /// Run a fleet of this many robots (2 to 4) on one world instead, each with its own
+    /// daemon and terraspec-fleet process, sharing over Zenoh on loopback (docs/fleet.md).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(2..=4))]
+    pub fleet: Option<u64>,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,

@@ -123,7 +123,7 @@ fn fusion(c: &mut Criterion) {
                 stamp,
                 4_000_000_000,
                 &inputs.params,
-                &CellLayers { contacts: &plain, learned: None, condition: None },
+                &CellLayers { contacts: &plain, learned: None, condition: None, remote: None },
                 &mut cell,
             );
             black_box(&cell);
@@ -136,7 +136,7 @@ fn fusion(c: &mut Criterion) {
                 stamp,
                 4_000_000_000,
                 &inputs.params,
-                &CellLayers { contacts: &corrected, learned: None, condition: None },
+                &CellLayers { contacts: &corrected, learned: None, condition: None, remote: None },
                 &mut cell,
             );
             black_box(&cell);

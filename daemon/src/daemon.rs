@@ -18,15 +18,18 @@ use crate::inference::model::ModelInfo;
 use crate::inference::runtime_library::hex;
 use crate::inference::InferenceEngine;
 use crate::intake::contact::{ContactIntake, ContactLimits};
+use crate::intake::remote::{LocalModel, RemoteIntake};
 use crate::intake::{Frame, Intake};
 use crate::ops::clock::{micros_since, Clock};
 use crate::ops::lifecycle::Signals;
 use crate::ops::logging::LevelHandle;
 use crate::ops::periodic::{Job, Periodic};
 use crate::ops::stats_book::StatsBook;
+use crate::output::evidence_sink::{EvidenceSink, REMOTE_COUNTERS};
 use crate::output::iceoryx2_sink::Iceoryx2Sink;
-use crate::output::outputs::{Moment, Outputs, Sent, SinkCounters};
+use crate::output::outputs::{header_for, Moment, Outputs, Sent, SinkCounters, MAX_UPDATE_CELLS};
 use crate::output::query_server::QueryServer;
+use crate::output::sink::Product;
 use crate::output::snapshot::{self, MapShape};
 use crate::output::snapshot_sink::SnapshotWriter;
 use crate::patches::budget::CellBudget;
@@ -42,6 +45,7 @@ use terraspec_map::condition::ConditionLayer;
 use terraspec_map::contact::{ContactLayer, ContactMeasurement, ContactParams};
 use terraspec_map::learned::LearnedLayer;
 use terraspec_map::learner::{FrictionLearner, LearnerParams};
+use terraspec_map::remote::{RemoteLayer, RemoteSettings};
 use terraspec_map::terrain_map::TerrainMap;
 
 /// Longest idle wait for a frame, so queries, stats and signals stay responsive.
@@ -72,6 +76,8 @@ pub struct Daemon {
     projector: Projector,
     intake: Intake,
     contacts: ContactIntake,
+    /// Other robots' evidence (`[remote]`; `None` when off).
+    remote: Option<RemoteIntake>,
     /// Contact measurements of one cycle (reused).
     measurements: Vec<ContactMeasurement>,
     /// The map's message stream and its sinks (`[output]`).
@@ -137,6 +143,15 @@ impl Daemon {
             .with_contacts(layer)
             .with_learned(learned)
             .with_conditions(conditions);
+        let remote = config.remote.enabled.then(|| {
+            let local = LocalModel::new(&header_for(&info), config.map.resolution as f32);
+            RemoteIntake::open(&node, &names, local, config.remote.max_per_cycle as usize)
+        });
+        let remote = remote.transpose().map_err(BuildError::Remote)?;
+        if remote.is_some() {
+            let slots = map.window().len();
+            map = map.with_remote(Some(RemoteLayer::new(slots, RemoteSettings::from(&config.remote))));
+        }
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.
         let epoch = clock.wall_ns();
@@ -179,6 +194,7 @@ impl Daemon {
             projector,
             intake,
             contacts,
+            remote,
             measurements: Vec::with_capacity(max_per_cycle),
             outputs,
             queries,
@@ -235,6 +251,7 @@ impl Daemon {
         self.queries.serve(&self.map, self.stale_after_ns, &self.params);
         self.outputs.poll();
         self.take_contacts();
+        self.take_remote();
         let intake_start = self.clock.elapsed();
         let (jobs, clock) = (&mut self.jobs, &*self.clock);
         let frame = self.intake.newest_frame(clock.wall_ns(), |reason, header| {
@@ -278,6 +295,24 @@ impl Daemon {
             newest = newest.max(m.stamp_ns);
         }
         self.map.settle_contacts(newest);
+    }
+
+    /// Takes other robots' waiting evidence into the map's remote layer and publishes what
+    /// it changed at once (a keyframe when more changed than an update carries), so a
+    /// planner sees it without waiting for the next frame.
+    fn take_remote(&mut self) {
+        let Some(remote) = self.remote.as_mut() else { return };
+        let now = moment(&*self.clock, self.last_frame, self.map.stamp_ns, self.stale_after_ns, &self.params).now_ns;
+        let before = self.map.changed_count();
+        // Nothing new (cells changed by contacts alone keep their own, slower period).
+        if remote.drain(&mut self.map, now) == 0 && self.map.changed_count() == before {
+            return;
+        }
+        if self.map.changed_count() > MAX_UPDATE_CELLS {
+            self.publish_keyframe();
+        } else if self.map.changed_count() > 0 {
+            self.publish_changes();
+        }
     }
 
     fn process(&mut self, frame: &Frame) {
@@ -439,6 +474,9 @@ impl Daemon {
         sample.receive_capped += c.receive_capped;
         self.outputs.publish_stats(&sample);
         self.outputs.publish_corrections(&self.map, self.contacts.source_ids());
+        if let Some(remote) = &self.remote {
+            self.outputs.publish_product(&Product { name: REMOTE_COUNTERS, value: &remote.counters });
+        }
     }
 
     /// Hands the sinks the whole map state to keep (the snapshot sink writes it on its own
@@ -525,6 +563,10 @@ fn open_outputs(
         outputs = match kind {
             SinkKind::Iceoryx2 => {
                 let sink = Iceoryx2Sink::open(node, names, map.window().len(), info).map_err(BuildError::Outputs)?;
+                outputs.with(Box::new(sink))
+            }
+            SinkKind::Fleet => {
+                let sink = EvidenceSink::open(node, names, map.window().len()).map_err(BuildError::Outputs)?;
                 outputs.with(Box::new(sink))
             }
             SinkKind::Snapshot => {

@@ -20,6 +20,9 @@ pub enum BuildError {
     /// Opening the contact-sample service.
     #[error("opening the contact service")]
     Contacts(#[source] OpenError),
+    /// Opening the remote-evidence service (`[remote]`).
+    #[error("opening the remote-evidence service")]
+    Remote(#[source] OpenError),
     /// Opening the map, updates, spectra, stats and corrections services.
     #[error("opening the map services")]
     Outputs(#[source] OpenError),

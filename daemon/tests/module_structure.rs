@@ -34,9 +34,11 @@ const MAP_FLOORS: &[&[&str]] = &[
         "learner::features",
         "learner::posterior",
         "condition::evidence",
+        "remote::entry",
     ],
-    // A cell's state, an observation, the fusion parameters; the friction learner.
-    &["cell", "learner"],
+    // A cell's state, an observation, the fusion parameters; the friction learner; other
+    // robots' words.
+    &["cell", "learner", "remote"],
     // What changes a cell's state: the filters, κ's estimate, the measured friction.
     &["fusion", "calibration", "contact::measured", "learned"],
     // The contact layer: pairs, corrections, sources, the friction a cell publishes.

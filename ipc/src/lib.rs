@@ -107,6 +107,7 @@
 
 pub mod contact;
 pub mod correction;
+pub mod evidence;
 pub mod feed;
 pub mod frame;
 pub mod map;

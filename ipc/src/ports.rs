@@ -17,6 +17,7 @@ use iceoryx2::service::port_factory::{publish_subscribe, PortFactory};
 
 use crate::contact::ContactSample;
 use crate::correction::CorrectionTable;
+use crate::evidence::{EvidenceCell, EvidenceHeader};
 use crate::frame::{FrameHeader, PoseStamped};
 use crate::map::{Cell, CellUpdate, MapHeader, SpectraHeader};
 use crate::publisher::{Publishers, Verdict};
@@ -300,6 +301,146 @@ impl MapReader {
     /// (`node 'squatter'`); `None` while none was.
     pub fn impostor(&self) -> Option<&str> {
         self.impostor.as_deref()
+    }
+}
+
+/// Which evidence service a port is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EvidenceRoute {
+    /// `<prefix>/fleet/own`: the daemon's own evidence, to the fleet process.
+    Own,
+    /// `<prefix>/remote`: other robots' evidence, from the fleet process to the daemon.
+    Remote,
+}
+
+impl EvidenceRoute {
+    fn open(self, node: &IpcNode, names: &ServiceNames) -> Result<(String, transport::EvidenceService), OpenError> {
+        let name = match self {
+            EvidenceRoute::Own => names.fleet_own(),
+            EvidenceRoute::Remote => names.remote(),
+        };
+        let service = match self {
+            EvidenceRoute::Own => transport::own_evidence(node, &name)?,
+            EvidenceRoute::Remote => transport::remote_evidence(node, &name)?,
+        };
+        Ok((name, service))
+    }
+}
+
+/// Why an evidence message did not go out.
+#[derive(Debug, thiserror::Error)]
+pub enum EvidenceSendError {
+    /// More cells than the port was opened for.
+    #[error("{cells} cells, more than the {max} the port was opened for")]
+    TooLong {
+        /// Cells offered.
+        cells: usize,
+        /// The port's limit.
+        max: usize,
+    },
+    /// No shared memory for the message.
+    #[error("loaning shared memory: {0:?}")]
+    Loan(LoanError),
+    /// The message was written but not delivered.
+    #[error("sending: {0:?}")]
+    Send(SendError),
+}
+
+/// Publishes evidence messages ([`crate::evidence`]) on one route, from memory allocated once.
+pub struct EvidenceWriter {
+    publisher: Publisher<Ipc, [EvidenceCell], EvidenceHeader>,
+    max_cells: usize,
+    _service: transport::EvidenceService,
+}
+
+impl EvidenceWriter {
+    /// Opens `route` under `names` for messages of up to `max_cells` cells.
+    pub fn open(
+        node: &IpcNode,
+        names: &ServiceNames,
+        route: EvidenceRoute,
+        max_cells: usize,
+    ) -> Result<Self, OpenError> {
+        let (name, service) = route.open(node, names)?;
+        let max_cells = max_cells.max(1);
+        let publisher = service
+            .publisher_builder()
+            .initial_max_slice_len(max_cells)
+            .allocation_strategy(AllocationStrategy::Static)
+            .create()
+            .map_err(|e| OpenError::publisher(&name, e))?;
+        Ok(EvidenceWriter { publisher, max_cells, _service: service })
+    }
+
+    /// Most cells one message may carry.
+    pub fn max_cells(&self) -> usize {
+        self.max_cells
+    }
+
+    /// Loans a message of `cells` cells, lets `fill` write them straight into shared memory
+    /// and returns how many it wrote (at most `cells`), then sends `header` with
+    /// `cell_count` set to that.
+    pub fn send_with(
+        &self,
+        header: EvidenceHeader,
+        cells: usize,
+        fill: impl FnOnce(&mut [MaybeUninit<EvidenceCell>]) -> usize,
+    ) -> Result<(), EvidenceSendError> {
+        if cells > self.max_cells {
+            return Err(EvidenceSendError::TooLong { cells, max: self.max_cells });
+        }
+        let mut sample = self.publisher.loan_slice_uninit(cells).map_err(EvidenceSendError::Loan)?;
+        let written = fill(sample.payload_mut()).min(cells);
+        for slot in &mut sample.payload_mut()[written..] {
+            slot.write(EvidenceCell::default());
+        }
+        *sample.user_header_mut() = EvidenceHeader { cell_count: written as u32, ..header };
+        // SAFETY: `fill` wrote the first `written` cells and the loop above the rest.
+        unsafe { sample.assume_init() }.send().map_err(EvidenceSendError::Send)?;
+        Ok(())
+    }
+
+    /// Sends `header` with a copy of `cells`.
+    pub fn send(&self, header: EvidenceHeader, cells: &[EvidenceCell]) -> Result<(), EvidenceSendError> {
+        self.send_with(header, cells.len(), |out| {
+            out.write_copy_of_slice(cells);
+            cells.len()
+        })
+    }
+
+    /// Connects subscribers that joined since the last send.
+    pub fn update_connections(&self) -> Result<(), ConnectionFailure> {
+        self.publisher.update_connections()
+    }
+}
+
+/// A received evidence message, in shared memory until dropped.
+pub type EvidenceSample = iceoryx2::sample::Sample<Ipc, [EvidenceCell], EvidenceHeader>;
+
+/// Receives evidence messages on one route.
+pub struct EvidenceReader {
+    subscriber: Subscriber<Ipc, [EvidenceCell], EvidenceHeader>,
+    publishers: Publishers,
+    _service: transport::EvidenceService,
+}
+
+impl EvidenceReader {
+    /// Subscribes to `route` under `names`.
+    pub fn open(node: &IpcNode, names: &ServiceNames, route: EvidenceRoute) -> Result<Self, OpenError> {
+        let (name, service) = route.open(node, names)?;
+        let subscriber = subscribe(&service, &name)?;
+        Ok(EvidenceReader { subscriber, publishers: Publishers::new(node), _service: service })
+    }
+
+    /// The next waiting message (whatever it holds: the caller validates it).
+    pub fn receive(&self) -> Result<Option<EvidenceSample>, ReceiveError> {
+        self.subscriber.receive()
+    }
+
+    /// Whether terraspecd's node sent `sample` ([`crate::publisher`]): the fleet process
+    /// shares only what the daemon published as its own.
+    pub fn judge(&mut self, sample: &EvidenceSample) -> Verdict {
+        self.publishers.judge(sample.header().node_id()).clone()
     }
 }
 

@@ -65,6 +65,17 @@ impl ServiceNames {
         format!("{}/stats", self.prefix)
     }
 
+    /// The daemon's own evidence, for the fleet process to share
+    /// ([`crate::evidence`]).
+    pub fn fleet_own(&self) -> String {
+        format!("{}/fleet/own", self.prefix)
+    }
+
+    /// Other robots' evidence, from the fleet process to the daemon ([`crate::evidence`]).
+    pub fn remote(&self) -> String {
+        format!("{}/remote", self.prefix)
+    }
+
     /// Ground truth of a synthetic world.
     pub fn truth(&self) -> String {
         format!("{}/truth", self.prefix)

@@ -43,6 +43,7 @@ use iceoryx2::service::service_hash::ServiceHash;
 use iceoryx2::service::static_config;
 
 use crate::contact::ContactSample;
+use crate::evidence::{EvidenceCell, EvidenceHeader};
 use crate::frame::{FrameHeader, PoseStamped};
 use crate::map::{CellUpdate, MapHeader, SpectraHeader};
 use crate::query::{QueryRequest, QueryResponse};
@@ -70,6 +71,8 @@ pub type MapService = publish_subscribe::PortFactory<Ipc, [crate::map::Cell], Ma
 pub type SpectraService = publish_subscribe::PortFactory<Ipc, [f32], SpectraHeader>;
 /// Updates service factory.
 pub type UpdatesService = publish_subscribe::PortFactory<Ipc, [CellUpdate], MapHeader>;
+/// The own- or remote-evidence service's factory ([`crate::evidence`]).
+pub type EvidenceService = publish_subscribe::PortFactory<Ipc, [EvidenceCell], EvidenceHeader>;
 /// Stats service factory.
 pub type StatsService = publish_subscribe::PortFactory<Ipc, StatsSample, ()>;
 /// Friction-correction service factory.
@@ -476,6 +479,13 @@ pub const UPDATES: PubSubSpec = PubSubSpec { buffer: 16, history: 16, ..MAP };
 pub const STATS: PubSubSpec = PubSubSpec { buffer: 4, borrowed: 2, ..MAP };
 /// Friction-correction tables, once a second.
 pub const CORRECTIONS: PubSubSpec = STATS;
+/// A robot's own evidence, per map update and keyframe, to its fleet process (one
+/// publisher, the daemon); a fleet process that falls behind loses the oldest.
+pub const OWN_EVIDENCE: PubSubSpec =
+    PubSubSpec { safe_overflow: true, buffer: 32, borrowed: 2, history: 0, publishers: 1, subscribers: 2 };
+/// Other robots' evidence into the daemon (one publisher, the fleet process); a daemon
+/// that falls behind loses the oldest.
+pub const REMOTE_EVIDENCE: PubSubSpec = PubSubSpec { buffer: 64, ..OWN_EVIDENCE };
 /// Ground truth of a synthetic world.
 pub const TRUTH: PubSubSpec = PubSubSpec { buffer: 1, borrowed: 2, ..MAP };
 
@@ -593,6 +603,14 @@ pubsub_opener!(
 pubsub_opener!(
     /// Opens (or creates) the friction-correction service ([`CORRECTIONS`]).
     corrections, CorrectionService, CORRECTIONS, crate::correction::CorrectionTable
+);
+pubsub_opener!(
+    /// Opens (or creates) the own-evidence service ([`OWN_EVIDENCE`]).
+    own_evidence, EvidenceService, OWN_EVIDENCE, [EvidenceCell], EvidenceHeader
+);
+pubsub_opener!(
+    /// Opens (or creates) the remote-evidence service ([`REMOTE_EVIDENCE`]).
+    remote_evidence, EvidenceService, REMOTE_EVIDENCE, [EvidenceCell], EvidenceHeader
 );
 pubsub_opener!(
     /// Opens (or creates) the ground-truth service ([`TRUTH`]).

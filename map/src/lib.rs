@@ -5,9 +5,10 @@
 //!
 //! 1. leaves: the model's error models ([`spectral_noise`], [`novelty`]), the rolling window
 //!    ([`window`]), the contact layer's pair book and source statistics, the learner's
-//!    features and posterior;
+//!    features and posterior; a remote word on a cell and how it merges
+//!    ([`remote::entry`]);
 //! 2. [`cell`]: a cell's state, an observation, the fusion parameters; [`learner`]: friction
-//!    learned online by appearance;
+//!    learned online by appearance; [`remote`]: other robots' words on the window's cells;
 //! 3. the filters ([`fusion`]), κ's running estimate ([`calibration`]), a cell's measured
 //!    friction ([`contact::measured`]), the learner at work on the window ([`learned`]);
 //! 4. the contact layer ([`contact`]);
@@ -26,6 +27,7 @@ pub mod learned;
 pub mod learner;
 pub mod novelty;
 pub mod planner_cell;
+pub mod remote;
 pub mod spectral_noise;
 pub mod terrain_map;
 #[cfg(test)]

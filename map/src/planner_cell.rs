@@ -13,6 +13,8 @@ use crate::calibration::shared_share;
 use crate::cell::{seconds_between, CellState, FusionParams};
 use crate::condition::FusedCondition;
 use crate::contact::ContactLayer;
+use crate::remote::entry::merge;
+use crate::remote::RemoteLayer;
 
 /// What the layers above the filters say of one cell.
 #[derive(Debug, Clone, Copy)]
@@ -23,10 +25,28 @@ pub struct CellLayers<'a> {
     pub learned: Option<(f32, f32)>,
     /// The condition the estimator publishes for it, if any (else the head's alone).
     pub condition: Option<&'a FusedCondition>,
+    /// Other robots' words, and the cell's slot in them (`None`: its own evidence alone).
+    pub remote: Option<(&'a RemoteLayer, usize)>,
 }
 
-/// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`.
+/// Writes the planner-facing [`Cell`] of a cell as seen at `now_ns`: its own evidence, then
+/// other robots' words merged in ([`crate::remote::entry::merge`]) where the layers carry them.
 pub fn to_cell(
+    state: &CellState,
+    now_ns: u64,
+    stale_after_ns: u64,
+    params: &FusionParams,
+    layers: &CellLayers,
+    out: &mut Cell,
+) {
+    own_cell(state, now_ns, stale_after_ns, params, layers, out);
+    if let Some((remote, slot)) = layers.remote {
+        merge(out, remote.words(slot), now_ns, stale_after_ns, &remote.merge_params(params.friction_process_noise));
+    }
+}
+
+/// The cell of the map's own evidence.
+fn own_cell(
     state: &CellState,
     now_ns: u64,
     stale_after_ns: u64,
@@ -326,7 +346,7 @@ mod tests {
             shift_ns + hold - 1,
             u64::MAX,
             &sim.params,
-            &CellLayers { contacts: &no_contacts(), learned: None, condition: None },
+            &CellLayers { contacts: &no_contacts(), learned: None, condition: None, remote: None },
             &mut out,
         );
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::SHIFTED);
@@ -335,7 +355,7 @@ mod tests {
             shift_ns + hold,
             1_000,
             &sim.params,
-            &CellLayers { contacts: &no_contacts(), learned: None, condition: None },
+            &CellLayers { contacts: &no_contacts(), learned: None, condition: None, remote: None },
             &mut out,
         );
         assert_eq!(out.flags, cell_flags::OBSERVED | cell_flags::STALE);

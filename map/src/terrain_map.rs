@@ -5,6 +5,7 @@
 use std::mem::MaybeUninit;
 
 use terraspec_ipc::correction::LearnerSummary;
+use terraspec_ipc::evidence::{EvidenceCell, RemoteRejection};
 use terraspec_ipc::map::{Cell, CellUpdate};
 
 use terraspec_core::config::raw::{RawContact, RawMap};
@@ -18,11 +19,18 @@ use crate::learned::LearnedLayer;
 use crate::learner::LearnerReport;
 use crate::novelty::Novelty;
 use crate::planner_cell::{friction_std_at, to_cell, CellLayers};
+use crate::remote::entry::{to_evidence, RemoteEntry};
+use crate::remote::{MessageId, RemoteLayer};
 use crate::spectral_noise::SpectralNoise;
 use crate::window::Window;
 
 /// Band variance of a cell that was never observed: reflectance is somewhere in [0, 1].
 const UNKNOWN_BAND_VARIANCE: f32 = 1.0;
+
+/// A cell's own evidence changed (a view, a contact, the learner or the estimator).
+const OWN_CHANGE: u8 = 1;
+/// Only another robot's word on it changed.
+const REMOTE_CHANGE: u8 = 2;
 
 /// What the map knows of one cell at a given time: what the scheduler ranks it by
 /// (`patches::schedule::Tier::of`).
@@ -46,13 +54,19 @@ pub struct TerrainMap {
     spectrum_var: Vec<f32>,
     bands: usize,
     changed: Vec<u32>,
-    is_changed: Vec<bool>,
+    /// Per slot, what changed it since the last message ([`OWN_CHANGE`], [`REMOTE_CHANGE`]
+    /// bits; 0: unchanged).
+    changed_by: Vec<u8>,
     contacts: ContactLayer,
     /// Friction learned by appearance, for a model with an embedding.
     learned: Option<LearnedLayer>,
     /// Slots the last learner or condition refresh moved notably, to mark changed (reused).
     moved: Vec<usize>,
     conditions: Option<ConditionLayer>,
+    /// Other robots' words on the window's cells, kept apart from the own state.
+    remote: Option<RemoteLayer>,
+    /// Slots a remote message forgot (reused).
+    forgotten: Vec<usize>,
     /// How much of the model's friction error repeats between views of a cell, learned
     /// from this map's repeat views (not kept in snapshots: it is re-learned in seconds).
     calibration: FrictionCalibration,
@@ -79,11 +93,13 @@ impl TerrainMap {
             spectrum_var: vec![UNKNOWN_BAND_VARIANCE; n * bands],
             bands,
             changed: Vec::with_capacity(n),
-            is_changed: vec![false; n],
+            changed_by: vec![0; n],
             contacts: ContactLayer::new(ContactParams::new(&RawContact::default()), 0, 0),
             learned: None,
             moved: Vec::new(),
             conditions: None,
+            remote: None,
+            forgotten: Vec::new(),
             calibration: FrictionCalibration::default(),
             stamp_ns: 0,
             robot: (0.0, 0.0, 0.0),
@@ -108,6 +124,104 @@ impl TerrainMap {
     pub fn with_conditions(mut self, conditions: Option<ConditionLayer>) -> TerrainMap {
         self.conditions = conditions;
         self
+    }
+
+    /// The map with remote layer `remote` (`None`: other robots' evidence is not taken).
+    pub fn with_remote(mut self, remote: Option<RemoteLayer>) -> TerrainMap {
+        self.remote = remote;
+        self
+    }
+
+    /// The remote layer, if any.
+    pub fn remote(&self) -> Option<&RemoteLayer> {
+        self.remote.as_ref()
+    }
+
+    /// Takes one remote message's `cells` (validated by the caller) from robot `id.robot`,
+    /// trusted `trust`, at map time `now_ns`: each cell in the window replaces the robot's
+    /// earlier word on it (unless that came from a later message) and is marked changed.
+    /// Returns the cells taken and those outside the window, or why the message was refused ([`RemoteLayer::admit`]).
+    pub fn fuse_remote(
+        &mut self,
+        id: &MessageId<'_>,
+        cells: &[EvidenceCell],
+        trust: f32,
+        now_ns: u64,
+    ) -> Result<(u32, u32), RemoteRejection> {
+        let Some(layer) = self.remote.as_mut() else { return Ok((0, cells.len() as u32)) };
+        self.forgotten.clear();
+        let row = layer.admit(id, &mut self.forgotten)?;
+        let (mut taken, mut outside) = (0, 0);
+        let cap = layer.evidence_cap();
+        for cell in cells {
+            let Some(slot) = self.window.slot((i64::from(cell.gx), i64::from(cell.gy))) else {
+                outside += 1;
+                continue;
+            };
+            if !layer.put(slot, row, RemoteEntry::from_evidence(cell, now_ns, trust, cap, id.sequence)) {
+                continue;
+            }
+            taken += 1;
+            mark(&mut self.changed, &mut self.changed_by, slot, REMOTE_CHANGE);
+        }
+        self.mark_forgotten();
+        Ok((taken, outside))
+    }
+
+    /// Forgets every word of robot `name` (it left, or restarts); its cells are marked
+    /// changed. False when the map held nothing from it.
+    pub fn forget_remote(&mut self, name: &str) -> bool {
+        let Some(layer) = self.remote.as_mut() else { return false };
+        self.forgotten.clear();
+        let found = layer.forget(name, &mut self.forgotten);
+        self.mark_forgotten();
+        found
+    }
+
+    fn mark_forgotten(&mut self) {
+        for i in 0..self.forgotten.len() {
+            self.mark(self.forgotten[i], REMOTE_CHANGE);
+        }
+    }
+
+    /// Writes the map's **own** evidence (no remote word merged) of the cells its own
+    /// evidence changed (`all` false: a cell changed only by another robot's word is not
+    /// its own news, and re-sending it would bounce between robots) or of every cell (`all`
+    /// true) that holds any, as seen at `now_ns`, into `out`; returns how many it wrote (at
+    /// most `out.len()`).
+    pub fn write_own_evidence(
+        &self,
+        out: &mut [MaybeUninit<EvidenceCell>],
+        all: bool,
+        now_ns: u64,
+        stale_after_ns: u64,
+        p: &FusionParams,
+    ) -> usize {
+        let p = &self.calibrated(p);
+        let own = self.changed.iter().map(|&s| s as usize).filter(|&s| self.changed_by[s] & OWN_CHANGE != 0);
+        let slots: Box<dyn Iterator<Item = usize>> = if all { Box::new(0..self.states.len()) } else { Box::new(own) };
+        let mut written = 0;
+        for slot in slots {
+            if written == out.len() {
+                break;
+            }
+            let state = &self.states[slot];
+            if !state.is_observed() && state.measurements == 0 {
+                continue;
+            }
+            let mut cell = Cell::UNOBSERVED;
+            to_cell(state, now_ns, stale_after_ns, p, &self.own_layers(slot), &mut cell);
+            if let Some(word) = to_evidence(&cell, self.window.world_of_slot(slot), now_ns) {
+                out[written].write(word);
+                written += 1;
+            }
+        }
+        written
+    }
+
+    /// Slots holding own evidence (what [`Self::write_own_evidence`] writes with `all`).
+    pub fn own_evidence_count(&self) -> usize {
+        self.states.iter().filter(|s| s.is_observed() || s.measurements > 0).count()
     }
 
     /// The condition estimator, if any.
@@ -245,19 +359,28 @@ impl TerrainMap {
         self.conditions.as_ref().and_then(|c| c.published(slot))
     }
 
+    /// Every layer's word on slot `slot`, other robots' included.
     fn layers(&self, slot: usize) -> CellLayers<'_> {
+        CellLayers { remote: self.remote.as_ref().map(|r| (r, slot)), ..self.own_layers(slot) }
+    }
+
+    /// The layers of the map's own evidence on slot `slot`.
+    fn own_layers(&self, slot: usize) -> CellLayers<'_> {
         CellLayers {
             contacts: &self.contacts,
             learned: self.learned_friction(slot),
             condition: self.condition_of(slot),
+            remote: None,
         }
     }
 
+    /// Marks slot `slot` changed by its own evidence.
     fn mark_changed(&mut self, slot: usize) {
-        if !self.is_changed[slot] {
-            self.is_changed[slot] = true;
-            self.changed.push(slot as u32);
-        }
+        self.mark(slot, OWN_CHANGE);
+    }
+
+    fn mark(&mut self, slot: usize, by: u8) {
+        mark(&mut self.changed, &mut self.changed_by, slot, by);
     }
 
     /// The window.
@@ -271,31 +394,33 @@ impl TerrainMap {
     }
 
     /// Moves the window to centre on (x, y); cells that leave are cleared. Only the slots of
-    /// observed cells count as changed: an unobserved cell leaves its slot exactly as the
+    /// observed cells (own or remote) count as changed: an unobserved cell leaves its slot exactly as the
     /// entering cell finds it (empty state, zero spectrum), so a planner's copy needs no
     /// update for it.
     pub fn recentre(&mut self, x: f64, y: f64) {
         let origin = self.window.centred_origin(x, y);
         let (states, mean, var, b) = (&mut self.states, &mut self.spectrum_mean, &mut self.spectrum_var, self.bands);
-        let (changed, is_changed, learned) = (&mut self.changed, &mut self.is_changed, &mut self.learned);
-        let conditions = &mut self.conditions;
+        let (changed, changed_by, learned) = (&mut self.changed, &mut self.changed_by, &mut self.learned);
+        let (conditions, remote) = (&mut self.conditions, &mut self.remote);
         self.window.move_to(origin, |slot| {
+            let had_words = remote.as_mut().is_some_and(|layer| {
+                let had = layer.has_words(slot);
+                layer.clear_slot(slot);
+                had
+            });
             if let Some(layer) = learned.as_mut() {
                 layer.clear_slot(slot);
             }
             if let Some(layer) = conditions.as_mut() {
                 layer.clear_slot(slot);
             }
-            if !states[slot].is_observed() && states[slot].measurements == 0 {
+            if !states[slot].is_observed() && states[slot].measurements == 0 && !had_words {
                 return;
             }
             states[slot] = CellState::EMPTY;
             mean[slot * b..(slot + 1) * b].fill(0.0);
             var[slot * b..(slot + 1) * b].fill(UNKNOWN_BAND_VARIANCE);
-            if !is_changed[slot] {
-                is_changed[slot] = true;
-                changed.push(slot as u32);
-            }
+            mark(changed, changed_by, slot, OWN_CHANGE);
         });
     }
 
@@ -400,7 +525,7 @@ impl TerrainMap {
     /// Forgets which cells changed.
     pub fn clear_changed(&mut self) {
         for &slot in &self.changed {
-            self.is_changed[slot as usize] = false;
+            self.changed_by[slot as usize] = 0;
         }
         self.changed.clear();
     }
@@ -451,6 +576,14 @@ impl TerrainMap {
         self.spectrum_mean = mean;
         self.spectrum_var = var;
     }
+}
+
+/// Marks `slot` changed by `by` ([`OWN_CHANGE`], [`REMOTE_CHANGE`]), listing it once.
+fn mark(changed: &mut Vec<u32>, changed_by: &mut [u8], slot: usize, by: u8) {
+    if changed_by[slot] == 0 {
+        changed.push(slot as u32);
+    }
+    changed_by[slot] |= by;
 }
 
 /// The model friction the friction learner takes as its prior for cell `state` at `slot`:
@@ -514,5 +647,45 @@ mod tests {
             assert_eq!(cell, want, "cell {i}");
             assert_eq!(got, &spectrum[..], "spectrum of cell {i}");
         }
+    }
+
+    #[test]
+    fn another_robots_word_goes_out_in_the_published_cell_but_never_as_own_evidence() {
+        use crate::remote::{MessageId, RemoteSettings};
+        use terraspec_ipc::evidence::EvidenceKind;
+        let p = FusionParams::from(&RawFusion::default());
+        let map = wrapped_map(&p);
+        let slots = map.window().len();
+        let settings = RemoteSettings { max_robots: 2, age_scale_s: 120.0, evidence_cap: 4.0 };
+        let mut map = map.with_remote(Some(RemoteLayer::new(slots, settings)));
+        let mut own = vec![MaybeUninit::<EvidenceCell>::uninit(); slots];
+        assert_eq!(map.write_own_evidence(&mut own, false, map.stamp_ns, u64::MAX, &p), slots, "every cell was fused");
+        map.clear_changed();
+        let (ox, oy) = map.window().origin();
+        let mut word = EvidenceCell {
+            gx: ox as i32,
+            gy: oy as i32,
+            friction_mean: 0.9,
+            friction_std: 0.01,
+            evidence: 4.0,
+            measured_evidence: 3.0,
+            observed_age_ms: 10,
+            measured_age_ms: 10,
+            ..Default::default()
+        };
+        word.class_probs[..2].copy_from_slice(&[1.0, 0.0]);
+        word.provenance = terraspec_ipc::map::provenance::SEEN | terraspec_ipc::map::provenance::MEASURED;
+        let id = MessageId { robot: "b", epoch: 1, sequence: 1, kind: EvidenceKind::Update, part: 0 };
+        assert_eq!(map.fuse_remote(&id, &[word], 1.0, map.stamp_ns), Ok((1, 0)));
+        assert_eq!(map.changed_count(), 1);
+        assert_eq!(map.write_own_evidence(&mut own, false, map.stamp_ns, u64::MAX, &p), 0, "an echo");
+        let mut updates = vec![MaybeUninit::<CellUpdate>::uninit(); 1];
+        map.write_updates(&mut updates, u64::MAX, &p);
+        // SAFETY: write_updates initialises every element.
+        let cell = unsafe { updates[0].assume_init() }.cell;
+        assert_ne!(cell.provenance & terraspec_ipc::map::provenance::REMOTE, 0);
+        assert!(cell.friction_mean > 0.5, "the measured remote friction moved it: {}", cell.friction_mean);
+        // The own evidence of the cell is still its own.
+        assert_eq!(map.write_own_evidence(&mut own, true, map.stamp_ns, u64::MAX, &p), slots);
     }
 }

@@ -60,7 +60,7 @@ impl Fused {
             now_ns,
             u64::MAX,
             params,
-            &CellLayers { contacts: &no_contacts(), learned: None, condition: None },
+            &CellLayers { contacts: &no_contacts(), learned: None, condition: None, remote: None },
             &mut cell,
         );
         cell

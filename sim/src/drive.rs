@@ -37,6 +37,8 @@ pub struct SyntheticOptions {
     pub seed: u64,
     /// Driving speed (m/s).
     pub speed: f64,
+    /// Where on the loop the drive starts (rad around the world's centre; 0: (11 m, 0)).
+    pub phase: f64,
     /// Folder of `manifest.json` and tiles.
     pub assets: PathBuf,
     /// Daemon config giving the camera, mount and map resolution (defaults when None).
@@ -124,7 +126,7 @@ pub fn drive_synthetic(
     let names = ServiceNames::new(prefix);
     let node = transport::create_node("terraspec-camera")?;
     let ports = CameraPorts::open(&node, &names, &config.service.camera, w * h * 3, world.cell_count())?;
-    let path = LoopPath { radius: 11.0, speed: opts.speed };
+    let path = LoopPath { radius: 11.0, speed: opts.speed, phase: opts.phase };
     let mut wheels = Wheels::new(opts.wheels, opts.seed);
     let mut contacts = Vec::new();
     // The newest wheel sample sent: a frame that comes early (the loop catching up after a

@@ -22,12 +22,15 @@ pub struct LoopPath {
     pub radius: f64,
     /// Speed along the path (m/s).
     pub speed: f64,
+    /// Angle around the centre the drive starts at (rad; 0: (radius, 0)).
+    pub phase: f64,
 }
 
 impl LoopPath {
-    /// Base pose (x, y, yaw) after `t` seconds, starting at (radius, 0) heading +y.
+    /// Base pose (x, y, yaw) after `t` seconds, starting at angle `phase` heading
+    /// counter-clockwise.
     pub fn at(&self, t: f64) -> (f64, f64, f64) {
-        let theta = self.speed * t / self.radius;
+        let theta = self.phase + self.speed * t / self.radius;
         (self.radius * theta.cos(), self.radius * theta.sin(), theta + std::f64::consts::FRAC_PI_2)
     }
 }

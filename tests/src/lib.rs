@@ -93,10 +93,11 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut check: impl FnMut() -> Opt
 pub struct DaemonProcess(ChildGuard);
 
 impl DaemonProcess {
-    /// Starts `terraspecd` with `args`, logging to `dir/<name>.log`.
+    /// Starts `terraspecd` with `args` in `dir` (so a default snapshot path lands there, not
+    /// in the repository), logging to `dir/<name>.log`.
     pub fn start(dir: &Path, name: &str, args: &[&str]) -> DaemonProcess {
         let mut cmd = Command::new(bin("terraspecd"));
-        cmd.args(args).env("RUST_LOG", "info");
+        cmd.args(args).env("RUST_LOG", "info").current_dir(dir);
         DaemonProcess(ChildGuard::spawn("terraspecd", cmd, &dir.join(format!("{name}.log"))))
     }
 
@@ -290,7 +291,8 @@ impl ChildGuard {
         self.child.try_wait().expect("try_wait").is_none()
     }
 
-    fn kill(&mut self) {
+    /// SIGKILL, as a crash would, and reap it.
+    pub fn kill(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }

@@ -48,6 +48,7 @@ pub fn run(global: &GlobalArgs, args: &CameraArgs) -> anyhow::Result<()> {
                 rain_at: a.rain_at,
                 seed: a.seed,
                 speed: a.speed,
+                phase: 0.0,
                 assets: a.assets.clone().unwrap_or_else(terraspec_sim::tiles::default_assets_dir),
                 config: a.config.clone(),
                 wheels,

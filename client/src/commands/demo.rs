@@ -195,7 +195,7 @@ pub struct Summary {
 }
 
 /// Resolves the shipped model: the config's path if it exists, else the source tree's.
-fn shipped_model(config: &Config) -> PathBuf {
+pub(crate) fn shipped_model(config: &Config) -> PathBuf {
     let p = &config.model_path;
     if p.is_file() || p.is_absolute() {
         return p.clone();
@@ -204,7 +204,7 @@ fn shipped_model(config: &Config) -> PathBuf {
 }
 
 /// Starts the daemon in a thread; returns its class names once it is ready.
-fn start_daemon(
+pub(crate) fn start_daemon(
     config: Config,
     signals: Signals,
     tap: SyncSender<ViewRecord>,
@@ -473,6 +473,9 @@ impl View {
 
 /// Runs the demo.
 pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
+    if let Some(n) = args.fleet {
+        return super::demo_fleet::run(global, args, n as usize);
+    }
     let loaded = match &args.config {
         Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
         None => Config::default_config(),
@@ -562,6 +565,7 @@ fn start_camera(
         rain_at: Some(args.rain_at.unwrap_or(args.duration / 2)),
         seed: args.seed,
         speed: args.speed,
+        phase: 0.0,
         assets: args.assets.clone().unwrap_or_else(terraspec_sim::tiles::default_assets_dir),
         config: args.config.clone(),
         wheels,

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod camera;
 pub mod demo;
 pub mod demo_condition;
+pub mod demo_fleet;
 pub mod demo_learning;
 pub mod query;
 pub mod render;

@@ -11,7 +11,9 @@ pub mod sections;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use raw::{RawCamera, RawCondition, RawConfig, RawContact, RawFusion, RawLearner, RawLog, RawMap, RawProjection};
+use raw::{
+    RawCamera, RawCondition, RawConfig, RawContact, RawFusion, RawLearner, RawLog, RawMap, RawProjection, RawRemote,
+};
 use sections::{
     Inference, IntakeLimits, MotionLimits, Output, Persistence, ProviderChoice, Schedule, Service, SinkKind,
 };
@@ -65,6 +67,8 @@ pub struct Config {
     pub learner: RawLearner,
     /// `[condition]`.
     pub condition: RawCondition,
+    /// `[remote]`.
+    pub remote: RawRemote,
     /// `[persistence]`; `None` when `persistence.path` is empty.
     pub persistence: Option<Persistence>,
     /// `[output]`.
@@ -156,6 +160,7 @@ impl Config {
             contact: raw.contact.clone(),
             learner: raw.learner.clone(),
             condition: raw.condition.clone(),
+            remote: raw.remote.clone(),
             persistence: (!raw.persistence.path.is_empty()).then(|| Persistence {
                 path: PathBuf::from(&raw.persistence.path),
                 interval: Duration::from_secs(raw.persistence.interval_s),
@@ -359,6 +364,7 @@ fn validate(raw: &RawConfig) -> Result<(), ConfigError> {
     validate_contact(raw)?;
     validate_learner(raw)?;
     validate_condition(raw)?;
+    validate_remote(raw)?;
     validate_output(raw)
 }
 
@@ -518,6 +524,14 @@ fn validate_contact(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("contact.pair-min-observations", f64::from(c.pair_min_observations), 1.0, 10_000.0)?;
     check_range("contact.min-cells", c.min_cells, 1.0, 1e6)?;
     check_range("contact.correction-memory-s", c.correction_memory_s, 1.0, 1e7)
+}
+
+fn validate_remote(raw: &RawConfig) -> Result<(), ConfigError> {
+    let r = &raw.remote;
+    check_range("remote.max-robots", r.max_robots as f64, 1.0, 64.0)?;
+    check_range("remote.age-scale-s", r.age_scale_s, 1.0, 1e7)?;
+    check_range("remote.evidence-cap", r.evidence_cap, 0.01, 1e4)?;
+    check_range("remote.max-per-cycle", r.max_per_cycle as f64, 1.0, 4096.0)
 }
 
 fn validate_condition(raw: &RawConfig) -> Result<(), ConfigError> {

@@ -33,6 +33,8 @@ pub struct RawConfig {
     pub learner: RawLearner,
     /// `[condition]`
     pub condition: RawCondition,
+    /// `[remote]`
+    pub remote: RawRemote,
     /// `[persistence]`
     pub persistence: RawPersistence,
     /// `[output]`
@@ -589,7 +591,7 @@ pub struct RawOutput {
 
 impl Default for RawOutput {
     fn default() -> Self {
-        RawOutput { sinks: vec!["iceoryx2".into(), "snapshot".into()], detached_queue: 1 }
+        RawOutput { sinks: vec!["iceoryx2".into(), "snapshot".into(), "fleet".into()], detached_queue: 1 }
     }
 }
 
@@ -606,5 +608,31 @@ pub struct RawLog {
 impl Default for RawLog {
     fn default() -> Self {
         RawLog { level: "info".into(), json: false }
+    }
+}
+
+/// `[remote]`: evidence from other robots, which `terraspec-fleet` feeds in on
+/// `<prefix>/remote` (`docs/fleet.md`), kept apart from the map's own and merged into the
+/// published cells.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct RawRemote {
+    /// Take remote evidence (false: `<prefix>/remote` is not opened).
+    pub enabled: bool,
+    /// Robots whose evidence the map keeps at once; a further robot is refused and counted.
+    pub max_robots: u32,
+    /// Time (s) over which a remote cell's class and condition evidence fades, as
+    /// `exp(-age / age-scale-s)`.
+    pub age_scale_s: f64,
+    /// Most views a remote cell's class and condition evidence counts for, however many the
+    /// sender fused (the views of one robot share their error).
+    pub evidence_cap: f64,
+    /// Remote messages taken per cycle; the rest wait for the next one.
+    pub max_per_cycle: u32,
+}
+
+impl Default for RawRemote {
+    fn default() -> Self {
+        RawRemote { enabled: true, max_robots: 8, age_scale_s: 120.0, evidence_cap: 4.0, max_per_cycle: 64 }
     }
 }

@@ -168,11 +168,14 @@ pub enum SinkKind {
     Iceoryx2,
     /// The map state to `persistence.path`, on its own thread.
     Snapshot,
+    /// The map's own evidence on `<prefix>/fleet/own`, for `terraspec-fleet`.
+    Fleet,
 }
 
 impl SinkKind {
     /// Every sink, by its config name.
-    pub const ALL: [(SinkKind, &'static str); 2] = [(SinkKind::Iceoryx2, "iceoryx2"), (SinkKind::Snapshot, "snapshot")];
+    pub const ALL: [(SinkKind, &'static str); 3] =
+        [(SinkKind::Iceoryx2, "iceoryx2"), (SinkKind::Snapshot, "snapshot"), (SinkKind::Fleet, "fleet")];
 
     /// The sink `name` names, if any.
     pub fn from_name(name: &str) -> Option<SinkKind> {

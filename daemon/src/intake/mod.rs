@@ -16,6 +16,7 @@ pub mod contact;
 pub mod motion_gate;
 pub mod new_clock;
 pub mod pose_buffer;
+pub mod remote;
 pub mod sequence_gaps;
 pub mod slip;
 

@@ -174,9 +174,7 @@ impl Outputs {
         }
     }
 
-    /// Hands every sink a further per-cycle product (the learner and fleet issues' evidence;
-    /// no product is published in this build yet, the tests drive it).
-    #[cfg_attr(not(feature = "internals"), allow(dead_code))]
+    /// Hands every sink a further per-cycle product (remote intake's counters).
     pub fn publish_product(&mut self, product: &Product<'_>) {
         for slot in &mut self.sinks {
             slot.offer(Message::Product, product.name, |sink| sink.product(product));

@@ -11,6 +11,7 @@ use std::any::Any;
 use std::mem::MaybeUninit;
 
 use terraspec_ipc::correction::CorrectionTable;
+use terraspec_ipc::evidence::EvidenceCell;
 use terraspec_ipc::map::{Cell, CellUpdate, MapHeader};
 use terraspec_ipc::stats::StatsSample;
 
@@ -74,6 +75,12 @@ impl<'a> MapView<'a> {
         self.header
     }
 
+    /// The moment its cells are seen at (ns, the map's clock: the newest frame's stamp
+    /// carried forward).
+    pub fn now_ns(&self) -> u64 {
+        self.now_ns.max(self.map.stamp_ns)
+    }
+
     /// Cells in the window.
     pub fn cells(&self) -> usize {
         self.map.window().len()
@@ -104,16 +111,25 @@ impl<'a> MapView<'a> {
         self.map.write_updates(out, self.stale_after_ns, self.params);
     }
 
+    /// Cells holding own evidence (a keyframe of own evidence carries them all).
+    pub fn own_evidence_count(&self) -> usize {
+        self.map.own_evidence_count()
+    }
+
+    /// Writes the own evidence (no other robot's word merged) of the changed cells, or with
+    /// `all` of every cell, into `out`; returns how many it wrote.
+    pub fn write_own_evidence(&self, out: &mut [MaybeUninit<EvidenceCell>], all: bool) -> usize {
+        self.map.write_own_evidence(out, all, self.now_ns(), self.stale_after_ns, self.params)
+    }
+
     /// Encodes the map's whole state as a snapshot into `out` (`output::snapshot`'s format).
     pub fn encode_snapshot(&self, out: &mut Vec<u8>) {
         snapshot::encode_into(self.map, self.shape, out);
     }
 }
 
-/// A per-cycle product beyond the map (contact evidence, a learner's state): sinks that know
-/// its type downcast it; the others ignore it. None is published in this build yet (the
-/// learner and fleet issues add them); the tests drive the path.
-#[cfg_attr(not(feature = "internals"), allow(dead_code))]
+/// A per-cycle product beyond the map (remote intake's counters, for the evidence sink):
+/// sinks that know its type downcast it; the others ignore it.
 pub struct Product<'a> {
     /// What it is, for logs and routing ("contact_evidence", …).
     pub name: &'static str,

@@ -1,0 +1,485 @@
+//! `terraspec demo --fleet N`: N synthetic robots driving one loop of one world, each
+//! starting at its own point of it, each with its own daemon (in this process, on its own
+//! prefix) and its own `terraspec-fleet` process, sharing over Zenoh on loopback (peer
+//! mode, multicast scouting off, explicit `tcp/127.0.0.1` endpoints; robot k connects to
+//! every earlier one). The daemons, cameras and model runs share this machine's cores, so
+//! each robot runs at [`FLEET_FPS`] frames a second with a fixed budget of
+//! [`FLEET_BUDGET`] cells a frame.
+//!
+//! Measured (`docs/fleet.md`): the latency from a robot's map update (its own evidence
+//! published) to another robot's map update that carries it, the bytes each robot's fleet
+//! process puts on the network, and on the cells only one robot saw, how the other robots'
+//! class accuracy compares with its own. One PNG per robot shows its own and its remote
+//! cells.
+
+use std::collections::{HashMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::sync::{mpsc, Arc};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use image::{Rgb, RgbImage};
+use serde::Serialize;
+
+use terraspec_core::config::Config;
+use terraspec_eval::{MapCopy, TruthGrid};
+use terraspec_ipc::evidence::{EvidenceKind, NEVER};
+use terraspec_ipc::map::{provenance, CellUpdate, MapHeader, NO_CLASS};
+use terraspec_ipc::ports::{EvidenceReader, EvidenceRoute};
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::transport::{self, Ipc};
+use terraspec_sim::drive::{drive_synthetic, SyntheticOptions};
+use terraspecd::Signals;
+
+use super::camera::wheels_from;
+use super::demo::{shipped_model, start_daemon};
+use super::demo_learning::FinalCells;
+use crate::cli::{DemoArgs, GlobalArgs};
+use crate::connect::{Connection, MapFeed};
+
+/// Frames a second each robot's camera runs at in the fleet demo.
+pub const FLEET_FPS: f64 = 3.0;
+/// Cells each robot's daemon sends through the model per frame (fixed).
+pub const FLEET_BUDGET: u32 = 24;
+/// A remote word is matched to the own update it came from within this much of its stamp.
+const MATCH_WINDOW_NS: u64 = 1_000_000_000;
+/// How far another robot's dating of a word may run ahead of the sender's.
+const SKEW_NS: u64 = 50_000_000;
+
+/// What the fleet demo measured.
+#[derive(Debug, Serialize)]
+struct FleetSummary {
+    fleet_robots: usize,
+    fleet_fps_per_robot: f64,
+    fleet_budget_cells: u32,
+    duration_s: f64,
+    fleet_remote_latency_p50_ms: Option<f64>,
+    fleet_remote_latency_p99_ms: Option<f64>,
+    fleet_remote_latency_samples: usize,
+    /// The most any robot's fleet process put on the network per second (updates and
+    /// keyframe replies).
+    fleet_bytes_per_s_per_robot: f64,
+    fleet_bytes_per_s_each: Vec<f64>,
+    /// Worst pair: B's class accuracy on the cells only A saw minus A's own on them.
+    fleet_remote_class_accuracy_gap: Option<f64>,
+    fleet_pairs: Vec<PairScore>,
+    /// Per robot: cells it holds only from others, and cells it saw itself.
+    fleet_remote_only_cells: Vec<usize>,
+    fleet_own_cells: Vec<usize>,
+    /// Samples the fleet processes refused, and remote cells the daemons refused.
+    fleet_refused: u64,
+    fleet_daemon_rejected: u64,
+    pngs: Vec<String>,
+}
+
+/// One ordered pair of robots on the cells only the first saw.
+#[derive(Debug, Serialize)]
+struct PairScore {
+    saw: String,
+    told: String,
+    cells: usize,
+    saw_accuracy: f64,
+    told_accuracy: f64,
+}
+
+/// One robot of the demo.
+struct Robot {
+    name: String,
+    prefix: String,
+    daemon: Option<JoinHandle<Result<FinalCells>>>,
+    camera: Option<JoinHandle<Result<u64>>>,
+    fleet: Child,
+    report: PathBuf,
+    feed: MapFeed,
+    own: EvidenceReader,
+    updates: iceoryx2::port::subscriber::Subscriber<Ipc, [CellUpdate], MapHeader>,
+    _updates_service: transport::UpdatesService,
+    map: Option<MapCopy>,
+}
+
+/// Runs the fleet demo with `n` robots.
+pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
+    let fleet_bin = std::env::current_exe()?.with_file_name("terraspec-fleet");
+    if !fleet_bin.is_file() {
+        bail!(
+            "{} is not built: `cargo build --release -p terraspec-fleet` builds it beside terraspec",
+            fleet_bin.display()
+        );
+    }
+    let loaded = match &args.config {
+        Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+        None => Config::default_config(),
+    };
+    let model = args.model.clone().unwrap_or_else(|| shipped_model(&loaded));
+    let signals = Signals::install().context("cannot install signal handlers")?;
+    let stop = signals.stop_flag();
+    let dir = std::env::temp_dir().join(format!("terraspec-demo-fleet-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let fleet_name = format!("demo{}", std::process::id());
+    let ports: Vec<u16> = (0..n).map(|_| free_port()).collect::<Result<_>>()?;
+    let node = transport::create_node("terraspec-demo-fleet")?;
+    let mut robots = Vec::with_capacity(n);
+    for k in 0..n {
+        let name = format!("r{k}");
+        let prefix = format!("{}-{name}", global.prefix);
+        let config = loaded
+            .edit(|raw| {
+                raw.service.prefix = prefix.clone();
+                raw.model.path = model.display().to_string();
+                raw.persistence.path = String::new();
+                raw.schedule.budget_cells = FLEET_BUDGET as usize;
+                raw.schedule.latency_target_ms = 0.0;
+            })
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        eprintln!("[demo] robot {name}: terraspecd on prefix '{prefix}'");
+        // Views are not scored here: the tap's receiver is dropped, so the daemon drops them.
+        let (tap, _) = mpsc::sync_channel(1);
+        let (daemon, classes) = start_daemon(config, signals.clone(), tap)?;
+        let camera = start_camera(&prefix, args, classes, &stop, k, n)?;
+        let report = dir.join(format!("{name}.json"));
+        let fleet = start_fleet(&fleet_bin, &dir, &fleet_name, &name, &prefix, ports[k], &ports[..k], &report)?;
+        let conn = Connection::open(&prefix, global.timeout)?;
+        let names = ServiceNames::new(&prefix);
+        let updates_service = transport::updates(&node, &names.updates())?;
+        robots.push(Robot {
+            name,
+            feed: conn.map_feed()?,
+            own: EvidenceReader::open(&node, &names, EvidenceRoute::Own)?,
+            updates: updates_service.subscriber_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?,
+            _updates_service: updates_service,
+            prefix,
+            daemon: Some(daemon),
+            camera: Some(camera),
+            fleet,
+            report,
+            map: None,
+        });
+    }
+    let truth_conn = Connection::open(&robots[0].prefix, global.timeout)?;
+    let truth_feed = truth_conn.truth_feed()?;
+    let mut truth: Option<TruthGrid> = None;
+    let mut latency = Latency::default();
+    let start = Instant::now();
+    while start.elapsed() < args.duration && !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        for (k, r) in robots.iter_mut().enumerate() {
+            latency.take_own(k, &r.own)?;
+            latency.take_updates(k, n, &r.updates)?;
+            if let Some(m) = r.feed.try_latest()? {
+                r.map = Some(m);
+            }
+        }
+        if let Some(t) = truth_feed.latest()? {
+            truth = Some(t);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    signals.request_stop();
+    for r in &mut robots {
+        if let Some(c) = r.camera.take() {
+            c.join().map_err(|_| anyhow::anyhow!("camera thread panicked"))??;
+        }
+        if let Some(d) = r.daemon.take() {
+            d.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
+        }
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(r.fleet.id() as i32, libc::SIGTERM) };
+        let _ = r.fleet.wait();
+    }
+    let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir)?;
+    print(&summary, args.json)
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+fn start_camera(
+    prefix: &str,
+    args: &DemoArgs,
+    classes: Vec<String>,
+    stop: &Arc<AtomicBool>,
+    k: usize,
+    n: usize,
+) -> Result<JoinHandle<Result<u64>>> {
+    let (wheels, contact_hz, publish_contacts) = wheels_from(&args.contacts)?;
+    let opts = SyntheticOptions {
+        fps: FLEET_FPS,
+        duration: Some(args.duration),
+        rain_at: Some(args.rain_at.unwrap_or(args.duration / 2)),
+        seed: args.seed,
+        speed: args.speed,
+        phase: std::f64::consts::TAU * k as f64 / n as f64,
+        assets: args.assets.clone().unwrap_or_else(terraspec_sim::tiles::default_assets_dir),
+        config: args.config.clone(),
+        wheels,
+        contact_hz,
+        publish_contacts,
+        driven: None,
+        perturb: None,
+        unseen: false,
+        frame_exposure: false,
+        metadata: true,
+    };
+    let (prefix, stop) = (prefix.to_string(), Arc::clone(stop));
+    Ok(std::thread::spawn(move || Ok(drive_synthetic(&prefix, &opts, &classes, &stop)?.frames)))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn start_fleet(
+    bin: &Path,
+    dir: &Path,
+    fleet: &str,
+    robot: &str,
+    prefix: &str,
+    listen: u16,
+    connect: &[u16],
+    report: &Path,
+) -> Result<Child> {
+    let connect: Vec<String> = connect.iter().map(|p| format!("\"tcp/127.0.0.1:{p}\"")).collect();
+    let text = format!(
+        "[fleet]\nname = \"{fleet}\"\nrobot = \"{robot}\"\nprefix = \"{prefix}\"\ndefault-trust = 1.0\n\n\
+         [zenoh]\nmode = \"peer\"\nlisten = [\"tcp/127.0.0.1:{listen}\"]\nconnect = [{}]\nmulticast-scouting = false\nconfig-file = \"\"\n\n\
+         [share]\nqueue = 256\nmax-message-bytes = 4000000\nkeyframe-request-interval-ms = 1000\nkeyframe-timeout-ms = 2000\nreport-interval-ms = 1000\n",
+        connect.join(", ")
+    );
+    let config = dir.join(format!("{robot}.toml"));
+    std::fs::write(&config, text)?;
+    let log = std::fs::File::create(dir.join(format!("{robot}.log")))?;
+    Command::new(bin)
+        .arg("--config")
+        .arg(&config)
+        .arg("--report")
+        .arg(report)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting {}", bin.display()))
+}
+
+/// From each robot's own update to the first update of another robot that carries it.
+#[derive(Default)]
+struct Latency {
+    /// (robot, world cell) → the own words sent: (observation stamp, when seen here).
+    sent: HashMap<(usize, i32, i32), VecDeque<(u64, Instant)>>,
+    samples_ms: Vec<f64>,
+}
+
+impl Latency {
+    fn take_own(&mut self, k: usize, own: &EvidenceReader) -> Result<()> {
+        while let Some(s) = own.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let h = s.user_header();
+            if h.kind() != Some(EvidenceKind::Update) {
+                continue;
+            }
+            let now = Instant::now();
+            for c in &s.payload()[..(h.cell_count as usize).min(s.payload().len())] {
+                if c.observed_age_ms == NEVER {
+                    continue;
+                }
+                let stamp = h.stamp_ns.saturating_sub(u64::from(c.observed_age_ms) * 1_000_000);
+                let q = self.sent.entry((k, c.gx, c.gy)).or_default();
+                q.push_back((stamp, now));
+                if q.len() > 4 {
+                    q.pop_front();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn take_updates(
+        &mut self,
+        k: usize,
+        robots: usize,
+        updates: &iceoryx2::port::subscriber::Subscriber<Ipc, [CellUpdate], MapHeader>,
+    ) -> Result<()> {
+        while let Some(s) = updates.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let h = *s.user_header();
+            let now = Instant::now();
+            for u in &s.payload()[..(h.cell_count as usize).min(s.payload().len())] {
+                if u.cell.provenance & provenance::REMOTE == 0 {
+                    continue;
+                }
+                let (x, y) = h.cell_centre(u.index as usize);
+                let r = f64::from(h.resolution);
+                let (gx, gy) = ((x / r).floor() as i32, (y / r).floor() as i32);
+                let stamp = u.cell.last_observed_ns;
+                for a in (0..robots).filter(|a| *a != k) {
+                    let Some(q) = self.sent.get_mut(&(a, gx, gy)) else { continue };
+                    // The newest word sent at or before the stamp B holds (B dates a word by
+                    // its own clock less the word's age, so allow a little skew).
+                    let slack = stamp.saturating_add(SKEW_NS);
+                    if let Some(i) = q.iter().rposition(|(s, _)| *s <= slack && slack - *s < MATCH_WINDOW_NS) {
+                        self.samples_ms.push(now.duration_since(q[i].1).as_secs_f64() * 1e3);
+                        q.drain(..=i);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
+}
+
+fn summarise(
+    robots: &[Robot],
+    truth: Option<&TruthGrid>,
+    latency: &Latency,
+    elapsed: f64,
+    dir: &Path,
+) -> Result<FleetSummary> {
+    let mut lat = latency.samples_ms.clone();
+    lat.sort_by(f64::total_cmp);
+    let mut bytes = Vec::new();
+    let (mut refused, mut rejected) = (0, 0);
+    for r in robots {
+        let v: serde_json::Value =
+            std::fs::read_to_string(&r.report).ok().and_then(|t| serde_json::from_str(&t).ok()).with_context(|| {
+                format!("robot {}'s fleet report {} (log in {})", r.name, r.report.display(), dir.display())
+            })?;
+        let sent = v["sent_bytes"].as_u64().unwrap_or(0) + v["served_bytes"].as_u64().unwrap_or(0);
+        bytes.push(sent as f64 / elapsed);
+        refused += v["refused"].as_object().map_or(0, |m| m.values().filter_map(|x| x.as_u64()).sum());
+        rejected += v["daemon_remote"][2].as_u64().unwrap_or(0);
+    }
+    let maps: Vec<&MapCopy> = robots.iter().filter_map(|r| r.map.as_ref()).collect();
+    if maps.len() != robots.len() {
+        bail!("a robot published no map");
+    }
+    let worlds: Vec<HashMap<(i64, i64), usize>> =
+        maps.iter().map(|m| (0..m.cells.len()).map(|i| (m.world_cell(i), i)).collect()).collect();
+    let mut pairs = Vec::new();
+    if let Some(truth) = truth {
+        for (a, ma) in maps.iter().enumerate() {
+            for (b, mb) in maps.iter().enumerate() {
+                if a == b {
+                    continue;
+                }
+                let (mut cells, mut right_a, mut right_b) = (0, 0, 0);
+                for (i, cb) in mb.cells.iter().enumerate() {
+                    let remote_only = cb.provenance & provenance::REMOTE != 0 && cb.provenance & provenance::SEEN == 0;
+                    let Some(&j) = worlds[a].get(&mb.world_cell(i)) else { continue };
+                    let ca = &ma.cells[j];
+                    if !remote_only || ca.provenance & provenance::SEEN == 0 || cb.class_id == NO_CLASS {
+                        continue;
+                    }
+                    let (x, y) = mb.header.cell_centre(i);
+                    let Some(t) = truth.header.cell_index(x, y).and_then(|k| truth.cells.get(k)) else { continue };
+                    if t.class_id == NO_CLASS {
+                        continue;
+                    }
+                    cells += 1;
+                    right_a += usize::from(ca.class_id == t.class_id);
+                    right_b += usize::from(cb.class_id == t.class_id);
+                }
+                if cells > 0 {
+                    pairs.push(PairScore {
+                        saw: robots[a].name.clone(),
+                        told: robots[b].name.clone(),
+                        cells,
+                        saw_accuracy: right_a as f64 / cells as f64,
+                        told_accuracy: right_b as f64 / cells as f64,
+                    });
+                }
+            }
+        }
+    }
+    let gap = pairs.iter().map(|p| p.told_accuracy - p.saw_accuracy).min_by(f64::total_cmp);
+    let mut pngs = Vec::new();
+    for (r, m) in robots.iter().zip(&maps) {
+        let path = format!("demo-fleet-{}.png", r.name);
+        draw(m, Path::new(&path))?;
+        pngs.push(path);
+    }
+    let remote_only = maps
+        .iter()
+        .map(|m| {
+            m.cells
+                .iter()
+                .filter(|c| c.provenance & provenance::REMOTE != 0 && c.provenance & provenance::SEEN == 0)
+                .count()
+        })
+        .collect();
+    let own = maps.iter().map(|m| m.cells.iter().filter(|c| c.provenance & provenance::SEEN != 0).count()).collect();
+    Ok(FleetSummary {
+        fleet_robots: robots.len(),
+        fleet_fps_per_robot: FLEET_FPS,
+        fleet_budget_cells: FLEET_BUDGET,
+        duration_s: elapsed,
+        fleet_remote_latency_p50_ms: percentile(&lat, 0.5),
+        fleet_remote_latency_p99_ms: percentile(&lat, 0.99),
+        fleet_remote_latency_samples: lat.len(),
+        fleet_bytes_per_s_per_robot: bytes.iter().copied().fold(0.0, f64::max),
+        fleet_bytes_per_s_each: bytes,
+        fleet_remote_class_accuracy_gap: gap,
+        fleet_pairs: pairs,
+        fleet_remote_only_cells: remote_only,
+        fleet_own_cells: own,
+        fleet_refused: refused,
+        fleet_daemon_rejected: rejected,
+        pngs,
+    })
+}
+
+/// One robot's map: cells it saw itself (blue), cells it holds only from others (orange),
+/// both (green); 3 pixels a cell.
+fn draw(map: &MapCopy, path: &Path) -> Result<()> {
+    const SCALE: u32 = 3;
+    let (w, h) = (map.header.width, map.header.height);
+    let mut img = RgbImage::from_pixel(w * SCALE, h * SCALE, Rgb([24, 24, 28]));
+    for (i, c) in map.cells.iter().enumerate() {
+        if !c.is_observed() {
+            continue;
+        }
+        let (own, remote) = (c.provenance & provenance::SEEN != 0, c.provenance & provenance::REMOTE != 0);
+        let colour = match (own, remote) {
+            (true, true) => Rgb([90, 200, 110]),
+            (true, false) => Rgb([80, 130, 230]),
+            (false, true) => Rgb([240, 150, 50]),
+            (false, false) => Rgb([150, 150, 150]),
+        };
+        // Row-major from the lower-left corner: image rows run downwards.
+        let (col, row) = (i as u32 % w, i as u32 / w);
+        for dy in 0..SCALE {
+            for dx in 0..SCALE {
+                img.put_pixel(col * SCALE + dx, (h - 1 - row) * SCALE + dy, colour);
+            }
+        }
+    }
+    img.save(path).with_context(|| format!("writing {}", path.display()))
+}
+
+fn print(s: &FleetSummary, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(s)?);
+        return Ok(());
+    }
+    let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1} ms"));
+    println!(
+        "fleet of {} robots, {:.0} fps and {} cells a frame each, {:.0} s",
+        s.fleet_robots, s.fleet_fps_per_robot, s.fleet_budget_cells, s.duration_s
+    );
+    println!(
+        "remote latency p50 {} p99 {} ({} samples)",
+        ms(s.fleet_remote_latency_p50_ms),
+        ms(s.fleet_remote_latency_p99_ms),
+        s.fleet_remote_latency_samples
+    );
+    println!("bytes/s per robot (worst) {:.0}", s.fleet_bytes_per_s_per_robot);
+    for p in &s.fleet_pairs {
+        println!(
+            "cells only {} saw, held by {}: {}; accuracy {:.3} ({}) vs {:.3} ({})",
+            p.saw, p.told, p.cells, p.saw_accuracy, p.saw, p.told_accuracy, p.told
+        );
+    }
+    println!("maps: {}", s.pngs.join(", "));
+    Ok(())
+}

@@ -1,0 +1,546 @@
+//! The fleet process's loop: the daemon's own evidence (`<prefix>/fleet/own`) out to Zenoh,
+//! other robots' evidence from Zenoh in to the daemon (`<prefix>/remote`).
+//!
+//! Key expressions under `terraspec/<fleet>/<robot>/`:
+//! - `cells`: each own update, as it comes ([`crate::wire`], not compressed);
+//! - `keyframe`: a queryable answering with the latest own keyframe (deflated), for late
+//!   joiners, restarts and gaps;
+//! - `alive`: a liveliness token while the process runs.
+//!
+//! Inbound samples wait in a bounded ring (the oldest dropped), are judged by
+//! [`crate::wire::decode`] and by the message's own robot and fleet (a sample must come from
+//! the key of the robot it names), shifted by the peer's configured offset and handed on;
+//! the daemon judges every cell again. A robot seen for the first time, one that restarted
+//! (a new epoch) or one whose message counter skipped is asked for its keyframe, at most
+//! once per `share.keyframe-request-interval-ms`. Nothing here blocks on the network: a
+//! stalled peer costs queue space, never the daemon's time.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use terraspec_ipc::evidence::{EvidenceCell, EvidenceHeader, EvidenceKind, MAX_EVIDENCE_CELLS, ROBOT_NAME_LEN};
+use terraspec_ipc::ports::{EvidenceReader, EvidenceRoute, EvidenceSample, EvidenceWriter};
+use terraspec_ipc::publisher::Verdict;
+use terraspec_ipc::services::ServiceNames;
+use terraspec_ipc::transport::{self, IpcNode};
+use terraspec_ipc::{decode_name, encode_name, IPC_VERSION};
+use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::query::{Queryable, Reply};
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::{Session, Wait};
+
+use crate::config::FleetConfig;
+use crate::wire::{self, Message, WireError};
+
+/// The iceoryx2 node name of the fleet process.
+pub const NODE_NAME: &str = "terraspec-fleet";
+
+/// Longest wait for network input in one pass; the own-evidence service is polled this often.
+const POLL: Duration = Duration::from_millis(2);
+
+/// What the fleet process did since it started (its report, `--report`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FleetCounters {
+    /// Own updates put on the network.
+    pub sent_updates: u64,
+    /// Own keyframes kept for the queryable.
+    pub own_keyframes: u64,
+    /// Bytes of own updates put on the network.
+    pub sent_bytes: u64,
+    /// Keyframe requests answered.
+    pub keyframes_served: u64,
+    /// Bytes of the keyframe replies.
+    pub served_bytes: u64,
+    /// Own-evidence messages refused: not sent by terraspecd's node, or of another IPC version.
+    pub own_refused: u64,
+    /// Samples taken from the network (updates and keyframe replies).
+    pub received: u64,
+    /// Bytes taken from the network.
+    pub received_bytes: u64,
+    /// Samples refused, by reason.
+    pub refused: BTreeMap<String, u64>,
+    /// Messages handed to the daemon.
+    pub forwarded: u64,
+    /// Cells handed to the daemon.
+    pub forwarded_cells: u64,
+    /// Messages the daemon's remote service did not take.
+    pub forward_failures: u64,
+    /// Keyframe requests sent.
+    pub keyframe_requests: u64,
+    /// Robots seen, with their latest epoch.
+    pub robots: BTreeMap<String, u64>,
+    /// Robots whose liveliness token is present now.
+    pub alive: Vec<String>,
+    /// What the daemon reported of remote intake in its latest own message: taken, fused
+    /// cells, refused.
+    pub daemon_remote: [u64; 3],
+}
+
+impl FleetCounters {
+    fn refuse(&mut self, reason: &str) {
+        *self.refused.entry(reason.to_string()).or_default() += 1;
+    }
+}
+
+/// One robot this process heard from.
+#[derive(Debug, Clone, Default)]
+struct PeerState {
+    epoch: u64,
+    /// The sender's message counter last seen.
+    counter: u32,
+    last_request: Option<Instant>,
+}
+
+/// The running bridge.
+pub struct Bridge {
+    config: FleetConfig,
+    session: Session,
+    updates: Publisher<'static>,
+    _token: LivelinessToken,
+    _queryable: Queryable<()>,
+    /// The latest own keyframe, encoded, for the queryable.
+    keyframe: Arc<Mutex<Option<Vec<u8>>>>,
+    served: Arc<Mutex<(u64, u64)>>,
+    cells: Subscriber<RingChannelHandler<Sample>>,
+    alive: Subscriber<FifoChannelHandler<Sample>>,
+    pending: Vec<(String, Instant, FifoChannelHandler<Reply>)>,
+    peers: BTreeMap<String, PeerState>,
+    own: EvidenceReader,
+    remote: EvidenceWriter,
+    own_epoch: u64,
+    counter: u32,
+    encoded: Vec<u8>,
+    chunk: Vec<EvidenceCell>,
+    /// The counters.
+    pub counters: FleetCounters,
+    _node: IpcNode,
+}
+
+/// Why the bridge could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    /// The Zenoh config or session.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// The daemon's services.
+    #[error("iceoryx2: {0}")]
+    Ipc(#[from] transport::OpenError),
+}
+
+fn zenoh_err(what: &str) -> impl FnOnce(zenoh::Error) -> StartError + '_ {
+    move |e| StartError::Zenoh(format!("{what}: {e}"))
+}
+
+/// The Zenoh session config of `c`: its file (if any), then mode, endpoints and scouting.
+pub fn zenoh_config(c: &FleetConfig) -> Result<zenoh::Config, StartError> {
+    let mut z = match c.zenoh_file() {
+        Some(path) => zenoh::Config::from_file(&path).map_err(zenoh_err("zenoh.config-file"))?,
+        None => zenoh::Config::default(),
+    };
+    let json = |v: &[String]| serde_json_list(v);
+    let set = |z: &mut zenoh::Config, key: &str, value: String| {
+        z.insert_json5(key, &value).map_err(|e| StartError::Zenoh(format!("setting {key} = {value}: {e}")))
+    };
+    set(&mut z, "mode", format!("\"{}\"", c.zenoh.mode))?;
+    set(&mut z, "listen/endpoints", json(&c.zenoh.listen))?;
+    set(&mut z, "connect/endpoints", json(&c.zenoh.connect))?;
+    set(&mut z, "scouting/multicast/enabled", c.zenoh.multicast_scouting.to_string())?;
+    Ok(z)
+}
+
+fn serde_json_list(v: &[String]) -> String {
+    let quoted: Vec<String> =
+        v.iter().map(|s| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+/// `terraspec/<fleet>/<robot>/<leaf>`.
+fn key(fleet: &str, robot: &str, leaf: &str) -> String {
+    format!("terraspec/{fleet}/{robot}/{leaf}")
+}
+
+/// The robot a key `terraspec/<fleet>/<robot>/<leaf>` names, if it has this shape.
+fn robot_of<'k>(key: &'k str, fleet: &str, leaf: &str) -> Option<&'k str> {
+    let rest = key.strip_prefix("terraspec/")?.strip_prefix(fleet)?.strip_prefix('/')?;
+    let robot = rest.strip_suffix(leaf)?.strip_suffix('/')?;
+    (!robot.is_empty() && !robot.contains('/') && robot.len() < ROBOT_NAME_LEN).then_some(robot)
+}
+
+impl Bridge {
+    /// Opens the daemon's evidence services and the Zenoh session, declares this robot's
+    /// publisher, queryable and liveliness token, and subscribes to the fleet.
+    pub fn start(config: FleetConfig) -> Result<Bridge, StartError> {
+        let node = transport::create_node(NODE_NAME)?;
+        let names = ServiceNames::new(&config.fleet.prefix);
+        let own = EvidenceReader::open(&node, &names, EvidenceRoute::Own)?;
+        let remote = EvidenceWriter::open(&node, &names, EvidenceRoute::Remote, MAX_EVIDENCE_CELLS)?;
+        let session = zenoh::open(zenoh_config(&config)?).wait().map_err(zenoh_err("opening the session"))?;
+        let (fleet, robot) = (config.fleet.name.clone(), config.fleet.robot.clone());
+        let updates = session
+            .declare_publisher(key(&fleet, &robot, "cells"))
+            .wait()
+            .map_err(zenoh_err("declaring the publisher"))?;
+        let keyframe: Arc<Mutex<Option<Vec<u8>>>> = Arc::default();
+        let served: Arc<Mutex<(u64, u64)>> = Arc::default();
+        let (held, count) = (keyframe.clone(), served.clone());
+        let queryable = session
+            .declare_queryable(key(&fleet, &robot, "keyframe"))
+            .callback(move |query| {
+                let Some(bytes) = held.lock().expect("keyframe lock").clone() else { return };
+                let len = bytes.len() as u64;
+                if query.reply(query.key_expr().clone(), bytes).wait().is_ok() {
+                    let mut c = count.lock().expect("served lock");
+                    (c.0, c.1) = (c.0 + 1, c.1 + len);
+                }
+            })
+            .wait()
+            .map_err(zenoh_err("declaring the keyframe queryable"))?;
+        let token = session
+            .liveliness()
+            .declare_token(key(&fleet, &robot, "alive"))
+            .wait()
+            .map_err(zenoh_err("declaring the liveliness token"))?;
+        let cells = session
+            .declare_subscriber(key(&fleet, "*", "cells"))
+            .with(RingChannel::new(config.share.queue))
+            .wait()
+            .map_err(zenoh_err("subscribing to the fleet"))?;
+        let alive = session
+            .liveliness()
+            .declare_subscriber(key(&fleet, "*", "alive"))
+            .history(true)
+            .with(FifoChannel::new(256))
+            .wait()
+            .map_err(zenoh_err("subscribing to the fleet's liveliness"))?;
+        tracing::info!(fleet = %fleet, robot = %robot, zid = %session.zid(), "terraspec-fleet running");
+        Ok(Bridge {
+            config,
+            session,
+            updates,
+            _token: token,
+            _queryable: queryable,
+            keyframe,
+            served,
+            cells,
+            alive,
+            pending: Vec::new(),
+            peers: BTreeMap::new(),
+            own,
+            remote,
+            own_epoch: 0,
+            counter: 0,
+            encoded: Vec::new(),
+            chunk: Vec::with_capacity(MAX_EVIDENCE_CELLS),
+            counters: FleetCounters::default(),
+            _node: node,
+        })
+    }
+
+    /// One pass: own evidence out, presence changes, inbound samples (waiting up to
+    /// [`POLL`] for the first), keyframe replies.
+    pub fn step(&mut self) {
+        self.share_own();
+        self.watch_presence();
+        match self.cells.recv_timeout(POLL) {
+            Ok(Some(sample)) => {
+                self.take_sample(&sample, false);
+                while let Ok(Some(sample)) = self.cells.try_recv() {
+                    self.take_sample(&sample, false);
+                }
+            }
+            Ok(None) => {}
+            Err(e) => {
+                tracing::warn!(error = %e, "the fleet subscriber closed");
+                std::thread::sleep(POLL);
+            }
+        }
+        self.take_replies();
+        let served = *self.served.lock().expect("served lock");
+        (self.counters.keyframes_served, self.counters.served_bytes) = served;
+    }
+
+    /// Puts each own update on the network and keeps each own keyframe for the queryable.
+    fn share_own(&mut self) {
+        loop {
+            let sample = match self.own.receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => return,
+                Err(e) => {
+                    tracing::debug!(error = ?e, "receiving own evidence failed");
+                    return;
+                }
+            };
+            if self.own.judge(&sample) != Verdict::Daemon || sample.user_header().version != IPC_VERSION {
+                self.counters.own_refused += 1;
+                continue;
+            }
+            self.share(&sample);
+        }
+    }
+
+    fn share(&mut self, sample: &EvidenceSample) {
+        let h = sample.user_header();
+        self.counters.daemon_remote = [h.remote_received, h.remote_cells, h.remote_rejected_total()];
+        let Some(kind) = h.kind() else { return };
+        if h.epoch != self.own_epoch {
+            if self.own_epoch != 0 {
+                // The daemon restarted: it lost every remote word, so ask every peer again.
+                tracing::info!("the daemon restarted (new epoch): asking every robot for its keyframe");
+                let robots: Vec<String> = self.peers.keys().cloned().collect();
+                for robot in robots {
+                    self.request_keyframe(&robot, true);
+                }
+            }
+            self.own_epoch = h.epoch;
+        }
+        let count = (h.cell_count as usize).min(sample.payload().len());
+        let message = Message {
+            kind,
+            epoch: h.epoch,
+            sequence: h.sequence,
+            part: 0,
+            parts: 1,
+            counter: 0,
+            resolution: h.resolution,
+            classes: names(&h.class_names[..(h.class_count as usize).min(h.class_names.len())]),
+            conditions: names(&h.condition_names[..(h.condition_count as usize).min(h.condition_names.len())]),
+            cells: sample.payload()[..count].to_vec(),
+        };
+        match kind {
+            EvidenceKind::Update => {
+                if message.cells.is_empty() {
+                    return;
+                }
+                self.counter = self.counter.wrapping_add(1).max(1);
+                wire::encode(&Message { counter: self.counter, ..message }, false, &mut self.encoded);
+                match self.updates.put(self.encoded.clone()).wait() {
+                    Ok(()) => {
+                        self.counters.sent_updates += 1;
+                        self.counters.sent_bytes += self.encoded.len() as u64;
+                    }
+                    Err(e) => tracing::debug!(error = %e, "putting an update failed"),
+                }
+            }
+            EvidenceKind::Keyframe => {
+                wire::encode(&Message { counter: self.counter, ..message }, true, &mut self.encoded);
+                *self.keyframe.lock().expect("keyframe lock") = Some(self.encoded.clone());
+                self.counters.own_keyframes += 1;
+            }
+            EvidenceKind::Forget => {}
+        }
+    }
+
+    /// Asks robots that appeared for their keyframe; counts the ones that left.
+    fn watch_presence(&mut self) {
+        while let Ok(Some(sample)) = self.alive.try_recv() {
+            let Some(robot) = robot_of(sample.key_expr().as_str(), &self.config.fleet.name, "alive") else { continue };
+            if robot == self.config.fleet.robot {
+                continue;
+            }
+            let robot = robot.to_string();
+            match sample.kind() {
+                SampleKind::Put => {
+                    if !self.counters.alive.contains(&robot) {
+                        self.counters.alive.push(robot.clone());
+                    }
+                    tracing::info!(robot = %robot, "a robot joined");
+                    self.request_keyframe(&robot, true);
+                }
+                SampleKind::Delete => {
+                    self.counters.alive.retain(|r| *r != robot);
+                    tracing::info!(robot = %robot, "a robot left (its evidence stays, fading with age)");
+                }
+            }
+        }
+    }
+
+    /// Sends a keyframe request to `robot` unless one went out within the interval (`force`
+    /// skips the wait for a robot that just appeared or restarted).
+    fn request_keyframe(&mut self, robot: &str, force: bool) {
+        let interval = Duration::from_millis(self.config.share.keyframe_request_interval_ms);
+        let peer = self.peers.entry(robot.to_string()).or_default();
+        if !force && peer.last_request.is_some_and(|t| t.elapsed() < interval) {
+            return;
+        }
+        peer.last_request = Some(Instant::now());
+        let timeout = Duration::from_millis(self.config.share.keyframe_timeout_ms);
+        let selector = key(&self.config.fleet.name, robot, "keyframe");
+        match self.session.get(selector).timeout(timeout).with(FifoChannel::new(4)).wait() {
+            Ok(replies) => {
+                self.counters.keyframe_requests += 1;
+                self.pending.push((robot.to_string(), Instant::now() + timeout, replies));
+            }
+            Err(e) => tracing::debug!(robot, error = %e, "a keyframe request failed"),
+        }
+    }
+
+    /// Takes the keyframe replies that arrived; drops requests past their timeout.
+    fn take_replies(&mut self) {
+        let mut pending = std::mem::take(&mut self.pending);
+        pending.retain(|(robot, deadline, replies)| {
+            let mut open = Instant::now() < *deadline;
+            loop {
+                match replies.try_recv() {
+                    Ok(Some(reply)) => match reply.result() {
+                        Ok(sample)
+                            if robot_of(sample.key_expr().as_str(), &self.config.fleet.name, "keyframe")
+                                == Some(robot.as_str()) =>
+                        {
+                            self.take_sample(sample, true);
+                        }
+                        _ => self.counters.refuse("reply"),
+                    },
+                    Ok(None) => break,
+                    Err(_) => {
+                        open = false;
+                        break;
+                    }
+                }
+            }
+            open
+        });
+        self.pending.extend(pending);
+    }
+
+    /// Judges one inbound sample (an update, or a keyframe reply) and hands it to the daemon.
+    fn take_sample(&mut self, sample: &Sample, keyframe_reply: bool) {
+        let leaf = if keyframe_reply { "keyframe" } else { "cells" };
+        let Some(robot) = robot_of(sample.key_expr().as_str(), &self.config.fleet.name, leaf) else {
+            return self.counters.refuse("key");
+        };
+        if robot == self.config.fleet.robot {
+            return;
+        }
+        let robot = robot.to_string();
+        self.counters.received += 1;
+        let len = sample.payload().len();
+        self.counters.received_bytes += len as u64;
+        if len > self.config.share.max_message_bytes {
+            return self.counters.refuse("too_large");
+        }
+        let message = match wire::decode(&sample.payload().to_bytes()) {
+            Ok(m) => m,
+            Err(e) => return self.counters.refuse(wire_reason(&e)),
+        };
+        if keyframe_reply != (message.kind == EvidenceKind::Keyframe) {
+            return self.counters.refuse("kind");
+        }
+        self.track(&robot, &message);
+        let Some((dx, dy)) = self.config.offset_cells(&robot, message.resolution) else {
+            return self.counters.refuse("offset");
+        };
+        self.forward(&robot, &message, (dx, dy));
+    }
+
+    /// Follows `robot`'s epoch and message counter; asks for its keyframe after a restart or
+    /// a gap.
+    fn track(&mut self, robot: &str, m: &Message) {
+        let peer = self.peers.entry(robot.to_string()).or_default();
+        let (restarted, gap) = (
+            m.epoch > peer.epoch,
+            m.kind == EvidenceKind::Update && peer.counter != 0 && m.counter != peer.counter.wrapping_add(1),
+        );
+        let first = peer.epoch == 0;
+        if m.epoch >= peer.epoch {
+            peer.epoch = m.epoch;
+            if m.kind == EvidenceKind::Update {
+                peer.counter = m.counter;
+            }
+        }
+        self.counters.robots.insert(robot.to_string(), peer.epoch);
+        if m.kind == EvidenceKind::Update && (first || restarted || gap) {
+            self.request_keyframe(robot, restarted && !first);
+        }
+    }
+
+    /// Hands `m` from `robot` to the daemon, its cells shifted by `offset` cells, in parts
+    /// of at most [`MAX_EVIDENCE_CELLS`].
+    fn forward(&mut self, robot: &str, m: &Message, offset: (i32, i32)) {
+        let mut header = EvidenceHeader {
+            kind: m.kind as u32,
+            epoch: m.epoch,
+            sequence: m.sequence,
+            resolution: m.resolution,
+            class_count: m.classes.len() as u32,
+            condition_count: m.conditions.len() as u32,
+            trust: self.config.trust(robot),
+            robot: encode_name(robot),
+            ..EvidenceHeader::default()
+        };
+        for (slot, name) in header.class_names.iter_mut().zip(&m.classes) {
+            *slot = encode_name(name);
+        }
+        for (slot, name) in header.condition_names.iter_mut().zip(&m.conditions) {
+            *slot = encode_name(name);
+        }
+        let parts = m.cells.len().div_ceil(MAX_EVIDENCE_CELLS).max(1);
+        if m.kind == EvidenceKind::Update && parts > 1 {
+            return self.counters.refuse("update_too_long");
+        }
+        for (part, cells) in m.cells.chunks(MAX_EVIDENCE_CELLS).enumerate() {
+            self.chunk.clear();
+            self.chunk.extend(cells.iter().map(|c| EvidenceCell {
+                gx: c.gx.saturating_add(offset.0),
+                gy: c.gy.saturating_add(offset.1),
+                ..*c
+            }));
+            let h = EvidenceHeader { part: part as u16, parts: parts as u16, ..header };
+            match self.remote.send(h, &self.chunk) {
+                Ok(()) => {
+                    self.counters.forwarded += 1;
+                    self.counters.forwarded_cells += self.chunk.len() as u64;
+                }
+                Err(e) => {
+                    self.counters.forward_failures += 1;
+                    tracing::debug!(error = %e, "handing remote evidence to the daemon failed");
+                }
+            }
+        }
+    }
+}
+
+/// Names from NUL-padded slots.
+fn names<const N: usize>(slots: &[[u8; N]]) -> Vec<String> {
+    slots.iter().map(|s| decode_name(s).to_string()).collect()
+}
+
+/// A counter name for a decoding error.
+fn wire_reason(e: &WireError) -> &'static str {
+    match e {
+        WireError::Magic => "magic",
+        WireError::Version(_) => "version",
+        WireError::Kind(_) | WireError::Flags(_) => "header",
+        WireError::Truncated(_) | WireError::Trailing(_) => "length",
+        WireError::Limit(_) | WireError::Name => "limit",
+        WireError::Inflate => "inflate",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_key_names_its_robot_only_in_the_fleet_and_leaf_asked_for() {
+        assert_eq!(robot_of("terraspec/yard/b/cells", "yard", "cells"), Some("b"));
+        assert_eq!(robot_of("terraspec/yard/b/keyframe", "yard", "cells"), None);
+        assert_eq!(robot_of("terraspec/other/b/cells", "yard", "cells"), None);
+        assert_eq!(robot_of("terraspec/yard/b/c/cells", "yard", "cells"), None);
+        assert_eq!(robot_of("terraspec/yard//cells", "yard", "cells"), None);
+        assert_eq!(robot_of("terraspec/yardx/b/cells", "yard", "cells"), None);
+    }
+
+    #[test]
+    fn the_session_config_takes_mode_endpoints_and_scouting() {
+        let mut c = FleetConfig::default_config();
+        c.zenoh.connect = vec!["tcp/127.0.0.1:7448".into()];
+        let z = zenoh_config(&c).unwrap();
+        let text = format!("{z}");
+        assert!(text.contains("127.0.0.1:7448"), "{text}");
+        assert!(text.contains("127.0.0.1:7447"), "{text}");
+    }
+}

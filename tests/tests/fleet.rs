@@ -1,0 +1,153 @@
+//! Fleet sharing on loopback: two daemons on distinct prefixes, each with a
+//! `terraspec-fleet` process (peer mode, multicast scouting off, explicit
+//! `tcp/127.0.0.1` endpoints). Robot A's camera sees the ground in front of it; B has no
+//! camera. B's map must come to hold A's cells, with A's class, condition and friction,
+//! marked `REMOTE` and not `SEEN`; A's map must stay its own (nothing echoes back); killing
+//! A's fleet process loses nothing B holds, and a restarted one carries A's new views; a
+//! restarted daemon A (a new epoch) is rebuilt in B's view.
+
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use terraspec_ipc::frame::Pose;
+use terraspec_ipc::map::{provenance, Cell};
+use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
+use terraspec_tests::{bin, test_model, unique_prefix, wait_for, wall_ns, ChildGuard, DaemonProcess, WATCHDOG};
+
+/// A port nothing listens on now.
+fn free_port() -> u16 {
+    let listener = TcpListener::bind("127.0.0.1:0").expect("a loopback port");
+    listener.local_addr().expect("its address").port()
+}
+
+/// Starts `terraspec-fleet` as `robot` of `fleet` for the daemon on `prefix`.
+fn start_fleet(dir: &Path, fleet: &str, robot: &str, prefix: &str, listen: u16, connect: &[u16]) -> ChildGuard {
+    let connect: Vec<String> = connect.iter().map(|p| format!("\"tcp/127.0.0.1:{p}\"")).collect();
+    let text = terraspec_fleet_default()
+        .replace("name = \"fleet\"", &format!("name = \"{fleet}\""))
+        .replace("robot = \"a\"", &format!("robot = \"{robot}\""))
+        .replace("prefix = \"terraspec\"", &format!("prefix = \"{prefix}\""))
+        .replace("listen = [\"tcp/127.0.0.1:7447\"]", &format!("listen = [\"tcp/127.0.0.1:{listen}\"]"))
+        .replace("connect = []", &format!("connect = [{}]", connect.join(",")))
+        .replace("keyframe-request-interval-ms = 1000", "keyframe-request-interval-ms = 200")
+        .replace("report-interval-ms = 10000", "report-interval-ms = 200");
+    let config = dir.join(format!("fleet-{robot}.toml"));
+    std::fs::write(&config, text).expect("writing the fleet config");
+    let mut cmd = Command::new(bin("terraspec-fleet"));
+    cmd.arg("--config").arg(&config).arg("--report").arg(dir.join(format!("fleet-{robot}.json")));
+    ChildGuard::spawn("terraspec-fleet", cmd, &dir.join(format!("fleet-{robot}.log")))
+}
+
+fn terraspec_fleet_default() -> String {
+    std::fs::read_to_string(terraspec_tests::repo_root().join("config/terraspec-fleet.toml"))
+        .expect("config/terraspec-fleet.toml")
+}
+
+/// Cells of `map` keyed by world cell.
+fn by_world(map: &MapCopy) -> std::collections::HashMap<(i64, i64), Cell> {
+    let h = &map.header;
+    (0..map.cells.len())
+        .filter(|&i| map.cells[i].is_observed())
+        .map(|i| {
+            let (x, y) = h.cell_centre(i);
+            let r = f64::from(h.resolution);
+            (((x / r).floor() as i64, (y / r).floor() as i64), map.cells[i])
+        })
+        .collect()
+}
+
+/// B's cells that came only from other robots.
+fn remote_only(map: &MapCopy) -> usize {
+    map.cells
+        .iter()
+        .filter(|c| c.is_observed() && c.provenance & provenance::REMOTE != 0 && c.provenance & provenance::SEEN == 0)
+        .count()
+}
+
+/// Sends A's camera a frame every 100 ms for `frames` frames.
+fn as_str(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+fn drive(camera: &mut TestCamera, frames: usize) {
+    for _ in 0..frames {
+        camera.send_valid(wall_ns(), Pose::planar(0.0, 0.0, 0.0));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn a_robot_holds_what_another_saw_and_keeps_it_through_restarts() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = test_model();
+    let (prefix_a, prefix_b) = (unique_prefix("fleet-a"), unique_prefix("fleet-b"));
+    let fleet = format!("t{}", std::process::id());
+    let daemon_args =
+        |prefix: &str| vec!["--prefix".to_string(), prefix.to_string(), "--model".into(), model.display().to_string()];
+    let args_a = daemon_args(&prefix_a);
+    let args_b = daemon_args(&prefix_b);
+    let mut daemon_a = DaemonProcess::start(dir.path(), "daemon-a", &as_str(&args_a));
+    let _daemon_b = DaemonProcess::start(dir.path(), "daemon-b", &as_str(&args_b));
+    let (planner_a, planner_b) = (TestPlanner::open(&prefix_a), TestPlanner::open(&prefix_b));
+    wait_for("A's start-up map", WATCHDOG, || planner_a.latest_map());
+    wait_for("B's start-up map", WATCHDOG, || planner_b.latest_map());
+    let (port_a, port_b) = (free_port(), free_port());
+    let mut fleet_a = start_fleet(dir.path(), &fleet, "a", &prefix_a, port_a, &[]);
+    let _fleet_b = start_fleet(dir.path(), &fleet, "b", &prefix_b, port_b, &[port_a]);
+
+    let mut camera = TestCamera::open(&prefix_a);
+    let mut map_b = wait_for("B's map to hold A's cells", WATCHDOG, || {
+        drive(&mut camera, 3);
+        planner_b.latest_map().filter(|m| remote_only(m) >= 20)
+    });
+    // A last burst, then both maps settle.
+    drive(&mut camera, 5);
+    std::thread::sleep(Duration::from_millis(1500));
+    let map_a = wait_for("A's map", WATCHDOG, || planner_a.latest_map());
+    map_b = planner_b.latest_map().unwrap_or(map_b);
+    let (own, heard) = (by_world(&map_a), by_world(&map_b));
+    let shared: Vec<_> = own.iter().filter_map(|(k, a)| heard.get(k).map(|b| (a, b))).collect();
+    assert!(shared.len() >= 20, "{} of A's {} cells reached B (log:\n{})", shared.len(), own.len(), fleet_a.log_text());
+    for (a, b) in &shared {
+        assert_eq!(b.provenance & (provenance::REMOTE | provenance::SEEN), provenance::REMOTE, "{b:?}");
+        assert_eq!(b.class_id, a.class_id, "B's class of a cell only A saw");
+        assert_eq!(b.condition_id, a.condition_id);
+        assert!((b.friction_mean - a.friction_mean).abs() < 0.02, "{} vs {}", b.friction_mean, a.friction_mean);
+        assert_eq!(b.observations, 0, "B never observed it");
+    }
+    assert!(map_a.cells.iter().all(|c| c.provenance & provenance::REMOTE == 0), "A's own map took an echo");
+
+    // A's fleet process crashes: B keeps what it holds; a new one carries A's next views.
+    fleet_a.kill();
+    std::thread::sleep(Duration::from_millis(500));
+    let kept = planner_b.latest_map().unwrap_or(map_b.clone());
+    assert!(remote_only(&kept) >= shared.len() * 9 / 10, "B lost remote cells when A's fleet process died");
+    let _fleet_a = start_fleet(dir.path(), &fleet, "a", &prefix_a, port_a, &[]);
+    let report = dir.path().join("fleet-b.json");
+    wait_for("B's fleet process to take A's messages again", WATCHDOG, || {
+        drive(&mut camera, 3);
+        let text = std::fs::read_to_string(&report).ok()?;
+        let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+        (v["forwarded"].as_u64()? > 0 && v["keyframe_requests"].as_u64()? >= 2).then_some(())
+    });
+
+    // Daemon A restarts (a new epoch): B forgets the old epoch's words and rebuilds A's view
+    // from the new one.
+    daemon_a.signal(libc::SIGTERM);
+    assert_eq!(daemon_a.wait_exit(WATCHDOG), Some(0));
+    let _daemon_a = DaemonProcess::start(dir.path(), "daemon-a-2", &as_str(&args_a));
+    let restarted = TestPlanner::open(&prefix_a);
+    let epoch = wait_for("A's new map", WATCHDOG, || restarted.latest_map()).header.epoch;
+    assert!(epoch > map_a.header.epoch);
+    let mut camera = TestCamera::open(&prefix_a);
+    wait_for("B's view of A rebuilt in A's new epoch", WATCHDOG, || {
+        drive(&mut camera, 3);
+        let text = std::fs::read_to_string(&report).ok()?;
+        let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+        let seen_epoch = v["robots"]["a"].as_u64()?;
+        let rebuilt = planner_b.latest_map().filter(|m| remote_only(m) >= 20);
+        (seen_epoch >= epoch && rebuilt.is_some()).then_some(())
+    });
+}
