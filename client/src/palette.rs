@@ -43,6 +43,13 @@ pub const LEARNED: Rgb = (0x00, 0x9E, 0x73);
 /// Model friction as the model gave it.
 pub const SEEN: Rgb = (0xDD, 0xDD, 0xDD);
 
+/// A cell of this robot's own evidence only (`render --layer source`).
+pub const OWN: Rgb = (0x56, 0xB4, 0xE9);
+/// A cell of other robots' evidence only (provenance `REMOTE` alone).
+pub const REMOTE: Rgb = (0xD5, 0x5E, 0x00);
+/// A cell of both.
+pub const OWN_AND_REMOTE: Rgb = (0xCC, 0x79, 0xA7);
+
 /// Colour of class `id`; ids past the palette wrap around rather than fail.
 pub fn class_colour(id: usize) -> Rgb {
     CLASS_COLOURS[id % CLASS_COLOURS.len()]

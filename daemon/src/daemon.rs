@@ -566,7 +566,7 @@ fn open_outputs(
                 outputs.with(Box::new(sink))
             }
             SinkKind::Fleet => {
-                let sink = EvidenceSink::open(node, names, map.window().len()).map_err(BuildError::Outputs)?;
+                let sink = EvidenceSink::open(node, names, map.window().len(), epoch).map_err(BuildError::Outputs)?;
                 outputs.with(Box::new(sink))
             }
             SinkKind::Snapshot => {

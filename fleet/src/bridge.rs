@@ -20,7 +20,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use terraspec_ipc::evidence::{EvidenceCell, EvidenceHeader, EvidenceKind, MAX_EVIDENCE_CELLS, ROBOT_NAME_LEN};
+use terraspec_ipc::evidence::{
+    EvidenceCell, EvidenceHeader, EvidenceKind, RemoteRejection, MAX_EVIDENCE_CELLS, ROBOT_NAME_LEN,
+};
 use terraspec_ipc::ports::{EvidenceReader, EvidenceRoute, EvidenceSample, EvidenceWriter};
 use terraspec_ipc::publisher::Verdict;
 use terraspec_ipc::services::ServiceNames;
@@ -78,6 +80,8 @@ pub struct FleetCounters {
     /// What the daemon reported of remote intake in its latest own message: taken, fused
     /// cells, refused.
     pub daemon_remote: [u64; 3],
+    /// The daemon's refusals of remote messages and cells, by reason.
+    pub daemon_rejected: BTreeMap<String, u64>,
 }
 
 impl FleetCounters {
@@ -285,6 +289,12 @@ impl Bridge {
     fn share(&mut self, sample: &EvidenceSample) {
         let h = sample.user_header();
         self.counters.daemon_remote = [h.remote_received, h.remote_cells, h.remote_rejected_total()];
+        for reason in RemoteRejection::ALL {
+            let count = h.remote_rejected[reason as usize];
+            if count > 0 {
+                self.counters.daemon_rejected.insert(reason.name().to_string(), count);
+            }
+        }
         let Some(kind) = h.kind() else { return };
         if h.epoch != self.own_epoch {
             if self.own_epoch != 0 {

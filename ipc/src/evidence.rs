@@ -77,7 +77,9 @@ pub struct EvidenceHeader {
     pub version: u32,
     /// [`EvidenceKind`] wire value.
     pub kind: u32,
-    /// The sending daemon's epoch ([`crate::map::MapHeader::epoch`]).
+    /// The sending daemon run's epoch: its start time (the first
+    /// [`crate::map::MapHeader::epoch`]; unlike the map's it does not move on at a window
+    /// jump, whose words stay true). A newer one means the daemon restarted.
     pub epoch: u64,
     /// The sending daemon's map sequence of this message (strictly increasing within an
     /// epoch; the parts of one keyframe share it).

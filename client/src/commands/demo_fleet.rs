@@ -9,8 +9,8 @@
 //! Measured (`docs/fleet.md`): the latency from a robot's map update (its own evidence
 //! published) to another robot's map update that carries it, the bytes each robot's fleet
 //! process puts on the network, and on the cells only one robot saw, how the other robots'
-//! class accuracy compares with its own. One PNG per robot shows its own and its remote
-//! cells.
+//! class accuracy compares with its own. One PNG per robot (`render --layer source`) shows
+//! its own and its remote cells.
 
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -21,7 +21,6 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use image::{Rgb, RgbImage};
 use serde::Serialize;
 
 use terraspec_core::config::Config;
@@ -37,6 +36,7 @@ use terraspecd::Signals;
 use super::camera::wheels_from;
 use super::demo::{shipped_model, start_daemon};
 use super::demo_learning::FinalCells;
+use super::render::{write_png, Layer};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
 
@@ -72,6 +72,8 @@ struct FleetSummary {
     /// Samples the fleet processes refused, and remote cells the daemons refused.
     fleet_refused: u64,
     fleet_daemon_rejected: u64,
+    /// The daemons' refusals by reason (`out_of_window`: cells beyond a robot's window).
+    fleet_daemon_rejected_by_reason: std::collections::BTreeMap<String, u64>,
     pngs: Vec<String>,
 }
 
@@ -340,6 +342,7 @@ fn summarise(
     lat.sort_by(f64::total_cmp);
     let mut bytes = Vec::new();
     let (mut refused, mut rejected) = (0, 0);
+    let mut by_reason: std::collections::BTreeMap<String, u64> = Default::default();
     for r in robots {
         let v: serde_json::Value =
             std::fs::read_to_string(&r.report).ok().and_then(|t| serde_json::from_str(&t).ok()).with_context(|| {
@@ -349,6 +352,9 @@ fn summarise(
         bytes.push(sent as f64 / elapsed);
         refused += v["refused"].as_object().map_or(0, |m| m.values().filter_map(|x| x.as_u64()).sum());
         rejected += v["daemon_remote"][2].as_u64().unwrap_or(0);
+        for (reason, count) in v["daemon_rejected"].as_object().into_iter().flatten() {
+            *by_reason.entry(reason.clone()).or_default() += count.as_u64().unwrap_or(0);
+        }
     }
     let maps: Vec<&MapCopy> = robots.iter().filter_map(|r| r.map.as_ref()).collect();
     if maps.len() != robots.len() {
@@ -369,6 +375,14 @@ fn summarise(
                     let Some(&j) = worlds[a].get(&mb.world_cell(i)) else { continue };
                     let ca = &ma.cells[j];
                     if !remote_only || ca.provenance & provenance::SEEN == 0 || cb.class_id == NO_CLASS {
+                        continue;
+                    }
+                    // Only A saw it: no third robot did.
+                    let world = mb.world_cell(i);
+                    let others_saw = (0..maps.len()).filter(|c| *c != a && *c != b).any(|c| {
+                        worlds[c].get(&world).is_some_and(|&k| maps[c].cells[k].provenance & provenance::SEEN != 0)
+                    });
+                    if others_saw {
                         continue;
                     }
                     let (x, y) = mb.header.cell_centre(i);
@@ -396,7 +410,7 @@ fn summarise(
     let mut pngs = Vec::new();
     for (r, m) in robots.iter().zip(&maps) {
         let path = format!("demo-fleet-{}.png", r.name);
-        draw(m, Path::new(&path))?;
+        write_png(m, &Layer::Source, 3, Path::new(&path))?;
         pngs.push(path);
     }
     let remote_only = maps
@@ -425,36 +439,9 @@ fn summarise(
         fleet_own_cells: own,
         fleet_refused: refused,
         fleet_daemon_rejected: rejected,
+        fleet_daemon_rejected_by_reason: by_reason,
         pngs,
     })
-}
-
-/// One robot's map: cells it saw itself (blue), cells it holds only from others (orange),
-/// both (green); 3 pixels a cell.
-fn draw(map: &MapCopy, path: &Path) -> Result<()> {
-    const SCALE: u32 = 3;
-    let (w, h) = (map.header.width, map.header.height);
-    let mut img = RgbImage::from_pixel(w * SCALE, h * SCALE, Rgb([24, 24, 28]));
-    for (i, c) in map.cells.iter().enumerate() {
-        if !c.is_observed() {
-            continue;
-        }
-        let (own, remote) = (c.provenance & provenance::SEEN != 0, c.provenance & provenance::REMOTE != 0);
-        let colour = match (own, remote) {
-            (true, true) => Rgb([90, 200, 110]),
-            (true, false) => Rgb([80, 130, 230]),
-            (false, true) => Rgb([240, 150, 50]),
-            (false, false) => Rgb([150, 150, 150]),
-        };
-        // Row-major from the lower-left corner: image rows run downwards.
-        let (col, row) = (i as u32 % w, i as u32 / w);
-        for dy in 0..SCALE {
-            for dx in 0..SCALE {
-                img.put_pixel(col * SCALE + dx, (h - 1 - row) * SCALE + dy, colour);
-            }
-        }
-    }
-    img.save(path).with_context(|| format!("writing {}", path.display()))
 }
 
 fn print(s: &FleetSummary, json: bool) -> Result<()> {

@@ -54,6 +54,9 @@ pub enum Layer {
     /// Where friction comes from: measured by wheel contacts, learned by appearance or
     /// corrected from contacts elsewhere, or the model's own.
     Measured,
+    /// Whose evidence a cell holds: this robot's own, other robots' (provenance `REMOTE`,
+    /// from the fleet), or both.
+    Source,
     /// Probability of the named surface condition (e.g. `condition:wet`), 0..1.
     Condition(String),
     /// Fused reflectance of the band nearest to this wavelength (nm).
@@ -72,6 +75,7 @@ impl FromStr for Layer {
             "age" => Ok(Layer::Age),
             "evidence" => Ok(Layer::Evidence),
             "measured" => Ok(Layer::Measured),
+            "source" => Ok(Layer::Source),
             other if other.starts_with("condition:") && other.len() > "condition:".len() => {
                 Ok(Layer::Condition(other["condition:".len()..].to_string()))
             }
@@ -79,7 +83,7 @@ impl FromStr for Layer {
                 Some(Ok(nm)) if nm.is_finite() && nm > 0.0 => Ok(Layer::Band(nm)),
                 _ => Err(format!(
                     "unknown layer '{other}': use class, friction, confidence, novelty, age, evidence, \
-                     measured, condition:NAME (e.g. condition:wet) or band:NM (e.g. band:550)"
+                     measured, source, condition:NAME (e.g. condition:wet) or band:NM (e.g. band:550)"
                 )),
             },
         }
@@ -96,6 +100,7 @@ impl fmt::Display for Layer {
             Layer::Age => f.write_str("age"),
             Layer::Evidence => f.write_str("evidence"),
             Layer::Measured => f.write_str("measured"),
+            Layer::Source => f.write_str("source"),
             Layer::Condition(name) => write!(f, "condition:{name}"),
             Layer::Band(nm) => write!(f, "band:{nm}"),
         }
@@ -237,6 +242,8 @@ enum Paint {
     Class,
     /// Measured, corrected or as the model gave it.
     Provenance,
+    /// Own, remote or both.
+    Source,
     /// A scalar per cell (`None` = unobserved) mapped from `lo..hi`.
     Scalar { values: Vec<Option<f32>>, lo: f32, hi: f32, label: String },
 }
@@ -249,6 +256,7 @@ impl Paint {
         let (values, fixed, label) = match layer {
             Layer::Class => return Ok(Paint::Class),
             Layer::Measured => return Ok(Paint::Provenance),
+            Layer::Source => return Ok(Paint::Source),
             Layer::Friction => (observed(&|i| map.cells[i].friction_mean), true, "friction coefficient".into()),
             Layer::Confidence => (observed(&|i| map.cells[i].confidence), true, "confidence".into()),
             Layer::Novelty => (
@@ -295,6 +303,13 @@ impl Paint {
             Paint::Provenance if cell.provenance & provenance::LEARNED != 0 => palette::LEARNED,
             Paint::Provenance if cell.provenance & provenance::CORRECTED != 0 => palette::CORRECTED,
             Paint::Provenance => palette::SEEN,
+            Paint::Source => {
+                match (cell.provenance & provenance::REMOTE != 0, cell.provenance & !provenance::REMOTE != 0) {
+                    (true, true) => palette::OWN_AND_REMOTE,
+                    (true, false) => palette::REMOTE,
+                    _ => palette::OWN,
+                }
+            }
             Paint::Scalar { values, lo, hi, .. } => {
                 values[i].map_or(palette::UNOBSERVED, |v| palette::colour_map((v - lo) / (hi - lo)))
             }
@@ -319,6 +334,15 @@ impl Paint {
                     ("unobserved".to_string(), palette::UNOBSERVED),
                 ];
                 draw_swatches(area, "friction from", &entries)
+            }
+            Paint::Source => {
+                let entries = [
+                    ("own".to_string(), palette::OWN),
+                    ("own and other robots'".to_string(), palette::OWN_AND_REMOTE),
+                    ("other robots' only".to_string(), palette::REMOTE),
+                    ("unobserved".to_string(), palette::UNOBSERVED),
+                ];
+                draw_swatches(area, "evidence", &entries)
             }
             Paint::Scalar { lo, hi, label, .. } => draw_colour_bar(area, label, *lo, *hi),
         }

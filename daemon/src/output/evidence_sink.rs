@@ -1,7 +1,9 @@
 //! The evidence sink: the map's **own** evidence on `<prefix>/fleet/own`, for
 //! `terraspec-fleet` to share with other robots (`docs/fleet.md`). Each update carries the
 //! changed cells that hold own evidence, each keyframe every such cell, both without any
-//! other robot's word merged in, so evidence never echoes around a fleet. The header carries
+//! other robot's word merged in, so evidence never echoes around a fleet. Its epoch is the
+//! daemon run's and does not move on with the map's resets: a window jump resets what
+//! planners hold, but every word a robot sent of a world cell stays true. The header carries
 //! remote intake's counters (handed over as the `remote_counters` product), so the fleet
 //! process can report what the daemon refused.
 
@@ -20,21 +22,24 @@ pub const REMOTE_COUNTERS: &str = "remote_counters";
 /// The daemon's own-evidence publisher.
 pub struct EvidenceSink {
     writer: EvidenceWriter,
+    /// The daemon run's first epoch, which every message carries.
+    run_epoch: u64,
     counters: RemoteCounters,
 }
 
 impl EvidenceSink {
-    /// Opens `<prefix>/fleet/own` for a window of `cells` cells (a keyframe is one message).
-    pub fn open(node: &IpcNode, names: &ServiceNames, cells: usize) -> Result<Self, OpenError> {
+    /// Opens `<prefix>/fleet/own` for a window of `cells` cells (a keyframe is one message)
+    /// for the daemon run of epoch `run_epoch`.
+    pub fn open(node: &IpcNode, names: &ServiceNames, cells: usize, run_epoch: u64) -> Result<Self, OpenError> {
         let writer = EvidenceWriter::open(node, names, EvidenceRoute::Own, cells)?;
-        Ok(EvidenceSink { writer, counters: RemoteCounters::default() })
+        Ok(EvidenceSink { writer, run_epoch, counters: RemoteCounters::default() })
     }
 
     /// The header of a `kind` message about `map` whose cells' ages count from `now_ns`.
     fn header(&self, map: &MapHeader, kind: EvidenceKind, now_ns: u64) -> EvidenceHeader {
         EvidenceHeader {
             kind: kind as u32,
-            epoch: map.epoch,
+            epoch: self.run_epoch,
             sequence: map.sequence,
             stamp_ns: now_ns,
             resolution: map.resolution,
