@@ -7,7 +7,8 @@
 //! [`FLEET_BUDGET`] cells a frame.
 //!
 //! Measured (`docs/fleet.md`): the latency from a robot's map update (its own evidence
-//! published) to another robot's map update that carries it, the bytes each robot's fleet
+//! published) to another robot's map update that carries it; robot 0's own frame → map
+//! latency while robot 1's fleet process is stopped (SIGSTOP) and while it runs; the bytes each robot's fleet
 //! process puts on the network, and on the cells only one robot saw, how the other robots'
 //! class accuracy compares with its own. One PNG per robot (`render --layer source`) shows
 //! its own and its remote cells.
@@ -30,6 +31,7 @@ use terraspec_ipc::map::{provenance, CellUpdate, MapHeader, NO_CLASS};
 use terraspec_ipc::ports::{EvidenceReader, EvidenceRoute};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{self, Ipc};
+use terraspec_ipc::wall_ns;
 use terraspec_sim::drive::{drive_synthetic, SyntheticOptions};
 use terraspecd::Signals;
 
@@ -46,6 +48,13 @@ pub const FLEET_FPS: f64 = 3.0;
 pub const FLEET_BUDGET: u32 = 24;
 /// A remote word is matched to the own update it came from within this much of its stamp.
 const MATCH_WINDOW_NS: u64 = 1_000_000_000;
+/// How long robot 1's fleet process is stopped in each stall window.
+const STALL: Duration = Duration::from_secs(5);
+/// Remote latency is not sampled for this long after a stall.
+const SETTLE: Duration = Duration::from_secs(3);
+/// Local latency is sampled only after this long (the later robots' daemons load their
+/// models meanwhile, on the same cores).
+const WARM_UP: Duration = Duration::from_secs(10);
 /// How far another robot's dating of a word may run ahead of the sender's.
 const SKEW_NS: u64 = 50_000_000;
 
@@ -59,6 +68,11 @@ struct FleetSummary {
     fleet_remote_latency_p50_ms: Option<f64>,
     fleet_remote_latency_p99_ms: Option<f64>,
     fleet_remote_latency_samples: usize,
+    /// Robot 0's frame → map p99 while robot 1's fleet process is stopped (SIGSTOP, two
+    /// 5 s windows), and outside them; the sample counts.
+    fleet_local_p99_ms_during_stall: Option<f64>,
+    fleet_local_p99_ms_without_stall: Option<f64>,
+    fleet_local_samples: [usize; 2],
     /// The most any robot's fleet process put on the network per second (updates and
     /// keyframe replies).
     fleet_bytes_per_s_per_robot: f64,
@@ -165,7 +179,19 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
     let mut truth: Option<TruthGrid> = None;
     let mut latency = Latency::default();
     let start = Instant::now();
+    let stalls = stall_windows(args.duration);
     while start.elapsed() < args.duration && !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let t = start.elapsed();
+        let stalled = stalls.iter().any(|(from, to)| (*from..*to).contains(&t));
+        latency.warm = t >= WARM_UP;
+        latency.remote_clean = !stalls.iter().any(|(from, to)| (*from..*to + SETTLE).contains(&t));
+        if stalled != latency.stalled {
+            // SIGSTOP / SIGCONT robot 1's fleet process: a peer whose network side hangs.
+            let signal = if stalled { libc::SIGSTOP } else { libc::SIGCONT };
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe { libc::kill(robots[1].fleet.id() as i32, signal) };
+            latency.stalled = stalled;
+        }
         for (k, r) in robots.iter_mut().enumerate() {
             latency.take_own(k, &r.own)?;
             latency.take_updates(k, n, &r.updates)?;
@@ -179,6 +205,10 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         std::thread::sleep(Duration::from_millis(5));
     }
     let elapsed = start.elapsed().as_secs_f64();
+    if latency.stalled {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(robots[1].fleet.id() as i32, libc::SIGCONT) };
+    }
     signals.request_stop();
     for r in &mut robots {
         if let Some(c) = r.camera.take() {
@@ -193,6 +223,15 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
     }
     let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir)?;
     print(&summary, args.json)
+}
+
+/// When robot 1's fleet process is stopped: two windows of [`STALL`], at a third and two
+/// thirds of the run, so stalled and running stretches interleave.
+fn stall_windows(duration: Duration) -> [(Duration, Duration); 2] {
+    [1, 2].map(|k| {
+        let from = duration * k / 3;
+        (from, from + STALL)
+    })
 }
 
 fn free_port() -> Result<u16> {
@@ -269,6 +308,17 @@ struct Latency {
     /// (robot, world cell) → the own words sent: (observation stamp, when seen here).
     sent: HashMap<(usize, i32, i32), VecDeque<(u64, Instant)>>,
     samples_ms: Vec<f64>,
+    /// Robot 0's frame → map latency (ms), while robot 1's fleet process runs and while it
+    /// is stopped.
+    local_ms: Vec<f64>,
+    local_stalled_ms: Vec<f64>,
+    last_frame_ns: u64,
+    stalled: bool,
+    /// Past the start-up (the daemons loading their models): local samples count.
+    warm: bool,
+    /// No stall now or lately: remote latency samples count (a stalled peer's words wait
+    /// for it, which is the stall's latency, not the fleet's).
+    remote_clean: bool,
 }
 
 impl Latency {
@@ -303,6 +353,14 @@ impl Latency {
         while let Some(s) = updates.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
             let h = *s.user_header();
             let now = Instant::now();
+            if k == 0 && h.stamp_ns > self.last_frame_ns {
+                // The first update after a frame: the frame's way into robot 0's map.
+                self.last_frame_ns = h.stamp_ns;
+                let ms = wall_ns().saturating_sub(h.stamp_ns) as f64 / 1e6;
+                if self.warm {
+                    if self.stalled { &mut self.local_stalled_ms } else { &mut self.local_ms }.push(ms);
+                }
+            }
             for u in &s.payload()[..(h.cell_count as usize).min(s.payload().len())] {
                 if u.cell.provenance & provenance::REMOTE == 0 {
                     continue;
@@ -317,7 +375,9 @@ impl Latency {
                     // its own clock less the word's age, so allow a little skew).
                     let slack = stamp.saturating_add(SKEW_NS);
                     if let Some(i) = q.iter().rposition(|(s, _)| *s <= slack && slack - *s < MATCH_WINDOW_NS) {
-                        self.samples_ms.push(now.duration_since(q[i].1).as_secs_f64() * 1e3);
+                        if self.remote_clean {
+                            self.samples_ms.push(now.duration_since(q[i].1).as_secs_f64() * 1e3);
+                        }
                         q.drain(..=i);
                     }
                 }
@@ -325,6 +385,12 @@ impl Latency {
         }
         Ok(())
     }
+}
+
+fn sorted(v: &[f64]) -> Vec<f64> {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v
 }
 
 fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
@@ -338,8 +404,7 @@ fn summarise(
     elapsed: f64,
     dir: &Path,
 ) -> Result<FleetSummary> {
-    let mut lat = latency.samples_ms.clone();
-    lat.sort_by(f64::total_cmp);
+    let lat = sorted(&latency.samples_ms);
     let mut bytes = Vec::new();
     let (mut refused, mut rejected) = (0, 0);
     let mut by_reason: std::collections::BTreeMap<String, u64> = Default::default();
@@ -431,6 +496,9 @@ fn summarise(
         fleet_remote_latency_p50_ms: percentile(&lat, 0.5),
         fleet_remote_latency_p99_ms: percentile(&lat, 0.99),
         fleet_remote_latency_samples: lat.len(),
+        fleet_local_p99_ms_during_stall: percentile(&sorted(&latency.local_stalled_ms), 0.99),
+        fleet_local_p99_ms_without_stall: percentile(&sorted(&latency.local_ms), 0.99),
+        fleet_local_samples: [latency.local_stalled_ms.len(), latency.local_ms.len()],
         fleet_bytes_per_s_per_robot: bytes.iter().copied().fold(0.0, f64::max),
         fleet_bytes_per_s_each: bytes,
         fleet_remote_class_accuracy_gap: gap,
@@ -459,6 +527,11 @@ fn print(s: &FleetSummary, json: bool) -> Result<()> {
         ms(s.fleet_remote_latency_p50_ms),
         ms(s.fleet_remote_latency_p99_ms),
         s.fleet_remote_latency_samples
+    );
+    println!(
+        "robot 0's frame -> map p99 while robot 1's fleet process is stopped {} (else {})",
+        ms(s.fleet_local_p99_ms_during_stall),
+        ms(s.fleet_local_p99_ms_without_stall)
     );
     println!("bytes/s per robot (worst) {:.0}", s.fleet_bytes_per_s_per_robot);
     for p in &s.fleet_pairs {
