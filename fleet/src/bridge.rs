@@ -553,4 +553,94 @@ mod tests {
         assert!(text.contains("127.0.0.1:7448"), "{text}");
         assert!(text.contains("127.0.0.1:7447"), "{text}");
     }
+
+    /// A hostile peer on loopback puts 10,000 samples on a robot's key: mutated messages
+    /// (flipped bits, cuts, random header words and bodies), messages of another encoding
+    /// version, keyframes where updates belong, and messages beyond the size limit. Every
+    /// one is counted (refused by reason, or handed on for the daemon to judge), and the
+    /// bridge keeps running.
+    #[test]
+    fn ten_thousand_hostile_samples_are_each_counted_and_nothing_crashes() {
+        use crate::wire::tests::{message, Rng};
+        use zenoh::qos::CongestionControl;
+        let pid = std::process::id();
+        let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+        let mut config = FleetConfig::default_config();
+        config.fleet.name = format!("flood{pid}");
+        config.fleet.prefix = format!("flood-{pid}");
+        config.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+        config.share.queue = 16_384;
+        let mut bridge = Bridge::start(config.clone()).unwrap();
+        let mut rogue = FleetConfig::default_config();
+        rogue.zenoh.listen = Vec::new();
+        rogue.zenoh.connect = vec![format!("tcp/127.0.0.1:{port}")];
+        let session = zenoh::open(zenoh_config(&rogue).unwrap()).wait().unwrap();
+        let publisher = session
+            .declare_publisher(key(&config.fleet.name, "x", "cells"))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .unwrap();
+        // The link is up once a probe arrives.
+        let probe = {
+            let mut m = message(2);
+            m.kind = EvidenceKind::Update;
+            let mut b = Vec::new();
+            wire::encode(&m, false, &mut b);
+            b
+        };
+        let start = Instant::now();
+        while bridge.counters.received == 0 {
+            assert!(start.elapsed() < Duration::from_secs(30), "the hostile peer never connected");
+            publisher.put(probe.clone()).wait().unwrap();
+            bridge.step();
+        }
+        // The probes still in flight arrive before the hostile samples: take them first.
+        let settle = Instant::now();
+        while settle.elapsed() < Duration::from_secs(1) {
+            bridge.step();
+        }
+        let before = bridge.counters.received;
+        let (mut plain, mut rng) = (Vec::new(), Rng(0x0bad_cafe));
+        let mut update = message(6);
+        update.kind = EvidenceKind::Update;
+        wire::encode(&update, false, &mut plain);
+        let mut keyframe = Vec::new();
+        wire::encode(&message(6), true, &mut keyframe);
+        for i in 0..10_000u32 {
+            let mut b = plain.clone();
+            match i % 10 {
+                0 => b = keyframe.clone(),
+                1 => b[4] = 9,
+                2 if i % 1000 == 2 => b = vec![0; config.share.max_message_bytes + 1],
+                3 => {
+                    let len = rng.below(b.len());
+                    b.truncate(len);
+                }
+                4 => b = (0..rng.below(300)).map(|_| rng.next() as u8).collect(),
+                _ => {
+                    for _ in 0..1 + rng.below(6) {
+                        let at = rng.below(b.len());
+                        b[at] ^= 1 << rng.below(8);
+                    }
+                }
+            }
+            publisher.put(b).wait().unwrap();
+            if i % 50 == 0 {
+                bridge.step();
+            }
+        }
+        let start = Instant::now();
+        while bridge.counters.received - before < 10_000 && start.elapsed() < Duration::from_secs(60) {
+            bridge.step();
+        }
+        let c = &bridge.counters;
+        assert_eq!(c.received - before, 10_000, "samples lost before the bridge counted them: {c:?}");
+        let refused: u64 = c.refused.values().sum();
+        // The probes were forwarded; every hostile sample is refused or handed on, once.
+        assert_eq!(refused + c.forwarded + c.forward_failures, c.received, "{c:?}");
+        for reason in ["version", "kind", "too_large", "length"] {
+            assert!(c.refused.get(reason).is_some_and(|n| *n > 0), "no sample refused for {reason}: {c:?}");
+        }
+        assert_eq!(c.robots.keys().collect::<Vec<_>>(), ["x"]);
+    }
 }

@@ -284,10 +284,11 @@ fn renormalise(p: &mut [f32]) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn message(cells: usize) -> Message {
+    /// A keyframe message of `cells` cells with three classes and three conditions.
+    pub(crate) fn message(cells: usize) -> Message {
         let cells = (0..cells)
             .map(|i| {
                 let mut c = EvidenceCell {
@@ -379,17 +380,17 @@ mod tests {
     }
 
     /// A small seeded generator (xorshift64*), so the fuzz run is the same every time.
-    struct Rng(u64);
+    pub(crate) struct Rng(pub(crate) u64);
 
     impl Rng {
-        fn next(&mut self) -> u64 {
+        pub(crate) fn next(&mut self) -> u64 {
             self.0 ^= self.0 >> 12;
             self.0 ^= self.0 << 25;
             self.0 ^= self.0 >> 27;
             self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
         }
 
-        fn below(&mut self, n: usize) -> usize {
+        pub(crate) fn below(&mut self, n: usize) -> usize {
             (self.next() % n as u64) as usize
         }
     }
