@@ -241,6 +241,15 @@ pub struct QueryArgs {
     /// Print the whole record as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Ask every robot of the fleet instead (through `terraspec-fleet query`, beside this
+    /// binary): each robot's cell, merged, robots present but silent marked (JSON; exit
+    /// code 3 when partial).
+    #[arg(long)]
+    pub fleet: bool,
+    /// The terraspec-fleet config naming the fleet and its endpoints (default: its
+    /// embedded defaults).
+    #[arg(long, requires = "fleet")]
+    pub fleet_config: Option<PathBuf>,
 }
 
 /// `terraspec watch`.

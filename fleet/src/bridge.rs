@@ -5,7 +5,10 @@
 //! - `cells`: each own update, as it comes ([`crate::wire`], not compressed);
 //! - `keyframe`: a queryable answering with the latest own keyframe (deflated), for late
 //!   joiners, restarts and gaps;
-//! - `alive`: a liveliness token while the process runs.
+//! - `alive`: a liveliness token while the process runs;
+//! - `cell?x=<m>;y=<m>`: a queryable answering with this robot's published cell at a map
+//!   point (JSON, [`CellAnswer`]), asked of the daemon's query service; `terraspec-fleet
+//!   query` (and `terraspec query --fleet`) asks every robot at once.
 //!
 //! Inbound samples wait in a bounded ring (the oldest dropped), are judged by
 //! [`crate::wire::decode`] and by the message's own robot and fleet (a sample must come from
@@ -16,17 +19,19 @@
 //! stalled peer costs queue space, never the daemon's time.
 
 use std::collections::BTreeMap;
-use std::sync::{Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use terraspec_ipc::evidence::{
     EvidenceCell, EvidenceHeader, EvidenceKind, RemoteRejection, MAX_EVIDENCE_CELLS, ROBOT_NAME_LEN,
 };
-use terraspec_ipc::ports::{EvidenceReader, EvidenceRoute, EvidenceSample, EvidenceWriter};
+use terraspec_ipc::map::provenance;
+use terraspec_ipc::ports::{EvidenceReader, EvidenceRoute, EvidenceSample, EvidenceWriter, Query, QueryClientPort};
 use terraspec_ipc::publisher::Verdict;
+use terraspec_ipc::query::{QueryRequest, QueryResponse, QueryStatus};
 use terraspec_ipc::services::ServiceNames;
-use terraspec_ipc::transport::{self, IpcNode};
+use terraspec_ipc::transport::{self, Ipc, IpcNode};
 use terraspec_ipc::{decode_name, encode_name, IPC_VERSION};
 use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::liveliness::LivelinessToken;
@@ -112,6 +117,16 @@ pub struct Bridge {
     cells: Subscriber<RingChannelHandler<Sample>>,
     alive: Subscriber<FifoChannelHandler<Sample>>,
     pending: Vec<(String, Instant, FifoChannelHandler<Reply>)>,
+    _cell_queryable: Queryable<()>,
+    /// Cell queries from the network, waiting for the daemon (bounded).
+    cell_queries: mpsc::Receiver<zenoh::query::Query>,
+    /// Cell queries sent to the daemon: the network's query, the daemon's pending answer,
+    /// and when to give up.
+    asked: Vec<(zenoh::query::Query, DaemonAnswer, Instant)>,
+    daemon_query: Query<QueryClientPort>,
+    /// The model's class and condition names, from the latest own message.
+    classes: Vec<String>,
+    conditions: Vec<String>,
     peers: BTreeMap<String, PeerState>,
     own: EvidenceReader,
     remote: EvidenceWriter,
@@ -203,6 +218,16 @@ impl Bridge {
             })
             .wait()
             .map_err(zenoh_err("declaring the keyframe queryable"))?;
+        let (cell_tx, cell_queries) = mpsc::sync_channel(CELL_QUERIES);
+        let cell_queryable = session
+            .declare_queryable(key(&fleet, &robot, "cell"))
+            .callback(move |query| {
+                // Full: the query gets no answer from this robot and its asker times out.
+                let _ = cell_tx.try_send(query);
+            })
+            .wait()
+            .map_err(zenoh_err("declaring the cell queryable"))?;
+        let daemon_query = Query::client(&node, &names)?;
         let token = session
             .liveliness()
             .declare_token(key(&fleet, &robot, "alive"))
@@ -232,6 +257,12 @@ impl Bridge {
             cells,
             alive,
             pending: Vec::new(),
+            _cell_queryable: cell_queryable,
+            cell_queries,
+            asked: Vec::new(),
+            daemon_query,
+            classes: Vec::new(),
+            conditions: Vec::new(),
             peers: BTreeMap::new(),
             own,
             remote,
@@ -263,6 +294,7 @@ impl Bridge {
             }
         }
         self.take_replies();
+        self.answer_cell_queries();
         let served = *self.served.lock().expect("served lock");
         (self.counters.keyframes_served, self.counters.served_bytes) = served;
     }
@@ -308,6 +340,8 @@ impl Bridge {
             self.own_epoch = h.epoch;
         }
         let count = (h.cell_count as usize).min(sample.payload().len());
+        self.classes = names(&h.class_names[..(h.class_count as usize).min(h.class_names.len())]);
+        self.conditions = names(&h.condition_names[..(h.condition_count as usize).min(h.condition_names.len())]);
         let message = Message {
             kind,
             epoch: h.epoch,
@@ -316,8 +350,8 @@ impl Bridge {
             parts: 1,
             counter: 0,
             resolution: h.resolution,
-            classes: names(&h.class_names[..(h.class_count as usize).min(h.class_names.len())]),
-            conditions: names(&h.condition_names[..(h.condition_count as usize).min(h.condition_names.len())]),
+            classes: self.classes.clone(),
+            conditions: self.conditions.clone(),
             cells: sample.payload()[..count].to_vec(),
         };
         match kind {
@@ -341,6 +375,40 @@ impl Bridge {
                 self.counters.own_keyframes += 1;
             }
             EvidenceKind::Forget => {}
+        }
+    }
+
+    /// Sends the network's cell queries to the daemon and answers those the daemon
+    /// answered (or gave up on: an error reply after [`DAEMON_TIMEOUT`]).
+    fn answer_cell_queries(&mut self) {
+        while let Ok(query) = self.cell_queries.try_recv() {
+            let point = |name: &str| query.parameters().get(name).and_then(|v| v.parse::<f64>().ok());
+            let (Some(x), Some(y)) = (point("x"), point("y")) else {
+                let _ = query.reply_err("a cell query needs x=<m>;y=<m>").wait();
+                continue;
+            };
+            match self.daemon_query.port().send_copy(QueryRequest::world(x, y)) {
+                Ok(pending) => self.asked.push((query, pending, Instant::now() + DAEMON_TIMEOUT)),
+                Err(e) => {
+                    let _ = query.reply_err(format!("the daemon's query service refused: {e:?}")).wait();
+                }
+            }
+        }
+        let asked = std::mem::take(&mut self.asked);
+        for (query, pending, deadline) in asked {
+            match pending.receive() {
+                Ok(Some(response)) => {
+                    let answer = CellAnswer::new(&self.config.fleet.robot, &response, &self.classes, &self.conditions);
+                    let json = serde_json::to_vec(&answer).expect("an answer serialises");
+                    // This robot's own key: replies under the query's wildcard key would be
+                    // consolidated into one.
+                    let _ = query.reply(key(&self.config.fleet.name, &self.config.fleet.robot, "cell"), json).wait();
+                }
+                Ok(None) if Instant::now() < deadline => self.asked.push((query, pending, deadline)),
+                _ => {
+                    let _ = query.reply_err("the daemon did not answer").wait();
+                }
+            }
         }
     }
 
@@ -509,6 +577,63 @@ impl Bridge {
                     tracing::debug!(error = %e, "handing remote evidence to the daemon failed");
                 }
             }
+        }
+    }
+}
+
+/// Cell queries waiting for the daemon at most; more are not answered.
+const CELL_QUERIES: usize = 64;
+/// How long a cell query waits for the daemon.
+const DAEMON_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// The daemon's pending answer to one cell query.
+type DaemonAnswer = iceoryx2::pending_response::PendingResponse<Ipc, QueryRequest, (), QueryResponse, ()>;
+
+/// One robot's answer to a cell query (`terraspec/<fleet>/<robot>/cell`), as JSON.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct CellAnswer {
+    /// The answering robot.
+    pub robot: String,
+    /// `ok`, `outside_map` or `bad_request` (the daemon's [`QueryStatus`]).
+    pub status: String,
+    /// The cell's class name, if it has one.
+    pub class: Option<String>,
+    /// Probability of that class.
+    pub confidence: f32,
+    /// The cell's condition name, if it has one.
+    pub condition: Option<String>,
+    /// Friction and its std.
+    pub friction_mean: f32,
+    /// Std of `friction_mean`.
+    pub friction_std: f32,
+    /// Provenance names (`seen`, `measured`, `remote`, …).
+    pub provenance: Vec<String>,
+    /// The robot's own views of the cell.
+    pub observations: u32,
+}
+
+impl CellAnswer {
+    fn new(robot: &str, r: &QueryResponse, classes: &[String], conditions: &[String]) -> CellAnswer {
+        let c = &r.cell;
+        let name = |names: &[String], id: u8| names.get(id as usize).cloned();
+        let bits = [
+            (provenance::SEEN, "seen"),
+            (provenance::MEASURED, "measured"),
+            (provenance::CORRECTED, "corrected"),
+            (provenance::RESTORED, "restored"),
+            (provenance::LEARNED, "learned"),
+            (provenance::REMOTE, "remote"),
+        ];
+        CellAnswer {
+            robot: robot.to_string(),
+            status: QueryStatus::from_wire(r.status).map_or("unknown", QueryStatus::name).to_string(),
+            class: name(classes, c.class_id),
+            confidence: c.confidence,
+            condition: name(conditions, c.condition_id),
+            friction_mean: c.friction_mean,
+            friction_std: c.friction_std,
+            provenance: bits.iter().filter(|(b, _)| c.provenance & b != 0).map(|(_, n)| n.to_string()).collect(),
+            observations: c.observations,
         }
     }
 }

@@ -3,6 +3,7 @@
 
 mod bridge;
 mod config;
+mod fleet_query;
 mod wire;
 
 use std::path::PathBuf;
@@ -33,6 +34,26 @@ struct Args {
     /// Write the counters as JSON to this file at every report and at exit (atomically).
     #[arg(long)]
     report: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Option<Sub>,
+}
+
+/// What to do instead of running the bridge.
+#[derive(Debug, clap::Subcommand)]
+enum Sub {
+    /// Ask every robot of the fleet for its cell at a map point; print the answers merged
+    /// (JSON), robots present but silent marked `missing` (exit code 3 when partial).
+    Query {
+        /// Map-frame x (m).
+        #[arg(allow_negative_numbers = true)]
+        x: f64,
+        /// Map-frame y (m).
+        #[arg(allow_negative_numbers = true)]
+        y: f64,
+        /// How long to wait for the answers (ms).
+        #[arg(long, default_value_t = 1000)]
+        timeout_ms: u64,
+    },
 }
 
 fn main() -> anyhow::Result<()> {
@@ -48,6 +69,11 @@ fn main() -> anyhow::Result<()> {
     if args.check_config {
         println!("config is valid");
         return Ok(());
+    }
+    if let Some(Sub::Query { x, y, timeout_ms }) = args.command {
+        let answer = fleet_query::ask(&config, x, y, Duration::from_millis(timeout_ms))?;
+        println!("{}", serde_json::to_string_pretty(&answer)?);
+        std::process::exit(if answer.partial { 3 } else { 0 });
     }
     tracing_subscriber::fmt()
         .with_env_filter(

@@ -14,7 +14,9 @@ use std::time::Duration;
 use terraspec_ipc::frame::Pose;
 use terraspec_ipc::map::{provenance, Cell};
 use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
-use terraspec_tests::{bin, test_model, unique_prefix, wait_for, wall_ns, ChildGuard, DaemonProcess, WATCHDOG};
+use terraspec_tests::{
+    bin, run_bounded, test_model, unique_prefix, wait_for, wall_ns, ChildGuard, DaemonProcess, WATCHDOG,
+};
 
 /// A port nothing listens on now.
 fn free_port() -> u16 {
@@ -118,6 +120,27 @@ fn a_robot_holds_what_another_saw_and_keeps_it_through_restarts() {
         assert_eq!(b.observations, 0, "B never observed it");
     }
     assert!(map_a.cells.iter().all(|c| c.provenance & provenance::REMOTE == 0), "A's own map took an echo");
+
+    // A fleet query at a cell only A saw: both robots answer, A from its own view, B from A's.
+    let (&(gx, gy), a_cell) = own.iter().find(|(k, _)| heard.contains_key(k)).expect("a shared cell");
+    let r = f64::from(map_a.header.resolution);
+    let (x, y) = ((gx as f64 + 0.5) * r, (gy as f64 + 0.5) * r);
+    let mut cmd = Command::new(bin("terraspec"));
+    cmd.args(["query", "--fleet", "--fleet-config"]).arg(dir.path().join("fleet-b.toml"));
+    cmd.args([&x.to_string(), &y.to_string(), "--prefix", &prefix_b, "--timeout", "3s"]);
+    let out = run_bounded("terraspec query --fleet", cmd, WATCHDOG);
+    assert_eq!(out.code, Some(0), "{}", out.describe());
+    let answer: serde_json::Value = serde_json::from_str(&out.stdout).expect("JSON");
+    let robots: Vec<&str> =
+        answer["answers"].as_array().unwrap().iter().map(|a| a["robot"].as_str().unwrap()).collect();
+    assert_eq!(robots, ["a", "b"], "{answer}");
+    assert_eq!(answer["partial"], false);
+    let (from_a, from_b) = (&answer["answers"][0], &answer["answers"][1]);
+    assert!(from_a["provenance"].as_array().unwrap().iter().any(|p| p == "seen"), "{answer}");
+    assert!(from_b["provenance"].as_array().unwrap().iter().any(|p| p == "remote"), "{answer}");
+    assert_eq!(from_a["class"], from_b["class"]);
+    assert!(from_a["observations"].as_u64() > Some(0) && a_cell.observations > 0);
+    assert_eq!(from_b["observations"].as_u64(), Some(0), "B never observed it: {answer}");
 
     // A's fleet process crashes: B keeps what it holds; a new one carries A's next views.
     fleet_a.kill();

@@ -1,6 +1,6 @@
 //! `terraspec query X Y`: one cell of the live map, as text or as a JSON record.
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, NO_CLASS, NO_CONDITION};
 use terraspec_ipc::query::{QueryRequest, QueryResponse, QueryStatus};
@@ -14,6 +14,9 @@ const TOP_CLASSES: usize = 3;
 
 /// Runs `query`.
 pub fn run(global: &GlobalArgs, args: &QueryArgs) -> Result<()> {
+    if args.fleet {
+        return ask_fleet(global, args);
+    }
     let conn = super::connect(global)?;
     let map = conn.latest_map()?;
     let response = conn.query(QueryRequest::world(args.x, args.y))?;
@@ -24,6 +27,25 @@ pub fn run(global: &GlobalArgs, args: &QueryArgs) -> Result<()> {
         print!("{}", record.to_text());
     }
     Ok(())
+}
+
+/// `query --fleet`: runs `terraspec-fleet query` (beside this binary, so the CLI itself
+/// links no network code) and passes its answer and exit code on.
+fn ask_fleet(global: &GlobalArgs, args: &QueryArgs) -> Result<()> {
+    let bin = std::env::current_exe()?.with_file_name("terraspec-fleet");
+    anyhow::ensure!(bin.is_file(), "{} is not built: `cargo build --release -p terraspec-fleet`", bin.display());
+    let mut cmd = std::process::Command::new(&bin);
+    if let Some(config) = &args.fleet_config {
+        cmd.arg("--config").arg(config);
+    }
+    cmd.args(["query", &args.x.to_string(), &args.y.to_string(), "--timeout-ms"]);
+    cmd.arg(global.timeout.as_millis().to_string());
+    let status = cmd.status().with_context(|| format!("running {}", bin.display()))?;
+    match status.code() {
+        Some(0) => Ok(()),
+        Some(code) => std::process::exit(code),
+        None => anyhow::bail!("{} was killed", bin.display()),
+    }
 }
 
 /// Fails with a clear message unless the daemon answered with a cell.
