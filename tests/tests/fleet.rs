@@ -24,14 +24,29 @@ fn free_port() -> u16 {
     listener.local_addr().expect("its address").port()
 }
 
-/// Starts `terraspec-fleet` as `robot` of `fleet` for the daemon on `prefix`.
+/// Starts `terraspec-fleet` as `robot` of `fleet` for the daemon on `prefix`, in peer mode.
 fn start_fleet(dir: &Path, fleet: &str, robot: &str, prefix: &str, listen: u16, connect: &[u16]) -> ChildGuard {
+    start_fleet_as(dir, fleet, robot, prefix, "peer", Some(listen), connect)
+}
+
+/// Starts `terraspec-fleet` in Zenoh `mode`, listening on `listen` (none for a client).
+fn start_fleet_as(
+    dir: &Path,
+    fleet: &str,
+    robot: &str,
+    prefix: &str,
+    mode: &str,
+    listen: Option<u16>,
+    connect: &[u16],
+) -> ChildGuard {
     let connect: Vec<String> = connect.iter().map(|p| format!("\"tcp/127.0.0.1:{p}\"")).collect();
+    let listen = listen.map(|p| format!("\"tcp/127.0.0.1:{p}\"")).unwrap_or_default();
     let text = terraspec_fleet_default()
         .replace("name = \"fleet\"", &format!("name = \"{fleet}\""))
         .replace("robot = \"a\"", &format!("robot = \"{robot}\""))
         .replace("prefix = \"terraspec\"", &format!("prefix = \"{prefix}\""))
-        .replace("listen = [\"tcp/127.0.0.1:7447\"]", &format!("listen = [\"tcp/127.0.0.1:{listen}\"]"))
+        .replace("mode = \"peer\"", &format!("mode = \"{mode}\""))
+        .replace("listen = [\"tcp/127.0.0.1:7447\"]", &format!("listen = [{listen}]"))
         .replace("connect = []", &format!("connect = [{}]", connect.join(",")))
         .replace("keyframe-request-interval-ms = 1000", "keyframe-request-interval-ms = 200")
         .replace("report-interval-ms = 10000", "report-interval-ms = 200");
@@ -172,5 +187,32 @@ fn a_robot_holds_what_another_saw_and_keeps_it_through_restarts() {
         let seen_epoch = v["robots"]["a"].as_u64()?;
         let rebuilt = planner_b.latest_map().filter(|m| remote_only(m) >= 20);
         (seen_epoch >= epoch && rebuilt.is_some()).then_some(())
+    });
+}
+
+#[test]
+fn robots_meet_through_a_router() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = test_model();
+    let (prefix_a, prefix_b, prefix_hub) = (unique_prefix("route-a"), unique_prefix("route-b"), unique_prefix("hub"));
+    let fleet = format!("r{}", std::process::id());
+    let daemon = |prefix: &str, name: &str| {
+        let snapshot = dir.path().join(format!("{name}.snapshot"));
+        let args = ["--prefix", prefix, "--model", model.to_str().unwrap(), "--snapshot", snapshot.to_str().unwrap()];
+        DaemonProcess::start(dir.path(), name, &args)
+    };
+    let (_daemon_a, _daemon_b) = (daemon(&prefix_a, "daemon-a"), daemon(&prefix_b, "daemon-b"));
+    let planner_b = TestPlanner::open(&prefix_b);
+    wait_for("B's start-up map", WATCHDOG, || planner_b.latest_map());
+    // The hub routes for the robots (a terraspec-fleet in router mode, without a daemon of
+    // its own); the robots are its clients and never meet directly.
+    let hub = free_port();
+    let _hub = start_fleet_as(dir.path(), &fleet, "hub", &prefix_hub, "router", Some(hub), &[]);
+    let _fleet_a = start_fleet_as(dir.path(), &fleet, "a", &prefix_a, "client", None, &[hub]);
+    let _fleet_b = start_fleet_as(dir.path(), &fleet, "b", &prefix_b, "client", None, &[hub]);
+    let mut camera = TestCamera::open(&prefix_a);
+    wait_for("B's map to hold A's cells through the router", WATCHDOG, || {
+        drive(&mut camera, 3);
+        planner_b.latest_map().filter(|m| remote_only(m) >= 20)
     });
 }
