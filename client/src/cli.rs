@@ -224,6 +224,10 @@ pub struct DemoArgs {
     /// daemon and terraspec-fleet process, sharing over Zenoh on loopback (docs/fleet.md).
     #[arg(long, value_parser = clap::value_parser!(u64).range(2..=4))]
     pub fleet: Option<u64>,
+    /// With `--fleet`: the same robots and world, each alone (no fleet process), for the
+    /// friction figures a fleet run is compared with.
+    #[arg(long, requires = "fleet")]
+    pub fleet_alone: bool,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,

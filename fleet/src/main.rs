@@ -86,7 +86,7 @@ fn main() -> anyhow::Result<()> {
         signal_hook::flag::register(signal, stop.clone()).context("installing the signal handlers")?;
     }
     let interval = Duration::from_millis(config.share.report_interval_ms);
-    let mut bridge = Bridge::start(config).context("starting terraspec-fleet")?;
+    let Some(mut bridge) = start(&config, &stop)? else { return Ok(()) };
     let mut last_report = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         bridge.step();
@@ -98,6 +98,22 @@ fn main() -> anyhow::Result<()> {
     report(&bridge, args.report.as_deref())?;
     tracing::info!("terraspec-fleet stopped");
     Ok(())
+}
+
+/// Starts the bridge; while the network side cannot open (a client whose router is not up
+/// yet), tries again once a second until it can or a signal stops it (`None`).
+fn start(config: &FleetConfig, stop: &AtomicBool) -> anyhow::Result<Option<Bridge>> {
+    loop {
+        match Bridge::start(config.clone()) {
+            Ok(bridge) => return Ok(Some(bridge)),
+            Err(bridge::StartError::Zenoh(e)) if !stop.load(Ordering::Relaxed) => {
+                tracing::warn!(error = %e, "the Zenoh session did not open; trying again in 1 s");
+                std::thread::sleep(Duration::from_secs(1));
+            }
+            Err(bridge::StartError::Zenoh(_)) => return Ok(None),
+            Err(e) => return Err(anyhow::Error::new(e).context("starting terraspec-fleet")),
+        }
+    }
 }
 
 /// Logs the counters and writes them to `path` if given.

@@ -96,6 +96,11 @@ impl LearnedLayer {
         self.learner.learn(now_ns, cell, z, &conditions, model, measured);
     }
 
+    /// True when slot `slot` has an appearance to learn on (it was seen).
+    pub fn has_appearance(&self, slot: usize) -> bool {
+        self.views[slot] > 0
+    }
+
     /// Slot `slot` left the window.
     pub fn clear_slot(&mut self, slot: usize) {
         self.views[slot] = 0;

@@ -139,7 +139,9 @@ impl TerrainMap {
 
     /// Takes one remote message's `cells` (validated by the caller) from robot `id.robot`,
     /// trusted `trust`, at map time `now_ns`: each cell in the window replaces the robot's
-    /// earlier word on it (unless that came from a later message) and is marked changed.
+    /// earlier word on it (unless that came from a later message) and is marked changed; a
+    /// settled measurement of the sender's wheels teaches the friction learner once per
+    /// drive ([`RemoteLayer::teach`]).
     /// Returns the cells taken and those outside the window, or why the message was refused ([`RemoteLayer::admit`]).
     pub fn fuse_remote(
         &mut self,
@@ -154,7 +156,8 @@ impl TerrainMap {
         let (mut taken, mut outside) = (0, 0);
         let cap = layer.evidence_cap();
         for cell in cells {
-            let Some(slot) = self.window.slot((i64::from(cell.gx), i64::from(cell.gy))) else {
+            let world = (i64::from(cell.gx), i64::from(cell.gy));
+            let Some(slot) = self.window.slot(world) else {
                 outside += 1;
                 continue;
             };
@@ -163,6 +166,14 @@ impl TerrainMap {
             }
             taken += 1;
             mark(&mut self.changed, &mut self.changed_by, slot, REMOTE_CHANGE);
+            // Friction another robot's wheels measured teaches the learner too, on this
+            // robot's own appearance of the cell (a no-op for a cell it never saw).
+            let Some(learned) = self.learned.as_mut().filter(|l| l.has_appearance(slot)) else { continue };
+            if let Some(friction) = layer.teach(slot, row, now_ns) {
+                let state = &self.states[slot];
+                let prior = learner_prior(self.conditions.as_ref(), slot, state);
+                learned.learn(slot, world, state, prior, friction, now_ns);
+            }
         }
         self.mark_forgotten();
         Ok((taken, outside))
@@ -687,5 +698,66 @@ mod tests {
         assert!(cell.friction_mean > 0.5, "the measured remote friction moved it: {}", cell.friction_mean);
         // The own evidence of the cell is still its own.
         assert_eq!(map.write_own_evidence(&mut own, true, map.stamp_ns, u64::MAX, &p), slots);
+    }
+
+    #[test]
+    fn another_robots_settled_wheel_measurement_teaches_the_learner_once_per_drive() {
+        use crate::learner::{FrictionLearner, LearnerParams};
+        use crate::remote::{MessageId, RemoteSettings};
+        use terraspec_core::config::raw::RawLearner;
+        use terraspec_ipc::evidence::EvidenceKind;
+        use terraspec_ipc::map::provenance;
+        let p = FusionParams::from(&RawFusion::default());
+        let params = LearnerParams::new(&RawLearner { warmup_views: 1, ..RawLearner::default() });
+        let learner = FrictionLearner::new(params, 3, 2).expect("an embedding");
+        let settings = RemoteSettings { max_robots: 2, age_scale_s: 120.0, evidence_cap: 4.0 };
+        let mut map = TerrainMap::new(&RawMap { resolution: 1.0, width: 3, height: 2 }, 3)
+            .with_learned(Some(LearnedLayer::new(learner, 6, 6)))
+            .with_remote(Some(RemoteLayer::new(6, settings)));
+        let (ox, oy) = map.window().origin();
+        let seen = (ox, oy);
+        let obs = Observation {
+            stamp_ns: 1_000,
+            quality: 1.0,
+            spectrum: &[0.2, 0.3, 0.4],
+            class_probs: &[0.5, 0.5],
+            condition_probs: &[],
+            friction_mean: 0.6,
+            friction_log_var: -4.0,
+            embedding: &[0.1, 0.2, 0.3],
+        };
+        map.fuse(seen, &obs, &p, &Novelty::Prototypes(Vec::new()), None).unwrap();
+        let word = |gx: i64, gy: i64, measured_age_ms: u32| {
+            let mut w = EvidenceCell {
+                gx: gx as i32,
+                gy: gy as i32,
+                friction_mean: 0.2,
+                friction_std: 0.02,
+                evidence: 2.0,
+                measured_evidence: 3.0,
+                observed_age_ms: 10,
+                measured_age_ms,
+                ..Default::default()
+            };
+            w.class_probs[..2].copy_from_slice(&[0.5, 0.5]);
+            w.provenance = provenance::SEEN | provenance::MEASURED;
+            w
+        };
+        let now = 10_000_000_000;
+        let learned = |map: &TerrainMap| map.learner_report().unwrap().learned;
+        let id = |sequence| MessageId { robot: "b", epoch: 1, sequence, kind: EvidenceKind::Update, part: 0 };
+        // Still under the sender's wheels: not yet.
+        map.fuse_remote(&id(1), &[word(seen.0, seen.1, 200)], 1.0, now).unwrap();
+        assert_eq!(learned(&map), 0);
+        // Settled: taught once, however often the word comes again.
+        map.fuse_remote(&id(2), &[word(seen.0, seen.1, 2_000)], 1.0, now).unwrap();
+        map.fuse_remote(&id(3), &[word(seen.0, seen.1, 2_001)], 1.0, now + 1_000_000).unwrap();
+        assert_eq!(learned(&map), 1);
+        // A cell this robot never saw has no appearance to learn on.
+        map.fuse_remote(&id(4), &[word(seen.0 + 1, seen.1, 2_000)], 1.0, now).unwrap();
+        assert_eq!(learned(&map), 1);
+        // Another drive over the seen cell, later: taught again.
+        map.fuse_remote(&id(5), &[word(seen.0, seen.1, 2_000)], 1.0, now + 5_000_000_000).unwrap();
+        assert_eq!(learned(&map), 2);
     }
 }

@@ -13,7 +13,7 @@
 //! class accuracy compares with its own. One PNG per robot (`render --layer source`) shows
 //! its own and its remote cells.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::AtomicBool;
@@ -33,6 +33,7 @@ use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{self, Ipc};
 use terraspec_ipc::wall_ns;
 use terraspec_sim::drive::{drive_synthetic, SyntheticOptions};
+use terraspec_sim::wheels::DrivenCells;
 use terraspecd::Signals;
 
 use super::camera::wheels_from;
@@ -79,6 +80,11 @@ struct FleetSummary {
     fleet_bytes_per_s_each: Vec<f64>,
     /// Worst pair: B's class accuracy on the cells only A saw minus A's own on them.
     fleet_remote_class_accuracy_gap: Option<f64>,
+    /// Whether the robots shared (false with `--fleet-alone`).
+    fleet_sharing: bool,
+    /// Per robot: friction MAE on the cells it saw that no robot drove over (compare a run
+    /// with `--fleet-alone`, same seed, for `fleet_friction_mae_seen_only_alone`).
+    fleet_friction_mae_seen_only: Vec<Option<f64>>,
     fleet_pairs: Vec<PairScore>,
     /// Per robot: cells it holds only from others, and cells it saw itself.
     fleet_remote_only_cells: Vec<usize>,
@@ -107,7 +113,8 @@ struct Robot {
     prefix: String,
     daemon: Option<JoinHandle<Result<FinalCells>>>,
     camera: Option<JoinHandle<Result<u64>>>,
-    fleet: Child,
+    /// Its fleet process (`None` with `--fleet-alone`: the same robots, sharing nothing).
+    fleet: Option<Child>,
     report: PathBuf,
     feed: MapFeed,
     own: EvidenceReader,
@@ -118,6 +125,7 @@ struct Robot {
 
 /// Runs the fleet demo with `n` robots.
 pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
+    let alone = args.fleet_alone;
     let fleet_bin = std::env::current_exe()?.with_file_name("terraspec-fleet");
     if !fleet_bin.is_file() {
         bail!(
@@ -137,6 +145,8 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
     let fleet_name = format!("demo{}", std::process::id());
     let ports: Vec<u16> = (0..n).map(|_| free_port()).collect::<Result<_>>()?;
     let node = transport::create_node("terraspec-demo-fleet")?;
+    // The cells any robot's wheels drove over: the seen-only cells are those none did.
+    let driven: DrivenCells = Arc::default();
     let mut robots = Vec::with_capacity(n);
     for k in 0..n {
         let name = format!("r{k}");
@@ -154,9 +164,12 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         // Views are not scored here: the tap's receiver is dropped, so the daemon drops them.
         let (tap, _) = mpsc::sync_channel(1);
         let (daemon, classes) = start_daemon(config, signals.clone(), tap)?;
-        let camera = start_camera(&prefix, args, classes, &stop, k, n)?;
+        let camera = start_camera(&prefix, args, classes, &stop, k, n, &driven)?;
         let report = dir.join(format!("{name}.json"));
-        let fleet = start_fleet(&fleet_bin, &dir, &fleet_name, &name, &prefix, ports[k], &ports[..k], &report)?;
+        let fleet = match alone {
+            true => None,
+            false => Some(start_fleet(&fleet_bin, &dir, &fleet_name, &name, &prefix, ports[k], &ports[..k], &report)?),
+        };
         let conn = Connection::open(&prefix, global.timeout)?;
         let names = ServiceNames::new(&prefix);
         let updates_service = transport::updates(&node, &names.updates())?;
@@ -188,8 +201,7 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         if stalled != latency.stalled {
             // SIGSTOP / SIGCONT robot 1's fleet process: a peer whose network side hangs.
             let signal = if stalled { libc::SIGSTOP } else { libc::SIGCONT };
-            // SAFETY: kill(2) on our own child's pid.
-            unsafe { libc::kill(robots[1].fleet.id() as i32, signal) };
+            signal_fleet(&robots[1], signal);
             latency.stalled = stalled;
         }
         for (k, r) in robots.iter_mut().enumerate() {
@@ -206,8 +218,7 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
     }
     let elapsed = start.elapsed().as_secs_f64();
     if latency.stalled {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(robots[1].fleet.id() as i32, libc::SIGCONT) };
+        signal_fleet(&robots[1], libc::SIGCONT);
     }
     signals.request_stop();
     for r in &mut robots {
@@ -217,11 +228,13 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         if let Some(d) = r.daemon.take() {
             d.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
         }
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(r.fleet.id() as i32, libc::SIGTERM) };
-        let _ = r.fleet.wait();
+        signal_fleet(r, libc::SIGTERM);
+        if let Some(f) = r.fleet.as_mut() {
+            let _ = f.wait();
+        }
     }
-    let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir)?;
+    let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?.clone();
+    let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir, &driven)?;
     print(&summary, args.json)
 }
 
@@ -232,6 +245,14 @@ fn stall_windows(duration: Duration) -> [(Duration, Duration); 2] {
         let from = duration * k / 3;
         (from, from + STALL)
     })
+}
+
+/// Sends `signal` to robot `r`'s fleet process, if it has one.
+fn signal_fleet(r: &Robot, signal: i32) {
+    if let Some(f) = &r.fleet {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(f.id() as i32, signal) };
+    }
 }
 
 fn free_port() -> Result<u16> {
@@ -245,6 +266,7 @@ fn start_camera(
     stop: &Arc<AtomicBool>,
     k: usize,
     n: usize,
+    driven: &DrivenCells,
 ) -> Result<JoinHandle<Result<u64>>> {
     let (wheels, contact_hz, publish_contacts) = wheels_from(&args.contacts)?;
     let opts = SyntheticOptions {
@@ -259,7 +281,7 @@ fn start_camera(
         wheels,
         contact_hz,
         publish_contacts,
-        driven: None,
+        driven: Some(Arc::clone(driven)),
         perturb: None,
         unseen: false,
         frame_exposure: false,
@@ -403,12 +425,13 @@ fn summarise(
     latency: &Latency,
     elapsed: f64,
     dir: &Path,
+    driven: &HashSet<(i64, i64)>,
 ) -> Result<FleetSummary> {
     let lat = sorted(&latency.samples_ms);
     let mut bytes = Vec::new();
     let (mut refused, mut rejected) = (0, 0);
     let mut by_reason: std::collections::BTreeMap<String, u64> = Default::default();
-    for r in robots {
+    for r in robots.iter().filter(|r| r.fleet.is_some()) {
         let v: serde_json::Value =
             std::fs::read_to_string(&r.report).ok().and_then(|t| serde_json::from_str(&t).ok()).with_context(|| {
                 format!("robot {}'s fleet report {} (log in {})", r.name, r.report.display(), dir.display())
@@ -472,6 +495,24 @@ fn summarise(
         }
     }
     let gap = pairs.iter().map(|p| p.told_accuracy - p.saw_accuracy).min_by(f64::total_cmp);
+    // Per robot: friction error on the cells it saw that no robot's wheels drove over.
+    let seen_only_mae = maps
+        .iter()
+        .map(|m| {
+            let truth = truth?;
+            let (mut n, mut abs) = (0usize, 0f64);
+            for (i, c) in m.cells.iter().enumerate() {
+                if c.provenance & provenance::SEEN == 0 || driven.contains(&m.world_cell(i)) {
+                    continue;
+                }
+                let (x, y) = m.header.cell_centre(i);
+                let Some(t) = truth.header.cell_index(x, y).and_then(|k| truth.cells.get(k)) else { continue };
+                n += 1;
+                abs += f64::from((c.friction_mean - t.friction).abs());
+            }
+            (n > 0).then(|| abs / n as f64)
+        })
+        .collect();
     let mut pngs = Vec::new();
     for (r, m) in robots.iter().zip(&maps) {
         let path = format!("demo-fleet-{}.png", r.name);
@@ -502,6 +543,8 @@ fn summarise(
         fleet_bytes_per_s_per_robot: bytes.iter().copied().fold(0.0, f64::max),
         fleet_bytes_per_s_each: bytes,
         fleet_remote_class_accuracy_gap: gap,
+        fleet_sharing: robots.iter().all(|r| r.fleet.is_some()),
+        fleet_friction_mae_seen_only: seen_only_mae,
         fleet_pairs: pairs,
         fleet_remote_only_cells: remote_only,
         fleet_own_cells: own,

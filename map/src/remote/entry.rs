@@ -48,6 +48,9 @@ pub struct RemoteEntry {
     pub novel: u8,
     /// The sequence of the message it came in (a later message's word replaces it).
     pub sequence: u64,
+    /// The contact stamp whose friction this map's learner was taught from this robot's
+    /// word on the cell (0: none), carried from word to word.
+    pub taught_ns: u64,
 }
 
 /// The settings [`merge`] weighs remote evidence by.
@@ -85,6 +88,7 @@ impl RemoteEntry {
             provenance: cell.provenance & !provenance::REMOTE,
             novel: cell.flags & cell_flags::NOVEL,
             sequence,
+            taught_ns: 0,
         }
     }
 
@@ -273,6 +277,7 @@ mod tests {
             provenance: provenance::SEEN | if measured { provenance::MEASURED } else { 0 },
             novel: 0,
             sequence: 1,
+            taught_ns: 0,
         };
         e.class_probs[class] = 1.0;
         e.condition_probs[0] = 1.0;

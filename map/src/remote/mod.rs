@@ -13,6 +13,10 @@ use terraspec_ipc::evidence::{EvidenceKind, RemoteRejection, ROBOT_NAME_LEN};
 
 use entry::{MergeParams, RemoteEntry};
 
+/// A remote measurement teaches the learner once the sender's wheels left the cell this
+/// long ago (and a later one only this long after it: another drive over the cell).
+pub const SETTLED_NS: u64 = 1_000_000_000;
+
 /// How the layer keeps and weighs remote words (`[remote]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RemoteSettings {
@@ -164,13 +168,29 @@ impl RemoteLayer {
     /// false when it was kept.
     pub fn put(&mut self, slot: usize, row: usize, entry: RemoteEntry) -> bool {
         let Some(robot) = self.robots[row].as_mut() else { return false };
+        let mut entry = entry;
         match &robot.words[slot] {
             Some(held) if held.sequence > entry.sequence => return false,
-            Some(_) => {}
+            Some(held) => entry.taught_ns = held.taught_ns,
             None => robot.cells += 1,
         }
         robot.words[slot] = Some(entry);
         true
+    }
+
+    /// The friction robot row `row`'s word on slot `slot` may teach this map's learner at
+    /// `now_ns`, once per drive over the cell: measured by the sender's wheels, the wheels
+    /// gone from it for [`SETTLED_NS`] (so the measurement is whole), and not within
+    /// [`SETTLED_NS`] of the measurement already taught. Marks it taught.
+    pub fn teach(&mut self, slot: usize, row: usize, now_ns: u64) -> Option<f32> {
+        let word = self.robots[row].as_mut()?.words[slot].as_mut()?;
+        let settled = now_ns.saturating_sub(word.measured_ns) >= SETTLED_NS;
+        let new = word.measured_ns > word.taught_ns.saturating_add(SETTLED_NS);
+        if !(word.is_measured() && settled && new) {
+            return None;
+        }
+        word.taught_ns = word.measured_ns;
+        Some(word.friction_mean)
     }
 
     /// The words on slot `slot`, one per robot that said something.
