@@ -87,6 +87,9 @@ pub struct FleetCounters {
     pub daemon_remote: [u64; 3],
     /// The daemon's refusals of remote messages and cells, by reason.
     pub daemon_rejected: BTreeMap<String, u64>,
+    /// Per robot, the last restart's rebuild time (ms): from its first message of a new
+    /// epoch to its keyframe handed to the daemon.
+    pub rebuild_ms: BTreeMap<String, f64>,
 }
 
 impl FleetCounters {
@@ -102,6 +105,8 @@ struct PeerState {
     /// The sender's message counter last seen.
     counter: u32,
     last_request: Option<Instant>,
+    /// When its first message of a new epoch (a restart) came, until its keyframe does.
+    restarted: Option<Instant>,
 }
 
 /// The running bridge.
@@ -512,6 +517,9 @@ impl Bridge {
             return self.counters.refuse("offset");
         };
         self.forward(&robot, &message, (dx, dy));
+        if message.kind == EvidenceKind::Keyframe {
+            self.rebuilt(&robot, message.epoch);
+        }
     }
 
     /// Follows `robot`'s epoch and message counter; asks for its keyframe after a restart or
@@ -523,6 +531,9 @@ impl Bridge {
             m.kind == EvidenceKind::Update && peer.counter != 0 && m.counter != peer.counter.wrapping_add(1),
         );
         let first = peer.epoch == 0;
+        if restarted && !first {
+            peer.restarted = Some(Instant::now());
+        }
         if m.epoch >= peer.epoch {
             peer.epoch = m.epoch;
             if m.kind == EvidenceKind::Update {
@@ -532,6 +543,17 @@ impl Bridge {
         self.counters.robots.insert(robot.to_string(), peer.epoch);
         if m.kind == EvidenceKind::Update && (first || restarted || gap) {
             self.request_keyframe(robot, restarted && !first);
+        }
+    }
+
+    /// A keyframe of `robot`'s epoch `epoch` was handed on: if the robot restarted into it,
+    /// its view is rebuilt; records how long that took since its first new-epoch message.
+    fn rebuilt(&mut self, robot: &str, epoch: u64) {
+        let Some(peer) = self.peers.get_mut(robot).filter(|p| p.epoch == epoch) else { return };
+        if let Some(since) = peer.restarted.take() {
+            let ms = since.elapsed().as_secs_f64() * 1e3;
+            tracing::info!(robot, ms, "a restarted robot's view rebuilt from its keyframe");
+            self.counters.rebuild_ms.insert(robot.to_string(), ms);
         }
     }
 

@@ -186,7 +186,7 @@ fn a_robot_holds_what_another_saw_and_keeps_it_through_restarts() {
         let v: serde_json::Value = serde_json::from_str(&text).ok()?;
         let seen_epoch = v["robots"]["a"].as_u64()?;
         let rebuilt = planner_b.latest_map().filter(|m| remote_only(m) >= 20);
-        (seen_epoch >= epoch && rebuilt.is_some()).then_some(())
+        (seen_epoch >= epoch && rebuilt.is_some() && v["rebuild_ms"]["a"].is_number()).then_some(())
     });
 }
 
