@@ -165,7 +165,7 @@ pub fn zenoh_config(c: &FleetConfig) -> Result<zenoh::Config, StartError> {
         Some(path) => zenoh::Config::from_file(&path).map_err(zenoh_err("zenoh.config-file"))?,
         None => zenoh::Config::default(),
     };
-    let json = |v: &[String]| serde_json_list(v);
+    let json = |v: &[String]| serde_json::to_string(v).expect("strings serialise");
     let set = |z: &mut zenoh::Config, key: &str, value: String| {
         z.insert_json5(key, &value).map_err(|e| StartError::Zenoh(format!("setting {key} = {value}: {e}")))
     };
@@ -174,12 +174,6 @@ pub fn zenoh_config(c: &FleetConfig) -> Result<zenoh::Config, StartError> {
     set(&mut z, "connect/endpoints", json(&c.zenoh.connect))?;
     set(&mut z, "scouting/multicast/enabled", c.zenoh.multicast_scouting.to_string())?;
     Ok(z)
-}
-
-fn serde_json_list(v: &[String]) -> String {
-    let quoted: Vec<String> =
-        v.iter().map(|s| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))).collect();
-    format!("[{}]", quoted.join(","))
 }
 
 /// `terraspec/<fleet>/<robot>/<leaf>`.
@@ -638,14 +632,6 @@ impl CellAnswer {
     fn new(robot: &str, r: &QueryResponse, classes: &[String], conditions: &[String]) -> CellAnswer {
         let c = &r.cell;
         let name = |names: &[String], id: u8| names.get(id as usize).cloned();
-        let bits = [
-            (provenance::SEEN, "seen"),
-            (provenance::MEASURED, "measured"),
-            (provenance::CORRECTED, "corrected"),
-            (provenance::RESTORED, "restored"),
-            (provenance::LEARNED, "learned"),
-            (provenance::REMOTE, "remote"),
-        ];
         CellAnswer {
             robot: robot.to_string(),
             status: QueryStatus::from_wire(r.status).map_or("unknown", QueryStatus::name).to_string(),
@@ -654,7 +640,11 @@ impl CellAnswer {
             condition: name(conditions, c.condition_id),
             friction_mean: c.friction_mean,
             friction_std: c.friction_std,
-            provenance: bits.iter().filter(|(b, _)| c.provenance & b != 0).map(|(_, n)| n.to_string()).collect(),
+            provenance: provenance::NAMES
+                .iter()
+                .filter(|(b, _)| c.provenance & b != 0)
+                .map(|(_, n)| n.to_string())
+                .collect(),
             observations: c.observations,
         }
     }

@@ -39,8 +39,18 @@ pub mod provenance {
     /// (`[learner]`): set where the learner's variance is below the class-keyed
     /// correction's, in place of [`CORRECTED`].
     pub const LEARNED: u8 = 16;
-    /// Evidence received from another robot (not set until the fleet issue, 29).
+    /// Evidence received from another robot of the fleet (`docs/fleet.md`).
     pub const REMOTE: u8 = 32;
+
+    /// Every bit with its stable name (for `--json` and fleet answers), lowest first.
+    pub const NAMES: [(u8, &str); 6] = [
+        (SEEN, "seen"),
+        (MEASURED, "measured"),
+        (CORRECTED, "corrected"),
+        (RESTORED, "restored"),
+        (LEARNED, "learned"),
+        (REMOTE, "remote"),
+    ];
 }
 
 /// Bits of [`Cell::condition_evidence`]: which evidence decided the cell's condition (each

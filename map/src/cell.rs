@@ -112,6 +112,11 @@ impl CellState {
         self.observations > 0
     }
 
+    /// True once the cell holds anything of its own: a view or a wheel contact.
+    pub fn holds_evidence(&self) -> bool {
+        self.is_observed() || self.measurements > 0
+    }
+
     /// The cell's class and condition probabilities (its normalised evidence; all zero
     /// before any evidence).
     pub fn probabilities(&self) -> ([f32; MAX_CLASSES], [f32; MAX_CONDITIONS]) {

@@ -55,7 +55,7 @@ fn own_cell(
     out: &mut Cell,
 ) {
     *out = Cell::UNOBSERVED;
-    if !state.is_observed() && state.measurements == 0 {
+    if !state.holds_evidence() {
         return;
     }
     let total: f32 = state.class_evidence.iter().sum();

@@ -209,17 +209,29 @@ impl TerrainMap {
         p: &FusionParams,
     ) -> usize {
         let p = &self.calibrated(p);
-        let own = self.changed.iter().map(|&s| s as usize).filter(|&s| self.changed_by[s] & OWN_CHANGE != 0);
-        let slots: Box<dyn Iterator<Item = usize>> = if all { Box::new(0..self.states.len()) } else { Box::new(own) };
+        if all {
+            self.write_own_words(out, 0..self.states.len(), now_ns, stale_after_ns, p)
+        } else {
+            let own = self.changed.iter().map(|&s| s as usize).filter(|&s| self.changed_by[s] & OWN_CHANGE != 0);
+            self.write_own_words(out, own, now_ns, stale_after_ns, p)
+        }
+    }
+
+    /// Writes the own evidence of `slots` that hold any into `out` (`p` calibrated).
+    fn write_own_words(
+        &self,
+        out: &mut [MaybeUninit<EvidenceCell>],
+        slots: impl Iterator<Item = usize>,
+        now_ns: u64,
+        stale_after_ns: u64,
+        p: &FusionParams,
+    ) -> usize {
         let mut written = 0;
-        for slot in slots {
+        for slot in slots.filter(|&s| self.states[s].holds_evidence()) {
             if written == out.len() {
                 break;
             }
             let state = &self.states[slot];
-            if !state.is_observed() && state.measurements == 0 {
-                continue;
-            }
             let mut cell = Cell::UNOBSERVED;
             to_cell(state, now_ns, stale_after_ns, p, &self.own_layers(slot), &mut cell);
             if let Some(word) = to_evidence(&cell, self.window.world_of_slot(slot), now_ns) {
@@ -232,7 +244,7 @@ impl TerrainMap {
 
     /// Slots holding own evidence (what [`Self::write_own_evidence`] writes with `all`).
     pub fn own_evidence_count(&self) -> usize {
-        self.states.iter().filter(|s| s.is_observed() || s.measurements > 0).count()
+        self.states.iter().filter(|s| s.holds_evidence()).count()
     }
 
     /// The condition estimator, if any.
@@ -425,7 +437,7 @@ impl TerrainMap {
             if let Some(layer) = conditions.as_mut() {
                 layer.clear_slot(slot);
             }
-            if !states[slot].is_observed() && states[slot].measurements == 0 && !had_words {
+            if !states[slot].holds_evidence() && !had_words {
                 return;
             }
             states[slot] = CellState::EMPTY;

@@ -25,6 +25,12 @@ pub fn unique_prefix(test: &str) -> String {
     format!("tst-{}-{}-{}", test, std::process::id(), COUNTER.fetch_add(1, Ordering::Relaxed))
 }
 
+/// A loopback TCP port nothing listens on now (for a fleet process's endpoint).
+pub fn free_port() -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback port");
+    listener.local_addr().expect("its address").port()
+}
+
 /// Path of a workspace binary built for this test profile.
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");

@@ -6,7 +6,6 @@
 //! A's fleet process loses nothing B holds, and a restarted one carries A's new views; a
 //! restarted daemon A (a new epoch) is rebuilt in B's view.
 
-use std::net::TcpListener;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -15,14 +14,8 @@ use terraspec_ipc::frame::Pose;
 use terraspec_ipc::map::{provenance, Cell};
 use terraspec_tests::ports::{MapCopy, TestCamera, TestPlanner};
 use terraspec_tests::{
-    bin, run_bounded, test_model, unique_prefix, wait_for, wall_ns, ChildGuard, DaemonProcess, WATCHDOG,
+    bin, free_port, run_bounded, test_model, unique_prefix, wait_for, wall_ns, ChildGuard, DaemonProcess, WATCHDOG,
 };
-
-/// A port nothing listens on now.
-fn free_port() -> u16 {
-    let listener = TcpListener::bind("127.0.0.1:0").expect("a loopback port");
-    listener.local_addr().expect("its address").port()
-}
 
 /// Starts `terraspec-fleet` as `robot` of `fleet` for the daemon on `prefix`, in peer mode.
 fn start_fleet(dir: &Path, fleet: &str, robot: &str, prefix: &str, listen: u16, connect: &[u16]) -> ChildGuard {

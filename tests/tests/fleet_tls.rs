@@ -11,8 +11,8 @@ use std::time::Duration;
 use terraspec_ipc::frame::Pose;
 use terraspec_tests::ports::{TestCamera, TestPlanner};
 use terraspec_tests::{
-    bin, repo_root, require_tool, run_bounded, test_model, unique_prefix, wait_for, wall_ns, ChildGuard, DaemonProcess,
-    WATCHDOG,
+    bin, free_port, repo_root, require_tool, run_bounded, test_model, unique_prefix, wait_for, wall_ns, ChildGuard,
+    DaemonProcess, WATCHDOG,
 };
 
 /// Runs `openssl` with `args` in `dir`, failing the test on an error.
@@ -21,6 +21,16 @@ fn openssl(dir: &Path, args: &[&str]) {
     cmd.args(args).current_dir(dir);
     let out = run_bounded("openssl", cmd, Duration::from_secs(30));
     assert_eq!(out.code, Some(0), "openssl {args:?}: {}", out.describe());
+}
+
+/// A new P-256 key in `key` and, by `openssl req` with `extra` (`-x509`: a self-signed
+/// certificate; none: a signing request), `out` for `subject`.
+fn new_key(dir: &Path, extra: &[&str], key: &str, out: &str, subject: &str) {
+    let mut args = vec!["req"];
+    args.extend_from_slice(extra);
+    args.extend(["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]);
+    args.extend(["-keyout", key, "-out", out, "-subj", subject]);
+    openssl(dir, &args);
 }
 
 /// A CA and a certificate for common name `cn` it signed, in `dir` as `<stem>*.pem`:
@@ -34,47 +44,10 @@ fn issue(dir: &Path, ca: &str, stem: &str, cn: &str) -> (PathBuf, PathBuf, PathB
     .expect("writing ext.cnf");
     let (ca_key, ca_cert) = (format!("{ca}-ca-key.pem"), format!("{ca}-ca.pem"));
     if !dir.join(&ca_cert).is_file() {
-        let subject = format!("/CN={ca}-ca");
-        openssl(
-            dir,
-            &[
-                "req",
-                "-x509",
-                "-newkey",
-                "ec",
-                "-pkeyopt",
-                "ec_paramgen_curve:prime256v1",
-                "-nodes",
-                "-keyout",
-                &ca_key,
-                "-out",
-                &ca_cert,
-                "-days",
-                "2",
-                "-subj",
-                &subject,
-            ],
-        );
+        new_key(dir, &["-x509", "-days", "2"], &ca_key, &ca_cert, &format!("/CN={ca}-ca"));
     }
     let (key, csr, cert) = (format!("{stem}-key.pem"), format!("{stem}.csr"), format!("{stem}.pem"));
-    let subject = format!("/CN={cn}");
-    openssl(
-        dir,
-        &[
-            "req",
-            "-newkey",
-            "ec",
-            "-pkeyopt",
-            "ec_paramgen_curve:prime256v1",
-            "-nodes",
-            "-keyout",
-            &key,
-            "-out",
-            &csr,
-            "-subj",
-            &subject,
-        ],
-    );
+    new_key(dir, &[], &key, &csr, &format!("/CN={cn}"));
     openssl(
         dir,
         &[
@@ -130,11 +103,6 @@ fn report(dir: &Path, robot: &str) -> Option<serde_json::Value> {
     serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{robot}.json"))).ok()?).ok()
 }
 
-fn port() -> u16 {
-    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback port");
-    listener.local_addr().expect("its address").port()
-}
-
 #[test]
 fn a_peer_without_the_fleets_certificate_is_refused() {
     let dir = tempfile::tempdir().unwrap();
@@ -153,7 +121,7 @@ fn a_peer_without_the_fleets_certificate_is_refused() {
     );
     let planner = TestPlanner::open(&prefix_a);
     wait_for("A's start-up map", WATCHDOG, || planner.latest_map());
-    let listen = format!("\"tls/127.0.0.1:{}\"", port());
+    let listen = format!("\"tls/127.0.0.1:{}\"", free_port());
     let connect = listen.clone();
     let _fleet_a = start_fleet(d, "a", &prefix_a, &listen, "", &zenoh_file(d, "a", &a));
     // B and the rogue have no daemon: their fleet processes' reports say what reached them.

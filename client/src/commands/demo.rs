@@ -558,8 +558,19 @@ fn start_camera(
     done: &Arc<AtomicBool>,
     driven: &Arc<Mutex<HashSet<(i64, i64)>>>,
 ) -> Result<JoinHandle<Result<u64>>> {
+    let opts = synthetic_options(args, driven)?;
+    let (prefix, stop, done) = (global.prefix.clone(), Arc::clone(stop), Arc::clone(done));
+    Ok(std::thread::spawn(move || {
+        let report = drive_synthetic(&prefix, &opts, &classes, &stop);
+        done.store(true, Ordering::Relaxed);
+        Ok(report?.frames)
+    }))
+}
+
+/// The demo's synthetic robot as `args` describe it, recording its driven cells in `driven`.
+pub(crate) fn synthetic_options(args: &DemoArgs, driven: &Arc<Mutex<HashSet<(i64, i64)>>>) -> Result<SyntheticOptions> {
     let (wheels, contact_hz, publish_contacts) = wheels_from(&args.contacts)?;
-    let opts = SyntheticOptions {
+    Ok(SyntheticOptions {
         fps: args.fps,
         duration: Some(args.duration),
         rain_at: Some(args.rain_at.unwrap_or(args.duration / 2)),
@@ -576,13 +587,7 @@ fn start_camera(
         unseen: args.unseen,
         frame_exposure: args.frame_exposure,
         metadata: !args.no_metadata,
-    };
-    let (prefix, stop, done) = (global.prefix.clone(), Arc::clone(stop), Arc::clone(done));
-    Ok(std::thread::spawn(move || {
-        let report = drive_synthetic(&prefix, &opts, &classes, &stop);
-        done.store(true, Ordering::Relaxed);
-        Ok(report?.frames)
-    }))
+    })
 }
 
 fn watch_and_score(

@@ -36,8 +36,7 @@ use terraspec_sim::drive::{drive_synthetic, SyntheticOptions};
 use terraspec_sim::wheels::DrivenCells;
 use terraspecd::Signals;
 
-use super::camera::wheels_from;
-use super::demo::{shipped_model, start_daemon};
+use super::demo::{shipped_model, start_daemon, synthetic_options};
 use super::demo_learning::FinalCells;
 use super::render::{write_png, Layer};
 use crate::cli::{DemoArgs, GlobalArgs};
@@ -268,24 +267,16 @@ fn start_camera(
     n: usize,
     driven: &DrivenCells,
 ) -> Result<JoinHandle<Result<u64>>> {
-    let (wheels, contact_hz, publish_contacts) = wheels_from(&args.contacts)?;
+    // The demo's robot at this robot's place on the loop, at the fleet's frame rate; the
+    // daemons run the unperturbed camera, so the robots are its exact twins.
     let opts = SyntheticOptions {
         fps: FLEET_FPS,
-        duration: Some(args.duration),
-        rain_at: Some(args.rain_at.unwrap_or(args.duration / 2)),
-        seed: args.seed,
-        speed: args.speed,
         phase: std::f64::consts::TAU * k as f64 / n as f64,
-        assets: args.assets.clone().unwrap_or_else(terraspec_sim::tiles::default_assets_dir),
-        config: args.config.clone(),
-        wheels,
-        contact_hz,
-        publish_contacts,
-        driven: Some(Arc::clone(driven)),
         perturb: None,
         unseen: false,
         frame_exposure: false,
         metadata: true,
+        ..synthetic_options(args, driven)?
     };
     let (prefix, stop) = (prefix.to_string(), Arc::clone(stop));
     Ok(std::thread::spawn(move || Ok(drive_synthetic(&prefix, &opts, &classes, &stop)?.frames)))
@@ -302,13 +293,23 @@ fn start_fleet(
     connect: &[u16],
     report: &Path,
 ) -> Result<Child> {
-    let connect: Vec<String> = connect.iter().map(|p| format!("\"tcp/127.0.0.1:{p}\"")).collect();
-    let text = format!(
-        "[fleet]\nname = \"{fleet}\"\nrobot = \"{robot}\"\nprefix = \"{prefix}\"\ndefault-trust = 1.0\n\n\
-         [zenoh]\nmode = \"peer\"\nlisten = [\"tcp/127.0.0.1:{listen}\"]\nconnect = [{}]\nmulticast-scouting = false\nconfig-file = \"\"\n\n\
-         [share]\nqueue = 256\nmax-message-bytes = 4000000\nkeyframe-request-interval-ms = 1000\nkeyframe-timeout-ms = 2000\nreport-interval-ms = 1000\n",
-        connect.join(", ")
-    );
+    // The fleet binary's own documented defaults, with this robot's identity and endpoints.
+    let defaults = Command::new(bin).arg("--print-default-config").output()?;
+    anyhow::ensure!(defaults.status.success(), "{} --print-default-config failed", bin.display());
+    let mut table: toml::Table = toml::from_str(std::str::from_utf8(&defaults.stdout)?)?;
+    let endpoint = |p: &u16| toml::Value::from(format!("tcp/127.0.0.1:{p}"));
+    let mut set = |name: &str, key: &str, value: toml::Value| -> Result<()> {
+        let section = table.get_mut(name).and_then(toml::Value::as_table_mut);
+        section.with_context(|| format!("the fleet config has no [{name}] section"))?.insert(key.into(), value);
+        Ok(())
+    };
+    set("fleet", "name", fleet.into())?;
+    set("fleet", "robot", robot.into())?;
+    set("fleet", "prefix", prefix.into())?;
+    set("zenoh", "listen", vec![endpoint(&listen)].into())?;
+    set("zenoh", "connect", connect.iter().map(endpoint).collect::<Vec<_>>().into())?;
+    set("share", "report-interval-ms", 1000.into())?;
+    let text = toml::to_string(&table)?;
     let config = dir.join(format!("{robot}.toml"));
     std::fs::write(&config, text)?;
     let log = std::fs::File::create(dir.join(format!("{robot}.log")))?;

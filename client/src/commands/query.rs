@@ -175,14 +175,6 @@ impl QueryRecord {
         condition_probabilities.sort_by(|a, b| b.probability.total_cmp(&a.probability));
         let condition = (cell.condition_id != NO_CONDITION && usize::from(cell.condition_id) < conditions)
             .then(|| map.header.condition_name(cell.condition_id.into()).to_string());
-        let provenance_names = [
-            (provenance::SEEN, "seen"),
-            (provenance::MEASURED, "measured"),
-            (provenance::CORRECTED, "corrected"),
-            (provenance::RESTORED, "restored"),
-            (provenance::LEARNED, "learned"),
-            (provenance::REMOTE, "remote"),
-        ];
         let evidence_names = [
             (condition_evidence::HEAD, "head"),
             (condition_evidence::CHANGE, "change"),
@@ -221,7 +213,7 @@ impl QueryRecord {
             condition_evidence: names(cell.condition_evidence, &evidence_names),
             condition_since_ns: cell.condition_since_ns,
             evidence: cell.evidence,
-            provenance: names(cell.provenance, &provenance_names),
+            provenance: names(cell.provenance, &provenance::NAMES),
             observed: cell.is_observed(),
             novel: cell.flags & cell_flags::NOVEL != 0,
             shifted: cell.flags & cell_flags::SHIFTED != 0,
