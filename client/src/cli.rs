@@ -228,6 +228,12 @@ pub struct DemoArgs {
     /// friction figures a fleet run is compared with.
     #[arg(long, requires = "fleet")]
     pub fleet_alone: bool,
+    /// Serve the map to ROS 2 while the demo runs: a terraspec-fleet with its ROS 2 face
+    /// (grid_map_msgs/GridMap on /terraspec/grid_map over rmw_zenoh's protocol, listening on
+    /// ENDPOINT; any Zenoh peer or ROS 2 node with rmw_zenoh connecting there sees it;
+    /// docs/ros2.md).
+    #[arg(long, num_args = 0..=1, default_missing_value = "tcp/127.0.0.1:7447", value_name = "ENDPOINT", conflicts_with = "fleet")]
+    pub ros2: Option<String>,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,

@@ -191,12 +191,11 @@ fn robot_of<'k>(key: &'k str, fleet: &str, leaf: &str) -> Option<&'k str> {
 impl Bridge {
     /// Opens the daemon's evidence services and the Zenoh session, declares this robot's
     /// publisher, queryable and liveliness token, and subscribes to the fleet.
-    pub fn start(config: FleetConfig) -> Result<Bridge, StartError> {
+    pub fn start(config: FleetConfig, session: Session) -> Result<Bridge, StartError> {
         let node = transport::create_node(NODE_NAME)?;
         let names = ServiceNames::new(&config.fleet.prefix);
         let own = EvidenceReader::open(&node, &names, EvidenceRoute::Own)?;
         let remote = EvidenceWriter::open(&node, &names, EvidenceRoute::Remote, MAX_EVIDENCE_CELLS)?;
-        let session = zenoh::open(zenoh_config(&config)?).wait().map_err(zenoh_err("opening the session"))?;
         let (fleet, robot) = (config.fleet.name.clone(), config.fleet.robot.clone());
         let updates = session
             .declare_publisher(key(&fleet, &robot, "cells"))
@@ -707,7 +706,8 @@ mod tests {
         config.fleet.prefix = format!("flood-{pid}");
         config.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
         config.share.queue = 16_384;
-        let mut bridge = Bridge::start(config.clone()).unwrap();
+        let own = zenoh::open(zenoh_config(&config).unwrap()).wait().unwrap();
+        let mut bridge = Bridge::start(config.clone(), own).unwrap();
         let mut rogue = FleetConfig::default_config();
         rogue.zenoh.listen = Vec::new();
         rogue.zenoh.connect = vec![format!("tcp/127.0.0.1:{port}")];

@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::ros2::settings::Ros2Settings;
+
 /// The documented default file, shipped as `config/terraspec-fleet.toml`.
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../config/terraspec-fleet.toml");
 
@@ -20,7 +22,7 @@ pub struct ConfigError {
     pub message: String,
 }
 
-fn fail<T>(key: &str, message: impl Into<String>) -> Result<T, ConfigError> {
+pub(crate) fn fail<T>(key: &str, message: impl Into<String>) -> Result<T, ConfigError> {
     Err(ConfigError { key: key.into(), message: message.into() })
 }
 
@@ -34,6 +36,8 @@ pub struct FleetConfig {
     pub zenoh: ZenohSettings,
     /// `[share]`.
     pub share: Share,
+    /// `[ros2]`: the ROS 2 face.
+    pub ros2: Ros2Settings,
     /// `[peers]`: trust and frame per robot.
     #[serde(default)]
     pub peers: BTreeMap<String, Peer>,
@@ -74,6 +78,8 @@ pub struct ZenohSettings {
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct Share {
+    /// Share evidence with the fleet (false: only the ROS 2 face runs).
+    pub enabled: bool,
     /// Remote samples buffered between the network and the daemon (oldest dropped).
     pub queue: usize,
     /// Longest message accepted from the network (bytes).
@@ -183,6 +189,10 @@ impl FleetConfig {
         range("share.keyframe-request-interval-ms", s.keyframe_request_interval_ms as f64, 10.0, 600_000.0)?;
         range("share.keyframe-timeout-ms", s.keyframe_timeout_ms as f64, 10.0, 60_000.0)?;
         range("share.report-interval-ms", s.report_interval_ms as f64, 100.0, 3_600_000.0)?;
+        self.ros2.validate()?;
+        if !self.share.enabled && !self.ros2.enabled {
+            return fail("share.enabled", "with ros2.enabled false too, this process would do nothing");
+        }
         for (name, peer) in &self.peers {
             if !key_ok(name) {
                 return fail(&format!("peers.{name}"), "a robot name must be 1-31 characters of [A-Za-z0-9_-]");
@@ -204,7 +214,7 @@ fn trust_ok(key: &str, trust: f32) -> Result<(), ConfigError> {
     }
 }
 
-fn range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+pub(crate) fn range(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if (lo..=hi).contains(&v) {
         Ok(())
     } else {

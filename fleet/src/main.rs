@@ -1,9 +1,11 @@
 //! `terraspec-fleet`: shares this robot's own terrain evidence with its fleet over Zenoh and
-//! feeds what the other robots learned to the local daemon (`docs/fleet.md`).
+//! feeds what the other robots learned to the local daemon (`docs/fleet.md`); its ROS 2 face
+//! serves the map to ROS 2 and ROS 2 cameras to the daemon (`docs/ros2.md`).
 
 mod bridge;
 mod config;
 mod fleet_query;
+mod ros2;
 mod wire;
 
 use std::path::PathBuf;
@@ -14,8 +16,12 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use clap::Parser;
 
-use crate::bridge::Bridge;
+use serde::Serialize;
+use zenoh::{Session, Wait};
+
+use crate::bridge::{zenoh_config, Bridge, FleetCounters};
 use crate::config::{FleetConfig, DEFAULT_CONFIG_TOML};
+use crate::ros2::face::{Ros2Counters, Ros2Face};
 
 /// terraspec-fleet: one robot's own terrain evidence to its fleet, the fleet's to its daemon.
 #[derive(Debug, Parser)]
@@ -86,50 +92,86 @@ fn main() -> anyhow::Result<()> {
         signal_hook::flag::register(signal, stop.clone()).context("installing the signal handlers")?;
     }
     let interval = Duration::from_millis(config.share.report_interval_ms);
-    let Some(mut bridge) = start(&config, &stop)? else { return Ok(()) };
+    let Some(session) = open_session(&config, &stop)? else { return Ok(()) };
+    let mut fleet = match config.share.enabled {
+        true => Some(Bridge::start(config.clone(), session.clone()).context("starting the fleet face")?),
+        false => None,
+    };
+    let mut ros2 = match config.ros2.enabled {
+        true => Some(Ros2Face::start(&config, &session).context("starting the ROS 2 face")?),
+        false => None,
+    };
     let mut last_report = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        bridge.step();
+        if let Some(f) = &mut fleet {
+            f.step();
+        }
+        if let Some(r) = &mut ros2 {
+            // The fleet face waits for the network; alone, the ROS 2 face waits for the map.
+            r.step(if fleet.is_some() { Duration::ZERO } else { POLL });
+        }
         if last_report.elapsed() >= interval {
             last_report = Instant::now();
-            report(&bridge, args.report.as_deref())?;
+            report(fleet.as_ref(), ros2.as_ref(), args.report.as_deref())?;
         }
     }
-    report(&bridge, args.report.as_deref())?;
+    report(fleet.as_ref(), ros2.as_ref(), args.report.as_deref())?;
     tracing::info!("terraspec-fleet stopped");
     Ok(())
 }
 
-/// Starts the bridge; while the network side cannot open (a client whose router is not up
-/// yet), tries again once a second until it can or a signal stops it (`None`).
-fn start(config: &FleetConfig, stop: &AtomicBool) -> anyhow::Result<Option<Bridge>> {
+/// Longest wait for the map in one pass of a process with the ROS 2 face alone.
+const POLL: Duration = Duration::from_millis(2);
+
+/// Opens the Zenoh session; while it cannot open (a client whose router is not up yet),
+/// tries again once a second until it can or a signal stops it (`None`).
+fn open_session(config: &FleetConfig, stop: &AtomicBool) -> anyhow::Result<Option<Session>> {
+    let z = zenoh_config(config).context("the Zenoh config")?;
     loop {
-        match Bridge::start(config.clone()) {
-            Ok(bridge) => return Ok(Some(bridge)),
-            Err(bridge::StartError::Zenoh(e)) if !stop.load(Ordering::Relaxed) => {
+        match zenoh::open(z.clone()).wait() {
+            Ok(session) => return Ok(Some(session)),
+            Err(e) if !stop.load(Ordering::Relaxed) => {
                 tracing::warn!(error = %e, "the Zenoh session did not open; trying again in 1 s");
                 std::thread::sleep(Duration::from_secs(1));
             }
-            Err(bridge::StartError::Zenoh(_)) => return Ok(None),
-            Err(e) => return Err(anyhow::Error::new(e).context("starting terraspec-fleet")),
+            Err(_) => return Ok(None),
         }
     }
 }
 
+/// The report: the fleet face's counters at the top level, the ROS 2 face's under `ros2`.
+#[derive(Serialize)]
+struct Report<'a> {
+    #[serde(flatten)]
+    fleet: Option<&'a FleetCounters>,
+    ros2: Option<&'a Ros2Counters>,
+}
+
 /// Logs the counters and writes them to `path` if given.
-fn report(bridge: &Bridge, path: Option<&std::path::Path>) -> anyhow::Result<()> {
-    let c = &bridge.counters;
-    tracing::info!(
-        sent = c.sent_updates,
-        received = c.received,
-        forwarded_cells = c.forwarded_cells,
-        refused = c.refused.values().sum::<u64>(),
-        robots = c.robots.len(),
-        "fleet report"
-    );
+fn report(fleet: Option<&Bridge>, ros2: Option<&Ros2Face>, path: Option<&std::path::Path>) -> anyhow::Result<()> {
+    if let Some(c) = fleet.map(|b| &b.counters) {
+        tracing::info!(
+            sent = c.sent_updates,
+            received = c.received,
+            forwarded_cells = c.forwarded_cells,
+            refused = c.refused.values().sum::<u64>(),
+            robots = c.robots.len(),
+            "fleet report"
+        );
+    }
+    if let Some(c) = ros2.map(|r| &r.counters) {
+        tracing::info!(
+            grid_maps = c.grid_maps,
+            frames = c.frames,
+            poses = c.poses,
+            refused = c.refused.values().sum::<u64>(),
+            "ROS 2 report"
+        );
+    }
     let Some(path) = path else { return Ok(()) };
+    let body = Report { fleet: fleet.map(|b| &b.counters), ros2: ros2.map(|r| &r.counters) };
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, serde_json::to_vec_pretty(c)?).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::write(&tmp, serde_json::to_vec_pretty(&body)?).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("replacing {}", path.display()))?;
     Ok(())
 }

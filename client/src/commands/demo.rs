@@ -192,6 +192,9 @@ pub struct Summary {
     pub latency_p99_ms: f64,
     /// The PNG written.
     pub map_png: String,
+    /// With `--ros2`: the ROS 2 face's counters (GridMaps sent, their bytes, refusals).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<serde_json::Value>,
 }
 
 /// Resolves the shipped model: the config's path if it exists, else the source tree's.
@@ -502,12 +505,18 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs) -> Result<()> {
     let stop = signals.stop_flag();
     let camera_done = Arc::new(AtomicBool::new(false));
     let driven = Arc::new(Mutex::new(HashSet::new()));
+    let ros2 = match &args.ros2 {
+        Some(endpoint) => Some(super::demo_ros2::start(&global.prefix, endpoint, Path::new("."))?),
+        None => None,
+    };
     let camera = start_camera(global, args, classes, &stop, &camera_done, &driven)?;
     let outcome = watch_and_score(global, args, &stop, &camera_done, &driven, &views);
+    let ros2 = ros2.map(super::demo_ros2::Ros2Face::finish).transpose();
     signals.request_stop();
     let frames_published = camera.join().map_err(|_| anyhow::anyhow!("camera thread panicked"))??;
     let final_cells = daemon.join().map_err(|_| anyhow::anyhow!("daemon thread panicked"))??;
     let (mut summary, evidence) = outcome?;
+    summary.ros2 = ros2?;
     learning_figures(&mut summary, &evidence, &final_cells, &learner)?;
     eprintln!("[demo] camera published {frames_published} frames");
     print_summary(&summary, args.json)
@@ -740,6 +749,7 @@ fn finish(
         latency_p50_ms: f64::from(e2e.p50_us) / 1e3,
         latency_p99_ms: f64::from(e2e.p99_us) / 1e3,
         map_png: args.output.display().to_string(),
+        ros2: None,
     })
 }
 
@@ -828,5 +838,11 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     }
     println!("  latency frame→map     p50 {:.1} ms, p99 {:.1} ms", s.latency_p50_ms, s.latency_p99_ms);
     println!("  map                   {} (and demo-friction.png, demo-measured.png)", s.map_png);
+    if let Some(r) = &s.ros2 {
+        println!(
+            "  ROS 2                 {} GridMaps ({} bytes), {} costs sent; refused {}",
+            r["grid_maps"], r["grid_map_bytes"], r["costs"], r["refused"]
+        );
+    }
     Ok(())
 }

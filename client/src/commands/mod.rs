@@ -6,6 +6,7 @@ pub mod demo;
 pub mod demo_condition;
 pub mod demo_fleet;
 pub mod demo_learning;
+pub mod demo_ros2;
 pub mod query;
 pub mod render;
 pub mod spectrum;
