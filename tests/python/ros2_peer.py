@@ -12,6 +12,7 @@ It plays the ROS 2 side of terraspec's ROS 2 face (docs/ros2.md):
 - a GridMap subscriber: every grid_map_msgs/GridMap terraspec publishes is decoded by
   rosbags, its receive time noted, and (up to --keep of them) its layers saved.
 
+It also decodes the nav_msgs/OccupancyGrid cost (up to --keep of them, to costs.jsonl).
 Everything it saw goes to --out: hashes.json (rosbags' type hashes, and the keys terraspec
 declared), images.jsonl (each image's stamp and send time), gridmaps.jsonl (each GridMap's
 stamp, receive and decode times, geometry, layers and the file of its float32 data) and tokens.json
@@ -87,6 +88,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--domain", type=int, default=0)
     ap.add_argument("--grid-map", default="/terraspec/grid_map")
+    ap.add_argument("--cost", default="/terraspec/cost")
     ap.add_argument("--image", default="/camera/image_raw")
     ap.add_argument("--camera-info", default="/camera/camera_info")
     ap.add_argument("--odometry", default="/odom")
@@ -107,6 +109,7 @@ def main() -> None:
     store = typestore(args.msg_dir)
     names = {
         "grid_map": "grid_map_msgs/msg/GridMap",
+        "cost": "nav_msgs/msg/OccupancyGrid",
         "image": "sensor_msgs/msg/Image",
         "camera_info": "sensor_msgs/msg/CameraInfo",
         "odometry": "nav_msgs/msg/Odometry",
@@ -167,6 +170,28 @@ def main() -> None:
 
     gm_key = key(args.domain, args.grid_map, names["grid_map"], hashes["grid_map"])
     sub = session.declare_subscriber(gm_key, on_grid_map)
+    costs = (out / "costs.jsonl").open("w")
+    kept_costs = [0]
+
+    def on_cost(sample: zenoh.Sample) -> None:
+        msg = store.deserialize_cdr(sample.payload.to_bytes(), names["cost"])
+        with lock:
+            if kept_costs[0] >= args.keep:
+                return
+            kept_costs[0] += 1
+            record = {
+                "stamp_ns": msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                "frame_id": msg.header.frame_id,
+                "resolution": float(msg.info.resolution),
+                "width": msg.info.width,
+                "height": msg.info.height,
+                "origin": [msg.info.origin.position.x, msg.info.origin.position.y],
+                "data": [int(v) for v in msg.data],
+            }
+            costs.write(json.dumps(record) + "\n")
+            costs.flush()
+
+    cost_sub = session.declare_subscriber(key(args.domain, args.cost, names["cost"], hashes["cost"]), on_cost)
 
     gid = hashlib.sha256(str(session.zid()).encode()).digest()[:16]
     topics = [("image", args.image), ("camera_info", args.camera_info), ("odometry", args.odometry)]
@@ -284,6 +309,7 @@ def main() -> None:
         (out / "tokens.json").write_text(json.dumps(tokens, indent=1))
         (out / "hashes.json").write_text(json.dumps({"rosbags": hashes, "grid_map_keys": seen_keys}, indent=1))
     sub.undeclare()
+    cost_sub.undeclare()
     session.close()
 
 

@@ -110,7 +110,11 @@ fn same(a: f32, b: f32) -> bool {
 }
 
 /// Compares one decoded GridMap with a held map: every layer, every cell, found by the
-/// cell centre grid_map's convention gives (i, j). Returns the cells that differ.
+/// cell centre grid_map's convention gives (i, j). Returns the values that differ, save
+/// one kind: a friction std below the held one. The daemon's keyframe, at the stamp of the
+/// update before it, grows the std of cells left unobserved (nothing else); when the face
+/// took the update alone and the planner here both at once, the planner holds only the
+/// aged map, and a std the keyframe grew is what that looks like.
 fn differences(record: &serde_json::Value, data: &[f32], map: &MapCopy) -> usize {
     let h = &map.header;
     let res = f64::from(h.resolution);
@@ -131,7 +135,8 @@ fn differences(record: &serde_json::Value, data: &[f32], map: &MapCopy) -> usize
                 let index = h.cell_index(x, y).expect("inside the window");
                 let want = expected(map, layer, &map.cells[index], stamp);
                 let got = data[l * rows * cols + j * rows + i];
-                if !same(got, want) {
+                let aged = *layer == "friction_std" && got < want;
+                if !same(got, want) && !aged {
                     differ += 1;
                 }
             }
@@ -285,6 +290,38 @@ fn drive_peer(feed: Feed) -> serde_json::Value {
         }
     }
     assert!(compared >= 10, "only {compared} GridMaps matched a held stamp");
+
+    // The cost: 100 at friction ≤ 0.2, 0 at ≥ 0.6 (the defaults), linear between, −1 unknown,
+    // row-major from the window's lower-left cell.
+    let (mut costs_compared, mut costs_matched) = (0, 0);
+    for c in read_jsonl(&out.join("costs.jsonl")) {
+        let Some(versions) = held.get(&c["stamp_ns"].as_u64().expect("a stamp")) else { continue };
+        costs_compared += 1;
+        let data: Vec<i64> =
+            c["data"].as_array().expect("cost data").iter().map(|v| v.as_i64().expect("a cost")).collect();
+        let res = c["resolution"].as_f64().expect("a resolution");
+        let origin = (c["origin"][0].as_f64().expect("x"), c["origin"][1].as_f64().expect("y"));
+        let width = c["width"].as_u64().expect("a width") as usize;
+        let matches = |map: &MapCopy| {
+            data.iter().enumerate().all(|(k, &cost)| {
+                let (x, y) = (origin.0 + ((k % width) as f64 + 0.5) * res, origin.1 + ((k / width) as f64 + 0.5) * res);
+                let cell = &map.cells[map.header.cell_index(x, y).expect("inside the window")];
+                let f = cell.friction_mean;
+                let want = if !cell.is_observed() || !f.is_finite() {
+                    -1
+                } else {
+                    let (lethal, free) = (0.2f32, 0.6f32);
+                    (((free - f) / (free - lethal)).clamp(0.0, 1.0) * 100.0).round() as i64
+                };
+                cost == want
+            })
+        };
+        if versions.iter().any(|h| matches(&h.map)) {
+            costs_matched += 1;
+        }
+    }
+    assert!(costs_compared >= 10, "only {costs_compared} costs matched a held stamp");
+    assert_eq!(costs_matched, costs_compared, "costs that differ from the map at their stamp");
     assert_eq!(matched, compared, "GridMaps whose layers differ from the map at their stamp");
 
     // The peer's images made the map: its stamps are the map's, and cells were seen.
@@ -322,6 +359,7 @@ fn drive_peer(feed: Feed) -> serde_json::Value {
         "ros2_gridmap_cells_match": matched as f64 / compared as f64,
         "ros2_gridmap_repeats": gridmaps.len() - stamps_seen.len(),
         "ros2_gridmaps_compared": compared,
+        "ros2_cost_match": costs_matched as f64 / costs_compared as f64,
         "ros2_image_to_map_p50_ms": percentile(image_to_map, 0.5),
         "ros2_frames": report["ros2"]["frames"],
     })
