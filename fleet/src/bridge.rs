@@ -47,7 +47,7 @@ use crate::wire::{self, Message, WireError};
 pub const NODE_NAME: &str = "terraspec-fleet";
 
 /// Longest wait for network input in one pass; the own-evidence service is polled this often.
-const POLL: Duration = Duration::from_millis(2);
+pub const POLL: Duration = Duration::from_millis(2);
 
 /// What the fleet process did since it started (its report, `--report`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]

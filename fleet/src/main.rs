@@ -19,7 +19,7 @@ use clap::Parser;
 use serde::Serialize;
 use zenoh::{Session, Wait};
 
-use crate::bridge::{zenoh_config, Bridge, FleetCounters};
+use crate::bridge::{zenoh_config, Bridge, FleetCounters, POLL};
 use crate::config::{FleetConfig, DEFAULT_CONFIG_TOML};
 use crate::ros2::face::{Ros2Counters, Ros2Face};
 
@@ -119,9 +119,6 @@ fn main() -> anyhow::Result<()> {
     tracing::info!("terraspec-fleet stopped");
     Ok(())
 }
-
-/// Longest wait for the map in one pass of a process with the ROS 2 face alone.
-const POLL: Duration = Duration::from_millis(2);
 
 /// Opens the Zenoh session; while it cannot open (a client whose router is not up yet),
 /// tries again once a second until it can or a signal stops it (`None`).

@@ -42,7 +42,7 @@ extern "C" {
 #define TERRASPEC_PROVENANCE_CORRECTED 4u /* model friction corrected online from contacts */
 #define TERRASPEC_PROVENANCE_RESTORED 8u  /* restored from a snapshot, not observed since */
 #define TERRASPEC_PROVENANCE_LEARNED 16u  /* friction learned online from the wheels, by appearance */
-#define TERRASPEC_PROVENANCE_REMOTE 32u   /* evidence received from another robot (not set until issue 29) */
+#define TERRASPEC_PROVENANCE_REMOTE 32u   /* evidence received from another robot of the fleet (docs/fleet.md) */
 
 /* Cell.condition_evidence bits: what decided condition_id */
 #define TERRASPEC_CONDITION_EVIDENCE_HEAD 1u       /* the model's condition head */

@@ -15,7 +15,7 @@
 
 use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::sync::atomic::AtomicBool;
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
@@ -125,13 +125,7 @@ struct Robot {
 /// Runs the fleet demo with `n` robots.
 pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
     let alone = args.fleet_alone;
-    let fleet_bin = std::env::current_exe()?.with_file_name("terraspec-fleet");
-    if !fleet_bin.is_file() {
-        bail!(
-            "{} is not built: `cargo build --release -p terraspec-fleet` builds it beside terraspec",
-            fleet_bin.display()
-        );
-    }
+    let fleet_bin = super::fleet_process::binary()?;
     let loaded = match &args.config {
         Some(p) => Config::load(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
         None => Config::default_config(),
@@ -282,6 +276,8 @@ fn start_camera(
     Ok(std::thread::spawn(move || Ok(drive_synthetic(&prefix, &opts, &classes, &stop)?.frames)))
 }
 
+/// Starts robot `robot`'s fleet process for the daemon on `prefix`, listening on `listen`
+/// and connecting to `connect`.
 #[allow(clippy::too_many_arguments)]
 fn start_fleet(
     bin: &Path,
@@ -293,36 +289,16 @@ fn start_fleet(
     connect: &[u16],
     report: &Path,
 ) -> Result<Child> {
-    // The fleet binary's own documented defaults, with this robot's identity and endpoints.
-    let defaults = Command::new(bin).arg("--print-default-config").output()?;
-    anyhow::ensure!(defaults.status.success(), "{} --print-default-config failed", bin.display());
-    let mut table: toml::Table = toml::from_str(std::str::from_utf8(&defaults.stdout)?)?;
     let endpoint = |p: &u16| toml::Value::from(format!("tcp/127.0.0.1:{p}"));
-    let mut set = |name: &str, key: &str, value: toml::Value| -> Result<()> {
-        let section = table.get_mut(name).and_then(toml::Value::as_table_mut);
-        section.with_context(|| format!("the fleet config has no [{name}] section"))?.insert(key.into(), value);
-        Ok(())
-    };
-    set("fleet", "name", fleet.into())?;
-    set("fleet", "robot", robot.into())?;
-    set("fleet", "prefix", prefix.into())?;
-    set("zenoh", "listen", vec![endpoint(&listen)].into())?;
-    set("zenoh", "connect", connect.iter().map(endpoint).collect::<Vec<_>>().into())?;
-    set("share", "report-interval-ms", 1000.into())?;
-    let text = toml::to_string(&table)?;
-    let config = dir.join(format!("{robot}.toml"));
-    std::fs::write(&config, text)?;
-    let log = std::fs::File::create(dir.join(format!("{robot}.log")))?;
-    Command::new(bin)
-        .arg("--config")
-        .arg(&config)
-        .arg("--report")
-        .arg(report)
-        .stdin(Stdio::null())
-        .stdout(log.try_clone()?)
-        .stderr(log)
-        .spawn()
-        .with_context(|| format!("starting {}", bin.display()))
+    let edits = [
+        ("fleet.name", fleet.into()),
+        ("fleet.robot", robot.into()),
+        ("fleet.prefix", prefix.into()),
+        ("zenoh.listen", vec![endpoint(&listen)].into()),
+        ("zenoh.connect", connect.iter().map(endpoint).collect::<Vec<_>>().into()),
+        ("share.report-interval-ms", 1000.into()),
+    ];
+    super::fleet_process::start(bin, dir, robot, &edits, report)
 }
 
 /// From each robot's own update to the first update of another robot that carries it.

@@ -7,6 +7,7 @@ pub mod demo_condition;
 pub mod demo_fleet;
 pub mod demo_learning;
 pub mod demo_ros2;
+pub mod fleet_process;
 pub mod query;
 pub mod render;
 pub mod spectrum;

@@ -198,8 +198,7 @@ pub struct Ros2Face {
     /// When the next GridMap is due.
     due: Option<Instant>,
     camera: RawCamera,
-    camera_name: String,
-    names: ServiceNames,
+    /// The daemon's camera (`None` without an image topic).
     frames: Option<FrameWriter>,
     poses: Writer<PoseStamped>,
     tf: super::tf::TfBuffer,
@@ -208,7 +207,7 @@ pub struct Ros2Face {
     frame_sequence: u64,
     /// The counters.
     pub counters: Ros2Counters,
-    node: IpcNode,
+    _node: IpcNode,
     /// The session every declaration above lives on (closed when its last handle drops).
     _session: Session,
 }
@@ -271,6 +270,11 @@ impl Ros2Face {
         let names = ServiceNames::new(&config.fleet.prefix);
         let map = MapReader::open(&ipc, &names, false)?;
         let poses = Writer::open(&ipc, &names)?;
+        // The daemon's camera, only when an image topic feeds it (its memory is allocated once).
+        let frames = match (cam.image.is_empty(), cam.compressed.is_empty()) {
+            (true, true) => None,
+            _ => Some(FrameWriter::open(&ipc, &names, &daemon.service.camera, cam.max_image_bytes)?),
+        };
         tracing::info!(
             node = %s.node,
             grid_map = %topic_key(s.domain, &s.grid_map.topic, &dds_type_name("grid_map_msgs/msg/GridMap"),
@@ -290,16 +294,14 @@ impl Ros2Face {
             cells: Vec::new(),
             due: None,
             camera: daemon.camera.clone(),
-            camera_name: daemon.service.camera.clone(),
-            names,
-            frames: None,
+            frames,
             poses,
             tf: super::tf::TfBuffer::default(),
             intrinsics: Intrinsics::Unknown,
             waiting: VecDeque::new(),
             frame_sequence: 0,
             counters: Ros2Counters::default(),
-            node: ipc,
+            _node: ipc,
             _session: session.clone(),
         })
     }
@@ -493,13 +495,7 @@ impl Ros2Face {
 
     /// Hands one frame to the daemon, with its camera pose when it has one.
     fn send_frame(&mut self, px: &Pixels<'_>, stamp_ns: u64, pose: Option<Pose>) -> Result<(), &'static str> {
-        if self.frames.is_none() {
-            let max = self.settings.camera.max_image_bytes;
-            self.frames = Some(
-                FrameWriter::open(&self.node, &self.names, &self.camera_name, max).map_err(|_| "daemon_send_failed")?,
-            );
-        }
-        let frames = self.frames.as_ref().expect("opened above");
+        let frames = self.frames.as_ref().expect("opened at start for the image topics that call this");
         self.frame_sequence += 1;
         let header = FrameHeader {
             version: IPC_VERSION,

@@ -5,6 +5,7 @@
 
 use std::collections::{HashMap, VecDeque};
 
+use terraspec_core::geometry::Rigid;
 use terraspec_ipc::frame::Pose;
 
 /// Transforms kept per moving frame.
@@ -130,29 +131,9 @@ fn normalised(p: Pose) -> Pose {
     Pose { qx: p.qx / n, qy: p.qy / n, qz: p.qz / n, qw: p.qw / n, ..p }
 }
 
-/// Hamilton product (x, y, z, w).
-fn qmul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    let [ax, ay, az, aw] = a;
-    let [bx, by, bz, bw] = b;
-    [
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ]
-}
-
-fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
-    let r = qmul(qmul(q, [v[0], v[1], v[2], 0.0]), [-q[0], -q[1], -q[2], q[3]]);
-    [r[0], r[1], r[2]]
-}
-
 /// `parent ∘ child`: a pose given in `child`'s frame, expressed in `parent`'s parent.
-pub fn compose(parent: &Pose, child: &Pose) -> Pose {
-    let q = [parent.qx, parent.qy, parent.qz, parent.qw];
-    let t = rotate(q, [child.x, child.y, child.z]);
-    let [qx, qy, qz, qw] = qmul(q, [child.qx, child.qy, child.qz, child.qw]);
-    Pose { x: parent.x + t[0], y: parent.y + t[1], z: parent.z + t[2], qx, qy, qz, qw }
+fn compose(parent: &Pose, child: &Pose) -> Pose {
+    Rigid::from_pose(parent).compose(&Rigid::from_pose(child)).to_pose()
 }
 
 fn interpolate(a: &Pose, b: &Pose, f: f64) -> Pose {
