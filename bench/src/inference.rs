@@ -14,8 +14,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use terraspec_core::config::sections::{Inference, ProviderChoice};
-use terraspec_ipc::stats::InferenceProvider;
+use terraspec_core::config::sections::{ChoiceCache, Inference, OpenVinoPrecision, ProviderChoice};
+use terraspec_ipc::stats::{InferencePrecision, InferenceProvider};
 use terraspecd::inference::provider_check::CheckReport;
 use terraspecd::inference::InferenceEngine;
 
@@ -37,12 +37,14 @@ enum Layout {
     Split(usize),
     /// The OpenVINO plugin EP (it schedules its own threads on every core).
     OpenVino(usize),
+    /// The OpenVINO runtime driven directly, on this many threads, at this precision.
+    OpenVinoDirect(usize, InferencePrecision),
 }
 
 impl Layout {
     fn cores_used(self) -> usize {
         match self {
-            Layout::Threads(t) | Layout::Split(t) | Layout::OpenVino(t) => t,
+            Layout::Threads(t) | Layout::Split(t) | Layout::OpenVino(t) | Layout::OpenVinoDirect(t, _) => t,
         }
     }
 
@@ -50,7 +52,16 @@ impl Layout {
         match self {
             Layout::Threads(t) => format!("t{t}"),
             Layout::Split(_) => "split".into(),
+            _ => self.candidate(),
+        }
+    }
+
+    /// The provider candidate it measures, as `Backend::label` names it.
+    fn candidate(self) -> String {
+        match self {
+            Layout::Threads(_) | Layout::Split(_) => "cpu".into(),
             Layout::OpenVino(_) => "openvino".into(),
+            Layout::OpenVinoDirect(_, precision) => format!("openvino_direct_{}", precision.name()),
         }
     }
 
@@ -59,6 +70,16 @@ impl Layout {
             Layout::Threads(t) => format!("1 session × {t} thread{}", if t == 1 { "" } else { "s" }),
             Layout::Split(k) => format!("{k} sessions × 1 thread"),
             Layout::OpenVino(_) => "OpenVINO plugin EP".into(),
+            Layout::OpenVinoDirect(t, precision) => format!("OpenVINO direct, {} × {t} threads", precision.name()),
+        }
+    }
+
+    /// The provider it must run on, for the providers that may fall back to the CPU EP.
+    fn provider(self) -> Option<(InferenceProvider, InferencePrecision)> {
+        match self {
+            Layout::Threads(_) | Layout::Split(_) => None,
+            Layout::OpenVino(_) => Some((InferenceProvider::OpenVino, InferencePrecision::Unknown)),
+            Layout::OpenVinoDirect(_, precision) => Some((InferenceProvider::OpenVinoDirect, precision)),
         }
     }
 
@@ -67,8 +88,23 @@ impl Layout {
             Layout::Threads(t) => (t, 0, ProviderChoice::Cpu),
             Layout::Split(k) => (1, k, ProviderChoice::Cpu),
             Layout::OpenVino(t) => (t, 0, ProviderChoice::OpenVino),
+            Layout::OpenVinoDirect(t, _) => (t, 0, ProviderChoice::OpenVinoDirect),
         };
-        Inference { intra_threads, sessions, max_batch, provider, ..Inference::default() }
+        let openvino_precision = match self {
+            Layout::OpenVinoDirect(_, InferencePrecision::Bf16) => OpenVinoPrecision::Bf16,
+            _ => OpenVinoPrecision::Fp32,
+        };
+        // Every layout is measured, never taken from a remembered choice.
+        let choice_cache = ChoiceCache::Off;
+        Inference {
+            intra_threads,
+            sessions,
+            max_batch,
+            provider,
+            openvino_precision,
+            choice_cache,
+            ..Inference::default()
+        }
     }
 }
 
@@ -112,11 +148,21 @@ pub fn run(args: &InferenceArgs, opts: RunOptions) -> Result<Report> {
         cases.extend(timed);
         input_hw = hw;
     }
-    match measure_layout(&model, Layout::OpenVino(max_threads), &batches, opts, &mut checks) {
-        Ok((timed, _)) => cases.extend(timed),
-        Err(e) => report.missing("inference_openvino", &format!("{e:#}")),
+    let mut providers =
+        vec![Layout::OpenVino(max_threads), Layout::OpenVinoDirect(max_threads, InferencePrecision::Fp32)];
+    if terraspecd::inference::providers::cpu_has_bf16() {
+        providers.push(Layout::OpenVinoDirect(max_threads, InferencePrecision::Bf16));
+    }
+    for layout in providers {
+        match measure_layout(&model, layout, &batches, opts, &mut checks) {
+            Ok((timed, _)) => cases.extend(timed),
+            Err(e) => report.missing(&format!("inference_candidate_{}", layout.candidate()), &format!("{e:#}")),
+        }
     }
     describe_providers(&cases, &checks, &batches, &mut report);
+    if let Err(e) = measure_start_up(&model, &mut report) {
+        report.missing("inference_load", &format!("{e:#}"));
+    }
     let pytorch = if args.no_pytorch {
         Err("--no-pytorch".to_string())
     } else {
@@ -155,6 +201,39 @@ fn load(model: &Path, layout: Layout, max_batch: usize) -> Result<InferenceEngin
         .with_context(|| format!("loading {} as {}", model.display(), layout.describe()))
 }
 
+/// What choosing a provider costs a start: loading with `provider = "cpu"`, with `auto`
+/// and no remembered choice (every candidate checked) and with `auto` again (the choice
+/// remembered by the first), each to a warmed-up engine at the default `[inference]`.
+fn measure_start_up(model: &Path, report: &mut Report) -> Result<()> {
+    let dir = tempfile::tempdir().context("a folder for the remembered choice")?;
+    let check_batch = model.with_file_name("check-batch.png");
+    let mut progress = |line: &str| eprintln!("[bench] {line}");
+    let mut timed = |cfg: &Inference| -> Result<(f64, String)> {
+        let start = Instant::now();
+        let engine = InferenceEngine::load(cfg, model, &check_batch, &mut progress)?;
+        Ok((start.elapsed().as_secs_f64() * 1e3, engine.backend().label()))
+    };
+    let cpu = Inference { provider: ProviderChoice::Cpu, choice_cache: ChoiceCache::Off, ..Inference::default() };
+    let auto = Inference { choice_cache: ChoiceCache::File(dir.path().join("choices.json")), ..Inference::default() };
+    let (cpu_ms, _) = timed(&cpu)?;
+    let (first_ms, chosen) = timed(&auto)?;
+    let (remembered_ms, again) = timed(&auto)?;
+    anyhow::ensure!(chosen == again, "the remembered start chose {again}, the check {chosen}");
+    report.figure("inference_load_cpu_ms", cpu_ms);
+    report.figure("inference_load_auto_check_ms", first_ms);
+    report.figure("inference_load_auto_remembered_ms", remembered_ms);
+    report.figure("inference_load_remembered_extra_ms", remembered_ms - cpu_ms);
+    report.header_text("inference_auto_choice", &chosen);
+    report.note(&format!(
+        "Start-up at the default [inference] (max-batch {}): provider = \"cpu\" {} ms; auto with every candidate checked {} ms (chose {chosen}); auto with that choice remembered {} ms.",
+        cpu.max_batch,
+        fmt(cpu_ms),
+        fmt(first_ms),
+        fmt(remembered_ms)
+    ));
+    Ok(())
+}
+
 /// Times every batch size on one engine layout; also returns the model's input side.
 fn measure_layout(
     model: &Path,
@@ -165,11 +244,14 @@ fn measure_layout(
 ) -> Result<(Vec<Case>, [usize; 2])> {
     let max_batch = *batches.last().context("no batch sizes")?;
     let mut engine = load(model, layout, max_batch)?;
-    if let Layout::OpenVino(_) = layout {
-        if engine.backend().provider() != InferenceProvider::OpenVino {
-            bail!("the OpenVINO plugin failed to load or to agree with the CPU EP (see the log above)");
+    if let Some((provider, precision)) = layout.provider() {
+        let backend = engine.backend();
+        let runs = backend.provider() == provider
+            && (precision == InferencePrecision::Unknown || backend.precision() == precision);
+        if !runs {
+            bail!("{} failed to load or to agree with the CPU EP (see the log above)", layout.describe());
         }
-        checks.extend_from_slice(engine.check_reports());
+        checks.extend(engine.check_reports().iter().filter(|c| c.provider == provider).cloned());
     }
     fill_patches(engine.input_mut());
     let budget = Duration::from_millis(if opts.quick { 300 } else { 1200 });
@@ -354,16 +436,14 @@ fn headline(
         let torch = pytorch.ok().and_then(|b| lookup(b, batch, all)).unwrap_or(f64::NAN);
         report.figure(&format!("inference_b{batch}_patches_per_s"), rate);
         report.figure(&format!("inference_b{batch}_fraction_of_peak"), fraction);
-        if let (Some(f), Some(avx2), false) =
-            (flops, peak.of_isa(Isa::Avx2, all), matches!(best.layout, Layout::OpenVino(_)))
-        {
+        if let (Some(f), Some(avx2), None) = (flops, peak.of_isa(Isa::Avx2, all), best.layout.provider()) {
             report.figure(&format!("inference_b{batch}_fraction_of_avx2_peak"), f * rate / 1e9 / avx2);
         }
         report.figure(
             &format!("inference_b{batch}_best_sessions"),
             match best.layout {
-                Layout::Threads(_) | Layout::OpenVino(_) => 0.0,
                 Layout::Split(k) => k as f64,
+                _ => 0.0,
             },
         );
         report.figure(&format!("inference_b{batch}_pytorch_patches_per_s"), torch);
@@ -380,58 +460,94 @@ fn headline(
     report.table(table);
 }
 
-/// The peak of the unit a layout computes on: the bf16 units for OpenVINO where the CPU has
-/// them (it then runs bf16), the best fp32 unit otherwise.
+/// The peak of the unit a layout computes on: the bf16 units for the OpenVINO plugin where
+/// the CPU has them (it then runs bf16) and for the direct runtime at bf16, the best fp32
+/// unit otherwise.
 fn unit_peak(peak: &Peak, layout: Layout) -> f64 {
     let cores = layout.cores_used();
     match layout {
         Layout::OpenVino(_) if terraspecd::inference::providers::cpu_has_bf16() => {
             peak.bf16_with_threads(cores).unwrap_or_else(|| peak.with_threads(cores))
         }
+        Layout::OpenVinoDirect(_, InferencePrecision::Bf16) => {
+            peak.bf16_with_threads(cores).unwrap_or_else(|| peak.with_threads(cores))
+        }
         _ => peak.with_threads(cores),
     }
 }
 
-/// Per batch, the fastest provider against the fastest CPU-EP layout of the same run, and
-/// the check-batch agreement that let OpenVINO in.
+/// Per batch, every provider candidate's fastest layout against the fastest CPU-EP layout
+/// of the same run, and the check-batch agreement that let each in. The unprefixed
+/// `inference_check_*` keys describe the candidate fastest at the engine's configured
+/// batch (or the largest measured one).
 fn describe_providers(cases: &[Case], checks: &[CheckReport], batches: &[usize], report: &mut Report) {
-    let mut table = Table::new(
-        "Execution providers per batch (fastest layout of each, same run)",
-        &["batch", "best CPU EP ms", "OpenVINO ms", "best provider", "× CPU EP"],
-    );
+    let mut names: Vec<String> = cases.iter().map(|c| c.layout.candidate()).collect();
+    names.dedup();
+    let mut header = vec!["batch".to_string()];
+    header.extend(names.iter().map(|n| format!("{n} ms")));
+    header.extend(["best provider".to_string(), "× CPU EP".to_string()]);
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    let mut table = Table::new("Execution providers per batch (fastest layout of each, same run)", &header);
+    let configured = Inference::default().max_batch;
+    let reference = if batches.contains(&configured) { configured } else { *batches.last().unwrap_or(&configured) };
+    let mut chosen_at_reference = "cpu".to_string();
     for &batch in batches {
-        let of = |openvino: bool| {
+        let of = |name: &str| {
             cases
                 .iter()
-                .filter(|c| c.batch == batch && matches!(c.layout, Layout::OpenVino(_)) == openvino)
+                .filter(|c| c.batch == batch && c.layout.candidate() == name)
                 .map(|c| c.ms.p50)
                 .min_by(f64::total_cmp)
         };
-        let Some(cpu) = of(false) else { continue };
-        let openvino = of(true);
-        let best = openvino.filter(|ov| *ov < cpu).map_or(("cpu", cpu), |ov| ("openvino", ov));
+        let Some(cpu) = of("cpu") else { continue };
+        let mut row = vec![batch.to_string()];
+        let mut best = ("cpu".to_string(), cpu);
+        for name in &names {
+            let ms = of(name);
+            if let Some(ms) = ms {
+                report.figure(&format!("inference_candidate_{name}_b{batch}_ms_p50"), ms);
+                if ms < best.1 {
+                    best = (name.clone(), ms);
+                }
+            }
+            row.push(ms.map_or("—".into(), fmt));
+        }
         report.figure(&format!("inference_b{batch}_best_ratio_vs_cpu"), cpu / best.1);
-        report.header_text(&format!("inference_b{batch}_best_provider"), best.0);
-        table.row(vec![
-            batch.to_string(),
-            fmt(cpu),
-            openvino.map_or("—".into(), fmt),
-            best.0.into(),
-            ratio(cpu / best.1),
-        ]);
+        report.header_text(&format!("inference_b{batch}_best_provider"), &best.0);
+        row.extend([best.0.clone(), ratio(cpu / best.1)]);
+        table.row(row);
+        if batch == reference {
+            chosen_at_reference = best.0;
+        }
     }
     report.table(table);
-    if let Some(ov) = checks.iter().find(|c| c.provider == InferenceProvider::OpenVino) {
-        report.figure("inference_check_spectrum_mse_delta", ov.spectrum_mse_delta);
-        report.figure("inference_check_class_agreement", ov.class_agreement);
-        report.figure("inference_check_patches", ov.patches as f64);
+    for check in checks {
+        let name = candidate_name(check);
+        report.figure(&format!("inference_check_{name}_spectrum_mse_delta"), check.spectrum_mse_delta);
+        report.figure(&format!("inference_check_{name}_class_agreement"), check.class_agreement);
         report.note(&format!(
-            "OpenVINO against the CPU EP on the committed check batch ({} patches): spectrum MSE difference {:.3e}, classes equal on {:.2} % ({}).",
-            ov.patches,
-            ov.spectrum_mse_delta,
-            ov.class_agreement * 100.0,
-            if ov.agrees() { "agrees" } else { "disagrees" }
+            "{name} against the CPU EP on the committed check batch ({} patches): spectrum MSE difference {:.3e}, classes equal on {:.2} % ({}).",
+            check.patches,
+            check.spectrum_mse_delta,
+            check.class_agreement * 100.0,
+            if check.agrees() { "agrees" } else { "disagrees" }
         ));
+    }
+    let chosen = checks.iter().find(|c| candidate_name(c) == chosen_at_reference);
+    let (mse, agreement) = chosen.map_or((0.0, 1.0), |c| (c.spectrum_mse_delta, c.class_agreement));
+    report.header_text("inference_check_provider", &chosen_at_reference);
+    report.figure("inference_check_spectrum_mse_delta", mse);
+    report.figure("inference_check_class_agreement", agreement);
+    if let Some(patches) = checks.first().map(|c| c.patches) {
+        report.figure("inference_check_patches", patches as f64);
+    }
+}
+
+/// A check report's candidate name, as [`Layout::candidate`] spells it.
+fn candidate_name(check: &CheckReport) -> String {
+    match check.provider {
+        InferenceProvider::OpenVinoDirect => format!("{}_{}", check.provider.name(), check.precision.name()),
+        other => other.name().to_string(),
     }
 }
 
@@ -472,5 +588,15 @@ mod tests {
         let c = Layout::Threads(2).config(4);
         assert_eq!((c.intra_threads, c.sessions), (2, 0));
         assert_eq!(Layout::Threads(2).key(), "t2");
+        let direct = Layout::OpenVinoDirect(2, InferencePrecision::Bf16);
+        let c = direct.config(32);
+        assert_eq!(
+            (c.provider, c.openvino_precision, c.choice_cache),
+            (ProviderChoice::OpenVinoDirect, OpenVinoPrecision::Bf16, ChoiceCache::Off)
+        );
+        assert_eq!(
+            (direct.key(), Layout::Split(2).candidate()),
+            ("openvino_direct_bf16".to_string(), "cpu".to_string())
+        );
     }
 }

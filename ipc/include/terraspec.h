@@ -277,7 +277,7 @@ typedef struct TerraspecStageLatency {
 #define TERRASPEC_PROVIDER_CUDA 2u
 #define TERRASPEC_PROVIDER_TENSORRT 3u
 #define TERRASPEC_PROVIDER_OPENVINO 4u        /* the OpenVINO plugin execution provider */
-#define TERRASPEC_PROVIDER_OPENVINO_DIRECT 5u /* the OpenVINO runtime driven directly (issue 25) */
+#define TERRASPEC_PROVIDER_OPENVINO_DIRECT 5u /* the OpenVINO runtime driven directly, without ONNX Runtime */
 
 /* TerraspecStats.inference_precision, TerraspecProviderCandidate.precision */
 #define TERRASPEC_PRECISION_UNKNOWN 0u

@@ -77,8 +77,8 @@ crate::wire_enum! {
         TensorRt = 3 => "tensorrt",
         /// Intel OpenVINO (plugin execution provider).
         OpenVino = 4 => "openvino",
-        /// The OpenVINO runtime driven directly, without ONNX Runtime (not reported until
-        /// the inference issue, 25).
+        /// The OpenVINO runtime driven directly, without ONNX Runtime
+        /// (`inference.provider = "openvino-direct"`).
         OpenVinoDirect = 5 => "openvino_direct",
     }
 }

@@ -1,21 +1,28 @@
-//! `inference.provider = "auto"` against a real daemon: a missing plugin and a plugin that
-//! disagrees with the CPU EP both fall back to the CPU EP with a warning, never a crash;
-//! whatever is chosen is what the stats report, with every candidate's check result.
+//! `inference.provider` against a real daemon: a missing plugin or runtime and a plugin that
+//! disagrees with the CPU EP all fall back to the CPU EP with a warning, never a crash; the
+//! OpenVINO runtime driven directly runs and agrees on any x86-64 CPU; whatever is chosen
+//! is what the stats report, with every candidate's check result; a remembered choice
+//! skips the check and reports the same candidates.
 
 #![allow(clippy::unwrap_used, reason = "a test: a panic is its failure report, helpers included")]
 
-use terraspec_ipc::stats::{CandidateOutcome, InferenceProvider, StatsSample};
+use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, StatsSample};
 use terraspec_tests::ports::TestPlanner;
 use terraspec_tests::{test_model, unique_prefix, wait_for, write_config, DaemonProcess, WATCHDOG};
 
 /// Starts a daemon with `config` and returns its first stats report and its log.
 fn start_with(test: &str, config: &str) -> (StatsSample, String) {
     let dir = tempfile::tempdir().unwrap();
+    start_in(dir.path(), test, config)
+}
+
+/// [`start_with`] in `dir`.
+fn start_in(dir: &std::path::Path, test: &str, config: &str) -> (StatsSample, String) {
     let prefix = unique_prefix(test);
-    let path = write_config(dir.path(), config);
+    let path = write_config(dir, config);
     let model = test_model();
     let mut daemon = DaemonProcess::start(
-        dir.path(),
+        dir,
         "d",
         &[
             "--config",
@@ -25,7 +32,7 @@ fn start_with(test: &str, config: &str) -> (StatsSample, String) {
             "--model",
             model.to_str().unwrap(),
             "--snapshot",
-            dir.path().join("map.snapshot").to_str().unwrap(),
+            dir.join("map.snapshot").to_str().unwrap(),
         ],
     );
     let planner = TestPlanner::open(&prefix);
@@ -40,7 +47,7 @@ fn start_with(test: &str, config: &str) -> (StatsSample, String) {
 fn a_missing_plugin_leaves_the_cpu_ep_with_a_warning() {
     let (stats, log) = start_with(
         "no-plugin",
-        "[inference]\nprovider = \"auto\"\nopenvino-plugin = \"/nonexistent/libonnxruntime_providers_openvino_plugin.so\"\n",
+        "[inference]\nprovider = \"openvino\"\nopenvino-plugin = \"/nonexistent/libonnxruntime_providers_openvino_plugin.so\"\n",
     );
     assert_eq!(InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(), InferenceProvider::Cpu);
     assert!(log.contains("OpenVINO is not a candidate") && log.contains("no such file"), "{log}");
@@ -72,7 +79,10 @@ fn a_forced_plugin_that_cannot_serve_leaves_the_cpu_ep_with_its_reason() {
     // disagreeing; where it offers none (AMD), it fails to load. Either way the CPU EP
     // serves and the log names which of the two happened, so the test holds on every x86
     // CPU. The disagreement rule itself is unit-tested in `provider_check`.
-    let (stats, log) = start_with("disagree", "[inference]\nprovider = \"openvino\"\ncheck-max-spectrum-mse = 0.0\n");
+    let (stats, log) = start_with(
+        "disagree",
+        "[inference]\nprovider = \"openvino\"\ncheck-max-spectrum-mse = 0.0\nchoice-cache = \"off\"\n",
+    );
     assert_eq!(
         InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(),
         InferenceProvider::Cpu,
@@ -90,7 +100,7 @@ fn a_forced_plugin_that_cannot_serve_leaves_the_cpu_ep_with_its_reason() {
 
 #[test]
 fn auto_reports_the_provider_the_check_batch_chose() {
-    let (stats, log) = start_with("auto", "[inference]\nprovider = \"auto\"\n");
+    let (stats, log) = start_with("auto", "[inference]\nprovider = \"auto\"\nchoice-cache = \"off\"\n");
     let chosen = InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default();
     let line = log
         .lines()
@@ -98,12 +108,72 @@ fn auto_reports_the_provider_the_check_batch_chose() {
         .find(|l| l.contains("execution provider chosen by the check batch"))
         .unwrap_or_else(|| panic!("no choice logged:\n{log}"));
     assert!(line.contains(&format!("provider=\"{}\"", chosen.name())), "stats say {chosen:?}, the log: {line}");
-    // A choice was logged, so the check ran: the CPU EP and every candidate are listed, and
-    // OpenVINO among them unless it was not found (whether it then loaded on this CPU or not).
+    // A choice was logged, so the check ran: the CPU EP and every candidate are listed, the
+    // plugin and the direct runtime among them unless they were not found (whether they
+    // then loaded on this CPU or not).
     let list = candidates(&stats);
     assert!(list.len() >= 2, "the CPU EP and at least one candidate: {list:?}");
     let found = !log.contains("OpenVINO is not a candidate");
     assert_eq!(list.iter().any(|c| c.0 == InferenceProvider::OpenVino), found, "{list:?}\n{log}");
+    let found = !log.contains("the OpenVINO runtime is not a candidate");
+    assert_eq!(list.iter().any(|c| c.0 == InferenceProvider::OpenVinoDirect), found, "{list:?}\n{log}");
+}
+
+#[test]
+fn the_openvino_runtime_driven_directly_runs_and_agrees_on_this_cpu() {
+    // Named, it is used whenever it agrees, even where the CPU EP is faster; fp32 on every
+    // x86-64 CPU (bf16 is a second candidate only where the CPU has the units).
+    let (stats, log) = start_with(
+        "direct",
+        "[inference]\nprovider = \"openvino-direct\"\nopenvino-precision = \"fp32\"\nchoice-cache = \"off\"\n",
+    );
+    assert_eq!(
+        InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(),
+        InferenceProvider::OpenVinoDirect,
+        "{log}"
+    );
+    assert_eq!(InferencePrecision::from_wire(stats.inference_precision).unwrap_or_default(), InferencePrecision::Fp32);
+    assert_eq!(
+        candidates(&stats),
+        [
+            (InferenceProvider::Cpu, CandidateOutcome::Slower),
+            (InferenceProvider::OpenVinoDirect, CandidateOutcome::Chosen)
+        ]
+    );
+    let direct = stats.candidates()[1];
+    assert!(direct.per_patch_us > 0.0, "{direct:?}");
+    assert!(direct.spectrum_mse <= 1e-5 && direct.class_agreement >= 0.995, "{direct:?}");
+}
+
+#[test]
+fn a_missing_openvino_runtime_leaves_the_cpu_ep_with_a_warning() {
+    let (stats, log) = start_with(
+        "no-runtime",
+        "[inference]\nprovider = \"openvino-direct\"\nopenvino-runtime = \"/nonexistent/libopenvino_c.so\"\n",
+    );
+    assert_eq!(InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default(), InferenceProvider::Cpu);
+    assert!(log.contains("the OpenVINO runtime is not a candidate") && log.contains("no such file"), "{log}");
+    assert_eq!(stats.candidate_count, 0, "{stats:?}");
+}
+
+#[test]
+fn a_remembered_choice_skips_the_check_and_reports_the_same_candidates() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("choices.json");
+    let config = format!("[inference]\nprovider = \"auto\"\nchoice-cache = {:?}\n", file.to_str().unwrap());
+    let (first, log) = start_in(dir.path(), "remember-1", &config);
+    assert!(log.contains("execution provider chosen by the check batch"), "{log}");
+    let text = std::fs::read_to_string(&file).unwrap();
+    assert!(text.contains("\"chosen\"") && text.contains("model: "), "{text}");
+    let (second, log) = start_in(dir.path(), "remember-2", &config);
+    assert!(log.contains("chosen by an earlier check on this CPU, model and runtimes"), "{log}");
+    assert!(!log.contains("execution provider chosen by the check batch"), "{log}");
+    assert_eq!(second.inference_provider, first.inference_provider);
+    assert_eq!(second.candidates(), first.candidates(), "the remembered reports");
+    // Another setting is another key: the check runs again.
+    let other = format!("{config}max-batch = 16\n");
+    let (_, log) = start_in(dir.path(), "remember-3", &other);
+    assert!(log.contains("execution provider chosen by the check batch"), "{log}");
 }
 
 /// A log line without its ANSI colour sequences.

@@ -15,7 +15,8 @@ use raw::{
     RawCamera, RawCondition, RawConfig, RawContact, RawFusion, RawLearner, RawLog, RawMap, RawProjection, RawRemote,
 };
 use sections::{
-    Inference, IntakeLimits, MotionLimits, Output, Persistence, ProviderChoice, Schedule, Service, SinkKind,
+    ChoiceCache, Inference, IntakeLimits, MotionLimits, OpenVinoPrecision, Output, Persistence, ProviderChoice,
+    Schedule, Service, SinkKind,
 };
 use terraspec_ipc::frame::FrameLimits;
 
@@ -131,6 +132,13 @@ impl Config {
             max_batch: i.max_batch,
             provider: ProviderChoice::from_name(&i.provider).expect("validated"),
             openvino_plugin: optional(&i.openvino_plugin),
+            openvino_runtime: optional(&i.openvino_runtime),
+            openvino_precision: OpenVinoPrecision::from_name(&i.openvino_precision).expect("validated"),
+            choice_cache: match i.choice_cache.as_str() {
+                "" => ChoiceCache::Default,
+                "off" => ChoiceCache::Off,
+                file => ChoiceCache::File(resolve(file)),
+            },
             check_max_spectrum_mse: i.check_max_spectrum_mse,
             check_min_class_agreement: i.check_min_class_agreement,
         };
@@ -429,6 +437,11 @@ fn validate_inference(raw: &RawConfig) -> Result<(), ConfigError> {
     if ProviderChoice::from_name(&i.provider).is_none() {
         let names: Vec<&str> = ProviderChoice::ALL.iter().map(|c| c.name()).collect();
         return fail("inference.provider", format!("must be one of {}, got {:?}", names.join(", "), i.provider));
+    }
+    if OpenVinoPrecision::from_name(&i.openvino_precision).is_none() {
+        let names: Vec<&str> = OpenVinoPrecision::ALL.iter().map(|c| c.name()).collect();
+        let got = &i.openvino_precision;
+        return fail("inference.openvino-precision", format!("must be one of {}, got {got:?}", names.join(", ")));
     }
     Ok(())
 }

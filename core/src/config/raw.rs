@@ -97,10 +97,16 @@ pub struct RawInference {
     pub optimization_level: u8,
     /// Largest batch per model run.
     pub max_batch: usize,
-    /// Execution provider: `auto`, `cpu`, `openvino`, `cuda` or `tensorrt`.
+    /// Execution provider: `auto`, `cpu`, `openvino`, `openvino-direct`, `cuda` or `tensorrt`.
     pub provider: String,
     /// The OpenVINO plugin library; empty: `TERRASPEC_OPENVINO_PLUGIN`, then the cache.
     pub openvino_plugin: String,
+    /// `libopenvino_c` of the direct provider; empty: `TERRASPEC_OPENVINO_RUNTIME`, then the cache.
+    pub openvino_runtime: String,
+    /// The direct provider's precision: `auto`, `fp32` or `bf16`.
+    pub openvino_precision: String,
+    /// File remembering the provider check's choice; empty: the per-user cache; `off`: none.
+    pub choice_cache: String,
     /// PNG mosaic of check patches; empty: `check-batch.png` beside the model.
     pub check_batch: String,
     /// Largest mean squared spectrum difference from the CPU EP a provider may have.
@@ -119,6 +125,9 @@ impl Default for RawInference {
             max_batch: 32,
             provider: "auto".into(),
             openvino_plugin: String::new(),
+            openvino_runtime: String::new(),
+            openvino_precision: "auto".into(),
+            choice_cache: String::new(),
             check_batch: String::new(),
             check_max_spectrum_mse: 1e-5,
             check_min_class_agreement: 0.995,

@@ -30,6 +30,8 @@ pub enum ProviderChoice {
     Cpu,
     /// OpenVINO as a plugin execution provider.
     OpenVino,
+    /// The OpenVINO runtime driven directly, without ONNX Runtime.
+    OpenVinoDirect,
     /// CUDA (a build with the `cuda` feature).
     Cuda,
     /// TensorRT (a build with the `tensorrt` feature).
@@ -38,7 +40,8 @@ pub enum ProviderChoice {
 
 impl ProviderChoice {
     /// Every choice, in the order the config documents them.
-    pub const ALL: [ProviderChoice; 5] = [Self::Auto, Self::Cpu, Self::OpenVino, Self::Cuda, Self::TensorRt];
+    pub const ALL: [ProviderChoice; 6] =
+        [Self::Auto, Self::Cpu, Self::OpenVino, Self::OpenVinoDirect, Self::Cuda, Self::TensorRt];
 
     /// The name the config file uses.
     pub fn name(self) -> &'static str {
@@ -46,6 +49,7 @@ impl ProviderChoice {
             Self::Auto => "auto",
             Self::Cpu => "cpu",
             Self::OpenVino => "openvino",
+            Self::OpenVinoDirect => "openvino-direct",
             Self::Cuda => "cuda",
             Self::TensorRt => "tensorrt",
         }
@@ -55,6 +59,47 @@ impl ProviderChoice {
     pub fn from_name(name: &str) -> Option<ProviderChoice> {
         Self::ALL.into_iter().find(|c| c.name() == name)
     }
+}
+
+/// `inference.openvino-precision`: what the direct OpenVINO runtime computes in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OpenVinoPrecision {
+    /// fp32, and bf16 where the CPU has bf16 units: each a candidate.
+    Auto,
+    /// fp32 only.
+    Fp32,
+    /// bf16 only (refused where the CPU lacks the units).
+    Bf16,
+}
+
+impl OpenVinoPrecision {
+    /// Every choice, in the order the config documents them.
+    pub const ALL: [OpenVinoPrecision; 3] = [Self::Auto, Self::Fp32, Self::Bf16];
+
+    /// The name the config file uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Fp32 => "fp32",
+            Self::Bf16 => "bf16",
+        }
+    }
+
+    /// The choice a config name stands for.
+    pub fn from_name(name: &str) -> Option<OpenVinoPrecision> {
+        Self::ALL.into_iter().find(|c| c.name() == name)
+    }
+}
+
+/// `inference.choice-cache`: where the provider check's choice is remembered.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ChoiceCache {
+    /// `provider-choices.json` in the per-user cache.
+    Default,
+    /// Never remembered: every start runs the check.
+    Off,
+    /// This file.
+    File(PathBuf),
 }
 
 /// `[inference]`: ONNX Runtime settings.
@@ -74,6 +119,13 @@ pub struct Inference {
     pub provider: ProviderChoice,
     /// The OpenVINO plugin library; `None`: `TERRASPEC_OPENVINO_PLUGIN`, then the cache.
     pub openvino_plugin: Option<PathBuf>,
+    /// `libopenvino_c` for the direct provider; `None`: `TERRASPEC_OPENVINO_RUNTIME`, then
+    /// the cache.
+    pub openvino_runtime: Option<PathBuf>,
+    /// What the direct provider computes in.
+    pub openvino_precision: OpenVinoPrecision,
+    /// Where the provider check's choice is remembered.
+    pub choice_cache: ChoiceCache,
     /// Largest mean squared spectrum difference from the CPU EP a provider may have.
     pub check_max_spectrum_mse: f64,
     /// Smallest fraction of check patches whose class must equal the CPU EP's.

@@ -9,6 +9,27 @@ pub const MAX_INPUTS: usize = INPUTS.len();
 /// Most outputs a table holds (every output the contract knows).
 pub const MAX_OUTPUTS: usize = OUTPUTS.len();
 
+/// A tensor and the buffer rows it is copied to or from differ in size.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{name}`: {found} values where {expected} fit")]
+pub struct SizeMismatch {
+    /// The tensor.
+    pub name: &'static str,
+    /// Values offered.
+    pub found: usize,
+    /// Values the destination holds.
+    pub expected: usize,
+}
+
+/// `dest.copy_from_slice(src)`, or the mismatch naming tensor `name` when their sizes differ.
+pub fn copy_checked<T: Copy>(dest: &mut [T], src: &[T], name: &'static str) -> Result<(), SizeMismatch> {
+    if dest.len() != src.len() {
+        return Err(SizeMismatch { name, found: src.len(), expected: dest.len() });
+    }
+    dest.copy_from_slice(src);
+    Ok(())
+}
+
 /// The buffer of one input, of its entry's element type.
 #[derive(Debug, Clone, PartialEq)]
 pub enum InputBuffer {

@@ -11,6 +11,7 @@ use std::sync::Arc;
 
 use crate::inference::io_table::IoTableError;
 use crate::inference::contract::MetadataError;
+use crate::inference::openvino_direct::OpenVinoError;
 use crate::inference::providers::ProviderError;
 use crate::inference::runtime_library::RuntimeLibraryError;
 use crate::inference::session_slot::RunError;
@@ -104,6 +105,15 @@ pub enum EngineError {
         /// Why.
         #[source]
         source: ProviderError,
+    },
+    /// The OpenVINO runtime, driven directly, cannot compile the model.
+    #[error("model {}: the OpenVINO runtime cannot run it", model.display())]
+    OpenVino {
+        /// The model file.
+        model: PathBuf,
+        /// Why.
+        #[source]
+        source: OpenVinoError,
     },
     /// The provider check batch cannot be read.
     #[error("cannot read the check batch {}", path.display())]

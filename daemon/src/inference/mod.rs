@@ -13,6 +13,7 @@
 //! ([`crate::inference::session_slot`]), so once the sizes have been seen a run allocates nothing.
 
 pub mod buffers;
+pub mod choice_cache;
 pub mod context;
 pub mod contract;
 pub mod decode;
@@ -20,11 +21,14 @@ pub mod ep_plugin;
 pub mod error;
 pub mod io_table;
 pub mod model;
+pub mod openvino_direct;
+pub mod openvino_runtime;
 pub mod provider_check;
 pub mod providers;
 pub mod runtime_library;
 pub mod session_slot;
 pub mod session_worker;
+pub mod wheel_folder;
 
 use std::path::Path;
 use std::sync::{Arc, OnceLock};
@@ -33,17 +37,19 @@ use ort::environment::Environment;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 
-use terraspec_core::config::sections::Inference;
+use terraspec_core::config::sections::{Inference, ProviderChoice};
 use terraspec_ipc::stats::ProviderCandidate;
 
 pub use self::error::EngineError;
 use self::buffers::{Buffers, InputBuffer, Predictions};
+use self::choice_cache::Choices;
+use self::openvino_direct::OpenVinoSlot;
 use terraspec_core::error_chain::Chain;
 use self::io_table::Input;
 use self::model::ModelInfo;
-use self::provider_check::{CheckBatch, CheckReport, CheckedEngine, Thresholds};
+use self::provider_check::{CheckBatch, CheckReport, CheckedEngine, Pick, Thresholds};
 use self::providers::Backend;
-use self::session_slot::SessionSlot;
+use self::session_slot::{OrtSlot, SessionSlot};
 use self::session_worker::{Pending, SessionWorker};
 
 /// The loaded model and its buffers.
@@ -125,8 +131,9 @@ fn open_session(
 
 impl InferenceEngine {
     /// Loads the runtime and the model, checks the contract, picks the execution provider
-    /// (`inference.provider`; see [`crate::inference::providers`]) and warms up at every batch size.
-    /// `check_batch` is the committed batch the providers are compared on.
+    /// (`inference.provider`; see [`crate::inference::providers`]; a choice remembered by
+    /// [`crate::inference::choice_cache`] skips the check) and warms the chosen engine up at
+    /// every batch size. `check_batch` is the committed batch the providers are compared on.
     pub fn load(
         cfg: &Inference,
         path: &Path,
@@ -134,70 +141,123 @@ impl InferenceEngine {
         progress: &mut dyn FnMut(&str),
     ) -> Result<Self, EngineError> {
         let env = init_runtime(cfg, progress)?;
-        let cpu = Self::build(&env, cfg, path, Backend::Cpu)?;
+        let cpu = Self::build_ort(&env, cfg, path, Backend::Cpu)?;
         for name in &cpu.info.io.ignored {
             tracing::info!(model = %path.display(), output = %name, "model output not in the contract; ignored");
         }
         let candidates = providers::candidates(cfg, progress);
         if candidates.is_empty() {
-            return Ok(cpu);
+            return cpu.warmed_up();
         }
         let batch = match CheckBatch::load(check_batch, cpu.info()) {
             Ok(batch) => batch,
             Err(e) => {
                 tracing::warn!(error = %Chain(&e), "no check batch to compare providers on; using the CPU EP");
-                return Ok(cpu);
+                return cpu.warmed_up();
             }
         };
+        let info = cpu.info.clone();
+        let build = |backend: Backend| match backend {
+            Backend::OpenVinoDirect { library, precision } => Self::build_direct(cfg, path, &info, library, precision),
+            other => Self::build_ort(&env, cfg, path, other),
+        };
+        let choices = Choices::new(cfg, &info, check_batch, &candidates);
+        if let Some(remembered) = choices.lookup() {
+            let all = std::iter::once(Backend::Cpu).chain(candidates.iter().cloned());
+            match all.into_iter().find(|b| b.label() == remembered.chosen) {
+                Some(Backend::Cpu) => return cpu.remembered(remembered),
+                Some(backend) => match build(backend) {
+                    Ok(engine) => return engine.remembered(remembered),
+                    Err(e) => tracing::warn!(error = %Chain(&e), "the remembered provider failed to load; checking again"),
+                },
+                None => tracing::warn!(chosen = remembered.chosen, "the remembered provider is not a candidate; checking again"),
+            }
+        }
         let thresholds = Thresholds {
             max_spectrum_mse: cfg.check_max_spectrum_mse,
             min_class_agreement: cfg.check_min_class_agreement,
         };
-        let (mut engine, checks) = provider_check::choose(cpu, candidates, &batch, &thresholds, |backend| {
-            Self::build(&env, cfg, path, backend)
-        })?;
+        let pick = if cfg.provider == ProviderChoice::Auto { Pick::Fastest } else { Pick::Named };
+        let (mut engine, checks) = provider_check::choose(cpu, candidates, &batch, &thresholds, pick, build)?;
+        choices.remember(&engine.backend, &checks);
         engine.checks = checks;
-        Ok(engine)
+        engine.warmed_up()
     }
 
-    /// One engine on `backend`, warmed up at full batch.
-    fn build(env: &Environment, cfg: &Inference, path: &Path, backend: Backend) -> Result<Self, EngineError> {
+    /// One engine on an ONNX Runtime `backend`, not yet warmed up.
+    fn build_ort(env: &Environment, cfg: &Inference, path: &Path, backend: Backend) -> Result<Self, EngineError> {
         // OpenVINO schedules its own threads: one session, however the CPU EP is split.
         let split = cfg.sessions > 0 && backend == Backend::Cpu;
         let (count, threads) = if split { (cfg.sessions, 1) } else { (1, cfg.intra_threads) };
         let sessions =
             (0..count).map(|_| open_session(env, cfg, threads, path, &backend)).collect::<Result<Vec<_>, _>>()?;
         let info = model::validate(&sessions[0], path)?;
-        let max_batch = cfg.max_batch;
         let slot = |session| {
-            SessionSlot::new(session, &info.io, info.contract).map_err(|source| EngineError::Io {
+            OrtSlot::new(session, &info.io, info.contract).map(SessionSlot::Ort).map_err(|source| EngineError::Io {
                 model: path.into(),
                 contract: info.contract,
                 source,
             })
         };
-        let mut slots = sessions.into_iter().map(slot).collect::<Result<Vec<_>, _>>()?.into_iter();
+        let slots = sessions.into_iter().map(slot).collect::<Result<Vec<_>, _>>()?;
+        Self::assemble(cfg, info, slots, backend)
+    }
+
+    /// One engine on the OpenVINO runtime driven directly, for the model `info` describes
+    /// (read by ONNX Runtime), not yet warmed up.
+    fn build_direct(
+        cfg: &Inference,
+        path: &Path,
+        info: &ModelInfo,
+        library: std::path::PathBuf,
+        precision: terraspec_ipc::stats::InferencePrecision,
+    ) -> Result<Self, EngineError> {
+        let slot = OpenVinoSlot::compile(&library, path, &info.io, info.contract, cfg.intra_threads, precision)
+            .map_err(|source| EngineError::OpenVino { model: path.into(), source })?;
+        let backend = Backend::OpenVinoDirect { library, precision };
+        Self::assemble(cfg, info.clone(), vec![SessionSlot::OpenVino(slot)], backend)
+    }
+
+    /// The engine over `slots` (the first runs on the caller's thread, the others on
+    /// workers of their own).
+    fn assemble(cfg: &Inference, info: ModelInfo, slots: Vec<SessionSlot>, backend: Backend) -> Result<Self, EngineError> {
+        let mut slots = slots.into_iter();
         let local = slots.next().expect("at least one session");
         let workers = slots
             .enumerate()
             .map(|(i, slot)| SessionWorker::spawn(slot, format!("terraspecd-infer-{}", i + 1)))
             .collect::<Result<Vec<_>, _>>()
             .map_err(EngineError::Thread)?;
-        let mut engine = InferenceEngine {
-            buffers: Buffers::new(&info.io, max_batch),
+        Ok(InferenceEngine {
+            buffers: Buffers::new(&info.io, cfg.max_batch),
             local,
             workers,
             info,
-            max_batch,
+            max_batch: cfg.max_batch,
             backend,
             checks: Vec::new(),
-        };
-        // Every batch size once: a provider plans (OpenVINO compiles) per input shape on
-        // its first run, so doing it here keeps that time and memory out of the run loop.
-        for n in (1..=max_batch).rev() {
-            engine.run(n)?;
+        })
+    }
+
+    /// The engine of a remembered choice, with the remembered reports, warmed up.
+    fn remembered(mut self, remembered: choice_cache::Remembered) -> Result<Self, EngineError> {
+        tracing::info!(
+            provider = self.backend.name(),
+            precision = self.backend.precision().name(),
+            "execution provider chosen by an earlier check on this CPU, model and runtimes"
+        );
+        self.checks = remembered.reports();
+        self.warmed_up()
+    }
+
+    /// The engine after one run at every batch size: a provider plans (OpenVINO compiles)
+    /// per input shape on its first run, so doing it here keeps that time and memory out of
+    /// the run loop. Only the chosen engine pays it.
+    fn warmed_up(mut self) -> Result<Self, EngineError> {
+        for n in (1..=self.max_batch).rev() {
+            self.run(n)?;
         }
-        Ok(engine)
+        Ok(self)
     }
 
     /// The execution provider the engine runs on.

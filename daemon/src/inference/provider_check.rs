@@ -20,8 +20,10 @@ use crate::inference::buffers::Predictions;
 use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate};
 
 /// Timed passes over the check batch per provider, after the one that yields its outputs
-/// (and warms the provider up): one keeps the start-up cost near a second on two cores.
-const TIMED_PASSES: usize = 1;
+/// (and warms the provider up); the best counts, so that a pass slowed by another process
+/// does not decide. Three cost about 2 s per candidate on two cores, paid once per machine,
+/// model and runtimes ([`crate::inference::choice_cache`]).
+const TIMED_PASSES: usize = 3;
 
 /// The check batch: `count` patches of the model's input size, RGB8.
 #[derive(Debug, Clone)]
@@ -196,8 +198,18 @@ fn compare(backend: &Backend, reference: &Outputs, other: &Outputs, t: &Threshol
     }
 }
 
+/// How the check picks among the candidates that agree.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pick {
+    /// The fastest, the CPU EP included (`inference.provider = "auto"`).
+    Fastest,
+    /// The fastest of the candidates that agree, even where the CPU EP is faster: the
+    /// provider was named (its precisions may be several candidates).
+    Named,
+}
+
 /// Runs the check batch on the CPU engine and on each candidate `build` yields, and returns
-/// the fastest engine that agrees (the CPU one when none does), with every report (the CPU
+/// the engine `pick` says among those that agree (the CPU one when none does), with every report (the CPU
 /// EP's first, the chosen one marked [`CandidateOutcome::Chosen`]; a candidate that failed
 /// to load or run is [`CandidateOutcome::FailedToLoad`]).
 pub fn choose<E: CheckedEngine>(
@@ -205,6 +217,7 @@ pub fn choose<E: CheckedEngine>(
     candidates: Vec<Backend>,
     batch: &CheckBatch,
     thresholds: &Thresholds,
+    pick: Pick,
     mut build: impl FnMut(Backend) -> Result<E, EngineError>,
 ) -> Result<(E, Vec<CheckReport>), EngineError> {
     let reference = run_batch(&mut cpu, batch)?;
@@ -243,7 +256,11 @@ pub fn choose<E: CheckedEngine>(
                 class_agreement = report.class_agreement,
                 "provider agrees with the CPU EP"
             );
-            if report.per_patch_us < best.1 {
+            let beats = match pick {
+                Pick::Fastest => report.per_patch_us < best.1,
+                Pick::Named => best.2 == 0 || report.per_patch_us < best.1,
+            };
+            if beats {
                 best = (engine, report.per_patch_us, reports.len());
             }
         } else {

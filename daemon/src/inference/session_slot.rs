@@ -1,18 +1,22 @@
-//! One ONNX Runtime session with a prepared run per batch size it has been given: input
+//! A session slot: what runs one share of a batch, either an ONNX Runtime session
+//! ([`OrtSlot`]) or the OpenVINO runtime driven directly
+//! ([`crate::inference::openvino_direct::OpenVinoSlot`]).
+//!
+//! An ONNX Runtime slot keeps a prepared run per batch size it has been given: input
 //! tensors and output tensors owned by ONNX Runtime, one per entry of the model's I/O table,
 //! bound to the run's options, so that once a size has been seen a run creates no values
-//! and allocates nothing on the Rust heap.
-//!
-//! Inputs are bound by name: at construction each of the session's inputs is matched to
-//! its table entry, and a prepared run holds them in the session's order (which ONNX
-//! Runtime takes without a name list, and so without allocating).
+//! and allocates nothing on the Rust heap. Inputs are bound by name: at construction each
+//! of the session's inputs is matched to its table entry, and a prepared run holds them in
+//! the session's order (which ONNX Runtime takes without a name list, and so without
+//! allocating).
 
 use ort::memory::Allocator;
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session, SessionInputValue};
 use ort::value::{DynTensor, DynValue, Shape, Tensor};
 
-use crate::inference::buffers::{Rows, Share};
+use crate::inference::buffers::{copy_checked, Rows, Share, SizeMismatch};
 use crate::inference::io_table::{Entry, IoTable, IoTableError, Kind};
+use crate::inference::openvino_direct::{OpenVinoError, OpenVinoSlot};
 
 /// Why a run failed.
 #[derive(Debug, thiserror::Error)]
@@ -54,15 +58,11 @@ pub enum RunError {
         source: ort::Error,
     },
     /// A tensor and its buffer rows differ in size.
-    #[error("`{name}`: {found} values where {expected} fit")]
-    Size {
-        /// The tensor.
-        name: &'static str,
-        /// Values offered.
-        found: usize,
-        /// Values the destination holds.
-        expected: usize,
-    },
+    #[error(transparent)]
+    Size(#[from] SizeMismatch),
+    /// The OpenVINO runtime failed (the direct provider).
+    #[error(transparent)]
+    OpenVino(Box<OpenVinoError>),
     /// The thread of a split session panicked.
     #[error("an inference thread panicked")]
     Panicked,
@@ -116,22 +116,31 @@ fn owned<'a>(input: &'a mut SessionInputValue<'static>) -> &'a mut DynValue {
 fn fill(value: &mut DynValue, rows: Rows<'_>, name: &'static str) -> Result<(), RunError> {
     let input = |source| RunError::Input { name, source };
     match rows {
-        Rows::U8(src) => copy(value.try_extract_tensor_mut::<u8>().map_err(input)?.1, src, name),
-        Rows::F32(src) => copy(value.try_extract_tensor_mut::<f32>().map_err(input)?.1, src, name),
+        Rows::U8(src) => Ok(copy_checked(value.try_extract_tensor_mut::<u8>().map_err(input)?.1, src, name)?),
+        Rows::F32(src) => Ok(copy_checked(value.try_extract_tensor_mut::<f32>().map_err(input)?.1, src, name)?),
     }
 }
 
-/// `dest.copy_from_slice(src)`, or the error naming tensor `name` when their sizes differ.
-fn copy<T: Copy>(dest: &mut [T], src: &[T], name: &'static str) -> Result<(), RunError> {
-    if dest.len() != src.len() {
-        return Err(RunError::Size { name, found: src.len(), expected: dest.len() });
-    }
-    dest.copy_from_slice(src);
-    Ok(())
+/// What runs one share of a batch.
+pub enum SessionSlot {
+    /// An ONNX Runtime session.
+    Ort(OrtSlot),
+    /// The OpenVINO runtime, driven directly.
+    OpenVino(OpenVinoSlot),
 }
 
-/// A session and its prepared runs, by number of patches (index = rows - 1).
-pub struct SessionSlot {
+impl SessionSlot {
+    /// Runs `share`'s input rows and copies the outputs into `share`'s output rows.
+    pub fn run(&mut self, share: Share<'_>) -> Result<(), RunError> {
+        match self {
+            Self::Ort(slot) => slot.run(share),
+            Self::OpenVino(slot) => slot.run(share).map_err(|e| RunError::OpenVino(Box::new(e))),
+        }
+    }
+}
+
+/// An ONNX Runtime session and its prepared runs, by number of patches (index = rows - 1).
+pub struct OrtSlot {
     session: Session,
     io: IoTable,
     /// For each of the session's inputs, in its order, the table entry bound to it.
@@ -139,11 +148,11 @@ pub struct SessionSlot {
     runs: Vec<Option<PreparedRun>>,
 }
 
-impl SessionSlot {
+impl OrtSlot {
     /// A session with no run prepared yet, its inputs bound by name to the entries of `io`.
     pub fn new(session: Session, io: &IoTable, contract: u32) -> Result<Self, IoTableError> {
         let bound = io.bind(session.inputs().iter().map(|i| i.name()), contract)?;
-        Ok(SessionSlot { session, io: io.clone(), bound, runs: Vec::new() })
+        Ok(OrtSlot { session, io: io.clone(), bound, runs: Vec::new() })
     }
 
     /// Runs the session on `share`'s input rows and copies its outputs into `share`'s
@@ -171,7 +180,7 @@ impl SessionSlot {
             let name = entry.name();
             let value = outputs.get(name).ok_or(RunError::MissingOutput { name })?;
             let (_, data) = value.try_extract_tensor::<f32>().map_err(|source| RunError::Output { name, source })?;
-            copy(dest, data, name)?;
+            copy_checked(dest, data, name)?;
         }
         Ok(())
     }
