@@ -20,10 +20,15 @@ use crate::inference::buffers::Predictions;
 use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, ProviderCandidate};
 
 /// Timed passes over the check batch per provider, after the one that yields its outputs
-/// (and warms the provider up); the best counts, so that a pass slowed by another process
-/// does not decide. Three cost about 2 s per candidate on two cores, paid once per machine,
-/// model and runtimes ([`crate::inference::choice_cache`]).
+/// (and warms the provider up). The passes are interleaved across the providers, so that a
+/// stretch of load from another process slows each of them alike, and each provider's best
+/// counts. Three cost about 2 s per candidate on two cores, paid once per machine, model
+/// and runtimes ([`crate::inference::choice_cache`]).
 const TIMED_PASSES: usize = 3;
+
+/// How much faster than the CPU EP a candidate must be for `auto` to take it: a tie within
+/// timing noise keeps the reference.
+const MARGIN: f64 = 0.05;
 
 /// The check batch: `count` patches of the model's input size, RGB8.
 #[derive(Debug, Clone)]
@@ -152,33 +157,38 @@ pub trait CheckedEngine {
 struct Outputs {
     spectra: Vec<f32>,
     classes: Vec<usize>,
-    per_patch_us: f64,
 }
 
-fn run_batch(engine: &mut impl CheckedEngine, batch: &CheckBatch) -> Result<Outputs, EngineError> {
+/// The batch through `engine` in runs of its largest batch, calling `each` after every run
+/// with the run's size.
+fn pass<E: CheckedEngine>(engine: &mut E, batch: &CheckBatch, mut each: impl FnMut(&E, usize)) -> Result<(), EngineError> {
     let patch = engine.info().patch_bytes();
-    let max = engine.max_batch();
-    let k = engine.info().class_count();
-    let mut spectra = Vec::new();
-    let mut classes = Vec::with_capacity(batch.count);
-    let mut best = f64::INFINITY;
-    for pass in 0..=TIMED_PASSES {
-        let start = Instant::now();
-        for chunk in batch.patches.chunks(max * patch) {
-            let n = chunk.len() / patch;
-            engine.input_mut()[..chunk.len()].copy_from_slice(chunk);
-            engine.run(n)?;
-            if pass == 0 {
-                let p = engine.predictions(n);
-                spectra.extend_from_slice(p.output(Output::Spectrum));
-                classes.extend(p.output(Output::ClassLogits).chunks(k).map(|logits| argmax(logits).0));
-            }
-        }
-        if pass > 0 {
-            best = best.min(start.elapsed().as_secs_f64() * 1e6 / batch.count as f64);
-        }
+    for chunk in batch.patches.chunks(engine.max_batch() * patch) {
+        let n = chunk.len() / patch;
+        engine.input_mut()[..chunk.len()].copy_from_slice(chunk);
+        engine.run(n)?;
+        each(engine, n);
     }
-    Ok(Outputs { spectra, classes, per_patch_us: best })
+    Ok(())
+}
+
+/// The spectra and classes `engine` gives the batch (its first, untimed pass).
+fn outputs_of(engine: &mut impl CheckedEngine, batch: &CheckBatch) -> Result<Outputs, EngineError> {
+    let k = engine.info().class_count();
+    let mut out = Outputs { spectra: Vec::new(), classes: Vec::with_capacity(batch.count) };
+    pass(engine, batch, |engine, n| {
+        let p = engine.predictions(n);
+        out.spectra.extend_from_slice(p.output(Output::Spectrum));
+        out.classes.extend(p.output(Output::ClassLogits).chunks(k).map(|logits| argmax(logits).0));
+    })?;
+    Ok(out)
+}
+
+/// One timed pass: wall time per patch (µs).
+fn timed_pass(engine: &mut impl CheckedEngine, batch: &CheckBatch) -> Result<f64, EngineError> {
+    let start = Instant::now();
+    pass(engine, batch, |_, _| {})?;
+    Ok(start.elapsed().as_secs_f64() * 1e6 / batch.count as f64)
 }
 
 fn compare(backend: &Backend, reference: &Outputs, other: &Outputs, t: &Thresholds) -> CheckReport {
@@ -191,7 +201,7 @@ fn compare(backend: &Backend, reference: &Outputs, other: &Outputs, t: &Threshol
         provider: backend.provider(),
         precision: backend.precision(),
         patches: reference.classes.len(),
-        per_patch_us: other.per_patch_us,
+        per_patch_us: 0.0,
         spectrum_mse_delta: mse,
         class_agreement: agreement,
         outcome: if agrees { CandidateOutcome::Slower } else { CandidateOutcome::Disagreed },
@@ -220,49 +230,25 @@ pub fn choose<E: CheckedEngine>(
     pick: Pick,
     mut build: impl FnMut(Backend) -> Result<E, EngineError>,
 ) -> Result<(E, Vec<CheckReport>), EngineError> {
-    let reference = run_batch(&mut cpu, batch)?;
+    let reference = outputs_of(&mut cpu, batch)?;
     let mut reports = vec![compare(&Backend::Cpu, &reference, &reference, thresholds)];
-    // The engine, its time per patch and its report's index.
-    let mut best = (cpu, reference.per_patch_us, 0);
+    // The engines still in the race, with their report's index; the CPU EP first.
+    let mut racing = vec![(cpu, 0)];
     for backend in candidates {
         let name = backend.name();
         let failed = CheckReport::failed(&backend);
-        let mut engine = match build(backend) {
-            Ok(engine) => engine,
+        let outputs = build(backend).and_then(|mut engine| outputs_of(&mut engine, batch).map(|o| (engine, o)));
+        let (engine, outputs) = match outputs {
+            Ok(done) => done,
             Err(e) => {
                 tracing::warn!(provider = name, error = %Chain(&e), "provider failed to load; not a candidate");
                 reports.push(failed);
                 continue;
             }
         };
-        let outputs = match run_batch(&mut engine, batch) {
-            Ok(o) => o,
-            Err(e) => {
-                tracing::warn!(
-                    provider = name,
-                    error = %Chain(&e),
-                    "provider failed on the check batch; not a candidate"
-                );
-                reports.push(failed);
-                continue;
-            }
-        };
         let report = compare(engine.backend(), &reference, &outputs, thresholds);
         if report.agrees() {
-            tracing::info!(
-                provider = name,
-                per_patch_us = report.per_patch_us,
-                spectrum_mse_delta = report.spectrum_mse_delta,
-                class_agreement = report.class_agreement,
-                "provider agrees with the CPU EP"
-            );
-            let beats = match pick {
-                Pick::Fastest => report.per_patch_us < best.1,
-                Pick::Named => best.2 == 0 || report.per_patch_us < best.1,
-            };
-            if beats {
-                best = (engine, report.per_patch_us, reports.len());
-            }
+            racing.push((engine, reports.len()));
         } else {
             tracing::warn!(
                 provider = name,
@@ -274,16 +260,52 @@ pub fn choose<E: CheckedEngine>(
         }
         reports.push(report);
     }
+    let mut best_us = vec![f64::INFINITY; racing.len()];
+    for _ in 0..TIMED_PASSES {
+        for (i, (engine, _)) in racing.iter_mut().enumerate() {
+            best_us[i] = best_us[i].min(timed_pass(engine, batch)?);
+        }
+    }
+    for (i, (engine, index)) in racing.iter().enumerate() {
+        reports[*index].per_patch_us = best_us[i];
+        if *index > 0 {
+            let r = &reports[*index];
+            tracing::info!(
+                provider = engine.backend().name(),
+                precision = engine.backend().precision().name(),
+                per_patch_us = r.per_patch_us,
+                cpu_per_patch_us = best_us[0],
+                spectrum_mse_delta = r.spectrum_mse_delta,
+                class_agreement = r.class_agreement,
+                "provider agrees with the CPU EP"
+            );
+        }
+    }
+    let winner = pick_winner(&best_us, pick);
+    let (engine, index) = racing.swap_remove(winner);
     tracing::info!(
-        provider = best.0.backend().name(),
-        precision = best.0.backend().precision().name(),
-        per_patch_us = best.1,
-        cpu_per_patch_us = reference.per_patch_us,
+        provider = engine.backend().name(),
+        precision = engine.backend().precision().name(),
+        per_patch_us = best_us[winner],
+        cpu_per_patch_us = best_us[0],
         patches = batch.count,
         "execution provider chosen by the check batch"
     );
-    reports[best.2].outcome = CandidateOutcome::Chosen;
-    Ok((best.0, reports))
+    reports[index].outcome = CandidateOutcome::Chosen;
+    Ok((engine, reports))
+}
+
+/// Which of the racing engines (times per patch, the CPU EP's first) `pick` takes: the
+/// fastest, a candidate only when it beats the CPU EP by [`MARGIN`]; for a named
+/// provider, the fastest candidate, the CPU EP only when none agreed.
+fn pick_winner(best_us: &[f64], pick: Pick) -> usize {
+    let fastest = |from: usize| {
+        (from..best_us.len()).min_by(|&a, &b| best_us[a].total_cmp(&best_us[b]))
+    };
+    match pick {
+        Pick::Named => fastest(1).unwrap_or(0),
+        Pick::Fastest => fastest(1).filter(|&i| best_us[i] < best_us[0] * (1.0 - MARGIN)).unwrap_or(0),
+    }
 }
 
 #[cfg(test)]
@@ -293,7 +315,16 @@ mod tests {
     const LOOSE: Thresholds = Thresholds { max_spectrum_mse: 1e-5, min_class_agreement: 0.995 };
 
     fn outputs(spectra: Vec<f32>, classes: Vec<usize>) -> Outputs {
-        Outputs { spectra, classes, per_patch_us: 1.0 }
+        Outputs { spectra, classes }
+    }
+
+    #[test]
+    fn auto_takes_a_candidate_only_when_it_beats_the_cpu_ep_by_the_margin_and_a_named_one_whenever_it_agrees() {
+        assert_eq!(pick_winner(&[100.0, 96.0], Pick::Fastest), 0, "4 % faster is a tie");
+        assert_eq!(pick_winner(&[100.0, 96.0, 80.0], Pick::Fastest), 2);
+        assert_eq!(pick_winner(&[100.0, 120.0, 130.0], Pick::Named), 1, "named: its fastest, even if slower");
+        assert_eq!(pick_winner(&[100.0], Pick::Named), 0, "none agreed");
+        assert_eq!(pick_winner(&[100.0], Pick::Fastest), 0);
     }
 
     #[test]
@@ -329,7 +360,7 @@ mod tests {
             (agreed.provider, agreed.precision, agreed.outcome),
             (InferenceProvider::Cpu as u32, InferencePrecision::Fp32 as u32, CandidateOutcome::Slower as u32)
         );
-        assert_eq!((agreed.per_patch_us, agreed.spectrum_mse, agreed.class_agreement), (1.0, 0.0, 1.0));
+        assert_eq!((agreed.per_patch_us, agreed.spectrum_mse, agreed.class_agreement), (0.0, 0.0, 1.0));
         let failed = CheckReport::failed(&Backend::Cuda);
         assert!(!failed.agrees());
         let failed = failed.candidate();
