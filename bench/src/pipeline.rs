@@ -72,6 +72,8 @@ pub fn run(prefix: &str, args: &PipelineArgs, opts: RunOptions) -> Result<Report
     report.header_text("pipeline_model", &config.model_path.display().to_string());
     report.header_number("pipeline_inference_intra_threads", config.inference.intra_threads as f64);
     report.header_number("pipeline_inference_sessions", config.inference.sessions as f64);
+    report
+        .header_number("pipeline_inference_intra_op_spinning", f64::from(u8::from(config.inference.intra_op_spinning)));
     report.header_number("pipeline_budget_cells", config.schedule.budget_cells as f64);
     report.header_number("pipeline_camera_fps", args.fps);
     alloc_count::exclude_this_thread();

@@ -157,8 +157,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--freeze-stem", action="store_true",
                    help="freeze stem + dense block 1 + transition 1; train on their cached output of "
                         "4 rotations/flips per patch (about 2.5x fewer FLOPs per step)")
-    t.add_argument("--precision", default="fp32", choices=["fp32", "bf16"],
-                   help="bf16: autocast the forward pass (bench-train measures the gain)")
+    t.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
+                   help="bf16: autocast the forward pass; auto: bf16 where the CPU has AVX512-BF16 or "
+                        "AMX-BF16 (or CUDA supports it), fp32 elsewhere (bench-train measures the gain)")
     t.add_argument("--compile", action="store_true",
                    help="torch.compile the forward pass (needs a C++ compiler; bench-train measures the gain)")
     t.set_defaults(func=_fit)

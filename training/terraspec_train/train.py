@@ -62,7 +62,7 @@ class FitConfig:
     limit_train: int = 0  # use only the first N training patches (0 = all)
     init_from: str = ""  # checkpoint whose tensors of matching name and shape start a fresh run
     exclude_family: str = ""  # render family left out of train and val (leave-one-family-out)
-    precision: str = "fp32"  # "fp32" or "bf16" (CPU/CUDA autocast; bench-train measures both)
+    precision: str = "auto"  # "auto", "fp32" or "bf16" (CPU/CUDA autocast; bench-train measures both)
     freeze_stem: bool = False  # freeze stem + dense block 1 + transition 1 and cache their output
     compile: bool = False  # torch.compile the training forward pass (bench-train measures the gain)
 
@@ -104,6 +104,22 @@ def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
     if int(torch.randint(0, 2, (1,), generator=gen)):
         x = torch.flip(x, dims=(3,))
     return x
+
+
+def resolve_precision(precision: str, device: torch.device, cpu_flags: list[str] | None = None) -> str:
+    """The precision a run computes in: `auto` is bf16 where the device has bf16 units (a
+    CUDA device that supports it; a CPU with AVX512-BF16 or AMX-BF16, measured faster than
+    fp32 there by `bench-train`), fp32 elsewhere (where bf16 autocast is emulated and slower);
+    `fp32` and `bf16` are taken as given."""
+    if precision != "auto":
+        return precision
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    if cpu_flags is None:
+        from terraspec_train.bench import cpu_flags as read_flags
+
+        cpu_flags = read_flags()
+    return "bf16" if {"avx512_bf16", "amx_bf16"} & set(cpu_flags) else "fp32"
 
 
 def _device(name: str) -> torch.device:
@@ -335,6 +351,8 @@ def fit(cfg: FitConfig) -> Json:
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed + rank)
     device = _device(cfg.device)
+    # Resolved once here, so the checkpoints' fit_config and every history line record it.
+    cfg.precision = resolve_precision(cfg.precision, device)
     root, out = Path(cfg.data), Path(cfg.out)
     man = read_manifest(root)
     train = _tensors(root, "train", cfg.limit_train, cfg.exclude_family)
@@ -391,7 +409,8 @@ def fit(cfg: FitConfig) -> Json:
         if rank == 0:
             v = validate(model, val, device)  # always fp32, so val losses compare across precisions
             rec = {"epoch": ep + 1, "lr": opt.param_groups[0]["lr"], "train": parts, "val": v,
-                   "samples_per_s": seen * world / dt, "seconds": dt, "partial": stopped}
+                   "samples_per_s": seen * world / dt, "seconds": dt, "partial": stopped,
+                   "precision": cfg.precision}
             with (out / "history.jsonl").open("a") as fh:
                 fh.write(json.dumps(rec) + "\n")
             if v["loss"] < state["best_val"]:

@@ -56,6 +56,10 @@ def test_fit_writes_checkpoints_and_resumes(tiny_data, tiny_run):
     state = fit(FitConfig(data=str(tiny_data), out=str(tiny_run), epochs=2, batch_size=16, threads=1))
     assert state["epoch"] == 2 and state["samples"] == 2 * 72
     assert [h["epoch"] for h in _history(tiny_run)] == [1, 2]
+    from terraspec_train.train import resolve_precision
+
+    expected = resolve_precision("auto", torch.device("cpu"))
+    assert [h["precision"] for h in _history(tiny_run)] == [expected] * 2, "auto resolved and recorded"
 
 
 def test_fit_warm_starts_matching_tensors_and_keeps_reshaped_ones_fresh(tiny_run, tmp_path):
@@ -237,3 +241,16 @@ def test_compiled_forward_matches_eager_and_leaves_the_module(tiny_data):
         assert torch.allclose(a[k], b[k], atol=1e-4), k
     # fit checkpoints the module itself, which compiling leaves as it was.
     assert type(model).__name__ == "RSNet" and not any("_orig_mod" in k for k in model.state_dict())
+
+
+def test_auto_precision_is_bf16_only_where_the_cpu_has_bf16_units():
+    import torch
+
+    from terraspec_train.train import resolve_precision
+
+    cpu = torch.device("cpu")
+    assert resolve_precision("auto", cpu, ["avx512f"]) == "fp32", "AVX-512 alone emulates bf16"
+    assert resolve_precision("auto", cpu, ["avx512f", "avx512_bf16"]) == "bf16"
+    assert resolve_precision("auto", cpu, ["amx_bf16", "amx_tile"]) == "bf16"
+    assert resolve_precision("fp32", cpu, ["avx512_bf16"]) == "fp32", "a named precision is kept"
+    assert resolve_precision("bf16", cpu, []) == "bf16"

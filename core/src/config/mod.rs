@@ -128,6 +128,7 @@ impl Config {
             onnxruntime: optional(&i.onnxruntime),
             intra_threads: i.intra_threads,
             sessions: i.sessions,
+            intra_op_spinning: i.intra_op_spinning,
             optimization_level: i.optimization_level,
             max_batch: i.max_batch,
             provider: ProviderChoice::from_name(&i.provider).expect("validated"),

@@ -93,6 +93,8 @@ pub struct RawInference {
     pub intra_threads: usize,
     /// Independent single-threaded sessions run side by side; 0 = one multi-threaded session.
     pub sessions: usize,
+    /// Whether a multi-threaded session's threads spin between operators.
+    pub intra_op_spinning: bool,
     /// Graph optimisation level 0..=3.
     pub optimization_level: u8,
     /// Largest batch per model run.
@@ -121,6 +123,7 @@ impl Default for RawInference {
             onnxruntime: String::new(),
             intra_threads: 2,
             sessions: 0,
+            intra_op_spinning: false,
             optimization_level: 3,
             max_batch: 32,
             provider: "auto".into(),

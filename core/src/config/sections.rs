@@ -111,6 +111,9 @@ pub struct Inference {
     pub intra_threads: usize,
     /// Independent single-threaded sessions run side by side; 0 = one multi-threaded session.
     pub sessions: usize,
+    /// Whether a multi-threaded session's threads spin between operators (ONNX Runtime's
+    /// `session.intra_op.allow_spinning`).
+    pub intra_op_spinning: bool,
     /// Graph optimisation level 0..=3.
     pub optimization_level: u8,
     /// Largest batch per model run.

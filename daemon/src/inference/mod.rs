@@ -118,6 +118,7 @@ fn open_session(
     })?;
     let builder = builder.with_intra_threads(threads).map_err(option("intra-op threads"))?;
     let builder = builder.with_inter_threads(1).map_err(option("inter-op threads"))?;
+    let builder = builder.with_intra_op_spinning(cfg.intra_op_spinning).map_err(option("intra-op spinning"))?;
     let mut builder = builder
         .with_optimization_level(optimization_level(cfg.optimization_level))
         .map_err(option("optimization level"))?;
