@@ -30,6 +30,18 @@ pub fn copy_checked<T: Copy>(dest: &mut [T], src: &[T], name: &'static str) -> R
     Ok(())
 }
 
+/// The entry for `rows` patches of a per-batch-size list (index = rows - 1), made by `make`
+/// the first time that size is seen: how a slot keeps one prepared run per size.
+pub fn prepared_for<T, E>(runs: &mut Vec<Option<T>>, rows: usize, make: impl FnOnce() -> Result<T, E>) -> Result<&mut T, E> {
+    if runs.len() < rows {
+        runs.resize_with(rows, || None);
+    }
+    match &mut runs[rows - 1] {
+        Some(prepared) => Ok(prepared),
+        empty => Ok(empty.insert(make()?)),
+    }
+}
+
 /// The buffer of one input, of its entry's element type.
 #[derive(Debug, Clone, PartialEq)]
 pub enum InputBuffer {

@@ -6,10 +6,9 @@
 //! `TERRASPEC_OPENVINO_PLUGIN`, the config's `inference.openvino-plugin`, the per-user cache
 //! (`<cache>/onnxruntime-ep-openvino-<version>/`), filled as [`crate::inference::wheel_folder`] says.
 
-use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use crate::inference::wheel_folder::{FolderError, WheelFolder};
+use crate::inference::wheel_folder::WheelFolder;
 
 /// Name the plugin is registered under, and the EP name its devices report.
 pub const EP_NAME: &str = "OpenVINOExecutionProvider";
@@ -33,20 +32,15 @@ pub static WHEEL: WheelFolder = WheelFolder {
     lock: &PROVISIONING,
 };
 
-/// Finds the plugin library, provisioning it into the cache when no path is given and the
-/// cache is empty. `progress` receives a line per download step.
-pub fn locate(configured: Option<&Path>, progress: &mut dyn FnMut(&str)) -> Result<PathBuf, FolderError> {
-    WHEEL.locate(configured, progress)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     #[test]
     fn an_explicit_path_that_does_not_exist_is_an_error_not_a_download() {
         std::env::remove_var(WHEEL.env);
-        let err = locate(Some(Path::new("/nonexistent/libonnxruntime_providers_openvino_plugin.so")), &mut |_| {});
+        let err = WHEEL.locate(Some(Path::new("/nonexistent/libonnxruntime_providers_openvino_plugin.so")), &mut |_| {});
         let reason = err.unwrap_err().to_string();
         assert!(reason.contains("inference.openvino-plugin") && reason.contains("no such file"), "{reason}");
     }

@@ -16,7 +16,7 @@ use std::sync::OnceLock;
 use openvino::{CompiledModel, Core, DeviceType, ElementType, InferRequest, PropertyKey, RwPropertyKey, Shape, Tensor};
 use terraspec_ipc::stats::InferencePrecision;
 
-use crate::inference::buffers::{copy_checked, Rows, Share, SizeMismatch};
+use crate::inference::buffers::{copy_checked, prepared_for, Rows, Share, SizeMismatch};
 use crate::inference::io_table::{Element, Entry, IoTable, IoTableError, Kind};
 
 /// Why the direct provider cannot run the model.
@@ -174,13 +174,8 @@ impl OpenVinoSlot {
         if rows == 0 {
             return Ok(());
         }
-        if self.runs.len() < rows {
-            self.runs.resize_with(rows, || None);
-        }
-        let prepared = match &mut self.runs[rows - 1] {
-            Some(prepared) => prepared,
-            empty => empty.insert(prepare(rows, &self.io)?),
-        };
+        let io = &self.io;
+        let prepared = prepared_for(&mut self.runs, rows, || prepare(rows, io))?;
         for ((tensor, entry), src) in prepared.inputs.iter_mut().zip(&self.io.inputs).zip(share.inputs) {
             fill(tensor, src, entry.name())?;
         }

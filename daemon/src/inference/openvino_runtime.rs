@@ -8,10 +8,9 @@
 //! `inference.openvino-runtime`, the per-user cache (`<cache>/openvino-<version>/`), filled
 //! as [`crate::inference::wheel_folder`] says.
 
-use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use crate::inference::wheel_folder::{FolderError, WheelFolder};
+use crate::inference::wheel_folder::WheelFolder;
 
 /// The runtime's version, as its wheel names it.
 pub const VERSION: &str = "2026.5.0";
@@ -48,15 +47,10 @@ pub static WHEEL: WheelFolder = WheelFolder {
     lock: &PROVISIONING,
 };
 
-/// Finds `libopenvino_c`, provisioning the runtime into the cache when no path is given and
-/// the cache is empty. `progress` receives a line per download step.
-pub fn locate(configured: Option<&Path>, progress: &mut dyn FnMut(&str)) -> Result<PathBuf, FolderError> {
-    WHEEL.locate(configured, progress)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     #[test]
     fn the_kept_libraries_include_the_one_loaded() {
@@ -68,7 +62,7 @@ mod tests {
     #[test]
     fn an_explicit_path_that_does_not_exist_is_an_error_not_a_download() {
         std::env::remove_var(WHEEL.env);
-        let reason = locate(Some(Path::new("/nonexistent/libopenvino_c.so")), &mut |_| {}).unwrap_err().to_string();
+        let reason = WHEEL.locate(Some(Path::new("/nonexistent/libopenvino_c.so")), &mut |_| {}).unwrap_err().to_string();
         assert!(reason.contains("inference.openvino-runtime = /nonexistent") && reason.contains("no such file"), "{reason}");
     }
 }

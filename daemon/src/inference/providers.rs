@@ -161,14 +161,14 @@ fn register_openvino(env: &Environment, library: &Path) -> Result<(), ProviderEr
 /// The providers to try besides the CPU EP, in preference order, for `inference.provider`.
 /// Those that cannot be had are logged and left out.
 pub fn candidates(cfg: &Inference, progress: &mut dyn FnMut(&str)) -> Vec<Backend> {
-    let openvino = |progress: &mut dyn FnMut(&str)| match ep_plugin::locate(cfg.openvino_plugin.as_deref(), progress) {
+    let openvino = |progress: &mut dyn FnMut(&str)| match ep_plugin::WHEEL.locate(cfg.openvino_plugin.as_deref(), progress) {
         Ok(path) => Some(Backend::OpenVino(path)),
         Err(e) => {
             tracing::warn!(error = %Chain(&e), "OpenVINO is not a candidate; the CPU EP remains");
             None
         }
     };
-    let direct = |progress: &mut dyn FnMut(&str)| match openvino_runtime::locate(cfg.openvino_runtime.as_deref(), progress) {
+    let direct = |progress: &mut dyn FnMut(&str)| match openvino_runtime::WHEEL.locate(cfg.openvino_runtime.as_deref(), progress) {
         Ok(library) => direct_precisions(cfg.openvino_precision)
             .into_iter()
             .map(|precision| Backend::OpenVinoDirect { library: library.clone(), precision })

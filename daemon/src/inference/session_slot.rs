@@ -14,7 +14,7 @@ use ort::memory::Allocator;
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session, SessionInputValue};
 use ort::value::{DynTensor, DynValue, Shape, Tensor};
 
-use crate::inference::buffers::{copy_checked, Rows, Share, SizeMismatch};
+use crate::inference::buffers::{copy_checked, prepared_for, Rows, Share, SizeMismatch};
 use crate::inference::io_table::{Entry, IoTable, IoTableError, Kind};
 use crate::inference::openvino_direct::{OpenVinoError, OpenVinoSlot};
 
@@ -162,15 +162,10 @@ impl OrtSlot {
         if rows == 0 {
             return Ok(());
         }
-        if self.runs.len() < rows {
-            self.runs.resize_with(rows, || None);
-        }
-        let prepared = match &mut self.runs[rows - 1] {
-            Some(prepared) => prepared,
-            empty => empty.insert(
-                PreparedRun::new(rows, &self.io, &self.bound).map_err(|source| RunError::Prepare { rows, source })?,
-            ),
-        };
+        let (io, bound) = (&self.io, &self.bound);
+        let prepared = prepared_for(&mut self.runs, rows, || {
+            PreparedRun::new(rows, io, bound).map_err(|source| RunError::Prepare { rows, source })
+        })?;
         for (input, &entry) in prepared.inputs.iter_mut().zip(&self.bound) {
             fill(owned(input), share.inputs[entry], self.io.inputs[entry].name())?;
         }
