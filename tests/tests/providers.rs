@@ -189,3 +189,21 @@ fn without_colours(line: &str) -> String {
     }
     out
 }
+
+#[test]
+fn a_remembered_openvino_choice_is_confirmed_on_a_sample_and_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("choices.json");
+    let config = format!(
+        "[inference]\nprovider = \"openvino-direct\"\nopenvino-precision = \"fp32\"\nchoice-cache = {:?}\n",
+        file.to_str().unwrap()
+    );
+    let (first, log) = start_in(dir.path(), "confirm-1", &config);
+    assert!(log.contains("execution provider chosen by the check batch"), "{log}");
+    let (second, log) = start_in(dir.path(), "confirm-2", &config);
+    assert!(log.contains("chosen by an earlier check on this CPU, model and runtimes"), "{log}");
+    assert!(!log.contains("no longer agrees") && !log.contains("checking again"), "{log}");
+    let direct = InferenceProvider::OpenVinoDirect as u32;
+    assert_eq!((first.inference_provider, second.inference_provider), (direct, direct));
+    assert_eq!(second.candidates(), first.candidates());
+}

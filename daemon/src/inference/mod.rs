@@ -142,7 +142,7 @@ impl InferenceEngine {
         progress: &mut dyn FnMut(&str),
     ) -> Result<Self, EngineError> {
         let env = init_runtime(cfg, progress)?;
-        let cpu = Self::build_ort(&env, cfg, path, Backend::Cpu)?;
+        let mut cpu = Self::build_ort(&env, cfg, path, Backend::Cpu)?;
         for name in &cpu.info.io.ignored {
             tracing::info!(model = %path.display(), output = %name, "model output not in the contract; ignored");
         }
@@ -163,21 +163,25 @@ impl InferenceEngine {
             other => Self::build_ort(&env, cfg, path, other),
         };
         let choices = Choices::new(cfg, &info, check_batch, &candidates);
+        let thresholds = Thresholds {
+            max_spectrum_mse: cfg.check_max_spectrum_mse,
+            min_class_agreement: cfg.check_min_class_agreement,
+        };
         if let Some(remembered) = choices.lookup() {
             let all = std::iter::once(Backend::Cpu).chain(candidates.iter().cloned());
             match all.into_iter().find(|b| b.label() == remembered.chosen) {
                 Some(Backend::Cpu) => return cpu.remembered(remembered),
                 Some(backend) => match build(backend) {
-                    Ok(engine) => return engine.remembered(remembered),
+                    Ok(mut engine) => match provider_check::confirm(&mut cpu, &mut engine, &batch, &thresholds) {
+                        Ok(true) => return engine.remembered(remembered),
+                        Ok(false) => tracing::warn!("the remembered provider no longer agrees with the CPU EP; checking again"),
+                        Err(e) => tracing::warn!(error = %Chain(&e), "the remembered provider failed to run; checking again"),
+                    },
                     Err(e) => tracing::warn!(error = %Chain(&e), "the remembered provider failed to load; checking again"),
                 },
                 None => tracing::warn!(chosen = remembered.chosen, "the remembered provider is not a candidate; checking again"),
             }
         }
-        let thresholds = Thresholds {
-            max_spectrum_mse: cfg.check_max_spectrum_mse,
-            min_class_agreement: cfg.check_min_class_agreement,
-        };
         let pick = if cfg.provider == ProviderChoice::Auto { Pick::Fastest } else { Pick::Named };
         let (mut engine, checks) = provider_check::choose(cpu, candidates, &batch, &thresholds, pick, build)?;
         choices.remember(&engine.backend, &checks);

@@ -75,6 +75,19 @@ impl CheckBatch {
     }
 }
 
+/// Patches a remembered choice is confirmed on at start-up (a few runs, a fraction of a
+/// second on two cores): a remembered provider is not re-timed, but it must still agree.
+pub const CONFIRM_PATCHES: usize = 64;
+
+impl CheckBatch {
+    /// The first `n` patches (all of them when there are fewer).
+    fn head(&self, n: usize) -> CheckBatch {
+        let count = n.min(self.count);
+        let patch = self.patches.len() / self.count.max(1);
+        CheckBatch { patches: self.patches[..count * patch].to_vec(), count }
+    }
+}
+
 /// Agreement thresholds (validated: at most as loose as the defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Thresholds {
@@ -206,6 +219,22 @@ fn compare(backend: &Backend, reference: &Outputs, other: &Outputs, t: &Threshol
         class_agreement: agreement,
         outcome: if agrees { CandidateOutcome::Slower } else { CandidateOutcome::Disagreed },
     }
+}
+
+/// Whether `remembered`, the provider an earlier check chose, still agrees with `cpu` on
+/// the first [`CONFIRM_PATCHES`] patches of the batch (untimed): the cache's key covers the
+/// CPU, the model and the runtimes, and this covers what it cannot (a library replaced in
+/// place).
+pub fn confirm<E: CheckedEngine>(
+    cpu: &mut E,
+    remembered: &mut E,
+    batch: &CheckBatch,
+    thresholds: &Thresholds,
+) -> Result<bool, EngineError> {
+    let sample = batch.head(CONFIRM_PATCHES);
+    let reference = outputs_of(cpu, &sample)?;
+    let outputs = outputs_of(remembered, &sample)?;
+    Ok(compare(remembered.backend(), &reference, &outputs, thresholds).agrees())
 }
 
 /// How the check picks among the candidates that agree.
