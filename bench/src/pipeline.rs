@@ -50,6 +50,11 @@ struct Observed {
     keyframes: u64,
     /// The newest stats report.
     stats: Option<StatsSample>,
+    /// The first stats report received while measuring: the window's start for the
+    /// cumulative counters.
+    window_start: Option<StatsSample>,
+    /// The cell budget of every stats report received while measuring.
+    budgets: Vec<f64>,
 }
 
 /// Flags shared by the bench's threads.
@@ -231,7 +236,12 @@ fn start_subscriber(names: ServiceNames, shared: Arc<Shared>) -> JoinHandle<Resu
                 }
             }
             while let Some(sample) = stats_sub.receive().map_err(|e| anyhow!("stats receive: {e:?}"))? {
-                observed.stats = Some(*sample.payload());
+                let report = *sample.payload();
+                if measuring {
+                    observed.window_start.get_or_insert(report);
+                    observed.budgets.push(f64::from(report.cell_budget));
+                }
+                observed.stats = Some(report);
             }
         }
         Ok(observed)
@@ -265,6 +275,18 @@ fn sleep_unless_finished(time: Duration, camera: &JoinHandle<Result<()>>) -> Res
         std::thread::sleep(Duration::from_millis(50));
     }
     Ok(())
+}
+
+/// Cells fused per processed frame and per second over the measured window: the change of
+/// the daemon's cumulative counters between the window's first stats report and the last
+/// (the whole run's when no report came inside the window).
+fn cell_rates(start: Option<&StatsSample>, end: &StatsSample) -> (f64, f64) {
+    let zero = StatsSample::default();
+    let start = start.unwrap_or(&zero);
+    let cells = end.cells_updated.saturating_sub(start.cells_updated) as f64;
+    let frames = end.frames_processed.saturating_sub(start.frames_processed).max(1) as f64;
+    let seconds = end.uptime_ns.saturating_sub(start.uptime_ns).max(1) as f64 / 1e9;
+    (cells / frames, cells / seconds)
 }
 
 /// The map protocol's figures: bytes per second over all map services, bytes per update,
@@ -350,11 +372,12 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Durati
     let patches = stats.inference_patches as f64 / stats.inference_batches.max(1) as f64;
     report.figure("pipeline_patches_per_batch", patches);
     report.figure("pipeline_frames_processed", stats.frames_processed as f64);
-    let cells_per_frame = stats.cells_updated as f64 / stats.frames_processed.max(1) as f64;
-    let cells_per_s = cells_per_frame * frames as f64 / measured.as_secs_f64();
+    let (cells_per_frame, cells_per_s) = cell_rates(observed.window_start.as_ref(), &stats);
     report.figure("pipeline_cells_per_frame", cells_per_frame);
     report.figure("pipeline_cells_per_s", cells_per_s);
-    report.figure("pipeline_cell_budget", f64::from(stats.cell_budget));
+    let budget = Summary::of(&observed.budgets, 0);
+    report.figure("pipeline_cell_budget", budget.map_or(f64::from(stats.cell_budget), |b| b.p50));
+    report.figure("pipeline_cell_budget_max", budget.map_or(f64::NAN, |b| b.max));
     report.header_text(
         "pipeline_inference_provider",
         terraspec_ipc::stats::InferenceProvider::from_wire(stats.inference_provider).unwrap_or_default().name(),
@@ -379,4 +402,19 @@ fn describe(observed: &Observed, allocations: u64, frames: u64, measured: Durati
     ));
     report.note("the synthetic camera ray-casts each 640 × 480 frame on the same cores as the daemon.");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cell_rates_count_the_window_between_two_reports_only() {
+        let start =
+            StatsSample { cells_updated: 1000, frames_processed: 50, uptime_ns: 5_000_000_000, ..Default::default() };
+        let end =
+            StatsSample { cells_updated: 1500, frames_processed: 70, uptime_ns: 7_000_000_000, ..Default::default() };
+        assert_eq!(cell_rates(Some(&start), &end), (25.0, 250.0));
+        assert_eq!(cell_rates(None, &end), (1500.0 / 70.0, 1500.0 / 7.0), "the whole run without a start");
+    }
 }
