@@ -78,12 +78,6 @@ fn load_library(library: &Path) -> Result<(), OpenVinoError> {
     }
 }
 
-/// The runtime's version (`2026.5.0-…`), loading `library` if needed.
-pub fn runtime_version(library: &Path) -> Result<String, OpenVinoError> {
-    load_library(library)?;
-    Ok(openvino::version().build_number)
-}
-
 /// OpenVINO's name of a precision.
 fn hint(precision: InferencePrecision) -> &'static str {
     match precision {

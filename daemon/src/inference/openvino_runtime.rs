@@ -12,9 +12,6 @@ use std::sync::Mutex;
 
 use crate::inference::wheel_folder::WheelFolder;
 
-/// The runtime's version, as its wheel names it.
-pub const VERSION: &str = "2026.5.0";
-
 /// Serialises provisioning between threads of one process.
 static PROVISIONING: Mutex<()> = Mutex::new(());
 
@@ -56,7 +53,8 @@ mod tests {
     fn the_kept_libraries_include_the_one_loaded() {
         assert!((WHEEL.keep)(WHEEL.library));
         assert!(!(WHEEL.keep)("libopenvino_intel_gpu_plugin.so"), "no GPU plugin on a CPU path");
-        assert!(WHEEL.requirement.ends_with(VERSION) && WHEEL.folder.ends_with(VERSION));
+        let version = WHEEL.requirement.split("==").nth(1).unwrap();
+        assert_eq!(WHEEL.folder, format!("openvino-{version}"), "the cache folder names the pinned version");
     }
 
     #[test]
