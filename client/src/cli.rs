@@ -176,9 +176,10 @@ pub struct DemoArgs {
     /// When the rain starts (default: half-way).
     #[arg(long, value_parser = parse_duration)]
     pub rain_at: Option<Duration>,
-    /// Frames per second of the synthetic camera.
-    #[arg(long, default_value_t = 10.0)]
-    pub fps: f64,
+    /// Frames per second of the synthetic camera (default 10; with `--fleet`, 3 a robot,
+    /// what two cores carry for three robots).
+    #[arg(long)]
+    pub fps: Option<f64>,
     /// Driving speed (m/s).
     #[arg(long, default_value_t = 1.5)]
     pub speed: f64,

@@ -576,11 +576,14 @@ fn start_camera(
     }))
 }
 
+/// Frames a second of the demo's camera unless `--fps` says otherwise.
+pub const DEMO_FPS: f64 = 10.0;
+
 /// The demo's synthetic robot as `args` describe it, recording its driven cells in `driven`.
 pub(crate) fn synthetic_options(args: &DemoArgs, driven: &Arc<Mutex<HashSet<(i64, i64)>>>) -> Result<SyntheticOptions> {
     let (wheels, contact_hz, publish_contacts) = wheels_from(&args.contacts)?;
     Ok(SyntheticOptions {
-        fps: args.fps,
+        fps: args.fps.unwrap_or(DEMO_FPS),
         duration: Some(args.duration),
         rain_at: Some(args.rain_at.unwrap_or(args.duration / 2)),
         seed: args.seed,

@@ -3,8 +3,8 @@
 //! prefix) and its own `terraspec-fleet` process, sharing over Zenoh on loopback (peer
 //! mode, multicast scouting off, explicit `tcp/127.0.0.1` endpoints; robot k connects to
 //! every earlier one). The daemons, cameras and model runs share this machine's cores, so
-//! each robot runs at [`FLEET_FPS`] frames a second with a fixed budget of
-//! [`FLEET_BUDGET`] cells a frame.
+//! each robot runs at [`FLEET_FPS`] frames a second (unless `--fps` says otherwise) with a
+//! fixed budget of [`FLEET_BUDGET`] cells a frame.
 //!
 //! Measured (`docs/fleet.md`): the latency from a robot's map update (its own evidence
 //! published) to another robot's map update that carries it; robot 0's own frame → map
@@ -42,7 +42,8 @@ use super::render::{write_png, Layer};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
 
-/// Frames a second each robot's camera runs at in the fleet demo.
+/// Frames a second each robot's camera runs at in the fleet demo unless `--fps` says
+/// otherwise.
 pub const FLEET_FPS: f64 = 3.0;
 /// Cells each robot's daemon sends through the model per frame (fixed).
 pub const FLEET_BUDGET: u32 = 24;
@@ -227,7 +228,7 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         }
     }
     let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?.clone();
-    let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir, &driven)?;
+    let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir, &driven, args.fps.unwrap_or(FLEET_FPS))?;
     print(&summary, args.json)
 }
 
@@ -264,7 +265,7 @@ fn start_camera(
     // The demo's robot at this robot's place on the loop, at the fleet's frame rate; the
     // daemons run the unperturbed camera, so the robots are its exact twins.
     let opts = SyntheticOptions {
-        fps: FLEET_FPS,
+        fps: args.fps.unwrap_or(FLEET_FPS),
         phase: std::f64::consts::TAU * k as f64 / n as f64,
         perturb: None,
         unseen: false,
@@ -403,6 +404,7 @@ fn summarise(
     elapsed: f64,
     dir: &Path,
     driven: &HashSet<(i64, i64)>,
+    fps: f64,
 ) -> Result<FleetSummary> {
     let lat = sorted(&latency.samples_ms);
     let mut bytes = Vec::new();
@@ -508,7 +510,7 @@ fn summarise(
     let own = maps.iter().map(|m| m.cells.iter().filter(|c| c.provenance & provenance::SEEN != 0).count()).collect();
     Ok(FleetSummary {
         fleet_robots: robots.len(),
-        fleet_fps_per_robot: FLEET_FPS,
+        fleet_fps_per_robot: fps,
         fleet_budget_cells: FLEET_BUDGET,
         duration_s: elapsed,
         fleet_remote_latency_p50_ms: percentile(&lat, 0.5),
