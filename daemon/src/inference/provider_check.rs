@@ -62,6 +62,13 @@ impl CheckBatch {
         Ok(CheckBatch { patches, count: cols * rows })
     }
 
+    /// The first `n` patches (all of them when there are fewer).
+    fn head(&self, n: usize) -> CheckBatch {
+        let count = n.min(self.count);
+        let patch = self.patches.len() / self.count.max(1);
+        CheckBatch { patches: self.patches[..count * patch].to_vec(), count }
+    }
+
     /// Number of patches.
     #[cfg(any(test, feature = "internals"))]
     pub fn len(&self) -> usize {
@@ -75,18 +82,9 @@ impl CheckBatch {
     }
 }
 
-/// Patches a remembered choice is confirmed on at start-up (a few runs, a fraction of a
-/// second on two cores): a remembered provider is not re-timed, but it must still agree.
+/// Patches a remembered choice is confirmed on at start-up (two runs of each engine at the
+/// default batch): a remembered provider is not re-timed, but it must still agree.
 pub const CONFIRM_PATCHES: usize = 64;
-
-impl CheckBatch {
-    /// The first `n` patches (all of them when there are fewer).
-    fn head(&self, n: usize) -> CheckBatch {
-        let count = n.min(self.count);
-        let patch = self.patches.len() / self.count.max(1);
-        CheckBatch { patches: self.patches[..count * patch].to_vec(), count }
-    }
-}
 
 /// Agreement thresholds (validated: at most as loose as the defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -266,11 +264,18 @@ pub fn choose<E: CheckedEngine>(
     for backend in candidates {
         let name = backend.name();
         let failed = CheckReport::failed(&backend);
-        let outputs = build(backend).and_then(|mut engine| outputs_of(&mut engine, batch).map(|o| (engine, o)));
-        let (engine, outputs) = match outputs {
-            Ok(done) => done,
+        let mut engine = match build(backend) {
+            Ok(engine) => engine,
             Err(e) => {
                 tracing::warn!(provider = name, error = %Chain(&e), "provider failed to load; not a candidate");
+                reports.push(failed);
+                continue;
+            }
+        };
+        let outputs = match outputs_of(&mut engine, batch) {
+            Ok(outputs) => outputs,
+            Err(e) => {
+                warn_failed_run(name, &e);
                 reports.push(failed);
                 continue;
             }
@@ -290,12 +295,28 @@ pub fn choose<E: CheckedEngine>(
         reports.push(report);
     }
     let mut best_us = vec![f64::INFINITY; racing.len()];
+    let mut dropped = vec![false; racing.len()];
     for _ in 0..TIMED_PASSES {
-        for (i, (engine, _)) in racing.iter_mut().enumerate() {
-            best_us[i] = best_us[i].min(timed_pass(engine, batch)?);
+        for (i, (engine, index)) in racing.iter_mut().enumerate() {
+            if dropped[i] {
+                continue;
+            }
+            match timed_pass(engine, batch) {
+                Ok(us) => best_us[i] = best_us[i].min(us),
+                // The CPU EP is the reference: its failure fails the load.
+                Err(e) if *index == 0 => return Err(e),
+                Err(e) => {
+                    warn_failed_run(engine.backend().name(), &e);
+                    reports[*index] = CheckReport::failed(engine.backend());
+                    (best_us[i], dropped[i]) = (f64::INFINITY, true);
+                }
+            }
         }
     }
     for (i, (engine, index)) in racing.iter().enumerate() {
+        if dropped[i] {
+            continue;
+        }
         reports[*index].per_patch_us = best_us[i];
         if *index > 0 {
             let r = &reports[*index];
@@ -324,12 +345,17 @@ pub fn choose<E: CheckedEngine>(
     Ok((engine, reports))
 }
 
-/// Which of the racing engines (times per patch, the CPU EP's first) `pick` takes: the
-/// fastest, a candidate only when it beats the CPU EP by [`MARGIN`]; for a named
-/// provider, the fastest candidate, the CPU EP only when none agreed.
+fn warn_failed_run(provider: &str, e: &EngineError) {
+    tracing::warn!(provider, error = %Chain(e), "provider failed on the check batch; not a candidate");
+}
+
+/// Which of the racing engines (times per patch, the CPU EP's first; infinite for one that
+/// failed) `pick` takes: the fastest, a candidate only when it beats the CPU EP by
+/// [`MARGIN`]; for a named provider, the fastest candidate, the CPU EP only when none
+/// agreed and ran.
 fn pick_winner(best_us: &[f64], pick: Pick) -> usize {
     let fastest = |from: usize| {
-        (from..best_us.len()).min_by(|&a, &b| best_us[a].total_cmp(&best_us[b]))
+        (from..best_us.len()).filter(|&i| best_us[i].is_finite()).min_by(|&a, &b| best_us[a].total_cmp(&best_us[b]))
     };
     match pick {
         Pick::Named => fastest(1).unwrap_or(0),
@@ -354,6 +380,7 @@ mod tests {
         assert_eq!(pick_winner(&[100.0, 120.0, 130.0], Pick::Named), 1, "named: its fastest, even if slower");
         assert_eq!(pick_winner(&[100.0], Pick::Named), 0, "none agreed");
         assert_eq!(pick_winner(&[100.0], Pick::Fastest), 0);
+        assert_eq!(pick_winner(&[100.0, f64::INFINITY], Pick::Named), 0, "a candidate that failed its passes");
     }
 
     #[test]
