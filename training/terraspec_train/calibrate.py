@@ -1,5 +1,6 @@
 """What export derives from the validation split: the friction variance calibration, the
-covariance of spectral residuals and the novelty statistics (model contract v2).
+class and condition temperatures (model contract v3), the covariance of spectral
+residuals and the novelty statistics (model contract v2).
 
 Novelty (`terraspec.novelty`, kind ``pca_mahalanobis``), computed from a predicted
 spectrum s [B]:
@@ -18,6 +19,7 @@ so `score` is the share of in-distribution (validation) patches whose distance i
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from terraspec_train.aliases import Json
 
@@ -113,3 +115,60 @@ def auroc(neg: np.ndarray, pos: np.ndarray) -> float:
         i = j + 1
     rp = ranks[len(neg):].sum()
     return float((rp - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+
+
+#: Search interval of the temperature (log scale) and the golden-section iterations.
+TEMPERATURE_RANGE = (0.05, 20.0)
+TEMPERATURE_STEPS = 60
+
+
+def _nll(logits: np.ndarray, true: np.ndarray, t: float) -> float:
+    z = np.asarray(logits, np.float64) / t
+    z = z - z.max(axis=1, keepdims=True)
+    log_p = z - np.log(np.exp(z).sum(axis=1, keepdims=True))
+    return float(-np.mean(log_p[np.arange(len(true)), true]))
+
+
+def fit_temperature(logits: np.ndarray, true: np.ndarray) -> float:
+    """Temperature scaling (Guo et al. 2017): the T > 0 minimising the negative
+    log-likelihood of softmax(logits / T) on `true`, by golden-section search over log T
+    (the NLL is convex in 1/T). Dividing by one T keeps every argmax, so accuracy cannot
+    change; the returned T never raises the NLL above T = 1's."""
+    lo, hi = np.log(TEMPERATURE_RANGE[0]), np.log(TEMPERATURE_RANGE[1])
+    g = (np.sqrt(5.0) - 1.0) / 2.0
+    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+    fa, fb = _nll(logits, true, float(np.exp(a))), _nll(logits, true, float(np.exp(b)))
+    for _ in range(TEMPERATURE_STEPS):
+        if fa < fb:
+            hi, b, fb = b, a, fa
+            a = hi - g * (hi - lo)
+            fa = _nll(logits, true, float(np.exp(a)))
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + g * (hi - lo)
+            fb = _nll(logits, true, float(np.exp(b)))
+    t = float(np.exp(0.5 * (lo + hi)))
+    return t if _nll(logits, true, t) <= _nll(logits, true, 1.0) else 1.0
+
+
+def calibrate_temperatures(model: torch.nn.Module, outputs: dict[str, np.ndarray], val: dict[str, np.ndarray]
+                           ) -> Json:
+    """Fit the class and condition temperatures of `model` (an RSNet) on its validation
+    `outputs` (forward_all on `val`) and set them in place; returns {"class_temperature",
+    "condition_temperature", "validation_before", "validation_after"} (the probability
+    reports of both heads on `val` before and after)."""
+    from terraspec_train.metrics import probability_report
+
+    found: Json = {"validation_before": {}, "validation_after": {}}
+    for head, logits_key, truth_key in (("class", "class_logits", "label"),
+                                        ("condition", "condition_logits", "condition")):
+        buffer = getattr(model, f"{head}_temperature")
+        raw = outputs[logits_key] * float(buffer)  # the logits before the current temperature
+        true = val[truth_key].astype(int)
+        t = fit_temperature(raw, true)
+        with torch.no_grad():
+            buffer.fill_(t)
+        found[f"{head}_temperature"] = t
+        found["validation_before"][head] = probability_report(raw, true)
+        found["validation_after"][head] = probability_report(raw / t, true)
+    return found

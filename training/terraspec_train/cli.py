@@ -59,7 +59,7 @@ def _evaluate(a: argparse.Namespace) -> None:
     from terraspec_train.evaluate import evaluate
 
     evaluate(a.model, a.data, a.out, a.threads, a.lofo, a.lofo_minutes, a.lofo_epochs, a.lofo_recipe,
-             str(a.lofo_init_from or ""), a.lofo_precision)
+             str(a.lofo_init_from or ""), a.lofo_precision, a.lofo_also_exclude)
 
 
 def _export(a: argparse.Namespace) -> None:
@@ -153,7 +153,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--limit-train", type=int, default=0, help="use only the first N training patches")
     t.add_argument("--init-from", type=Path,
                    help="start a fresh run from this checkpoint's tensors of matching name and shape")
-    t.add_argument("--exclude-family", default="", help="render family left out of train and val")
+    t.add_argument("--exclude-family", default="",
+                   help="render families left out of train and val, comma-separated (e.g. cie,random)")
     t.add_argument("--freeze-stem", action="store_true",
                    help="freeze stem + dense block 1 + transition 1; train on their cached output of "
                         "4 rotations/flips per patch (about 2.5x fewer FLOPs per step)")
@@ -178,6 +179,8 @@ def _parser() -> argparse.ArgumentParser:
                         "frozen: heads on the frozen trunk of --lofo-init-from")
     e.add_argument("--lofo-init-from", type=Path, help="checkpoint the folds start from (frozen: whose trunk)")
     e.add_argument("--lofo-precision", default="fp32", choices=["fp32", "bf16"])
+    e.add_argument("--lofo-also-exclude", default="",
+                   help="render families every fold also leaves out (random: folds without camera randomisation)")
     e.set_defaults(func=_evaluate)
     x = sub.add_parser("export", help="export a checkpoint to ONNX per model contract v2")
     x.add_argument("--checkpoint", type=Path, required=True)

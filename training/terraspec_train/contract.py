@@ -1,11 +1,13 @@
-"""Model contract v2 (and v1) between terraspec-train and the terraspec daemon.
+"""Model contract v3 (and v2, v1) between terraspec-train and the terraspec daemon.
 
 See docs/model-contract.md. The graph's inputs and outputs are one named table, `INPUTS`
 and `OUTPUTS` (the same as `models/model-io.json` and the daemon's
 `daemon/src/inference/io_table.rs`). v2: inputs uint8 NHWC `rgb` and float32 `context`
 [N, K]; outputs `spectrum` [N, B], `class_logits` [N, C], `condition_logits` [N, M],
 `friction` [N, 2], optionally `embedding` [N, D]; any other output is allowed and ignored.
-String metadata_props. v1 (still accepted): input `rgb` only; outputs `spectrum`,
+v3 is v2 with the `embedding` required (D <= MAX_EMBEDDING, described by
+`terraspec.embedding`) and calibrated logits (`terraspec.calibration`). String
+metadata_props. v1 (still accepted): input `rgb` only; outputs `spectrum`,
 `class_logits`, `friction`.
 """
 
@@ -23,8 +25,8 @@ import onnx
 from terraspec_train.aliases import Json
 from terraspec_train.context import KNOWN_FIELDS
 
-CONTRACT_VERSION = "2"
-SUPPORTED_VERSIONS = ("1", "2")
+CONTRACT_VERSION = "3"
+SUPPORTED_VERSIONS = ("1", "2", "3")
 
 
 @dataclass(frozen=True)
@@ -35,27 +37,31 @@ class TensorSpec:
     #: ONNX element type: "uint8" or "float32".
     element: str
     #: Shape of one row (one patch): "[H, W, 3]", "[K]", "[B]", "[C]", "[M]", "[2]" or "[D]"
-    #: (D: a fixed width the graph declares and no metadata states).
+    #: (D: the width contract 3's `terraspec.embedding` states; before v3 the graph's own).
     row: str
     #: The first contract version that has it.
     since: int
-    #: Whether a model of that version or later must have it (else it may).
-    required: bool
+    #: The first contract version whose models must have it (None: none must).
+    required_since: int | None
+
+    def required_in(self, version: str) -> bool:
+        """Whether a model of contract `version` must have it."""
+        return self.required_since is not None and self.required_since <= int(version)
 
 
 #: The graph's inputs: a model has each required one of its version and no other.
 INPUTS = (
-    TensorSpec("rgb", "uint8", "[H, W, 3]", 1, True),
-    TensorSpec("context", "float32", "[K]", 2, True),
+    TensorSpec("rgb", "uint8", "[H, W, 3]", 1, 1),
+    TensorSpec("context", "float32", "[K]", 2, 2),
 )
 #: The graph's outputs, in export order: each required one of the model's version must be
 #: there; one the contract does not know is allowed (the daemon ignores it).
 OUTPUTS = (
-    TensorSpec("spectrum", "float32", "[B]", 1, True),
-    TensorSpec("class_logits", "float32", "[C]", 1, True),
-    TensorSpec("condition_logits", "float32", "[M]", 2, True),
-    TensorSpec("friction", "float32", "[2]", 1, True),
-    TensorSpec("embedding", "float32", "[D]", 2, False),
+    TensorSpec("spectrum", "float32", "[B]", 1, 1),
+    TensorSpec("class_logits", "float32", "[C]", 1, 1),
+    TensorSpec("condition_logits", "float32", "[M]", 2, 2),
+    TensorSpec("friction", "float32", "[2]", 1, 1),
+    TensorSpec("embedding", "float32", "[D]", 2, 3),
 )
 
 
@@ -65,18 +71,24 @@ def tensor_specs(table: tuple[TensorSpec, ...], version: str) -> tuple[TensorSpe
 
 
 def _required(table: tuple[TensorSpec, ...], version: str) -> tuple[str, ...]:
-    return tuple(s.name for s in tensor_specs(table, version) if s.required)
+    return tuple(s.name for s in tensor_specs(table, version) if s.required_in(version))
 
 
 INPUT_NAME, CONTEXT_NAME = _required(INPUTS, "2")
-#: The outputs `export` writes, in their order.
-OUTPUT_NAMES = _required(OUTPUTS, "2")
+#: The outputs `export` writes for a v2 graph, in their order.
+OUTPUT_NAMES_V2 = _required(OUTPUTS, "2")
+#: The outputs `export` writes for a v3 graph (the embedding last).
+OUTPUT_NAMES = _required(OUTPUTS, "3")
+#: The contract's name of the embedding output (required from v3).
+EMBEDDING_NAME = OUTPUT_NAMES[-1]
 OUTPUT_NAMES_V1 = _required(OUTPUTS, "1")
 _ELEMENTS = {"uint8": onnx.TensorProto.UINT8, "float32": onnx.TensorProto.FLOAT}
 MIN_OPSET = 17
 MAX_CLASSES = 16
 MAX_CONDITIONS = 8
 MAX_CONTEXT = 16
+#: Widest embedding contract v3 allows.
+MAX_EMBEDDING = 64
 #: Relative asymmetry a residual covariance may have.
 SYMMETRY_TOL = 1e-6
 #: Ridge (relative to the mean diagonal) the daemon adds to the residual covariance before
@@ -98,6 +110,8 @@ KEY_CONDITIONS = "terraspec.conditions"
 KEY_FRICTION_PRIOR = "terraspec.friction_prior"
 KEY_RESIDUAL_COV = "terraspec.residual_covariance"
 KEY_NOVELTY = "terraspec.novelty"
+KEY_EMBEDDING = "terraspec.embedding"
+KEY_CALIBRATION = "terraspec.calibration"
 METADATA_KEYS_V1 = (
     KEY_CONTRACT, KEY_WAVELENGTHS, KEY_CLASSES, KEY_PROTOTYPES,
     KEY_INPUT_HW, KEY_PRESET, KEY_METRICS, KEY_DATASET,
@@ -106,7 +120,15 @@ METADATA_KEYS_V2 = (
     *METADATA_KEYS_V1, KEY_CONTEXT_FIELDS, KEY_CONTEXT_REF, KEY_CONDITIONS, KEY_FRICTION_PRIOR,
     KEY_RESIDUAL_COV, KEY_NOVELTY,
 )
-METADATA_KEYS = METADATA_KEYS_V2
+METADATA_KEYS_V3 = (*METADATA_KEYS_V2, KEY_EMBEDDING, KEY_CALIBRATION)
+METADATA_KEYS = METADATA_KEYS_V3
+_KEYS_OF_VERSION = {"1": METADATA_KEYS_V1, "2": METADATA_KEYS_V2, "3": METADATA_KEYS_V3}
+#: Keys `terraspec.embedding` must hold (v3): its width D, and the per-dimension mean [D]
+#: and scale [D] > 0 of the output on the training split.
+EMBEDDING_KEYS = ("width", "source", "mean", "scale")
+#: Keys `terraspec.calibration` must hold (v3): the method and the temperatures the
+#: shipped class and condition logits are already divided by.
+CALIBRATION_KEYS = ("method", "class_temperature", "condition_temperature")
 #: Keys `terraspec.novelty` must hold (docs/model-contract.md says how to compute the score).
 NOVELTY_KEYS = ("kind", "input", "mean", "components", "variances", "residual_variance", "quantiles")
 _STRING_KEYS = (KEY_CONTRACT, KEY_PRESET)
@@ -131,6 +153,8 @@ class ModelInfo:
     friction_prior: list[list[float]] = field(default_factory=list)
     residual_covariance: list[list[float]] = field(default_factory=list)
     novelty: Json = field(default_factory=dict)
+    embedding: Json = field(default_factory=dict)
+    calibration: Json = field(default_factory=dict)
 
 
 class ContractError(ValueError):
@@ -160,6 +184,9 @@ def metadata_props(info: ModelInfo) -> dict[str, str]:
         KEY_RESIDUAL_COV: json.dumps([[float(f"{v:.6g}") for v in row] for row in info.residual_covariance]),
         KEY_NOVELTY: json.dumps(info.novelty, sort_keys=True),
     })
+    if info.version != "2":
+        props[KEY_EMBEDDING] = json.dumps(info.embedding, sort_keys=True)
+        props[KEY_CALIBRATION] = json.dumps(info.calibration, sort_keys=True)
     return props
 
 
@@ -202,7 +229,7 @@ def _parse_metadata(model: onnx.ModelProto) -> ModelInfo:
     version = props[KEY_CONTRACT]
     if version not in SUPPORTED_VERSIONS:
         raise ContractError(f"{KEY_CONTRACT} is {version!r}, expected one of {list(SUPPORTED_VERSIONS)}")
-    keys = METADATA_KEYS_V1 if version == "1" else METADATA_KEYS_V2
+    keys = _KEYS_OF_VERSION[version]
     missing = [k for k in keys if k not in props]
     if missing:
         raise ContractError(f"missing metadata_props: {missing}")
@@ -227,9 +254,40 @@ def _parse_metadata(model: onnx.ModelProto) -> ModelInfo:
     nov = parsed[KEY_NOVELTY]
     if not isinstance(nov, dict):
         raise ContractError(f"{KEY_NOVELTY} must be a JSON object")
-    return ModelInfo(**base, version="2", context_fields=fields, context_reference_exposure=float(ref),
+    v3: Json = {}
+    for key in (KEY_EMBEDDING, KEY_CALIBRATION):
+        if version == "3":
+            if not isinstance(parsed[key], dict):
+                raise ContractError(f"{key} must be a JSON object")
+            v3[key] = parsed[key]
+    return ModelInfo(**base, version=version, context_fields=fields, context_reference_exposure=float(ref),
                      conditions=conds, friction_prior=parsed[KEY_FRICTION_PRIOR],
-                     residual_covariance=parsed[KEY_RESIDUAL_COV], novelty=nov)
+                     residual_covariance=parsed[KEY_RESIDUAL_COV], novelty=nov,
+                     embedding=v3.get(KEY_EMBEDDING, {}), calibration=v3.get(KEY_CALIBRATION, {}))
+
+
+def _check_v3_metadata(info: ModelInfo, outputs: dict[str, onnx.ValueInfoProto]) -> None:
+    emb, cal = info.embedding, info.calibration
+    missing = [f"{KEY_EMBEDDING}.{k}" for k in EMBEDDING_KEYS if k not in emb]
+    missing += [f"{KEY_CALIBRATION}.{k}" for k in CALIBRATION_KEYS if k not in cal]
+    if missing:
+        raise ContractError(f"metadata lacks {missing}")
+    d = emb["width"]
+    if not isinstance(d, int) or isinstance(d, bool) or not 1 <= d <= MAX_EMBEDDING:
+        raise ContractError(f"{KEY_EMBEDDING}.width is {d!r}, expected 1..{MAX_EMBEDDING}")
+    for k in ("mean", "scale"):
+        v = emb[k]
+        if not (isinstance(v, list) and len(v) == d and all(_finite(x) for x in v)) or (
+                k == "scale" and any(x <= 0 for x in v)):
+            raise ContractError(f"{KEY_EMBEDDING}.{k} must be {d} finite numbers" + (" > 0" if k == "scale" else ""))
+    if EMBEDDING_NAME not in outputs:
+        raise ContractError(f"output {EMBEDDING_NAME} is missing: contract 3 requires it")
+    dims = _dims(outputs[EMBEDDING_NAME])
+    if dims[1:] != [d]:
+        raise ContractError(f"output {EMBEDDING_NAME} dims {dims}, expected [N, {d}] ({KEY_EMBEDDING}.width)")
+    for k in ("class_temperature", "condition_temperature"):
+        if not _finite(cal[k]) or cal[k] <= 0:
+            raise ContractError(f"{KEY_CALIBRATION}.{k} must be a positive number, not {cal[k]!r}")
 
 
 def _check_v2_metadata(info: ModelInfo) -> None:
@@ -294,7 +352,7 @@ def _check_side(side: str, found: dict[str, onnx.ValueInfoProto], table: tuple[T
     for spec in tensor_specs(table, info.version):
         if spec.name in found:
             _check_tensor(side, spec, found[spec.name], info)
-        elif spec.required:
+        elif spec.required_in(info.version):
             raise ContractError(f"{side} {spec.name} is missing: contract {info.version} requires it "
                                 f"(the model's {side}s: {sorted(found)})")
 
@@ -314,7 +372,7 @@ def _check_io(model: onnx.ModelProto, info: ModelInfo) -> None:
 
 
 def validate(model: onnx.ModelProto) -> ModelInfo:
-    """Check a loaded model against contract v2 (or v1, by its `terraspec.contract`) and
+    """Check a loaded model against contract v3 (or v2, v1, by its `terraspec.contract`) and
     return its parsed metadata. Raises ContractError naming the first rule that fails."""
     opset = max((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), default=0)
     if opset < MIN_OPSET:
@@ -325,9 +383,11 @@ def validate(model: onnx.ModelProto) -> ModelInfo:
         raise ContractError(f"{c} classes, expected 1..{MAX_CLASSES}")
     if len(info.class_prototypes) != c or any(len(r) != b for r in info.class_prototypes):
         raise ContractError(f"class_prototypes must be {c}x{b}")
-    if info.version == "2":
+    if info.version != "1":
         _check_v2_metadata(info)
     _check_io(model, info)
+    if info.version == "3":
+        _check_v3_metadata(info, {o.name: o for o in model.graph.output})
     return info
 
 

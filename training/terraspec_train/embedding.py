@@ -1,4 +1,5 @@
-"""`add-embedding`: give an exported RS-Net ONNX file the contract's optional `embedding`.
+"""`add-embedding`: give an exported contract-2 RS-Net ONNX file the optional `embedding`
+(contract 3 models are exported with theirs, export.fit_embedding).
 
 The embedding is the trunk's pooled features: the mean over the patch of the fused
 transition-1 and last-layer feature maps ([N, 160] for the `cell` preset), the same vector
@@ -22,9 +23,9 @@ from onnx import helper
 from terraspec_train import contract
 
 #: The contract's name of the output.
-EMBEDDING = "embedding"
-#: Metadata key describing where the embedding comes from.
-EMBEDDING_KEY = "terraspec.embedding"
+EMBEDDING = contract.EMBEDDING_NAME
+#: Metadata key describing where the embedding comes from (informational in contract 2).
+EMBEDDING_KEY = contract.KEY_EMBEDDING
 
 
 def _pooled_trunk_output(proto: onnx.ModelProto) -> str:

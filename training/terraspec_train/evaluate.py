@@ -19,15 +19,18 @@ import numpy as np
 from terraspec_train import contract, lofo, metrics, plots, report
 from terraspec_train.aliases import Arrays, Json
 from terraspec_train.baselines import FrictionLookup, MeanRGBBaseline, QuadraticRGBRegression
+from terraspec_train.data.families import family_index
 from terraspec_train.data.generate import DEFAULT_SIZES, load_split, make_dataset, select
 from terraspec_train.data.manifest import GENERATOR_VERSION, MANIFEST_NAME, read_manifest
+from terraspec_train.hand_features import Baselines, split_features
 from terraspec_train.predict import Outputs, Predictor, load_predictor, predict_all
 
 __all__ = ["MeanRGBBaseline", "evaluate", "flat_metrics", "score"]
 
 #: The flat `terraspec.metrics` figures (prefixed test_ and lofo_).
-FLAT = ("spectral_mse", "macro_f1", "condition_accuracy", "friction_mae", "friction_coverage_2sigma",
-        "friction_interval_width_median")
+FLAT = ("spectral_mse", "spectral_mse_best_gain", "macro_f1", "condition_accuracy", "friction_mae",
+        "friction_coverage_2sigma", "friction_interval_width_median", "class_ece", "class_nll", "class_brier",
+        "condition_ece", "condition_nll", "condition_brier")
 
 
 def ensure_data(root: Path, pred: Predictor) -> Json:
@@ -84,16 +87,26 @@ def condition_report(cond_logits: np.ndarray, data: Arrays, classes: list[str], 
     per_class = {c: float(np.mean(pred[data["label"] == i] == true[data["label"] == i]))
                  for i, c in enumerate(classes) if (data["label"] == i).any()}
     return {"condition_accuracy": float(np.mean(pred == true)), "condition_accuracy_per_class": per_class,
-            "condition_confusion": metrics.confusion(true, pred, len(conditions)).tolist()}
+            "condition_confusion": metrics.confusion(true, pred, len(conditions)).tolist(),
+            **_probabilities("condition", cond_logits, true)}
+
+
+def _probabilities(head: str, logits: np.ndarray, true: np.ndarray) -> Json:
+    """`<head>_ece`, `_nll`, `_brier` of softmax(logits) and its reliability bins."""
+    r = metrics.probability_report(logits, true)
+    return {f"{head}_ece": r["ece"], f"{head}_nll": r["nll"], f"{head}_brier": r["brier"],
+            f"{head}_reliability": metrics.reliability(metrics.softmax(logits), true)}
 
 
 def score(outputs: Outputs | tuple[np.ndarray, np.ndarray, np.ndarray], data: dict[str, np.ndarray],
           classes: list[str], conditions: list[str]) -> Json:
     """A model's report on some patches: spectra, classes, conditions, friction, per condition
-    (`outputs` without condition logits: a baseline's)."""
+    (`outputs` without condition logits: a baseline's, whose class scores are no
+    probabilities either)."""
     spec, logits, fr = outputs[:3]
     cond = outputs[3] if len(outputs) > 3 else np.zeros((len(spec), 0), np.float32)
-    return {"n": len(data["label"]), **metrics.spectral_report(spec, data["spectrum"]),
+    probs = _probabilities("class", logits, data["label"].astype(int)) if len(outputs) > 3 else {}
+    return {"n": len(data["label"]), **metrics.spectral_report(spec, data["spectrum"]), **probs,
             "spectral_mse_best_gain": best_gain_mse(spec, data["spectrum"]),
             **metrics.class_report(data["label"].astype(int), logits.argmax(1), classes),
             **metrics.friction_report(fr, data["friction"]),
@@ -172,8 +185,10 @@ def held_mask(data: Arrays, man: Json) -> np.ndarray:
 
 
 def flat_metrics(own: Json, lofo_result: Json | None, own_no_meta: Json | None = None) -> Json:
-    """The `terraspec.metrics` keys: test_* from the own split, lofo_* as fold means, and
-    test_no_metadata_* from the own split without camera metadata."""
+    """The `terraspec.metrics` keys: test_* from the own split, lofo_* as fold means,
+    test_no_metadata_* from the own split without camera metadata, demo_family_* from the
+    demo family's patches, and the same prefixes with `boosting_` / `oracle_` for the
+    reference baselines."""
     out = {f"test_{k}": (None if own.get(k) is None else round(float(own[k]), 5)) for k in FLAT}
     if own_no_meta:
         out.update({f"test_no_metadata_{k}": (None if own_no_meta.get(k) is None else round(float(own_no_meta[k]), 5))
@@ -182,7 +197,28 @@ def flat_metrics(own: Json, lofo_result: Json | None, own_no_meta: Json | None =
         for k in FLAT:
             v = lofo.fold_mean(lofo_result, k)
             out[f"lofo_{k}"] = None if np.isnan(v) else round(v, 5)
+    demo = own.get("demo")
+    if demo:
+        out.update({f"demo_family_{k}": _rounded(demo.get(k)) for k in ("accuracy", *FLAT)})
+    sources = (("test", own.get("baselines", {})), ("demo_family", own.get("demo_baselines", {})))
+    for prefix, found in sources:
+        for name, key in BASELINE_KEYS.items():
+            out.update({f"{prefix}_{name}_{k}": _rounded(found.get(key, {}).get(k)) for k in BASELINE_FIGURES})
+    folds = [f["baselines"] for f in (lofo_result or {}).get("folds", {}).values() if "baselines" in f]
+    for name, key in BASELINE_KEYS.items():
+        for k in BASELINE_FIGURES if folds else ():
+            out[f"lofo_{name}_{k}"] = _rounded(float(np.mean([f[key][k] for f in folds])))
     return out
+
+
+#: The reference baselines' short names in the flat figures, and their report keys.
+BASELINE_KEYS = {"boosting": "hand_features_boosting", "oracle": "oracle_true_spectrum"}
+#: The figures each baseline reports.
+BASELINE_FIGURES = ("macro_f1", "accuracy", "condition_accuracy", "class_ece", "condition_ece")
+
+
+def _rounded(v: object) -> float | None:
+    return None if v is None else round(float(v), 5)  # type: ignore[arg-type]
 
 
 def _by_family(pred: Predictor, data: Arrays, man: Json, split: str) -> Json:
@@ -216,9 +252,35 @@ def _novelty(pred_info: Json | None, test_spec: np.ndarray, unseen_spec: np.ndar
             "auroc_unseen_vs_test": auroc(t, u)}
 
 
+def reference_baselines(root: Path, man: Json, train: Arrays, test: Arrays, rep: Json, lofo_result: Json | None,
+                        also_exclude: str = "") -> None:
+    """Fit the hand-feature boosting and the true-spectrum oracle on the training split and
+    score them on the test split (`rep["baselines"]`) and the demo family
+    (`rep["demo_baselines"]`); for each leave-one-family-out fold F, fit them without F
+    (and the families `also_exclude` names, as the fold's model) and score them on F's
+    test patches (`lofo_result["folds"][F]["baselines"]`)."""
+    classes, conds = man["classes"], man["conditions"]
+    print("evaluate: hand features and the true-spectrum oracle (features cached in the dataset directory)")
+    train_x, test_x = split_features(root, "train", train["rgb"]), split_features(root, "test", test["rgb"])
+    fitted = Baselines.fit(train, train_x)
+    rep["baselines"].update(fitted.score(test, test_x, classes, conds))
+    if (root / "demo.npz").exists():
+        demo = load_split(root, "demo")
+        held = held_mask(demo, man)
+        demo_x = split_features(root, "demo", demo["rgb"])[held]
+        rep["demo_baselines"] = fitted.score(select(demo, held), demo_x, classes, conds)
+    for fam, fold in (lofo_result or {}).get("folds", {}).items():
+        left_out = [family_index(n) for n in (fam, *filter(None, also_exclude.split(",")))]
+        keep = ~np.isin(train["family"], left_out)
+        on_f = test["family"] == family_index(fam)
+        fold_fit = Baselines.fit(select(train, keep), train_x[keep])
+        fold["baselines"] = fold_fit.score(select(test, on_f), test_x[on_f], classes, conds)
+
+
 def evaluate(model_path: Path, data_root: Path, out: Path, threads: int = 2, lofo_dir: Path | None = None,
              lofo_minutes: float = lofo.FOLD_MINUTES, lofo_epochs: int = lofo.FOLD_EPOCHS,
-             lofo_recipe: str = "fit", lofo_init_from: str = "", lofo_precision: str = "fp32") -> Json:
+             lofo_recipe: str = "fit", lofo_init_from: str = "", lofo_precision: str = "fp32",
+             lofo_also_exclude: str = "") -> Json:
     """Evaluate a model; writes out/metrics.json, report.md, PNGs; returns the result."""
     pred = load_predictor(model_path, threads)
     man = ensure_data(data_root, pred)
@@ -260,7 +322,8 @@ def evaluate(model_path: Path, data_root: Path, out: Path, threads: int = 2, lof
     if lofo_dir is not None:
         lofo_result = lofo.run_lofo(data_root, test, lofo_dir, lambda o, d: score(o, d, classes, conds),
                                     lofo_minutes, lofo_epochs, threads, lofo_recipe, lofo_init_from,
-                                    lofo_precision)
+                                    lofo_precision, also_exclude=lofo_also_exclude)
+    reference_baselines(data_root, man, train, test, rep, lofo_result, lofo_also_exclude)
     result = {"model": str(model_path), "kind": pred.kind, "contract": pred.version, "dataset_hash": man["hash"],
               "model_dataset": pred.dataset, "n_test": len(test["label"]), "n_unseen": len(uns["label"]),
               "held_out": man.get("held_out", {}), "surfaces": man.get("surfaces", {}),

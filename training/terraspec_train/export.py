@@ -1,4 +1,4 @@
-"""ONNX export per model contract v2 (v1 for fixtures), with an ONNX Runtime vs PyTorch check."""
+"""ONNX export per model contract v3 (v2 and v1 for fixtures), with an ONNX Runtime vs PyTorch check."""
 
 from __future__ import annotations
 
@@ -24,19 +24,21 @@ N_DIM = "N"
 
 
 class ContractWrapper(nn.Module):
-    """uint8 [N, H, W, 3] RGB and float32 [N, K] context in, contract-v2 outputs out;
-    the pixel scaling happens in the graph."""
+    """uint8 [N, H, W, 3] RGB and float32 [N, K] context in, the contract's outputs `names`
+    out (default v2's: spectrum, class_logits, condition_logits, friction; v3 adds the
+    embedding); the pixel scaling happens in the graph."""
 
-    def __init__(self, model: RSNet) -> None:
+    def __init__(self, model: RSNet, names: tuple[str, ...] = contract.OUTPUT_NAMES_V2) -> None:
         super().__init__()
         self.model = model
+        self.names = names
 
     def forward(self, rgb: torch.Tensor, context: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """(spectrum, class_logits, condition_logits, friction) of uint8 NHWC RGB."""
+        """The outputs `names` of uint8 NHWC RGB, in that order."""
         x = rgb.permute(0, 3, 1, 2).to(torch.float32) * (1.0 / 255.0)
-        out = self.model(x, context)
-        assert isinstance(out, tuple)
-        return out
+        out = self.model(x, context, all_outputs=True)
+        assert isinstance(out, dict)
+        return tuple(out[n] for n in self.names)
 
 
 class ContractV1Wrapper(nn.Module):
@@ -66,9 +68,10 @@ def to_onnx(model: RSNet, version: str = contract.CONTRACT_VERSION) -> onnx.Mode
         args: tuple[torch.Tensor, ...] = (dummy,)
         ins, outs = [contract.INPUT_NAME], list(contract.OUTPUT_NAMES_V1)
     else:
-        wrapper = ContractWrapper(model)
+        names = contract.OUTPUT_NAMES_V2 if version == "2" else contract.OUTPUT_NAMES
+        wrapper = ContractWrapper(model, names)
         args = (dummy, torch.zeros(2, model.n_context))
-        ins, outs = [contract.INPUT_NAME, contract.CONTEXT_NAME], list(contract.OUTPUT_NAMES)
+        ins, outs = [contract.INPUT_NAME, contract.CONTEXT_NAME], list(names)
     wrapper.eval()  # export restores the wrapper's mode afterwards: keep the model in eval mode
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter's deprecation notice
@@ -79,7 +82,8 @@ def to_onnx(model: RSNet, version: str = contract.CONTRACT_VERSION) -> onnx.Mode
     return onnx.load_from_string(buf.getvalue())
 
 
-def max_abs_diff(model: RSNet, onnx_bytes: bytes, rgb: np.ndarray, ctx: np.ndarray | None = None) -> float:
+def max_abs_diff(model: RSNet, onnx_bytes: bytes, rgb: np.ndarray, ctx: np.ndarray | None = None,
+                 version: str = contract.CONTRACT_VERSION) -> float:
     """Largest |ORT - PyTorch| over all outputs for uint8 NHWC `rgb` (and `ctx`; None = v1)."""
     sess = ort.InferenceSession(onnx_bytes, providers=["CPUExecutionProvider"])
     with torch.no_grad():
@@ -87,8 +91,9 @@ def max_abs_diff(model: RSNet, onnx_bytes: bytes, rgb: np.ndarray, ctx: np.ndarr
             got = sess.run(list(contract.OUTPUT_NAMES_V1), {contract.INPUT_NAME: rgb})
             want = ContractV1Wrapper(model.eval())(torch.from_numpy(rgb))
         else:
-            got = sess.run(list(contract.OUTPUT_NAMES), {contract.INPUT_NAME: rgb, contract.CONTEXT_NAME: ctx})
-            want = ContractWrapper(model.eval())(torch.from_numpy(rgb), torch.from_numpy(ctx))
+            names = contract.OUTPUT_NAMES_V2 if version == "2" else contract.OUTPUT_NAMES
+            got = sess.run(list(names), {contract.INPUT_NAME: rgb, contract.CONTEXT_NAME: ctx})
+            want = ContractWrapper(model.eval(), names)(torch.from_numpy(rgb), torch.from_numpy(ctx))
     return max(float(np.abs(g - w.numpy()).max()) for g, w in zip(got, want, strict=True))
 
 
@@ -114,7 +119,7 @@ def export_model(model: RSNet, info: contract.ModelInfo, path: Path, seed: int =
     contract.validate(proto)
     data = proto.SerializeToString()
     rgb, ctx = check_inputs(model, seed)
-    diff = max_abs_diff(model, data, rgb, None if info.version == "1" else ctx)
+    diff = max_abs_diff(model, data, rgb, None if info.version == "1" else ctx, info.version)
     if diff > ATOL:
         raise RuntimeError(f"ONNX Runtime differs from PyTorch by {diff:.3g} > {ATOL}")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -126,8 +131,9 @@ def validation_statistics(model: RSNet, data_root: Path, threads: int = 2) -> Js
     """Calibrate the friction variance on the validation split (every fifth patch without
     metadata, as fit validates) and derive the residual covariance and novelty statistics.
 
-    Sets `model.logvar_offset` in place; returns {"logvar_offset", "coverage_before",
-    "coverage_after", "residual_covariance", "novelty"}.
+    Sets `model.logvar_offset` and the class and condition temperatures in place; returns
+    {"logvar_offset", "coverage_before", "coverage_after", "residual_covariance",
+    "novelty", "calibration"}.
     """
     from terraspec_train import calibrate
     from terraspec_train.context import context_arrays, fixed_drop_mask
@@ -146,9 +152,61 @@ def validation_statistics(model: RSNet, data_root: Path, threads: int = 2) -> Js
         model.logvar_offset += off
     lv = np.clip(fr[:, 1] + off, -10.0, 2.0)
     after = float(np.mean(np.abs(true[ok] - fr[ok, 0]) <= 2 * np.exp(0.5 * lv[ok])))
+    temps = calibrate.round_json(calibrate.calibrate_temperatures(model, o, val))
+    assert isinstance(temps, dict)
+    calibration = {"method": "temperature", "fitted_on": "validation split (the training families; every fifth "
+                   "patch without metadata)", **temps}
     return {"logvar_offset": float(model.logvar_offset), "coverage_before": before, "coverage_after": after,
             "residual_covariance": calibrate.residual_covariance(o["spectrum"], val["spectrum"]).tolist(),
-            "novelty": calibrate.round_json(calibrate.novelty_stats(o["spectrum"]))}  # JSON object
+            "novelty": calibrate.round_json(calibrate.novelty_stats(o["spectrum"])),  # JSON object
+            "calibration": calibration}
+
+
+#: Training patches the embedding's principal directions are computed from.
+EMBEDDING_SAMPLE = 6000
+
+
+def fit_embedding(model: RSNet, data_root: Path, threads: int = 2, seed: int = 0) -> Json:
+    """Set the embedding projection to the EMBEDDING_DIM principal directions of the pooled
+    trunk features of EMBEDDING_SAMPLE training patches (every family, the camera-
+    randomised ones included) and return `terraspec.embedding`: its width, what it is, the
+    per-dimension mean and scale of the output on those patches and the share of the
+    features' variance it keeps."""
+    from terraspec_train.context import context_arrays
+    from terraspec_train.data.generate import load_split
+    from terraspec_train.predict import torch_outputs
+
+    torch.set_num_threads(threads)
+    train = load_split(data_root, "train")
+    pick = np.sort(np.random.default_rng(seed).permutation(len(train["label"]))[:EMBEDDING_SAMPLE])
+    rgb = train["rgb"][pick]
+    ctx = context_arrays({k: v[pick] for k, v in train.items()}, model.context_reference)
+    feats = torch_outputs(_PooledTap(model), rgb, ctx)["pooled"].astype(np.float64)
+    mean = feats.mean(axis=0)
+    _, sv, vt = np.linalg.svd(feats - mean, full_matrices=False)
+    d = model.embedding_projection.shape[0]
+    with torch.no_grad():
+        model.embedding_mean.copy_(torch.from_numpy(mean).float())
+        model.embedding_projection.copy_(torch.from_numpy(vt[:d]).float())
+    out = (feats - mean) @ vt[:d].T
+    return {"width": d, "source": f"the pooled trunk features (mean over the patch of the fused transition-1 and "
+            f"last-layer maps, {feats.shape[1]} wide), centred and projected on their {d} principal directions "
+            f"on {len(pick)} training patches: Euclidean distances are appearance distances",
+            "mean": [round(float(v), 6) for v in out.mean(axis=0)],
+            "scale": [round(float(v), 6) for v in out.std(axis=0)],
+            "variance_kept": round(float((sv[:d] ** 2).sum() / (sv**2).sum()), 6)}
+
+
+class _PooledTap(nn.Module):
+    """forward_all's interface with the pooled trunk features as its only output."""
+
+    def __init__(self, model: RSNet) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward_all(self, x: torch.Tensor, ctx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """{"pooled": [N, 160]} of images in [0, 1]."""
+        return {"pooled": self.model.features(x).mean(dim=(2, 3))}
 
 
 def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | None, out: Path,
@@ -169,8 +227,13 @@ def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | No
         model.class_head = class_head
     man = read_manifest(data_root)
     stats = validation_statistics(model, data_root, threads)
+    cal = stats["calibration"]
     print(f"export: friction log-variance offset {stats['logvar_offset']:+.3f} (validation ±2σ coverage "
-          f"{stats['coverage_before']:.3f} -> {stats['coverage_after']:.3f})")
+          f"{stats['coverage_before']:.3f} -> {stats['coverage_after']:.3f}); temperatures class "
+          f"{cal['class_temperature']:.3f}, condition {cal['condition_temperature']:.3f}")
+    embedding = fit_embedding(model, data_root, threads)
+    print(f"export: embedding [N, {embedding['width']}] keeps {embedding['variance_kept']:.3f} of the pooled "
+          "features' variance")
     figures = json.loads(metrics_json.read_text())["headline"] if metrics_json else {}
     info = contract.ModelInfo(
         wavelengths_nm=man["wavelengths_nm"], classes=man["classes"],
@@ -178,7 +241,8 @@ def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | No
         preset=model.preset.name, metrics=figures, dataset=dataset_info(man),
         context_fields=list(CONTEXT_FIELDS), context_reference_exposure=model.context_reference,
         conditions=list(man["conditions"]), friction_prior=model.friction_prior.tolist(),
-        residual_covariance=stats["residual_covariance"], novelty=stats["novelty"])
+        residual_covariance=stats["residual_covariance"], novelty=stats["novelty"],
+        embedding=embedding, calibration=cal)
     diff = export_model(model, info, out)
     size_mb = out.stat().st_size / 1e6
     print(f"export: {checkpoint} -> {out} ({size_mb:.1f} MB, opset {OPSET}, contract v{info.version}, "

@@ -1,4 +1,4 @@
-"""Contract test fixtures for the daemon: a valid v2 and a valid v1 model, the valid model
+"""Contract test fixtures for the daemon: a valid v3, v2 and v1 model, the valid model
 with an output the contract does not know, and single-fault variants
 (docs/model-contract.md lists them)."""
 
@@ -19,16 +19,18 @@ from terraspec_train.data.conditions import CONDITIONS
 from terraspec_train.data.manifest import GENERATOR_VERSION
 from terraspec_train.data.spectra import TRAINED_CLASSES, WAVELENGTHS_NM, load_library
 from terraspec_train.export import export_model, to_onnx
-from terraspec_train.model import build_model, friction_prior_table
+from terraspec_train.model import EMBEDDING_DIM, RSNet, build_model, friction_prior_table
 
 #: Files written by `write_fixtures`, each breaking exactly one contract rule (except
-#: the three valid ones).
+#: the four valid ones).
 FIXTURE_FILES = (
-    "valid.onnx", "valid-v1.onnx", "extra-output.onnx", "wrong-input-name.onnx", "wrong-input-dtype.onnx",
+    "valid.onnx", "valid-v2.onnx", "valid-v1.onnx", "extra-output.onnx", "wrong-input-name.onnx",
+    "wrong-input-dtype.onnx",
     "missing-metadata.onnx", "bad-metadata.onnx", "wrong-output-shape.onnx", "wrong-output-name.onnx",
     "missing-output.onnx", "truncated.onnx",
     "wrong-context-width.onnx", "unknown-context-field.onnx", "missing-condition-output.onnx",
     "missing-context-input.onnx", "bad-friction-prior.onnx", "bad-novelty.onnx", "bad-covariance.onnx",
+    "missing-embedding.onnx", "bad-embedding-width.onnx", "bad-calibration.onnx",
     "novelty-reference.json",
 )
 #: R of the fixtures' log2_exposure_rel (seconds x gain), a typical daylight exposure.
@@ -53,10 +55,16 @@ def fixture_info(seed: int, version: str = contract.CONTRACT_VERSION) -> contrac
     cov = (np.eye(b) * 1e-4).tolist()
     novelty = calibrate.round_json(calibrate.novelty_stats(spectra))
     assert isinstance(novelty, dict)
-    return contract.ModelInfo(**base, version="2", context_fields=list(CONTEXT_FIELDS),
+    v3: Json = {}
+    if version == "3":
+        d = EMBEDDING_DIM
+        v3 = {"embedding": {"width": d, "source": "fixture: a random orthonormal projection of the pooled trunk",
+                            "mean": [0.0] * d, "scale": [1.0] * d},
+              "calibration": {"method": "temperature", "class_temperature": 1.5, "condition_temperature": 1.25}}
+    return contract.ModelInfo(**base, version=version, context_fields=list(CONTEXT_FIELDS),
                               context_reference_exposure=FIXTURE_REFERENCE_EXPOSURE, conditions=list(CONDITIONS),
                               friction_prior=friction_prior_table(classes, list(CONDITIONS)),
-                              residual_covariance=cov, novelty=novelty)
+                              residual_covariance=cov, novelty=novelty, **v3)
 
 
 def _variant(valid: onnx.ModelProto, edit: Callable[[onnx.ModelProto], None]) -> onnx.ModelProto:
@@ -133,8 +141,10 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
     classes = list(info.classes)
     model = build_model("cell", len(info.wavelengths_nm), len(classes), classes, list(info.conditions))
     model.context_reference = info.context_reference_exposure
-    export_model(model, info, out / "valid.onnx", seed)
     export_model(model, fixture_info(seed, "1"), out / "valid-v1.onnx", seed)
+    export_model(model, fixture_info(seed, "2"), out / "valid-v2.onnx", seed)
+    _fixture_embedding_and_calibration(model, info)
+    export_model(model, info, out / "valid.onnx", seed)
     valid = onnx.load(str(out / "valid.onnx"))
     props = contract.metadata_props(info)
     wider = to_onnx(build_model("cell", len(info.wavelengths_nm) + 3, len(classes), classes, list(info.conditions)))
@@ -164,6 +174,12 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
         "bad-friction-prior.onnx": _variant(valid, _edit_meta(contract.KEY_FRICTION_PRIOR, prior_short)),
         "bad-novelty.onnx": _variant(valid, _edit_meta(contract.KEY_NOVELTY, json.dumps(nov, sort_keys=True))),
         "bad-covariance.onnx": _variant(valid, _edit_meta(contract.KEY_RESIDUAL_COV, json.dumps(indefinite))),
+        "missing-embedding.onnx": _variant(valid, _drop_output(contract.EMBEDDING_NAME)),
+        "bad-embedding-width.onnx": _variant(valid, _edit_meta(contract.KEY_EMBEDDING, json.dumps(
+            dict(info.embedding, width=EMBEDDING_DIM // 2, mean=[0.0] * (EMBEDDING_DIM // 2),
+                 scale=[1.0] * (EMBEDDING_DIM // 2)), sort_keys=True))),
+        "bad-calibration.onnx": _variant(valid, _edit_meta(contract.KEY_CALIBRATION, json.dumps(
+            dict(info.calibration, class_temperature=0.0), sort_keys=True))),
     }
     for name, proto in variants.items():
         onnx.save(proto, str(out / name))
@@ -171,6 +187,16 @@ def write_fixtures(out: Path, seed: int = 0) -> list[Path]:
     (out / "truncated.onnx").write_bytes(data[: len(data) // 2])
     _write_novelty_reference(out / "novelty-reference.json", info, seed)
     return [out / f for f in FIXTURE_FILES]
+
+
+def _fixture_embedding_and_calibration(model: RSNet, info: contract.ModelInfo) -> None:
+    """Give the fixture model the temperatures `info` states and a random orthonormal
+    embedding projection (a fresh model's is zero)."""
+    q, _ = torch.linalg.qr(torch.randn(model.embedding_projection.shape[1], EMBEDDING_DIM))
+    with torch.no_grad():
+        model.embedding_projection.copy_(q.T)
+        model.class_temperature.fill_(float(info.calibration["class_temperature"]))
+        model.condition_temperature.fill_(float(info.calibration["condition_temperature"]))
 
 
 def write_model_novelty_reference(model: Path, out: Path, seed: int = 0) -> None:

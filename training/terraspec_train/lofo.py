@@ -36,7 +36,7 @@ from terraspec_train import metrics
 from terraspec_train.aliases import Json
 from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask
 from terraspec_train.data.families import family_index
-from terraspec_train.data.generate import load_split, select
+from terraspec_train.data.generate import load_split, select, without_families
 from terraspec_train.data.manifest import read_manifest
 from terraspec_train.model import RSNet
 from terraspec_train.predict import Outputs, load_predictor, predict_all, torch_outputs
@@ -69,17 +69,21 @@ def train_fold(data: Path, out: Path, family: str, minutes: float, epochs: int, 
 
 
 def _calibrate_and_save(model: RSNet, data: Path, family: str, path: Path, ck: Json) -> float:
-    """Set the friction variance offset from the fold's validation patches; rewrite `path`."""
-    from terraspec_train.calibrate import logvar_offset
+    """Set the friction variance offset and the class and condition temperatures from the
+    fold's validation patches (without the families `family` names, comma-separated);
+    rewrite `path`."""
+    from terraspec_train.calibrate import calibrate_temperatures, logvar_offset
 
     val = load_split(data, "val")
-    if family and family != ALL:
-        val = select(val, val["family"] != family_index(family))
+    if family != ALL:
+        val = without_families(val, family)
     ctx = context_arrays(val, model.context_reference, fixed_drop_mask(len(val["label"])))
-    fr = torch_outputs(model, val["rgb"], ctx)["friction"]
+    outputs = torch_outputs(model, val["rgb"], ctx)
+    fr = outputs["friction"]
     off = logvar_offset(fr[:, 0], fr[:, 1], val["friction"])
     with torch.no_grad():
         model.logvar_offset += off
+    calibrate_temperatures(model, outputs, val)
     ck = dict(ck, model=model.state_dict(), model_config=model.config())
     torch.save(ck, path)
     return off
@@ -122,9 +126,11 @@ def _head_loss(model: RSNet, t: dict[str, torch.Tensor], idx: torch.Tensor, keep
 
 
 def train_fold_frozen(data: Path, out: Path, family: str, init_from: str, epochs: int = FROZEN_EPOCHS,
-                      threads: int = 2, seed: int = 0, batch: int = 128, lr: float = 1e-3) -> Path:
+                      threads: int = 2, seed: int = 0, batch: int = 128, lr: float = 1e-3,
+                      also_exclude: str = "") -> Path:
     """Train every head on the frozen trunk of `init_from` without `family` (ALL: none
-    left out) unless out/family/done.json exists; returns that fold's best.pt."""
+    left out) nor the families `also_exclude` names, unless out/family/done.json exists;
+    returns that fold's best.pt."""
     fold = out / family
     if (fold / DONE).exists():
         return fold / "best.pt"
@@ -141,8 +147,10 @@ def train_fold_frozen(data: Path, out: Path, family: str, init_from: str, epochs
     fold.mkdir(parents=True, exist_ok=True)
     tr_arr, va_arr = load_split(data, "train"), load_split(data, "val")
     tr_f, va_f = _features(out, model, data, "train"), _features(out, model, data, "val")
-    if family != ALL:
-        mt, mv = tr_arr["family"] != family_index(family), va_arr["family"] != family_index(family)
+    names = [*([] if family == ALL else [family]), *filter(None, also_exclude.split(","))]
+    if names:
+        mt = ~np.isin(tr_arr["family"], [family_index(n) for n in names])
+        mv = ~np.isin(va_arr["family"], [family_index(n) for n in names])
         tr_arr, va_arr, tr_f, va_f = select(tr_arr, mt), select(va_arr, mv), tr_f[mt], va_f[mv]
     ref = reference_exposure(tr_arr)
     model.context_reference = ref
@@ -207,26 +215,29 @@ def classifier_comparison(best: Path, data: dict[str, np.ndarray], classes: list
 def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
              score: Callable[[Outputs, dict[str, np.ndarray]], Json], minutes: float = FOLD_MINUTES,
              epochs: int = FOLD_EPOCHS, threads: int = 1, recipe: str = "fit", init_from: str = "",
-             precision: str = "fp32", with_context: Callable[[dict[str, np.ndarray], bool], np.ndarray] | None = None
-             ) -> Json:
+             precision: str = "fp32", with_context: Callable[[dict[str, np.ndarray], bool], np.ndarray] | None = None,
+             also_exclude: str = "") -> Json:
     """Train every fold on `data` and score it on `test` (the test patches to count,
     e.g. the held-out classes); `score(pred_outputs, arrays)` makes a report dict.
 
     Returns {"folds": {F: {"held_out": report on F's test patches (with metadata),
     "held_out_no_metadata": the same without, "seen": report on the other families' test
     patches, "classifier_comparison", "training"}}, "recipe", "minutes", "epochs"}.
+    `also_exclude` names render families every fold leaves out besides its own (e.g.
+    "random": the folds without camera randomisation).
     """
     man = read_manifest(data)
     folds = {}
     classes = man["classes"]
     for fam in man["training_families"]:
+        left_out = ",".join(filter(None, (fam, also_exclude)))
         if recipe == "frozen":
-            best = train_fold_frozen(data, out, fam, init_from, epochs, threads)
+            best = train_fold_frozen(data, out, fam, init_from, epochs, threads, also_exclude=also_exclude)
         elif recipe == "freeze-stem":
-            best = train_fold(data, out / fam, fam, minutes, epochs, threads, init_from=init_from,
+            best = train_fold(data, out / fam, left_out, minutes, epochs, threads, init_from=init_from,
                               precision=precision, freeze_stem=True, lr=FREEZE_STEM_LR)
         else:
-            best = train_fold(data, out / fam, fam, minutes, epochs, threads, init_from=init_from,
+            best = train_fold(data, out / fam, left_out, minutes, epochs, threads, init_from=init_from,
                               precision=precision)
         pred = load_predictor(best, threads)
         is_f = test["family"] == family_index(fam)
@@ -238,7 +249,8 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
             "seen": score(predict_all(pred, seen["rgb"], pred.context(seen), desc=f"lofo {fam} seen"), seen),
             "classifier_comparison": classifier_comparison(best, held, classes),
             "training": json.loads((best.parent / DONE).read_text())}
-    return {"folds": folds, "recipe": recipe, "minutes": minutes, "epochs": epochs, "init_from": init_from}
+    return {"folds": folds, "recipe": recipe, "minutes": minutes, "epochs": epochs, "init_from": init_from,
+            "also_excluded": also_exclude}
 
 
 def fold_mean(lofo: Json, key: str, part: str = "held_out") -> float:

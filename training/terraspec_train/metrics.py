@@ -94,3 +94,56 @@ def finite_mae(pred: np.ndarray, true: np.ndarray) -> float:
     """MAE over the patches whose true value is finite (no-go classes carry NaN)."""
     ok = np.isfinite(true) & np.isfinite(pred)
     return float(np.mean(np.abs(pred[ok] - true[ok]))) if ok.any() else float("nan")
+
+
+#: Equal-width confidence bins of the expected calibration error.
+ECE_BINS = 15
+
+
+def softmax(logits: np.ndarray) -> np.ndarray:
+    """Row-wise softmax [N, K] of logits [N, K] (float64)."""
+    z = np.asarray(logits, np.float64)
+    z = np.exp(z - z.max(axis=1, keepdims=True))
+    p: np.ndarray = z / z.sum(axis=1, keepdims=True)
+    return p
+
+
+def expected_calibration_error(prob: np.ndarray, true: np.ndarray, bins: int = ECE_BINS) -> float:
+    """Top-label ECE: sum over equal-width confidence bins of |accuracy - confidence|,
+    weighted by the bin's share of the patches (a confidence of exactly 1 is in the top bin)."""
+    conf = prob.max(axis=1)
+    hit = (prob.argmax(axis=1) == true).astype(np.float64)
+    idx = np.minimum((conf * bins).astype(int), bins - 1)
+    total = 0.0
+    for b in range(bins):
+        m = idx == b
+        if m.any():
+            total += m.mean() * abs(hit[m].mean() - conf[m].mean())
+    return float(total)
+
+
+def reliability(prob: np.ndarray, true: np.ndarray, bins: int = ECE_BINS) -> Json:
+    """Per confidence bin: its patch count, mean confidence and accuracy (null where empty)."""
+    conf = prob.max(axis=1)
+    hit = prob.argmax(axis=1) == true
+    idx = np.minimum((conf * bins).astype(int), bins - 1)
+    rows = []
+    for b in range(bins):
+        m = idx == b
+        rows.append({"lo": b / bins, "hi": (b + 1) / bins, "n": int(m.sum()),
+                     "confidence": float(conf[m].mean()) if m.any() else None,
+                     "accuracy": float(hit[m].mean()) if m.any() else None})
+    return {"bins": rows}
+
+
+def probability_report(logits: np.ndarray, true: np.ndarray) -> Json:
+    """ECE (15 bins, top label), negative log-likelihood, Brier score (summed over classes,
+    mean over patches) and accuracy of softmax(logits) against integer labels `true`."""
+    p = softmax(logits)
+    n = len(true)
+    onehot = np.zeros_like(p)
+    onehot[np.arange(n), true] = 1.0
+    nll = float(-np.mean(np.log(np.clip(p[np.arange(n), true], 1e-12, None))))
+    return {"ece": expected_calibration_error(p, true), "nll": nll,
+            "brier": float(np.mean(((p - onehot) ** 2).sum(axis=1))),
+            "accuracy": float(np.mean(p.argmax(axis=1) == true)), "n": n}

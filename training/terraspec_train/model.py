@@ -36,6 +36,8 @@ CONTEXT_EMBED = 32
 
 #: log-variance limits of the friction head: sigma between 0.0067 and 2.7.
 LOGVAR_MIN, LOGVAR_MAX = -10.0, 2.0
+#: Width of the `embedding` output (model contract v3: at most 64).
+EMBEDDING_DIM = 64
 
 
 @dataclass(frozen=True)
@@ -193,6 +195,10 @@ class RSNet(nn.Module):
     std: torch.Tensor
     friction_prior: torch.Tensor
     logvar_offset: torch.Tensor
+    class_temperature: torch.Tensor
+    condition_temperature: torch.Tensor
+    embedding_mean: torch.Tensor
+    embedding_projection: torch.Tensor
 
     def __init__(self, preset: Preset, n_bands: int, n_classes: int, n_context: int = 4,
                  n_conditions: int = 3, friction_prior: list[list[float]] | None = None,
@@ -217,6 +223,15 @@ class RSNet(nn.Module):
         self.register_buffer("friction_prior", prior.float())
         # Post-hoc variance calibration (export sets it from the validation split).
         self.register_buffer("logvar_offset", torch.tensor(float(logvar_offset)))
+        # Post-hoc temperatures of the shipped class and condition logits (export fits them
+        # on the validation split; 1 = uncalibrated). The friction head reads the
+        # probabilities it was trained on, before the temperature.
+        self.register_buffer("class_temperature", torch.tensor(1.0))
+        self.register_buffer("condition_temperature", torch.tensor(1.0))
+        # The embedding: the pooled trunk features, centred and projected on their main
+        # directions (export sets both from the training split; zero until then).
+        self.register_buffer("embedding_mean", torch.zeros(FUSED_CHANNELS))
+        self.register_buffer("embedding_projection", torch.zeros(EMBEDDING_DIM, FUSED_CHANNELS))
         self.trunk = Trunk()
         p = preset.head_padding
         self.conv1 = nn.Conv2d(FUSED_CHANNELS, 64, 3, padding=p)
@@ -284,9 +299,11 @@ class RSNet(nn.Module):
         r = self.friction_residual(torch.cat([pooled, spectrum, e, p_cls, p_cond], 1))
         logvar = (r[:, 1:] + self.logvar_offset).clamp(LOGVAR_MIN, LOGVAR_MAX)
         friction = torch.cat([prior + r[:, :1], logvar], 1)
-        return {"spectrum": spectrum, "class_logits": logits, "condition_logits": cond, "friction": friction,
+        embedding = (pooled - self.embedding_mean) @ self.embedding_projection.T
+        return {"spectrum": spectrum, "class_logits": logits / self.class_temperature,
+                "condition_logits": cond / self.condition_temperature, "friction": friction,
                 "class_logits_trunk": logits_trunk, "class_logits_spectrum": logits_spec,
-                "friction_prior_mean": prior}
+                "friction_prior_mean": prior, "embedding": embedding}
 
     def forward(self, x: torch.Tensor, ctx: torch.Tensor, all_outputs: bool = False
                 ) -> tuple[torch.Tensor, ...] | dict[str, torch.Tensor]:

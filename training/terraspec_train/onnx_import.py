@@ -12,6 +12,7 @@ and about that with batch statistics). Every other tensor keeps its name.
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +23,7 @@ import torch
 from onnx import numpy_helper
 from torch import nn
 
+from terraspec_train import contract
 from terraspec_train.model import RSNet
 
 _FUSED = re.compile(r"^/model/trunk/(?:(conv0)|(denseblock\d+)/(denselayer\d+)/conv1)/Conv$")
@@ -46,8 +48,12 @@ def _fused_pairs(proto: onnx.ModelProto) -> dict[str, tuple[str, np.ndarray, np.
 
 def import_onnx(model: RSNet, onnx_path: Path, rgb: np.ndarray, batch: int = 128) -> tuple[int, list[str]]:
     """Load `onnx_path`'s tensors into `model` (matching name and shape); rebuild folded
-    BatchNorms from patches `rgb` (uint8 NHWC). Returns (tensors loaded, model tensors left)."""
+    BatchNorms from patches `rgb` (uint8 NHWC); take the context's reference exposure from
+    its metadata (v2 and later). Returns (tensors loaded, model tensors left)."""
     proto = onnx.load(str(onnx_path))
+    props = {p.key: p.value for p in proto.metadata_props}
+    if contract.KEY_CONTEXT_REF in props:
+        model.context_reference = float(json.loads(props[contract.KEY_CONTEXT_REF]))
     named = {i.name.removeprefix("model."): torch.from_numpy(numpy_helper.to_array(i).copy())
              for i in proto.graph.initializer if i.name.startswith("model.")}
     pairs = _fused_pairs(proto)

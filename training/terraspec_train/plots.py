@@ -69,9 +69,32 @@ def _rmse_png(path: Path, wl: np.ndarray, rep: Json, brep: Json) -> None:
     plt.close(fig)
 
 
+def _reliability_png(path: Path, rep: Json) -> None:
+    """Reliability diagram: accuracy against mean confidence per confidence bin, for the
+    class and the condition head (marker area by the bin's share of the patches)."""
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.8))
+    for ax, head in zip(axes, ("class", "condition"), strict=True):
+        bins = [b for b in rep.get(f"{head}_reliability", {}).get("bins", []) if b["n"]]
+        total = max(1, sum(b["n"] for b in bins))
+        ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls="--")
+        ax.bar([0.5 * (b["lo"] + b["hi"]) for b in bins], [b["accuracy"] for b in bins], width=1 / 15,
+               alpha=0.35, edgecolor="C0")
+        ax.scatter([b["confidence"] for b in bins], [b["accuracy"] for b in bins],
+                   s=[600 * b["n"] / total for b in bins], color="C0")
+        ax.set_xlim(0, 1)
+        ax.set_ylim(0, 1)
+        ax.set_xlabel("confidence (top label)")
+        ax.set_ylabel("accuracy")
+        ax.set_title(f"{head}: ECE {rep.get(f'{head}_ece', float('nan')):.3f}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
 def write_all(out: Path, man: Json, test: Arrays, uns: Arrays, model_test: tuple[np.ndarray, np.ndarray],
               model_unseen: tuple[np.ndarray, np.ndarray], rep: Json, brep: Json) -> None:
-    """confusion.png, confusion-baseline.png, spectra.png, unseen-spectra.png, band-rmse.png."""
+    """confusion.png, confusion-baseline.png, spectra.png, unseen-spectra.png, band-rmse.png,
+    reliability.png."""
     wl = np.asarray(man["wavelengths_nm"])
     classes = man["classes"]
     _confusion_png(out / "confusion.png", rep["confusion"], classes, "RS-Net (test)")
@@ -81,3 +104,5 @@ def write_all(out: Path, man: Json, test: Arrays, uns: Arrays, model_test: tuple
     _spectra_png(out / "unseen-spectra.png", wl, man["unseen_classes"], uns["spectrum"], model_unseen[0],
                  uns["label"], "unseen classes: true (solid) vs predicted (dashed)")
     _rmse_png(out / "band-rmse.png", wl, rep, brep)
+    if "class_reliability" in rep:
+        _reliability_png(out / "reliability.png", rep)

@@ -32,7 +32,7 @@ class Predictor:
         run: maps a uint8 batch [N, H, W, 3] and a context [N, K] (None for v1) to Outputs.
         kind: "onnx" or "checkpoint".
         dataset: the `terraspec.dataset` object (ONNX) or {} (checkpoint).
-        version: contract version ("1" or "2").
+        version: contract version ("1", "2" or "3"; a checkpoint reports "2").
         context_fields: the context columns (empty for v1).
         reference: R of log2_exposure_rel.
         conditions: condition names (empty for v1).
@@ -56,7 +56,7 @@ class Predictor:
 
 
 def load_predictor(path: Path, threads: int = 2) -> Predictor:
-    """Open a `.onnx` model (contract v1 or v2) or a `.pt` checkpoint from `fit`."""
+    """Open a `.onnx` model (contract v1, v2 or v3) or a `.pt` checkpoint from `fit`."""
     if path.suffix == ".onnx":
         info = contract.validate_file(path)
         opts = ort.SessionOptions()
@@ -72,11 +72,11 @@ def load_predictor(path: Path, threads: int = 2) -> Predictor:
         def run_onnx(rgb: np.ndarray, ctx: np.ndarray | None) -> Outputs:
             if ctx is None:
                 ctx = np.zeros((len(rgb), len(info.context_fields)), np.float32)
-            s, c, m, f = sess.run(list(contract.OUTPUT_NAMES),
+            s, c, m, f = sess.run(list(contract.OUTPUT_NAMES_V2),
                                   {contract.INPUT_NAME: rgb, contract.CONTEXT_NAME: ctx})
             return s, c, f, m
 
-        return Predictor(run_onnx, "onnx", info.dataset, "2", list(info.context_fields),
+        return Predictor(run_onnx, "onnx", info.dataset, info.version, list(info.context_fields),
                          info.context_reference_exposure, list(info.conditions))
     from terraspec_train.train import load_checkpoint
 

@@ -168,6 +168,30 @@ def _surfaces(result: Json, classes: list[str]) -> list[str]:
     return lines
 
 
+def _headline(result: Json, classes: list[str]) -> list[str]:
+    """The headline table: the model beside the reference baselines on the own split, the
+    leave-one-family-out mean and the demo family, with its probabilities' calibration."""
+    h = result["headline"]
+    unmeasured = [c for c in classes if not result["held_out"].get(c, True)]
+    out = ["## Headline: the model against what the data allow", "",
+           (f"Not measurable (fewer than 3 independent surfaces, left out of every figure): "
+            f"{', '.join(unmeasured) or 'none'}. ECE: 15 equal-width bins, top label, softmax over all classes."), "",
+           ("| set | method | macro F1 | accuracy | condition accuracy | class ECE | condition ECE | class NLL "
+            "| class Brier |"),
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    methods = (("RS-Net", ""), ("hand features + boosting", "boosting_"), ("oracle: true spectrum", "oracle_"))
+    for prefix, label in (("test", "own test split"), ("lofo", "leave-one-family-out mean"),
+                          ("demo_family", "demo family (never trained on)")):
+        for name, key in methods:
+            if h.get(f"{prefix}_{key}macro_f1") is None:
+                continue
+            cells = [_f(h.get(f"{prefix}_{key}{k}")) for k in ("macro_f1", "accuracy", "condition_accuracy",
+                                                               "class_ece", "condition_ece")]
+            nll = (_f(h.get(f"{prefix}_class_nll")), _f(h.get(f"{prefix}_class_brier"))) if not key else ("-", "-")
+            out.append(f"| {label} | {name} | " + " | ".join([*cells, *nll]) + " |")
+    return [*out, ""]
+
+
 def markdown(result: Json, man: Json) -> str:
     """The report.md text (also printed by evaluate)."""
     rep, classes = result["model_report"], man["classes"]
@@ -176,6 +200,7 @@ def markdown(result: Json, man: Json) -> str:
     lines = [f"# Evaluation of `{result['model']}` ({result['kind']})", "",
              (f"Dataset generator v{man['generator_version']}, seed {man['seed']}, hash `{man['hash'][:12]}`; "
              f"{result['n_test']} test patches of the held-out classes ({', '.join(held)})."), ""]
+    lines += _headline(result, classes)
     if result.get("lofo"):
         lines += ["## Leave-one-family-out", ""] + lofo_table(result["lofo"]) + [""]
     extra = []

@@ -29,8 +29,7 @@ from tqdm import tqdm
 
 from terraspec_train.aliases import Json
 from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask, reference_exposure
-from terraspec_train.data.families import family_index
-from terraspec_train.data.generate import load_split, select
+from terraspec_train.data.generate import load_split, without_families
 from terraspec_train.data.manifest import read_manifest
 from terraspec_train.model import RSNet, build_model, load_densenet_trunk, model_from_config
 
@@ -61,7 +60,7 @@ class FitConfig:
     freeze_trunk: bool = False
     limit_train: int = 0  # use only the first N training patches (0 = all)
     init_from: str = ""  # checkpoint whose tensors of matching name and shape start a fresh run
-    exclude_family: str = ""  # render family left out of train and val (leave-one-family-out)
+    exclude_family: str = ""  # render families left out of train and val, comma-separated (LOFO: "cie")
     precision: str = "auto"  # "auto", "fp32" or "bf16" (CPU/CUDA autocast; bench-train measures both)
     freeze_stem: bool = False  # freeze stem + dense block 1 + transition 1 and cache their output
     compile: bool = False  # torch.compile the training forward pass (bench-train measures the gain)
@@ -133,8 +132,7 @@ def _tensors(root: Path, split: str, limit: int = 0, exclude_family: str = "",
     """A split's tensors; `context` holds every patch's metadata (valid); `reference` = R
     (None: this split's own median, for the training split)."""
     arr = load_split(root, split)
-    if exclude_family:
-        arr = select(arr, arr["family"] != family_index(exclude_family))
+    arr = without_families(arr, exclude_family)
     n = limit or len(arr["label"])
     arr = {k: v[:n] for k, v in arr.items()}
     ref = reference_exposure(arr) if reference is None else reference

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from terraspec_train.data import camera, conditions, light, pipeline, sensors
-from terraspec_train.data.families import FAMILIES, TRAINING_FAMILIES, family_index
+from terraspec_train.data.families import AUGMENT_FAMILIES, FAMILIES, TRAINING_FAMILIES, family_index
 from terraspec_train.data.generate import CAMERA_KEYS, load_split, make_dataset
 from terraspec_train.data.manifest import read_manifest
 from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES, WAVELENGTHS_NM, load_library
@@ -154,7 +154,7 @@ def test_dataset_deterministic_and_labelled(tiny_data, tmp_path):
     assert tr["spectrum"].shape == (72, 61) and 0 <= tr["spectrum"].min() and tr["spectrum"].max() <= 1
     assert set(tr["label"].tolist()) == set(range(len(TRAINED_CLASSES)))
     assert set(tr["condition"].tolist()) == {0, 1, 2}
-    assert set(tr["family"].tolist()) == {family_index(f) for f in TRAINING_FAMILIES}
+    assert set(tr["family"].tolist()) == {family_index(f) for f in (*TRAINING_FAMILIES, *AUGMENT_FAMILIES)}
     for k in CAMERA_KEYS:
         assert np.all(np.isfinite(tr[k])) and np.all(tr[k] > 0), k
     assert tr["wb_gains"].shape == (72, 3) and np.allclose(tr["wb_gains"][:, 1], 1.0)

@@ -31,3 +31,39 @@ def test_friction_coverage():
     logvar = np.full(4, np.log(0.1**2))  # sigma 0.1 -> +-0.2
     assert metrics.coverage_2sigma(mean, logvar, true) == 0.75
     assert abs(metrics.friction_mae(mean, true) - 0.1725) < 1e-12
+
+
+def test_ece_of_a_calibrated_and_an_overconfident_head():
+    rng = np.random.default_rng(0)
+    n = 20000
+    # Labels drawn from the predicted distribution: calibrated by construction.
+    logits = rng.normal(0.0, 1.5, (n, 5))
+    p = metrics.softmax(logits)
+    true = np.array([rng.choice(5, p=row) for row in p])
+    assert metrics.expected_calibration_error(p, true) < 0.02
+    # The same labels read through logits three times as sharp: confidently wrong.
+    sharp = metrics.probability_report(3 * logits, true)
+    assert sharp["ece"] > 0.15
+    calm = metrics.probability_report(logits, true)
+    assert calm["nll"] < sharp["nll"] and calm["brier"] < sharp["brier"] and calm["accuracy"] == sharp["accuracy"]
+    bins = metrics.reliability(p, true)["bins"]
+    assert len(bins) == metrics.ECE_BINS and sum(b["n"] for b in bins) == n
+
+
+def test_temperature_scaling_recovers_the_sharpening_and_keeps_accuracy():
+    """Overconfidence by heavy-tailed logit noise, not by the scaling the method assumes:
+    the fitted temperature must still lower the NLL and the ECE and keep every argmax."""
+    from terraspec_train.calibrate import fit_temperature
+
+    rng = np.random.default_rng(1)
+    n = 6000
+    clean = rng.normal(0.0, 1.0, (n, 6))
+    true = np.array([rng.choice(6, p=row) for row in metrics.softmax(clean)])
+    noisy = 2.5 * clean + rng.standard_t(2, (n, 6))  # heavy tails on top of over-sharp logits
+    t = fit_temperature(noisy, true)
+    before, after = metrics.probability_report(noisy, true), metrics.probability_report(noisy / t, true)
+    assert t > 1.5, t
+    assert after["nll"] < before["nll"] and after["ece"] < 0.5 * before["ece"]
+    assert after["accuracy"] == before["accuracy"]
+    # Already calibrated logits keep a temperature near 1.
+    assert abs(fit_temperature(clean, true) - 1.0) < 0.1

@@ -157,19 +157,38 @@ def test_fixture_files(fixtures):
     assert sorted(p.name for p in fixtures.iterdir()) == sorted(FIXTURE_FILES)
 
 
-def test_valid_fixture_follows_contract_v2(fixtures):
+def test_valid_fixture_follows_contract_v3(fixtures):
     info = contract.validate_file(fixtures / "valid.onnx")
-    assert info.version == "2" and len(info.wavelengths_nm) == 61 and info.input_hw == (48, 48)
+    assert info.version == "3" and len(info.wavelengths_nm) == 61 and info.input_hw == (48, 48)
     assert len(info.classes) == 8 and np.asarray(info.class_prototypes).shape == (8, 61) and info.preset == "cell"
     assert info.context_fields == ["log2_exposure_rel", "log2_wb_r", "log2_wb_b", "metadata_valid"]
     assert info.conditions == CONDS and np.asarray(info.friction_prior).shape == (8, 3)
     assert np.asarray(info.residual_covariance).shape == (61, 61) and info.context_reference_exposure > 0
     assert info.novelty["kind"] == "pca_mahalanobis"
+    assert info.embedding["width"] == 64 and len(info.embedding["scale"]) == 64
+    assert info.calibration["class_temperature"] == 1.5
     sess = ort.InferenceSession(str(fixtures / "valid.onnx"))
     out = sess.run(None, {"rgb": np.zeros((3, 48, 48, 3), np.uint8), "context": np.zeros((3, 4), np.float32)})
-    assert [o.shape for o in out] == [(3, 61), (3, 8), (3, 3), (3, 2)]
+    assert [o.shape for o in out] == [(3, 61), (3, 8), (3, 3), (3, 2), (3, 64)]
     assert [o.name for o in sess.get_outputs()] == list(contract.OUTPUT_NAMES)
     assert [i.name for i in sess.get_inputs()] == ["rgb", "context"]
+
+
+def test_valid_v2_fixture_follows_contract_v2(fixtures):
+    info = contract.validate_file(fixtures / "valid-v2.onnx")
+    assert info.version == "2" and info.embedding == {} and info.calibration == {}
+    sess = ort.InferenceSession(str(fixtures / "valid-v2.onnx"))
+    assert [o.name for o in sess.get_outputs()] == list(contract.OUTPUT_NAMES_V2)
+
+
+def test_the_shipped_temperature_divides_the_logits(fixtures):
+    """valid.onnx and valid-v2.onnx are one network; v3's logits are v2's over its temperatures."""
+    feeds = {"rgb": np.random.default_rng(1).integers(0, 256, (4, 48, 48, 3), dtype=np.uint8),
+             "context": np.zeros((4, 4), np.float32)}
+    names = ["class_logits", "condition_logits"]
+    v3 = ort.InferenceSession(str(fixtures / "valid.onnx")).run(names, feeds)
+    v2 = ort.InferenceSession(str(fixtures / "valid-v2.onnx")).run(names, feeds)
+    assert np.allclose(v3[0] * 1.5, v2[0], atol=1e-5) and np.allclose(v3[1] * 1.25, v2[1], atol=1e-5)
 
 
 def test_valid_v1_fixture_follows_contract_v1(fixtures):
@@ -187,7 +206,7 @@ def test_v1_metadata_under_a_v2_graph_is_rejected(fixtures):
     contract.set_metadata(m, v1_props)
     with pytest.raises(contract.ContractError, match="input context is not in contract 1"):
         contract.validate(m)
-    props = {**v1_props, contract.KEY_CONTRACT: "3"}
+    props = {**v1_props, contract.KEY_CONTRACT: "4"}
     contract.set_metadata(m, props)
     with pytest.raises(contract.ContractError, match="expected one of"):
         contract.validate(m)
@@ -213,8 +232,8 @@ def _with_output(model: onnx.ModelProto, name: str, width: int | str) -> onnx.Mo
     return m
 
 
-def test_an_embedding_is_optional_at_a_fixed_width(fixtures):
-    valid = onnx.load(str(fixtures / "valid.onnx"))
+def test_an_embedding_is_optional_at_a_fixed_width_in_v2(fixtures):
+    valid = onnx.load(str(fixtures / "valid-v2.onnx"))
     contract.validate(_with_output(valid, "embedding", 16))
     with pytest.raises(contract.ContractError, match=r"output embedding dims \['N', 'D'\], expected \[N, D\]"):
         contract.validate(_with_output(valid, "embedding", "D"))
@@ -222,22 +241,25 @@ def test_an_embedding_is_optional_at_a_fixed_width(fixtures):
 
 @pytest.mark.parametrize("name,needle", [
     ("wrong-input-name.onnx",
-     "input rgb is missing: contract 2 requires it (the model's inputs: ['context', 'image'])"),
+     "input rgb is missing: contract 3 requires it (the model's inputs: ['context', 'image'])"),
     ("wrong-input-dtype.onnx", "must be uint8"),
     ("missing-metadata.onnx", "terraspec.classes"),
     ("bad-metadata.onnx", "class_prototypes must be 8x60"),
     ("wrong-output-shape.onnx", "output spectrum dims"),
-    ("wrong-output-name.onnx", "output class_logits is missing: contract 2 requires it (the model's outputs: "
-                               "['condition_logits', 'friction', 'logits', 'spectrum'])"),
-    ("missing-output.onnx", "output friction is missing: contract 2 requires it"),
+    ("wrong-output-name.onnx", "output class_logits is missing: contract 3 requires it (the model's outputs: "
+                               "['condition_logits', 'embedding', 'friction', 'logits', 'spectrum'])"),
+    ("missing-output.onnx", "output friction is missing: contract 3 requires it"),
     ("truncated.onnx", "not a readable ONNX model"),
     ("wrong-context-width.onnx", "input context dims ['N', 4], expected [N, 5]"),
     ("unknown-context-field.onnx", "unknown fields ['sun_elevation']"),
-    ("missing-condition-output.onnx", "output condition_logits is missing: contract 2 requires it"),
-    ("missing-context-input.onnx", "input context is missing: contract 2 requires it (the model's inputs: ['rgb'])"),
+    ("missing-condition-output.onnx", "output condition_logits is missing: contract 3 requires it"),
+    ("missing-context-input.onnx", "input context is missing: contract 3 requires it (the model's inputs: ['rgb'])"),
     ("bad-friction-prior.onnx", "terraspec.friction_prior must be 8x3"),
     ("bad-novelty.onnx", "terraspec.novelty lacks ['quantiles']"),
     ("bad-covariance.onnx", "terraspec.residual_covariance must be positive semi-definite"),
+    ("missing-embedding.onnx", "output embedding is missing: contract 3 requires it"),
+    ("bad-embedding-width.onnx", "output embedding dims ['N', 64], expected [N, 32] (terraspec.embedding.width)"),
+    ("bad-calibration.onnx", "terraspec.calibration.class_temperature must be a positive number"),
 ])
 def test_broken_fixture_fails_for_its_reason(fixtures, name, needle):
     with pytest.raises(contract.ContractError) as e:
@@ -256,7 +278,7 @@ def test_predictor_runs_v2_and_v1_files(fixtures):
     v2 = load_predictor(fixtures / "valid.onnx", threads=1)
     ctx = v2.context(arrays)
     assert ctx is not None
-    assert v2.version == "2" and ctx.shape == (3, 4) and np.allclose(ctx[:, 0], np.log2(0.004 / 0.002))
+    assert v2.version == "3" and ctx.shape == (3, 4) and np.allclose(ctx[:, 0], np.log2(0.004 / 0.002))
     s, c, f, m = predict_all(v2, rgb, ctx)
     assert s.shape == (3, 61) and c.shape == (3, 8) and f.shape == (3, 2) and m.shape == (3, 3)
     v1 = load_predictor(fixtures / "valid-v1.onnx", threads=1)
@@ -269,10 +291,10 @@ def test_add_embedding_exposes_the_pooled_trunk_features_and_changes_nothing_els
     from terraspec_train.embedding import EMBEDDING_KEY, add_embedding, with_embedding
     from terraspec_train.fixtures import fixture_info
 
-    info = fixture_info(0)
+    info = fixture_info(0, "2")
     m = build_model("cell", len(info.wavelengths_nm), len(info.classes), info.classes, info.conditions).eval()
     src = tmp_path / "m.onnx"
-    proto = to_onnx(m)
+    proto = to_onnx(m, "2")
     contract.set_metadata(proto, contract.metadata_props(info))
     onnx.save(proto, src)
     width = add_embedding(src, tmp_path / "e.onnx")

@@ -8,7 +8,7 @@ camera metadata (exposure time, gains, white-balance gains) a real camera would 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -66,6 +66,30 @@ class CameraState:
     jpeg_quality: int
     resample_px: int
     noise: bool = True
+    colour_matrix: np.ndarray | None = None  # the shot's matrix (None: the sensor's fitted one)
+    tone_params: pipeline.ToneParams | None = None  # the shot's curve (the `random` tone)
+    sharpen: float = 0.0  # unsharp-mask amount after the tone curve
+
+
+def _colour_matrix(ccm: np.ndarray, family: Family, rng: np.random.Generator) -> np.ndarray:
+    """The fitted matrix, perturbed per shot (rows keep summing to 1, so white stays white)
+    and its saturation scaled about the luminance axis."""
+    jitter = np.eye(3) + rng.normal(0.0, family.ccm_jitter, (3, 3))
+    jitter = jitter / jitter.sum(axis=1, keepdims=True)
+    s = float(rng.uniform(*family.saturation))
+    luma = np.asarray([0.2126, 0.7152, 0.0722])
+    sat = s * np.eye(3) + (1 - s) * np.ones((3, 1)) * luma[None]
+    out: np.ndarray = sat @ jitter @ ccm
+    return out
+
+
+def _randomised(c: CameraState, family: Family, rng: np.random.Generator) -> CameraState:
+    """Per-shot pipeline draws of a randomising family (drawn after every other draw, so
+    the fixed families' patches do not change)."""
+    matrix = _colour_matrix(c.sensor.ccm, family, rng) if family.ccm_jitter > 0 else None
+    params = pipeline.ToneParams.draw(rng, family.contrast) if family.tone == pipeline.RANDOM_TONE else None
+    amount = float(rng.uniform(*family.sharpen)) if rng.random() < family.sharpen_prob else 0.0
+    return replace(c, colour_matrix=matrix, tone_params=params, sharpen=amount)
 
 
 def draw_camera(family: Family, wl: np.ndarray, rng: np.random.Generator, size: int) -> CameraState:
@@ -79,10 +103,12 @@ def draw_camera(family: Family, wl: np.ndarray, rng: np.random.Generator, size: 
     resample = int(rng.integers(14, size - 3)) if rng.random() < family.resample_prob else 0
     sensor = sensor_for(family, wl, rng)  # the generator's draws keep their order: sensor, white balance, ...
     wb_r, wb_g, wb_b = (float(v) for v in np.exp(rng.normal(0, family.wb_error, 3)))
-    return CameraState(sensor, (wb_r, wb_g, wb_b),
-                       u(family.full_well_e), u(family.read_noise_e), u(family.blur_px), u(family.vignette),
-                       u(family.speed_m_s), float(rng.uniform(0, np.pi)), u(family.contrast),
-                       float(np.exp(rng.normal(0, family.meter_sd))), float(rng.uniform(0.05, 0.35)), jpeg, resample)
+    cam = CameraState(sensor, (wb_r, wb_g, wb_b),
+                      u(family.full_well_e), u(family.read_noise_e), u(family.blur_px), u(family.vignette),
+                      u(family.speed_m_s), float(rng.uniform(0, np.pi)), u(family.contrast),
+                      float(np.exp(rng.normal(0, family.meter_sd))), float(rng.uniform(0.05, 0.35)), jpeg, resample)
+    randomises = family.ccm_jitter > 0 or family.tone == pipeline.RANDOM_TONE or family.sharpen_prob > 0
+    return _randomised(cam, family, rng) if randomises else cam
 
 
 def clean_camera(family: Family, wl: np.ndarray, rng: np.random.Generator) -> CameraState:
@@ -90,7 +116,7 @@ def clean_camera(family: Family, wl: np.ndarray, rng: np.random.Generator) -> Ca
     the synthetic camera adds its own sensor effects)."""
     c = draw_camera(family, wl, rng, 48)
     return CameraState(c.sensor, (1.0, 1.0, 1.0), 1e9, 0.0, 0.0, 0.0, 0.0, 0.0, c.contrast, 1.0, 0.18, 0, 0,
-                       noise=False)
+                       noise=False, colour_matrix=c.colour_matrix, tone_params=c.tone_params)
 
 
 def _sensor_image(x: np.ndarray, cam: CameraState, family: Family, gain_e: float,
@@ -127,8 +153,15 @@ def develop(scene: np.ndarray, lux: float, white: np.ndarray, cam: CameraState, 
     dn = np.clip(dn * a, 0.0, 1.0) * d
     wb = (1.0 / white) * np.asarray(cam.wb_error)
     wb = wb / wb[1]
-    lin = (dn * wb) @ cam.sensor.ccm.T
-    img = Image.fromarray((pipeline.tone(lin, family.tone, cam.contrast) * 255.0 + 0.5).astype(np.uint8))
+    matrix = cam.sensor.ccm if cam.colour_matrix is None else cam.colour_matrix
+    lin = (dn * wb) @ matrix.T
+    if cam.tone_params:
+        shown = pipeline.random_tone(lin, cam.tone_params)
+    else:
+        shown = pipeline.tone(lin, family.tone, cam.contrast)
+    if cam.sharpen > 0:
+        shown = pipeline.sharpen(shown, cam.sharpen)
+    img = Image.fromarray((shown * 255.0 + 0.5).astype(np.uint8))
     if cam.resample_px:
         img = pipeline.resample(img, cam.resample_px)
     if cam.jpeg_quality:

@@ -1,7 +1,8 @@
 """`make-dataset`: render every split to .npz plus a manifest.
 
-Splits train/val/test/unseen are rendered by the training families in turn (patch i by
-family i mod F); `demo` by the demo family alone, from test-split spectra and photos.
+Splits val/test/unseen are rendered by the training families in turn (patch i by family
+i mod F), train by them and the camera-randomising family (AUGMENT_FAMILIES) in turn;
+`demo` by the demo family alone, from test-split spectra and photos.
 """
 
 from __future__ import annotations
@@ -15,7 +16,14 @@ from tqdm import tqdm
 from terraspec_train.aliases import Json
 from terraspec_train.data import leakage, manifest, splits, texture
 from terraspec_train.data.conditions import CONDITIONS
-from terraspec_train.data.families import BY_NAME, DEMO_FAMILY, FAMILIES, TRAINING_FAMILIES, family_index
+from terraspec_train.data.families import (
+    AUGMENT_FAMILIES,
+    BY_NAME,
+    DEMO_FAMILY,
+    FAMILIES,
+    TRAINING_FAMILIES,
+    family_index,
+)
 from terraspec_train.data.patches import make_patch
 from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES, WAVELENGTHS_NM, SpectralLibrary, load_library
 
@@ -23,9 +31,10 @@ from terraspec_train.data.spectra import TRAINED_CLASSES, UNSEEN_CLASSES, WAVELE
 RENDER_SPLITS: tuple[str, ...] = (*splits.SPLITS, "demo")
 
 INPUT_SIZE = 48  # px per 0.25 m cell (the `cell` preset's input)
-#: Patches per split for the default dataset, spread evenly over the training families
-#: (the demo split is rendered by the demo family alone, from test-split spectra).
-DEFAULT_SIZES = {"train": 18000, "val": 1200, "test": 2400, "unseen": 900, "demo": 480}
+#: Patches per split for the default dataset, spread evenly over the split's families
+#: (6,000 train patches per family, as in data v2, plus 6,000 camera-randomised ones; the
+#: demo split is rendered by the demo family alone, from test-split spectra).
+DEFAULT_SIZES = {"train": 24000, "val": 1200, "test": 2400, "unseen": 900, "demo": 480}
 #: Per-patch camera metadata arrays (what a real camera reports; model v2's context).
 CAMERA_KEYS = ("exposure_s", "analog_gain", "digital_gain", "wb_gains")
 
@@ -35,8 +44,11 @@ def _split_classes(split: str) -> list[str]:
 
 
 def split_families(split: str) -> list[str]:
-    """Families that render a split: the demo family for `demo`, the training ones otherwise."""
-    return [DEMO_FAMILY] if split == "demo" else list(TRAINING_FAMILIES)
+    """Families that render a split: the demo family for `demo`, the training ones and the
+    camera-randomising ones for `train`, the training ones otherwise."""
+    if split == "demo":
+        return [DEMO_FAMILY]
+    return [*TRAINING_FAMILIES, *AUGMENT_FAMILIES] if split == "train" else list(TRAINING_FAMILIES)
 
 
 def patch_plan(i: int, n_classes: int, n_families: int) -> tuple[int, int, int]:
@@ -87,7 +99,8 @@ def _manifest(seed: int, sizes: dict[str, int], size: int, lib: SpectralLibrary,
         "classes": list(TRAINED_CLASSES), "unseen_classes": list(UNSEEN_CLASSES),
         "conditions": list(CONDITIONS), "input_hw": [size, size], "px_per_m": texture.PX_PER_M,
         "families": {f.name: f.describe() for f in FAMILIES}, "family_order": [f.name for f in FAMILIES],
-        "training_families": list(TRAINING_FAMILIES), "demo_family": DEMO_FAMILY,
+        "training_families": list(TRAINING_FAMILIES), "augment_families": list(AUGMENT_FAMILIES),
+        "demo_family": DEMO_FAMILY,
         "camera_metadata": list(CAMERA_KEYS), "photo_pools": {k: list(v) for k, v in texture.PHOTO_POOLS.items()},
         "spectra": sp.names, "surfaces": sp.surface_counts(), "held_out": sp.held_out,
         "simulated_spectra": {c: int(v.sum()) for c, v in lib.simulated.items()},
@@ -121,6 +134,14 @@ def make_dataset(out: Path, seed: int, sizes: dict[str, int], size: int = INPUT_
 def select(arrays: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndarray]:
     """The rows of every array where `mask` holds."""
     return {k: v[mask] for k, v in arrays.items()}
+
+
+def without_families(arrays: dict[str, np.ndarray], names: str) -> dict[str, np.ndarray]:
+    """The rows of every array whose render family is none of `names` (comma-separated;
+    empty: every row)."""
+    for name in filter(None, (n.strip() for n in names.split(","))):
+        arrays = select(arrays, arrays["family"] != family_index(name))
+    return arrays
 
 
 def ensure_dataset(root: Path, seed: int, sizes: dict[str, int]) -> Json:

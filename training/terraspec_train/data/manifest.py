@@ -11,7 +11,7 @@ import numpy as np
 from terraspec_train.aliases import Json
 
 #: Bumped whenever the generator's output for a given seed changes.
-GENERATOR_VERSION = "2"
+GENERATOR_VERSION = "3"
 MANIFEST_NAME = "manifest.json"
 
 

@@ -83,6 +83,8 @@ def motion_blur(img: np.ndarray, length_px: float, angle: float) -> np.ndarray:
 
 
 TONES = ("srgb", "gamma_s_curve", "reinhard", "aces")
+#: A family's tone that draws a parametric curve per shot (ToneParams) instead of a named one.
+RANDOM_TONE = "random"
 
 
 def srgb_encode(x: np.ndarray) -> np.ndarray:
@@ -106,6 +108,40 @@ def tone(x: np.ndarray, curve: str, contrast: float) -> np.ndarray:
     if curve == "aces":  # Narkowicz's fit of the ACES filmic curve
         return srgb_encode((x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14))
     raise ValueError(f"unknown tone curve {curve!r}")
+
+
+@dataclass(frozen=True)
+class ToneParams:
+    """A parametric tone curve (the `random` family draws one per shot): exposure bias,
+    a Reinhard shoulder with white point `white`, a power law 1/`gamma` and an S-curve of
+    strength `contrast` (negative: flatter)."""
+
+    bias: float
+    white: float
+    gamma: float
+    contrast: float
+
+    @staticmethod
+    def draw(rng: np.random.Generator, contrast: tuple[float, float]) -> ToneParams:
+        """Bias 0.7-1.4 (log-uniform), white point 1-8, gamma 1.8-2.6, contrast in `contrast`."""
+        return ToneParams(float(np.exp(rng.uniform(np.log(0.7), np.log(1.4)))), float(rng.uniform(1.0, 8.0)),
+                          float(rng.uniform(1.8, 2.6)), float(rng.uniform(*contrast)))
+
+
+def random_tone(x: np.ndarray, p: ToneParams) -> np.ndarray:
+    """Linear -> display value in [0, 1] by the parametric curve `p` (white maps to 1)."""
+    x = np.clip(x * p.bias, 0.0, None)
+    shoulder = x * (1 + x / p.white**2) / (1 + x)
+    y = np.clip(shoulder * (1 + 1 / p.white) / (1 + 1 / p.white**2), 0.0, 1.0) ** (1 / p.gamma)
+    out: np.ndarray = np.clip((1 - p.contrast) * y + p.contrast * (3 * y**2 - 2 * y**3), 0.0, 1.0)
+    return out
+
+
+def sharpen(display: np.ndarray, amount: float, sigma_px: float = 1.0) -> np.ndarray:
+    """Unsharp mask of a display image [H, W, 3] in [0, 1], as camera pipelines apply before JPEG."""
+    soft = np.stack([ndimage.gaussian_filter(display[..., c], sigma_px, mode="wrap") for c in range(3)], -1)
+    out: np.ndarray = np.clip(display + amount * (display - soft), 0.0, 1.0)
+    return out
 
 
 def auto_exposure(metered: float, lux: float, target: float, t_max: float, gain_max: float
