@@ -2,7 +2,7 @@
 //! Python: `models/metadata-keys.json` names each key by its constant in
 //! `terraspec_train.contract`, and a test on each side checks its constants against it.
 
-/// `terraspec.contract`: contract version: "2" (or "1").
+/// `terraspec.contract`: contract version: "3" (or "2", "1").
 pub const CONTRACT: &str = "terraspec.contract";
 /// `terraspec.wavelengths_nm`: the spectrum's band centres (nm).
 pub const WAVELENGTHS: &str = "terraspec.wavelengths_nm";
@@ -30,9 +30,13 @@ pub const FRICTION_PRIOR: &str = "terraspec.friction_prior";
 pub const RESIDUAL_COVARIANCE: &str = "terraspec.residual_covariance";
 /// `terraspec.novelty`: v2: the novelty calibration (PCA basis, variances, quantiles).
 pub const NOVELTY: &str = "terraspec.novelty";
+/// `terraspec.embedding`: v3: the embedding output's width, source and per-dimension mean and scale.
+pub const EMBEDDING: &str = "terraspec.embedding";
+/// `terraspec.calibration`: v3: the temperatures the class and condition logits are divided by.
+pub const CALIBRATION: &str = "terraspec.calibration";
 
 /// Every key, with the name of its Python constant (`terraspec_train.contract`).
-pub const ALL: [(&str, &str); 14] = [
+pub const ALL: [(&str, &str); 16] = [
     ("KEY_CONTRACT", CONTRACT),
     ("KEY_WAVELENGTHS", WAVELENGTHS),
     ("KEY_CLASSES", CLASSES),
@@ -47,6 +51,8 @@ pub const ALL: [(&str, &str); 14] = [
     ("KEY_FRICTION_PRIOR", FRICTION_PRIOR),
     ("KEY_RESIDUAL_COV", RESIDUAL_COVARIANCE),
     ("KEY_NOVELTY", NOVELTY),
+    ("KEY_EMBEDDING", EMBEDDING),
+    ("KEY_CALIBRATION", CALIBRATION),
 ];
 
 #[cfg(test)]

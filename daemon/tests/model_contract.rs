@@ -28,17 +28,19 @@ fn all_outputs(p: &Predictions<'_>) -> Vec<f32> {
 fn valid_model_loads_and_predicts_in_range() {
     let mut engine = load("valid.onnx").expect("valid fixture loads");
     let info = engine.info().clone();
-    assert_eq!((info.contract, info.context_width(), info.conditions.len()), (2, 4, 3));
+    assert_eq!((info.contract, info.context_width(), info.conditions.len()), (3, 4, 3));
     assert_eq!(info.prototypes.len(), info.classes.len());
+    let embedding = info.embedding.as_ref().expect("contract 3 describes its embedding");
+    let calibration = info.calibration.expect("contract 3 states its temperatures");
+    assert!(calibration.class_temperature > 0.0 && calibration.condition_temperature > 0.0);
     let table: Vec<_> = info.io.outputs.iter().map(|e| (e.name(), e.width(), e.required)).collect();
     let b = info.bands();
     assert_eq!(
         table[..4],
         [("spectrum", b, true), ("class_logits", 8, true), ("condition_logits", 3, true), ("friction", 2, true)]
     );
-    // The exporter's fixture has no embedding; the one derived from the shipped model has
-    // its optional 160-wide one.
-    assert!(table[4..].is_empty() || table[4..] == [("embedding", 160, false)], "{table:?}");
+    assert_eq!(table[4..], [("embedding", embedding.width, true)], "{table:?}");
+    assert!(embedding.width <= 64);
     assert!(info.io.ignored.is_empty());
     engine.input_mut().iter_mut().enumerate().for_each(|(i, v)| *v = (i % 256) as u8);
     engine.context_mut()[..12].copy_from_slice(&[1.0, 1.0, 0.678, 1.0].repeat(3));
@@ -48,10 +50,20 @@ fn valid_model_loads_and_predicts_in_range() {
     assert_eq!((spectrum.len(), conditions.len()), (3 * b, 3 * 3));
     assert!(spectrum.iter().all(|v| (0.0..=1.0).contains(v)), "reflectance outside [0, 1]");
     assert!(p.output(Output::Friction).iter().chain(conditions).all(|v| v.is_finite()));
-    let width = if table.len() > 4 { 160 } else { 0 };
+    let width = table[4].1;
     let embedding = p.output(Output::Embedding);
-    assert_eq!(embedding.len(), 3 * width, "the embedding has the graph's width, or none");
+    assert_eq!(embedding.len(), 3 * width, "the embedding has the width its metadata states");
     assert!(embedding.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn a_contract_2_model_still_loads_with_its_embedding_optional() {
+    let mut engine = load("valid-v2.onnx").expect("the v2 fixture loads");
+    let info = engine.info().clone();
+    assert_eq!((info.contract, info.context_width(), info.conditions.len()), (2, 4, 3));
+    assert!(info.embedding.is_none() && info.calibration.is_none());
+    assert!(info.io.outputs.iter().all(|e| e.required || e.name() == "embedding"), "{:?}", info.io.outputs);
+    engine.run(2).expect("runs");
 }
 
 #[test]
@@ -117,20 +129,23 @@ fn each_broken_model_names_its_fault() {
     let cases = [
         ("missing-file.onnx", "no such file"),
         ("truncated.onnx", "cannot load"),
-        ("wrong-input-name.onnx", "input `rgb` is missing: contract 2 requires it"),
+        ("wrong-input-name.onnx", "input `rgb` is missing: contract 3 requires it"),
         ("wrong-input-dtype.onnx", "input `rgb` must be uint8"),
         ("missing-metadata.onnx", "metadata `terraspec.classes` is missing"),
         ("bad-metadata.onnx", "class_prototypes"),
         ("wrong-output-shape.onnx", "output `spectrum` has width 64, expected 61"),
-        ("wrong-output-name.onnx", "output `class_logits` is missing: contract 2 requires it"),
-        ("missing-output.onnx", "output `friction` is missing: contract 2 requires it"),
+        ("wrong-output-name.onnx", "output `class_logits` is missing: contract 3 requires it"),
+        ("missing-output.onnx", "output `friction` is missing: contract 3 requires it"),
         ("wrong-context-width.onnx", "input `context` has width 4, expected 5"),
         ("unknown-context-field.onnx", "sun_elevation"),
-        ("missing-condition-output.onnx", "output `condition_logits` is missing: contract 2 requires it"),
-        ("missing-context-input.onnx", "input `context` is missing: contract 2 requires it"),
+        ("missing-condition-output.onnx", "output `condition_logits` is missing: contract 3 requires it"),
+        ("missing-context-input.onnx", "input `context` is missing: contract 3 requires it"),
         ("bad-friction-prior.onnx", "terraspec.friction_prior"),
         ("bad-novelty.onnx", "`quantiles`"),
         ("bad-covariance.onnx", "`terraspec.residual_covariance`: the covariance is not positive definite"),
+        ("missing-embedding.onnx", "output `embedding` is missing: contract 3 requires it"),
+        ("bad-embedding-width.onnx", "output `embedding` has width 64, expected 32"),
+        ("bad-calibration.onnx", "`terraspec.calibration`: class_temperature must be a positive number"),
     ];
     for (file, fault) in cases {
         let err = load(file).err().unwrap_or_else(|| panic!("{file} should be refused"));
@@ -146,12 +161,13 @@ fn a_missing_or_renamed_required_output_is_a_typed_load_error_naming_it() {
     let cases = [
         ("missing-output.onnx", "friction", None),
         ("missing-condition-output.onnx", "condition_logits", None),
+        ("missing-embedding.onnx", "embedding", None),
         ("wrong-output-name.onnx", "class_logits", Some("logits")),
     ];
     for (file, output, renamed) in cases {
         match load_engine(file) {
             Err(EngineError::Io {
-                contract: 2,
+                contract: 3,
                 source: IoTableError::Missing { side: "output", name, found, .. },
                 ..
             }) => {

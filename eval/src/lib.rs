@@ -4,8 +4,10 @@
 //! - [`map_copy`]: owned copies of the published map, its spectra and the synthetic
 //!   camera's ground truth;
 //! - [`score`]: the map against the truth (class, condition and friction accuracy, the
-//!   no-fusion baseline, novelty).
+//!   no-fusion baseline, novelty);
+//! - [`calibration`]: whether its fused probabilities can be trusted (ECE).
 
+pub mod calibration;
 pub mod map_copy;
 pub mod score;
 

@@ -36,7 +36,7 @@ pub struct FrictionScore {
 }
 
 /// Map cell `i`'s truth, if its centre lies inside the truth grid.
-fn truth_of<'a>(map: &MapCopy, truth: &'a TruthGrid, i: usize) -> Option<&'a TruthCell> {
+pub(crate) fn truth_of<'a>(map: &MapCopy, truth: &'a TruthGrid, i: usize) -> Option<&'a TruthCell> {
     let (x, y) = map.header.cell_centre(i);
     truth.header.cell_index(x, y).and_then(|j| truth.cells.get(j))
 }
@@ -186,7 +186,7 @@ pub const TRUTH_CONDITIONS: [&str; 3] = ["dry", "wet", "icy"];
 
 /// Whether condition `id` of `map`'s model names truth cell `t`'s condition (`None` for no
 /// condition).
-fn condition_matches(map: &MapCopy, id: u8, t: &TruthCell) -> Option<bool> {
+pub(crate) fn condition_matches(map: &MapCopy, id: u8, t: &TruthCell) -> Option<bool> {
     if id == NO_CONDITION || u32::from(id) >= map.header.condition_count {
         return None;
     }

@@ -1,5 +1,5 @@
 //! The model contract fixtures, derived without Python from the shipped model: the valid
-//! v2 model itself, a v1 model cut from it, the model with an output the contract does not
+//! v3 model itself, a v2 and a v1 model cut from it, the model with an output the contract does not
 //! know, and one single-fault variant per contract rule (the same files `terraspec-train make-contract-fixtures` exports from a fresh network,
 //! docs/model-contract.md). Each variant is an edit of the decoded model
 //! ([`terraspec_core::onnx_proto`]) that breaks exactly one rule.
@@ -21,7 +21,7 @@ use terraspec_core::onnx_proto::{
 };
 
 /// Bumped when a recipe changes, so stale derived files are never reused.
-const RECIPES_VERSION: u32 = 2;
+const RECIPES_VERSION: u32 = 3;
 
 /// The model input with the RGB patches, and the v2 context input.
 const RGB: &str = "rgb";
@@ -36,6 +36,12 @@ const V2_KEYS: [&str; 6] = [
     keys::RESIDUAL_COVARIANCE,
     keys::NOVELTY,
 ];
+
+/// Keys a contract-2 model does not carry.
+const V3_KEYS: [&str; 2] = [keys::EMBEDDING, keys::CALIBRATION];
+
+/// The contract's embedding output (required from contract 3).
+const EMBEDDING: &str = "embedding";
 
 /// The folder of fixtures derived from `shipped` (written on first use), with the novelty
 /// reference `reference` (made by the Python reference implementation for `shipped`)
@@ -83,6 +89,7 @@ fn variants(valid: &ModelProto) -> Vec<(&'static str, ModelProto)> {
     let mut unknown = fields.clone();
     *unknown.last_mut().expect("a context field") = "sun_elevation".into();
     vec![
+        ("valid-v2.onnx", edit(&contract_2)),
         ("valid-v1.onnx", edit(&contract_1)),
         ("extra-output.onnx", edit(&|m| add_output(m, "spectrum", "debug_features"))),
         ("wrong-input-name.onnx", edit(&|m| rename_value(m, RGB, "image"))),
@@ -99,7 +106,31 @@ fn variants(valid: &ModelProto) -> Vec<(&'static str, ModelProto)> {
         ("bad-friction-prior.onnx", edit(&|m| edit_json(m, keys::FRICTION_PRIOR, |rows| each_row(rows, pop)))),
         ("bad-novelty.onnx", edit(&|m| edit_json(m, keys::NOVELTY, |n| remove_field(n, "quantiles")))),
         ("bad-covariance.onnx", edit(&|m| edit_json(m, keys::RESIDUAL_COVARIANCE, make_indefinite))),
+        ("missing-embedding.onnx", edit(&|m| drop_output(m, EMBEDDING))),
+        ("bad-embedding-width.onnx", edit(&|m| edit_json(m, keys::EMBEDDING, halve_width))),
+        ("bad-calibration.onnx", edit(&|m| edit_json(m, keys::CALIBRATION, zero_class_temperature))),
     ]
+}
+
+/// `terraspec.embedding` stating half the output's width (its mean and scale cut to match).
+fn halve_width(v: &mut Value) {
+    let half = v["width"].as_u64().expect("an embedding width") / 2;
+    v["width"] = half.into();
+    for key in ["mean", "scale"] {
+        v[key].as_array_mut().expect("a list").truncate(half as usize);
+    }
+}
+
+fn zero_class_temperature(v: &mut Value) {
+    v["class_temperature"] = 0.0.into();
+}
+
+/// Contract 2: the v3 model without its v3 metadata (its embedding stays, optional in v2).
+fn contract_2(m: &mut ModelProto) {
+    for key in V3_KEYS {
+        remove_meta(m, key);
+    }
+    set_meta_text(m, keys::CONTRACT, "2");
 }
 
 fn meta(m: &ModelProto, key: &str) -> String {
@@ -263,7 +294,7 @@ fn contract_1(m: &mut ModelProto) {
     let g = graph(m);
     let width = context_width(&mut g.input);
     g.input.retain(|i| i.name() != CONTEXT);
-    g.output.retain(|o| o.name() != "condition_logits");
+    g.output.retain(|o| o.name() != "condition_logits" && o.name() != EMBEDDING);
     g.initializer.extend([int64s("fixture_zero", &[0]), int64s("fixture_one", &[1]), int64s("fixture_k", &[width])]);
     let zero = TensorProto {
         dims: vec![1],
@@ -290,7 +321,7 @@ fn contract_1(m: &mut ModelProto) {
         node("ConstantOfShape", &["fixture_context_shape"], CONTEXT, vec![value]),
     ];
     g.node.splice(0..0, feed);
-    for key in V2_KEYS {
+    for key in V2_KEYS.iter().chain(&V3_KEYS) {
         remove_meta(m, key);
     }
     set_meta_text(m, keys::CONTRACT, "1");

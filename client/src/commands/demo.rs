@@ -29,6 +29,7 @@ use super::stats::rejection_counts;
 use super::watch::{compose, TerminalGuard};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
+use terraspec_eval::calibration::score_calibration;
 use terraspec_eval::{score_friction, score_latest_views, score_map, score_novelty, FrictionScore, MapCopy, TruthGrid};
 
 /// A wet cell has followed the rain once its friction is this close to the wet truth...
@@ -54,6 +55,11 @@ pub struct Summary {
     pub cells_observed: usize,
     /// Fraction of observed cells whose class matches the truth.
     pub class_accuracy: f64,
+    /// Expected calibration error of the final map's fused class probabilities (15 bins,
+    /// top label) over the camera-seen cells with a trained truth class (null without truth).
+    pub class_ece: Option<f64>,
+    /// The same of its fused condition probabilities, over the camera-seen cells with them.
+    pub condition_ece: Option<f64>,
     /// Mean absolute friction error over observed cells.
     pub friction_mae: f64,
     /// Class accuracy of a no-fusion baseline: each observed cell's latest view, unfused.
@@ -675,6 +681,7 @@ fn finish(
     write_png(map, &Layer::Friction, 4, &friction_png)?;
     write_png(map, &Layer::Measured, 4, &args.output.with_file_name("demo-measured.png"))?;
     let score = scorer.truth.as_ref().map(|t| score_map(map, t));
+    let calibration = scorer.truth.as_ref().map(|t| score_calibration(map, t));
     let baseline = scorer.truth.as_ref().map(|t| score_latest_views(map, t, |cell| scorer.latest.get(&cell).copied()));
     let e2e = stats.map(|s| s.stages[Stage::EndToEnd as usize]).unwrap_or_default();
     let (wet_follow_frames, wet_follow_observations, tracked, followed) = scorer.wet_follow();
@@ -696,6 +703,8 @@ fn finish(
         rejections,
         cells_observed: map.observed_count(),
         class_accuracy: score.map_or(f64::NAN, |s| s.class_accuracy),
+        class_ece: calibration.map(|(c, _)| c.ece).filter(|v| v.is_finite()),
+        condition_ece: calibration.map(|(_, m)| m.ece).filter(|v| v.is_finite()),
         friction_mae: score.map_or(f64::NAN, |s| s.friction_mae),
         class_accuracy_latest_baseline: baseline.map_or(f64::NAN, |b| b.class_accuracy),
         friction_mae_latest_baseline: baseline.map_or(f64::NAN, |b| b.friction_mae),
@@ -768,6 +777,8 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     println!("  rejected              {}", if rejected.is_empty() { "nothing".into() } else { rejected.join(", ") });
     println!("  cells observed        {}", s.cells_observed);
     println!("  class accuracy        {:.3}", s.class_accuracy);
+    let ece = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.3}"));
+    println!("  calibration (ECE)     class {}, condition {}", ece(s.class_ece), ece(s.condition_ece));
     println!("  friction MAE          {:.3}", s.friction_mae);
     println!(
         "  latest view, unfused  accuracy {:.3}, friction MAE {:.3} ({} cells)",

@@ -2,8 +2,8 @@
 //! inference/, which the metadata readers (model.rs, context.rs) and the engine's error
 //! type all name.
 
-/// The newest contract version this daemon implements; it also loads version 1.
-pub const CONTRACT_VERSION: &str = "2";
+/// The newest contract version this daemon implements; it also loads versions 1 and 2.
+pub const CONTRACT_VERSION: &str = "3";
 
 /// Why a model's metadata breaks the contract.
 #[derive(Debug, thiserror::Error)]
@@ -27,7 +27,7 @@ pub enum MetadataError {
         source: serde_json::Error,
     },
     /// `terraspec.contract` names a version this daemon does not speak.
-    #[error("metadata `terraspec.contract` is {found:?}, this daemon speaks \"1\" and {CONTRACT_VERSION:?}")]
+    #[error("metadata `terraspec.contract` is {found:?}, this daemon speaks \"1\", \"2\" and {CONTRACT_VERSION:?}")]
     Contract {
         /// The value found.
         found: String,

@@ -65,7 +65,7 @@ pub enum Row {
     Conditions,
     /// `[2]`: friction mean and log-variance.
     Pair,
-    /// `[D]`: a fixed width the graph declares and no metadata states.
+    /// `[D]`: a fixed width: `terraspec.embedding`'s (contract 3), else the graph's own.
     Graph,
 }
 
@@ -93,11 +93,12 @@ impl Row {
             Row::Classes => "C, the number of `terraspec.classes`",
             Row::Conditions => "M, the number of `terraspec.conditions`",
             Row::Pair => "friction mean and log-variance",
-            Row::Graph => "the graph's own width",
+            Row::Graph => "D, the width `terraspec.embedding` states",
         }
     }
 
-    /// The row's dimensions for a model declaring `sizes`; `None` for [`Row::Graph`].
+    /// The row's dimensions for a model declaring `sizes`; `None` for [`Row::Graph`] where
+    /// the metadata states no width (contracts 1 and 2).
     fn dims(self, sizes: &Declared) -> Option<Vec<usize>> {
         let [h, w] = sizes.input_hw;
         match self {
@@ -107,7 +108,7 @@ impl Row {
             Row::Classes => Some(vec![sizes.classes]),
             Row::Conditions => Some(vec![sizes.conditions]),
             Row::Pair => Some(vec![2]),
-            Row::Graph => None,
+            Row::Graph => sizes.embedding.map(|d| vec![d]),
         }
     }
 }
@@ -125,8 +126,15 @@ pub struct Spec<K> {
     pub row: Row,
     /// The first contract version that has it.
     pub since: u32,
-    /// Whether a model of that version or later must have it (else it may).
-    pub required: bool,
+    /// The first contract version whose models must have it (`None`: none must).
+    pub required_since: Option<u32>,
+}
+
+impl<K> Spec<K> {
+    /// Whether a model of `contract` must have it.
+    pub fn required_in(&self, contract: u32) -> bool {
+        self.required_since.is_some_and(|v| v <= contract)
+    }
 }
 
 /// A tensor the model takes.
@@ -149,26 +157,26 @@ pub enum Output {
     ConditionLogits,
     /// `friction`: mean and log-variance of the friction coefficient.
     Friction,
-    /// `embedding`: a feature vector of the patch (optional).
+    /// `embedding`: a feature vector of the patch (optional in contract 2, required from 3).
     Embedding,
 }
 
 /// The contract's inputs, in [`Input`] order.
 pub const INPUTS: [Spec<Input>; 2] = [
-    Spec { kind: Input::Rgb, name: "rgb", element: Element::U8, row: Row::Patch, since: 1, required: true },
-    Spec { kind: Input::Context, name: "context", element: Element::F32, row: Row::Context, since: 2, required: true },
+    Spec { kind: Input::Rgb, name: "rgb", element: Element::U8, row: Row::Patch, since: 1, required_since: Some(1) },
+    Spec { kind: Input::Context, name: "context", element: Element::F32, row: Row::Context, since: 2, required_since: Some(2) },
 ];
 
 /// The contract's outputs, in [`Output`] order (the order `terraspec-train` exports them).
 pub const OUTPUTS: [Spec<Output>; 5] = [
-    Spec { kind: Output::Spectrum, name: "spectrum", element: Element::F32, row: Row::Bands, since: 1, required: true },
+    Spec { kind: Output::Spectrum, name: "spectrum", element: Element::F32, row: Row::Bands, since: 1, required_since: Some(1) },
     Spec {
         kind: Output::ClassLogits,
         name: "class_logits",
         element: Element::F32,
         row: Row::Classes,
         since: 1,
-        required: true,
+        required_since: Some(1),
     },
     Spec {
         kind: Output::ConditionLogits,
@@ -176,16 +184,16 @@ pub const OUTPUTS: [Spec<Output>; 5] = [
         element: Element::F32,
         row: Row::Conditions,
         since: 2,
-        required: true,
+        required_since: Some(2),
     },
-    Spec { kind: Output::Friction, name: "friction", element: Element::F32, row: Row::Pair, since: 1, required: true },
+    Spec { kind: Output::Friction, name: "friction", element: Element::F32, row: Row::Pair, since: 1, required_since: Some(1) },
     Spec {
         kind: Output::Embedding,
         name: "embedding",
         element: Element::F32,
         row: Row::Graph,
         since: 2,
-        required: false,
+        required_since: Some(3),
     },
 ];
 
@@ -218,8 +226,10 @@ impl Kind for Output {
 /// The sizes a model's metadata declares, which its tensors must match.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Declared {
-    /// Contract version (1 or 2).
+    /// Contract version (1, 2 or 3).
     pub contract: u32,
+    /// Embedding width D (contract 3's `terraspec.embedding`; `None` before it).
+    pub embedding: Option<usize>,
     /// Patch height and width (px).
     pub input_hw: [usize; 2],
     /// Context columns (K).
@@ -399,7 +409,7 @@ fn entries<K: Kind>(
     for spec in specs() {
         match found.iter().find(|(name, _)| *name == spec.name) {
             Some((_, ty)) => table.push(entry(spec, ty, sizes)?),
-            None if spec.required => {
+            None if spec.required_in(sizes.contract) => {
                 let found = found.iter().map(|(name, _)| name.to_string()).collect();
                 return Err(IoTableError::Missing { side: K::SIDE, name: spec.name, contract: sizes.contract, found });
             }
@@ -445,7 +455,7 @@ fn entry<K: Kind>(spec: &Spec<K>, ty: &ValueType, sizes: &Declared) -> Result<En
         }
         Some(_) => return Err(wrong_shape()),
     };
-    Ok(Entry { kind: spec.kind, shape: dims, element: spec.element, required: spec.required })
+    Ok(Entry { kind: spec.kind, shape: dims, element: spec.element, required: spec.required_in(sizes.contract) })
 }
 
 #[cfg(test)]
@@ -454,7 +464,8 @@ mod tests {
 
     use super::*;
 
-    const V2: Declared = Declared { contract: 2, input_hw: [48, 48], context: 4, bands: 61, classes: 8, conditions: 3 };
+    const V2: Declared =
+        Declared { contract: 2, embedding: None, input_hw: [48, 48], context: 4, bands: 61, classes: 8, conditions: 3 };
 
     fn tensor(ty: TensorElementType, dims: &[i64]) -> ValueType {
         let symbols = SymbolicDimensions::new(dims.iter().map(|_| String::new()));
@@ -509,6 +520,21 @@ mod tests {
         let (inputs, outputs) = graph(&[("embedding", f32s(-1))]);
         let err = build(&inputs, &outputs, &V2).unwrap_err().to_string();
         assert!(err.contains("output `embedding` must have shape [N, D] with D fixed"), "{err}");
+    }
+
+    #[test]
+    fn contract_3_requires_the_embedding_at_the_width_its_metadata_states() {
+        let v3 = Declared { contract: 3, embedding: Some(64), ..V2 };
+        let (inputs, outputs) = graph(&[("embedding", f32s(64))]);
+        let table = build(&inputs, &outputs, &v3).unwrap();
+        let embedding = &table.outputs[table.output_index(Output::Embedding).unwrap()];
+        assert_eq!((embedding.width(), embedding.required), (64, true));
+        let (inputs, outputs) = graph(&[("embedding", f32s(32))]);
+        let err = build(&inputs, &outputs, &v3).unwrap_err().to_string();
+        assert!(err.contains("embedding") && err.contains("32") && err.contains("terraspec.embedding"), "{err}");
+        let (inputs, outputs) = graph(&[]);
+        let err = build(&inputs, &outputs, &v3).unwrap_err().to_string();
+        assert!(err.starts_with("output `embedding` is missing: contract 3 requires it"), "{err}");
     }
 
     #[test]
@@ -570,7 +596,7 @@ mod tests {
         fn rows<K: Kind>(specs: &[Spec<K>]) -> serde_json::Value {
             let row = |s: &Spec<K>| {
                 serde_json::json!({"name": s.name, "element": s.element.name(), "row": s.row.symbol(),
-                                   "since": s.since, "required": s.required})
+                                   "since": s.since, "required_since": s.required_since})
             };
             specs.iter().map(row).collect()
         }

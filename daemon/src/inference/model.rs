@@ -1,8 +1,9 @@
 //! The model contract (`docs/model-contract.md`): checking an ONNX session against it and
-//! reading the metadata the map is built from (classes, band grid, prototypes; in v2 also
-//! the context fields, the surface conditions and the friction prior), then the model's
-//! I/O table ([`crate::inference::io_table`]). A v1 model (one input, no condition head)
-//! still loads, with a warning.
+//! reading the metadata the map is built from (classes, band grid, prototypes; from v2 also
+//! the context fields, the surface conditions and the friction prior; in v3 the embedding's
+//! width and the logits' calibration), then the model's I/O table
+//! ([`crate::inference::io_table`]). A v1 model (one input, no condition head) still loads,
+//! with a warning; a v2 model loads as it is.
 
 use std::path::{Path, PathBuf};
 
@@ -37,7 +38,7 @@ pub struct ModelInfo {
     pub preset: String,
     /// Test figures recorded at export (JSON text).
     pub metrics: String,
-    /// Contract version (1 or 2).
+    /// Contract version (1, 2 or 3).
     pub contract: u32,
     /// The `context` input's fields (v2); `None` for a v1 model, which has no such input.
     pub context: Option<ContextSpec>,
@@ -49,9 +50,37 @@ pub struct ModelInfo {
     /// What a cell's novelty is scored against: v2's calibrated `terraspec.novelty`, or
     /// v1's class prototypes.
     pub novelty: Novelty,
+    /// The embedding v3's `terraspec.embedding` describes; `None` before v3.
+    pub embedding: Option<EmbeddingInfo>,
+    /// The temperatures v3's class and condition logits are calibrated by; `None` before v3.
+    pub calibration: Option<Calibration>,
     /// The model's inputs and outputs (empty for a description without a session).
     pub io: IoTable,
 }
+
+/// `terraspec.embedding` (contract 3): the embedding output's width and, per dimension,
+/// its mean and scale on the training split.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+pub struct EmbeddingInfo {
+    /// Width D of the `embedding` output (1..=[`MAX_EMBEDDING`]).
+    pub width: usize,
+    /// Mean of each dimension on the training split.
+    pub mean: Vec<f32>,
+    /// Standard deviation of each dimension on the training split (> 0).
+    pub scale: Vec<f32>,
+}
+
+/// `terraspec.calibration` (contract 3): the logits are already divided by these.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+pub struct Calibration {
+    /// Temperature of `class_logits`.
+    pub class_temperature: f64,
+    /// Temperature of `condition_logits`.
+    pub condition_temperature: f64,
+}
+
+/// Widest embedding contract 3 allows.
+pub const MAX_EMBEDDING: usize = 64;
 
 impl ModelInfo {
     /// Number of spectral bands.
@@ -83,6 +112,7 @@ impl ModelInfo {
     fn declared(&self) -> Declared {
         Declared {
             contract: self.contract,
+            embedding: self.embedding.as_ref().map(|e| e.width),
             input_hw: self.input_hw,
             context: self.context_width(),
             bands: self.bands(),
@@ -101,7 +131,7 @@ pub fn model_id(path: &Path) -> Result<[u8; 16], EngineError> {
     Ok(id)
 }
 
-/// Checks `session` against its contract (v2, or v1 with a warning) and reads its metadata
+/// Checks `session` against its contract (v3, v2, or v1 with a warning) and reads its metadata
 /// and its I/O table.
 pub fn validate(session: &Session, path: &Path) -> Result<ModelInfo, EngineError> {
     let model_id = model_id(path)?;
@@ -122,6 +152,7 @@ fn read_metadata(session: &Session, path: &Path, model_id: [u8; 16]) -> Result<M
     let contract = match get(keys::CONTRACT)?.as_str() {
         "1" => 1,
         "2" => 2,
+        "3" => 3,
         other => return Err(MetadataError::Contract { found: other.into() }),
     };
     let wavelengths_nm: Vec<f32> = parse_json(&get(keys::WAVELENGTHS)?, keys::WAVELENGTHS)?;
@@ -142,10 +173,12 @@ fn read_metadata(session: &Session, path: &Path, model_id: [u8; 16]) -> Result<M
         context: None,
         conditions: Vec::new(),
         spectral_noise: None,
+        embedding: None,
+        calibration: None,
         io: IoTable::default(),
     };
     check_metadata(&info)?;
-    if contract == 2 {
+    if contract >= 2 {
         let names: Vec<String> = parse_json(&get(keys::CONTEXT_FIELDS)?, keys::CONTEXT_FIELDS)?;
         let reference: f64 =
             parse_json(&get(keys::CONTEXT_REFERENCE_EXPOSURE)?, keys::CONTEXT_REFERENCE_EXPOSURE)?;
@@ -157,7 +190,20 @@ fn read_metadata(session: &Session, path: &Path, model_id: [u8; 16]) -> Result<M
         info.novelty = Novelty::calibrated(&get(keys::NOVELTY)?, info.bands()).map_err(|e| invalid(keys::NOVELTY, e))?;
         let noise = SpectralNoise::new(&covariance).map_err(|e| invalid(keys::RESIDUAL_COVARIANCE, e))?;
         info.spectral_noise = Some(noise);
-    } else {
+    }
+    if contract >= 3 {
+        let embedding: EmbeddingInfo = parse_json(&get(keys::EMBEDDING)?, keys::EMBEDDING)?;
+        check_embedding(&embedding)?;
+        info.embedding = Some(embedding);
+        let calibration: Calibration = parse_json(&get(keys::CALIBRATION)?, keys::CALIBRATION)?;
+        for (name, t) in [("class_temperature", calibration.class_temperature), ("condition_temperature", calibration.condition_temperature)] {
+            if !(t.is_finite() && t > 0.0) {
+                return Err(invalid(keys::CALIBRATION, format!("{name} must be a positive number, not {t}")));
+            }
+        }
+        info.calibration = Some(calibration);
+    }
+    if contract == 1 {
         tracing::warn!(
             model = %path.display(),
             "model contract 1: no context input and no condition head (the map's condition layer stays empty); \
@@ -185,6 +231,22 @@ fn check_metadata_v2(info: &ModelInfo, prior: &[Vec<f32>], covariance: &[Vec<f32
     }
     if covariance.len() != b || covariance.iter().any(|row| row.len() != b || row.iter().any(|v| !v.is_finite())) {
         return Err(invalid(keys::RESIDUAL_COVARIANCE, format!("must be {b} rows of {b} finite numbers")));
+    }
+    Ok(())
+}
+
+/// `terraspec.embedding`: a width of 1..=MAX_EMBEDDING, as many finite means and positive
+/// finite scales.
+fn check_embedding(e: &EmbeddingInfo) -> Result<(), MetadataError> {
+    let d = e.width;
+    if d == 0 || d > MAX_EMBEDDING {
+        return Err(invalid(keys::EMBEDDING, format!("width is {d}, expected 1..={MAX_EMBEDDING}")));
+    }
+    if e.mean.len() != d || e.mean.iter().any(|v| !v.is_finite()) {
+        return Err(invalid(keys::EMBEDDING, format!("mean must be {d} finite numbers")));
+    }
+    if e.scale.len() != d || e.scale.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+        return Err(invalid(keys::EMBEDDING, format!("scale must be {d} finite numbers > 0")));
     }
     Ok(())
 }

@@ -23,6 +23,8 @@ pub fn synthetic_model(bands: usize, classes: usize) -> ModelInfo {
         conditions: Vec::new(),
         spectral_noise: None,
         novelty: Novelty::Prototypes(vec![vec![0.3; bands]; classes]),
+        embedding: None,
+        calibration: None,
         io: IoTable::default(),
     }
 }
