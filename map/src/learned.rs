@@ -178,8 +178,55 @@ impl LearnedLayer {
     }
 
     /// Restores the learner from [`Self::to_words`] output; false (unchanged) if it does
-    /// not fit. Cells' appearances are not kept: they return with the next view.
+    /// not fit. Cells' appearances are restored apart ([`Self::restore_appearances`]).
     pub fn restore_words(&mut self, words: &[f64]) -> bool {
         self.learner.restore_words(words)
+    }
+
+    /// Every seen cell's fused appearance for a snapshot: the projected width, then for each
+    /// slot with an appearance its slot, its views and its `dim` values.
+    pub fn appearance_words(&self) -> Vec<f64> {
+        let mut out = vec![self.dim as f64];
+        for (slot, &views) in self.views.iter().enumerate().filter(|(_, &v)| v > 0) {
+            out.extend([slot as f64, f64::from(views)]);
+            out.extend(self.appearance[slot * self.dim..(slot + 1) * self.dim].iter().map(|&v| f64::from(v)));
+        }
+        out
+    }
+
+    /// Restores [`Self::appearance_words`] output; false, with every appearance cleared,
+    /// if it does not fit (another width, a slot outside the window, a bad count or value).
+    pub fn restore_appearances(&mut self, words: &[f64]) -> bool {
+        self.views.fill(0);
+        self.appearance.fill(0.0);
+        let fits = self.read_appearances(words).is_some();
+        if !fits {
+            self.views.fill(0);
+            self.appearance.fill(0.0);
+        }
+        fits
+    }
+
+    fn read_appearances(&mut self, words: &[f64]) -> Option<()> {
+        let (&dim, rest) = words.split_first()?;
+        if dim != self.dim as f64 || rest.len() % (self.dim + 2) != 0 {
+            return None;
+        }
+        for record in rest.chunks_exact(self.dim + 2) {
+            let (slot, views) = (record[0], record[1]);
+            let whole = |v: f64| v >= 0.0 && v.fract() == 0.0;
+            if !(whole(slot) && whole(views) && (slot as usize) < self.views.len())
+                || !(1.0..=f64::from(APPEARANCE_VIEWS)).contains(&views)
+                || record[2..].iter().any(|v| !v.is_finite())
+            {
+                return None;
+            }
+            let slot = slot as usize;
+            self.views[slot] = views as u32;
+            for (a, &v) in self.appearance[slot * self.dim..(slot + 1) * self.dim].iter_mut().zip(&record[2..]) {
+                *a = v as f32;
+            }
+        }
+        Some(())
     }
 }

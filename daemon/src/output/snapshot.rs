@@ -1,7 +1,7 @@
 //! Map snapshots on disk: written to a temp file, fsynced, renamed; read back with every
 //! field checked.
 //!
-//! Format (little-endian), version 5:
+//! Format (little-endian), version 6:
 //! | field | type |
 //! | --- | --- |
 //! | magic `TSPSNAP\0` | 8 bytes |
@@ -19,6 +19,7 @@
 //! | contact layer: word count (u32), then its words ([`ContactLayer::to_words`]) | f64s |
 //! | friction learner: word count (u32, 0 without one), then its words ([`LearnedLayer::to_words`]) | f64s |
 //! | condition estimator: word count (u32, 0 without one), then its words ([`ConditionLayer::to_words`]) | f64s |
+//! | cell appearances: word count (u32, 0 without a learner), then its words ([`LearnedLayer::appearance_words`]: each seen cell's fused embedding) | f64s |
 //! | CRC-32 of everything above | u32 |
 //!
 //! The field table makes a snapshot outlive a change of [`CellState`]: a field the reader
@@ -28,8 +29,8 @@
 //! contact layer, which then starts empty, as does one of another shape (another class or
 //! condition count, another `contact.max-sources`), with a warning; versions 1 to 3 have no
 //! friction learner, which then starts empty, as does one of another shape (another
-//! embedding or `learner.dim`) with a warning. Cells' appearances are not stored: a cell
-//! has its learned friction again from its next view; versions 1 to 4 have no condition
+//! embedding or `learner.dim`) with a warning. Versions 1 to 5 store no cell appearances (a
+//! cell has its learned friction again from its next view); versions 1 to 4 have no condition
 //! estimator, whose cells then publish their head's condition until their next view. Every
 //! restored cell is
 //! marked restored (provenance `RESTORED`) until it is observed again. A snapshot of another
@@ -56,14 +57,16 @@ use terraspec_map::terrain_map::TerrainMap;
 const MAGIC: &[u8; 8] = b"TSPSNAP\0";
 /// Snapshot format version. History: 1 — raw cell states; 2 — field table and model id;
 /// 3 — the contact layer (pairs, fits, source statistics); 4 — the friction learner;
-/// 5 — the condition estimator.
-pub const SNAPSHOT_VERSION: u32 = 5;
+/// 5 — the condition estimator; 6 — the cells' fused appearances (embeddings).
+pub const SNAPSHOT_VERSION: u32 = 6;
 /// Most contact-layer words a snapshot may hold.
 const MAX_CONTACT_WORDS: usize = 1 << 17;
 /// Most friction-learner words a snapshot may hold (`learner.max-pairs` at its limit).
 const MAX_LEARNER_WORDS: usize = 1 << 23;
 /// Most condition-estimator words a snapshot may hold (every cell of a large window).
 const MAX_CONDITION_WORDS: usize = 1 << 25;
+/// Most appearance words a snapshot may hold (every cell of a large window, 64 wide).
+const MAX_APPEARANCE_WORDS: usize = 1 << 26;
 
 /// What a snapshot must match to be restored.
 #[derive(Debug, Clone, PartialEq)]
@@ -327,7 +330,8 @@ pub fn encode_into(map: &TerrainMap, shape: &MapShape, out: &mut Vec<u8>) {
     }
     let learner = map.learned().map(|l| l.to_words()).unwrap_or_default();
     let conditions = map.conditions().map(|c| c.to_words()).unwrap_or_default();
-    for words in [map.contacts().to_words(), learner, conditions] {
+    let appearances = map.learned().map(|l| l.appearance_words()).unwrap_or_default();
+    for words in [map.contacts().to_words(), learner, conditions, appearances] {
         out.extend_from_slice(&(words.len() as u32).to_le_bytes());
         for v in &words {
             out.extend_from_slice(&v.to_le_bytes());
@@ -447,6 +451,7 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
     let contacts = if version >= 3 { Some(r.f64s(MAX_CONTACT_WORDS, "contact-layer")?) } else { None };
     let learner = if version >= 4 { r.f64s(MAX_LEARNER_WORDS, "friction-learner")? } else { Vec::new() };
     let conditions = if version >= 5 { r.f64s(MAX_CONDITION_WORDS, "condition-estimator")? } else { Vec::new() };
+    let appearances = if version >= 6 { r.f64s(MAX_APPEARANCE_WORDS, "appearance")? } else { Vec::new() };
     if !r.bytes.is_empty() {
         return Err(SnapshotError::Corrupt(format!("{} trailing bytes", r.bytes.len())));
     }
@@ -463,6 +468,7 @@ pub fn decode(bytes: &[u8], shape: &MapShape, map: &mut TerrainMap) -> Result<Re
         }
     }
     restore_learner(map, &learner);
+    restore_appearances(map, &appearances);
     restore_conditions(map, &conditions);
     map.sequence = sequence;
     map.stamp_ns = stamp_ns;
@@ -482,6 +488,20 @@ fn restore_learner(map: &mut TerrainMap, words: &[f64]) {
             "the snapshot's friction learner has another shape or a bad value: it starts afresh"
         ),
         None => tracing::info!("the snapshot holds a friction learner this daemon does not run: left out"),
+    }
+}
+
+/// Restores the cells' fused appearances from their snapshot `words` (none: each returns
+/// with the cell's next view).
+fn restore_appearances(map: &mut TerrainMap, words: &[f64]) {
+    if words.is_empty() {
+        return;
+    }
+    if map.learned_mut().is_some_and(|layer| !layer.restore_appearances(words)) {
+        tracing::warn!(
+            words = words.len(),
+            "the snapshot's cell appearances have another width or a bad value: they return with each cell's next view"
+        );
     }
 }
 
@@ -684,10 +704,10 @@ mod tests {
         decode(&bytes, &shape(), &mut back).unwrap();
         assert_eq!(back.contacts(), map.contacts());
         assert_eq!(back.parts().0[4].measurements, 4);
-        // The same file as a version-2 daemon wrote it: no contact, learner or condition
-        // section (CRC, three counts, the contact words).
+        // The same file as a version-2 daemon wrote it: no contact, learner, condition or
+        // appearance section (CRC, four counts, the contact words).
         let words = map.contacts().to_words().len();
-        let mut v2 = bytes[..bytes.len() - 4 - 3 * 4 - 8 * words].to_vec();
+        let mut v2 = bytes[..bytes.len() - 4 - 4 * 4 - 8 * words].to_vec();
         v2[8..12].copy_from_slice(&2u32.to_le_bytes());
         let crc = crc32fast::hash(&v2);
         v2.extend_from_slice(&crc.to_le_bytes());
@@ -746,13 +766,26 @@ mod tests {
         decode(&bytes, &shape(), &mut back).unwrap();
         assert_eq!(back.learner_report().map(|r| (r.pairs, r.learned)), Some((2, 2)));
         assert_eq!(back.learned().map(|l| l.to_words()), map.learned().map(|l| l.to_words()));
+        let appearances = map.learned().map(|l| l.appearance_words()).expect("a learner");
+        assert!(appearances.len() > 1, "seen cells have appearances");
+        assert_eq!(back.learned().map(|l| l.appearance_words()), Some(appearances.clone()));
         // A daemon without a learner restores the rest and leaves the learner out.
         let mut plain = empty_map().with_contacts(layer());
         decode(&bytes, &shape(), &mut plain).unwrap();
         assert_eq!(plain.contacts(), map.contacts());
-        // A version-3 file (no learner or condition section) starts the learner empty.
+        // A version-5 file (no appearance section) restores the learner, every appearance
+        // returning with its cell's next view.
+        let mut v5 = bytes[..bytes.len() - 4 - 4 - 8 * appearances.len()].to_vec();
+        v5[8..12].copy_from_slice(&5u32.to_le_bytes());
+        let crc = crc32fast::hash(&v5);
+        v5.extend_from_slice(&crc.to_le_bytes());
+        let mut old = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
+        assert_eq!(decode(&v5, &shape(), &mut old).unwrap().version, 5);
+        assert_eq!(old.learner_report().map(|r| r.learned), Some(2));
+        assert_eq!(old.learned().map(|l| l.appearance_words()), Some(vec![appearances[0]]), "width only");
+        // A version-3 file (no learner, condition or appearance section) starts the learner empty.
         let learner_words = map.learned().map_or(0, |l| l.to_words().len());
-        let mut v3 = bytes[..bytes.len() - 4 - 2 * 4 - 8 * learner_words].to_vec();
+        let mut v3 = bytes[..bytes.len() - 4 - 3 * 4 - 8 * (learner_words + appearances.len())].to_vec();
         v3[8..12].copy_from_slice(&3u32.to_le_bytes());
         let crc = crc32fast::hash(&v3);
         v3.extend_from_slice(&crc.to_le_bytes());
@@ -802,8 +835,8 @@ mod tests {
         let mut back = empty_map().with_conditions(Some(condition_layer()));
         decode(&bytes, &shape(), &mut back).unwrap();
         assert_eq!(back.conditions().map(|c| c.to_words()), Some(words.clone()));
-        // A version-4 file (no condition section) starts the estimator empty.
-        let mut v4 = bytes[..bytes.len() - 4 - 4 - 8 * words.len()].to_vec();
+        // A version-4 file (no condition or appearance section) starts the estimator empty.
+        let mut v4 = bytes[..bytes.len() - 4 - 2 * 4 - 8 * words.len()].to_vec();
         v4[8..12].copy_from_slice(&4u32.to_le_bytes());
         let crc = crc32fast::hash(&v4);
         v4.extend_from_slice(&crc.to_le_bytes());
