@@ -215,8 +215,8 @@ impl LearnedLayer {
         for record in rest.chunks_exact(self.dim + 2) {
             let (slot, views) = (record[0], record[1]);
             let whole = |v: f64| v >= 0.0 && v.fract() == 0.0;
-            if !(whole(slot) && whole(views) && (slot as usize) < self.views.len())
-                || !(1.0..=f64::from(APPEARANCE_VIEWS)).contains(&views)
+            let counted = whole(views) && (1.0..=f64::from(APPEARANCE_VIEWS)).contains(&views);
+            if !(whole(slot) && (slot as usize) < self.views.len() && counted)
                 || record[2..].iter().any(|v| !v.is_finite())
             {
                 return None;
