@@ -182,9 +182,12 @@ def fit_embedding(model: RSNet, data_root: Path, threads: int = 2, seed: int = 0
     rgb = train["rgb"][pick]
     ctx = context_arrays({k: v[pick] for k, v in train.items()}, model.context_reference)
     feats = torch_outputs(_PooledTap(model), rgb, ctx)["pooled"].astype(np.float64)
+    d = model.embedding_projection.shape[0]
+    if len(feats) < d:
+        raise ValueError(f"the embedding's {d} directions need at least {d} training patches, the split has "
+                         f"{len(feats)}")
     mean = feats.mean(axis=0)
     _, sv, vt = np.linalg.svd(feats - mean, full_matrices=False)
-    d = model.embedding_projection.shape[0]
     with torch.no_grad():
         model.embedding_mean.copy_(torch.from_numpy(mean).float())
         model.embedding_projection.copy_(torch.from_numpy(vt[:d]).float())

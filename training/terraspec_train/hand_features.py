@@ -38,7 +38,8 @@ GLCM_DISTANCES = (1, 2, 4)
 GLCM_ANGLES = (0.0, np.pi / 2)
 GLCM_PROPS = ("contrast", "homogeneity", "energy", "correlation")
 #: Boosting: iterations, learning rate, leaves per tree (scikit-learn's early stopping on a
-#: 10 % validation share of the training patches).
+#: 10 % validation share of the training patches, from EARLY_STOPPING_MIN patches on).
+EARLY_STOPPING_MIN = 2000
 BOOST_ITERATIONS = 300
 BOOST_LEARNING_RATE = 0.08
 BOOST_LEAVES = 31
@@ -131,7 +132,8 @@ def fit_boosting(x: np.ndarray, label: np.ndarray, condition: np.ndarray, seed: 
     """Gradient boosting on hand features `x` [N, F]: one classifier per target."""
     def one(y: np.ndarray) -> HistGradientBoostingClassifier:
         return HistGradientBoostingClassifier(max_iter=BOOST_ITERATIONS, learning_rate=BOOST_LEARNING_RATE,
-                                              max_leaf_nodes=BOOST_LEAVES, early_stopping=True,
+                                              max_leaf_nodes=BOOST_LEAVES,
+                                              early_stopping=len(x) >= EARLY_STOPPING_MIN,
                                               random_state=seed).fit(x, y)
 
     return Classifiers(one(label), one(condition))

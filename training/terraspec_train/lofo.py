@@ -53,25 +53,34 @@ ALL = "all"  # the frozen recipe on every family (the equal-training own-split r
 def train_fold(data: Path, out: Path, family: str, minutes: float, epochs: int, threads: int,
                seed: int = 0, init_from: str = "", precision: str = "fp32", freeze_stem: bool = False,
                lr: float = 1e-3) -> Path:
-    """Train the `fit` fold without `family` unless out/done.json says it is finished; returns best.pt."""
+    """Train the `fit` fold without `family` unless out/done.json says it is finished; returns
+    best.pt. A finished fold whose done.json has no temperatures (trained before model v3)
+    is calibrated now, its training kept."""
     if not (out / DONE).exists():
         torch.manual_seed(seed)
         state = fit(FitConfig(data=str(data), out=str(out), epochs=epochs, batch_size=64, lr=lr, seed=seed,
                               max_minutes=minutes, threads=threads, device="cpu", exclude_family=family,
                               init_from=init_from, precision=precision, freeze_stem=freeze_stem))
         model, ck = load_checkpoint(out / "best.pt")
-        _calibrate_and_save(model, data, family, out / "best.pt", ck)
+        _, temps = _calibrate_and_save(model, data, family, out / "best.pt", ck)
         recipe = "freeze-stem" if freeze_stem else "fit"
         (out / DONE).write_text(json.dumps({"recipe": recipe, "excluded_family": family, "minutes": minutes,
                                             "epochs": epochs, "init_from": init_from, "precision": precision,
-                                            "lr": lr, "state": state}, indent=1) + "\n")
+                                            "lr": lr, "state": state, "temperatures": temps}, indent=1) + "\n")
+    done = json.loads((out / DONE).read_text())
+    if "temperatures" not in done:
+        model, ck = load_checkpoint(out / "best.pt")
+        _, done["temperatures"] = _calibrate_and_save(model, data, family, out / "best.pt", ck, friction=False)
+        (out / DONE).write_text(json.dumps(done, indent=1) + "\n")
     return out / "best.pt"
 
 
-def _calibrate_and_save(model: RSNet, data: Path, family: str, path: Path, ck: Json) -> float:
-    """Set the friction variance offset and the class and condition temperatures from the
-    fold's validation patches (without the families `family` names, comma-separated);
-    rewrite `path`."""
+def _calibrate_and_save(model: RSNet, data: Path, family: str, path: Path, ck: Json, friction: bool = True
+                        ) -> tuple[float, Json]:
+    """Set the friction variance offset (unless not `friction`: a fold calibrated before) and
+    the class and condition temperatures from the fold's validation patches (without the
+    families `family` names, comma-separated); rewrite `path`. Returns (offset added,
+    {"class", "condition"} temperatures)."""
     from terraspec_train.calibrate import calibrate_temperatures, logvar_offset
 
     val = load_split(data, "val")
@@ -80,13 +89,13 @@ def _calibrate_and_save(model: RSNet, data: Path, family: str, path: Path, ck: J
     ctx = context_arrays(val, model.context_reference, fixed_drop_mask(len(val["label"])))
     outputs = torch_outputs(model, val["rgb"], ctx)
     fr = outputs["friction"]
-    off = logvar_offset(fr[:, 0], fr[:, 1], val["friction"])
+    off = logvar_offset(fr[:, 0], fr[:, 1], val["friction"]) if friction else 0.0
     with torch.no_grad():
         model.logvar_offset += off
-    calibrate_temperatures(model, outputs, val)
+    found = calibrate_temperatures(model, outputs, val)
     ck = dict(ck, model=model.state_dict(), model_config=model.config())
     torch.save(ck, path)
-    return off
+    return off, {"class": found["class_temperature"], "condition": found["condition_temperature"]}
 
 
 @torch.no_grad()
@@ -188,11 +197,12 @@ def train_fold_frozen(data: Path, out: Path, family: str, init_from: str, epochs
             torch.save({"model": model.state_dict(), "model_config": model.config(),
                         "state": {"epoch": ep + 1, "best_val": best}, "recipe": "frozen"}, fold / "best.pt")
     model, ck = load_checkpoint(fold / "best.pt")
-    off = _calibrate_and_save(model, data, family, fold / "best.pt", ck)
+    off, temps = _calibrate_and_save(model, data, family, fold / "best.pt", ck)
     (fold / "history.jsonl").write_text("".join(json.dumps(r) + "\n" for r in hist))
     (fold / DONE).write_text(json.dumps({"recipe": "frozen", "excluded_family": family, "epochs": epochs,
                                          "init_from": init_from, "best_val": best, "logvar_offset": off,
-                                         "train_patches": n, "seconds": round(time.time() - t0, 1)},
+                                         "temperatures": temps, "train_patches": n,
+                                         "seconds": round(time.time() - t0, 1)},
                                         indent=1) + "\n")
     print(f"lofo: frozen fold {family}: best val loss {best:.4f} in {time.time() - t0:.0f} s", flush=True)
     return fold / "best.pt"

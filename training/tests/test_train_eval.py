@@ -20,7 +20,7 @@ from terraspec_train.ceiling import spectral_ceiling
 from terraspec_train.context import context_arrays
 from terraspec_train.data.generate import load_split, select
 from terraspec_train.data.spectra import TRAINED_CLASSES as CLASSES
-from terraspec_train.evaluate import FLAT, MeanRGBBaseline, evaluate
+from terraspec_train.evaluate import BASELINE_FIGURES, BASELINE_KEYS, FLAT, MeanRGBBaseline, evaluate
 from terraspec_train.export import export_checkpoint
 from terraspec_train.model import build_model
 from terraspec_train.train import FitConfig, fit, joint_loss, to_input, warm_start
@@ -107,10 +107,14 @@ def test_baseline_is_nearest_mean_rgb(tiny_data):
 def test_evaluate_checkpoint_then_onnx_reproduces(tiny_data, tiny_run, tmp_path):
     ck_eval = evaluate(tiny_run / "last.pt", tiny_data, tmp_path / "ck", threads=1)
     for f in ("metrics.json", "report.md", "confusion.png", "confusion-baseline.png", "spectra.png",
-              "unseen-spectra.png", "band-rmse.png"):
+              "unseen-spectra.png", "band-rmse.png", "reliability.png"):
         assert (tmp_path / "ck" / f).stat().st_size > 0
     h = ck_eval["headline"]
-    assert set(h) == {f"test_{k}" for k in FLAT} | {f"test_no_metadata_{k}" for k in FLAT}
+    baselines = {f"{prefix}_{name}_{k}" for prefix in ("test", "demo_family") for name in BASELINE_KEYS
+                 for k in BASELINE_FIGURES}
+    assert set(h) == ({f"test_{k}" for k in FLAT} | {f"test_no_metadata_{k}" for k in FLAT}
+                      | {f"demo_family_{k}" for k in ("accuracy", *FLAT)} | baselines)
+    assert 0 <= h["test_class_ece"] <= 1 and h["test_class_nll"] > 0 and 0 <= h["test_oracle_macro_f1"] <= 1
     assert 0 <= h["test_macro_f1"] <= 1 and h["test_spectral_mse"] > 0
     assert 0 <= h["test_condition_accuracy"] <= 1 and 0 <= h["test_no_metadata_condition_accuracy"] <= 1
     rep = ck_eval["model_report"]
@@ -122,16 +126,20 @@ def test_evaluate_checkpoint_then_onnx_reproduces(tiny_data, tiny_run, tmp_path)
     onnx_path = tmp_path / "m.onnx"
     export_checkpoint(tiny_run / "last.pt", tiny_data, tmp_path / "ck" / "metrics.json", onnx_path)
     info = contract.validate_file(onnx_path)
-    assert info.metrics == h and info.dataset["seed"] == 3 and info.version == "2"
+    assert info.metrics == h and info.dataset["seed"] == 3 and info.version == "3"
+    assert info.embedding["width"] == 64 and info.calibration["class_temperature"] > 0
     assert info.context_reference_exposure > 0 and len(info.residual_covariance) == 61
     # Without the data directory, evaluate regenerates it from the model's metadata.
     copy = tmp_path / "regenerated"
     onnx_eval = evaluate(onnx_path, copy, tmp_path / "onnx", threads=1)
     assert onnx_eval["dataset_hash"] == ck_eval["dataset_hash"]
-    # The export calibrates the friction variance on the validation split: coverage and
-    # width may move; everything else must reproduce.
+    # The export calibrates the friction variance and the logits' temperatures on the
+    # validation split: coverage, width and the model's probability scores may move;
+    # everything else (accuracy, F1, the baselines) must reproduce.
+    calibrated = ("friction_coverage", "interval_width", "_ece", "_nll", "_brier")
     for k, v in h.items():
-        if v is not None and "friction_coverage" not in k and "interval_width" not in k:
+        model_figure = "boosting" not in k and "oracle" not in k
+        if v is not None and not (model_figure and any(c in k for c in calibrated)):
             assert abs(onnx_eval["headline"][k] - v) < 1e-4, k
     assert onnx_eval["model_report"]["novelty"]["auroc_unseen_vs_test"] >= 0
     shutil.rmtree(copy)
@@ -144,7 +152,9 @@ def test_evaluate_reports_conditions_baselines_families_and_lofo(tiny_data, tiny
     assert set(rep["per_condition"]) == {"dry", "wet", "icy"}
     assert all("friction_mae" in v and "spectral_mse" in v for v in rep["per_condition"].values())
     assert set(rep["baselines"]) == {"nearest_class", "quadratic_rgb", "lookup_true_class", "lookup_predicted_class",
-                                     "lookup_predicted_class_condition"}
+                                     "lookup_predicted_class_condition", "hand_features_boosting",
+                                     "oracle_true_spectrum"}
+    assert set(rep["demo_baselines"]) == {"hand_features_boosting", "oracle_true_spectrum"}
     assert rep["friction_interval_width_median"] > 0
     assert set(rep["families"]) == {"dslr", "cie", "smooth"} and rep["demo"]["n"] == 18
     # sand and tile have one surface: not in the headline, reported apart.
@@ -160,8 +170,13 @@ def test_evaluate_reports_conditions_baselines_families_and_lofo(tiny_data, tiny
     assert abs(r["headline"]["lofo_spectral_mse"] - mean) < 1e-5
     assert set(folds["cie"]["classifier_comparison"]) == {"spectrum_only", "spectrum_texture"}
     assert folds["cie"]["held_out_no_metadata"]["n"] == 18
+    # Each fold's baselines are fitted without its family and scored on its held-out patches.
+    assert folds["cie"]["baselines"]["oracle_true_spectrum"]["n"] == 18
+    assert all(isinstance(f["training"]["temperatures"]["class"], float) for f in folds.values())
+    assert {"lofo_class_ece", "lofo_boosting_macro_f1", "lofo_oracle_macro_f1"} <= set(r["headline"])
     text = (tmp_path / "ev" / "report.md").read_text()
     assert "Leave-one-family-out" in text and "quadratic mean-RGB" in text and "not held out" in text.lower()
+    assert "Headline: the model against what the data allow" in text and "Not measurable" in text
     # Folds are reused, not retrained, on the next call.
     before = (tmp_path / "lofo" / "dslr" / "best.pt").stat().st_mtime_ns
     evaluate(tiny_run / "last.pt", tiny_data, tmp_path / "ev2", threads=1, lofo_dir=tmp_path / "lofo")
@@ -171,7 +186,10 @@ def test_evaluate_reports_conditions_baselines_families_and_lofo(tiny_data, tiny
 def test_fit_leaves_out_a_family(tiny_data, tmp_path):
     state = fit(FitConfig(data=str(tiny_data), out=str(tmp_path), epochs=1, batch_size=16, threads=1,
                           exclude_family="cie"))
-    assert state["samples"] == 48
+    assert state["samples"] == 54  # 72 train patches of four families (three and the randomised one), 18 each
+    both = fit(FitConfig(data=str(tiny_data), out=str(tmp_path / "both"), epochs=1, batch_size=16, threads=1,
+                         exclude_family="cie,random"))
+    assert both["samples"] == 36
 
 
 def test_quadratic_baseline_and_friction_lookup():
