@@ -48,7 +48,7 @@ def _fit(a: argparse.Namespace) -> None:
     from terraspec_train.train import FitConfig, fit
 
     fit(FitConfig(data=str(a.data), out=str(a.out), preset=a.preset, epochs=a.epochs,
-                  batch_size=a.batch_size, lr=a.lr, seed=a.seed, max_minutes=a.max_minutes,
+                  batch_size=a.batch_size, lr=a.lr, seed=a.seed, max_minutes=a.max_minutes, max_samples=a.max_samples,
                   threads=a.threads, device=a.device, trunk_weights=str(a.trunk_weights or ""),
                   freeze_trunk=a.freeze_trunk, limit_train=a.limit_train,
                   init_from=str(a.init_from or ""), exclude_family=a.exclude_family,
@@ -59,7 +59,7 @@ def _evaluate(a: argparse.Namespace) -> None:
     from terraspec_train.evaluate import evaluate
 
     evaluate(a.model, a.data, a.out, a.threads, a.lofo, a.lofo_minutes, a.lofo_epochs, a.lofo_recipe,
-             str(a.lofo_init_from or ""), a.lofo_precision, a.lofo_also_exclude)
+             str(a.lofo_init_from or ""), a.lofo_precision, a.lofo_also_exclude, a.lofo_samples)
 
 
 def _export(a: argparse.Namespace) -> None:
@@ -146,6 +146,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--max-minutes", type=float, default=0.0, help="wall-clock budget of this run (0 = none)")
+    t.add_argument("--max-samples", type=int, default=0,
+                   help="training samples budget of this run (0 = none): equal compute whatever else runs")
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:1, ...")
     t.add_argument("--trunk-weights", type=Path, help="local torchvision DenseNet-169 state dict")
@@ -179,6 +181,8 @@ def _parser() -> argparse.ArgumentParser:
                         "frozen: heads on the frozen trunk of --lofo-init-from")
     e.add_argument("--lofo-init-from", type=Path, help="checkpoint the folds start from (frozen: whose trunk)")
     e.add_argument("--lofo-precision", default="fp32", choices=["fp32", "bf16"])
+    e.add_argument("--lofo-samples", type=int, default=0,
+                   help="training samples per fold (0: none; the minutes and epochs still cap it)")
     e.add_argument("--lofo-also-exclude", default="",
                    help="render families every fold also leaves out (random: folds without camera randomisation)")
     e.set_defaults(func=_evaluate)

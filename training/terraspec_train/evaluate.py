@@ -280,7 +280,7 @@ def reference_baselines(root: Path, man: Json, train: Arrays, test: Arrays, rep:
 def evaluate(model_path: Path, data_root: Path, out: Path, threads: int = 2, lofo_dir: Path | None = None,
              lofo_minutes: float = lofo.FOLD_MINUTES, lofo_epochs: int = lofo.FOLD_EPOCHS,
              lofo_recipe: str = "fit", lofo_init_from: str = "", lofo_precision: str = "fp32",
-             lofo_also_exclude: str = "") -> Json:
+             lofo_also_exclude: str = "", lofo_samples: int = 0) -> Json:
     """Evaluate a model; writes out/metrics.json, report.md, PNGs; returns the result."""
     pred = load_predictor(model_path, threads)
     man = ensure_data(data_root, pred)
@@ -322,7 +322,7 @@ def evaluate(model_path: Path, data_root: Path, out: Path, threads: int = 2, lof
     if lofo_dir is not None:
         lofo_result = lofo.run_lofo(data_root, test, lofo_dir, lambda o, d: score(o, d, classes, conds),
                                     lofo_minutes, lofo_epochs, threads, lofo_recipe, lofo_init_from,
-                                    lofo_precision, also_exclude=lofo_also_exclude)
+                                    lofo_precision, also_exclude=lofo_also_exclude, samples=lofo_samples)
     reference_baselines(data_root, man, train, test, rep, lofo_result, lofo_also_exclude)
     result = {"model": str(model_path), "kind": pred.kind, "contract": pred.version, "dataset_hash": man["hash"],
               "model_dataset": pred.dataset, "n_test": len(test["label"]), "n_unseen": len(uns["label"]),

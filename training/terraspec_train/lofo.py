@@ -52,21 +52,23 @@ ALL = "all"  # the frozen recipe on every family (the equal-training own-split r
 
 def train_fold(data: Path, out: Path, family: str, minutes: float, epochs: int, threads: int,
                seed: int = 0, init_from: str = "", precision: str = "fp32", freeze_stem: bool = False,
-               lr: float = 1e-3) -> Path:
+               lr: float = 1e-3, samples: int = 0) -> Path:
     """Train the `fit` fold without `family` unless out/done.json says it is finished; returns
     best.pt. A finished fold whose done.json has no temperatures (trained before model v3)
     is calibrated now, its training kept."""
     if not (out / DONE).exists():
         torch.manual_seed(seed)
         state = fit(FitConfig(data=str(data), out=str(out), epochs=epochs, batch_size=64, lr=lr, seed=seed,
-                              max_minutes=minutes, threads=threads, device="cpu", exclude_family=family,
-                              init_from=init_from, precision=precision, freeze_stem=freeze_stem))
+                              max_minutes=minutes, max_samples=samples, threads=threads, device="cpu",
+                              exclude_family=family, init_from=init_from, precision=precision,
+                              freeze_stem=freeze_stem))
         model, ck = load_checkpoint(out / "best.pt")
         _, temps = _calibrate_and_save(model, data, family, out / "best.pt", ck)
         recipe = "freeze-stem" if freeze_stem else "fit"
         (out / DONE).write_text(json.dumps({"recipe": recipe, "excluded_family": family, "minutes": minutes,
-                                            "epochs": epochs, "init_from": init_from, "precision": precision,
-                                            "lr": lr, "state": state, "temperatures": temps}, indent=1) + "\n")
+                                            "samples_budget": samples, "epochs": epochs, "init_from": init_from,
+                                            "precision": precision, "lr": lr, "state": state,
+                                            "temperatures": temps}, indent=1) + "\n")
     done = json.loads((out / DONE).read_text())
     if "temperatures" not in done:
         model, ck = load_checkpoint(out / "best.pt")
@@ -226,7 +228,7 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
              score: Callable[[Outputs, dict[str, np.ndarray]], Json], minutes: float = FOLD_MINUTES,
              epochs: int = FOLD_EPOCHS, threads: int = 1, recipe: str = "fit", init_from: str = "",
              precision: str = "fp32", with_context: Callable[[dict[str, np.ndarray], bool], np.ndarray] | None = None,
-             also_exclude: str = "") -> Json:
+             also_exclude: str = "", samples: int = 0) -> Json:
     """Train every fold on `data` and score it on `test` (the test patches to count,
     e.g. the held-out classes); `score(pred_outputs, arrays)` makes a report dict.
 
@@ -234,7 +236,8 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
     "held_out_no_metadata": the same without, "seen": report on the other families' test
     patches, "classifier_comparison", "training"}}, "recipe", "minutes", "epochs"}.
     `also_exclude` names render families every fold leaves out besides its own (e.g.
-    "random": the folds without camera randomisation).
+    "random": the folds without camera randomisation); `samples` caps each `fit` fold's
+    training samples (equal compute for two recipes compared, whatever else runs).
     """
     man = read_manifest(data)
     folds = {}
@@ -245,10 +248,10 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
             best = train_fold_frozen(data, out, fam, init_from, epochs, threads, also_exclude=also_exclude)
         elif recipe == "freeze-stem":
             best = train_fold(data, out / fam, left_out, minutes, epochs, threads, init_from=init_from,
-                              precision=precision, freeze_stem=True, lr=FREEZE_STEM_LR)
+                              precision=precision, freeze_stem=True, lr=FREEZE_STEM_LR, samples=samples)
         else:
             best = train_fold(data, out / fam, left_out, minutes, epochs, threads, init_from=init_from,
-                              precision=precision)
+                              precision=precision, samples=samples)
         pred = load_predictor(best, threads)
         is_f = test["family"] == family_index(fam)
         held, seen = select(test, is_f), select(test, ~is_f)
@@ -260,7 +263,7 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
             "classifier_comparison": classifier_comparison(best, held, classes),
             "training": json.loads((best.parent / DONE).read_text())}
     return {"folds": folds, "recipe": recipe, "minutes": minutes, "epochs": epochs, "init_from": init_from,
-            "also_excluded": also_exclude}
+            "also_excluded": also_exclude, "samples": samples}
 
 
 def fold_mean(lofo: Json, key: str, part: str = "held_out") -> float:

@@ -54,6 +54,7 @@ class FitConfig:
     lr: float = 1e-3
     seed: int = 0
     max_minutes: float = 0.0  # 0 = no wall-clock budget
+    max_samples: int = 0  # 0 = no samples budget (per rank): equal compute whatever else runs
     threads: int = 2
     device: str = "auto"
     trunk_weights: str = ""  # local torchvision DenseNet-169 state dict
@@ -213,17 +214,24 @@ def lr_at(cfg: FitConfig, progress: float) -> float:
 
 
 class Schedule:
-    """Training progress: the larger of epoch progress and used share of the time budget."""
+    """Training progress: the largest of epoch progress and the used shares of the time and
+    samples budgets."""
 
-    def __init__(self, cfg: FitConfig, start: float) -> None:
-        self.cfg, self.start = cfg, start
+    def __init__(self, cfg: FitConfig, start: float, epoch_samples: int = 0) -> None:
+        self.cfg, self.start, self.epoch_samples = cfg, start, epoch_samples
 
     def progress(self, epoch: float) -> float:
         """Progress in [0, 1] at fractional epoch `epoch`."""
         p = epoch / max(1, self.cfg.epochs)
         if self.cfg.max_minutes > 0:
             p = max(p, (time.time() - self.start) / (self.cfg.max_minutes * 60))
+        if self.cfg.max_samples > 0:
+            p = max(p, epoch * self.epoch_samples / self.cfg.max_samples)
         return p
+
+    def budgeted(self) -> bool:
+        """Whether a budget (time or samples) may end the run inside an epoch."""
+        return self.cfg.max_minutes > 0 or self.cfg.max_samples > 0
 
 
 def _save(path: Path, model: RSNet, opt: torch.optim.Optimizer, state: Json, cfg: FitConfig) -> None:
@@ -322,7 +330,7 @@ def _train_epoch(ddp: torch.nn.Module, forward: tuple[Forward, Forward], opt: to
         seen += len(idx)
         steps += 1
         bar.set_postfix(loss=f"{loss.item():.3f}", mse=f"{parts['mse']:.4f}")
-        if cfg.max_minutes > 0 and _any_rank(progress >= 1.0):
+        if schedule.budgeted() and _any_rank(schedule.progress(epoch + steps / n_steps) >= 1.0):
             stopped = True
             break
     return {k: v / max(1, steps) for k, v in sums.items()}, seen, stopped
@@ -387,7 +395,7 @@ def fit(cfg: FitConfig) -> Json:
     ddp = DistributedDataParallel(model) if world > 1 else model
     forward = forward_passes(ddp, cfg.compile)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
-    schedule = Schedule(cfg, time.time())
+    schedule = Schedule(cfg, time.time(), len(range(rank, len(train["label"]), world)))
     stopped = False
     while state["epoch"] < cfg.epochs and not stopped:
         ep = state["epoch"]
