@@ -48,8 +48,10 @@ def test_camera_randomisation_renders_train_only_and_varies_its_pipeline_per_sho
     assert all(c.tone_params is not None and c.colour_matrix is not None for c in cams)
     assert len({round(c.tone_params.gamma, 6) for c in cams if c.tone_params}) == 6
     # A randomised colour matrix keeps white white (rows of the perturbation sum to one).
+    matrix = cams[0].colour_matrix
+    assert matrix is not None
     white = np.ones(3) @ np.linalg.inv(cams[0].sensor.ccm).T
-    np.testing.assert_allclose(white @ cams[0].colour_matrix.T, np.ones(3), atol=1e-9)
+    assert np.allclose(white @ matrix.T, np.ones(3), atol=1e-9)
     # The fixed families draw no pipeline randomisation (their data v2 patches are unchanged).
     fixed = draw_camera(BY_NAME["dslr"], WAVELENGTHS_NM, np.random.default_rng(0), 48)
     assert fixed.tone_params is None and fixed.colour_matrix is None and fixed.sharpen == 0.0
