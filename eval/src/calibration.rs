@@ -61,13 +61,13 @@ pub fn score_calibration(map: &MapCopy, truth: &TruthGrid) -> (Ece, Ece) {
         let (label, p) = top(&c.class_probs[..classes])?;
         Some((p, label == usize::from(t.class_id)))
     });
-    let class = expected_calibration_error(class.collect::<Vec<_>>());
+    let class = expected_calibration_error(class);
     let condition = seen().filter_map(|(i, c): (usize, &Cell)| {
         let t = truth_of(map, truth, i)?;
         let (label, p) = top(&c.condition_probs[..conditions])?;
         Some((p, condition_matches(map, label as u8, t)?))
     });
-    (class, expected_calibration_error(condition.collect::<Vec<_>>()))
+    (class, expected_calibration_error(condition))
 }
 
 #[cfg(test)]

@@ -20,7 +20,7 @@ from terraspec_train import contract, lofo, metrics, plots, report
 from terraspec_train.aliases import Arrays, Json
 from terraspec_train.baselines import FrictionLookup, MeanRGBBaseline, QuadraticRGBRegression
 from terraspec_train.data.families import family_index
-from terraspec_train.data.generate import DEFAULT_SIZES, load_split, make_dataset, select
+from terraspec_train.data.generate import DEFAULT_SIZES, load_split, make_dataset, outside_families, select
 from terraspec_train.data.manifest import GENERATOR_VERSION, MANIFEST_NAME, read_manifest
 from terraspec_train.hand_features import Baselines, split_features
 from terraspec_train.predict import Outputs, Predictor, load_predictor, predict_all
@@ -270,8 +270,7 @@ def reference_baselines(root: Path, man: Json, train: Arrays, test: Arrays, rep:
         demo_x = split_features(root, "demo", demo["rgb"])[held]
         rep["demo_baselines"] = fitted.score(select(demo, held), demo_x, classes, conds)
     for fam, fold in (lofo_result or {}).get("folds", {}).items():
-        left_out = [family_index(n) for n in (fam, *filter(None, also_exclude.split(",")))]
-        keep = ~np.isin(train["family"], left_out)
+        keep = outside_families(train["family"], ",".join(filter(None, (fam, also_exclude))))
         on_f = test["family"] == family_index(fam)
         fold_fit = Baselines.fit(select(train, keep), train_x[keep])
         fold["baselines"] = fold_fit.score(select(test, on_f), test_x[on_f], classes, conds)

@@ -36,7 +36,7 @@ from terraspec_train import metrics
 from terraspec_train.aliases import Json
 from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask
 from terraspec_train.data.families import family_index
-from terraspec_train.data.generate import load_split, select, without_families
+from terraspec_train.data.generate import load_split, outside_families, select, without_families
 from terraspec_train.data.manifest import read_manifest
 from terraspec_train.model import RSNet
 from terraspec_train.predict import Outputs, load_predictor, predict_all, torch_outputs
@@ -158,11 +158,9 @@ def train_fold_frozen(data: Path, out: Path, family: str, init_from: str, epochs
     fold.mkdir(parents=True, exist_ok=True)
     tr_arr, va_arr = load_split(data, "train"), load_split(data, "val")
     tr_f, va_f = _features(out, model, data, "train"), _features(out, model, data, "val")
-    names = [*([] if family == ALL else [family]), *filter(None, also_exclude.split(","))]
-    if names:
-        mt = ~np.isin(tr_arr["family"], [family_index(n) for n in names])
-        mv = ~np.isin(va_arr["family"], [family_index(n) for n in names])
-        tr_arr, va_arr, tr_f, va_f = select(tr_arr, mt), select(va_arr, mv), tr_f[mt], va_f[mv]
+    names = ",".join(filter(None, ("" if family == ALL else family, also_exclude)))
+    mt, mv = outside_families(tr_arr["family"], names), outside_families(va_arr["family"], names)
+    tr_arr, va_arr, tr_f, va_f = select(tr_arr, mt), select(va_arr, mv), tr_f[mt], va_f[mv]
     ref = reference_exposure(tr_arr)
     model.context_reference = ref
     tr, va = _head_tensors(tr_arr, tr_f, ref), _head_tensors(va_arr, va_f, ref)

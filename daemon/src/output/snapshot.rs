@@ -601,6 +601,17 @@ mod tests {
 
     const BANDS: usize = 2;
 
+    /// `bytes` as a daemon of format `version` wrote it: without their CRC, the word counts
+    /// of their last `sections` f64 sections and those sections' `words` words in all,
+    /// stamped `version` and given their CRC again.
+    fn older(bytes: &[u8], sections: usize, words: usize, version: u32) -> Vec<u8> {
+        let mut out = bytes[..bytes.len() - 4 - 4 * sections - 8 * words].to_vec();
+        out[8..12].copy_from_slice(&version.to_le_bytes());
+        let crc = crc32fast::hash(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
     fn shape() -> MapShape {
         MapShape {
             resolution: 0.5,
@@ -707,10 +718,7 @@ mod tests {
         // The same file as a version-2 daemon wrote it: no contact, learner, condition or
         // appearance section (CRC, four counts, the contact words).
         let words = map.contacts().to_words().len();
-        let mut v2 = bytes[..bytes.len() - 4 - 4 * 4 - 8 * words].to_vec();
-        v2[8..12].copy_from_slice(&2u32.to_le_bytes());
-        let crc = crc32fast::hash(&v2);
-        v2.extend_from_slice(&crc.to_le_bytes());
+        let v2 = older(&bytes, 4, words, 2);
         let mut old = empty_map().with_contacts(layer());
         assert_eq!(decode(&v2, &shape(), &mut old).unwrap().version, 2);
         assert_eq!(old.contacts(), &layer(), "a version-2 file has no corrections to restore");
@@ -775,20 +783,14 @@ mod tests {
         assert_eq!(plain.contacts(), map.contacts());
         // A version-5 file (no appearance section) restores the learner, every appearance
         // returning with its cell's next view.
-        let mut v5 = bytes[..bytes.len() - 4 - 4 - 8 * appearances.len()].to_vec();
-        v5[8..12].copy_from_slice(&5u32.to_le_bytes());
-        let crc = crc32fast::hash(&v5);
-        v5.extend_from_slice(&crc.to_le_bytes());
+        let v5 = older(&bytes, 1, appearances.len(), 5);
         let mut old = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
         assert_eq!(decode(&v5, &shape(), &mut old).unwrap().version, 5);
         assert_eq!(old.learner_report().map(|r| r.learned), Some(2));
         assert_eq!(old.learned().map(|l| l.appearance_words()), Some(vec![appearances[0]]), "width only");
         // A version-3 file (no learner, condition or appearance section) starts the learner empty.
         let learner_words = map.learned().map_or(0, |l| l.to_words().len());
-        let mut v3 = bytes[..bytes.len() - 4 - 3 * 4 - 8 * (learner_words + appearances.len())].to_vec();
-        v3[8..12].copy_from_slice(&3u32.to_le_bytes());
-        let crc = crc32fast::hash(&v3);
-        v3.extend_from_slice(&crc.to_le_bytes());
+        let v3 = older(&bytes, 3, learner_words + appearances.len(), 3);
         let mut old = empty_map().with_contacts(layer()).with_learned(Some(learned_layer()));
         assert_eq!(decode(&v3, &shape(), &mut old).unwrap().version, 3);
         assert_eq!(old.learner_report().map(|r| r.learned), Some(0));
@@ -836,10 +838,7 @@ mod tests {
         decode(&bytes, &shape(), &mut back).unwrap();
         assert_eq!(back.conditions().map(|c| c.to_words()), Some(words.clone()));
         // A version-4 file (no condition or appearance section) starts the estimator empty.
-        let mut v4 = bytes[..bytes.len() - 4 - 2 * 4 - 8 * words.len()].to_vec();
-        v4[8..12].copy_from_slice(&4u32.to_le_bytes());
-        let crc = crc32fast::hash(&v4);
-        v4.extend_from_slice(&crc.to_le_bytes());
+        let v4 = older(&bytes, 2, words.len(), 4);
         let mut old = empty_map().with_conditions(Some(condition_layer()));
         assert_eq!(decode(&v4, &shape(), &mut old).unwrap().version, 4);
         assert_eq!(old.conditions().map(|c| c.to_words().len()), Some(2), "only the header: no cell");

@@ -136,12 +136,18 @@ def select(arrays: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, np.ndar
     return {k: v[mask] for k, v in arrays.items()}
 
 
+def outside_families(family: np.ndarray, names: str) -> np.ndarray:
+    """Mask of the rows whose render family (per-row `family` indices) is none of `names`
+    (comma-separated; empty: every row)."""
+    left_out = [family_index(n) for n in filter(None, (n.strip() for n in names.split(",")))]
+    kept: np.ndarray = ~np.isin(family, left_out)
+    return kept
+
+
 def without_families(arrays: dict[str, np.ndarray], names: str) -> dict[str, np.ndarray]:
     """The rows of every array whose render family is none of `names` (comma-separated;
     empty: every row)."""
-    for name in filter(None, (n.strip() for n in names.split(","))):
-        arrays = select(arrays, arrays["family"] != family_index(name))
-    return arrays
+    return select(arrays, outside_families(arrays["family"], names))
 
 
 def ensure_dataset(root: Path, seed: int, sizes: dict[str, int]) -> Json:
