@@ -16,6 +16,11 @@ pub struct Ece {
     /// Sum over bins of the bin's share of the cells times |accuracy − mean confidence|
     /// (NaN for no cells).
     pub ece: f64,
+    /// Mean top-label confidence (NaN for no cells): above [`Self::accuracy`], the
+    /// probabilities are overconfident; below, underconfident.
+    pub confidence: f64,
+    /// Share of the cells whose top label is right (NaN for no cells).
+    pub accuracy: f64,
     /// Cells scored.
     pub cells: usize,
 }
@@ -31,14 +36,16 @@ pub fn expected_calibration_error(samples: impl IntoIterator<Item = (f64, bool)>
     }
     let cells: usize = bins.iter().map(|b| b.0).sum();
     if cells == 0 {
-        return Ece { ece: f64::NAN, cells };
+        return Ece { ece: f64::NAN, confidence: f64::NAN, accuracy: f64::NAN, cells };
     }
     let ece = bins
         .iter()
         .filter(|b| b.0 > 0)
         .map(|&(n, conf, hits)| n as f64 / cells as f64 * (hits as f64 / n as f64 - conf / n as f64).abs())
         .sum();
-    Ece { ece, cells }
+    let confidence = bins.iter().map(|b| b.1).sum::<f64>() / cells as f64;
+    let accuracy = bins.iter().map(|b| b.2).sum::<usize>() as f64 / cells as f64;
+    Ece { ece, confidence, accuracy, cells }
 }
 
 /// The top label of `probs` and its probability, after normalising them to sum to 1
@@ -80,13 +87,16 @@ mod tests {
         let calibrated = (0..1000).map(|i| (0.7, i % 10 < 7));
         let e = expected_calibration_error(calibrated);
         assert!(e.ece < 1e-9 && e.cells == 1000, "{e:?}");
-        // 95 % confident, right half the time: the gap is 0.45.
+        assert!((e.confidence - 0.7).abs() < 1e-9 && (e.accuracy - 0.7).abs() < 1e-9, "{e:?}");
+        // 95 % confident, right half the time: the gap is 0.45, and it is overconfidence.
         let over = expected_calibration_error((0..1000).map(|i| (0.95, i % 2 == 0)));
         assert!((over.ece - 0.45).abs() < 1e-9, "{over:?}");
+        assert!((over.confidence - 0.95).abs() < 1e-9 && (over.accuracy - 0.5).abs() < 1e-9, "{over:?}");
         // Two bins weigh by their share: 0.2 off on 1/4 of the cells, exact on the rest.
         let mixed = (0..400).map(|i| if i < 100 { (0.9, i < 70) } else { (0.5, i % 2 == 0) });
         assert!((expected_calibration_error(mixed).ece - 0.25 * 0.2).abs() < 1e-9);
-        assert!(expected_calibration_error(std::iter::empty()).ece.is_nan());
+        let empty = expected_calibration_error(std::iter::empty());
+        assert!(empty.ece.is_nan() && empty.confidence.is_nan() && empty.accuracy.is_nan());
     }
 
     #[test]

@@ -60,6 +60,11 @@ pub struct Summary {
     pub class_ece: Option<f64>,
     /// The same of its fused condition probabilities, over the camera-seen cells with them.
     pub condition_ece: Option<f64>,
+    /// Mean top-label confidence of the fused class probabilities over the cells
+    /// [`Self::class_ece`] scores (above their accuracy: overconfident; below: under).
+    pub class_confidence: Option<f64>,
+    /// The same of the fused condition probabilities, over [`Self::condition_ece`]'s cells.
+    pub condition_confidence: Option<f64>,
     /// Mean absolute friction error over observed cells.
     pub friction_mae: f64,
     /// Class accuracy of a no-fusion baseline: each observed cell's latest view, unfused.
@@ -705,6 +710,8 @@ fn finish(
         class_accuracy: score.map_or(f64::NAN, |s| s.class_accuracy),
         class_ece: calibration.map(|(c, _)| c.ece).filter(|v| v.is_finite()),
         condition_ece: calibration.map(|(_, m)| m.ece).filter(|v| v.is_finite()),
+        class_confidence: calibration.map(|(c, _)| c.confidence).filter(|v| v.is_finite()),
+        condition_confidence: calibration.map(|(_, m)| m.confidence).filter(|v| v.is_finite()),
         friction_mae: score.map_or(f64::NAN, |s| s.friction_mae),
         class_accuracy_latest_baseline: baseline.map_or(f64::NAN, |b| b.class_accuracy),
         friction_mae_latest_baseline: baseline.map_or(f64::NAN, |b| b.friction_mae),
@@ -778,7 +785,13 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
     println!("  cells observed        {}", s.cells_observed);
     println!("  class accuracy        {:.3}", s.class_accuracy);
     let ece = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.3}"));
-    println!("  calibration (ECE)     class {}, condition {}", ece(s.class_ece), ece(s.condition_ece));
+    println!(
+        "  calibration (ECE)     class {} (mean confidence {}), condition {} (mean confidence {})",
+        ece(s.class_ece),
+        ece(s.class_confidence),
+        ece(s.condition_ece),
+        ece(s.condition_confidence)
+    );
     println!("  friction MAE          {:.3}", s.friction_mae);
     println!(
         "  latest view, unfused  accuracy {:.3}, friction MAE {:.3} ({} cells)",
