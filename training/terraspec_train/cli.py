@@ -65,7 +65,7 @@ def _evaluate(a: argparse.Namespace) -> None:
 def _export(a: argparse.Namespace) -> None:
     from terraspec_train.export import export_checkpoint
 
-    export_checkpoint(a.checkpoint, a.data, a.metrics, a.output, a.class_head, a.threads)
+    export_checkpoint(a.checkpoint, a.data, a.metrics, a.output, a.class_head, a.threads, a.transfer_folds)
 
 
 def _bench(a: argparse.Namespace) -> None:
@@ -193,6 +193,9 @@ def _parser() -> argparse.ArgumentParser:
     x.add_argument("--output", type=Path, default=Path("models/terraspec-rsnet-cell.onnx"))
     x.add_argument("--class-head", default="", choices=["", "trunk", "spectrum"],
                    help="material classifier feeding class_logits (default: the checkpoint's)")
+    x.add_argument("--transfer-folds", type=Path,
+                   help="leave-one-family-out directory (evaluate --lofo): its folds' held-out validation patches "
+                        "fit factors on the temperatures, for cameras the model never saw")
     x.add_argument("--threads", type=int, default=2)
     x.set_defaults(func=_export)
     b = sub.add_parser("bench", help="PyTorch eager and ONNX Runtime img/s of the architecture")

@@ -127,9 +127,12 @@ def export_model(model: RSNet, info: contract.ModelInfo, path: Path, seed: int =
     return diff
 
 
-def validation_statistics(model: RSNet, data_root: Path, threads: int = 2) -> Json:
+def validation_statistics(model: RSNet, data_root: Path, threads: int = 2, transfer_folds: Path | None = None
+                          ) -> Json:
     """Calibrate the friction variance on the validation split (every fifth patch without
     metadata, as fit validates) and derive the residual covariance and novelty statistics.
+    With `transfer_folds` (a leave-one-family-out directory), the temperatures are the
+    validation split's times the transfer factors fitted on its folds (`transfer`).
 
     Sets `model.logvar_offset` and the class and condition temperatures in place; returns
     {"logvar_offset", "coverage_before", "coverage_after", "residual_covariance",
@@ -156,10 +159,41 @@ def validation_statistics(model: RSNet, data_root: Path, threads: int = 2) -> Js
     assert isinstance(temps, dict)
     calibration = {"method": "temperature", "fitted_on": "validation split (the training families; every fifth "
                    "patch without metadata)", **temps}
+    if transfer_folds is not None:
+        calibration = with_transfer(model, calibration, transfer_folds, data_root, val, threads)
     return {"logvar_offset": float(model.logvar_offset), "coverage_before": before, "coverage_after": after,
             "residual_covariance": calibrate.residual_covariance(o["spectrum"], val["spectrum"]).tolist(),
             "novelty": calibrate.round_json(calibrate.novelty_stats(o["spectrum"])),  # JSON object
             "calibration": calibration}
+
+
+def with_transfer(model: RSNet, calibration: Json, folds_dir: Path, data_root: Path, val: dict[str, np.ndarray],
+                  threads: int) -> Json:
+    """Multiply `model`'s temperatures by the transfer factors of the folds in `folds_dir`
+    (one per training family) for the heads its `transfer.json` keeps, and return
+    `calibration` saying so."""
+    from terraspec_train import transfer
+    from terraspec_train.data.manifest import read_manifest
+
+    decision = transfer.read_decision(folds_dir)
+    families = list(read_manifest(data_root)["training_families"])
+    fitted = transfer.factors(transfer.from_fold_dir(folds_dir, families, val, threads))
+    found = transfer.restrict(fitted, decision)
+    out = dict(calibration, validation_temperatures={h: calibration[f"{h}_temperature"] for h in transfer.HEADS})
+    for head in transfer.HEADS:
+        buffer = getattr(model, f"{head}_temperature")
+        with torch.no_grad():
+            buffer.mul_(found[head])
+        out[f"{head}_temperature"] = round(float(buffer), 7)
+    out["transfer"] = {"class_factor": round(found["class"], 7), "condition_factor": round(found["condition"], 7),
+                       "fitted": {h: round(fitted[h], 7) for h in transfer.HEADS},
+                       "kept": {h: decision[h]["kept"] for h in transfer.HEADS},
+                       "folds": str(folds_dir), "families": fitted["folds"],
+                       "fitted_on": "each leave-one-family-out fold's validation patches of the family it left out "
+                                    "(an unseen camera; no test patch)",
+                       "kept_where": "the nested factors lowered the folds' held-out NLL and Brier score on average "
+                                     "(evaluate --lofo, transfer.json)"}
+    return out
 
 
 #: Training patches the embedding's principal directions are computed from.
@@ -213,13 +247,14 @@ class _PooledTap(nn.Module):
 
 
 def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | None, out: Path,
-                      class_head: str = "", threads: int = 2) -> float:
+                      class_head: str = "", threads: int = 2, transfer_folds: Path | None = None) -> float:
     """Export a `fit` checkpoint with metadata from the dataset manifest, the validation
     split's statistics and evaluate's JSON.
 
     `metrics_json` is evaluate's metrics.json (its headline figures become
     `terraspec.metrics`); None writes `{}`. `class_head` overrides the checkpoint's
-    ("trunk" or "spectrum"). Returns the ORT-vs-PyTorch max difference.
+    ("trunk" or "spectrum"); `transfer_folds` a leave-one-family-out directory whose folds
+    set the transfer factors of the temperatures. Returns the ORT-vs-PyTorch max difference.
     """
     from terraspec_train.context import CONTEXT_FIELDS
     from terraspec_train.data.manifest import dataset_info, read_manifest
@@ -229,7 +264,7 @@ def export_checkpoint(checkpoint: Path, data_root: Path, metrics_json: Path | No
     if class_head:
         model.class_head = class_head
     man = read_manifest(data_root)
-    stats = validation_statistics(model, data_root, threads)
+    stats = validation_statistics(model, data_root, threads, transfer_folds)
     cal = stats["calibration"]
     print(f"export: friction log-variance offset {stats['logvar_offset']:+.3f} (validation ±2σ coverage "
           f"{stats['coverage_before']:.3f} -> {stats['coverage_after']:.3f}); temperatures class "

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from terraspec_train import metrics
+from terraspec_train import metrics, transfer
 from terraspec_train.aliases import Json
 from terraspec_train.context import DROP_PROB, context_arrays, fixed_drop_mask
 from terraspec_train.data.families import family_index
@@ -230,16 +230,26 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
     """Train every fold on `data` and score it on `test` (the test patches to count,
     e.g. the held-out classes); `score(pred_outputs, arrays)` makes a report dict.
 
+    Every report is of the recipe's model: the fold's validation temperatures times the
+    transfer factors fitted on the other folds' held-out validation patches (`transfer`,
+    nested), for the heads where they lower the held-out NLL and Brier score on average
+    (the decision, also written to `out`/transfer.json for export).
+
     Returns {"folds": {F: {"held_out": report on F's test patches (with metadata),
     "held_out_no_metadata": the same without, "seen": report on the other families' test
-    patches, "classifier_comparison", "training"}}, "recipe", "minutes", "epochs"}.
+    patches, "held_out_validation_temperature_only" and "held_out_with_both_factors": the
+    class and condition probability reports on F's test patches without and with both
+    fitted factors, "transfer_fitted": those factors, "transfer": the ones applied,
+    "classifier_comparison", "training"}}, "recipe", "minutes", "epochs", "transfer": the
+    decision}.
     `also_exclude` names render families every fold leaves out besides its own (e.g.
     "random": the folds without camera randomisation); `samples` caps each `fit` fold's
     training samples (equal compute for two recipes compared, whatever else runs).
     """
     man = read_manifest(data)
-    folds = {}
+    val = load_split(data, "val")
     classes = man["classes"]
+    trained: dict[str, Json] = {}
     for fam in man["training_families"]:
         left_out = ",".join(filter(None, (fam, also_exclude)))
         if recipe == "frozen":
@@ -253,15 +263,43 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
         pred = load_predictor(best, threads)
         is_f = test["family"] == family_index(fam)
         held, seen = select(test, is_f), select(test, ~is_f)
-        folds[fam] = {
-            "held_out": score(predict_all(pred, held["rgb"], pred.context(held), desc=f"lofo {fam}"), held),
-            "held_out_no_metadata": score(predict_all(pred, held["rgb"], pred.context(held, False),
-                                                      desc=f"lofo {fam} no metadata"), held),
-            "seen": score(predict_all(pred, seen["rgb"], pred.context(seen), desc=f"lofo {fam} seen"), seen),
-            "classifier_comparison": classifier_comparison(best, held, classes),
-            "training": json.loads((best.parent / DONE).read_text())}
+        trained[fam] = {
+            "best": best, "held": held, "seen": seen, "validation": transfer.fold_validation(pred, val, fam),
+            "outputs": {"held_out": predict_all(pred, held["rgb"], pred.context(held), desc=f"lofo {fam}"),
+                        "held_out_no_metadata": predict_all(pred, held["rgb"], pred.context(held, False),
+                                                            desc=f"lofo {fam} no metadata"),
+                        "seen": predict_all(pred, seen["rgb"], pred.context(seen), desc=f"lofo {fam} seen")}}
+    validations = {fam: t["validation"] for fam, t in trained.items()}
+    # The recipe's transfer factors, fitted without each fold's family (nested), kept for
+    # the heads where they help on average.
+    nested = {fam: transfer.factors(validations, leave_out=fam) if len(trained) > 1 else transfer.IDENTITY
+              for fam in trained}
+    before = {fam: transfer_free_report(t["outputs"]["held_out"], t["held"]) for fam, t in trained.items()}
+    after = {fam: transfer_free_report(transfer.apply(t["outputs"]["held_out"], nested[fam]), t["held"])
+             for fam, t in trained.items()}
+    decision = transfer.decide(before, after)
+    transfer.write_decision(out, decision)
+    folds = {}
+    for fam, t in trained.items():
+        applied = transfer.restrict(nested[fam], decision)
+        truth = {"held_out": t["held"], "held_out_no_metadata": t["held"], "seen": t["seen"]}
+        folds[fam] = {part: score(transfer.apply(o, applied), truth[part]) for part, o in t["outputs"].items()}
+        folds[fam].update({
+            "held_out_validation_temperature_only": before[fam], "held_out_with_both_factors": after[fam],
+            "transfer_fitted": nested[fam], "transfer": applied,
+            "classifier_comparison": classifier_comparison(t["best"], t["held"], classes),
+            "training": json.loads((t["best"].parent / DONE).read_text())})
     return {"folds": folds, "recipe": recipe, "minutes": minutes, "epochs": epochs, "init_from": init_from,
-            "also_excluded": also_exclude, "samples": samples}
+            "also_excluded": also_exclude, "samples": samples, "transfer": decision}
+
+
+def transfer_free_report(outputs: Outputs, arrays: dict[str, np.ndarray]) -> Json:
+    """ECE, NLL, Brier score and accuracy of both heads of `outputs` on `arrays` (the
+    condition's only where the model has a condition head)."""
+    found = {"class": metrics.probability_report(outputs[1], arrays["label"].astype(int))}
+    if outputs[3].shape[1] > 1:
+        found["condition"] = metrics.probability_report(outputs[3], arrays["condition"].astype(int))
+    return found
 
 
 def fold_mean(lofo: Json, key: str, part: str = "held_out") -> float:

@@ -58,6 +58,25 @@ def _samples(training: Json) -> str:
     return f"{training.get('train_patches', '-')} x {training.get('epochs', '-')} ep"
 
 
+def _transfer_table(lofo: Json) -> list[str]:
+    """Per fold: the transfer factors fitted on the other folds and the held-out family's
+    calibration with the validation temperatures only and with the factors."""
+    folds = [(fam, f) for fam, f in lofo["folds"].items() if "transfer" in f]
+    if not folds:
+        return []
+    lines = ["", ("Calibration for an unseen camera (`transfer`): each fold's temperatures times factors fitted on "
+                  "the other folds' validation patches of their own held-out family; ECE / NLL / Brier on F, "
+                  "validation temperatures only → with the factors:"), "",
+             "| held-out family F | factors (class, condition) | class ECE | class NLL | class Brier | condition ECE "
+             "| condition NLL | condition Brier |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for fam, f in folds:
+        before, after, t = f["held_out_validation_temperature_only"], f["held_out"], f["transfer"]
+        cells = [f"{_f(before.get(head, {}).get(k))} → {_f(after.get(f'{head}_{k}'))}"
+                 for head in ("class", "condition") for k in ("ece", "nll", "brier")]
+        lines.append(f"| {fam} | {t['class']:.3f}, {t['condition']:.3f} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def lofo_table(lofo: Json) -> list[str]:
     """Per fold: the model trained without F on F (with and without metadata), on the
     families it saw, and both material classifiers on F."""
@@ -97,6 +116,7 @@ def lofo_table(lofo: Json) -> list[str]:
     lines.append("| **mean** | - | " + " | ".join(_f(mean("held_out", k)) for k in ROW) + " | "
                  + _f(mean("held_out_no_metadata", "spectral_mse")) + " | " + _f(mean("seen", "spectral_mse"))
                  + " | " + _f(mean("seen", "macro_f1")) + " | - |")
+    lines += _transfer_table(lofo)
     if all("classifier_comparison" in f for f in folds):
         lines += ["", "Material classifiers on the held-out family (same trunk and spectrum, trained side by side):",
                   "",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from terraspec_train import metrics
 
@@ -67,3 +68,54 @@ def test_temperature_scaling_recovers_the_sharpening_and_keeps_accuracy():
     assert after["accuracy"] == before["accuracy"]
     # Already calibrated logits keep a temperature near 1.
     assert abs(fit_temperature(clean, true) - 1.0) < 0.1
+
+
+def test_transfer_factors_are_fitted_on_the_other_folds_and_keep_accuracy():
+    """Folds over-sharp by different factors, with heavy-tailed logit noise: a fold's factor
+    comes from the others' validation outputs only, and dividing by it keeps every argmax."""
+    from terraspec_train import transfer
+
+    rng = np.random.default_rng(4)
+
+    def fold(sharpness: float, noise: float, n: int = 3000) -> transfer.FoldValidation:
+        clean = rng.normal(0.0, 1.0, (n, 6))
+        true = np.array([rng.choice(6, p=row) for row in metrics.softmax(clean)])
+        cond = rng.normal(0.0, 1.0, (n, 3))
+        cond_true = np.array([rng.choice(3, p=row) for row in metrics.softmax(cond)])
+        logits = sharpness * clean + noise * rng.standard_t(3, (n, 6))
+        return {"class": (logits, true), "condition": (cond, cond_true)}
+
+    # Fold a calibrated, b and c over-sharp with heavy-tailed noise (a camera they never saw).
+    folds = {"a": fold(1.0, 0.0), "b": fold(2.5, 1.0), "c": fold(2.5, 1.0)}
+    without_a, without_b = transfer.factors(folds, leave_out="a"), transfer.factors(folds, leave_out="b")
+    assert without_a["folds"] == ["b", "c"] and without_b["folds"] == ["a", "c"]
+    # Only over-sharp folds: a large factor; one calibrated-ish fold among them: a smaller one.
+    assert without_a["class"] > 2.0 and without_a["class"] > without_b["class"] + 0.3, (without_a, without_b)
+    assert abs(without_a["condition"] - 1.0) < 0.15, without_a
+    logits = folds["a"]["class"][0]
+    outputs = (np.zeros((len(logits), 2)), logits, np.zeros((len(logits), 2)), folds["a"]["condition"][0])
+    _, class_logits, _, condition_logits = transfer.apply(outputs, without_a)
+    assert np.allclose(class_logits * without_a["class"], logits)
+    assert (class_logits.argmax(1) == logits.argmax(1)).all()
+    assert np.allclose(condition_logits * without_a["condition"], folds["a"]["condition"][0])
+    with pytest.raises(ValueError, match="no fold"):
+        transfer.factors({"a": folds["a"]}, leave_out="a")
+
+
+def test_a_head_keeps_its_transfer_factor_only_where_nll_and_brier_both_fall():
+    from terraspec_train import transfer
+
+    def report(nll: float, brier: float) -> dict[str, float]:
+        return {"nll": nll, "brier": brier}
+
+    before = {"a": {"class": report(1.5, 0.70), "condition": report(0.50, 0.33)},
+              "b": {"class": report(1.8, 0.80), "condition": report(1.00, 0.50)}}
+    # class: both fall on average (one fold a little worse); condition: the NLL rises.
+    after = {"a": {"class": report(1.51, 0.69), "condition": report(0.49, 0.32)},
+             "b": {"class": report(1.70, 0.78), "condition": report(1.03, 0.49)}}
+    decision = transfer.decide(before, after)
+    assert decision["class"]["kept"] and not decision["condition"]["kept"], decision
+    assert abs(decision["class"]["nll_change"] - (-0.045)) < 1e-12
+    assert abs(decision["condition"]["brier_change"] - (-0.01)) < 1e-12
+    found = transfer.restrict({"folds": ["a", "b"], "class": 1.3, "condition": 1.4}, decision)
+    assert found == {"folds": ["a", "b"], "class": 1.3, "condition": 1.0}

@@ -17,12 +17,13 @@ import torch
 from terraspec_train import contract
 from terraspec_train.baselines import FrictionLookup, QuadraticRGBRegression
 from terraspec_train.ceiling import spectral_ceiling
-from terraspec_train.context import context_arrays
+from terraspec_train.context import CONTEXT_FIELDS, context_arrays
 from terraspec_train.data.generate import load_split, select
 from terraspec_train.data.spectra import TRAINED_CLASSES as CLASSES
 from terraspec_train.evaluate import BASELINE_FIGURES, BASELINE_KEYS, FLAT, MeanRGBBaseline, evaluate
 from terraspec_train.export import export_checkpoint
 from terraspec_train.model import build_model
+from terraspec_train.predict import load_predictor
 from terraspec_train.train import FitConfig, fit, joint_loss, to_input, warm_start
 
 
@@ -173,6 +174,47 @@ def test_evaluate_reports_conditions_baselines_families_and_lofo(tiny_data, tiny
     # Each fold's baselines are fitted without its family and scored on its held-out patches.
     assert folds["cie"]["baselines"]["oracle_true_spectrum"]["n"] == 18
     assert all(isinstance(f["training"]["temperatures"]["class"], float) for f in folds.values())
+    # Each fold is scored with the transfer factors of the other folds (nested).
+    decision = r["lofo"]["transfer"]
+    assert json.loads((tmp_path / "lofo" / "transfer.json").read_text()) == decision
+    for fam, f in folds.items():
+        assert f["transfer_fitted"]["folds"] == sorted(set(folds) - {fam}) and f["transfer_fitted"]["class"] > 0
+        for head in ("class", "condition"):
+            kept = decision[head]["kept"]
+            assert f["transfer"][head] == (f["transfer_fitted"][head] if kept else 1.0)
+        before = f["held_out_validation_temperature_only"]["class"]
+        assert before["accuracy"] == f["held_out"]["accuracy"] and before["n"] == 18
+        applied = f["held_out_with_both_factors" if decision["class"]["kept"] else
+                    "held_out_validation_temperature_only"]["class"]
+        assert abs(applied["nll"] - f["held_out"]["class_nll"]) < 1e-9
+    for head in ("class", "condition"):
+        mean = np.mean([f["held_out_with_both_factors"][head]["nll"] - f["held_out_validation_temperature_only"][head]
+                        ["nll"] for f in folds.values()])
+        assert abs(decision[head]["nll_change"] - mean) < 1e-9
+    # export bakes the factors of every fold into the temperatures; the logits are the
+    # export without them, divided by the factors.
+    plain, moved = tmp_path / "plain.onnx", tmp_path / "transfer.onnx"
+    export_checkpoint(tiny_run / "last.pt", tiny_data, None, plain, threads=1)
+    export_checkpoint(tiny_run / "last.pt", tiny_data, None, moved, threads=1, transfer_folds=tmp_path / "lofo")
+    cal_plain, cal = contract.validate_file(plain).calibration, contract.validate_file(moved).calibration
+    assert cal["transfer"]["families"] == ["cie", "dslr", "smooth"]
+    for head in ("class", "condition"):
+        factor = cal["transfer"][f"{head}_factor"]
+        assert cal["validation_temperatures"][head] == cal_plain[f"{head}_temperature"]
+        assert abs(cal[f"{head}_temperature"] - cal_plain[f"{head}_temperature"] * factor) < 1e-5
+    rgb = np.asarray(load_split(tiny_data, "test")["rgb"][:8])
+    a, b = load_predictor(plain, 1), load_predictor(moved, 1)
+    ctx = np.zeros((8, len(CONTEXT_FIELDS)), np.float32)
+    out_plain, out_moved = a.run(rgb, ctx), b.run(rgb, ctx)
+    assert np.allclose(out_moved[1] * cal["transfer"]["class_factor"], out_plain[1], atol=1e-4)
+    assert np.allclose(out_moved[3] * cal["transfer"]["condition_factor"], out_plain[3], atol=1e-4)
+    assert cal["transfer"]["kept"] == {h: decision[h]["kept"] for h in ("class", "condition")}
+    (tmp_path / "none").mkdir()
+    with pytest.raises(FileNotFoundError, match="transfer.json is missing"):
+        export_checkpoint(tiny_run / "last.pt", tiny_data, None, moved, threads=1, transfer_folds=tmp_path / "none")
+    shutil.copy(tmp_path / "lofo" / "transfer.json", tmp_path / "none")
+    with pytest.raises(FileNotFoundError, match="lacks the trained folds"):
+        export_checkpoint(tiny_run / "last.pt", tiny_data, None, moved, threads=1, transfer_folds=tmp_path / "none")
     assert {"lofo_class_ece", "lofo_boosting_macro_f1", "lofo_oracle_macro_f1"} <= set(r["headline"])
     text = (tmp_path / "ev" / "report.md").read_text()
     assert "Leave-one-family-out" in text and "quadratic mean-RGB" in text and "not held out" in text.lower()
