@@ -348,16 +348,18 @@ mod tests {
     }
 
     #[test]
-    fn the_shipped_model_counts_as_before_the_prost_reader() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/terraspec-rsnet-cell.onnx");
-        let count = count_flops(&std::fs::read(&path).expect("the shipped model")).unwrap();
+    fn the_shipped_models_count_as_before_the_prost_reader() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/terraspec-rsnet-cell-v2.onnx");
+        let count = count_flops(&std::fs::read(&path).expect("model v2")).unwrap();
         // The hand-written protobuf walker this reader replaced counted 40 Conv nodes of
-        // 0.1883 GFLOP and 16 Gemm/MatMul nodes of 0.0010 GFLOP: 0.18934 GFLOP per patch.
+        // 0.1883 GFLOP and 16 Gemm/MatMul nodes of 0.0010 GFLOP in model v2: 0.18934 GFLOP
+        // per patch.
         assert_eq!((count.conv_nodes, count.dense_nodes), (40, 16));
         assert!((count.total() / 1e9 - 0.18934).abs() < 5e-6, "{count:?}");
-        // Model v3 adds one MatMul, its embedding's 160 → 64 projection (2 · 160 · 64 FLOP).
-        let path = path.with_file_name("terraspec-rsnet-cell-v3.onnx");
-        let v3 = count_flops(&std::fs::read(&path).expect("model v3")).unwrap();
+        // Model v3, the shipped one, adds one MatMul, its embedding's 160 → 64 projection
+        // (2 · 160 · 64 FLOP).
+        let path = path.with_file_name("terraspec-rsnet-cell.onnx");
+        let v3 = count_flops(&std::fs::read(&path).expect("the shipped model")).unwrap();
         assert_eq!((v3.conv_nodes, v3.dense_nodes), (40, 17));
         assert!((v3.total() / 1e9 - (0.18934 + 20_480e-9)).abs() < 5e-6, "{v3:?}");
     }

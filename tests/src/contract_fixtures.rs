@@ -1,5 +1,5 @@
-//! The model contract fixtures, derived without Python from the committed contract-3 model
-//! (`models/terraspec-rsnet-cell-v3.onnx`): the valid
+//! The model contract fixtures, derived without Python from the shipped contract-3 model
+//! (`models/terraspec-rsnet-cell.onnx`, model v3): the valid
 //! v3 model itself, a v2 and a v1 model cut from it, the model with an output the contract does not
 //! know, and one single-fault variant per contract rule (the same files `terraspec-train make-contract-fixtures` exports from a fresh network,
 //! docs/model-contract.md). Each variant is an edit of the decoded model

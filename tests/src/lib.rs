@@ -52,7 +52,7 @@ pub fn repo_root() -> PathBuf {
 /// Folder of the model contract fixtures: those `terraspec-train make-contract-fixtures`
 /// exported from a fresh network when `TERRASPEC_FIXTURES` names them (the Python tier of
 /// `scripts/test`), else those derived without Python from the committed contract-3 model,
-/// `models/terraspec-rsnet-cell-v3.onnx` ([`contract_fixtures`], written once under
+/// `models/terraspec-rsnet-cell.onnx` (model v3; [`contract_fixtures`], written once under
 /// `target/contract-fixtures/`).
 pub fn fixtures_dir() -> PathBuf {
     let Some(dir) = std::env::var_os("TERRASPEC_FIXTURES").map(PathBuf::from) else {
@@ -62,7 +62,7 @@ pub fn fixtures_dir() -> PathBuf {
             .get_or_init(|| {
                 let root = repo_root();
                 contract_fixtures::derived(
-                    &root.join("models/terraspec-rsnet-cell-v3.onnx"),
+                    &root.join("models/terraspec-rsnet-cell.onnx"),
                     &root.join("tests/fixtures/novelty-reference.json"),
                     &root.join("target/contract-fixtures"),
                 )

@@ -28,12 +28,12 @@ def test_the_io_table_is_the_shared_one() -> None:
     assert ours == table
 
 
-def test_the_committed_novelty_reference_is_model_v3s(tmp_path: Path) -> None:
+def test_the_committed_novelty_reference_is_the_shipped_models(tmp_path: Path) -> None:
     fresh = tmp_path / "reference.json"
-    write_model_novelty_reference(REPO / "models" / "terraspec-rsnet-cell-v3.onnx", fresh)
+    write_model_novelty_reference(REPO / "models" / "terraspec-rsnet-cell.onnx", fresh)
     committed = json.loads((REPO / "tests" / "fixtures" / "novelty-reference.json").read_text())
     now = json.loads(fresh.read_text())
     assert np.array_equal(np.asarray(committed["spectra"]), np.asarray(now["spectra"])), (
         "tests/fixtures/novelty-reference.json is stale: rerun terraspec-train novelty-reference "
-        "models/terraspec-rsnet-cell-v3.onnx tests/fixtures/novelty-reference.json")
+        "models/terraspec-rsnet-cell.onnx tests/fixtures/novelty-reference.json")
     assert np.allclose(committed["scores"], now["scores"], rtol=0, atol=1e-9)

@@ -1,7 +1,7 @@
 //! A patch's appearance as the friction learner reads it: the model's embedding projected
 //! to a few dimensions, then standardised.
 //!
-//! The model's embedding (160 pooled trunk features for model v2) is projected by a fixed
+//! The model's embedding (64 wide for model v3, 160 pooled trunk features for model v2) is projected by a fixed
 //! random Gaussian matrix to `K` dimensions (Johnson–Lindenstrauss: distances survive, the
 //! learner's cost and every cell's stored appearance shrink by D / K), the same matrix in
 //! every run (a fixed seed), so a snapshot's appearances stay valid. The projected values
