@@ -4,14 +4,18 @@
 
 use terraspec_core::config::sections::{Inference, ProviderChoice};
 use terraspec_core::error_chain::Chain;
-use terraspec_tests::fixtures_dir as fixtures;
+use terraspec_tests::{fixtures_dir as fixtures, repo_root};
 use terraspecd::inference::buffers::Predictions;
 use terraspecd::inference::io_table::{IoTableError, Output, OUTPUTS};
 use terraspecd::inference::{EngineError, InferenceEngine};
 
 fn load_engine(name: &str) -> Result<InferenceEngine, EngineError> {
+    load_path(&fixtures().join(name))
+}
+
+fn load_path(path: &std::path::Path) -> Result<InferenceEngine, EngineError> {
     let cfg = Inference { max_batch: 4, provider: ProviderChoice::Cpu, ..Inference::default() };
-    InferenceEngine::load(&cfg, &fixtures().join(name), std::path::Path::new(""), &mut |_| {})
+    InferenceEngine::load(&cfg, path, std::path::Path::new(""), &mut |_| {})
 }
 
 /// The engine, or its error with every source.
@@ -64,6 +68,25 @@ fn a_contract_2_model_still_loads_with_its_embedding_optional() {
     assert!(info.embedding.is_none() && info.calibration.is_none());
     assert!(info.io.outputs.iter().all(|e| e.required || e.name() == "embedding"), "{:?}", info.io.outputs);
     engine.run(2).expect("runs");
+}
+
+#[test]
+fn the_shipped_model_is_contract_3_and_the_committed_v2_model_still_runs() {
+    let models = repo_root().join("models");
+    let mut v3 = load_path(&models.join("terraspec-rsnet-cell.onnx")).map_err(|e| Chain(&e).to_string()).unwrap();
+    let info = v3.info().clone();
+    assert_eq!((info.contract, info.embedding.as_ref().map(|e| e.width)), (3, Some(64)));
+    let calibration = info.calibration.expect("the shipped model states its temperatures");
+    assert!(calibration.class_temperature > 1.0, "{calibration:?}: the class head is tempered, not sharpened");
+    v3.run(2).expect("the shipped model runs");
+    let mut v2 = load_path(&models.join("terraspec-rsnet-cell-v2.onnx")).map_err(|e| Chain(&e).to_string()).unwrap();
+    let info = v2.info().clone();
+    assert!(info.contract == 2 && info.calibration.is_none(), "{info:?}");
+    let widths: Vec<_> = info.io.outputs.iter().map(|e| (e.name(), e.width())).collect();
+    assert!(widths.contains(&("embedding", 160)), "model v2 keeps its add-embedding output: {widths:?}");
+    v2.run(2).expect("model v2 runs");
+    let embedding = v2.predictions(2).output(Output::Embedding).to_vec();
+    assert!(embedding.len() == 2 * 160 && embedding.iter().all(|v| v.is_finite()));
 }
 
 #[test]
