@@ -105,14 +105,10 @@ fn path_heads(head: &TokenTree) -> Result<Vec<String>, String> {
         TokenTree::Punct(p) if p.as_char() == '*' => Err("terraspecd::* (a glob)".to_string()),
         TokenTree::Group(g) if g.delimiter() == Delimiter::Brace => {
             let items: Vec<TokenTree> = g.stream().into_iter().collect();
-            let mut heads = Vec::new();
-            for item in items.split(|t| matches!(t, TokenTree::Punct(p) if p.as_char() == ',')) {
-                match item.first() {
-                    Some(first) => heads.extend(path_heads(first)?),
-                    None => continue,
-                }
-            }
-            Ok(heads)
+            let comma = |t: &TokenTree| matches!(t, TokenTree::Punct(p) if p.as_char() == ',');
+            let lists: Vec<Vec<String>> =
+                items.split(comma).filter_map(<[_]>::first).map(path_heads).collect::<Result<_, _>>()?;
+            Ok(lists.concat())
         }
         _ => Err("terraspecd not followed by a path".to_string()),
     }

@@ -274,8 +274,8 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
     # the heads where they help on average.
     nested = {fam: transfer.factors(validations, leave_out=fam) if len(trained) > 1 else transfer.IDENTITY
               for fam in trained}
-    before = {fam: transfer_free_report(t["outputs"]["held_out"], t["held"]) for fam, t in trained.items()}
-    after = {fam: transfer_free_report(transfer.apply(t["outputs"]["held_out"], nested[fam]), t["held"])
+    before = {fam: transfer.head_reports(t["outputs"]["held_out"], t["held"]) for fam, t in trained.items()}
+    after = {fam: transfer.head_reports(transfer.apply(t["outputs"]["held_out"], nested[fam]), t["held"])
              for fam, t in trained.items()}
     decision = transfer.decide(before, after)
     transfer.write_decision(out, decision)
@@ -291,15 +291,6 @@ def run_lofo(data: Path, test: dict[str, np.ndarray], out: Path,
             "training": json.loads((t["best"].parent / DONE).read_text())})
     return {"folds": folds, "recipe": recipe, "minutes": minutes, "epochs": epochs, "init_from": init_from,
             "also_excluded": also_exclude, "samples": samples, "transfer": decision}
-
-
-def transfer_free_report(outputs: Outputs, arrays: dict[str, np.ndarray]) -> Json:
-    """ECE, NLL, Brier score and accuracy of both heads of `outputs` on `arrays` (the
-    condition's only where the model has a condition head)."""
-    found = {"class": metrics.probability_report(outputs[1], arrays["label"].astype(int))}
-    if outputs[3].shape[1] > 1:
-        found["condition"] = metrics.probability_report(outputs[3], arrays["condition"].astype(int))
-    return found
 
 
 def fold_mean(lofo: Json, key: str, part: str = "held_out") -> float:

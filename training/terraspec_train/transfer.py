@@ -28,6 +28,7 @@ from terraspec_train.calibrate import fit_temperature
 from terraspec_train.context import fixed_drop_mask
 from terraspec_train.data.families import family_index
 from terraspec_train.data.generate import select
+from terraspec_train.metrics import probability_report
 from terraspec_train.predict import Outputs, Predictor, load_predictor, predict_all
 
 #: Per head: its index in Outputs and the split's truth array.
@@ -100,6 +101,13 @@ def read_decision(folds_dir: Path) -> Json:
                                 "the transfer factors help, and writes it")
     decision: Json = json.loads(path.read_text())
     return decision
+
+
+def head_reports(outputs: Outputs, arrays: dict[str, np.ndarray]) -> Json:
+    """{head: ECE, NLL, Brier score and accuracy} of `outputs` on `arrays`, for each head the
+    model has (a v1 model has no condition head)."""
+    return {head: probability_report(outputs[i], arrays[truth].astype(int)) for head, (i, truth) in HEADS.items()
+            if outputs[i].shape[1] > 1}
 
 
 def apply(outputs: Outputs, found: Json) -> Outputs:

@@ -1,13 +1,13 @@
 //! A patch's appearance as the friction learner reads it: the model's embedding projected
 //! to a few dimensions, then standardised.
 //!
-//! The model's embedding (64 wide for model v3, 160 pooled trunk features for model v2) is projected by a fixed
-//! random Gaussian matrix to `K` dimensions (Johnson–Lindenstrauss: distances survive, the
-//! learner's cost and every cell's stored appearance shrink by D / K), the same matrix in
-//! every run (a fixed seed), so a snapshot's appearances stay valid. The projected values
-//! are standardised per dimension by their mean and std over the first views the map
-//! fuses (`learner.warmup-views`); then the statistics are frozen, so a pair's features
-//! never change after it was learned, and kept in the snapshot.
+//! The model's embedding (64 wide for model v3, 160 pooled trunk features for model v2) is
+//! projected by a fixed random Gaussian matrix to `K` dimensions (Johnson–Lindenstrauss:
+//! distances survive, the learner's cost and every cell's stored appearance shrink by
+//! D / K), the same matrix in every run (a fixed seed), so a snapshot's appearances stay
+//! valid. The projected values are standardised per dimension by their mean and std over
+//! the first views the map fuses (`learner.warmup-views`); then the statistics are frozen,
+//! so a pair's features never change after it was learned, and kept in the snapshot.
 
 /// Seed of the projection (any fixed value; changing it invalidates snapshots' appearances).
 const PROJECTION_SEED: u64 = 0x7e44_a5ec_f00d_2027;
