@@ -550,7 +550,7 @@ impl Default for RawCondition {
             change: true,
             neighbours: true,
             wheels: true,
-            head_weight: 2.0,
+            head_weight: 1.0,
             hold_s: 120.0,
             switch_ratio: 3.0,
             decide_probability: 0.6,

@@ -26,10 +26,6 @@ use crate::contact::ContactLayer;
 use crate::window::Window;
 use evidence::{margin, update, EvidenceParams, Likelihood};
 
-/// Views after which a cell's fused head probabilities count in full (before, its first
-/// views would move its condition most, and it would flicker).
-const HEAD_VIEWS: u32 = 3;
-
 /// A cell published this confidently takes the view's brightness as its reference.
 const CONFIDENT: f32 = 0.8;
 
@@ -455,13 +451,13 @@ impl ConditionLayer {
 
     /// The head's factor for cell `state` at `now_ns`: its fused condition probabilities,
     /// worth `condition.head-weight` views however many views it fused (they share their
-    /// error) once it has [`HEAD_VIEWS`], less before; what they say fades as the
-    /// condition may have changed since they were seen (by exp(−age / hold-s)).
+    /// error; the head is calibrated per view, so its first view is worth as much as its
+    /// fused hundredth); what they say fades as the condition may have changed since they
+    /// were seen (by exp(−age / hold-s)).
     fn head(&self, state: &CellState, now_ns: u64) -> Likelihood {
         let (_, probs) = state.probabilities();
-        let views = state.observations.min(HEAD_VIEWS) as f32 / HEAD_VIEWS as f32;
         let fresh = (-seconds_between(state.last_ns, now_ns) / self.hold_s).exp();
-        self.params.head(&probs, views * fresh)
+        self.params.head(&probs, fresh)
     }
 
     /// The wheels' likelihood for cell `state` at `now_ns`: its measured friction against
