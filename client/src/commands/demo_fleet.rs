@@ -51,8 +51,6 @@ pub const FLEET_BUDGET: u32 = 24;
 const MATCH_WINDOW_NS: u64 = 1_000_000_000;
 /// How long robot 1's fleet process is stopped in each stall window.
 const STALL: Duration = Duration::from_secs(5);
-/// Remote latency is not sampled for this long after a stall.
-const SETTLE: Duration = Duration::from_secs(3);
 /// Local latency is sampled only after this long (the later robots' daemons load their
 /// models meanwhile, on the same cores).
 const WARM_UP: Duration = Duration::from_secs(10);
@@ -69,8 +67,9 @@ struct FleetSummary {
     fleet_remote_latency_p50_ms: Option<f64>,
     fleet_remote_latency_p99_ms: Option<f64>,
     fleet_remote_latency_samples: usize,
-    /// Robot 0's frame → map p99 while robot 1's fleet process is stopped (SIGSTOP, two
-    /// 5 s windows), and outside them; the sample counts.
+    /// Robot 0's frame → map p99 while robot 1's fleet process is stopped (SIGSTOP, 5 s
+    /// windows every 10 s in the run's second half), and outside them after the warm-up;
+    /// the sample counts.
     fleet_local_p99_ms_during_stall: Option<f64>,
     fleet_local_p99_ms_without_stall: Option<f64>,
     fleet_local_samples: [usize; 2],
@@ -191,7 +190,7 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         let t = start.elapsed();
         let stalled = stalls.iter().any(|(from, to)| (*from..*to).contains(&t));
         latency.warm = t >= WARM_UP;
-        latency.remote_clean = !stalls.iter().any(|(from, to)| (*from..*to + SETTLE).contains(&t));
+        latency.remote_clean = stalls.first().is_none_or(|(from, _)| t < *from);
         if stalled != latency.stalled {
             // SIGSTOP / SIGCONT robot 1's fleet process: a peer whose network side hangs.
             let signal = if stalled { libc::SIGSTOP } else { libc::SIGCONT };
@@ -232,13 +231,13 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
     print(&summary, args.json)
 }
 
-/// When robot 1's fleet process is stopped: two windows of [`STALL`], at a third and two
-/// thirds of the run, so stalled and running stretches interleave.
-fn stall_windows(duration: Duration) -> [(Duration, Duration); 2] {
-    [1, 2].map(|k| {
-        let from = duration * k / 3;
-        (from, from + STALL)
-    })
+/// When robot 1's fleet process is stopped: from half the run (and the warm-up's end) on,
+/// [`STALL`] stopped then [`STALL`] running, over and over, so stalled and running
+/// stretches interleave; the first half is the remote latency's (a stopped peer's words
+/// wait for it and, matched by their stamps, would blur the others' latency for a while).
+fn stall_windows(duration: Duration) -> Vec<(Duration, Duration)> {
+    let starts = (0u32..).map(|k| (duration / 2).max(WARM_UP) + 2 * STALL * k);
+    starts.take_while(|from| *from + STALL <= duration).map(|from| (from, from + STALL)).collect()
 }
 
 /// Sends `signal` to robot `r`'s fleet process, if it has one.
@@ -316,7 +315,7 @@ struct Latency {
     stalled: bool,
     /// Past the start-up (the daemons loading their models): local samples count.
     warm: bool,
-    /// No stall now or lately: remote latency samples count (a stalled peer's words wait
+    /// Before the first stall: remote latency samples count (a stalled peer's words wait
     /// for it, which is the stall's latency, not the fleet's).
     remote_clean: bool,
 }
@@ -564,4 +563,25 @@ fn print(s: &FleetSummary, json: bool) -> Result<()> {
     }
     println!("maps: {}", s.pngs.join(", "));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stalls_alternate_with_running_stretches_as_long_in_the_second_half() {
+        let run = Duration::from_secs(60);
+        let windows = stall_windows(run);
+        assert_eq!(windows.len(), 3, "{windows:?}");
+        assert_eq!(windows[0].0, run / 2);
+        for pair in windows.windows(2) {
+            assert_eq!(pair[0].1 - pair[0].0, STALL);
+            assert_eq!(pair[1].0 - pair[0].1, STALL, "{windows:?}");
+        }
+        assert_eq!(run - windows[2].1, STALL);
+        // A short run still stalls after the warm-up, or not at all.
+        assert_eq!(stall_windows(Duration::from_secs(16)), vec![(WARM_UP, WARM_UP + STALL)]);
+        assert!(stall_windows(WARM_UP + STALL / 2).is_empty());
+    }
 }
