@@ -229,6 +229,10 @@ pub struct DemoArgs {
     /// friction figures a fleet run is compared with.
     #[arg(long, requires = "fleet")]
     pub fleet_alone: bool,
+    /// With `--fleet`: the robots share each cell's spectrum too (`share.spectra`), to
+    /// measure what spectra cost on the network.
+    #[arg(long, requires = "fleet", conflicts_with = "fleet_alone")]
+    pub fleet_spectra: bool,
     /// Serve the map to ROS 2 while the demo runs: a terraspec-fleet with its ROS 2 face
     /// (grid_map_msgs/GridMap on /terraspec/grid_map over rmw_zenoh's protocol, listening on
     /// ENDPOINT; any Zenoh peer or ROS 2 node with rmw_zenoh connecting there sees it;

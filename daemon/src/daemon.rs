@@ -149,8 +149,8 @@ impl Daemon {
         });
         let remote = remote.transpose().map_err(BuildError::Remote)?;
         if remote.is_some() {
-            let slots = map.window().len();
-            map = map.with_remote(Some(RemoteLayer::new(slots, RemoteSettings::from(&config.remote))));
+            let (slots, bands) = (map.window().len(), map.bands());
+            map = map.with_remote(Some(RemoteLayer::new(slots, bands, RemoteSettings::from(&config.remote))));
         }
         // A run's first epoch is its start time and each reset moves it on, so a planner tells
         // a restart (whose restored sequence may repeat) or a reset from a gap.

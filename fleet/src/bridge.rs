@@ -350,6 +350,7 @@ impl Bridge {
             resolution: h.resolution,
             classes: self.classes.clone(),
             conditions: self.conditions.clone(),
+            bands: if self.config.share.spectra { h.band_count as usize } else { 0 },
             cells: sample.payload()[..count].to_vec(),
         };
         match kind {
@@ -560,6 +561,7 @@ impl Bridge {
             resolution: m.resolution,
             class_count: m.classes.len() as u32,
             condition_count: m.conditions.len() as u32,
+            band_count: m.bands as u32,
             trust: self.config.trust(robot),
             robot: encode_name(robot),
             ..EvidenceHeader::default()

@@ -80,6 +80,9 @@ pub struct ZenohSettings {
 pub struct Share {
     /// Share evidence with the fleet (false: only the ROS 2 face runs).
     pub enabled: bool,
+    /// Send each cell's fused spectrum with its evidence (a byte a band).
+    #[serde(default)]
+    pub spectra: bool,
     /// Remote samples buffered between the network and the daemon (oldest dropped).
     pub queue: usize,
     /// Longest message accepted from the network (bytes).

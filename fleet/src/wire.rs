@@ -2,16 +2,20 @@
 //! little-endian, never a dump of `#[repr(C)]` memory, so a peer in any language reads it.
 //!
 //! ```text
-//! header  magic "TSFL" | version u16 (=1) | kind u8 | flags u8 (bit 0: body deflated)
-//!         epoch u64 | sequence u64 | part u16 | parts u16 | counter u32 | resolution f32
-//!         class_count u8 | condition_count u8 | names (u8 length + UTF-8) per class, then
-//!         per condition | cell_count u32 | body_len u32 | body (body_len bytes)
+//! header  magic "TSFL" | version u16 (=1) | kind u8 | flags u8 (bit 0: body deflated;
+//!         bit 1: cells carry spectra) | epoch u64 | sequence u64 | part u16 | parts u16 |
+//!         counter u32 | resolution f32 | class_count u8 | condition_count u8 | names
+//!         (u8 length + UTF-8) per class, then per condition | band_count u8 (only with
+//!         flag bit 1; 1 to 64) | cell_count u32 | body_len u32 | body (body_len bytes)
 //! cell    gx i32 | gy i32 | class probs u16 × class_count | condition probs u16 ×
 //!         condition_count (probability × 65535, rounded) | friction_mean f32 |
 //!         friction_std f32 | evidence f32 | measured_evidence f32 | observed_age_ms u32 |
 //!         measured_age_ms u32 | observations u32 | measurements u32 | class_id u8 |
-//!         condition_id u8 | provenance u8 | flags u8
+//!         condition_id u8 | provenance u8 | flags u8 | spectrum u8 × band_count
+//!         (reflectance × 255, rounded; only with flag bit 1)
 //! ```
+//!
+//! A message without spectra is byte for byte what a peer that predates them sends.
 //!
 //! Decoding judges every length before it reads, caps what a deflated body may inflate to,
 //! and refuses trailing bytes; a decoded cell still goes through the daemon's own checks.
@@ -23,7 +27,7 @@ use flate2::write::DeflateEncoder;
 use flate2::Compression;
 
 use terraspec_ipc::evidence::{EvidenceCell, EvidenceKind};
-use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
+use terraspec_ipc::{MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 /// The first four bytes of every message.
 pub const MAGIC: [u8; 4] = *b"TSFL";
@@ -31,6 +35,9 @@ pub const MAGIC: [u8; 4] = *b"TSFL";
 pub const VERSION: u16 = 1;
 /// Bit of the flags byte: the body is deflate-compressed (RFC 1951).
 pub const FLAG_DEFLATE: u8 = 1;
+/// Bit of the flags byte: a band count follows the names and each cell ends with its
+/// quantised spectrum.
+pub const FLAG_SPECTRA: u8 = 2;
 /// Most cells one message may carry.
 pub const MAX_CELLS: u32 = 65_536;
 /// Longest class or condition name (bytes).
@@ -58,6 +65,8 @@ pub struct Message {
     pub classes: Vec<String>,
     /// The model's condition names.
     pub conditions: Vec<String>,
+    /// Spectrum bands each cell carries (0: none; the cells' spectra are not sent).
+    pub bands: usize,
     /// The cells.
     pub cells: Vec<EvidenceCell>,
 }
@@ -94,18 +103,22 @@ pub enum WireError {
     Trailing(usize),
 }
 
-/// Bytes of one cell on the wire with `classes` classes and `conditions` conditions.
-pub fn cell_bytes(classes: usize, conditions: usize) -> usize {
-    8 + 2 * (classes + conditions) + 4 * 8 + 4
+/// Bytes of one cell on the wire with `classes` classes, `conditions` conditions and
+/// `bands` spectrum bands (0: no spectra).
+pub fn cell_bytes(classes: usize, conditions: usize, bands: usize) -> usize {
+    8 + 2 * (classes + conditions) + 4 * 8 + 4 + bands
 }
 
-/// Encodes `m`, deflating the body when `compress`, into `out` (cleared first).
+/// Encodes `m`, deflating the body when `compress`, into `out` (cleared first); its
+/// spectra go out when `m.bands` is not 0 (at most [`MAX_BANDS`] of them).
 pub fn encode(m: &Message, compress: bool, out: &mut Vec<u8>) {
+    let bands = m.bands.min(MAX_BANDS);
     out.clear();
     out.extend_from_slice(&MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());
     out.push(m.kind as u8);
-    out.push(if compress { FLAG_DEFLATE } else { 0 });
+    let spectra = if bands > 0 { FLAG_SPECTRA } else { 0 };
+    out.push(if compress { FLAG_DEFLATE } else { 0 } | spectra);
     out.extend_from_slice(&m.epoch.to_le_bytes());
     out.extend_from_slice(&m.sequence.to_le_bytes());
     out.extend_from_slice(&m.part.to_le_bytes());
@@ -119,10 +132,14 @@ pub fn encode(m: &Message, compress: bool, out: &mut Vec<u8>) {
         out.push(bytes.len() as u8);
         out.extend_from_slice(bytes);
     }
+    if bands > 0 {
+        out.push(bands as u8);
+    }
     out.extend_from_slice(&(m.cells.len() as u32).to_le_bytes());
-    let mut body = Vec::with_capacity(m.cells.len() * cell_bytes(m.classes.len(), m.conditions.len()));
+    let mut body = Vec::with_capacity(m.cells.len() * cell_bytes(m.classes.len(), m.conditions.len(), bands));
     for c in &m.cells {
         encode_cell(c, m.classes.len(), m.conditions.len(), &mut body);
+        body.extend_from_slice(&c.spectrum[..bands]);
     }
     if compress {
         let mut encoder = DeflateEncoder::new(Vec::with_capacity(body.len() / 2), Compression::fast());
@@ -219,7 +236,7 @@ pub fn decode(bytes: &[u8]) -> Result<Message, WireError> {
         k => return Err(WireError::Kind(k)),
     };
     let flags = r.u8()?;
-    if flags & !FLAG_DEFLATE != 0 {
+    if flags & !(FLAG_DEFLATE | FLAG_SPECTRA) != 0 {
         return Err(WireError::Flags(flags));
     }
     let (epoch, sequence, part, parts) = (r.u64()?, r.u64()?, r.u16()?, r.u16()?);
@@ -233,6 +250,10 @@ pub fn decode(bytes: &[u8]) -> Result<Message, WireError> {
     }
     let classes = (0..class_count).map(|_| r.name()).collect::<Result<Vec<_>, _>>()?;
     let conditions = (0..condition_count).map(|_| r.name()).collect::<Result<Vec<_>, _>>()?;
+    let bands = if flags & FLAG_SPECTRA != 0 { r.u8()? as usize } else { 0 };
+    if flags & FLAG_SPECTRA != 0 && !(1..=MAX_BANDS).contains(&bands) {
+        return Err(WireError::Limit("a band count outside 1 to 64"));
+    }
     let cell_count = r.u32()?;
     if cell_count > MAX_CELLS {
         return Err(WireError::Limit("more cells than a message may carry"));
@@ -242,7 +263,7 @@ pub fn decode(bytes: &[u8]) -> Result<Message, WireError> {
     if r.at != bytes.len() {
         return Err(WireError::Trailing(bytes.len() - r.at));
     }
-    let want = cell_count as usize * cell_bytes(class_count, condition_count);
+    let want = cell_count as usize * cell_bytes(class_count, condition_count, bands);
     let inflated;
     let body = if flags & FLAG_DEFLATE != 0 {
         let mut out = Vec::with_capacity(want);
@@ -257,11 +278,12 @@ pub fn decode(bytes: &[u8]) -> Result<Message, WireError> {
         return Err(if flags & FLAG_DEFLATE != 0 { WireError::Inflate } else { WireError::Truncated(r.at) });
     }
     let mut b = Reader { bytes: body, at: 0 };
-    let cells = (0..cell_count).map(|_| decode_cell(&mut b, class_count, condition_count)).collect::<Result<_, _>>()?;
-    Ok(Message { kind, epoch, sequence, part, parts, counter, resolution, classes, conditions, cells })
+    let cells =
+        (0..cell_count).map(|_| decode_cell(&mut b, class_count, condition_count, bands)).collect::<Result<_, _>>()?;
+    Ok(Message { kind, epoch, sequence, part, parts, counter, resolution, classes, conditions, bands, cells })
 }
 
-fn decode_cell(r: &mut Reader<'_>, classes: usize, conditions: usize) -> Result<EvidenceCell, WireError> {
+fn decode_cell(r: &mut Reader<'_>, classes: usize, conditions: usize, bands: usize) -> Result<EvidenceCell, WireError> {
     let mut c = EvidenceCell { gx: r.i32()?, gy: r.i32()?, ..EvidenceCell::default() };
     for p in c.class_probs[..classes].iter_mut().chain(&mut c.condition_probs[..conditions]) {
         *p = f32::from(r.u16()?) / 65535.0;
@@ -272,6 +294,7 @@ fn decode_cell(r: &mut Reader<'_>, classes: usize, conditions: usize) -> Result<
     (c.observed_age_ms, c.measured_age_ms, c.observations, c.measurements) = (r.u32()?, r.u32()?, r.u32()?, r.u32()?);
     let [class_id, condition_id, provenance, flags] = r.array()?;
     (c.class_id, c.condition_id, c.provenance, c.flags) = (class_id, condition_id, provenance, flags);
+    c.spectrum[..bands].copy_from_slice(r.take(bands)?);
     Ok(c)
 }
 
@@ -323,14 +346,24 @@ pub(crate) mod tests {
             resolution: 0.25,
             classes: vec!["grass".into(), "asphalt".into(), "gravel".into()],
             conditions: vec!["dry".into(), "wet".into(), "icy".into()],
+            bands: 0,
             cells,
         }
     }
 
+    /// [`message`] with a 5-band spectrum in every cell.
+    pub(crate) fn spectral_message(cells: usize) -> Message {
+        let mut m = message(cells);
+        for (i, c) in m.cells.iter_mut().enumerate() {
+            c.spectrum[..5].copy_from_slice(&[10, 60, 120 + i as u8, 200, 255]);
+        }
+        Message { bands: 5, ..m }
+    }
+
     fn assert_close(a: &Message, b: &Message) {
         assert_eq!(
-            (a.kind, a.epoch, a.sequence, a.part, a.parts, a.counter),
-            (b.kind, b.epoch, b.sequence, b.part, b.parts, b.counter)
+            (a.kind, a.epoch, a.sequence, a.part, a.parts, a.counter, a.bands),
+            (b.kind, b.epoch, b.sequence, b.part, b.parts, b.counter, b.bands)
         );
         assert_eq!((&a.classes, &a.conditions, a.cells.len()), (&b.classes, &b.conditions, b.cells.len()));
         for (x, y) in a.cells.iter().zip(&b.cells) {
@@ -356,7 +389,36 @@ pub(crate) mod tests {
         encode(&m, false, &mut plain);
         assert!(bytes.len() < plain.len() / 2, "deflated {} of {}", bytes.len(), plain.len());
         // 38 fixed header bytes, 33 of names, the cell count and body length, the cells.
-        assert_eq!(plain.len(), 38 + 33 + 8 + 50 * cell_bytes(3, 3));
+        assert_eq!(plain.len(), 38 + 33 + 8 + 50 * cell_bytes(3, 3, 0));
+    }
+
+    #[test]
+    fn spectra_round_trip_and_a_message_without_them_does_not_send_them() {
+        let m = spectral_message(20);
+        let mut bytes = Vec::new();
+        for compress in [false, true] {
+            encode(&m, compress, &mut bytes);
+            let back = decode(&bytes).unwrap();
+            assert_close(&back, &m);
+            assert_eq!(back.cells[3].spectrum[..6], [10, 60, 123, 200, 255, 0]);
+        }
+        encode(&m, false, &mut bytes);
+        // One band-count byte and five bytes a cell more.
+        assert_eq!(bytes.len(), 38 + 33 + 1 + 8 + 20 * cell_bytes(3, 3, 5));
+        // Bands off: the cells' spectra stay home, and the bytes are a spectra-free message's.
+        let mut off = Vec::new();
+        encode(&Message { bands: 0, ..m.clone() }, false, &mut off);
+        let mut plain = Vec::new();
+        encode(&message(20), false, &mut plain);
+        assert_eq!(off, plain);
+        assert_eq!(decode(&off).unwrap().cells[3].spectrum, [0; MAX_BANDS]);
+        // A band count of 0 or beyond the contract behind the spectra flag is refused.
+        let at = 38 + 33;
+        for bad in [0u8, 65] {
+            let mut b = bytes.clone();
+            b[at] = bad;
+            assert_eq!(decode(&b), Err(WireError::Limit("a band count outside 1 to 64")));
+        }
     }
 
     #[test]
@@ -400,7 +462,7 @@ pub(crate) mod tests {
         let mut rng = Rng(0x7e55_ec7a);
         let (mut plain, mut packed) = (Vec::new(), Vec::new());
         encode(&message(6), false, &mut plain);
-        encode(&message(6), true, &mut packed);
+        encode(&spectral_message(6), true, &mut packed);
         let (mut refused, mut decoded, mut cells_refused) = (0, 0, 0);
         for i in 0..10_000 {
             let original = if i % 2 == 0 { &plain } else { &packed };
@@ -443,7 +505,7 @@ pub(crate) mod tests {
                     assert!(!resized, "a message cut or padded to {} bytes decoded", b.len());
                     decoded += 1;
                     let (k, c) = (m.classes.len(), m.conditions.len());
-                    cells_refused += m.cells.iter().filter(|cell| !cell.validate(k, c)).count();
+                    cells_refused += m.cells.iter().filter(|cell| !cell.validate(k, c, m.bands)).count();
                 }
             }
         }

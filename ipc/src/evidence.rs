@@ -12,7 +12,7 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::{CLASS_NAME_LEN, MAX_CLASSES, MAX_CONDITIONS};
+use crate::{CLASS_NAME_LEN, MAX_BANDS, MAX_CLASSES, MAX_CONDITIONS};
 
 /// Bytes of a robot's name ([`EvidenceHeader::robot`]), NUL-padded UTF-8.
 pub const ROBOT_NAME_LEN: usize = 32;
@@ -94,6 +94,9 @@ pub struct EvidenceHeader {
     pub class_count: u32,
     /// Conditions in use (≤ [`MAX_CONDITIONS`]).
     pub condition_count: u32,
+    /// Bands of each cell's [`EvidenceCell::spectrum`] in use (≤ [`MAX_BANDS`]; 0: the
+    /// cells carry no spectrum).
+    pub band_count: u32,
     /// Remote: how far the receiving fleet trusts the sender, in (0, 1] (its evidence
     /// counts this much of the sender's own weight); own: 1.
     pub trust: f32,
@@ -127,6 +130,7 @@ impl Default for EvidenceHeader {
             cell_count: 0,
             class_count: 0,
             condition_count: 0,
+            band_count: 0,
             trust: 1.0,
             part: 0,
             parts: 1,
@@ -197,6 +201,9 @@ pub struct EvidenceCell {
     pub provenance: u8,
     /// The sender's [`crate::map::cell_flags`] (`NOVEL`, `SHIFTED`).
     pub flags: u8,
+    /// The cell's fused reflectance spectrum, quantised ([`quantise_reflectance`]), over
+    /// the header's `band_count` bands; zero past them.
+    pub spectrum: [u8; MAX_BANDS],
 }
 
 impl Default for EvidenceCell {
@@ -218,20 +225,33 @@ impl Default for EvidenceCell {
             condition_id: crate::map::NO_CONDITION,
             provenance: 0,
             flags: 0,
+            spectrum: [0; MAX_BANDS],
         }
     }
+}
+
+/// A reflectance in [0, 1] as one byte of [`EvidenceCell::spectrum`]: `round(r × 255)`,
+/// clamped to [0, 1] first (NaN reads 0). The step, 1/255, is far below a fused spectrum's
+/// own error.
+pub fn quantise_reflectance(r: f32) -> u8 {
+    (r.clamp(0.0, 1.0) * 255.0).round() as u8
+}
+
+/// The reflectance a byte of [`EvidenceCell::spectrum`] stands for.
+pub fn reflectance(q: u8) -> f32 {
+    f32::from(q) / 255.0
 }
 
 /// Highest friction coefficient a remote cell may claim.
 pub const MAX_FRICTION: f32 = 3.0;
 
 impl EvidenceCell {
-    /// True when every field the daemon uses is in range for a message of `classes` classes
-    /// and `conditions` conditions: finite probabilities in [0, 1] summing to 1 (± 1 %) or
-    /// all zero, zero past the counts; friction in [0, [`MAX_FRICTION`]] with a finite,
-    /// positive std; finite non-negative evidence; an observed or measured age; ids in
-    /// range or their sentinels.
-    pub fn validate(&self, classes: usize, conditions: usize) -> bool {
+    /// True when every field the daemon uses is in range for a message of `classes` classes,
+    /// `conditions` conditions and `bands` spectrum bands: finite probabilities in [0, 1]
+    /// summing to 1 (± 1 %) or all zero, zero past the counts; friction in [0,
+    /// [`MAX_FRICTION`]] with a finite, positive std; finite non-negative evidence; an
+    /// observed or measured age; ids in range or their sentinels; no spectrum past `bands`.
+    pub fn validate(&self, classes: usize, conditions: usize, bands: usize) -> bool {
         let probs_ok = |p: &[f32], n: usize| {
             let (used, rest) = p.split_at(n.min(p.len()));
             let sum: f32 = used.iter().sum();
@@ -253,6 +273,7 @@ impl EvidenceCell {
             && (self.observed_age_ms != NEVER || self.measured_age_ms != NEVER)
             && id_ok(self.class_id, classes)
             && id_ok(self.condition_id, conditions)
+            && self.spectrum.iter().skip(bands).all(|q| *q == 0)
     }
 
     /// True when the class probabilities hold anything (a cell seen by a camera).
@@ -281,8 +302,10 @@ mod tests {
 
     #[test]
     fn a_well_formed_cell_passes_and_each_broken_field_fails() {
-        assert!(seen().validate(2, 3));
-        let broken: [fn(&mut EvidenceCell); 11] = [
+        let mut spectral = seen();
+        spectral.spectrum[..3].copy_from_slice(&[10, 200, 255]);
+        assert!(spectral.validate(2, 3, 3));
+        let broken: [fn(&mut EvidenceCell); 12] = [
             |c| c.class_probs[0] = f32::NAN,
             |c| c.class_probs[0] = 0.5,
             |c| c.class_probs[5] = 0.1,
@@ -294,11 +317,12 @@ mod tests {
             |c| c.observed_age_ms = NEVER,
             |c| c.class_id = 2,
             |c| c.condition_id = 3,
+            |c| c.spectrum[3] = 1,
         ];
         for (i, breaks) in broken.iter().enumerate() {
             let mut c = seen();
             breaks(&mut c);
-            assert!(!c.validate(2, 3), "broken field {i} passed");
+            assert!(!c.validate(2, 3, 3), "broken field {i} passed");
         }
     }
 
@@ -311,7 +335,17 @@ mod tests {
             measured_age_ms: 5,
             ..Default::default()
         };
-        assert!(c.validate(8, 3));
+        assert!(c.validate(8, 3, 0));
         assert!(!c.has_classes());
+    }
+
+    #[test]
+    fn a_reflectance_survives_quantising_to_half_a_step() {
+        for r in [0.0f32, 0.001, 0.25, 0.5, 0.731, 1.0] {
+            assert!((reflectance(quantise_reflectance(r)) - r).abs() <= 0.5 / 255.0 + 1e-7, "{r}");
+        }
+        assert_eq!(quantise_reflectance(-0.2), 0);
+        assert_eq!(quantise_reflectance(1.4), 255);
+        assert_eq!(quantise_reflectance(f32::NAN), 0);
     }
 }

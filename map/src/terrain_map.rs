@@ -19,7 +19,7 @@ use crate::learned::LearnedLayer;
 use crate::learner::LearnerReport;
 use crate::novelty::Novelty;
 use crate::planner_cell::{friction_std_at, to_cell, CellLayers};
-use crate::remote::entry::{to_evidence, RemoteEntry};
+use crate::remote::entry::{merge_spectrum, to_evidence, RemoteEntry};
 use crate::remote::{MessageId, RemoteLayer};
 use crate::spectral_noise::SpectralNoise;
 use crate::window::Window;
@@ -137,8 +137,9 @@ impl TerrainMap {
         self.remote.as_ref()
     }
 
-    /// Takes one remote message's `cells` (validated by the caller) from robot `id.robot`,
-    /// trusted `trust`, at map time `now_ns`: each cell in the window replaces the robot's
+    /// Takes one remote message's `cells` (validated by the caller; `spectra`: they carry
+    /// spectra of this map's bands) from robot `id.robot`, trusted `trust`, at map time
+    /// `now_ns`: each cell in the window replaces the robot's
     /// earlier word on it (unless that came from a later message) and is marked changed; a
     /// settled measurement of the sender's wheels teaches the friction learner once per
     /// drive ([`RemoteLayer::teach`]).
@@ -147,6 +148,7 @@ impl TerrainMap {
         &mut self,
         id: &MessageId<'_>,
         cells: &[EvidenceCell],
+        spectra: bool,
         trust: f32,
         now_ns: u64,
     ) -> Result<(u32, u32), RemoteRejection> {
@@ -161,7 +163,9 @@ impl TerrainMap {
                 outside += 1;
                 continue;
             };
-            if !layer.put(slot, row, RemoteEntry::from_evidence(cell, now_ns, trust, cap, id.sequence)) {
+            let entry = RemoteEntry::from_evidence(cell, now_ns, trust, cap, id.sequence);
+            let spectrum = spectra.then(|| &cell.spectrum[..self.bands.min(cell.spectrum.len())]);
+            if !layer.put(slot, row, entry, spectrum) {
                 continue;
             }
             taken += 1;
@@ -234,7 +238,8 @@ impl TerrainMap {
             let state = &self.states[slot];
             let mut cell = Cell::UNOBSERVED;
             to_cell(state, now_ns, stale_after_ns, p, &self.own_layers(slot), &mut cell);
-            if let Some(word) = to_evidence(&cell, self.window.world_of_slot(slot), now_ns) {
+            let spectrum = &self.spectrum_mean[slot * self.bands..(slot + 1) * self.bands];
+            if let Some(word) = to_evidence(&cell, self.window.world_of_slot(slot), spectrum, now_ns) {
                 out[written].write(word);
                 written += 1;
             }
@@ -517,9 +522,28 @@ impl TerrainMap {
         self.learned.as_ref().and_then(|l| l.friction(slot))
     }
 
-    /// Writes every cell's fused spectrum, ring order, `bands` values each.
+    /// Writes every cell's published spectrum (its own, other robots' merged in where they
+    /// shared one), ring order, `bands` values each.
     pub fn write_spectra(&self, out: &mut [MaybeUninit<f32>]) {
         out.write_copy_of_slice(&self.spectrum_mean);
+        let (Some(layer), b) = (self.remote.as_ref(), self.bands) else { return };
+        let mut merged = vec![0.0; b];
+        for slot in (0..self.states.len()).filter(|&s| layer.spectra(s).next().is_some()) {
+            self.published_spectrum(slot, &mut merged);
+            out[slot * b..(slot + 1) * b].write_copy_of_slice(&merged);
+        }
+    }
+
+    /// Slot `slot`'s published spectrum into `out` (`bands` values): its own fused spectrum,
+    /// with the spectra other robots shared averaged in by the class probabilities' weights
+    /// ([`merge_spectrum`]).
+    fn published_spectrum(&self, slot: usize, out: &mut [f32]) {
+        let b = self.bands;
+        out[..b].copy_from_slice(&self.spectrum_mean[slot * b..(slot + 1) * b]);
+        let Some(layer) = self.remote.as_ref() else { return };
+        let own: f32 = self.states[slot].class_evidence.iter().sum();
+        let params = layer.merge_params(0.0);
+        merge_spectrum(&mut out[..b], own, layer.spectra(slot), self.stamp_ns, &params);
     }
 
     /// Cells changed since [`Self::clear_changed`].
@@ -540,7 +564,7 @@ impl TerrainMap {
             let i = slot as usize;
             let mut update = CellUpdate { index: slot, ..Default::default() };
             to_cell(&self.states[i], self.stamp_ns, stale_after_ns, p, &self.layers(i), &mut update.cell);
-            update.spectrum[..b].copy_from_slice(&self.spectrum_mean[i * b..(i + 1) * b]);
+            self.published_spectrum(i, &mut update.spectrum[..b]);
             dst.write(update);
         }
     }
@@ -553,7 +577,9 @@ impl TerrainMap {
         self.changed.clear();
     }
 
-    /// The planner view, spectrum and per-band std of world cell `cell`.
+    /// The planner view, published spectrum and per-band std of world cell `cell` (the std
+    /// is the own fused spectrum's: other robots share no band variances, so a cell known
+    /// only from them reports the unknown band std, 1).
     pub fn lookup(
         &self,
         cell: (i64, i64),
@@ -564,7 +590,7 @@ impl TerrainMap {
     ) -> Option<Cell> {
         let slot = self.window.slot(cell)?;
         let b = self.bands;
-        spectrum[..b].copy_from_slice(&self.spectrum_mean[slot * b..(slot + 1) * b]);
+        self.published_spectrum(slot, spectrum);
         for (s, v) in std[..b].iter_mut().zip(&self.spectrum_var[slot * b..(slot + 1) * b]) {
             *s = v.max(0.0).sqrt();
         }
@@ -672,6 +698,21 @@ mod tests {
         }
     }
 
+    /// Another robot's word on the window's origin cell: seen 10 ms ago with 4 views'
+    /// evidence, friction `mean` ± `std`.
+    fn word_at_origin(map: &TerrainMap, mean: f32, std: f32) -> EvidenceCell {
+        let (ox, oy) = map.window().origin();
+        EvidenceCell {
+            gx: ox as i32,
+            gy: oy as i32,
+            friction_mean: mean,
+            friction_std: std,
+            evidence: 4.0,
+            observed_age_ms: 10,
+            ..Default::default()
+        }
+    }
+
     #[test]
     fn another_robots_word_goes_out_in_the_published_cell_but_never_as_own_evidence() {
         use crate::remote::{MessageId, RemoteSettings};
@@ -680,26 +721,21 @@ mod tests {
         let map = wrapped_map(&p);
         let slots = map.window().len();
         let settings = RemoteSettings { max_robots: 2, age_scale_s: 120.0, evidence_cap: 4.0 };
-        let mut map = map.with_remote(Some(RemoteLayer::new(slots, settings)));
+        let mut map = map.with_remote(Some(RemoteLayer::new(slots, 3, settings)));
         let mut own = vec![MaybeUninit::<EvidenceCell>::uninit(); slots];
         assert_eq!(map.write_own_evidence(&mut own, false, map.stamp_ns, u64::MAX, &p), slots, "every cell was fused");
+        // SAFETY: write_own_evidence initialised the first `slots` elements.
+        let first = unsafe { own[0].assume_init() };
+        let slot = map.window().slot((i64::from(first.gx), i64::from(first.gy))).unwrap();
+        let fused = &map.parts().1[slot * 3..slot * 3 + 3];
+        let shared: Vec<f32> = first.spectrum[..3].iter().map(|q| terraspec_ipc::evidence::reflectance(*q)).collect();
+        assert!(shared.iter().zip(fused).all(|(s, f)| (s - f).abs() <= 0.5 / 255.0 + 1e-6), "{shared:?} vs {fused:?}");
         map.clear_changed();
-        let (ox, oy) = map.window().origin();
-        let mut word = EvidenceCell {
-            gx: ox as i32,
-            gy: oy as i32,
-            friction_mean: 0.9,
-            friction_std: 0.01,
-            evidence: 4.0,
-            measured_evidence: 3.0,
-            observed_age_ms: 10,
-            measured_age_ms: 10,
-            ..Default::default()
-        };
+        let mut word = EvidenceCell { measured_evidence: 3.0, measured_age_ms: 10, ..word_at_origin(&map, 0.9, 0.01) };
         word.class_probs[..2].copy_from_slice(&[1.0, 0.0]);
         word.provenance = terraspec_ipc::map::provenance::SEEN | terraspec_ipc::map::provenance::MEASURED;
         let id = MessageId { robot: "b", epoch: 1, sequence: 1, kind: EvidenceKind::Update, part: 0 };
-        assert_eq!(map.fuse_remote(&id, &[word], 1.0, map.stamp_ns), Ok((1, 0)));
+        assert_eq!(map.fuse_remote(&id, &[word], false, 1.0, map.stamp_ns), Ok((1, 0)));
         assert_eq!(map.changed_count(), 1);
         assert_eq!(map.write_own_evidence(&mut own, false, map.stamp_ns, u64::MAX, &p), 0, "an echo");
         let mut updates = vec![MaybeUninit::<CellUpdate>::uninit(); 1];
@@ -710,6 +746,47 @@ mod tests {
         assert!(cell.friction_mean > 0.5, "the measured remote friction moved it: {}", cell.friction_mean);
         // The own evidence of the cell is still its own.
         assert_eq!(map.write_own_evidence(&mut own, true, map.stamp_ns, u64::MAX, &p), slots);
+    }
+
+    #[test]
+    fn a_shared_spectrum_is_published_for_a_cell_only_another_robot_saw() {
+        use crate::remote::{MessageId, RemoteSettings};
+        use terraspec_ipc::evidence::EvidenceKind;
+        let p = FusionParams::from(&RawFusion::default());
+        let settings = RemoteSettings { max_robots: 2, age_scale_s: 120.0, evidence_cap: 4.0 };
+        let mut map = TerrainMap::new(&RawMap { resolution: 1.0, width: 3, height: 2 }, 3)
+            .with_remote(Some(RemoteLayer::new(6, 3, settings)));
+        let (ox, oy) = map.window().origin();
+        let mut word =
+            EvidenceCell { provenance: terraspec_ipc::map::provenance::SEEN, ..word_at_origin(&map, 0.5, 0.1) };
+        word.class_probs[..2].copy_from_slice(&[0.0, 1.0]);
+        word.spectrum[..3].copy_from_slice(&[51, 102, 204]);
+        let want = [0.2, 0.4, 0.8];
+        let close = |got: &[f32]| got.iter().zip(&want).all(|(g, w)| (g - w).abs() < 1e-6);
+        let id = |sequence| MessageId { robot: "b", epoch: 1, sequence, kind: EvidenceKind::Update, part: 0 };
+        // Shared without its spectrum (the sender's fleet process keeps spectra off): nothing.
+        map.fuse_remote(&id(1), &[word], false, 1.0, map.stamp_ns).unwrap();
+        let (mut spectrum, mut std) = ([0.0; 3], [0.0; 3]);
+        map.lookup((ox, oy), u64::MAX, &p, &mut spectrum, &mut std).unwrap();
+        assert_eq!(spectrum, [0.0; 3]);
+        map.clear_changed();
+        map.fuse_remote(&id(2), &[word], true, 1.0, map.stamp_ns).unwrap();
+        let mut updates = vec![MaybeUninit::<CellUpdate>::uninit(); 1];
+        map.write_updates(&mut updates, u64::MAX, &p);
+        // SAFETY: write_updates initialises every element.
+        let update = unsafe { updates[0].assume_init() };
+        assert!(close(&update.spectrum[..3]), "{:?}", &update.spectrum[..3]);
+        let cell = map.lookup((ox, oy), u64::MAX, &p, &mut spectrum, &mut std).unwrap();
+        assert!(close(&spectrum), "{spectrum:?}");
+        assert_eq!(std, [1.0; 3], "no band variance is shared: unknown");
+        assert_eq!(cell.class_id, 1);
+        let mut all = vec![MaybeUninit::<f32>::uninit(); 6 * 3];
+        map.write_spectra(&mut all);
+        // SAFETY: write_spectra initialises every element.
+        let all: Vec<f32> = all.iter().map(|v| unsafe { v.assume_init() }).collect();
+        let slot = update.index as usize;
+        assert!(close(&all[slot * 3..slot * 3 + 3]));
+        assert_eq!(all.iter().filter(|v| **v != 0.0).count(), 3, "other cells untouched");
     }
 
     #[test]
@@ -725,7 +802,7 @@ mod tests {
         let settings = RemoteSettings { max_robots: 2, age_scale_s: 120.0, evidence_cap: 4.0 };
         let mut map = TerrainMap::new(&RawMap { resolution: 1.0, width: 3, height: 2 }, 3)
             .with_learned(Some(LearnedLayer::new(learner, 6, 6)))
-            .with_remote(Some(RemoteLayer::new(6, settings)));
+            .with_remote(Some(RemoteLayer::new(6, 3, settings)));
         let (ox, oy) = map.window().origin();
         let seen = (ox, oy);
         let obs = Observation {
@@ -759,17 +836,17 @@ mod tests {
         let learned = |map: &TerrainMap| map.learner_report().unwrap().learned;
         let id = |sequence| MessageId { robot: "b", epoch: 1, sequence, kind: EvidenceKind::Update, part: 0 };
         // Still under the sender's wheels: not yet.
-        map.fuse_remote(&id(1), &[word(seen.0, seen.1, 200)], 1.0, now).unwrap();
+        map.fuse_remote(&id(1), &[word(seen.0, seen.1, 200)], false, 1.0, now).unwrap();
         assert_eq!(learned(&map), 0);
         // Settled: taught once, however often the word comes again.
-        map.fuse_remote(&id(2), &[word(seen.0, seen.1, 2_000)], 1.0, now).unwrap();
-        map.fuse_remote(&id(3), &[word(seen.0, seen.1, 2_001)], 1.0, now + 1_000_000).unwrap();
+        map.fuse_remote(&id(2), &[word(seen.0, seen.1, 2_000)], false, 1.0, now).unwrap();
+        map.fuse_remote(&id(3), &[word(seen.0, seen.1, 2_001)], false, 1.0, now + 1_000_000).unwrap();
         assert_eq!(learned(&map), 1);
         // A cell this robot never saw has no appearance to learn on.
-        map.fuse_remote(&id(4), &[word(seen.0 + 1, seen.1, 2_000)], 1.0, now).unwrap();
+        map.fuse_remote(&id(4), &[word(seen.0 + 1, seen.1, 2_000)], false, 1.0, now).unwrap();
         assert_eq!(learned(&map), 1);
         // Another drive over the seen cell, later: taught again.
-        map.fuse_remote(&id(5), &[word(seen.0, seen.1, 2_000)], 1.0, now + 5_000_000_000).unwrap();
+        map.fuse_remote(&id(5), &[word(seen.0, seen.1, 2_000)], false, 1.0, now + 5_000_000_000).unwrap();
         assert_eq!(learned(&map), 2);
     }
 }

@@ -4,7 +4,8 @@
 //! camera. B's map must come to hold A's cells, with A's class, condition and friction,
 //! marked `REMOTE` and not `SEEN`; A's map must stay its own (nothing echoes back); killing
 //! A's fleet process loses nothing B holds, and a restarted one carries A's new views; a
-//! restarted daemon A (a new epoch) is rebuilt in B's view.
+//! restarted daemon A (a new epoch) is rebuilt in B's view. Through a router, with spectra
+//! shared, B's spectrum of a cell only A saw is A's.
 
 use std::path::Path;
 use std::process::Command;
@@ -19,21 +20,24 @@ use terraspec_tests::{
 
 /// Starts `terraspec-fleet` as `robot` of `fleet` for the daemon on `prefix`, in peer mode.
 fn start_fleet(dir: &Path, fleet: &str, robot: &str, prefix: &str, listen: u16, connect: &[u16]) -> ChildGuard {
-    start_fleet_as(dir, fleet, robot, prefix, "peer", Some(listen), connect)
+    let role = Role { mode: "peer", listen: Some(listen), connect, spectra: false };
+    start_fleet_as(dir, fleet, robot, prefix, &role)
 }
 
-/// Starts `terraspec-fleet` in Zenoh `mode`, listening on `listen` (none for a client).
-fn start_fleet_as(
-    dir: &Path,
-    fleet: &str,
-    robot: &str,
-    prefix: &str,
-    mode: &str,
+/// How a fleet process joins: its Zenoh mode and endpoints, and whether it shares spectra.
+struct Role<'a> {
+    mode: &'a str,
+    /// The port it listens on (none for a client).
     listen: Option<u16>,
-    connect: &[u16],
-) -> ChildGuard {
-    let connect: Vec<String> = connect.iter().map(|p| format!("\"tcp/127.0.0.1:{p}\"")).collect();
-    let listen = listen.map(|p| format!("\"tcp/127.0.0.1:{p}\"")).unwrap_or_default();
+    connect: &'a [u16],
+    spectra: bool,
+}
+
+/// Starts `terraspec-fleet` in `role`.
+fn start_fleet_as(dir: &Path, fleet: &str, robot: &str, prefix: &str, role: &Role<'_>) -> ChildGuard {
+    let connect: Vec<String> = role.connect.iter().map(|p| format!("\"tcp/127.0.0.1:{p}\"")).collect();
+    let listen = role.listen.map(|p| format!("\"tcp/127.0.0.1:{p}\"")).unwrap_or_default();
+    let mode = role.mode;
     let text = terraspec_fleet_default()
         .replace("name = \"fleet\"", &format!("name = \"{fleet}\""))
         .replace("robot = \"a\"", &format!("robot = \"{robot}\""))
@@ -42,7 +46,8 @@ fn start_fleet_as(
         .replace("listen = [\"tcp/127.0.0.1:7447\"]", &format!("listen = [{listen}]"))
         .replace("connect = []", &format!("connect = [{}]", connect.join(",")))
         .replace("keyframe-request-interval-ms = 1000", "keyframe-request-interval-ms = 200")
-        .replace("report-interval-ms = 10000", "report-interval-ms = 200");
+        .replace("report-interval-ms = 10000", "report-interval-ms = 200")
+        .replace("spectra = false", &format!("spectra = {}", role.spectra));
     let config = dir.join(format!("fleet-{robot}.toml"));
     std::fs::write(&config, text).expect("writing the fleet config");
     let mut cmd = Command::new(bin("terraspec-fleet"));
@@ -195,17 +200,42 @@ fn robots_meet_through_a_router() {
         DaemonProcess::start(dir.path(), name, &args)
     };
     let (_daemon_a, _daemon_b) = (daemon(&prefix_a, "daemon-a"), daemon(&prefix_b, "daemon-b"));
-    let planner_b = TestPlanner::open(&prefix_b);
+    let (planner_a, planner_b) = (TestPlanner::open(&prefix_a), TestPlanner::open(&prefix_b));
     wait_for("B's start-up map", WATCHDOG, || planner_b.latest_map());
     // The hub routes for the robots (a terraspec-fleet in router mode, without a daemon of
     // its own); the robots are its clients and never meet directly.
     let hub = free_port();
-    let _hub = start_fleet_as(dir.path(), &fleet, "hub", &prefix_hub, "router", Some(hub), &[]);
-    let _fleet_a = start_fleet_as(dir.path(), &fleet, "a", &prefix_a, "client", None, &[hub]);
-    let _fleet_b = start_fleet_as(dir.path(), &fleet, "b", &prefix_b, "client", None, &[hub]);
+    let router = Role { mode: "router", listen: Some(hub), connect: &[], spectra: false };
+    let _hub = start_fleet_as(dir.path(), &fleet, "hub", &prefix_hub, &router);
+    let hubs = [hub];
+    let client = |spectra| Role { mode: "client", listen: None, connect: &hubs, spectra };
+    let _fleet_a = start_fleet_as(dir.path(), &fleet, "a", &prefix_a, &client(true));
+    let _fleet_b = start_fleet_as(dir.path(), &fleet, "b", &prefix_b, &client(false));
     let mut camera = TestCamera::open(&prefix_a);
     wait_for("B's map to hold A's cells through the router", WATCHDOG, || {
         drive(&mut camera, 3);
         planner_b.latest_map().filter(|m| remote_only(m) >= 20)
     });
+    // A shares spectra: B's spectrum of a cell only A saw is A's, to the byte a band.
+    std::thread::sleep(Duration::from_millis(1500));
+    let map_a = wait_for("A's map", WATCHDOG, || planner_a.latest_map());
+    let map_b = wait_for("B's map", WATCHDOG, || planner_b.latest_map());
+    let heard = by_world(&map_b);
+    let (&(gx, gy), _) = by_world(&map_a).iter().find(|(k, _)| heard.contains_key(k)).expect("a cell only A saw");
+    let r = f64::from(map_a.header.resolution);
+    let (x, y) = ((gx as f64 + 0.5) * r, (gy as f64 + 0.5) * r);
+    let spectrum = |prefix: &str| -> Vec<f64> {
+        let mut cmd = Command::new(bin("terraspec"));
+        cmd.args(["query", &x.to_string(), &y.to_string(), "--prefix", prefix, "--json"]);
+        let out = run_bounded("terraspec query", cmd, WATCHDOG);
+        assert_eq!(out.code, Some(0), "{}", out.describe());
+        let answer: serde_json::Value = serde_json::from_str(&out.stdout).expect("JSON");
+        answer["spectrum"].as_array().unwrap().iter().map(|b| b["reflectance"].as_f64().unwrap()).collect()
+    };
+    let (of_a, of_b) = (spectrum(&prefix_a), spectrum(&prefix_b));
+    assert!(!of_a.is_empty() && of_a.iter().any(|v| *v > 0.0), "{of_a:?}");
+    assert_eq!(of_a.len(), of_b.len());
+    for (a, b) in of_a.iter().zip(&of_b) {
+        assert!((a - b).abs() <= 0.5 / 255.0 + 1e-5, "A {of_a:?} vs B {of_b:?}");
+    }
 }

@@ -81,6 +81,8 @@ struct FleetSummary {
     fleet_remote_class_accuracy_gap: Option<f64>,
     /// Whether the robots shared (false with `--fleet-alone`).
     fleet_sharing: bool,
+    /// Whether they shared spectra too (`--fleet-spectra`): the bytes figures include them.
+    fleet_spectra: bool,
     /// Per robot: friction MAE on the cells it saw that no robot drove over (compare a run
     /// with `--fleet-alone`, same seed, for `fleet_friction_mae_seen_only_alone`).
     fleet_friction_mae_seen_only: Vec<Option<f64>>,
@@ -161,7 +163,17 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         let report = dir.join(format!("{name}.json"));
         let fleet = match alone {
             true => None,
-            false => Some(start_fleet(&fleet_bin, &dir, &fleet_name, &name, &prefix, ports[k], &ports[..k], &report)?),
+            false => Some(start_fleet(
+                &fleet_bin,
+                &dir,
+                &fleet_name,
+                &name,
+                &prefix,
+                ports[k],
+                &ports[..k],
+                args.fleet_spectra,
+                &report,
+            )?),
         };
         let conn = Connection::open(&prefix, global.timeout)?;
         let names = ServiceNames::new(&prefix);
@@ -227,7 +239,9 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         }
     }
     let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?.clone();
-    let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir, &driven, args.fps.unwrap_or(FLEET_FPS))?;
+    let mut summary =
+        summarise(&robots, truth.as_ref(), &latency, elapsed, &dir, &driven, args.fps.unwrap_or(FLEET_FPS))?;
+    summary.fleet_spectra = args.fleet_spectra;
     print(&summary, args.json)
 }
 
@@ -277,7 +291,7 @@ fn start_camera(
 }
 
 /// Starts robot `robot`'s fleet process for the daemon on `prefix`, listening on `listen`
-/// and connecting to `connect`.
+/// and connecting to `connect`, sharing spectra when `spectra`.
 #[allow(clippy::too_many_arguments)]
 fn start_fleet(
     bin: &Path,
@@ -287,6 +301,7 @@ fn start_fleet(
     prefix: &str,
     listen: u16,
     connect: &[u16],
+    spectra: bool,
     report: &Path,
 ) -> Result<Child> {
     let endpoint = |p: &u16| toml::Value::from(format!("tcp/127.0.0.1:{p}"));
@@ -297,6 +312,7 @@ fn start_fleet(
         ("zenoh.listen", vec![endpoint(&listen)].into()),
         ("zenoh.connect", connect.iter().map(endpoint).collect::<Vec<_>>().into()),
         ("share.report-interval-ms", 1000.into()),
+        ("share.spectra", spectra.into()),
     ];
     super::fleet_process::start(bin, dir, robot, &edits, report)
 }
@@ -522,6 +538,7 @@ fn summarise(
         fleet_bytes_per_s_each: bytes,
         fleet_remote_class_accuracy_gap: gap,
         fleet_sharing: robots.iter().all(|r| r.fleet.is_some()),
+        fleet_spectra: false,
         fleet_friction_mae_seen_only: seen_only_mae,
         fleet_pairs: pairs,
         fleet_remote_only_cells: remote_only,

@@ -3,8 +3,8 @@
 //! contact intake.
 //!
 //! A message is refused whole for a foreign IPC version, a malformed header (unknown kind,
-//! robot name, trust, a count beyond the payload), another model's classes or conditions,
-//! or another resolution; within a message each malformed cell is refused alone. Robots
+//! robot name, trust, a count beyond the payload), another model's classes, conditions or
+//! spectrum bands (a message may carry no spectra), or another resolution; within a message each malformed cell is refused alone. Robots
 //! beyond `remote.max-robots`, re-sent and older messages are refused by the map's remote
 //! layer. Every refusal is counted by [`RemoteRejection`] reason; nothing is fused twice
 //! and nothing local changes.
@@ -59,7 +59,8 @@ impl LocalModel {
         let same_model = h.class_count as usize == classes
             && h.condition_count as usize == conditions
             && h.class_names[..classes.min(h.class_names.len())] == self.header.class_names[..classes]
-            && h.condition_names[..conditions.min(h.condition_names.len())] == self.header.condition_names[..conditions];
+            && h.condition_names[..conditions.min(h.condition_names.len())] == self.header.condition_names[..conditions]
+            && (h.band_count == 0 || h.band_count == self.header.band_count);
         if !same_model {
             return Some(RemoteRejection::Model);
         }
@@ -139,10 +140,11 @@ fn take(
     }
     let (classes, conditions) = (header.class_count as usize, header.condition_count as usize);
     valid.clear();
-    valid.extend(payload[..count].iter().filter(|c| c.validate(classes, conditions)));
+    let bands = header.band_count as usize;
+    valid.extend(payload[..count].iter().filter(|c| c.validate(classes, conditions, bands)));
     counters.reject(RemoteRejection::Cell, (count - valid.len()) as u64);
     let id = MessageId { robot, epoch: header.epoch, sequence: header.sequence, kind, part: header.part };
-    match map.fuse_remote(&id, valid, header.trust, now_ns) {
+    match map.fuse_remote(&id, valid, bands > 0, header.trust, now_ns) {
         Ok((taken, outside)) => {
             counters.cells += u64::from(taken);
             counters.reject(RemoteRejection::OutOfWindow, u64::from(outside));
@@ -159,7 +161,7 @@ mod tests {
     use terraspec_map::remote::{RemoteLayer, RemoteSettings};
 
     fn local() -> LocalModel {
-        let mut header = MapHeader { class_count: 2, condition_count: 3, ..MapHeader::default() };
+        let mut header = MapHeader { class_count: 2, condition_count: 3, band_count: 3, ..MapHeader::default() };
         header.class_names[0] = encode_name("grass");
         header.class_names[1] = encode_name("asphalt");
         for (slot, name) in header.condition_names.iter_mut().zip(["dry", "wet", "icy"]) {
@@ -171,7 +173,7 @@ mod tests {
     fn map() -> TerrainMap {
         let m = TerrainMap::new(&RawMap { resolution: 0.25, width: 8, height: 8 }, 3);
         let slots = m.window().len();
-        m.with_remote(Some(RemoteLayer::new(slots, RemoteSettings::from(&RawRemote::default()))))
+        m.with_remote(Some(RemoteLayer::new(slots, 3, RemoteSettings::from(&RawRemote::default()))))
     }
 
     fn header(robot: &str, sequence: u64, cells: usize) -> EvidenceHeader {
@@ -219,7 +221,7 @@ mod tests {
     #[test]
     fn each_malformed_header_is_refused_whole_and_counted_by_reason() {
         type Breaks = fn(&mut EvidenceHeader);
-        let cases: [(Breaks, RemoteRejection); 8] = [
+        let cases: [(Breaks, RemoteRejection); 9] = [
             (|h| h.version = 2, RemoteRejection::Version),
             (|h| h.kind = 9, RemoteRejection::Header),
             (|h| h.robot = [0; 32], RemoteRejection::Header),
@@ -227,6 +229,7 @@ mod tests {
             (|h| h.cell_count = 99, RemoteRejection::Header),
             (|h| h.class_names[1] = encode_name("gravel"), RemoteRejection::Model),
             (|h| h.condition_count = 2, RemoteRejection::Model),
+            (|h| h.band_count = 4, RemoteRejection::Model),
             (|h| h.resolution = 0.5, RemoteRejection::Resolution),
         ];
         for (breaks, reason) in cases {
@@ -238,6 +241,17 @@ mod tests {
             assert_eq!(counters.cells, 0);
             assert_eq!(m.changed_count(), 0, "{reason:?} changed the map");
         }
+    }
+
+    #[test]
+    fn a_spectrum_past_the_messages_bands_is_a_broken_cell() {
+        let mut m = map();
+        let mut spectral = cell(0, 0);
+        spectral.spectrum[..3].copy_from_slice(&[40, 80, 120]);
+        let h = EvidenceHeader { band_count: 3, ..header("a", 1, 1) };
+        assert_eq!(run(&mut m, h, &[spectral]).cells, 1);
+        let counters = run(&mut m, header("a", 2, 1), &[spectral]);
+        assert_eq!(counters.rejected[RemoteRejection::Cell as usize], 1, "bands in a message that announces none");
     }
 
     #[test]

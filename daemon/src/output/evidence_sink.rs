@@ -45,6 +45,7 @@ impl EvidenceSink {
             resolution: map.resolution,
             class_count: map.class_count,
             condition_count: map.condition_count,
+            band_count: map.band_count,
             class_names: map.class_names,
             condition_names: map.condition_names,
             remote_received: self.counters.received,

@@ -12,9 +12,11 @@
 //!   for a cell the map has not observed itself (the remote entry with the least variance).
 //!   A remote variance grows with age by the fusion's `friction-process-noise` and is
 //!   divided by the trust.
+//! - **Spectra**, where senders share them, are averaged with the class probabilities'
+//!   weights ([`merge_spectrum`]).
 
 use terraspec_core::probs::argmax;
-use terraspec_ipc::evidence::{EvidenceCell, NEVER};
+use terraspec_ipc::evidence::{quantise_reflectance, reflectance, EvidenceCell, NEVER};
 use terraspec_ipc::map::{cell_flags, provenance, Cell};
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
@@ -51,6 +53,8 @@ pub struct RemoteEntry {
     /// The contact stamp whose friction this map's learner was taught from this robot's
     /// word on the cell (0: none), carried from word to word.
     pub taught_ns: u64,
+    /// Whether the word came with the sender's spectrum (kept beside it by the layer).
+    pub has_spectrum: bool,
 }
 
 /// The settings [`merge`] weighs remote evidence by.
@@ -89,7 +93,15 @@ impl RemoteEntry {
             novel: cell.flags & cell_flags::NOVEL,
             sequence,
             taught_ns: 0,
+            has_spectrum: false,
         }
+    }
+
+    /// Its weight in a class (and spectrum) average at `now_ns`: evidence × trust × fading;
+    /// `None` when it has no class probabilities or its weight is negligible.
+    fn class_weight(&self, now_ns: u64, p: &MergeParams) -> Option<f32> {
+        let w = self.fading(now_ns, p) * self.evidence;
+        (self.class_probs.iter().any(|v| *v > 0.0) && w > NEGLIGIBLE).then_some(w)
     }
 
     /// True when the sender's friction came from its wheels.
@@ -126,9 +138,10 @@ fn fade(stamp_ns: u64, now_ns: u64, p: &MergeParams) -> f32 {
     (-seconds(stamp_ns, now_ns) / p.age_scale_s).exp()
 }
 
-/// The word this robot shares on its own published cell `cell` of world cell `world` at
-/// `now_ns` (a cell with no finite friction std yet is not shared).
-pub fn to_evidence(cell: &Cell, world: (i64, i64), now_ns: u64) -> Option<EvidenceCell> {
+/// The word this robot shares on its own published cell `cell` of world cell `world`, with
+/// fused spectrum `spectrum` (quantised), at `now_ns` (a cell with no finite friction std yet
+/// is not shared).
+pub fn to_evidence(cell: &Cell, world: (i64, i64), spectrum: &[f32], now_ns: u64) -> Option<EvidenceCell> {
     let finite = cell.friction_std.is_finite() && cell.friction_std > 0.0;
     let (Ok(gx), Ok(gy)) = (i32::try_from(world.0), i32::try_from(world.1)) else { return None };
     if !finite {
@@ -141,7 +154,7 @@ pub fn to_evidence(cell: &Cell, world: (i64, i64), now_ns: u64) -> Option<Eviden
             (now_ns.saturating_sub(stamp_ns) / 1_000_000).min(u64::from(NEVER - 1)) as u32
         }
     };
-    Some(EvidenceCell {
+    let mut word = EvidenceCell {
         gx,
         gy,
         class_probs: cell.class_probs,
@@ -158,7 +171,42 @@ pub fn to_evidence(cell: &Cell, world: (i64, i64), now_ns: u64) -> Option<Eviden
         condition_id: cell.condition_id,
         provenance: cell.provenance & !provenance::REMOTE,
         flags: cell.flags & (cell_flags::NOVEL | cell_flags::SHIFTED),
-    })
+        ..EvidenceCell::default()
+    };
+    for (q, r) in word.spectrum.iter_mut().zip(spectrum) {
+        *q = quantise_reflectance(*r);
+    }
+    Some(word)
+}
+
+/// Averages the remote spectra `words` of one cell into its own fused spectrum `spectrum`
+/// (weighted `own_weight`, its class evidence; 0 for a cell it never saw) at `now_ns`, with
+/// the weights [`merge`] gives their class probabilities. Returns whether any word
+/// contributed; a cell with neither own evidence nor a contributing word is left as it was.
+pub fn merge_spectrum<'a>(
+    spectrum: &mut [f32],
+    own_weight: f32,
+    words: impl Iterator<Item = (&'a RemoteEntry, &'a [u8])>,
+    now_ns: u64,
+    p: &MergeParams,
+) -> bool {
+    let mut total = own_weight.max(0.0);
+    let mut used = false;
+    for (e, bands) in words {
+        let Some(w) = e.class_weight(now_ns, p) else { continue };
+        if !used {
+            spectrum.iter_mut().for_each(|v| *v *= total);
+            used = true;
+        }
+        total += w;
+        for (s, q) in spectrum.iter_mut().zip(bands) {
+            *s += w * reflectance(*q);
+        }
+    }
+    if used {
+        spectrum.iter_mut().for_each(|v| *v /= total);
+    }
+    used
 }
 
 /// Merges the remote `entries` of one cell into its own published cell `out` at `now_ns`
@@ -196,10 +244,9 @@ pub fn merge<'a>(
     let mut measured_evidence = out.measured_evidence;
     let mut novel = out.flags & cell_flags::NOVEL;
     for e in entries.clone() {
-        let weight = e.fading(now_ns, p);
-        let has_classes = e.class_probs.iter().any(|v| *v > 0.0) && weight * e.evidence > NEGLIGIBLE;
-        if has_classes {
-            let w = weight * e.evidence;
+        let class_w = e.class_weight(now_ns, p);
+        let has_classes = class_w.is_some();
+        if let Some(w) = class_w {
             class_weight += w;
             for (s, v) in class_sum.iter_mut().zip(&e.class_probs) {
                 *s += w * v;
@@ -278,6 +325,7 @@ mod tests {
             novel: 0,
             sequence: 1,
             taught_ns: 0,
+            has_spectrum: false,
         };
         e.class_probs[class] = 1.0;
         e.condition_probs[0] = 1.0;
@@ -358,16 +406,37 @@ mod tests {
     #[test]
     fn a_shared_word_comes_back_as_the_same_cell_on_the_receivers_clock() {
         let mine = own(2, 6.0, 0.55, 10 * S);
-        let word = to_evidence(&mine, (-3, 7), 12 * S).unwrap();
+        let word = to_evidence(&mine, (-3, 7), &[0.2, 0.5, 1.3], 12 * S).unwrap();
         assert_eq!((word.gx, word.gy, word.observed_age_ms, word.class_id), (-3, 7, 2_000, 2));
-        assert!(word.validate(4, 3));
+        assert_eq!(word.spectrum[..4], [51, 128, 255, 0], "quantised, clamped, zero past the bands");
+        assert!(word.validate(4, 3, 3));
         // The receiver's clock reads 500 s: the word is 2 s old there too.
         let entry = RemoteEntry::from_evidence(&word, 500 * S, 1.0, 4.0, 1);
         assert_eq!(entry.observed_ns, 498 * S);
         assert_eq!(entry.measured_ns, 0);
         assert_eq!(entry.evidence, 4.0, "capped");
         let unknown = Cell { friction_std: f32::INFINITY, ..mine };
-        assert!(to_evidence(&unknown, (0, 0), 12 * S).is_none());
+        assert!(to_evidence(&unknown, (0, 0), &[], 12 * S).is_none());
+    }
+
+    #[test]
+    fn spectra_average_with_the_class_weights_and_a_cell_only_others_saw_takes_theirs() {
+        let q = |r: f32| quantise_reflectance(r);
+        let (a, b) = ([q(0.2), q(0.4)], [q(0.6), q(0.8)]);
+        let e = remote(1, 0.5, false, 10 * S);
+        // Never seen here: the senders' spectra alone, equal evidence, equal weight.
+        let mut spectrum = [0.0, 0.0];
+        assert!(merge_spectrum(&mut spectrum, 0.0, [(&e, &a[..]), (&e, &b[..])].into_iter(), 10 * S, &P));
+        assert!((spectrum[0] - 0.4).abs() < 2.0 / 255.0 && (spectrum[1] - 0.6).abs() < 2.0 / 255.0, "{spectrum:?}");
+        // Seen here with 12 views' evidence against a sender's 4 (capped): 3 : 1.
+        let mut spectrum = [0.0, 1.0];
+        assert!(merge_spectrum(&mut spectrum, 12.0, [(&e, &b[..])].into_iter(), 10 * S, &P));
+        assert!((spectrum[0] - 0.15).abs() < 1e-2 && (spectrum[1] - 0.95).abs() < 1e-2, "{spectrum:?}");
+        // A word with no class probabilities (wheels only) says nothing of the spectrum.
+        let wheels = RemoteEntry { class_probs: [0.0; MAX_CLASSES], ..e };
+        let mut spectrum = [0.3, 0.3];
+        assert!(!merge_spectrum(&mut spectrum, 5.0, [(&wheels, &b[..])].into_iter(), 10 * S, &P));
+        assert_eq!(spectrum, [0.3, 0.3]);
     }
 
     #[test]

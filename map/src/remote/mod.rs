@@ -53,6 +53,9 @@ struct Robot {
     /// Its word per slot (allocated when the robot is first heard: memory grows with the
     /// robots present, never in the hot path).
     words: Vec<Option<RemoteEntry>>,
+    /// Its quantised spectrum per slot, `bands` bytes each, for the words that carried one
+    /// (allocated when its first spectrum arrives; empty for a robot that shares none).
+    spectra: Vec<u8>,
 }
 
 /// Remote words per cell and robot, for the window's slots.
@@ -61,6 +64,7 @@ pub struct RemoteLayer {
     settings: RemoteSettings,
     robots: Vec<Option<Robot>>,
     slots: usize,
+    bands: usize,
 }
 
 /// What one message is, for [`RemoteLayer::admit`].
@@ -79,9 +83,10 @@ pub struct MessageId<'a> {
 }
 
 impl RemoteLayer {
-    /// A layer for `slots` cells and at most `settings.max_robots` robots at once.
-    pub fn new(slots: usize, settings: RemoteSettings) -> RemoteLayer {
-        RemoteLayer { settings, robots: vec![None; settings.max_robots.max(1)], slots }
+    /// A layer for `slots` cells of `bands` spectrum bands and at most
+    /// `settings.max_robots` robots at once.
+    pub fn new(slots: usize, bands: usize, settings: RemoteSettings) -> RemoteLayer {
+        RemoteLayer { settings, robots: vec![None; settings.max_robots.max(1)], slots, bands }
     }
 
     /// Most views a remote cell's evidence counts for.
@@ -123,6 +128,7 @@ impl RemoteLayer {
                     keyframe: (0, 0),
                     cells: 0,
                     words: vec![None; self.slots],
+                    spectra: Vec::new(),
                 });
                 row
             }
@@ -163,10 +169,12 @@ impl RemoteLayer {
         true
     }
 
-    /// Puts robot row `row`'s word on slot `slot` in place of its earlier one, unless that
-    /// came from a later message (a keyframe asked for late may be older than an update);
-    /// false when it was kept.
-    pub fn put(&mut self, slot: usize, row: usize, entry: RemoteEntry) -> bool {
+    /// Puts robot row `row`'s word on slot `slot`, with its quantised `spectrum` of this
+    /// layer's bands if it carried one, in place of its earlier one, unless that came from a
+    /// later message (a keyframe asked for late may be older than an update); false when it
+    /// was kept.
+    pub fn put(&mut self, slot: usize, row: usize, entry: RemoteEntry, spectrum: Option<&[u8]>) -> bool {
+        let (b, slots) = (self.bands, self.slots);
         let Some(robot) = self.robots[row].as_mut() else { return false };
         let mut entry = entry;
         match &robot.words[slot] {
@@ -174,8 +182,26 @@ impl RemoteLayer {
             Some(held) => entry.taught_ns = held.taught_ns,
             None => robot.cells += 1,
         }
+        entry.has_spectrum = false;
+        if let Some(spectrum) = spectrum.filter(|s| b > 0 && s.len() >= b) {
+            if robot.spectra.is_empty() {
+                robot.spectra = vec![0; slots * b];
+            }
+            robot.spectra[slot * b..(slot + 1) * b].copy_from_slice(&spectrum[..b]);
+            entry.has_spectrum = true;
+        }
         robot.words[slot] = Some(entry);
         true
+    }
+
+    /// The words on slot `slot` that carried a spectrum, each with it (this layer's bands,
+    /// quantised).
+    pub fn spectra(&self, slot: usize) -> impl Iterator<Item = (&RemoteEntry, &[u8])> + '_ {
+        let b = self.bands;
+        self.robots.iter().flatten().filter_map(move |r| {
+            let word = r.words[slot].as_ref().filter(|w| w.has_spectrum)?;
+            Some((word, &r.spectra[slot * b..(slot + 1) * b]))
+        })
     }
 
     /// The friction robot row `row`'s word on slot `slot` may teach this map's learner at
@@ -248,7 +274,7 @@ mod tests {
     }
 
     fn new_layer(slots: usize, max_robots: usize) -> RemoteLayer {
-        RemoteLayer::new(slots, RemoteSettings { max_robots, age_scale_s: 120.0, evidence_cap: 4.0 })
+        RemoteLayer::new(slots, 2, RemoteSettings { max_robots, age_scale_s: 120.0, evidence_cap: 4.0 })
     }
 
     fn id(robot: &str, epoch: u64, sequence: u64) -> MessageId<'_> {
@@ -260,9 +286,9 @@ mod tests {
         let mut layer = new_layer(4, 2);
         let mut forgotten = Vec::new();
         let a = layer.admit(&id("a", 1, 1), &mut forgotten).unwrap();
-        layer.put(2, a, word(0.5));
+        layer.put(2, a, word(0.5), None);
         let a = layer.admit(&id("a", 1, 2), &mut forgotten).unwrap();
-        layer.put(2, a, word_of(0.3, 2));
+        layer.put(2, a, word_of(0.3, 2), None);
         let words: Vec<f32> = layer.words(2).map(|w| w.friction_mean).collect();
         assert_eq!(words, [0.3]);
         assert_eq!(layer.robots().collect::<Vec<_>>(), [("a", 1)]);
@@ -273,7 +299,7 @@ mod tests {
         let mut layer = new_layer(4, 2);
         let mut forgotten = Vec::new();
         let a = layer.admit(&id("a", 5, 3), &mut forgotten).unwrap();
-        layer.put(1, a, word(0.5));
+        layer.put(1, a, word(0.5), None);
         assert_eq!(layer.admit(&id("a", 5, 3), &mut forgotten), Err(RemoteRejection::Stale));
         assert_eq!(layer.admit(&id("a", 4, 9), &mut forgotten), Err(RemoteRejection::Stale));
         // The parts of one keyframe share its sequence.
@@ -288,10 +314,10 @@ mod tests {
         assert!(fresh.admit(&late, &mut forgotten).is_err(), "older than the keyframe already taken");
         let mut other = new_layer(4, 2);
         let row = other.admit(&id("a", 5, 9), &mut forgotten).unwrap();
-        assert!(other.put(0, row, word_of(0.5, 9)));
+        assert!(other.put(0, row, word_of(0.5, 9), None));
         let row = other.admit(&late, &mut forgotten).unwrap();
-        assert!(!other.put(0, row, word_of(0.1, 2)), "an older keyframe's word replaced a newer one");
-        assert!(other.put(1, row, word_of(0.1, 2)));
+        assert!(!other.put(0, row, word_of(0.1, 2), None), "an older keyframe's word replaced a newer one");
+        assert!(other.put(1, row, word_of(0.1, 2), None));
         // A restart: a new epoch, sequences from 1 again.
         assert!(layer.admit(&id("a", 6, 1), &mut forgotten).is_ok());
         assert_eq!(forgotten, [1]);
@@ -304,7 +330,7 @@ mod tests {
         let mut forgotten = Vec::new();
         for name in ["a", "b"] {
             let row = layer.admit(&id(name, 1, 1), &mut forgotten).unwrap();
-            layer.put(0, row, word(0.4));
+            layer.put(0, row, word(0.4), None);
         }
         assert_eq!(layer.admit(&id("c", 1, 1), &mut forgotten), Err(RemoteRejection::Robots));
         assert!(layer.forget("a", &mut forgotten));
@@ -315,10 +341,26 @@ mod tests {
     }
 
     #[test]
+    fn a_spectrum_stays_with_its_word_and_a_word_without_one_drops_it() {
+        let mut layer = new_layer(3, 2);
+        let mut forgotten = Vec::new();
+        let row = layer.admit(&id("a", 1, 1), &mut forgotten).unwrap();
+        assert!(layer.put(1, row, word(0.4), Some(&[10, 20])));
+        let held: Vec<(f32, Vec<u8>)> = layer.spectra(1).map(|(w, s)| (w.friction_mean, s.to_vec())).collect();
+        assert_eq!(held, [(0.4, vec![10, 20])]);
+        assert_eq!(layer.spectra(0).count(), 0);
+        let row = layer.admit(&id("a", 1, 2), &mut forgotten).unwrap();
+        assert!(layer.put(1, row, word_of(0.3, 2), None));
+        assert_eq!(layer.spectra(1).count(), 0, "the newer word carried none");
+        assert!(layer.put(2, row, word_of(0.3, 2), Some(&[1])), "too few bands: the word, not the spectrum");
+        assert_eq!(layer.spectra(2).count(), 0);
+    }
+
+    #[test]
     fn a_slot_leaving_the_window_loses_its_words() {
         let mut layer = new_layer(3, 2);
         let row = layer.admit(&id("a", 1, 1), &mut Vec::new()).unwrap();
-        layer.put(1, row, word(0.4));
+        layer.put(1, row, word(0.4), None);
         layer.clear_slot(1);
         assert!(!layer.has_words(1));
         assert_eq!(layer.robots().collect::<Vec<_>>(), [("a", 0)]);
