@@ -233,6 +233,10 @@ pub struct DemoArgs {
     /// measure what spectra cost on the network.
     #[arg(long, requires = "fleet", conflicts_with = "fleet_alone")]
     pub fleet_spectra: bool,
+    /// With `--fleet`: cells each robot's daemon sends through the model a frame (24 by
+    /// default); with `--fps`, what lets three robots on 2 cores process every frame.
+    #[arg(long, requires = "fleet", value_parser = clap::value_parser!(u32).range(1..=512))]
+    pub fleet_budget: Option<u32>,
     /// Serve the map to ROS 2 while the demo runs: a terraspec-fleet with its ROS 2 face
     /// (grid_map_msgs/GridMap on /terraspec/grid_map over rmw_zenoh's protocol, listening on
     /// ENDPOINT; any Zenoh peer or ROS 2 node with rmw_zenoh connecting there sees it;

@@ -4,7 +4,7 @@
 //! mode, multicast scouting off, explicit `tcp/127.0.0.1` endpoints; robot k connects to
 //! every earlier one). The daemons, cameras and model runs share this machine's cores, so
 //! each robot runs at [`FLEET_FPS`] frames a second (unless `--fps` says otherwise) with a
-//! fixed budget of [`FLEET_BUDGET`] cells a frame.
+//! budget of [`FLEET_BUDGET`] cells a frame (unless `--fleet-budget` says otherwise).
 //!
 //! Measured (`docs/fleet.md`): the latency from a robot's map update (its own evidence
 //! published) to another robot's map update that carries it; robot 0's own frame → map
@@ -27,7 +27,7 @@ use serde::Serialize;
 use terraspec_core::config::Config;
 use terraspec_eval::{MapCopy, TruthGrid};
 use terraspec_ipc::evidence::{EvidenceKind, NEVER};
-use terraspec_ipc::map::{provenance, CellUpdate, MapHeader, NO_CLASS};
+use terraspec_ipc::map::{provenance, CellUpdate, MapHeader};
 use terraspec_ipc::ports::{EvidenceReader, EvidenceRoute};
 use terraspec_ipc::services::ServiceNames;
 use terraspec_ipc::transport::{self, Ipc};
@@ -38,6 +38,7 @@ use terraspecd::Signals;
 
 use super::demo::{shipped_model, start_daemon, synthetic_options};
 use super::demo_learning::FinalCells;
+use super::fleet_scores::{FinalMaps, PairScore};
 use super::render::{write_png, Layer};
 use crate::cli::{DemoArgs, GlobalArgs};
 use crate::connect::{Connection, MapFeed};
@@ -45,7 +46,8 @@ use crate::connect::{Connection, MapFeed};
 /// Frames a second each robot's camera runs at in the fleet demo unless `--fps` says
 /// otherwise.
 pub const FLEET_FPS: f64 = 3.0;
-/// Cells each robot's daemon sends through the model per frame (fixed).
+/// Cells each robot's daemon sends through the model per frame unless `--fleet-budget` says
+/// otherwise.
 pub const FLEET_BUDGET: u32 = 24;
 /// A remote word is matched to the own update it came from within this much of its stamp.
 const MATCH_WINDOW_NS: u64 = 1_000_000_000;
@@ -87,6 +89,11 @@ struct FleetSummary {
     /// with `--fleet-alone`, same seed, for `fleet_friction_mae_seen_only_alone`).
     fleet_friction_mae_seen_only: Vec<Option<f64>>,
     fleet_pairs: Vec<PairScore>,
+    /// Icy cells one robot's wheels measured, in the windows of robots whose wheels never
+    /// drove them (per ordered pair), and the share those maps hold as icy with measured
+    /// evidence behind their friction.
+    fleet_icy_measured_cells: usize,
+    fleet_icy_measured_reached: Option<f64>,
     /// Per robot: cells it holds only from others, and cells it saw itself.
     fleet_remote_only_cells: Vec<usize>,
     fleet_own_cells: Vec<usize>,
@@ -96,16 +103,6 @@ struct FleetSummary {
     /// The daemons' refusals by reason (`out_of_window`: cells beyond a robot's window).
     fleet_daemon_rejected_by_reason: std::collections::BTreeMap<String, u64>,
     pngs: Vec<String>,
-}
-
-/// One ordered pair of robots on the cells only the first saw.
-#[derive(Debug, Serialize)]
-struct PairScore {
-    saw: String,
-    told: String,
-    cells: usize,
-    saw_accuracy: f64,
-    told_accuracy: f64,
 }
 
 /// One robot of the demo.
@@ -151,7 +148,7 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
                 raw.service.prefix = prefix.clone();
                 raw.model.path = model.display().to_string();
                 raw.persistence.path = String::new();
-                raw.schedule.budget_cells = FLEET_BUDGET as usize;
+                raw.schedule.budget_cells = args.fleet_budget.unwrap_or(FLEET_BUDGET) as usize;
                 raw.schedule.latency_target_ms = 0.0;
             })
             .map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -239,9 +236,7 @@ pub fn run(global: &GlobalArgs, args: &DemoArgs, n: usize) -> Result<()> {
         }
     }
     let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?.clone();
-    let mut summary =
-        summarise(&robots, truth.as_ref(), &latency, elapsed, &dir, &driven, args.fps.unwrap_or(FLEET_FPS))?;
-    summary.fleet_spectra = args.fleet_spectra;
+    let summary = summarise(&robots, truth.as_ref(), &latency, elapsed, &dir, &driven, args)?;
     print(&summary, args.json)
 }
 
@@ -419,7 +414,7 @@ fn summarise(
     elapsed: f64,
     dir: &Path,
     driven: &HashSet<(i64, i64)>,
-    fps: f64,
+    args: &DemoArgs,
 ) -> Result<FleetSummary> {
     let lat = sorted(&latency.samples_ms);
     let mut bytes = Vec::new();
@@ -442,52 +437,10 @@ fn summarise(
     if maps.len() != robots.len() {
         bail!("a robot published no map");
     }
-    let worlds: Vec<HashMap<(i64, i64), usize>> =
-        maps.iter().map(|m| (0..m.cells.len()).map(|i| (m.world_cell(i), i)).collect()).collect();
-    let mut pairs = Vec::new();
-    if let Some(truth) = truth {
-        for (a, ma) in maps.iter().enumerate() {
-            for (b, mb) in maps.iter().enumerate() {
-                if a == b {
-                    continue;
-                }
-                let (mut cells, mut right_a, mut right_b) = (0, 0, 0);
-                for (i, cb) in mb.cells.iter().enumerate() {
-                    let remote_only = cb.provenance & provenance::REMOTE != 0 && cb.provenance & provenance::SEEN == 0;
-                    let Some(&j) = worlds[a].get(&mb.world_cell(i)) else { continue };
-                    let ca = &ma.cells[j];
-                    if !remote_only || ca.provenance & provenance::SEEN == 0 || cb.class_id == NO_CLASS {
-                        continue;
-                    }
-                    // Only A saw it: no third robot did.
-                    let world = mb.world_cell(i);
-                    let others_saw = (0..maps.len()).filter(|c| *c != a && *c != b).any(|c| {
-                        worlds[c].get(&world).is_some_and(|&k| maps[c].cells[k].provenance & provenance::SEEN != 0)
-                    });
-                    if others_saw {
-                        continue;
-                    }
-                    let (x, y) = mb.header.cell_centre(i);
-                    let Some(t) = truth.header.cell_index(x, y).and_then(|k| truth.cells.get(k)) else { continue };
-                    if t.class_id == NO_CLASS {
-                        continue;
-                    }
-                    cells += 1;
-                    right_a += usize::from(ca.class_id == t.class_id);
-                    right_b += usize::from(cb.class_id == t.class_id);
-                }
-                if cells > 0 {
-                    pairs.push(PairScore {
-                        saw: robots[a].name.clone(),
-                        told: robots[b].name.clone(),
-                        cells,
-                        saw_accuracy: right_a as f64 / cells as f64,
-                        told_accuracy: right_b as f64 / cells as f64,
-                    });
-                }
-            }
-        }
-    }
+    let finals = FinalMaps::new(maps.clone());
+    let names: Vec<String> = robots.iter().map(|r| r.name.clone()).collect();
+    let pairs = truth.map(|t| finals.pairs(t, &names)).unwrap_or_default();
+    let ice = truth.map(|t| finals.ice(t)).unwrap_or_default();
     let gap = pairs.iter().map(|p| p.told_accuracy - p.saw_accuracy).min_by(f64::total_cmp);
     // Per robot: friction error on the cells it saw that no robot's wheels drove over.
     let seen_only_mae = maps
@@ -525,8 +478,8 @@ fn summarise(
     let own = maps.iter().map(|m| m.cells.iter().filter(|c| c.provenance & provenance::SEEN != 0).count()).collect();
     Ok(FleetSummary {
         fleet_robots: robots.len(),
-        fleet_fps_per_robot: fps,
-        fleet_budget_cells: FLEET_BUDGET,
+        fleet_fps_per_robot: args.fps.unwrap_or(FLEET_FPS),
+        fleet_budget_cells: args.fleet_budget.unwrap_or(FLEET_BUDGET),
         duration_s: elapsed,
         fleet_remote_latency_p50_ms: percentile(&lat, 0.5),
         fleet_remote_latency_p99_ms: percentile(&lat, 0.99),
@@ -538,9 +491,11 @@ fn summarise(
         fleet_bytes_per_s_each: bytes,
         fleet_remote_class_accuracy_gap: gap,
         fleet_sharing: robots.iter().all(|r| r.fleet.is_some()),
-        fleet_spectra: false,
+        fleet_spectra: args.fleet_spectra,
         fleet_friction_mae_seen_only: seen_only_mae,
         fleet_pairs: pairs,
+        fleet_icy_measured_cells: ice.cells,
+        fleet_icy_measured_reached: ice.reached,
         fleet_remote_only_cells: remote_only,
         fleet_own_cells: own,
         fleet_refused: refused,
@@ -574,8 +529,25 @@ fn print(s: &FleetSummary, json: bool) -> Result<()> {
     println!("bytes/s per robot (worst) {:.0}", s.fleet_bytes_per_s_per_robot);
     for p in &s.fleet_pairs {
         println!(
-            "cells only {} saw, held by {}: {}; accuracy {:.3} ({}) vs {:.3} ({})",
-            p.saw, p.told, p.cells, p.saw_accuracy, p.saw, p.told_accuracy, p.told
+            "cells only {} saw, held by {}: {}; accuracy {:.3} ({}) vs {:.3} ({}); {} holds {}'s class on {:.3}, condition {:.3}, friction {:.3}",
+            p.saw,
+            p.told,
+            p.cells,
+            p.saw_accuracy,
+            p.saw,
+            p.told_accuracy,
+            p.told,
+            p.told,
+            p.saw,
+            p.told_class_agrees,
+            p.told_condition_agrees,
+            p.told_friction_agrees
+        );
+    }
+    if let Some(reached) = s.fleet_icy_measured_reached {
+        println!(
+            "ice one robot's wheels measured, on robots that never drove it: {} cells, {:.3} held as icy with measured friction",
+            s.fleet_icy_measured_cells, reached
         );
     }
     println!("maps: {}", s.pngs.join(", "));

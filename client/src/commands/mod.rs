@@ -8,6 +8,7 @@ pub mod demo_fleet;
 pub mod demo_learning;
 pub mod demo_ros2;
 pub mod fleet_process;
+pub mod fleet_scores;
 pub mod query;
 pub mod render;
 pub mod spectrum;
