@@ -17,17 +17,17 @@ use terraspec_tests::{bin, repo_root, run_bounded, unique_prefix};
 const DURATION: &str = "45s";
 /// Most a run may take, start-up and shut-down included.
 const RUN_LIMIT: Duration = Duration::from_secs(240);
-// Two 45 s debug runs on the AMD EPYC family 26 (Zen 5), pairs of 100 cells or more: the
-// told robot held the teller's class on 0.89-0.95 of the cells only the teller saw, its
-// condition on 0.80-0.99, its friction (within 0.02) on 0.74-0.99. The rest is what the
-// teller changed after its last word reached the told one, and words a third robot sent
-// before the cell left its window; a map that took in nothing would hold no such cell, one
-// that garbled the words would agree about as often as the classes are right (0.2-0.6).
+// Five 45 s debug runs on the AMD EPYC family 26 (Zen 5), pairs of 100 cells or more: the
+// told robot held the teller's class on 0.87-0.98 of the cells only the teller saw, its
+// condition on 0.78-0.99, its friction (within 0.02) on 0.70-0.99 (the rest, not traced,
+// is likely what the teller changed after its last word arrived, and words a third robot
+// sent before the cell left its window). A map that took in nothing would hold no such
+// cell; one that garbled the words would agree about as often as classes are right (0.2-0.6).
 /// Cells of a pair below which its shares are not judged.
 const MIN_PAIR_CELLS: u64 = 100;
 /// The least shares of such cells on which the told map holds the teller's class,
 /// condition and friction.
-const MIN_CLASS_AGREEMENT: f64 = 0.85;
+const MIN_CLASS_AGREEMENT: f64 = 0.8;
 const MIN_CONDITION_AGREEMENT: f64 = 0.7;
 const MIN_FRICTION_AGREEMENT: f64 = 0.6;
 /// The least (measuring, other) pairs of icy cells a run must give.

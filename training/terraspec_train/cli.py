@@ -163,8 +163,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
                    help="bf16: autocast the forward pass; auto: bf16 where the CPU has AVX512-BF16 or "
                         "AMX-BF16 (or CUDA supports it), fp32 elsewhere (bench-train measures the gain)")
-    t.add_argument("--compile", action="store_true",
-                   help="torch.compile the forward pass (needs a C++ compiler; bench-train measures the gain)")
+    t.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.compile the forward pass (default; needs a C++ compiler, about 75-95 s of "
+                        "warm-up): bench-train measured 1.3-1.7x on every CPU it ran on")
     t.set_defaults(func=_fit)
     e = sub.add_parser("evaluate", help="metrics, plots and a baseline for a .onnx or .pt model")
     e.add_argument("--model", type=Path, required=True, help=".onnx model or .pt checkpoint")

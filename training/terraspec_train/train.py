@@ -416,7 +416,7 @@ def fit(cfg: FitConfig) -> Json:
             v = validate(model, val, device)  # always fp32, so val losses compare across precisions
             rec = {"epoch": ep + 1, "lr": opt.param_groups[0]["lr"], "train": parts, "val": v,
                    "samples_per_s": seen * world / dt, "seconds": dt, "partial": stopped,
-                   "precision": cfg.precision}
+                   "precision": cfg.precision, "compiled": cfg.compile}
             with (out / "history.jsonl").open("a") as fh:
                 fh.write(json.dumps(rec) + "\n")
             if v["loss"] < state["best_val"]:

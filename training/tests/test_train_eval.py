@@ -87,7 +87,8 @@ def test_ddp_world_size_two(tiny_data, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
            "-m", "terraspec_train.cli", "fit", "--data", str(tiny_data), "--out", str(tmp_path),
-           "--epochs", "1", "--batch-size", "8", "--threads", "1", "--device", "cpu", "--limit-train", "32"]
+           "--epochs", "1", "--batch-size", "8", "--threads", "1", "--device", "cpu", "--limit-train", "32",
+           "--no-compile"]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=240, check=False)
     assert r.returncode == 0, r.stderr[-2000:]
     h = _history(tmp_path)
