@@ -5,6 +5,12 @@ shipped model in bf16 with 2 threads (docs/benchmarks.md, "Tuning tried").
 Needs the runtime's Python wheel, the version the daemon pins:
     python3 -m venv /tmp/ov && /tmp/ov/bin/pip install openvino==2026.5.0 numpy
     /tmp/ov/bin/python scripts/openvino-tuning.py [MODEL]
+    /tmp/ov/bin/python scripts/openvino-tuning.py [MODEL] --int8   # + onnxruntime==1.31.1 pillow
+
+With --int8 it quantises the model instead (ONNX Runtime's static QDQ, int8 weights per
+channel, uint8 activations calibrated on the first 256 patches of models/check-batch.png)
+and judges it as the provider check would, on the other 256 against the CPU EP in fp32:
+spectrum MSE, class agreement, and b32 / b48 time in OpenVINO beside the bf16 model.
 
 Variants: the dynamic batch the daemon compiles; a static batch shape; CPU pinning off;
 and two streams of one thread each running half the batch at once. Each is timed in a
@@ -74,6 +80,57 @@ def time_one(name, b):
         out.append((time.perf_counter() - t) * 1e3)
     return out
 
+
+def int8_check():
+    """Quantises MODEL and prints the check's figures for it and for bf16 (see the doc)."""
+    import onnxruntime as ort
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+    from PIL import Image
+
+    grid = np.asarray(Image.open(Path(MODEL).parent / "check-batch.png"))
+    patches = grid.reshape(16, 48, 32, 48, 3).transpose(0, 2, 1, 3, 4).reshape(512, 48, 48, 3)
+    context = np.zeros((512, 4), np.float32)
+
+    class Calibration(CalibrationDataReader):
+        def __init__(self):
+            self.at = 0
+
+        def get_next(self):
+            if self.at >= 256:
+                return None
+            self.at += 32
+            return {"rgb": patches[self.at - 32:self.at], "context": context[self.at - 32:self.at]}
+
+    quant_pre_process(MODEL, "/tmp/terraspec-pre.onnx", skip_symbolic_shape=True)
+    quantize_static("/tmp/terraspec-pre.onnx", "/tmp/terraspec-int8.onnx", Calibration(), quant_format=QuantFormat.QDQ,
+                    per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+    held = {"rgb": patches[256:], "context": context[256:]}
+    cpu = ort.InferenceSession(MODEL, providers=["CPUExecutionProvider"])
+    ref = dict(zip([o.name for o in cpu.get_outputs()], cpu.run(None, held)))
+    for tag, path in (("bf16", MODEL), ("int8", "/tmp/terraspec-int8.onnx")):
+        m = core.read_model(path)
+        r = core.compile_model(m, "CPU", {**BASE, "PERFORMANCE_HINT": "LATENCY"}).create_infer_request()
+        out = {k.get_any_name(): v for k, v in r.infer(held).items()}
+        mse = float(np.mean((out["spectrum"] - ref["spectrum"]) ** 2))
+        agree = float(np.mean(out["class_logits"].argmax(1) == ref["class_logits"].argmax(1)))
+        ms = []
+        for b in (32, 48):
+            x = {"rgb": patches[:b], "context": context[:b]}
+            for _ in range(10):
+                r.infer(x)
+            t = []
+            for _ in range(30):
+                t0 = time.perf_counter()
+                r.infer(x)
+                t.append((time.perf_counter() - t0) * 1e3)
+            ms.append(statistics.median(t))
+        print(f"{tag}: spectrum MSE {mse:.3g}, class agreement {agree:.4f}, b32 {ms[0]:.2f} ms, b48 {ms[1]:.2f} ms")
+
+
+if "--int8" in sys.argv:
+    int8_check()
+    sys.exit(0)
 
 if "--one" in sys.argv:
     name, b = sys.argv[sys.argv.index("--one") + 1], int(sys.argv[sys.argv.index("--one") + 2])
