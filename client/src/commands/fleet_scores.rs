@@ -140,3 +140,65 @@ impl<'a> FinalMaps<'a> {
         IceReach { cells, reached: (cells > 0).then(|| reached as f64 / cells as f64) }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use terraspec_ipc::encode_name;
+    use terraspec_ipc::map::MapHeader;
+    use terraspec_ipc::truth::TruthHeader;
+
+    const ICY: u8 = 2;
+
+    /// A 4 × 1 map at 1 m cells from the origin, conditions dry, wet, icy.
+    fn map(cells: [Cell; 4]) -> MapCopy {
+        let mut header = MapHeader { resolution: 1.0, width: 4, height: 1, condition_count: 3, ..Default::default() };
+        for (slot, name) in header.condition_names.iter_mut().zip(["dry", "wet", "icy"]) {
+            *slot = encode_name(name);
+        }
+        MapCopy { header, cells: cells.to_vec(), spectra: None }
+    }
+
+    fn cell(provenance: u8, class_id: u8, condition_id: u8, friction: f32) -> Cell {
+        Cell { provenance, class_id, condition_id, friction_mean: friction, ..Cell::UNOBSERVED }
+    }
+
+    fn truth() -> TruthGrid {
+        let header = TruthHeader { resolution: 1.0, width: 4, height: 1, ..Default::default() };
+        let at = |class_id, condition| TruthCell { class_id, condition, friction: 0.5, ..Default::default() };
+        TruthGrid { header, cells: vec![at(1, 0), at(2, 0), at(3, 0), at(0, condition::ICY)] }
+    }
+
+    #[test]
+    fn pairs_count_only_what_one_robot_saw_and_how_the_told_map_holds_it() {
+        let (seen, remote) = (provenance::SEEN, provenance::REMOTE);
+        let none = Cell::UNOBSERVED;
+        let a = map([cell(seen, 1, 0, 0.5), cell(seen, 2, 1, 0.4), cell(seen, 3, 0, 0.6), none]);
+        // B holds A's word on cell 0, another class on cell 1 (friction off by 0.1); cell 2 C
+        // saw too, so it is nobody's alone.
+        let b = map([cell(remote, 1, 0, 0.51), cell(remote, 3, 1, 0.5), cell(remote, 3, 0, 0.6), none]);
+        let c = map([none, none, cell(seen, 3, 0, 0.6), none]);
+        let finals = FinalMaps::new(vec![&a, &b, &c]);
+        let names: Vec<String> = ["a", "b", "c"].map(String::from).to_vec();
+        let pairs = finals.pairs(&truth(), &names);
+        assert_eq!(pairs.len(), 1, "{pairs:?}");
+        let p = &pairs[0];
+        assert_eq!((p.saw.as_str(), p.told.as_str(), p.cells), ("a", "b", 2));
+        assert_eq!((p.saw_accuracy, p.told_accuracy), (1.0, 0.5));
+        assert_eq!((p.told_class_agrees, p.told_condition_agrees, p.told_friction_agrees), (0.5, 1.0, 0.5));
+    }
+
+    #[test]
+    fn ice_reaches_a_robot_only_with_measured_evidence_behind_its_friction() {
+        let none = Cell::UNOBSERVED;
+        let measured_ice = cell(provenance::MEASURED, 0, ICY, 0.1);
+        let a = map([none, none, none, measured_ice]);
+        // B holds it as icy from A's wheels; C as icy from its own camera only.
+        let b = map([none, none, none, Cell { measured_evidence: 1.0, ..cell(provenance::REMOTE, 0, ICY, 0.1) }]);
+        let c = map([none, none, none, cell(provenance::SEEN, 0, ICY, 0.1)]);
+        let ice = FinalMaps::new(vec![&a, &b, &c]).ice(&truth());
+        assert_eq!((ice.cells, ice.reached), (2, Some(0.5)));
+        let alone = FinalMaps::new(vec![&a, &c]).ice(&truth());
+        assert_eq!((alone.cells, alone.reached), (1, Some(0.0)));
+    }
+}
