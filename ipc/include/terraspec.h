@@ -408,6 +408,74 @@ typedef struct TerraspecTruthCell {
     float friction;
 } TerraspecTruthCell;
 
+/* Fleet evidence (<prefix>/fleet/own out of terraspecd, <prefix>/remote into it; docs/fleet.md):
+ * a slice of TerraspecEvidenceCellV3 behind a TerraspecEvidenceHeaderV3. terraspec-fleet is
+ * its usual peer; any process that feeds <prefix>/remote writes these bytes, and the daemon
+ * checks every field before it fuses a cell. Within version 3 the header gained band_count
+ * and the cell its spectrum: iceoryx2 compares the types' sizes, so a process built against
+ * the earlier layout cannot open these services. */
+#define TERRASPEC_ROBOT_NAME_LEN 32
+#define TERRASPEC_MAX_REMOTE_REJECTIONS 16
+#define TERRASPEC_MAX_EVIDENCE_CELLS 4096 /* a longer keyframe goes out in parts */
+#define TERRASPEC_EVIDENCE_NEVER 4294967295u /* an age of a cell never observed (measured) */
+
+/* TerraspecEvidenceHeader.kind */
+#define TERRASPEC_EVIDENCE_UPDATE 0u   /* cells whose own evidence changed */
+#define TERRASPEC_EVIDENCE_KEYFRAME 1u /* every cell with own evidence, part of parts */
+#define TERRASPEC_EVIDENCE_FORGET 2u   /* remote only: forget the robot; no cells */
+
+/* TerraspecEvidenceHeader.remote_rejected indices */
+#define TERRASPEC_REMOTE_REJECTED_VERSION 0u
+#define TERRASPEC_REMOTE_REJECTED_HEADER 1u
+#define TERRASPEC_REMOTE_REJECTED_MODEL 2u
+#define TERRASPEC_REMOTE_REJECTED_RESOLUTION 3u
+#define TERRASPEC_REMOTE_REJECTED_CELL 4u
+#define TERRASPEC_REMOTE_REJECTED_OUT_OF_WINDOW 5u
+#define TERRASPEC_REMOTE_REJECTED_ROBOTS 6u
+#define TERRASPEC_REMOTE_REJECTED_STALE 7u
+
+typedef struct TerraspecEvidenceHeader {
+    uint32_t version;
+    uint32_t kind;            /* TERRASPEC_EVIDENCE_* */
+    uint64_t epoch;           /* the sending daemon run's start; newer: it restarted */
+    uint64_t sequence;        /* strictly increasing within an epoch; a keyframe's parts share it */
+    uint64_t stamp_ns;        /* own: the map clock the ages count from; remote: 0 */
+    float resolution;         /* cell side (m) of gx, gy */
+    uint32_t cell_count;
+    uint32_t class_count;
+    uint32_t condition_count;
+    uint32_t band_count;      /* bands of each cell's spectrum in use; 0: none */
+    float trust;              /* remote: in (0, 1]; own: 1 */
+    uint16_t part;
+    uint16_t parts;
+    char robot[TERRASPEC_ROBOT_NAME_LEN]; /* remote: the sender; own: empty */
+    char class_names[TERRASPEC_MAX_CLASSES][TERRASPEC_CLASS_NAME_LEN];
+    char condition_names[TERRASPEC_MAX_CONDITIONS][TERRASPEC_CLASS_NAME_LEN];
+    uint64_t remote_received; /* own: remote messages the daemon took */
+    uint64_t remote_cells;    /* own: remote cells it fused */
+    uint64_t remote_rejected[TERRASPEC_MAX_REMOTE_REJECTIONS]; /* own: by TERRASPEC_REMOTE_REJECTED_* */
+} TerraspecEvidenceHeader;
+
+typedef struct TerraspecEvidenceCell {
+    int32_t gx;                 /* world cell: floor(x / resolution), map frame */
+    int32_t gy;
+    float class_probs[TERRASPEC_MAX_CLASSES];        /* sum 1 over class_count, or all 0 (wheels only) */
+    float condition_probs[TERRASPEC_MAX_CONDITIONS]; /* sum 1 over condition_count, or all 0 */
+    float friction_mean;
+    float friction_std;
+    float evidence;             /* class evidence (views) behind class_probs */
+    float measured_evidence;    /* contact evidence behind the friction; 0: the model's */
+    uint32_t observed_age_ms;   /* TERRASPEC_EVIDENCE_NEVER if never seen */
+    uint32_t measured_age_ms;   /* TERRASPEC_EVIDENCE_NEVER if never measured */
+    uint32_t observations;
+    uint32_t measurements;
+    uint8_t class_id;           /* TERRASPEC_NO_CLASS if none */
+    uint8_t condition_id;       /* TERRASPEC_NO_CONDITION if none */
+    uint8_t provenance;         /* the sender's TERRASPEC_PROVENANCE_* (never REMOTE) */
+    uint8_t flags;              /* the sender's TERRASPEC_CELL_NOVEL / _SHIFTED */
+    uint8_t spectrum[TERRASPEC_MAX_BANDS]; /* reflectance round(r * 255) over band_count; 0 past it */
+} TerraspecEvidenceCell;
+
 /* ---- Layout pins ----
  * Every size and offset above, as Rust's terraspec-ipc lays it out. A compiler or packing
  * option that disagrees fails here at compile time instead of misreading shared memory.
@@ -602,6 +670,44 @@ TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, class_id) == 0, "offsetof(T
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, condition) == 1, "offsetof(TerraspecTruthCell, condition)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, reserved) == 2, "offsetof(TerraspecTruthCell, reserved)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecTruthCell, friction) == 4, "offsetof(TerraspecTruthCell, friction)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecEvidenceHeader) == 720, "sizeof(TerraspecEvidenceHeader)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, version) == 0, "offsetof(TerraspecEvidenceHeader, version)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, kind) == 4, "offsetof(TerraspecEvidenceHeader, kind)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, epoch) == 8, "offsetof(TerraspecEvidenceHeader, epoch)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, sequence) == 16, "offsetof(TerraspecEvidenceHeader, sequence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, stamp_ns) == 24, "offsetof(TerraspecEvidenceHeader, stamp_ns)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, resolution) == 32, "offsetof(TerraspecEvidenceHeader, resolution)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, cell_count) == 36, "offsetof(TerraspecEvidenceHeader, cell_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, class_count) == 40, "offsetof(TerraspecEvidenceHeader, class_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, condition_count) == 44, "offsetof(TerraspecEvidenceHeader, condition_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, band_count) == 48, "offsetof(TerraspecEvidenceHeader, band_count)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, trust) == 52, "offsetof(TerraspecEvidenceHeader, trust)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, part) == 56, "offsetof(TerraspecEvidenceHeader, part)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, parts) == 58, "offsetof(TerraspecEvidenceHeader, parts)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, robot) == 60, "offsetof(TerraspecEvidenceHeader, robot)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, class_names) == 92, "offsetof(TerraspecEvidenceHeader, class_names)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, condition_names) == 476, "offsetof(TerraspecEvidenceHeader, condition_names)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, remote_received) == 576, "offsetof(TerraspecEvidenceHeader, remote_received)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, remote_cells) == 584, "offsetof(TerraspecEvidenceHeader, remote_cells)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceHeader, remote_rejected) == 592, "offsetof(TerraspecEvidenceHeader, remote_rejected)");
+TERRASPEC_STATIC_ASSERT(sizeof(TerraspecEvidenceCell) == 188, "sizeof(TerraspecEvidenceCell)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, gx) == 0, "offsetof(TerraspecEvidenceCell, gx)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, gy) == 4, "offsetof(TerraspecEvidenceCell, gy)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, class_probs) == 8, "offsetof(TerraspecEvidenceCell, class_probs)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, condition_probs) == 72, "offsetof(TerraspecEvidenceCell, condition_probs)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, friction_mean) == 88, "offsetof(TerraspecEvidenceCell, friction_mean)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, friction_std) == 92, "offsetof(TerraspecEvidenceCell, friction_std)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, evidence) == 96, "offsetof(TerraspecEvidenceCell, evidence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, measured_evidence) == 100, "offsetof(TerraspecEvidenceCell, measured_evidence)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, observed_age_ms) == 104, "offsetof(TerraspecEvidenceCell, observed_age_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, measured_age_ms) == 108, "offsetof(TerraspecEvidenceCell, measured_age_ms)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, observations) == 112, "offsetof(TerraspecEvidenceCell, observations)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, measurements) == 116, "offsetof(TerraspecEvidenceCell, measurements)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, class_id) == 120, "offsetof(TerraspecEvidenceCell, class_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, condition_id) == 121, "offsetof(TerraspecEvidenceCell, condition_id)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, provenance) == 122, "offsetof(TerraspecEvidenceCell, provenance)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, flags) == 123, "offsetof(TerraspecEvidenceCell, flags)");
+TERRASPEC_STATIC_ASSERT(offsetof(TerraspecEvidenceCell, spectrum) == 124, "offsetof(TerraspecEvidenceCell, spectrum)");
 TERRASPEC_STATIC_ASSERT(sizeof(TerraspecCorrection) == 16, "sizeof(TerraspecCorrection)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrection, offset) == 0, "offsetof(TerraspecCorrection, offset)");
 TERRASPEC_STATIC_ASSERT(offsetof(TerraspecCorrection, scale) == 4, "offsetof(TerraspecCorrection, scale)");

@@ -9,6 +9,9 @@
 //! share, and carry ages, not stamps, so two hosts' clocks never have to agree. The daemon
 //! trusts nothing that arrives on `<prefix>/remote`: [`EvidenceCell::validate`] checks every
 //! field it uses, and a rejected message or cell is counted by [`RemoteRejection`] reason.
+//! `include/terraspec.h` declares both (`TerraspecEvidenceHeader`, `TerraspecEvidenceCell`)
+//! for a process in another language that feeds `<prefix>/remote`; `tests/layout.rs` pins
+//! their layout against it.
 
 use iceoryx2::prelude::ZeroCopySend;
 

@@ -6,6 +6,10 @@ use std::process::Command;
 
 use terraspec_ipc::contact::{ContactRejection, ContactSample};
 use terraspec_ipc::correction::{Correction, CorrectionTable, LearnerSummary, SourceHealth};
+use terraspec_ipc::evidence::{
+    EvidenceCell, EvidenceHeader, EvidenceKind, RemoteRejection, MAX_EVIDENCE_CELLS, MAX_REMOTE_REJECTIONS, NEVER,
+    ROBOT_NAME_LEN,
+};
 use terraspec_ipc::frame::{CameraMetadata, FrameHeader, FrameRejection, Pose, PoseRejection, PoseStamped};
 use terraspec_ipc::map::{cell_flags, condition_evidence, provenance, Cell, CellUpdate, MapHeader, SpectraHeader};
 use terraspec_ipc::query::{QueryRequest, QueryResponse};
@@ -233,6 +237,56 @@ fn all_facts() -> Vec<Fact> {
         ]
     );
     layout!(f, TruthCell, "TerraspecTruthCell", [class_id, condition, reserved, friction]);
+    layout!(
+        f,
+        EvidenceHeader,
+        "TerraspecEvidenceHeader",
+        [
+            version,
+            kind,
+            epoch,
+            sequence,
+            stamp_ns,
+            resolution,
+            cell_count,
+            class_count,
+            condition_count,
+            band_count,
+            trust,
+            part,
+            parts,
+            robot,
+            class_names,
+            condition_names,
+            remote_received,
+            remote_cells,
+            remote_rejected
+        ]
+    );
+    layout!(
+        f,
+        EvidenceCell,
+        "TerraspecEvidenceCell",
+        [
+            gx,
+            gy,
+            class_probs,
+            condition_probs,
+            friction_mean,
+            friction_std,
+            evidence,
+            measured_evidence,
+            observed_age_ms,
+            measured_age_ms,
+            observations,
+            measurements,
+            class_id,
+            condition_id,
+            provenance,
+            flags,
+            spectrum
+        ]
+    );
     f
 }
 
@@ -257,6 +311,10 @@ fn all_constants() -> Vec<Fact> {
     constant(&mut f, "TERRASPEC_MAX_CONTACT_REJECTIONS", MAX_CONTACT_REJECTIONS);
     constant(&mut f, "TERRASPEC_MAX_STAGES", MAX_STAGES);
     constant(&mut f, "TERRASPEC_MAX_PROVIDER_CANDIDATES", MAX_PROVIDER_CANDIDATES);
+    constant(&mut f, "TERRASPEC_ROBOT_NAME_LEN", ROBOT_NAME_LEN);
+    constant(&mut f, "TERRASPEC_MAX_REMOTE_REJECTIONS", MAX_REMOTE_REJECTIONS);
+    constant(&mut f, "TERRASPEC_MAX_EVIDENCE_CELLS", MAX_EVIDENCE_CELLS);
+    constant(&mut f, "TERRASPEC_EVIDENCE_NEVER", NEVER);
     let bits: [(&str, u8); 14] = [
         ("CELL_OBSERVED", cell_flags::OBSERVED),
         ("CELL_NOVEL", cell_flags::NOVEL),
@@ -295,6 +353,12 @@ fn all_constants() -> Vec<Fact> {
     for o in CandidateOutcome::ALL {
         constant(&mut f, &format!("TERRASPEC_CANDIDATE_{}", upper(o.name())), o as u32);
     }
+    for k in EvidenceKind::ALL {
+        constant(&mut f, &format!("TERRASPEC_EVIDENCE_{}", upper(k.name())), k as u32);
+    }
+    for r in RemoteRejection::ALL {
+        constant(&mut f, &format!("TERRASPEC_REMOTE_REJECTED_{}", upper(r.name())), r as u32);
+    }
     f
 }
 
@@ -330,6 +394,12 @@ fn rust_layout_is_pinned() {
     assert_eq!(size_of::<TruthCell>(), 8);
     assert_eq!(size_of::<CorrectionTable>(), 40 + 16 * 24 + 4 * 24 + 64 * 16 + 16 * 16 + 40);
     assert_eq!(size_of::<LearnerSummary>(), 40);
+    assert_eq!(offset_of!(EvidenceHeader, band_count), 48);
+    assert_eq!(offset_of!(EvidenceHeader, remote_received), 576);
+    assert_eq!(size_of::<EvidenceHeader>(), 576 + 16 + 16 * 8);
+    assert_eq!(offset_of!(EvidenceCell, class_id), 120);
+    assert_eq!(offset_of!(EvidenceCell, spectrum), 124);
+    assert_eq!(size_of::<EvidenceCell>(), 124 + 64);
 }
 
 #[test]
