@@ -7,6 +7,7 @@ use std::mem::MaybeUninit;
 use terraspec_ipc::correction::LearnerSummary;
 use terraspec_ipc::evidence::{EvidenceCell, RemoteRejection};
 use terraspec_ipc::map::{Cell, CellUpdate};
+use terraspec_ipc::MAX_BANDS;
 
 use terraspec_core::config::raw::{RawContact, RawMap};
 
@@ -527,10 +528,10 @@ impl TerrainMap {
     pub fn write_spectra(&self, out: &mut [MaybeUninit<f32>]) {
         out.write_copy_of_slice(&self.spectrum_mean);
         let (Some(layer), b) = (self.remote.as_ref(), self.bands) else { return };
-        let mut merged = vec![0.0; b];
+        let mut merged = [0.0; MAX_BANDS];
         for slot in (0..self.states.len()).filter(|&s| layer.spectra(s).next().is_some()) {
             self.published_spectrum(slot, &mut merged);
-            out[slot * b..(slot + 1) * b].write_copy_of_slice(&merged);
+            out[slot * b..(slot + 1) * b].write_copy_of_slice(&merged[..b]);
         }
     }
 
