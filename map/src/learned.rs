@@ -1,10 +1,13 @@
 //! The friction learner put to work on the window: every cell's appearance (its views'
 //! projected embeddings, averaged over the last few), the pairs its driven cells teach, and
 //! each cell's learned friction, refreshed for the changed cells every cycle and for the
-//! other observed cells in turn (`learner.refresh-cells` per cycle).
+//! other observed cells in turn (`learner.refresh-cells` per cycle). A changed cell whose
+//! appearance did not change (a new condition, a wheel on it) keeps what its nearest pairs
+//! said at its last search and only takes its new model friction: the pairs around it are
+//! searched again when a view or its own pair changes it, or its turn comes.
 
 use crate::cell::CellState;
-use crate::learner::{FrictionLearner, LearnerReport};
+use crate::learner::{Evidence, FrictionLearner, LearnerReport};
 
 /// A cell's appearance averages its last this many views (a running mean until then).
 const APPEARANCE_VIEWS: u32 = 4;
@@ -24,11 +27,16 @@ pub struct LearnedLayer {
     views: Vec<u32>,
     /// Per slot (mean, variance) of the learned friction; NaN mean: none.
     cache: Vec<(f32, f32)>,
+    /// Per slot what its nearest pairs said at its last search; `None`: search again (its
+    /// appearance or its own pair changed since, or the search found nothing to say).
+    evidence: Vec<Option<Evidence>>,
+    /// Per slot the block of the learner's pairs where its last search found the nearest
+    /// (the next search starts there: a near first block prunes more of the others).
+    first_block: Vec<u16>,
     cursor: usize,
     refresh_cells: usize,
-    /// Scratch: one view's projection, a prediction's distances.
+    /// Scratch: one view's projection.
     view: Vec<f32>,
-    distances: Vec<f32>,
 }
 
 impl LearnedLayer {
@@ -42,10 +50,11 @@ impl LearnedLayer {
             appearance: vec![0.0; cells * dim],
             views: vec![0; cells],
             cache: vec![(f32::NAN, 0.0); cells],
+            evidence: vec![None; cells],
+            first_block: vec![0; cells],
             cursor: 0,
             refresh_cells: refresh_cells.max(1),
             view: vec![0.0; dim],
-            distances: Vec::new(),
         }
     }
 
@@ -78,6 +87,7 @@ impl LearnedLayer {
         }
         let n = (self.views[slot] + 1).min(APPEARANCE_VIEWS);
         let rate = 1.0 / n as f32;
+        self.evidence[slot] = None;
         for (a, v) in self.appearance[slot * self.dim..(slot + 1) * self.dim].iter_mut().zip(&self.view) {
             *a += rate * (v - *a);
         }
@@ -94,6 +104,7 @@ impl LearnedLayer {
         let (_, conditions) = state.probabilities();
         let z = &self.appearance[slot * self.dim..(slot + 1) * self.dim];
         self.learner.learn(now_ns, cell, z, &conditions, model, measured);
+        self.evidence[slot] = None;
     }
 
     /// True when slot `slot` has an appearance to learn on (it was seen).
@@ -106,6 +117,7 @@ impl LearnedLayer {
         self.views[slot] = 0;
         self.appearance[slot * self.dim..(slot + 1) * self.dim].fill(0.0);
         self.cache[slot] = (f32::NAN, 0.0);
+        self.evidence[slot] = None;
     }
 
     /// Brings the learner to `now_ns` and refreshes the learned friction of the `changed`
@@ -123,7 +135,7 @@ impl LearnedLayer {
     ) {
         self.learner.refresh(now_ns);
         for slot in changed {
-            self.predict_slot(slot, states, &prior);
+            self.predict_slot(slot, states, &prior, false);
         }
         let n = states.len();
         let mut left = self.refresh_cells;
@@ -139,7 +151,7 @@ impl LearnedLayer {
             // A change too small to republish is not kept either: what the map holds is what
             // planners were sent, so a keyframe never differs from the updates.
             let before = self.cache[self.cursor];
-            if self.predict_slot(self.cursor, states, &prior) {
+            if self.predict_slot(self.cursor, states, &prior, true) {
                 moved(self.cursor);
             } else {
                 self.cache[self.cursor] = before;
@@ -147,13 +159,20 @@ impl LearnedLayer {
         }
     }
 
-    /// Recomputes slot `slot`'s learned friction; true when it changed notably.
-    fn predict_slot(&mut self, slot: usize, states: &[CellState], prior: &impl Fn(usize) -> f32) -> bool {
+    /// Recomputes slot `slot`'s learned friction (searching its nearest pairs again when
+    /// `search`, or when what they said is no longer known); true when it changed notably.
+    fn predict_slot(&mut self, slot: usize, states: &[CellState], prior: &impl Fn(usize) -> f32, search: bool) -> bool {
         let before = self.cache[slot];
         let fresh = if self.views[slot] > 0 && states[slot].is_observed() {
-            let (_, conditions) = states[slot].probabilities();
-            let z = &self.appearance[slot * self.dim..(slot + 1) * self.dim];
-            self.learner.predict(z, &conditions, prior(slot), &mut self.distances)
+            if search || self.evidence[slot].is_none() {
+                let (_, conditions) = states[slot].probabilities();
+                let z = &self.appearance[slot * self.dim..(slot + 1) * self.dim];
+                self.evidence[slot] = self.learner.evidence_for(z, &conditions, self.first_block[slot] as usize);
+                if let Some(e) = &self.evidence[slot] {
+                    self.first_block[slot] = e.block() as u16;
+                }
+            }
+            self.evidence[slot].and_then(|e| self.learner.predict_from(e, prior(slot)))
         } else {
             None
         };
@@ -180,6 +199,7 @@ impl LearnedLayer {
     /// Restores the learner from [`Self::to_words`] output; false (unchanged) if it does
     /// not fit. Cells' appearances are restored apart ([`Self::restore_appearances`]).
     pub fn restore_words(&mut self, words: &[f64]) -> bool {
+        self.evidence.fill(None);
         self.learner.restore_words(words)
     }
 
@@ -197,6 +217,7 @@ impl LearnedLayer {
     /// Restores [`Self::appearance_words`] output; false, with every appearance cleared,
     /// if it does not fit (another width, a slot outside the window, a bad count or value).
     pub fn restore_appearances(&mut self, words: &[f64]) -> bool {
+        self.evidence.fill(None);
         self.views.fill(0);
         self.appearance.fill(0.0);
         let fits = self.read_appearances(words).is_some();

@@ -38,9 +38,10 @@
 //!   outliers; a 95 % rule would let one wild pair in twenty inflate every variance); it
 //!   only widens, never narrows the prior.
 //! - **Bounded:** at most `learner.max-pairs` pairs in a ring; learning a pair costs one
-//!   prediction, a prediction one pass over the pairs' features (P × 35 values, stored by
-//!   feature so the pass vectorises across pairs, AVX2 where the CPU has it) and one over
-//!   their distances.
+//!   prediction, a prediction one pass over the pairs' features (P × 35 values in blocks
+//!   of 32 pairs, stored by feature within a block so the pass vectorises across pairs,
+//!   AVX-512 or AVX2 where the CPU has it; a block whose first 12 features already put every
+//!   pair beyond the nearest so far is skipped).
 
 pub mod features;
 pub mod posterior;
@@ -155,14 +156,23 @@ struct LearnedPair {
 }
 
 /// What a cell's nearest pairs say of it.
-#[derive(Debug, Clone, Copy)]
-struct Evidence {
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Evidence {
     /// Summed evidence W.
     weight: f64,
     /// Their weighted mean friction ŷ.
     mean: f64,
     /// Their weighted spread s².
     spread: f64,
+    /// The block of the nearest pair (where a search for a similar cell starts).
+    block: usize,
+}
+
+impl Evidence {
+    /// The block of the slab holding the nearest pair.
+    pub(crate) fn block(&self) -> usize {
+        self.block
+    }
 }
 
 /// The online appearance → friction learner of one map.
@@ -173,9 +183,11 @@ pub struct FrictionLearner {
     appearance: Appearance,
     /// Features per pair: standardised appearance, scaled conditions.
     width: usize,
-    /// The pairs' features by feature: feature f of pair j at `f * max_pairs + j`, so one
-    /// feature of every pair is contiguous and a distance pass vectorises across pairs. A
-    /// pair not yet inserted has +∞ as its first feature: it is never near.
+    /// The pairs' features in blocks of [`BLOCK`] pairs, by feature within a block: feature
+    /// f of pair j at `((j / BLOCK) * width + f) * BLOCK + j % BLOCK`, so one feature of a
+    /// block's pairs is contiguous (a distance pass vectorises across pairs) and a block is
+    /// one contiguous run (the pass streams it). A slot without an inserted pair has +∞ as
+    /// its first feature: it is never near.
     columns: Vec<f32>,
     pairs: Vec<LearnedPair>,
     /// Pairs inserted.
@@ -191,8 +203,6 @@ pub struct FrictionLearner {
     condition_scale: f32,
     /// Weights are read at this stamp (the last refresh or pair).
     now_ns: u64,
-    /// Scratch of a held-out prediction: a distance per pair.
-    distances: Vec<f32>,
     /// Scratch of the calibration: the held-out squared residuals.
     quantile_scratch: Vec<f64>,
     /// (standardised residual², |residual|) of the last held-out predictions.
@@ -219,7 +229,7 @@ impl FrictionLearner {
             conditions,
             appearance,
             width,
-            columns: vec![0.0; params.max_pairs * width],
+            columns: absent_columns(params.max_pairs, width),
             pairs: Vec::with_capacity(params.max_pairs),
             inserted: 0,
             next: 0,
@@ -227,7 +237,6 @@ impl FrictionLearner {
             cutoff2: (CUTOFF_LENGTHS * CUTOFF_LENGTHS * ell2) as f32,
             condition_scale: (k as f32 / 2.0).sqrt(),
             now_ns: 0,
-            distances: Vec::with_capacity(params.max_pairs),
             quantile_scratch: Vec::with_capacity(HOLDOUT_LEN),
             holdout: VecDeque::with_capacity(HOLDOUT_LEN),
             calibration: 1.0,
@@ -272,35 +281,24 @@ impl FrictionLearner {
 
     /// Writes features `q` as pair `slot`'s.
     fn write_features(&mut self, slot: usize, q: &[f32]) {
-        let cap = self.params.max_pairs;
+        let base = slot / BLOCK * self.width * BLOCK + slot % BLOCK;
         for (f, &v) in q.iter().enumerate() {
-            self.columns[f * cap + slot] = v;
+            self.columns[base + f * BLOCK] = v;
         }
     }
 
     /// The evidence of the nearest inserted pairs about the cell with features `q` (none
     /// when every pair is beyond the cutoff); `None` before any pair is inserted.
-    /// `distances` is scratch.
-    fn evidence(&self, q: &[f32], distances: &mut Vec<f32>) -> Option<Evidence> {
+    /// The search starts at block `first` (a nearer first block prunes more of the others).
+    fn evidence(&self, q: &[f32], first: usize) -> Option<Evidence> {
         if self.inserted == 0 {
             return None;
         }
-        distances.clear();
-        distances.resize(self.pairs.len(), 0.0);
-        squared_distances(&self.columns, self.params.max_pairs, q, distances);
         let k = self.params.neighbours;
         let mut best = [(self.cutoff2, usize::MAX); MAX_NEIGHBOURS];
         let best = &mut best[..k];
-        for (i, &d2) in distances.iter().enumerate() {
-            if d2 < best[k - 1].0 {
-                let mut j = k - 1;
-                while j > 0 && best[j - 1].0 > d2 {
-                    best[j] = best[j - 1];
-                    j -= 1;
-                }
-                best[j] = (d2, i);
-            }
-        }
+        let used = self.pairs.len().div_ceil(BLOCK) * self.width * BLOCK;
+        nearest(&self.columns[..used], self.width, q, first, best);
         let (mut w, mut wy, mut wyy) = (0.0, 0.0, 0.0);
         for &(d2, i) in best.iter().filter(|b| b.1 != usize::MAX) {
             let pair = &self.pairs[i];
@@ -312,7 +310,8 @@ impl FrictionLearner {
         }
         let mean = if w > 0.0 { wy / w } else { 0.0 };
         let spread = if w > 0.0 { (wyy / w - mean * mean).max(0.0) } else { 0.0 };
-        Some(Evidence { weight: w, mean, spread })
+        let block = if best[0].1 == usize::MAX { first } else { best[0].1 / BLOCK };
+        Some(Evidence { weight: w, mean, spread, block })
     }
 
     /// The posterior (mean, variance) of a cell of model friction `model` given `evidence`.
@@ -337,9 +336,7 @@ impl FrictionLearner {
         let q = &mut q[..self.width];
         let ready = self.features(z, conditions, q);
         let mut weight = 1.0;
-        let mut distances = std::mem::take(&mut self.distances);
-        let evidence = if ready { self.evidence(q, &mut distances) } else { None };
-        self.distances = distances;
+        let evidence = if ready { self.evidence(q, 0) } else { None };
         if let Some(evidence) = evidence {
             // The held-out prediction of this pair, before it is learned.
             let (mean, var) = self.posterior(evidence, model);
@@ -364,7 +361,7 @@ impl FrictionLearner {
         };
         self.inserted += usize::from(ready);
         if !ready {
-            q[0] = f32::INFINITY;
+            q[0] = ABSENT;
         }
         self.write_features(slot, q);
         self.learned += 1;
@@ -385,15 +382,31 @@ impl FrictionLearner {
 
     /// The learned friction (mean, variance) of a cell with projected appearance `z`,
     /// condition probabilities `conditions` and model friction `model`; `None` before the
-    /// appearance is standardised or any pair was learned. `distances` is scratch (kept
-    /// between calls, it allocates nothing once grown).
-    pub fn predict(&self, z: &[f32], conditions: &[f32], model: f32, distances: &mut Vec<f32>) -> Option<(f32, f32)> {
+    /// appearance is standardised or any pair was learned.
+    pub fn predict(&self, z: &[f32], conditions: &[f32], model: f32) -> Option<(f32, f32)> {
+        self.predict_from(self.evidence_for(z, conditions, 0)?, model)
+    }
+
+    /// What the nearest pairs say of a cell with projected appearance `z` and condition
+    /// probabilities `conditions` (the search, which the cell's model friction does not
+    /// enter; it starts at block `first`, where the cell's last search found its nearest
+    /// pair: [`Evidence::block`]); `None` as for [`Self::predict`].
+    pub(crate) fn evidence_for(&self, z: &[f32], conditions: &[f32], first: usize) -> Option<Evidence> {
         let mut q = [0.0f32; MAX_DIM + MAX_CONDITIONS];
         let q = &mut q[..self.width];
-        if !model.is_finite() || !self.features(z, conditions, q) {
+        if !self.features(z, conditions, q) {
             return None;
         }
-        let (mean, var) = self.posterior(self.evidence(q, distances)?, model);
+        self.evidence(q, first)
+    }
+
+    /// The learned friction (mean, variance) of a cell of model friction `model` whose
+    /// nearest pairs say `evidence`; `None` for a non-finite `model`.
+    pub(crate) fn predict_from(&self, evidence: Evidence, model: f32) -> Option<(f32, f32)> {
+        if !model.is_finite() {
+            return None;
+        }
+        let (mean, var) = self.posterior(evidence, model);
         let max = f64::from(terraspec_ipc::contact::ContactSample::MAX_FRICTION);
         Some((mean.clamp(0.0, max) as f32, var as f32))
     }
@@ -533,7 +546,6 @@ impl FrictionLearner {
                 z: z.iter().map(|&v| v as f32).collect(),
             });
         }
-        self.columns[..self.pairs.len()].fill(f32::INFINITY);
         self.next = 0;
         if self.appearance.is_ready() {
             self.insert_waiting();
@@ -542,35 +554,210 @@ impl FrictionLearner {
     }
 }
 
-/// Every pair's squared distance to `q` into `distances` (zeroed, one per pair), from
-/// `columns` stored by feature with `cap` pairs per feature; eight lanes wide where the CPU
-/// has AVX2 (detected at run time), four (SSE2) elsewhere.
-fn squared_distances(columns: &[f32], cap: usize, q: &[f32], distances: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
-        return unsafe { squared_distances_avx2(columns, cap, q, distances) };
+/// Pairs per block of the feature slab: two AVX-512 or four AVX2 registers hold a block's
+/// distances while its features pass.
+const BLOCK: usize = 32;
+
+/// A block's distances are checked after every this many features: when every one of its
+/// partial sums is already beyond the farthest of the nearest pairs so far (or the cutoff),
+/// none of its pairs can be among them (a partial sum of squares only grows), and the rest
+/// of the block is skipped.
+const PRUNE_EVERY: usize = 8;
+
+/// The first feature of a slot with no inserted pair.
+const ABSENT: f32 = f32::INFINITY;
+
+/// A feature slab of `max_pairs` slots (whole blocks) of `width` features, every slot absent.
+fn absent_columns(max_pairs: usize, width: usize) -> Vec<f32> {
+    let blocks = max_pairs.div_ceil(BLOCK);
+    let mut columns = vec![0.0; blocks * width * BLOCK];
+    for block in columns.chunks_exact_mut(width * BLOCK) {
+        block[..BLOCK].fill(ABSENT);
     }
-    squared_distances_any(columns, cap, q, distances);
+    columns
 }
 
-/// [`squared_distances_any`] compiled for AVX2.
+/// The nearest pairs to features `q` in slab `columns` (blocks of `width` features): `best`
+/// (ascending squared distance, then slot; entries beyond its last distance, the cutoff, are
+/// left out) takes every pair nearer than its last entry, searching block `first` first
+/// (where a similar query found its nearest pair). A block at a time: its squared
+/// distances stay in registers while its features pass, and a block none of whose pairs can
+/// still be nearer is left after [`PRUNE_EVERY`] features. Sixteen lanes wide where the CPU
+/// has AVX-512, eight with AVX2 and FMA (detected at run time), one elsewhere.
+fn nearest(columns: &[f32], width: usize, q: &[f32], first: usize, best: &mut [(f32, usize)]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU supports AVX-512F, checked just above.
+            return unsafe { nearest_avx512(columns, width, q, first, best) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            return unsafe { nearest_avx2(columns, width, q, first, best) };
+        }
+    }
+    nearest_any(columns, width, q, first, best);
+}
+
+/// [`nearest_any`] with AVX-512F: a block's 32 sums in two registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn nearest_avx512(columns: &[f32], width: usize, q: &[f32], first: usize, best: &mut [(f32, usize)]) {
+    use std::arch::x86_64::*;
+    'blocks: for (b, block) in blocks_from(columns, width, first) {
+        let mut acc = [_mm512_setzero_ps(); 2];
+        let mut near = 0;
+        for from in (0..q.len()).step_by(PRUNE_EVERY) {
+            add_squares_avx512(&mut acc, block, q, from, (from + PRUNE_EVERY).min(q.len()));
+            near = below_avx512(&acc, best[best.len() - 1].0);
+            if near == 0 {
+                continue 'blocks;
+            }
+        }
+        let mut out = [0.0f32; BLOCK];
+        for (lanes, a) in out.chunks_exact_mut(16).zip(&acc) {
+            // SAFETY: `lanes` holds the 16 values the store writes.
+            unsafe { _mm512_storeu_ps(lanes.as_mut_ptr(), *a) };
+        }
+        while near != 0 {
+            let i = near.trailing_zeros() as usize;
+            insert_nearer(best, out[i], b * BLOCK + i);
+            near &= near - 1;
+        }
+    }
+}
+
+/// [`nearest_any`] with AVX2 and FMA: a block's 32 sums in four registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn nearest_avx2(columns: &[f32], width: usize, q: &[f32], first: usize, best: &mut [(f32, usize)]) {
+    use std::arch::x86_64::*;
+    'blocks: for (b, block) in blocks_from(columns, width, first) {
+        let mut acc = [_mm256_setzero_ps(); 4];
+        let mut near = 0;
+        for from in (0..q.len()).step_by(PRUNE_EVERY) {
+            add_squares_avx2(&mut acc, block, q, from, (from + PRUNE_EVERY).min(q.len()));
+            near = below_avx2(&acc, best[best.len() - 1].0);
+            if near == 0 {
+                continue 'blocks;
+            }
+        }
+        let mut out = [0.0f32; BLOCK];
+        for (lanes, a) in out.chunks_exact_mut(8).zip(&acc) {
+            // SAFETY: `lanes` holds the 8 values the store writes.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
+        }
+        while near != 0 {
+            let i = near.trailing_zeros() as usize;
+            insert_nearer(best, out[i], b * BLOCK + i);
+            near &= near - 1;
+        }
+    }
+}
+
+/// Adds (feature f − `q[f]`)² for features `from..to` of `block` to the sums `acc`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn add_squares_avx512(acc: &mut [std::arch::x86_64::__m512; 2], block: &[f32], q: &[f32], from: usize, to: usize) {
+    use std::arch::x86_64::*;
+    for (run, &qf) in block[from * BLOCK..to * BLOCK].chunks_exact(BLOCK).zip(&q[from..to]) {
+        let qf = _mm512_set1_ps(qf);
+        for (lanes, a) in run.chunks_exact(16).zip(acc.iter_mut()) {
+            // SAFETY: `lanes` holds the 16 values the load reads.
+            let v = unsafe { _mm512_loadu_ps(lanes.as_ptr()) };
+            let x = _mm512_sub_ps(v, qf);
+            *a = _mm512_fmadd_ps(x, x, *a);
+        }
+    }
+}
+
+/// Bit i set where sum i of `acc` is below `bound`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn below_avx512(acc: &[std::arch::x86_64::__m512; 2], bound: f32) -> u32 {
+    use std::arch::x86_64::*;
+    let bound = _mm512_set1_ps(bound);
+    u32::from(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(acc[0], bound))
+        | u32::from(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(acc[1], bound)) << 16
+}
+
+/// Adds (feature f − `q[f]`)² for features `from..to` of `block` to the sums `acc`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn add_squares_avx2(acc: &mut [std::arch::x86_64::__m256; 4], block: &[f32], q: &[f32], from: usize, to: usize) {
+    use std::arch::x86_64::*;
+    for (run, &qf) in block[from * BLOCK..to * BLOCK].chunks_exact(BLOCK).zip(&q[from..to]) {
+        let qf = _mm256_set1_ps(qf);
+        for (lanes, a) in run.chunks_exact(8).zip(acc.iter_mut()) {
+            // SAFETY: `lanes` holds the 8 values the load reads.
+            let v = unsafe { _mm256_loadu_ps(lanes.as_ptr()) };
+            let x = _mm256_sub_ps(v, qf);
+            *a = _mm256_fmadd_ps(x, x, *a);
+        }
+    }
+}
+
+/// Bit i set where sum i of `acc` is below `bound`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn squared_distances_avx2(columns: &[f32], cap: usize, q: &[f32], distances: &mut [f32]) {
-    squared_distances_any(columns, cap, q, distances);
+#[inline]
+fn below_avx2(acc: &[std::arch::x86_64::__m256; 4], bound: f32) -> u32 {
+    use std::arch::x86_64::*;
+    let bound = _mm256_set1_ps(bound);
+    let mut mask = 0;
+    for (h, a) in acc.iter().enumerate() {
+        mask |= (_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(*a, bound)) as u32) << (8 * h);
+    }
+    mask
 }
 
-/// The distance pass: one contiguous feature of every pair at a time, so it vectorises
-/// across pairs.
-#[inline(always)]
-fn squared_distances_any(columns: &[f32], cap: usize, q: &[f32], distances: &mut [f32]) {
-    let n = distances.len();
-    for (f, &qf) in q.iter().enumerate() {
-        for (d, &v) in distances.iter_mut().zip(&columns[f * cap..f * cap + n]) {
-            let x = v - qf;
-            *d += x * x;
+/// The search, portably, a block at a time (as the vector versions).
+fn nearest_any(columns: &[f32], width: usize, q: &[f32], first: usize, best: &mut [(f32, usize)]) {
+    'blocks: for (b, block) in blocks_from(columns, width, first) {
+        let mut acc = [0.0f32; BLOCK];
+        for from in (0..q.len()).step_by(PRUNE_EVERY) {
+            for (f, &qf) in q.iter().enumerate().take(from + PRUNE_EVERY).skip(from) {
+                for (a, &v) in acc.iter_mut().zip(&block[f * BLOCK..(f + 1) * BLOCK]) {
+                    let x = v - qf;
+                    *a += x * x;
+                }
+            }
+            if acc.iter().all(|&a| a >= best[best.len() - 1].0) {
+                continue 'blocks;
+            }
         }
+        for (i, &d2) in acc.iter().enumerate() {
+            insert_nearer(best, d2, b * BLOCK + i);
+        }
+    }
+}
+
+/// The slab's blocks with their numbers, block `first` first (when there is one).
+fn blocks_from(columns: &[f32], width: usize, first: usize) -> impl Iterator<Item = (usize, &[f32])> {
+    let size = width * BLOCK;
+    let count = columns.len() / size;
+    let first = if first < count { first } else { 0 };
+    std::iter::once(first)
+        .chain((0..count).filter(move |&b| b != first))
+        .take(count)
+        .map(move |b| (b, &columns[b * size..(b + 1) * size]))
+}
+
+/// Puts pair `slot` at squared distance `d2` into `best` (ascending) if it is nearer than
+/// the last entry.
+#[inline(always)]
+fn insert_nearer(best: &mut [(f32, usize)], d2: f32, slot: usize) {
+    let k = best.len();
+    if d2 < best[k - 1].0 {
+        let mut j = k - 1;
+        while j > 0 && best[j - 1].0 > d2 {
+            best[j] = best[j - 1];
+            j -= 1;
+        }
+        best[j] = (d2, slot);
     }
 }
 

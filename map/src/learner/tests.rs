@@ -77,7 +77,7 @@ fn drive(learner: &mut FrictionLearner, rng: &mut Rng, driven: &[&Surface], cell
 
 fn predict(learner: &mut FrictionLearner, rng: &mut Rng, s: &Surface) -> (f32, f32) {
     let z = appearance(learner, rng, s, 4);
-    learner.predict(&z, &DRY, s.model, &mut Vec::new()).expect("a prediction")
+    learner.predict(&z, &DRY, s.model).expect("a prediction")
 }
 
 #[test]
@@ -195,11 +195,11 @@ fn a_restored_learner_predicts_what_it_predicted_before() {
     let mut learner = warmed(&mut rng, &all);
     let t = drive(&mut learner, &mut rng, &[&all[0], &all[1]], 20, SECOND);
     let z = appearance(&mut learner, &mut rng, &all[0], 4);
-    let before = learner.predict(&z, &DRY, 0.6, &mut Vec::new()).unwrap();
+    let before = learner.predict(&z, &DRY, 0.6).unwrap();
     let mut restored = FrictionLearner::new(params(), EMBEDDING, 3).unwrap();
     assert!(restored.restore_words(&learner.to_words()));
     restored.refresh(t);
-    let after = restored.predict(&z, &DRY, 0.6, &mut Vec::new()).unwrap();
+    let after = restored.predict(&z, &DRY, 0.6).unwrap();
     assert!((before.0 - after.0).abs() < 1e-5 && (before.1 / after.1 - 1.0).abs() < 1e-4, "{before:?} vs {after:?}");
     assert_eq!(restored.report(t).pairs, 40);
     // Words of another shape, or a bad value, leave it unchanged.
@@ -229,4 +229,51 @@ fn memory_is_bounded_and_the_held_out_error_is_reported() {
 #[test]
 fn a_model_without_an_embedding_has_no_learner() {
     assert!(FrictionLearner::new(params(), 0, 3).is_none());
+}
+
+#[test]
+fn every_search_kernel_finds_the_nearest_pairs_a_plain_search_finds() {
+    let mut rng = Rng(17);
+    // 1,000 pairs (not a whole number of blocks) of 35 features; a few absent.
+    let (pairs, width, k) = (1000, 35, 5);
+    let mut columns = absent_columns(1024, width);
+    let features: Vec<Vec<f32>> = (0..pairs).map(|_| (0..width).map(|_| rng.normal32()).collect()).collect();
+    for (j, x) in features.iter().enumerate().filter(|(j, _)| j % 97 != 3) {
+        for (f, &v) in x.iter().enumerate() {
+            columns[(j / BLOCK * width + f) * BLOCK + j % BLOCK] = v;
+        }
+    }
+    for trial in 0..20 {
+        // Queries near a pair and far from all, with a cutoff that leaves some out.
+        let q: Vec<f32> = if trial % 2 == 0 {
+            features[trial * 37].iter().map(|v| v + 0.3 * rng.normal32()).collect()
+        } else {
+            (0..width).map(|_| 2.0 * rng.normal32()).collect()
+        };
+        let cutoff = if trial % 4 < 2 { f32::INFINITY } else { 60.0 };
+        let mut plain: Vec<(f32, usize)> = (0..pairs)
+            .filter(|j| j % 97 != 3)
+            .map(|j| ((0..width).map(|f| (features[j][f] - q[f]).powi(2)).sum::<f32>(), j))
+            .filter(|(d2, _)| *d2 < cutoff)
+            .collect();
+        plain.sort_by(|a, b| a.0.total_cmp(&b.0));
+        plain.truncate(k);
+        type Kernel = fn(&[f32], usize, &[f32], usize, &mut [(f32, usize)]);
+        let mut kernels: Vec<(&str, Kernel)> = vec![("dispatched", nearest), ("portable", nearest_any)];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU supports AVX2 and FMA, checked just above.
+            kernels.push(("avx2", |c, w, q, f, b| unsafe { nearest_avx2(c, w, q, f, b) }));
+        }
+        for (name, kernel) in kernels {
+            let mut best = [(cutoff, usize::MAX); 5];
+            kernel(&columns, width, &q, trial % 32, &mut best);
+            let found: Vec<(f32, usize)> = best.into_iter().filter(|b| b.1 != usize::MAX).collect();
+            assert_eq!(found.len(), plain.len(), "{name}, trial {trial}: {found:?} against {plain:?}");
+            for (a, b) in found.iter().zip(&plain) {
+                assert_eq!(a.1, b.1, "{name}, trial {trial}: {found:?} against {plain:?}");
+                assert!((a.0 - b.0).abs() <= 1e-4 * b.0.max(1.0), "{name}, trial {trial}: {a:?} against {b:?}");
+            }
+        }
+    }
 }
