@@ -24,7 +24,8 @@ use proc_macro2::{Delimiter, Spacing, TokenStream, TokenTree};
 /// A module may import only modules on floors below its own; a new file of the map must be
 /// given a floor here (and in `docs/architecture.md`).
 const MAP_FLOORS: &[&[&str]] = &[
-    // Leaves: the model's error models, the window, the contact layer's book-keeping.
+    // Leaves: the model's error models, the window, the contact layer's book-keeping, sets of
+    // slots.
     &[
         "novelty",
         "spectral_noise",
@@ -34,6 +35,7 @@ const MAP_FLOORS: &[&[&str]] = &[
         "learner::features",
         "learner::posterior",
         "condition::evidence",
+        "condition::slot_set",
         "remote::entry",
     ],
     // A cell's state, an observation, the fusion parameters; the friction learner; other

@@ -120,15 +120,12 @@ impl CellState {
     /// The cell's class and condition probabilities (its normalised evidence; all zero
     /// before any evidence).
     pub fn probabilities(&self) -> ([f32; MAX_CLASSES], [f32; MAX_CONDITIONS]) {
-        fn normalised<const N: usize>(evidence: &[f32; N]) -> [f32; N] {
-            let total: f32 = evidence.iter().sum();
-            if total > 0.0 {
-                evidence.map(|a| a / total)
-            } else {
-                [0.0; N]
-            }
-        }
-        (normalised(&self.class_evidence), normalised(&self.condition_evidence))
+        (normalised(&self.class_evidence), self.condition_probabilities())
+    }
+
+    /// The cell's condition probabilities alone.
+    pub fn condition_probabilities(&self) -> [f32; MAX_CONDITIONS] {
+        normalised(&self.condition_evidence)
     }
 
     /// The model saw the surface change: what the contacts said no longer holds.
@@ -137,6 +134,16 @@ impl CellState {
             self.measured_var += FORGET_VARIANCE;
             self.measured_since_reset = 0;
         }
+    }
+}
+
+/// `evidence` normalised to sum to 1 (all zero when it sums to none).
+fn normalised<const N: usize>(evidence: &[f32; N]) -> [f32; N] {
+    let total: f32 = evidence.iter().sum();
+    if total > 0.0 {
+        evidence.map(|a| a / total)
+    } else {
+        [0.0; N]
     }
 }
 

@@ -371,14 +371,16 @@ impl TerrainMap {
         }
     }
 
-    /// The condition estimator's cycle at `now_ns` (after a frame's views): every observed
-    /// cell's published condition from its views, its wheels and its neighbours; the cells
-    /// whose condition moved notably are marked changed.
+    /// The condition estimator's cycle at `now_ns` (after a frame's views): the published
+    /// condition from their views, wheels and neighbours of the changed cells, those whose
+    /// neighbourhood moved and a slice of the others; the cells whose condition moved
+    /// notably are marked changed.
     pub fn refresh_conditions(&mut self, now_ns: u64) {
         let Some(layer) = self.conditions.as_mut() else { return };
         let moved = &mut self.moved;
         moved.clear();
-        layer.refresh(now_ns, &self.window, &self.states, &self.contacts, |slot| moved.push(slot));
+        let changed = self.changed.iter().map(|&s| s as usize);
+        layer.refresh(now_ns, &self.window, &self.states, &self.contacts, changed, |slot| moved.push(slot));
         for i in 0..self.moved.len() {
             self.mark_changed(self.moved[i]);
         }

@@ -141,9 +141,21 @@ impl Site {
     }
 }
 
+/// The estimator's two modes: every cell every cycle, and a bounded refresh (the default:
+/// the cells with new evidence, those whose neighbourhood moved, a slice of the others).
+fn modes() -> [RawCondition; 2] {
+    [RawCondition { refresh_cells: 0, ..RawCondition::default() }, RawCondition::default()]
+}
+
 #[test]
 fn a_dry_world_whose_exposure_swings_a_stop_either_way_turns_no_cell_wet() {
-    let mut site = Site::new(1, &RawCondition::default());
+    for raw in modes() {
+        dry_world_under_exposure_swings(&raw);
+    }
+}
+
+fn dry_world_under_exposure_swings(raw: &RawCondition) {
+    let mut site = Site::new(1, raw);
     site.exposure_swing = true;
     for _ in 0..100 {
         site.frame(|_| true);
@@ -160,7 +172,13 @@ fn a_dry_world_whose_exposure_swings_a_stop_either_way_turns_no_cell_wet() {
 
 #[test]
 fn rain_over_half_the_site_turns_its_cells_wet_and_cells_first_seen_in_it_are_called_wet() {
-    let mut site = Site::new(2, &RawCondition::default());
+    for raw in modes() {
+        rain_over_half_the_site(&raw);
+    }
+}
+
+fn rain_over_half_the_site(raw: &RawCondition) {
+    let mut site = Site::new(2, raw);
     let seen_before = |c: (i64, i64)| c.1 < 30;
     for _ in 0..100 {
         site.frame(seen_before);

@@ -566,7 +566,8 @@ fn validate_condition(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("condition.icy-friction-ratio", c.icy_friction_ratio, 0.01, 2.0)?;
     check_range("condition.icy-friction-ratio-std", c.icy_friction_ratio_std, 1e-3, 2.0)?;
     check_range("condition.dry-friction-ratio-std", c.dry_friction_ratio_std, 1e-3, 2.0)?;
-    check_range("condition.vision-floor", c.vision_floor, 0.0, 0.3)
+    check_range("condition.vision-floor", c.vision_floor, 0.0, 0.3)?;
+    check_range("condition.refresh-cells", f64::from(c.refresh_cells), 0.0, 1e7)
 }
 
 fn validate_learner(raw: &RawConfig) -> Result<(), ConfigError> {

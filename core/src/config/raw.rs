@@ -481,7 +481,7 @@ impl Default for RawLearner {
             robust_nu: 4.0,
             shift_keep: 0.1,
             max_pairs: 1024,
-            refresh_cells: 160,
+            refresh_cells: 96,
         }
     }
 }
@@ -540,6 +540,9 @@ pub struct RawCondition {
     /// The published friction follows the fused condition (false: the model's friction as
     /// it is; the learner takes the fused condition either way).
     pub friction_follows: bool,
+    /// Observed cells a cycle refreshes besides those with new evidence or whose
+    /// neighbourhood moved (time passes for them too); 0: every observed cell, every cycle.
+    pub refresh_cells: u32,
 }
 
 impl Default for RawCondition {
@@ -568,6 +571,7 @@ impl Default for RawCondition {
             dry_friction_ratio_std: 0.15,
             vision_floor: 0.001,
             friction_follows: true,
+            refresh_cells: 128,
         }
     }
 }

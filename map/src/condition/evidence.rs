@@ -160,10 +160,30 @@ impl EvidenceParams {
         if count <= 0.0 || self.neighbour_weight <= 0.0 {
             return out;
         }
+        let whole = self.neighbour_weight.fract() == 0.0 && self.neighbour_weight <= 8.0;
         for (o, s) in out.iter_mut().zip(sums).take(self.conditions) {
-            *o = (s / count + NEIGHBOUR_FLOOR).powf(self.neighbour_weight);
+            let mean = s / count + NEIGHBOUR_FLOOR;
+            // A whole exponent (the default, 2) by multiplications: this runs per cell and cycle.
+            *o = if whole { mean.powi(self.neighbour_weight as i32) } else { mean.powf(self.neighbour_weight) };
         }
         out
+    }
+
+    /// A bound on how far the neighbourhood's factor moved, as it bears on a cell
+    /// publishing `probs`, from neighbour sums `before` to `now` (the same `count`):
+    /// Σ_c p_c |Δ ln factor_c|, which bounds the change of the cell's probabilities by twice
+    /// itself (the factor is (mean + floor)^weight, and |Δ ln (m + f)| ≤ |Δm| / (min m + f)).
+    pub fn neighbours_drift(&self, before: &[f32], now: &[f32], count: f32, probs: &[f32]) -> f32 {
+        if count <= 0.0 || self.neighbour_weight <= 0.0 {
+            return 0.0;
+        }
+        let drift: f32 = (0..self.conditions)
+            .map(|c| {
+                let (b, m) = (before[c] / count, now[c] / count);
+                probs[c] * (m - b).abs() / (b.min(m) + NEIGHBOUR_FLOOR)
+            })
+            .sum();
+        self.neighbour_weight * drift
     }
 }
 
@@ -194,8 +214,8 @@ pub fn update(p: &mut [f32; MAX_CONDITIONS], l: &Likelihood, n: usize) -> bool {
     true
 }
 
-/// Log of how much `l` favours condition `id` over the strongest other one.
-pub fn margin(l: &Likelihood, id: usize, n: usize) -> f32 {
+/// Whether `l` favours condition `id` over the strongest other one by more than `ratio`.
+pub fn favours(l: &Likelihood, id: usize, n: usize, ratio: f32) -> bool {
     let other = (0..n).filter(|&c| c != id).map(|c| l[c]).fold(0.0f32, f32::max);
-    (l[id].max(1e-30) / other.max(1e-30)).ln()
+    l[id].max(1e-30) > ratio * other.max(1e-30)
 }

@@ -2,7 +2,9 @@
 //! cell a hidden Markov model over the model's conditions, fed by the cell's change of
 //! brightness against its own reference (at each frame's end), judged at each cycle with
 //! the head's fused probabilities, the wheels' friction and the observed neighbours
-//! ([`ConditionLayer::refresh`]).
+//! ([`ConditionLayer::refresh`]). A cycle re-judges the cells with new evidence, those whose
+//! neighbourhood moved and a slice of the others, so its cost follows what changed, not the
+//! map's size.
 //!
 //! Only the change accumulates in the hidden Markov model: its views are relative to the
 //! cell's own past, so their errors are nearly independent. The head's views of one cell
@@ -16,6 +18,7 @@
 //! friction follows it.
 
 pub mod evidence;
+pub mod slot_set;
 
 use terraspec_core::config::raw::RawCondition;
 use terraspec_ipc::map::{condition_evidence, NO_CONDITION};
@@ -24,7 +27,8 @@ use terraspec_ipc::MAX_CONDITIONS;
 use crate::cell::{seconds_between, CellState, Observation};
 use crate::contact::ContactLayer;
 use crate::window::Window;
-use evidence::{margin, update, EvidenceParams, Likelihood};
+use evidence::{favours, update, EvidenceParams, Likelihood};
+use slot_set::SlotSet;
 
 /// A cell published this confidently takes the view's brightness as its reference.
 const CONFIDENT: f32 = 0.8;
@@ -45,7 +49,13 @@ const WORDS_VERSION: u16 = 1;
 const NOTABLE_CHANGE: f32 = 0.05;
 
 /// A source whose evidence favours the published condition by more than 2 : 1 decided it.
-const DECIDING_MARGIN: f32 = std::f32::consts::LN_2;
+const DECIDING_RATIO: f32 = 2.0;
+
+/// A cell not due this cycle is re-fused when, since it was last judged, its neighbourhood's
+/// factor moved by more than this as it bears on the probabilities it came to
+/// ([`evidence::EvidenceParams::neighbours_drift`]), or its count of neighbours changed:
+/// otherwise what it publishes would move by less than twice this, under [`NOTABLE_CHANGE`].
+const NEIGHBOURS_TOLERANCE: f32 = 0.02;
 
 /// The condition a cell publishes.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -106,6 +116,42 @@ impl Track {
     }
 }
 
+/// A cell's own evidence as it was last judged: the head's and the wheels' factors (the
+/// posterior times them, what its neighbours read of it, is kept apart: `own_probs`).
+#[derive(Debug, Clone, Copy)]
+struct OwnEvidence {
+    head: Likelihood,
+    wheels: Likelihood,
+    /// The head's fused probabilities and the model's fused friction, which assumed them.
+    head_probs: [f32; MAX_CONDITIONS],
+    friction: f32,
+}
+
+impl OwnEvidence {
+    const NONE: OwnEvidence = OwnEvidence {
+        head: [1.0; MAX_CONDITIONS],
+        wheels: [1.0; MAX_CONDITIONS],
+        head_probs: [0.0; MAX_CONDITIONS],
+        friction: 0.0,
+    };
+}
+
+/// Sums over a cell's observed neighbours (itself left out) of their own probabilities,
+/// then their count.
+type Neighbourhood = [f32; MAX_CONDITIONS + 1];
+
+/// What a cell was last judged with and to (kept apart from its track, small: every
+/// counted cell's is read each cycle).
+#[derive(Debug, Clone, Copy)]
+struct Judged {
+    heard: Neighbourhood,
+    probs: [f32; MAX_CONDITIONS],
+}
+
+impl Judged {
+    const NONE: Judged = Judged { heard: [0.0; MAX_CONDITIONS + 1], probs: [0.0; MAX_CONDITIONS] };
+}
+
 /// Which sources the estimator uses (`[condition]`'s switches).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Sources {
@@ -126,19 +172,38 @@ pub struct ConditionLayer {
     vision_floor: f32,
     friction_follows: bool,
     radius: usize,
+    refresh_cells: usize,
     tracks: Vec<Track>,
+    /// Per slot, its own evidence as last judged.
+    own: Vec<OwnEvidence>,
+    /// Per slot, its posterior times its head's and wheels' factors as last judged
+    /// (normalised); all zero for a cell that does not count (unobserved, no posterior).
+    own_probs: Vec<[f32; MAX_CONDITIONS]>,
+    /// Per slot, the neighbourhood it was last judged with and the probabilities it came to.
+    judged: Vec<Judged>,
+    /// The slots with a posterior.
+    active: SlotSet,
+    /// The last slot of the slice of cells refreshed in turn.
+    cursor: usize,
+    /// Every cell is due at the next cycle (after a restore).
+    all_due: bool,
+    /// This cycle's number, and per slot the cycle it was last due in.
+    cycle: u32,
+    due_in: Vec<u32>,
+    /// This cycle's due slots.
+    due: Vec<u32>,
+    /// This cycle's counted cells: slot and place in the grid.
+    placed: Vec<(u32, u32)>,
     /// This frame's views: slot, log brightness and the view's head argmax, for the change
     /// at the frame's end.
     frame: Vec<(u32, f32, u8)>,
     scratch: Vec<f32>,
-    /// Per window cell (row-major from the origin): its own evidence (change, head,
-    /// wheels) as probabilities and a 1 when observed, then the neighbourhood sums of those.
+    /// Per cell of the counted cells' bounding box (row-major, world order): its own
+    /// evidence as probabilities and a 1 when counted, then the neighbourhood sums of those.
     grid: Vec<f32>,
     sums: Vec<f32>,
-    /// A column of the grid and its sums, for the box filter.
-    column: Vec<f32>,
-    /// Per window cell, this cycle's head and wheels factors (computed once, read twice).
-    factors: Vec<(Likelihood, Likelihood)>,
+    /// The grid's sums along x, for the box filter.
+    rows: Vec<f32>,
 }
 
 impl ConditionLayer {
@@ -158,13 +223,23 @@ impl ConditionLayer {
             vision_floor: raw.vision_floor as f32,
             friction_follows: raw.friction_follows,
             radius: (raw.neighbour_radius_m / resolution).round() as usize,
+            refresh_cells: raw.refresh_cells as usize,
             tracks: vec![Track::EMPTY; width * height],
+            own: vec![OwnEvidence::NONE; width * height],
+            own_probs: vec![[0.0; MAX_CONDITIONS]; width * height],
+            judged: vec![Judged::NONE; width * height],
+            active: SlotSet::new(width * height),
+            cursor: 0,
+            all_due: false,
+            cycle: 0,
+            due_in: vec![0; width * height],
+            due: Vec::with_capacity(1024),
+            placed: Vec::with_capacity(4096),
             frame: Vec::with_capacity(1024),
             scratch: Vec::with_capacity(1024),
             grid: vec![0.0; width * height * stride],
             sums: vec![0.0; width * height * stride],
-            column: vec![0.0; 2 * height * stride],
-            factors: vec![([1.0; MAX_CONDITIONS], [1.0; MAX_CONDITIONS]); width * height],
+            rows: vec![0.0; width * height * stride],
             params,
         })
     }
@@ -174,7 +249,22 @@ impl ConditionLayer {
         let mut layer = self.clone();
         layer.tracks.fill(Track::EMPTY);
         layer.frame.clear();
+        layer.forget_active();
         layer
+    }
+
+    /// No slot active, none judged.
+    fn forget_active(&mut self) {
+        self.active.clear();
+        self.own.fill(OwnEvidence::NONE);
+        self.own_probs.fill([0.0; MAX_CONDITIONS]);
+        self.judged.fill(Judged::NONE);
+        self.cursor = 0;
+    }
+
+    /// Slot `slot` has a posterior from now on.
+    fn activate(&mut self, slot: usize) {
+        self.active.insert(slot);
     }
 
     /// What slot `slot` publishes, once refreshed after its first view.
@@ -225,10 +315,13 @@ impl ConditionLayer {
     pub fn restore_words(&mut self, words: &[f64]) -> bool {
         let restored = self.decode_words(words);
         self.tracks.fill(Track::EMPTY);
+        self.forget_active();
         let Some(tracks) = restored else { return false };
         for (slot, track) in tracks {
             self.tracks[slot] = track;
+            self.activate(slot);
         }
+        self.all_due = true;
         true
     }
 
@@ -282,6 +375,9 @@ impl ConditionLayer {
     /// Slot `slot` left the window.
     pub fn clear_slot(&mut self, slot: usize) {
         self.tracks[slot] = Track::EMPTY;
+        self.own[slot] = OwnEvidence::NONE;
+        self.own_probs[slot] = [0.0; MAX_CONDITIONS];
+        self.active.remove(slot);
     }
 
     /// A view of slot `slot`: the hidden Markov model predicts to its stamp; its brightness
@@ -294,6 +390,7 @@ impl ConditionLayer {
             track.last_ns = obs.stamp_ns;
         }
         predict(track, obs.stamp_ns, self.hold_s, n);
+        self.activate(slot);
         let brightness = mean_log(obs.spectrum);
         if brightness.is_finite() {
             let head = if obs.condition_probs.len() >= n { argmax(&obs.condition_probs[..n]) as u8 } else { u8::MAX };
@@ -302,64 +399,191 @@ impl ConditionLayer {
     }
 
     /// The cycle after a frame: the change of each view's brightness against its cell's
-    /// reference, then every observed cell's published condition from its own posterior,
-    /// its wheels and its neighbours at `now_ns`; `moved` is told each slot whose published
-    /// condition changed notably.
+    /// reference, then the published condition from each cell's own posterior, its wheels
+    /// and its neighbours at `now_ns`, for the cells due (with `condition.refresh-cells` N > 0
+    /// the `changed` slots, new views or wheels, then N others in turn; every observed cell
+    /// with 0) and those whose neighbourhood moved notably. A cell not due keeps its factors
+    /// as last judged, its posterior carried to `now_ns`. `moved` is told each slot whose
+    /// published condition changed notably.
     pub fn refresh(
         &mut self,
         now_ns: u64,
         window: &Window,
         states: &[CellState],
         contacts: &ContactLayer,
+        changed: impl Iterator<Item = usize>,
         mut moved: impl FnMut(usize),
     ) {
         self.frame_change();
+        self.gather_due(changed);
+        for i in 0..self.due.len() {
+            let slot = self.due[i] as usize;
+            (self.own[slot], self.own_probs[slot]) = self.judge_own(slot, now_ns, &states[slot], contacts);
+        }
+        if self.refresh_cells > 0 {
+            self.carry_forward(now_ns);
+        }
+        let (bw, bh) = self.place(window);
         let n = self.params.conditions;
         let stride = n + 1;
-        let (w, h, origin) = (window.width(), window.height(), window.origin());
-        // Each observed cell's own evidence (change, head, wheels), in world order.
-        self.grid.fill(0.0);
-        for gy in 0..h {
-            for gx in 0..w {
-                let Some(slot) = window.slot((origin.0 + gx as i64, origin.1 + gy as i64)) else { continue };
-                let track = &mut self.tracks[slot];
-                if !track.has_posterior() || !states[slot].is_observed() {
-                    continue;
-                }
-                // Time passes for cells out of view too: their condition may have changed.
-                predict(track, now_ns, self.hold_s, n);
-                let mut p = track.own;
-                let flat = [1.0; MAX_CONDITIONS];
-                let head = if self.sources.head { self.head(&states[slot], now_ns) } else { flat };
-                let wheels = if self.sources.wheels { self.wheels(&states[slot], now_ns, contacts) } else { flat };
-                update(&mut p, &head, n);
-                update(&mut p, &wheels, n);
-                self.factors[gy * w + gx] = (head, wheels);
-                let g = &mut self.grid[(gy * w + gx) * stride..(gy * w + gx + 1) * stride];
-                g[..n].copy_from_slice(&p[..n]);
-                g[n] = 1.0;
-            }
-        }
         if self.uses_neighbours() {
-            box_sums(&self.grid, &mut self.sums, &mut self.column, w, h, stride, self.radius);
+            let cells = bw * bh * stride;
+            box_sums(
+                &self.grid[..cells],
+                &mut self.sums[..cells],
+                &mut self.rows[..cells],
+                bw,
+                bh,
+                stride,
+                self.radius,
+            );
         }
-        for gy in 0..h {
-            for gx in 0..w {
-                let Some(slot) = window.slot((origin.0 + gx as i64, origin.1 + gy as i64)) else { continue };
-                let i = (gy * w + gx) * stride;
-                if self.grid[i + n] == 0.0 {
-                    continue;
-                }
-                let fused = self.fuse_cell(slot, i, &states[slot]);
-                let track = &mut self.tracks[slot];
-                // Kept only when it moved notably, and then republished: what the map holds
-                // is what planners were sent, so a keyframe never differs from the updates.
-                if notably_changed(track.published.as_ref(), &fused, n) {
-                    moved(slot);
-                    track.published = Some(fused);
+        for k in 0..self.placed.len() {
+            let (slot, at) = (self.placed[k].0 as usize, self.placed[k].1 as usize * stride);
+            let mut heard = [0.0; MAX_CONDITIONS + 1];
+            if self.uses_neighbours() {
+                for (c, h) in heard.iter_mut().enumerate().take(stride) {
+                    *h = self.sums[at + c] - self.grid[at + c];
                 }
             }
+            if self.due_in[slot] != self.cycle && !self.neighbourhood_moved(slot, &heard) {
+                continue;
+            }
+            let fused = self.fuse_cell(slot, &heard, now_ns);
+            self.judged[slot] = Judged { heard, probs: fused.probs };
+            let track = &mut self.tracks[slot];
+            // Kept only when it moved notably, and then republished: what the map holds
+            // is what planners were sent, so a keyframe never differs from the updates.
+            if notably_changed(track.published.as_ref(), &fused, n) {
+                moved(slot);
+                track.published = Some(fused);
+            }
         }
+    }
+
+    /// This cycle's due slots: `changed`, then the next `condition.refresh-cells` active
+    /// slots in turn (every active slot when that is 0, and after a restore).
+    fn gather_due(&mut self, changed: impl Iterator<Item = usize>) {
+        self.cycle = self.cycle.wrapping_add(1);
+        if self.cycle == 0 {
+            self.due_in.fill(0);
+            self.cycle = 1;
+        }
+        self.due.clear();
+        let (cycle, due_in, due) = (self.cycle, &mut self.due_in, &mut self.due);
+        let mut mark = |slot: usize| {
+            if due_in[slot] != cycle {
+                due_in[slot] = cycle;
+                due.push(slot as u32);
+            }
+        };
+        changed.filter(|&slot| slot < self.tracks.len()).for_each(&mut mark);
+        let len = self.active.len();
+        let every = self.refresh_cells == 0;
+        let slice = if std::mem::take(&mut self.all_due) || every { len } else { self.refresh_cells.min(len) };
+        let start = self.cursor + 1;
+        let wrapped = self.active.iter().take_while(|&slot| slot < start);
+        for slot in self.active.from(start).chain(wrapped).take(slice) {
+            mark(slot);
+            self.cursor = slot;
+        }
+    }
+
+    /// The counted cells not due this cycle, their posterior carried to `now_ns` under their
+    /// factors as last judged: the hidden Markov model's drift towards uniform is the same
+    /// in every cell, so leaving it out biases every neighbourhood alike.
+    fn carry_forward(&mut self, now_ns: u64) {
+        let n = self.params.conditions;
+        for slot in self.active.iter() {
+            if self.due_in[slot] == self.cycle || !self.counts(slot) {
+                continue;
+            }
+            let track = &mut self.tracks[slot];
+            predict(track, now_ns, self.hold_s, n);
+            let mut probs = track.own;
+            update(&mut probs, &self.own[slot].head, n);
+            update(&mut probs, &self.own[slot].wheels, n);
+            self.own_probs[slot] = probs;
+        }
+    }
+
+    /// Slot `slot`'s own evidence at `now_ns` (cell `state`), and its posterior predicted
+    /// to then times the head's and the wheels' factors (zero when it does not count).
+    fn judge_own(
+        &mut self,
+        slot: usize,
+        now_ns: u64,
+        state: &CellState,
+        contacts: &ContactLayer,
+    ) -> (OwnEvidence, [f32; MAX_CONDITIONS]) {
+        let n = self.params.conditions;
+        let track = &mut self.tracks[slot];
+        if !track.has_posterior() || !state.is_observed() {
+            return (OwnEvidence::NONE, [0.0; MAX_CONDITIONS]);
+        }
+        // Time passes for cells out of view too: their condition may have changed.
+        predict(track, now_ns, self.hold_s, n);
+        let mut probs = track.own;
+        let flat = [1.0; MAX_CONDITIONS];
+        let head_probs = state.condition_probabilities();
+        let head = if self.sources.head { self.head(state, &head_probs, now_ns) } else { flat };
+        let wheels = if self.sources.wheels { self.wheels(state, &head_probs, now_ns, contacts) } else { flat };
+        update(&mut probs, &head, n);
+        update(&mut probs, &wheels, n);
+        (OwnEvidence { head, wheels, head_probs, friction: state.friction_mean }, probs)
+    }
+
+    /// Lays the counted cells' own evidence on the grid over their bounding box (world
+    /// order) and lists them with their place in `placed`; the box's width and height.
+    fn place(&mut self, window: &Window) -> (usize, usize) {
+        let n = self.params.conditions;
+        let stride = n + 1;
+        let origin = window.origin();
+        self.placed.clear();
+        let (mut lo, mut hi) = ((usize::MAX, usize::MAX), (0, 0));
+        // Slot (sx, sy) holds world cell origin + ((sx − ox) mod w, (sy − oy) mod h).
+        let (w, h) = (window.width(), window.height());
+        let (ox, oy) = (origin.0.rem_euclid(w as i64) as usize, origin.1.rem_euclid(h as i64) as usize);
+        for slot in self.active.iter() {
+            if !self.counts(slot) {
+                continue;
+            }
+            let sy = slot / w;
+            let sx = slot - sy * w;
+            let gx = if sx >= ox { sx - ox } else { sx + w - ox };
+            let gy = if sy >= oy { sy - oy } else { sy + h - oy };
+            (lo, hi) = ((lo.0.min(gx), lo.1.min(gy)), (hi.0.max(gx), hi.1.max(gy)));
+            // The place in the window for now (y in the high half, x in the low); in the box
+            // below, once it is known.
+            self.placed.push((slot as u32, (gy << 16 | gx) as u32));
+        }
+        if self.placed.is_empty() {
+            return (0, 0);
+        }
+        let (bw, bh) = (hi.0 - lo.0 + 1, hi.1 - lo.1 + 1);
+        self.grid[..bw * bh * stride].fill(0.0);
+        for (slot, at) in self.placed.iter_mut() {
+            let (gx, gy) = (*at as usize & 0xffff, *at as usize >> 16);
+            *at = ((gy - lo.1) * bw + gx - lo.0) as u32;
+            let g = &mut self.grid[*at as usize * stride..(*at as usize + 1) * stride];
+            g[..n].copy_from_slice(&self.own_probs[*slot as usize][..n]);
+            g[n] = 1.0;
+        }
+        (bw, bh)
+    }
+
+    /// Whether slot `slot`'s neighbourhood moved notably to `now` since it was last judged.
+    fn neighbourhood_moved(&self, slot: usize, now: &Neighbourhood) -> bool {
+        let (n, before) = (self.params.conditions, &self.judged[slot]);
+        if before.heard[n] != now[n] {
+            return true;
+        }
+        self.params.neighbours_drift(&before.heard[..n], &now[..n], now[n], &before.probs[..n]) > NEIGHBOURS_TOLERANCE
+    }
+
+    /// Whether slot `slot` counted when last judged (observed, with a posterior).
+    fn counts(&self, slot: usize) -> bool {
+        self.own_probs[slot][..self.params.conditions].iter().any(|&p| p > 0.0)
     }
 
     /// Whether the neighbours inform a cell (on, with a weight and a radius of a cell or more).
@@ -367,19 +591,15 @@ impl ConditionLayer {
         self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0
     }
 
-    /// The published condition of slot `slot` (grid offset `i`) from this cycle's factors.
-    fn fuse_cell(&self, slot: usize, i: usize, state: &CellState) -> FusedCondition {
+    /// The published condition of slot `slot` at `now_ns` from its own evidence as last
+    /// judged and its neighbourhood `heard`.
+    fn fuse_cell(&self, slot: usize, heard: &Neighbourhood, now_ns: u64) -> FusedCondition {
         let n = self.params.conditions;
         let track = &self.tracks[slot];
-        let (head, wheels) = self.factors[i / (n + 1)];
+        let OwnEvidence { head, wheels, head_probs, friction, .. } = self.own[slot];
         let mut space = [1.0; MAX_CONDITIONS];
         if self.uses_neighbours() {
-            // The neighbourhood's sums less the cell's own share.
-            let mut others = [0.0; MAX_CONDITIONS];
-            for (c, o) in others.iter_mut().enumerate().take(n) {
-                *o = self.sums[i + c] - self.grid[i + c];
-            }
-            space = self.params.neighbours(&others, self.sums[i + n] - 1.0);
+            space = self.params.neighbours(&heard[..n], heard[n]);
         }
         // What the camera says (change, head, neighbours), floored: it cannot rule out a
         // condition that looks like another (black ice, a clear film); then the wheels.
@@ -404,16 +624,16 @@ impl ConditionLayer {
             let other = (0..n).filter(|&c| c != id).map(|c| llr[c]).fold(f32::NEG_INFINITY, f32::max);
             llr[id] - other
         };
-        if margin(&head, id, n) > DECIDING_MARGIN {
+        if favours(&head, id, n, DECIDING_RATIO) {
             bits |= condition_evidence::HEAD;
         }
-        if self.sources.change && change_margin > DECIDING_MARGIN {
+        if self.sources.change && change_margin > DECIDING_RATIO.ln() {
             bits |= condition_evidence::CHANGE;
         }
-        if margin(&space, id, n) > DECIDING_MARGIN {
+        if favours(&space, id, n, DECIDING_RATIO) {
             bits |= condition_evidence::NEIGHBOURS;
         }
-        if margin(&wheels, id, n) > DECIDING_MARGIN {
+        if favours(&wheels, id, n, DECIDING_RATIO) {
             bits |= condition_evidence::WHEELS;
         }
         if bits == 0 && self.sources.head {
@@ -421,11 +641,9 @@ impl ConditionLayer {
         }
         let since_ns = match track.published {
             Some(p) if usize::from(p.id) == id => p.since_ns,
-            // The cycle predicted the track to now: the new condition begins now.
-            _ => track.last_ns,
+            _ => now_ns,
         };
-        let (_, head) = state.probabilities();
-        let (friction_factor, friction_extra_var) = self.friction_following(state, &head, &probs);
+        let (friction_factor, friction_extra_var) = self.friction_following(friction, &head_probs, &probs);
         // A cell's first condition waits for `decide-probability`: a cell's first views
         // (weak, and at the edge of what was seen) would otherwise set a condition its next
         // views overturn.
@@ -434,38 +652,44 @@ impl ConditionLayer {
         FusedCondition { probs, id, since_ns, evidence, friction_factor, friction_extra_var }
     }
 
-    /// The factor by which the model's friction (which assumed the head's conditions
-    /// `head`) follows the published `probs`, and the variance the moved share adds.
-    fn friction_following(&self, state: &CellState, head: &[f32], probs: &[f32]) -> (f32, f32) {
+    /// The factor by which the model's friction `friction` (which assumed the head's
+    /// conditions `head`) follows the published `probs`, and the variance the moved share
+    /// adds.
+    fn friction_following(&self, friction: f32, head: &[f32], probs: &[f32]) -> (f32, f32) {
         let n = self.params.conditions;
         let assumed = self.params.friction_ratio(&head[..n]);
         if !self.friction_follows || head[..n].iter().sum::<f32>() <= 0.0 || assumed <= 0.0 {
             return (1.0, 0.0);
         }
-        let dry = state.friction_mean / assumed;
+        let dry = friction / assumed;
         let factor = self.params.friction_ratio(&probs[..n]) / assumed;
         let moved: f32 = 0.5 * head[..n].iter().zip(&probs[..n]).map(|(a, b)| (a - b).abs()).sum::<f32>();
         let spread: f32 = probs[..n].iter().zip(&self.params.friction_ratio).map(|(p, (_, s))| p * s * s).sum();
         (factor, dry * dry * spread * moved)
     }
 
-    /// The head's factor for cell `state` at `now_ns`: its fused condition probabilities,
-    /// worth `condition.head-weight` views however many views it fused (they share their
+    /// The head's factor for cell `state` at `now_ns`: its fused condition probabilities
+    /// `probs`, worth `condition.head-weight` views however many views it fused (they share their
     /// error; the head is calibrated per view, so its first view is worth as much as its
     /// fused hundredth); what they say fades as the condition may have changed since they
     /// were seen (by exp(−age / hold-s)).
-    fn head(&self, state: &CellState, now_ns: u64) -> Likelihood {
-        let (_, probs) = state.probabilities();
+    fn head(&self, state: &CellState, probs: &[f32; MAX_CONDITIONS], now_ns: u64) -> Likelihood {
         let fresh = (-seconds_between(state.last_ns, now_ns) / self.hold_s).exp();
-        self.params.head(&probs, fresh)
+        self.params.head(probs, fresh)
     }
 
     /// The wheels' likelihood for cell `state` at `now_ns`: its measured friction against
-    /// its dry friction as the model's friction implies it (flat without a live measurement).
-    fn wheels(&self, state: &CellState, now_ns: u64, contacts: &ContactLayer) -> Likelihood {
+    /// its dry friction as the model's friction (which assumed the head's conditions
+    /// `head`) implies it (flat without a live measurement).
+    fn wheels(
+        &self,
+        state: &CellState,
+        head: &[f32; MAX_CONDITIONS],
+        now_ns: u64,
+        contacts: &ContactLayer,
+    ) -> Likelihood {
         let n = self.params.conditions;
         let Some((z, var)) = contacts.measured(state, now_ns) else { return [1.0; MAX_CONDITIONS] };
-        let (_, head) = state.probabilities();
         let assumed = self.params.friction_ratio(&head[..n]);
         if !state.is_observed() || assumed <= 0.0 {
             return [1.0; MAX_CONDITIONS];
@@ -619,42 +843,62 @@ fn notably_changed(before: Option<&FusedCondition>, after: &FusedCondition, n: u
 }
 
 /// Sums of `grid` (cells of `stride` values, `w` × `h`) over the square of half-side
-/// `radius` around each cell, into `sums` (a separable box filter; `scratch` holds a column
-/// and its sums, `2 × h × stride` values at least).
-fn box_sums(grid: &[f32], sums: &mut [f32], scratch: &mut [f32], w: usize, h: usize, stride: usize, radius: usize) {
-    let (column, column_sums) = scratch.split_at_mut(h * stride);
+/// `radius` around each cell, into `sums` (a separable box filter; `rows`, as long as
+/// `grid`, takes the sums along x).
+fn box_sums(grid: &[f32], sums: &mut [f32], rows: &mut [f32], w: usize, h: usize, stride: usize, radius: usize) {
+    let line = w * stride;
     // Rows: running sums along x.
     for y in 0..h {
-        let line = &grid[y * w * stride..(y + 1) * w * stride];
-        window_sums(line, &mut sums[y * w * stride..(y + 1) * w * stride], w, stride, radius);
+        window_sums(&grid[y * line..(y + 1) * line], &mut rows[y * line..(y + 1) * line], w, stride, radius);
     }
-    // Columns: the same along y, of the row sums.
-    for x in 0..w {
-        for y in 0..h {
-            let at = (y * w + x) * stride;
-            column[y * stride..(y + 1) * stride].copy_from_slice(&sums[at..at + stride]);
+    // Columns: running sums along y of whole lines (each step one contiguous line).
+    for y in 0..h {
+        let (done, rest) = sums.split_at_mut(y * line);
+        let out = &mut rest[..line];
+        if y == 0 {
+            out.fill(0.0);
+            for yy in 0..=radius.min(h - 1) {
+                add_to(out, &rows[yy * line..(yy + 1) * line]);
+            }
+            continue;
         }
-        window_sums(&column[..h * stride], &mut column_sums[..h * stride], h, stride, radius);
-        for y in 0..h {
-            let at = (y * w + x) * stride;
-            sums[at..at + stride].copy_from_slice(&column_sums[y * stride..(y + 1) * stride]);
+        out.copy_from_slice(&done[(y - 1) * line..]);
+        if y + radius < h {
+            add_to(out, &rows[(y + radius) * line..(y + radius + 1) * line]);
+        }
+        if y > radius {
+            sub_from(out, &rows[(y - radius - 1) * line..(y - radius) * line]);
         }
     }
 }
 
-/// Running window sums of one line of `len` cells of `stride` values.
+/// Running window sums of one line of `len` cells of `stride` values (at most
+/// `MAX_CONDITIONS + 1`).
 fn window_sums(line: &[f32], out: &mut [f32], len: usize, stride: usize, radius: usize) {
-    let mut acc = [0.0f32; MAX_CONDITIONS + 1];
+    let (line, out) = (&line[..len * stride], &mut out[..len * stride]);
+    match stride {
+        1 => window_sums_of::<1>(line, out, radius),
+        2 => window_sums_of::<2>(line, out, radius),
+        3 => window_sums_of::<3>(line, out, radius),
+        4 => window_sums_of::<4>(line, out, radius),
+        _ => window_sums_of::<{ MAX_CONDITIONS + 1 }>(line, out, radius),
+    }
+}
+
+/// [`window_sums`] for cells of `S` values (a fixed width: the loop over them unrolls).
+fn window_sums_of<const S: usize>(line: &[f32], out: &mut [f32], radius: usize) {
+    let (cells, outs) = (line.as_chunks::<S>().0, out.as_chunks_mut::<S>().0);
+    let len = cells.len();
+    let mut acc = [0.0f32; S];
     for x in 0..len + radius {
         if x < len {
-            add_to(&mut acc, &line[x * stride..(x + 1) * stride]);
+            acc.iter_mut().zip(&cells[x]).for_each(|(a, v)| *a += v);
         }
         if x > 2 * radius && x - 2 * radius - 1 < len {
-            sub_from(&mut acc, &line[(x - 2 * radius - 1) * stride..(x - 2 * radius) * stride]);
+            acc.iter_mut().zip(&cells[x - 2 * radius - 1]).for_each(|(a, v)| *a -= v);
         }
         if x >= radius {
-            let cx = x - radius;
-            out[cx * stride..(cx + 1) * stride].copy_from_slice(&acc[..stride]);
+            outs[x - radius] = acc;
         }
     }
 }

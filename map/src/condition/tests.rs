@@ -11,20 +11,23 @@ fn params() -> EvidenceParams {
 
 #[test]
 fn box_sums_match_a_direct_sum_at_every_cell_and_edge() {
-    let (w, h, stride, radius) = (9, 7, 2, 2);
+    let (w, h, stride) = (9, 7, 2);
     let grid: Vec<f32> = (0..w * h * stride).map(|i| ((i * 37) % 11) as f32).collect();
-    let (mut sums, mut scratch) = (vec![0.0; grid.len()], vec![0.0; 2 * h * stride]);
-    box_sums(&grid, &mut sums, &mut scratch, w, h, stride, radius);
-    for y in 0..h {
-        for x in 0..w {
-            for k in 0..stride {
-                let mut direct = 0.0;
-                for yy in y.saturating_sub(radius)..(y + radius + 1).min(h) {
-                    for xx in x.saturating_sub(radius)..(x + radius + 1).min(w) {
-                        direct += grid[(yy * w + xx) * stride + k];
+    // No neighbours, a few, and a square wider than the grid.
+    for radius in [0, 1, 2, 8] {
+        let (mut sums, mut scratch) = (vec![f32::NAN; grid.len()], vec![f32::NAN; grid.len()]);
+        box_sums(&grid, &mut sums, &mut scratch, w, h, stride, radius);
+        for y in 0..h {
+            for x in 0..w {
+                for k in 0..stride {
+                    let mut direct = 0.0;
+                    for yy in y.saturating_sub(radius)..(y + radius + 1).min(h) {
+                        for xx in x.saturating_sub(radius)..(x + radius + 1).min(w) {
+                            direct += grid[(yy * w + xx) * stride + k];
+                        }
                     }
+                    assert_eq!(sums[(y * w + x) * stride + k], direct, "radius {radius}, cell ({x}, {y}) value {k}");
                 }
-                assert_eq!(sums[(y * w + x) * stride + k], direct, "cell ({x}, {y}) value {k}");
             }
         }
     }
