@@ -57,6 +57,11 @@ const DECIDING_RATIO: f32 = 2.0;
 /// otherwise what it publishes would move by less than twice this, under [`NOTABLE_CHANGE`].
 const NEIGHBOURS_TOLERANCE: f32 = 0.02;
 
+/// A counted cell not due is carried forward every this many cycles (in turn by slot): the
+/// drift of a few cycles (0.3 s at 10 frames/s against `condition.hold-s` of minutes) moves a
+/// posterior by well under 1 %, while each carry costs the cell's cache misses.
+const CARRY_EVERY: u32 = 4;
+
 /// The condition a cell publishes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusedCondition {
@@ -489,13 +494,15 @@ impl ConditionLayer {
         }
     }
 
-    /// The counted cells not due this cycle, their posterior carried to `now_ns` under their
-    /// factors as last judged: the hidden Markov model's drift towards uniform is the same
-    /// in every cell, so leaving it out biases every neighbourhood alike.
+    /// The counted cells not due this cycle whose turn it is (one in `CARRY_EVERY`), their
+    /// posterior carried to `now_ns` under their factors as last judged: the hidden Markov
+    /// model's drift towards uniform is the same in every cell, so leaving it out biases
+    /// every neighbourhood alike.
     fn carry_forward(&mut self, now_ns: u64) {
         let n = self.params.conditions;
+        let turn = self.cycle % CARRY_EVERY;
         for slot in self.active.iter() {
-            if self.due_in[slot] == self.cycle || !self.counts(slot) {
+            if slot as u32 % CARRY_EVERY != turn || self.due_in[slot] == self.cycle || !self.counts(slot) {
                 continue;
             }
             let track = &mut self.tracks[slot];
