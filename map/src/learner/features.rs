@@ -82,7 +82,7 @@ impl Appearance {
             out.copy_from_slice(embedding);
         } else {
             for (o, row) in out.iter_mut().zip(self.projection.chunks_exact(self.input)) {
-                *o = row.iter().zip(embedding).map(|(a, b)| a * b).sum();
+                *o = dot(row, embedding);
             }
         }
         if self.frozen.is_none() {
@@ -174,6 +174,21 @@ impl Seeded {
         let (u, v) = (self.uniform(), self.uniform());
         (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
     }
+}
+
+
+/// `a · b` over eight running sums, so the compiler vectorises it (one sum in order would
+/// keep it scalar: float addition is not associative).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for ((l, x), y) in lanes.iter_mut().zip(x).zip(y) {
+            *l += x * y;
+        }
+    }
+    lanes.iter().sum::<f32>() + tail
 }
 
 #[cfg(test)]
