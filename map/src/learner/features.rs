@@ -176,7 +176,6 @@ impl Seeded {
     }
 }
 
-
 /// `a · b` over eight running sums, so the compiler vectorises it (one sum in order would
 /// keep it scalar: float addition is not associative).
 fn dot(a: &[f32], b: &[f32]) -> f32 {
