@@ -55,19 +55,23 @@ struct Scene {
 impl Scene {
     fn new(condition: &RawCondition) -> Scene {
         let raw_map = RawMap::default();
-        let window_cells = (raw_map.width * raw_map.height) as usize;
         let names: Vec<String> = ["dry", "wet", "icy"].map(String::from).into();
         let learner = FrictionLearner::new(LearnerParams::new(&RawLearner::default()), EMBEDDING, names.len())
             .expect("an embedding");
-        let conditions = ConditionLayer::new(condition, &names, 160, 160, raw_map.resolution).expect("conditions");
+        let (width, height) = (raw_map.width as usize, raw_map.height as usize);
+        let conditions = ConditionLayer::new(condition, &names, width, height, raw_map.resolution).expect("conditions");
         let contacts = ContactLayer::new(ContactParams::new(&RawContact::default()), CLASSES, names.len());
         let mut map = TerrainMap::new(&raw_map, BANDS)
             .with_contacts(contacts)
-            .with_learned(Some(LearnedLayer::new(learner, window_cells, RawLearner::default().refresh_cells as usize)))
+            .with_learned(Some(LearnedLayer::new(
+                learner,
+                width * height,
+                RawLearner::default().refresh_cells as usize,
+            )))
             .with_conditions(Some(conditions));
         map.recentre(37.0 * 0.25, -23.0 * 0.25);
         let (ox, oy) = map.window().origin();
-        let (cx, cy) = (ox + 80 - BLOCK.0 / 2, oy + 80 - BLOCK.1 / 2);
+        let (cx, cy) = (ox + (width / 2) as i64 - BLOCK.0 / 2, oy + (height / 2) as i64 - BLOCK.1 / 2);
         let cells = (0..BLOCK.1).flat_map(|y| (0..BLOCK.0).map(move |x| (cx + x, cy + y))).collect();
         let novelty = Novelty::Prototypes(vec![vec![0.25; BANDS]; CLASSES]);
         let params = FusionParams::from(&RawFusion::default());
@@ -82,11 +86,11 @@ impl Scene {
             scene.cycle();
         }
         // Lanes along x, every third row, as a robot mowing the block drives them.
-        let width = BLOCK.0 as usize;
+        let row_cells = BLOCK.0 as usize;
         let driven: Vec<usize> = (0..BLOCK.1 as usize)
             .step_by(3)
             .flat_map(|row| {
-                let lane = (0..width).map(move |x| row * width + x);
+                let lane = (0..row_cells).map(move |x| row * row_cells + x);
                 let lane: Vec<usize> = if row % 2 == 0 { lane.collect() } else { lane.rev().collect() };
                 lane
             })

@@ -267,11 +267,6 @@ impl ConditionLayer {
         self.cursor = 0;
     }
 
-    /// Slot `slot` has a posterior from now on.
-    fn activate(&mut self, slot: usize) {
-        self.active.insert(slot);
-    }
-
     /// What slot `slot` publishes, once refreshed after its first view.
     pub fn published(&self, slot: usize) -> Option<&FusedCondition> {
         self.tracks.get(slot).and_then(|t| t.published.as_ref())
@@ -324,7 +319,7 @@ impl ConditionLayer {
         let Some(tracks) = restored else { return false };
         for (slot, track) in tracks {
             self.tracks[slot] = track;
-            self.activate(slot);
+            self.active.insert(slot);
         }
         self.all_due = true;
         true
@@ -395,7 +390,7 @@ impl ConditionLayer {
             track.last_ns = obs.stamp_ns;
         }
         predict(track, obs.stamp_ns, self.hold_s, n);
-        self.activate(slot);
+        self.active.insert(slot);
         let brightness = mean_log(obs.spectrum);
         if brightness.is_finite() {
             let head = if obs.condition_probs.len() >= n { argmax(&obs.condition_probs[..n]) as u8 } else { u8::MAX };
@@ -408,8 +403,8 @@ impl ConditionLayer {
     /// and its neighbours at `now_ns`, for the cells due (with `condition.refresh-cells` N > 0
     /// the `changed` slots, new views or wheels, then N others in turn; every observed cell
     /// with 0) and those whose neighbourhood moved notably. A cell not due keeps its factors
-    /// as last judged, its posterior carried to `now_ns`. `moved` is told each slot whose
-    /// published condition changed notably.
+    /// as last judged, its posterior carried to `now_ns` every fourth cycle.
+    /// `moved` is told each slot whose published condition changed notably.
     pub fn refresh(
         &mut self,
         now_ns: u64,
@@ -445,7 +440,7 @@ impl ConditionLayer {
         }
         for k in 0..self.placed.len() {
             let (slot, at) = (self.placed[k].0 as usize, self.placed[k].1 as usize * stride);
-            let mut heard = [0.0; MAX_CONDITIONS + 1];
+            let mut heard: Neighbourhood = [0.0; MAX_CONDITIONS + 1];
             if self.uses_neighbours() {
                 for (c, h) in heard.iter_mut().enumerate().take(stride) {
                     *h = self.sums[at + c] - self.grid[at + c];
@@ -603,7 +598,7 @@ impl ConditionLayer {
     fn fuse_cell(&self, slot: usize, heard: &Neighbourhood, now_ns: u64) -> FusedCondition {
         let n = self.params.conditions;
         let track = &self.tracks[slot];
-        let OwnEvidence { head, wheels, head_probs, friction, .. } = self.own[slot];
+        let OwnEvidence { head, wheels, head_probs, friction } = self.own[slot];
         let mut space = [1.0; MAX_CONDITIONS];
         if self.uses_neighbours() {
             space = self.params.neighbours(&heard[..n], heard[n]);

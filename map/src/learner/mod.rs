@@ -40,8 +40,8 @@
 //! - **Bounded:** at most `learner.max-pairs` pairs in a ring; learning a pair costs one
 //!   prediction, a prediction one pass over the pairs' features (P × 35 values in blocks
 //!   of 32 pairs, stored by feature within a block so the pass vectorises across pairs,
-//!   AVX-512 or AVX2 where the CPU has it; a block whose first 12 features already put every
-//!   pair beyond the nearest so far is skipped).
+//!   AVX-512 or AVX2 where the CPU has it; a block is left after 8, 16, ... features once
+//!   they put every one of its pairs beyond the nearest so far).
 
 pub mod features;
 pub mod posterior;
@@ -619,11 +619,7 @@ fn nearest_avx512(columns: &[f32], width: usize, q: &[f32], first: usize, best: 
             // SAFETY: `lanes` holds the 16 values the store writes.
             unsafe { _mm512_storeu_ps(lanes.as_mut_ptr(), *a) };
         }
-        while near != 0 {
-            let i = near.trailing_zeros() as usize;
-            insert_nearer(best, out[i], b * BLOCK + i);
-            near &= near - 1;
-        }
+        insert_marked(best, &out, near, b * BLOCK);
     }
 }
 
@@ -647,11 +643,7 @@ fn nearest_avx2(columns: &[f32], width: usize, q: &[f32], first: usize, best: &m
             // SAFETY: `lanes` holds the 8 values the store writes.
             unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
         }
-        while near != 0 {
-            let i = near.trailing_zeros() as usize;
-            insert_nearer(best, out[i], b * BLOCK + i);
-            near &= near - 1;
-        }
+        insert_marked(best, &out, near, b * BLOCK);
     }
 }
 
@@ -744,6 +736,17 @@ fn blocks_from(columns: &[f32], width: usize, first: usize) -> impl Iterator<Ite
         .chain((0..count).filter(move |&b| b != first))
         .take(count)
         .map(move |b| (b, &columns[b * size..(b + 1) * size]))
+}
+
+/// Puts the pairs of a block (its first slot `base`, squared distances `d2`) whose bit is
+/// set in `marked` into `best`.
+#[inline(always)]
+fn insert_marked(best: &mut [(f32, usize)], d2: &[f32; BLOCK], mut marked: u32, base: usize) {
+    while marked != 0 {
+        let i = marked.trailing_zeros() as usize;
+        insert_nearer(best, d2[i], base + i);
+        marked &= marked - 1;
+    }
 }
 
 /// Puts pair `slot` at squared distance `d2` into `best` (ascending) if it is nearer than
