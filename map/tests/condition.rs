@@ -295,3 +295,45 @@ fn the_estimator_round_trips_through_its_snapshot_words_and_refuses_bad_ones() {
         assert!((0..slots).all(|s| layer.published(s).is_none()), "a refused snapshot leaves it empty");
     }
 }
+
+#[test]
+fn a_decided_cell_is_not_overturned_by_its_head_alone_but_is_by_its_wheels() {
+    // One cell in view, no neighbours and no change (its own brightness off): the head and
+    // the wheels only.
+    let cell = (20, 20);
+    let alone = |c: (i64, i64)| c == cell;
+    let raw = RawCondition { change: false, ..RawCondition::default() };
+    let run = |raw: &RawCondition| {
+        let mut site = Site::new(5, raw);
+        site.bias[Site::index(cell)] = [2.0, 0.0, 0.0];
+        for _ in 0..40 {
+            site.frame(alone);
+        }
+        assert_eq!(site.condition(cell), DRY, "{:?}", site.cell(cell).condition_probs);
+        // The head turns to ice (its shared error, the ground still dry).
+        site.bias[Site::index(cell)] = [0.0, 0.0, 4.0];
+        for _ in 0..100 {
+            site.frame(alone);
+        }
+        site
+    };
+    let mut site = run(&raw);
+    assert_eq!(site.condition(cell), DRY, "the head alone: {:?}", site.cell(cell).condition_probs);
+    // Without the rule, the head alone overturns it.
+    let unwitnessed = run(&RawCondition { switch_needs_witness: false, ..raw.clone() });
+    assert_eq!(unwitnessed.condition(cell), ICY, "{:?}", unwitnessed.cell(cell).condition_probs);
+    // A wheel on the cell measures ice: a witness.
+    let m = ContactMeasurement {
+        source: 0,
+        stamp_ns: site.stamp_ns,
+        x: (cell.0 as f64 + 0.5) * 0.25,
+        y: (cell.1 as f64 + 0.5) * 0.25,
+        friction: 0.11,
+        variance: 0.02f32.powi(2),
+    };
+    assert!(site.map.fuse_contact(&m));
+    site.map.settle_contacts(site.stamp_ns + 100_000_000);
+    site.frame(alone);
+    assert_eq!(site.condition(cell), ICY, "{:?}", site.cell(cell).condition_probs);
+    assert!(site.cell(cell).condition_evidence & condition_evidence::WHEELS != 0);
+}

@@ -509,6 +509,8 @@ pub struct RawCondition {
     pub hold_s: f64,
     /// A cell's published condition gives way only to one this many times as likely.
     pub switch_ratio: f64,
+    /// ... and only when a source besides the head (change, neighbours, wheels) favours it.
+    pub switch_needs_witness: bool,
     /// Probability a cell's first condition needs before it is published.
     pub decide_probability: f64,
     /// Natural log of a wet surface's brightness over its dry brightness.
@@ -556,6 +558,7 @@ impl Default for RawCondition {
             head_weight: 1.0,
             hold_s: 120.0,
             switch_ratio: 3.0,
+            switch_needs_witness: true,
             decide_probability: 0.6,
             wet_log_brightness: -0.38,
             wet_log_brightness_std: 0.11,

@@ -173,6 +173,7 @@ pub struct ConditionLayer {
     sources: Sources,
     hold_s: f32,
     switch_ratio: f32,
+    switch_needs_witness: bool,
     decide_probability: f32,
     vision_floor: f32,
     friction_follows: bool,
@@ -224,6 +225,7 @@ impl ConditionLayer {
             sources: Sources { head: raw.head, change: raw.change, neighbours: raw.neighbours, wheels: raw.wheels },
             hold_s: raw.hold_s as f32,
             switch_ratio: raw.switch_ratio as f32,
+            switch_needs_witness: raw.switch_needs_witness,
             decide_probability: raw.decide_probability as f32,
             vision_floor: raw.vision_floor as f32,
             friction_follows: raw.friction_follows,
@@ -613,10 +615,21 @@ impl ConditionLayer {
         update(&mut probs, &wheels, n);
         // The published condition holds until another is `switch-ratio` times as likely, so
         // a cell near a tie does not flicker.
+        // With `condition.switch-needs-witness` it gives way only when a source besides the
+        // head favours the newcomer over it: a cell's head views share their error, so the
+        // head alone moving is mostly the same error seen again, while a real change shows in
+        // the cell's own brightness, its neighbours or its wheels.
+        let witnessed = |to: usize, from: usize| {
+            !self.switch_needs_witness
+                || !self.sources.head
+                || (self.sources.change && track.change_llr[to] - track.change_llr[from] > DECIDING_RATIO.ln())
+                || space[to] > DECIDING_RATIO * space[from]
+                || wheels[to] > DECIDING_RATIO * wheels[from]
+        };
         let best = argmax(&probs[..n]);
-        let id = match track.published {
-            Some(p) if usize::from(p.id) < n && probs[usize::from(p.id)] * self.switch_ratio >= probs[best] => {
-                usize::from(p.id)
+        let id = match track.published.map(|p| usize::from(p.id)) {
+            Some(held) if held < n && (probs[held] * self.switch_ratio >= probs[best] || !witnessed(best, held)) => {
+                held
             }
             _ => best,
         };
