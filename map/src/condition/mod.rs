@@ -68,7 +68,8 @@ pub struct FusedCondition {
     /// Probabilities over the model's conditions.
     pub probs: [f32; MAX_CONDITIONS],
     /// The published condition: their argmax, except that a condition holds until another
-    /// is `condition.switch-ratio` times as likely; [`NO_CONDITION`] until one first reaches
+    /// is `condition.switch-ratio` times as likely and (`condition.switch-needs-witness`)
+    /// favoured by a source besides the head; [`NO_CONDITION`] until one first reaches
     /// `condition.decide-probability`.
     pub id: u8,
     /// Stamp since which [`Self::id`] has held (ns).
@@ -614,11 +615,10 @@ impl ConditionLayer {
         probs[..n].copy_from_slice(&floored[..n]);
         update(&mut probs, &wheels, n);
         // The published condition holds until another is `switch-ratio` times as likely, so
-        // a cell near a tie does not flicker.
-        // With `condition.switch-needs-witness` it gives way only when a source besides the
-        // head favours the newcomer over it: a cell's head views share their error, so the
-        // head alone moving is mostly the same error seen again, while a real change shows in
-        // the cell's own brightness, its neighbours or its wheels.
+        // a cell near a tie does not flicker, and (`condition.switch-needs-witness`) a source
+        // besides the head favours the newcomer over it: a cell's head views share their
+        // error, so the head alone moving is mostly the same error seen again, while a real
+        // change shows in the cell's own brightness, its neighbours or its wheels.
         let witnessed = |to: usize, from: usize| {
             !self.switch_needs_witness
                 || !self.sources.head
