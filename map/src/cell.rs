@@ -195,6 +195,9 @@ pub struct FusionParams {
     pub cusum_threshold: f32,
     /// Observations since the last (re)initialisation before a shift may be confirmed.
     pub shift_min_observations: u32,
+    /// The spectral change statistic fits out a gain on the whole spectrum before it
+    /// judges the view (`fusion.spectral-shift-ignores-gain`).
+    pub spectral_shift_ignores_gain: bool,
     /// How long the SHIFTED flag stays on after a shift (ns).
     pub shift_hold_ns: u64,
     /// Novelty above which a cell is NOVEL: `fusion.novelty-score-threshold` for a model with
@@ -226,6 +229,7 @@ impl From<&RawFusion> for FusionParams {
             cusum_drift: raw.cusum_drift as f32,
             cusum_threshold: raw.cusum_threshold as f32,
             shift_min_observations: raw.shift_min_observations,
+            spectral_shift_ignores_gain: raw.spectral_shift_ignores_gain,
             shift_hold_ns: raw.shift_hold_ms.saturating_mul(1_000_000),
             novelty_threshold: raw.novelty_prototype_distance as f32,
             novelty_friction_var: (raw.novelty_friction_std * raw.novelty_friction_std) as f32,

@@ -13,7 +13,7 @@ use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 use crate::cell::{seconds_between, CellState, FuseOutcome, FusionParams, Observation, RING_LEN};
 use crate::novelty::Novelty;
-use crate::spectral_noise::SpectralNoise;
+use crate::spectral_noise::{GainFit, Innovation, SpectralNoise};
 
 /// Weight of the newest observation in the running mean of normalised spectral innovations.
 const SPECTRUM_ADAPT_RATE: f32 = 0.2;
@@ -153,10 +153,10 @@ fn fuse_observed(
     let r_band = params.spectrum_noise / obs.quality;
     let q_band = params.spectrum_process_noise * dt;
     let nis = match noise.filter(|n| n.bands() == mean.len()) {
-        Some(noise) => noise.nis(mean, var, obs.spectrum, q_band, obs.quality),
-        None => spectral_nis(mean, var, obs.spectrum, q_band, r_band),
+        Some(noise) => noise.nis(mean, var, obs.spectrum, q_band, obs.quality, params.spectral_shift_ignores_gain),
+        None => spectral_nis(mean, var, obs.spectrum, q_band, r_band, params.spectral_shift_ignores_gain),
     };
-    let shift = update_cusums(state, nu, nis, params);
+    let shift = update_cusums(state, nu, nis.judged, params);
     match shift {
         Some(Shift::Friction(run)) => {
             let (x, ring_var) = ring_estimate(state, run as usize);
@@ -197,7 +197,7 @@ fn fuse_observed(
         state.condition_evidence.iter_mut().for_each(|a| *a *= condition_keep);
     }
     if !matches!(shift, Some(Shift::Spectrum)) {
-        state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis - state.spectrum_nis);
+        state.spectrum_nis += SPECTRUM_ADAPT_RATE * (nis.total - state.spectrum_nis);
         update_spectrum(mean, var, obs.spectrum, q_band, r_band, state.spectrum_nis.max(1.0));
     }
     add_class_evidence(state, obs);
@@ -221,18 +221,19 @@ fn add_class_evidence(state: &mut CellState, obs: &Observation) {
     }
 }
 
-/// Mean over bands of the normalised squared innovation (y − m)² / (v + q + r).
-fn spectral_nis(mean: &[f32], var: &[f32], y: &[f32], q: f32, r: f32) -> f32 {
-    let (mut sum, mut n) = (0.0, 0usize);
+/// Mean over bands of the normalised squared innovation (y − m)² / (v + q + r); with
+/// `ignore_gain`, the judged part is that of y − g·m for the best gain g, over one band fewer.
+fn spectral_nis(mean: &[f32], var: &[f32], y: &[f32], q: f32, r: f32, ignore_gain: bool) -> Innovation {
+    let mut fit = GainFit::default();
+    let mut n = 0usize;
     for ((m, v), y) in mean.iter().zip(var).zip(y) {
-        sum += (y - m) * (y - m) / (v + q + r);
+        fit.add(y - m, *m, 1.0 / (v + q + r));
         n += 1;
     }
     if n == 0 {
-        1.0
-    } else {
-        sum / n as f32
+        return Innovation { total: 1.0, judged: 1.0 };
     }
+    fit.innovation(ignore_gain, n, 1.0)
 }
 
 /// Per-band Kalman update; the predicted variance is inflated so that the innovation
@@ -624,8 +625,9 @@ mod tests {
 
     /// False shifts in 100 cells × 1,000 stationary views whose spectral noise (std 0.02 a
     /// band) is a share `rho` common to all bands, the fusion told the covariance or not.
-    fn spectral_false_shifts(rho: f32, whiten: bool) -> usize {
+    fn spectral_false_shifts(rho: f32, whiten: bool, ignore_gain: bool) -> usize {
         let mut sim = Sim::new(41);
+        sim.params.spectral_shift_ignores_gain = ignore_gain;
         let covariance: Vec<Vec<f32>> = (0..BANDS)
             .map(|i| (0..BANDS).map(|j| SPECTRUM_STD * SPECTRUM_STD * if i == j { 1.0 } else { rho }).collect())
             .collect();
@@ -664,40 +666,113 @@ mod tests {
     #[test]
     fn noise_common_to_all_bands_confirms_no_shift_once_whitened() {
         for rho in [0.99, 0.9, 0.75] {
-            let (plain, whitened) = (spectral_false_shifts(rho, false), spectral_false_shifts(rho, true));
-            eprintln!(
-                "band noise common share {rho}: {plain} false shifts in 100,000 views unwhitened, {whitened} whitened"
-            );
-            assert!(whitened <= 1, "ρ {rho}: {whitened} false shifts in 100,000 whitened views");
+            for ignore_gain in [false, true] {
+                let plain = spectral_false_shifts(rho, false, ignore_gain);
+                let whitened = spectral_false_shifts(rho, true, ignore_gain);
+                eprintln!(
+                    "band noise common share {rho}, gain ignored {ignore_gain}: {plain} false shifts in 100,000 views unwhitened, {whitened} whitened"
+                );
+                assert!(
+                    whitened <= 1,
+                    "ρ {rho}, gain ignored {ignore_gain}: {whitened} false shifts in 100,000 whitened views"
+                );
+            }
         }
         // The unwhitened statistic is what the covariance is for.
-        assert!(spectral_false_shifts(0.99, false) > 10, "common-mode noise no longer fools the plain statistic");
+        assert!(
+            spectral_false_shifts(0.99, false, false) > 10,
+            "common-mode noise no longer fools the plain statistic"
+        );
     }
 
-    #[test]
-    fn a_lighting_shift_keeps_the_friction_and_the_class() {
-        // The spectrum darkens ×0.6 (a cloud, a shadow) while the surface stays dry
-        // asphalt: the spectral detector fires, the friction estimate and the class stay.
+    /// Darkens dry asphalt ×0.6 (a cloud, a shadow, an exposure) after 30 views, for five
+    /// views, in each of `SEEDS` cells: the runs that confirmed a shift, and after the five
+    /// views the RMS errors of the fused spectrum and friction, and the cells that kept their
+    /// class.
+    fn lighting_change(params: FusionParams) -> (usize, f32, f32, usize) {
         let dark = Truth { brightness: 0.6, ..DRY };
-        let (mut sum_sq, mut shifted, mut class_kept) = (0.0f32, 0, 0);
+        let (mut shifted, mut spectrum_sq, mut friction_sq, mut class_kept) = (0, 0.0f32, 0.0f32, 0);
         for seed in 0..SEEDS {
             let (mut sim, mut cell) = (Sim::new(300 + seed), Fused::new());
+            sim.params = params;
             sim.run(&mut cell, DRY, 30);
             shifted += usize::from(sim.run(&mut cell, dark, 5).is_some());
             let out = cell.cell(sim.stamp_ns, &sim.params);
-            sum_sq += (out.friction_mean - DRY.friction).powi(2);
+            let sq: f32 = cell.mean.iter().zip(&sim.protos[ASPHALT]).map(|(m, p)| (m - 0.6 * p).powi(2)).sum();
+            spectrum_sq += sq / BANDS as f32;
+            friction_sq += (out.friction_mean - DRY.friction).powi(2);
             class_kept += usize::from(out.class_id as usize == DRY.class);
         }
-        let rms = (sum_sq / SEEDS as f32).sqrt();
-        eprintln!("darkening ×0.6: shift in {shifted}/{SEEDS}, friction RMS error 5 views later {rms:.4}, class kept {class_kept}/{SEEDS}");
+        let rms = |sq: f32| (sq / SEEDS as f32).sqrt();
+        (shifted, rms(spectrum_sq), rms(friction_sq), class_kept)
+    }
+
+    #[test]
+    fn a_lighting_change_is_no_shift_and_the_spectrum_follows_it() {
+        let (shifted, spectrum, friction, class_kept) = lighting_change(defaults());
+        eprintln!(
+            "darkening ×0.6, gain ignored: shift in {shifted}/{SEEDS}, 5 views later spectrum RMS error {spectrum:.4}, \
+             friction {friction:.4}, class kept {class_kept}/{SEEDS}"
+        );
+        assert_eq!(shifted, 0, "one gain on every band is no change of the surface");
+        // The fading memory follows the lighting: one view's band error is 0.02, the step 0.06-0.2.
+        assert!(spectrum < 0.02, "spectrum RMS error {spectrum} five views after the darkening");
+        assert!(friction < 0.025, "friction RMS error {friction} after a lighting change");
+        assert_eq!(class_kept, SEEDS as usize);
+    }
+
+    #[test]
+    fn a_lighting_shift_counted_as_change_keeps_the_friction_and_the_class() {
+        // With the gain counted (the switch off), the spectral detector fires on the
+        // darkening; the friction estimate and the class stay.
+        let params = FusionParams { spectral_shift_ignores_gain: false, ..defaults() };
+        let (shifted, spectrum, friction, class_kept) = lighting_change(params);
+        eprintln!(
+            "darkening ×0.6, gain counted: shift in {shifted}/{SEEDS}, 5 views later spectrum RMS error {spectrum:.4}, \
+             friction {friction:.4}, class kept {class_kept}/{SEEDS}"
+        );
         assert!(
             shifted as f32 >= 0.95 * SEEDS as f32,
             "the darkening went unnoticed in {} runs",
             SEEDS as usize - shifted
         );
         // A full reset to the latest view leaves the raw view's error, 0.05.
-        assert!(rms < 0.025, "friction RMS error {rms} after a lighting shift");
+        assert!(friction < 0.025, "friction RMS error {friction} after a lighting shift");
         assert_eq!(class_kept, SEEDS as usize);
+    }
+
+    /// Shifts confirmed in 100 cells × 1,000 stationary views of dry asphalt whose exposure
+    /// wanders: every band of a view times one gain, its log a slow random walk pulled
+    /// back to 0 (correlated from view to view) with a re-metering jump of heavy-tailed
+    /// size (Student-t, 2 degrees of freedom, scale 0.1) at one view in 20.
+    fn exposure_false_shifts(ignore_gain: bool) -> usize {
+        let mut sim = Sim::new(43);
+        sim.params.spectral_shift_ignores_gain = ignore_gain;
+        let mut shifts = 0;
+        for _ in 0..100 {
+            let (mut cell, mut log_gain) = (Fused::new(), 0.0f32);
+            for _ in 0..1000 {
+                log_gain = 0.95 * log_gain + 0.03 * sim.rng.normal32();
+                if sim.rng.uniform() < 0.05 {
+                    let chi2 = sim.rng.normal32().powi(2) + sim.rng.normal32().powi(2);
+                    log_gain += 0.1 * sim.rng.normal32() / (chi2 / 2.0).sqrt();
+                }
+                log_gain = log_gain.clamp(-1.0, 1.0);
+                let brightness = log_gain.exp();
+                shifts += usize::from(sim.step(&mut cell, Truth { brightness, ..DRY }).shifted);
+            }
+        }
+        shifts
+    }
+
+    #[test]
+    fn a_wandering_exposure_confirms_no_shift_once_the_gain_is_ignored() {
+        let (counted, ignored) = (exposure_false_shifts(false), exposure_false_shifts(true));
+        eprintln!(
+            "wandering exposure: {counted} false shifts in 100,000 views with the gain counted, {ignored} ignored"
+        );
+        assert!(counted > 10, "the wandering exposure no longer fools the statistic that counts the gain: {counted}");
+        assert!(ignored <= 1, "{ignored} false shifts in 100,000 views with the gain ignored");
     }
 
     #[test]

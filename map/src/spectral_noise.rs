@@ -70,20 +70,70 @@ impl SpectralNoise {
     /// fused spectrum `mean` of per-band variance `var`, predicted `q` ahead:
     /// `quality · |L⁻¹ (y − mean)|² / (c · B)`, with `c = 1 + mean_b((var_b + q) · quality / Σ_bb)`
     /// accounting (as a scalar) for the fused spectrum's own uncertainty. Its mean is 1 and
-    /// its variance about 2 / B when the view errs as Σ says. Allocation-free.
-    pub fn nis(&self, mean: &[f32], var: &[f32], y: &[f32], q: f32, quality: f32) -> f32 {
+    /// its variance about 2 / B when the view errs as Σ says. With `ignore_gain`, the judged
+    /// part is taken against the best gain `g · mean` instead (in the whitened metric), over
+    /// B − 1 degrees of freedom: a view brighter or darker by one factor in every band is no
+    /// change. Allocation-free.
+    pub fn nis(&self, mean: &[f32], var: &[f32], y: &[f32], q: f32, quality: f32, ignore_gain: bool) -> Innovation {
         let b = self.bands.min(mean.len()).min(var.len()).min(y.len());
-        let mut white = [0.0f32; MAX_BANDS];
-        let (mut squared, mut own) = (0.0f32, 0.0f32);
+        let (mut white, mut shape) = ([0.0f32; MAX_BANDS], [0.0f32; MAX_BANDS]);
+        let (mut fit, mut own) = (GainFit::default(), 0.0f32);
         for i in 0..b {
             let row = &self.lower[i * self.bands..i * self.bands + i + 1];
             let carried: f32 = row[..i].iter().zip(&white[..i]).map(|(l, w)| l * w).sum();
             white[i] = (y[i] - mean[i] - carried) / row[i];
-            squared += white[i] * white[i];
+            if ignore_gain {
+                let carried: f32 = row[..i].iter().zip(&shape[..i]).map(|(l, w)| l * w).sum();
+                shape[i] = (mean[i] - carried) / row[i];
+            }
+            fit.add(white[i], shape[i], 1.0);
             own += (var[i] + q) * quality / self.variance[i];
         }
-        let spread = 1.0 + own / b.max(1) as f32;
-        quality * squared / (spread * b.max(1) as f32)
+        let scale = quality / (1.0 + own / b.max(1) as f32);
+        fit.innovation(ignore_gain, b, scale)
+    }
+}
+
+/// A view's normalised innovation against its cell's fused spectrum (mean 1 when the view
+/// errs as its noise model says).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Innovation {
+    /// All of it: what the fused spectrum's fading memory follows.
+    pub total: f32,
+    /// What the change detector judges: `total`, or what is left of it once a gain on the
+    /// whole spectrum is fitted out (`fusion.spectral-shift-ignores-gain`).
+    pub judged: f32,
+}
+
+/// The squared norm of an innovation d, and (to fit a gain out of it) its projection on
+/// the spectrum m, both in one metric: `Σ w d²`, `Σ w d m`, `Σ w m²`.
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct GainFit {
+    squared: f32,
+    cross: f32,
+    norm: f32,
+}
+
+impl GainFit {
+    /// Adds one band of innovation `d` and spectrum `m` at weight `w`.
+    pub(crate) fn add(&mut self, d: f32, m: f32, w: f32) {
+        self.squared += w * d * d;
+        self.cross += w * d * m;
+        self.norm += w * m * m;
+    }
+
+    /// The innovation over `bands` bands, each part per degree of freedom and times
+    /// `scale`: with `ignore_gain`, the judged part is what is left once the best multiple of
+    /// m is taken out (one degree fewer). A zero spectrum, or a single band, has no gain to
+    /// fit.
+    pub(crate) fn innovation(&self, ignore_gain: bool, bands: usize, scale: f32) -> Innovation {
+        let total = scale * self.squared / bands.max(1) as f32;
+        let judged = if ignore_gain && bands > 1 && self.norm > 0.0 {
+            scale * (self.squared - self.cross * self.cross / self.norm).max(0.0) / (bands - 1) as f32
+        } else {
+            total
+        };
+        Innovation { total, judged }
     }
 }
 
@@ -100,7 +150,7 @@ mod tests {
     #[test]
     fn the_statistic_has_mean_one_and_a_thin_tail_under_common_mode_noise() {
         let (b, sigma) = (61, 0.02f32);
-        for rho in [0.99, 0.9, 0.75, 0.0] {
+        for (rho, gain_free) in [0.99, 0.9, 0.75, 0.0].into_iter().flat_map(|rho| [(rho, false), (rho, true)]) {
             let noise = SpectralNoise::new(&common_mode(b, sigma, rho)).unwrap();
             let mut rng = Rng(3);
             let (mean, var) = (vec![0.3f32; b], vec![0.0f32; b]);
@@ -111,14 +161,14 @@ mod tests {
                     for v in &mut y {
                         *v = 0.3 + sigma * (rho.sqrt() * shared + (1.0 - rho).sqrt() * rng.normal32());
                     }
-                    noise.nis(&mean, &var, &y, 0.0, 1.0)
+                    noise.nis(&mean, &var, &y, 0.0, 1.0, gain_free).judged
                 })
                 .collect();
             let avg = draws.iter().sum::<f32>() / draws.len() as f32;
             let worst = draws.iter().copied().fold(0.0f32, f32::max);
             // χ²₆₁ / 61: mean 1; its 1-in-20,000 value is about 1.8.
-            assert!((avg - 1.0).abs() < 0.05, "ρ {rho}: mean {avg}");
-            assert!(worst < 2.2, "ρ {rho}: largest {worst}");
+            assert!((avg - 1.0).abs() < 0.05, "ρ {rho}, gain free {gain_free}: mean {avg}");
+            assert!(worst < 2.2, "ρ {rho}, gain free {gain_free}: largest {worst}");
         }
     }
 
@@ -130,8 +180,27 @@ mod tests {
         // Half the bands up 0.03, half down: small next to the brightness noise, but not
         // a brightness change.
         let y: Vec<f32> = (0..b).map(|i| 0.3 + if i < b / 2 { 0.03 } else { -0.03 }).collect();
-        let nis = noise.nis(&mean, &vec![0.0; b], &y, 0.0, 1.0);
-        assert!(nis > 15.0, "nis {nis}");
+        for gain_free in [false, true] {
+            let nis = noise.nis(&mean, &vec![0.0; b], &y, 0.0, 1.0, gain_free).judged;
+            assert!(nis > 15.0, "gain free {gain_free}: nis {nis}");
+        }
+    }
+
+    #[test]
+    fn a_view_brighter_in_every_band_by_one_factor_is_no_change_once_the_gain_is_fitted_out() {
+        let b = 61;
+        // Band noise 0.02, independent: a 20 % gain on a sloped spectrum is far outside it
+        // unless fitted out.
+        let noise = SpectralNoise::new(&common_mode(b, 0.02, 0.0)).unwrap();
+        let mean: Vec<f32> = (0..b).map(|i| 0.1 + 0.3 * i as f32 / b as f32).collect();
+        let mut rng = Rng(5);
+        for gain in [0.6f32, 0.8, 1.25, 1.6] {
+            let y: Vec<f32> = mean.iter().map(|m| gain * m + 0.02 * rng.normal32()).collect();
+            let nis = noise.nis(&mean, &vec![0.0; b], &y, 0.0, 1.0, true);
+            let (plain, free) = (nis.total, nis.judged);
+            assert!(plain > 4.0, "gain {gain}: nis {plain} with the gain counted");
+            assert!(free < 1.6, "gain {gain}: nis {free} with the gain fitted out");
+        }
     }
 
     #[test]

@@ -338,6 +338,9 @@ pub struct RawFusion {
     pub cusum_threshold: f64,
     /// Observations a cell needs before a shift may be declared.
     pub shift_min_observations: u32,
+    /// The spectral change statistic ignores a view's overall brightness (a gain on the
+    /// whole spectrum: exposure, cloud shadow, a camera that re-meters) and judges its shape.
+    pub spectral_shift_ignores_gain: bool,
     /// How long the SHIFTED flag stays on after a shift (ms).
     pub shift_hold_ms: u64,
     /// RMS reflectance distance to the nearest prototype above which a cell is novel (a v1
@@ -366,6 +369,7 @@ impl Default for RawFusion {
             cusum_drift: 1.0,
             cusum_threshold: 9.0,
             shift_min_observations: 3,
+            spectral_shift_ignores_gain: true,
             shift_hold_ms: 10_000,
             novelty_prototype_distance: 0.08,
             novelty_score_threshold: 0.99,
