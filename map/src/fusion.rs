@@ -624,7 +624,8 @@ mod tests {
     }
 
     /// False shifts in 100 cells × 1,000 stationary views whose spectral noise (std 0.02 a
-    /// band) is a share `rho` common to all bands, the fusion told the covariance or not.
+    /// band) is a share `rho` common to all bands, the fusion told the covariance or not and
+    /// ignoring a gain on the whole spectrum or not.
     fn spectral_false_shifts(rho: f32, whiten: bool, ignore_gain: bool) -> usize {
         let mut sim = Sim::new(41);
         sim.params.spectral_shift_ignores_gain = ignore_gain;
