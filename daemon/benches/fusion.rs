@@ -105,12 +105,21 @@ fn fusion(c: &mut Criterion) {
     let covariance: Vec<Vec<f32>> =
         (0..BANDS).map(|i| (0..BANDS).map(|j| 4e-4 * if i == j { 1.0 } else { 0.9 }).collect()).collect();
     let noise = SpectralNoise::new(&covariance).expect("a covariance");
-    for (name, noise) in [("update", None), ("update_whitened", Some(&noise))] {
+    // `*_gain_counted`: the spectral change statistic without its gain fit
+    // (`fusion.spectral-shift-ignores-gain = false`), the fit's cost side by side.
+    let variants = [
+        ("update", None, true),
+        ("update_gain_counted", None, false),
+        ("update_whitened", Some(&noise), true),
+        ("update_whitened_gain_counted", Some(&noise), false),
+    ];
+    for (name, noise, ignore_gain) in variants {
+        let params = FusionParams { spectral_shift_ignores_gain: ignore_gain, ..inputs.params };
         group.bench_function(name, |b| {
             b.iter(|| {
                 stamp += PERIOD_NS;
                 let obs = inputs.observation(stamp);
-                black_box(fuse(&mut state, &mut mean, &mut var, &obs, &inputs.params, &inputs.novelty, noise))
+                black_box(fuse(&mut state, &mut mean, &mut var, &obs, &params, &inputs.novelty, noise))
             });
         });
     }
