@@ -170,6 +170,20 @@ pub struct Summary {
     /// ±2σ coverage over all observed cells, contacts on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub friction_coverage_2sigma_contacts: Option<f64>,
+    /// Once it rained: the seen-only figure over the cells the camera saw again after the
+    /// rain began (the ones the map can know are wet).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_seen_only_seen_since_rain: Option<f64>,
+    /// Once it rained: the seen-only figure over the cells last seen before the rain (their
+    /// truth may have changed unseen; only their neighbours can tell).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub friction_mae_seen_only_unseen_since_rain: Option<f64>,
+    /// Cells behind [`Self::friction_mae_seen_only_seen_since_rain`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cells_seen_only_seen_since_rain: Option<usize>,
+    /// Cells behind [`Self::friction_mae_seen_only_unseen_since_rain`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cells_seen_only_unseen_since_rain: Option<usize>,
     /// Friction MAE over the driven cells, contacts off.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub friction_mae_driven_no_contacts: Option<f64>,
@@ -671,6 +685,24 @@ fn score_driven(map: &MapCopy, truth: &TruthGrid, driven: &HashSet<(i64, i64)>) 
     (on_wheels, seen_only)
 }
 
+/// The seen-only cells' friction scores split at the rain's start (`rain_ns`): those seen
+/// again after it, and those last seen before it.
+fn score_seen_only_by_rain(
+    map: &MapCopy,
+    truth: &TruthGrid,
+    driven: &HashSet<(i64, i64)>,
+    rain_ns: u64,
+) -> (FrictionScore, FrictionScore) {
+    let classes = demo_learning::driven_classes(map, truth, driven);
+    let split = |after: bool| {
+        score_friction(map, truth, |i, cell, t| {
+            demo_learning::is_seen_only(map, i, cell, t, driven, &classes)
+                && (map.cells[i].last_observed_ns > rain_ns) == after
+        })
+    };
+    (split(true), split(false))
+}
+
 fn finish(
     args: &DemoArgs,
     map: &MapCopy,
@@ -697,6 +729,11 @@ fn finish(
     }
     let (on_wheels, seen_only) = scorer.truth.as_ref().map(|t| score_driven(map, t, driven)).unwrap_or_default();
     let coverage = score.map_or(f64::NAN, |s| s.friction_coverage_2sigma);
+    let by_rain = scorer
+        .truth
+        .as_ref()
+        .filter(|_| scorer.rain_ns != 0)
+        .map(|t| score_seen_only_by_rain(map, t, driven, scorer.rain_ns));
     let contacts = !args.contacts.no_contacts;
     let count = |bit: u8| map.cells.iter().filter(|c| c.is_observed() && c.provenance & bit != 0).count();
     let truth = scorer.truth.as_ref().filter(|_| args.unseen);
@@ -756,6 +793,10 @@ fn finish(
         friction_mae_driven_contacts: contacts.then_some(on_wheels.mae),
         friction_mae_seen_only_contacts: contacts.then_some(seen_only.mae),
         friction_coverage_2sigma_contacts: contacts.then_some(coverage),
+        friction_mae_seen_only_seen_since_rain: by_rain.map(|(seen, _)| seen.mae),
+        friction_mae_seen_only_unseen_since_rain: by_rain.map(|(_, unseen)| unseen.mae),
+        cells_seen_only_seen_since_rain: by_rain.map(|(seen, _)| seen.cells),
+        cells_seen_only_unseen_since_rain: by_rain.map(|(_, unseen)| unseen.cells),
         friction_mae_driven_no_contacts: (!contacts).then_some(on_wheels.mae),
         friction_mae_seen_only_no_contacts: (!contacts).then_some(seen_only.mae),
         friction_coverage_2sigma_no_contacts: (!contacts).then_some(coverage),
