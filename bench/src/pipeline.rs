@@ -182,6 +182,7 @@ fn start_camera(config: &Config, args: &PipelineArgs, shared: Arc<Shared>) -> Jo
         perturb: None,
         unseen: false,
         frame_exposure: false,
+        shared_light: false,
         metadata: false,
     };
     std::thread::spawn(move || {

@@ -114,6 +114,9 @@ pub struct SyntheticArgs {
     /// With `--frame-exposure`, keep the exposure out of the frame header.
     #[arg(long, requires = "frame_exposure")]
     pub no_metadata: bool,
+    /// Light every condition of a surface alike (see `demo --shared-light`).
+    #[arg(long)]
+    pub shared_light: bool,
     /// The wheels' contact friction.
     #[command(flatten)]
     pub contacts: ContactArgs,
@@ -217,6 +220,12 @@ pub struct DemoArgs {
     /// its no-metadata path on the same pixels, to measure what the metadata adds.
     #[arg(long, requires = "frame_exposure")]
     pub no_metadata: bool,
+    /// One light for every condition of a surface: each wet and icy tile is relit so that
+    /// its brightness over its dry tile's is the ratio of their true reflectances (as
+    /// rendered, each tile has its own light, and a wet tile is 0.66 to 2.15 times as
+    /// bright as its dry one where the water alone makes it 0.62 to 0.74).
+    #[arg(long)]
+    pub shared_light: bool,
     /// The online friction learner: `on` learns friction by appearance from the wheels
     /// (`[learner]`), `off` runs the class-keyed correction alone in the same world.
     #[arg(long, default_value = "on", value_parser = ["on", "off"])]

@@ -60,6 +60,9 @@ pub struct SyntheticOptions {
     pub frame_exposure: bool,
     /// With `frame_exposure`, report each frame's exposure in its header.
     pub metadata: bool,
+    /// Light every condition of a surface alike ([`TileSet::share_light`]; false: each
+    /// tile as rendered, under its own light).
+    pub shared_light: bool,
 }
 
 /// What a drive did.
@@ -114,7 +117,10 @@ pub fn drive_synthetic(
     }
     let mut jitter = Rng::new(opts.seed ^ 0x9e37_79b9);
     let latency_ns = opts.perturb.map_or(0, |p| p.latency.as_nanos() as u64);
-    let tiles = TileSet::load(&opts.assets)?;
+    let mut tiles = TileSet::load(&opts.assets)?;
+    if opts.shared_light {
+        tiles.share_light().with_context(|| format!("{}: --shared-light", opts.assets.display()))?;
+    }
     let ids = class_ids(&tiles, model_classes)?;
     if opts.unseen && tiles.unseen_count() == 0 {
         anyhow::bail!("{}: the assets have no unseen classes to lay out", opts.assets.display());

@@ -5,7 +5,8 @@
 //! Each tile was rendered at its own exposure (`make-assets` metered its ground under its
 //! own light), so the world is ground lit in patches, like sun and shade. A camera exposes
 //! a frame once: the renderer re-exposes every tile's pixels to the frame's exposure E
-//! (linear sRGB scaled by E / E_tile, clipped), so the metadata a frame reports is the one
+//! (linear sRGB scaled by E / E_tile and by the tile's light, 1 unless
+//! [`TileSet::share_light`] set it; clipped), so the metadata a frame reports is the one
 //! its pixels were made with. E is auto-exposure's: the geometric mean of the tiles'
 //! exposures over a metering grid of earlier frames, converging over
 //! [`AE_TIME_CONSTANT_S`] ([`AutoExposure`]). A tile lit brighter than the frame's mean
@@ -14,7 +15,7 @@
 use terraspec_core::geometry::{Camera, FlatGround, Ground, Rigid};
 use terraspec_ipc::frame::CameraMetadata;
 
-use crate::tiles::TileSet;
+use crate::tiles::{srgb_to_linear, TileSet};
 use crate::world::{Rng, World};
 
 /// Colour where a ray misses the ground (sky or beyond the world).
@@ -104,7 +105,7 @@ impl Renderer {
                     (Some(frame), Some(tile)) => frame / tile,
                     _ => 1.0,
                 };
-                reexposure_table(gain)
+                reexposure_table(gain * t.light)
             })
             .collect();
         self.exposed_for = frame;
@@ -114,9 +115,8 @@ impl Renderer {
 /// 8-bit sRGB values re-exposed by `gain`: decoded to linear, scaled, clipped at white,
 /// encoded again.
 fn reexposure_table(gain: f64) -> [u8; 256] {
-    let linear = |c: f64| if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) };
     let encode = |l: f64| if l <= 0.003_130_8 { 12.92 * l } else { 1.055 * l.powf(1.0 / 2.4) - 0.055 };
-    std::array::from_fn(|v| (encode((linear(v as f64 / 255.0) * gain).min(1.0)) * 255.0).round() as u8)
+    std::array::from_fn(|v| (encode((srgb_to_linear(v as u8) * gain).min(1.0)) * 255.0).round() as u8)
 }
 
 /// Time constant of the reported exposure's convergence to what the frame meters (s):
@@ -205,6 +205,43 @@ mod tests {
 
     fn meta(exposure_s: f32, wb_r: f32) -> CameraMetadata {
         CameraMetadata { valid: meta_flags::ALL, exposure_s, wb_gains: [wb_r, 1.0, 1.0], ..CameraMetadata::NONE }
+    }
+
+    /// Mean luminance of `tile` as the renderer draws it (its light, no exposure change).
+    fn drawn_luminance(tile: &crate::tiles::Tile) -> f64 {
+        let lut = reexposure_table(tile.light);
+        let drawn: Vec<u8> = tile.rgb.iter().map(|&c| lut[usize::from(c)]).collect();
+        crate::tiles::mean_luminance(&drawn)
+    }
+
+    #[test]
+    fn with_a_shared_light_a_surface_is_drawn_as_bright_as_its_reflectance_says() {
+        let mut tiles = TileSet::load(&crate::tiles::default_assets_dir()).expect("the shipped assets");
+        // Per class: dry, wet and icy, each in its variants (`TileSet::tiles`'s order).
+        let per_condition = tiles.tiles().count() / (tiles.class_count() + tiles.unseen_count()) / 3;
+        let worst = |tiles: &TileSet| {
+            let all: Vec<_> = tiles.tiles().collect();
+            let mut worst = 0.0f64;
+            for surface in all.chunks(3 * per_condition) {
+                for v in 0..per_condition {
+                    let dry = surface[v];
+                    for other in [surface[per_condition + v], surface[2 * per_condition + v]] {
+                        let drawn = drawn_luminance(other) / drawn_luminance(dry);
+                        let physical = other.reflectance.unwrap() / dry.reflectance.unwrap();
+                        worst = worst.max((drawn / physical).ln().abs());
+                    }
+                }
+            }
+            worst
+        };
+        // As rendered, a wet tile can be twice as bright as its dry one.
+        let rendered = worst(&tiles);
+        assert!(rendered > 0.5, "the rendered tiles already follow their reflectance ({rendered})");
+        tiles.share_light().expect("the manifest has spectra");
+        let shared = worst(&tiles);
+        // Within 8-bit rounding and the few pixels a brighter tile clips.
+        assert!(shared < 0.02, "relit tiles off their reflectance ratio by up to {shared}");
+        assert!(tiles.tiles().filter(|t| t.light != 1.0).count() > 0);
     }
 
     #[test]

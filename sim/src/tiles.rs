@@ -22,6 +22,9 @@ struct ManifestTile {
     friction: f32,
     #[serde(default)]
     meta: Option<TileMeta>,
+    /// The true reflectance spectrum it was rendered from, on the manifest's wavelengths.
+    #[serde(default)]
+    spectrum: Vec<f32>,
 }
 
 /// The exposure a tile was rendered at, as `make-assets` records it.
@@ -55,6 +58,8 @@ struct Manifest {
     classes: Vec<String>,
     #[serde(default)]
     unseen_classes: Vec<String>,
+    #[serde(default)]
+    wavelengths_nm: Vec<f32>,
     tiles: Vec<ManifestTile>,
 }
 
@@ -73,6 +78,11 @@ pub struct Tile {
     pub friction: f32,
     /// The exposure it was rendered at (None in a manifest without `meta`).
     pub meta: Option<CameraMetadata>,
+    /// Mean of its true reflectance over the visible bands, 400–700 nm (None in a manifest
+    /// without spectra).
+    pub reflectance: Option<f64>,
+    /// Factor on its linear light when rendered (1: as rendered; [`TileSet::share_light`]).
+    pub light: f64,
     /// Index among the set's tiles (0..[`TileSet::tile_count`]).
     pub id: usize,
 }
@@ -119,7 +129,8 @@ impl TileSet {
                         if meta.is_some_and(|m| !m.is_valid()) {
                             bail!("{}: tile {} has implausible camera metadata", path.display(), entry.file);
                         }
-                        decode(&dir.join(&entry.file), entry.friction, meta)
+                        let reflectance = visible_mean(&manifest.wavelengths_nm, &entry.spectrum);
+                        decode(&dir.join(&entry.file), entry.friction, meta, reflectance)
                     })
                     .collect()
             };
@@ -146,6 +157,33 @@ impl TileSet {
         &variants[((h ^ (h >> 29)) % variants.len() as u64) as usize]
     }
 
+    /// One light for every condition of a surface: each wet and icy tile's linear light is
+    /// scaled so that its mean luminance over its dry tile's (same class and variant) is
+    /// the ratio of their true visible reflectances. `make-assets` rendered each tile under
+    /// its own light (and wet ones with their glare), so as rendered a surface's wet tile is
+    /// 0.66 to 2.15 times as bright as its dry one where water alone makes it 0.62 to
+    /// 0.74 (33 surfaces of the shipped assets): with one light per site, as on a robot, a cell's change in brightness is the
+    /// water's. Fails, naming the tile, on a manifest without spectra.
+    pub fn share_light(&mut self) -> anyhow::Result<()> {
+        for surface in &mut self.tiles {
+            let [dry, wet, icy] = surface;
+            for (variant, base) in dry.iter().enumerate() {
+                let (base_reflectance, base_luminance) = (base.reflectance, mean_luminance(&base.rgb));
+                for tile in [&mut wet[variant], &mut icy[variant]] {
+                    let (Some(r0), Some(r)) = (base_reflectance, tile.reflectance) else {
+                        bail!("tile {} or its dry tile has no spectrum in the manifest: no light to share", tile.id);
+                    };
+                    let luminance = mean_luminance(&tile.rgb);
+                    if !(r0 > 0.0 && luminance > 0.0 && base_luminance > 0.0) {
+                        bail!("tile {}: a zero reflectance or a black tile has no light to share", tile.id);
+                    }
+                    tile.light = (r / r0) / (luminance / base_luminance);
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Every tile, in [`Tile::id`] order.
     pub fn tiles(&self) -> impl Iterator<Item = &Tile> {
         self.tiles.iter().flatten().flatten()
@@ -167,12 +205,50 @@ impl TileSet {
     }
 }
 
-fn decode(path: &PathBuf, friction: f32, meta: Option<CameraMetadata>) -> anyhow::Result<Tile> {
+fn decode(
+    path: &PathBuf,
+    friction: f32,
+    meta: Option<CameraMetadata>,
+    reflectance: Option<f64>,
+) -> anyhow::Result<Tile> {
     let img = image::open(path).with_context(|| format!("cannot decode tile {}", path.display()))?.to_rgb8();
     if img.width() != img.height() || img.width() == 0 {
         bail!("tile {} is {}x{}, expected a non-empty square", path.display(), img.width(), img.height());
     }
-    Ok(Tile { px: img.width() as usize, rgb: img.into_raw(), friction, meta, id: 0 })
+    Ok(Tile { px: img.width() as usize, rgb: img.into_raw(), friction, meta, reflectance, light: 1.0, id: 0 })
+}
+
+/// Mean of `spectrum` over the bands of `wavelengths_nm` in 400–700 nm (None when the
+/// two do not match or no band is visible).
+fn visible_mean(wavelengths_nm: &[f32], spectrum: &[f32]) -> Option<f64> {
+    if wavelengths_nm.len() != spectrum.len() {
+        return None;
+    }
+    let visible: Vec<f64> = wavelengths_nm
+        .iter()
+        .zip(spectrum)
+        .filter(|(w, _)| (400.0..=700.0).contains(*w))
+        .map(|(_, r)| f64::from(*r))
+        .collect();
+    (!visible.is_empty()).then(|| visible.iter().sum::<f64>() / visible.len() as f64)
+}
+
+/// Mean Rec. 709 luminance of sRGB8 pixels `rgb`, in linear light.
+pub fn mean_luminance(rgb: &[u8]) -> f64 {
+    const WEIGHTS: [f64; 3] = [0.2126, 0.7152, 0.0722];
+    let sum: f64 =
+        rgb.chunks_exact(3).map(|px| px.iter().zip(WEIGHTS).map(|(&c, w)| w * srgb_to_linear(c)).sum::<f64>()).sum();
+    sum / (rgb.len() / 3).max(1) as f64
+}
+
+/// An 8-bit sRGB value in linear light, 0 to 1.
+pub fn srgb_to_linear(c: u8) -> f64 {
+    let c = f64::from(c) / 255.0;
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 /// The shipped assets folder: `TERRASPEC_ASSETS`, else `assets/` in the working directory,
@@ -186,4 +262,28 @@ pub fn default_assets_dir() -> PathBuf {
         return local;
     }
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_manifest_without_spectra_has_no_light_to_share() {
+        let dir = std::env::temp_dir().join(format!("terraspec-tiles-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let assets = default_assets_dir();
+        let text = std::fs::read_to_string(assets.join("manifest.json")).unwrap();
+        let mut manifest: serde_json::Value = serde_json::from_str(&text).unwrap();
+        for tile in manifest["tiles"].as_array_mut().unwrap() {
+            tile.as_object_mut().unwrap().remove("spectrum");
+            let file = tile["file"].as_str().unwrap().to_string();
+            std::fs::copy(assets.join(&file), dir.join(&file)).unwrap();
+        }
+        std::fs::write(dir.join("manifest.json"), manifest.to_string()).unwrap();
+        let mut tiles = TileSet::load(&dir).expect("spectra are optional for rendering");
+        let err = tiles.share_light().expect_err("no spectra, no shared light");
+        assert!(err.to_string().contains("no spectrum"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

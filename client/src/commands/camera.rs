@@ -58,6 +58,7 @@ pub fn run(global: &GlobalArgs, args: &CameraArgs) -> anyhow::Result<()> {
                 perturb: None,
                 unseen: false,
                 frame_exposure: a.frame_exposure,
+                shared_light: a.shared_light,
                 metadata: !a.no_metadata,
             };
             let report = drive_synthetic(&global.prefix, &opts, &[], &stop)?;

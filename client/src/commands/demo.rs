@@ -623,6 +623,7 @@ pub(crate) fn synthetic_options(args: &DemoArgs, driven: &Arc<Mutex<HashSet<(i64
         perturb: args.perturb.then_some(Perturbation::STANDARD),
         unseen: args.unseen,
         frame_exposure: args.frame_exposure,
+        shared_light: args.shared_light,
         metadata: !args.no_metadata,
     })
 }

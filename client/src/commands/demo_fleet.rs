@@ -278,6 +278,7 @@ fn start_camera(
         perturb: None,
         unseen: false,
         frame_exposure: false,
+        shared_light: false,
         metadata: true,
         ..synthetic_options(args, driven)?
     };
