@@ -149,25 +149,33 @@ fn modes() -> [RawCondition; 2] {
 
 #[test]
 fn a_dry_world_whose_exposure_swings_a_stop_either_way_turns_no_cell_wet() {
+    let all = (SIDE * SIDE) as usize;
     for raw in modes() {
-        dry_world_under_exposure_swings(&raw);
+        let (dry, turned, of) = dry_world_under_exposure_swings(&raw);
+        assert!(dry as f32 >= 0.95 * all as f32, "{dry} dry of {all}");
+        assert_eq!(turned, 0, "cell-frames a dry cell was published otherwise over 20 s, of {of}");
     }
+    // The frame's offset is what keeps them dry: a camera with its exposure locked has none.
+    let locked = RawCondition { frame_offset: false, ..RawCondition::default() };
+    let (dry, _, _) = dry_world_under_exposure_swings(&locked);
+    assert!((dry as f32) < 0.9 * all as f32, "{dry} of {all} dry without the offset: the test cannot fail");
 }
 
-fn dry_world_under_exposure_swings(raw: &RawCondition) {
+/// The cells dry after 10 s of swinging exposure, then the cell-frames over 20 s more in
+/// which one of them was published otherwise, of how many.
+fn dry_world_under_exposure_swings(raw: &RawCondition) -> (usize, usize, usize) {
     let mut site = Site::new(1, raw);
     site.exposure_swing = true;
     for _ in 0..100 {
         site.frame(|_| true);
     }
     let dry_at_10s: Vec<_> = site.cells().filter(|&c| site.condition(c) == DRY).collect();
-    assert!(dry_at_10s.len() as f32 >= 0.95 * (SIDE * SIDE) as f32, "{} dry of {}", dry_at_10s.len(), SIDE * SIDE);
     let mut turned = 0;
     for _ in 0..200 {
         site.frame(|_| true);
         turned += dry_at_10s.iter().filter(|&&c| site.condition(c) != DRY).count();
     }
-    assert_eq!(turned, 0, "cell-frames a dry cell was published otherwise over 20 s, of {}", 200 * dry_at_10s.len());
+    (dry_at_10s.len(), turned, 200 * dry_at_10s.len())
 }
 
 #[test]
@@ -336,4 +344,31 @@ fn a_decided_cell_is_not_overturned_by_its_head_alone_but_is_by_its_wheels() {
     site.frame(alone);
     assert_eq!(site.condition(cell), ICY, "{:?}", site.cell(cell).condition_probs);
     assert!(site.cell(cell).condition_evidence & condition_evidence::WHEELS != 0);
+}
+
+#[test]
+fn a_rain_that_fills_the_frame_is_not_taken_for_exposure() {
+    // After the rain the camera sees only the rained half: every view of a frame darkens
+    // alike, as an exposure change would darken it. The frame's offset is taken only while
+    // most views' heads agree with their cells' references, so the heads that see the rain
+    // keep it from being taken for exposure (without that rule, 0 of the 800 cells turned
+    // wet with the offset on: its change and neighbours held them dry against the head).
+    let called_wet = |frame_offset: bool| {
+        let mut site = Site::new(3, &RawCondition { frame_offset, ..RawCondition::default() });
+        for _ in 0..100 {
+            site.frame(|_| true);
+        }
+        let rained: Vec<_> = site.cells().filter(|c| c.0 >= SIDE / 2).collect();
+        for &c in &rained {
+            site.truth[Site::index(c)] = WET;
+        }
+        for _ in 0..30 {
+            site.frame(|c| c.0 >= SIDE / 2);
+        }
+        rained.iter().filter(|&&c| site.condition(c) == WET).count() as f32 / rained.len() as f32
+    };
+    for frame_offset in [true, false] {
+        let wet = called_wet(frame_offset);
+        assert!(wet > 0.9, "frame offset {frame_offset}: {:.0} % of the rained cells called wet", 100.0 * wet);
+    }
 }

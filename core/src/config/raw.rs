@@ -527,6 +527,9 @@ pub struct RawCondition {
     pub icy_log_brightness_std: f64,
     /// Std of one view's log brightness against its cell's reference, same condition.
     pub change_std: f64,
+    /// Remove each frame's common brightness offset (auto-exposure, re-metering) before
+    /// the change is judged; false for a camera whose exposure is locked.
+    pub frame_offset: bool,
     /// Radius of the neighbourhood whose conditions inform a cell (m).
     pub neighbour_radius_m: f64,
     /// Exponent of the neighbourhood's mean probabilities: its worth in independent views.
@@ -569,6 +572,7 @@ impl Default for RawCondition {
             icy_log_brightness: 0.87,
             icy_log_brightness_std: 0.54,
             change_std: 0.2,
+            frame_offset: true,
             neighbour_radius_m: 1.5,
             neighbour_weight: 2.0,
             wet_friction_ratio: 0.74,

@@ -175,6 +175,7 @@ pub struct ConditionLayer {
     hold_s: f32,
     switch_ratio: f32,
     switch_needs_witness: bool,
+    frame_offset: bool,
     decide_probability: f32,
     vision_floor: f32,
     friction_follows: bool,
@@ -227,6 +228,7 @@ impl ConditionLayer {
             hold_s: raw.hold_s as f32,
             switch_ratio: raw.switch_ratio as f32,
             switch_needs_witness: raw.switch_needs_witness,
+            frame_offset: raw.frame_offset,
             decide_probability: raw.decide_probability as f32,
             vision_floor: raw.vision_floor as f32,
             friction_follows: raw.friction_follows,
@@ -719,22 +721,13 @@ impl ConditionLayer {
     /// region, which may be half the frame. The offset is taken where the frame's changes
     /// are densest among the views whose own head agrees with their cell's reference
     /// condition (the head errs, but independently of the change), or among all views
-    /// when too few agree.
+    /// when too few agree; there is none when most views' heads disagree with their
+    /// references (a rain that fills the view, seen by the head). A rain the head misses is
+    /// taken for exposure, so a camera whose exposure is locked turns the offset off
+    /// (`condition.frame-offset`).
     fn frame_change(&mut self) {
         let n = self.params.conditions;
-        self.scratch.clear();
-        for &(slot, b, head) in &self.frame {
-            let track = &self.tracks[slot as usize];
-            if track.reference_views > 0 && head == track.reference_condition {
-                self.scratch.push(b - track.reference);
-            }
-        }
-        if self.scratch.len() < MIN_FRAME_PATCHES {
-            self.scratch.clear();
-            let referenced = self.frame.iter().filter(|(slot, ..)| self.tracks[*slot as usize].reference_views > 0);
-            self.scratch.extend(referenced.map(|&(slot, b, _)| b - self.tracks[slot as usize].reference));
-        }
-        let offset = (self.scratch.len() >= MIN_FRAME_PATCHES).then(|| densest_centre(&mut self.scratch));
+        let offset = self.common_offset();
         for &(slot, b, _) in &self.frame {
             let track = &mut self.tracks[slot as usize];
             let mut explained = track.reference_views == 0;
@@ -764,6 +757,38 @@ impl ConditionLayer {
             }
         }
         self.frame.clear();
+    }
+
+    /// This frame's common offset of the views' changes (`Some(0.0)` with
+    /// `condition.frame-offset` off, or when most views' heads disagree with their
+    /// references; `None` while too few views have a reference).
+    fn common_offset(&mut self) -> Option<f32> {
+        if !self.frame_offset {
+            return Some(0.0);
+        }
+        self.scratch.clear();
+        let mut referenced = 0;
+        for &(slot, b, head) in &self.frame {
+            let track = &self.tracks[slot as usize];
+            referenced += usize::from(track.reference_views > 0);
+            if track.reference_views > 0 && head == track.reference_condition {
+                self.scratch.push(b - track.reference);
+            }
+        }
+        if referenced < MIN_FRAME_PATCHES {
+            return None;
+        }
+        // Most views' heads say their cell's condition moved: the frame's change is the
+        // ground's (a rain that fills the view), not the camera's.
+        if 2 * self.scratch.len() < referenced {
+            return Some(0.0);
+        }
+        if self.scratch.len() < MIN_FRAME_PATCHES {
+            self.scratch.clear();
+            let referenced = self.frame.iter().filter(|(slot, ..)| self.tracks[*slot as usize].reference_views > 0);
+            self.scratch.extend(referenced.map(|&(slot, b, _)| b - self.tracks[slot as usize].reference));
+        }
+        (self.scratch.len() >= MIN_FRAME_PATCHES).then(|| densest_centre(&mut self.scratch))
     }
 }
 
