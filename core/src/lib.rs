@@ -1,5 +1,6 @@
 //! terraspec-core: what both sides of the shared memory need beyond the wire types.
 //!
+//! - [`colour`]: sRGB pixels in linear light;
 //! - [`config`]: the `terraspecd.toml` schema, parsed and validated into [`config::Config`]
 //!   (the daemon runs on it; the synthetic camera and the demo read its camera and map);
 //! - [`geometry`]: rigid transforms, the distorted pinhole camera and the ground;
@@ -10,6 +11,7 @@
 //! - [`probs`]: softmax and argmax of probability vectors;
 //! - [`units`]: durations as people write them ("500ms", "2m").
 
+pub mod colour;
 pub mod config;
 pub mod error_chain;
 pub mod geometry;

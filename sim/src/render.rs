@@ -12,10 +12,11 @@
 //! [`AE_TIME_CONSTANT_S`] ([`AutoExposure`]). A tile lit brighter than the frame's mean
 //! comes out brighter, and may clip, as sunlit ground beside shade does.
 
+use terraspec_core::colour::srgb_to_linear;
 use terraspec_core::geometry::{Camera, FlatGround, Ground, Rigid};
 use terraspec_ipc::frame::CameraMetadata;
 
-use crate::tiles::{srgb_to_linear, TileSet};
+use crate::tiles::TileSet;
 use crate::world::{Rng, World};
 
 /// Colour where a ray misses the ground (sky or beyond the world).
@@ -211,7 +212,7 @@ mod tests {
     fn drawn_luminance(tile: &crate::tiles::Tile) -> f64 {
         let lut = reexposure_table(tile.light);
         let drawn: Vec<u8> = tile.rgb.iter().map(|&c| lut[usize::from(c)]).collect();
-        crate::tiles::mean_luminance(&drawn)
+        terraspec_core::colour::mean_luminance(&drawn)
     }
 
     #[test]
@@ -241,7 +242,7 @@ mod tests {
         let shared = worst(&tiles);
         // Within 8-bit rounding and the few pixels a brighter tile clips.
         assert!(shared < 0.02, "relit tiles off their reflectance ratio by up to {shared}");
-        assert!(tiles.tiles().filter(|t| t.light != 1.0).count() > 0);
+        assert!(tiles.tiles().any(|t| t.light != 1.0));
     }
 
     #[test]

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use serde::Deserialize;
+use terraspec_core::colour::mean_luminance;
 use terraspec_ipc::frame::{meta_flags, CameraMetadata};
 
 #[derive(Debug, Deserialize)]
@@ -161,21 +162,24 @@ impl TileSet {
     /// scaled so that its mean luminance over its dry tile's (same class and variant) is
     /// the ratio of their true visible reflectances. `make-assets` rendered each tile under
     /// its own light (and wet ones with their glare), so as rendered a surface's wet tile is
-    /// 0.66 to 2.15 times as bright as its dry one where water alone makes it 0.62 to
-    /// 0.74 (33 surfaces of the shipped assets): with one light per site, as on a robot, a cell's change in brightness is the
-    /// water's. Fails, naming the tile, on a manifest without spectra.
+    /// 0.66 to 2.15 times as bright as its dry one where water alone makes it 0.62 to 0.74
+    /// (33 surfaces of the shipped assets): with one light per site, as on a robot, a
+    /// cell's change in brightness is the water's. Fails, naming the class, condition and
+    /// variant, on a manifest without spectra.
     pub fn share_light(&mut self) -> anyhow::Result<()> {
-        for surface in &mut self.tiles {
+        let names = self.classes.iter().chain(&self.unseen_classes);
+        for (surface, class) in self.tiles.iter_mut().zip(names) {
             let [dry, wet, icy] = surface;
             for (variant, base) in dry.iter().enumerate() {
-                let (base_reflectance, base_luminance) = (base.reflectance, mean_luminance(&base.rgb));
-                for tile in [&mut wet[variant], &mut icy[variant]] {
-                    let (Some(r0), Some(r)) = (base_reflectance, tile.reflectance) else {
-                        bail!("tile {} or its dry tile has no spectrum in the manifest: no light to share", tile.id);
+                let base_luminance = mean_luminance(&base.rgb);
+                for (condition, tile) in [("wet", &mut wet[variant]), ("icy", &mut icy[variant])] {
+                    let at = format!("{class} {condition} tile {variant}");
+                    let (Some(r0), Some(r)) = (base.reflectance, tile.reflectance) else {
+                        bail!("{at} or its dry tile has no spectrum in the manifest: no light to share");
                     };
                     let luminance = mean_luminance(&tile.rgb);
                     if !(r0 > 0.0 && luminance > 0.0 && base_luminance > 0.0) {
-                        bail!("tile {}: a zero reflectance or a black tile has no light to share", tile.id);
+                        bail!("{at}: a zero reflectance or a black tile has no light to share");
                     }
                     tile.light = (r / r0) / (luminance / base_luminance);
                 }
@@ -231,24 +235,6 @@ fn visible_mean(wavelengths_nm: &[f32], spectrum: &[f32]) -> Option<f64> {
         .map(|(_, r)| f64::from(*r))
         .collect();
     (!visible.is_empty()).then(|| visible.iter().sum::<f64>() / visible.len() as f64)
-}
-
-/// Mean Rec. 709 luminance of sRGB8 pixels `rgb`, in linear light.
-pub fn mean_luminance(rgb: &[u8]) -> f64 {
-    const WEIGHTS: [f64; 3] = [0.2126, 0.7152, 0.0722];
-    let sum: f64 =
-        rgb.chunks_exact(3).map(|px| px.iter().zip(WEIGHTS).map(|(&c, w)| w * srgb_to_linear(c)).sum::<f64>()).sum();
-    sum / (rgb.len() / 3).max(1) as f64
-}
-
-/// An 8-bit sRGB value in linear light, 0 to 1.
-pub fn srgb_to_linear(c: u8) -> f64 {
-    let c = f64::from(c) / 255.0;
-    if c <= 0.04045 {
-        c / 12.92
-    } else {
-        ((c + 0.055) / 1.055).powf(2.4)
-    }
 }
 
 /// The shipped assets folder: `TERRASPEC_ASSETS`, else `assets/` in the working directory,

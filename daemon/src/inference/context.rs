@@ -6,6 +6,7 @@
 //! `terraspec.context_fields`, and the daemon fills them, in that order, for every patch of
 //! the frame. A name this daemon does not know fails the model at load.
 
+use terraspec_core::colour::{srgb_table, REC709_LUMA};
 use terraspec_core::metadata_keys as keys;
 use terraspec_ipc::frame::{meta_flags, CameraMetadata, FrameGeometry};
 
@@ -109,27 +110,14 @@ fn lower_half_log2_luma(pixels: &[u8], g: &FrameGeometry) -> f64 {
         let line = &pixels[row * g.stride..row * g.stride + g.width * bpp];
         for px in line.chunks_exact(bpp) {
             sum += f64::from(
-                0.2126 * decode[px[r] as usize] + 0.7152 * decode[px[gr] as usize] + 0.0722 * decode[px[b] as usize],
+                REC709_LUMA[0] as f32 * decode[px[r] as usize]
+                    + REC709_LUMA[1] as f32 * decode[px[gr] as usize]
+                    + REC709_LUMA[2] as f32 * decode[px[b] as usize],
             );
             n += 1;
         }
     }
     (sum / n.max(1) as f64).max(LUMA_FLOOR).log2()
-}
-
-/// sRGB decoding of every 8-bit value.
-fn srgb_table() -> &'static [f32; 256] {
-    static TABLE: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
-    TABLE.get_or_init(|| {
-        std::array::from_fn(|i| {
-            let v = i as f32 / 255.0;
-            if v <= 0.04045 {
-                v / 12.92
-            } else {
-                ((v + 0.055) / 1.055).powf(2.4)
-            }
-        })
-    })
 }
 
 #[cfg(test)]

@@ -785,8 +785,8 @@ impl ConditionLayer {
         }
         if self.scratch.len() < MIN_FRAME_PATCHES {
             self.scratch.clear();
-            let referenced = self.frame.iter().filter(|(slot, ..)| self.tracks[*slot as usize].reference_views > 0);
-            self.scratch.extend(referenced.map(|&(slot, b, _)| b - self.tracks[slot as usize].reference));
+            let all = self.frame.iter().filter(|(slot, ..)| self.tracks[*slot as usize].reference_views > 0);
+            self.scratch.extend(all.map(|&(slot, b, _)| b - self.tracks[slot as usize].reference));
         }
         (self.scratch.len() >= MIN_FRAME_PATCHES).then(|| densest_centre(&mut self.scratch))
     }
