@@ -130,8 +130,13 @@ fn a_c_camera_driver_publishes_frames_with_metadata_that_the_daemon_fuses() {
     let out = run_bounded("the C camera driver", cmd, RUN_LIMIT);
     assert_eq!(out.code, Some(0), "{}", out.describe());
     assert!(out.stdout.contains("sent=5"), "{}", out.describe());
-    let stats = wait_for("the C frames processed", WATCHDOG, || {
-        planner.latest_stats().filter(|s| s.frames_processed + s.frames_dropped + s.rejected_total() >= 5)
+    // Every frame sent is accounted for: fused, skipped for a newer one, rejected, or
+    // overwritten in the two-frame buffer while the daemon ran the model on an earlier one
+    // (its first model run is the slowest, and on a loaded host lasts several frames).
+    let stats = wait_for("the C frames accounted for", WATCHDOG, || {
+        planner
+            .latest_stats()
+            .filter(|s| s.frames_processed + s.frames_dropped + s.rejected_total() + s.frames_overwritten >= 5)
     });
     assert_eq!(stats.rejected_total(), 0, "the daemon rejected C frames: {stats:?}");
     assert!(stats.frames_processed >= 1 && stats.cells_updated > 0, "{stats:?}");
