@@ -196,6 +196,21 @@ pub fn write_config(dir: &Path, extra: &str) -> PathBuf {
     path
 }
 
+/// Writes the first `rows` rows of the shipped check batch (`models/check-batch.png`, rows
+/// of the model's 48-pixel patches) to `dir/check-batch.png` and returns its path: a test of
+/// how the provider check decides, not of how fast a provider is, needs no 512 patches.
+pub fn small_check_batch(dir: &Path, rows: u32) -> PathBuf {
+    let shipped = image::open(repo_root().join("models/check-batch.png")).expect("read models/check-batch.png");
+    let height = rows * CHECK_PATCH_PX;
+    assert!(height <= shipped.height(), "the shipped check batch has fewer than {rows} rows");
+    let path = dir.join("check-batch.png");
+    shipped.crop_imm(0, 0, shipped.width(), height).save(&path).expect("write the small check batch");
+    path
+}
+
+/// Side of one check-batch patch (the shipped model's input).
+const CHECK_PATCH_PX: u32 = 48;
+
 // ---- Helpers for the CLI and planner tests (child processes, tools, PNG checks) ----
 
 /// What a child process run by [`run_bounded`] printed, and how it ended.

@@ -8,7 +8,7 @@
 
 use terraspec_ipc::stats::{CandidateOutcome, InferencePrecision, InferenceProvider, StatsSample};
 use terraspec_tests::ports::TestPlanner;
-use terraspec_tests::{test_model, unique_prefix, wait_for, write_config, DaemonProcess, WATCHDOG};
+use terraspec_tests::{small_check_batch, test_model, unique_prefix, wait_for, write_config, DaemonProcess, WATCHDOG};
 
 /// Starts a daemon with `config` and returns its first stats report and its log.
 fn start_with(test: &str, config: &str) -> (StatsSample, String) {
@@ -16,10 +16,17 @@ fn start_with(test: &str, config: &str) -> (StatsSample, String) {
     start_in(dir.path(), test, config)
 }
 
-/// [`start_with`] in `dir`.
+/// Rows of the shipped check batch the tests check on (128 patches of its 512): each full
+/// check runs every candidate over them four times.
+const CHECK_ROWS: u32 = 4;
+
+/// [`start_with`] in `dir`; `config` opens with `[inference]`, and the check runs on the
+/// first [`CHECK_ROWS`] rows of the shipped check batch.
 fn start_in(dir: &std::path::Path, test: &str, config: &str) -> (StatsSample, String) {
     let prefix = unique_prefix(test);
-    let path = write_config(dir, config);
+    let batch = small_check_batch(dir, CHECK_ROWS);
+    let body = config.strip_prefix("[inference]\n").expect("a provider test's config opens with [inference]");
+    let path = write_config(dir, &format!("[inference]\ncheck-batch = {:?}\n{body}", batch.to_str().unwrap()));
     let model = test_model();
     let mut daemon = DaemonProcess::start(
         dir,
