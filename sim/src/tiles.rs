@@ -228,13 +228,12 @@ fn visible_mean(wavelengths_nm: &[f32], spectrum: &[f32]) -> Option<f64> {
     if wavelengths_nm.len() != spectrum.len() {
         return None;
     }
-    let visible: Vec<f64> = wavelengths_nm
+    let (sum, bands) = wavelengths_nm
         .iter()
         .zip(spectrum)
         .filter(|(w, _)| (400.0..=700.0).contains(*w))
-        .map(|(_, r)| f64::from(*r))
-        .collect();
-    (!visible.is_empty()).then(|| visible.iter().sum::<f64>() / visible.len() as f64)
+        .fold((0.0, 0usize), |(sum, n), (_, r)| (sum + f64::from(*r), n + 1));
+    (bands > 0).then(|| sum / bands as f64)
 }
 
 /// The shipped assets folder: `TERRASPEC_ASSETS`, else `assets/` in the working directory,
