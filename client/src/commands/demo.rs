@@ -94,6 +94,16 @@ pub struct Summary {
     /// with probabilities, decided or not (comparable across runs whatever their coverage).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub condition_accuracy_all_cells: Option<f64>,
+    /// [`Self::condition_accuracy`] over the cells observed again since the rain started.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub condition_accuracy_seen_since_rain: Option<f64>,
+    /// ... and over those last observed before it (what nothing but their neighbours and
+    /// time can tell the map).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub condition_accuracy_unseen_since_rain: Option<f64>,
+    /// Cells behind [`Self::condition_accuracy_unseen_since_rain`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cells_condition_unseen_since_rain: Option<usize>,
     /// The condition map beside the truth's (PNG).
     pub condition_png: String,
     /// Median time from a tracked wet cell's first observation after the rain started to
@@ -552,6 +562,8 @@ struct Evidence {
     map: MapCopy,
     truth: Option<TruthGrid>,
     driven: HashSet<(i64, i64)>,
+    /// When the rain started (0: it did not).
+    rain_ns: u64,
 }
 
 /// Fills in the learner's shadow and ceilings from the daemon's final map, and draws the
@@ -563,10 +575,15 @@ fn learning_figures(
     learner: &terraspec_core::config::raw::RawLearner,
 ) -> Result<()> {
     if let Some(truth) = &evidence.truth {
-        let c = demo_condition::condition_figures(&evidence.map, truth, cells);
+        let c = demo_condition::condition_figures(&evidence.map, truth, cells, evidence.rain_ns);
         if c.head_only.cells > 0 {
             summary.condition_accuracy_head_only = Some(c.head_only.accuracy);
             summary.condition_accuracy_all_cells = Some(c.all_cells.accuracy);
+            if let Some((seen, unseen)) = &c.by_rain {
+                summary.condition_accuracy_seen_since_rain = Some(seen.accuracy).filter(|v| v.is_finite());
+                summary.condition_accuracy_unseen_since_rain = Some(unseen.accuracy).filter(|v| v.is_finite());
+                summary.cells_condition_unseen_since_rain = Some(unseen.cells);
+            }
             summary.condition_confusion = Some(c.published.confusion);
             summary.condition_confusion_head_only = Some(c.head_only.confusion);
         }
@@ -674,7 +691,7 @@ fn watch_and_score(
     let driven = driven.lock().map_err(|_| anyhow::anyhow!("driven-cell set poisoned"))?.clone();
     scorer.finish_curve(&map, &driven);
     let summary = finish(args, &map, stats, &scorer, &driven)?;
-    Ok((summary, Evidence { map, truth: scorer.truth, driven }))
+    Ok((summary, Evidence { map, truth: scorer.truth, driven, rain_ns: scorer.rain_ns }))
 }
 
 /// Friction scores of the driven cells and of the seen-only cells of driven classes.
@@ -757,6 +774,9 @@ fn finish(
         condition_accuracy: score.map(|s| s.condition_accuracy).filter(|v| v.is_finite()),
         condition_accuracy_head_only: None,
         condition_accuracy_all_cells: None,
+        condition_accuracy_seen_since_rain: None,
+        condition_accuracy_unseen_since_rain: None,
+        cells_condition_unseen_since_rain: None,
         condition_confusion: None,
         condition_confusion_head_only: None,
         condition_coverage: map.cells.iter().filter(|c| c.is_observed() && c.condition_id != NO_CONDITION).count()
@@ -845,6 +865,15 @@ fn print_summary(s: &Summary, json: bool) -> Result<()> {
         s.condition_accuracy_head_only.map_or("n/a".into(), |v| format!("{v:.3}")),
         s.condition_png
     );
+    if let (Some(seen), Some(unseen), Some(cells)) = (
+        s.condition_accuracy_seen_since_rain,
+        s.condition_accuracy_unseen_since_rain,
+        s.cells_condition_unseen_since_rain,
+    ) {
+        println!(
+            "  ... at the rain       {seen:.3} on cells seen since it, {unseen:.3} on the {cells} last seen before it"
+        );
+    }
     println!(
         "  wet cells called wet  {} of {} (median {} s after their first view in the rain)",
         s.wet_cells_called_wet,

@@ -27,14 +27,23 @@ pub struct ConditionFigures {
     pub all_cells: ConditionScore,
     /// The head's fused probabilities alone.
     pub head_only: ConditionScore,
+    /// The published condition on the cells observed again since the rain started, and on
+    /// those last observed before it; `None` without rain.
+    pub by_rain: Option<(ConditionScore, ConditionScore)>,
 }
 
 /// Scores the final map's published conditions and the head's alone (from `cells`) over
-/// the observed cells both have.
-pub fn condition_figures(map: &MapCopy, truth: &TruthGrid, cells: &FinalCells) -> ConditionFigures {
+/// the observed cells both have; the published ones split at `rain_ns` too (0: no rain).
+pub fn condition_figures(map: &MapCopy, truth: &TruthGrid, cells: &FinalCells, rain_ns: u64) -> ConditionFigures {
     let head = |i: usize| cells.get(&map.world_cell(i)).and_then(|c| c.head_condition);
     let both = |i: usize| head(i).is_some() && map.cells[i].condition_id != NO_CONDITION;
+    let split = |after: bool| {
+        score_conditions(map, truth, |i| {
+            (both(i) && (map.cells[i].last_observed_ns > rain_ns) == after).then_some(map.cells[i].condition_id)
+        })
+    };
     ConditionFigures {
+        by_rain: (rain_ns != 0).then(|| (split(true), split(false))),
         published: score_conditions(map, truth, |i| both(i).then_some(map.cells[i].condition_id)),
         all_cells: score_conditions(map, truth, |i| {
             let probs = &map.cells[i].condition_probs;
