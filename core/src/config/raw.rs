@@ -579,7 +579,7 @@ impl Default for RawCondition {
             wet_friction_ratio_std: 0.15,
             icy_friction_ratio: 0.22,
             icy_friction_ratio_std: 0.08,
-            dry_friction_ratio_std: 0.15,
+            dry_friction_ratio_std: 0.28,
             vision_floor: 0.001,
             friction_follows: true,
             refresh_cells: 128,

@@ -21,6 +21,9 @@ const NEIGHBOUR_FLOOR: f32 = 0.05;
 /// shadow): its log likelihood grows linearly past it, not quadratically.
 const CHANGE_HUBER: f32 = 2.0;
 
+/// Least friction (and friction ratio) the wheels' evidence takes a logarithm of.
+const MIN_FRICTION: f32 = 0.01;
+
 /// What each condition is, physically: the role its name gives it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
@@ -59,6 +62,8 @@ pub struct EvidenceParams {
     pub change_std: f32,
     /// Friction of each condition relative to the surface's dry friction, mean and std.
     pub friction_ratio: [(f32, f32); MAX_CONDITIONS],
+    /// Relative std of a surface's dry friction as the model predicts it.
+    pub model_friction_std: f32,
     /// Exponent of the neighbourhood's mean probabilities.
     pub neighbour_weight: f32,
 }
@@ -70,7 +75,7 @@ impl EvidenceParams {
         let (mut log_brightness, mut friction_ratio) = ([(0.0, 0.0); MAX_CONDITIONS], [(1.0, 1.0); MAX_CONDITIONS]);
         for (i, name) in names.iter().take(conditions).enumerate() {
             let ((b, b_std), (ratio, std)) = match Role::of(name) {
-                Role::Dry => ((0.0, 0.0), (1.0, raw.dry_friction_ratio_std)),
+                Role::Dry => ((0.0, 0.0), (1.0, 0.0)),
                 Role::Wet => (
                     (raw.wet_log_brightness, raw.wet_log_brightness_std),
                     (raw.wet_friction_ratio, raw.wet_friction_ratio_std),
@@ -91,6 +96,7 @@ impl EvidenceParams {
             log_brightness,
             change_std: raw.change_std as f32,
             friction_ratio,
+            model_friction_std: raw.dry_friction_ratio_std as f32,
             neighbour_weight: if raw.neighbours { raw.neighbour_weight as f32 } else { 0.0 },
         }
     }
@@ -141,13 +147,21 @@ impl EvidenceParams {
     }
 
     /// The wheels' likelihood: measured friction `measured` (variance `measured_var`) on a
-    /// surface whose dry friction is `dry`, under each condition's friction ratio.
+    /// surface whose dry friction the model puts at `dry` (relative std
+    /// `condition.dry-friction-ratio-std`), under each condition's friction ratio. In log
+    /// friction, where the sources of error multiply: log measured = log dry + log ratio,
+    /// the model's error and the measurement's Gaussian, the ratio Gaussian across surfaces
+    /// but, for a condition that lowers friction, never above 1 (a wet or icy surface grips
+    /// no better than dry): so friction measured above the dry friction is no evidence for
+    /// a lower ratio of wider spread, however wrong the model's dry friction.
     pub fn wheels(&self, measured: f32, measured_var: f32, dry: f32) -> Likelihood {
         let mut log_l = [0.0f32; MAX_CONDITIONS];
+        let (z, dry) = (f64::from(measured.max(MIN_FRICTION)), f64::from(dry.max(MIN_FRICTION)));
+        let base_var = f64::from(measured_var) / (z * z) + f64::from(self.model_friction_std).powi(2);
         for (c, l) in log_l.iter_mut().enumerate().take(self.conditions) {
             let (ratio, std) = self.friction_ratio[c];
-            let var = measured_var + (dry * std).powi(2);
-            *l = -0.5 * (measured - dry * ratio).powi(2) / var - 0.5 * var.ln();
+            let (ratio, std) = (f64::from(ratio.max(MIN_FRICTION)), f64::from(std));
+            *l = log_sum_density(z.ln() - dry.ln(), base_var, ratio.ln(), (std / ratio).powi(2), ratio < 1.0) as f32;
         }
         normalised(&log_l, self.conditions)
     }
@@ -185,6 +199,28 @@ impl EvidenceParams {
             .sum();
         self.neighbour_weight * drift
     }
+}
+
+/// Log density at `x`, less ½ ln 2π, of a sum of two Gaussians N(0, `var`) and N(`mean`,
+/// `ratio_var`), the second truncated to at most 0 when `capped` (the sum of a Gaussian and
+/// a truncated one: the untruncated density, Φ-weighted).
+pub(super) fn log_sum_density(x: f64, var: f64, mean: f64, ratio_var: f64, capped: bool) -> f64 {
+    let total = var + ratio_var;
+    let d = x - mean;
+    let gaussian = -0.5 * d * d / total - 0.5 * total.ln();
+    if !capped || ratio_var <= 0.0 {
+        return gaussian;
+    }
+    // The ratio's part given the sum: N(mean + ratio_var / total · d, ratio_var · var / total),
+    // of which the share at or below 0 counts, over the truncated ratio's mass.
+    let given = mean + ratio_var / total * d;
+    let given_std = (ratio_var * var / total).sqrt().max(1e-9);
+    gaussian + log_normal_cdf(-given / given_std) - log_normal_cdf(-mean / ratio_var.sqrt())
+}
+
+/// ln Φ(x), the standard normal's cumulative distribution, finite far into the lower tail.
+fn log_normal_cdf(x: f64) -> f64 {
+    (0.5 * libm::erfc(-x / std::f64::consts::SQRT_2)).max(f64::MIN_POSITIVE).ln()
 }
 
 /// Likelihoods from natural-log densities `log_l` (first `n` entries), the largest 1.

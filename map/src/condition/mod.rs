@@ -681,7 +681,11 @@ impl ConditionLayer {
         let dry = friction / assumed;
         let factor = self.params.friction_ratio(&probs[..n]) / assumed;
         let moved: f32 = 0.5 * head[..n].iter().zip(&probs[..n]).map(|(a, b)| (a - b).abs()).sum::<f32>();
-        let spread: f32 = probs[..n].iter().zip(&self.params.friction_ratio).map(|(p, (_, s))| p * s * s).sum();
+        // The spread of both ratios: the one the head assumed and the one taken instead.
+        let spread: f32 = (head[..n].iter().zip(&probs[..n]))
+            .zip(&self.params.friction_ratio)
+            .map(|((h, p), (_, s))| 0.5 * (h + p) * s * s)
+            .sum();
         (factor, dry * dry * spread * moved)
     }
 

@@ -57,6 +57,49 @@ fn wheels_on_ice_say_icy_and_wheels_on_the_dry_friction_say_dry() {
 }
 
 #[test]
+fn friction_above_the_dry_friction_says_dry_however_wrong_the_dry_friction() {
+    // The wheels read 0.86 where the model put the dry friction at 0.45: no condition
+    // explains it, but a lower ratio least of all.
+    for model_std in [0.05, 0.1, 0.28] {
+        let mut p = params();
+        p.model_friction_std = model_std;
+        let l = p.wheels(0.86, 0.0005, 0.45);
+        assert!(l[0] > 3.0 * l[1] && l[0] > 100.0 * l[2], "{model_std}: {l:?}");
+    }
+    // A reading of the wet ratio below a well-known dry friction still says wet.
+    let mut p = params();
+    p.model_friction_std = 0.05;
+    let wet = p.wheels(0.41, 0.0005, 0.55);
+    assert!(wet[1] > 3.0 * wet[0] && wet[1] > 100.0 * wet[2], "{wet:?}");
+}
+
+#[test]
+fn the_capped_ratios_density_integrates_to_a_sum_of_samples() {
+    // The density of log dry + log ratio (ratio capped at 1) against a histogram of draws
+    // from a generator unlike the formula (Box-Muller, rejection for the cap).
+    let mut rng = crate::test_rng::Rng(7);
+    let (dry_std, mean, ratio_std) = (0.15f64, (0.74f64).ln(), 0.3f64);
+    let mut draws = Vec::new();
+    while draws.len() < 200_000 {
+        let r = mean + ratio_std * rng.normal();
+        if r <= 0.0 {
+            draws.push(dry_std * rng.normal() + r);
+        }
+    }
+    for x in [-0.9, -0.5, -0.3, 0.0, 0.2] {
+        let width = 0.02;
+        let share = draws.iter().filter(|&&d| (d - x).abs() < width / 2.0).count() as f64 / draws.len() as f64;
+        let density = evidence_density(x, dry_std, mean, ratio_std);
+        assert!((share / width - density).abs() < 0.03 + 0.03 * density, "at {x}: {} against {density}", share / width);
+    }
+}
+
+fn evidence_density(x: f64, dry_std: f64, mean: f64, ratio_std: f64) -> f64 {
+    let log_density = super::evidence::log_sum_density(x, dry_std * dry_std, mean, ratio_std * ratio_std, true);
+    (log_density - 0.5 * std::f64::consts::TAU.ln()).exp()
+}
+
+#[test]
 fn the_friction_follows_the_published_condition() {
     let p = params();
     let wet = [0.0, 1.0, 0.0];
