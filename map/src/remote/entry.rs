@@ -17,7 +17,7 @@
 
 use terraspec_core::probs::argmax;
 use terraspec_ipc::evidence::{quantise_reflectance, reflectance, EvidenceCell, NEVER};
-use terraspec_ipc::map::{cell_flags, provenance, Cell};
+use terraspec_ipc::map::{cell_flags, provenance, Cell, NO_CONDITION};
 use terraspec_ipc::{MAX_CLASSES, MAX_CONDITIONS};
 
 /// A remote cell's evidence weight below which it is left out (a long-faded word).
@@ -30,6 +30,9 @@ pub struct RemoteEntry {
     pub class_probs: [f32; MAX_CLASSES],
     /// Condition probabilities (all zero if none).
     pub condition_probs: [f32; MAX_CONDITIONS],
+    /// The sender's published condition ([`NO_CONDITION`] while it has none): its decision,
+    /// which its hysteresis and witness rule may hold against the probabilities' argmax.
+    pub condition_id: u8,
     /// The sender's friction for the cell.
     pub friction_mean: f32,
     /// Its variance when it was sent.
@@ -82,6 +85,7 @@ impl RemoteEntry {
         RemoteEntry {
             class_probs: cell.class_probs,
             condition_probs: cell.condition_probs,
+            condition_id: cell.condition_id,
             friction_mean: cell.friction_mean,
             friction_var: cell.friction_std * cell.friction_std,
             evidence: cell.evidence.min(cap),
@@ -123,6 +127,17 @@ impl RemoteEntry {
     fn friction_var_at(&self, now_ns: u64, p: &MergeParams) -> f32 {
         let age_s = seconds(self.newest_ns(), now_ns);
         (self.friction_var + p.friction_process_noise * age_s) / self.trust
+    }
+}
+
+/// A sender's published condition `id`, kept only when its own probabilities `probs` give
+/// it some weight (a decision for a condition it rules out is malformed), else
+/// [`NO_CONDITION`].
+fn decided(id: u8, probs: &[f32; MAX_CONDITIONS]) -> u8 {
+    if probs.get(usize::from(id)).is_some_and(|p| *p > 0.0) {
+        id
+    } else {
+        NO_CONDITION
     }
 }
 
@@ -234,6 +249,13 @@ pub fn merge<'a>(
     };
     let mut condition_weight = own_condition_weight;
     let mut condition_sum = out.condition_probs.map(|v| v * condition_weight);
+    // ... and each source's published condition votes with the same weight: a robot's
+    // decision holds against a small lead of another condition (hysteresis, a witness), so
+    // the map that takes its word holds what it decided, not the average's argmax.
+    let mut votes = [0.0f32; MAX_CONDITIONS];
+    if let Some(v) = votes.get_mut(usize::from(decided(out.condition_id, &out.condition_probs))) {
+        *v += own_condition_weight;
+    }
     // Friction: the own estimate and the independent (measured) remote ones by inverse variance.
     let own_var = out.friction_std * out.friction_std;
     let own_friction = own_observed && own_var.is_finite() && own_var > 0.0;
@@ -255,6 +277,9 @@ pub fn merge<'a>(
                 condition_weight += w;
                 for (s, v) in condition_sum.iter_mut().zip(&e.condition_probs) {
                     *s += w * v;
+                }
+                if let Some(v) = votes.get_mut(usize::from(decided(e.condition_id, &e.condition_probs))) {
+                    *v += w;
                 }
             }
             novel |= e.novel;
@@ -282,7 +307,8 @@ pub fn merge<'a>(
     }
     if condition_weight > own_condition_weight {
         out.condition_probs = condition_sum.map(|v| v / condition_weight);
-        out.condition_id = argmax(&out.condition_probs).0 as u8;
+        let decisions = if votes.iter().any(|v| *v > 0.0) { &votes } else { &out.condition_probs };
+        out.condition_id = argmax(decisions).0 as u8;
     }
     if info > 0.0 {
         let var = 1.0 / info;
@@ -314,6 +340,7 @@ mod tests {
         let mut e = RemoteEntry {
             class_probs: [0.0; MAX_CLASSES],
             condition_probs: [0.0; MAX_CONDITIONS],
+            condition_id: NO_CONDITION,
             friction_mean: friction,
             friction_var: 0.01,
             evidence: 4.0,
@@ -385,8 +412,32 @@ mod tests {
         let mut out = own(1, 10.0, 0.6, 10 * S);
         let mut e = remote(1, 0.6, false, 249 * S);
         e.condition_probs = [0.0, 1.0, 0.0, 0.0];
+        e.condition_id = 1;
         merge(&mut out, [e].iter(), 250 * S, 600 * S, &P);
         assert_eq!(out.condition_id, 1, "{:?}", out.condition_probs);
+    }
+
+    #[test]
+    fn a_cell_known_only_from_others_holds_what_they_decided() {
+        // The sender holds dry while its probabilities lean wet (its hysteresis): a map that
+        // never saw the cell publishes dry, with the sender's probabilities.
+        let mut out = Cell::default();
+        let mut e = remote(1, 0.6, false, 10 * S);
+        (e.condition_probs, e.condition_id) = ([0.45, 0.55, 0.0, 0.0], 0);
+        merge(&mut out, [e].iter(), 10 * S, 600 * S, &P);
+        assert_eq!((out.condition_id, out.condition_probs[1]), (0, 0.55));
+        // Two senders decided differently: the weightier decision wins.
+        let mut wet = remote(1, 0.6, false, 10 * S);
+        (wet.condition_probs, wet.condition_id, wet.evidence) = ([0.3, 0.7, 0.0, 0.0], 1, 1.0);
+        let mut out = Cell::default();
+        merge(&mut out, [e, wet].iter(), 10 * S, 600 * S, &P);
+        assert_eq!(out.condition_id, 0, "{:?}", out.condition_probs);
+        // A decision for a condition the sender's own probabilities rule out is no vote.
+        let mut odd = remote(1, 0.6, false, 10 * S);
+        (odd.condition_probs, odd.condition_id) = ([0.2, 0.8, 0.0, 0.0], 2);
+        let mut out = Cell::default();
+        merge(&mut out, [odd].iter(), 10 * S, 600 * S, &P);
+        assert_eq!(out.condition_id, 1);
     }
 
     #[test]
