@@ -368,7 +368,7 @@ impl Default for RawFusion {
             spectrum_noise: 4.0e-4,
             cusum_drift: 1.0,
             cusum_threshold: 9.0,
-            shift_min_observations: 3,
+            shift_min_observations: 6,
             spectral_shift_ignores_gain: true,
             shift_hold_ms: 10_000,
             novelty_prototype_distance: 0.08,
