@@ -208,8 +208,10 @@ impl ContactLayer {
     /// The friction cell `state` publishes at `now_ns`: the (corrected) model's, or the
     /// `learned` one (mean, variance) where its variance is the smaller, and the measured
     /// one, combined by inverse variance. `model` is the model filter's friction (following
-    /// the map's condition) and its variance carried to `now_ns`. Measured friction older than the cell's last camera view that
-    /// the view contradicts by more than 3 std of their difference is left out.
+    /// the map's condition) and its variance carried to `now_ns`. Measured friction older
+    /// than the cell's last camera view that the view (the corrected model's friction, not
+    /// the learned one, which the wheels taught) contradicts by more than 3 std of their
+    /// difference is left out.
     pub fn cell_friction(
         &self,
         state: &CellState,
@@ -224,13 +226,15 @@ impl ContactLayer {
                 None => CellFriction { mean: 0.0, var: f32::INFINITY, provenance: 0 },
             };
         }
-        let (m, v, corrected) = self.corrected_model(state, model);
+        let (camera, camera_var, corrected) = self.corrected_model(state, model);
         let (m, v, corrected_bit) = match learned {
-            Some((lm, lv)) if lv < v => (lm, lv, provenance::LEARNED),
-            _ => (m, v, if corrected { provenance::CORRECTED } else { 0 }),
+            Some((lm, lv)) if lv < camera_var => (lm, lv, provenance::LEARNED),
+            _ => (camera, camera_var, if corrected { provenance::CORRECTED } else { 0 }),
         };
+        // A view newer than the wheels that contradicts them says the surface changed; the
+        // learner's friction, which the wheels themselves taught, cannot say that.
         let contradicted = |z: f32, vz: f32| {
-            state.last_ns > state.measured_ns && (m - z).powi(2) > CONTRADICTION_SIGMAS.powi(2) * (v + vz)
+            state.last_ns > state.measured_ns && (camera - z).powi(2) > CONTRADICTION_SIGMAS.powi(2) * (camera_var + vz)
         };
         match measured {
             Some((z, vz)) if !contradicted(z, vz) => {
@@ -381,5 +385,25 @@ impl ContactLayer {
         self.sources.restore(&stats);
         self.contacts_fused = words[0].min(u64::MAX as f64) as u64;
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_newer_view_overrules_the_wheels_and_the_learner_does_not() {
+        let layer = ContactLayer::new(ContactParams::new(&RawContact::default()), 2, 0);
+        let mut state = CellState { observations: 3, last_ns: 2_000, ..CellState::EMPTY };
+        measured::fuse(&mut state, 0.62, 4e-4, 1_000, 0, &layer.params.measured);
+        // The learner, confidently wrong (another surface's look-alikes), keeps the wheels.
+        let f = layer.cell_friction(&state, (0.64, 0.01), 2_000, Some((0.85, 4e-4)));
+        assert_eq!(f.provenance & provenance::MEASURED, provenance::MEASURED, "{f:?}");
+        assert!(f.mean > 0.62 && f.mean < 0.80, "{f:?}");
+        // A view after the wheels that says 0.30 (to 0.03) says the surface changed.
+        let f = layer.cell_friction(&state, (0.30, 9e-4), 2_000, None);
+        assert_eq!(f.provenance & provenance::MEASURED, 0, "{f:?}");
+        assert_eq!(f.mean, 0.30);
     }
 }
