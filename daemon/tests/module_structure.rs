@@ -36,6 +36,7 @@ const MAP_FLOORS: &[&[&str]] = &[
         "learner::posterior",
         "condition::evidence",
         "condition::slot_set",
+        "condition::label_shift",
         "remote::entry",
     ],
     // A cell's state, an observation, the fusion parameters; the friction learner; other

@@ -147,10 +147,16 @@ fn modes() -> [RawCondition; 2] {
     [RawCondition { refresh_cells: 0, ..RawCondition::default() }, RawCondition::default()]
 }
 
+/// Those and the neighbourhood taken as its condition shares (`condition.neighbour-shares`).
+fn modes_and_shares() -> [RawCondition; 3] {
+    let [every, bounded] = modes();
+    [every, bounded, RawCondition { neighbour_shares: true, neighbour_weight: 1.0, ..RawCondition::default() }]
+}
+
 #[test]
 fn a_dry_world_whose_exposure_swings_a_stop_either_way_turns_no_cell_wet() {
     let all = (SIDE * SIDE) as usize;
-    for raw in modes() {
+    for raw in modes_and_shares() {
         let (dry, turned, of) = dry_world_under_exposure_swings(&raw);
         assert!(dry as f32 >= 0.95 * all as f32, "{dry} dry of {all}");
         assert_eq!(turned, 0, "cell-frames a dry cell was published otherwise over 20 s, of {of}");
@@ -219,7 +225,13 @@ fn rain_over_half_the_site(raw: &RawCondition) {
 
 #[test]
 fn a_puddle_in_a_dry_region_stays_wet_once_its_own_evidence_is_strong() {
-    let mut site = Site::new(3, &RawCondition::default());
+    for raw in modes_and_shares() {
+        a_puddle_in_a_dry_region(&raw);
+    }
+}
+
+fn a_puddle_in_a_dry_region(raw: &RawCondition) {
+    let mut site = Site::new(3, raw);
     let puddle = (20, 20);
     site.bias[Site::index(puddle)] = [0.0; 3];
     for _ in 0..100 {

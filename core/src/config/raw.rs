@@ -534,6 +534,9 @@ pub struct RawCondition {
     pub neighbour_radius_m: f64,
     /// Exponent of the neighbourhood's mean probabilities: its worth in independent views.
     pub neighbour_weight: f64,
+    /// The neighbourhood's factor from its condition shares estimated as a prior shift
+    /// (expectation maximisation), not its mean probabilities.
+    pub neighbour_shares: bool,
     /// Wet friction over dry friction of the same surface, mean.
     pub wet_friction_ratio: f64,
     /// Std of [`Self::wet_friction_ratio`] across surfaces.
@@ -575,6 +578,7 @@ impl Default for RawCondition {
             frame_offset: true,
             neighbour_radius_m: 1.5,
             neighbour_weight: 2.0,
+            neighbour_shares: false,
             wet_friction_ratio: 0.74,
             wet_friction_ratio_std: 0.15,
             icy_friction_ratio: 0.22,

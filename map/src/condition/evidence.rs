@@ -13,9 +13,10 @@ pub type Likelihood = [f32; MAX_CONDITIONS];
 /// Floor of a head probability before it is tempered: no single view rules a condition out.
 const HEAD_FLOOR: f32 = 0.02;
 
-/// Floor of the neighbourhood's mean probability: a neighbourhood never rules a condition
-/// out (one cell in twenty may differ from its region: a puddle, shade, a frozen patch).
-const NEIGHBOUR_FLOOR: f32 = 0.05;
+/// Floor of the neighbourhood's mean probability, and least share of a condition in it
+/// (`condition.neighbour-shares`): a neighbourhood never rules a condition out (one cell in
+/// twenty may differ from its region: a puddle, shade, a frozen patch).
+pub const NEIGHBOUR_FLOOR: f32 = 0.05;
 
 /// A change statistic beyond this many std of its expectation is heavy-tailed (a glare, a
 /// shadow): its log likelihood grows linearly past it, not quadratically.
@@ -183,10 +184,26 @@ impl EvidenceParams {
         out
     }
 
+    /// The neighbourhood's likelihood from its condition `shares` ([`super::label_shift`]:
+    /// the prior its cells' probabilities say it holds, over the training data's equal
+    /// shares) to the power `neighbour-weight`; flat without neighbours (all zero).
+    pub fn neighbour_shares(&self, shares: &[f32; MAX_CONDITIONS]) -> Likelihood {
+        let mut out = [1.0; MAX_CONDITIONS];
+        if shares[..self.conditions].iter().sum::<f32>() <= 0.0 || self.neighbour_weight <= 0.0 {
+            return out;
+        }
+        for (o, s) in out.iter_mut().zip(shares).take(self.conditions) {
+            *o = s.powf(self.neighbour_weight);
+        }
+        out
+    }
+
     /// A bound on how far the neighbourhood's factor moved, as it bears on a cell
     /// publishing `probs`, from neighbour sums `before` to `now` (the same `count`):
     /// Σ_c p_c |Δ ln factor_c|, which bounds the change of the cell's probabilities by twice
     /// itself (the factor is (mean + floor)^weight, and |Δ ln (m + f)| ≤ |Δm| / (min m + f)).
+    /// With `condition.neighbour-shares` a trigger, not a bound: the shares follow the mean,
+    /// and move by more where they sharpen it (every cell is re-judged in turn besides).
     pub fn neighbours_drift(&self, before: &[f32], now: &[f32], count: f32, probs: &[f32]) -> f32 {
         if count <= 0.0 || self.neighbour_weight <= 0.0 {
             return 0.0;

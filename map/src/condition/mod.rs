@@ -18,6 +18,7 @@
 //! friction follows it.
 
 pub mod evidence;
+pub mod label_shift;
 pub mod slot_set;
 
 use terraspec_core::config::raw::RawCondition;
@@ -152,10 +153,14 @@ type Neighbourhood = [f32; MAX_CONDITIONS + 1];
 struct Judged {
     heard: Neighbourhood,
     probs: [f32; MAX_CONDITIONS],
+    /// The neighbourhood's condition shares it was judged with ([`label_shift::shares`];
+    /// all zero before any): the next estimate starts from them.
+    shares: [f32; MAX_CONDITIONS],
 }
 
 impl Judged {
-    const NONE: Judged = Judged { heard: [0.0; MAX_CONDITIONS + 1], probs: [0.0; MAX_CONDITIONS] };
+    const NONE: Judged =
+        Judged { heard: [0.0; MAX_CONDITIONS + 1], probs: [0.0; MAX_CONDITIONS], shares: [0.0; MAX_CONDITIONS] };
 }
 
 /// Which sources the estimator uses (`[condition]`'s switches).
@@ -179,6 +184,8 @@ pub struct ConditionLayer {
     decide_probability: f32,
     vision_floor: f32,
     friction_follows: bool,
+    /// The neighbourhood's factor from its condition shares ([`label_shift`]), not its mean.
+    neighbour_shares: bool,
     radius: usize,
     refresh_cells: usize,
     tracks: Vec<Track>,
@@ -232,6 +239,7 @@ impl ConditionLayer {
             decide_probability: raw.decide_probability as f32,
             vision_floor: raw.vision_floor as f32,
             friction_follows: raw.friction_follows,
+            neighbour_shares: raw.neighbour_shares,
             radius: (raw.neighbour_radius_m / resolution).round() as usize,
             refresh_cells: raw.refresh_cells as usize,
             tracks: vec![Track::EMPTY; width * height],
@@ -454,8 +462,13 @@ impl ConditionLayer {
             if self.due_in[slot] != self.cycle && !self.neighbourhood_moved(slot, &heard) {
                 continue;
             }
-            let fused = self.fuse_cell(slot, &heard, now_ns);
-            self.judged[slot] = Judged { heard, probs: fused.probs };
+            let shares = if self.uses_neighbours() && self.neighbour_shares {
+                self.shares(slot, at / stride, (bw, bh), &heard)
+            } else {
+                [0.0; MAX_CONDITIONS]
+            };
+            let fused = self.fuse_cell(slot, &heard, &shares, now_ns);
+            self.judged[slot] = Judged { heard, probs: fused.probs, shares };
             let track = &mut self.tracks[slot];
             // Kept only when it moved notably, and then republished: what the map holds
             // is what planners were sent, so a keyframe never differs from the updates.
@@ -598,15 +611,48 @@ impl ConditionLayer {
         self.sources.neighbours && self.params.neighbour_weight > 0.0 && self.radius > 0
     }
 
+    /// The condition shares of the neighbourhood of slot `slot`, at place `at` of the grid
+    /// of the counted cells' `(width, height)` box, whose sums are `heard`: started from
+    /// the shares it was last judged with, or from the neighbours' mean.
+    fn shares(
+        &self,
+        slot: usize,
+        at: usize,
+        (width, height): (usize, usize),
+        heard: &Neighbourhood,
+    ) -> [f32; MAX_CONDITIONS] {
+        let n = self.params.conditions;
+        if heard[n] <= 0.0 {
+            return [0.0; MAX_CONDITIONS];
+        }
+        let last = self.judged[slot].shares;
+        let start =
+            if last[..n].iter().sum::<f32>() > 0.0 { last } else { heard[..MAX_CONDITIONS].try_into().expect("sums") };
+        let neighbours =
+            label_shift::Neighbours { grid: &self.grid, width, height, stride: n + 1, at, radius: self.radius };
+        label_shift::shares(&neighbours, n, &start, evidence::NEIGHBOUR_FLOOR)
+    }
+
     /// The published condition of slot `slot` at `now_ns` from its own evidence as last
-    /// judged and its neighbourhood `heard`.
-    fn fuse_cell(&self, slot: usize, heard: &Neighbourhood, now_ns: u64) -> FusedCondition {
+    /// judged and its neighbourhood: its sums `heard`, or its condition `shares` with
+    /// `condition.neighbour-shares`.
+    fn fuse_cell(
+        &self,
+        slot: usize,
+        heard: &Neighbourhood,
+        shares: &[f32; MAX_CONDITIONS],
+        now_ns: u64,
+    ) -> FusedCondition {
         let n = self.params.conditions;
         let track = &self.tracks[slot];
         let OwnEvidence { head, wheels, head_probs, friction } = self.own[slot];
         let mut space = [1.0; MAX_CONDITIONS];
         if self.uses_neighbours() {
-            space = self.params.neighbours(&heard[..n], heard[n]);
+            space = if self.neighbour_shares {
+                self.params.neighbour_shares(shares)
+            } else {
+                self.params.neighbours(&heard[..n], heard[n])
+            };
         }
         // What the camera says (change, head, neighbours), floored: it cannot rule out a
         // condition that looks like another (black ice, a clear film); then the wheels.
