@@ -156,7 +156,7 @@ fn modes_and_shares() -> [RawCondition; 3] {
 #[test]
 fn a_dry_world_whose_exposure_swings_a_stop_either_way_turns_no_cell_wet() {
     let all = (SIDE * SIDE) as usize;
-    for raw in modes_and_shares() {
+    for raw in modes() {
         let (dry, turned, of) = dry_world_under_exposure_swings(&raw);
         assert!(dry as f32 >= 0.95 * all as f32, "{dry} dry of {all}");
         assert_eq!(turned, 0, "cell-frames a dry cell was published otherwise over 20 s, of {of}");

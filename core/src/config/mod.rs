@@ -561,6 +561,7 @@ fn validate_condition(raw: &RawConfig) -> Result<(), ConfigError> {
     check_range("condition.change-std", c.change_std, 0.01, 3.0)?;
     check_range("condition.neighbour-radius-m", c.neighbour_radius_m, 0.0, 20.0)?;
     check_range("condition.neighbour-weight", c.neighbour_weight, 0.0, 20.0)?;
+    check_range("condition.neighbour-views", c.neighbour_views, 1.0, 1e6)?;
     check_range("condition.wet-friction-ratio", c.wet_friction_ratio, 0.01, 2.0)?;
     check_range("condition.wet-friction-ratio-std", c.wet_friction_ratio_std, 1e-3, 2.0)?;
     check_range("condition.icy-friction-ratio", c.icy_friction_ratio, 0.01, 2.0)?;

@@ -537,6 +537,8 @@ pub struct RawCondition {
     /// The neighbourhood's factor from its condition shares estimated as a prior shift
     /// (expectation maximisation), not its mean probabilities.
     pub neighbour_shares: bool,
+    /// The neighbourhood counts as at most this many independent views in its shares.
+    pub neighbour_views: f64,
     /// Wet friction over dry friction of the same surface, mean.
     pub wet_friction_ratio: f64,
     /// Std of [`Self::wet_friction_ratio`] across surfaces.
@@ -579,6 +581,7 @@ impl Default for RawCondition {
             neighbour_radius_m: 1.5,
             neighbour_weight: 2.0,
             neighbour_shares: false,
+            neighbour_views: 10.0,
             wet_friction_ratio: 0.74,
             wet_friction_ratio_std: 0.15,
             icy_friction_ratio: 0.22,

@@ -10,12 +10,17 @@
 //! neighbour's doubt; the fixed point undoes that: a neighbourhood whose cells lean wet at
 //! 0.6 each is mostly wet, not 60 % wet. The cell itself is left out, so its own evidence is
 //! not counted twice, and the neighbours' published (neighbour-informed) conditions never
-//! enter, so nothing echoes.
+//! enter, so nothing echoes. The maximisation step takes a Dirichlet(2) prior on π with the
+//! neighbours counted as at most a stated number of independent views: the fixed point
+//! takes their errors as independent, and one surface's cells share theirs.
+//! `docs/perception.md` ("Neighbours as a prior shift") measures it: off by default.
 
 use terraspec_ipc::MAX_CONDITIONS;
 
-/// Iterations at most per estimate: a warm start (the cell's last shares) settles in a few.
-const MAX_ITERATIONS: usize = 12;
+/// Iterations at most per estimate. A cell's estimate starts from its last (each time it is
+/// judged), so its shares settle over its cycles; three cost the condition stage about
+/// 0.5 ms a cycle more at 2,500 cells on Zen 2 (twelve: 1.9 ms).
+const MAX_ITERATIONS: usize = 3;
 /// The iteration stops once no share moves by more than this.
 const SETTLED: f32 = 1e-4;
 
@@ -39,12 +44,15 @@ pub struct Neighbours<'a> {
 
 /// The shares π over `conditions` conditions in `neighbours`, each at least `min_share`
 /// (then renormalised), started from `start` (the mean of the neighbours' probabilities, or
-/// the cell's last shares); `start` itself when no neighbour counts.
+/// the cell's last shares); `start` itself when no neighbour counts. The neighbours count
+/// as at most `views` independent views (a surface's cells share their error), with a
+/// Dirichlet(2) prior: with `views` V, no share is below 1 / (V + M) of M conditions.
 pub fn shares(
     neighbours: &Neighbours,
     conditions: usize,
     start: &[f32; MAX_CONDITIONS],
     min_share: f32,
+    views: f32,
 ) -> [f32; MAX_CONDITIONS] {
     let n = conditions;
     let mut pi = *start;
@@ -80,7 +88,11 @@ pub fn shares(
         if count == 0.0 {
             return pi;
         }
-        let mut next = acc.map(|a| a / count);
+        // The maximum a posteriori shares under a Dirichlet(2) prior, the neighbours counted
+        // as at most `views` independent views.
+        let w = count.min(views);
+        let mut next = [0.0f32; MAX_CONDITIONS];
+        next.iter_mut().zip(&acc).take(n).for_each(|(p, a)| *p = (w * a / count + 1.0) / (w + n as f32));
         floor_and_normalise(&mut next[..n], min_share);
         let moved = (0..n).map(|c| (next[c] - pi[c]).abs()).fold(0.0, f32::max);
         pi = next;
@@ -123,6 +135,11 @@ mod tests {
         g
     }
 
+    /// The shares after `calls` estimates, each started from the last (as a cell's are).
+    fn settled(n: &Neighbours, start: [f32; MAX_CONDITIONS], views: f32, calls: usize) -> [f32; MAX_CONDITIONS] {
+        (0..calls).fold(start, |pi, _| shares(n, 3, &pi, 0.02, views))
+    }
+
     fn mean_start(g: &[f32]) -> [f32; MAX_CONDITIONS] {
         let mut s = [0.0; MAX_CONDITIONS];
         for cell in g.chunks(4).filter(|c| c[3] > 0.0) {
@@ -137,15 +154,16 @@ mod tests {
         // region three quarters wet.
         let g = grid(9, 9, |x, y| Some(if (x + 9 * y) % 4 == 0 { [0.6, 0.3, 0.1] } else { [0.3, 0.6, 0.1] }));
         let n = Neighbours { grid: &g, width: 9, height: 9, stride: 4, at: 40, radius: 4 };
-        let pi = shares(&n, 3, &mean_start(&g), 0.02);
+        let pi = settled(&n, mean_start(&g), f32::INFINITY, 10);
         let mean_wet = 0.75 * 0.6 + 0.25 * 0.3;
         assert!(pi[1] > mean_wet + 0.15, "shares {pi:?} against the mean's wet {mean_wet}");
         assert!(pi[2] < 0.05, "no cell leans icy: {pi:?}");
+        assert_eq!(pi[3], 0.0, "a fourth condition the model lacks");
         assert!((pi[..3].iter().sum::<f32>() - 1.0).abs() < 1e-5);
     }
 
     #[test]
-    fn the_cell_itself_and_cells_not_counted_are_left_out() {
+    fn the_cell_itself_and_cells_not_counted_are_left_out_and_views_cap_the_count() {
         // Every neighbour is sure of dry; the centre (sure of wet) and the uncounted cells
         // must not move that.
         let g = grid(5, 5, |x, y| match (x, y) {
@@ -154,9 +172,13 @@ mod tests {
             _ => Some([0.98, 0.01, 0.01]),
         });
         let n = Neighbours { grid: &g, width: 5, height: 5, stride: 4, at: 12, radius: 2 };
-        let pi = shares(&n, 3, &[1.0 / 3.0; MAX_CONDITIONS], 0.02);
-        assert!(pi[0] > 0.95, "{pi:?}");
-        assert!((pi[1] - 0.02).abs() < 0.005 && (pi[2] - 0.02).abs() < 0.005, "floored at 2 %: {pi:?}");
+        let pi = settled(&n, [1.0 / 3.0; MAX_CONDITIONS], f32::INFINITY, 10);
+        assert!(pi[0] > 0.9, "{pi:?}");
+        // 19 counted neighbours, sure of dry, leave every other condition 1 / (19 + 3) (a
+        // Dirichlet(2) prior's most likely shares); counted as 10 independent views, 1 / 13.
+        assert!((pi[1] - 1.0 / 22.0).abs() < 0.005 && (pi[2] - 1.0 / 22.0).abs() < 0.005, "{pi:?}");
+        let pi = settled(&n, [1.0 / 3.0; MAX_CONDITIONS], 10.0, 10);
+        assert!((pi[1] - 1.0 / 13.0).abs() < 0.005 && (pi[2] - 1.0 / 13.0).abs() < 0.005, "{pi:?}");
     }
 
     #[test]
@@ -164,21 +186,17 @@ mod tests {
         let g = grid(3, 3, |x, y| (x == 1 && y == 1).then_some([0.1, 0.8, 0.1]));
         let n = Neighbours { grid: &g, width: 3, height: 3, stride: 4, at: 4, radius: 1 };
         let start = [0.5, 0.3, 0.2, 0.0];
-        assert_eq!(shares(&n, 3, &start, 0.02), start);
+        assert_eq!(shares(&n, 3, &start, 0.02, f32::INFINITY), start);
     }
 
     #[test]
     fn warm_and_cold_starts_settle_at_the_same_shares() {
         // The likelihood is concave in the shares: one maximum, whatever the start. Near a
-        // floored share expectation maximisation crawls (each estimate stops once a step
-        // moves less than 0.0001), so a cell's shares settle over its cycles, warm-started.
+        // floored share expectation maximisation crawls, so it takes a cell's cycles.
         let g = grid(11, 11, |x, _| Some(if x < 6 { [0.55, 0.4, 0.05] } else { [0.35, 0.6, 0.05] }));
         let n = Neighbours { grid: &g, width: 11, height: 11, stride: 4, at: 60, radius: 5 };
-        let (mut cold, mut warm) = (mean_start(&g), [0.05, 0.9, 0.05, 0.0]);
-        for _ in 0..30 {
-            cold = shares(&n, 3, &cold, 0.02);
-            warm = shares(&n, 3, &warm, 0.02);
-        }
+        let cold = settled(&n, mean_start(&g), f32::INFINITY, 120);
+        let warm = settled(&n, [0.05, 0.9, 0.05, 0.0], f32::INFINITY, 120);
         (0..3).for_each(|c| assert!((cold[c] - warm[c]).abs() < 0.02, "{cold:?} {warm:?}"));
     }
 }

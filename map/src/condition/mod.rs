@@ -186,6 +186,8 @@ pub struct ConditionLayer {
     friction_follows: bool,
     /// The neighbourhood's factor from its condition shares ([`label_shift`]), not its mean.
     neighbour_shares: bool,
+    /// The neighbourhood counts as at most this many independent views in its shares.
+    neighbour_views: f32,
     radius: usize,
     refresh_cells: usize,
     tracks: Vec<Track>,
@@ -240,6 +242,7 @@ impl ConditionLayer {
             vision_floor: raw.vision_floor as f32,
             friction_follows: raw.friction_follows,
             neighbour_shares: raw.neighbour_shares,
+            neighbour_views: raw.neighbour_views as f32,
             radius: (raw.neighbour_radius_m / resolution).round() as usize,
             refresh_cells: raw.refresh_cells as usize,
             tracks: vec![Track::EMPTY; width * height],
@@ -630,7 +633,7 @@ impl ConditionLayer {
             if last[..n].iter().sum::<f32>() > 0.0 { last } else { heard[..MAX_CONDITIONS].try_into().expect("sums") };
         let neighbours =
             label_shift::Neighbours { grid: &self.grid, width, height, stride: n + 1, at, radius: self.radius };
-        label_shift::shares(&neighbours, n, &start, evidence::NEIGHBOUR_FLOOR)
+        label_shift::shares(&neighbours, n, &start, evidence::NEIGHBOUR_FLOOR, self.neighbour_views)
     }
 
     /// The published condition of slot `slot` at `now_ns` from its own evidence as last
