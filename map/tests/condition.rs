@@ -384,3 +384,43 @@ fn a_rain_that_fills_the_frame_is_not_taken_for_exposure() {
         assert!(wet > 0.9, "frame offset {frame_offset}: {:.0} % of the rained cells called wet", 100.0 * wet);
     }
 }
+
+/// The neighbourhood taken as its shares, counted uncapped.
+fn shares_uncapped() -> RawCondition {
+    RawCondition { neighbour_shares: true, neighbour_weight: 1.0, neighbour_views: 1e6, ..RawCondition::default() }
+}
+
+#[test]
+fn with_neighbour_shares_a_region_seen_later_does_not_overturn_a_cell_but_one_that_changed_does() {
+    let cell = (20, 20);
+    // Seen alone and decided dry, then its dry neighbourhood comes into view looking wet (a
+    // surface the head takes for wet): the neighbours say wet, but they never agreed with
+    // its decision, so they are no witness.
+    let mut site = Site::new(7, &shares_uncapped());
+    site.bias.iter_mut().for_each(|b| *b = [0.0, 1.5, 0.0]);
+    site.bias[Site::index(cell)] = [1.0, 0.0, 0.0];
+    for _ in 0..30 {
+        site.frame(|c| c == cell);
+    }
+    assert_eq!(site.condition(cell), DRY);
+    for _ in 0..50 {
+        site.frame(|c| c != cell);
+    }
+    let probs = site.cell(cell).condition_probs;
+    assert!(probs[WET] > 2.0 * probs[DRY], "the neighbours do say wet: {probs:?}");
+    assert_eq!(site.condition(cell), DRY, "held: {probs:?}");
+    // Decided dry among dry neighbours, which then turn wet (rain) while it is out of view:
+    // they agreed with it once, so they witness the change once its own past, a few views,
+    // allows one (60 s of a condition held 120 s on average).
+    let mut site = Site::new(8, &shares_uncapped());
+    site.bias.iter_mut().for_each(|b| *b = [0.0; 3]);
+    for _ in 0..10 {
+        site.frame(|_| true);
+    }
+    assert_eq!(site.condition(cell), DRY);
+    site.truth.iter_mut().for_each(|t| *t = WET);
+    for _ in 0..600 {
+        site.frame(|c| c != cell);
+    }
+    assert_eq!(site.condition(cell), WET, "{:?}", site.cell(cell).condition_probs);
+}

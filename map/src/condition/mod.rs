@@ -156,11 +156,19 @@ struct Judged {
     /// The neighbourhood's condition shares it was judged with ([`label_shift::shares`];
     /// all zero before any): the next estimate starts from them.
     shares: [f32; MAX_CONDITIONS],
+    /// With `condition.neighbour-shares`: its neighbours favoured its published condition
+    /// by 2 : 1 at some judgement since it was published (only then may they witness a
+    /// switch: a region that changed, not one that was seen further).
+    neighbours_agreed: bool,
 }
 
 impl Judged {
-    const NONE: Judged =
-        Judged { heard: [0.0; MAX_CONDITIONS + 1], probs: [0.0; MAX_CONDITIONS], shares: [0.0; MAX_CONDITIONS] };
+    const NONE: Judged = Judged {
+        heard: [0.0; MAX_CONDITIONS + 1],
+        probs: [0.0; MAX_CONDITIONS],
+        shares: [0.0; MAX_CONDITIONS],
+        neighbours_agreed: false,
+    };
 }
 
 /// Which sources the estimator uses (`[condition]`'s switches).
@@ -393,6 +401,7 @@ impl ConditionLayer {
         self.tracks[slot] = Track::EMPTY;
         self.own[slot] = OwnEvidence::NONE;
         self.own_probs[slot] = [0.0; MAX_CONDITIONS];
+        self.judged[slot] = Judged::NONE;
         self.active.remove(slot);
     }
 
@@ -471,7 +480,10 @@ impl ConditionLayer {
                 [0.0; MAX_CONDITIONS]
             };
             let fused = self.fuse_cell(slot, &heard, &shares, now_ns);
-            self.judged[slot] = Judged { heard, probs: fused.probs, shares };
+            let held = self.tracks[slot].published.is_some_and(|p| p.id == fused.id);
+            let agree = fused.evidence & condition_evidence::NEIGHBOURS != 0;
+            let neighbours_agreed = agree || (held && self.judged[slot].neighbours_agreed);
+            self.judged[slot] = Judged { heard, probs: fused.probs, shares, neighbours_agreed };
             let track = &mut self.tracks[slot];
             // Kept only when it moved notably, and then republished: what the map holds
             // is what planners were sent, so a keyframe never differs from the updates.
@@ -674,7 +686,8 @@ impl ConditionLayer {
             !self.switch_needs_witness
                 || !self.sources.head
                 || (self.sources.change && track.change_llr[to] - track.change_llr[from] > DECIDING_RATIO.ln())
-                || space[to] > DECIDING_RATIO * space[from]
+                || (space[to] > DECIDING_RATIO * space[from]
+                    && (!self.neighbour_shares || self.judged[slot].neighbours_agreed))
                 || wheels[to] > DECIDING_RATIO * wheels[from]
         };
         let best = argmax(&probs[..n]);
