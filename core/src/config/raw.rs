@@ -532,7 +532,8 @@ pub struct RawCondition {
     pub frame_offset: bool,
     /// Radius of the neighbourhood whose conditions inform a cell (m).
     pub neighbour_radius_m: f64,
-    /// Exponent of the neighbourhood's mean probabilities: its worth in independent views.
+    /// Exponent of the neighbourhood's mean probabilities (its worth in independent views),
+    /// or of its condition shares with [`Self::neighbour_shares`].
     pub neighbour_weight: f64,
     /// The neighbourhood's factor from its condition shares estimated as a prior shift
     /// (expectation maximisation), not its mean probabilities.

@@ -65,7 +65,7 @@ pub struct EvidenceParams {
     pub friction_ratio: [(f32, f32); MAX_CONDITIONS],
     /// Relative std of a surface's dry friction as the model predicts it.
     pub model_friction_std: f32,
-    /// Exponent of the neighbourhood's mean probabilities.
+    /// Exponent of the neighbourhood's mean probabilities, or of its condition shares.
     pub neighbour_weight: f32,
 }
 

@@ -44,9 +44,10 @@ pub struct Neighbours<'a> {
 
 /// The shares π over `conditions` conditions in `neighbours`, each at least `min_share`
 /// (then renormalised), started from `start` (the mean of the neighbours' probabilities, or
-/// the cell's last shares); `start` itself when no neighbour counts. The neighbours count
-/// as at most `views` independent views (a surface's cells share their error), with a
-/// Dirichlet(2) prior: with `views` V, no share is below 1 / (V + M) of M conditions.
+/// the cell's last shares); `start`, floored and normalised, when no neighbour counts. The
+/// neighbours count as at most `views` independent views (a surface's cells share their
+/// error), with a Dirichlet(2) prior: with `views` V, no share is below 1 / (V + M) of M
+/// conditions.
 pub fn shares(
     neighbours: &Neighbours,
     conditions: usize,
